@@ -1,0 +1,335 @@
+"""All parameters of the coordinated escort problem, in one place.
+
+Five frozen dataclasses, one per concern, gathered in :class:`Config`:
+
+* :class:`Scenario` -- the world: map, objects, start, goal (paper values).
+* :class:`Dynamics` -- the unicycle robots (paper speeds; ``dt`` and ``u_max`` chosen).
+* :class:`Sensor`   -- the escorts' range sensor (values chosen).
+* :class:`Task`     -- the reach-avoid task and the episode's success/failure rules.
+* :class:`Planner`  -- Dec-CEM settings and the reward estimator.
+
+Values the paper gives are marked *paper*; every other value is a choice (SPEC section 5)
+with its reason next to it.  Every field is validated when the dataclass is built, so a
+bad value fails before any work starts with a :class:`ConfigError` that names the field
+and the allowed range.  :func:`load_config` reads a TOML file whose tables ``[scenario]``,
+``[dynamics]``, ``[sensor]``, ``[task]``, ``[planner]`` and top-level keys ``method``,
+``escorts``, ``seed`` override any field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+METHODS = ("blind", "mi-ucb", "si", "se")
+"""Escort methods: ``blind`` has no escorts; the others name the escorts' reward."""
+
+
+class ConfigError(ValueError):
+    """A parameter is outside its allowed range (the message names the field)."""
+
+
+# ---------------------------------------------------------------------------- checks
+
+
+def _finite(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{name} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{name} must be finite, got {value!r}")
+    return float(value)
+
+
+def _positive(name: str, value: Any) -> None:
+    if _finite(name, value) <= 0:
+        raise ConfigError(f"{name} must be > 0, got {value!r}")
+
+
+def _in_range(name: str, value: Any, lo: float, hi: float, *, lo_open=False, hi_open=False) -> None:
+    v = _finite(name, value)
+    below = v <= lo if lo_open else v < lo
+    above = v >= hi if hi_open else v > hi
+    if below or above:
+        lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
+        raise ConfigError(f"{name} must be in {lb}{lo}, {hi}{rb}, got {value!r}")
+
+
+def _integer(name: str, value: Any, lo: int, hi: int | None = None) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{name} must be an integer, got {value!r}")
+    if value < lo or (hi is not None and value > hi):
+        rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+        raise ConfigError(f"{name} must be an integer {rng}, got {value!r}")
+
+
+def _point(name: str, value: Any, dim: int = 2) -> tuple[float, ...]:
+    if not isinstance(value, (tuple, list)) or len(value) != dim:
+        raise ConfigError(f"{name} must be a list of {dim} numbers, got {value!r}")
+    return tuple(_finite(f"{name}[{k}]", v) for k, v in enumerate(value))
+
+
+# ---------------------------------------------------------------------------- sections
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """The world the robots move in (all lengths in metres)."""
+
+    map_size: float = 100.0
+    """Side of the square map [0, map_size]^2 (paper: 100)."""
+    n_objects: int = 20
+    """Number of uncertain objects (paper: 20). Ignored when ``objects`` is given."""
+    object_region: tuple[float, float] = (20.0, 80.0)
+    """Objects are drawn uniformly in [lo, hi]^2 (paper: [20, 80])."""
+    objects: tuple[tuple[float, float], ...] | None = None
+    """Explicit true object positions (N, 2); None draws them from the seed."""
+    start: tuple[float, float] = (10.0, 50.0)
+    """Start position of every robot (paper: (10, 50))."""
+    start_heading: float = 0.0
+    """Initial heading of every robot, rad (0 = +x, towards the goal)."""
+    goal: tuple[float, float] = (90.0, 50.0)
+    """Goal of the principal agent (paper: (90, 50))."""
+    n_principals: int = 1
+    """Number of principal agents (paper: 1)."""
+    principal_spacing: float = 5.0
+    """With several PAs, PA j starts and ends offset by j*spacing in y (centred); a
+    choice so that several PAs are distinct tasks."""
+    prior_variance: float = 25.0
+    """Prior variance of each object's position per axis, m^2 (paper: 25)."""
+
+    def __post_init__(self) -> None:
+        _positive("scenario.map_size", self.map_size)
+        lo, hi = _point("scenario.object_region", self.object_region)
+        if not (0 <= lo < hi <= self.map_size):
+            raise ConfigError(
+                f"scenario.object_region must satisfy 0 <= lo < hi <= map_size={self.map_size}, "
+                f"got {self.object_region!r}")
+        object.__setattr__(self, "object_region", (lo, hi))
+        if self.objects is not None:
+            objs = tuple(_point(f"scenario.objects[{i}]", o) for i, o in enumerate(self.objects))
+            for i, o in enumerate(objs):
+                if not all(0 <= c <= self.map_size for c in o):
+                    raise ConfigError(
+                        f"scenario.objects[{i}] must lie inside the map [0, {self.map_size}]^2, got {o!r}")
+            object.__setattr__(self, "objects", objs)
+            object.__setattr__(self, "n_objects", len(objs))
+        _integer("scenario.n_objects", self.n_objects, 0, 100_000)
+        for name in ("start", "goal"):
+            p = _point(f"scenario.{name}", getattr(self, name))
+            if not all(0 <= c <= self.map_size for c in p):
+                raise ConfigError(f"scenario.{name} must lie inside the map [0, {self.map_size}]^2, got {p!r}")
+            object.__setattr__(self, name, p)
+        _finite("scenario.start_heading", self.start_heading)
+        _integer("scenario.n_principals", self.n_principals, 1, 100)
+        _in_range("scenario.principal_spacing", self.principal_spacing, 0, self.map_size)
+        _positive("scenario.prior_variance", self.prior_variance)
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """Unicycle robots: fixed forward speed, controlled turn rate."""
+
+    pa_speed: float = 2.0
+    """Principal agent speed, m/s (paper: 2)."""
+    ea_speed: float = 4.0
+    """Escort agent speed, m/s (paper: 4)."""
+    dt: float = 1.0
+    """Control period, s. Chosen: the PA moves 2 m per step, below the 3 m object radius,
+    so a step cannot jump over an object; 40 s crossing = 40 plans per episode."""
+    u_max: float = 0.6
+    """Turn-rate bound, rad/s. Chosen: PA turning radius 3.3 m, tight enough to weave
+    between objects 5-10 m apart, wide enough that the goal radius (5 m) is reachable."""
+
+    def __post_init__(self) -> None:
+        _positive("dynamics.pa_speed", self.pa_speed)
+        _positive("dynamics.ea_speed", self.ea_speed)
+        _in_range("dynamics.dt", self.dt, 0, 10, lo_open=True)
+        _in_range("dynamics.u_max", self.u_max, 0, 10, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Escort range sensor: y = o + eps, eps ~ N(0, noise_std^2 I), if |o - x| < range."""
+
+    range: float = 10.0
+    """Sensing range R_S, m. Chosen: a 20 m swath, so 1-3 escorts cover a useful but not
+    complete part of the 60 x 60 m object region in the PA's 40 s crossing."""
+    noise_std: float = 1.0
+    """Measurement noise standard deviation sigma, m. Chosen: one measurement cuts the
+    prior variance from 25 to 0.96 m^2, below the object radius squared."""
+
+    def __post_init__(self) -> None:
+        _positive("sensor.range", self.range)
+        _positive("sensor.noise_std", self.noise_std)
+
+
+@dataclass(frozen=True)
+class Task:
+    """The reach-avoid task (planning model) and the episode's judging rules."""
+
+    p_obstacle: float = 0.95
+    """P_O, peak probability that passing over an object's centre fails. Chosen below 1 so
+    log P_avoid stays finite."""
+    object_radius: float = 3.0
+    """r_O, length scale of the avoid term, m. Chosen: 1.5x the collision radius, so the
+    planner keeps a margin."""
+    reach_scale: float = 25.0
+    """r_D, length scale of the reach term, m. Chosen: 25 m keeps the reach gradient
+    strong against 20 avoid terms (SPEC 5: with 20 m a prototype PA stalled)."""
+    collision_radius: float = 2.0
+    """A PA whose path passes within this distance of a TRUE object has collided, m."""
+    goal_radius: float = 5.0
+    """A PA whose path passes within this distance of its goal has reached it, m. Chosen
+    above the PA turning radius (3.3 m) so it cannot orbit the goal."""
+    time_limit: float = 100.0
+    """Episode time limit, s. Chosen: 2.5x the 40 s straight crossing."""
+
+    def __post_init__(self) -> None:
+        _in_range("task.p_obstacle", self.p_obstacle, 0, 1, hi_open=True)
+        _positive("task.object_radius", self.object_radius)
+        _positive("task.reach_scale", self.reach_scale)
+        _positive("task.collision_radius", self.collision_radius)
+        _positive("task.goal_radius", self.goal_radius)
+        _in_range("task.time_limit", self.time_limit, 0, 1e6, lo_open=True)
+
+
+ESTIMATORS = ("closed", "exact")
+ACTIONS = ("mean", "sample")
+
+
+@dataclass(frozen=True)
+class Planner:
+    """Dec-CEM and reward-estimator settings."""
+
+    horizon: int = 20
+    """T, planning horizon in steps (20 s at dt = 1: half the crossing)."""
+    samples: int = 200
+    """K, control sequences sampled per CEM iteration (SPEC 5 prototype: 200)."""
+    elites: int = 20
+    """N_e, best samples kept to refit the Gaussian (top-N_e, as the paper's code: 10%)."""
+    iterations: int = 5
+    """CEM iterations per communication round."""
+    rounds: int = 2
+    """Communication rounds per replanning step (2 x 5 = 10 CEM iterations per step);
+    two rounds let each escort react once to the PA's refined distribution."""
+    init_std: float = 0.3
+    """sigma_0, initial standard deviation of every turn-rate control, rad/s (u_max/2)."""
+    min_std: float = 0.01
+    """Early stop: a CEM stops when the mean standard deviation falls below this (rad/s).
+    Half of it floors every standard deviation so the distribution never collapses."""
+    warm_start: bool = False
+    """Start each step from the previous elite mean shifted by one step (an allowed
+    option) instead of the paper's N(0, sigma_0^2). Off by default: a warm-started
+    escort stays in the basin of its previous plan and cannot answer a teammate that
+    already covers it (tests/test_coordination.py); the std is always reset to init_std."""
+    action: str = "mean"
+    """Applied control: 'mean' (elite mean, an allowed option) or 'sample' (paper)."""
+    estimator: str = "closed"
+    """Avoid-probability estimator the planners use: 'closed' (paper, product of
+    per-step expectations) or 'exact' (Gauss-Hermite over each object's position)."""
+    quadrature_points: int = 6
+    """Gauss-Hermite points per axis for the exact estimator (6 x 6 = 36 nodes)."""
+
+    def __post_init__(self) -> None:
+        _integer("planner.horizon", self.horizon, 1, 1000)
+        _integer("planner.samples", self.samples, 2, 1_000_000)
+        _integer("planner.elites", self.elites, 2, self.samples)
+        _integer("planner.iterations", self.iterations, 1, 10_000)
+        _integer("planner.rounds", self.rounds, 1, 10_000)
+        _positive("planner.init_std", self.init_std)
+        _positive("planner.min_std", self.min_std)
+        if not isinstance(self.warm_start, bool):
+            raise ConfigError(f"planner.warm_start must be true or false, got {self.warm_start!r}")
+        if self.action not in ACTIONS:
+            raise ConfigError(f"planner.action must be one of {ACTIONS}, got {self.action!r}")
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError(f"planner.estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        _integer("planner.quadrature_points", self.quadrature_points, 1, 40)
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything one episode needs."""
+
+    method: str = "se"
+    """Escort method: one of METHODS (paper Fig. 4 default: SE)."""
+    escorts: int = 2
+    """Number of escort agents (0 for blind; paper: 1-3)."""
+    seed: int = 0
+    """Seed of the environment, the sensor noise and every planner."""
+    scenario: Scenario = field(default_factory=Scenario)
+    dynamics: Dynamics = field(default_factory=Dynamics)
+    sensor: Sensor = field(default_factory=Sensor)
+    task: Task = field(default_factory=Task)
+    planner: Planner = field(default_factory=Planner)
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {METHODS}, got {self.method!r}")
+        _integer("escorts", self.escorts, 0, 100)
+        _integer("seed", self.seed, 0, 2**63 - 1)
+        if self.method == "blind" and self.escorts != 0:
+            raise ConfigError(f"escorts must be 0 for method 'blind' (it has no escorts), got {self.escorts}")
+        if self.method != "blind" and self.escorts == 0:
+            raise ConfigError(f"escorts must be >= 1 for escort method {self.method!r}, got 0")
+
+    def replace(self, **changes: Any) -> "Config":
+        """A copy with top-level fields replaced (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (JSON/TOML friendly)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "Config":
+        """Build from nested plain data; unknown keys are an error that names them."""
+        return _build(cls, data, "")
+
+
+_SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "sensor": Sensor, "task": Task, "planner": Planner}
+
+
+def _build(cls, data: dict[str, Any], prefix: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a table, got {data!r}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"unknown field(s) {', '.join(prefix + u for u in unknown)}; "
+                          f"allowed: {', '.join(sorted(names))}")
+    kwargs = {}
+    for key, value in data.items():
+        if key in _SECTIONS and cls is Config:
+            kwargs[key] = _build(_SECTIONS[key], value, key + ".")
+        elif isinstance(value, list):
+            kwargs[key] = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        else:
+            kwargs[key] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
+        raise ConfigError(str(exc)) from None
+
+
+def load_config(path: str | Path | None = None, **overrides: Any) -> Config:
+    """Read a TOML file (optional) and apply top-level overrides (None values ignored)."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {str(p)!r} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
+    for key, value in overrides.items():
+        if value is not None:
+            data[key] = value
+    if data.get("method") == "blind" and "escorts" not in data:
+        data["escorts"] = 0
+    return Config.from_dict(data)

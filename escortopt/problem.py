@@ -1,0 +1,117 @@
+"""The team and one planning problem, as every solver sees it.
+
+A :class:`Team` lays out the robots of a :class:`~escortopt.params.Config`: principals
+first (indices ``0..A-1``), then escorts.  A :class:`PlanningContext` is one receding-
+horizon planning problem: every robot's state, the shared belief and the configuration.
+``context.objective(r)`` is robot ``r``'s batched reward, the one definition every solver
+optimises:
+
+* ``objective.others`` -- the robots whose samples the reward depends on;
+* ``objective.condition(others_U)`` -- fix the others' (K, T) control samples and return
+  a scorer ``f(U_own: (K, T)) -> (K,)`` (the PA's reward ignores the others).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from . import dynamics
+from .belief import Belief, visit_counts
+from .params import Config
+from .rewards import EscortScorer, pa_reward
+
+PA, EA = "pa", "ea"
+
+
+@dataclass(frozen=True)
+class Team:
+    """Robot layout: roles, speeds and start states."""
+
+    roles: tuple[str, ...]
+    speeds: tuple[float, ...]
+    starts: np.ndarray  # (R, 3)
+    goals: np.ndarray  # (A, 2) one goal per principal
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "Team":
+        sc, dyn = cfg.scenario, cfg.dynamics
+        A, B = sc.n_principals, cfg.escorts
+        offsets = (np.arange(A) - (A - 1) / 2) * sc.principal_spacing
+        starts = [(sc.start[0], sc.start[1] + o, sc.start_heading) for o in offsets]
+        starts += [(sc.start[0], sc.start[1], sc.start_heading)] * B
+        goals = np.array([(sc.goal[0], sc.goal[1] + o) for o in offsets], dtype=float)
+        return cls(roles=(PA,) * A + (EA,) * B, speeds=(dyn.pa_speed,) * A + (dyn.ea_speed,) * B,
+                   starts=np.array(starts, dtype=float), goals=goals)
+
+    @property
+    def principals(self) -> list[int]:
+        return [r for r, role in enumerate(self.roles) if role == PA]
+
+    @property
+    def escorts(self) -> list[int]:
+        return [r for r, role in enumerate(self.roles) if role == EA]
+
+    def __len__(self) -> int:
+        return len(self.roles)
+
+
+@dataclass(frozen=True)
+class Objective:
+    """Robot ``robot``'s batched reward; see the module docstring."""
+
+    robot: int
+    others: tuple[int, ...]
+    condition: Callable[[dict[int, np.ndarray]], Callable[[np.ndarray], np.ndarray]]
+
+
+@dataclass(frozen=True)
+class PlanningContext:
+    """One planning problem: states (R, 3), the shared belief, and who is still active."""
+
+    config: Config
+    team: Team
+    states: np.ndarray
+    belief: Belief
+    active: tuple[bool, ...]
+    """A principal that has reached its goal is inactive: it stops and drops out of the
+    escorts' rewards."""
+
+    def positions(self, r: int, U: np.ndarray) -> np.ndarray:
+        """Planned positions (K, T, 2) of robot r under controls U (K, T), excluding now."""
+        dyn = self.config.dynamics
+        return dynamics.rollout(self.states[r], U, self.team.speeds[r], dyn.dt, dyn.u_max)[:, 1:, :2]
+
+    def objective(self, r: int) -> Objective:
+        cfg, team = self.config, self.team
+        task, planner = cfg.task, cfg.planner
+        if team.roles[r] == PA:
+            goal = team.goals[r]
+
+            def condition_pa(_others):
+                return lambda U: pa_reward(self.positions(r, U), self.belief, goal, task.p_obstacle,
+                                           task.object_radius, task.reach_scale,
+                                           planner.estimator, planner.quadrature_points)
+            return Objective(r, (), condition_pa)
+
+        pas = tuple(p for p in team.principals if self.active[p])
+        mates = tuple(e for e in team.escorts if e != r)
+        needs_pas = cfg.method in ("si", "se")
+        others = (pas if needs_pas else ()) + mates
+
+        def condition_ea(others_U: dict[int, np.ndarray]):
+            K = next(iter(others_U.values())).shape[0] if others_U else cfg.planner.samples
+            counts = np.zeros((K, len(self.belief.info)))
+            for e in mates:
+                counts += visit_counts(self.positions(e, others_U[e]), self.belief.mean, cfg.sensor.range)
+            if needs_pas and pas:
+                pa_P = np.stack([self.positions(p, others_U[p]) for p in pas], axis=1)
+            else:
+                pa_P = np.zeros((K, 0, cfg.planner.horizon, 2))
+            scorer = EscortScorer(cfg.method, self.belief, pa_P, counts, cfg.sensor.range,
+                                  cfg.sensor.noise_std, task.p_obstacle, task.object_radius,
+                                  planner.estimator, planner.quadrature_points)
+            return lambda U: scorer(self.positions(r, U))
+        return Objective(r, others, condition_ea)

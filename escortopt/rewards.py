@@ -1,0 +1,136 @@
+"""Rewards of the coordinated escort problem (maximised everywhere), batched in numpy.
+
+* PA:      R_A = log P_avoid(X_A | belief) + log P_reach(X_A)
+* SI:      sum over PAs of P_avoid(X_A | predicted) - P_avoid(X_A | current)
+* SE:      sum over PAs of h(P_avoid(X_A | current)) - h(P_avoid(X_A | predicted))
+* MI-UCB:  sum_i log(info'_i / info_i)  (= 1/2 log det Lambda' - 1/2 log det Lambda)
+
+``predicted`` is the belief after the planned escort trajectories: same mean, info
+raised by sigma^-2 per planned pose within range of the MEAN.  The batched forms take K
+samples at once: a PA trajectory sample, and the escorts' joint sample, per row.
+
+:class:`EscortScorer` is the sampler's hot path: everything that does not depend on the
+escort's own controls (the PA samples' distances to the means, their current avoid
+terms, the other escorts' visit counts) is computed once when it is built; a call
+then costs one visit count and one avoid evaluation of the K pairs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import satisfaction as sat
+from .belief import Belief, visit_counts
+
+ESCORT_METHODS = ("mi-ucb", "si", "se")
+
+
+def binary_entropy_from_log(log_p: np.ndarray) -> np.ndarray:
+    """h(p) = -p log p - (1-p) log(1-p) from log p, stable at p -> 0 and p -> 1 (nats)."""
+    log_p = np.minimum(np.asarray(log_p, dtype=float), 0.0)
+    p = np.exp(log_p)
+    q = -np.expm1(log_p)  # 1 - p without cancellation
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.where(p > 0, p * log_p, 0.0)
+        b = np.where(q > 0, q * np.log(q), 0.0)
+    return -(a + b)
+
+
+def pa_reward(P: np.ndarray, belief: Belief, goal, p_obstacle: float, r_obj: float, r_goal: float,
+              estimator: str = "closed", points: int = 6) -> np.ndarray:
+    """R_A for trajectory positions P: (..., T, 2) -> (...)."""
+    return (sat.log_avoid(P, belief.mean, belief.variance, p_obstacle, r_obj, estimator, points)
+            + sat.log_reach(P, goal, r_goal))
+
+
+def escort_reward(method: str, pa_P: np.ndarray, belief: Belief, info_pred: np.ndarray,
+                  p_obstacle: float, r_obj: float, estimator: str = "closed",
+                  points: int = 6) -> np.ndarray:
+    """Reference (un-optimised) escort reward.
+
+    pa_P: (K, A, T, 2) PA trajectory samples (A principals); info_pred: (K, N) predicted
+    information.  Returns (K,).
+    """
+    if method == "mi-ucb":
+        return np.log(info_pred / belief.info).sum(-1)
+    if method not in ("si", "se"):
+        raise ValueError(f"escort method must be one of {ESCORT_METHODS}, got {method!r}")
+    lp_cur = sat.log_avoid(pa_P, belief.mean, belief.variance, p_obstacle, r_obj, estimator, points)
+    lp_pred = sat.log_avoid(pa_P, belief.mean, 1.0 / info_pred[:, None, :], p_obstacle, r_obj,
+                            estimator, points)
+    if method == "si":
+        return (np.exp(lp_pred) - np.exp(lp_cur)).sum(-1)
+    return (binary_entropy_from_log(lp_cur) - binary_entropy_from_log(lp_pred)).sum(-1)
+
+
+class EscortScorer:
+    """Escort reward of K own trajectories against K fixed joint samples of the others.
+
+    pa_P: (K, A, T, 2) PA samples; other_counts: (K, N) planned in-range counts of the
+    other escorts' samples (zeros if none).  Calling with own positions (K, T, 2)
+    returns the reward (K,); it equals :func:`escort_reward` on the same inputs.
+    """
+
+    def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts: np.ndarray,
+                 sensing_range: float, noise_std: float, p_obstacle: float, r_obj: float,
+                 estimator: str = "closed", points: int = 6):
+        if method not in ESCORT_METHODS:
+            raise ValueError(f"escort method must be one of {ESCORT_METHODS}, got {method!r}")
+        self.method, self.belief = method, belief
+        self.range, self.w = sensing_range, noise_std**-2
+        self.p_obstacle, self.r_obj = p_obstacle, r_obj
+        self.estimator, self.points = estimator, points
+        self.base_info = belief.info + self.w * other_counts  # (K, N)
+        self.pa_P = pa_P
+        if method == "mi-ucb":
+            return
+        if estimator == "closed":
+            d2 = sat.sq_dist(pa_P, belief.mean)  # (K, A, T, N)
+            self.terms_cur = sat.log_avoid_terms(d2, belief.variance, p_obstacle, r_obj)  # (K, A, N)
+            self.lp_cur = self.terms_cur.sum(-1)
+            # (K, N, A, T): one contiguous row of PA distances per (sample, object) pair,
+            # so the pairs whose variance changes can be gathered cheaply
+            self.d2 = np.ascontiguousarray(d2.transpose(0, 3, 1, 2))
+        else:
+            self.lp_cur = sat.log_avoid_exact(pa_P, belief.mean, belief.variance, p_obstacle, r_obj, points)
+        self.h_cur = binary_entropy_from_log(self.lp_cur)
+        self.p_cur = np.exp(self.lp_cur)
+
+    def predicted_info(self, own_P: np.ndarray) -> np.ndarray:
+        """(K, N) information after the others' and these own planned poses."""
+        return self.base_info + self.w * visit_counts(own_P, self.belief.mean, self.range)
+
+    def __call__(self, own_P: np.ndarray) -> np.ndarray:
+        info_pred = self.predicted_info(own_P)
+        if self.method == "mi-ucb":
+            return np.log(info_pred / self.belief.info).sum(-1)
+        if self.estimator == "closed":
+            lp_pred = self._log_avoid_predicted(info_pred)
+        else:
+            lp_pred = sat.log_avoid_exact(self.pa_P, self.belief.mean, 1.0 / info_pred[:, None, :],
+                                          self.p_obstacle, self.r_obj, self.points)
+        if self.method == "si":
+            return (np.exp(lp_pred) - self.p_cur).sum(-1)
+        return (self.h_cur - binary_entropy_from_log(lp_pred)).sum(-1)
+
+    def _log_avoid_predicted(self, info_pred: np.ndarray) -> np.ndarray:
+        """Closed-form log P_avoid of every PA sample under the predicted belief (K, A).
+
+        Only the (sample, object) pairs whose information changed are recomputed; every
+        other pair keeps its current term exactly, so this equals the full evaluation.
+        """
+        k_idx, i_idx = np.nonzero(info_pred != self.belief.info)
+        lp = self.lp_cur.copy()
+        if len(k_idx) == 0:
+            return lp
+        b = self.r_obj**2 + 1.0 / info_pred[k_idx, i_idx]
+        t = self.d2[k_idx, i_idx]  # (M, A, T) gathered copy
+        t *= (-0.5 / b)[:, None, None]
+        np.exp(t, out=t)
+        t *= ((-self.p_obstacle * self.r_obj**2) / b)[:, None, None]
+        np.log1p(t, out=t)
+        delta = t.sum(-1) - self.terms_cur[k_idx, :, i_idx]  # (M, A)
+        K = lp.shape[0]
+        for a in range(lp.shape[1]):
+            lp[:, a] += np.bincount(k_idx, weights=delta[:, a], minlength=K)
+        return lp

@@ -1,0 +1,250 @@
+"""The models and rewards as named CasADi ``Function`` objects, for any controller.
+
+Size-free functions are module attributes; functions over a horizon ``T``, ``N`` objects
+or ``B`` escorts are built (and cached) by factories.  Every function has named inputs and
+outputs, so it can be called with keywords (``f(x0=..., U=...)``) and dropped into an
+``Opti`` or ``nlpsol`` problem.  Positions are columns: a trajectory is ``(2, T)``, the
+object means ``(2, N)``.  Units: metres, seconds, radians; rewards are maximised.
+
+=========================  ====================================================================
+``unicycle_step``          state (3), turn_rate, speed, dt -> next_state (3)
+``expected_avoid``         position (2), object_mean (2), object_variance, P_O, r_O -> p_avoid
+``binary_entropy``         log_p -> h  (nats; h(p) = -p log p - (1-p) log(1-p))
+``rollout(T)``             x0 (3), U (T), speed, dt, u_max -> X (3, T+1)
+``log_avoid(T, N)``        X (2, T), mean (2, N), variance (N), P_O, r_O -> log_p_avoid
+``log_avoid_exact(T,N,n)`` same, Gauss-Hermite over each object (n x n points) -> log_p_avoid
+``log_reach(T)``           X (2, T), goal (2), r_D -> log_p_reach
+``pa_reward(T, N)``        x0, U, mean, variance, goal, speed, dt, u_max, P_O, r_O, r_D -> reward
+``predicted_information``  (P, N, indicator) P_E (2, P), mean, info (N), R_S, sigma, sharpness -> info_pred (N)
+``mi_ucb_reward(T,N,B)``   x0_E (3, B), U_E (T, B), mean, info, speed, dt, u_max, R_S, sigma, sharpness -> reward
+``si_reward(T,N,B)``       X_A (2, T), x0_E, U_E, mean, info, speed, dt, u_max, R_S, sigma, P_O, r_O, sharpness -> reward
+``se_reward(T,N,B)``       same inputs as si_reward -> reward
+=========================  ====================================================================
+
+``indicator`` is ``'hard'`` (the reference: 1 if the distance to the mean is below R_S)
+or ``'smooth'`` for gradient solvers: ``logistic(sharpness * (R_S^2 - d^2) / (2 R_S))``,
+which is ``logistic(sharpness * (R_S - d))`` to first order at the range edge
+(``sharpness`` in 1/m; the hard functions ignore it).  The numpy twins are in
+:mod:`escortopt.dynamics`, :mod:`escortopt.satisfaction`, :mod:`escortopt.belief` and
+:mod:`escortopt.rewards`; tests check they agree to 1e-9.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+
+from .satisfaction import gauss_hermite_2d
+
+SX = ca.SX
+
+
+def _sinc(a):
+    return ca.if_else(ca.fabs(a) < 1e-4, 1 - a**2 / 6 + a**4 / 120, ca.sin(a) / a)
+
+
+def _step_expr(state, u, v, dt):
+    a = 0.5 * u * dt
+    s = v * dt * _sinc(a)
+    return ca.vertcat(state[0] + s * ca.cos(state[2] + a), state[1] + s * ca.sin(state[2] + a), state[2] + u * dt)
+
+
+def _make_unicycle_step() -> ca.Function:
+    state, u, v, dt = SX.sym("state", 3), SX.sym("turn_rate"), SX.sym("speed"), SX.sym("dt")
+    return ca.Function("unicycle_step", [state, u, v, dt], [_step_expr(state, u, v, dt)],
+                       ["state", "turn_rate", "speed", "dt"], ["next_state"])
+
+
+def _expected_avoid_expr(x, mu, var, p_o, r_o):
+    b = r_o**2 + var
+    d2 = ca.sumsqr(x - mu)
+    return 1 - p_o * r_o**2 / b * ca.exp(-d2 / (2 * b))
+
+
+def _make_expected_avoid() -> ca.Function:
+    x, mu, var = SX.sym("position", 2), SX.sym("object_mean", 2), SX.sym("object_variance")
+    p_o, r_o = SX.sym("P_O"), SX.sym("r_O")
+    return ca.Function("expected_avoid", [x, mu, var, p_o, r_o], [_expected_avoid_expr(x, mu, var, p_o, r_o)],
+                       ["position", "object_mean", "object_variance", "P_O", "r_O"], ["p_avoid"])
+
+
+def _entropy_expr(log_p):
+    p = ca.exp(log_p)
+    q = -ca.expm1(log_p)
+    return -(ca.if_else(p > 0, p * log_p, 0) + ca.if_else(q > 0, q * ca.log(q), 0))
+
+
+def _make_binary_entropy() -> ca.Function:
+    lp = SX.sym("log_p")
+    return ca.Function("binary_entropy", [lp], [_entropy_expr(lp)], ["log_p"], ["h"])
+
+
+unicycle_step = _make_unicycle_step()
+expected_avoid = _make_expected_avoid()
+binary_entropy = _make_binary_entropy()
+
+
+def _rollout_expr(x0, U, v, dt, u_max):
+    cols, x = [x0], x0
+    for t in range(U.shape[0]):
+        x = _step_expr(x, ca.fmax(ca.fmin(U[t], u_max), -u_max), v, dt)
+        cols.append(x)
+    return ca.horzcat(*cols)
+
+
+@lru_cache(maxsize=None)
+def rollout(T: int) -> ca.Function:
+    """X (3, T+1) of a unicycle from x0 under T turn rates (clipped to +-u_max)."""
+    x0, U, v, dt, u_max = SX.sym("x0", 3), SX.sym("U", T), SX.sym("speed"), SX.sym("dt"), SX.sym("u_max")
+    return ca.Function("rollout", [x0, U, v, dt, u_max], [_rollout_expr(x0, U, v, dt, u_max)],
+                       ["x0", "U", "speed", "dt", "u_max"], ["X"])
+
+
+def _log_avoid_expr(X, mu, var, p_o, r_o):
+    total = 0
+    for i in range(mu.shape[1]):
+        b = r_o**2 + var[i]
+        amp = p_o * r_o**2 / b
+        for t in range(X.shape[1]):
+            total += ca.log1p(-amp * ca.exp(-ca.sumsqr(X[:, t] - mu[:, i]) / (2 * b)))
+    return total
+
+
+def _log_avoid_exact_expr(X, mu, var, p_o, r_o, points):
+    Z, logw = gauss_hermite_2d(points)
+    total = 0
+    for i in range(mu.shape[1]):
+        s = ca.sqrt(var[i])
+        vals = []
+        for j in range(len(logw)):
+            o = mu[:, i] + s * ca.DM(Z[j])
+            lf = 0
+            for t in range(X.shape[1]):
+                lf += ca.log1p(-p_o * ca.exp(-ca.sumsqr(X[:, t] - o) / (2 * r_o**2)))
+            vals.append(lf + float(logw[j]))
+        v = ca.vertcat(*vals)
+        m = ca.mmax(v)
+        total += m + ca.log(ca.sum1(ca.exp(v - m)))
+    return total
+
+
+def _log_reach_expr(X, goal, r_d):
+    return -ca.sumsqr(X - ca.repmat(goal, 1, X.shape[1])) / (2 * r_d**2)
+
+
+@lru_cache(maxsize=None)
+def log_avoid(T: int, N: int) -> ca.Function:
+    """Closed-form log P_avoid(X | belief) (product of per-step expectations)."""
+    X, mu, var, p_o, r_o = SX.sym("X", 2, T), SX.sym("mean", 2, N), SX.sym("variance", N), SX.sym("P_O"), SX.sym("r_O")
+    return ca.Function("log_avoid", [X, mu, var, p_o, r_o], [_log_avoid_expr(X, mu, var, p_o, r_o)],
+                       ["X", "mean", "variance", "P_O", "r_O"], ["log_p_avoid"])
+
+
+@lru_cache(maxsize=None)
+def log_avoid_exact(T: int, N: int, points: int = 6) -> ca.Function:
+    """log E_O[prod_tau prod_i P_avoid] with each object's product over time integrated
+    jointly by ``points`` x ``points`` Gauss-Hermite quadrature (exact in the limit)."""
+    X, mu, var, p_o, r_o = SX.sym("X", 2, T), SX.sym("mean", 2, N), SX.sym("variance", N), SX.sym("P_O"), SX.sym("r_O")
+    return ca.Function("log_avoid_exact", [X, mu, var, p_o, r_o],
+                       [_log_avoid_exact_expr(X, mu, var, p_o, r_o, points)],
+                       ["X", "mean", "variance", "P_O", "r_O"], ["log_p_avoid"])
+
+
+@lru_cache(maxsize=None)
+def log_reach(T: int) -> ca.Function:
+    """log P_reach(X) = -sum_tau |x_tau - goal|^2 / (2 r_D^2) (unnormalised)."""
+    X, goal, r_d = SX.sym("X", 2, T), SX.sym("goal", 2), SX.sym("r_D")
+    return ca.Function("log_reach", [X, goal, r_d], [_log_reach_expr(X, goal, r_d)],
+                       ["X", "goal", "r_D"], ["log_p_reach"])
+
+
+@lru_cache(maxsize=None)
+def pa_reward(T: int, N: int, estimator: str = "closed", points: int = 6) -> ca.Function:
+    """R_A = log P_avoid + log P_reach of the PA's rollout from x0 under U (T)."""
+    x0, U, mu, var, goal = SX.sym("x0", 3), SX.sym("U", T), SX.sym("mean", 2, N), SX.sym("variance", N), SX.sym("goal", 2)
+    v, dt, u_max, p_o, r_o, r_d = (SX.sym(n) for n in ("speed", "dt", "u_max", "P_O", "r_O", "r_D"))
+    X = _rollout_expr(x0, U, v, dt, u_max)[:2, 1:]
+    la = _log_avoid_expr(X, mu, var, p_o, r_o) if estimator == "closed" else \
+        _log_avoid_exact_expr(X, mu, var, p_o, r_o, points)
+    return ca.Function("pa_reward", [x0, U, mu, var, goal, v, dt, u_max, p_o, r_o, r_d],
+                       [la + _log_reach_expr(X, goal, r_d)],
+                       ["x0", "U", "mean", "variance", "goal", "speed", "dt", "u_max", "P_O", "r_O", "r_D"],
+                       ["reward"])
+
+
+def _indicator(d2, r_s, sharpness, indicator):
+    if indicator == "hard":
+        return ca.if_else(d2 < r_s**2, 1, 0)
+    if indicator == "smooth":
+        return 1 / (1 + ca.exp(-sharpness * (r_s**2 - d2) / (2 * r_s)))
+    raise ValueError(f"indicator must be 'hard' or 'smooth', got {indicator!r}")
+
+
+def _predicted_info_expr(P, mu, info, r_s, sigma, sharpness, indicator):
+    rows = []
+    for i in range(mu.shape[1]):
+        c = 0
+        for t in range(P.shape[1]):
+            c += _indicator(ca.sumsqr(P[:, t] - mu[:, i]), r_s, sharpness, indicator)
+        rows.append(info[i] + c / sigma**2)
+    return ca.vertcat(*rows)
+
+
+@lru_cache(maxsize=None)
+def predicted_information(P: int, N: int, indicator: str = "hard") -> ca.Function:
+    """info' = info + sigma^-2 * (in-range count of the P planned escort poses, per object)."""
+    PE, mu, info = SX.sym("P_E", 2, P), SX.sym("mean", 2, N), SX.sym("info", N)
+    r_s, sigma, k = SX.sym("R_S"), SX.sym("sigma"), SX.sym("sharpness")
+    return ca.Function("predicted_information", [PE, mu, info, r_s, sigma, k],
+                       [_predicted_info_expr(PE, mu, info, r_s, sigma, k, indicator)],
+                       ["P_E", "mean", "info", "R_S", "sigma", "sharpness"], ["info_pred"])
+
+
+def _escort_syms(T, N, B):
+    return dict(x0_E=SX.sym("x0_E", 3, B), U_E=SX.sym("U_E", T, B), mean=SX.sym("mean", 2, N),
+                info=SX.sym("info", N), speed=SX.sym("speed"), dt=SX.sym("dt"), u_max=SX.sym("u_max"),
+                R_S=SX.sym("R_S"), sigma=SX.sym("sigma"))
+
+
+def _escort_info_pred(s, T, B, indicator, sharpness):
+    P = ca.horzcat(*[_rollout_expr(s["x0_E"][:, b], s["U_E"][:, b], s["speed"], s["dt"], s["u_max"])[:2, 1:]
+                     for b in range(B)])
+    return _predicted_info_expr(P, s["mean"], s["info"], s["R_S"], s["sigma"], sharpness, indicator)
+
+
+@lru_cache(maxsize=None)
+def mi_ucb_reward(T: int, N: int, B: int, indicator: str = "hard") -> ca.Function:
+    """MI-UCB: sum_i log(info'_i / info_i) of the escorts' joint plan U_E (T, B)."""
+    s = _escort_syms(T, N, B)
+    k = SX.sym("sharpness")
+    info_pred = _escort_info_pred(s, T, B, indicator, k)
+    reward = ca.sum1(ca.log(info_pred / s["info"]))
+    names = list(s) + ["sharpness"]
+    return ca.Function("mi_ucb_reward", [*s.values(), k], [reward], names, ["reward"])
+
+
+def _satisfaction_reward(name, T, N, B, indicator):
+    s = _escort_syms(T, N, B)
+    XA, p_o, r_o, k = SX.sym("X_A", 2, T), SX.sym("P_O"), SX.sym("r_O"), SX.sym("sharpness")
+    info_pred = _escort_info_pred(s, T, B, indicator, k)
+    lp_cur = _log_avoid_expr(XA, s["mean"], 1 / s["info"], p_o, r_o)
+    lp_pred = _log_avoid_expr(XA, s["mean"], 1 / info_pred, p_o, r_o)
+    if name == "si_reward":
+        reward = ca.exp(lp_pred) - ca.exp(lp_cur)
+    else:
+        reward = _entropy_expr(lp_cur) - _entropy_expr(lp_pred)
+    names = ["X_A", *s, "P_O", "r_O", "sharpness"]
+    return ca.Function(name, [XA, *s.values(), p_o, r_o, k], [reward], names, ["reward"])
+
+
+@lru_cache(maxsize=None)
+def si_reward(T: int, N: int, B: int, indicator: str = "hard") -> ca.Function:
+    """SI for one PA trajectory X_A (2, T): P_avoid(X_A | predicted) - P_avoid(X_A | current)."""
+    return _satisfaction_reward("si_reward", T, N, B, indicator)
+
+
+@lru_cache(maxsize=None)
+def se_reward(T: int, N: int, B: int, indicator: str = "hard") -> ca.Function:
+    """SE for one PA trajectory X_A (2, T): h(P_avoid | current) - h(P_avoid | predicted)."""
+    return _satisfaction_reward("se_reward", T, N, B, indicator)

@@ -1,0 +1,79 @@
+"""The cross-entropy method over one robot's control sequence.
+
+A diagonal Gaussian ``N(mean, diag(std^2))`` over the T turn rates.  One iteration:
+sample K sequences (clipped to the control bound), score them with a batched objective
+``f(U: (K, T)) -> (K,)`` (maximised), keep the best ``elites`` (non-finite scores rank
+last and are counted), refit mean and std.  Stops early when the mean std falls below
+``min_std``, which is also the std's floor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass
+class GaussianCEM:
+    """One robot's control distribution and the CEM iteration that refines it."""
+
+    mean: np.ndarray  # (T,)
+    std: np.ndarray  # (T,)
+    bound: float
+    samples: int
+    elites: int
+    min_std: float
+    rng: np.random.Generator
+    iterations: int = 0
+    nonfinite: int = 0
+    best_reward: float = -np.inf
+    best_U: np.ndarray | None = None
+    history: list[float] = field(default_factory=list)
+
+    @property
+    def converged(self) -> bool:
+        return float(self.std.mean()) < self.min_std
+
+    def sample(self, n: int | None = None, rng: np.random.Generator | None = None) -> np.ndarray:
+        """(n, T) clipped samples from the current distribution."""
+        rng = self.rng if rng is None else rng
+        n = self.samples if n is None else n
+        U = self.mean + self.std * rng.standard_normal((n, len(self.mean)))
+        return np.clip(U, -self.bound, self.bound, out=U)
+
+    def iterate(self, objective: Callable[[np.ndarray], np.ndarray], n_iter: int,
+                callback: Callable[[np.ndarray, np.ndarray, int], None] | None = None) -> None:
+        """Run up to ``n_iter`` iterations (fewer if converged)."""
+        for _ in range(n_iter):
+            if self.converged:
+                break
+            U = self.sample()
+            R = np.asarray(objective(U), dtype=float)
+            bad = ~np.isfinite(R)
+            if bad.any():
+                self.nonfinite += int(bad.sum())
+                R = np.where(bad, -np.inf, R)
+            elite = np.argpartition(-R, self.elites - 1)[: self.elites]
+            E = U[elite]
+            self.mean = E.mean(axis=0)
+            self.std = np.maximum(E.std(axis=0), 0.5 * self.min_std)
+            top = int(elite[np.argmax(R[elite])])
+            if R[top] > self.best_reward:
+                self.best_reward, self.best_U = float(R[top]), U[top].copy()
+            self.history.append(float(R[elite].mean()))
+            self.iterations += 1
+            if callback is not None:
+                callback(U, R, self.iterations)
+
+
+def cem_maximise(objective: Callable[[np.ndarray], np.ndarray], dim: int, rng: np.random.Generator, *,
+                 mean=None, std: float = 1.0, bound: float = np.inf, samples: int = 200,
+                 elites: int = 20, iterations: int = 50, min_std: float = 1e-6) -> GaussianCEM:
+    """Maximise a batched objective over R^dim with CEM; returns the final state."""
+    cem = GaussianCEM(mean=np.zeros(dim) if mean is None else np.asarray(mean, float).copy(),
+                      std=np.full(dim, float(std)), bound=bound, samples=samples, elites=elites,
+                      min_std=min_std, rng=rng)
+    cem.iterate(objective, iterations)
+    return cem

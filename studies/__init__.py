@@ -1,0 +1,1 @@
+"""Studies, benchmarks and the command-line interface of escortopt."""

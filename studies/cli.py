@@ -1,0 +1,125 @@
+"""The ``escortopt`` command line.
+
+    escortopt run [--method M] [--escorts N] [--seed S] [--config FILE] [--out DIR] [--gif]
+    escortopt bench [--repeats R] [--json FILE]
+    escortopt calibrate [--seeds N] [--workers W] [--out DIR]
+
+Bad input (an unknown method, a negative variance, a horizon below 1, ...) is reported
+as ``error: <field> must be ...`` before any work, with exit status 2 and no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from escortopt.params import METHODS, ConfigError, load_config
+
+
+def _episode(cfg, progress: bool):
+    """Run one Dec-CEM episode with an optional progress bar over steps."""
+    from escortopt import run_episode
+    from solvers import DecCEM
+
+    if not progress:
+        return run_episode(cfg, DecCEM())
+    from tqdm import tqdm
+
+    bar = tqdm(total=int(round(cfg.task.time_limit / cfg.dynamics.dt)), unit="step",
+               desc=f"{cfg.method} x{cfg.escorts} seed {cfg.seed}", file=sys.stderr)
+
+    def on_step(k, n):
+        bar.total = n
+        bar.update(1)
+
+    try:
+        return run_episode(cfg, DecCEM(), on_step=on_step)
+    finally:
+        bar.close()
+
+
+def cmd_run(args) -> int:
+    cfg = load_config(args.config, method=args.method, escorts=args.escorts, seed=args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = _episode(cfg, progress=not args.quiet)
+    data = result.to_dict()
+    (out / "episode.json").write_text(json.dumps(data))
+    from .plots import draw_episode, write_gif
+
+    draw_episode(data, out / "episode.png")
+    written = [out / "episode.json", out / "episode.png"]
+    if args.gif:
+        write_gif(data, out / "episode.gif")
+        written.append(out / "episode.gif")
+    ttg = f"{data['time_to_goal']:.0f} s" if data["time_to_goal"] is not None else "-"
+    clr = f"{data['min_clearance']:.2f} m" if data["min_clearance"] is not None else "-"
+    med = data["planning_time_s"]["median_per_robot"]
+    print(f"{cfg.method}, {cfg.escorts} escort(s), seed {cfg.seed}: {data['outcome']} "
+          f"(time to goal {ttg}, min clearance {clr}, information gained {data['information_gain']:.1f} nats, "
+          f"median planning time per robot {', '.join(f'{1e3 * m:.0f} ms' for m in med)})")
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import run_bench
+
+    run_bench(repeats=args.repeats, json_path=args.json)
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from .calibrate import run_calibration
+
+    run_calibration(seeds=args.seeds, workers=args.workers, out=Path(args.out), config_path=args.config)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="escortopt", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run one closed-loop episode and draw it")
+    run.add_argument("--method", choices=METHODS, default=None, help="escort method (default: se)")
+    run.add_argument("--escorts", type=int, default=None,
+                     help="number of escorts (default: 2; 0 for blind)")
+    run.add_argument("--seed", type=int, default=None, help="environment and planner seed (default: 0)")
+    run.add_argument("--config", default=None, help="TOML file overriding any parameter")
+    run.add_argument("--out", default="out", help="output directory (default: out)")
+    run.add_argument("--gif", action="store_true", help="also write an animation episode.gif")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=cmd_run)
+
+    bench = sub.add_parser("bench", help="time the planner hot path")
+    bench.add_argument("--repeats", type=int, default=15, help="timed repeats per figure (default: 15)")
+    bench.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    bench.set_defaults(func=cmd_bench)
+
+    cal = sub.add_parser("calibrate", help="outcome per method over seeds (the README table)")
+    cal.add_argument("--seeds", type=int, default=10, help="environments 0..N-1 (default: 10)")
+    cal.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
+    cal.add_argument("--config", default=None, help="TOML file overriding any parameter")
+    cal.add_argument("--out", default="out", help="output directory (default: out)")
+    cal.set_defaults(func=cmd_calibrate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    for name in ("repeats", "seeds", "workers"):
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            print(f"error: --{name} must be an integer >= 1, got {value}", file=sys.stderr)
+            return 2
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

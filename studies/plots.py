@@ -1,0 +1,245 @@
+"""Figures of recorded episodes, drawn from the plain ``episode.json`` dict only.
+
+Nothing here re-runs an episode: every function reads the dict produced by
+:meth:`escortopt.EpisodeResult.to_dict`.  Panels follow the paper's Fig. 4: the belief as a
+red heat-map (sum of the objects' isotropic Gaussian densities, normalised to its
+maximum), the goal as a green heat-map with its radius circle, true objects as black 'x'
+with a collision-radius circle, path histories (PAs green, escorts blue) and a triangle
+oriented by heading at each robot's current pose.
+
+A *frame index* ``k`` runs over ``0 .. steps``: ``k < steps`` is the state at the start of
+step ``k`` (time ``k * dt``); ``k == steps`` is the final state (after the last step, with
+the belief of the last recorded step).
+
+Figures are built on :class:`matplotlib.figure.Figure` with an Agg canvas, so importing or
+using this module never changes pyplot's global state.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import LinearSegmentedColormap, PowerNorm
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
+
+PA_COLOR, EA_COLOR = "tab:green", "tab:blue"
+_REDS = LinearSegmentedColormap.from_list("belief", [(1, 0.2, 0.2, 0), (0.9, 0, 0, 0.9)])
+_GREENS = LinearSegmentedColormap.from_list("goal", [(0, 0.6, 0, 0), (0, 0.6, 0, 0.45)])
+
+
+# ---------------------------------------------------------------------------- data helpers
+
+
+def n_frames(episode: dict) -> int:
+    """Number of frame indices: one per recorded step plus the final state."""
+    return len(episode["record"]["poses"]) + 1
+
+
+def frame_time(episode: dict, k: int) -> float:
+    """Time (s) of frame ``k``; the final frame is one ``dt`` after the last step."""
+    times = episode["record"]["time"]
+    if k < len(times):
+        return float(times[k])
+    dt = float(episode["parameters"]["dynamics"]["dt"])
+    return float(times[-1]) + dt if times else 0.0
+
+
+def pose_history(episode: dict, k: int) -> np.ndarray:
+    """Poses (k+1, R, 3) of frames ``0 .. k``; ``k == len(poses)`` appends the final poses."""
+    rec = episode["record"]
+    poses = np.asarray(rec["poses"], dtype=float).reshape(len(rec["poses"]), -1, 3)
+    if not 0 <= k <= len(poses):
+        raise IndexError(f"frame {k} outside 0..{len(poses)}")
+    if k < len(poses):
+        return poses[:k + 1]
+    final = rec.get("final_poses")
+    if final is None:
+        return poses
+    return np.concatenate([poses, np.asarray(final, dtype=float)[None]], axis=0)
+
+
+def goals(episode: dict) -> np.ndarray:
+    """The PAs' goals (A, 2): the scenario goal offset in y as in ``Team.from_config``."""
+    sc = episode["parameters"]["scenario"]
+    a = int(sc.get("n_principals", 1))
+    offsets = (np.arange(a) - (a - 1) / 2) * float(sc.get("principal_spacing", 0.0))
+    return np.array([(sc["goal"][0], sc["goal"][1] + o) for o in offsets], dtype=float)
+
+
+def _grid(episode: dict, n: int) -> tuple[np.ndarray, np.ndarray, float]:
+    size = float(episode["parameters"]["scenario"]["map_size"])
+    c = (np.arange(n) + 0.5) * size / n
+    return np.stack(np.meshgrid(c, c), axis=-1), c, size  # (n, n, 2), rows = y
+
+
+def belief_heatmap(episode: dict, k: int, n: int = 200, min_std: float | None = None) -> np.ndarray:
+    """Belief density (n, n) at frame ``k`` (rows = y), normalised to max 1.
+
+    Sum over objects of N(mean_i, var_i I).  For display only, each standard deviation is
+    floored at ``min_std`` (default: 1% of the map, at least one grid cell), so a
+    well-localised object stays a visible blob instead of a sub-pixel spike.
+    """
+    rec = episode["record"]
+    if not rec["belief_mean"]:
+        return np.zeros((n, n))
+    j = min(k, len(rec["belief_mean"]) - 1)
+    mean = np.asarray(rec["belief_mean"][j], dtype=float).reshape(-1, 2)
+    var = np.asarray(rec["belief_var"][j], dtype=float).reshape(-1)
+    xy, _, size = _grid(episode, n)
+    floor = max(size / n, 0.01 * size) if min_std is None else min_std
+    var = np.maximum(var, floor ** 2)
+    d2 = ((xy[:, :, None, :] - mean[None, None]) ** 2).sum(-1)  # (n, n, N)
+    dens = (np.exp(-d2 / (2 * var)) / (2 * np.pi * var)).sum(-1)
+    peak = dens.max() if dens.size else 0.0
+    return dens / peak if peak > 0 else dens
+
+
+def goal_heatmap(episode: dict, n: int = 200) -> np.ndarray:
+    """Goal map (n, n): max over goals of exp(-|x - d|^2 / (2 r^2)), r = goal radius."""
+    xy, _, _ = _grid(episode, n)
+    r = float(episode["parameters"]["task"]["goal_radius"])
+    d2 = ((xy[:, :, None, :] - goals(episode)[None, None]) ** 2).sum(-1)
+    return np.exp(-d2 / (2 * r * r)).max(-1)
+
+
+def frame_at_time(episode: dict, t: float) -> tuple[int, bool]:
+    """Frame whose time is closest to and not after ``t``, and whether the episode ended before ``t``."""
+    last = n_frames(episode) - 1
+    for k in range(last, -1, -1):
+        if frame_time(episode, k) <= t + 1e-9:
+            return k, k == last and frame_time(episode, last) < t - 1e-9
+    return 0, False
+
+
+# ---------------------------------------------------------------------------- drawing
+
+
+def _triangle(x: float, y: float, th: float, size: float) -> np.ndarray:
+    """Isosceles triangle pointing along heading ``th``, centred on (x, y)."""
+    local = np.array([[1.0, 0.0], [-0.6, 0.55], [-0.6, -0.55]]) * size
+    c, s = np.cos(th), np.sin(th)
+    return local @ np.array([[c, s], [-s, c]]) + (x, y)
+
+
+def draw_panel(ax, episode: dict, step: int, *, extent=None, grid: int = 200, title: str | None = None,
+               gamma: float = 0.5):
+    """Draw one Fig. 4 panel of frame ``step`` on ``ax``.
+
+    Belief (red heat-map) and goal (green heat-map and radius circle) underneath; true
+    objects as black 'x' with a collision-radius circle; path histories up to ``step``
+    (PAs green, escorts blue) and an oriented triangle at each current pose; title
+    't = ... s' (or ``title``).  ``extent`` = (xmin, xmax, ymin, ymax) overrides the map
+    limits [0, map_size]^2.  The belief colour scale is a power law (``gamma``; 1 = linear)
+    so that still-uncertain objects, whose peak density is far below the maximum, show.
+    """
+    p = episode["parameters"]
+    size = float(p["scenario"]["map_size"])
+    img_extent = (0.0, size, 0.0, size)
+    ax.imshow(goal_heatmap(episode, grid), origin="lower", extent=img_extent, cmap=_GREENS,
+              vmin=0, vmax=1, interpolation="bilinear", zorder=0)
+    ax.imshow(belief_heatmap(episode, step, grid), origin="lower", extent=img_extent, cmap=_REDS,
+              norm=PowerNorm(gamma, vmin=0, vmax=1), interpolation="bilinear", zorder=1)
+    for g in goals(episode):
+        ax.add_patch(Circle(g, p["task"]["goal_radius"], fill=False, ec="darkgreen", lw=1.2, ls="--", zorder=2))
+    objs = np.asarray(episode["record"]["true_objects"], dtype=float).reshape(-1, 2)
+    rc = float(p["task"]["collision_radius"])
+    for o in objs:
+        ax.add_patch(Circle(o, rc, fill=False, ec="black", lw=0.8, zorder=3))
+    ax.plot(objs[:, 0], objs[:, 1], "x", color="black", ms=5, mew=1.2, zorder=3)
+    hist = pose_history(episode, step)
+    tri = 0.03 * size
+    for r, role in enumerate(episode["roles"]):
+        pa = role == "pa"  # PAs drawn above escorts (they all start at the same pose)
+        color = PA_COLOR if pa else EA_COLOR
+        ax.plot(hist[:, r, 0], hist[:, r, 1], "-", color=color, lw=1.6, alpha=0.9, zorder=5 if pa else 4)
+        x, y, th = hist[-1, r]
+        ax.add_patch(Polygon(_triangle(x, y, th, tri), closed=True, fc=color, ec="black", lw=0.7,
+                             zorder=7 if pa else 6))
+    ax.set_xlim(*(extent[:2] if extent else (0, size)))
+    ax.set_ylim(*(extent[2:] if extent else (0, size)))
+    ax.set_aspect("equal")
+    ax.set_title(title if title is not None else f"t = {frame_time(episode, step):g} s", fontsize=10)
+    ax.tick_params(labelsize=7)
+    return ax
+
+
+def _describe(episode: dict) -> str:
+    ttg = episode.get("time_to_goal")
+    clr = episode.get("min_clearance")
+    clr_s = f"{clr:.2f} m" if isinstance(clr, (int, float)) and np.isfinite(clr) else "n/a"
+    return (f"{episode['method']} | escorts={episode['escorts']} | seed={episode['seed']} | "
+            f"{episode['outcome']} | time to goal={'n/a' if ttg is None else f'{ttg:g} s'} | "
+            f"min clearance={clr_s}")
+
+
+def _save(fig: Figure, path, dpi: int) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=dpi)
+    fig.clf()
+    return path
+
+
+def draw_episode(episode: dict, path, *, fractions=(0.25, 0.5, 0.75, 1.0), dpi: int = 150) -> Path:
+    """Write a PNG strip of panels at the given fractions of the episode (1.0 = final state).
+
+    The suptitle gives method, escorts, seed, outcome, time to goal and min clearance.
+    """
+    last = n_frames(episode) - 1
+    frames = [int(round(f * last)) for f in fractions]
+    fig = Figure(figsize=(3.6 * len(frames), 4.0))
+    axes = fig.subplots(1, len(frames), squeeze=False)[0]
+    for ax, k in zip(axes, frames):
+        draw_panel(ax, episode, k, title=f"t = {frame_time(episode, k):g} s" + (" (final)" if k == last else ""))
+    fig.suptitle(_describe(episode), fontsize=11)
+    fig.tight_layout()
+    return _save(fig, path, dpi)
+
+
+def draw_snapshot_grid(episodes: dict[str, dict], times: list[float], path, *, dpi: int = 150) -> Path:
+    """Write a PNG grid like the paper's Fig. 4: one row per method (key order), one column per time.
+
+    Each panel shows the last frame at or before the column's time; an episode that ended
+    before it shows its final state with 'ended' in the title.  Row labels on the left.
+    """
+    names = list(episodes)
+    fig = Figure(figsize=(3.0 * len(times) + 0.6, 3.0 * len(names) + 0.4))
+    axes = fig.subplots(len(names), len(times), squeeze=False)
+    for i, name in enumerate(names):
+        ep = episodes[name]
+        for j, t in enumerate(times):
+            k, ended = frame_at_time(ep, t)
+            label = f"t = {t:g} s" + (f" (ended {frame_time(ep, k):g} s, {ep['outcome']})" if ended else "")
+            draw_panel(axes[i, j], ep, k, title=label)
+            axes[i, j].title.set_fontsize(8)
+        axes[i, 0].set_ylabel(name, fontsize=12, fontweight="bold")
+    fig.tight_layout()
+    return _save(fig, path, dpi)
+
+
+def write_gif(episode: dict, path, fps: float = 8, *, size_px: int = 600, grid: int = 150) -> Path:
+    """Write an animated GIF with one frame per recorded step plus the final state."""
+    from PIL import Image
+
+    dpi = 100
+    fig = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    frames = []
+    for k in range(n_frames(episode)):
+        ax.clear()
+        draw_panel(ax, episode, k, grid=grid,
+                   title=f"{episode['method']}  t = {frame_time(episode, k):g} s")
+        fig.tight_layout()
+        canvas.draw()
+        rgba = np.asarray(canvas.buffer_rgba())
+        frames.append(Image.fromarray(rgba[:, :, :3].copy()).convert("P", palette=Image.ADAPTIVE))
+    fig.clf()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    return path

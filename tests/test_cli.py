@@ -1,0 +1,76 @@
+"""The command line, run as a user would: outputs written, bad input rejected cleanly."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from studies.cli import main
+
+TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+        '[task]\ntime_limit = 6.0\n')
+
+
+@pytest.fixture
+def tiny_config(tmp_path):
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    return path
+
+
+def test_run_writes_episode_json_png_and_gif(tmp_path, tiny_config, capsys):
+    out = tmp_path / "out"
+    assert main(["run", "--config", str(tiny_config), "--out", str(out), "--gif", "--quiet", "--seed", "2"]) == 0
+    data = json.loads((out / "episode.json").read_text())
+    for key in ("method", "escorts", "seed", "parameters", "outcome", "time_to_goal", "min_clearance",
+                "planning_time_s", "information_gain", "record"):
+        assert key in data
+    assert (data["method"], data["escorts"], data["seed"]) == ("se", 2, 2)
+    assert data["parameters"]["planner"]["samples"] == 30
+    rec = data["record"]
+    assert len(rec["true_objects"]) == 20
+    assert len(rec["poses"]) == len(rec["controls"]) == len(rec["belief_mean"]) == len(rec["belief_var"])
+    assert len(data["planning_time_s"]["per_step_per_robot"][0]) == 3
+    assert (out / "episode.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "episode.gif").read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    assert data["outcome"] in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("args, field", [
+    (["run", "--escorts", "-1"], "escorts"),
+    (["run", "--method", "se", "--escorts", "0"], "escorts"),
+    (["run", "--method", "blind", "--escorts", "2"], "escorts"),
+    (["run", "--seed", "-3"], "seed"),
+])
+def test_bad_input_exits_2_with_a_message(args, field, tmp_path, capsys):
+    assert main(args + ["--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {field}")
+    assert not (tmp_path / "o" / "episode.json").exists()
+
+
+def test_bad_config_file_is_reported_without_traceback(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[sensor]\nnoise_std = -1.0\n")
+    proc = subprocess.run([sys.executable, "-m", "studies.cli", "run", "--config", str(cfg),
+                           "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "sensor.noise_std must be > 0" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_unknown_method_is_rejected_by_the_parser(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--method", "greedy"])
+    assert exc.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_bench_prints_and_writes_json(tmp_path, capsys):
+    path = tmp_path / "bench.json"
+    assert main(["bench", "--repeats", "1", "--json", str(path)]) == 0
+    figures = {f["figure"]: f for f in json.loads(path.read_text())["figures"]}
+    assert figures["dec_cem_step"]["median"] > 0 and figures["dec_cem_step"]["unit"] == "ms"
+    assert figures["pa_reward_throughput"]["median"] > 0
+    assert "dec_cem_step" in capsys.readouterr().out

@@ -1,0 +1,105 @@
+"""Closed-loop episodes: one short episode per method, outcomes, records, determinism."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from escortopt import environment, run_episode
+from escortopt.params import METHODS, Config, Dynamics, Planner, Scenario, Task
+from solvers import DecCEM
+
+from .conftest import small_config
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_one_short_episode_per_method(method):
+    escorts = 0 if method == "blind" else 1
+    cfg = small_config(method, escorts)
+    r = run_episode(cfg, DecCEM())
+    assert r.outcome in ("reached", "collided", "timeout")
+    n = len(r.times)
+    assert n >= 1
+    R = 1 + escorts
+    assert np.asarray(r.poses).shape == (n, R, 3)
+    assert np.asarray(r.controls).shape == (n, R)
+    assert np.abs(np.asarray(r.controls)).max() <= cfg.dynamics.u_max
+    assert np.asarray(r.belief_var).shape == (n, cfg.scenario.n_objects)
+    # the belief only ever sharpens, and only escorts measure
+    var = np.asarray(r.belief_var)
+    assert (np.diff(var, axis=0) <= 1e-12).all()
+    if method == "blind":
+        assert sum(r.n_measurements) == 0 and r.information_gain == 0
+    d = r.to_dict()
+    json.dumps(d, allow_nan=False)  # strict JSON
+    assert d["parameters"]["method"] == method
+
+
+def test_pa_reaches_goal_with_no_objects():
+    cfg = Config(method="blind", escorts=0, scenario=Scenario(n_objects=0),
+                 planner=Planner(samples=60, elites=8, iterations=3, rounds=1, horizon=10))
+    r = run_episode(cfg, DecCEM())
+    assert r.outcome == "reached"
+    assert 38 <= r.time_to_goal <= 45  # 80 m at 2 m/s, less the 5 m goal radius
+    assert r.to_dict()["min_clearance"] is None
+
+
+def test_collision_is_detected_along_the_step_not_only_at_samples():
+    # a 6 m step passing 1.5-1.95 m (however it turns) from an object that is more than
+    # 3 m from both ends of the step: the samples alone would miss it
+    cfg = Config(method="blind", escorts=0, scenario=Scenario(objects=((13.0, 51.5),), prior_variance=1e6),
+                 dynamics=Dynamics(pa_speed=6.0),
+                 planner=Planner(samples=20, elites=4, iterations=1, rounds=1, horizon=3),
+                 task=Task(time_limit=3))
+    r = run_episode(cfg, DecCEM())
+    assert r.outcome == "collided"
+    assert r.min_clearance < cfg.task.collision_radius
+    assert len(r.times) == 1
+    start, end = np.asarray(r.poses[0][0][:2]), np.asarray(r.final_poses[0][:2])
+    assert min(np.linalg.norm(start - (13, 51.5)), np.linalg.norm(end - (13, 51.5))) > 3
+
+
+def test_timeout_when_time_limit_is_short():
+    r = run_episode(small_config("blind", 0, time_limit=5), DecCEM())
+    assert r.outcome in ("timeout", "collided")
+    assert len(r.times) <= 5
+
+
+def test_same_seed_same_episode_and_seed_changes_it():
+    a = run_episode(small_config("se", 2, seed=3), DecCEM()).to_dict()
+    b = run_episode(small_config("se", 2, seed=3), DecCEM()).to_dict()
+    c = run_episode(small_config("se", 2, seed=4), DecCEM()).to_dict()
+    assert a["record"]["poses"] == b["record"]["poses"]
+    assert a["record"]["poses"] != c["record"]["poses"]
+
+
+def test_environment_does_not_depend_on_method_or_team():
+    objs = [environment(small_config(m, 0 if m == "blind" else e, seed=5))[0]
+            for m in METHODS for e in (1, 3)]
+    for o in objs[1:]:
+        np.testing.assert_array_equal(o, objs[0])
+
+
+@pytest.mark.parametrize("escorts", [1, 3])
+def test_any_number_of_escorts(escorts):
+    r = run_episode(small_config("mi-ucb", escorts), DecCEM())
+    assert np.asarray(r.poses).shape[1] == 1 + escorts
+    assert sum(r.n_measurements) > 0
+
+
+def test_several_principals():
+    cfg = small_config("se", 2, scenario=Scenario(n_principals=2))
+    r = run_episode(cfg, DecCEM())
+    assert len(r.pa_outcomes) == 2
+    p0 = np.asarray(r.poses)[0]
+    assert p0[0, 1] != p0[1, 1]  # distinct starts
+    assert np.asarray(r.poses).shape[1] == 4
+
+
+def test_escorts_measure_and_information_is_gained():
+    r = run_episode(small_config("se", 2, time_limit=12), DecCEM())
+    assert r.information_gain > 0
+    prior_var = r.config.scenario.prior_variance
+    assert math.isclose(r.information_gain, float(np.log(prior_var / np.asarray(r.belief_var[-1])).sum()),
+                        rel_tol=1e-9)

@@ -1,0 +1,107 @@
+"""Tests of studies.plots: files are written and valid, helpers behave."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+from PIL import Image
+
+from escortopt import Config, run_episode
+from escortopt.params import Planner, Task
+from solvers import DecCEM
+from studies import plots
+
+
+@pytest.fixture(scope="module")
+def episode() -> dict:
+    cfg = Config(method="se", escorts=1, seed=0, task=Task(time_limit=10),
+                 planner=Planner(samples=20, elites=5, iterations=1, rounds=1, horizon=5))
+    # through JSON, as the plots only ever see episode.json
+    return json.loads(json.dumps(run_episode(cfg, DecCEM()).to_dict()))
+
+
+@pytest.fixture
+def synthetic() -> dict:
+    """Two robots, three recorded steps, two objects, one well-localised."""
+    poses = [[[10.0 + 2 * k, 50.0, 0.0], [10.0 + 4 * k, 50.0 + k, np.pi / 2]] for k in range(3)]
+    return {
+        "method": "se", "escorts": 1, "seed": 0, "outcome": "timeout", "time_to_goal": None,
+        "min_clearance": float("inf"), "roles": ["pa", "ea"],
+        "parameters": {"scenario": {"map_size": 100.0, "goal": [90.0, 50.0], "n_principals": 1,
+                                    "principal_spacing": 5.0},
+                       "task": {"goal_radius": 5.0, "collision_radius": 2.0},
+                       "dynamics": {"dt": 1.0}},
+        "record": {"true_objects": [[30.0, 40.0], [60.0, 60.0]], "time": [0.0, 1.0, 2.0],
+                   "poses": poses, "final_poses": [[16.0, 50.0, 0.0], [22.0, 53.0, 1.0]],
+                   "belief_mean": [[[31.0, 41.0], [58.0, 62.0]]] * 3,
+                   "belief_var": [[25.0, 25.0], [25.0, 0.5], [25.0, 0.01]]},
+    }
+
+
+def test_belief_heatmap_normalised(synthetic, episode):
+    for ep in (synthetic, episode):
+        for k in (0, plots.n_frames(ep) - 1):
+            h = plots.belief_heatmap(ep, k, n=80)
+            assert h.shape == (80, 80)
+            assert h.min() >= 0 and h.max() == pytest.approx(1.0)
+    # the peak sits at the well-localised object (rows are y)
+    h = plots.belief_heatmap(synthetic, 2, n=100)
+    iy, ix = np.unravel_index(np.argmax(h), h.shape)
+    assert abs(ix + 0.5 - 58.0) <= 1 and abs(iy + 0.5 - 62.0) <= 1
+
+
+def test_goal_heatmap_peaks_at_goal(synthetic):
+    g = plots.goal_heatmap(synthetic, n=100)
+    assert g.max() == pytest.approx(1.0, abs=1e-2)
+    assert np.unravel_index(np.argmax(g), g.shape) in {(49, 89), (50, 89), (49, 90), (50, 90)}
+
+
+def test_pose_history_and_frames(synthetic):
+    assert plots.n_frames(synthetic) == 4
+    assert plots.pose_history(synthetic, 0).shape == (1, 2, 3)
+    final = plots.pose_history(synthetic, 3)
+    assert final.shape == (4, 2, 3) and final[-1, 1, 0] == 22.0
+    with pytest.raises(IndexError):
+        plots.pose_history(synthetic, 4)
+    assert plots.frame_time(synthetic, 3) == 3.0
+    assert plots.frame_at_time(synthetic, 1.5) == (1, False)
+    assert plots.frame_at_time(synthetic, 3.0) == (3, False)
+    assert plots.frame_at_time(synthetic, 10.0) == (3, True)
+
+
+def test_triangle_points_along_heading():
+    tri = plots._triangle(0.0, 0.0, np.pi / 2, 1.0)
+    assert tri[0] == pytest.approx([0.0, 1.0])
+
+
+def test_draw_panel(synthetic):
+    fig = Figure()
+    ax = fig.add_subplot(1, 1, 1)
+    plots.draw_panel(ax, synthetic, 3, extent=(0, 50, 20, 80))
+    assert ax.get_xlim() == (0, 50) and ax.get_ylim() == (20, 80)
+    assert ax.get_title() == "t = 3 s"
+
+
+def _is_png(path) -> bool:
+    with Image.open(path) as im:
+        return im.format == "PNG" and im.size[0] > 100
+
+
+def test_draw_episode(tmp_path, episode, synthetic):
+    for name, ep in (("real", episode), ("synth", synthetic)):
+        out = plots.draw_episode(ep, tmp_path / f"{name}.png")
+        assert out.exists() and _is_png(out)
+
+
+def test_draw_snapshot_grid(tmp_path, episode, synthetic):
+    out = plots.draw_snapshot_grid({"se": episode, "toy": synthetic}, [1.0, 5.0, 20.0], tmp_path / "g.png")
+    assert _is_png(out)
+
+
+def test_write_gif(tmp_path, episode):
+    out = plots.write_gif(episode, tmp_path / "e.gif", fps=10, size_px=300)
+    with Image.open(out) as im:
+        assert im.format == "GIF" and im.n_frames == plots.n_frames(episode) > 1
