@@ -26,13 +26,19 @@ ESCORT_METHODS = ("mi-ucb", "si", "se")
 
 
 def binary_entropy_from_log(log_p: np.ndarray) -> np.ndarray:
-    """h(p) = -p log p - (1-p) log(1-p) from log p, stable at p -> 0 and p -> 1 (nats)."""
+    """h(p) = -p log p - (1-p) log(1-p) from log p, accurate at p -> 0 and p -> 1 (nats).
+
+    ``log(1-p)`` is ``log1p(-p)`` for p < 1/2 (no rounding of 1-p to 1 for tiny p) and
+    ``log(-expm1(log p))`` above (no cancellation in 1-p for p near 1).
+    """
     log_p = np.minimum(np.asarray(log_p, dtype=float), 0.0)
     p = np.exp(log_p)
-    q = -np.expm1(log_p)  # 1 - p without cancellation
+    small = p < 0.5
     with np.errstate(divide="ignore", invalid="ignore"):
+        q = np.where(small, 1.0 - p, -np.expm1(log_p))
+        log_q = np.where(small, np.log1p(-p), np.log(q))
         a = np.where(p > 0, p * log_p, 0.0)
-        b = np.where(q > 0, q * np.log(q), 0.0)
+        b = np.where(q > 0, q * log_q, 0.0)
     return -(a + b)
 
 

@@ -37,6 +37,9 @@ import casadi as ca
 
 from .satisfaction import gauss_hermite_2d
 
+__all__ = ["binary_entropy", "expected_avoid", "log_avoid", "log_avoid_exact", "log_reach", "mi_ucb_reward",
+           "pa_reward", "predicted_information", "rollout", "se_reward", "si_reward", "unicycle_step"]
+
 SX = ca.SX
 
 
@@ -71,8 +74,10 @@ def _make_expected_avoid() -> ca.Function:
 
 def _entropy_expr(log_p):
     p = ca.exp(log_p)
-    q = -ca.expm1(log_p)
-    return -(ca.if_else(p > 0, p * log_p, 0) + ca.if_else(q > 0, q * ca.log(q), 0))
+    small = p < 0.5  # log(1-p): log1p(-p) for small p, log(-expm1(log p)) near 1
+    q = ca.if_else(small, 1 - p, -ca.expm1(log_p))
+    log_q = ca.if_else(small, ca.log1p(-p), ca.log(q))
+    return -(ca.if_else(p > 0, p * log_p, 0) + ca.if_else(q > 0, q * log_q, 0))
 
 
 def _make_binary_entropy() -> ca.Function:
