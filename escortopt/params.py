@@ -199,6 +199,7 @@ class Task:
 
 ESTIMATORS = ("closed", "exact")
 ACTIONS = ("mean", "sample")
+BACKENDS = ("numba", "numpy")
 
 
 @dataclass(frozen=True)
@@ -233,6 +234,9 @@ class Planner:
     per-step expectations) or 'exact' (Gauss-Hermite over each object's position)."""
     quadrature_points: int = 6
     """Gauss-Hermite points per axis for the exact estimator (6 x 6 = 36 nodes)."""
+    backend: str = "numba"
+    """Sampler hot path: 'numba' (compiled kernels, escortopt.kernels; prunes avoid terms
+    below exp(-40)) or 'numpy' (the vectorised reference). Same rewards to 1e-9."""
 
     def __post_init__(self) -> None:
         _integer("planner.horizon", self.horizon, 1, 1000)
@@ -249,6 +253,8 @@ class Planner:
         if self.estimator not in ESTIMATORS:
             raise ConfigError(f"planner.estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         _integer("planner.quadrature_points", self.quadrature_points, 1, 40)
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"planner.backend must be one of {BACKENDS}, got {self.backend!r}")
 
 
 @dataclass(frozen=True)
@@ -262,10 +268,15 @@ class Config:
     seed: int = 0
     """Seed of the environment, the sensor noise and every planner."""
     scenario: Scenario = field(default_factory=Scenario)
+    """The world: map, objects, start, goal."""
     dynamics: Dynamics = field(default_factory=Dynamics)
+    """The unicycle robots."""
     sensor: Sensor = field(default_factory=Sensor)
+    """The escorts' range sensor."""
     task: Task = field(default_factory=Task)
+    """The reach-avoid task and the episode's judging rules."""
     planner: Planner = field(default_factory=Planner)
+    """Dec-CEM and reward-estimator settings."""
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -333,3 +344,58 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> Config:
     if data.get("method") == "blind" and "escorts" not in data:
         data["escorts"] = 0
     return Config.from_dict(data)
+
+
+def field_docs(cls) -> dict[str, str]:
+    """The docstring written under each field of a params dataclass (read from source)."""
+    import ast
+    import inspect
+    import textwrap
+
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, (tuple, list)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return repr(value)
+
+
+def to_toml(cfg: Config | None = None) -> str:
+    """The configuration as a commented TOML file (each field with its docstring)."""
+    import textwrap
+
+    cfg = Config() if cfg is None else cfg
+    lines = ["# escortopt configuration: every field, with its meaning; edit and pass with --config", ""]
+
+    def emit(obj) -> None:
+        docs = field_docs(type(obj))
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if f.name in _SECTIONS and isinstance(obj, Config):
+                continue
+            for chunk in textwrap.wrap(docs.get(f.name, ""), 88):
+                lines.append(f"# {chunk}")
+            if value is None:
+                lines.append(f"# {f.name} = (not set)")
+            else:
+                lines.append(f"{f.name} = {_toml_value(value)}")
+            lines.append("")
+
+    emit(cfg)
+    for name in _SECTIONS:
+        lines.append(f"[{name}]")
+        emit(getattr(cfg, name))
+    return "\n".join(lines)

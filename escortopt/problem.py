@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import dynamics
+from . import dynamics, kernels
 from .belief import Belief, visit_counts
 from .params import Config
 from .rewards import EscortScorer, pa_reward
@@ -79,9 +79,17 @@ class PlanningContext:
     """A principal that has reached its goal is inactive: it stops and drops out of the
     escorts' rewards."""
 
+    @property
+    def fast(self) -> bool:
+        """Whether the compiled kernels (planner.backend = 'numba') are used."""
+        return self.config.planner.backend == "numba"
+
     def positions(self, r: int, U: np.ndarray) -> np.ndarray:
         """Planned positions (K, T, 2) of robot r under controls U (K, T), excluding now."""
         dyn = self.config.dynamics
+        if self.fast:
+            return kernels.rollout_positions(self.states[r], np.ascontiguousarray(U, dtype=float),
+                                             self.team.speeds[r], dyn.dt, dyn.u_max)
         return dynamics.rollout(self.states[r], U, self.team.speeds[r], dyn.dt, dyn.u_max)[:, 1:, :2]
 
     def objective(self, r: int) -> Objective:
@@ -89,6 +97,13 @@ class PlanningContext:
         task, planner = cfg.task, cfg.planner
         if team.roles[r] == PA:
             goal = team.goals[r]
+            if self.fast and planner.estimator == "closed":
+                mean, var = self.belief.mean, self.belief.variance
+
+                def condition_fast(_others):
+                    return lambda U: kernels.pa_reward(self.positions(r, U), mean, var, goal, task.p_obstacle,
+                                                       task.object_radius, task.reach_scale)
+                return Objective(r, (), condition_fast)
 
             def condition_pa(_others):
                 return lambda U: pa_reward(self.positions(r, U), self.belief, goal, task.p_obstacle,
@@ -104,14 +119,15 @@ class PlanningContext:
         def condition_ea(others_U: dict[int, np.ndarray]):
             K = next(iter(others_U.values())).shape[0] if others_U else cfg.planner.samples
             counts = np.zeros((K, len(self.belief.info)))
+            count = kernels.visit_counts if self.fast else visit_counts
             for e in mates:
-                counts += visit_counts(self.positions(e, others_U[e]), self.belief.mean, cfg.sensor.range)
+                counts += count(self.positions(e, others_U[e]), self.belief.mean, cfg.sensor.range)
             if needs_pas and pas:
                 pa_P = np.stack([self.positions(p, others_U[p]) for p in pas], axis=1)
             else:
                 pa_P = np.zeros((K, 0, cfg.planner.horizon, 2))
             scorer = EscortScorer(cfg.method, self.belief, pa_P, counts, cfg.sensor.range,
                                   cfg.sensor.noise_std, task.p_obstacle, task.object_radius,
-                                  planner.estimator, planner.quadrature_points)
+                                  planner.estimator, planner.quadrature_points, planner.backend)
             return lambda U: scorer(self.positions(r, U))
         return Objective(r, others, condition_ea)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels
 from . import satisfaction as sat
 from .belief import Belief, visit_counts
 
@@ -79,18 +80,23 @@ class EscortScorer:
 
     def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts: np.ndarray,
                  sensing_range: float, noise_std: float, p_obstacle: float, r_obj: float,
-                 estimator: str = "closed", points: int = 6):
+                 estimator: str = "closed", points: int = 6, backend: str = "numpy"):
         if method not in ESCORT_METHODS:
             raise ValueError(f"escort method must be one of {ESCORT_METHODS}, got {method!r}")
         self.method, self.belief = method, belief
         self.range, self.w = sensing_range, noise_std**-2
         self.p_obstacle, self.r_obj = p_obstacle, r_obj
         self.estimator, self.points = estimator, points
+        self.fast = backend == "numba"
+        self._counts = kernels.visit_counts if self.fast else visit_counts
         self.base_info = belief.info + self.w * other_counts  # (K, N)
         self.pa_P = pa_P
         if method == "mi-ucb":
             return
-        if estimator == "closed":
+        if estimator == "closed" and self.fast:
+            self.terms_cur = kernels.log_avoid_terms(pa_P, belief.mean, belief.variance, p_obstacle, r_obj)
+            self.lp_cur = self.terms_cur.sum(-1)
+        elif estimator == "closed":
             d2 = sat.sq_dist(pa_P, belief.mean)  # (K, A, T, N)
             self.terms_cur = sat.log_avoid_terms(d2, belief.variance, p_obstacle, r_obj)  # (K, A, N)
             self.lp_cur = self.terms_cur.sum(-1)
@@ -104,13 +110,16 @@ class EscortScorer:
 
     def predicted_info(self, own_P: np.ndarray) -> np.ndarray:
         """(K, N) information after the others' and these own planned poses."""
-        return self.base_info + self.w * visit_counts(own_P, self.belief.mean, self.range)
+        return self.base_info + self.w * self._counts(own_P, self.belief.mean, self.range)
 
     def __call__(self, own_P: np.ndarray) -> np.ndarray:
         info_pred = self.predicted_info(own_P)
         if self.method == "mi-ucb":
             return np.log(info_pred / self.belief.info).sum(-1)
-        if self.estimator == "closed":
+        if self.estimator == "closed" and self.fast:
+            lp_pred = kernels.log_avoid_predicted(self.pa_P, self.belief.mean, self.belief.info, info_pred,
+                                                  self.terms_cur, self.p_obstacle, self.r_obj)
+        elif self.estimator == "closed":
             lp_pred = self._log_avoid_predicted(info_pred)
         else:
             lp_pred = sat.log_avoid_exact(self.pa_P, self.belief.mean, 1.0 / info_pred[:, None, :],

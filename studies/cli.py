@@ -3,6 +3,7 @@
     escortopt run [--method M] [--escorts N] [--seed S] [--config FILE] [--out DIR] [--gif]
     escortopt bench [--repeats R] [--json FILE]
     escortopt calibrate [--seeds N] [--workers W] [--out DIR]
+    escortopt config [--config FILE]      (every parameter as commented TOML)
 
 Bad input (an unknown method, a negative variance, a horizon below 1, ...) is reported
 as ``error: <field> must be ...`` before any work, with exit status 2 and no traceback.
@@ -78,6 +79,13 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+def cmd_config(args) -> int:
+    from escortopt.params import to_toml
+
+    print(to_toml(load_config(args.config)))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="escortopt", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -104,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--config", default=None, help="TOML file overriding any parameter")
     cal.add_argument("--out", default="out", help="output directory (default: out)")
     cal.set_defaults(func=cmd_calibrate)
+    conf = sub.add_parser("config", help="print every parameter as a commented TOML file")
+    conf.add_argument("--config", default=None, help="start from this TOML file instead of the defaults")
+    conf.set_defaults(func=cmd_config)
     return parser
 
 

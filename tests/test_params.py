@@ -75,3 +75,16 @@ def test_unknown_keys_and_bad_files_are_clear_errors(tmp_path):
 
 def test_blind_defaults_to_no_escorts():
     assert load_config(method="blind").escorts == 0
+
+
+def test_printed_toml_documents_every_field_and_loads_back(tmp_path):
+    from escortopt.params import Planner, Scenario, field_docs, to_toml
+
+    cfg = Config(method="mi-ucb", escorts=3, seed=9, scenario=Scenario(objects=((30.0, 40.0),)),
+                 planner=Planner(samples=64, elites=8, warm_start=True))
+    path = tmp_path / "c.toml"
+    path.write_text(to_toml(cfg))
+    assert load_config(path) == cfg
+    for cls in (Config, Scenario, Dynamics, Sensor, Task, Planner):
+        docs = field_docs(cls)
+        assert all(docs.get(f) for f in cls.__dataclass_fields__), cls

@@ -1,0 +1,99 @@
+"""The compiled kernels give the numpy reference's numbers (to 1e-9, the pruning bound
+being far below that), on random inputs and through the whole planner."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from escortopt import dynamics, kernels
+from escortopt import satisfaction as sat
+from escortopt.belief import Belief, visit_counts
+from escortopt.rewards import EscortScorer
+from studies.bench import bench_context
+
+
+def _inputs(seed, K=50, A=2, T=12, N=15):
+    rng = np.random.default_rng(seed)
+    U = rng.uniform(-0.8, 0.8, (K, T))
+    x0 = np.array([rng.uniform(0, 100), rng.uniform(0, 100), rng.uniform(-3, 3)])
+    mean = rng.uniform(0, 100, (N, 2))
+    var = np.exp(rng.uniform(np.log(1e-4), np.log(100), N))
+    P = rng.uniform(0, 100, (K, A, T, 2))
+    return rng, U, x0, mean, var, P
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rollout_matches_reference(seed):
+    _, U, x0, *_ = _inputs(seed)
+    U[0] = 0.0  # straight line
+    U[1, ::2] = 1e-12  # the sinc limit
+    ref = dynamics.rollout(x0, U, 3.0, 0.7, 0.6)[:, 1:, :2]
+    np.testing.assert_allclose(kernels.rollout_positions(x0, U, 3.0, 0.7, 0.6), ref, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_visit_counts_match_reference(seed):
+    _, _, _, mean, _, P = _inputs(seed)
+    flat = P.reshape(P.shape[0], -1, 2)
+    np.testing.assert_array_equal(kernels.visit_counts(flat, mean, 17.0), visit_counts(flat, mean, 17.0))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_avoid_terms_and_pa_reward_match_reference(seed):
+    _, _, _, mean, var, P = _inputs(seed)
+    ref_terms = sat.log_avoid_terms(sat.sq_dist(P, mean), var, 0.9, 3.0)
+    np.testing.assert_allclose(kernels.log_avoid_terms(P, mean, var, 0.9, 3.0), ref_terms, rtol=1e-12, atol=1e-12)
+    Pa = P[:, 0]
+    ref = sat.log_avoid_closed(Pa, mean, var, 0.9, 3.0) + sat.log_reach(Pa, (50.0, 40.0), 25.0)
+    got = kernels.pa_reward(Pa, mean, var, np.array([50.0, 40.0]), 0.9, 3.0, 25.0)
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-9)
+
+
+def test_product_flush_keeps_long_products_exact():
+    # 400 objects on the path with P_O near 1: the raw product would underflow to 0
+    rng = np.random.default_rng(9)
+    P = np.zeros((3, 30, 2)) + rng.normal(0, 0.1, (3, 30, 2))
+    mean = rng.normal(0, 0.5, (400, 2))
+    var = np.full(400, 1e-3)
+    ref = sat.log_avoid_closed(P, mean, var, 0.9999, 3.0)
+    assert ref.max() < -5000  # exp of this underflows
+    got = kernels.pa_reward(P, mean, var, np.zeros(2), 0.9999, 3.0, 1e9)
+    np.testing.assert_allclose(got, ref, rtol=1e-12)
+
+
+def test_pruned_terms_are_within_the_stated_bound():
+    # every term sits just past the pruning threshold: the kernel drops them all
+    b = 9.0 + 1.0
+    d = np.sqrt(2 * b * (kernels.PRUNE_Z + 1e-9))
+    P = np.array([[[d, 0.0]] * 20])
+    mean = np.zeros((20, 2))
+    ref = sat.log_avoid_closed(P, mean, np.ones(20), 0.95, 3.0)[0]
+    got = kernels.pa_reward(P, mean, np.ones(20), np.zeros(2), 0.95, 3.0, 1e12)[0]
+    assert got == pytest.approx(0.0, abs=1e-20)  # pruned
+    assert abs(got - ref) <= 20 * 20 * 4.3e-18
+
+
+@pytest.mark.parametrize("method", ["se", "si", "mi-ucb"])
+@pytest.mark.parametrize("seed", range(3))
+def test_escort_scorer_backends_agree(method, seed):
+    rng, U, x0, mean, var, P = _inputs(seed)
+    belief = Belief(mean=mean, info=1.0 / var)
+    others = rng.integers(0, 3, (P.shape[0], len(var))).astype(float)
+    own = rng.uniform(0, 100, (P.shape[0], 12, 2))
+    args = (method, belief, P, others, 20.0, 0.8, 0.95, 3.0)
+    ref = EscortScorer(*args, backend="numpy")(own)
+    got = EscortScorer(*args, backend="numba")(own)
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("robot", [0, 1, 3])
+def test_planner_objectives_agree_between_backends(robot):
+    ctx = bench_context(samples=64)
+    slow = replace(ctx, config=ctx.config.replace(planner=replace(ctx.config.planner, backend="numpy")))
+    rng = np.random.default_rng(robot)
+    Us = {r: rng.normal(0, 0.3, (64, 20)) for r in range(len(ctx.team))}
+    fast_obj, slow_obj = ctx.objective(robot), slow.objective(robot)
+    others = {o: Us[o] for o in fast_obj.others}
+    np.testing.assert_allclose(fast_obj.condition(others)(Us[robot]), slow_obj.condition(others)(Us[robot]),
+                               rtol=1e-10, atol=1e-10)
