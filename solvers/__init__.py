@@ -1,6 +1,14 @@
-"""Solvers for the coordinated escort problem (they import only ``escortopt``)."""
+"""Solvers for the coordinated escort problem (they import only ``escortopt``).
 
-from .cem import GaussianCEM, cem_maximise
+Every solver implements :class:`~solvers.base.RobotSolver` for one robot; the team
+planner :class:`~solvers.team.DecentralisedTeam` gives each robot its solver and couples
+them only through the communication channel.  :class:`DecCEM` is the paper's planner.
+"""
+
+from .base import SOLVERS, RobotPlan, RobotSolver, make_solver, register
+from .cem import CEMSolver, GaussianCEM, cem_maximise
 from .dec_cem import DecCEM
+from .team import DecentralisedTeam
 
-__all__ = ["DecCEM", "GaussianCEM", "cem_maximise"]
+__all__ = ["CEMSolver", "DecCEM", "DecentralisedTeam", "GaussianCEM", "RobotPlan", "RobotSolver", "SOLVERS",
+           "cem_maximise", "make_solver", "register"]

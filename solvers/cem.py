@@ -14,6 +14,10 @@ from typing import Callable
 
 import numpy as np
 
+from escortopt.problem import PlanningContext
+
+from .base import Distribution, RobotPlan, RobotSolver, register, shifted
+
 
 @dataclass
 class GaussianCEM:
@@ -77,3 +81,34 @@ def cem_maximise(objective: Callable[[np.ndarray], np.ndarray], dim: int, rng: n
                       min_std=min_std, rng=rng)
     cem.iterate(objective, iterations)
     return cem
+
+
+@register("cem")
+class CEMSolver(RobotSolver):
+    """One robot's share of Dec-CEM: a :class:`GaussianCEM` scored against joint samples
+    drawn from the teammates' broadcast distributions (once per round)."""
+
+    def start(self, ctx: PlanningContext, robot: int, previous: np.ndarray | None) -> None:
+        p = self.config.planner
+        self.objective = ctx.objective(robot)
+        mean = shifted(previous, p.horizon) if p.warm_start else np.zeros(p.horizon)
+        self.cem = GaussianCEM(mean=mean, std=np.full(p.horizon, p.init_std), bound=self.config.dynamics.u_max,
+                               samples=p.samples, elites=p.elites, min_std=p.min_std, rng=self.rng)
+
+    def improve(self, others: dict[int, Distribution]) -> Distribution:
+        p, u_max = self.config.planner, self.config.dynamics.u_max
+        others_U = {}
+        for o in self.objective.others:
+            mean, std = others[o]
+            U = mean + std * self.rng.standard_normal((p.samples, p.horizon))
+            others_U[o] = np.clip(U, -u_max, u_max, out=U)
+        self.cem.iterate(self.objective.condition(others_U), p.iterations)
+        return self.cem.mean.copy(), self.cem.std.copy()
+
+    def finish(self) -> RobotPlan:
+        cem = self.cem
+        first = cem.sample(1)[0, 0] if self.config.planner.action == "sample" else cem.mean[0]
+        return RobotPlan(controls=cem.mean.copy(), first=float(first), reward=cem.best_reward,
+                         stats={"success": True, "status": "converged" if cem.converged else "iterations",
+                                "iterations": cem.iterations, "nonfinite": cem.nonfinite,
+                                "final_std": float(cem.std.mean())})

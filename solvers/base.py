@@ -1,0 +1,86 @@
+"""The one interface every solver implements, and the registry that names them.
+
+A :class:`RobotSolver` plans for ONE robot over one replanning step, driven round by
+round by the team planner (:class:`solvers.team.DecentralisedTeam`):
+
+* ``start(ctx, robot, previous)`` -- a new step: the planning problem, which robot, and
+  that robot's previous plan (T,) or None;
+* ``improve(others)`` -- one communication round: ``others`` maps each teammate to the
+  distribution ``(mean (T,), std (T,))`` last received from it; returns the distribution
+  this robot broadcasts (a deterministic solver broadcasts its plan with a small std);
+* ``finish()`` -- the :class:`RobotPlan`: controls, the control to apply now, the reward
+  reached (the solver's own objective, maximised) and the solver statistics.
+
+A solver reports failure through ``stats['success'] = False`` (or by raising); the team
+then applies the robot's previous plan shifted by one step and records the failure.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from escortopt.params import Config
+from escortopt.problem import PlanningContext
+
+Distribution = tuple[np.ndarray, np.ndarray]
+
+
+@dataclass
+class RobotPlan:
+    """controls: (T,) planned turn rates; first: the one to apply now; reward: the
+    objective value the solver reached; stats: at least 'solver', 'success', 'status',
+    'iterations'."""
+
+    controls: np.ndarray
+    first: float
+    reward: float
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+class RobotSolver(ABC):
+    """One robot's planner; see the module docstring for the protocol."""
+
+    name: str = "solver"
+
+    def __init__(self, config: Config, rng: np.random.Generator):
+        self.config, self.rng = config, rng
+
+    @abstractmethod
+    def start(self, ctx: PlanningContext, robot: int, previous: np.ndarray | None) -> None: ...
+
+    @abstractmethod
+    def improve(self, others: dict[int, Distribution]) -> Distribution: ...
+
+    @abstractmethod
+    def finish(self) -> RobotPlan: ...
+
+
+def shifted(plan: np.ndarray | None, horizon: int) -> np.ndarray:
+    """The previous plan advanced by one step (its first control is in the past), zero-padded."""
+    if plan is None:
+        return np.zeros(horizon)
+    return np.append(np.asarray(plan, float)[1:], 0.0)
+
+
+SOLVERS: dict[str, Callable[[Config, np.random.Generator], RobotSolver]] = {}
+"""Registered solvers by name (``cem``, ...); see :func:`register`."""
+
+
+def register(name: str):
+    """Class decorator: make a RobotSolver available under ``name``."""
+    def deco(cls):
+        SOLVERS[name] = cls
+        cls.name = name
+        return cls
+    return deco
+
+
+def make_solver(name: str, config: Config, rng: np.random.Generator) -> RobotSolver:
+    try:
+        return SOLVERS[name](config, rng)
+    except KeyError:
+        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {name!r}") from None

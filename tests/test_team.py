@@ -1,0 +1,64 @@
+"""The team planner: any solver per role, and solver failures survived and recorded."""
+
+import numpy as np
+import pytest
+
+from escortopt import run_episode
+from solvers import DecentralisedTeam, RobotPlan, RobotSolver, register
+
+from .conftest import small_config
+
+
+@register("test-raises")
+class Raises(RobotSolver):
+    def start(self, ctx, robot, previous):
+        self.T = ctx.config.planner.horizon
+
+    def improve(self, others):
+        raise RuntimeError("solver exploded")
+
+    def finish(self):  # pragma: no cover - never reached
+        raise AssertionError
+
+
+@register("test-nan")
+class ReturnsNaN(RobotSolver):
+    def start(self, ctx, robot, previous):
+        self.T = ctx.config.planner.horizon
+
+    def improve(self, others):
+        return np.zeros(self.T), np.ones(self.T)
+
+    def finish(self):
+        return RobotPlan(controls=np.full(self.T, np.nan), first=np.nan, reward=np.nan,
+                         stats={"success": True, "status": "ok", "iterations": 1})
+
+
+@register("test-unconverged")
+class Unconverged(ReturnsNaN):
+    def finish(self):
+        return RobotPlan(controls=np.full(self.T, 0.5), first=0.5, reward=-1.0,
+                         stats={"success": False, "status": "Maximum_Iterations_Exceeded", "iterations": 1})
+
+
+@pytest.mark.parametrize("name, status", [("test-raises", "RuntimeError: solver exploded"),
+                                          ("test-nan", "non-finite controls"),
+                                          ("test-unconverged", "Maximum_Iterations_Exceeded")])
+def test_failing_solver_is_survived_and_recorded(name, status):
+    cfg = small_config("se", 1, time_limit=6)
+    r = run_episode(cfg, DecentralisedTeam({"pa": "cem", "ea": name}))
+    assert len(r.times) >= 1  # the episode went on
+    ea_stats = [step[1] for step in r.plan_stats]
+    assert all(not s["success"] and s["status"] == status for s in ea_stats)
+    assert all(s["fallback"] == "previous plan shifted" for s in ea_stats)
+    assert all(step[0]["success"] for step in r.plan_stats)  # the PA is unaffected
+    # the fallback is the shifted previous plan: zeros here, since there never was one
+    assert np.all(np.asarray(r.controls)[:, 1] == 0.0)
+    assert r.to_dict()["solver_failures"] == len(r.times)
+
+
+def test_solver_per_role_and_unknown_solver():
+    r = run_episode(small_config("mi-ucb", 2, time_limit=3), DecentralisedTeam({"pa": "cem", "ea": "cem"}))
+    assert {s["solver"] for step in r.plan_stats for s in step} == {"cem"}
+    with pytest.raises(ValueError, match="solver must be one of"):
+        run_episode(small_config("se", 1), DecentralisedTeam("nonesuch"))
