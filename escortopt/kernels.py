@@ -155,3 +155,63 @@ def log_avoid_predicted(P, mean, info, info_pred, terms_cur, p_obstacle, r_obj):
                 for a in range(A):
                     out[k, a] += _object_sum(P, k, a, mean[i, 0], mean[i, 1], amp, inv)
     return out
+
+
+@njit(cache=True)
+def _exact_object(P, k, a, mx, my, s, Z, logw, p_obstacle, inv):
+    """log E_o[prod_t P_avoid(x_t, o)], o ~ N((mx, my), s^2 I), by the quadrature (Z, logw)."""
+    J = Z.shape[0]
+    vals = np.empty(J)
+    top = -np.inf
+    for j in range(J):
+        ox, oy = mx + s * Z[j, 0], my + s * Z[j, 1]
+        acc, prod = 0.0, 1.0
+        for t in range(P.shape[2]):
+            dx = P[k, a, t, 0] - ox
+            dy = P[k, a, t, 1] - oy
+            z = (dx * dx + dy * dy) * inv
+            if z < PRUNE_Z:
+                prod *= 1.0 - p_obstacle * math.exp(-z)
+                if prod < FLUSH:
+                    acc += math.log(prod)
+                    prod = 1.0
+        vals[j] = acc + math.log(prod) + logw[j]
+        top = max(top, vals[j])
+    total = 0.0
+    for j in range(J):
+        total += math.exp(vals[j] - top)
+    return top + math.log(total)
+
+
+@njit(cache=True)
+def log_avoid_exact_terms(P, mean, var, Z, logw, p_obstacle, r_obj):
+    """Per-object exact (Gauss-Hermite) log avoid: (K, A, T, 2), var (N,) -> (K, A, N)."""
+    K, A = P.shape[0], P.shape[1]
+    N = mean.shape[0]
+    inv = 0.5 / (r_obj * r_obj)
+    out = np.empty((K, A, N))
+    for k in range(K):
+        for a in range(A):
+            for i in range(N):
+                out[k, a, i] = _exact_object(P, k, a, mean[i, 0], mean[i, 1], math.sqrt(var[i]), Z, logw,
+                                             p_obstacle, inv)
+    return out
+
+
+@njit(cache=True)
+def log_avoid_exact_predicted(P, mean, info, info_pred, terms_cur, Z, logw, p_obstacle, r_obj):
+    """Exact log P_avoid (K, A) under the predicted information (K, N); unchanged pairs
+    reuse terms_cur (K, A, N)."""
+    K, A = P.shape[0], P.shape[1]
+    N = mean.shape[0]
+    inv = 0.5 / (r_obj * r_obj)
+    out = np.zeros((K, A))
+    for k in range(K):
+        for i in range(N):
+            for a in range(A):
+                if info_pred[k, i] == info[i]:
+                    out[k, a] += terms_cur[k, a, i]
+                else:
+                    out[k, a] += _exact_object(P, k, a, mean[i, 0], mean[i, 1], math.sqrt(1.0 / info_pred[k, i]),
+                                               Z, logw, p_obstacle, inv)
+    return out

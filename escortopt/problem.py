@@ -22,6 +22,7 @@ from . import dynamics, kernels
 from .belief import Belief, visit_counts
 from .params import Config
 from .rewards import EscortScorer, pa_reward
+from .satisfaction import gauss_hermite_2d, log_reach
 
 PA, EA = "pa", "ea"
 
@@ -97,13 +98,21 @@ class PlanningContext:
         task, planner = cfg.task, cfg.planner
         if team.roles[r] == PA:
             goal = team.goals[r]
-            if self.fast and planner.estimator == "closed":
+            if self.fast:
                 mean, var = self.belief.mean, self.belief.variance
+                if planner.estimator == "closed":
+                    def score(U):
+                        return kernels.pa_reward(self.positions(r, U), mean, var, goal, task.p_obstacle,
+                                                 task.object_radius, task.reach_scale)
+                else:
+                    Z, logw = gauss_hermite_2d(planner.quadrature_points)
 
-                def condition_fast(_others):
-                    return lambda U: kernels.pa_reward(self.positions(r, U), mean, var, goal, task.p_obstacle,
-                                                       task.object_radius, task.reach_scale)
-                return Objective(r, (), condition_fast)
+                    def score(U):
+                        P = self.positions(r, U)
+                        terms = kernels.log_avoid_exact_terms(P[:, None], mean, var, Z, logw, task.p_obstacle,
+                                                              task.object_radius)
+                        return terms[:, 0].sum(-1) + log_reach(P, goal, task.reach_scale)
+                return Objective(r, (), lambda _others: score)
 
             def condition_pa(_others):
                 return lambda U: pa_reward(self.positions(r, U), self.belief, goal, task.p_obstacle,

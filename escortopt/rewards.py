@@ -93,8 +93,13 @@ class EscortScorer:
         self.pa_P = pa_P
         if method == "mi-ucb":
             return
-        if estimator == "closed" and self.fast:
-            self.terms_cur = kernels.log_avoid_terms(pa_P, belief.mean, belief.variance, p_obstacle, r_obj)
+        if self.fast:
+            if estimator == "closed":
+                self.terms_cur = kernels.log_avoid_terms(pa_P, belief.mean, belief.variance, p_obstacle, r_obj)
+            else:
+                self.Z, self.logw = sat.gauss_hermite_2d(points)
+                self.terms_cur = kernels.log_avoid_exact_terms(pa_P, belief.mean, belief.variance, self.Z, self.logw,
+                                                               p_obstacle, r_obj)
             self.lp_cur = self.terms_cur.sum(-1)
         elif estimator == "closed":
             d2 = sat.sq_dist(pa_P, belief.mean)  # (K, A, T, N)
@@ -119,6 +124,10 @@ class EscortScorer:
         if self.estimator == "closed" and self.fast:
             lp_pred = kernels.log_avoid_predicted(self.pa_P, self.belief.mean, self.belief.info, info_pred,
                                                   self.terms_cur, self.p_obstacle, self.r_obj)
+        elif self.fast:
+            lp_pred = kernels.log_avoid_exact_predicted(self.pa_P, self.belief.mean, self.belief.info, info_pred,
+                                                        self.terms_cur, self.Z, self.logw, self.p_obstacle,
+                                                        self.r_obj)
         elif self.estimator == "closed":
             lp_pred = self._log_avoid_predicted(info_pred)
         else:

@@ -115,6 +115,7 @@ class EpisodeResult:
                 "poses": [p.tolist() for p in self.poses],
                 "final_poses": None if self.final_poses is None else self.final_poses.tolist(),
                 "controls": [u.tolist() for u in self.controls],
+                "plans": [p.tolist() for p in self.plans],
                 "belief_mean": [m.tolist() for m in self.belief_mean],
                 "belief_var": [v.tolist() for v in self.belief_var],
                 "n_measurements": self.n_measurements,

@@ -4,6 +4,7 @@
     escortopt bench [--repeats R] [--json FILE]
     escortopt calibrate [--seeds N] [--workers W] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
+    escortopt study fig3 [--envs N | --full] [--escorts 1,2,3] [--workers W] [--engine local|dask] [--resume]
 
 Bad input (an unknown method, a negative variance, a horizon below 1, ...) is reported
 as ``error: <field> must be ...`` before any work, with exit status 2 and no traceback.
@@ -112,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--config", default=None, help="TOML file overriding any parameter")
     cal.add_argument("--out", default="out", help="output directory (default: out)")
     cal.set_defaults(func=cmd_calibrate)
+    from .study_cli import add_study_parser
+
+    add_study_parser(sub)
+
     conf = sub.add_parser("config", help="print every parameter as a commented TOML file")
     conf.add_argument("--config", default=None, help="start from this TOML file instead of the defaults")
     conf.set_defaults(func=cmd_config)
@@ -120,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    for name in ("repeats", "seeds", "workers"):
+    for name in ("repeats", "seeds", "workers", "envs"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
             print(f"error: --{name} must be an integer >= 1, got {value}", file=sys.stderr)

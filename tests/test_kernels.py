@@ -97,3 +97,32 @@ def test_planner_objectives_agree_between_backends(robot):
     others = {o: Us[o] for o in fast_obj.others}
     np.testing.assert_allclose(fast_obj.condition(others)(Us[robot]), slow_obj.condition(others)(Us[robot]),
                                rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_exact_estimator_kernels_match_reference(seed):
+    _, _, _, mean, var, P = _inputs(seed, K=20, N=8)
+    Z, logw = sat.gauss_hermite_2d(5)
+    got = kernels.log_avoid_exact_terms(P, mean, var, Z, logw, 0.95, 3.0).sum(-1)
+    np.testing.assert_allclose(got, sat.log_avoid_exact(P, mean, var, 0.95, 3.0, 5), rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("method", ["se", "si"])
+def test_exact_escort_scorer_backends_agree(method):
+    rng, U, x0, mean, var, P = _inputs(5, K=20, N=8)
+    belief = Belief(mean=mean, info=1.0 / var)
+    others = rng.integers(0, 3, (20, 8)).astype(float)
+    own = rng.uniform(0, 100, (20, 12, 2))
+    args = (method, belief, P, others, 20.0, 0.8, 0.95, 3.0, "exact", 5)
+    np.testing.assert_allclose(EscortScorer(*args, backend="numba")(own), EscortScorer(*args, backend="numpy")(own),
+                               rtol=1e-10, atol=1e-12)
+
+
+def test_exact_pa_objective_agrees_between_backends():
+    ctx = bench_context(samples=16)
+    cfg = ctx.config.replace(planner=replace(ctx.config.planner, estimator="exact", quadrature_points=4))
+    fast = replace(ctx, config=cfg)
+    slow = replace(ctx, config=cfg.replace(planner=replace(cfg.planner, backend="numpy")))
+    U = np.random.default_rng(0).normal(0, 0.3, (16, 20))
+    np.testing.assert_allclose(fast.objective(0).condition({})(U), slow.objective(0).condition({})(U),
+                               rtol=1e-10, atol=1e-10)

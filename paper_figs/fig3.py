@@ -1,0 +1,36 @@
+"""Draw Fig. 3 (PA failure rate per method and team size) from a stored Fig. 3 study.
+
+    python paper_figs/fig3.py [paper_figs/results/fig3/results.jsonl] [--out paper_figs/fig3.png]
+
+Reads the study's result store (written by ``escortopt study fig3``); never solves.
+Also prints the summary and the paired McNemar tests as Markdown tables.
+"""
+
+import argparse
+from pathlib import Path
+
+from studies.fig3 import summarise
+from studies.figures import draw_fig3
+from studies.store import ResultStore
+from studies.study_cli import format_fig3
+
+HERE = Path(__file__).resolve().parent
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("results", nargs="?", type=Path, default=HERE / "results" / "fig3" / "results.jsonl")
+    parser.add_argument("--out", type=Path, default=HERE / "fig3.png")
+    args = parser.parse_args()
+    records = [r for r in ResultStore(args.results).latest().values() if r.get("study") == "fig3"]
+    if not records:
+        raise SystemExit(f"error: no Fig. 3 records in {args.results}")
+    escorts = sorted({r["tags"]["escorts"] for r in records if r["tags"]["method"] != "blind"})
+    methods = [m for m in ("blind", "mi-ucb", "si", "se") if any(r["tags"]["method"] == m for r in records)]
+    summary, pairwise = summarise(records, escorts, methods)
+    print(format_fig3(summary, pairwise))
+    print(f"wrote {draw_fig3(summary, args.out)}")
+
+
+if __name__ == "__main__":
+    main()

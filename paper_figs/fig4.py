@@ -1,0 +1,33 @@
+"""Draw Fig. 4 (4 x 4 snapshots: blind / MI-UCB / SE / SI at t = 10, 20, 30, 40 s) from a
+stored Fig. 4 study.
+
+    python paper_figs/fig4.py [paper_figs/results/fig4/results.jsonl] [--out paper_figs/fig4.png]
+
+Reads the study's result store (written by ``escortopt study fig4``); never solves.
+"""
+
+import argparse
+from pathlib import Path
+
+from studies.plots import draw_snapshot_grid
+from studies.store import ResultStore
+from studies.study_cli import FIG4_TIMES, fig4_episodes
+
+HERE = Path(__file__).resolve().parent
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("results", nargs="?", type=Path, default=HERE / "results" / "fig4" / "results.jsonl")
+    parser.add_argument("--out", type=Path, default=HERE / "fig4.png")
+    args = parser.parse_args()
+    episodes = fig4_episodes(ResultStore(args.results).latest().values())
+    if not episodes:
+        raise SystemExit(f"error: no stored Fig. 4 episodes in {args.results}")
+    for m, ep in episodes.items():
+        print(f"{m:>7}: {ep['outcome']}" + (f", {ep['time_to_goal']:.0f} s" if ep["time_to_goal"] else ""))
+    print(f"wrote {draw_snapshot_grid(episodes, list(FIG4_TIMES), args.out)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+"""Closed form versus exact: how biased is the paper's closed-form avoid probability, and
+does planning with the exact estimator change the outcomes?
+
+* **Bias** on trajectories from real episodes: at every step of a stored episode, the PA's
+  planned trajectory (the rollout of its plan from its pose) is scored under that step's
+  belief with the closed form and with the exact estimator (Gauss-Hermite,
+  ``EXACT_POINTS`` per axis, converged to ~1e-6 nats per object in the tests).
+* **Outcomes**: blind and SE (2 escorts) with ``planner.estimator`` closed and exact on
+  the same environments, compared pairwise (McNemar).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from escortopt import dynamics
+from escortopt import satisfaction as sat
+from escortopt.params import Config
+
+from .stats import mcnemar_exact, wilson
+from .sweep import Study
+
+EXACT_POINTS = 16
+METHODS = ("blind", "se")
+ESTIMATORS = ("closed", "exact")
+
+
+def estimator_study(base: Config | None = None, envs: int = 10, base_seed: int = 0) -> Study:
+    base = (base or Config()).replace(method="se", escorts=2)
+    return Study(name="estimators", base=base, envs=envs, base_seed=base_seed, keep_episode=True,
+                 axes={"method": list(METHODS), "escorts": [2], "planner.estimator": list(ESTIMATORS)})
+
+
+def bias_rows(record: dict[str, Any], points: int = EXACT_POINTS) -> list[dict[str, Any]]:
+    """One row per step of a stored episode: closed and exact log P_avoid of the PA's plan."""
+    ep = record["episode"]
+    p = ep["parameters"]
+    dyn, task = p["dynamics"], p["task"]
+    rec = ep["record"]
+    rows = []
+    for k, (poses, plans) in enumerate(zip(rec["poses"], rec["plans"])):
+        X = dynamics.rollout(np.asarray(poses[0]), np.asarray(plans[0])[None], dyn["pa_speed"], dyn["dt"],
+                             dyn["u_max"])[:, 1:, :2]
+        mean, var = np.asarray(rec["belief_mean"][k]), np.asarray(rec["belief_var"][k])
+        closed = float(sat.log_avoid_closed(X, mean, var, task["p_obstacle"], task["object_radius"])[0])
+        exact = float(sat.log_avoid_exact(X, mean, var, task["p_obstacle"], task["object_radius"], points)[0])
+        rows.append({"key": record["key"], "method": ep["method"], "estimator": p["planner"]["estimator"],
+                     "env": record["tags"]["env"], "step": k, "log_p_closed": closed, "log_p_exact": exact,
+                     "bias": closed - exact})
+    return rows
+
+
+def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict], list[dict]]:
+    """(bias rows of the closed-estimator runs, outcome rows, paired closed-vs-exact tests)."""
+    ok = [r for r in records if r.get("status") == "ok"]
+    bias = [row for r in ok if r["tags"]["planner.estimator"] == "closed" for row in bias_rows(r)]
+    outcome, pairs = [], []
+    for m in METHODS:
+        by_est = {e: {r["tags"]["env"]: r for r in ok if r["tags"]["method"] == m
+                      and r["tags"]["planner.estimator"] == e} for e in ESTIMATORS}
+        for e in ESTIMATORS:
+            runs = list(by_est[e].values())
+            fail = sum(r["collided"] for r in runs)
+            lo, hi = wilson(fail, len(runs))
+            outcome.append({"method": m, "estimator": e, "envs": len(runs), "failures": fail,
+                            "failure_rate": fail / len(runs) if runs else None, "failure_lo": lo, "failure_hi": hi,
+                            "reached": sum(r["reached"] for r in runs)})
+        envs = sorted(set(by_est["closed"]) & set(by_est["exact"]))
+        t = mcnemar_exact([by_est["closed"][e]["collided"] for e in envs], [by_est["exact"][e]["collided"] for e in envs])
+        pairs.append({"method": m, "envs": len(envs), "only_closed_failed": t["n10"], "only_exact_failed": t["n01"],
+                      "p_mcnemar": t["p"]})
+    return bias, outcome, pairs
+
+
+def bias_summary(bias: list[dict]) -> dict[str, float]:
+    b = np.array([r["bias"] for r in bias])
+    if not len(b):
+        return {"trajectories": 0}
+    pc = np.exp([r["log_p_closed"] for r in bias])
+    pe = np.exp([r["log_p_exact"] for r in bias])
+    return {"trajectories": int(len(b)), "median_bias_nats": float(np.median(b)),
+            "q10_bias_nats": float(np.quantile(b, 0.1)), "q90_bias_nats": float(np.quantile(b, 0.9)),
+            "fraction_closed_below_exact": float(np.mean(b < 0)),
+            "median_p_closed": float(np.median(pc)), "median_p_exact": float(np.median(pe)),
+            "mean_abs_p_error": float(np.mean(np.abs(pc - pe)))}

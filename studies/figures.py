@@ -1,0 +1,98 @@
+"""Study figures, drawn from summary rows only (they never run anything).
+
+Built on :class:`matplotlib.figure.Figure` with an Agg canvas, so using them never
+changes pyplot's global state.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+METHOD_STYLE = {  # the paper's Fig. 3 colours
+    "blind": ("blind", "#404040"),
+    "mi-ucb": ("MI-UCB", "#b0b0b0"),
+    "si": ("SI", "#d62728"),
+    "se": ("SE", "#2ca02c"),
+}
+
+
+def _save(fig: Figure, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=150)
+    return path
+
+
+def _bars(ax, summary, value, lo, hi, methods, escorts, ylabel):
+    width = 0.8 / len(methods)
+    for j, m in enumerate(methods):
+        rows = [next((r for r in summary if r["method"] == m and r["escorts"] == e), None) for e in escorts]
+        x = np.arange(len(escorts)) + (j - (len(methods) - 1) / 2) * width
+        v = np.array([np.nan if r is None or r[value] is None else r[value] for r in rows], float)
+        err = None
+        if lo is not None:
+            lo_v = np.array([np.nan if r is None or r[lo] is None else r[lo] for r in rows], float)
+            hi_v = np.array([np.nan if r is None or r[hi] is None else r[hi] for r in rows], float)
+            err = np.clip(np.vstack([v - lo_v, hi_v - v]), 0, None)  # rounding at p = 0 or 1
+        label, color = METHOD_STYLE.get(m, (m, None))
+        ax.bar(x, v, width * 0.95, yerr=err, capsize=3, color=color, label=label, edgecolor="black", linewidth=0.5)
+    ax.set_xticks(np.arange(len(escorts)), [f"{e} escort{'s' if e > 1 else ''}" for e in escorts])
+    ax.set_ylabel(ylabel)
+    ax.grid(axis="y", alpha=0.3)
+
+
+def draw_fig3(summary: list[dict[str, Any]], path, title: str = "") -> Path:
+    """Grouped bars like the paper's Fig. 3: failure rate (Wilson 95% intervals), reach
+    rate, and median time to goal (interquartile range) per method and team size."""
+    methods = [m for m in METHOD_STYLE if any(r["method"] == m for r in summary)]
+    escorts = sorted({r["escorts"] for r in summary})
+    fig = Figure(figsize=(13, 4.0))
+    axes = fig.subplots(1, 3)
+    _bars(axes[0], summary, "failure_rate", "failure_lo", "failure_hi", methods, escorts, "PA failure rate (collision)")
+    axes[0].set_ylim(0, 1)
+    _bars(axes[1], summary, "reach_rate", "reach_lo", "reach_hi", methods, escorts, "PA reach rate")
+    axes[1].set_ylim(0, 1.05)
+    _bars(axes[2], summary, "time_to_goal_median", None, None, methods, escorts, "time to goal [s] (median, IQR)")
+    for j, m in enumerate(methods):  # interquartile range of the time to goal
+        width = 0.8 / len(methods)
+        for i, e in enumerate(escorts):
+            r = next((r for r in summary if r["method"] == m and r["escorts"] == e), None)
+            if r and r["time_to_goal_q25"] is not None:
+                x = i + (j - (len(methods) - 1) / 2) * width
+                axes[2].plot([x, x], [r["time_to_goal_q25"], r["time_to_goal_q75"]], color="black", lw=1)
+    n = sorted({r["envs"] for r in summary})
+    axes[0].legend(loc="upper right", fontsize=8)
+    fig.suptitle(title or f"Fig. 3 -- {'/'.join(map(str, n))} environments per bar; blind (no escorts) repeated in each group")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def draw_estimator_bias(rows: list[dict[str, Any]], path) -> Path:
+    """Closed-form versus exact avoid probability on real planned PA trajectories:
+    scatter of the two probabilities and a histogram of the log bias."""
+    closed = np.array([r["log_p_closed"] for r in rows])
+    exact = np.array([r["log_p_exact"] for r in rows])
+    fig = Figure(figsize=(10, 4.2))
+    a, b = fig.subplots(1, 2)
+    a.scatter(np.exp(exact), np.exp(closed), s=6, alpha=0.4, color="tab:purple")
+    a.plot([0, 1], [0, 1], color="black", lw=0.8)
+    a.set_xlabel("exact P_avoid (Gauss-Hermite)")
+    a.set_ylabel("closed-form P_avoid")
+    a.set_aspect("equal")
+    a.set_xlim(0, 1)
+    a.set_ylim(0, 1)
+    bias = closed - exact
+    b.hist(bias, bins=40, color="tab:purple", alpha=0.8)
+    b.set_xlabel("log P_closed - log P_exact [nats]")
+    b.set_ylabel("planned PA trajectories")
+    b.axvline(0, color="black", lw=0.8)
+    fig.suptitle(f"Closed form vs exact on {len(rows)} planned PA trajectories "
+                 f"(median bias {np.median(bias):.2f} nats)")
+    fig.tight_layout()
+    return _save(fig, path)

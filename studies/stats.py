@@ -1,0 +1,32 @@
+"""Small, exact statistics for outcome rates: Wilson intervals and McNemar's exact test."""
+
+from __future__ import annotations
+
+import math
+
+from scipy.stats import binomtest, norm
+
+
+def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (0, 1 for n = 0)."""
+    if n == 0:
+        return 0.0, 1.0
+    z = norm.ppf(0.5 + confidence / 2)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mcnemar_exact(a: list[bool], b: list[bool]) -> dict[str, float]:
+    """Exact McNemar test of paired binary outcomes (same environments).
+
+    Only the discordant pairs count: n01 (a false, b true) and n10 (a true, b false);
+    under H0 each discordant pair is a fair coin.  Returns n01, n10 and the two-sided p.
+    """
+    if len(a) != len(b):
+        raise ValueError("paired outcomes must have the same length")
+    n10 = sum(x and not y for x, y in zip(a, b))
+    n01 = sum(y and not x for x, y in zip(a, b))
+    p = 1.0 if n01 + n10 == 0 else binomtest(n10, n01 + n10, 0.5).pvalue
+    return {"n10": n10, "n01": n01, "p": float(p)}

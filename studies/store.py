@@ -1,0 +1,100 @@
+"""The results store: one JSON line per finished run, appended and flushed by the parent.
+
+Only the parent process writes.  Every record is written as one line, flushed and fsynced
+before the next run is awaited, so a sweep that is killed loses at most the runs that
+were still executing.  A truncated last line (a kill in the middle of a write) is
+tolerated on reading.  A key may appear more than once (a failed run that was retried on
+``--resume``); the LAST record of a key is the one that counts.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Iterable
+
+
+class ResultStore:
+    """Append-only JSON Lines file of run records (dicts with at least 'key' and 'status')."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def append(self, record: dict[str, Any]) -> None:
+        """Write one record as one line, then flush and fsync."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        line = json.dumps(record, allow_nan=False, separators=(",", ":"))
+        with self.path.open("a", encoding="utf-8") as fh:
+            fh.write(line + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def records(self) -> list[dict[str, Any]]:
+        """Every complete record in file order; an unreadable last line is skipped."""
+        if not self.path.exists():
+            return []
+        lines = self.path.read_text(encoding="utf-8").split("\n")
+        out = []
+        for n, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                if n >= len(lines) - 2:  # the last line, cut short by a kill
+                    warnings.warn(f"{self.path}: ignoring a truncated last line", stacklevel=2)
+                else:
+                    raise ValueError(f"{self.path}: line {n + 1} is not valid JSON") from None
+        return out
+
+    def latest(self) -> dict[str, dict[str, Any]]:
+        """The last record of every key."""
+        return {r["key"]: r for r in self.records()}
+
+    def finished_keys(self) -> set[str]:
+        """Keys whose latest record is a success (what ``--resume`` skips)."""
+        return {k for k, r in self.latest().items() if r.get("status") == "ok"}
+
+    def repair(self) -> None:
+        """Drop a truncated last line so that the next append starts on a fresh line."""
+        if not self.path.exists():
+            return
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            cut = data.rfind(b"\n") + 1
+            self.path.write_bytes(data[:cut])
+
+
+def flatten(record: dict[str, Any], skip: Iterable[str] = ("config", "episode")) -> dict[str, Any]:
+    """One CSV row of a record: tags and scalar fields, nested dicts joined with '.'."""
+    row: dict[str, Any] = {}
+
+    def walk(prefix: str, value: Any) -> None:
+        if isinstance(value, dict):
+            for k, v in value.items():
+                walk(f"{prefix}{k}.", v)
+        elif not isinstance(value, list):
+            row[prefix[:-1]] = value
+
+    for k, v in record.items():
+        if k in skip:
+            continue
+        walk(k + ".", v)
+    return row
+
+
+def write_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
+    """Write dict rows as a tidy CSV (columns: the union of keys, first-seen order)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cols: list[str] = []
+    for r in rows:
+        cols += [c for c in r if c not in cols]
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    return path

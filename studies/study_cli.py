@@ -1,0 +1,200 @@
+"""``escortopt study ...``: the sweep-backed studies (Fig. 3, Fig. 4, estimators).
+
+Every study writes under its ``--out`` directory: ``results.jsonl`` (the store: one
+record per finished run), tidy CSV tables and the figure drawn from them.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from escortopt.params import METHODS, ConfigError, load_config
+
+from .store import ResultStore, flatten, write_csv
+from .sweep import execute
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"escorts must be integers >= 1, got {text!r}")
+    return values
+
+
+def _methods(text: str) -> list[str]:
+    values = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [v for v in values if v not in METHODS]
+    if bad or not values:
+        raise argparse.ArgumentTypeError(f"methods must be among {', '.join(METHODS)}, got {text!r}")
+    return values
+
+
+def add_engine_args(p: argparse.ArgumentParser, default_out: str) -> None:
+    p.add_argument("--workers", type=int, default=2, help="local worker processes (default: 2)")
+    p.add_argument("--engine", choices=("local", "dask"), default="local", help="where runs execute")
+    p.add_argument("--address", default=None, help="Dask scheduler HOST:PORT (with --engine dask)")
+    p.add_argument("--resume", action="store_true", help="continue the store, skipping finished runs")
+    p.add_argument("--fresh", action="store_true", help="discard an existing store and start over")
+    p.add_argument("--config", default=None, help="TOML file overriding any parameter")
+    p.add_argument("--base-seed", type=int, default=0, help="seed of the study's environments (default: 0)")
+    p.add_argument("--out", default=default_out, help=f"study directory (default: {default_out})")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def open_store(args) -> ResultStore:
+    out = Path(args.out)
+    store = ResultStore(out / "results.jsonl")
+    if store.path.exists() and not (args.resume or args.fresh):
+        raise ConfigError(f"{store.path} exists: pass --resume to continue it or --fresh to start over")
+    if args.fresh and store.path.exists():
+        store.path.unlink()
+    return store
+
+
+def run_specs(args, specs, store: ResultStore) -> dict:
+    counts = execute(specs, store, workers=args.workers, engine=args.engine, address=args.address,
+                     resume=args.resume, progress=not args.quiet)
+    print(f"runs: {counts['total']} ({counts['skipped']} already done, {counts['ok']} ok, {counts['error']} failed"
+          + (f", {counts['worker_died']} worker deaths survived" if counts["worker_died"] else "") + ")")
+    keys = {s.key for s in specs}
+    return {k: r for k, r in store.latest().items() if k in keys}
+
+
+def cmd_fig3(args) -> int:
+    from .figures import draw_fig3
+    from .fig3 import FULL_ENVS, fig3_study, summarise
+
+    envs = FULL_ENVS if args.full else args.envs
+    if envs < 1:
+        raise ConfigError(f"envs must be an integer >= 1, got {envs}")
+    study = fig3_study(load_config(args.config), envs=envs, escorts=args.escorts, methods=args.methods,
+                       base_seed=args.base_seed)
+    store = open_store(args)
+    records = list(run_specs(args, study.runs(), store).values())
+    summary, pairwise = summarise(records, args.escorts, args.methods)
+    out = Path(args.out)
+    write_csv([flatten(r) for r in records], out / "runs.csv")
+    write_csv(summary, out / "summary.csv")
+    write_csv(pairwise, out / "pairwise.csv")
+    png = draw_fig3(summary, out / "fig3.png")
+    print(format_fig3(summary, pairwise))
+    print(f"wrote {out / 'runs.csv'}, {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
+    return 0
+
+
+def format_fig3(summary, pairwise) -> str:
+    """Markdown tables of the Fig. 3 summary and the paired tests."""
+    lines = ["| escorts | method | envs | failure rate [95% CI] | reach rate [95% CI] | time to goal (median) |",
+             "|---|---|---|---|---|---|"]
+    for r in summary:
+        if not r["envs"]:
+            continue
+        ttg = f"{r['time_to_goal_median']:.0f} s" if r["time_to_goal_median"] is not None else "-"
+        lines.append(f"| {r['escorts']} | {r['method']} | {r['envs']} | {r['failure_rate']:.2f} "
+                     f"[{r['failure_lo']:.2f}, {r['failure_hi']:.2f}] | {r['reach_rate']:.2f} "
+                     f"[{r['reach_lo']:.2f}, {r['reach_hi']:.2f}] | {ttg} |")
+    lines += ["", "| escorts | a | b | a failed | b failed | only a | only b | McNemar p |", "|---|---|---|---|---|---|---|---|"]
+    for r in pairwise:
+        lines.append(f"| {r['escorts']} | {r['a']} | {r['b']} | {r['a_failures']}/{r['envs']} | "
+                     f"{r['b_failures']}/{r['envs']} | {r['only_a_failed']} | {r['only_b_failed']} | {r['p_mcnemar']:.3g} |")
+    return "\n".join(lines)
+
+
+FIG4_METHODS = ("blind", "mi-ucb", "se", "si")  # the paper's row order
+FIG4_TIMES = (10.0, 20.0, 30.0, 40.0)
+
+
+def fig4_episodes(records) -> dict:
+    """method -> stored episode dict, in the paper's row order."""
+    by_method = {r["tags"]["method"]: r["episode"] for r in records if r.get("status") == "ok" and "episode" in r}
+    return {m: by_method[m] for m in FIG4_METHODS if m in by_method}
+
+
+def cmd_fig4(args) -> int:
+    import json
+
+    from .plots import draw_snapshot_grid
+    from .sweep import Study
+
+    if args.env < 0:
+        raise ConfigError(f"env must be an integer >= 0, got {args.env}")
+    base = load_config(args.config)
+    study = Study(name="fig4", base=base, axes={"method": list(FIG4_METHODS), "escorts": [2]}, envs=args.env + 1,
+                  base_seed=args.base_seed, keep_episode=True)
+    specs = [s for s in study.runs() if s.tags["env"] == args.env]
+    store = open_store(args)
+    episodes = fig4_episodes(run_specs(args, specs, store).values())
+    out = Path(args.out)
+    for m, ep in episodes.items():
+        (out / "episodes").mkdir(parents=True, exist_ok=True)
+        (out / "episodes" / f"{m}.json").write_text(json.dumps(ep))
+        ttg = f", {ep['time_to_goal']:.0f} s" if ep["time_to_goal"] is not None else ""
+        print(f"{m:>7}: {ep['outcome']}{ttg}")
+    png = draw_snapshot_grid(episodes, list(FIG4_TIMES), out / "fig4.png")
+    print(f"wrote {out / 'episodes'}/*.json, {png}")
+    return 0
+
+
+def cmd_estimators(args) -> int:
+    from . import estimators as est
+    from .figures import draw_estimator_bias
+
+    study = est.estimator_study(load_config(args.config), envs=args.envs, base_seed=args.base_seed)
+    store = open_store(args)
+    records = list(run_specs(args, study.runs(), store).values())
+    bias, outcome, pairs = est.summarise(records)
+    out = Path(args.out)
+    write_csv(bias, out / "bias.csv")
+    write_csv(outcome, out / "outcomes.csv")
+    write_csv(pairs, out / "pairwise.csv")
+    write_csv([flatten(r) for r in records], out / "runs.csv")
+    png = draw_estimator_bias(bias, out / "estimators.png")
+    print(format_estimators(est.bias_summary(bias), outcome, pairs))
+    print(f"wrote {out / 'bias.csv'}, {out / 'outcomes.csv'}, {out / 'pairwise.csv'}, {png}")
+    return 0
+
+
+def format_estimators(summary: dict, outcome, pairs) -> str:
+    lines = [f"closed-form bias on {summary['trajectories']} planned PA trajectories: median "
+             f"{summary.get('median_bias_nats', float('nan')):.2f} nats (10-90%: {summary.get('q10_bias_nats', float('nan')):.2f}"
+             f" to {summary.get('q90_bias_nats', float('nan')):.2f}); closed below exact in "
+             f"{100 * summary.get('fraction_closed_below_exact', float('nan')):.0f}% of them; median P_avoid closed "
+             f"{summary.get('median_p_closed', float('nan')):.3f} vs exact {summary.get('median_p_exact', float('nan')):.3f}",
+             "", "| method | planner estimator | envs | failure rate [95% CI] | reached |", "|---|---|---|---|---|"]
+    for r in outcome:
+        if r["envs"]:
+            lines.append(f"| {r['method']} | {r['estimator']} | {r['envs']} | {r['failure_rate']:.2f} "
+                         f"[{r['failure_lo']:.2f}, {r['failure_hi']:.2f}] | {r['reached']}/{r['envs']} |")
+    lines += ["", "| method | envs | only closed failed | only exact failed | McNemar p |", "|---|---|---|---|---|"]
+    for r in pairs:
+        lines.append(f"| {r['method']} | {r['envs']} | {r['only_closed_failed']} | {r['only_exact_failed']} | "
+                     f"{r['p_mcnemar']:.3g} |")
+    return "\n".join(lines)
+
+
+def add_study_parser(sub) -> None:
+    study = sub.add_parser("study", help="run a sweep-backed study (fig3, fig4, estimators)")
+    ssub = study.add_subparsers(dest="study", required=True)
+
+    f3 = ssub.add_parser("fig3", help="PA failure rate per method and team size (paper Fig. 3)")
+    f3.add_argument("--envs", type=int, default=10, help="environments per cell (default: 10, the paper's)")
+    f3.add_argument("--full", action="store_true", help="100 environments per cell")
+    f3.add_argument("--escorts", type=_int_list, default=[1, 2, 3], help="team sizes (default: 1,2,3)")
+    f3.add_argument("--methods", type=_methods, default=list(METHODS), help="methods (default: all four)")
+    add_engine_args(f3, "out/fig3")
+    f3.set_defaults(func=cmd_fig3)
+
+    f4 = ssub.add_parser("fig4", help="4 x 4 snapshot grid, every method on one environment (paper Fig. 4)")
+    f4.add_argument("--env", "--seed", dest="env", type=int, default=0,
+                    help="environment index, as in fig3 (default: 0)")
+    add_engine_args(f4, "out/fig4")
+    f4.set_defaults(func=cmd_fig4)
+
+    es = ssub.add_parser("estimators", help="closed-form versus exact avoid probability: bias and outcomes")
+    es.add_argument("--envs", type=int, default=6, help="environments (default: 6; 100 for the full study)")
+    add_engine_args(es, "out/estimators")
+    es.set_defaults(func=cmd_estimators)

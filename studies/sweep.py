@@ -1,0 +1,298 @@
+"""The sweep runner: a grid of runs, each with a stable key, executed in a pool.
+
+A :class:`Study` is a base configuration and a grid: methods x team sizes x environments
+x any other parameter (dotted names such as ``planner.samples``).  :meth:`Study.runs`
+expands it into :class:`RunSpec` s.  Each run's key is a hash of its FULL configuration
+(every parameter, the seed) and its solver, so the same run always has the same key, and
+two grid points that mean the same run (blind with any team size) collapse into one.
+
+Environment ``e`` of a study gets the seed ``SeedSequence([base_seed, e])``: it depends
+on the environment index only, so adding a method or a team size never changes another
+run's environment, and every method meets the same environments.
+
+:func:`execute` runs the specs in a local process pool (spawn start method, ``workers``
+processes) or on a Dask cluster through its ``concurrent.futures`` executor, and hands
+every finished record to the parent, which appends it to the :class:`ResultStore`.  A
+run that raises is recorded with its error and the sweep goes on.  A worker that dies
+(killed, out of memory) breaks a local pool: the runs that were executing are re-run one
+at a time in a fresh process to find the one that killed it; a run that kills its worker
+twice is recorded as failed; every other run goes on, and no finished record is lost.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import itertools
+import json
+import multiprocessing as mp
+import os
+import tempfile
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from escortopt.params import Config, ConfigError
+
+from .store import ResultStore
+
+
+def env_seed(base_seed: int, env: int) -> int:
+    """The seed of environment ``env`` of a study: keyed by the environment index only."""
+    state = np.random.SeedSequence([base_seed, env]).generate_state(2, np.uint32)
+    return int((int(state[0]) << 31) ^ int(state[1]))
+
+
+def set_field(cfg: Config, dotted: str, value: Any) -> Config:
+    """A copy of cfg with ``section.field`` (or a top-level field) set; validated."""
+    parts = dotted.split(".")
+    if len(parts) == 1:
+        return cfg.replace(**{parts[0]: value})
+    if len(parts) != 2 or not hasattr(cfg, parts[0]) or not dataclasses.is_dataclass(getattr(cfg, parts[0])):
+        raise ConfigError(f"grid axis {dotted!r} must be 'field' or 'section.field'")
+    section = getattr(cfg, parts[0])
+    if parts[1] not in {f.name for f in dataclasses.fields(section)}:
+        raise ConfigError(f"grid axis {dotted!r}: {parts[0]} has no field {parts[1]!r}")
+    return cfg.replace(**{parts[0]: dataclasses.replace(section, **{parts[1]: value})})
+
+
+def run_key(config: dict[str, Any], solver: Any, keep_episode: bool) -> str:
+    """Stable key: a hash of the canonical JSON of everything that defines the run."""
+    blob = json.dumps({"config": config, "solver": solver, "keep_episode": keep_episode},
+                      sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run: its key, the study, descriptive tags and the full configuration."""
+
+    key: str
+    study: str
+    tags: dict[str, Any]
+    config: dict[str, Any]
+    solver: Any = "cem"
+    keep_episode: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class Study:
+    """A grid of runs. ``axes`` maps a field ('method', 'escorts', 'planner.samples', ...)
+    to its values; ``envs`` environments each; ``solver`` a name or a per-role mapping."""
+
+    name: str
+    base: Config
+    axes: dict[str, list[Any]] = field(default_factory=dict)
+    envs: int = 10
+    base_seed: int = 0
+    solver: Any = "cem"
+    keep_episode: bool = False
+
+    def runs(self) -> list[RunSpec]:
+        if self.envs < 1:
+            raise ConfigError(f"envs must be an integer >= 1, got {self.envs}")
+        names = list(self.axes)
+        specs: dict[str, RunSpec] = {}
+        for values in itertools.product(*(self.axes[n] for n in names)):
+            point = dict(zip(names, values))
+            if point.get("method") == "blind":
+                point["escorts"] = 0  # blind has no escorts: one run per environment
+            cfg = self.base
+            # method and escorts together (each alone may be invalid in between)
+            top = {k: point[k] for k in ("method", "escorts") if k in point}
+            if top:
+                cfg = cfg.replace(**top)
+            for name, value in point.items():
+                if name not in top:
+                    cfg = set_field(cfg, name, value)
+            for env in range(self.envs):
+                c = cfg.replace(seed=env_seed(self.base_seed, env))
+                d = c.to_dict()
+                key = run_key(d, self.solver, self.keep_episode)
+                tags = {**point, "method": c.method, "escorts": c.escorts, "env": env}
+                specs.setdefault(key, RunSpec(key, self.name, tags, d, self.solver, self.keep_episode))
+        return list(specs.values())
+
+
+# ---------------------------------------------------------------------------- worker
+
+
+def _init_worker() -> None:
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    os.environ["OMP_NUM_THREADS"] = "1"
+
+
+def run_one(spec: dict[str, Any]) -> dict[str, Any]:
+    """Run one spec (a RunSpec dict) to a record; an exception becomes an error record."""
+    from escortopt import run_episode
+    from solvers import DecentralisedTeam
+
+    t0 = time.perf_counter()
+    base = {"key": spec["key"], "study": spec["study"], "tags": spec["tags"], "solver": spec["solver"],
+            "config": spec["config"], "pid": os.getpid()}
+    try:
+        cfg = Config.from_dict(spec["config"])
+        result = run_episode(cfg, DecentralisedTeam(spec["solver"]))
+        ep = result.to_dict()
+        med = ep["planning_time_s"]["median_per_robot"]
+        record = {**base, "status": "ok", "seed": cfg.seed, "outcome": ep["outcome"],
+                  "collided": ep["outcome"] == "collided", "reached": ep["outcome"] == "reached",
+                  "time_to_goal": ep["time_to_goal"], "min_clearance": ep["min_clearance"],
+                  "information_gain": ep["information_gain"], "steps": ep["steps"],
+                  "solver_failures": ep["solver_failures"],
+                  "plan_time_median_s": float(np.median(med)) if med else None,
+                  "wall_time_s": time.perf_counter() - t0}
+        if spec.get("keep_episode"):
+            record["episode"] = ep
+        return record
+    except Exception as exc:  # recorded, never raised: the sweep goes on
+        return {**base, "status": "error", "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(), "wall_time_s": time.perf_counter() - t0}
+
+
+# ---------------------------------------------------------------------------- engines
+
+
+def _local_pool(workers: int) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
+
+
+def _dask_executor(address: str):
+    try:
+        from distributed import Client
+    except ImportError:  # pragma: no cover - dask is an optional dependency
+        raise ConfigError("--engine dask needs dask.distributed: pip install 'escortopt[cluster]'") from None
+    client = Client(address)
+    return client, client.get_executor()
+
+
+def execute(specs: Iterable[RunSpec], store: ResultStore, *, workers: int = 2, engine: str = "local",
+            address: str | None = None, resume: bool = False, retries: int = 1,
+            progress: bool = True, worker_fn: Callable[[dict], dict] = run_one) -> dict[str, int]:
+    """Run every spec not already finished; returns counts of what happened."""
+    specs = list(specs)
+    if engine not in ("local", "dask"):
+        raise ConfigError(f"engine must be 'local' or 'dask', got {engine!r}")
+    if engine == "dask" and not address:
+        raise ConfigError("--engine dask needs --address HOST:PORT of a Dask scheduler")
+    if workers < 1:
+        raise ConfigError(f"workers must be an integer >= 1, got {workers}")
+    store.repair()
+    done = store.finished_keys() if resume else set()
+    todo = [s for s in specs if s.key not in done]
+    counts = {"total": len(specs), "skipped": len(specs) - len(todo), "ok": 0, "error": 0, "worker_died": 0}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(specs), initial=counts["skipped"], unit="run", desc=specs[0].study if specs else "")
+
+    def record(rec: dict[str, Any]) -> None:
+        store.append(rec)
+        counts["ok" if rec["status"] == "ok" else "error"] += 1
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        if engine == "dask":
+            client, executor = _dask_executor(address)
+            try:
+                _drain(executor, todo, record, worker_fn)
+            finally:
+                client.close()
+        else:
+            _run_local(todo, record, workers, retries, worker_fn, counts)
+    finally:
+        if bar is not None:
+            bar.close()
+    return counts
+
+
+def _failure(spec: RunSpec, error: str) -> dict[str, Any]:
+    return {"key": spec.key, "study": spec.study, "tags": spec.tags, "solver": spec.solver,
+            "config": spec.config, "status": "error", "error": error}
+
+
+def _tracked(spec: dict[str, Any], worker_fn, marker_dir: str) -> dict[str, Any]:
+    """Run ``worker_fn`` with a marker file present while it runs: if the worker process
+    dies, the markers left behind name the runs it was executing."""
+    marker = os.path.join(marker_dir, spec["key"])
+    with open(marker, "w"):
+        pass
+    try:
+        return worker_fn(spec)
+    finally:
+        os.remove(marker)
+
+
+def _drain(executor, todo: list[RunSpec], record, worker_fn, broken_ok: bool = False) -> list[RunSpec]:
+    """Submit all and record each run as it finishes.  If the executor breaks (a local
+    worker died) and ``broken_ok``, return the specs not recorded yet; else []."""
+    futures: dict[Future, RunSpec] = {executor.submit(worker_fn, s.to_dict()): s for s in todo}
+    recorded: set[str] = set()
+    pending = set(futures)
+    while pending:
+        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+        for fut in finished:
+            spec = futures[fut]
+            try:
+                rec = fut.result()
+            except BrokenProcessPool:
+                if not broken_ok:
+                    raise
+                return [s for s in futures.values() if s.key not in recorded]
+            except Exception as exc:  # the engine failed this run (e.g. a Dask worker died)
+                rec = _failure(spec, f"{type(exc).__name__}: {exc}")
+            record(rec)
+            recorded.add(spec.key)
+    return []
+
+
+def _run_local(todo: list[RunSpec], record, workers: int, retries: int, worker_fn, counts) -> None:
+    deaths: dict[str, int] = {}
+    queue = list(todo)
+    with tempfile.TemporaryDirectory(prefix="escortopt-running-") as marker_dir:
+        fn = functools.partial(_tracked, worker_fn=worker_fn, marker_dir=marker_dir)
+        while queue:
+            pool = _local_pool(workers)
+            try:
+                left = _drain(pool, queue, record, fn, broken_ok=True)
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+            if not left:
+                return
+            # a worker died: re-run the runs it may have been executing, one at a time
+            counts["worker_died"] += 1
+            started = set(os.listdir(marker_dir))
+            for name in started:
+                os.remove(os.path.join(marker_dir, name))
+            suspects = [s for s in left if s.key in started] or left[:1]
+            queue = [s for s in left if s not in suspects]
+            for spec in suspects:
+                _run_suspect(spec, record, fn, retries, deaths)
+
+
+def _run_suspect(spec: RunSpec, record, fn, retries: int, deaths: dict[str, int]) -> None:
+    """Run one spec alone in a fresh process; retried ``retries`` times if it dies."""
+    while True:
+        solo = _local_pool(1)
+        try:
+            rec = solo.submit(fn, spec.to_dict()).result()
+        except BrokenProcessPool:
+            deaths[spec.key] = deaths.get(spec.key, 0) + 1
+            if deaths[spec.key] > retries:
+                record(_failure(spec, f"worker process died {deaths[spec.key]} times running this run"))
+                return
+            continue
+        finally:
+            solo.shutdown(wait=True, cancel_futures=True)
+        record(rec)
+        return

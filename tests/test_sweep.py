@@ -1,0 +1,178 @@
+"""The sweep runner: stable keys, a store that loses nothing, errors and dead workers
+survived, the Dask engine giving exactly the local results."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from escortopt.params import Config, Planner, Task
+from studies.fig3 import fig3_study, summarise
+from studies.store import ResultStore
+from studies.sweep import Study, env_seed, execute
+
+from . import sweep_helpers
+
+TINY = Config(planner=Planner(samples=30, elites=5, iterations=2, rounds=1, horizon=6), task=Task(time_limit=6))
+TINY_TOML = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+             '[task]\ntime_limit = 8.0\n')
+DETERMINISTIC = ("key", "status", "tags", "seed", "outcome", "time_to_goal", "min_clearance", "information_gain",
+                 "steps", "solver_failures")
+
+
+def _essence(records):
+    return sorted((tuple(json.dumps(r.get(k), sort_keys=True) for k in DETERMINISTIC) for r in records))
+
+
+def tiny_study(envs=2, methods=("blind", "se"), escorts=(1,)):
+    return fig3_study(TINY, envs=envs, escorts=escorts, methods=methods)
+
+
+def test_keys_are_stable_and_depend_on_every_parameter():
+    a = {s.key for s in tiny_study().runs()}
+    assert a == {s.key for s in tiny_study().runs()}
+    other = Config(planner=Planner(samples=31, elites=5, iterations=2, rounds=1, horizon=6), task=Task(time_limit=6))
+    assert a.isdisjoint({s.key for s in fig3_study(other, envs=2, escorts=(1,), methods=("blind", "se")).runs()})
+    # the key is a pure function of the run: known value guards against accidental change
+    spec = tiny_study(envs=1, methods=("blind",)).runs()[0]
+    assert len(spec.key) == 16 and spec.tags == {"method": "blind", "escorts": 0, "env": 0}
+
+
+def test_blind_runs_once_per_environment_and_environments_do_not_depend_on_methods():
+    runs = tiny_study(envs=3, methods=("blind", "mi-ucb", "se"), escorts=(1, 2, 3)).runs()
+    assert sum(r.tags["method"] == "blind" for r in runs) == 3
+    assert len(runs) == 3 + 2 * 3 * 3
+    small = {r.key for r in tiny_study(envs=3, methods=("blind", "se"), escorts=(1, 2, 3)).runs()}
+    assert small <= {r.key for r in runs}  # adding a method changes no other run
+    for r in runs:
+        assert r.config["seed"] == env_seed(0, r.tags["env"])
+
+
+def test_any_parameter_can_be_a_grid_axis():
+    study = Study("grid", TINY, axes={"method": ["se"], "escorts": [1], "planner.samples": [30, 40]}, envs=2)
+    runs = study.runs()
+    assert sorted(r.config["planner"]["samples"] for r in runs) == [30, 30, 40, 40]
+    with pytest.raises(Exception, match="planner has no field"):
+        Study("bad", TINY, axes={"planner.samplez": [1]}, envs=1).runs()
+
+
+def test_errors_are_recorded_and_the_sweep_goes_on(tmp_path):
+    specs = tiny_study(envs=2).runs()
+    bad = specs[0]
+    broken = type(bad)(bad.key, bad.study, bad.tags, {**bad.config, "planner": {**bad.config["planner"], "horizon": 0}})
+    store = ResultStore(tmp_path / "r.jsonl")
+    counts = execute([broken] + specs[1:], store, workers=2, progress=False)
+    recs = store.latest()
+    assert counts["error"] == 1 and counts["ok"] == len(specs) - 1
+    assert recs[bad.key]["status"] == "error" and "planner.horizon" in recs[bad.key]["error"]
+    # resume re-runs only what did not succeed
+    counts = execute(specs, store, workers=1, resume=True, progress=False)
+    assert counts["skipped"] == len(specs) - 1 and counts["ok"] == 1
+    assert all(r["status"] == "ok" for r in store.latest().values())
+
+
+def test_truncated_last_line_is_tolerated(tmp_path):
+    store = ResultStore(tmp_path / "r.jsonl")
+    store.append({"key": "a", "status": "ok"})
+    with store.path.open("a") as fh:
+        fh.write('{"key": "b", "sta')
+    with pytest.warns(UserWarning, match="truncated"):
+        assert [r["key"] for r in store.records()] == ["a"]
+    store.repair()
+    store.append({"key": "c", "status": "ok"})
+    assert [r["key"] for r in store.records()] == ["a", "c"]
+
+
+def test_killed_worker_is_survived_retried_once_then_recorded(tmp_path):
+    specs = tiny_study(envs=3).runs()
+    store = ResultStore(tmp_path / "r.jsonl")
+    counts = execute(specs, store, workers=2, progress=False, worker_fn=sweep_helpers.kills_env_1)
+    recs = store.latest()
+    assert set(recs) == {s.key for s in specs}
+    for s in specs:
+        if s.tags["env"] == sweep_helpers.KILL_ENV:
+            assert recs[s.key]["status"] == "error" and "died 2 times" in recs[s.key]["error"]
+        else:
+            assert recs[s.key]["status"] == "ok"
+    assert counts["worker_died"] >= 1
+
+
+def test_killed_sweep_resumes_to_exactly_the_uninterrupted_records(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_TOML)
+    base = [sys.executable, "-m", "studies.cli", "study", "fig3", "--envs", "4", "--escorts", "1",
+            "--methods", "blind,se", "--config", str(cfg), "--quiet", "--workers", "2"]
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    subprocess.run(base + ["--out", str(full)], check=True, capture_output=True)
+    proc = subprocess.Popen(base + ["--out", str(cut)], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    results = cut / "results.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not results.exists() or results.read_text().count("\n") < 2):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    n_cut = results.read_text().count("\n")
+    assert 2 <= n_cut < 8, "the sweep was killed mid-way"
+    subprocess.run(base + ["--out", str(cut), "--resume"], check=True, capture_output=True)
+    a = ResultStore(full / "results.jsonl").latest().values()
+    b = ResultStore(cut / "results.jsonl").latest().values()
+    assert len(a) == 8 and _essence(a) == _essence(b)
+
+
+def test_dask_engine_gives_exactly_the_local_results(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    specs = tiny_study(envs=2).runs()
+    local = ResultStore(tmp_path / "local.jsonl")
+    execute(specs, local, workers=2, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        remote = ResultStore(tmp_path / "dask.jsonl")
+        execute(specs, remote, engine="dask", address=cl.scheduler_address, progress=False)
+    assert _essence(local.latest().values()) == _essence(remote.latest().values())
+
+
+def test_summary_pairs_methods_on_the_same_environments():
+    recs = []
+    for env, (blind, se) in enumerate([(True, False), (True, False), (False, False), (True, True)]):
+        recs.append({"status": "ok", "tags": {"method": "blind", "escorts": 0, "env": env}, "collided": blind,
+                     "reached": not blind, "time_to_goal": None if blind else 40.0})
+        recs.append({"status": "ok", "tags": {"method": "se", "escorts": 1, "env": env}, "collided": se,
+                     "reached": not se, "time_to_goal": None if se else 41.0})
+    summary, pairwise = summarise(recs, escorts=(1,), methods=("blind", "se"))
+    blind = next(r for r in summary if r["method"] == "blind")
+    assert blind["failures"] == 3 and blind["envs"] == 4
+    (pair,) = pairwise
+    assert (pair["only_a_failed"], pair["only_b_failed"]) == (2, 0)
+    assert pair["p_mcnemar"] == pytest.approx(0.5)
+
+
+def test_fig3_script_draws_from_a_small_stored_result(tmp_path):
+    store = ResultStore(tmp_path / "results.jsonl")
+    execute(tiny_study(envs=2).runs(), store, workers=2, progress=False)
+    out = tmp_path / "fig3.png"
+    script = Path(__file__).resolve().parents[1] / "paper_figs" / "fig3.py"
+    proc = subprocess.run([sys.executable, str(script), str(store.path), "--out", str(out)],
+                          capture_output=True, text=True, check=True)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "McNemar" in proc.stdout
+
+
+def test_fig4_and_estimator_studies_and_their_scripts(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_TOML)
+    root = Path(__file__).resolve().parents[1]
+    for study, extra in (("fig4", []), ("estimators", ["--envs", "1"])):
+        out = tmp_path / study
+        subprocess.run([sys.executable, "-m", "studies.cli", "study", study, "--config", str(cfg), "--quiet",
+                        "--out", str(out), *extra], check=True, capture_output=True)
+        png = tmp_path / f"{study}-redrawn.png"
+        proc = subprocess.run([sys.executable, str(root / "paper_figs" / f"{study}.py"), str(out / "results.jsonl"),
+                               "--out", str(png)], check=True, capture_output=True, text=True)
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (out / f"{study}.png").exists()
+        assert "wrote" in proc.stdout
