@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench calibrate clean
+.PHONY: demo test test-slow bench calibrate figures clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,16 @@ bench: $(STAMP)
 
 calibrate: $(STAMP)
 	$(BIN)/escortopt calibrate
+
+# the paper's figures at full size (about 25 min on 2 cores); --resume continues a cut run
+figures: $(STAMP)
+	$(BIN)/escortopt study fig3 --full --out paper_figs/results/fig3 --resume
+	$(BIN)/escortopt study fig4 --out paper_figs/results/fig4 --resume
+	$(BIN)/escortopt study estimators --envs 20 --out paper_figs/results/estimators --resume
+	gzip -kf paper_figs/results/estimators/results.jsonl
+	$(BIN)/python paper_figs/fig3.py
+	$(BIN)/python paper_figs/fig4.py
+	$(BIN)/python paper_figs/estimators.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis build *.egg-info

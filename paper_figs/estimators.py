@@ -1,6 +1,6 @@
 """Draw the closed-form-versus-exact figure from a stored estimator study.
 
-    python paper_figs/estimators.py [paper_figs/results/estimators/results.jsonl] [--out paper_figs/estimators.png]
+    python paper_figs/estimators.py [paper_figs/results/estimators/results.jsonl[.gz]] [--out paper_figs/estimators.png]
 
 Reads the study's result store (written by ``escortopt study estimators``) and scores the
 stored planned trajectories with both estimators; it plans nothing.
@@ -19,7 +19,9 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("results", nargs="?", type=Path, default=HERE / "results" / "estimators" / "results.jsonl")
+    plain = HERE / "results" / "estimators" / "results.jsonl"
+    default = plain if plain.exists() else plain.with_suffix(".jsonl.gz")  # the committed copy is gzipped
+    parser.add_argument("results", nargs="?", type=Path, default=default)
     parser.add_argument("--out", type=Path, default=HERE / "estimators.png")
     args = parser.parse_args()
     records = [r for r in ResultStore(args.results).latest().values() if r.get("study") == "estimators"]

@@ -3,13 +3,14 @@
     python paper_figs/fig3.py [paper_figs/results/fig3/results.jsonl] [--out paper_figs/fig3.png]
 
 Reads the study's result store (written by ``escortopt study fig3``); never solves.
-Also prints the summary and the paired McNemar tests as Markdown tables.
+Also prints the summary, the paired McNemar tests and the paper's claims checked
+against them, as Markdown tables.
 """
 
 import argparse
 from pathlib import Path
 
-from studies.fig3 import summarise
+from studies.fig3 import claims, format_claims, summarise
 from studies.figures import draw_fig3
 from studies.store import ResultStore
 from studies.study_cli import format_fig3
@@ -29,6 +30,9 @@ def main() -> None:
     methods = [m for m in ("blind", "mi-ucb", "si", "se") if any(r["tags"]["method"] == m for r in records)]
     summary, pairwise = summarise(records, escorts, methods)
     print(format_fig3(summary, pairwise))
+    if {"blind", "mi-ucb", "si", "se"} <= set(methods):
+        print()
+        print(format_claims(claims(summary, pairwise)))
     print(f"wrote {draw_fig3(summary, args.out)}")
 
 

@@ -66,7 +66,9 @@ def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict], li
             lo, hi = wilson(fail, len(runs))
             outcome.append({"method": m, "estimator": e, "envs": len(runs), "failures": fail,
                             "failure_rate": fail / len(runs) if runs else None, "failure_lo": lo, "failure_hi": hi,
-                            "reached": sum(r["reached"] for r in runs)})
+                            "reached": sum(r["reached"] for r in runs),
+                            "plan_time_median_ms": 1e3 * float(np.median([r["plan_time_median_s"] for r in runs]))
+                            if runs else None})
         envs = sorted(set(by_est["closed"]) & set(by_est["exact"]))
         t = mcnemar_exact([by_est["closed"][e]["collided"] for e in envs], [by_est["exact"][e]["collided"] for e in envs])
         pairs.append({"method": m, "envs": len(envs), "only_closed_failed": t["n10"], "only_exact_failed": t["n01"],

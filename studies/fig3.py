@@ -80,3 +80,61 @@ def summarise(records: list[dict[str, Any]], escorts=ESCORTS, methods=METHODS) -
                              "b_failures": sum(gb[k]["collided"] for k in envs),
                              "only_a_failed": test["n10"], "only_b_failed": test["n01"], "p_mcnemar": test["p"]})
     return summary, pairwise
+
+
+def claims(summary: list[dict], pairwise: list[dict], alpha: float = 0.05) -> list[dict[str, str]]:
+    """The paper's Fig. 3 claims (SPEC section 4) checked against a summary: one row per
+    claim with the evidence and a verdict (paired McNemar tests at level ``alpha``)."""
+    rate = {(r["method"], r["escorts"]): r["failure_rate"] for r in summary if r["envs"]}
+    escorts = sorted({e for _, e in rate})
+
+    def test(a, b, e):
+        for r in pairwise:
+            if r["escorts"] == e and {r["a"], r["b"]} == {a, b}:
+                return r
+        return None
+
+    def p(a, b, e):
+        t = test(a, b, e)
+        return t["p_mcnemar"] if t else float("nan")
+
+    rows = []
+    worst = all(rate[("blind", e)] > rate[(m, e)] and p("blind", m, e) < alpha
+                for e in escorts for m in ("mi-ucb", "si", "se") if (m, e) in rate)
+    rows.append({"claim": "blind is worst everywhere",
+                 "ours": "; ".join(f"{e} escort(s): blind {rate[('blind', e)]:.2f} vs at most "
+                                   f"{max(rate[(m, e)] for m in ('mi-ucb', 'si', 'se') if (m, e) in rate):.2f}, "
+                                   f"largest p {max(p('blind', m, e) for m in ('mi-ucb', 'si', 'se')):.1g}"
+                                   for e in escorts),
+                 "verdict": "holds" if worst else "does not hold"})
+    twice = all(rate[("se", e)] <= rate[("blind", e)] / 2 and p("blind", "se", e) < alpha for e in escorts)
+    rows.append({"claim": "SE more than 2x better than blind",
+                 "ours": "; ".join(f"{e}: {rate[('blind', e)]:.2f} / {rate[('se', e)]:.2f} = "
+                                   + (f"{rate[('blind', e)] / rate[('se', e)]:.1f}x" if rate[("se", e)] else "inf")
+                                   for e in escorts),
+                 "verdict": "holds" if twice else "does not hold"})
+    few, more = escorts[:1], escorts[1:]
+    better = all(rate[("se", e)] < rate[("mi-ucb", e)] and p("se", "mi-ucb", e) < alpha for e in few)
+    rows.append({"claim": f"SE better than MI-UCB with few escorts ({', '.join(map(str, few))})",
+                 "ours": "; ".join(f"{e}: SE {rate[('se', e)]:.2f} vs MI-UCB {rate[('mi-ucb', e)]:.2f}, "
+                                   f"p = {p('se', 'mi-ucb', e):.2g}" for e in few),
+                 "verdict": "holds" if better else "does not hold"})
+    if more:
+        equal = all(p("se", "mi-ucb", e) >= alpha for e in more)
+        rows.append({"claim": f"... and equal with more ({', '.join(map(str, more))})",
+                     "ours": "; ".join(f"{e}: SE {rate[('se', e)]:.2f} vs MI-UCB {rate[('mi-ucb', e)]:.2f}, "
+                                       f"p = {p('se', 'mi-ucb', e):.2g}" for e in more),
+                     "verdict": "holds (no detectable difference)" if equal else "does not hold"})
+    si_better = [e for e in escorts if rate[("si", e)] < rate[("mi-ucb", e)] and p("si", "mi-ucb", e) < alpha]
+    rows.append({"claim": "SI equal to or worse than MI-UCB",
+                 "ours": "; ".join(f"{e}: SI {rate[('si', e)]:.2f} vs MI-UCB {rate[('mi-ucb', e)]:.2f}, "
+                                   f"p = {p('si', 'mi-ucb', e):.2g}" for e in escorts),
+                 "verdict": "holds" if not si_better else
+                 f"does not hold with {', '.join(map(str, si_better))} escort(s): SI is better"})
+    return rows
+
+
+def format_claims(rows: list[dict[str, str]]) -> str:
+    lines = ["| claim (paper) | ours: failure rates, paired McNemar p | verdict |", "|---|---|---|"]
+    lines += [f"| {r['claim']} | {r['ours']} | {r['verdict']} |" for r in rows]
+    return "\n".join(lines)

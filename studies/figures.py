@@ -58,14 +58,20 @@ def draw_fig3(summary: list[dict[str, Any]], path, title: str = "") -> Path:
     axes[0].set_ylim(0, 1)
     _bars(axes[1], summary, "reach_rate", "reach_lo", "reach_hi", methods, escorts, "PA reach rate")
     axes[1].set_ylim(0, 1.05)
-    _bars(axes[2], summary, "time_to_goal_median", None, None, methods, escorts, "time to goal [s] (median, IQR)")
-    for j, m in enumerate(methods):  # interquartile range of the time to goal
-        width = 0.8 / len(methods)
+    width = 0.8 / len(methods)
+    for j, m in enumerate(methods):  # median time to goal with its interquartile range
+        label, color = METHOD_STYLE.get(m, (m, None))
         for i, e in enumerate(escorts):
             r = next((r for r in summary if r["method"] == m and r["escorts"] == e), None)
-            if r and r["time_to_goal_q25"] is not None:
-                x = i + (j - (len(methods) - 1) / 2) * width
-                axes[2].plot([x, x], [r["time_to_goal_q25"], r["time_to_goal_q75"]], color="black", lw=1)
+            if r is None or r["time_to_goal_median"] is None:
+                continue
+            x = i + (j - (len(methods) - 1) / 2) * width
+            if r["time_to_goal_q25"] is not None:
+                axes[2].plot([x, x], [r["time_to_goal_q25"], r["time_to_goal_q75"]], color="black", lw=1.2)
+            axes[2].plot(x, r["time_to_goal_median"], "o", color=color, markeredgecolor="black", ms=7)
+    axes[2].set_xticks(np.arange(len(escorts)), [f"{e} escort{'s' if e > 1 else ''}" for e in escorts])
+    axes[2].set_ylabel("time to goal of reaching PAs [s] (median, IQR)")
+    axes[2].grid(axis="y", alpha=0.3)
     n = sorted({r["envs"] for r in summary})
     axes[0].legend(loc="upper right", fontsize=8)
     fig.suptitle(title or f"Fig. 3 -- {'/'.join(map(str, n))} environments per bar; blind (no escorts) repeated in each group")

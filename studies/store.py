@@ -4,12 +4,14 @@ Only the parent process writes.  Every record is written as one line, flushed an
 before the next run is awaited, so a sweep that is killed loses at most the runs that
 were still executing.  A truncated last line (a kill in the middle of a write) is
 tolerated on reading.  A key may appear more than once (a failed run that was retried on
-``--resume``); the LAST record of a key is the one that counts.
+``--resume``); the LAST record of a key is the one that counts.  A store whose name ends
+in ``.gz`` (a compressed copy, for committing large stores) can be read, not appended to.
 """
 
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import os
 import warnings
@@ -25,6 +27,8 @@ class ResultStore:
 
     def append(self, record: dict[str, Any]) -> None:
         """Write one record as one line, then flush and fsync."""
+        if self.path.suffix == ".gz":
+            raise ValueError(f"{self.path}: a compressed store is read-only")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         line = json.dumps(record, allow_nan=False, separators=(",", ":"))
         with self.path.open("a", encoding="utf-8") as fh:
@@ -36,7 +40,11 @@ class ResultStore:
         """Every complete record in file order; an unreadable last line is skipped."""
         if not self.path.exists():
             return []
-        lines = self.path.read_text(encoding="utf-8").split("\n")
+        if self.path.suffix == ".gz":
+            with gzip.open(self.path, "rt", encoding="utf-8") as fh:
+                lines = fh.read().split("\n")
+        else:
+            lines = self.path.read_text(encoding="utf-8").split("\n")
         out = []
         for n, line in enumerate(lines):
             if not line.strip():

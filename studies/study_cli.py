@@ -164,11 +164,13 @@ def format_estimators(summary: dict, outcome, pairs) -> str:
              f" to {summary.get('q90_bias_nats', float('nan')):.2f}); closed below exact in "
              f"{100 * summary.get('fraction_closed_below_exact', float('nan')):.0f}% of them; median P_avoid closed "
              f"{summary.get('median_p_closed', float('nan')):.3f} vs exact {summary.get('median_p_exact', float('nan')):.3f}",
-             "", "| method | planner estimator | envs | failure rate [95% CI] | reached |", "|---|---|---|---|---|"]
+             "", "| method | planner estimator | envs | failure rate [95% CI] | reached | planning time per robot-step |",
+             "|---|---|---|---|---|---|"]
     for r in outcome:
         if r["envs"]:
             lines.append(f"| {r['method']} | {r['estimator']} | {r['envs']} | {r['failure_rate']:.2f} "
-                         f"[{r['failure_lo']:.2f}, {r['failure_hi']:.2f}] | {r['reached']}/{r['envs']} |")
+                         f"[{r['failure_lo']:.2f}, {r['failure_hi']:.2f}] | {r['reached']}/{r['envs']} | "
+                         f"{r['plan_time_median_ms']:.0f} ms |")
     lines += ["", "| method | envs | only closed failed | only exact failed | McNemar p |", "|---|---|---|---|---|"]
     for r in pairs:
         lines.append(f"| {r['method']} | {r['envs']} | {r['only_closed_failed']} | {r['only_exact_failed']} | "

@@ -176,3 +176,40 @@ def test_fig4_and_estimator_studies_and_their_scripts(tmp_path):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert (out / f"{study}.png").exists()
         assert "wrote" in proc.stdout
+
+
+def test_claims_verdicts_follow_the_numbers():
+    from studies.fig3 import claims
+
+    def row(m, e, rate):
+        return {"method": m, "escorts": e, "envs": 100, "failure_rate": rate}
+
+    summary = [row("blind", e, 0.7) for e in (1, 2)] + [row("se", 1, 0.1), row("se", 2, 0.1),
+                                                       row("mi-ucb", 1, 0.3), row("mi-ucb", 2, 0.1),
+                                                       row("si", 1, 0.1), row("si", 2, 0.5)]
+    pw = []
+    for e in (1, 2):
+        for a, b in [("blind", "mi-ucb"), ("blind", "si"), ("blind", "se"), ("mi-ucb", "si"), ("mi-ucb", "se"),
+                     ("si", "se")]:
+            ra = next(r["failure_rate"] for r in summary if r["method"] == a and r["escorts"] == e)
+            rb = next(r["failure_rate"] for r in summary if r["method"] == b and r["escorts"] == e)
+            pw.append({"escorts": e, "a": a, "b": b, "p_mcnemar": 1.0 if ra == rb else 1e-4})
+    verdict = {r["claim"]: r["verdict"] for r in claims(summary, pw)}
+    assert verdict["blind is worst everywhere"] == "holds"
+    assert verdict["SE more than 2x better than blind"] == "holds"
+    assert verdict["SE better than MI-UCB with few escorts (1)"] == "holds"
+    assert verdict["... and equal with more (2)"].startswith("holds")
+    assert verdict["SI equal to or worse than MI-UCB"].startswith("does not hold with 1")
+
+
+def test_a_gzipped_store_reads_the_same_and_is_read_only(tmp_path):
+    import gzip
+
+    store = ResultStore(tmp_path / "r.jsonl")
+    for k in "abc":
+        store.append({"key": k, "status": "ok"})
+    gz = tmp_path / "r.jsonl.gz"
+    gz.write_bytes(gzip.compress(store.path.read_bytes()))
+    assert ResultStore(gz).records() == store.records()
+    with pytest.raises(ValueError, match="read-only"):
+        ResultStore(gz).append({"key": "d"})
