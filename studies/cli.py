@@ -4,6 +4,7 @@
     escortopt bench [--repeats R] [--json FILE]
     escortopt calibrate [--seeds N] [--workers W] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
+    escortopt export [--out DIR] [--horizon T] [--objects N] [--escorts B]   (CasADi files + C code)
     escortopt study fig3 [--envs N | --full] [--escorts 1,2,3] [--workers W] [--engine local|dask] [--resume]
 
 Bad input (an unknown method, a negative variance, a horizon below 1, ...) is reported
@@ -87,6 +88,18 @@ def cmd_config(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from escortopt.export import export_models
+
+    for name in ("horizon", "objects", "escorts"):
+        if getattr(args, name) < 1:
+            print(f"error: --{name} must be an integer >= 1, got {getattr(args, name)}", file=sys.stderr)
+            return 2
+    written = export_models(args.out, args.horizon, args.objects, args.escorts, c_code=not args.no_c)
+    print(f"wrote {len(written)} files to {args.out}: " + ", ".join(p.name for p in written))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="escortopt", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -116,6 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
     from .study_cli import add_study_parser
 
     add_study_parser(sub)
+
+    exp = sub.add_parser("export", help="write the symbolic models as CasADi files and C code")
+    exp.add_argument("--out", default="out/export", help="output directory (default: out/export)")
+    exp.add_argument("--horizon", type=int, default=20, help="horizon T (default: 20)")
+    exp.add_argument("--objects", type=int, default=20, help="number of objects N (default: 20)")
+    exp.add_argument("--escorts", type=int, default=2, help="number of escorts B (default: 2)")
+    exp.add_argument("--no-c", action="store_true", help="only the serialised .casadi files")
+    exp.set_defaults(func=cmd_export)
 
     conf = sub.add_parser("config", help="print every parameter as a commented TOML file")
     conf.add_argument("--config", default=None, help="start from this TOML file instead of the defaults")
