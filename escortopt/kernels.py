@@ -164,18 +164,7 @@ def _exact_object(P, k, a, mx, my, s, Z, logw, p_obstacle, inv):
     vals = np.empty(J)
     top = -np.inf
     for j in range(J):
-        ox, oy = mx + s * Z[j, 0], my + s * Z[j, 1]
-        acc, prod = 0.0, 1.0
-        for t in range(P.shape[2]):
-            dx = P[k, a, t, 0] - ox
-            dy = P[k, a, t, 1] - oy
-            z = (dx * dx + dy * dy) * inv
-            if z < PRUNE_Z:
-                prod *= 1.0 - p_obstacle * math.exp(-z)
-                if prod < FLUSH:
-                    acc += math.log(prod)
-                    prod = 1.0
-        vals[j] = acc + math.log(prod) + logw[j]
+        vals[j] = _object_sum(P, k, a, mx + s * Z[j, 0], my + s * Z[j, 1], p_obstacle, inv) + logw[j]
         top = max(top, vals[j])
     total = 0.0
     for j in range(J):

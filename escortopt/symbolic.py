@@ -182,7 +182,9 @@ def _indicator(d2, r_s, sharpness, indicator):
     if indicator == "hard":
         return ca.if_else(d2 < r_s**2, 1, 0)
     if indicator == "smooth":
-        return 1 / (1 + ca.exp(-sharpness * (r_s**2 - d2) / (2 * r_s)))
+        # logistic(x) written as (1 + tanh(x/2)) / 2: the same value, but its derivative
+        # stays finite far from the range edge (1/(1+exp(-x)) gives inf/inf = NaN there)
+        return 0.5 * (1 + ca.tanh(0.25 * sharpness * (r_s**2 - d2) / r_s))
     raise ValueError(f"indicator must be 'hard' or 'smooth', got {indicator!r}")
 
 

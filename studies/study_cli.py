@@ -86,6 +86,10 @@ def cmd_fig3(args) -> int:
     return 0
 
 
+def _rate_ci(rate: float, lo: float, hi: float) -> str:
+    return f"{rate:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
 def format_fig3(summary, pairwise) -> str:
     """Markdown tables of the Fig. 3 summary and the paired tests."""
     lines = ["| escorts | method | envs | failure rate [95% CI] | reach rate [95% CI] | time to goal (median) |",
@@ -94,9 +98,9 @@ def format_fig3(summary, pairwise) -> str:
         if not r["envs"]:
             continue
         ttg = f"{r['time_to_goal_median']:.0f} s" if r["time_to_goal_median"] is not None else "-"
-        lines.append(f"| {r['escorts']} | {r['method']} | {r['envs']} | {r['failure_rate']:.2f} "
-                     f"[{r['failure_lo']:.2f}, {r['failure_hi']:.2f}] | {r['reach_rate']:.2f} "
-                     f"[{r['reach_lo']:.2f}, {r['reach_hi']:.2f}] | {ttg} |")
+        lines.append(f"| {r['escorts']} | {r['method']} | {r['envs']} | "
+                     f"{_rate_ci(r['failure_rate'], r['failure_lo'], r['failure_hi'])} | "
+                     f"{_rate_ci(r['reach_rate'], r['reach_lo'], r['reach_hi'])} | {ttg} |")
     lines += ["", "| escorts | a | b | a failed | b failed | only a | only b | McNemar p |", "|---|---|---|---|---|---|---|---|"]
     for r in pairwise:
         lines.append(f"| {r['escorts']} | {r['a']} | {r['b']} | {r['a_failures']}/{r['envs']} | "
@@ -168,9 +172,9 @@ def format_estimators(summary: dict, outcome, pairs) -> str:
              "|---|---|---|---|---|---|"]
     for r in outcome:
         if r["envs"]:
-            lines.append(f"| {r['method']} | {r['estimator']} | {r['envs']} | {r['failure_rate']:.2f} "
-                         f"[{r['failure_lo']:.2f}, {r['failure_hi']:.2f}] | {r['reached']}/{r['envs']} | "
-                         f"{r['plan_time_median_ms']:.0f} ms |")
+            lines.append(f"| {r['method']} | {r['estimator']} | {r['envs']} | "
+                         f"{_rate_ci(r['failure_rate'], r['failure_lo'], r['failure_hi'])} | "
+                         f"{r['reached']}/{r['envs']} | {r['plan_time_median_ms']:.0f} ms |")
     lines += ["", "| method | envs | only closed failed | only exact failed | McNemar p |", "|---|---|---|---|---|"]
     for r in pairs:
         lines.append(f"| {r['method']} | {r['envs']} | {r['only_closed_failed']} | {r['only_exact_failed']} | "
