@@ -1,0 +1,235 @@
+"""Sequential convex programming (SCP) for one robot, with cvxpy.
+
+Same reward as :mod:`solvers.ipopt_mpc` (:mod:`solvers.symbolic_reward`: built from
+:mod:`escortopt.symbolic`, the escorts' with the smooth range indicator).  One SCP
+iteration at the current plan ``U_k`` (T,):
+
+1. the reward, its gradient ``g`` and (``model='second'``) its Hessian ``H`` from CasADi;
+2. the convex subproblem over the step ``D = U - U_k`` (maximised)::
+
+       maximise   g^T D - 1/2 |L D|^2
+       subject to -u_max <= U_k + D <= u_max,   |D|_inf <= rho
+
+   with ``L^T L`` the Hessian made negative-definite: its eigenvalues ``lambda`` replaced
+   by ``-max(|lambda|, mu max|lambda|)`` (saddle-free Newton: a concave model with the
+   Hessian's curvature magnitude in every direction; with ``-lambda`` clipped at a floor
+   instead, positive-curvature directions made the steps too short: 2-5x more
+   iterations), or ``L = sqrt(mu) I`` for ``model='first'`` (a trust-region linear
+   model, slower);
+3. accept the step if the TRUE (symbolic) reward improves; the ratio of the actual to the
+   predicted improvement steers the trust region: below 0.25 (or rejected) ``rho`` halves,
+   above 0.75 with the step on the trust-region edge it doubles (up to ``rho_max``).
+
+Where the concave model predicts no gain but the Hessian has positive curvature (a saddle
+or a minimum of the reward: a PA pointing straight away from its goal), the iteration
+tries the step of length ``rho`` along the most positive curvature direction instead
+(``saddle_escapes`` counts them).  It stops, converged, when the predicted improvement
+falls below ``pred_tol`` with no positive curvature left, an accepted step is below
+``step_tol`` (inf-norm) or ``rho`` below ``rho_min``; at ``max_iter`` iterations it stops
+unconverged (``success`` False).  ``g``, ``L``,
+``U_k`` and ``rho`` are cvxpy Parameters of ONE disciplined-parametrised (DPP) Problem,
+built at construction: cvxpy compiles it on the first solve and every later solve only
+re-fills the parameters.
+
+Per step, ``start`` warm-starts from the previous plan shifted by one step (zero if none)
+and resets ``rho`` to ``rho_init``; each ``improve`` round runs the iterations with that
+round's messages from where the last round stopped (a round whose parameters equal those
+of the last converged round is skipped).
+
+Statistics (``finish().stats``): ``success``, ``status``, ``iterations`` (summed over the
+step's rounds), ``accepted`` steps, the final trust region ``rho``, ``saddle_escapes``,
+``qp_solves``, ``qp_time_s``, and as :class:`~solvers.ipopt_mpc.IpoptSolver`:
+``improvement``, ``start_gradient``, ``hard_reward``.
+
+Constructor options (resolved once, at construction):
+
+* ``max_iter`` (50) -- SCP iterations per round; reaching it is a failure.
+* ``sharpness`` (2.0, 1/m) -- the escorts' smooth range indicator, as in
+  :class:`~solvers.ipopt_mpc.IpoptSolver`.
+* ``model`` ('second' | 'first') and ``mu`` (1e-6) -- the relative curvature floor of the
+  second-order model; the proximal weight of the first-order one.
+* ``rho_init`` (0.3 rad/s: u_max / 2 at the default u_max), ``rho_min`` (1e-5), ``rho_max`` (2 u_max: the
+  whole box) -- the trust region.
+* ``step_tol`` (1e-6 rad/s), ``pred_tol`` (1e-9, relative to 1 + |reward|) -- convergence.
+* ``qp_solver`` ('CLARABEL' | 'OSQP') -- the cvxpy solver of the subproblem.
+"""
+
+from __future__ import annotations
+
+import time
+
+import cvxpy as cp
+import numpy as np
+
+from escortopt.params import Config
+from escortopt.problem import PlanningContext
+
+from .base import Distribution, RobotPlan, RobotSolver, register, shifted
+from .symbolic_reward import ParametrisedReward, parametrised_reward, reference_reward, reward_key, reward_values
+
+MODELS = ("first", "second")
+QP_SOLVERS = ("CLARABEL", "OSQP")
+_TINY = 1e-12
+
+
+@register("scp")
+class SCPSolver(RobotSolver):
+    """One robot's SCP; see the module docstring for the algorithm and the options.
+
+    ``trace`` (reset by ``start``) holds one tuple per iteration for diagnostics: the reward,
+    the trial reward, the predicted gain, their ratio, rho and the step's inf-norm.
+    """
+
+    def __init__(self, config: Config, rng: np.random.Generator, *, max_iter: int = 50, sharpness: float = 2.0,
+                 model: str = "second", mu: float = 1e-6, rho_init: float = 0.3, rho_min: float = 1e-5,
+                 rho_max: float | None = None, step_tol: float = 1e-6, pred_tol: float = 1e-9,
+                 qp_solver: str = "CLARABEL"):
+        super().__init__(config, rng)
+        if model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+        if qp_solver not in QP_SOLVERS:
+            raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {qp_solver!r}")
+        if not (isinstance(max_iter, int) and max_iter >= 1):
+            raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+        for name, v in (("sharpness", sharpness), ("mu", mu), ("rho_init", rho_init), ("rho_min", rho_min)):
+            if not v > 0:
+                raise ValueError(f"{name} must be > 0, got {v!r}")
+        self.T, self.u_max = config.planner.horizon, config.dynamics.u_max
+        self.max_iter, self.sharpness, self.model, self.mu = max_iter, float(sharpness), model, float(mu)
+        self.rho_init, self.rho_min = float(rho_init), float(rho_min)
+        self.rho_max = 2 * self.u_max if rho_max is None else float(rho_max)
+        self.step_tol, self.pred_tol, self.qp_solver = float(step_tol), float(pred_tol), qp_solver
+        self._build_subproblem()
+
+    def _build_subproblem(self) -> None:
+        """The one cvxpy Problem; only its Parameters change afterwards."""
+        T = self.T
+        self.D = cp.Variable(T, name="D")
+        self.g = cp.Parameter(T, name="g")
+        self.L = cp.Parameter((T, T), name="L")
+        self.U_k = cp.Parameter(T, name="U_k")
+        self.rho = cp.Parameter(nonneg=True, name="rho")
+        model = self.g @ self.D - 0.5 * cp.sum_squares(self.L @ self.D)
+        box = [self.U_k + self.D <= self.u_max, self.U_k + self.D >= -self.u_max,
+               self.D <= self.rho, self.D >= -self.rho]
+        self.problem = cp.Problem(cp.Maximize(model), box)
+        if not self.problem.is_dpp():  # pragma: no cover - a design error, not a runtime condition
+            raise RuntimeError("the SCP subproblem must be DPP (compiled once)")
+
+    def start(self, ctx: PlanningContext, robot: int, previous: np.ndarray | None) -> None:
+        self.ctx, self.robot = ctx, robot
+        self.reward_fn: ParametrisedReward = parametrised_reward(reward_key(ctx, robot))
+        self.U = np.clip(shifted(previous, self.T), -self.u_max, self.u_max)
+        self.U_start = self.U.copy()
+        self.rho_value = self.rho_init
+        self.others: dict | None = None
+        self.p: np.ndarray | None = None
+        self.converged_p: np.ndarray | None = None
+        self.iterations = self.accepted = self.qp_solves = self.escapes = 0
+        self.qp_time = 0.0
+        self.trace: list[tuple[float, ...]] = []  # per iteration: f, f_new, predicted, ratio, rho, |D|_inf
+        self.status, self.success = "not solved", False
+
+    def improve(self, others: dict[int, Distribution]) -> Distribution:
+        self.others = others
+        self.p = self.reward_fn.pack(reward_values(self.ctx, self.robot, others, self.sharpness))
+        if not (self.converged_p is not None and np.array_equal(self.p, self.converged_p)):
+            self._iterate()
+            self.converged_p = self.p.copy() if self.success else None
+        return self.U.copy(), np.full(self.T, self.config.planner.min_std)
+
+    def _model(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The model factor L (T, T) at U, and the Hessian's eigenpairs (lambda (T,), V (T, T))
+        for the second-order model (None for the first-order one).
+
+        L^T L = V diag(max(|lambda|, mu max|lambda|)) V^T: a concave model with the Hessian's
+        curvature magnitude in every direction (saddle-free Newton); 'first': L = sqrt(mu) I.
+        """
+        if self.model == "first":
+            return np.sqrt(self.mu) * np.eye(self.T), None, None
+        H = np.asarray(self.reward_fn.hessian(U, self.p), dtype=float)
+        lam, V = np.linalg.eigh(0.5 * (H + H.T))
+        mag = np.abs(lam)
+        floor = self.mu * max(float(mag.max()), _TINY)  # relative: the rewards differ in scale by 1e5
+        return np.sqrt(np.maximum(mag, floor))[:, None] * V.T, lam, V
+
+    def _escape_step(self, grad: np.ndarray, lam: np.ndarray | None, V: np.ndarray | None, f: float):
+        """At a point where the concave model predicts no gain (a saddle or a minimum of the
+        reward, e.g. a PA pointing straight away from its goal): the step of inf-norm rho along
+        the Hessian's most positive curvature direction, with its predicted gain (quadratic
+        model), or None if no direction promises more than ``pred_tol`` (a local maximum)."""
+        if lam is None or lam.max() <= self.mu * max(float(np.abs(lam).max()), _TINY):
+            return None
+        v = V[:, int(np.argmax(lam))]
+        best = None
+        for sign in (1.0, -1.0) if grad @ v >= 0 else (-1.0, 1.0):
+            D = np.clip(self.U + sign * self.rho_value * v / np.abs(v).max(), -self.u_max, self.u_max) - self.U
+            gain = float(grad @ D + 0.5 * np.sum(lam * (V.T @ D) ** 2))
+            if best is None or gain > best[1]:
+                best = (D, gain)
+        return best if best[1] > self.pred_tol * (1 + abs(f)) else None
+
+    def _iterate(self) -> None:
+        f, grad = self.reward_fn.gradient(self.U, self.p)
+        f, grad = float(f), np.asarray(grad, dtype=float).ravel()
+        self.status, self.success = "max_iter", False
+        for _ in range(self.max_iter):
+            if not (np.isfinite(f) and np.all(np.isfinite(grad))):
+                self.status = "non-finite reward or gradient"
+                return
+            self.iterations += 1
+            L, lam, V = self._model(self.U)
+            self.g.value, self.L.value, self.U_k.value, self.rho.value = grad, L, self.U, self.rho_value
+            t0 = time.perf_counter()
+            try:
+                self.problem.solve(solver=self.qp_solver)
+            except cp.error.SolverError as exc:
+                self.status = f"subproblem failed: {exc}"
+                return
+            finally:
+                self.qp_time += time.perf_counter() - t0
+                self.qp_solves += 1
+            if self.problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.D.value is None:
+                self.status = f"subproblem {self.problem.status}"
+                return
+            D = np.clip(self.U + np.asarray(self.D.value, dtype=float), -self.u_max, self.u_max) - self.U
+            predicted = float(grad @ D - 0.5 * np.sum((L @ D) ** 2))
+            if predicted <= self.pred_tol * (1 + abs(f)):
+                escape = self._escape_step(grad, lam, V, f)
+                if escape is None:
+                    self.status, self.success = "converged: predicted improvement", True
+                    return
+                (D, predicted), self.escapes = escape, self.escapes + 1
+            U_new = self.U + D
+            f_new = self.reward_fn.value(U_new, self.p)
+            ratio = (f_new - f) / predicted
+            step = float(np.max(np.abs(D)))
+            self.trace.append((f, f_new, predicted, ratio, self.rho_value, step))
+            if f_new > f:  # accept: the true reward improved
+                self.U, self.accepted = U_new, self.accepted + 1
+                f, grad = self.reward_fn.gradient(self.U, self.p)
+                f, grad = float(f), np.asarray(grad, dtype=float).ravel()
+                if step < self.step_tol:
+                    self.status, self.success = "converged: small step", True
+                    return
+            if ratio < 0.25:
+                self.rho_value *= 0.5
+            elif ratio > 0.75 and step > 0.9 * self.rho_value:
+                self.rho_value = min(2 * self.rho_value, self.rho_max)
+            if self.rho_value < self.rho_min:
+                self.status, self.success = "converged: trust region below rho_min", True
+                return
+
+    def finish(self) -> RobotPlan:
+        if self.p is None:
+            raise RuntimeError("finish() before any improve() round")
+        reward = self.reward_fn.value(self.U, self.p)
+        start_reward, start_gradient = self.reward_fn.gradient(self.U_start, self.p)
+        hard = reference_reward(self.ctx, self.robot, self.others, self.U)
+        stats = {"success": self.success, "status": self.status, "iterations": self.iterations,
+                 "accepted": self.accepted, "rho": self.rho_value, "saddle_escapes": self.escapes,
+                 "qp_solves": self.qp_solves, "qp_time_s": self.qp_time,
+                 "improvement": reward - float(start_reward),
+                 "start_gradient": float(np.abs(np.asarray(start_gradient)).max(initial=0.0)),
+                 "hard_reward": hard}
+        return RobotPlan(controls=self.U.copy(), first=float(self.U[0]), reward=reward, stats=stats)
