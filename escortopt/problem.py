@@ -8,7 +8,9 @@ optimises:
 
 * ``objective.others`` -- the robots whose samples the reward depends on;
 * ``objective.condition(others_U)`` -- fix the others' (K, T) control samples and return
-  a scorer ``f(U_own: (K, T)) -> (K,)`` (the PA's reward ignores the others).
+  a scorer ``f(U_own: (K, T)) -> (K,)``: own sample k is scored against joint sample k,
+  and a single joint sample (1, T) is shared by every own sample (the PA's reward
+  ignores the others).
 """
 
 from __future__ import annotations
@@ -125,8 +127,7 @@ class PlanningContext:
         needs_pas = cfg.method in ("si", "se")
         others = (pas if needs_pas else ()) + mates
 
-        def condition_ea(others_U: dict[int, np.ndarray]):
-            K = next(iter(others_U.values())).shape[0] if others_U else cfg.planner.samples
+        def build(others_U: dict[int, np.ndarray], K: int) -> EscortScorer:
             counts = np.zeros((K, len(self.belief.info)))
             count = kernels.visit_counts if self.fast else visit_counts
             for e in mates:
@@ -135,8 +136,21 @@ class PlanningContext:
                 pa_P = np.stack([self.positions(p, others_U[p]) for p in pas], axis=1)
             else:
                 pa_P = np.zeros((K, 0, cfg.planner.horizon, 2))
-            scorer = EscortScorer(cfg.method, self.belief, pa_P, counts, cfg.sensor.range,
-                                  cfg.sensor.noise_std, task.p_obstacle, task.object_radius,
-                                  planner.estimator, planner.quadrature_points, planner.backend)
-            return lambda U: scorer(self.positions(r, U))
+            return EscortScorer(cfg.method, self.belief, pa_P, counts, cfg.sensor.range,
+                                cfg.sensor.noise_std, task.p_obstacle, task.object_radius,
+                                planner.estimator, planner.quadrature_points, planner.backend)
+
+        def condition_ea(others_U: dict[int, np.ndarray]):
+            K = next(iter(others_U.values())).shape[0] if others_U else None
+            scorers: dict[int, EscortScorer] = {}
+
+            def score(U: np.ndarray) -> np.ndarray:
+                n = U.shape[0]
+                if n not in scorers:  # one joint sample per own sample; a single one is shared by all
+                    if K not in (None, 1, n):
+                        raise ValueError(f"{n} own samples against {K} joint samples of the others")
+                    tiled = others_U if K == n else {o: np.repeat(v, n, axis=0) for o, v in others_U.items()}
+                    scorers[n] = build(tiled, n)
+                return scorers[n](self.positions(r, U))
+            return score
         return Objective(r, others, condition_ea)

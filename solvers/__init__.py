@@ -5,7 +5,7 @@ planner :class:`~solvers.team.DecentralisedTeam` gives each robot its solver and
 them only through the communication channel.  :class:`DecCEM` is the paper's planner.
 """
 
-from . import hybrid, ipopt_mpc, scp  # noqa: F401  (registers the solvers)
+from . import cma_es, hybrid, ipopt_mpc, scp  # noqa: F401  (registers the solvers)
 from .base import SOLVERS, RobotPlan, RobotSolver, make_solver, register
 from .cem import CEMSolver, GaussianCEM, cem_maximise
 from .dec_cem import DecCEM

@@ -1,6 +1,6 @@
 """The ``escortopt`` command line.
 
-    escortopt run [--method M] [--escorts N] [--seed S] [--config FILE] [--out DIR] [--gif]
+    escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--config FILE] [--out DIR] [--gif]
     escortopt bench [--repeats R] [--json FILE]
     escortopt calibrate [--seeds N] [--workers W] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
@@ -21,13 +21,36 @@ from pathlib import Path
 from escortopt.params import METHODS, ConfigError, load_config
 
 
-def _episode(cfg, progress: bool):
-    """Run one Dec-CEM episode with an optional progress bar over steps."""
+def parse_solver(text: str):
+    """'cem' (every robot) or 'pa=ipopt,ea=cem' (per role), checked against the registry."""
+    from solvers import SOLVERS
+
+    def check(name: str) -> str:
+        if name not in SOLVERS:
+            raise ConfigError(f"solver must be one of {', '.join(sorted(SOLVERS))}, got {name!r}")
+        return name
+
+    if "=" not in text:
+        return check(text.strip())
+    roles = {}
+    for part in text.split(","):
+        role, _, name = part.partition("=")
+        if role.strip() not in ("pa", "ea"):
+            raise ConfigError(f"solver roles must be 'pa' and 'ea' (e.g. pa=ipopt,ea=cem), got {role.strip()!r}")
+        roles[role.strip()] = check(name.strip())
+    missing = {"pa", "ea"} - set(roles)
+    if missing:
+        raise ConfigError(f"solver: give both roles (pa=...,ea=...), missing {', '.join(sorted(missing))}")
+    return roles
+
+
+def _episode(cfg, progress: bool, solver="cem"):
+    """Run one episode (any solver per role) with an optional progress bar over steps."""
     from escortopt import run_episode
-    from solvers import DecCEM
+    from solvers import DecentralisedTeam
 
     if not progress:
-        return run_episode(cfg, DecCEM())
+        return run_episode(cfg, DecentralisedTeam(solver))
     from tqdm import tqdm
 
     bar = tqdm(total=int(round(cfg.task.time_limit / cfg.dynamics.dt)), unit="step",
@@ -38,17 +61,18 @@ def _episode(cfg, progress: bool):
         bar.update(1)
 
     try:
-        return run_episode(cfg, DecCEM(), on_step=on_step)
+        return run_episode(cfg, DecentralisedTeam(solver), on_step=on_step)
     finally:
         bar.close()
 
 
 def cmd_run(args) -> int:
     cfg = load_config(args.config, method=args.method, escorts=args.escorts, seed=args.seed)
+    solver = parse_solver(args.solver)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = _episode(cfg, progress=not args.quiet)
-    data = result.to_dict()
+    result = _episode(cfg, progress=not args.quiet, solver=solver)
+    data = {"solver": solver, **result.to_dict()}
     (out / "episode.json").write_text(json.dumps(data))
     from .plots import draw_episode, write_gif
 
@@ -111,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=None, help="environment and planner seed (default: 0)")
     run.add_argument("--config", default=None, help="TOML file overriding any parameter")
     run.add_argument("--out", default="out", help="output directory (default: out)")
+    run.add_argument("--solver", default="cem",
+                     help="solver of every robot (cem, ipopt, scp, cem+ipopt, cma-es) or per role: pa=ipopt,ea=cem")
     run.add_argument("--gif", action="store_true", help="also write an animation episode.gif")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)

@@ -182,6 +182,61 @@ def format_estimators(summary: dict, outcome, pairs) -> str:
     return "\n".join(lines)
 
 
+def cmd_solvers(args) -> int:
+    from . import solver_study as ss
+    from .figures import draw_solver_pareto
+
+    n_problems, envs = (100, 50) if args.full else (args.problems, args.envs)
+    if n_problems < 1 or envs < 1:
+        raise ConfigError(f"problems and envs must be integers >= 1, got {n_problems} and {envs}")
+    base = load_config(args.config)
+    out = Path(args.out)
+    store = open_store(args)  # fails early if the closed-loop store exists without --resume
+    print(f"open loop: collecting {n_problems} problems from closed-loop episodes ...")
+    problems = ss.problem_set(base, n_problems)
+    rows = ss.open_loop(problems, progress=not args.quiet)
+    summary = ss.open_loop_summary(rows)
+    write_csv(rows, out / "open_loop.csv")
+    write_csv(summary, out / "open_loop_summary.csv")
+    png = draw_solver_pareto(summary, out / "solvers.png")
+    print(format_open_loop(summary))
+    if not args.skip_closed:
+        study = ss.closed_loop_study(base, envs, base_seed=args.base_seed)
+        records = list(run_specs(args, study.runs(), store).values())
+        closed, pairs = ss.closed_loop_summary(records)
+        write_csv(closed, out / "closed_loop_summary.csv")
+        write_csv(pairs, out / "closed_loop_pairwise.csv")
+        print(format_closed_loop(closed, pairs))
+    print(f"wrote {out / 'open_loop.csv'}, {out / 'open_loop_summary.csv'}, {png}"
+          + ("" if args.skip_closed else f", {out / 'closed_loop_summary.csv'}, {out / 'closed_loop_pairwise.csv'}"))
+    return 0
+
+
+def format_open_loop(summary) -> str:
+    lines = ["| role | solver | problems | median regret | mean regret | within 0.01 of best | success | median time |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        lines.append(f"| {r['role']} | {r['solver']} | {r['problems']} | {r['median_regret']:.3g} | "
+                     f"{r['mean_regret']:.3g} | {100 * r['within_tol']:.0f}% | {100 * r['success_rate']:.0f}% | "
+                     f"{r['median_time_ms']:.1f} ms |")
+    return "\n".join(lines)
+
+
+def format_closed_loop(summary, pairs) -> str:
+    lines = ["| method | solver | envs | failure rate [95% CI] | reach rate | solver failures | planning time per robot-step |",
+             "|---|---|---|---|---|---|---|"]
+    for r in summary:
+        lines.append(f"| {r['method']} | {r['solver']} | {r['envs']} | "
+                     f"{_rate_ci(r['failure_rate'], r['failure_lo'], r['failure_hi'])} | {r['reach_rate']:.2f} | "
+                     f"{r['solver_failures']} | {r['plan_time_median_ms']:.0f} ms |")
+    lines += ["", "| method | solver vs cem | envs | only cem failed | only solver failed | McNemar p |",
+              "|---|---|---|---|---|---|"]
+    for r in pairs:
+        lines.append(f"| {r['method']} | {r['solver']} | {r['envs']} | {r['only_cem_failed']} | "
+                     f"{r['only_solver_failed']} | {r['p_mcnemar']:.3g} |")
+    return "\n".join(lines)
+
+
 def add_study_parser(sub) -> None:
     study = sub.add_parser("study", help="run a sweep-backed study (fig3, fig4, estimators)")
     ssub = study.add_subparsers(dest="study", required=True)
@@ -199,6 +254,14 @@ def add_study_parser(sub) -> None:
                     help="environment index, as in fig3 (default: 0)")
     add_engine_args(f4, "out/fig4")
     f4.set_defaults(func=cmd_fig4)
+
+    so = ssub.add_parser("solvers", help="every solver on the same problems: open loop and closed loop")
+    so.add_argument("--problems", type=int, default=50, help="open-loop problems (default: 50)")
+    so.add_argument("--envs", type=int, default=5, help="closed-loop environments per cell (default: 5)")
+    so.add_argument("--full", action="store_true", help="100 problems and 50 environments per cell")
+    so.add_argument("--skip-closed", action="store_true", help="only the open-loop part")
+    add_engine_args(so, "out/solvers")
+    so.set_defaults(func=cmd_solvers)
 
     es = ssub.add_parser("estimators", help="closed-form versus exact avoid probability: bias and outcomes")
     es.add_argument("--envs", type=int, default=6, help="environments (default: 6; 100 for the full study)")

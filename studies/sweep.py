@@ -86,8 +86,9 @@ class RunSpec:
 
 @dataclass
 class Study:
-    """A grid of runs. ``axes`` maps a field ('method', 'escorts', 'planner.samples', ...)
-    to its values; ``envs`` environments each; ``solver`` a name or a per-role mapping."""
+    """A grid of runs. ``axes`` maps a field ('method', 'escorts', 'planner.samples', ...,
+    or 'solver') to its values; ``envs`` environments each; ``solver`` a name or a
+    per-role mapping, used when 'solver' is not an axis."""
 
     name: str
     base: Config
@@ -104,6 +105,7 @@ class Study:
         specs: dict[str, RunSpec] = {}
         for values in itertools.product(*(self.axes[n] for n in names)):
             point = dict(zip(names, values))
+            solver = point.pop("solver", self.solver)
             if point.get("method") == "blind":
                 point["escorts"] = 0  # blind has no escorts: one run per environment
             cfg = self.base
@@ -117,9 +119,11 @@ class Study:
             for env in range(self.envs):
                 c = cfg.replace(seed=env_seed(self.base_seed, env))
                 d = c.to_dict()
-                key = run_key(d, self.solver, self.keep_episode)
+                key = run_key(d, solver, self.keep_episode)
                 tags = {**point, "method": c.method, "escorts": c.escorts, "env": env}
-                specs.setdefault(key, RunSpec(key, self.name, tags, d, self.solver, self.keep_episode))
+                if "solver" in self.axes:
+                    tags["solver"] = solver
+                specs.setdefault(key, RunSpec(key, self.name, tags, d, solver, self.keep_episode))
         return list(specs.values())
 
 

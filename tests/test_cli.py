@@ -74,3 +74,20 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     assert figures["dec_cem_step"]["median"] > 0 and figures["dec_cem_step"]["unit"] == "ms"
     assert figures["pa_reward_throughput"]["median"] > 0
     assert "dec_cem_step" in capsys.readouterr().out
+
+
+def test_run_with_a_solver_per_role(tmp_path, tiny_config):
+    out = tmp_path / "o"
+    assert main(["run", "--config", str(tiny_config), "--out", str(out), "--quiet", "--escorts", "1",
+                 "--solver", "pa=ipopt,ea=cem"]) == 0
+    data = json.loads((out / "episode.json").read_text())
+    assert data["solver"] == {"pa": "ipopt", "ea": "cem"}
+    assert [s["solver"] for s in data["record"]["plan_stats"][0]] == ["ipopt", "cem"]
+
+
+@pytest.mark.parametrize("spec, msg", [("newton", "solver must be one of"), ("pa=ipopt", "missing ea"),
+                                       ("pa=ipopt,xx=cem", "roles must be")])
+def test_bad_solver_is_rejected_before_work(spec, msg, tmp_path, capsys):
+    assert main(["run", "--solver", spec, "--out", str(tmp_path / "o")]) == 2
+    assert msg in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

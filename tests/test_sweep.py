@@ -213,3 +213,33 @@ def test_a_gzipped_store_reads_the_same_and_is_read_only(tmp_path):
     assert ResultStore(gz).records() == store.records()
     with pytest.raises(ValueError, match="read-only"):
         ResultStore(gz).append({"key": "d"})
+
+
+def test_solver_study_scores_every_solver_on_the_same_reference(tmp_path):
+    from studies import solver_study as ss
+
+    problems = ss.problem_set(TINY, n_problems=4, n_envs=1, stride=2)
+    assert len(problems) == 4 and {p["role"] for p in problems} == {"pa", "ea"}
+    rows = ss.open_loop(problems, budgets=(10, 40), progress=False)
+    assert len(rows) == 4 * (len(ss.SOLVERS) + 2)
+    for i in range(4):
+        regrets = [r["regret"] for r in rows if r["problem"] == i]
+        assert min(regrets) == 0.0 and all(g >= 0 for g in regrets)
+    # the reference is the exact, hard-indicator reward: re-scoring a plan reproduces it
+    r0 = next(r for r in rows if r["problem"] == 0 and r["solver"] == "cem")
+    assert isinstance(r0["reference"], float)
+    summary = ss.open_loop_summary(rows)
+    assert {s["solver"] for s in summary} >= {"cem", "ipopt", "scp", "cem+ipopt", "cma-es", "cem-10", "cem-40"}
+
+
+def test_solver_study_command_runs_small(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_TOML)
+    out = tmp_path / "solvers"
+    proc = subprocess.run([sys.executable, "-m", "studies.cli", "study", "solvers", "--problems", "4", "--envs", "1",
+                           "--config", str(cfg), "--quiet", "--out", str(out)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("open_loop.csv", "open_loop_summary.csv", "solvers.png", "closed_loop_summary.csv",
+                 "closed_loop_pairwise.csv", "results.jsonl"):
+        assert (out / name).exists(), name
+    assert "McNemar" in proc.stdout

@@ -62,3 +62,18 @@ def test_solver_per_role_and_unknown_solver():
     assert {s["solver"] for step in r.plan_stats for s in step} == {"cem"}
     with pytest.raises(ValueError, match="solver must be one of"):
         run_episode(small_config("se", 1), DecentralisedTeam("nonesuch"))
+
+
+def test_one_joint_sample_is_shared_by_every_own_sample():
+    from studies.bench import bench_context
+
+    ctx = bench_context(samples=8)
+    rng = np.random.default_rng(0)
+    obj = ctx.objective(1)
+    one = {o: rng.normal(0, 0.3, (1, 20)) for o in obj.others}
+    U = rng.normal(0, 0.3, (8, 20))
+    shared = obj.condition(one)(U)
+    tiled = obj.condition({o: np.repeat(v, 8, axis=0) for o, v in one.items()})(U)
+    np.testing.assert_array_equal(shared, tiled)
+    with pytest.raises(ValueError, match="joint samples"):
+        obj.condition({o: np.repeat(v, 3, axis=0) for o, v in one.items()})(U)

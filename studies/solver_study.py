@@ -1,0 +1,176 @@
+"""``escortopt study solvers``: which solver is better where, on exactly the same problems.
+
+**Open loop.** A fixed, seeded set of planning problems taken from real closed-loop
+episodes (Dec-CEM, SE, 2 escorts): at regularly spaced steps, the PA's problem and one
+escort's problem, with the robots' states, the belief of that step and the teammates'
+recorded plans (held fixed, as deterministic distributions).  Every solver -- and CEM at
+several sample budgets -- solves every problem cold (no previous plan), and every plan is
+scored on the SAME reference reward: the numpy objective with the hard range indicator
+and the EXACT (Gauss-Hermite) avoid estimator, teammates at their recorded plans.  Per
+problem, ``regret`` is the best reference reward any solver reached minus this one's.
+
+**Closed loop.** Outcome rates per solver (every robot using it) for blind and SE with 2
+escorts over seeded environments, with Wilson intervals and McNemar tests against CEM.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from escortopt import Belief, Config, PlanningContext, Team, run_episode
+from solvers import DecCEM, make_solver
+
+from .stats import mcnemar_exact, wilson
+from .sweep import Study
+
+SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "cma-es")
+CEM_BUDGETS = (25, 50, 100, 200, 500, 1000)
+CLOSED_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt")
+REFERENCE_POINTS = 8
+
+
+def problem_set(base: Config, n_problems: int = 50, n_envs: int = 4, stride: int = 3) -> list[dict[str, Any]]:
+    """Planning problems from real episodes: (context, robot, teammates' plans) per entry.
+
+    Episodes are SE with 2 escorts, seeds 0, 1, ... (at least ``n_envs`` of them, more if
+    needed); from every ``stride``-th step the PA problem and the first escort's problem
+    are taken, and ``n_problems`` of them are picked evenly spread over all.
+    """
+    cfg0 = base.replace(method="se", escorts=2)
+    found: list[dict[str, Any]] = []
+    env = 0
+    while env < n_envs or len(found) < n_problems:
+        cfg = cfg0.replace(seed=env)
+        res = run_episode(cfg, DecCEM())
+        team = Team.from_config(cfg)
+        for k in range(0, len(res.times), stride):
+            belief = Belief(mean=res.belief_mean[k], info=1.0 / res.belief_var[k])
+            ctx = PlanningContext(cfg, team, res.poses[k].copy(), belief, (True,) * len(team))
+            for robot in (0, team.escorts[0]):
+                plans = {o: res.plans[k][o] for o in range(len(team)) if o != robot}
+                found.append({"env": env, "step": k, "robot": robot, "role": team.roles[robot],
+                              "ctx": ctx, "plans": plans})
+        env += 1
+    pick = np.unique(np.linspace(0, len(found) - 1, n_problems).round().astype(int))  # spread over all envs
+    return [found[i] for i in pick]
+
+
+def reference_score(problem: dict[str, Any], U: np.ndarray) -> float:
+    """The reference reward: hard indicator, exact estimator, teammates at their plans."""
+    ctx = problem["ctx"]
+    planner = replace(ctx.config.planner, estimator="exact", quadrature_points=REFERENCE_POINTS)
+    ref = replace(ctx, config=ctx.config.replace(planner=planner))
+    objective = ref.objective(problem["robot"])
+    fixed = {o: np.asarray(problem["plans"][o], float)[None] for o in objective.others}
+    return float(objective.condition(fixed)(np.asarray(U, float)[None])[0])
+
+
+def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed: int = 0) -> dict[str, Any]:
+    """One cold solve of a problem; the plan's reference score and the wall time."""
+    ctx = problem["ctx"]
+    if samples is not None:
+        planner = replace(ctx.config.planner, samples=samples, elites=max(2, samples // 10))
+        ctx = replace(ctx, config=ctx.config.replace(planner=planner))
+    cfg = ctx.config
+    std = np.full(cfg.planner.horizon, cfg.planner.min_std)
+    others = {o: (np.asarray(plan, float), std) for o, plan in problem["plans"].items()}
+    s = make_solver(solver, cfg, np.random.default_rng(seed))
+    t0 = time.perf_counter()
+    try:
+        s.start(ctx, problem["robot"], None)
+        for _ in range(cfg.planner.rounds):
+            s.improve(others)
+        plan = s.finish()
+        ok, status, U = bool(plan.stats.get("success")), str(plan.stats.get("status")), plan.controls
+    except Exception as exc:  # a failure is data
+        ok, status, U = False, f"{type(exc).__name__}: {exc}", np.zeros(cfg.planner.horizon)
+    elapsed = time.perf_counter() - t0
+    return {"solver": solver if samples is None else f"cem-{samples}", "family": solver,
+            "samples": samples, "success": ok, "status": status, "time_s": elapsed,
+            "reference": reference_score(problem, U) if np.all(np.isfinite(U)) else None}
+
+
+def warm_up(problems: list[dict[str, Any]], solvers=SOLVERS) -> None:
+    """Build every solver's cached graphs and compile the kernels before timing."""
+    seen = set()
+    for pr in problems:
+        key = (pr["role"], pr["ctx"].config.method)
+        if key in seen:
+            continue
+        seen.add(key)
+        for name in solvers:
+            solve(pr, name)
+
+
+def open_loop(problems: list[dict[str, Any]], solvers=SOLVERS, budgets=CEM_BUDGETS,
+              progress: bool = True) -> list[dict[str, Any]]:
+    """Every solver (and CEM at every budget) on every problem: tidy rows with regret."""
+    warm_up(problems, solvers)
+    jobs = [(name, None) for name in solvers] + [("cem", k) for k in budgets]
+    rows = []
+    it = range(len(problems))
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, unit="problem", desc="open loop")
+    for i in it:
+        pr = problems[i]
+        mine = [{"problem": i, "env": pr["env"], "step": pr["step"], "role": pr["role"], **solve(pr, name, k)}
+                for name, k in jobs]
+        scores = [r["reference"] for r in mine if r["reference"] is not None]
+        best = max(scores) if scores else None
+        for r in mine:
+            r["regret"] = None if r["reference"] is None or best is None else best - r["reference"]
+        rows += mine
+    return rows
+
+
+def open_loop_summary(rows: list[dict[str, Any]], tol: float = 1e-2) -> list[dict[str, Any]]:
+    """Per role and solver: median regret, share of problems within ``tol`` nats of the
+    best, success rate and median time."""
+    out = []
+    for role in sorted({r["role"] for r in rows}):
+        for name in dict.fromkeys(r["solver"] for r in rows):
+            mine = [r for r in rows if r["role"] == role and r["solver"] == name]
+            reg = [r["regret"] for r in mine if r["regret"] is not None]
+            out.append({"role": role, "solver": name, "family": mine[0]["family"], "samples": mine[0]["samples"],
+                        "problems": len(mine), "median_regret": statistics.median(reg) if reg else None,
+                        "mean_regret": statistics.fmean(reg) if reg else None,
+                        "within_tol": sum(g <= tol for g in reg) / len(mine),
+                        "success_rate": sum(r["success"] for r in mine) / len(mine),
+                        "median_time_ms": 1e3 * statistics.median(r["time_s"] for r in mine)})
+    return out
+
+
+def closed_loop_study(base: Config, envs: int, solvers=CLOSED_LOOP_SOLVERS, base_seed: int = 0) -> Study:
+    return Study(name="solvers", base=base.replace(method="se", escorts=2), envs=envs, base_seed=base_seed,
+                 axes={"method": ["blind", "se"], "escorts": [2], "solver": list(solvers)})
+
+
+def closed_loop_summary(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
+    ok = [r for r in records if r.get("status") == "ok"]
+    groups: dict[tuple[str, str], dict[int, dict]] = {}
+    for r in ok:
+        groups.setdefault((r["tags"]["method"], r["tags"]["solver"]), {})[r["tags"]["env"]] = r
+    summary, pairs = [], []
+    for (method, solver), runs in sorted(groups.items()):
+        n = len(runs)
+        fail = sum(r["collided"] for r in runs.values())
+        reach = sum(r["reached"] for r in runs.values())
+        f_lo, f_hi = wilson(fail, n)
+        summary.append({"method": method, "solver": solver, "envs": n, "failure_rate": fail / n,
+                        "failure_lo": f_lo, "failure_hi": f_hi, "reach_rate": reach / n,
+                        "solver_failures": sum(r["solver_failures"] for r in runs.values()),
+                        "plan_time_median_ms": 1e3 * statistics.median(r["plan_time_median_s"]
+                                                                       for r in runs.values())})
+        base = groups.get((method, "cem"))
+        if solver != "cem" and base:
+            envs = sorted(set(base) & set(runs))
+            t = mcnemar_exact([base[e]["collided"] for e in envs], [runs[e]["collided"] for e in envs])
+            pairs.append({"method": method, "solver": solver, "envs": len(envs), "only_cem_failed": t["n10"],
+                          "only_solver_failed": t["n01"], "p_mcnemar": t["p"]})
+    return summary, pairs
