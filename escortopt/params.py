@@ -7,12 +7,13 @@ Five frozen dataclasses, one per concern, gathered in :class:`Config`:
 * :class:`Sensor`   -- the escorts' range sensor (values chosen).
 * :class:`Task`     -- the reach-avoid task and the episode's success/failure rules.
 * :class:`Planner`  -- Dec-CEM settings and the reward estimator.
+* :class:`Comms`    -- the communication channel (delay, loss, range, blackout).
 
 Values the paper gives are marked *paper*; every other value is a choice (SPEC section 5)
 with its reason next to it.  Every field is validated when the dataclass is built, so a
 bad value fails before any work starts with a :class:`ConfigError` that names the field
 and the allowed range.  :func:`load_config` reads a TOML file whose tables ``[scenario]``,
-``[dynamics]``, ``[sensor]``, ``[task]``, ``[planner]`` and top-level keys ``method``,
+``[dynamics]``, ``[sensor]``, ``[task]``, ``[planner]``, ``[comms]`` and top-level keys ``method``,
 ``escorts``, ``seed`` override any field.
 """
 
@@ -197,6 +198,44 @@ class Task:
         _in_range("task.time_limit", self.time_limit, 0, 1e6, lo_open=True)
 
 
+@dataclass(frozen=True)
+class Comms:
+    """The communication channel between robots (escortopt.comms): what is delivered, when.
+
+    Every message (a planner's distribution, an escort's measurements) is broadcast; the
+    channel delivers it to each other robot separately, after ``delay`` exchanges, unless
+    it is lost for that receiver.  An exchange is the end of a planning round, or the
+    measurement exchange that starts every step.  The defaults are the paper's
+    synchronous, lossless channel.
+    """
+
+    delay: int = 0
+    """Exchanges a message waits before delivery (0: at the end of the round it was sent in)."""
+    loss: float = 0.0
+    """Independent probability that a message is lost for one receiver."""
+    range: float | None = None
+    """Comms range, m: beyond it a message is also lost with probability
+    1 - exp(-(distance - range) / range_scale). None: unlimited."""
+    range_scale: float = 10.0
+    """Length over which the loss beyond the comms range grows, m."""
+    blackout: bool = False
+    """No message is ever delivered (every robot plans alone on its own measurements)."""
+
+    def __post_init__(self) -> None:
+        _integer("comms.delay", self.delay, 0, 10_000)
+        _in_range("comms.loss", self.loss, 0, 1)
+        if self.range is not None:
+            _positive("comms.range", self.range)
+        _positive("comms.range_scale", self.range_scale)
+        if not isinstance(self.blackout, bool):
+            raise ConfigError(f"comms.blackout must be true or false, got {self.blackout!r}")
+
+    @property
+    def perfect(self) -> bool:
+        """True for the synchronous, lossless channel."""
+        return self == Comms()
+
+
 ESTIMATORS = ("closed", "exact")
 ACTIONS = ("mean", "sample")
 BACKENDS = ("numba", "numpy")
@@ -277,6 +316,8 @@ class Config:
     """The reach-avoid task and the episode's judging rules."""
     planner: Planner = field(default_factory=Planner)
     """Dec-CEM and reward-estimator settings."""
+    comms: Comms = field(default_factory=Comms)
+    """The communication channel (delay, loss, range, blackout)."""
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -302,7 +343,8 @@ class Config:
         return _build(cls, data, "")
 
 
-_SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "sensor": Sensor, "task": Task, "planner": Planner}
+_SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "sensor": Sensor, "task": Task, "planner": Planner,
+             "comms": Comms}
 
 
 def _build(cls, data: dict[str, Any], prefix: str):

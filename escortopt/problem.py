@@ -81,6 +81,13 @@ class PlanningContext:
     active: tuple[bool, ...]
     """A principal that has reached its goal is inactive: it stops and drops out of the
     escorts' rewards."""
+    beliefs: tuple[Belief, ...] | None = None
+    """Each robot's own belief (what it has been told); None: every robot plans on
+    ``belief``."""
+
+    def belief_of(self, r: int) -> Belief:
+        """The belief robot r plans on."""
+        return self.belief if self.beliefs is None else self.beliefs[r]
 
     @property
     def fast(self) -> bool:
@@ -98,10 +105,11 @@ class PlanningContext:
     def objective(self, r: int) -> Objective:
         cfg, team = self.config, self.team
         task, planner = cfg.task, cfg.planner
+        belief = self.belief_of(r)
         if team.roles[r] == PA:
             goal = team.goals[r]
             if self.fast:
-                mean, var = self.belief.mean, self.belief.variance
+                mean, var = belief.mean, belief.variance
                 if planner.estimator == "closed":
                     def score(U):
                         return kernels.pa_reward(self.positions(r, U), mean, var, goal, task.p_obstacle,
@@ -117,7 +125,7 @@ class PlanningContext:
                 return Objective(r, (), lambda _others: score)
 
             def condition_pa(_others):
-                return lambda U: pa_reward(self.positions(r, U), self.belief, goal, task.p_obstacle,
+                return lambda U: pa_reward(self.positions(r, U), belief, goal, task.p_obstacle,
                                            task.object_radius, task.reach_scale,
                                            planner.estimator, planner.quadrature_points)
             return Objective(r, (), condition_pa)
@@ -128,15 +136,15 @@ class PlanningContext:
         others = (pas if needs_pas else ()) + mates
 
         def build(others_U: dict[int, np.ndarray], K: int) -> EscortScorer:
-            counts = np.zeros((K, len(self.belief.info)))
+            counts = np.zeros((K, len(belief.info)))
             count = kernels.visit_counts if self.fast else visit_counts
             for e in mates:
-                counts += count(self.positions(e, others_U[e]), self.belief.mean, cfg.sensor.range)
+                counts += count(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
             if needs_pas and pas:
                 pa_P = np.stack([self.positions(p, others_U[p]) for p in pas], axis=1)
             else:
                 pa_P = np.zeros((K, 0, cfg.planner.horizon, 2))
-            return EscortScorer(cfg.method, self.belief, pa_P, counts, cfg.sensor.range,
+            return EscortScorer(cfg.method, belief, pa_P, counts, cfg.sensor.range,
                                 cfg.sensor.noise_std, task.p_obstacle, task.object_radius,
                                 planner.estimator, planner.quadrature_points, planner.backend)
 

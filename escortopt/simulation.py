@@ -1,9 +1,13 @@
-"""The closed-loop episode: true objects, measurements, shared belief, plan, act.
+"""The closed-loop episode: true objects, measurements, beliefs, plan, act.
 
-Each step: every escort measures the TRUE objects in range; the measurements update the
-shared belief; every robot plans (through a :class:`TeamPlanner`, injected so this
-package never depends on a solver); the first control of each plan is applied; time
-advances.  A PA *collides* when the arc it sweeps during a step passes within the
+Each step: every escort measures the TRUE objects in range and broadcasts its batch on
+the :class:`~escortopt.comms.Channel` (the measurement exchange); every robot folds into
+its OWN belief the batches delivered to it (its own at once, the others' as the channel
+delivers them: at once, later, or never) as one batch in sender order; every robot plans
+(through a :class:`TeamPlanner`, injected so this package never depends on a solver) on
+its own belief, exchanging distributions over the same channel; the first control of
+each plan is applied; time advances.  With the default synchronous, lossless channel
+every robot holds the same belief, the one built from all measurements.  A PA *collides* when the arc it sweeps during a step passes within the
 collision radius of a true object (checked exactly along the arc), *reaches* when the arc
 passes within the goal radius; the episode ends on a collision, when every PA has
 reached, or at the time limit.
@@ -11,6 +15,7 @@ reached, or at the time limit.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -20,6 +25,7 @@ import numpy as np
 
 from . import dynamics
 from .belief import Belief
+from .comms import Channel
 from .params import Config
 from .problem import PA, PlanningContext, Team
 from .sensor import Measurements, measure
@@ -41,9 +47,13 @@ class TeamPlan:
 
 
 class TeamPlanner(Protocol):
-    """Anything that plans for the whole team, one receding-horizon step at a time."""
+    """Anything that plans for the whole team, one receding-horizon step at a time.
 
-    def reset(self, team: Team, config: Config, seed: np.random.SeedSequence) -> None: ...
+    ``reset`` gets the channel the robots must talk through (the episode's, which also
+    carries the measurements)."""
+
+    def reset(self, team: Team, config: Config, seed: np.random.SeedSequence,
+              channel: Channel | None = None) -> None: ...
 
     def plan(self, context: PlanningContext) -> TeamPlan: ...
 
@@ -82,6 +92,8 @@ class EpisodeResult:
     belief_mean: list[np.ndarray] = field(default_factory=list)  # per step (N, 2)
     belief_var: list[np.ndarray] = field(default_factory=list)  # per step (N,)
     n_measurements: list[int] = field(default_factory=list)
+    robot_belief_var: list[np.ndarray] = field(default_factory=list)  # per step (R, N), lossy channels only
+    channel_stats: dict[str, int] = field(default_factory=dict)
     plan_stats: list[list[dict[str, Any]]] = field(default_factory=list)
     final_poses: np.ndarray | None = None
     information_gain: float = 0.0
@@ -107,6 +119,7 @@ class EpisodeResult:
                 "median_per_robot": np.median(plan_time, axis=0).tolist() if plan_time.size else [],
             },
             "solver_failures": int(sum(not s.get("success", True) for st in self.plan_stats for s in st)),
+            "channel": self.channel_stats,
             "parameters": cfg.to_dict(),
             "roles": list(Team.from_config(cfg).roles),
             "record": {
@@ -119,6 +132,7 @@ class EpisodeResult:
                 "belief_mean": [m.tolist() for m in self.belief_mean],
                 "belief_var": [v.tolist() for v in self.belief_var],
                 "n_measurements": self.n_measurements,
+                "robot_belief_var": [v.tolist() for v in self.robot_belief_var],
                 "plan_stats": self.plan_stats,
             },
         }
@@ -132,12 +146,14 @@ def run_episode(cfg: Config, planner: TeamPlanner,
     dyn, task, sensor = cfg.dynamics, cfg.task, cfg.sensor
     objects, belief = environment(cfg)
     prior = belief
-    _, noise_seed, planner_seed = np.random.SeedSequence(cfg.seed).spawn(3)
+    _, noise_seed, planner_seed, channel_seed = np.random.SeedSequence(cfg.seed).spawn(4)
     noise_rng = np.random.default_rng(noise_seed)
-    planner.reset(team, cfg, planner_seed)
+    channel = Channel(len(team), cfg.comms, np.random.default_rng(channel_seed))
+    planner.reset(team, cfg, planner_seed, channel)
 
     pas, eas = team.principals, team.escorts
     states = team.starts.copy()
+    beliefs = [belief] * len(team)  # each robot's own; `belief` is the fused one (all measurements)
     status = ["active"] * len(pas)  # active | reached | collided
     time_to_goal: list[float | None] = [None] * len(pas)
     clearance = math.inf
@@ -147,14 +163,27 @@ def run_episode(cfg: Config, planner: TeamPlanner,
 
     for k in range(n_steps):
         t = k * dyn.dt
-        meas = measure(states[eas, :2], objects, sensor.range, sensor.noise_std, noise_rng) \
-            if eas else Measurements.empty()
+        channel.set_positions(states[:, :2])
+        own = {b: dataclasses.replace(m, sensor=np.full(len(m), b)) for b in eas
+               for m in [measure(states[b:b + 1, :2], objects, sensor.range, sensor.noise_std, noise_rng)]}
+        for b in eas:
+            channel.broadcast(b, own[b], kind="meas")
+        channel.end_round()  # the measurement exchange
+        for r in range(len(team)):
+            batches = dict(channel.collect(r))
+            if r in own:
+                batches[r] = own[r]
+            beliefs[r] = beliefs[r].update(_concat([batches[s] for s in sorted(batches)]), sensor.noise_std)
+        meas = _concat([own[b] for b in eas])
         belief = belief.update(meas, sensor.noise_std)
         active = tuple(status[j] == "active" for j in range(len(pas))) + (True,) * len(eas)
-        ctx = PlanningContext(config=cfg, team=team, states=states.copy(), belief=belief, active=active)
+        ctx = PlanningContext(config=cfg, team=team, states=states.copy(), belief=belief, active=active,
+                              beliefs=tuple(beliefs))
         plan = planner.plan(ctx)
         u = np.clip(np.nan_to_num(np.asarray(plan.first, float)), -dyn.u_max, dyn.u_max)
 
+        if not cfg.comms.perfect:
+            result.robot_belief_var.append(np.array([b.variance for b in beliefs]))
         result.times.append(t)
         result.poses.append(states.copy())
         result.controls.append(u.copy())
@@ -196,5 +225,15 @@ def run_episode(cfg: Config, planner: TeamPlanner,
         result.time_to_goal = max(time_to_goal)  # type: ignore[type-var]
     result.min_clearance = clearance
     result.information_gain = prior.information_gain(belief)
+    result.channel_stats = channel.stats()
     result.wall_time_s = time.perf_counter() - t_start
     return result
+
+
+def _concat(batches: list[Measurements]) -> Measurements:
+    """One batch of several, in the given order."""
+    if not batches:
+        return Measurements.empty()
+    return Measurements(index=np.concatenate([m.index for m in batches]),
+                        value=np.concatenate([m.value for m in batches]),
+                        sensor=np.concatenate([m.sensor for m in batches]))

@@ -159,7 +159,7 @@ def _escort_expr(key: RewardKey, s: dict[str, ca.SX], U: ca.SX) -> ca.SX:
 def reward_key(ctx: PlanningContext, robot: int) -> RewardKey:
     """The size of robot ``robot``'s reward in this planning problem."""
     cfg, team = ctx.config, ctx.team
-    T, N = cfg.planner.horizon, len(ctx.belief.info)
+    T, N = cfg.planner.horizon, len(ctx.belief_of(robot).info)
     if team.roles[robot] == PA:
         return RewardKey("pa", T, N, estimator=cfg.planner.estimator, points=cfg.planner.quadrature_points)
     A = len(_active_principals(ctx)) if cfg.method in ("si", "se") else 0
@@ -185,17 +185,18 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
     cfg, team = ctx.config, ctx.team
     dyn, task, sensor = cfg.dynamics, cfg.task, cfg.sensor
     T = cfg.planner.horizon
-    mean_cols = ctx.belief.mean.T  # (2, N)
+    belief = ctx.belief_of(robot)
+    mean_cols = belief.mean.T  # (2, N)
     if team.roles[robot] == PA:
         goal = team.goals[team.principals.index(robot)]
-        return dict(x0=ctx.states[robot], mean=mean_cols, variance=ctx.belief.variance, goal=goal,
+        return dict(x0=ctx.states[robot], mean=mean_cols, variance=belief.variance, goal=goal,
                     speed=team.speeds[robot], dt=dyn.dt, u_max=dyn.u_max, P_O=task.p_obstacle,
                     r_O=task.object_radius, r_D=task.reach_scale)
     mates = _mates(ctx, robot)
     values: dict[str, np.ndarray | float] = dict(
         x0_E=np.stack([ctx.states[e] for e in [robot, *mates]], axis=1),  # (3, B), own column first
         U_mates=np.stack([np.asarray(others[e][0], float) for e in mates], axis=1) if mates else np.zeros((T, 0)),
-        mean=mean_cols, info=ctx.belief.info, speed=team.speeds[robot], dt=dyn.dt, u_max=dyn.u_max,
+        mean=mean_cols, info=belief.info, speed=team.speeds[robot], dt=dyn.dt, u_max=dyn.u_max,
         R_S=sensor.range, sigma=sensor.noise_std, sharpness=sharpness)
     if cfg.method in ("si", "se"):
         pas = _active_principals(ctx)

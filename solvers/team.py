@@ -49,12 +49,13 @@ class DecentralisedTeam:
     def solver_name(self, role: str) -> str:
         return self.solvers if isinstance(self.solvers, str) else self.solvers[role]
 
-    def reset(self, team: Team, config: Config, seed: np.random.SeedSequence) -> None:
+    def reset(self, team: Team, config: Config, seed: np.random.SeedSequence, channel: Channel | None = None) -> None:
+        """A new episode; ``channel`` is the episode's (else one from channel_factory)."""
         self.team, self.config = team, config
         rngs = [np.random.default_rng(s) for s in seed.spawn(len(team))]
         self.robots = [make_solver(self.solver_name(role), config, rng) for role, rng in zip(team.roles, rngs)]
         self.previous: list[np.ndarray | None] = [None] * len(team)
-        self.channel = self.channel_factory(len(team))
+        self.channel = channel if channel is not None else self.channel_factory(len(team))
         self.step = 0
 
     def _distribution_from(self, message, now: int) -> Distribution:

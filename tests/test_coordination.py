@@ -13,17 +13,15 @@ import pytest
 from escortopt import Belief, Config, PlanningContext, Team
 from escortopt.belief import visit_counts
 from escortopt.comms import Channel
-from escortopt.params import Planner, Scenario
+from escortopt.params import Comms, Planner, Scenario
 from solvers import DecCEM
 
 A, B = (45.0, 72.0), (45.0, 28.0)
 
 
-class DeafChannel(Channel):
-    """Every message is lost."""
-
-    def end_round(self):
-        self._outbox.clear()
+def DeafChannel(n_robots):
+    """Every message is lost: a blackout."""
+    return Channel(n_robots, Comms(blackout=True))
 
 
 def _covered(channel_factory, seed):
