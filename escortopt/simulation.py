@@ -143,14 +143,24 @@ def run_episode(cfg: Config, planner: TeamPlanner,
     """Run one closed-loop episode. ``on_step(step, n_steps)`` is called after each step."""
     t_start = time.perf_counter()
     team = Team.from_config(cfg)
-    dyn, task, sensor = cfg.dynamics, cfg.task, cfg.sensor
     objects, belief = environment(cfg)
-    prior = belief
     _, noise_seed, planner_seed, channel_seed = np.random.SeedSequence(cfg.seed).spawn(4)
     noise_rng = np.random.default_rng(noise_seed)
     channel = Channel(len(team), cfg.comms, np.random.default_rng(channel_seed))
     planner.reset(team, cfg, planner_seed, channel)
+    try:
+        return _run(cfg, planner, on_step, team, objects, belief, noise_rng, channel, t_start)
+    finally:
+        close = getattr(planner, "close", None)
+        if close is not None:
+            close()
 
+
+def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.ndarray, belief: Belief,
+         noise_rng: np.random.Generator, channel: Channel, t_start: float) -> EpisodeResult:
+    """The episode's loop (run_episode sets it up and always closes the planner)."""
+    dyn, task, sensor = cfg.dynamics, cfg.task, cfg.sensor
+    prior = belief
     pas, eas = team.principals, team.escorts
     states = team.starts.copy()
     beliefs = [belief] * len(team)  # each robot's own; `belief` is the fused one (all measurements)

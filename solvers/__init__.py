@@ -9,7 +9,8 @@ from . import cma_es, hybrid, ipopt_mpc, scp  # noqa: F401  (registers the solve
 from .base import SOLVERS, RobotPlan, RobotSolver, make_solver, register
 from .cem import CEMSolver, GaussianCEM, cem_maximise
 from .dec_cem import DecCEM
-from .team import DecentralisedTeam
+from .processes import ProcessTeam
+from .team import DecentralisedTeam, RobotAgent
 
-__all__ = ["CEMSolver", "DecCEM", "DecentralisedTeam", "GaussianCEM", "RobotPlan", "RobotSolver", "SOLVERS",
+__all__ = ["CEMSolver", "DecCEM", "DecentralisedTeam", "ProcessTeam", "RobotAgent", "GaussianCEM", "RobotPlan", "RobotSolver", "SOLVERS",
            "cem_maximise", "make_solver", "register"]

@@ -20,8 +20,9 @@ failure (``success``, ``status``, ``fallback``).
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -30,15 +31,88 @@ from escortopt.params import Config
 from escortopt.problem import PlanningContext, Team
 from escortopt.simulation import TeamPlan
 
-from .base import Distribution, make_solver, shifted
+from .base import Distribution, RobotSolver, make_solver, shifted
+
+
+class RobotAgent:
+    """One robot's side of the team: its solver, its previous plan, what it makes of its
+    messages, and its failure handling.  It sees only its own planning context (with its
+    own belief) and the messages the channel delivered to it; the team planner moves the
+    messages.  The same agent runs in this process (:class:`DecentralisedTeam`) or in a
+    process of its own (:class:`solvers.processes.ProcessTeam`).
+    """
+
+    def __init__(self, robot: int, solver: RobotSolver, config: Config):
+        self.robot, self.solver, self.config = robot, solver, config
+        self.previous: np.ndarray | None = None
+
+    def _timed(self, fn, *args):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args)
+        except Exception as exc:  # a failing solver is data, not a crash
+            if self.error is None:
+                self.error = f"{type(exc).__name__}: {exc}"
+            return None
+        finally:
+            self.elapsed += time.perf_counter() - t0
+
+    def distribution_from(self, message, now: int) -> Distribution:
+        """A teammate's distribution from its latest message, aligned to step ``now``."""
+        p = self.config.planner
+        mean, std = np.zeros(p.horizon), np.full(p.horizon, p.init_std)
+        if message is not None:
+            sent, m, s = message
+            k = now - sent
+            if k < p.horizon:
+                mean[: p.horizon - k], std[: p.horizon - k] = m[k:], s[k:]
+        return mean, std
+
+    def start(self, ctx: PlanningContext, now: int) -> None:
+        self.now, self.elapsed, self.error = now, 0.0, None
+        self._timed(self.solver.start, ctx, self.robot, self.previous)
+
+    def improve(self, inbox: dict[int, Any], n_robots: int) -> tuple | None:
+        """One round: returns the message to broadcast, or None after a failure."""
+        if self.error is not None:
+            return None
+        others = {o: self.distribution_from(inbox.get(o), self.now) for o in range(n_robots) if o != self.robot}
+        dist = self._timed(self.solver.improve, others)
+        if dist is None:
+            return None
+        return (self.now, np.asarray(dist[0], float).copy(), np.asarray(dist[1], float).copy())
+
+    def finish(self) -> tuple[np.ndarray, float, dict[str, Any]]:
+        """The step's plan (T,), the control to apply, and the statistics; a failed or
+        non-finite plan becomes the previous plan shifted, recorded as a failure."""
+        T, name = self.config.planner.horizon, self.solver.name
+        plan = self._timed(self.solver.finish) if self.error is None else None
+        ok = (plan is not None and bool(plan.stats.get("success", False))
+              and np.all(np.isfinite(plan.controls)) and np.isfinite(plan.first))
+        if ok:
+            controls, first = np.asarray(plan.controls, float), float(plan.first)
+            st = {"solver": name, **plan.stats, "reward": _finite_or_none(plan.reward)}
+        else:
+            controls = shifted(self.previous, T)
+            first = float(controls[0])
+            status = self.error or (plan.stats.get("status", "failed") if plan is not None else "failed")
+            if plan is not None and plan.stats.get("success", False):
+                status = "non-finite controls"
+            st = {"solver": name, **(plan.stats if plan is not None else {}), "success": False,
+                  "status": status, "fallback": "previous plan shifted",
+                  "reward": _finite_or_none(plan.reward) if plan is not None else None}
+            st.setdefault("iterations", 0)
+        st["time_s"] = float(self.elapsed)
+        self.previous = controls.copy()
+        return controls, first, st
 
 
 class DecentralisedTeam:
-    """Team planner (a :class:`escortopt.TeamPlanner`).
+    """Team planner (a :class:`escortopt.TeamPlanner`) with every agent in this process.
 
     solvers: one solver name for every robot (``"cem"``) or one per role
-    (``{"pa": "ipopt", "ea": "cem"}``); channel_factory builds the channel from the number
-    of robots.
+    (``{"pa": "ipopt", "ea": "cem"}``); channel_factory builds a channel from the number
+    of robots when ``reset`` is not given the episode's.
     """
 
     def __init__(self, solvers: str | Mapping[str, str] = "cem", channel_factory=Channel):
@@ -52,82 +126,46 @@ class DecentralisedTeam:
     def reset(self, team: Team, config: Config, seed: np.random.SeedSequence, channel: Channel | None = None) -> None:
         """A new episode; ``channel`` is the episode's (else one from channel_factory)."""
         self.team, self.config = team, config
-        rngs = [np.random.default_rng(s) for s in seed.spawn(len(team))]
-        self.robots = [make_solver(self.solver_name(role), config, rng) for role, rng in zip(team.roles, rngs)]
-        self.previous: list[np.ndarray | None] = [None] * len(team)
         self.channel = channel if channel is not None else self.channel_factory(len(team))
         self.step = 0
+        self._start_agents([self.solver_name(role) for role in team.roles], seed.spawn(len(team)))
 
-    def _distribution_from(self, message, now: int) -> Distribution:
-        """A teammate's distribution from its latest message, aligned to step ``now``."""
-        p = self.config.planner
-        mean, std = np.zeros(p.horizon), np.full(p.horizon, p.init_std)
-        if message is not None:
-            sent, m, s = message
-            k = now - sent
-            if k < p.horizon:
-                mean[: p.horizon - k], std[: p.horizon - k] = m[k:], s[k:]
-        return mean, std
+    def _start_agents(self, names: list[str], seeds: list[np.random.SeedSequence]) -> None:
+        self.agents = [RobotAgent(r, make_solver(name, self.config, np.random.default_rng(sd)), self.config)
+                       for r, (name, sd) in enumerate(zip(names, seeds))]
+        self.names = names
+
+    def _call(self, method: str, args: dict[int, tuple]) -> dict[int, Any]:
+        """Call ``method`` on the agents in ``args`` (one after the other, here)."""
+        return {r: getattr(self.agents[r], method)(*a) for r, a in args.items()}
+
+    def close(self) -> None:
+        """Nothing to release for in-process agents."""
 
     def plan(self, ctx: PlanningContext) -> TeamPlan:
-        p = self.config.planner
-        R, T = len(self.team), p.horizon
+        R, T = len(self.team), self.config.planner.horizon
         now = self.step
         self.step += 1
-        elapsed = np.zeros(R)
-        errors: list[str | None] = [None] * R
-
-        def timed(r, fn, *args):
-            t0 = time.perf_counter()
-            try:
-                return fn(*args)
-            except Exception as exc:  # a failing solver is data, not a crash
-                errors[r] = f"{type(exc).__name__}: {exc}"
-                return None
-            finally:
-                elapsed[r] += time.perf_counter() - t0
-
         active = [r for r in range(R) if ctx.active[r]]
-        for r in active:
-            timed(r, self.robots[r].start, ctx, r, self.previous[r])
-        for _ in range(p.rounds):
-            inbox = [self.channel.receive(r) for r in range(R)]  # one snapshot per round
+        # each agent sees its own belief only
+        own = {r: dataclasses.replace(ctx, belief=ctx.belief_of(r), beliefs=None) for r in active}
+        self._call("start", {r: (own[r], now) for r in active})
+        for _ in range(self.config.planner.rounds):
+            inbox = {r: self.channel.receive(r) for r in active}  # one snapshot per round
+            sent = self._call("improve", {r: (inbox[r], R) for r in active})
             for r in active:
-                if errors[r] is not None:
-                    continue
-                others = {o: self._distribution_from(inbox[r].get(o), now) for o in range(R) if o != r}
-                dist = timed(r, self.robots[r].improve, others)
-                if dist is not None:
-                    self.channel.broadcast(r, (now, np.asarray(dist[0], float).copy(),
-                                               np.asarray(dist[1], float).copy()))
+                if sent[r] is not None:
+                    self.channel.broadcast(r, sent[r])
             self.channel.end_round()
-
+        done = self._call("finish", {r: () for r in active})
         controls, first, stats = np.zeros((R, T)), np.zeros(R), []
         for r in range(R):
-            name = self.robots[r].name
-            if r not in active:
-                stats.append({"solver": name, "success": True, "status": "inactive", "iterations": 0,
-                              "time_s": 0.0, "reward": None})
-                continue
-            plan = timed(r, self.robots[r].finish) if errors[r] is None else None
-            ok = (plan is not None and bool(plan.stats.get("success", False))
-                  and np.all(np.isfinite(plan.controls)) and np.isfinite(plan.first))
-            if ok:
-                controls[r], first[r] = plan.controls, plan.first
-                st = {"solver": name, **plan.stats, "reward": _finite_or_none(plan.reward)}
+            if r in done:
+                controls[r], first[r], st = done[r]
             else:
-                controls[r] = shifted(self.previous[r], T)
-                first[r] = controls[r, 0]
-                status = errors[r] or (plan.stats.get("status", "failed") if plan is not None else "failed")
-                if plan is not None and plan.stats.get("success", False):
-                    status = "non-finite controls"
-                st = {"solver": name, **(plan.stats if plan is not None else {}), "success": False,
-                      "status": status, "fallback": "previous plan shifted",
-                      "reward": _finite_or_none(plan.reward) if plan is not None else None}
-                st.setdefault("iterations", 0)
-            st["time_s"] = float(elapsed[r])
+                st = {"solver": self.names[r], "success": True, "status": "inactive", "iterations": 0,
+                      "time_s": 0.0, "reward": None}
             stats.append(st)
-            self.previous[r] = controls[r].copy()
         return TeamPlan(controls=controls, first=first, stats=stats)
 
 

@@ -1,6 +1,7 @@
 """The ``escortopt`` command line.
 
-    escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--config FILE] [--out DIR] [--gif]
+    escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes]
+                  [--config FILE] [--out DIR] [--gif]
     escortopt bench [--repeats R] [--json FILE]
     escortopt calibrate [--seeds N] [--workers W] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
@@ -44,13 +45,15 @@ def parse_solver(text: str):
     return roles
 
 
-def _episode(cfg, progress: bool, solver="cem"):
-    """Run one episode (any solver per role) with an optional progress bar over steps."""
+def _episode(cfg, progress: bool, solver="cem", processes: bool = False):
+    """Run one episode (any solver per role; each robot in its own process if asked),
+    with an optional progress bar over steps."""
     from escortopt import run_episode
-    from solvers import DecentralisedTeam
+    from solvers import DecentralisedTeam, ProcessTeam
 
+    team = (ProcessTeam if processes else DecentralisedTeam)(solver)
     if not progress:
-        return run_episode(cfg, DecentralisedTeam(solver))
+        return run_episode(cfg, team)
     from tqdm import tqdm
 
     bar = tqdm(total=int(round(cfg.task.time_limit / cfg.dynamics.dt)), unit="step",
@@ -61,7 +64,7 @@ def _episode(cfg, progress: bool, solver="cem"):
         bar.update(1)
 
     try:
-        return run_episode(cfg, DecentralisedTeam(solver), on_step=on_step)
+        return run_episode(cfg, team, on_step=on_step)
     finally:
         bar.close()
 
@@ -71,8 +74,8 @@ def cmd_run(args) -> int:
     solver = parse_solver(args.solver)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = _episode(cfg, progress=not args.quiet, solver=solver)
-    data = {"solver": solver, **result.to_dict()}
+    result = _episode(cfg, progress=not args.quiet, solver=solver, processes=args.decentralised == "processes")
+    data = {"solver": solver, "decentralised": args.decentralised, **result.to_dict()}
     (out / "episode.json").write_text(json.dumps(data))
     from .plots import draw_episode, write_gif
 
@@ -137,6 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default="out", help="output directory (default: out)")
     run.add_argument("--solver", default="cem",
                      help="solver of every robot (cem, ipopt, scp, cem+ipopt, cma-es) or per role: pa=ipopt,ea=cem")
+    run.add_argument("--decentralised", choices=("in-process", "processes"), default="in-process",
+                     help="run every robot's planner in this process (default) or in a process of its own")
     run.add_argument("--gif", action="store_true", help="also write an animation episode.gif")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)

@@ -106,33 +106,40 @@ def draw_estimator_bias(rows: list[dict[str, Any]], path) -> Path:
 
 def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
     """Reward reached versus wall time per solver (open loop), one panel per role:
-    median regret to the best plan found (reference reward, lower is better) against the
+    mean regret to the best plan found (reference reward, lower is better) against the
     median solve time; CEM's sample budgets are joined by a line."""
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
     roles = sorted({r["role"] for r in summary})
-    fig = Figure(figsize=(6 * len(roles), 4.6))
+    fig = Figure(figsize=(6.5 * len(roles), 5.2))
     axes = np.atleast_1d(fig.subplots(1, len(roles)))
     colors = {"cem": "#2ca02c", "ipopt": "#1f77b4", "scp": "#ff7f0e", "cem+ipopt": "#9467bd", "cma-es": "#8c564b"}
     for ax, role in zip(axes, roles):
-        rows = [r for r in summary if r["role"] == role and r["median_regret"] is not None]
+        rows = [r for r in summary if r["role"] == role and r["mean_regret"] is not None]
+        floor = 1e-6  # a regret of 0 is drawn on the floor
         budget = sorted((r for r in rows if r["samples"] is not None), key=lambda r: r["samples"])
         if budget:
-            ax.plot([r["median_time_ms"] for r in budget], [r["median_regret"] for r in budget], "-o",
-                    color=colors["cem"], alpha=0.5, ms=4, label="CEM, K = " + ", ".join(str(r["samples"]) for r in budget))
+            ax.plot([r["median_time_ms"] for r in budget], [max(r["mean_regret"], floor) for r in budget], "-o",
+                    color=colors["cem"], alpha=0.5, ms=4, label="CEM at K = " + ", ".join(str(r["samples"]) for r in budget))
             for r in budget:
-                ax.annotate(str(r["samples"]), (r["median_time_ms"], r["median_regret"]), fontsize=7,
-                            xytext=(3, 3), textcoords="offset points")
+                ax.annotate(f"K={r['samples']}", (r["median_time_ms"], max(r["mean_regret"], floor)), fontsize=7,
+                            xytext=(3, 4), textcoords="offset points", color="#2ca02c")
         for r in rows:
             if r["samples"] is None:
-                ax.plot(r["median_time_ms"], r["median_regret"], "s", ms=9, color=colors.get(r["solver"], "black"),
-                        markeredgecolor="black", label=f"{r['solver']} ({100 * r['success_rate']:.0f}% success)")
+                ax.plot(r["median_time_ms"], max(r["mean_regret"], floor), "s", ms=9,
+                        color=colors.get(r["solver"], "black"), markeredgecolor="black",
+                        label=f"{r['solver']}: {100 * r['within_tol']:.0f}% within 0.01 of best, "
+                              f"{100 * r['success_rate']:.0f}% success")
         ax.set_xscale("log")
-        ax.set_yscale("symlog", linthresh=1e-3)
+        ax.set_yscale("log")
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("median solve time per problem [ms]")
-        ax.set_ylabel("median regret to the best plan [reference reward]")
+        ax.set_ylabel("mean regret to the best plan found [reference reward]")
         ax.set_title(f"{'PA' if role == 'pa' else 'escort (SE)'} problems ({rows[0]['problems'] if rows else 0})")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7, loc="upper right")
-    fig.suptitle("Open loop: every solver on the same problems, scored on the same reference reward "
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1, frameon=False)
+    fig.suptitle("Open loop: every solver on the same problems, scored on one reference reward "
                  "(hard indicator, exact estimator)", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     return _save(fig, path)

@@ -91,3 +91,10 @@ def test_bad_solver_is_rejected_before_work(spec, msg, tmp_path, capsys):
     assert main(["run", "--solver", spec, "--out", str(tmp_path / "o")]) == 2
     assert msg in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_run_with_robots_as_processes(tmp_path, tiny_config):
+    out = tmp_path / "o"
+    assert main(["run", "--config", str(tiny_config), "--out", str(out), "--quiet", "--escorts", "1",
+                 "--decentralised", "processes"]) == 0
+    assert json.loads((out / "episode.json").read_text())["decentralised"] == "processes"

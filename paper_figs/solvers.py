@@ -1,0 +1,49 @@
+"""Draw the solver-comparison figure from a stored solver study.
+
+    python paper_figs/solvers.py [paper_figs/results/solvers] [--out paper_figs/solvers.png]
+
+Reads the study's tables (``open_loop_summary.csv``, ``closed_loop_summary.csv``,
+``closed_loop_pairwise.csv``, written by ``escortopt study solvers``); never solves.
+"""
+
+import argparse
+import csv
+from pathlib import Path
+
+from studies.figures import draw_solver_pareto
+from studies.study_cli import format_closed_loop, format_open_loop
+
+HERE = Path(__file__).resolve().parent
+
+
+def _read(path: Path) -> list[dict]:
+    def num(v):
+        if v == "":
+            return None
+        for cast in (int, float):
+            try:
+                return cast(v)
+            except ValueError:
+                pass
+        return {"True": True, "False": False}.get(v, v)
+
+    with path.open() as fh:
+        return [{k: num(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("study", nargs="?", type=Path, default=HERE / "results" / "solvers")
+    parser.add_argument("--out", type=Path, default=HERE / "solvers.png")
+    args = parser.parse_args()
+    summary = _read(args.study / "open_loop_summary.csv")
+    print(format_open_loop(summary))
+    closed = args.study / "closed_loop_summary.csv"
+    if closed.exists():
+        print()
+        print(format_closed_loop(_read(closed), _read(args.study / "closed_loop_pairwise.csv")))
+    print(f"wrote {draw_solver_pareto(summary, args.out)}")
+
+
+if __name__ == "__main__":
+    main()
