@@ -143,3 +143,35 @@ def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
                  "(hard indicator, exact estimator)", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.95))
     return _save(fig, path)
+
+
+def draw_comms(rows: list[dict[str, Any]], path, rounds: int = 2) -> Path:
+    """PA failure rate (Wilson 95% bands) against message loss and against delay."""
+    fig = Figure(figsize=(12, 4.3))
+    a, b = fig.subplots(1, 2)
+    blind = next((r for r in rows if r["method"] == "blind"), None)
+    for ax, axis, label in ((a, "loss", "independent message loss probability"),
+                            (b, "delay", f"message delay [steps of {rounds} rounds + 1 measurement exchange]")):
+        for m in ("se", "mi-ucb"):
+            other = "delay" if axis == "loss" else "loss"
+            pts = sorted((r for r in rows if r["method"] == m and r[other] == 0), key=lambda r: r[axis])
+            x = np.array([r[axis] for r in pts], float)
+            if axis == "delay":
+                x = x / (rounds + 1)
+            name, color = METHOD_STYLE[m]
+            if m == "mi-ucb":
+                color = "#707070"
+            ax.plot(x, [r["failure_rate"] for r in pts], "-o", color=color, label=name)
+            ax.fill_between(x, [r["failure_lo"] for r in pts], [r["failure_hi"] for r in pts], color=color, alpha=0.15)
+        if blind is not None:
+            ax.axhline(blind["failure_rate"], color="black", ls="--", lw=1, label="blind (no escorts)")
+            ax.axhspan(blind["failure_lo"], blind["failure_hi"], color="black", alpha=0.06)
+        ax.set_xlabel(label)
+        ax.set_ylabel("PA failure rate (collision)")
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left")
+    n = sorted({r["envs"] for r in rows})
+    fig.suptitle(f"Dec-CEM with a degraded channel, 2 escorts ({'/'.join(map(str, n))} environments per point)")
+    fig.tight_layout()
+    return _save(fig, path)

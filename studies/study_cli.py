@@ -237,6 +237,39 @@ def format_closed_loop(summary, pairs) -> str:
     return "\n".join(lines)
 
 
+def cmd_comms(args) -> int:
+    from . import comms_study as cs
+    from .figures import draw_comms
+
+    envs = 100 if args.full else args.envs
+    if envs < 1:
+        raise ConfigError(f"envs must be an integer >= 1, got {envs}")
+    base = load_config(args.config)
+    store = open_store(args)
+    records = list(run_specs(args, cs.comms_runs(base, envs, args.base_seed), store).values())
+    rows, tests = cs.summarise(records)
+    out = Path(args.out)
+    write_csv(rows, out / "summary.csv")
+    write_csv(tests, out / "pairwise.csv")
+    png = draw_comms(rows, out / "comms.png", base.planner.rounds)
+    print(format_comms(rows, tests))
+    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
+    return 0
+
+
+def format_comms(rows, tests) -> str:
+    lines = ["| method | loss | delay [exchanges] | envs | failure rate [95% CI] | reach rate |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['method']} | {r['loss']:g} | {r['delay']} | {r['envs']} | "
+                     f"{_rate_ci(r['failure_rate'], r['failure_lo'], r['failure_hi'])} | {r['reach_rate']:.2f} |")
+    lines += ["", "| method | loss | delay | envs | only perfect failed | only degraded failed | McNemar p |",
+              "|---|---|---|---|---|---|---|"]
+    for t in tests:
+        lines.append(f"| {t['method']} | {t['loss']:g} | {t['delay']} | {t['envs']} | {t['only_perfect_failed']} | "
+                     f"{t['only_degraded_failed']} | {t['p_mcnemar']:.3g} |")
+    return "\n".join(lines)
+
+
 def add_study_parser(sub) -> None:
     study = sub.add_parser("study", help="run a sweep-backed study (fig3, fig4, estimators)")
     ssub = study.add_subparsers(dest="study", required=True)
@@ -262,6 +295,12 @@ def add_study_parser(sub) -> None:
     so.add_argument("--skip-closed", action="store_true", help="only the open-loop part")
     add_engine_args(so, "out/solvers")
     so.set_defaults(func=cmd_solvers)
+
+    co = ssub.add_parser("comms", help="PA failure rate as messages are lost or delayed (SE, MI-UCB, 2 escorts)")
+    co.add_argument("--envs", type=int, default=10, help="environments per point (default: 10)")
+    co.add_argument("--full", action="store_true", help="100 environments per point")
+    add_engine_args(co, "out/comms")
+    co.set_defaults(func=cmd_comms)
 
     es = ssub.add_parser("estimators", help="closed-form versus exact avoid probability: bias and outcomes")
     es.add_argument("--envs", type=int, default=6, help="environments (default: 6; 100 for the full study)")

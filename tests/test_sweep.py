@@ -243,3 +243,19 @@ def test_solver_study_command_runs_small(tmp_path):
                  "closed_loop_pairwise.csv", "results.jsonl"):
         assert (out / name).exists(), name
     assert "McNemar" in proc.stdout
+
+
+def test_comms_study_and_its_script(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_TOML)
+    out = tmp_path / "comms"
+    subprocess.run([sys.executable, "-m", "studies.cli", "study", "comms", "--envs", "1", "--config", str(cfg),
+                    "--quiet", "--out", str(out)], check=True, capture_output=True)
+    recs = ResultStore(out / "results.jsonl").latest().values()
+    from studies.comms_study import DELAYS, LOSSES, METHODS
+    assert len(recs) == len(METHODS) * (len(LOSSES) + len(DELAYS) - 1) + 1  # the perfect point once, blind once
+    root = Path(__file__).resolve().parents[1]
+    png = tmp_path / "c.png"
+    subprocess.run([sys.executable, str(root / "paper_figs" / "comms.py"), str(out / "results.jsonl"), "--out",
+                    str(png)], check=True, capture_output=True)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
