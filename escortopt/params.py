@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 METHODS = ("blind", "mi-ucb", "si", "se")
+MAX_STEPS = 1e6
+"""Most steps an episode may have (task.time_limit / dynamics.dt)."""
 """Escort methods: ``blind`` has no escorts; the others name the escorts' reward."""
 
 
@@ -40,9 +42,13 @@ class ConfigError(ValueError):
 def _finite(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{name} must be a number, got {value!r}")
-    if not math.isfinite(value):
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond the float range
+        raise ConfigError(f"{name} must be a finite number, got an integer with {len(str(value))} digits") from None
+    if not math.isfinite(v):
         raise ConfigError(f"{name} must be finite, got {value!r}")
-    return float(value)
+    return v
 
 
 def _positive(name: str, value: Any) -> None:
@@ -56,7 +62,7 @@ def _in_range(name: str, value: Any, lo: float, hi: float, *, lo_open=False, hi_
     above = v >= hi if hi_open else v > hi
     if below or above:
         lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
-        raise ConfigError(f"{name} must be in {lb}{lo}, {hi}{rb}, got {value!r}")
+        raise ConfigError(f"{name} must be in {lb}{lo:g}, {hi:g}{rb}, got {value!r}")
 
 
 def _integer(name: str, value: Any, lo: int, hi: int | None = None) -> None:
@@ -103,7 +109,7 @@ class Scenario:
     """Prior variance of each object's position per axis, m^2 (paper: 25)."""
 
     def __post_init__(self) -> None:
-        _positive("scenario.map_size", self.map_size)
+        _in_range("scenario.map_size", self.map_size, 0, 1e5, lo_open=True)
         lo, hi = _point("scenario.object_region", self.object_region)
         if not (0 <= lo < hi <= self.map_size):
             raise ConfigError(
@@ -111,6 +117,8 @@ class Scenario:
                 f"got {self.object_region!r}")
         object.__setattr__(self, "object_region", (lo, hi))
         if self.objects is not None:
+            if not isinstance(self.objects, (tuple, list)):
+                raise ConfigError(f"scenario.objects must be a list of [x, y] pairs, got {self.objects!r}")
             objs = tuple(_point(f"scenario.objects[{i}]", o) for i, o in enumerate(self.objects))
             for i, o in enumerate(objs):
                 if not all(0 <= c <= self.map_size for c in o):
@@ -127,7 +135,14 @@ class Scenario:
         _finite("scenario.start_heading", self.start_heading)
         _integer("scenario.n_principals", self.n_principals, 1, 100)
         _in_range("scenario.principal_spacing", self.principal_spacing, 0, self.map_size)
-        _positive("scenario.prior_variance", self.prior_variance)
+        half = (self.n_principals - 1) / 2 * self.principal_spacing
+        for name in ("start", "goal"):
+            y = getattr(self, name)[1]
+            if not 0 <= y - half <= y + half <= self.map_size:
+                raise ConfigError(f"scenario.principal_spacing must keep all {self.n_principals} principals' "
+                                  f"{name}s inside the map (y {y} +- {half}), got {self.principal_spacing}")
+        # beyond these the information form under- or overflows in double precision
+        _in_range("scenario.prior_variance", self.prior_variance, 1e-9, 1e6)
 
 
 @dataclass(frozen=True)
@@ -146,9 +161,9 @@ class Dynamics:
     between objects 5-10 m apart, wide enough that the goal radius (5 m) is reachable."""
 
     def __post_init__(self) -> None:
-        _positive("dynamics.pa_speed", self.pa_speed)
-        _positive("dynamics.ea_speed", self.ea_speed)
-        _in_range("dynamics.dt", self.dt, 0, 10, lo_open=True)
+        _in_range("dynamics.pa_speed", self.pa_speed, 0, 1e3, lo_open=True)
+        _in_range("dynamics.ea_speed", self.ea_speed, 0, 1e3, lo_open=True)
+        _in_range("dynamics.dt", self.dt, 1e-6, 10)
         _in_range("dynamics.u_max", self.u_max, 0, 10, lo_open=True)
 
 
@@ -164,8 +179,9 @@ class Sensor:
     prior variance from 25 to 0.96 m^2, below the object radius squared."""
 
     def __post_init__(self) -> None:
-        _positive("sensor.range", self.range)
-        _positive("sensor.noise_std", self.noise_std)
+        _in_range("sensor.range", self.range, 0, 1e5, lo_open=True)
+        # the information weight noise_std^-2 must stay a normal double
+        _in_range("sensor.noise_std", self.noise_std, 1e-6, 1e6)
 
 
 @dataclass(frozen=True)
@@ -191,10 +207,10 @@ class Task:
 
     def __post_init__(self) -> None:
         _in_range("task.p_obstacle", self.p_obstacle, 0, 1, hi_open=True)
-        _positive("task.object_radius", self.object_radius)
-        _positive("task.reach_scale", self.reach_scale)
-        _positive("task.collision_radius", self.collision_radius)
-        _positive("task.goal_radius", self.goal_radius)
+        _in_range("task.object_radius", self.object_radius, 1e-3, 1e5)
+        _in_range("task.reach_scale", self.reach_scale, 1e-3, 1e5)
+        _in_range("task.collision_radius", self.collision_radius, 0, 1e5, lo_open=True)
+        _in_range("task.goal_radius", self.goal_radius, 0, 1e5, lo_open=True)
         _in_range("task.time_limit", self.time_limit, 0, 1e6, lo_open=True)
 
 
@@ -283,8 +299,8 @@ class Planner:
         _integer("planner.elites", self.elites, 2, self.samples)
         _integer("planner.iterations", self.iterations, 1, 10_000)
         _integer("planner.rounds", self.rounds, 1, 10_000)
-        _positive("planner.init_std", self.init_std)
-        _positive("planner.min_std", self.min_std)
+        _in_range("planner.init_std", self.init_std, 0, 100, lo_open=True)
+        _in_range("planner.min_std", self.min_std, 0, 100, lo_open=True)
         if not isinstance(self.warm_start, bool):
             raise ConfigError(f"planner.warm_start must be true or false, got {self.warm_start!r}")
         if self.action not in ACTIONS:
@@ -320,6 +336,13 @@ class Config:
     """The communication channel (delay, loss, range, blackout)."""
 
     def __post_init__(self) -> None:
+        for name, cls in _SECTIONS.items():
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"{name} must be a {cls.__name__}, got {getattr(self, name)!r}")
+        steps = self.task.time_limit / self.dynamics.dt
+        if steps > MAX_STEPS:
+            raise ConfigError(f"task.time_limit must be at most {MAX_STEPS:g} steps of dynamics.dt = "
+                              f"{self.dynamics.dt:g} s, got {self.task.time_limit:g} s ({steps:.3g} steps)")
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {METHODS}, got {self.method!r}")
         _integer("escorts", self.escorts, 0, 100)

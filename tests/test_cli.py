@@ -56,7 +56,7 @@ def test_bad_config_file_is_reported_without_traceback(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "studies.cli", "run", "--config", str(cfg),
                            "--out", str(tmp_path / "o")], capture_output=True, text=True)
     assert proc.returncode == 2
-    assert "sensor.noise_std must be > 0" in proc.stderr
+    assert "sensor.noise_std must be in [1e-06, 1e+06], got -1.0" in proc.stderr
     assert "Traceback" not in proc.stderr
 
 
