@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from escortopt.params import METHODS, ConfigError, load_config
 
@@ -90,21 +91,24 @@ def _rate_ci(rate: float, lo: float, hi: float) -> str:
     return f"{rate:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
+def markdown_table(header: list[str], rows: list[list[Any]]) -> list[str]:
+    """Lines of a Markdown table."""
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + \
+        ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+
+
 def format_fig3(summary, pairwise) -> str:
     """Markdown tables of the Fig. 3 summary and the paired tests."""
-    lines = ["| escorts | method | envs | failure rate [95% CI] | reach rate [95% CI] | time to goal (median) |",
-             "|---|---|---|---|---|---|"]
-    for r in summary:
-        if not r["envs"]:
-            continue
-        ttg = f"{r['time_to_goal_median']:.0f} s" if r["time_to_goal_median"] is not None else "-"
-        lines.append(f"| {r['escorts']} | {r['method']} | {r['envs']} | "
-                     f"{_rate_ci(r['failure_rate'], r['failure_lo'], r['failure_hi'])} | "
-                     f"{_rate_ci(r['reach_rate'], r['reach_lo'], r['reach_hi'])} | {ttg} |")
-    lines += ["", "| escorts | a | b | a failed | b failed | only a | only b | McNemar p |", "|---|---|---|---|---|---|---|---|"]
-    for r in pairwise:
-        lines.append(f"| {r['escorts']} | {r['a']} | {r['b']} | {r['a_failures']}/{r['envs']} | "
-                     f"{r['b_failures']}/{r['envs']} | {r['only_a_failed']} | {r['only_b_failed']} | {r['p_mcnemar']:.3g} |")
+    lines = markdown_table(
+        ["escorts", "method", "envs", "failure rate [95% CI]", "reach rate [95% CI]", "time to goal (median)"],
+        [[r["escorts"], r["method"], r["envs"], _rate_ci(r["failure_rate"], r["failure_lo"], r["failure_hi"]),
+          _rate_ci(r["reach_rate"], r["reach_lo"], r["reach_hi"]),
+          f"{r['time_to_goal_median']:.0f} s" if r["time_to_goal_median"] is not None else "-"]
+         for r in summary if r["envs"]])
+    lines += [""] + markdown_table(
+        ["escorts", "a", "b", "a failed", "b failed", "only a", "only b", "McNemar p"],
+        [[r["escorts"], r["a"], r["b"], f"{r['a_failures']}/{r['envs']}", f"{r['b_failures']}/{r['envs']}",
+          r["only_a_failed"], r["only_b_failed"], f"{r['p_mcnemar']:.3g}"] for r in pairwise])
     return "\n".join(lines)
 
 
@@ -163,22 +167,20 @@ def cmd_estimators(args) -> int:
 
 
 def format_estimators(summary: dict, outcome, pairs) -> str:
+    nan = float("nan")
     lines = [f"closed-form bias on {summary['trajectories']} planned PA trajectories: median "
-             f"{summary.get('median_bias_nats', float('nan')):.2f} nats (10-90%: {summary.get('q10_bias_nats', float('nan')):.2f}"
-             f" to {summary.get('q90_bias_nats', float('nan')):.2f}); closed below exact in "
-             f"{100 * summary.get('fraction_closed_below_exact', float('nan')):.0f}% of them; median P_avoid closed "
-             f"{summary.get('median_p_closed', float('nan')):.3f} vs exact {summary.get('median_p_exact', float('nan')):.3f}",
-             "", "| method | planner estimator | envs | failure rate [95% CI] | reached | planning time per robot-step |",
-             "|---|---|---|---|---|---|"]
-    for r in outcome:
-        if r["envs"]:
-            lines.append(f"| {r['method']} | {r['estimator']} | {r['envs']} | "
-                         f"{_rate_ci(r['failure_rate'], r['failure_lo'], r['failure_hi'])} | "
-                         f"{r['reached']}/{r['envs']} | {r['plan_time_median_ms']:.0f} ms |")
-    lines += ["", "| method | envs | only closed failed | only exact failed | McNemar p |", "|---|---|---|---|---|"]
-    for r in pairs:
-        lines.append(f"| {r['method']} | {r['envs']} | {r['only_closed_failed']} | {r['only_exact_failed']} | "
-                     f"{r['p_mcnemar']:.3g} |")
+             f"{summary.get('median_bias_nats', nan):.2f} nats (10-90%: {summary.get('q10_bias_nats', nan):.2f}"
+             f" to {summary.get('q90_bias_nats', nan):.2f}); closed below exact in "
+             f"{100 * summary.get('fraction_closed_below_exact', nan):.0f}% of them; median P_avoid closed "
+             f"{summary.get('median_p_closed', nan):.3f} vs exact {summary.get('median_p_exact', nan):.3f}", ""]
+    lines += markdown_table(
+        ["method", "planner estimator", "envs", "failure rate [95% CI]", "reached", "planning time per robot-step"],
+        [[r["method"], r["estimator"], r["envs"], _rate_ci(r["failure_rate"], r["failure_lo"], r["failure_hi"]),
+          f"{r['reached']}/{r['envs']}", f"{r['plan_time_median_ms']:.0f} ms"] for r in outcome if r["envs"]])
+    lines += [""] + markdown_table(
+        ["method", "envs", "only closed failed", "only exact failed", "McNemar p"],
+        [[r["method"], r["envs"], r["only_closed_failed"], r["only_exact_failed"], f"{r['p_mcnemar']:.3g}"]
+         for r in pairs])
     return "\n".join(lines)
 
 
@@ -213,27 +215,24 @@ def cmd_solvers(args) -> int:
 
 
 def format_open_loop(summary) -> str:
-    lines = ["| role | solver | problems | median regret | mean regret | within 0.01 of best | success | median time |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in summary:
-        lines.append(f"| {r['role']} | {r['solver']} | {r['problems']} | {r['median_regret']:.3g} | "
-                     f"{r['mean_regret']:.3g} | {100 * r['within_tol']:.0f}% | {100 * r['success_rate']:.0f}% | "
-                     f"{r['median_time_ms']:.1f} ms |")
-    return "\n".join(lines)
+    return "\n".join(markdown_table(
+        ["role", "solver", "problems", "median regret", "mean regret", "within 0.01 of best", "success",
+         "median time"],
+        [[r["role"], r["solver"], r["problems"], f"{r['median_regret']:.3g}", f"{r['mean_regret']:.3g}",
+          f"{100 * r['within_tol']:.0f}%", f"{100 * r['success_rate']:.0f}%", f"{r['median_time_ms']:.1f} ms"]
+         for r in summary]))
 
 
 def format_closed_loop(summary, pairs) -> str:
-    lines = ["| method | solver | envs | failure rate [95% CI] | reach rate | solver failures | planning time per robot-step |",
-             "|---|---|---|---|---|---|---|"]
-    for r in summary:
-        lines.append(f"| {r['method']} | {r['solver']} | {r['envs']} | "
-                     f"{_rate_ci(r['failure_rate'], r['failure_lo'], r['failure_hi'])} | {r['reach_rate']:.2f} | "
-                     f"{r['solver_failures']} | {r['plan_time_median_ms']:.0f} ms |")
-    lines += ["", "| method | solver vs cem | envs | only cem failed | only solver failed | McNemar p |",
-              "|---|---|---|---|---|---|"]
-    for r in pairs:
-        lines.append(f"| {r['method']} | {r['solver']} | {r['envs']} | {r['only_cem_failed']} | "
-                     f"{r['only_solver_failed']} | {r['p_mcnemar']:.3g} |")
+    lines = markdown_table(
+        ["method", "solver", "envs", "failure rate [95% CI]", "reach rate", "solver failures",
+         "planning time per robot-step"],
+        [[r["method"], r["solver"], r["envs"], _rate_ci(r["failure_rate"], r["failure_lo"], r["failure_hi"]),
+          f"{r['reach_rate']:.2f}", r["solver_failures"], f"{r['plan_time_median_ms']:.0f} ms"] for r in summary])
+    lines += [""] + markdown_table(
+        ["method", "solver vs cem", "envs", "only cem failed", "only solver failed", "McNemar p"],
+        [[r["method"], r["solver"], r["envs"], r["only_cem_failed"], r["only_solver_failed"],
+          f"{r['p_mcnemar']:.3g}"] for r in pairs])
     return "\n".join(lines)
 
 
@@ -258,20 +257,19 @@ def cmd_comms(args) -> int:
 
 
 def format_comms(rows, tests) -> str:
-    lines = ["| method | loss | delay [exchanges] | envs | failure rate [95% CI] | reach rate |", "|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['method']} | {r['loss']:g} | {r['delay']} | {r['envs']} | "
-                     f"{_rate_ci(r['failure_rate'], r['failure_lo'], r['failure_hi'])} | {r['reach_rate']:.2f} |")
-    lines += ["", "| method | loss | delay | envs | only perfect failed | only degraded failed | McNemar p |",
-              "|---|---|---|---|---|---|---|"]
-    for t in tests:
-        lines.append(f"| {t['method']} | {t['loss']:g} | {t['delay']} | {t['envs']} | {t['only_perfect_failed']} | "
-                     f"{t['only_degraded_failed']} | {t['p_mcnemar']:.3g} |")
+    lines = markdown_table(
+        ["method", "loss", "delay [exchanges]", "envs", "failure rate [95% CI]", "reach rate"],
+        [[r["method"], f"{r['loss']:g}", r["delay"], r["envs"],
+          _rate_ci(r["failure_rate"], r["failure_lo"], r["failure_hi"]), f"{r['reach_rate']:.2f}"] for r in rows])
+    lines += [""] + markdown_table(
+        ["method", "loss", "delay", "envs", "only perfect failed", "only degraded failed", "McNemar p"],
+        [[t["method"], f"{t['loss']:g}", t["delay"], t["envs"], t["only_perfect_failed"], t["only_degraded_failed"],
+          f"{t['p_mcnemar']:.3g}"] for t in tests])
     return "\n".join(lines)
 
 
 def add_study_parser(sub) -> None:
-    study = sub.add_parser("study", help="run a sweep-backed study (fig3, fig4, estimators)")
+    study = sub.add_parser("study", help="run a sweep-backed study (fig3, fig4, estimators, solvers, comms)")
     ssub = study.add_subparsers(dest="study", required=True)
 
     f3 = ssub.add_parser("fig3", help="PA failure rate per method and team size (paper Fig. 3)")
