@@ -105,7 +105,7 @@ def test_killed_worker_is_survived_retried_once_then_recorded(tmp_path):
 def test_killed_sweep_resumes_to_exactly_the_uninterrupted_records(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY_TOML)
-    base = [sys.executable, "-m", "studies.cli", "study", "fig3", "--envs", "4", "--escorts", "1",
+    base = [sys.executable, "-m", "studies.cli", "study", "fig3", "--envs", "8", "--escorts", "1",
             "--methods", "blind,se", "--config", str(cfg), "--quiet", "--workers", "2"]
     full, cut = tmp_path / "full", tmp_path / "cut"
     subprocess.run(base + ["--out", str(full)], check=True, capture_output=True)
@@ -118,11 +118,11 @@ def test_killed_sweep_resumes_to_exactly_the_uninterrupted_records(tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     n_cut = results.read_text().count("\n")
-    assert 2 <= n_cut < 8, "the sweep was killed mid-way"
+    assert 2 <= n_cut < 16, "the sweep was killed mid-way"
     subprocess.run(base + ["--out", str(cut), "--resume"], check=True, capture_output=True)
     a = ResultStore(full / "results.jsonl").latest().values()
     b = ResultStore(cut / "results.jsonl").latest().values()
-    assert len(a) == 8 and _essence(a) == _essence(b)
+    assert len(a) == 16 and _essence(a) == _essence(b)
 
 
 def test_dask_engine_gives_exactly_the_local_results(tmp_path):
