@@ -1,6 +1,6 @@
 """Draw the communication-degradation figure from a stored comms study.
 
-    python paper_figs/comms.py [paper_figs/results/comms/results.jsonl] [--out paper_figs/comms.png]
+    python paper_figs/comms.py [paper_figs/results/comms/results.jsonl[.gz]] [--out paper_figs/comms.png]
 
 Reads the study's result store (written by ``escortopt study comms``); never solves.
 """
@@ -18,7 +18,9 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("results", nargs="?", type=Path, default=HERE / "results" / "comms" / "results.jsonl")
+    plain = HERE / "results" / "comms" / "results.jsonl"
+    default = plain if plain.exists() else plain.with_suffix(".jsonl.gz")  # the committed copy is gzipped
+    parser.add_argument("results", nargs="?", type=Path, default=default)
     parser.add_argument("--out", type=Path, default=HERE / "comms.png")
     args = parser.parse_args()
     records = [r for r in ResultStore(args.results).latest().values() if r.get("study") == "comms"]
