@@ -6,7 +6,14 @@ Figures:
   samples, 10 CEM iterations (2 rounds x 5), T = 20, 20 objects, SE reward, on the
   seed-0 environment with the escorts 15 s into a spread-out formation;
 * ``pa_reward_mterms`` -- PA-reward throughput, K = 1000, T = 20, 20 objects, in million
-  avoid terms (K x T x N) per second, rollout included.
+  avoid terms (K x T x N) per second, rollout included;
+* ``ipopt_pa_warm`` -- one warm IPOPT re-solve of the PA's problem (T = 20, N = 20);
+* ``worker_peak_mb`` -- peak resident memory of a fresh process that runs one default
+  SE episode the way a sweep worker does.
+
+The first two are also run on the plain numpy reference backend in the same run, and the
+ratio is printed.  ``--scaling`` adds a table of the step time against the number of
+objects (map scaled to keep the density), escorts, horizon and samples.
 
 Run it on an otherwise idle machine; it uses one core.
 """
@@ -39,17 +46,24 @@ def _timed(fn, repeats: int, warmup: int = 2) -> list[float]:
 
 def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_objects: int = 20,
                   method: str = "se") -> PlanningContext:
-    """A mid-episode planning problem: PA 10 m along, escorts fanned out ahead of it."""
+    """A mid-episode planning problem: PA 10 m along, escorts fanned out ahead of it.
+    More than 20 objects come on a map scaled to keep the paper's object density."""
     cfg = Config(method=method, escorts=escorts, seed=0,
                  planner=Planner(samples=samples, elites=max(2, samples // 10), iterations=5, rounds=2,
                                  horizon=horizon))
-    cfg = cfg.replace(scenario=replace(cfg.scenario, n_objects=n_objects))
+    scale = max(1.0, (n_objects / 20) ** 0.5)
+    sc = cfg.scenario
+    cfg = cfg.replace(scenario=replace(sc, n_objects=n_objects, map_size=sc.map_size * scale,
+                                       object_region=(sc.object_region[0] * scale, sc.object_region[1] * scale),
+                                       start=(sc.start[0], sc.start[1] * scale), goal=(sc.goal[0] * scale,
+                                                                                          sc.goal[1] * scale)))
     team = Team.from_config(cfg)
     objects, belief = environment(cfg)
     states = team.starts.copy()
-    states[0] = (20.0, 50.0, 0.0)
+    y = cfg.scenario.start[1]
+    states[0] = (20.0, y, 0.0)
     for j, r in enumerate(team.escorts):
-        states[r] = (40.0, 50.0 + 15.0 * (j - (escorts - 1) / 2), 0.0)
+        states[r] = (40.0, y + 15.0 * (j - (escorts - 1) / 2), 0.0)
     meas = measure(states[team.escorts, :2], objects, cfg.sensor.range, cfg.sensor.noise_std,
                    np.random.default_rng(1))
     belief = belief.update(meas, cfg.sensor.noise_std)
@@ -62,33 +76,117 @@ def _summary(name: str, seconds: list[float], unit_scale: float, unit: str) -> d
             "max": max(vals), "repeats": len(vals)}
 
 
-def run_bench(repeats: int = 15, json_path: str | None = None) -> dict:
+def with_backend(ctx: PlanningContext, backend: str) -> PlanningContext:
+    return replace(ctx, config=ctx.config.replace(planner=replace(ctx.config.planner, backend=backend)))
+
+
+def step_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
+    """Wall times of repeated Dec-CEM replanning steps on one problem."""
     from solvers import DecCEM
 
-    results = {"machine": {"python": platform.python_version(), "numpy": np.__version__,
-                           "processor": platform.processor() or platform.machine()}, "figures": []}
-
-    ctx = bench_context()
     planner = DecCEM()
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
-    step = _summary("dec_cem_step", _timed(lambda: planner.plan(ctx), repeats), 1e3, "ms")
-    step["setting"] = "1 PA + 3 EAs, K=500, 10 iterations (2 rounds x 5), T=20, N=20, SE"
-    results["figures"].append(step)
+    return _timed(lambda: planner.plan(ctx), repeats)
 
+
+def pa_reward_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
+    score = ctx.objective(0).condition({})
+    U = np.random.default_rng(0).normal(0, 0.3, (ctx.config.planner.samples, ctx.config.planner.horizon))
+    return _timed(lambda: score(U), repeats)
+
+
+def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
+    """One IPOPT re-solve of the PA's problem, warm-started from its own last solution."""
+    from solvers import make_solver
+
+    solver = make_solver("ipopt", ctx.config, np.random.default_rng(0))
+    solver.start(ctx, 0, None)
+    solver.improve({})
+    plan = np.append(0.0, solver.finish().controls[:-1])  # shifted() turns this back into the solution
+
+    def resolve():
+        solver.start(ctx, 0, plan)
+        solver.improve({})
+    return _timed(resolve, repeats)
+
+
+def _episode_peak_mb() -> float:
+    import resource
+
+    from escortopt import run_episode
+    from solvers import DecCEM
+
+    run_episode(Config(), DecCEM())
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def worker_peak_mb() -> float:
+    """Peak resident memory of a fresh spawned process running one default episode."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+        return pool.submit(_episode_peak_mb).result()
+
+
+def _row(name, unit, setting, values, baseline=None, higher_is_better=False) -> dict:
+    row = {"figure": name, "unit": unit, "setting": setting, "median": statistics.median(values),
+           "min": min(values), "max": max(values), "repeats": len(values)}
+    if baseline is not None:
+        row["numpy_median"] = statistics.median(baseline)
+        row["ratio_vs_numpy"] = (row["median"] / row["numpy_median"] if higher_is_better
+                                 else row["numpy_median"] / row["median"])
+    return row
+
+
+def scaling_table(repeats: int = 5, objects=(20, 200, 2000), escorts=(1, 2, 3), horizons=(10, 20, 40),
+                  samples=(100, 500, 1000)) -> list[dict]:
+    """Median step time as one size grows from the bench setting (N=20, 3 escorts, T=20,
+    K=500); more objects come with a map scaled to keep the object density."""
+    rows = []
+    base = dict(escorts=3, samples=500, horizon=20, n_objects=20)
+    grid = ([("objects", n, dict(base, n_objects=n)) for n in objects]
+            + [("escorts", e, dict(base, escorts=e)) for e in escorts]
+            + [("horizon", t, dict(base, horizon=t)) for t in horizons]
+            + [("samples", k, dict(base, samples=k)) for k in samples])
+    ref = None
+    for axis, value, kw in grid:
+        ctx = bench_context(**kw)
+        med = statistics.median(step_seconds(ctx, repeats)) * 1e3
+        if axis == "objects" and value == 20:
+            ref = med
+        rows.append({"axis": axis, "value": value, "step_ms": med,
+                     "vs_bench_setting": med / ref if ref else None})
+    return rows
+
+
+def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = False) -> dict:
+    results = {"machine": {"python": platform.python_version(), "numpy": np.__version__,
+                           "processor": platform.processor() or platform.machine()}, "figures": []}
+    ctx = bench_context()
+    fast, slow = step_seconds(ctx, repeats), step_seconds(with_backend(ctx, "numpy"), max(3, repeats // 3))
+    results["figures"].append(_row("dec_cem_step", "ms", "1 PA + 3 EAs, K=500, 10 iterations (2 rounds x 5), "
+                                   "T=20, N=20, SE", [1e3 * v for v in fast], [1e3 * v for v in slow]))
     ctx_pa = bench_context(escorts=1, samples=1000)
-    score = ctx_pa.objective(0).condition({})
-    U = np.random.default_rng(0).normal(0, 0.3, (1000, 20))
-    secs = _timed(lambda: score(U), repeats * 4)
-    terms = 1000 * 20 * len(ctx_pa.belief.info)
-    thr = {"figure": "pa_reward_throughput", "unit": "Mterm/s",
-           "median": terms / statistics.median(secs) / 1e6, "min": terms / max(secs) / 1e6,
-           "max": terms / min(secs) / 1e6, "repeats": len(secs),
-           "setting": "K=1000, T=20, N=20 (rollout included)"}
-    results["figures"].append(thr)
-
-    print(f"{'figure':<24}{'median':>10}{'min':>10}{'max':>10}  unit      setting")
+    terms = 1000 * 20 * len(ctx_pa.belief.info) / 1e6
+    fast = pa_reward_seconds(ctx_pa, repeats * 4)
+    slow = pa_reward_seconds(with_backend(ctx_pa, "numpy"), repeats)
+    results["figures"].append(_row("pa_reward_throughput", "Mterm/s", "K=1000, T=20, N=20 (rollout included)",
+                                   [terms / v for v in fast], [terms / v for v in slow], higher_is_better=True))
+    results["figures"].append(_row("ipopt_pa_warm", "ms", "PA alone, T=20, N=20, warm re-solve",
+                                   [1e3 * v for v in ipopt_warm_seconds(ctx_pa, repeats * 2)]))
+    results["figures"].append(_row("worker_peak_mb", "MB", "fresh process, one default SE episode",
+                                   [worker_peak_mb()]))
+    print(f"{'figure':<22}{'median':>9}{'min':>9}{'max':>9}  {'unit':<8}{'numpy':>9}{'ratio':>7}  setting")
     for f in results["figures"]:
-        print(f"{f['figure']:<24}{f['median']:>10.2f}{f['min']:>10.2f}{f['max']:>10.2f}  {f['unit']:<9} {f['setting']}")
+        base = f"{f['numpy_median']:>9.2f}{f['ratio_vs_numpy']:>6.1f}x" if "numpy_median" in f else " " * 16
+        print(f"{f['figure']:<22}{f['median']:>9.2f}{f['min']:>9.2f}{f['max']:>9.2f}  {f['unit']:<8}{base}  "
+              f"{f['setting']}")
+    if scaling:
+        results["scaling"] = scaling_table(max(3, repeats // 3))
+        print(f"\n{'axis':<9}{'value':>7}{'step ms':>10}{'x bench':>9}")
+        for r in results["scaling"]:
+            print(f"{r['axis']:<9}{r['value']:>7}{r['step_ms']:>10.1f}{r['vs_bench_setting']:>9.2f}")
     if json_path:
         with open(json_path, "w") as fh:
             json.dump(results, fh, indent=2)

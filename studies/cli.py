@@ -2,7 +2,7 @@
 
     escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes]
                   [--config FILE] [--out DIR] [--gif]
-    escortopt bench [--repeats R] [--json FILE]
+    escortopt bench [--repeats R] [--json FILE] [--scaling]
     escortopt calibrate [--seeds N] [--workers W] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
     escortopt export [--out DIR] [--horizon T] [--objects N] [--escorts B]   (CasADi files + C code)
@@ -97,7 +97,7 @@ def cmd_run(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import run_bench
 
-    run_bench(repeats=args.repeats, json_path=args.json)
+    run_bench(repeats=args.repeats, json_path=args.json, scaling=args.scaling)
     return 0
 
 
@@ -149,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="time the planner hot path")
     bench.add_argument("--repeats", type=int, default=15, help="timed repeats per figure (default: 15)")
     bench.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    bench.add_argument("--scaling", action="store_true",
+                       help="also time the step against objects, escorts, horizon and samples")
     bench.set_defaults(func=cmd_bench)
 
     cal = sub.add_parser("calibrate", help="outcome per method over seeds (the README table)")

@@ -73,6 +73,10 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     figures = {f["figure"]: f for f in json.loads(path.read_text())["figures"]}
     assert figures["dec_cem_step"]["median"] > 0 and figures["dec_cem_step"]["unit"] == "ms"
     assert figures["pa_reward_throughput"]["median"] > 0
+    for name in ("dec_cem_step", "pa_reward_throughput"):  # the numpy baseline, measured in the same run
+        assert figures[name]["numpy_median"] > 0 and figures[name]["ratio_vs_numpy"] > 0
+    assert figures["ipopt_pa_warm"]["median"] > 0
+    assert 50 < figures["worker_peak_mb"]["median"] < 5000
     assert "dec_cem_step" in capsys.readouterr().out
 
 
@@ -98,3 +102,13 @@ def test_run_with_robots_as_processes(tmp_path, tiny_config):
     assert main(["run", "--config", str(tiny_config), "--out", str(out), "--quiet", "--escorts", "1",
                  "--decentralised", "processes"]) == 0
     assert json.loads((out / "episode.json").read_text())["decentralised"] == "processes"
+
+
+def test_scaling_table_grows_the_map_with_the_objects():
+    from studies.bench import bench_context, scaling_table
+
+    big = bench_context(n_objects=80)
+    assert big.config.scenario.map_size == 200.0 and len(big.belief.info) == 80
+    rows = scaling_table(1, objects=(20, 80), escorts=(1,), horizons=(5,), samples=(50,))
+    assert [r["axis"] for r in rows] == ["objects", "objects", "escorts", "horizon", "samples"]
+    assert rows[0]["vs_bench_setting"] == 1.0 and all(r["step_ms"] > 0 for r in rows)
