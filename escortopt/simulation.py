@@ -7,10 +7,12 @@ delivers them: at once, later, or never) as one batch in sender order; every rob
 (through a :class:`TeamPlanner`, injected so this package never depends on a solver) on
 its own belief, exchanging distributions over the same channel; the first control of
 each plan is applied; time advances.  With the default synchronous, lossless channel
-every robot holds the same belief, the one built from all measurements.  A PA *collides* when the arc it sweeps during a step passes within the
-collision radius of a true object (checked exactly along the arc), *reaches* when the arc
-passes within the goal radius; the episode ends on a collision, when every PA has
-reached, or at the time limit.
+every robot holds the same belief, the one built from all measurements.
+
+A PA *collides* when the arc it sweeps during a step passes within the collision radius
+of a true object (checked exactly along the arc), *reaches* when the arc passes within
+the goal radius; the episode ends on a collision, when every PA has reached, or at the
+time limit.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from . import dynamics
 from .belief import Belief
 from .comms import Channel
 from .params import Config
-from .problem import PA, PlanningContext, Team
+from .problem import PlanningContext, Team
 from .sensor import Measurements, measure
 
 OUTCOMES = ("reached", "collided", "timeout")
@@ -174,9 +176,10 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
     for k in range(n_steps):
         t = k * dyn.dt
         channel.set_positions(states[:, :2])
-        own = {b: dataclasses.replace(m, sensor=np.full(len(m), b)) for b in eas
-               for m in [measure(states[b:b + 1, :2], objects, sensor.range, sensor.noise_std, noise_rng)]}
+        own = {}  # each escort's batch of this step
         for b in eas:
+            m = measure(states[b:b + 1, :2], objects, sensor.range, sensor.noise_std, noise_rng)
+            own[b] = dataclasses.replace(m, sensor=np.full(len(m), b))
             channel.broadcast(b, own[b], kind="meas")
         channel.end_round()  # the measurement exchange
         for r in range(len(team)):

@@ -9,7 +9,6 @@ rounds.  The population size is ``cma``'s default (4 + 3 ln T).
 
 from __future__ import annotations
 
-import time
 import warnings
 
 import numpy as np
