@@ -79,6 +79,29 @@ def register(name: str):
     return deco
 
 
+def parse_solver_spec(spec: str | dict[str, str]) -> str | dict[str, str]:
+    """'cem' (every robot) or 'pa=ipopt,ea=cem' (per role), checked against the registry."""
+    if isinstance(spec, dict):
+        roles = dict(spec)
+    elif "=" not in spec:
+        roles = {"*": spec.strip()}
+    else:
+        roles = {}
+        for part in spec.split(","):
+            role, _, name = part.partition("=")
+            roles[role.strip()] = name.strip()
+        bad = sorted(set(roles) - {"pa", "ea"})
+        if bad:
+            raise ValueError(f"solver roles must be 'pa' and 'ea' (e.g. pa=ipopt,ea=cem), got {', '.join(bad)}")
+        missing = sorted({"pa", "ea"} - set(roles))
+        if missing:
+            raise ValueError(f"solver: give both roles (pa=...,ea=...), missing {', '.join(missing)}")
+    for name in roles.values():
+        if name not in SOLVERS:
+            raise ValueError(f"solver must be one of {', '.join(sorted(SOLVERS))}, got {name!r}")
+    return roles["*"] if "*" in roles else roles
+
+
 def make_solver(name: str, config: Config, rng: np.random.Generator) -> RobotSolver:
     try:
         return SOLVERS[name](config, rng)

@@ -31,7 +31,7 @@ from escortopt.params import Config
 from escortopt.problem import PlanningContext, Team
 from escortopt.simulation import TeamPlan
 
-from .base import Distribution, RobotSolver, make_solver, shifted
+from .base import Distribution, RobotSolver, make_solver, parse_solver_spec, shifted
 
 
 class RobotAgent:
@@ -111,11 +111,13 @@ class DecentralisedTeam:
     """Team planner (a :class:`escortopt.TeamPlanner`) with every agent in this process.
 
     solvers: one solver name for every robot (``"cem"``) or one per role
-    (``{"pa": "ipopt", "ea": "cem"}``); channel_factory builds a channel from the number
-    of robots when ``reset`` is not given the episode's.
+    (``{"pa": "ipopt", "ea": "cem"}`` or ``"pa=ipopt,ea=cem"``); channel_factory builds a
+    channel from the number of robots when ``reset`` is not given the episode's.
     """
 
     def __init__(self, solvers: str | Mapping[str, str] = "cem", channel_factory=Channel):
+        if isinstance(solvers, str) and "=" in solvers:
+            solvers = parse_solver_spec(solvers)
         self.solvers = solvers
         self.channel_factory = channel_factory
         self.team: Team | None = None

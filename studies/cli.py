@@ -24,25 +24,12 @@ from escortopt.params import METHODS, ConfigError, load_config
 
 def parse_solver(text: str):
     """'cem' (every robot) or 'pa=ipopt,ea=cem' (per role), checked against the registry."""
-    from solvers import SOLVERS
+    from solvers import parse_solver_spec
 
-    def check(name: str) -> str:
-        if name not in SOLVERS:
-            raise ConfigError(f"solver must be one of {', '.join(sorted(SOLVERS))}, got {name!r}")
-        return name
-
-    if "=" not in text:
-        return check(text.strip())
-    roles = {}
-    for part in text.split(","):
-        role, _, name = part.partition("=")
-        if role.strip() not in ("pa", "ea"):
-            raise ConfigError(f"solver roles must be 'pa' and 'ea' (e.g. pa=ipopt,ea=cem), got {role.strip()!r}")
-        roles[role.strip()] = check(name.strip())
-    missing = {"pa", "ea"} - set(roles)
-    if missing:
-        raise ConfigError(f"solver: give both roles (pa=...,ea=...), missing {', '.join(sorted(missing))}")
-    return roles
+    try:
+        return parse_solver_spec(text)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _episode(cfg, progress: bool, solver="cem", processes: bool = False):

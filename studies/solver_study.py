@@ -26,11 +26,13 @@ from escortopt import Belief, Config, PlanningContext, Team, run_episode
 from solvers import DecCEM, make_solver
 
 from .stats import mcnemar_exact, wilson
-from .sweep import Study
+from .sweep import RunSpec, Study
 
 SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "cma-es")
 CEM_BUDGETS = (25, 50, 100, 200, 500, 1000)
 CLOSED_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt")
+PER_ROLE = ("pa=ipopt,ea=cem", "pa=cem,ea=ipopt", "pa=cem+ipopt,ea=cem", "pa=cem,ea=cem+ipopt")
+"""SE teams mixing solvers by role: which role does a gradient solver hurt?"""
 REFERENCE_POINTS = 8
 
 
@@ -146,9 +148,15 @@ def open_loop_summary(rows: list[dict[str, Any]], tol: float = 1e-2) -> list[dic
     return out
 
 
-def closed_loop_study(base: Config, envs: int, solvers=CLOSED_LOOP_SOLVERS, base_seed: int = 0) -> Study:
-    return Study(name="solvers", base=base.replace(method="se", escorts=2), envs=envs, base_seed=base_seed,
-                 axes={"method": ["blind", "se"], "escorts": [2], "solver": list(solvers)})
+def closed_loop_runs(base: Config, envs: int, solvers=CLOSED_LOOP_SOLVERS, per_role=PER_ROLE,
+                     base_seed: int = 0) -> list[RunSpec]:
+    """Blind and SE with every solver on every robot, and SE with solvers mixed by role."""
+    base = base.replace(method="se", escorts=2)
+    everyone = Study(name="solvers", base=base, envs=envs, base_seed=base_seed,
+                     axes={"method": ["blind", "se"], "escorts": [2], "solver": list(solvers)})
+    mixed = Study(name="solvers", base=base, envs=envs, base_seed=base_seed,
+                  axes={"method": ["se"], "escorts": [2], "solver": list(per_role)})
+    return everyone.runs() + (mixed.runs() if per_role else [])
 
 
 def closed_loop_summary(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:

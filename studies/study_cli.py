@@ -203,8 +203,7 @@ def cmd_solvers(args) -> int:
     png = draw_solver_pareto(summary, out / "solvers.png")
     print(format_open_loop(summary))
     if not args.skip_closed:
-        study = ss.closed_loop_study(base, envs, base_seed=args.base_seed)
-        records = list(run_specs(args, study.runs(), store).values())
+        records = list(run_specs(args, ss.closed_loop_runs(base, envs, base_seed=args.base_seed), store).values())
         closed, pairs = ss.closed_loop_summary(records)
         write_csv(closed, out / "closed_loop_summary.csv")
         write_csv(pairs, out / "closed_loop_pairwise.csv")

@@ -77,3 +77,15 @@ def test_one_joint_sample_is_shared_by_every_own_sample():
     np.testing.assert_array_equal(shared, tiled)
     with pytest.raises(ValueError, match="joint samples"):
         obj.condition({o: np.repeat(v, 3, axis=0) for o, v in one.items()})(U)
+
+
+def test_solver_spec_strings_per_role():
+    from solvers import parse_solver_spec
+
+    assert parse_solver_spec("cem") == "cem"
+    assert parse_solver_spec("pa=ipopt, ea=cem") == {"pa": "ipopt", "ea": "cem"}
+    team = DecentralisedTeam("pa=cem,ea=cem")
+    assert team.solvers == {"pa": "cem", "ea": "cem"}
+    for bad in ("newton", "pa=cem", "pa=cem,xx=cem", "pa=cem,ea=newton"):
+        with pytest.raises(ValueError):
+            parse_solver_spec(bad)
