@@ -10,7 +10,7 @@ from pathlib import Path
 
 from studies.comms_study import summarise
 from studies.figures import draw_comms
-from studies.store import ResultStore
+from studies.store import ResultStore, stored_results
 from studies.study_cli import format_comms
 
 HERE = Path(__file__).resolve().parent
@@ -18,9 +18,7 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    plain = HERE / "results" / "comms" / "results.jsonl"
-    default = plain if plain.exists() else plain.with_suffix(".jsonl.gz")  # the committed copy is gzipped
-    parser.add_argument("results", nargs="?", type=Path, default=default)
+    parser.add_argument("results", nargs="?", type=Path, default=stored_results(HERE / "results" / "comms"))
     parser.add_argument("--out", type=Path, default=HERE / "comms.png")
     args = parser.parse_args()
     records = [r for r in ResultStore(args.results).latest().values() if r.get("study") == "comms"]

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from studies import estimators as est
 from studies.figures import draw_estimator_bias
-from studies.store import ResultStore
+from studies.store import ResultStore, stored_results
 from studies.study_cli import format_estimators
 
 HERE = Path(__file__).resolve().parent
@@ -19,9 +19,7 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    plain = HERE / "results" / "estimators" / "results.jsonl"
-    default = plain if plain.exists() else plain.with_suffix(".jsonl.gz")  # the committed copy is gzipped
-    parser.add_argument("results", nargs="?", type=Path, default=default)
+    parser.add_argument("results", nargs="?", type=Path, default=stored_results(HERE / "results" / "estimators"))
     parser.add_argument("--out", type=Path, default=HERE / "estimators.png")
     args = parser.parse_args()
     records = [r for r in ResultStore(args.results).latest().values() if r.get("study") == "estimators"]

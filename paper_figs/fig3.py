@@ -12,7 +12,7 @@ from pathlib import Path
 
 from studies.fig3 import claims, format_claims, summarise
 from studies.figures import draw_fig3
-from studies.store import ResultStore
+from studies.store import ResultStore, stored_results
 from studies.study_cli import format_fig3
 
 HERE = Path(__file__).resolve().parent
@@ -20,7 +20,7 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("results", nargs="?", type=Path, default=HERE / "results" / "fig3" / "results.jsonl")
+    parser.add_argument("results", nargs="?", type=Path, default=stored_results(HERE / "results" / "fig3"))
     parser.add_argument("--out", type=Path, default=HERE / "fig3.png")
     args = parser.parse_args()
     records = [r for r in ResultStore(args.results).latest().values() if r.get("study") == "fig3"]

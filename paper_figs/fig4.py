@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from studies.plots import draw_snapshot_grid
-from studies.store import ResultStore
+from studies.store import ResultStore, stored_results
 from studies.study_cli import FIG4_TIMES, fig4_episodes
 
 HERE = Path(__file__).resolve().parent
@@ -18,7 +18,7 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("results", nargs="?", type=Path, default=HERE / "results" / "fig4" / "results.jsonl")
+    parser.add_argument("results", nargs="?", type=Path, default=stored_results(HERE / "results" / "fig4"))
     parser.add_argument("--out", type=Path, default=HERE / "fig4.png")
     args = parser.parse_args()
     episodes = fig4_episodes(ResultStore(args.results).latest().values())

@@ -76,6 +76,12 @@ class ResultStore:
             self.path.write_bytes(data[:cut])
 
 
+def stored_results(directory: str | Path) -> Path:
+    """A study directory's store: ``results.jsonl``, else its committed gzipped copy."""
+    plain = Path(directory) / "results.jsonl"
+    return plain if plain.exists() or not plain.with_suffix(".jsonl.gz").exists() else plain.with_suffix(".jsonl.gz")
+
+
 def flatten(record: dict[str, Any], skip: Iterable[str] = ("config", "episode")) -> dict[str, Any]:
     """One CSV row of a record: tags and scalar fields, nested dicts joined with '.'."""
     row: dict[str, Any] = {}

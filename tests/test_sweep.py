@@ -213,6 +213,11 @@ def test_a_gzipped_store_reads_the_same_and_is_read_only(tmp_path):
     assert ResultStore(gz).records() == store.records()
     with pytest.raises(ValueError, match="read-only"):
         ResultStore(gz).append({"key": "d"})
+    from studies.store import stored_results
+
+    assert stored_results(tmp_path) == store.path  # the plain store wins while it exists
+    store.path.unlink()
+    assert stored_results(tmp_path) == gz
 
 
 def test_solver_study_scores_every_solver_on_the_same_reference(tmp_path):
