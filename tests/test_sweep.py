@@ -205,10 +205,10 @@ def test_claims_verdicts_follow_the_numbers():
 def test_a_gzipped_store_reads_the_same_and_is_read_only(tmp_path):
     import gzip
 
-    store = ResultStore(tmp_path / "r.jsonl")
+    store = ResultStore(tmp_path / "results.jsonl")
     for k in "abc":
         store.append({"key": k, "status": "ok"})
-    gz = tmp_path / "r.jsonl.gz"
+    gz = tmp_path / "results.jsonl.gz"
     gz.write_bytes(gzip.compress(store.path.read_bytes()))
     assert ResultStore(gz).records() == store.records()
     with pytest.raises(ValueError, match="read-only"):
