@@ -15,6 +15,12 @@ log sum before it can underflow), so a term costs one ``exp`` instead of ``exp``
 magnitude is below ``exp(-40) / (1 - P_O exp(-40)) < 4.3e-18``, so a trajectory of T steps
 among N objects changes by less than ``T * N * 4.3e-18`` (1.7e-15 for T = N = 20).
 
+**Culling far objects.** Each sample trajectory's bounding box is computed once; an
+object whose distance to the box already puts every term past the pruning threshold (or
+every pose out of sensing range) is skipped without visiting the trajectory.  It would
+have contributed exactly nothing, so the results are bit-for-bit those of the full loop;
+it only saves the work, which matters with many objects.
+
 Shapes follow the numpy functions: positions ``(K, T, 2)`` or ``(K, A, T, 2)``, means
 ``(N, 2)``.  Compiled on first use and cached on disk (``cache=True``).
 """
@@ -50,18 +56,65 @@ def rollout_positions(x0, U, v, dt, u_max):
 
 
 @njit(cache=True)
+def _box(P, k, a):
+    """Bounding box (xmin, xmax, ymin, ymax) of the positions P[k, a] (T, 2)."""
+    x0 = x1 = P[k, a, 0, 0]
+    y0 = y1 = P[k, a, 0, 1]
+    for t in range(1, P.shape[2]):
+        x, y = P[k, a, t, 0], P[k, a, t, 1]
+        x0, x1, y0, y1 = min(x0, x), max(x1, x), min(y0, y), max(y1, y)
+    return x0, x1, y0, y1
+
+
+@njit(cache=True)
+def _boxes_2d(P):
+    """Bounding boxes (K, 4) of every row P[k] of P (K, T, 2)."""
+    K, T = P.shape[0], P.shape[1]
+    out = np.empty((K, 4))
+    for k in range(K):
+        x0 = x1 = P[k, 0, 0]
+        y0 = y1 = P[k, 0, 1]
+        for t in range(1, T):
+            x, y = P[k, t, 0], P[k, t, 1]
+            x0, x1, y0, y1 = min(x0, x), max(x1, x), min(y0, y), max(y1, y)
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x0, x1, y0, y1
+    return out
+
+
+@njit(cache=True)
+def _boxes(P):
+    """Bounding boxes (K, A, 4) of every trajectory P[k, a] of P (K, A, T, 2)."""
+    K, A = P.shape[0], P.shape[1]
+    out = np.empty((K, A, 4))
+    for k in range(K):
+        for a in range(A):
+            out[k, a, 0], out[k, a, 1], out[k, a, 2], out[k, a, 3] = _box(P, k, a)
+    return out
+
+
+@njit(cache=True)
+def _box_d2(box, mx, my):
+    """Squared distance from (mx, my) to the box: a lower bound on every position's."""
+    dx = max(box[0] - mx, 0.0, mx - box[1])
+    dy = max(box[2] - my, 0.0, my - box[3])
+    return dx * dx + dy * dy
+
+
+@njit(cache=True)
 def visit_counts(P, mean, sensing_range):
     """In-range count per object of the P poses of each row: (K, P, 2), (N, 2) -> (K, N)."""
     K, n_pose = P.shape[0], P.shape[1]
     N = mean.shape[0]
     r2 = sensing_range * sensing_range
+    boxes = _boxes_2d(P)
     out = np.zeros((K, N))
     for k in range(K):
-        for p in range(n_pose):
-            px, py = P[k, p, 0], P[k, p, 1]
-            for i in range(N):
-                dx = px - mean[i, 0]
-                dy = py - mean[i, 1]
+        for i in range(N):
+            if _box_d2(boxes[k], mean[i, 0], mean[i, 1]) >= r2:
+                continue  # no pose can be in range
+            for p in range(n_pose):
+                dx = P[k, p, 0] - mean[i, 0]
+                dy = P[k, p, 1] - mean[i, 1]
                 if dx * dx + dy * dy < r2:
                     out[k, i] += 1.0
     return out
@@ -72,8 +125,11 @@ FLUSH = 1e-250
 
 
 @njit(cache=True)
-def _object_sum(P, k, a, mx, my, amp, inv):
-    """sum_t log(1 - amp exp(-d_t^2 inv)) over the T positions P[k, a], pruned."""
+def _object_sum(P, k, a, mx, my, amp, inv, box):
+    """sum_t log(1 - amp exp(-d_t^2 inv)) over the T positions P[k, a], pruned; box is
+    their bounding box (the object is skipped when it is past the threshold everywhere)."""
+    if _box_d2(box, mx, my) * inv >= PRUNE_Z:
+        return 0.0  # every term pruned: exactly what the loop below returns
     acc, prod = 0.0, 1.0
     for t in range(P.shape[2]):
         dx = P[k, a, t, 0] - mx
@@ -94,12 +150,13 @@ def log_avoid_terms(P, mean, var, p_obstacle, r_obj):
     N = mean.shape[0]
     r2 = r_obj * r_obj
     out = np.empty((K, A, N))
+    boxes = _boxes(P)
     for i in range(N):
         b = r2 + var[i]
         amp, inv = p_obstacle * r2 / b, 0.5 / b
         for k in range(K):
             for a in range(A):
-                out[k, a, i] = _object_sum(P, k, a, mean[i, 0], mean[i, 1], amp, inv)
+                out[k, a, i] = _object_sum(P, k, a, mean[i, 0], mean[i, 1], amp, inv, boxes[k, a])
     return out
 
 
@@ -117,13 +174,21 @@ def pa_reward(P, mean, var, goal, p_obstacle, r_obj, r_goal):
     out = np.empty(K)
     reach = -0.5 / (r_goal * r_goal)
     mx, my = mean[:, 0].copy(), mean[:, 1].copy()
+    boxes = _boxes_2d(P)
+    near = np.empty(N, dtype=np.int64)
     for k in range(K):
+        n_near = 0  # objects not past the threshold everywhere on this trajectory
+        for i in range(N):
+            if _box_d2(boxes[k], mx[i], my[i]) * inv[i] < PRUNE_Z:
+                near[n_near] = i
+                n_near += 1
         acc, prod = 0.0, 1.0
         for t in range(T):
             px, py = P[k, t, 0], P[k, t, 1]
             gx, gy = px - goal[0], py - goal[1]
             acc += reach * (gx * gx + gy * gy)
-            for i in range(N):
+            for j in range(n_near):
+                i = near[j]
                 dx = px - mx[i]
                 dy = py - my[i]
                 z = (dx * dx + dy * dy) * inv[i]
@@ -143,6 +208,7 @@ def log_avoid_predicted(P, mean, info, info_pred, terms_cur, p_obstacle, r_obj):
     K, A = P.shape[0], P.shape[1]
     N = mean.shape[0]
     r2 = r_obj * r_obj
+    boxes = _boxes(P)
     out = np.zeros((K, A))
     for k in range(K):
         for i in range(N):
@@ -153,18 +219,18 @@ def log_avoid_predicted(P, mean, info, info_pred, terms_cur, p_obstacle, r_obj):
                 b = r2 + 1.0 / info_pred[k, i]
                 amp, inv = p_obstacle * r2 / b, 0.5 / b
                 for a in range(A):
-                    out[k, a] += _object_sum(P, k, a, mean[i, 0], mean[i, 1], amp, inv)
+                    out[k, a] += _object_sum(P, k, a, mean[i, 0], mean[i, 1], amp, inv, boxes[k, a])
     return out
 
 
 @njit(cache=True)
-def _exact_object(P, k, a, mx, my, s, Z, logw, p_obstacle, inv):
+def _exact_object(P, k, a, mx, my, s, Z, logw, p_obstacle, inv, box):
     """log E_o[prod_t P_avoid(x_t, o)], o ~ N((mx, my), s^2 I), by the quadrature (Z, logw)."""
     J = Z.shape[0]
     vals = np.empty(J)
     top = -np.inf
     for j in range(J):
-        vals[j] = _object_sum(P, k, a, mx + s * Z[j, 0], my + s * Z[j, 1], p_obstacle, inv) + logw[j]
+        vals[j] = _object_sum(P, k, a, mx + s * Z[j, 0], my + s * Z[j, 1], p_obstacle, inv, box) + logw[j]
         top = max(top, vals[j])
     total = 0.0
     for j in range(J):
@@ -178,12 +244,13 @@ def log_avoid_exact_terms(P, mean, var, Z, logw, p_obstacle, r_obj):
     K, A = P.shape[0], P.shape[1]
     N = mean.shape[0]
     inv = 0.5 / (r_obj * r_obj)
+    boxes = _boxes(P)
     out = np.empty((K, A, N))
     for k in range(K):
         for a in range(A):
             for i in range(N):
                 out[k, a, i] = _exact_object(P, k, a, mean[i, 0], mean[i, 1], math.sqrt(var[i]), Z, logw,
-                                             p_obstacle, inv)
+                                             p_obstacle, inv, boxes[k, a])
     return out
 
 
@@ -194,6 +261,7 @@ def log_avoid_exact_predicted(P, mean, info, info_pred, terms_cur, Z, logw, p_ob
     K, A = P.shape[0], P.shape[1]
     N = mean.shape[0]
     inv = 0.5 / (r_obj * r_obj)
+    boxes = _boxes(P)
     out = np.zeros((K, A))
     for k in range(K):
         for i in range(N):
@@ -202,5 +270,5 @@ def log_avoid_exact_predicted(P, mean, info, info_pred, terms_cur, Z, logw, p_ob
                     out[k, a] += terms_cur[k, a, i]
                 else:
                     out[k, a] += _exact_object(P, k, a, mean[i, 0], mean[i, 1], math.sqrt(1.0 / info_pred[k, i]),
-                                               Z, logw, p_obstacle, inv)
+                                               Z, logw, p_obstacle, inv, boxes[k, a])
     return out

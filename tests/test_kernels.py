@@ -126,3 +126,24 @@ def test_exact_pa_objective_agrees_between_backends():
     U = np.random.default_rng(0).normal(0, 0.3, (16, 20))
     np.testing.assert_allclose(fast.objective(0).condition({})(U), slow.objective(0).condition({})(U),
                                rtol=1e-10, atol=1e-10)
+
+
+def test_far_objects_are_culled_without_changing_any_result():
+    # 400 objects over a 2 km square, trajectories in one corner: most are culled by the
+    # bounding-box test, and every kernel still matches the numpy reference
+    rng = np.random.default_rng(11)
+    mean = rng.uniform(0, 2000, (400, 2))
+    mean[:5] = rng.uniform(0, 60, (5, 2))  # a few near ones
+    var = np.exp(rng.uniform(np.log(0.01), np.log(25), 400))
+    P = rng.uniform(0, 60, (30, 2, 12, 2))
+    np.testing.assert_allclose(kernels.log_avoid_terms(P, mean, var, 0.95, 3.0),
+                               sat.log_avoid_terms(sat.sq_dist(P, mean), var, 0.95, 3.0), rtol=1e-12, atol=1e-14)
+    goal = np.array([50.0, 50.0])
+    np.testing.assert_allclose(kernels.pa_reward(P[:, 0], mean, var, goal, 0.95, 3.0, 25.0),
+                               sat.log_avoid_closed(P[:, 0], mean, var, 0.95, 3.0) + sat.log_reach(P[:, 0], goal, 25.0),
+                               rtol=1e-12, atol=1e-12)
+    flat = P.reshape(30, -1, 2)
+    np.testing.assert_array_equal(kernels.visit_counts(flat, mean, 10.0), visit_counts(flat, mean, 10.0))
+    Z, logw = sat.gauss_hermite_2d(3)
+    np.testing.assert_allclose(kernels.log_avoid_exact_terms(P, mean, var, Z, logw, 0.95, 3.0).sum(-1),
+                               sat.log_avoid_exact(P, mean, var, 0.95, 3.0, 3), rtol=1e-12, atol=1e-12)
