@@ -58,7 +58,6 @@ from __future__ import annotations
 
 import time
 
-import cvxpy as cp
 import numpy as np
 
 from escortopt.params import Config
@@ -103,6 +102,9 @@ class SCPSolver(RobotSolver):
 
     def _build_subproblem(self) -> None:
         """The one cvxpy Problem; only its Parameters change afterwards."""
+        import cvxpy as cp  # here, not at module level: importing solvers stays fast
+
+        self.cp = cp
         T = self.T
         self.D = cp.Variable(T, name="D")
         self.g = cp.Parameter(T, name="g")
@@ -183,13 +185,13 @@ class SCPSolver(RobotSolver):
             t0 = time.perf_counter()
             try:
                 self.problem.solve(solver=self.qp_solver)
-            except cp.error.SolverError as exc:
+            except self.cp.error.SolverError as exc:
                 self.status = f"subproblem failed: {exc}"
                 return
             finally:
                 self.qp_time += time.perf_counter() - t0
                 self.qp_solves += 1
-            if self.problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.D.value is None:
+            if self.problem.status not in (self.cp.OPTIMAL, self.cp.OPTIMAL_INACCURATE) or self.D.value is None:
                 self.status = f"subproblem {self.problem.status}"
                 return
             D = np.clip(self.U + np.asarray(self.D.value, dtype=float), -self.u_max, self.u_max) - self.U
