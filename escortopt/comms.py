@@ -15,7 +15,6 @@ distance ``d`` at sending time.  In a blackout nothing is delivered.  The defaul
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -53,11 +52,8 @@ class Channel:
             return others[:0]
         if c.loss == 0.0 and c.range is None:  # the default: no draw, so no randomness used
             return others
-        p_keep = np.full(len(others), 1.0 - c.loss)
-        if c.range is not None:
-            d = np.linalg.norm(self.positions[others] - self.positions[sender], axis=1)
-            p_keep *= np.exp(-np.maximum(d - c.range, 0.0) / c.range_scale)
-        return others[self.rng.random(len(others)) < p_keep]
+        d = np.linalg.norm(self.positions[others] - self.positions[sender], axis=1)
+        return others[self.rng.random(len(others)) < keep_probability(d, c)]
 
     def broadcast(self, sender: int, message: Any, kind: str = PLAN) -> None:
         """Send ``message`` from ``sender`` to every other robot."""
@@ -93,11 +89,12 @@ class Channel:
         return {"sent": self.sent, "delivered": self.delivered, "lost": self.lost}
 
 
-def keep_probability(distance: float, comms: Comms) -> float:
-    """Probability that one message over ``distance`` reaches its receiver."""
+def keep_probability(distance, comms: Comms):
+    """Probability that one message over ``distance`` (a number or an array) reaches its
+    receiver."""
+    d = np.asarray(distance, dtype=float)
     if comms.blackout:
-        return 0.0
-    p = 1.0 - comms.loss
-    if comms.range is not None:
-        p *= math.exp(-max(distance - comms.range, 0.0) / comms.range_scale)
-    return p
+        return np.zeros_like(d)
+    if comms.range is None:
+        return np.full_like(d, 1.0 - comms.loss)
+    return (1.0 - comms.loss) * np.exp(-np.maximum(d - comms.range, 0.0) / comms.range_scale)

@@ -56,12 +56,12 @@ def rollout_positions(x0, U, v, dt, u_max):
 
 
 @njit(cache=True)
-def _box(P, k, a):
-    """Bounding box (xmin, xmax, ymin, ymax) of the positions P[k, a] (T, 2)."""
-    x0 = x1 = P[k, a, 0, 0]
-    y0 = y1 = P[k, a, 0, 1]
-    for t in range(1, P.shape[2]):
-        x, y = P[k, a, t, 0], P[k, a, t, 1]
+def _box(Q):
+    """Bounding box (xmin, xmax, ymin, ymax) of the positions Q (T, 2)."""
+    x0 = x1 = Q[0, 0]
+    y0 = y1 = Q[0, 1]
+    for t in range(1, Q.shape[0]):
+        x, y = Q[t, 0], Q[t, 1]
         x0, x1, y0, y1 = min(x0, x), max(x1, x), min(y0, y), max(y1, y)
     return x0, x1, y0, y1
 
@@ -69,15 +69,9 @@ def _box(P, k, a):
 @njit(cache=True)
 def _boxes_2d(P):
     """Bounding boxes (K, 4) of every row P[k] of P (K, T, 2)."""
-    K, T = P.shape[0], P.shape[1]
-    out = np.empty((K, 4))
-    for k in range(K):
-        x0 = x1 = P[k, 0, 0]
-        y0 = y1 = P[k, 0, 1]
-        for t in range(1, T):
-            x, y = P[k, t, 0], P[k, t, 1]
-            x0, x1, y0, y1 = min(x0, x), max(x1, x), min(y0, y), max(y1, y)
-        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x0, x1, y0, y1
+    out = np.empty((P.shape[0], 4))
+    for k in range(P.shape[0]):
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = _box(P[k])
     return out
 
 
@@ -88,7 +82,7 @@ def _boxes(P):
     out = np.empty((K, A, 4))
     for k in range(K):
         for a in range(A):
-            out[k, a, 0], out[k, a, 1], out[k, a, 2], out[k, a, 3] = _box(P, k, a)
+            out[k, a, 0], out[k, a, 1], out[k, a, 2], out[k, a, 3] = _box(P[k, a])
     return out
 
 
