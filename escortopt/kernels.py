@@ -1,28 +1,50 @@
 """Compiled (numba) kernels for the sampler's hot path.
 
-They compute exactly what the numpy functions of :mod:`escortopt.dynamics`,
+They compute what the numpy functions of :mod:`escortopt.dynamics`,
 :mod:`escortopt.belief` and :mod:`escortopt.satisfaction` compute -- those stay the
-reference, and ``tests/test_kernels.py`` checks agreement to 1e-9 -- but in one fused
-pass with no temporary arrays.  Two things make them cheaper than the reference:
+reference, and ``tests/test_kernels.py`` checks agreement to 1e-9 -- but in fused loops
+that the compiler turns into SIMD code, with no temporary arrays.  What makes them
+cheaper than the reference, and what each costs in accuracy:
+
+**A vectorisable exp.** ``math.exp`` is a scalar libm call (about 5 ns here); LLVM cannot
+vectorise a loop that calls it, and the SIMD maths library it would need (SVML) is not in
+pip's llvmlite.  :func:`_exp_neg` computes ``exp(-z)`` on the only range the avoid terms
+use, ``0 <= z <= PRUNE_Z``, as ``(e^{-c} e^{-(w - c)})^64`` with ``w = z / 64`` and a
+degree-12 Taylor polynomial about ``c = 0.3125``: only multiplies and adds, so the loops
+around it vectorise (about 0.8 ns a term).  Its relative error is below
+``EXP_REL_ERROR = 5e-14`` (tested on a dense grid).
 
 **Products, not sums of logs.** The avoid factors are multiplied and the logarithm taken
-once per product (each factor is at least ``1 - P_O``; the product is flushed into the
-log sum before it can underflow), so a term costs one ``exp`` instead of ``exp`` and
-``log1p``.
+once per product (each factor is at least ``1 - P_O``; a product of at most ``_chunk(P_O)``
+factors is flushed into the log sum, so it cannot underflow), so a term costs one ``exp`` instead of ``exp`` and ``log1p``.
 
 **Pruning bound.** A closed-form avoid term is ``log1p(-a exp(-z))`` with ``a < 1`` and
-``z = d^2 / (2 (r_O^2 + s^2))``.  A term with ``z > PRUNE_Z = 40`` is skipped; its
+``z = d^2 / (2 (r_O^2 + s^2))``.  A term with ``z >= PRUNE_Z = 40`` is skipped; its
 magnitude is below ``exp(-40) / (1 - P_O exp(-40)) < 4.3e-18``, so a trajectory of T steps
 among N objects changes by less than ``T * N * 4.3e-18`` (1.7e-15 for T = N = 20).
 
-**Culling far objects.** Each sample trajectory's bounding box is computed once; an
-object whose distance to the box already puts every term past the pruning threshold (or
-every pose out of sensing range) is skipped without visiting the trajectory.  It would
-have contributed exactly nothing, so the results are bit-for-bit those of the full loop;
-it only saves the work, which matters with many objects.
+**Culling far objects.** The samples are taken in blocks of ``BLOCK``; the bounding box
+of a block's trajectories is computed once, and an object whose distance to the box
+already puts every term past the pruning threshold (or every pose out of sensing range)
+is skipped for the whole block.  It would
+have contributed exactly nothing; this only saves the work, which matters with many
+objects.
 
-Shapes follow the numpy functions: positions ``(K, T, 2)`` or ``(K, A, T, 2)``, means
-``(N, 2)``.  Compiled on first use and cached on disk (``cache=True``).
+**Unicycle rollout without trig calls.** The heading is carried as ``(cos, sin)`` and
+rotated by the half-step angle ``a = u dt / 2`` (whose sine, cosine and ``sin(a)/a`` are
+short Taylor polynomials for ``|a| <= 1/2``, ``math`` calls above), so a step is about 30
+multiplies and adds and no libm call.
+
+**Samples innermost.** The compiled loops run over the K samples innermost: long,
+branch-free loops that the compiler vectorises fully (a loop over the 20 time steps of
+one trajectory would leave a scalar remainder of the expensive polynomial).  The public
+functions take and return arrays shaped like the numpy functions' -- positions
+``(K, T, 2)`` or ``(K, A, T, 2)``, means ``(N, 2)``, terms ``(K, A, N)`` -- but
+:func:`rollout_positions` and :func:`stack_positions` return views of buffers whose
+coordinate planes are ``(T, K)`` or ``(A, T, K)``, which the other functions take
+without a copy (any other array is rearranged once).
+
+Compiled on first use and cached on disk (``cache=True``).
 """
 
 from __future__ import annotations
@@ -35,55 +57,136 @@ from numba import njit
 PRUNE_Z = 40.0
 """Avoid terms whose exponent is below -PRUNE_Z are skipped (each < 4.3e-18)."""
 
+EXP_REL_ERROR = 5e-14
+"""Bound on the relative error of :func:`_exp_neg` on [0, PRUNE_Z]."""
+
+BLOCK = 64
+"""Samples per block: the unit of the far-object culling."""
+
+_SIMD = {"reassoc", "contract"}
+"""Fast-math flags that let LLVM vectorise the product and sum reductions (reordering
+them; NaN and infinity keep their meaning)."""
+
+
+@njit(fastmath=_SIMD, cache=True)
+def _exp_neg(z):
+    """exp(-z) for 0 <= z <= PRUNE_Z, to EXP_REL_ERROR, with multiplies and adds only."""
+    d = z * (1.0 / 64.0) - 0.3125
+    p = 1.0 / 479001600.0
+    p = p * d - 1.0 / 39916800.0
+    p = p * d + 1.0 / 3628800.0
+    p = p * d - 1.0 / 362880.0
+    p = p * d + 1.0 / 40320.0
+    p = p * d - 1.0 / 5040.0
+    p = p * d + 1.0 / 720.0
+    p = p * d - 1.0 / 120.0
+    p = p * d + 1.0 / 24.0
+    p = p * d - 1.0 / 6.0
+    p = p * d + 0.5
+    p = p * d - 1.0
+    p = p * d + 1.0
+    p *= 0.7316156289466418  # exp(-0.3125)
+    p *= p
+    p *= p
+    p *= p
+    p *= p
+    p *= p
+    return p * p
+
+
+def _chunk(p_obstacle: float) -> int:
+    """Factors per product: every factor is at least 1 - P_O, so a product of this many
+    is at least 1e-300 (no underflow) before its logarithm is taken."""
+    if p_obstacle <= 1e-100:
+        return 1 << 30
+    return int(min(max(1.0, math.log(1e-300) / math.log1p(-p_obstacle)), 1 << 30))
+
+
+
+
+# --- layout -----------------------------------------------------------------------------
+
+def _planes(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x and y planes of positions P (K, T, 2) or (K, A, T, 2), samples last:
+    (T, K) or (A, T, K), C-contiguous (no copy for the views this module returns)."""
+    P = np.asarray(P, dtype=float)
+    X, Y = np.moveaxis(P[..., 0], 0, -1), np.moveaxis(P[..., 1], 0, -1)
+    return np.ascontiguousarray(X), np.ascontiguousarray(Y)
+
+
+def stack_positions(paths: list[np.ndarray]) -> np.ndarray:
+    """Stack A position arrays (K, T, 2) into (K, A, T, 2), as a view of a (2, A, T, K)
+    buffer (see the module docstring)."""
+    K, T = np.shape(paths[0])[:2]
+    buf = np.empty((2, len(paths), T, K))
+    for a, p in enumerate(paths):
+        buf[:, a] = np.asarray(p, dtype=float).transpose(2, 1, 0)
+    return buf.transpose(3, 1, 2, 0)
+
+
+def _blocks(K: int) -> np.ndarray:
+    """Start indices of the sample blocks, with K appended."""
+    return np.append(np.arange(0, K, BLOCK), K).astype(np.int64)
+
+
+# --- rollout ------------------------------------------------------------------------------
 
 @njit(cache=True)
-def rollout_positions(x0, U, v, dt, u_max):
-    """Positions (K, T, 2) after each of the T controls of every row of U (K, T)."""
-    K, T = U.shape
-    out = np.empty((K, T, 2))
-    for k in range(K):
-        x, y, th = x0[0], x0[1], x0[2]
-        for t in range(T):
-            u = min(max(U[k, t], -u_max), u_max)
-            a = 0.5 * u * dt
-            s = v * dt * (math.sin(a) / a if abs(a) > 1e-8 else 1.0 - a * a / 6.0)
-            x += s * math.cos(th + a)
-            y += s * math.sin(th + a)
-            th += u * dt
-            out[k, t, 0] = x
-            out[k, t, 1] = y
-    return out
+def _half_turn(a):
+    """(sin a, cos a, sin(a)/a) for |a| <= 1/2 by Taylor polynomials (error < 1e-17)."""
+    a2 = a * a
+    sinc = 1.0 + a2 * (-1.0 / 6 + a2 * (1.0 / 120 + a2 * (-1.0 / 5040 + a2 * (
+        1.0 / 362880 + a2 * (-1.0 / 39916800 + a2 * (1.0 / 6227020800 + a2 * (-1.0 / 1307674368000)))))))
+    cos = 1.0 + a2 * (-0.5 + a2 * (1.0 / 24 + a2 * (-1.0 / 720 + a2 * (1.0 / 40320 + a2 * (
+        -1.0 / 3628800 + a2 * (1.0 / 479001600 + a2 * (-1.0 / 87178291200 + a2 / 20922789888000)))))))
+    return a * sinc, cos, sinc
 
 
 @njit(cache=True)
-def _box(Q):
-    """Bounding box (xmin, xmax, ymin, ymax) of the positions Q (T, 2)."""
-    x0 = x1 = Q[0, 0]
-    y0 = y1 = Q[0, 1]
-    for t in range(1, Q.shape[0]):
-        x, y = Q[t, 0], Q[t, 1]
-        x0, x1, y0, y1 = min(x0, x), max(x1, x), min(y0, y), max(y1, y)
+def _rollout(x0, Ut, v, dt, u_max, out):
+    """Fill out (2, T, K) with the positions after each control of Ut (T, K)."""
+    T, K = Ut.shape
+    x, y = np.full(K, x0[0]), np.full(K, x0[1])
+    c, s = np.full(K, math.cos(x0[2])), np.full(K, math.sin(x0[2]))
+    step = v * dt
+    small = 0.5 * dt * u_max <= 0.5  # every half-turn angle is in the polynomials' range
+    for t in range(T):
+        for k in range(K):
+            a = 0.5 * dt * min(max(Ut[t, k], -u_max), u_max)
+            if small:
+                sa, ca, sinc = _half_turn(a)
+            else:
+                sa, ca = math.sin(a), math.cos(a)
+                sinc = sa / a if a != 0.0 else 1.0
+            cm, sm = c[k] * ca - s[k] * sa, s[k] * ca + c[k] * sa  # heading at mid-step, th + a
+            x[k] += step * sinc * cm
+            y[k] += step * sinc * sm
+            c[k], s[k] = cm * ca - sm * sa, sm * ca + cm * sa  # th + 2a
+            out[0, t, k] = x[k]
+            out[1, t, k] = y[k]
+
+
+def rollout_positions(x0, U, v, dt, u_max) -> np.ndarray:
+    """Positions (K, T, 2) after each of the T controls of every row of U (K, T): a view
+    of a (2, T, K) buffer (see the module docstring)."""
+    Ut = np.ascontiguousarray(np.asarray(U, dtype=float).T)
+    out = np.empty((2,) + Ut.shape)
+    _rollout(np.asarray(x0, dtype=float), Ut, float(v), float(dt), float(u_max), out)
+    return out.transpose(2, 1, 0)
+
+
+# --- bounding boxes ----------------------------------------------------------------------
+
+@njit(cache=True)
+def _block_box(X, Y, k0, k1):
+    """Bounding box (xmin, xmax, ymin, ymax) of samples k0..k1-1 of planes X, Y (T, K)."""
+    x0 = x1 = X[0, k0]
+    y0 = y1 = Y[0, k0]
+    for t in range(X.shape[0]):
+        for k in range(k0, k1):
+            x0, x1 = min(x0, X[t, k]), max(x1, X[t, k])
+            y0, y1 = min(y0, Y[t, k]), max(y1, Y[t, k])
     return x0, x1, y0, y1
-
-
-@njit(cache=True)
-def _boxes_2d(P):
-    """Bounding boxes (K, 4) of every row P[k] of P (K, T, 2)."""
-    out = np.empty((P.shape[0], 4))
-    for k in range(P.shape[0]):
-        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = _box(P[k])
-    return out
-
-
-@njit(cache=True)
-def _boxes(P):
-    """Bounding boxes (K, A, 4) of every trajectory P[k, a] of P (K, A, T, 2)."""
-    K, A = P.shape[0], P.shape[1]
-    out = np.empty((K, A, 4))
-    for k in range(K):
-        for a in range(A):
-            out[k, a, 0], out[k, a, 1], out[k, a, 2], out[k, a, 3] = _box(P[k, a])
-    return out
 
 
 @njit(cache=True)
@@ -94,175 +197,349 @@ def _box_d2(box, mx, my):
     return dx * dx + dy * dy
 
 
+# --- the vectorised inner loops ------------------------------------------------------
+
+@njit(fastmath=_SIMD, cache=True)
+def _mul_factors(X, Y, t0, t1, k0, mx, my, amp, inv, prod):
+    """prod[j] *= prod over t in [t0, t1) of (1 - amp[j] exp(-d^2 inv[j])), d the distance
+    from sample k0 + j to (mx[j], my[j]); terms past the pruning threshold left out."""
+    n = prod.shape[0]
+    for t in range(t0, t1):
+        xt, yt = X[t, k0:k0 + n], Y[t, k0:k0 + n]
+        for j in range(n):
+            dx = xt[j] - mx[j]
+            dy = yt[j] - my[j]
+            z = (dx * dx + dy * dy) * inv[j]
+            f = 1.0 - amp[j] * _exp_neg(min(z, PRUNE_Z))
+            prod[j] *= f if z < PRUNE_Z else 1.0
+
+
 @njit(cache=True)
-def visit_counts(P, mean, sensing_range):
-    """In-range count per object of the P poses of each row: (K, P, 2), (N, 2) -> (K, N)."""
-    K, n_pose = P.shape[0], P.shape[1]
+def _flush(prod, acc):
+    """acc += log(prod); prod = 1 (elementwise)."""
+    for j in range(prod.shape[0]):
+        acc[j] += math.log(prod[j])
+        prod[j] = 1.0
+
+
+@njit(cache=True)
+def _add_object(X, Y, k0, mx, my, amp, inv, prod, acc, count, chunk):
+    """Multiply one object's factors along all T steps into prod, flushing into acc so
+    that no more than chunk factors are ever multiplied; returns the new factor count."""
+    T = X.shape[0]
+    for t0 in range(0, T, chunk):
+        t1 = min(T, t0 + chunk)
+        if count + (t1 - t0) > chunk:
+            _flush(prod, acc)
+            count = 0
+        _mul_factors(X, Y, t0, t1, k0, mx, my, amp, inv, prod)
+        count += t1 - t0
+    return count
+
+
+# --- visit counts ------------------------------------------------------------------------
+
+@njit(fastmath=_SIMD, cache=True)
+def _visit_counts(X, Y, mean, sensing_range, blocks):
+    n_pose, K = X.shape
     N = mean.shape[0]
     r2 = sensing_range * sensing_range
-    boxes = _boxes_2d(P)
-    out = np.zeros((K, N))
-    for k in range(K):
+    out = np.zeros((N, K))
+    for b in range(blocks.shape[0] - 1):
+        k0, k1 = blocks[b], blocks[b + 1]
+        box = _block_box(X, Y, k0, k1)
         for i in range(N):
-            if _box_d2(boxes[k], mean[i, 0], mean[i, 1]) >= r2:
+            mx, my = mean[i, 0], mean[i, 1]
+            if _box_d2(box, mx, my) >= r2:
                 continue  # no pose can be in range
+            row = out[i, k0:k1]
             for p in range(n_pose):
-                dx = P[k, p, 0] - mean[i, 0]
-                dy = P[k, p, 1] - mean[i, 1]
-                if dx * dx + dy * dy < r2:
-                    out[k, i] += 1.0
+                xp, yp = X[p, k0:k1], Y[p, k0:k1]
+                for j in range(k1 - k0):
+                    dx = xp[j] - mx
+                    dy = yp[j] - my
+                    row[j] += dx * dx + dy * dy < r2
     return out
 
 
-FLUSH = 1e-250
-"""A running product of avoid factors below this is moved into the log sum."""
+def visit_counts_t(P, mean, sensing_range) -> np.ndarray:
+    """In-range counts, objects first: (K, P, 2), (N, 2) -> (N, K)."""
+    X, Y = _planes(P)
+    return _visit_counts(X, Y, np.asarray(mean, dtype=float), float(sensing_range), _blocks(X.shape[1]))
 
 
-@njit(cache=True)
-def _object_sum(P, k, a, mx, my, amp, inv, box):
-    """sum_t log(1 - amp exp(-d_t^2 inv)) over the T positions P[k, a], pruned; box is
-    their bounding box (the object is skipped when it is past the threshold everywhere)."""
-    if _box_d2(box, mx, my) * inv >= PRUNE_Z:
-        return 0.0  # every term pruned: exactly what the loop below returns
-    acc, prod = 0.0, 1.0
-    for t in range(P.shape[2]):
-        dx = P[k, a, t, 0] - mx
-        dy = P[k, a, t, 1] - my
-        z = (dx * dx + dy * dy) * inv
-        if z < PRUNE_Z:
-            prod *= 1.0 - amp * math.exp(-z)
-            if prod < FLUSH:
-                acc += math.log(prod)
-                prod = 1.0
-    return acc + math.log(prod)
+def visit_counts(P, mean, sensing_range) -> np.ndarray:
+    """In-range count per object of the poses of each row: (K, P, 2), (N, 2) -> (K, N)."""
+    return visit_counts_t(P, mean, sensing_range).T
 
+
+# --- closed-form avoid terms -------------------------------------------------------------
 
 @njit(cache=True)
-def log_avoid_terms(P, mean, var, p_obstacle, r_obj):
-    """Per-object closed-form log avoid summed over time: (K, A, T, 2) -> (K, A, N)."""
-    K, A = P.shape[0], P.shape[1]
+def _pa_reward(X, Y, mean, var, goal, p_obstacle, r_obj, r_goal, chunk, blocks):
+    T, K = X.shape
     N = mean.shape[0]
     r2 = r_obj * r_obj
-    out = np.empty((K, A, N))
-    boxes = _boxes(P)
-    for i in range(N):
-        b = r2 + var[i]
-        amp, inv = p_obstacle * r2 / b, 0.5 / b
+    out = np.zeros(K)
+    for t in range(T):
         for k in range(K):
-            for a in range(A):
-                out[k, a, i] = _object_sum(P, k, a, mean[i, 0], mean[i, 1], amp, inv, boxes[k, a])
+            gx, gy = X[t, k] - goal[0], Y[t, k] - goal[1]
+            out[k] += gx * gx + gy * gy
+    out *= -0.5 / (r_goal * r_goal)
+    for b in range(blocks.shape[0] - 1):
+        k0, k1 = blocks[b], blocks[b + 1]
+        n = k1 - k0
+        box = _block_box(X, Y, k0, k1)
+        prod, acc = np.ones(n), np.zeros(n)
+        mx, my, amp, inv = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        count = 0
+        for i in range(N):
+            bi = r2 + var[i]
+            if _box_d2(box, mean[i, 0], mean[i, 1]) * (0.5 / bi) >= PRUNE_Z:
+                continue
+            mx[:], my[:], amp[:], inv[:] = mean[i, 0], mean[i, 1], p_obstacle * r2 / bi, 0.5 / bi
+            count = _add_object(X, Y, k0, mx, my, amp, inv, prod, acc, count, chunk)
+        _flush(prod, acc)
+        out[k0:k1] += acc
     return out
 
 
-@njit(cache=True)
-def pa_reward(P, mean, var, goal, p_obstacle, r_obj, r_goal):
+def pa_reward(P, mean, var, goal, p_obstacle, r_obj, r_goal) -> np.ndarray:
     """log P_avoid (closed form) + log P_reach of each row of P (K, T, 2) -> (K,)."""
-    K, T = P.shape[0], P.shape[1]
+    X, Y = _planes(P)
+    return _pa_reward(X, Y, np.asarray(mean, dtype=float), np.asarray(var, dtype=float),
+                      np.asarray(goal, dtype=float), float(p_obstacle), float(r_obj), float(r_goal),
+                      _chunk(p_obstacle), _blocks(X.shape[1]))
+
+
+@njit(cache=True)
+def _log_avoid_terms(X, Y, mean, var, p_obstacle, r_obj, chunk, blocks):
+    A, T, K = X.shape
     N = mean.shape[0]
     r2 = r_obj * r_obj
-    amp = np.empty(N)
-    inv = np.empty(N)
-    for i in range(N):
-        b = r2 + var[i]
-        amp[i], inv[i] = p_obstacle * r2 / b, 0.5 / b
-    out = np.empty(K)
-    reach = -0.5 / (r_goal * r_goal)
-    mx, my = mean[:, 0].copy(), mean[:, 1].copy()
-    boxes = _boxes_2d(P)
-    near = np.empty(N, dtype=np.int64)
-    for k in range(K):
-        n_near = 0  # objects not past the threshold everywhere on this trajectory
-        for i in range(N):
-            if _box_d2(boxes[k], mx[i], my[i]) * inv[i] < PRUNE_Z:
-                near[n_near] = i
-                n_near += 1
-        acc, prod = 0.0, 1.0
-        for t in range(T):
-            px, py = P[k, t, 0], P[k, t, 1]
-            gx, gy = px - goal[0], py - goal[1]
-            acc += reach * (gx * gx + gy * gy)
-            for j in range(n_near):
-                i = near[j]
-                dx = px - mx[i]
-                dy = py - my[i]
-                z = (dx * dx + dy * dy) * inv[i]
-                if z < PRUNE_Z:
-                    prod *= 1.0 - amp[i] * math.exp(-z)
-                    if prod < FLUSH:
-                        acc += math.log(prod)
-                        prod = 1.0
-        out[k] = acc + math.log(prod)
+    out = np.zeros((A, N, K))
+    for a in range(A):
+        Xa, Ya = X[a], Y[a]
+        for b in range(blocks.shape[0] - 1):
+            k0, k1 = blocks[b], blocks[b + 1]
+            n = k1 - k0
+            box = _block_box(Xa, Ya, k0, k1)
+            prod = np.ones(n)
+            mx, my, amp, inv = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+            for i in range(N):
+                bi = r2 + var[i]
+                if _box_d2(box, mean[i, 0], mean[i, 1]) * (0.5 / bi) >= PRUNE_Z:
+                    continue
+                mx[:], my[:], amp[:], inv[:] = mean[i, 0], mean[i, 1], p_obstacle * r2 / bi, 0.5 / bi
+                _add_object(Xa, Ya, k0, mx, my, amp, inv, prod, out[a, i, k0:k1], 0, chunk)
+                _flush(prod, out[a, i, k0:k1])
     return out
 
 
+def log_avoid_terms(P, mean, var, p_obstacle, r_obj) -> np.ndarray:
+    """Per-object closed-form log avoid summed over time: (K, A, T, 2) -> (K, A, N), a
+    view of an (A, N, K) buffer."""
+    X, Y = _planes(P)
+    out = _log_avoid_terms(X, Y, np.asarray(mean, dtype=float), np.asarray(var, dtype=float), float(p_obstacle),
+                           float(r_obj), _chunk(p_obstacle), _blocks(X.shape[2]))
+    return out.transpose(2, 0, 1)
+
+
 @njit(cache=True)
-def log_avoid_predicted(P, mean, info, info_pred, terms_cur, p_obstacle, r_obj):
-    """Closed-form log P_avoid (K, A) of PA samples P (K, A, T, 2) under the predicted
-    information info_pred (K, N); pairs whose information is unchanged reuse terms_cur."""
-    K, A = P.shape[0], P.shape[1]
+def _log_avoid_predicted(X, Y, mean, info, info_pred, terms_cur, p_obstacle, r_obj, chunk, blocks):
+    A, T, K = X.shape
     N = mean.shape[0]
     r2 = r_obj * r_obj
-    boxes = _boxes(P)
-    out = np.zeros((K, A))
-    for k in range(K):
-        for i in range(N):
-            if info_pred[k, i] == info[i]:
-                for a in range(A):
-                    out[k, a] += terms_cur[k, a, i]
-            else:
-                b = r2 + 1.0 / info_pred[k, i]
-                amp, inv = p_obstacle * r2 / b, 0.5 / b
-                for a in range(A):
-                    out[k, a] += _object_sum(P, k, a, mean[i, 0], mean[i, 1], amp, inv, boxes[k, a])
+    out = np.zeros((A, K))
+    for a in range(A):
+        Xa, Ya = X[a], Y[a]
+        for b in range(blocks.shape[0] - 1):
+            k0, k1 = blocks[b], blocks[b + 1]
+            n = k1 - k0
+            box = _block_box(Xa, Ya, k0, k1)
+            prod, acc = np.ones(n), np.zeros(n)
+            mx, my, amp, inv = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+            count = 0
+            for i in range(N):
+                # the predicted variance is at most the current one, so an object culled
+                # now is culled under every prediction (and its current term is 0)
+                if _box_d2(box, mean[i, 0], mean[i, 1]) * (0.5 / (r2 + 1.0 / info[i])) >= PRUNE_Z:
+                    continue
+                changed = False
+                for j in range(n):
+                    if info_pred[i, k0 + j] == info[i]:  # unchanged: keep the current term
+                        acc[j] += terms_cur[a, i, k0 + j]
+                        amp[j], inv[j] = 0.0, 0.0  # factors of exactly 1
+                    else:
+                        bj = r2 + 1.0 / info_pred[i, k0 + j]
+                        amp[j], inv[j] = p_obstacle * r2 / bj, 0.5 / bj
+                        changed = True
+                if changed:
+                    mx[:], my[:] = mean[i, 0], mean[i, 1]
+                    count = _add_object(Xa, Ya, k0, mx, my, amp, inv, prod, acc, count, chunk)
+            _flush(prod, acc)
+            out[a, k0:k1] = acc
     return out
 
 
+# --- exact (Gauss-Hermite) avoid terms ---------------------------------------------------
+
 @njit(cache=True)
-def _exact_object(P, k, a, mx, my, s, Z, logw, p_obstacle, inv, box):
-    """log E_o[prod_t P_avoid(x_t, o)], o ~ N((mx, my), s^2 I), by the quadrature (Z, logw)."""
-    J = Z.shape[0]
-    vals = np.empty(J)
-    top = -np.inf
-    for j in range(J):
-        vals[j] = _object_sum(P, k, a, mx + s * Z[j, 0], my + s * Z[j, 1], p_obstacle, inv, box) + logw[j]
-        top = max(top, vals[j])
-    total = 0.0
-    for j in range(J):
-        total += math.exp(vals[j] - top)
-    return top + math.log(total)
+def _exact_object(X, Y, k0, box, mx, my, s, Z, logw, p_obstacle, inv, chunk, vals, out):
+    """out[j] = log E_o[prod_t P_avoid(x_t, o)] for sample k0 + j, o ~ N((mx, my), s[j]^2 I),
+    by the quadrature (Z, logw); vals (J, n) is scratch."""
+    J, n = Z.shape[0], out.shape[0]
+    prod = np.ones(n)
+    nx, ny, amp, invs = np.empty(n), np.empty(n), np.full(n, p_obstacle), np.full(n, inv)
+    smin, smax = s.min(), s.max()
+    for q in range(J):
+        vals[q, :] = logw[q]
+        # nodes of the block's samples lie on the segment mean + [smin, smax] Z_q
+        lo_x, hi_x = sorted((mx + smin * Z[q, 0], mx + smax * Z[q, 0]))
+        lo_y, hi_y = sorted((my + smin * Z[q, 1], my + smax * Z[q, 1]))
+        gx = max(box[0] - hi_x, 0.0, lo_x - box[1])
+        gy = max(box[2] - hi_y, 0.0, lo_y - box[3])
+        if (gx * gx + gy * gy) * inv >= PRUNE_Z:
+            continue
+        for j in range(n):
+            nx[j], ny[j] = mx + s[j] * Z[q, 0], my + s[j] * Z[q, 1]
+        _add_object(X, Y, k0, nx, ny, amp, invs, prod, vals[q], 0, chunk)
+        _flush(prod, vals[q])
+    for j in range(n):
+        top = -np.inf
+        for q in range(J):
+            top = max(top, vals[q, j])
+        total = 0.0
+        for q in range(J):
+            total += math.exp(vals[q, j] - top)
+        out[j] = top + math.log(total)
 
 
 @njit(cache=True)
-def log_avoid_exact_terms(P, mean, var, Z, logw, p_obstacle, r_obj):
-    """Per-object exact (Gauss-Hermite) log avoid: (K, A, T, 2), var (N,) -> (K, A, N)."""
-    K, A = P.shape[0], P.shape[1]
+def _log_avoid_exact_terms(X, Y, mean, var, Z, logw, p_obstacle, r_obj, chunk, blocks):
+    A, T, K = X.shape
     N = mean.shape[0]
     inv = 0.5 / (r_obj * r_obj)
-    boxes = _boxes(P)
-    out = np.empty((K, A, N))
-    for k in range(K):
-        for a in range(A):
+    out = np.zeros((A, N, K))
+    vals = np.empty((Z.shape[0], BLOCK))
+    for a in range(A):
+        for b in range(blocks.shape[0] - 1):
+            k0, k1 = blocks[b], blocks[b + 1]
+            n = k1 - k0
+            box = _block_box(X[a], Y[a], k0, k1)
             for i in range(N):
-                out[k, a, i] = _exact_object(P, k, a, mean[i, 0], mean[i, 1], math.sqrt(var[i]), Z, logw,
-                                             p_obstacle, inv, boxes[k, a])
+                _exact_object(X[a], Y[a], k0, box, mean[i, 0], mean[i, 1], np.full(n, math.sqrt(var[i])), Z, logw,
+                              p_obstacle, inv, chunk, vals[:, :n], out[a, i, k0:k1])
     return out
 
 
+def log_avoid_exact_terms(P, mean, var, Z, logw, p_obstacle, r_obj) -> np.ndarray:
+    """Per-object exact (Gauss-Hermite) log avoid: (K, A, T, 2), var (N,) -> (K, A, N)."""
+    X, Y = _planes(P)
+    out = _log_avoid_exact_terms(X, Y, np.asarray(mean, dtype=float), np.asarray(var, dtype=float), Z, logw,
+                                 float(p_obstacle), float(r_obj), _chunk(p_obstacle), _blocks(X.shape[2]))
+    return out.transpose(2, 0, 1)
+
+
 @njit(cache=True)
-def log_avoid_exact_predicted(P, mean, info, info_pred, terms_cur, Z, logw, p_obstacle, r_obj):
+def _log_avoid_exact_predicted(X, Y, mean, info, info_pred, terms_cur, Z, logw, p_obstacle, r_obj, chunk, blocks):
+    A, T, K = X.shape
+    N = mean.shape[0]
+    inv = 0.5 / (r_obj * r_obj)
+    out = np.zeros((A, K))
+    vals = np.empty((Z.shape[0], BLOCK))
+    for a in range(A):
+        for b in range(blocks.shape[0] - 1):
+            k0, k1 = blocks[b], blocks[b + 1]
+            n = k1 - k0
+            box = _block_box(X[a], Y[a], k0, k1)
+            new = np.empty(n)
+            for i in range(N):
+                s = np.sqrt(1.0 / info_pred[i, k0:k1])
+                _exact_object(X[a], Y[a], k0, box, mean[i, 0], mean[i, 1], s, Z, logw, p_obstacle, inv, chunk,
+                              vals[:, :n], new)
+                for j in range(n):
+                    same = info_pred[i, k0 + j] == info[i]
+                    out[a, k0 + j] += terms_cur[a, i, k0 + j] if same else new[j]
+    return out
+
+
+def log_avoid_exact_predicted(P, mean, info, info_pred, terms_cur, Z, logw, p_obstacle, r_obj) -> np.ndarray:
     """Exact log P_avoid (K, A) under the predicted information (K, N); unchanged pairs
     reuse terms_cur (K, A, N)."""
-    K, A = P.shape[0], P.shape[1]
-    N = mean.shape[0]
-    inv = 0.5 / (r_obj * r_obj)
-    boxes = _boxes(P)
-    out = np.zeros((K, A))
-    for k in range(K):
-        for i in range(N):
-            for a in range(A):
-                if info_pred[k, i] == info[i]:
-                    out[k, a] += terms_cur[k, a, i]
-                else:
-                    out[k, a] += _exact_object(P, k, a, mean[i, 0], mean[i, 1], math.sqrt(1.0 / info_pred[k, i]),
-                                               Z, logw, p_obstacle, inv, boxes[k, a])
+    X, Y = _planes(P)
+    return _log_avoid_exact_predicted(X, Y, np.asarray(mean, dtype=float), np.asarray(info, dtype=float),
+                                      np.ascontiguousarray(np.asarray(info_pred, dtype=float).T),
+                                      np.ascontiguousarray(np.asarray(terms_cur, dtype=float).transpose(1, 2, 0)),
+                                      Z, logw, float(p_obstacle), float(r_obj), _chunk(p_obstacle),
+                                      _blocks(X.shape[2])).T
+
+
+# --- the escort rewards, fused ---------------------------------------------------------
+
+METHOD_CODES = {"mi-ucb": 0, "si": 1, "se": 2}
+
+
+@njit(cache=True)
+def _entropy_from_log(lp):
+    """h(p) from log p, as :func:`escortopt.rewards.binary_entropy_from_log` (nats)."""
+    lp = min(lp, 0.0)
+    p = math.exp(lp)
+    if p < 0.5:
+        q, lq = 1.0 - p, math.log1p(-p)
+    else:
+        q = -math.expm1(lp)
+        lq = math.log(q) if q > 0 else 0.0
+    return -((p * lp if p > 0 else 0.0) + (q * lq if q > 0 else 0.0))
+
+
+@njit(cache=True)
+def _escort_reward(method, OX, OY, mean, sensing_range, w, base_info, info, PX, PY, terms_cur, lp_cur, p_obstacle,
+                   r_obj, chunk, blocks):
+    """The escort reward (K,) of own positions (planes OX, OY (T, K)) against the fixed PA
+    samples (planes PX, PY (A, T, K)); base_info (N, K) holds the others' predicted
+    information, terms_cur (A, N, K) and lp_cur (A, K) the current avoid terms."""
+    K = OX.shape[1]
+    info_pred = base_info + w * _visit_counts(OX, OY, mean, sensing_range, blocks)
+    out = np.zeros(K)
+    if method == 0:
+        for i in range(info_pred.shape[0]):
+            for k in range(K):
+                if info_pred[i, k] != info[i]:
+                    out[k] += math.log(info_pred[i, k] / info[i])
+        return out
+    lp = _log_avoid_predicted(PX, PY, mean, info, info_pred, terms_cur, p_obstacle, r_obj, chunk, blocks)
+    for a in range(lp.shape[0]):
+        for k in range(K):
+            if method == 1:
+                out[k] += math.exp(lp[a, k]) - math.exp(lp_cur[a, k])
+            else:
+                out[k] += _entropy_from_log(lp_cur[a, k]) - _entropy_from_log(lp[a, k])
     return out
+
+
+class EscortKernel:
+    """The compiled escort reward against fixed PA samples and others' counts: the fast
+    path of :class:`escortopt.rewards.EscortScorer` (closed-form estimator)."""
+
+    def __init__(self, method, mean, info, pa_P, other_counts, sensing_range, noise_std, p_obstacle, r_obj):
+        self.method = METHOD_CODES[method]
+        self.mean, self.info = np.asarray(mean, dtype=float), np.asarray(info, dtype=float)
+        self.range, self.w = float(sensing_range), float(noise_std) ** -2
+        self.p_obstacle, self.r_obj = float(p_obstacle), float(r_obj)
+        K = pa_P.shape[0]
+        self.blocks, self.chunk = _blocks(K), _chunk(p_obstacle)
+        self.base_info = np.ascontiguousarray((self.info + self.w * np.asarray(other_counts, dtype=float)).T)
+        self.PX, self.PY = _planes(pa_P)
+        A, N = pa_P.shape[1], len(self.info)
+        if self.method == 0 or A == 0:
+            self.terms = np.zeros((A, N, K))
+        else:
+            self.terms = _log_avoid_terms(self.PX, self.PY, self.mean, 1.0 / self.info, self.p_obstacle, self.r_obj,
+                                          self.chunk, self.blocks)
+        self.lp_cur = self.terms.sum(1)  # (A, K)
+
+    def __call__(self, own_P) -> np.ndarray:
+        OX, OY = _planes(own_P)
+        return _escort_reward(self.method, OX, OY, self.mean, self.range, self.w, self.base_info, self.info, self.PX,
+                              self.PY, self.terms, self.lp_cur, self.p_obstacle, self.r_obj, self.chunk, self.blocks)

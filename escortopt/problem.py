@@ -141,7 +141,7 @@ class PlanningContext:
             for e in mates:
                 counts += count(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
             if needs_pas and pas:
-                pa_P = np.stack([self.positions(p, others_U[p]) for p in pas], axis=1)
+                pa_P = kernels.stack_positions([self.positions(p, others_U[p]) for p in pas])
             else:
                 pa_P = np.zeros((K, 0, cfg.planner.horizon, 2))
             return EscortScorer(cfg.method, belief, pa_P, counts, cfg.sensor.range,

@@ -91,15 +91,18 @@ class EscortScorer:
         self._counts = kernels.visit_counts if self.fast else visit_counts
         self.base_info = belief.info + self.w * other_counts  # (K, N)
         self.pa_P = pa_P
+        self.kernel = None
+        if self.fast and estimator == "closed":
+            # the whole call is one compiled function (counts, prediction, reward)
+            self.kernel = kernels.EscortKernel(method, belief.mean, belief.info, pa_P, other_counts, sensing_range,
+                                               noise_std, p_obstacle, r_obj)
+            return
         if method == "mi-ucb":
             return
         if self.fast:
-            if estimator == "closed":
-                self.terms_cur = kernels.log_avoid_terms(pa_P, belief.mean, belief.variance, p_obstacle, r_obj)
-            else:
-                self.Z, self.logw = sat.gauss_hermite_2d(points)
-                self.terms_cur = kernels.log_avoid_exact_terms(pa_P, belief.mean, belief.variance, self.Z, self.logw,
-                                                               p_obstacle, r_obj)
+            self.Z, self.logw = sat.gauss_hermite_2d(points)
+            self.terms_cur = kernels.log_avoid_exact_terms(pa_P, belief.mean, belief.variance, self.Z, self.logw,
+                                                           p_obstacle, r_obj)
             self.lp_cur = self.terms_cur.sum(-1)
         elif estimator == "closed":
             d2 = sat.sq_dist(pa_P, belief.mean)  # (K, A, T, N)
@@ -118,13 +121,12 @@ class EscortScorer:
         return self.base_info + self.w * self._counts(own_P, self.belief.mean, self.range)
 
     def __call__(self, own_P: np.ndarray) -> np.ndarray:
+        if self.kernel is not None:
+            return self.kernel(own_P)
         info_pred = self.predicted_info(own_P)
         if self.method == "mi-ucb":
             return np.log(info_pred / self.belief.info).sum(-1)
-        if self.estimator == "closed" and self.fast:
-            lp_pred = kernels.log_avoid_predicted(self.pa_P, self.belief.mean, self.belief.info, info_pred,
-                                                  self.terms_cur, self.p_obstacle, self.r_obj)
-        elif self.fast:
+        if self.fast:
             lp_pred = kernels.log_avoid_exact_predicted(self.pa_P, self.belief.mean, self.belief.info, info_pred,
                                                         self.terms_cur, self.Z, self.logw, self.p_obstacle,
                                                         self.r_obj)

@@ -147,3 +147,54 @@ def test_far_objects_are_culled_without_changing_any_result():
     Z, logw = sat.gauss_hermite_2d(3)
     np.testing.assert_allclose(kernels.log_avoid_exact_terms(P, mean, var, Z, logw, 0.95, 3.0).sum(-1),
                                sat.log_avoid_exact(P, mean, var, 0.95, 3.0, 3), rtol=1e-12, atol=1e-12)
+
+
+def test_polynomial_exp_is_within_its_stated_error():
+    z = np.linspace(0.0, kernels.PRUNE_Z, 400_001)
+    got = np.array([kernels._exp_neg(v) for v in z[::7]])
+    assert np.max(np.abs(got / np.exp(-z[::7]) - 1)) < kernels.EXP_REL_ERROR
+    # and inside the vectorised loop, on every point of the grid: a single factor per row
+    X, Y = np.sqrt(2 * z)[None, :], np.zeros((1, z.size))
+    prod = np.ones(z.size)
+    kernels._mul_factors(X, Y, 0, 1, 0, np.zeros(z.size), np.zeros(z.size), np.ones(z.size), np.full(z.size, 0.5), prod)
+    inside = z < kernels.PRUNE_Z
+    e = np.exp(-z[inside])
+    assert np.all(np.abs(prod[inside] - (1 - e)) <= kernels.EXP_REL_ERROR * e + 2.3e-16)
+    assert np.all(prod[~inside] == 1.0)  # pruned
+
+
+@pytest.mark.parametrize("dt, u_max", [(2.0, 1.0), (1.0, 3.0)])
+def test_rollout_with_large_turns_matches_reference(dt, u_max):
+    # half-turn angles beyond the polynomials' range take the libm path
+    rng = np.random.default_rng(3)
+    U = rng.uniform(-2 * u_max, 2 * u_max, (70, 15))
+    U[0] = 0.0
+    x0 = np.array([5.0, -3.0, 1.0])
+    ref = dynamics.rollout(x0, U, 2.0, dt, u_max)[:, 1:, :2]
+    np.testing.assert_allclose(kernels.rollout_positions(x0, U, 2.0, dt, u_max), ref, rtol=0, atol=1e-9)
+
+
+def test_many_blocks_and_any_layout_match_reference():
+    # K spans several culling blocks (and a partial last one); inputs in plain C layout
+    K = 3 * kernels.BLOCK + 5 if kernels.BLOCK < 10_000 else 150
+    _, _, _, mean, var, P = _inputs(7, K=K, A=2, T=9, N=11)
+    ref_terms = sat.log_avoid_terms(sat.sq_dist(P, mean), var, 0.95, 3.0)
+    np.testing.assert_allclose(kernels.log_avoid_terms(P, mean, var, 0.95, 3.0), ref_terms, rtol=1e-12, atol=1e-12)
+    goal = np.array([10.0, 90.0])
+    np.testing.assert_allclose(kernels.pa_reward(P[:, 1], mean, var, goal, 0.95, 3.0, 25.0),
+                               sat.log_avoid_closed(P[:, 1], mean, var, 0.95, 3.0) + sat.log_reach(P[:, 1], goal, 25.0),
+                               rtol=1e-12, atol=1e-9)
+    flat = P.reshape(K, -1, 2)
+    np.testing.assert_array_equal(kernels.visit_counts(flat, mean, 30.0), visit_counts(flat, mean, 30.0))
+    stacked = kernels.stack_positions([P[:, 0], P[:, 1]])
+    np.testing.assert_array_equal(stacked, P)
+    X, Y = kernels._planes(stacked)
+    assert X.base is not None and np.shares_memory(X, stacked)  # the planes are views, not copies
+    rng = np.random.default_rng(1)
+    belief = Belief(mean=mean, info=1.0 / var)
+    others = rng.integers(0, 3, (K, len(var))).astype(float)
+    own = rng.uniform(0, 100, (K, 9, 2))
+    for method in ("se", "si", "mi-ucb"):
+        args = (method, belief, P, others, 30.0, 0.8, 0.95, 3.0)
+        np.testing.assert_allclose(EscortScorer(*args, backend="numba")(own), EscortScorer(*args, backend="numpy")(own),
+                                   rtol=1e-10, atol=1e-12)
