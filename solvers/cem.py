@@ -1,6 +1,7 @@
 """The cross-entropy method over one robot's control sequence.
 
-A diagonal Gaussian ``N(mean, diag(std^2))`` over the T turn rates.  One iteration:
+A diagonal Gaussian ``N(mean, diag(std^2))`` over the T turn rates (drawn with the
+compiled ziggurat of :mod:`escortopt.sampling`).  One iteration:
 sample K sequences (clipped to the control bound), score them with a batched objective
 ``f(U: (K, T)) -> (K,)`` (maximised), keep the best ``elites`` (non-finite scores rank
 last and are counted), refit mean and std.  Stops early when the mean std falls below
@@ -15,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from escortopt.problem import PlanningContext
+from escortopt.sampling import standard_normal
 
 from .base import Distribution, RobotPlan, RobotSolver, register, shifted
 
@@ -44,7 +46,7 @@ class GaussianCEM:
         """(n, T) clipped samples from the current distribution."""
         rng = self.rng if rng is None else rng
         n = self.samples if n is None else n
-        U = self.mean + self.std * rng.standard_normal((n, len(self.mean)))
+        U = self.mean + self.std * standard_normal(rng, (n, len(self.mean)))
         return np.clip(U, -self.bound, self.bound, out=U)
 
     def iterate(self, objective: Callable[[np.ndarray], np.ndarray], n_iter: int,
@@ -100,7 +102,7 @@ class CEMSolver(RobotSolver):
         others_U = {}
         for o in self.objective.others:
             mean, std = others[o]
-            U = mean + std * self.rng.standard_normal((p.samples, p.horizon))
+            U = mean + std * standard_normal(self.rng, (p.samples, p.horizon))
             others_U[o] = np.clip(U, -u_max, u_max, out=U)
         self.cem.iterate(self.objective.condition(others_U), p.iterations)
         return self.cem.mean.copy(), self.cem.std.copy()

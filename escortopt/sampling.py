@@ -1,0 +1,126 @@
+"""Standard normal draws for the samplers: the ziggurat method, compiled.
+
+Every CEM iteration draws K x T normals (10,000 in the bench setting) and numpy's
+``Generator.standard_normal`` costs about 10 ns a draw on this machine kind -- a fifth of
+a Dec-CEM step once the rewards are compiled.  :func:`standard_normal` draws the same
+distribution from the same ``Generator``'s raw 64-bit output with Marsaglia and Tsang's
+ziggurat (256 layers, 52-bit mantissa, as numpy's own), split into a branch-free pass
+that the compiler vectorises (about 99% of draws are accepted there) and a scalar pass
+for the rest (the wedges and the tail beyond ``R``), which takes its extra random bits
+from the same generator.  The method is exact: no approximation of the normal is
+involved, only the resolution of 52-bit uniforms.  ``tests/test_sampling.py`` checks
+the distribution (Kolmogorov-Smirnov, moments, the tail and every layer's mass).
+
+The draws are a deterministic function of the generator's state, so a seeded run repeats
+exactly; they are not numpy's own sequence.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+R = 3.6541528853610088
+"""Right edge of the widest layer; beyond it is the tail."""
+V = 0.00492867323399
+"""Area of every layer (the base layer's includes the tail)."""
+_M = float(2**52)
+
+
+def _tables(n: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(k, w, f): acceptance thresholds (uint64), widths per unit of the 52-bit integer,
+    and f(x) = exp(-x^2/2) at each layer's right edge (Marsaglia & Tsang, 2000)."""
+    def f(x):
+        return math.exp(-0.5 * x * x)
+    k, w, fv = np.zeros(n, np.uint64), np.zeros(n), np.zeros(n)
+    d = t = R
+    q = V / f(d)
+    k[0], k[1] = np.uint64((d / q) * _M), 0
+    w[0], w[n - 1] = q / _M, d / _M
+    fv[0], fv[n - 1] = 1.0, f(d)
+    for i in range(n - 2, 0, -1):
+        d = math.sqrt(-2.0 * math.log(V / d + f(d)))
+        k[i + 1] = np.uint64((d / t) * _M)
+        t = d
+        fv[i] = f(d)
+        w[i] = d / _M
+    return k, w, fv
+
+
+_K, _W, _F = _tables()
+_MASK = np.uint64(2**52 - 1)
+
+
+@njit(cache=True)
+def _uniform(bits):
+    """A uniform double in (0, 1] from 64 random bits."""
+    return ((bits >> np.uint64(11)) + np.uint64(1)) * (1.0 / 9007199254740992.0)
+
+
+@njit(cache=True)
+def _fast(raw, out, ok, k, w):
+    """The rectangle part of the ziggurat for every draw; ok marks the accepted ones."""
+    for j in range(out.shape[0]):
+        bits = raw[j]
+        idx = bits & np.uint64(255)
+        rabs = (bits >> np.uint64(9)) & _MASK
+        x = np.float64(np.int64(rabs)) * w[idx]
+        out[j] = -x if (bits >> np.uint64(8)) & np.uint64(1) else x
+        ok[j] = rabs < k[idx]
+
+
+@njit(cache=True)
+def _slow(raw, out, ok, spare, k, w, f):
+    """Finish the draws the rectangles rejected, with bits from spare; returns how many
+    spare words were used, or -1 when they ran out (the caller retries with more)."""
+    s = 0
+    n_spare = spare.shape[0]
+    for j in range(out.shape[0]):
+        if ok[j]:
+            continue
+        bits = raw[j]
+        while True:
+            idx = bits & np.uint64(255)
+            rabs = (bits >> np.uint64(9)) & _MASK
+            neg = (bits >> np.uint64(8)) & np.uint64(1)
+            x = np.float64(np.int64(rabs)) * w[idx]
+            if rabs < k[idx]:
+                out[j] = -x if neg else x
+                break
+            if idx == 0:  # the tail beyond R (Marsaglia's method)
+                while True:
+                    if s + 2 > n_spare:
+                        return -1
+                    xx = -math.log(_uniform(spare[s])) / R
+                    yy = -math.log(_uniform(spare[s + 1]))
+                    s += 2
+                    if yy + yy > xx * xx:
+                        break
+                out[j] = -(R + xx) if neg else R + xx
+                break
+            if s + 2 > n_spare:
+                return -1
+            if f[idx] + _uniform(spare[s]) * (f[idx - 1] - f[idx]) < math.exp(-0.5 * x * x):  # under the wedge
+                s += 1
+                out[j] = -x if neg else x
+                break
+            bits = spare[s + 1]  # rejected: start again with fresh bits
+            s += 2
+    return s
+
+
+def standard_normal(rng: np.random.Generator, shape, spare: int | None = None) -> np.ndarray:
+    """Standard normal draws of the given shape from ``rng`` (see the module docstring).
+
+    ``spare``: raw words drawn up front for the scalar pass (default ``64 + n/16``; about
+    ``0.012 n`` are needed); more are drawn when they run out."""
+    n = int(np.prod(shape))
+    raw = rng.bit_generator.random_raw(n)
+    out, ok = np.empty(n), np.empty(n, dtype=np.bool_)
+    _fast(raw, out, ok, _K, _W)
+    n_spare = 64 + n // 16 if spare is None else max(1, int(spare))
+    while _slow(raw, out, ok, rng.bit_generator.random_raw(n_spare), _K, _W, _F) < 0:
+        n_spare *= 4  # (about 1% of draws need spare words; running out is very rare)
+    return out.reshape(shape)

@@ -1,0 +1,48 @@
+"""The compiled ziggurat draws standard normals: the whole distribution, every layer's
+mass, the tail, and the scalar pass's retry when its spare bits run out.  Seeds are
+fixed, so these statistical tests are deterministic (each would fail a wrong sampler:
+a missing wedge or tail moves its layer's mass by many standard errors)."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from escortopt.sampling import R, _W, standard_normal
+
+
+def test_distribution_is_standard_normal():
+    x = standard_normal(np.random.default_rng(0), (400_000,))
+    assert stats.kstest(x, "norm").pvalue > 1e-3
+    n = x.size
+    assert abs(x.mean()) < 5 / np.sqrt(n)
+    assert abs(x.var() - 1) < 5 * np.sqrt(2 / n)
+
+
+def test_every_layer_and_the_tail_have_their_mass():
+    n = 2_000_000
+    x = np.abs(standard_normal(np.random.default_rng(1), (n,)))
+    edges = np.sort(_W[1:] * 2.0**52)  # each layer's right edge; the widest is R
+    assert edges[-1] == pytest.approx(R)
+    bins = np.concatenate([[0.0], edges, [np.inf]])
+    observed = np.histogram(x, bins)[0]
+    expected = n * 2 * np.diff(stats.norm.cdf(bins))
+    assert stats.chisquare(observed, expected).pvalue > 1e-3
+    tail = observed[-1]  # beyond R: drawn only by the tail branch
+    assert abs(tail - expected[-1]) < 5 * np.sqrt(expected[-1])
+    # and the shape of the tail: |x| given |x| > R is the normal truncated at R
+    assert stats.kstest(x[x > R], stats.truncnorm(R, np.inf).cdf).pvalue > 1e-3
+
+
+def test_seeded_draws_repeat_and_shapes_hold():
+    a = standard_normal(np.random.default_rng(5), (7, 3))
+    b = standard_normal(np.random.default_rng(5), (7, 3))
+    assert a.shape == (7, 3) and np.array_equal(a, b)
+    assert standard_normal(np.random.default_rng(5), (0, 4)).shape == (0, 4)
+
+
+def test_running_out_of_spare_bits_is_retried_exactly():
+    # with a single spare word every rejected draw forces a retry with more
+    rng = np.random.default_rng(2)
+    x = standard_normal(rng, (200_000,), spare=1)
+    assert stats.kstest(x, "norm").pvalue > 1e-3
+    assert np.array_equal(x, standard_normal(np.random.default_rng(2), (200_000,), spare=1))
