@@ -30,6 +30,11 @@ is skipped for the whole block.  It would
 have contributed exactly nothing; this only saves the work, which matters with many
 objects.
 
+**Out of the escort's reach.** An escort's own poses stay within its speed times the
+horizon of where it is; objects farther than that plus the sensing range keep the
+information the others give them, so :class:`EscortKernel` sums their terms once per
+set of joint samples instead of once per CEM iteration.
+
 **Unicycle rollout without trig calls.** The heading is carried as ``(cos, sin)`` and
 rotated by the half-step angle ``a = u dt / 2`` (whose sine, cosine and ``sin(a)/a`` are
 short Taylor polynomials for ``|a| <= 1/2``, ``math`` calls above), so a step is about 30
@@ -346,9 +351,14 @@ def log_avoid_terms(P, mean, var, p_obstacle, r_obj) -> np.ndarray:
 
 
 @njit(cache=True)
-def _log_avoid_predicted(X, Y, mean, info, info_pred, terms_cur, p_obstacle, r_obj, chunk, blocks):
+def _log_avoid_sum(X, Y, mean, info, info_pairs, terms_cur, reuse, p_obstacle, r_obj, chunk, blocks):
+    """Closed-form log P_avoid (A, K) of the trajectories X, Y (A, T, K), summed over the
+    objects, under the information info_pairs (N, K) -- or (N, 1), the same for every
+    sample -- which is nowhere below info (N,).  With reuse, pairs whose information
+    equals info take their term from terms_cur (A, N, K) instead of recomputing it."""
     A, T, K = X.shape
     N = mean.shape[0]
+    wide = info_pairs.shape[1] > 1
     r2 = r_obj * r_obj
     out = np.zeros((A, K))
     for a in range(A):
@@ -361,20 +371,21 @@ def _log_avoid_predicted(X, Y, mean, info, info_pred, terms_cur, p_obstacle, r_o
             mx, my, amp, inv = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
             count = 0
             for i in range(N):
-                # the predicted variance is at most the current one, so an object culled
-                # now is culled under every prediction (and its current term is 0)
+                # no pair's variance exceeds 1/info[i], so an object culled at that
+                # variance is culled for every pair (and its current term is 0)
                 if _box_d2(box, mean[i, 0], mean[i, 1]) * (0.5 / (r2 + 1.0 / info[i])) >= PRUNE_Z:
                     continue
-                changed = False
+                work = False
                 for j in range(n):
-                    if info_pred[i, k0 + j] == info[i]:  # unchanged: keep the current term
+                    q = info_pairs[i, k0 + j] if wide else info_pairs[i, 0]
+                    if reuse and q == info[i]:  # unchanged: keep the current term
                         acc[j] += terms_cur[a, i, k0 + j]
                         amp[j], inv[j] = 0.0, 0.0  # factors of exactly 1
                     else:
-                        bj = r2 + 1.0 / info_pred[i, k0 + j]
+                        bj = r2 + 1.0 / q
                         amp[j], inv[j] = p_obstacle * r2 / bj, 0.5 / bj
-                        changed = True
-                if changed:
+                        work = True
+                if work:
                     mx[:], my[:] = mean[i, 0], mean[i, 1]
                     count = _add_object(Xa, Ya, k0, mx, my, amp, inv, prod, acc, count, chunk)
             _flush(prod, acc)
@@ -494,21 +505,25 @@ def _entropy_from_log(lp):
 
 
 @njit(cache=True)
-def _escort_reward(method, OX, OY, mean, sensing_range, w, base_info, info, PX, PY, terms_cur, lp_cur, p_obstacle,
-                   r_obj, chunk, blocks):
-    """The escort reward (K,) of own positions (planes OX, OY (T, K)) against the fixed PA
-    samples (planes PX, PY (A, T, K)); base_info (N, K) holds the others' predicted
-    information, terms_cur (A, N, K) and lp_cur (A, K) the current avoid terms."""
+def _escort_reward(method, OX, OY, mean, sensing_range, w, base_info, info, PX, PY, terms_cur, lp_cur, lp_fixed,
+                   p_obstacle, r_obj, chunk, blocks):
+    """The escort reward (K,) of own positions (planes OX, OY (T, K)) against fixed PA
+    samples (planes PX, PY (A, T, K)), over the objects the escort can reach (mean,
+    info, base_info (N, K): the others' predicted information); terms_cur (A, N, K) and
+    lp_cur (A, K) are the current avoid terms, lp_fixed (A, K) (MI: (1, K)) what the
+    objects out of reach contribute to the prediction."""
     K = OX.shape[1]
     info_pred = base_info + w * _visit_counts(OX, OY, mean, sensing_range, blocks)
-    out = np.zeros(K)
     if method == 0:
+        out = lp_fixed[0].copy()
         for i in range(info_pred.shape[0]):
             for k in range(K):
                 if info_pred[i, k] != info[i]:
                     out[k] += math.log(info_pred[i, k] / info[i])
         return out
-    lp = _log_avoid_predicted(PX, PY, mean, info, info_pred, terms_cur, p_obstacle, r_obj, chunk, blocks)
+    lp = lp_fixed + _log_avoid_sum(PX, PY, mean, info, info_pred, terms_cur, True, p_obstacle, r_obj, chunk,
+                                   blocks)
+    out = np.zeros(K)
     for a in range(lp.shape[0]):
         for k in range(K):
             if method == 1:
@@ -520,26 +535,47 @@ def _escort_reward(method, OX, OY, mean, sensing_range, w, base_info, info, PX, 
 
 class EscortKernel:
     """The compiled escort reward against fixed PA samples and others' counts: the fast
-    path of :class:`escortopt.rewards.EscortScorer` (closed-form estimator)."""
+    path of :class:`escortopt.rewards.EscortScorer` (closed-form estimator).
 
-    def __init__(self, method, mean, info, pa_P, other_counts, sensing_range, noise_std, p_obstacle, r_obj):
+    ``reach = (x, y, radius)``, when given, bounds where the escort's own poses can be
+    (its position and its speed times the horizon); objects farther than that plus the
+    sensing range cannot be seen by it, so their predicted terms -- fixed by the others'
+    counts -- are summed once here and never visited again.
+    """
+
+    def __init__(self, method, mean, info, pa_P, other_counts, sensing_range, noise_std, p_obstacle, r_obj,
+                 reach=None):
         self.method = METHOD_CODES[method]
-        self.mean, self.info = np.asarray(mean, dtype=float), np.asarray(info, dtype=float)
+        mean, info = np.asarray(mean, dtype=float), np.asarray(info, dtype=float)
         self.range, self.w = float(sensing_range), float(noise_std) ** -2
         self.p_obstacle, self.r_obj = float(p_obstacle), float(r_obj)
         K = pa_P.shape[0]
         self.blocks, self.chunk = _blocks(K), _chunk(p_obstacle)
-        self.base_info = np.ascontiguousarray((self.info + self.w * np.asarray(other_counts, dtype=float)).T)
-        self.PX, self.PY = _planes(pa_P)
-        A, N = pa_P.shape[1], len(self.info)
-        if self.method == 0 or A == 0:
-            self.terms = np.zeros((A, N, K))
+        if reach is None:
+            near = np.ones(len(info), dtype=bool)
         else:
-            self.terms = _log_avoid_terms(self.PX, self.PY, self.mean, 1.0 / self.info, self.p_obstacle, self.r_obj,
-                                          self.chunk, self.blocks)
-        self.lp_cur = self.terms.sum(1)  # (A, K)
+            limit = (reach[2] + self.range) * (1 + 1e-9) + 1e-9  # (a margin for rounding)
+            near = np.hypot(mean[:, 0] - reach[0], mean[:, 1] - reach[1]) < limit
+        far = ~near
+        counts = np.asarray(other_counts, dtype=float).T  # (N, K); no copy for the problem's view
+        self.mean, self.info = np.ascontiguousarray(mean[near]), info[near]
+        self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts[near])  # (N_near, K)
+        self.PX, self.PY = _planes(pa_P)
+        base_far = np.ascontiguousarray(info[far, None] + self.w * counts[far])
+        if self.method == 0:
+            self.terms, self.lp_cur = np.zeros((0, 0, 0)), np.zeros((0, 0))
+            self.lp_fixed = np.log(base_far / info[far, None]).sum(0)[None, :]
+            return
+        self.terms = _log_avoid_terms(self.PX, self.PY, self.mean, 1.0 / self.info, self.p_obstacle, self.r_obj,
+                                      self.chunk, self.blocks)
+        args = (self.PX, self.PY, np.ascontiguousarray(mean[far]), info[far])
+        self.lp_cur = self.terms.sum(1) + _log_avoid_sum(*args, info[far, None], self.terms, False,
+                                                         self.p_obstacle, self.r_obj, self.chunk, self.blocks)
+        self.lp_fixed = _log_avoid_sum(*args, base_far, self.terms, False, self.p_obstacle, self.r_obj, self.chunk,
+                                       self.blocks)
 
     def __call__(self, own_P) -> np.ndarray:
         OX, OY = _planes(own_P)
         return _escort_reward(self.method, OX, OY, self.mean, self.range, self.w, self.base_info, self.info, self.PX,
-                              self.PY, self.terms, self.lp_cur, self.p_obstacle, self.r_obj, self.chunk, self.blocks)
+                              self.PY, self.terms, self.lp_cur, self.lp_fixed, self.p_obstacle, self.r_obj,
+                              self.chunk, self.blocks)

@@ -136,17 +136,24 @@ class PlanningContext:
         others = (pas if needs_pas else ()) + mates
 
         def build(others_U: dict[int, np.ndarray], K: int) -> EscortScorer:
-            counts = np.zeros((K, len(belief.info)))
-            count = kernels.visit_counts if self.fast else visit_counts
-            for e in mates:
-                counts += count(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
+            if self.fast:  # summed objects-first, (N, K), as the kernels keep them; passed as a (K, N) view
+                counts = np.zeros((len(belief.info), K))
+                for e in mates:
+                    counts += kernels.visit_counts_t(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
+                counts = counts.T
+            else:
+                counts = np.zeros((K, len(belief.info)))
+                for e in mates:
+                    counts += visit_counts(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
             if needs_pas and pas:
                 pa_P = kernels.stack_positions([self.positions(p, others_U[p]) for p in pas])
             else:
                 pa_P = np.zeros((K, 0, cfg.planner.horizon, 2))
+            # every own pose lies within speed x horizon of the escort's position
+            reach = (*self.states[r, :2], team.speeds[r] * cfg.dynamics.dt * planner.horizon)
             return EscortScorer(cfg.method, belief, pa_P, counts, cfg.sensor.range,
                                 cfg.sensor.noise_std, task.p_obstacle, task.object_radius,
-                                planner.estimator, planner.quadrature_points, planner.backend)
+                                planner.estimator, planner.quadrature_points, planner.backend, reach)
 
         def condition_ea(others_U: dict[int, np.ndarray]):
             K = next(iter(others_U.values())).shape[0] if others_U else None

@@ -76,11 +76,14 @@ class EscortScorer:
     pa_P: (K, A, T, 2) PA samples; other_counts: (K, N) planned in-range counts of the
     other escorts' samples (zeros if none).  Calling with own positions (K, T, 2)
     returns the reward (K,); it equals :func:`escort_reward` on the same inputs.
+    ``reach = (x, y, radius)``: a disk that contains every own position the scorer will
+    be called with (the compiled backend then never visits the objects out of sensing
+    range of it; see :class:`~escortopt.kernels.EscortKernel`).
     """
 
     def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts: np.ndarray,
                  sensing_range: float, noise_std: float, p_obstacle: float, r_obj: float,
-                 estimator: str = "closed", points: int = 6, backend: str = "numpy"):
+                 estimator: str = "closed", points: int = 6, backend: str = "numpy", reach=None):
         if method not in ESCORT_METHODS:
             raise ValueError(f"escort method must be one of {ESCORT_METHODS}, got {method!r}")
         self.method, self.belief = method, belief
@@ -89,13 +92,12 @@ class EscortScorer:
         self.estimator, self.points = estimator, points
         self.fast = backend == "numba"
         self._counts = kernels.visit_counts if self.fast else visit_counts
-        self.base_info = belief.info + self.w * other_counts  # (K, N)
-        self.pa_P = pa_P
+        self.pa_P, self.other_counts = pa_P, other_counts
         self.kernel = None
         if self.fast and estimator == "closed":
             # the whole call is one compiled function (counts, prediction, reward)
             self.kernel = kernels.EscortKernel(method, belief.mean, belief.info, pa_P, other_counts, sensing_range,
-                                               noise_std, p_obstacle, r_obj)
+                                               noise_std, p_obstacle, r_obj, reach)
             return
         if method == "mi-ucb":
             return
@@ -118,7 +120,7 @@ class EscortScorer:
 
     def predicted_info(self, own_P: np.ndarray) -> np.ndarray:
         """(K, N) information after the others' and these own planned poses."""
-        return self.base_info + self.w * self._counts(own_P, self.belief.mean, self.range)
+        return self.belief.info + self.w * (self.other_counts + self._counts(own_P, self.belief.mean, self.range))
 
     def __call__(self, own_P: np.ndarray) -> np.ndarray:
         if self.kernel is not None:

@@ -47,7 +47,8 @@ def _timed(fn, repeats: int, warmup: int = 2) -> list[float]:
 def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_objects: int = 20,
                   method: str = "se") -> PlanningContext:
     """A mid-episode planning problem: PA 10 m along, escorts fanned out ahead of it.
-    More than 20 objects come on a map scaled to keep the paper's object density."""
+    More than 20 objects come on a map scaled to keep the paper's object density, with
+    the robots at the same place relative to the object region."""
     cfg = Config(method=method, escorts=escorts, seed=0,
                  planner=Planner(samples=samples, elites=max(2, samples // 10), iterations=5, rounds=2,
                                  horizon=horizon))
@@ -59,11 +60,13 @@ def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_obj
                                                                                           sc.goal[1] * scale)))
     team = Team.from_config(cfg)
     objects, belief = environment(cfg)
+    # the robots sit where they do on the paper's map relative to the objects (the PA at
+    # the left edge of the object region, mid-height): the same neighbourhood at any scale
     states = team.starts.copy()
-    y = cfg.scenario.start[1]
-    states[0] = (20.0, y, 0.0)
+    x, y = cfg.scenario.object_region[0], cfg.scenario.start[1]
+    states[0] = (x, y, 0.0)
     for j, r in enumerate(team.escorts):
-        states[r] = (40.0, y + 15.0 * (j - (escorts - 1) / 2), 0.0)
+        states[r] = (x + 20.0, y + 15.0 * (j - (escorts - 1) / 2), 0.0)
     meas = measure(states[team.escorts, :2], objects, cfg.sensor.range, cfg.sensor.noise_std,
                    np.random.default_rng(1))
     belief = belief.update(meas, cfg.sensor.noise_std)

@@ -198,3 +198,23 @@ def test_many_blocks_and_any_layout_match_reference():
         args = (method, belief, P, others, 30.0, 0.8, 0.95, 3.0)
         np.testing.assert_allclose(EscortScorer(*args, backend="numba")(own), EscortScorer(*args, backend="numpy")(own),
                                    rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["se", "si", "mi-ucb"])
+def test_objects_out_of_the_escorts_reach_are_summed_once_and_exactly(method):
+    # own poses inside a 25 m disk; objects all over a 300 m square, many of them seen by
+    # the others (nonzero counts) but out of this escort's reach
+    rng = np.random.default_rng(4)
+    K, T, N = 90, 8, 120
+    centre = np.array([60.0, 60.0])
+    ang, rad = rng.uniform(0, 2 * np.pi, (K, T)), 25.0 * np.sqrt(rng.uniform(0, 1, (K, T)))
+    own = centre + np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
+    mean = rng.uniform(0, 300, (N, 2))
+    var = np.exp(rng.uniform(np.log(0.1), np.log(30), N))
+    belief = Belief(mean=mean, info=1.0 / var)
+    P = rng.uniform(20, 140, (K, 1, T, 2))
+    others = rng.integers(0, 3, (K, N)).astype(float)
+    args = (method, belief, P, others, 12.0, 0.8, 0.95, 3.0)
+    fast = EscortScorer(*args, backend="numba", reach=(*centre, 25.0))
+    assert 0 < len(fast.kernel.info) < N  # some objects really are out of reach
+    np.testing.assert_allclose(fast(own), EscortScorer(*args, backend="numpy")(own), rtol=1e-10, atol=1e-12)
