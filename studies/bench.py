@@ -7,12 +7,13 @@ Figures:
   seed-0 environment with the escorts 15 s into a spread-out formation;
 * ``pa_reward_mterms`` -- PA-reward throughput, K = 1000, T = 20, 20 objects, in million
   avoid terms (K x T x N) per second, rollout included;
-* ``ipopt_pa_warm`` -- one warm IPOPT re-solve of the PA's problem (T = 20, N = 20);
+* ``ipopt_pa_warm`` -- one warm IPOPT re-solve of the PA's problem (T = 20, N = 20), and
+  ``ipopt_pa_warm_options`` the same with IPOPT's warm-start options (:data:`WARM_IPOPT`);
 * ``worker_peak_mb`` -- peak resident memory of a fresh process that runs one default
   SE episode the way a sweep worker does.
 
 The first two are also run on the plain numpy reference backend in the same run, and the
-ratio is printed.  ``--scaling`` adds a table of the step time against the number of
+ratio is printed.  ``--markdown FILE`` writes the tables as the README shows them.  ``--scaling`` adds a table of the step time against the number of
 objects (map scaled to keep the density), escorts, horizon and samples.
 
 Run it on an otherwise idle machine; it uses one core.
@@ -98,11 +99,17 @@ def pa_reward_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     return _timed(lambda: score(U), repeats)
 
 
-def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
-    """One IPOPT re-solve of the PA's problem, warm-started from its own last solution."""
-    from solvers import make_solver
+WARM_IPOPT = {"mu_init": 1e-6, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+              "warm_start_mult_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9}
+"""IPOPT options for a start point near the solution: a small initial barrier parameter
+and IPOPT's own warm start (not the solver's default; pass them as ``ipopt_options``)."""
 
-    solver = make_solver("ipopt", ctx.config, np.random.default_rng(0))
+
+def ipopt_warm_seconds(ctx: PlanningContext, repeats: int, options: dict | None = None) -> list[float]:
+    """One IPOPT re-solve of the PA's problem, warm-started from its own last solution."""
+    from solvers.ipopt_mpc import IpoptSolver
+
+    solver = IpoptSolver(ctx.config, np.random.default_rng(0), ipopt_options=options)
     solver.start(ctx, 0, None)
     solver.improve({})
     plan = np.append(0.0, solver.finish().controls[:-1])  # shifted() turns this back into the solution
@@ -163,7 +170,8 @@ def scaling_table(repeats: int = 5, objects=(20, 200, 2000), escorts=(1, 2, 3), 
     return rows
 
 
-def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = False) -> dict:
+def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = False,
+              markdown_path: str | None = None) -> dict:
     results = {"machine": {"python": platform.python_version(), "numpy": np.__version__,
                            "processor": platform.processor() or platform.machine()}, "figures": []}
     ctx = bench_context()
@@ -178,6 +186,8 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
                                    [terms / v for v in fast], [terms / v for v in slow], higher_is_better=True))
     results["figures"].append(_row("ipopt_pa_warm", "ms", "PA alone, T=20, N=20, warm re-solve",
                                    [1e3 * v for v in ipopt_warm_seconds(ctx_pa, repeats * 2)]))
+    results["figures"].append(_row("ipopt_pa_warm_options", "ms", "the same with the WARM_IPOPT options",
+                                   [1e3 * v for v in ipopt_warm_seconds(ctx_pa, repeats * 2, WARM_IPOPT)]))
     results["figures"].append(_row("worker_peak_mb", "MB", "fresh process, one default SE episode",
                                    [worker_peak_mb()]))
     print(f"{'figure':<22}{'median':>9}{'min':>9}{'max':>9}  {'unit':<8}{'numpy':>9}{'ratio':>7}  setting")
@@ -193,4 +203,23 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     if json_path:
         with open(json_path, "w") as fh:
             json.dump(results, fh, indent=2)
+    if markdown_path:
+        with open(markdown_path, "w") as fh:
+            fh.write(markdown(results))
     return results
+
+
+def markdown(results: dict) -> str:
+    """The figures (and the scaling table) as the README's markdown tables."""
+    m = results["machine"]
+    lines = [f"Python {m['python']}, numpy {m['numpy']}.", "",
+             "| figure | median | min | max | unit | numpy reference (same run) | ratio |", "|---|---|---|---|---|---|---|"]
+    for f in results["figures"]:
+        ref = (f"{f['numpy_median']:.1f} | {f['ratio_vs_numpy']:.1f}x" if "numpy_median" in f else "- | -")
+        lines.append(f"| {f['figure']} ({f['setting']}) | {f['median']:.1f} | {f['min']:.1f} | {f['max']:.1f} | "
+                     f"{f['unit']} | {ref} |")
+    if "scaling" in results:
+        lines += ["", "| grown | value | step [ms] | x the bench setting |", "|---|---|---|---|"]
+        lines += [f"| {r['axis']} | {r['value']} | {r['step_ms']:.1f} | {r['vs_bench_setting']:.2f} |"
+                  for r in results["scaling"]]
+    return "\n".join(lines) + "\n"

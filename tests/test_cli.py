@@ -68,14 +68,17 @@ def test_unknown_method_is_rejected_by_the_parser(capsys):
 
 
 def test_bench_prints_and_writes_json(tmp_path, capsys):
-    path = tmp_path / "bench.json"
-    assert main(["bench", "--repeats", "1", "--json", str(path)]) == 0
+    path, md = tmp_path / "bench.json", tmp_path / "bench.md"
+    assert main(["bench", "--repeats", "1", "--json", str(path), "--markdown", str(md)]) == 0
     figures = {f["figure"]: f for f in json.loads(path.read_text())["figures"]}
     assert figures["dec_cem_step"]["median"] > 0 and figures["dec_cem_step"]["unit"] == "ms"
     assert figures["pa_reward_throughput"]["median"] > 0
     for name in ("dec_cem_step", "pa_reward_throughput"):  # the numpy baseline, measured in the same run
         assert figures[name]["numpy_median"] > 0 and figures[name]["ratio_vs_numpy"] > 0
-    assert figures["ipopt_pa_warm"]["median"] > 0
+    assert figures["ipopt_pa_warm"]["median"] > 0 and figures["ipopt_pa_warm_options"]["median"] > 0
+    table = md.read_text().splitlines()
+    assert table[2].startswith("| figure |") and len(table) == 4 + len(figures)
+    assert any(line.startswith("| dec_cem_step (") for line in table)
     assert 50 < figures["worker_peak_mb"]["median"] < 5000
     assert "dec_cem_step" in capsys.readouterr().out
 
