@@ -114,9 +114,11 @@ def _chunk(p_obstacle: float) -> int:
 def _planes(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """x and y planes of positions P (K, T, 2) or (K, A, T, 2), samples last:
     (T, K) or (A, T, K), C-contiguous (no copy for the views this module returns)."""
-    P = np.asarray(P, dtype=float)
-    X, Y = np.moveaxis(P[..., 0], 0, -1), np.moveaxis(P[..., 1], 0, -1)
-    return np.ascontiguousarray(X), np.ascontiguousarray(Y)
+    Q = np.asarray(P, dtype=float)
+    Q = Q.transpose((Q.ndim - 1,) + tuple(range(1, Q.ndim - 1)) + (0,))  # (2, ..., K)
+    if not Q.flags.c_contiguous:
+        Q = np.ascontiguousarray(Q)
+    return Q[0], Q[1]
 
 
 def stack_positions(paths: list[np.ndarray]) -> np.ndarray:
@@ -318,9 +320,13 @@ def pa_reward(P, mean, var, goal, p_obstacle, r_obj, r_goal) -> np.ndarray:
 
 
 @njit(cache=True)
-def _log_avoid_terms(X, Y, mean, var, p_obstacle, r_obj, chunk, blocks):
+def _log_avoid_terms(X, Y, mean, info, info_pairs, p_obstacle, r_obj, chunk, blocks):
+    """Per-object closed-form log avoid (A, N, K) of the trajectories X, Y (A, T, K) under
+    the information info_pairs (N, K) -- or (N, 1), the same for every sample -- which is
+    nowhere below info (N,)."""
     A, T, K = X.shape
     N = mean.shape[0]
+    wide = info_pairs.shape[1] > 1
     r2 = r_obj * r_obj
     out = np.zeros((A, N, K))
     for a in range(A):
@@ -332,10 +338,12 @@ def _log_avoid_terms(X, Y, mean, var, p_obstacle, r_obj, chunk, blocks):
             prod = np.ones(n)
             mx, my, amp, inv = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
             for i in range(N):
-                bi = r2 + var[i]
-                if _box_d2(box, mean[i, 0], mean[i, 1]) * (0.5 / bi) >= PRUNE_Z:
+                if _box_d2(box, mean[i, 0], mean[i, 1]) * (0.5 / (r2 + 1.0 / info[i])) >= PRUNE_Z:
                     continue
-                mx[:], my[:], amp[:], inv[:] = mean[i, 0], mean[i, 1], p_obstacle * r2 / bi, 0.5 / bi
+                for j in range(n):
+                    bj = r2 + 1.0 / (info_pairs[i, k0 + j] if wide else info_pairs[i, 0])
+                    amp[j], inv[j] = p_obstacle * r2 / bj, 0.5 / bj
+                mx[:], my[:] = mean[i, 0], mean[i, 1]
                 _add_object(Xa, Ya, k0, mx, my, amp, inv, prod, out[a, i, k0:k1], 0, chunk)
                 _flush(prod, out[a, i, k0:k1])
     return out
@@ -345,8 +353,9 @@ def log_avoid_terms(P, mean, var, p_obstacle, r_obj) -> np.ndarray:
     """Per-object closed-form log avoid summed over time: (K, A, T, 2) -> (K, A, N), a
     view of an (A, N, K) buffer."""
     X, Y = _planes(P)
-    out = _log_avoid_terms(X, Y, np.asarray(mean, dtype=float), np.asarray(var, dtype=float), float(p_obstacle),
-                           float(r_obj), _chunk(p_obstacle), _blocks(X.shape[2]))
+    info = 1.0 / np.asarray(var, dtype=float)
+    out = _log_avoid_terms(X, Y, np.asarray(mean, dtype=float), info, info[:, None], float(p_obstacle), float(r_obj),
+                           _chunk(p_obstacle), _blocks(X.shape[2]))
     return out.transpose(2, 0, 1)
 
 
@@ -504,25 +513,117 @@ def _entropy_from_log(lp):
     return -((p * lp if p > 0 else 0.0) + (q * lq if q > 0 else 0.0))
 
 
+PAIRS = 256
+"""(sample, object) pairs evaluated together by :func:`_own_pairs_delta` (its scratch)."""
+
+
 @njit(cache=True)
-def _escort_reward(method, OX, OY, mean, sensing_range, w, base_info, info, PX, PY, terms_cur, lp_cur, lp_fixed,
-                   p_obstacle, r_obj, chunk, blocks):
-    """The escort reward (K,) of own positions (planes OX, OY (T, K)) against fixed PA
-    samples (planes PX, PY (A, T, K)), over the objects the escort can reach (mean,
-    info, base_info (N, K): the others' predicted information); terms_cur (A, N, K) and
-    lp_cur (A, K) are the current avoid terms, lp_fixed (A, K) (MI: (1, K)) what the
-    objects out of reach contribute to the prediction."""
+def _pair_terms(XT, YT, boxes, a, mean, pi, pk, info_new, p_obstacle, r_obj, chunk):
+    """Log-avoid terms (M,) of the M (object pi[m], PA sample pk[m]) pairs of PA a, under
+    the information info_new (M,).
+
+    The pairs are gathered, PAIRS at a time, into contiguous scratch (T, PAIRS) so that the
+    factor loop runs over pairs; XT, YT (A, K, T) are the PA samples sample-major and
+    boxes (A, K, 4) their bounding boxes (a pair past the pruning threshold on its box
+    has a term of 0)."""
+    T = XT.shape[2]
+    M = pi.shape[0]
+    r2 = r_obj * r_obj
+    out = np.zeros(M)
+    xs, ys = np.empty((T, PAIRS)), np.empty((T, PAIRS))
+    mx, my, amp, inv = np.empty(PAIRS), np.empty(PAIRS), np.empty(PAIRS), np.empty(PAIRS)
+    prod, lg = np.empty(PAIRS), np.empty(PAIRS)
+    sel = np.empty(PAIRS, np.int64)
+    for c0 in range(0, M, PAIRS):
+        n = 0  # the chunk's pairs that are not pruned, compacted
+        for m in range(c0, min(M, c0 + PAIRS)):
+            i, k = pi[m], pk[m]
+            b = r2 + 1.0 / info_new[m]
+            if _box_d2(boxes[a, k], mean[i, 0], mean[i, 1]) * (0.5 / b) >= PRUNE_Z:
+                continue
+            sel[n], mx[n], my[n], amp[n], inv[n] = m, mean[i, 0], mean[i, 1], p_obstacle * r2 / b, 0.5 / b
+            for t in range(T):
+                xs[t, n] = XT[a, k, t]
+                ys[t, n] = YT[a, k, t]
+            n += 1
+        lg[:n] = 0.0
+        for t0 in range(0, T, chunk):
+            prod[:n] = 1.0
+            _mul_factors(xs, ys, t0, min(T, t0 + chunk), 0, mx[:n], my[:n], amp[:n], inv[:n], prod[:n])
+            for j in range(n):
+                lg[j] += math.log(prod[j])
+        for j in range(n):
+            out[sel[j]] = lg[j]
+    return out
+
+
+@njit(cache=True)
+def _pairs_where(mask):
+    """(rows, cols) of the True entries of mask (N, K), row by row."""
+    M = 0
+    for i in range(mask.shape[0]):
+        for k in range(mask.shape[1]):
+            M += mask[i, k]
+    pi, pk = np.empty(M, np.int64), np.empty(M, np.int64)
+    M = 0
+    for i in range(mask.shape[0]):
+        for k in range(mask.shape[1]):
+            if mask[i, k]:
+                pi[M], pk[M] = i, k
+                M += 1
+    return pi, pk
+
+
+@njit(cache=True)
+def _own_pairs_delta(XT, YT, boxes, mean, info_base, counts, w, terms_base, p_obstacle, r_obj, chunk, out):
+    """out (A, K) += sum over the pairs (i, k) the own poses see (counts[i, k] > 0) of the
+    change of PA sample k's term for object i from info_base (N, K) (terms terms_base
+    (A, N, K)) to info_base + w counts."""
+    pi, pk = _pairs_where(counts > 0)
+    info_new = np.empty(pi.shape[0])
+    for m in range(pi.shape[0]):
+        info_new[m] = info_base[pi[m], pk[m]] + w * counts[pi[m], pk[m]]
+    for a in range(XT.shape[0]):
+        new = _pair_terms(XT, YT, boxes, a, mean, pi, pk, info_new, p_obstacle, r_obj, chunk)
+        for m in range(pi.shape[0]):
+            out[a, pk[m]] += new[m] - terms_base[a, pi[m], pk[m]]
+
+
+@njit(cache=True)
+def _base_terms(XT, YT, boxes, mean, info, info_base, terms_cur, p_obstacle, r_obj, chunk):
+    """The terms (A, N, K) under info_base (N, K): terms_cur where the information is
+    unchanged, recomputed for the other pairs."""
+    out = terms_cur.copy()
+    pi, pk = _pairs_where(info_base != info.reshape(-1, 1))
+    info_new = np.empty(pi.shape[0])
+    for m in range(pi.shape[0]):
+        info_new[m] = info_base[pi[m], pk[m]]
+    for a in range(XT.shape[0]):
+        new = _pair_terms(XT, YT, boxes, a, mean, pi, pk, info_new, p_obstacle, r_obj, chunk)
+        for m in range(pi.shape[0]):
+            out[a, pi[m], pk[m]] = new[m]
+    return out
+
+
+@njit(cache=True)
+def _escort_reward(method, OX, OY, mean, sensing_range, w, info, base_info, XT, YT, boxes, terms_base, lp_cur,
+                   lp_base, p_obstacle, r_obj, chunk, blocks):
+    """The escort reward (K,) of own positions (planes OX, OY (T, K)) over the objects the
+    escort can reach (mean, info); base_info (N, K) is the information the others' samples
+    predict, lp_base (A, K) the PA samples' log avoid under it (for MI-UCB, (1, K): the
+    information gain it brings), terms_base (A, N, K) its terms, lp_cur (A, K) the current
+    log avoid."""
     K = OX.shape[1]
-    info_pred = base_info + w * _visit_counts(OX, OY, mean, sensing_range, blocks)
+    counts = _visit_counts(OX, OY, mean, sensing_range, blocks)
     if method == 0:
-        out = lp_fixed[0].copy()
-        for i in range(info_pred.shape[0]):
+        out = lp_base[0].copy()
+        for i in range(counts.shape[0]):
             for k in range(K):
-                if info_pred[i, k] != info[i]:
-                    out[k] += math.log(info_pred[i, k] / info[i])
+                if counts[i, k] > 0:
+                    out[k] += math.log1p(w * counts[i, k] / base_info[i, k])
         return out
-    lp = lp_fixed + _log_avoid_sum(PX, PY, mean, info, info_pred, terms_cur, True, p_obstacle, r_obj, chunk,
-                                   blocks)
+    lp = lp_base.copy()
+    _own_pairs_delta(XT, YT, boxes, mean, base_info, counts, w, terms_base, p_obstacle, r_obj, chunk, lp)
     out = np.zeros(K)
     for a in range(lp.shape[0]):
         for k in range(K):
@@ -533,14 +634,33 @@ def _escort_reward(method, OX, OY, mean, sensing_range, w, base_info, info, PX, 
     return out
 
 
+@njit(cache=True)
+def _sample_boxes(X, Y):
+    """Bounding box (A, K, 4) of every sample of the planes X, Y (A, T, K)."""
+    A, T, K = X.shape
+    out = np.empty((A, K, 4))
+    for a in range(A):
+        for k in range(K):
+            out[a, k, 0] = out[a, k, 1] = X[a, 0, k]
+            out[a, k, 2] = out[a, k, 3] = Y[a, 0, k]
+            for t in range(1, T):
+                out[a, k, 0], out[a, k, 1] = min(out[a, k, 0], X[a, t, k]), max(out[a, k, 1], X[a, t, k])
+                out[a, k, 2], out[a, k, 3] = min(out[a, k, 2], Y[a, t, k]), max(out[a, k, 3], Y[a, t, k])
+    return out
+
+
 class EscortKernel:
     """The compiled escort reward against fixed PA samples and others' counts: the fast
     path of :class:`escortopt.rewards.EscortScorer` (closed-form estimator).
 
+    Everything the own controls cannot change is computed here, once per set of joint
+    samples: the current log avoid of the PA samples, and their log avoid under the
+    information the others' samples predict (``base``).  A call then re-evaluates only
+    the (sample, object) pairs the own poses see -- a third of them in the bench setting.
+
     ``reach = (x, y, radius)``, when given, bounds where the escort's own poses can be
     (its position and its speed times the horizon); objects farther than that plus the
-    sensing range cannot be seen by it, so their predicted terms -- fixed by the others'
-    counts -- are summed once here and never visited again.
+    sensing range are never seen by it, so only their base terms enter, here.
     """
 
     def __init__(self, method, mean, info, pa_P, other_counts, sensing_range, noise_std, p_obstacle, r_obj,
@@ -560,22 +680,27 @@ class EscortKernel:
         counts = np.asarray(other_counts, dtype=float).T  # (N, K); no copy for the problem's view
         self.mean, self.info = np.ascontiguousarray(mean[near]), info[near]
         self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts[near])  # (N_near, K)
-        self.PX, self.PY = _planes(pa_P)
         base_far = np.ascontiguousarray(info[far, None] + self.w * counts[far])
+        PX, PY = _planes(pa_P)
+        self.XT, self.YT = np.ascontiguousarray(PX.transpose(0, 2, 1)), np.ascontiguousarray(PY.transpose(0, 2, 1))
+        self.boxes = _sample_boxes(PX, PY)
         if self.method == 0:
-            self.terms, self.lp_cur = np.zeros((0, 0, 0)), np.zeros((0, 0))
-            self.lp_fixed = np.log(base_far / info[far, None]).sum(0)[None, :]
+            self.terms_base, self.lp_cur = np.zeros((0, 0, 0)), np.zeros((0, 0))
+            gain = np.log(self.base_info / self.info[:, None]).sum(0) + np.log(base_far / info[far, None]).sum(0)
+            self.lp_base = gain[None, :]
             return
-        self.terms = _log_avoid_terms(self.PX, self.PY, self.mean, 1.0 / self.info, self.p_obstacle, self.r_obj,
-                                      self.chunk, self.blocks)
-        args = (self.PX, self.PY, np.ascontiguousarray(mean[far]), info[far])
-        self.lp_cur = self.terms.sum(1) + _log_avoid_sum(*args, info[far, None], self.terms, False,
-                                                         self.p_obstacle, self.r_obj, self.chunk, self.blocks)
-        self.lp_fixed = _log_avoid_sum(*args, base_far, self.terms, False, self.p_obstacle, self.r_obj, self.chunk,
-                                       self.blocks)
+        blocks, chunk, p_o, r_o = self.blocks, self.chunk, self.p_obstacle, self.r_obj
+        mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
+        terms_cur = _log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk, blocks)
+        self.lp_cur = terms_cur.sum(1) + _log_avoid_sum(PX, PY, mean_far, info_far, info_far[:, None],
+                                                        np.zeros((0, 0, 0)), False, p_o, r_o, chunk, blocks)
+        self.terms_base = _base_terms(self.XT, self.YT, self.boxes, self.mean, self.info, self.base_info, terms_cur,
+                                      p_o, r_o, chunk)
+        self.lp_base = self.terms_base.sum(1) + _log_avoid_sum(PX, PY, mean_far, info_far, base_far,
+                                                               np.zeros((0, 0, 0)), False, p_o, r_o, chunk, blocks)
 
     def __call__(self, own_P) -> np.ndarray:
         OX, OY = _planes(own_P)
-        return _escort_reward(self.method, OX, OY, self.mean, self.range, self.w, self.base_info, self.info, self.PX,
-                              self.PY, self.terms, self.lp_cur, self.lp_fixed, self.p_obstacle, self.r_obj,
-                              self.chunk, self.blocks)
+        return _escort_reward(self.method, OX, OY, self.mean, self.range, self.w, self.info, self.base_info, self.XT,
+                              self.YT, self.boxes, self.terms_base, self.lp_cur, self.lp_base, self.p_obstacle,
+                              self.r_obj, self.chunk, self.blocks)

@@ -111,16 +111,43 @@ def _slow(raw, out, ok, spare, k, w, f):
     return s
 
 
+@njit(cache=True)
+def _draw(raw, spare, out, ok):
+    """Both passes over raw (n,) into out; returns -1 when spare ran out (nothing else
+    is reliable then)."""
+    _fast(raw, out, ok, _K, _W)
+    return _slow(raw, out, ok, spare, _K, _W, _F)
+
+
+def _normals(rng: np.random.Generator, n: int, spare: int | None) -> np.ndarray:
+    raw = rng.bit_generator.random_raw(n)
+    out, ok = np.empty(n), np.empty(n, dtype=np.bool_)
+    n_spare = 64 + n // 16 if spare is None else max(1, int(spare))
+    while _draw(raw, rng.bit_generator.random_raw(n_spare), out, ok) < 0:
+        n_spare *= 4  # (about 1% of draws need spare words; running out is very rare)
+    return out
+
+
 def standard_normal(rng: np.random.Generator, shape, spare: int | None = None) -> np.ndarray:
     """Standard normal draws of the given shape from ``rng`` (see the module docstring).
 
     ``spare``: raw words drawn up front for the scalar pass (default ``64 + n/16``; about
     ``0.012 n`` are needed); more are drawn when they run out."""
-    n = int(np.prod(shape))
-    raw = rng.bit_generator.random_raw(n)
-    out, ok = np.empty(n), np.empty(n, dtype=np.bool_)
-    _fast(raw, out, ok, _K, _W)
-    n_spare = 64 + n // 16 if spare is None else max(1, int(spare))
-    while _slow(raw, out, ok, rng.bit_generator.random_raw(n_spare), _K, _W, _F) < 0:
-        n_spare *= 4  # (about 1% of draws need spare words; running out is very rare)
-    return out.reshape(shape)
+    return _normals(rng, int(np.prod(shape)), spare).reshape(shape)
+
+
+@njit(cache=True)
+def _affine_clip(Z, mean, std, bound):
+    for k in range(Z.shape[0]):
+        for t in range(Z.shape[1]):
+            Z[k, t] = min(max(mean[t] + std[t] * Z[k, t], -bound), bound)
+
+
+def clipped_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray, n: int,
+                     bound: float) -> np.ndarray:
+    """n draws (n, T) of N(mean, diag(std^2)) (mean, std: (T,)), each entry clipped to
+    [-bound, bound]: the samplers' control sequences."""
+    mean, std = np.asarray(mean, dtype=float), np.asarray(std, dtype=float)
+    Z = _normals(rng, n * len(mean), None).reshape(n, len(mean))
+    _affine_clip(Z, mean, std, float(bound))
+    return Z

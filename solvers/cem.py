@@ -14,9 +14,10 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from numba import njit
 
 from escortopt.problem import PlanningContext
-from escortopt.sampling import standard_normal
+from escortopt.sampling import clipped_gaussian
 
 from .base import Distribution, RobotPlan, RobotSolver, register, shifted
 
@@ -46,8 +47,7 @@ class GaussianCEM:
         """(n, T) clipped samples from the current distribution."""
         rng = self.rng if rng is None else rng
         n = self.samples if n is None else n
-        U = self.mean + self.std * standard_normal(rng, (n, len(self.mean)))
-        return np.clip(U, -self.bound, self.bound, out=U)
+        return clipped_gaussian(rng, self.mean, self.std, n, self.bound)
 
     def iterate(self, objective: Callable[[np.ndarray], np.ndarray], n_iter: int,
                 callback: Callable[[np.ndarray, np.ndarray, int], None] | None = None) -> None:
@@ -62,9 +62,7 @@ class GaussianCEM:
                 self.nonfinite += int(bad.sum())
                 R = np.where(bad, -np.inf, R)
             elite = np.argpartition(-R, self.elites - 1)[: self.elites]
-            E = U[elite]
-            self.mean = E.mean(axis=0)
-            self.std = np.maximum(E.std(axis=0), 0.5 * self.min_std)
+            self.mean, self.std = _moments(U, elite, 0.5 * self.min_std)
             top = int(elite[np.argmax(R[elite])])
             if R[top] > self.best_reward:
                 self.best_reward, self.best_U = float(R[top]), U[top].copy()
@@ -72,6 +70,24 @@ class GaussianCEM:
             self.iterations += 1
             if callback is not None:
                 callback(U, R, self.iterations)
+
+
+@njit(cache=True)
+def _moments(U, rows, floor):
+    """Mean and standard deviation (floored) over the given rows of U (K, T), per column."""
+    T = U.shape[1]
+    mean, std = np.zeros(T), np.zeros(T)
+    for r in rows:
+        for t in range(T):
+            mean[t] += U[r, t]
+    mean /= len(rows)
+    for r in rows:
+        for t in range(T):
+            d = U[r, t] - mean[t]
+            std[t] += d * d
+    for t in range(T):
+        std[t] = max(np.sqrt(std[t] / len(rows)), floor)
+    return mean, std
 
 
 def cem_maximise(objective: Callable[[np.ndarray], np.ndarray], dim: int, rng: np.random.Generator, *,
@@ -102,8 +118,7 @@ class CEMSolver(RobotSolver):
         others_U = {}
         for o in self.objective.others:
             mean, std = others[o]
-            U = mean + std * standard_normal(self.rng, (p.samples, p.horizon))
-            others_U[o] = np.clip(U, -u_max, u_max, out=U)
+            others_U[o] = clipped_gaussian(self.rng, mean, std, p.samples, u_max)
         self.cem.iterate(self.objective.condition(others_U), p.iterations)
         return self.cem.mean.copy(), self.cem.std.copy()
 
