@@ -9,9 +9,9 @@ cheaper than the reference, and what each costs in accuracy:
 **A vectorisable exp.** ``math.exp`` is a scalar libm call (about 5 ns here); LLVM cannot
 vectorise a loop that calls it, and the SIMD maths library it would need (SVML) is not in
 pip's llvmlite.  :func:`_exp_neg` computes ``exp(-z)`` on the only range the avoid terms
-use, ``0 <= z <= PRUNE_Z``, as ``(e^{-c} e^{-(w - c)})^64`` with ``w = z / 64`` and a
-degree-12 Taylor polynomial about ``c = 0.3125``: only multiplies and adds, so the loops
-around it vectorise (about 0.8 ns a term).  Its relative error is below
+use, ``0 <= z <= PRUNE_Z``, as ``(e^{-c} e^{-(w - c)})^64`` with ``w = z / 64``,
+``c = 0.3125`` and a degree-10 Chebyshev polynomial for the inner exponential: only
+multiplies and adds, so the loops around it vectorise (under 1 ns a term).  Its relative error is below
 ``EXP_REL_ERROR = 5e-14`` (tested on a dense grid).
 
 **Products, not sums of logs.** The avoid factors are multiplied and the logarithm taken
@@ -73,24 +73,40 @@ _SIMD = {"reassoc", "contract"}
 them; NaN and infinity keep their meaning)."""
 
 
+def _exp_coefficients(degree: int = 10, half: float = 0.3125) -> tuple[float, ...]:
+    """Monomial coefficients of the degree-``degree`` Chebyshev truncation of exp(-d) on
+    [-half, half] (its Chebyshev coefficients are (-1)^n 2 I_n(half), I_n the modified
+    Bessel function): relative error 2.2e-16 for degree 10, about 2^10 below the Taylor
+    polynomial of the same degree."""
+    def bessel_i(n, x):
+        return sum((x / 2) ** (2 * m + n) / (math.factorial(m) * math.factorial(m + n)) for m in range(30))
+    cheb = [(1.0 if n == 0 else 2.0) * (-1) ** n * bessel_i(n, half) for n in range(degree + 1)]
+    mono = np.polynomial.chebyshev.cheb2poly(cheb) / half ** np.arange(degree + 1)
+    return tuple(float(c) for c in mono)
+
+
+_C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8, _C9, _C10 = _exp_coefficients()
+_EXP_CENTRE = math.exp(-0.3125)
+
+
 @njit(fastmath=_SIMD, cache=True)
 def _exp_neg(z):
-    """exp(-z) for 0 <= z <= PRUNE_Z, to EXP_REL_ERROR, with multiplies and adds only."""
+    """exp(-z) for 0 <= z <= PRUNE_Z, to EXP_REL_ERROR, with multiplies and adds only:
+    (e^{-c} e^{-(w - c)})^64 with w = z / 64 and c = 0.3125, the inner exponential a
+    degree-10 polynomial in d = w - c (|d| <= 0.3125)."""
     d = z * (1.0 / 64.0) - 0.3125
-    p = 1.0 / 479001600.0
-    p = p * d - 1.0 / 39916800.0
-    p = p * d + 1.0 / 3628800.0
-    p = p * d - 1.0 / 362880.0
-    p = p * d + 1.0 / 40320.0
-    p = p * d - 1.0 / 5040.0
-    p = p * d + 1.0 / 720.0
-    p = p * d - 1.0 / 120.0
-    p = p * d + 1.0 / 24.0
-    p = p * d - 1.0 / 6.0
-    p = p * d + 0.5
-    p = p * d - 1.0
-    p = p * d + 1.0
-    p *= 0.7316156289466418  # exp(-0.3125)
+    p = _C10
+    p = p * d + _C9
+    p = p * d + _C8
+    p = p * d + _C7
+    p = p * d + _C6
+    p = p * d + _C5
+    p = p * d + _C4
+    p = p * d + _C3
+    p = p * d + _C2
+    p = p * d + _C1
+    p = p * d + _C0
+    p *= _EXP_CENTRE
     p *= p
     p *= p
     p *= p
