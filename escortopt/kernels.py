@@ -11,12 +11,13 @@ vectorise a loop that calls it, and the SIMD maths library it would need (SVML) 
 pip's llvmlite.  :func:`_exp_neg` computes ``exp(-z)`` on the only range the avoid terms
 use, ``0 <= z <= PRUNE_Z``, as ``(e^{-c} e^{-(w - c)})^64`` with ``w = z / 64``,
 ``c = 0.3125`` and a degree-10 Chebyshev polynomial for the inner exponential: only
-multiplies and adds, so the loops around it vectorise (under 1 ns a term).  Its relative error is below
-``EXP_REL_ERROR = 5e-14`` (tested on a dense grid).
+multiplies and adds, so the loops around it vectorise (under 1 ns a term).  Its relative
+error is below ``EXP_REL_ERROR = 5e-14`` (2.1e-14 measured; tested on a dense grid).
 
 **Products, not sums of logs.** The avoid factors are multiplied and the logarithm taken
-once per product (each factor is at least ``1 - P_O``; a product of at most ``_chunk(P_O)``
-factors is flushed into the log sum, so it cannot underflow), so a term costs one ``exp`` instead of ``exp`` and ``log1p``.
+once per product (each factor is at least ``1 - P_O``; a product of at most
+``_chunk(P_O)`` factors is flushed into the log sum, so it cannot underflow), so a term
+costs one ``exp`` instead of ``exp`` and ``log1p``.
 
 **Pruning bound.** A closed-form avoid term is ``log1p(-a exp(-z))`` with ``a < 1`` and
 ``z = d^2 / (2 (r_O^2 + s^2))``.  A term with ``z >= PRUNE_Z = 40`` is skipped; its
@@ -26,14 +27,16 @@ among N objects changes by less than ``T * N * 4.3e-18`` (1.7e-15 for T = N = 20
 **Culling far objects.** The samples are taken in blocks of ``BLOCK``; the bounding box
 of a block's trajectories is computed once, and an object whose distance to the box
 already puts every term past the pruning threshold (or every pose out of sensing range)
-is skipped for the whole block.  It would
-have contributed exactly nothing; this only saves the work, which matters with many
-objects.
+is skipped for the whole block.  It would have contributed exactly nothing; this only
+saves the work, which matters with many objects.
 
-**Out of the escort's reach.** An escort's own poses stay within its speed times the
-horizon of where it is; objects farther than that plus the sensing range keep the
-information the others give them, so :class:`EscortKernel` sums their terms once per
-set of joint samples instead of once per CEM iteration.
+**Only what the own controls change, per CEM iteration.** :class:`EscortKernel` computes,
+once per set of joint samples, the PA samples' terms under the current belief and under
+the information the other escorts' samples predict; a call then re-evaluates only the
+(sample, object) pairs that its own poses see (a third of them in the bench setting),
+gathered into contiguous scratch so the factor loop stays vectorised.  An escort's own
+poses stay within its speed times the horizon of where it is, so objects farther than
+that plus the sensing range are never visited per iteration at all.
 
 **Unicycle rollout without trig calls.** The heading is carried as ``(cos, sin)`` and
 rotated by the half-step angle ``a = u dt / 2`` (whose sine, cosine and ``sin(a)/a`` are

@@ -2,15 +2,27 @@
 
 Every solver implements :class:`~solvers.base.RobotSolver` for one robot; the team
 planner :class:`~solvers.team.DecentralisedTeam` gives each robot its solver and couples
-them only through the communication channel.  :class:`DecCEM` is the paper's planner.
+them only through the communication channel.  :class:`DecCEM` is the paper's planner;
+:class:`CentralisedIpopt` plans every robot in one IPOPT problem, as a baseline.
 """
 
 from . import cma_es, hybrid, ipopt_mpc, scp  # noqa: F401  (registers the solvers)
 from .base import SOLVERS, RobotPlan, RobotSolver, make_solver, parse_solver_spec, register
 from .cem import CEMSolver, GaussianCEM, cem_maximise
 from .dec_cem import DecCEM
+from .joint import CentralisedIpopt
 from .processes import ProcessTeam
 from .team import DecentralisedTeam, RobotAgent
 
-__all__ = ["CEMSolver", "DecCEM", "DecentralisedTeam", "ProcessTeam", "RobotAgent", "GaussianCEM", "RobotPlan", "RobotSolver", "SOLVERS",
-           "cem_maximise", "make_solver", "parse_solver_spec", "register"]
+CENTRALISED = CentralisedIpopt.name
+"""The name that stands for the centralised planner wherever a solver spec is taken."""
+
+
+def team_planner(spec):
+    """The team planner for a solver spec: :class:`CentralisedIpopt` for ``CENTRALISED``,
+    else a :class:`DecentralisedTeam` giving each robot the named solver(s)."""
+    return CentralisedIpopt() if spec == CENTRALISED else DecentralisedTeam(spec)
+
+
+__all__ = ["CENTRALISED", "CEMSolver", "CentralisedIpopt", "DecCEM", "DecentralisedTeam", "ProcessTeam", "RobotAgent", "GaussianCEM", "RobotPlan", "RobotSolver", "SOLVERS",
+           "cem_maximise", "make_solver", "parse_solver_spec", "register", "team_planner"]

@@ -9,6 +9,8 @@ Figures:
   avoid terms (K x T x N) per second, rollout included;
 * ``ipopt_pa_warm`` -- one warm IPOPT re-solve of the PA's problem (T = 20, N = 20), and
   ``ipopt_pa_warm_options`` the same with IPOPT's warm-start options (:data:`WARM_IPOPT`);
+* ``ipopt_joint_warm`` (``_options``) -- the same for the centralised problem of the PA and
+  the 3 escorts of the step's setting (:class:`solvers.CentralisedIpopt`);
 * ``worker_peak_mb`` -- peak resident memory of a fresh process that runs one default
   SE episode the way a sweep worker does.
 
@@ -120,6 +122,24 @@ def ipopt_warm_seconds(ctx: PlanningContext, repeats: int, options: dict | None 
     return _timed(resolve, repeats)
 
 
+def joint_warm_seconds(ctx: PlanningContext, repeats: int, options: dict | None = None) -> list[float]:
+    """One re-solve of the centralised IPOPT problem (every robot's controls at once),
+    warm-started from its own last solution."""
+    from solvers import CentralisedIpopt
+
+    planner = CentralisedIpopt(ipopt_options=options)
+    planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
+    solution = planner.plan(ctx).controls
+    start = np.roll(solution, 1, axis=1)  # shifted by the planner, this is the solution again
+
+    multipliers = np.roll(planner.multipliers, 1, axis=1)
+
+    def resolve():
+        planner.previous, planner.multipliers = start, multipliers
+        planner.plan(ctx)
+    return _timed(resolve, repeats)
+
+
 def _episode_peak_mb() -> float:
     import resource
 
@@ -188,6 +208,11 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
                                    [1e3 * v for v in ipopt_warm_seconds(ctx_pa, repeats * 2)]))
     results["figures"].append(_row("ipopt_pa_warm_options", "ms", "the same with the WARM_IPOPT options",
                                    [1e3 * v for v in ipopt_warm_seconds(ctx_pa, repeats * 2, WARM_IPOPT)]))
+    for name, options in (("ipopt_joint_warm", None), ("ipopt_joint_warm_options", WARM_IPOPT)):
+        setting = ("PA + 3 EAs in one problem, T=20, N=20, SE, warm re-solve" if options is None
+                   else "the same with the WARM_IPOPT options")
+        results["figures"].append(_row(name, "ms", setting,
+                                       [1e3 * v for v in joint_warm_seconds(ctx, max(3, repeats // 2), options)]))
     results["figures"].append(_row("worker_peak_mb", "MB", "fresh process, one default SE episode",
                                    [worker_peak_mb()]))
     print(f"{'figure':<22}{'median':>9}{'min':>9}{'max':>9}  {'unit':<8}{'numpy':>9}{'ratio':>7}  setting")

@@ -1,6 +1,6 @@
 """The ``escortopt`` command line.
 
-    escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes]
+    escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes] [--centralised]
                   [--config FILE] [--out DIR] [--gif]
     escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling]
     escortopt calibrate [--seeds N] [--workers W] [--out DIR]
@@ -32,13 +32,13 @@ def parse_solver(text: str):
         raise ConfigError(str(exc)) from None
 
 
-def _episode(cfg, progress: bool, solver="cem", processes: bool = False):
-    """Run one episode (any solver per role; each robot in its own process if asked),
-    with an optional progress bar over steps."""
+def _episode(cfg, progress: bool, solver="cem", processes: bool = False, centralised: bool = False):
+    """Run one episode (any solver per role; each robot in its own process if asked; or
+    the centralised IPOPT planner), with an optional progress bar over steps."""
     from escortopt import run_episode
-    from solvers import DecentralisedTeam, ProcessTeam
+    from solvers import CentralisedIpopt, DecentralisedTeam, ProcessTeam
 
-    team = (ProcessTeam if processes else DecentralisedTeam)(solver)
+    team = CentralisedIpopt() if centralised else (ProcessTeam if processes else DecentralisedTeam)(solver)
     if not progress:
         return run_episode(cfg, team)
     from tqdm import tqdm
@@ -59,10 +59,15 @@ def _episode(cfg, progress: bool, solver="cem", processes: bool = False):
 def cmd_run(args) -> int:
     cfg = load_config(args.config, method=args.method, escorts=args.escorts, seed=args.seed)
     solver = parse_solver(args.solver)
+    if args.centralised and (args.solver != "cem" or args.decentralised != "in-process"):
+        raise ConfigError("--centralised plans every robot in one IPOPT problem: it takes no --solver "
+                          "or --decentralised")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = _episode(cfg, progress=not args.quiet, solver=solver, processes=args.decentralised == "processes")
-    data = {"solver": solver, "decentralised": args.decentralised, **result.to_dict()}
+    result = _episode(cfg, progress=not args.quiet, solver=solver, processes=args.decentralised == "processes",
+                      centralised=args.centralised)
+    data = {"solver": "centralised-ipopt" if args.centralised else solver,
+            "decentralised": "no (centralised)" if args.centralised else args.decentralised, **result.to_dict()}
     (out / "episode.json").write_text(json.dumps(data))
     from .plots import draw_episode, write_gif
 
@@ -129,6 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="solver of every robot (cem, ipopt, scp, cem+ipopt, cma-es) or per role: pa=ipopt,ea=cem")
     run.add_argument("--decentralised", choices=("in-process", "processes"), default="in-process",
                      help="run every robot's planner in this process (default) or in a process of its own")
+    run.add_argument("--centralised", action="store_true",
+                     help="plan every robot together in one IPOPT problem (solvers.joint), not one planner per robot")
     run.add_argument("--gif", action="store_true", help="also write an animation episode.gif")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)

@@ -9,8 +9,9 @@ scored on the SAME reference reward: the numpy objective with the hard range ind
 and the EXACT (Gauss-Hermite) avoid estimator, teammates at their recorded plans.  Per
 problem, ``regret`` is the best reference reward any solver reached minus this one's.
 
-**Closed loop.** Outcome rates per solver (every robot using it) for blind and SE with 2
-escorts over seeded environments, with Wilson intervals and McNemar tests against CEM.
+**Closed loop.** Outcome rates per solver (every robot using it, or the centralised IPOPT
+planner of :mod:`solvers.joint`) for blind and SE with 2 escorts over seeded
+environments, with Wilson intervals and McNemar tests against CEM.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from .sweep import RunSpec, Study
 
 SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "cma-es")
 CEM_BUDGETS = (25, 50, 100, 200, 500, 1000)
-CLOSED_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt")
+CLOSED_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "centralised-ipopt")
 PER_ROLE = ("pa=ipopt,ea=cem", "pa=cem,ea=ipopt", "pa=cem+ipopt,ea=cem", "pa=cem,ea=cem+ipopt")
 """SE teams mixing solvers by role: which role does a gradient solver hurt?"""
 REFERENCE_POINTS = 8

@@ -138,14 +138,14 @@ def _init_worker() -> None:
 def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one spec (a RunSpec dict) to a record; an exception becomes an error record."""
     from escortopt import run_episode
-    from solvers import DecentralisedTeam
+    from solvers import team_planner
 
     t0 = time.perf_counter()
     base = {"key": spec["key"], "study": spec["study"], "tags": spec["tags"], "solver": spec["solver"],
             "config": spec["config"], "pid": os.getpid()}
     try:
         cfg = Config.from_dict(spec["config"])
-        result = run_episode(cfg, DecentralisedTeam(spec["solver"]))
+        result = run_episode(cfg, team_planner(spec["solver"]))
         ep = result.to_dict()
         med = ep["planning_time_s"]["median_per_robot"]
         record = {**base, "status": "ok", "seed": cfg.seed, "outcome": ep["outcome"],

@@ -76,6 +76,7 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     for name in ("dec_cem_step", "pa_reward_throughput"):  # the numpy baseline, measured in the same run
         assert figures[name]["numpy_median"] > 0 and figures[name]["ratio_vs_numpy"] > 0
     assert figures["ipopt_pa_warm"]["median"] > 0 and figures["ipopt_pa_warm_options"]["median"] > 0
+    assert figures["ipopt_joint_warm"]["median"] > 0 and figures["ipopt_joint_warm_options"]["median"] > 0
     table = md.read_text().splitlines()
     assert table[2].startswith("| figure |") and len(table) == 4 + len(figures)
     assert any(line.startswith("| dec_cem_step (") for line in table)
@@ -105,6 +106,17 @@ def test_run_with_robots_as_processes(tmp_path, tiny_config):
     assert main(["run", "--config", str(tiny_config), "--out", str(out), "--quiet", "--escorts", "1",
                  "--decentralised", "processes"]) == 0
     assert json.loads((out / "episode.json").read_text())["decentralised"] == "processes"
+
+
+def test_run_centralised(tmp_path, tiny_config, capsys):
+    out = tmp_path / "o"
+    assert main(["run", "--config", str(tiny_config), "--out", str(out), "--quiet", "--escorts", "1",
+                 "--centralised"]) == 0
+    data = json.loads((out / "episode.json").read_text())
+    assert data["solver"] == "centralised-ipopt"
+    assert all(s["solver"] == "centralised-ipopt" for step in data["record"]["plan_stats"] for s in step)
+    assert main(["run", "--out", str(tmp_path / "x"), "--centralised", "--solver", "ipopt"]) == 2
+    assert "takes no --solver" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
 def test_scaling_table_grows_the_map_with_the_objects():

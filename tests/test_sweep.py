@@ -248,6 +248,9 @@ def test_solver_study_command_runs_small(tmp_path):
                  "closed_loop_pairwise.csv", "results.jsonl"):
         assert (out / name).exists(), name
     assert "McNemar" in proc.stdout
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    central = [r for r in records if r.get("solver") == "centralised-ipopt"]
+    assert central and all(r["status"] == "ok" for r in central)  # the centralised planner is a closed-loop cell
 
 
 def test_comms_study_and_its_script(tmp_path):

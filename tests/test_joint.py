@@ -1,0 +1,119 @@
+"""The centralised IPOPT planner (solvers.joint): its objective is the sum of the PA and
+escort rewards of escortopt.symbolic, a lone PA gets the decentralised IPOPT plan, it
+drives an episode, and a failed solve falls back to the shifted plans, recorded.
+Horizons are short (T = 8) to keep the CasADi builds quick."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from escortopt import Config, PlanningContext, Team, environment, run_episode, symbolic
+from escortopt.params import Planner, Task
+from solvers import CentralisedIpopt
+from solvers.ipopt_mpc import IpoptSolver
+from solvers.joint import JointKey, joint_reward
+
+T = 8
+
+
+def context(method="se", escorts=2, seed=3):
+    cfg = Config(method=method, escorts=escorts, seed=seed, planner=Planner(horizon=T))
+    team = Team.from_config(cfg)
+    _, belief = environment(cfg)
+    states = team.starts.copy()
+    for j, r in enumerate(team.escorts):
+        states[r] = (25.0, 40.0 + 20.0 * j, 0.3 - 0.6 * j)
+    return PlanningContext(cfg, team, states, belief, (True,) * len(team))
+
+
+@pytest.mark.parametrize("method", ["se", "si", "mi-ucb"])
+def test_joint_objective_is_the_pa_reward_plus_the_escort_reward(method):
+    ctx = context(method)
+    planner = CentralisedIpopt()
+    planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
+    key, robots, p = planner.problem(ctx)
+    U_sym, p_sym, expr, _ = joint_reward(key)
+    f = ca.Function("f", [U_sym, p_sym], [expr])
+    U = np.random.default_rng(1).uniform(-0.5, 0.5, (T, len(robots)))
+    got = float(f(U.ravel(order="F"), p))
+    cfg, dyn, task = ctx.config, ctx.config.dynamics, ctx.config.task
+    b = ctx.belief
+    pa = float(symbolic.pa_reward(T, len(b.info))(
+        x0=ctx.states[0], U=U[:, 0], mean=b.mean.T, variance=b.variance, goal=ctx.team.goals[0],
+        speed=dyn.pa_speed, dt=dyn.dt, u_max=dyn.u_max, P_O=task.p_obstacle, r_O=task.object_radius,
+        r_D=task.reach_scale)["reward"])
+    escorts = dict(x0_E=ctx.states[1:].T, U_E=U[:, 1:], mean=b.mean.T, info=b.info, speed=dyn.ea_speed, dt=dyn.dt,
+                   u_max=dyn.u_max, R_S=cfg.sensor.range, sigma=cfg.sensor.noise_std, sharpness=2.0)
+    if method == "mi-ucb":
+        ea = symbolic.mi_ucb_reward(T, len(b.info), 2, "smooth")(**escorts)["reward"]
+    else:
+        X_A = np.asarray(symbolic.rollout(T)(ctx.states[0], U[:, 0], dyn.pa_speed, dyn.dt, dyn.u_max))[:2, 1:]
+        f_ea = symbolic.se_reward if method == "se" else symbolic.si_reward
+        ea = f_ea(T, len(b.info), 2, "smooth")(X_A=X_A, P_O=task.p_obstacle, r_O=task.object_radius,
+                                                 **escorts)["reward"]
+    assert got == pytest.approx(pa + float(ea), rel=1e-12, abs=1e-12)
+
+
+def test_a_lone_pa_gets_the_decentralised_ipopt_plan():
+    ctx = context("blind", escorts=0)
+    planner = CentralisedIpopt()
+    planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
+    plan = planner.plan(ctx)
+    solver = IpoptSolver(ctx.config, np.random.default_rng(0), max_iter=200)
+    solver.start(ctx, 0, None)
+    solver.improve({})
+    alone = solver.finish()
+    assert plan.stats[0]["success"] and alone.stats["success"]
+    np.testing.assert_allclose(plan.controls[0], alone.controls, atol=1e-6)
+    assert plan.stats[0]["reward"] == pytest.approx(alone.reward, rel=1e-9)
+
+
+def test_joint_plan_beats_the_zero_plan_and_drives_an_episode():
+    cfg = Config(method="se", escorts=2, seed=1, planner=Planner(horizon=T), task=Task(time_limit=3.0))
+    result = run_episode(cfg, CentralisedIpopt())
+    assert len(result.times) == 3
+    stats = [s for step in result.plan_stats for s in step]
+    assert all(s["solver"] == "centralised-ipopt" and s["success"] and s["time_s"] > 0 for s in stats), stats
+    ctx = context("se")
+    planner = CentralisedIpopt()
+    planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
+    key, robots, p = planner.problem(ctx)
+    U_sym, p_sym, expr, _ = joint_reward(key)
+    f = ca.Function("f", [U_sym, p_sym], [expr])
+    plan = planner.plan(ctx)
+    assert plan.stats[0]["reward"] == pytest.approx(float(f(plan.controls.T.ravel(order="F"), p)), rel=1e-12)
+    assert plan.stats[0]["reward"] > float(f(np.zeros(T * len(robots)), p))
+
+
+def test_a_failed_joint_solve_keeps_the_shifted_plans_and_says_so():
+    ctx = context("se")
+    planner = CentralisedIpopt(max_iter=0)
+    planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
+    previous = np.random.default_rng(2).uniform(-0.3, 0.3, (3, T))
+    planner.previous = previous.copy()
+    plan = planner.plan(ctx)
+    assert all(not s["success"] and s["fallback"] == "previous plan shifted" for s in plan.stats)
+    assert all(s["status"] == "Maximum_Iterations_Exceeded" for s in plan.stats)
+    np.testing.assert_array_equal(plan.controls[:, :-1], previous[:, 1:])
+    np.testing.assert_array_equal(plan.first, previous[:, 1])
+
+
+def test_a_principal_that_has_arrived_drops_out():
+    ctx = context("se")
+    ctx = PlanningContext(ctx.config, ctx.team, ctx.states, ctx.belief, (False, True, True))
+    planner = CentralisedIpopt()
+    planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
+    key, robots, _ = planner.problem(ctx)
+    assert key.n_principals == 0 and robots == [1, 2]
+    plan = planner.plan(ctx)
+    assert plan.stats[0]["status"] == "inactive" and np.all(plan.controls[0] == 0)
+
+
+def test_options_are_checked():
+    with pytest.raises(ValueError, match="max_iter"):
+        CentralisedIpopt(max_iter=-1)
+    with pytest.raises(ValueError, match="sharpness"):
+        CentralisedIpopt(sharpness=0.0)
+    with pytest.raises(ValueError, match="escort method"):
+        joint_reward(JointKey("entropy", T, 3, 1, 1))
+
