@@ -12,7 +12,12 @@ pip's llvmlite.  :func:`_exp_neg` computes ``exp(-z)`` on the only range the avo
 use, ``0 <= z <= PRUNE_Z``, as ``(e^{-c} e^{-(w - c)})^64`` with ``w = z / 64``,
 ``c = 0.3125`` and a degree-10 Chebyshev polynomial for the inner exponential: only
 multiplies and adds, so the loops around it vectorise (under 1 ns a term).  Its relative
-error is below ``EXP_REL_ERROR = 5e-14`` (2.1e-14 measured; tested on a dense grid).
+error is below ``EXP_REL_ERROR = 5e-14`` (2.1e-14 measured; tested on a dense grid).  A
+log-avoid term ``log(1 - a e^{-z})`` then differs from the libm value by at most
+``EXP_REL_ERROR * a / (1 - a)`` with ``a <= P_O``: 1e-12 for the default ``P_O = 0.95``.
+As ``P_O`` approaches 1 the term itself becomes ill-conditioned (the same holds for the
+reference at libm's own rounding), and the agreement with the numpy reference is only
+this bound.
 
 **Products, not sums of logs.** The avoid factors are multiplied and the logarithm taken
 once per product (each factor is at least ``1 - P_O``; a product of at most

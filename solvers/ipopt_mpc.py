@@ -9,7 +9,8 @@ problem size (role/method, T, N, number of escorts, number of active PAs, estima
 cached in this module, so every step and every round only re-solves with new numbers.
 
 Per step: ``start`` warm-starts from the previous plan shifted by one step (zero if
-there is none); each ``improve`` round re-solves with the round's messages, warm-started
+there is none), and the bound multipliers likewise (IPOPT uses them only when its
+``warm_start_init_point`` option is set, e.g. by ``studies.bench.WARM_IPOPT``); each ``improve`` round re-solves with the round's messages, warm-started
 from the last solution (a round whose parameters equal those of the last successful
 solve is skipped: it would return its start point); ``finish`` returns the plan.
 
@@ -87,6 +88,7 @@ class IpoptSolver(RobotSolver):
         self.options = tuple(sorted(opts.items()))
         self.horizon = config.planner.horizon
         self.u_max = config.dynamics.u_max
+        self.multipliers: np.ndarray | None = None  # of the bounds at the last solution
 
     def start(self, ctx: PlanningContext, robot: int, previous: np.ndarray | None) -> None:
         self.ctx, self.robot = ctx, robot
@@ -95,6 +97,9 @@ class IpoptSolver(RobotSolver):
         self.nlpsol = ipopt_solver(self.key, self.options)
         self.U = np.clip(shifted(previous, self.horizon), -self.u_max, self.u_max)
         self.U_start = self.U.copy()
+        # the bound multipliers shifted like the plan (IPOPT reads them only with its
+        # warm_start_init_point option)
+        self.lam = shifted(self.multipliers if previous is not None else None, self.horizon)
         self.others: dict | None = None
         self.p: np.ndarray | None = None
         self.solved_p: np.ndarray | None = None  # parameters of the last successful solve
@@ -111,7 +116,7 @@ class IpoptSolver(RobotSolver):
 
     def _solve(self) -> None:
         t0 = time.perf_counter()
-        sol = self.nlpsol(x0=self.U, p=self.p, lbx=-self.u_max, ubx=self.u_max)
+        sol = self.nlpsol(x0=self.U, lam_x0=self.lam, p=self.p, lbx=-self.u_max, ubx=self.u_max)
         self.solve_time += time.perf_counter() - t0
         st = self.nlpsol.stats()  # the shared solver's stats of THIS call: read them now
         self.solves += 1
@@ -120,6 +125,7 @@ class IpoptSolver(RobotSolver):
         U = np.asarray(sol["x"], dtype=float).ravel()
         if np.all(np.isfinite(U)):
             self.U = np.clip(U, -self.u_max, self.u_max)
+            self.lam = self.multipliers = np.asarray(sol["lam_x"], dtype=float).ravel()
         else:  # keep the last finite plan
             self.status, self.success = f"non-finite solution ({self.status})", False
         self.solved_p = self.p.copy() if self.success else None

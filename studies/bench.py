@@ -15,7 +15,8 @@ Figures:
   SE episode the way a sweep worker does.
 
 The first two are also run on the plain numpy reference backend in the same run, and the
-ratio is printed.  ``--markdown FILE`` writes the tables as the README shows them.  ``--scaling`` adds a table of the step time against the number of
+ratio is printed.  ``--markdown FILE`` writes the tables as the README shows them; ``--breakdown`` adds where
+the step's time goes (a timer around each hot-path entry point).  ``--scaling`` adds a table of the step time against the number of
 objects (map scaled to keep the density), escorts, horizon and samples.
 
 Run it on an otherwise idle machine; it uses one core.
@@ -101,10 +102,11 @@ def pa_reward_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     return _timed(lambda: score(U), repeats)
 
 
-WARM_IPOPT = {"mu_init": 1e-6, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+WARM_IPOPT = {"mu_init": 1e-8, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
               "warm_start_mult_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9}
 """IPOPT options for a start point near the solution: a small initial barrier parameter
-and IPOPT's own warm start (not the solver's default; pass them as ``ipopt_options``)."""
+and IPOPT's own warm start, which also takes the previous bound multipliers (not the
+solvers' default; pass them as ``ipopt_options``)."""
 
 
 def ipopt_warm_seconds(ctx: PlanningContext, repeats: int, options: dict | None = None) -> list[float]:
@@ -115,8 +117,10 @@ def ipopt_warm_seconds(ctx: PlanningContext, repeats: int, options: dict | None 
     solver.start(ctx, 0, None)
     solver.improve({})
     plan = np.append(0.0, solver.finish().controls[:-1])  # shifted() turns this back into the solution
+    multipliers = np.append(0.0, solver.multipliers[:-1])
 
     def resolve():
+        solver.multipliers = multipliers
         solver.start(ctx, 0, plan)
         solver.improve({})
     return _timed(resolve, repeats)
@@ -140,14 +144,28 @@ def joint_warm_seconds(ctx: PlanningContext, repeats: int, options: dict | None 
     return _timed(resolve, repeats)
 
 
-def _episode_peak_mb() -> float:
+def peak_rss_mb() -> float:
+    """This process's peak resident memory.  On Linux, VmHWM of /proc/self/status: the
+    peak of this address space only (``ru_maxrss`` survives ``exec``, so a spawned
+    worker would report its parent's size at the fork if that was larger)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     import resource
 
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _episode_peak_mb() -> float:
     from escortopt import run_episode
     from solvers import DecCEM
 
     run_episode(Config(), DecCEM())
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return peak_rss_mb()
 
 
 def worker_peak_mb() -> float:
@@ -167,6 +185,64 @@ def _row(name, unit, setting, values, baseline=None, higher_is_better=False) -> 
         row["ratio_vs_numpy"] = (row["median"] / row["numpy_median"] if higher_is_better
                                  else row["numpy_median"] / row["median"])
     return row
+
+
+BREAKDOWN = (("escortopt.kernels", "EscortKernel.__call__", "escort reward, per CEM iteration"),
+             ("escortopt.kernels", "EscortKernel.__init__", "escort reward, per round (PA samples' terms)"),
+             ("escortopt.kernels", "pa_reward", "PA reward"),
+             ("solvers.cem", "clipped_gaussian", "sampling (ziggurat)"),
+             ("escortopt.kernels", "rollout_positions", "rollouts"),
+             ("escortopt.kernels", "visit_counts_t", "teammates' visit counts, per round"))
+"""The hot-path entry points timed by :func:`step_breakdown`: (module, attribute, label)."""
+
+
+def step_breakdown(ctx: PlanningContext, repeats: int) -> list[dict]:
+    """Where a Dec-CEM step's time goes: the time per step spent in each BREAKDOWN entry
+    point (wrapped with a timer for the measurement, then restored), and the rest."""
+    import importlib
+
+    from solvers import DecCEM
+
+    spent: dict[str, float] = {label: 0.0 for *_, label in BREAKDOWN}
+    calls: dict[str, int] = {label: 0 for *_, label in BREAKDOWN}
+    restore = []
+    for module, attr, label in BREAKDOWN:
+        owner = importlib.import_module(module)
+        name = attr
+        if "." in attr:
+            cls, name = attr.split(".")
+            owner = getattr(owner, cls)
+        original = getattr(owner, name)
+
+        def timed(*args, _f=original, _label=label, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return _f(*args, **kwargs)
+            finally:
+                spent[_label] += time.perf_counter() - t0
+                calls[_label] += 1
+        restore.append((owner, name, original))
+        setattr(owner, name, timed)
+    try:
+        planner = DecCEM()
+        planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
+        for _ in range(2):
+            planner.plan(ctx)
+        for label in spent:
+            spent[label], calls[label] = 0.0, 0
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            planner.plan(ctx)
+        total = (time.perf_counter() - t0) / repeats
+    finally:
+        for owner, name, original in restore:
+            setattr(owner, name, original)
+    rows = [{"part": label, "ms_per_step": 1e3 * spent[label] / repeats, "calls_per_step": calls[label] / repeats}
+            for label in spent]
+    rows.append({"part": "everything else (Python: CEM loop, team, channel)",
+                 "ms_per_step": 1e3 * total - sum(r["ms_per_step"] for r in rows), "calls_per_step": None})
+    rows.append({"part": "whole step", "ms_per_step": 1e3 * total, "calls_per_step": None})
+    return rows
 
 
 def scaling_table(repeats: int = 5, objects=(20, 200, 2000), escorts=(1, 2, 3), horizons=(10, 20, 40),
@@ -191,7 +267,7 @@ def scaling_table(repeats: int = 5, objects=(20, 200, 2000), escorts=(1, 2, 3), 
 
 
 def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = False,
-              markdown_path: str | None = None) -> dict:
+              markdown_path: str | None = None, breakdown: bool = False) -> dict:
     results = {"machine": {"python": platform.python_version(), "numpy": np.__version__,
                            "processor": platform.processor() or platform.machine()}, "figures": []}
     ctx = bench_context()
@@ -220,6 +296,12 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
         base = f"{f['numpy_median']:>9.2f}{f['ratio_vs_numpy']:>6.1f}x" if "numpy_median" in f else " " * 16
         print(f"{f['figure']:<22}{f['median']:>9.2f}{f['min']:>9.2f}{f['max']:>9.2f}  {f['unit']:<8}{base}  "
               f"{f['setting']}")
+    if breakdown:
+        results["breakdown"] = step_breakdown(ctx, repeats)
+        print(f"\n{'ms/step':>8}{'calls':>7}  part of the dec_cem_step (timers around each entry point)")
+        for r in results["breakdown"]:
+            n = "" if r["calls_per_step"] is None else f"{r['calls_per_step']:.0f}"
+            print(f"{r['ms_per_step']:>8.2f}{n:>7}  {r['part']}")
     if scaling:
         results["scaling"] = scaling_table(max(3, repeats // 3))
         print(f"\n{'axis':<9}{'value':>7}{'step ms':>10}{'x bench':>9}")
@@ -243,6 +325,11 @@ def markdown(results: dict) -> str:
         ref = (f"{f['numpy_median']:.1f} | {f['ratio_vs_numpy']:.1f}x" if "numpy_median" in f else "- | -")
         lines.append(f"| {f['figure']} ({f['setting']}) | {f['median']:.1f} | {f['min']:.1f} | {f['max']:.1f} | "
                      f"{f['unit']} | {ref} |")
+    if "breakdown" in results:
+        lines += ["", "| part of the dec_cem_step | ms per step | calls per step |", "|---|---|---|"]
+        lines += [f"| {r['part']} | {r['ms_per_step']:.1f} | "
+                  f"{'-' if r['calls_per_step'] is None else format(r['calls_per_step'], '.0f')} |"
+                  for r in results["breakdown"]]
     if "scaling" in results:
         lines += ["", "| grown | value | step [ms] | x the bench setting |", "|---|---|---|---|"]
         lines += [f"| {r['axis']} | {r['value']} | {r['step_ms']:.1f} | {r['vs_bench_setting']:.2f} |"

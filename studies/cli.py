@@ -2,7 +2,7 @@
 
     escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes] [--centralised]
                   [--config FILE] [--out DIR] [--gif]
-    escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling]
+    escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown]
     escortopt calibrate [--seeds N] [--workers W] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
     escortopt export [--out DIR] [--horizon T] [--objects N] [--escorts B]   (CasADi files + C code)
@@ -89,7 +89,8 @@ def cmd_run(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import run_bench
 
-    run_bench(repeats=args.repeats, json_path=args.json, scaling=args.scaling, markdown_path=args.markdown)
+    run_bench(repeats=args.repeats, json_path=args.json, scaling=args.scaling, markdown_path=args.markdown,
+              breakdown=args.breakdown)
     return 0
 
 
@@ -144,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=15, help="timed repeats per figure (default: 15)")
     bench.add_argument("--json", default=None, help="also write the figures to this JSON file")
     bench.add_argument("--markdown", default=None, help="also write them as markdown tables (the README's)")
+    bench.add_argument("--breakdown", action="store_true", help="also time each hot-path entry point of the step")
     bench.add_argument("--scaling", action="store_true",
                        help="also time the step against objects, escorts, horizon and samples")
     bench.set_defaults(func=cmd_bench)

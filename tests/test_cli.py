@@ -69,7 +69,7 @@ def test_unknown_method_is_rejected_by_the_parser(capsys):
 
 def test_bench_prints_and_writes_json(tmp_path, capsys):
     path, md = tmp_path / "bench.json", tmp_path / "bench.md"
-    assert main(["bench", "--repeats", "1", "--json", str(path), "--markdown", str(md)]) == 0
+    assert main(["bench", "--repeats", "1", "--json", str(path), "--markdown", str(md), "--breakdown"]) == 0
     figures = {f["figure"]: f for f in json.loads(path.read_text())["figures"]}
     assert figures["dec_cem_step"]["median"] > 0 and figures["dec_cem_step"]["unit"] == "ms"
     assert figures["pa_reward_throughput"]["median"] > 0
@@ -77,8 +77,12 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
         assert figures[name]["numpy_median"] > 0 and figures[name]["ratio_vs_numpy"] > 0
     assert figures["ipopt_pa_warm"]["median"] > 0 and figures["ipopt_pa_warm_options"]["median"] > 0
     assert figures["ipopt_joint_warm"]["median"] > 0 and figures["ipopt_joint_warm_options"]["median"] > 0
+    parts = json.loads(path.read_text())["breakdown"]
+    assert parts[-1]["part"] == "whole step" and parts[-1]["ms_per_step"] > 0
+    assert sum(r["ms_per_step"] for r in parts[:-1]) == pytest.approx(parts[-1]["ms_per_step"])
+    assert all(r["calls_per_step"] > 0 for r in parts[:-2])  # every timed entry point is on the path
     table = md.read_text().splitlines()
-    assert table[2].startswith("| figure |") and len(table) == 4 + len(figures)
+    assert table[2].startswith("| figure |") and table[4 + len(figures)] == ""
     assert any(line.startswith("| dec_cem_step (") for line in table)
     assert 50 < figures["worker_peak_mb"]["median"] < 5000
     assert "dec_cem_step" in capsys.readouterr().out

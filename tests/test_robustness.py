@@ -442,7 +442,10 @@ def test_planned_pose_exactly_on_a_known_object_gives_a_finite_reward():
     ref = rw.pa_reward(P, belief, goal, p_o, 3.0, 25.0)
     got = kernels.pa_reward(P, belief.mean, belief.variance, goal, p_o, 3.0, 25.0)
     assert np.isfinite(ref).all() and ref[0] == pytest.approx(expected, rel=1e-12)
-    assert got[0] == pytest.approx(expected, rel=1e-9)
+    # the kernels' polynomial exp is held to its stated bound, which this ill-conditioned
+    # factor (1 - 1.1e-13) amplifies: EXP_REL_ERROR * a / (1 - a) per term
+    a = p_o * 9.0 / (9.0 + 1e-12)
+    assert np.isfinite(got).all() and abs(got[0] - expected) <= 3 * kernels.EXP_REL_ERROR * a / (1 - a)
     exact = rw.pa_reward(P, belief, goal, p_o, 3.0, 25.0, "exact", 5)  # a node sits exactly on the pose
     assert np.isfinite(exact).all() and exact[0] < -30.0
 
