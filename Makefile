@@ -31,7 +31,7 @@ bench: $(STAMP)
 calibrate: $(STAMP)
 	$(BIN)/escortopt calibrate
 
-# every study at full size and its figure (about 35 min on 2 cores); --resume continues a cut run
+# every study at full size and its figure (about 17 min on 2 cores); --resume continues a cut run
 figures: $(STAMP)
 	$(BIN)/escortopt study fig3 --full --out paper_figs/results/fig3 --resume
 	$(BIN)/escortopt study fig4 --out paper_figs/results/fig4 --resume
