@@ -384,11 +384,11 @@ def log_avoid_terms(P, mean, var, p_obstacle, r_obj) -> np.ndarray:
 
 
 @njit(cache=True)
-def _log_avoid_sum(X, Y, mean, info, info_pairs, terms_cur, reuse, p_obstacle, r_obj, chunk, blocks):
+def _log_avoid_sum(X, Y, mean, info, info_pairs, p_obstacle, r_obj, chunk, blocks):
     """Closed-form log P_avoid (A, K) of the trajectories X, Y (A, T, K), summed over the
     objects, under the information info_pairs (N, K) -- or (N, 1), the same for every
-    sample -- which is nowhere below info (N,).  With reuse, pairs whose information
-    equals info take their term from terms_cur (A, N, K) instead of recomputing it."""
+    sample -- which is nowhere below info (N,): :func:`_log_avoid_terms` summed over the
+    objects, without the (A, N, K) array (it serves the many objects out of reach)."""
     A, T, K = X.shape
     N = mean.shape[0]
     wide = info_pairs.shape[1] > 1
@@ -405,22 +405,14 @@ def _log_avoid_sum(X, Y, mean, info, info_pairs, terms_cur, reuse, p_obstacle, r
             count = 0
             for i in range(N):
                 # no pair's variance exceeds 1/info[i], so an object culled at that
-                # variance is culled for every pair (and its current term is 0)
+                # variance is culled for every pair
                 if _box_d2(box, mean[i, 0], mean[i, 1]) * (0.5 / (r2 + 1.0 / info[i])) >= PRUNE_Z:
                     continue
-                work = False
                 for j in range(n):
-                    q = info_pairs[i, k0 + j] if wide else info_pairs[i, 0]
-                    if reuse and q == info[i]:  # unchanged: keep the current term
-                        acc[j] += terms_cur[a, i, k0 + j]
-                        amp[j], inv[j] = 0.0, 0.0  # factors of exactly 1
-                    else:
-                        bj = r2 + 1.0 / q
-                        amp[j], inv[j] = p_obstacle * r2 / bj, 0.5 / bj
-                        work = True
-                if work:
-                    mx[:], my[:] = mean[i, 0], mean[i, 1]
-                    count = _add_object(Xa, Ya, k0, mx, my, amp, inv, prod, acc, count, chunk)
+                    bj = r2 + 1.0 / (info_pairs[i, k0 + j] if wide else info_pairs[i, 0])
+                    amp[j], inv[j] = p_obstacle * r2 / bj, 0.5 / bj
+                mx[:], my[:] = mean[i, 0], mean[i, 1]
+                count = _add_object(Xa, Ya, k0, mx, my, amp, inv, prod, acc, count, chunk)
             _flush(prod, acc)
             out[a, k0:k1] = acc
     return out
@@ -716,12 +708,12 @@ class EscortKernel:
         blocks, chunk, p_o, r_o = self.blocks, self.chunk, self.p_obstacle, self.r_obj
         mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
         terms_cur = _log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk, blocks)
-        self.lp_cur = terms_cur.sum(1) + _log_avoid_sum(PX, PY, mean_far, info_far, info_far[:, None],
-                                                        np.zeros((0, 0, 0)), False, p_o, r_o, chunk, blocks)
+        self.lp_cur = terms_cur.sum(1) + _log_avoid_sum(PX, PY, mean_far, info_far, info_far[:, None], p_o, r_o,
+                                                        chunk, blocks)
         self.terms_base = _base_terms(self.XT, self.YT, self.boxes, self.mean, self.info, self.base_info, terms_cur,
                                       p_o, r_o, chunk)
-        self.lp_base = self.terms_base.sum(1) + _log_avoid_sum(PX, PY, mean_far, info_far, base_far,
-                                                               np.zeros((0, 0, 0)), False, p_o, r_o, chunk, blocks)
+        self.lp_base = self.terms_base.sum(1) + _log_avoid_sum(PX, PY, mean_far, info_far, base_far, p_o, r_o,
+                                                               chunk, blocks)
 
     def __call__(self, own_P) -> np.ndarray:
         OX, OY = _planes(own_P)
