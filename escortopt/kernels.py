@@ -344,15 +344,16 @@ def pa_reward(P, mean, var, goal, p_obstacle, r_obj, r_goal) -> np.ndarray:
 
 
 @njit(cache=True)
-def _log_avoid_terms(X, Y, mean, info, info_pairs, p_obstacle, r_obj, chunk, blocks):
+def _log_avoid_terms(X, Y, mean, info, info_pairs, p_obstacle, r_obj, chunk, blocks, summed=False):
     """Per-object closed-form log avoid (A, N, K) of the trajectories X, Y (A, T, K) under
     the information info_pairs (N, K) -- or (N, 1), the same for every sample -- which is
-    nowhere below info (N,)."""
+    nowhere below info (N,).  With ``summed``, their sum over the objects instead, as
+    (A, 1, K), without the (A, N, K) array (for the many objects out of an escort's reach)."""
     A, T, K = X.shape
     N = mean.shape[0]
     wide = info_pairs.shape[1] > 1
     r2 = r_obj * r_obj
-    out = np.zeros((A, N, K))
+    out = np.zeros((A, 1 if summed else N, K))
     for a in range(A):
         Xa, Ya = X[a], Y[a]
         for b in range(blocks.shape[0] - 1):
@@ -360,47 +361,6 @@ def _log_avoid_terms(X, Y, mean, info, info_pairs, p_obstacle, r_obj, chunk, blo
             n = k1 - k0
             box = _block_box(Xa, Ya, k0, k1)
             prod = np.ones(n)
-            mx, my, amp, inv = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-            for i in range(N):
-                if _box_d2(box, mean[i, 0], mean[i, 1]) * (0.5 / (r2 + 1.0 / info[i])) >= PRUNE_Z:
-                    continue
-                for j in range(n):
-                    bj = r2 + 1.0 / (info_pairs[i, k0 + j] if wide else info_pairs[i, 0])
-                    amp[j], inv[j] = p_obstacle * r2 / bj, 0.5 / bj
-                mx[:], my[:] = mean[i, 0], mean[i, 1]
-                _add_object(Xa, Ya, k0, mx, my, amp, inv, prod, out[a, i, k0:k1], 0, chunk)
-                _flush(prod, out[a, i, k0:k1])
-    return out
-
-
-def log_avoid_terms(P, mean, var, p_obstacle, r_obj) -> np.ndarray:
-    """Per-object closed-form log avoid summed over time: (K, A, T, 2) -> (K, A, N), a
-    view of an (A, N, K) buffer."""
-    X, Y = _planes(P)
-    info = 1.0 / np.asarray(var, dtype=float)
-    out = _log_avoid_terms(X, Y, np.asarray(mean, dtype=float), info, info[:, None], float(p_obstacle), float(r_obj),
-                           _chunk(p_obstacle), _blocks(X.shape[2]))
-    return out.transpose(2, 0, 1)
-
-
-@njit(cache=True)
-def _log_avoid_sum(X, Y, mean, info, info_pairs, p_obstacle, r_obj, chunk, blocks):
-    """Closed-form log P_avoid (A, K) of the trajectories X, Y (A, T, K), summed over the
-    objects, under the information info_pairs (N, K) -- or (N, 1), the same for every
-    sample -- which is nowhere below info (N,): :func:`_log_avoid_terms` summed over the
-    objects, without the (A, N, K) array (it serves the many objects out of reach)."""
-    A, T, K = X.shape
-    N = mean.shape[0]
-    wide = info_pairs.shape[1] > 1
-    r2 = r_obj * r_obj
-    out = np.zeros((A, K))
-    for a in range(A):
-        Xa, Ya = X[a], Y[a]
-        for b in range(blocks.shape[0] - 1):
-            k0, k1 = blocks[b], blocks[b + 1]
-            n = k1 - k0
-            box = _block_box(Xa, Ya, k0, k1)
-            prod, acc = np.ones(n), np.zeros(n)
             mx, my, amp, inv = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
             count = 0
             for i in range(N):
@@ -412,10 +372,24 @@ def _log_avoid_sum(X, Y, mean, info, info_pairs, p_obstacle, r_obj, chunk, block
                     bj = r2 + 1.0 / (info_pairs[i, k0 + j] if wide else info_pairs[i, 0])
                     amp[j], inv[j] = p_obstacle * r2 / bj, 0.5 / bj
                 mx[:], my[:] = mean[i, 0], mean[i, 1]
-                count = _add_object(Xa, Ya, k0, mx, my, amp, inv, prod, acc, count, chunk)
-            _flush(prod, acc)
-            out[a, k0:k1] = acc
+                if summed:
+                    count = _add_object(Xa, Ya, k0, mx, my, amp, inv, prod, out[a, 0, k0:k1], count, chunk)
+                else:
+                    _add_object(Xa, Ya, k0, mx, my, amp, inv, prod, out[a, i, k0:k1], 0, chunk)
+                    _flush(prod, out[a, i, k0:k1])
+            if summed:
+                _flush(prod, out[a, 0, k0:k1])
     return out
+
+
+def log_avoid_terms(P, mean, var, p_obstacle, r_obj) -> np.ndarray:
+    """Per-object closed-form log avoid summed over time: (K, A, T, 2) -> (K, A, N), a
+    view of an (A, N, K) buffer."""
+    X, Y = _planes(P)
+    info = 1.0 / np.asarray(var, dtype=float)
+    out = _log_avoid_terms(X, Y, np.asarray(mean, dtype=float), info, info[:, None], float(p_obstacle), float(r_obj),
+                           _chunk(p_obstacle), _blocks(X.shape[2]))
+    return out.transpose(2, 0, 1)
 
 
 # --- exact (Gauss-Hermite) avoid terms ---------------------------------------------------
@@ -708,12 +682,12 @@ class EscortKernel:
         blocks, chunk, p_o, r_o = self.blocks, self.chunk, self.p_obstacle, self.r_obj
         mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
         terms_cur = _log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk, blocks)
-        self.lp_cur = terms_cur.sum(1) + _log_avoid_sum(PX, PY, mean_far, info_far, info_far[:, None], p_o, r_o,
-                                                        chunk, blocks)
+        self.lp_cur = terms_cur.sum(1) + _log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None], p_o, r_o,
+                                                          chunk, blocks, True)[:, 0]
         self.terms_base = _base_terms(self.XT, self.YT, self.boxes, self.mean, self.info, self.base_info, terms_cur,
                                       p_o, r_o, chunk)
-        self.lp_base = self.terms_base.sum(1) + _log_avoid_sum(PX, PY, mean_far, info_far, base_far, p_o, r_o,
-                                                               chunk, blocks)
+        self.lp_base = self.terms_base.sum(1) + _log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o, r_o,
+                                                                 chunk, blocks, True)[:, 0]
 
     def __call__(self, own_P) -> np.ndarray:
         OX, OY = _planes(own_P)
