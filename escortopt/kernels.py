@@ -426,9 +426,12 @@ def _exact_object(X, Y, k0, box, mx, my, s, Z, logw, p_obstacle, inv, chunk, val
 
 
 @njit(cache=True)
-def _log_avoid_exact_terms(X, Y, mean, var, Z, logw, p_obstacle, r_obj, chunk, blocks):
+def _log_avoid_exact_terms(X, Y, mean, std, Z, logw, p_obstacle, r_obj, chunk, blocks):
+    """Per-object exact log avoid (A, N, K) of X, Y (A, T, K) with the object standard
+    deviations std (N, K) -- or (N, 1), the same for every sample."""
     A, T, K = X.shape
     N = mean.shape[0]
+    wide = std.shape[1] > 1
     inv = 0.5 / (r_obj * r_obj)
     out = np.zeros((A, N, K))
     vals = np.empty((Z.shape[0], BLOCK))
@@ -438,39 +441,30 @@ def _log_avoid_exact_terms(X, Y, mean, var, Z, logw, p_obstacle, r_obj, chunk, b
             n = k1 - k0
             box = _block_box(X[a], Y[a], k0, k1)
             for i in range(N):
-                _exact_object(X[a], Y[a], k0, box, mean[i, 0], mean[i, 1], np.full(n, math.sqrt(var[i])), Z, logw,
-                              p_obstacle, inv, chunk, vals[:, :n], out[a, i, k0:k1])
+                s = std[i, k0:k1] if wide else np.full(n, std[i, 0])
+                _exact_object(X[a], Y[a], k0, box, mean[i, 0], mean[i, 1], s, Z, logw, p_obstacle, inv, chunk,
+                              vals[:, :n], out[a, i, k0:k1])
     return out
 
 
 def log_avoid_exact_terms(P, mean, var, Z, logw, p_obstacle, r_obj) -> np.ndarray:
     """Per-object exact (Gauss-Hermite) log avoid: (K, A, T, 2), var (N,) -> (K, A, N)."""
     X, Y = _planes(P)
-    out = _log_avoid_exact_terms(X, Y, np.asarray(mean, dtype=float), np.asarray(var, dtype=float), Z, logw,
-                                 float(p_obstacle), float(r_obj), _chunk(p_obstacle), _blocks(X.shape[2]))
+    std = np.sqrt(np.asarray(var, dtype=float))[:, None]
+    out = _log_avoid_exact_terms(X, Y, np.asarray(mean, dtype=float), std, Z, logw, float(p_obstacle),
+                                 float(r_obj), _chunk(p_obstacle), _blocks(X.shape[2]))
     return out.transpose(2, 0, 1)
 
 
 @njit(cache=True)
-def _log_avoid_exact_predicted(X, Y, mean, info, info_pred, terms_cur, Z, logw, p_obstacle, r_obj, chunk, blocks):
-    A, T, K = X.shape
-    N = mean.shape[0]
-    inv = 0.5 / (r_obj * r_obj)
+def _keep_unchanged(terms_new, terms_cur, info, info_pred):
+    """sum over objects (A, K) of terms_new, with terms_cur where the information is unchanged."""
+    A, N, K = terms_new.shape
     out = np.zeros((A, K))
-    vals = np.empty((Z.shape[0], BLOCK))
     for a in range(A):
-        for b in range(blocks.shape[0] - 1):
-            k0, k1 = blocks[b], blocks[b + 1]
-            n = k1 - k0
-            box = _block_box(X[a], Y[a], k0, k1)
-            new = np.empty(n)
-            for i in range(N):
-                s = np.sqrt(1.0 / info_pred[i, k0:k1])
-                _exact_object(X[a], Y[a], k0, box, mean[i, 0], mean[i, 1], s, Z, logw, p_obstacle, inv, chunk,
-                              vals[:, :n], new)
-                for j in range(n):
-                    same = info_pred[i, k0 + j] == info[i]
-                    out[a, k0 + j] += terms_cur[a, i, k0 + j] if same else new[j]
+        for i in range(N):
+            for k in range(K):
+                out[a, k] += terms_cur[a, i, k] if info_pred[i, k] == info[i] else terms_new[a, i, k]
     return out
 
 
@@ -478,11 +472,11 @@ def log_avoid_exact_predicted(P, mean, info, info_pred, terms_cur, Z, logw, p_ob
     """Exact log P_avoid (K, A) under the predicted information (K, N); unchanged pairs
     reuse terms_cur (K, A, N)."""
     X, Y = _planes(P)
-    return _log_avoid_exact_predicted(X, Y, np.asarray(mean, dtype=float), np.asarray(info, dtype=float),
-                                      np.ascontiguousarray(np.asarray(info_pred, dtype=float).T),
-                                      np.ascontiguousarray(np.asarray(terms_cur, dtype=float).transpose(1, 2, 0)),
-                                      Z, logw, float(p_obstacle), float(r_obj), _chunk(p_obstacle),
-                                      _blocks(X.shape[2])).T
+    info_pred = np.ascontiguousarray(np.asarray(info_pred, dtype=float).T)
+    new = _log_avoid_exact_terms(X, Y, np.asarray(mean, dtype=float), np.sqrt(1.0 / info_pred), Z, logw,
+                                 float(p_obstacle), float(r_obj), _chunk(p_obstacle), _blocks(X.shape[2]))
+    cur = np.ascontiguousarray(np.asarray(terms_cur, dtype=float).transpose(1, 2, 0))
+    return _keep_unchanged(new, cur, np.asarray(info, dtype=float), info_pred).T
 
 
 # --- the escort rewards, fused ---------------------------------------------------------
