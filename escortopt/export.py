@@ -7,7 +7,8 @@
   (CasADi's ``CodeGenerator``, with the header), to compile into a controller that has no
   Python.
 
-The escort rewards are exported with the smooth range indicator (the form a gradient
+The bicycle's step, rollout and PA reward (``bicycle_*``) are exported beside the
+unicycle's; inputs are named as in :mod:`escortopt.symbolic`'s table.  The escort rewards are exported with the smooth range indicator (the form a gradient
 controller needs) and, as ``*_hard``, with the reference hard indicator.
 """
 
@@ -30,6 +31,9 @@ def model_functions(T: int, N: int, B: int) -> dict[str, ca.Function]:
         "log_avoid": symbolic.log_avoid(T, N),
         "log_reach": symbolic.log_reach(T),
         "pa_reward": symbolic.pa_reward(T, N),
+        "bicycle_step": symbolic.bicycle_step,
+        "bicycle_rollout": symbolic.bicycle_rollout(T),
+        "bicycle_pa_reward": symbolic.bicycle_pa_reward(T, N),
     }
     for name, factory in (("mi_ucb_reward", symbolic.mi_ucb_reward), ("si_reward", symbolic.si_reward),
                           ("se_reward", symbolic.se_reward)):

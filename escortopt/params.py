@@ -147,24 +147,140 @@ class Scenario:
 
 @dataclass(frozen=True)
 class Dynamics:
-    """Unicycle robots: fixed forward speed, controlled turn rate."""
+    """The control period every robot shares (each robot's motion model is in [robots])."""
 
-    pa_speed: float = 2.0
-    """Principal agent speed, m/s (paper: 2)."""
-    ea_speed: float = 4.0
-    """Escort agent speed, m/s (paper: 4)."""
     dt: float = 1.0
     """Control period, s. Chosen: the PA moves 2 m per step, below the 3 m object radius,
     so a step cannot jump over an object; 40 s crossing = 40 plans per episode."""
-    u_max: float = 0.6
-    """Turn-rate bound, rad/s. Chosen: PA turning radius 3.3 m, tight enough to weave
-    between objects 5-10 m apart, wide enough that the goal radius (5 m) is reachable."""
 
     def __post_init__(self) -> None:
-        _in_range("dynamics.pa_speed", self.pa_speed, 0, 1e3, lo_open=True)
-        _in_range("dynamics.ea_speed", self.ea_speed, 0, 1e3, lo_open=True)
         _in_range("dynamics.dt", self.dt, 1e-6, 10)
-        _in_range("dynamics.u_max", self.u_max, 0, 10, lo_open=True)
+
+
+ROBOT_MODELS = ("unicycle", "bicycle", "casadi")
+
+
+@dataclass(frozen=True)
+class Robot:
+    """One role's motion model (escortopt.robots) and its parameters.  Only the fields of
+    the chosen ``model`` are used; every field is validated."""
+
+    model: str = "unicycle"
+    """'unicycle' (the paper's: fixed speed, turn rate), 'bicycle' (kinematic bicycle,
+    centre-of-gravity form: acceleration and steering angle) or 'casadi' (your own robot,
+    a CasADi step function saved to ``step_file``)."""
+    speed: float = 2.0
+    """Unicycle: forward speed, m/s (paper: PA 2, EA 4)."""
+    u_max: float = 0.6
+    """Unicycle: turn-rate bound, rad/s. Chosen: PA turning radius 3.3 m, tight enough to
+    weave between objects 5-10 m apart, wide enough that the goal radius (5 m) is
+    reachable."""
+    l_f: float = 0.8
+    """Bicycle: centre of gravity to front axle, m. Chosen with l_r: a 1.6 m wheelbase (a
+    small car-like robot) whose tightest turn at delta_max is the unicycle PA's 3.3 m."""
+    l_r: float = 0.8
+    """Bicycle: centre of gravity to rear axle, m (centred: beta = atan(tan(delta) / 2))."""
+    delta_max: float = 0.46
+    """Bicycle: steering-angle bound, rad. Chosen inside the field's usual 0.4-0.5 rad so
+    that the turning radius l_r / sin(beta_max) is 3.33 m, the unicycle PA's v / u_max."""
+    a_min: float = -3.0
+    """Bicycle: strongest braking, m/s^2 (the field's usual MPC bound): a stop from 2 m/s
+    takes 0.67 s and 0.67 m."""
+    a_max: float = 2.0
+    """Bicycle: strongest acceleration, m/s^2 (the field's usual bound): 0 to 2 m/s in
+    one step."""
+    v_max: float = 2.0
+    """Bicycle: top speed, m/s. Chosen: the unicycle's speed of the role (PA 2, EA 4), so
+    a bicycle can go as fast as the paper's robot and also slower."""
+    v_start: float = 2.0
+    """Bicycle: speed at the start, m/s (the top speed: the start matches the unicycle's)."""
+    step_file: str | None = None
+    """casadi: a file saved by casadi.Function.save: (state, control, dt[, params]) ->
+    next_state, the state starting with (x, y, heading)."""
+    control_lower: tuple[float, ...] | None = None
+    """casadi: lower bound of each control."""
+    control_upper: tuple[float, ...] | None = None
+    """casadi: upper bound of each control."""
+    parameters: tuple[float, ...] = ()
+    """casadi: the step function's parameter vector (its 4th input), if it has one."""
+    start_extra: tuple[float, ...] = ()
+    """casadi: the start state's components after (x, y, heading)."""
+    max_speed: float | None = None
+    """casadi: the fastest the robot can go, m/s: bounds its reach for the object culling
+    (unset: no culling)."""
+    speed_index: int | None = None
+    """casadi: which state component is the speed (for records and figures); unset: the
+    speed is reported as max_speed."""
+    state_lower: tuple[float, ...] | None = None
+    """casadi: bounds the gradient solvers keep the states within at the nodes (unset:
+    none; use a large number for an unbounded component)."""
+    state_upper: tuple[float, ...] | None = None
+    """casadi: upper state bounds at the nodes (unset: none)."""
+    substeps: int = 20
+    """casadi: sub-steps per step of the collision check (its path is known only there)."""
+
+    def validate(self, name: str) -> None:
+        """Check every field; ``name`` is the section ('robots.pa', ...) for the messages."""
+        if self.model not in ROBOT_MODELS:
+            raise ConfigError(f"{name}.model must be one of {ROBOT_MODELS}, got {self.model!r}")
+        _in_range(f"{name}.speed", self.speed, 0, 1e3, lo_open=True)
+        _in_range(f"{name}.u_max", self.u_max, 0, 10, lo_open=True)
+        _in_range(f"{name}.l_f", self.l_f, 0, 100, lo_open=True)
+        _in_range(f"{name}.l_r", self.l_r, 0, 100, lo_open=True)
+        _in_range(f"{name}.delta_max", self.delta_max, 0, 1.5, lo_open=True)
+        _in_range(f"{name}.a_min", self.a_min, -1e3, 0, hi_open=True)
+        _in_range(f"{name}.a_max", self.a_max, 0, 1e3, lo_open=True)
+        _in_range(f"{name}.v_max", self.v_max, 0, 1e3, lo_open=True)
+        _in_range(f"{name}.v_start", self.v_start, 0, self.v_max)
+        _integer(f"{name}.substeps", self.substeps, 1, 10_000)
+        if self.model != "casadi":
+            return
+        if not isinstance(self.step_file, str) or not self.step_file:
+            raise ConfigError(f"{name}.step_file must name a file saved by casadi.Function.save, got "
+                              f"{self.step_file!r}")
+        path = Path(self.step_file)
+        if not path.is_file():
+            raise ConfigError(f"{name}.step_file {self.step_file!r} is not a file")
+        lo = _vector(f"{name}.control_lower", self.control_lower)
+        hi = _vector(f"{name}.control_upper", self.control_upper)
+        if len(lo) != len(hi) or not lo:
+            raise ConfigError(f"{name}.control_lower and control_upper must be lists of one number per control "
+                              f"of the same length, got {self.control_lower!r} and {self.control_upper!r}")
+        for i, (a, b) in enumerate(zip(lo, hi)):
+            if not a < b:
+                raise ConfigError(f"{name}.control_lower[{i}] must be below control_upper[{i}], got {a} and {b}")
+        _vector(f"{name}.parameters", self.parameters)
+        _vector(f"{name}.start_extra", self.start_extra)
+        if self.max_speed is not None:
+            _in_range(f"{name}.max_speed", self.max_speed, 0, 1e3, lo_open=True)
+        if self.speed_index is not None:
+            _integer(f"{name}.speed_index", self.speed_index, 0, 1000)
+        for side in ("state_lower", "state_upper"):
+            if getattr(self, side) is not None:
+                _vector(f"{name}.{side}", getattr(self, side))
+
+
+def _vector(name: str, value: Any) -> tuple[float, ...]:
+    if not isinstance(value, (tuple, list)):
+        raise ConfigError(f"{name} must be a list of numbers, got {value!r}")
+    return tuple(_finite(f"{name}[{k}]", v) for k, v in enumerate(value))
+
+
+@dataclass(frozen=True)
+class Robots:
+    """The motion model of each role: principals ([robots.pa]) and escorts ([robots.ea])."""
+
+    pa: Robot = field(default_factory=Robot)
+    """The principal agents' model (paper: unicycle at 2 m/s)."""
+    ea: Robot = field(default_factory=lambda: Robot(speed=4.0, v_max=4.0, v_start=4.0))
+    """The escort agents' model (paper: unicycle at 4 m/s)."""
+
+    def __post_init__(self) -> None:
+        for role in ("pa", "ea"):
+            spec = getattr(self, role)
+            if not isinstance(spec, Robot):
+                raise ConfigError(f"robots.{role} must be a table of robot parameters, got {spec!r}")
+            spec.validate(f"robots.{role}")
 
 
 @dataclass(frozen=True)
@@ -272,10 +388,12 @@ class Planner:
     rounds: int = 2
     """Communication rounds per replanning step (2 x 5 = 10 CEM iterations per step);
     two rounds let each escort react once to the PA's refined distribution."""
-    init_std: float = 0.3
-    """sigma_0, initial standard deviation of every turn-rate control, rad/s (u_max/2)."""
-    min_std: float = 0.01
-    """Early stop: a CEM stops when the mean standard deviation falls below this (rad/s).
+    init_std: float = 0.5
+    """sigma_0, initial standard deviation of every control, as a fraction of the control's
+    half-range (0.5: 0.3 rad/s for the unicycle's turn rate in +-0.6)."""
+    min_std: float = 0.01 / 0.6
+    """Early stop: a CEM stops when the mean standard deviation, as a fraction of each
+    control's half-range, falls below this (1/60: 0.01 rad/s for the unicycle's turn rate).
     Half of it floors every standard deviation so the distribution never collapses."""
     warm_start: bool = False
     """Start each step from the previous elite mean shifted by one step (an allowed
@@ -312,6 +430,131 @@ class Planner:
             raise ConfigError(f"planner.backend must be one of {BACKENDS}, got {self.backend!r}")
 
 
+QP_SOLVERS = ("CLARABEL", "OSQP")
+SCP_MODELS = ("first", "second")
+
+
+@dataclass(frozen=True)
+class Ipopt:
+    """IPOPT MPC (solvers.ipopt_mpc, the cem+ipopt polish and the centralised planner)."""
+
+    max_iter: int = 100
+    """IPOPT iterations per solve; reaching it is a failure (the previous plan is applied)."""
+    centralised_max_iter: int = 200
+    """The centralised planner's iteration limit (its problem has every robot's controls)."""
+    tol: float = 1e-8
+    """IPOPT's convergence tolerance (its default)."""
+    sharpness: float = 2.0
+    """The escorts' smooth range indicator logistic(sharpness (R_S^2 - d^2) / (2 R_S)), 1/m:
+    2/m rises from 0.12 to 0.88 between 11 m and 9 m of the mean."""
+    warm_start: bool = False
+    """IPOPT's own warm start from the previous solution and bound multipliers (mu_init
+    1e-8, warm_start_init_point, pushes 1e-9): faster re-solves near the last plan; off
+    by default (IPOPT's defaults, as every stored study ran)."""
+
+    def __post_init__(self) -> None:
+        _integer("solvers.ipopt.max_iter", self.max_iter, 0, 100_000)
+        _integer("solvers.ipopt.centralised_max_iter", self.centralised_max_iter, 0, 100_000)
+        _in_range("solvers.ipopt.tol", self.tol, 0, 1, lo_open=True)
+        _in_range("solvers.ipopt.sharpness", self.sharpness, 0, 1e6, lo_open=True)
+        if not isinstance(self.warm_start, bool):
+            raise ConfigError(f"solvers.ipopt.warm_start must be true or false, got {self.warm_start!r}")
+
+    def options(self, max_iter: int | None = None) -> dict[str, Any]:
+        """The IPOPT options these settings mean."""
+        opts: dict[str, Any] = {"print_level": 0, "sb": "yes", "max_iter": self.max_iter if max_iter is None
+                                else max_iter, "tol": float(self.tol),
+                                # iterates stay inside the box, where a rollout's own clip is inactive
+                                "bound_relax_factor": 0.0}
+        if self.warm_start:
+            opts.update(WARM_IPOPT)
+        return opts
+
+
+WARM_IPOPT = {"mu_init": 1e-8, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+              "warm_start_mult_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9}
+"""IPOPT options for a start point near the solution (``solvers.ipopt.warm_start``): a
+small initial barrier parameter and IPOPT's own warm start with the previous bound
+multipliers."""
+
+
+@dataclass(frozen=True)
+class Scp:
+    """Sequential convex programming (solvers.scp): trust region and convergence."""
+
+    max_iter: int = 50
+    """SCP iterations per round; reaching it is a failure."""
+    sharpness: float = 2.0
+    """The escorts' smooth range indicator, 1/m (as solvers.ipopt.sharpness)."""
+    model: str = "second"
+    """'second' (saddle-free Newton: the Hessian's curvature magnitude) or 'first' (a
+    proximal linear model)."""
+    mu: float = 1e-6
+    """Relative curvature floor of the second-order model; proximal weight of the first."""
+    rho_init: float = 0.5
+    """Initial trust region (inf-norm), as a fraction of each control's half-range (0.3
+    rad/s for the unicycle)."""
+    rho_min: float = 1e-5 / 0.6
+    """Converged when the trust region falls below this fraction of the half-range."""
+    rho_max: float = 2.0
+    """Largest trust region, fraction of the half-range (2: the whole box)."""
+    step_tol: float = 1e-6 / 0.6
+    """Converged when an accepted step (inf-norm, fraction of the half-range) is smaller."""
+    pred_tol: float = 1e-9
+    """Converged when the predicted gain is below this, relative to 1 + |reward|."""
+    qp_solver: str = "CLARABEL"
+    """The cvxpy solver of the subproblem: 'CLARABEL' or 'OSQP'."""
+
+    def __post_init__(self) -> None:
+        _integer("solvers.scp.max_iter", self.max_iter, 1, 100_000)
+        _in_range("solvers.scp.sharpness", self.sharpness, 0, 1e6, lo_open=True)
+        if self.model not in SCP_MODELS:
+            raise ConfigError(f"solvers.scp.model must be one of {SCP_MODELS}, got {self.model!r}")
+        if self.qp_solver not in QP_SOLVERS:
+            raise ConfigError(f"solvers.scp.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
+        for name in ("mu", "rho_init", "rho_min", "rho_max", "step_tol", "pred_tol"):
+            _in_range(f"solvers.scp.{name}", getattr(self, name), 0, 1e6, lo_open=True)
+        if not self.rho_min <= self.rho_init <= self.rho_max:
+            raise ConfigError(f"solvers.scp.rho_init must be in [rho_min, rho_max] = [{self.rho_min:g}, "
+                              f"{self.rho_max:g}], got {self.rho_init:g}")
+
+
+@dataclass(frozen=True)
+class CmaEs:
+    """CMA-ES (solvers.cma_es, the ``cma`` package)."""
+
+    budget: int | None = None
+    """Reward evaluations per round; unset: CEM's budget, planner.samples x iterations."""
+    popsize: int | None = None
+    """Population size; unset: cma's default 4 + 3 ln(T nu)."""
+    tolfun: float = 1e-10
+    """cma's tolfun stop."""
+
+    def __post_init__(self) -> None:
+        if self.budget is not None:
+            _integer("solvers.cma_es.budget", self.budget, 1, 10**9)
+        if self.popsize is not None:
+            _integer("solvers.cma_es.popsize", self.popsize, 2, 10**6)
+        _in_range("solvers.cma_es.tolfun", self.tolfun, 0, 1e6)
+
+
+@dataclass(frozen=True)
+class Solvers:
+    """Settings of the solvers other than Dec-CEM (whose settings are [planner])."""
+
+    ipopt: Ipopt = field(default_factory=Ipopt)
+    """[solvers.ipopt]: IPOPT MPC, the cem+ipopt polish and the centralised planner."""
+    scp: Scp = field(default_factory=Scp)
+    """[solvers.scp]: sequential convex programming."""
+    cma_es: CmaEs = field(default_factory=CmaEs)
+    """[solvers.cma_es]: CMA-ES."""
+
+    def __post_init__(self) -> None:
+        for name, cls in (("ipopt", Ipopt), ("scp", Scp), ("cma_es", CmaEs)):
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"solvers.{name} must be a table, got {getattr(self, name)!r}")
+
+
 @dataclass(frozen=True)
 class Config:
     """Everything one episode needs."""
@@ -325,7 +568,9 @@ class Config:
     scenario: Scenario = field(default_factory=Scenario)
     """The world: map, objects, start, goal."""
     dynamics: Dynamics = field(default_factory=Dynamics)
-    """The unicycle robots."""
+    """The control period."""
+    robots: Robots = field(default_factory=Robots)
+    """Each role's motion model."""
     sensor: Sensor = field(default_factory=Sensor)
     """The escorts' range sensor."""
     task: Task = field(default_factory=Task)
@@ -334,6 +579,8 @@ class Config:
     """Dec-CEM and reward-estimator settings."""
     comms: Comms = field(default_factory=Comms)
     """The communication channel (delay, loss, range, blackout)."""
+    solvers: Solvers = field(default_factory=Solvers)
+    """The gradient solvers' and CMA-ES's settings."""
 
     def __post_init__(self) -> None:
         for name, cls in _SECTIONS.items():
@@ -363,11 +610,41 @@ class Config:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "Config":
         """Build from nested plain data; unknown keys are an error that names them."""
-        return _build(cls, data, "")
+        return _build(cls, _upgrade(data) if isinstance(data, dict) else data, "")
 
 
-_SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "sensor": Sensor, "task": Task, "planner": Planner,
-             "comms": Comms}
+_SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor, "task": Task,
+             "planner": Planner, "comms": Comms, "solvers": Solvers}
+_SUBSECTIONS = {Robots: {"pa": Robot, "ea": Robot}, Solvers: {"ipopt": Ipopt, "scp": Scp, "cma_es": CmaEs}}
+"""Tables inside a section: [robots.pa] and [robots.ea]."""
+
+_LEGACY_DYNAMICS = {"pa_speed": ("pa", "speed"), "ea_speed": ("ea", "speed"), "u_max": (("pa", "ea"), "u_max")}
+"""Fields of [dynamics] before the robot models were a choice, and where they live now."""
+
+
+def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
+    """A configuration written before [robots] existed (every stored run up to v0.1):
+    [dynamics] pa_speed / ea_speed / u_max become the unicycles' [robots.pa] / [robots.ea]
+    speed and u_max."""
+    dyn = data.get("dynamics")
+    if not isinstance(dyn, dict) or not set(dyn) & set(_LEGACY_DYNAMICS):
+        return data
+    data = {**data, "dynamics": {k: v for k, v in dyn.items() if k not in _LEGACY_DYNAMICS}}
+    robots = {role: dict(t) for role, t in data.get("robots", {}).items()} if isinstance(data.get("robots"), dict) \
+        else {}
+    for key, (roles, name) in _LEGACY_DYNAMICS.items():
+        if key in dyn:
+            for role in (roles if isinstance(roles, tuple) else (roles,)):
+                robots.setdefault(role, {}).setdefault(name, dyn[key])
+    data["robots"] = robots
+    # the samplers' standard deviations were in rad/s of the turn rate; now they are
+    # fractions of each control's half-range
+    half = float(dyn.get("u_max", Robot.u_max))
+    planner = dict(data.get("planner", {}))
+    for name in ("init_std", "min_std"):
+        planner[name] = float(planner.get(name, {"init_std": 0.3, "min_std": 0.01}[name])) / half
+    data["planner"] = planner
+    return data
 
 
 def _build(cls, data: dict[str, Any], prefix: str):
@@ -382,6 +659,11 @@ def _build(cls, data: dict[str, Any], prefix: str):
     for key, value in data.items():
         if key in _SECTIONS and cls is Config:
             kwargs[key] = _build(_SECTIONS[key], value, key + ".")
+        elif key in _SUBSECTIONS.get(cls, {}):
+            # a sub-table overrides the section's own default for it (the escorts' speed is 4)
+            sub = _build(_SUBSECTIONS[cls][key], value, prefix + key + ".")
+            given = {f.name: getattr(sub, f.name) for f in dataclasses.fields(sub) if f.name in value}
+            kwargs[key] = dataclasses.replace(getattr(cls(), key), **given)
         elif isinstance(value, list):
             kwargs[key] = tuple(tuple(v) if isinstance(v, list) else v for v in value)
         else:
@@ -461,6 +743,9 @@ def to_toml(cfg: Config | None = None) -> str:
 
     emit(cfg)
     for name in _SECTIONS:
-        lines.append(f"[{name}]")
-        emit(getattr(cfg, name))
+        section = getattr(cfg, name)
+        for sub, table in ([(s, getattr(section, s)) for s in _SUBSECTIONS[type(section)]]
+                           if type(section) in _SUBSECTIONS else [(None, section)]):
+            lines.append(f"[{name}]" if sub is None else f"[{name}.{sub}]")
+            emit(table)
     return "\n".join(lines)

@@ -7,10 +7,13 @@ horizon planning problem: every robot's state, the shared belief and the configu
 optimises:
 
 * ``objective.others`` -- the robots whose samples the reward depends on;
-* ``objective.condition(others_U)`` -- fix the others' (K, T) control samples and return
-  a scorer ``f(U_own: (K, T)) -> (K,)``: own sample k is scored against joint sample k,
-  and a single joint sample (1, T) is shared by every own sample (the PA's reward
-  ignores the others).
+* ``objective.condition(others_U)`` -- fix the others' (K, T, nu) control samples and
+  return a scorer ``f(U_own: (K, T, nu)) -> (K,)``: own sample k is scored against joint
+  sample k, and a single joint sample (1, T, nu) is shared by every own sample (the PA's
+  reward ignores the others).
+
+What a reward depends on (the belief, the goal, the active principals, the mates) is
+derived once, by :meth:`PlanningContext.problem`, for every solver.
 """
 
 from __future__ import annotations
@@ -20,10 +23,11 @@ from typing import Callable
 
 import numpy as np
 
-from . import dynamics, kernels
+from . import kernels
 from .belief import Belief, visit_counts
 from .params import Config
 from .rewards import EscortScorer, pa_reward
+from .robots import RobotModel, robot_model
 from .satisfaction import gauss_hermite_2d, log_reach
 
 PA, EA = "pa", "ea"
@@ -31,23 +35,24 @@ PA, EA = "pa", "ea"
 
 @dataclass(frozen=True)
 class Team:
-    """Robot layout: roles, speeds and start states."""
+    """Robot layout: roles, motion models (one per robot, chosen per role in
+    ``[robots]``), start states (each of its model's size) and the principals' goals."""
 
     roles: tuple[str, ...]
-    speeds: tuple[float, ...]
-    starts: np.ndarray  # (R, 3)
+    models: tuple[RobotModel, ...]
+    starts: tuple[np.ndarray, ...]
     goals: np.ndarray  # (A, 2) one goal per principal
 
     @classmethod
     def from_config(cls, cfg: Config) -> "Team":
-        sc, dyn = cfg.scenario, cfg.dynamics
+        sc = cfg.scenario
         A, B = sc.n_principals, cfg.escorts
+        pa, ea = robot_model(cfg.robots.pa), robot_model(cfg.robots.ea)
         offsets = (np.arange(A) - (A - 1) / 2) * sc.principal_spacing
-        starts = [(sc.start[0], sc.start[1] + o, sc.start_heading) for o in offsets]
-        starts += [(sc.start[0], sc.start[1], sc.start_heading)] * B
+        starts = [pa.start(sc.start[0], sc.start[1] + o, sc.start_heading) for o in offsets]
+        starts += [ea.start(sc.start[0], sc.start[1], sc.start_heading) for _ in range(B)]
         goals = np.array([(sc.goal[0], sc.goal[1] + o) for o in offsets], dtype=float)
-        return cls(roles=(PA,) * A + (EA,) * B, speeds=(dyn.pa_speed,) * A + (dyn.ea_speed,) * B,
-                   starts=np.array(starts, dtype=float), goals=goals)
+        return cls(roles=(PA,) * A + (EA,) * B, models=(pa,) * A + (ea,) * B, starts=tuple(starts), goals=goals)
 
     @property
     def principals(self) -> list[int]:
@@ -71,12 +76,35 @@ class Objective:
 
 
 @dataclass(frozen=True)
+class RobotProblem:
+    """What robot ``robot``'s reward depends on in one planning problem, derived once
+    (:meth:`PlanningContext.problem`) for every solver: the sampler's objective, the
+    gradient solvers' parameters and the centralised problem all read it here."""
+
+    robot: int
+    role: str
+    belief: Belief
+    goal: np.ndarray | None
+    """The principal's goal (2,); None for an escort."""
+    principals: tuple[int, ...]
+    """The active principals an escort's SI / SE reward sums over (empty for MI-UCB and PAs)."""
+    mates: tuple[int, ...]
+    """The other escorts (their planned measurements enter an escort's prediction)."""
+
+    @property
+    def others(self) -> tuple[int, ...]:
+        """The robots whose planned controls this reward depends on."""
+        return self.principals + self.mates
+
+
+@dataclass(frozen=True)
 class PlanningContext:
-    """One planning problem: states (R, 3), the shared belief, and who is still active."""
+    """One planning problem: every robot's state (each (nx,) of its model), the shared
+    belief, and who is still active."""
 
     config: Config
     team: Team
-    states: np.ndarray
+    states: tuple[np.ndarray, ...]
     belief: Belief
     active: tuple[bool, ...]
     """A principal that has reached its goal is inactive: it stops and drops out of the
@@ -95,77 +123,78 @@ class PlanningContext:
         return self.config.planner.backend == "numba"
 
     def positions(self, r: int, U: np.ndarray) -> np.ndarray:
-        """Planned positions (K, T, 2) of robot r under controls U (K, T), excluding now."""
-        dyn = self.config.dynamics
-        if self.fast:
-            return kernels.rollout_positions(self.states[r], np.ascontiguousarray(U, dtype=float),
-                                             self.team.speeds[r], dyn.dt, dyn.u_max)
-        return dynamics.rollout(self.states[r], U, self.team.speeds[r], dyn.dt, dyn.u_max)[:, 1:, :2]
+        """Planned positions (K, T, 2) of robot r under controls U (K, T, nu), excluding now."""
+        return self.team.models[r].positions(self.states[r], U, self.config.dynamics.dt, self.fast)
+
+    def problem(self, r: int) -> RobotProblem:
+        """Robot r's reward inputs (see :class:`RobotProblem`)."""
+        team = self.team
+        if team.roles[r] == PA:
+            return RobotProblem(r, PA, self.belief_of(r), team.goals[team.principals.index(r)], (), ())
+        pas = tuple(p for p in team.principals if self.active[p]) if self.config.method in ("si", "se") else ()
+        return RobotProblem(r, EA, self.belief_of(r), None, pas, tuple(e for e in team.escorts if e != r))
 
     def objective(self, r: int) -> Objective:
-        cfg, team = self.config, self.team
-        task, planner = cfg.task, cfg.planner
-        belief = self.belief_of(r)
-        if team.roles[r] == PA:
-            goal = team.goals[r]
-            if self.fast:
-                mean, var = belief.mean, belief.variance
-                if planner.estimator == "closed":
-                    def score(U):
-                        return kernels.pa_reward(self.positions(r, U), mean, var, goal, task.p_obstacle,
-                                                 task.object_radius, task.reach_scale)
-                else:
-                    Z, logw = gauss_hermite_2d(planner.quadrature_points)
+        problem = self.problem(r)
+        if problem.role == PA:
+            score = self._pa_score(problem)
+            return Objective(r, (), lambda _others: score)
+        return Objective(r, problem.others, lambda others_U: self._escort_score(problem, others_U))
 
-                    def score(U):
-                        P = self.positions(r, U)
-                        terms = kernels.log_avoid_exact_terms(P[:, None], mean, var, Z, logw, task.p_obstacle,
-                                                              task.object_radius)
-                        return terms[:, 0].sum(-1) + log_reach(P, goal, task.reach_scale)
-                return Objective(r, (), lambda _others: score)
+    def _pa_score(self, problem: RobotProblem) -> Callable[[np.ndarray], np.ndarray]:
+        """The PA's reward f(U (K, T, nu)) -> (K,), on the estimator and backend chosen."""
+        task, planner = self.config.task, self.config.planner
+        belief, goal, r = problem.belief, problem.goal, problem.robot
+        if not self.fast:
+            return lambda U: pa_reward(self.positions(r, U), belief, goal, task.p_obstacle, task.object_radius,
+                                       task.reach_scale, planner.estimator, planner.quadrature_points)
+        mean, var = belief.mean, belief.variance
+        if planner.estimator == "closed":
+            return lambda U: kernels.pa_reward(self.positions(r, U), mean, var, goal, task.p_obstacle,
+                                               task.object_radius, task.reach_scale)
+        Z, logw = gauss_hermite_2d(planner.quadrature_points)
 
-            def condition_pa(_others):
-                return lambda U: pa_reward(self.positions(r, U), belief, goal, task.p_obstacle,
-                                           task.object_radius, task.reach_scale,
-                                           planner.estimator, planner.quadrature_points)
-            return Objective(r, (), condition_pa)
+        def exact(U):
+            P = self.positions(r, U)
+            terms = kernels.log_avoid_exact_terms(P[:, None], mean, var, Z, logw, task.p_obstacle, task.object_radius)
+            return terms[:, 0].sum(-1) + log_reach(P, goal, task.reach_scale)
+        return exact
 
-        pas = tuple(p for p in team.principals if self.active[p])
-        mates = tuple(e for e in team.escorts if e != r)
-        needs_pas = cfg.method in ("si", "se")
-        others = (pas if needs_pas else ()) + mates
+    def _escort_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int) -> EscortScorer:
+        """The escort reward against K fixed joint samples of the others (K, T, nu) each."""
+        cfg, planner, task = self.config, self.config.planner, self.config.task
+        belief = problem.belief
+        if self.fast:  # summed objects-first, (N, K), as the kernels keep them; passed as a (K, N) view
+            counts = np.zeros((len(belief.info), K))
+            for e in problem.mates:
+                counts += kernels.visit_counts_t(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
+            counts = counts.T
+        else:
+            counts = np.zeros((K, len(belief.info)))
+            for e in problem.mates:
+                counts += visit_counts(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
+        if problem.principals:
+            pa_P = kernels.stack_positions([self.positions(p, others_U[p]) for p in problem.principals])
+        else:
+            pa_P = np.zeros((K, 0, planner.horizon, 2))
+        r = problem.robot
+        reach = (*self.states[r][:2], self.team.models[r].reach(self.states[r], planner.horizon, cfg.dynamics.dt))
+        return EscortScorer(cfg.method, belief, pa_P, counts, cfg.sensor.range, cfg.sensor.noise_std,
+                            task.p_obstacle, task.object_radius, planner.estimator, planner.quadrature_points,
+                            planner.backend, reach)
 
-        def build(others_U: dict[int, np.ndarray], K: int) -> EscortScorer:
-            if self.fast:  # summed objects-first, (N, K), as the kernels keep them; passed as a (K, N) view
-                counts = np.zeros((len(belief.info), K))
-                for e in mates:
-                    counts += kernels.visit_counts_t(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
-                counts = counts.T
-            else:
-                counts = np.zeros((K, len(belief.info)))
-                for e in mates:
-                    counts += visit_counts(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
-            if needs_pas and pas:
-                pa_P = kernels.stack_positions([self.positions(p, others_U[p]) for p in pas])
-            else:
-                pa_P = np.zeros((K, 0, cfg.planner.horizon, 2))
-            # every own pose lies within speed x horizon of the escort's position
-            reach = (*self.states[r, :2], team.speeds[r] * cfg.dynamics.dt * planner.horizon)
-            return EscortScorer(cfg.method, belief, pa_P, counts, cfg.sensor.range,
-                                cfg.sensor.noise_std, task.p_obstacle, task.object_radius,
-                                planner.estimator, planner.quadrature_points, planner.backend, reach)
+    def _escort_score(self, problem: RobotProblem, others_U: dict[int, np.ndarray]):
+        """f(U_own (K, T, nu)) -> (K,): own sample k against joint sample k (a single joint
+        sample is shared by all)."""
+        K = next(iter(others_U.values())).shape[0] if others_U else None
+        scorers: dict[int, EscortScorer] = {}
 
-        def condition_ea(others_U: dict[int, np.ndarray]):
-            K = next(iter(others_U.values())).shape[0] if others_U else None
-            scorers: dict[int, EscortScorer] = {}
-
-            def score(U: np.ndarray) -> np.ndarray:
-                n = U.shape[0]
-                if n not in scorers:  # one joint sample per own sample; a single one is shared by all
-                    if K not in (None, 1, n):
-                        raise ValueError(f"{n} own samples against {K} joint samples of the others")
-                    tiled = others_U if K == n else {o: np.repeat(v, n, axis=0) for o, v in others_U.items()}
-                    scorers[n] = build(tiled, n)
-                return scorers[n](self.positions(r, U))
-            return score
-        return Objective(r, others, condition_ea)
+        def score(U: np.ndarray) -> np.ndarray:
+            n = U.shape[0]
+            if n not in scorers:
+                if K not in (None, 1, n):
+                    raise ValueError(f"{n} own samples against {K} joint samples of the others")
+                tiled = others_U if K == n else {o: np.repeat(v, n, axis=0) for o, v in others_U.items()}
+                scorers[n] = self._escort_scorer(problem, tiled, n)
+            return scorers[n](self.positions(problem.robot, U))
+        return score

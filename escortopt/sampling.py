@@ -137,17 +137,21 @@ def standard_normal(rng: np.random.Generator, shape, spare: int | None = None) -
 
 
 @njit(cache=True)
-def _affine_clip(Z, mean, std, bound):
+def _affine_clip(Z, mean, std, lower, upper):
     for k in range(Z.shape[0]):
         for t in range(Z.shape[1]):
-            Z[k, t] = min(max(mean[t] + std[t] * Z[k, t], -bound), bound)
+            Z[k, t] = min(max(mean[t] + std[t] * Z[k, t], lower[t]), upper[t])
 
 
-def clipped_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray, n: int,
-                     bound: float) -> np.ndarray:
-    """n draws (n, T) of N(mean, diag(std^2)) (mean, std: (T,)), each entry clipped to
-    [-bound, bound]: the samplers' control sequences."""
+def clipped_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray, n: int, lower,
+                     upper) -> np.ndarray:
+    """n draws of N(mean, diag(std^2)) (mean, std: any shape, e.g. (T, nu)), each entry
+    clipped to [lower, upper] (broadcast to mean's shape): the samplers' control
+    sequences, (n, *mean.shape)."""
     mean, std = np.asarray(mean, dtype=float), np.asarray(std, dtype=float)
-    Z = _normals(rng, n * len(mean), None).reshape(n, len(mean))
-    _affine_clip(Z, mean, std, float(bound))
-    return Z
+    shape = mean.shape
+    lo = np.ascontiguousarray(np.broadcast_to(np.asarray(lower, dtype=float), shape)).reshape(-1)
+    hi = np.ascontiguousarray(np.broadcast_to(np.asarray(upper, dtype=float), shape)).reshape(-1)
+    Z = _normals(rng, n * mean.size, None).reshape(n, mean.size)
+    _affine_clip(Z, mean.reshape(-1), std.reshape(-1), lo, hi)
+    return Z.reshape((n,) + shape)

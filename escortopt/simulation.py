@@ -25,7 +25,6 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from . import dynamics
 from .belief import Belief
 from .comms import Channel
 from .params import Config
@@ -39,12 +38,13 @@ OUTCOMES = ("reached", "collided", "timeout")
 class TeamPlan:
     """What a team planner returns for one step.
 
-    controls: (R, T) each robot's planned turn rates; first: (R,) the controls to apply;
-    stats: one dict per robot (at least 'success', 'time_s', 'iterations', 'reward').
+    controls: each robot's planned controls (T, nu) of its model; first: each robot's
+    control (nu,) to apply now; stats: one dict per robot (at least 'success', 'time_s',
+    'iterations', 'reward').
     """
 
-    controls: np.ndarray
-    first: np.ndarray
+    controls: list[np.ndarray]
+    first: list[np.ndarray]
     stats: list[dict[str, Any]]
 
 
@@ -88,9 +88,11 @@ class EpisodeResult:
     min_clearance: float
     objects: np.ndarray
     times: list[float] = field(default_factory=list)
-    poses: list[np.ndarray] = field(default_factory=list)  # per step (R, 3), before acting
-    controls: list[np.ndarray] = field(default_factory=list)  # per step (R,)
-    plans: list[np.ndarray] = field(default_factory=list)  # per step (R, T)
+    poses: list[np.ndarray] = field(default_factory=list)  # per step (R, 3): x, y, heading, before acting
+    speeds: list[np.ndarray] = field(default_factory=list)  # per step (R,), m/s, before acting
+    states: list[list[np.ndarray]] = field(default_factory=list)  # per step, each robot's full state (nx,)
+    controls: list[list[np.ndarray]] = field(default_factory=list)  # per step, each robot's applied (nu,)
+    plans: list[list[np.ndarray]] = field(default_factory=list)  # per step, each robot's plan (T, nu)
     belief_mean: list[np.ndarray] = field(default_factory=list)  # per step (N, 2)
     belief_var: list[np.ndarray] = field(default_factory=list)  # per step (N,)
     n_measurements: list[int] = field(default_factory=list)
@@ -98,6 +100,7 @@ class EpisodeResult:
     channel_stats: dict[str, int] = field(default_factory=dict)
     plan_stats: list[list[dict[str, Any]]] = field(default_factory=list)
     final_poses: np.ndarray | None = None
+    final_states: list[np.ndarray] | None = None
     information_gain: float = 0.0
     wall_time_s: float = 0.0
 
@@ -124,13 +127,17 @@ class EpisodeResult:
             "channel": self.channel_stats,
             "parameters": cfg.to_dict(),
             "roles": list(Team.from_config(cfg).roles),
+            "robots": [m.describe() for m in Team.from_config(cfg).models],
             "record": {
                 "true_objects": self.objects.tolist(),
                 "time": self.times,
                 "poses": [p.tolist() for p in self.poses],
+                "speeds": [v.tolist() for v in self.speeds],
+                "states": [[x.tolist() for x in step] for step in self.states],
                 "final_poses": None if self.final_poses is None else self.final_poses.tolist(),
-                "controls": [u.tolist() for u in self.controls],
-                "plans": [p.tolist() for p in self.plans],
+                "final_states": None if self.final_states is None else [x.tolist() for x in self.final_states],
+                "controls": [[u.tolist() for u in step] for step in self.controls],
+                "plans": [[p.tolist() for p in step] for step in self.plans],
                 "belief_mean": [m.tolist() for m in self.belief_mean],
                 "belief_var": [v.tolist() for v in self.belief_var],
                 "n_measurements": self.n_measurements,
@@ -164,7 +171,8 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
     dyn, task, sensor = cfg.dynamics, cfg.task, cfg.sensor
     prior = belief
     pas, eas = team.principals, team.escorts
-    states = team.starts.copy()
+    models = team.models
+    states = [x.copy() for x in team.starts]
     beliefs = [belief] * len(team)  # each robot's own; `belief` is the fused one (all measurements)
     status = ["active"] * len(pas)  # active | reached | collided
     time_to_goal: list[float | None] = [None] * len(pas)
@@ -175,10 +183,10 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
 
     for k in range(n_steps):
         t = k * dyn.dt
-        channel.set_positions(states[:, :2])
+        channel.set_positions(_positions(states))
         own = {}  # each escort's batch of this step
         for b in eas:
-            m = measure(states[b:b + 1, :2], objects, sensor.range, sensor.noise_std, noise_rng)
+            m = measure(states[b][None, :2], objects, sensor.range, sensor.noise_std, noise_rng)
             own[b] = dataclasses.replace(m, sensor=np.full(len(m), b))
             channel.broadcast(b, own[b], kind="meas")
         channel.end_round()  # the measurement exchange
@@ -190,46 +198,50 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
         meas = _concat([own[b] for b in eas])
         belief = belief.update(meas, sensor.noise_std)
         active = tuple(status[j] == "active" for j in range(len(pas))) + (True,) * len(eas)
-        ctx = PlanningContext(config=cfg, team=team, states=states.copy(), belief=belief, active=active,
-                              beliefs=tuple(beliefs))
+        ctx = PlanningContext(config=cfg, team=team, states=tuple(x.copy() for x in states), belief=belief,
+                              active=active, beliefs=tuple(beliefs))
         plan = planner.plan(ctx)
-        u = np.clip(np.nan_to_num(np.asarray(plan.first, float)), -dyn.u_max, dyn.u_max)
+        # the team planners already replace a non-finite plan by the previous one; a
+        # TeamPlanner of your own that returns NaN gets the neutral control (0), not a crash
+        u = [m.clip(np.nan_to_num(np.asarray(f, float).reshape(m.nu))) for m, f in zip(models, plan.first)]
 
         if not cfg.comms.perfect:
             result.robot_belief_var.append(np.array([b.variance for b in beliefs]))
         result.times.append(t)
-        result.poses.append(states.copy())
-        result.controls.append(u.copy())
-        result.plans.append(np.asarray(plan.controls, float).copy())
+        result.poses.append(_poses(states))
+        result.speeds.append(np.array([m.speed(x) for m, x in zip(models, states)]))
+        result.states.append([x.copy() for x in states])
+        result.controls.append([x.copy() for x in u])
+        result.plans.append([np.asarray(c, float).reshape(-1, m.nu).copy() for m, c in zip(models, plan.controls)])
         result.belief_mean.append(belief.mean.copy())
         result.belief_var.append(belief.variance.copy())
         result.n_measurements.append(len(meas))
         result.plan_stats.append(plan.stats)
 
-        new_states = states.copy()
+        new_states = list(states)
         for j, r in enumerate(pas):
             if status[j] != "active":
                 continue
-            d_obj = dynamics.min_distance_along_step(states[r], u[r], team.speeds[r], dyn.dt, dyn.u_max, objects)
+            d_obj = models[r].clearance(states[r], u[r], dyn.dt, objects)
             if len(d_obj):
                 clearance = min(clearance, float(d_obj.min()))
-            d_goal = dynamics.min_distance_along_step(states[r], u[r], team.speeds[r], dyn.dt, dyn.u_max,
-                                                      team.goals[j:j + 1])[0]
-            new_states[r] = dynamics.step(states[r], u[r], team.speeds[r], dyn.dt, dyn.u_max)
+            d_goal = models[r].clearance(states[r], u[r], dyn.dt, team.goals[j:j + 1])[0]
+            new_states[r] = models[r].step(states[r], u[r], dyn.dt)
             if len(d_obj) and d_obj.min() < task.collision_radius:
                 status[j] = "collided"
             elif d_goal < task.goal_radius:
                 status[j] = "reached"
                 time_to_goal[j] = t + dyn.dt
         for r in eas:
-            new_states[r] = dynamics.step(states[r], u[r], team.speeds[r], dyn.dt, dyn.u_max)
+            new_states[r] = models[r].step(states[r], u[r], dyn.dt)
         states = new_states
         if on_step is not None:
             on_step(k, n_steps)
         if "collided" in status or all(s == "reached" for s in status):
             break
 
-    result.final_poses = states
+    result.final_poses = _poses(states)
+    result.final_states = [x.copy() for x in states]
     result.pa_outcomes = [s if s != "active" else "timeout" for s in status]
     if "collided" in status:
         result.outcome = "collided"
@@ -241,6 +253,16 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
     result.channel_stats = channel.stats()
     result.wall_time_s = time.perf_counter() - t_start
     return result
+
+
+def _positions(states: list[np.ndarray]) -> np.ndarray:
+    """(R, 2) positions of the robots' states."""
+    return np.array([x[:2] for x in states], dtype=float)
+
+
+def _poses(states: list[np.ndarray]) -> np.ndarray:
+    """(R, 3) poses (x, y, heading) of the robots' states."""
+    return np.array([x[:3] for x in states], dtype=float)
 
 
 def _concat(batches: list[Measurements]) -> Measurements:

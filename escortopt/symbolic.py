@@ -8,6 +8,9 @@ object means ``(2, N)``.  Units: metres, seconds, radians; rewards are maximised
 
 =========================  ====================================================================
 ``unicycle_step``          state (3), turn_rate, speed, dt -> next_state (3)
+``bicycle_step``           state (4) = (x, y, psi, v), control (2) = (a, delta), dt, l_f, l_r -> next_state (4)
+``bicycle_rollout(T)``     x0 (4), U (T, 2), dt, l_f, l_r -> X (4, T+1)
+``bicycle_pa_reward(T,N)`` x0 (4), U (T, 2), mean, variance, goal, dt, l_f, l_r, P_O, r_O, r_D -> reward
 ``expected_avoid``         position (2), object_mean (2), object_variance, P_O, r_O -> p_avoid
 ``binary_entropy``         log_p -> h  (nats; h(p) = -p log p - (1-p) log(1-p))
 ``rollout(T)``             x0 (3), U (T), speed, dt, u_max -> X (3, T+1)
@@ -37,7 +40,8 @@ import casadi as ca
 
 from .satisfaction import gauss_hermite_2d
 
-__all__ = ["binary_entropy", "expected_avoid", "log_avoid", "log_avoid_exact", "log_reach", "mi_ucb_reward",
+__all__ = ["bicycle_pa_reward", "bicycle_rollout", "bicycle_step", "binary_entropy", "escort_reward_expr",
+           "expected_avoid", "pa_reward_expr", "log_avoid", "log_avoid_exact", "log_reach", "mi_ucb_reward",
            "pa_reward", "predicted_information", "rollout", "se_reward", "si_reward", "unicycle_step"]
 
 SX = ca.SX
@@ -86,6 +90,18 @@ def _make_binary_entropy() -> ca.Function:
 
 
 unicycle_step = _make_unicycle_step()
+
+
+def _make_bicycle_step() -> ca.Function:
+    from .robots import Bicycle
+
+    model = Bicycle(0.8, 0.8, 0.46, -3.0, 2.0, 2.0, 2.0)  # bounds and numbers are inputs, not baked in
+    x, u, dt, l_f, l_r = SX.sym("state", 4), SX.sym("control", 2), SX.sym("dt"), SX.sym("l_f"), SX.sym("l_r")
+    return ca.Function("bicycle_step", [x, u, dt, l_f, l_r], [model.sym_step(x, u, dt, ca.vertcat(l_f, l_r))],
+                       ["state", "control", "dt", "l_f", "l_r"], ["next_state"])
+
+
+bicycle_step = _make_bicycle_step()
 expected_avoid = _make_expected_avoid()
 binary_entropy = _make_binary_entropy()
 
@@ -104,6 +120,32 @@ def rollout(T: int) -> ca.Function:
     x0, U, v, dt, u_max = SX.sym("x0", 3), SX.sym("U", T), SX.sym("speed"), SX.sym("dt"), SX.sym("u_max")
     return ca.Function("rollout", [x0, U, v, dt, u_max], [_rollout_expr(x0, U, v, dt, u_max)],
                        ["x0", "U", "speed", "dt", "u_max"], ["X"])
+
+
+@lru_cache(maxsize=None)
+def bicycle_rollout(T: int) -> ca.Function:
+    """X (4, T+1) of a kinematic bicycle from x0 = (x, y, psi, v) under U (T, 2) =
+    (acceleration, steering angle), the exact step of :data:`bicycle_step` (unclipped: keep
+    the speed X[3, 1:] within [0, v_max] as constraints)."""
+    x0, U, dt, l_f, l_r = SX.sym("x0", 4), SX.sym("U", T, 2), SX.sym("dt"), SX.sym("l_f"), SX.sym("l_r")
+    cols, x = [x0], x0
+    for t in range(T):
+        x = bicycle_step(x, U[t, :].T, dt, l_f, l_r)
+        cols.append(x)
+    return ca.Function("bicycle_rollout", [x0, U, dt, l_f, l_r], [ca.horzcat(*cols)],
+                       ["x0", "U", "dt", "l_f", "l_r"], ["X"])
+
+
+@lru_cache(maxsize=None)
+def bicycle_pa_reward(T: int, N: int, estimator: str = "closed", points: int = 6) -> ca.Function:
+    """R_A of a bicycle PA: :func:`pa_reward` with the rollout of :func:`bicycle_rollout`."""
+    x0, U, mu, var, goal = SX.sym("x0", 4), SX.sym("U", T, 2), SX.sym("mean", 2, N), SX.sym("variance", N), \
+        SX.sym("goal", 2)
+    dt, l_f, l_r, p_o, r_o, r_d = (SX.sym(n) for n in ("dt", "l_f", "l_r", "P_O", "r_O", "r_D"))
+    X = bicycle_rollout(T)(x0, U, dt, l_f, l_r)[:2, 1:]
+    return ca.Function("bicycle_pa_reward", [x0, U, mu, var, goal, dt, l_f, l_r, p_o, r_o, r_d],
+                       [pa_reward_expr(X, mu, var, goal, p_o, r_o, r_d, estimator, points)],
+                       ["x0", "U", "mean", "variance", "goal", "dt", "l_f", "l_r", "P_O", "r_O", "r_D"], ["reward"])
 
 
 def _log_avoid_expr(X, mu, var, p_o, r_o):
@@ -218,6 +260,32 @@ def _escort_info_pred(s, T, B, indicator, sharpness):
     P = ca.horzcat(*[_rollout_expr(s["x0_E"][:, b], s["U_E"][:, b], s["speed"], s["dt"], s["u_max"])[:2, 1:]
                      for b in range(B)])
     return _predicted_info_expr(P, s["mean"], s["info"], s["R_S"], s["sigma"], sharpness, indicator)
+
+
+def escort_reward_expr(method: str, P_E, X_A, mean, info, R_S, sigma, P_O, r_O, sharpness, indicator="smooth"):
+    """An escort reward from positions: ``P_E`` (2, P) every escort's planned poses,
+    ``X_A`` a list of the PAs' planned trajectories (2, T) (SI / SE sum over them; unused
+    by MI-UCB).  Any robot model's rollout composes with it (:mod:`solvers.symbolic_reward`);
+    the ``*_reward`` functions above are it composed with the unicycle's."""
+    info_pred = _predicted_info_expr(P_E, mean, info, R_S, sigma, sharpness, indicator)
+    if method == "mi-ucb":
+        return ca.sum1(ca.log(info_pred / info))
+    if method not in ("si", "se"):
+        raise ValueError(f"escort method must be 'mi-ucb', 'si' or 'se', got {method!r}")
+    total = ca.SX(0)
+    for X in X_A:
+        lp_cur = _log_avoid_expr(X, mean, 1 / info, P_O, r_O)
+        lp_pred = _log_avoid_expr(X, mean, 1 / info_pred, P_O, r_O)
+        total += ca.exp(lp_pred) - ca.exp(lp_cur) if method == "si" else _entropy_expr(lp_cur) - _entropy_expr(lp_pred)
+    return total
+
+
+def pa_reward_expr(X, mean, variance, goal, P_O, r_O, r_D, estimator="closed", points=6):
+    """R_A of PA positions X (2, T): log P_avoid (``estimator``) + log P_reach.  Composes
+    with any robot model's rollout; :func:`pa_reward` is it composed with the unicycle's."""
+    la = _log_avoid_expr(X, mean, variance, P_O, r_O) if estimator == "closed" else \
+        _log_avoid_exact_expr(X, mean, variance, P_O, r_O, points)
+    return la + _log_reach_expr(X, goal, r_D)
 
 
 @lru_cache(maxsize=None)

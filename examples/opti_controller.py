@@ -21,15 +21,15 @@ from escortopt import Config, dynamics, environment, symbolic
 
 def build_controller(cfg: Config, n_objects: int):
     """An Opti MPC maximising the PA reward (closed-form avoid + reach) over T turn rates."""
-    T, dyn, task = cfg.planner.horizon, cfg.dynamics, cfg.task
+    T, dyn, task, pa = cfg.planner.horizon, cfg.dynamics, cfg.task, cfg.robots.pa
     reward = symbolic.pa_reward(T, n_objects)
     opti = ca.Opti()
     U = opti.variable(T)
     x0, mean, var, goal = opti.parameter(3), opti.parameter(2, n_objects), opti.parameter(n_objects), opti.parameter(2)
-    r = reward(x0=x0, U=U, mean=mean, variance=var, goal=goal, speed=dyn.pa_speed, dt=dyn.dt, u_max=dyn.u_max,
+    r = reward(x0=x0, U=U, mean=mean, variance=var, goal=goal, speed=pa.speed, dt=dyn.dt, u_max=pa.u_max,
                P_O=task.p_obstacle, r_O=task.object_radius, r_D=task.reach_scale)["reward"]
     opti.minimize(-r)  # rewards are maximised; Opti minimises
-    opti.subject_to(opti.bounded(-dyn.u_max, U, dyn.u_max))
+    opti.subject_to(opti.bounded(-pa.u_max, U, pa.u_max))
     opti.solver("ipopt", {"print_time": False, "expand": True},
                 {"print_level": 0, "sb": "yes", "max_iter": 200})
     return opti, U, (x0, mean, var, goal)
@@ -43,7 +43,7 @@ def run(seed: int = 0, known: bool = False, steps: int = 60) -> dict:
     opti.set_value(p_mean, mean.T)
     opti.set_value(p_var, var)
     opti.set_value(p_goal, cfg.scenario.goal)
-    dyn, task = cfg.dynamics, cfg.task
+    dyn, task, pa = cfg.dynamics, cfg.task, cfg.robots.pa
     state = np.array([*cfg.scenario.start, cfg.scenario.start_heading])
     plan = np.zeros(cfg.planner.horizon)
     outcome, path, clearance = "timeout", [state.copy()], np.inf
@@ -54,12 +54,12 @@ def run(seed: int = 0, known: bool = False, steps: int = 60) -> dict:
             plan = np.asarray(opti.solve().value(U)).reshape(-1)
         except RuntimeError:  # not converged: keep the previous plan shifted
             plan = np.asarray(opti.debug.value(U)).reshape(-1)
-        u = float(np.clip(plan[0], -dyn.u_max, dyn.u_max))
-        d = dynamics.min_distance_along_step(state, u, dyn.pa_speed, dyn.dt, dyn.u_max, objects)
-        d_goal = dynamics.min_distance_along_step(state, u, dyn.pa_speed, dyn.dt, dyn.u_max,
+        u = float(np.clip(plan[0], -pa.u_max, pa.u_max))
+        d = dynamics.min_distance_along_step(state, u, pa.speed, dyn.dt, pa.u_max, objects)
+        d_goal = dynamics.min_distance_along_step(state, u, pa.speed, dyn.dt, pa.u_max,
                                                   np.array([cfg.scenario.goal]))[0]
         clearance = min(clearance, float(d.min()))
-        state = dynamics.step(state, u, dyn.pa_speed, dyn.dt, dyn.u_max)
+        state = dynamics.step(state, u, pa.speed, dyn.dt, pa.u_max)
         path.append(state.copy())
         if d.min() < task.collision_radius:
             outcome = "collided"

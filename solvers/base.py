@@ -4,10 +4,11 @@ A :class:`RobotSolver` plans for ONE robot over one replanning step, driven roun
 round by the team planner (:class:`solvers.team.DecentralisedTeam`):
 
 * ``start(ctx, robot, previous)`` -- a new step: the planning problem, which robot, and
-  that robot's previous plan (T,) or None;
+  that robot's previous plan (T, nu) or None;
 * ``improve(others)`` -- one communication round: ``others`` maps each teammate to the
-  distribution ``(mean (T,), std (T,))`` last received from it; returns the distribution
-  this robot broadcasts (a deterministic solver broadcasts its plan with a small std);
+  distribution ``(mean (T, nu), std (T, nu))`` (of the teammate's own model) last received
+  from it; returns the distribution this robot broadcasts (a deterministic solver
+  broadcasts its plan with a small std);
 * ``finish()`` -- the :class:`RobotPlan`: controls, the control to apply now, the reward
   reached (the solver's own objective, maximised) and the solver statistics.
 
@@ -25,18 +26,19 @@ import numpy as np
 
 from escortopt.params import Config
 from escortopt.problem import PlanningContext
+from escortopt.robots import RobotModel
 
 Distribution = tuple[np.ndarray, np.ndarray]
 
 
 @dataclass
 class RobotPlan:
-    """controls: (T,) planned turn rates; first: the one to apply now; reward: the
+    """controls: (T, nu) planned controls; first: (nu,) the one to apply now; reward: the
     objective value the solver reached; stats: at least 'solver', 'success', 'status',
     'iterations'."""
 
     controls: np.ndarray
-    first: float
+    first: np.ndarray
     reward: float
     stats: dict[str, Any] = field(default_factory=dict)
 
@@ -59,11 +61,20 @@ class RobotSolver(ABC):
     def finish(self) -> RobotPlan: ...
 
 
-def shifted(plan: np.ndarray | None, horizon: int) -> np.ndarray:
-    """The previous plan advanced by one step (its first control is in the past), zero-padded."""
+def shifted(plan: np.ndarray | None, horizon: int, model: RobotModel) -> np.ndarray:
+    """The previous plan (T, nu) advanced by one step (its first control is in the past),
+    padded with the model's neutral control; the neutral plan when there is none."""
+    pad = np.broadcast_to(model.neutral, (1, model.nu))
     if plan is None:
-        return np.zeros(horizon)
-    return np.append(np.asarray(plan, float)[1:], 0.0)
+        return np.repeat(pad, horizon, axis=0)
+    return np.concatenate([np.asarray(plan, float).reshape(-1, model.nu)[1:], pad])
+
+
+def default_distribution(model: RobotModel, config: Config) -> Distribution:
+    """The distribution assumed of a robot not heard from: N(neutral, (init_std x half-range)^2)."""
+    T = config.planner.horizon
+    return (np.repeat(model.neutral[None], T, axis=0),
+            np.repeat((config.planner.init_std * model.half_range)[None], T, axis=0))
 
 
 SOLVERS: dict[str, Callable[[Config, np.random.Generator], RobotSolver]] = {}

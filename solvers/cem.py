@@ -1,16 +1,16 @@
 """The cross-entropy method over one robot's control sequence.
 
-A diagonal Gaussian ``N(mean, diag(std^2))`` over the T turn rates (drawn with the
-compiled ziggurat of :mod:`escortopt.sampling`).  One iteration:
-sample K sequences (clipped to the control bound), score them with a batched objective
-``f(U: (K, T)) -> (K,)`` (maximised), keep the best ``elites`` (non-finite scores rank
-last and are counted), refit mean and std.  Stops early when the mean std falls below
-``min_std``, which is also the std's floor.
+A diagonal Gaussian ``N(mean, diag(std^2))`` over the robot's T x nu controls (drawn
+with the compiled ziggurat of :mod:`escortopt.sampling`).  One iteration: sample K
+sequences (clipped to the control bounds), score them with a batched objective
+``f(U: (K, T, nu)) -> (K,)`` (maximised), keep the best ``elites`` (non-finite scores rank
+last and are counted), refit mean and std.  Stops early when the mean std, in units of
+each control's half-range, falls below ``min_std``; half of that floors the std.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -19,39 +19,48 @@ from numba import njit
 from escortopt.problem import PlanningContext
 from escortopt.sampling import clipped_gaussian
 
-from .base import Distribution, RobotPlan, RobotSolver, register, shifted
+from .base import Distribution, RobotPlan, RobotSolver, default_distribution, register, shifted
 
 
 @dataclass
 class GaussianCEM:
-    """One robot's control distribution and the CEM iteration that refines it."""
+    """One robot's control distribution and the CEM iteration that refines it.
 
-    mean: np.ndarray  # (T,)
-    std: np.ndarray  # (T,)
-    bound: float
+    mean, std: (T, nu) (any shape: a sample has the mean's shape); ``lower`` / ``upper``
+    bound every sample (broadcast to the mean's shape); ``scale`` is each entry's unit for
+    ``min_std`` (the controls' half-ranges: the mean of std / scale is compared with it,
+    and min_std x scale / 2 floors the std)."""
+
+    mean: np.ndarray
+    std: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
     samples: int
     elites: int
     min_std: float
     rng: np.random.Generator
+    scale: np.ndarray | float = 1.0
     iterations: int = 0
     nonfinite: int = 0
     best_reward: float = -np.inf
     best_U: np.ndarray | None = None
-    history: list[float] = field(default_factory=list)
 
     @property
     def converged(self) -> bool:
-        return float(self.std.mean()) < self.min_std
+        return float((self.std / self.scale).mean()) < self.min_std
 
     def sample(self, n: int | None = None, rng: np.random.Generator | None = None) -> np.ndarray:
-        """(n, T) clipped samples from the current distribution."""
+        """(n, *mean.shape) clipped samples from the current distribution."""
         rng = self.rng if rng is None else rng
         n = self.samples if n is None else n
-        return clipped_gaussian(rng, self.mean, self.std, n, self.bound)
+        return clipped_gaussian(rng, self.mean, self.std, n, self.lower, self.upper)
 
     def iterate(self, objective: Callable[[np.ndarray], np.ndarray], n_iter: int,
                 callback: Callable[[np.ndarray, np.ndarray, int], None] | None = None) -> None:
         """Run up to ``n_iter`` iterations (fewer if converged)."""
+        shape = self.mean.shape
+        floor = np.ascontiguousarray(np.broadcast_to(0.5 * (self.min_std * np.asarray(self.scale, float)), shape),
+                                     dtype=float).reshape(-1)
         for _ in range(n_iter):
             if self.converged:
                 break
@@ -62,11 +71,11 @@ class GaussianCEM:
                 self.nonfinite += int(bad.sum())
                 R = np.where(bad, -np.inf, R)
             elite = np.argpartition(-R, self.elites - 1)[: self.elites]
-            self.mean, self.std = _moments(U, elite, 0.5 * self.min_std)
+            mean, std = _moments(U.reshape(len(U), -1), elite, floor)
+            self.mean, self.std = mean.reshape(shape), std.reshape(shape)
             top = int(elite[np.argmax(R[elite])])
             if R[top] > self.best_reward:
                 self.best_reward, self.best_U = float(R[top]), U[top].copy()
-            self.history.append(float(R[elite].mean()))
             self.iterations += 1
             if callback is not None:
                 callback(U, R, self.iterations)
@@ -74,7 +83,7 @@ class GaussianCEM:
 
 @njit(cache=True)
 def _moments(U, rows, floor):
-    """Mean and standard deviation (floored) over the given rows of U (K, T), per column."""
+    """Mean and standard deviation (floored per column) over the given rows of U (K, D)."""
     T = U.shape[1]
     mean, std = np.zeros(T), np.zeros(T)
     for r in rows:
@@ -86,46 +95,52 @@ def _moments(U, rows, floor):
             d = U[r, t] - mean[t]
             std[t] += d * d
     for t in range(T):
-        std[t] = max(np.sqrt(std[t] / len(rows)), floor)
+        std[t] = max(np.sqrt(std[t] / len(rows)), floor[t])
     return mean, std
 
 
 def cem_maximise(objective: Callable[[np.ndarray], np.ndarray], dim: int, rng: np.random.Generator, *,
                  mean=None, std: float = 1.0, bound: float = np.inf, samples: int = 200,
                  elites: int = 20, iterations: int = 50, min_std: float = 1e-6) -> GaussianCEM:
-    """Maximise a batched objective over R^dim with CEM; returns the final state."""
+    """Maximise a batched objective over R^dim (samples (K, dim)) with CEM; returns the final state."""
     cem = GaussianCEM(mean=np.zeros(dim) if mean is None else np.asarray(mean, float).copy(),
-                      std=np.full(dim, float(std)), bound=bound, samples=samples, elites=elites,
-                      min_std=min_std, rng=rng)
+                      std=np.full(dim, float(std)), lower=np.full(dim, -bound), upper=np.full(dim, bound),
+                      samples=samples, elites=elites, min_std=min_std, rng=rng)
     cem.iterate(objective, iterations)
     return cem
 
 
 @register("cem")
 class CEMSolver(RobotSolver):
-    """One robot's share of Dec-CEM: a :class:`GaussianCEM` scored against joint samples
-    drawn from the teammates' broadcast distributions (once per round)."""
+    """One robot's share of Dec-CEM: a :class:`GaussianCEM` over its (T, nu) controls,
+    scored against joint samples drawn from the teammates' broadcast distributions (once
+    per round).  It broadcasts its Gaussian (mean and std, (T, nu))."""
 
     def start(self, ctx: PlanningContext, robot: int, previous: np.ndarray | None) -> None:
         p = self.config.planner
+        self.ctx = ctx
+        self.model = model = ctx.team.models[robot]
         self.objective = ctx.objective(robot)
-        mean = shifted(previous, p.horizon) if p.warm_start else np.zeros(p.horizon)
-        self.cem = GaussianCEM(mean=mean, std=np.full(p.horizon, p.init_std), bound=self.config.dynamics.u_max,
-                               samples=p.samples, elites=p.elites, min_std=p.min_std, rng=self.rng)
+        mean, _ = default_distribution(model, self.config)
+        if p.warm_start:
+            mean = shifted(previous, p.horizon, model)
+        std = np.repeat((p.init_std * model.half_range)[None], p.horizon, axis=0)
+        self.cem = GaussianCEM(mean=mean, std=std, lower=model.lower, upper=model.upper, samples=p.samples,
+                               elites=p.elites, min_std=p.min_std, rng=self.rng, scale=model.half_range)
 
     def improve(self, others: dict[int, Distribution]) -> Distribution:
-        p, u_max = self.config.planner, self.config.dynamics.u_max
+        p, models = self.config.planner, self.ctx.team.models
         others_U = {}
         for o in self.objective.others:
             mean, std = others[o]
-            others_U[o] = clipped_gaussian(self.rng, mean, std, p.samples, u_max)
+            others_U[o] = clipped_gaussian(self.rng, mean, std, p.samples, models[o].lower, models[o].upper)
         self.cem.iterate(self.objective.condition(others_U), p.iterations)
         return self.cem.mean.copy(), self.cem.std.copy()
 
     def finish(self) -> RobotPlan:
         cem = self.cem
         first = cem.sample(1)[0, 0] if self.config.planner.action == "sample" else cem.mean[0]
-        return RobotPlan(controls=cem.mean.copy(), first=float(first), reward=cem.best_reward,
+        return RobotPlan(controls=cem.mean.copy(), first=np.array(first, dtype=float), reward=cem.best_reward,
                          stats={"success": True, "status": "converged" if cem.converged else "iterations",
                                 "iterations": cem.iterations, "nonfinite": cem.nonfinite,
-                                "final_std": float(cem.std.mean())})
+                                "final_std": float((cem.std / cem.scale).mean())})

@@ -30,7 +30,7 @@ class CEMIpoptSolver(RobotSolver):
     def __init__(self, config: Config, rng: np.random.Generator, **ipopt_options):
         super().__init__(config, rng)
         self.cem = CEMSolver(config, rng)
-        self.ipopt = IpoptSolver(config, rng, **ipopt_options)
+        self.ipopt = IpoptSolver(config, rng, **ipopt_options)  # settings: [solvers.ipopt]
 
     def start(self, ctx: PlanningContext, robot: int, previous: np.ndarray | None) -> None:
         self.ctx, self.robot = ctx, robot
@@ -44,7 +44,7 @@ class CEMIpoptSolver(RobotSolver):
     def finish(self) -> RobotPlan:
         cem_plan = self.cem.finish()
         self.ipopt.start(self.ctx, self.robot, None)
-        self.ipopt.U = self.ipopt.U_start = np.clip(cem_plan.controls, -self.ipopt.u_max, self.ipopt.u_max)
+        self.ipopt.set_initial_guess(cem_plan.controls)
         self.ipopt.improve(self.others)
         polished = self.ipopt.finish()
         ref_cem = reference_reward(self.ctx, self.robot, self.others, cem_plan.controls)
@@ -57,5 +57,5 @@ class CEMIpoptSolver(RobotSolver):
                  "ipopt_iterations": polished.stats["iterations"], "ipopt_success": polished.stats["success"],
                  "reference_cem": ref_cem, "reference_polished": ref_pol}
         first = plan.controls[0] if use_polish else cem_plan.first
-        return RobotPlan(controls=plan.controls.copy(), first=float(first),
+        return RobotPlan(controls=plan.controls.copy(), first=np.array(first, dtype=float),
                          reward=ref_pol if use_polish else ref_cem, stats=stats)

@@ -2,7 +2,8 @@
 
 The decentralised team (:class:`~solvers.team.DecentralisedTeam`) lets each robot
 optimise its own reward against its teammates' broadcast plans.  :class:`CentralisedIpopt`
-instead solves, at every step, one NLP over all active robots' turn rates ``U`` (T, R):
+instead solves, at every step, one NLP over all active robots' controls (each (T, nu) of
+its model, the models' state bounds at the nodes as constraints):
 
     maximise   sum over active PAs a of R_A(U_a)  +  R_E(U_E; X_A(U_A))
 
@@ -25,7 +26,7 @@ the shifted previous plans and is recorded in every robot's statistics.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -35,15 +36,19 @@ from escortopt import symbolic
 from escortopt.comms import Channel
 from escortopt.params import Config
 from escortopt.problem import PlanningContext, Team
+from escortopt.robots import RobotModel, Unicycle, robot_model
 from escortopt.simulation import TeamPlan
 
 from .base import shifted
+from .ipopt_mpc import _shift_multipliers
+from .symbolic_reward import model_key, unvec, vec
 
 
 @dataclass(frozen=True)
 class JointKey:
     """The size of a joint problem: escort method ('blind' with no escorts), horizon,
-    objects, active PAs, escorts, the PAs' avoid estimator."""
+    objects, active PAs, escorts, the PAs' avoid estimator, and the two roles' models
+    (their :func:`~solvers.symbolic_reward.model_key`; the models themselves ride along)."""
 
     method: str
     horizon: int
@@ -52,79 +57,118 @@ class JointKey:
     n_escorts: int
     estimator: str = "closed"
     points: int = 6
+    pa_key: str = ""
+    ea_key: str = ""
+    pa_model: RobotModel = field(default_factory=lambda: Unicycle(2.0, 0.6), compare=False)
+    ea_model: RobotModel = field(default_factory=lambda: Unicycle(4.0, 0.6), compare=False)
 
 
-_PARAMS = ("x0", "mean", "variance", "goal", "pa_speed", "ea_speed", "dt", "u_max", "P_O", "r_O", "r_D", "R_S",
+_PARAMS = ("x0_A", "x0_E", "mean", "variance", "goal", "dt", "pa_model", "ea_model", "P_O", "r_O", "r_D", "R_S",
            "sigma", "sharpness")
 
 
-def joint_reward(key: JointKey) -> tuple[ca.SX, ca.SX, ca.SX, dict[str, ca.SX]]:
-    """(U (T*R), p, reward expression, parameter symbols by name) of the joint problem;
-    U stacks the robots' control columns, active PAs first, then the escorts."""
+@dataclass(frozen=True)
+class JointProblem:
+    """The joint NLP: decision x (every planned robot's vec'd (T, nu) controls, active PAs
+    first), parameters p, reward, node constraints lbg <= g <= ubg, and x's box."""
+
+    x: ca.SX
+    p: ca.SX
+    expr: ca.SX
+    g: ca.SX
+    lbg: np.ndarray
+    ubg: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+def _node_bounds(model: RobotModel, X: ca.SX, T: int):
+    """The model's state bounds on its rollout's nodes: (g, lbg, ubg) pieces."""
+    lo, hi = model.state_lower, model.state_upper
+    rows = [j for j in range(model.nx) if np.isfinite(lo[j]) or np.isfinite(hi[j])]
+    return ([X[j, 1:].T for j in rows], [np.full(T, lo[j]) for j in rows], [np.full(T, hi[j]) for j in rows])
+
+
+def joint_reward(key: JointKey) -> JointProblem:
+    """The joint problem of :class:`JointKey`."""
     T, N, A, B = key.horizon, key.n_objects, key.n_principals, key.n_escorts
-    R = A + B
-    s = {"x0": ca.SX.sym("x0", 3, R), "mean": ca.SX.sym("mean", 2, N), "variance": ca.SX.sym("variance", N),
-         "goal": ca.SX.sym("goal", 2, A)}
-    s.update({name: ca.SX.sym(name) for name in _PARAMS[4:]})
-    U = ca.SX.sym("U", T, R)
-    pa = symbolic.pa_reward(T, N, key.estimator, key.points)
-    roll = symbolic.rollout(T)
-    expr, X_A = ca.SX(0), []
+    ma, me = key.pa_model, key.ea_model
+    s = {"x0_A": ca.SX.sym("x0_A", ma.nx, A), "x0_E": ca.SX.sym("x0_E", me.nx, B),
+         "mean": ca.SX.sym("mean", 2, N), "variance": ca.SX.sym("variance", N), "goal": ca.SX.sym("goal", 2, A),
+         "dt": ca.SX.sym("dt"), "pa_model": ca.SX.sym("pa_model", len(ma.param_names)),
+         "ea_model": ca.SX.sym("ea_model", len(me.param_names))}
+    s.update({name: ca.SX.sym(name) for name in _PARAMS[8:]})
+    U_A = [ca.SX.sym(f"U_A{a}", T, ma.nu) for a in range(A)]
+    U_E = [ca.SX.sym(f"U_E{b}", T, me.nu) for b in range(B)]
+    expr, X_A, g, lbg, ubg = ca.SX(0), [], [], [], []
     for a in range(A):
-        expr += pa(x0=s["x0"][:, a], U=U[:, a], mean=s["mean"], variance=s["variance"], goal=s["goal"][:, a],
-                   speed=s["pa_speed"], dt=s["dt"], u_max=s["u_max"], P_O=s["P_O"], r_O=s["r_O"],
-                   r_D=s["r_D"])["reward"]
-        X_A.append(roll(x0=s["x0"][:, a], U=U[:, a], speed=s["pa_speed"], dt=s["dt"], u_max=s["u_max"])["X"][:2, 1:])
+        X = ma.sym_rollout(s["x0_A"][:, a], U_A[a], s["dt"], s["pa_model"])
+        expr += symbolic.pa_reward_expr(X[:2, 1:], s["mean"], s["variance"], s["goal"][:, a], s["P_O"], s["r_O"],
+                                        s["r_D"], key.estimator, key.points)
+        X_A.append(X[:2, 1:])
+        for part, dest in zip(_node_bounds(ma, X, T), (g, lbg, ubg)):
+            dest += part
     if B:
-        escorts = dict(x0_E=s["x0"][:, A:], U_E=U[:, A:], mean=s["mean"], info=1.0 / s["variance"],
-                       speed=s["ea_speed"], dt=s["dt"], u_max=s["u_max"], R_S=s["R_S"], sigma=s["sigma"],
-                       sharpness=s["sharpness"])
-        if key.method == "mi-ucb":
-            expr += symbolic.mi_ucb_reward(T, N, B, "smooth")(**escorts)["reward"]
-        elif key.method in ("si", "se"):
-            f = (symbolic.si_reward if key.method == "si" else symbolic.se_reward)(T, N, B, "smooth")
-            for X in X_A:
-                expr += f(X_A=X, P_O=s["P_O"], r_O=s["r_O"], **escorts)["reward"]
-        else:
-            raise ValueError(f"escort method must be 'mi-ucb', 'si' or 'se', got {key.method!r}")
+        P = []
+        for b in range(B):
+            X = me.sym_rollout(s["x0_E"][:, b], U_E[b], s["dt"], s["ea_model"])
+            P.append(X[:2, 1:])
+            for part, dest in zip(_node_bounds(me, X, T), (g, lbg, ubg)):
+                dest += part
+        expr += symbolic.escort_reward_expr(key.method, ca.horzcat(*P), X_A, s["mean"], 1.0 / s["variance"],
+                                            s["R_S"], s["sigma"], s["P_O"], s["r_O"], s["sharpness"])
+    x = ca.vertcat(*[ca.vec(u) for u in U_A + U_E])
     p = ca.vertcat(*[ca.vec(s[name]) for name in _PARAMS])
-    return ca.vec(U), p, expr, s
+    lower = np.concatenate([np.repeat(ma.lower, T)] * A + [np.repeat(me.lower, T)] * B) if A + B else np.zeros(0)
+    upper = np.concatenate([np.repeat(ma.upper, T)] * A + [np.repeat(me.upper, T)] * B) if A + B else np.zeros(0)
+    return JointProblem(x, p, expr, ca.vertcat(*g) if g else ca.SX(0, 1),
+                        np.concatenate(lbg) if lbg else np.zeros(0), np.concatenate(ubg) if ubg else np.zeros(0),
+                        lower, upper)
 
 
-_NLPSOLS: dict[tuple, ca.Function] = {}
+_NLPSOLS: dict[tuple, tuple[ca.Function, JointProblem]] = {}
 
 
-def joint_solver(key: JointKey, options: tuple[tuple[str, Any], ...]) -> ca.Function:
+def joint_solver(key: JointKey, options: tuple[tuple[str, Any], ...]) -> tuple[ca.Function, JointProblem]:
     """The cached ``nlpsol`` minimising -joint reward (IPOPT, expanded SX, exact Hessian)."""
     if (key, options) not in _NLPSOLS:
-        U, p, expr, _ = joint_reward(key)
+        jp = joint_reward(key)
+        nlp = {"x": jp.x, "p": jp.p, "f": -jp.expr}
+        if jp.g.numel():
+            nlp["g"] = jp.g
         opts = {"expand": True, "print_time": False, "error_on_fail": False, "ipopt": dict(options)}
-        _NLPSOLS[key, options] = ca.nlpsol("ipopt_joint", "ipopt", {"x": U, "p": p, "f": -expr}, opts)
+        _NLPSOLS[key, options] = (ca.nlpsol("ipopt_joint", "ipopt", nlp, opts), jp)
     return _NLPSOLS[key, options]
 
 
 class CentralisedIpopt:
     """Team planner (a :class:`escortopt.TeamPlanner`) solving one joint IPOPT problem per
-    step; see the module docstring.  Options as :class:`~solvers.ipopt_mpc.IpoptSolver`'s."""
+    step; see the module docstring.  Settings: ``[solvers.ipopt]`` (``centralised_max_iter``
+    as its iteration limit); ``ipopt_options`` adds raw IPOPT options."""
 
     name = "centralised-ipopt"
 
-    def __init__(self, *, max_iter: int = 200, sharpness: float = 2.0, tol: float = 1e-8,
-                 ipopt_options: dict[str, Any] | None = None):
-        if not (isinstance(max_iter, int) and max_iter >= 0):
-            raise ValueError(f"max_iter must be an integer >= 0, got {max_iter!r}")
-        if not sharpness > 0:
-            raise ValueError(f"sharpness must be > 0, got {sharpness!r}")
-        self.sharpness = float(sharpness)
-        opts = {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": float(tol), "bound_relax_factor": 0.0}
-        opts.update(ipopt_options or {})
-        self.options = tuple(sorted(opts.items()))
+    def __init__(self, *, ipopt_options: dict[str, Any] | None = None):
+        self.extra = dict(ipopt_options or {})
 
     def reset(self, team: Team, config: Config, seed: np.random.SeedSequence, channel: Channel | None = None) -> None:
         """A new episode (the planner is deterministic: the seed and channel are unused)."""
         self.team, self.config = team, config
-        self.previous = np.zeros((len(team), config.planner.horizon))
-        self.multipliers = np.zeros((len(team), config.planner.horizon))  # of the bounds, for a warm start
+        st = config.solvers.ipopt
+        self.sharpness = float(st.sharpness)
+        opts = st.options(max_iter=st.centralised_max_iter)
+        opts.update(self.extra)
+        self.options = tuple(sorted(opts.items()))
+        T = config.planner.horizon
+        self.previous = [shifted(None, T, m) for m in team.models]
+        self.multipliers = [np.zeros(T * m.nu) for m in team.models]  # of the bounds, for a warm start
+        self.guess: tuple | None = None
+
+    def set_initial_guess(self, controls: list[np.ndarray], multipliers: list[np.ndarray] | None = None) -> None:
+        """Start the next ``plan`` from these controls (each robot's (T, nu)) and bound
+        multipliers (each (T*nu,)) instead of the shifted previous ones."""
+        self.guess = ([np.asarray(c, float) for c in controls],
+                      None if multipliers is None else [np.asarray(m, float) for m in multipliers])
 
     def problem(self, ctx: PlanningContext) -> tuple[JointKey, list[int], np.ndarray]:
         """The step's problem size, the robots it plans (active PAs, then escorts) and its
@@ -132,41 +176,57 @@ class CentralisedIpopt:
         cfg, team = self.config, self.team
         pas = [r for r in team.principals if ctx.active[r]]
         robots = pas + list(team.escorts)
+        ma, me = team.models[team.principals[0]], team.models[team.escorts[0]] if team.escorts else \
+            robot_model(cfg.robots.ea)
         key = JointKey(cfg.method if team.escorts else "blind", cfg.planner.horizon, len(ctx.belief.info), len(pas),
-                       len(team.escorts), cfg.planner.estimator, cfg.planner.quadrature_points)
-        dyn, task = cfg.dynamics, cfg.task
+                       len(team.escorts), cfg.planner.estimator, cfg.planner.quadrature_points, model_key(ma),
+                       model_key(me), ma, me)
+        task = cfg.task
         goals = team.goals[[team.principals.index(r) for r in pas]].T if pas else np.zeros((2, 0))
-        values = [ctx.states[robots].T, ctx.belief.mean.T, ctx.belief.variance, goals, dyn.pa_speed, dyn.ea_speed,
-                  dyn.dt, dyn.u_max, task.p_obstacle, task.object_radius, task.reach_scale, cfg.sensor.range,
+        x0_A = np.stack([ctx.states[r] for r in pas], axis=1) if pas else np.zeros((ma.nx, 0))
+        x0_E = np.stack([ctx.states[r] for r in team.escorts], axis=1) if team.escorts else np.zeros((me.nx, 0))
+        values = [x0_A, x0_E, ctx.belief.mean.T, ctx.belief.variance, goals, cfg.dynamics.dt, ma.param_values(),
+                  me.param_values(), task.p_obstacle, task.object_radius, task.reach_scale, cfg.sensor.range,
                   cfg.sensor.noise_std, self.sharpness]
         p = np.concatenate([np.asarray(v, dtype=float).ravel(order="F") for v in values])
         return key, robots, p
 
     def plan(self, ctx: PlanningContext) -> TeamPlan:
         T, R = self.config.planner.horizon, len(self.team)
-        u_max = self.config.dynamics.u_max
+        models = self.team.models
         key, robots, p = self.problem(ctx)
-        start = np.stack([shifted(self.previous[r], T) for r in robots], axis=1)  # (T, R_active)
-        lam = np.stack([shifted(self.multipliers[r], T) for r in robots], axis=1)
+        guess, self.guess = self.guess, None
+        start = [guess[0][r] if guess else shifted(self.previous[r], T, models[r]) for r in robots]
+        lam = [guess[1][r] if guess and guess[1] is not None else _shift_multipliers(self.multipliers[r], T,
+                                                                                      models[r].nu)
+               for r in robots]
         t0 = time.perf_counter()
-        status, success, iterations = "no active robot", True, 0
+        status, success, iterations, reward = "no active robot", True, 0, float("nan")
         U = start
         if robots:
-            solver = joint_solver(key, self.options)
-            sol = solver(x0=start.ravel(order="F"), lam_x0=lam.ravel(order="F"), p=p, lbx=-u_max, ubx=u_max)
+            solver, jp = joint_solver(key, self.options)
+            args = dict(x0=np.concatenate([vec(u) for u in start]), lam_x0=np.concatenate(lam), p=p, lbx=jp.lower,
+                        ubx=jp.upper)
+            if jp.g.numel():
+                args.update(lbg=jp.lbg, ubg=jp.ubg)
+            sol = solver(**args)
             st = solver.stats()
             status, success = str(st.get("return_status", "unknown")), bool(st.get("success", False))
             iterations = int(st.get("iter_count", 0))
-            U = np.asarray(sol["x"], dtype=float).reshape((T, len(robots)), order="F")
-            lam = np.asarray(sol["lam_x"], dtype=float).reshape((T, len(robots)), order="F")
-            if not np.all(np.isfinite(U)):
+            x = np.asarray(sol["x"], dtype=float).ravel()
+            lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
+            sizes = np.cumsum([0] + [T * models[r].nu for r in robots])
+            U = [unvec(x[a:b], models[r].nu) for r, a, b in zip(robots, sizes[:-1], sizes[1:])]
+            lam = [lam_x[a:b] for a, b in zip(sizes[:-1], sizes[1:])]
+            if not np.all(np.isfinite(x)):
                 status, success = f"non-finite solution ({status})", False
             reward = -float(sol["f"])
         elapsed = time.perf_counter() - t0
-        controls, first, stats = np.zeros((R, T)), np.zeros(R), []
+        controls = [shifted(None, T, m) for m in models]
+        stats = []
         for j, r in enumerate(robots):
-            controls[r] = np.clip(U[:, j], -u_max, u_max) if success else start[:, j]
-            self.multipliers[r] = lam[:, j] if success else 0.0
+            controls[r] = models[r].clip(U[j]) if success else start[j]
+            self.multipliers[r] = lam[j] if success else np.zeros(T * models[r].nu)
         for r in range(R):
             if r not in robots:
                 stats.append({"solver": self.name, "success": True, "status": "inactive", "iterations": 0,
@@ -177,6 +237,5 @@ class CentralisedIpopt:
             if not success:
                 st["fallback"] = "previous plan shifted"
             stats.append(st)
-        first = controls[:, 0].copy()
-        self.previous = controls.copy()
-        return TeamPlan(controls=controls, first=first, stats=stats)
+        self.previous = [c.copy() for c in controls]
+        return TeamPlan(controls=controls, first=[c[0].copy() for c in controls], stats=stats)

@@ -8,7 +8,7 @@ iteration at the current plan ``U_k`` (T,):
 2. the convex subproblem over the step ``D = U - U_k`` (maximised)::
 
        maximise   g^T D - 1/2 |L D|^2
-       subject to -u_max <= U_k + D <= u_max,   |D|_inf <= rho
+       subject to lower <= U_k + D <= upper,   |D_i| <= rho half_i
 
    with ``L^T L`` the Hessian made negative-definite: its eigenvalues ``lambda`` replaced
    by ``-max(|lambda|, mu max|lambda|)`` (saddle-free Newton: a concave model with the
@@ -41,19 +41,14 @@ step's rounds), ``accepted`` steps, the final trust region ``rho``, ``saddle_esc
 ``qp_solves``, ``qp_time_s``, and as :class:`~solvers.ipopt_mpc.IpoptSolver`:
 ``improvement``, ``start_gradient``, ``hard_reward``.
 
-Constructor options (resolved once, at construction):
-
-* ``max_iter`` (50) -- SCP iterations per round; reaching it is a failure.
-* ``sharpness`` (2.0, 1/m) -- the escorts' smooth range indicator, as in
-  :class:`~solvers.ipopt_mpc.IpoptSolver`.
-* ``model`` ('second' | 'first') and ``mu`` (1e-6) -- the relative curvature floor of the
-  second-order model; the proximal weight of the first-order one.
-* ``rho_init`` (0.3 rad/s: u_max / 2 at the default u_max), ``rho_min`` (1e-5), ``rho_max`` (2 u_max: the
-  whole box) -- the trust region.
-* ``step_tol`` (1e-6 rad/s), ``pred_tol`` (1e-9, relative to 1 + |reward|) -- convergence.
-* ``qp_solver`` ('CLARABEL' | 'OSQP') -- the cvxpy solver of the subproblem.
+Settings: ``[solvers.scp]`` of the config: ``max_iter`` (a failure when reached),
+``sharpness`` (the escorts' smooth range indicator), ``model`` ('second' | 'first') and
+``mu``, the trust region ``rho_init`` / ``rho_min`` / ``rho_max`` and ``step_tol`` (all in
+units of each control's half-range: the trust region is ``|D_i| <= rho x half_i``),
+``pred_tol`` and ``qp_solver`` ('CLARABEL' | 'OSQP').  Where the robot's model bounds a
+state at the nodes (the bicycle's speed), those constraints are linearised at ``U_k``
+in every subproblem (exact here: the bicycle's speed is affine in its accelerations).
 """
-
 from __future__ import annotations
 
 import time
@@ -64,64 +59,66 @@ from escortopt.params import Config
 from escortopt.problem import PlanningContext
 
 from .base import Distribution, RobotPlan, RobotSolver, register, shifted
-from .symbolic_reward import ParametrisedReward, parametrised_reward, reference_reward, reward_key, reward_values
+from .symbolic_reward import (ParametrisedReward, parametrised_reward, reference_reward, reward_key, reward_values,
+                              unvec, vec)
 
-MODELS = ("first", "second")
-QP_SOLVERS = ("CLARABEL", "OSQP")
 _TINY = 1e-12
 
 
 @register("scp")
 class SCPSolver(RobotSolver):
-    """One robot's SCP; see the module docstring for the algorithm and the options.
+    """One robot's SCP; see the module docstring for the algorithm and the settings.
 
     ``trace`` (reset by ``start``) holds one tuple per iteration for diagnostics: the reward,
     the trial reward, the predicted gain, their ratio, rho and the step's inf-norm.
     """
 
-    def __init__(self, config: Config, rng: np.random.Generator, *, max_iter: int = 50, sharpness: float = 2.0,
-                 model: str = "second", mu: float = 1e-6, rho_init: float = 0.3, rho_min: float = 1e-5,
-                 rho_max: float | None = None, step_tol: float = 1e-6, pred_tol: float = 1e-9,
-                 qp_solver: str = "CLARABEL"):
+    def __init__(self, config: Config, rng: np.random.Generator):
         super().__init__(config, rng)
-        if model not in MODELS:
-            raise ValueError(f"model must be one of {MODELS}, got {model!r}")
-        if qp_solver not in QP_SOLVERS:
-            raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {qp_solver!r}")
-        if not (isinstance(max_iter, int) and max_iter >= 1):
-            raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
-        for name, v in (("sharpness", sharpness), ("mu", mu), ("rho_init", rho_init), ("rho_min", rho_min)):
-            if not v > 0:
-                raise ValueError(f"{name} must be > 0, got {v!r}")
-        self.T, self.u_max = config.planner.horizon, config.dynamics.u_max
-        self.max_iter, self.sharpness, self.model, self.mu = max_iter, float(sharpness), model, float(mu)
-        self.rho_init, self.rho_min = float(rho_init), float(rho_min)
-        self.rho_max = 2 * self.u_max if rho_max is None else float(rho_max)
-        self.step_tol, self.pred_tol, self.qp_solver = float(step_tol), float(pred_tol), qp_solver
-        self._build_subproblem()
+        st = config.solvers.scp
+        self.T = config.planner.horizon
+        self.max_iter, self.sharpness, self.model, self.mu = st.max_iter, float(st.sharpness), st.model, float(st.mu)
+        self.rho_init, self.rho_min, self.rho_max = float(st.rho_init), float(st.rho_min), float(st.rho_max)
+        self.step_tol, self.pred_tol, self.qp_solver = float(st.step_tol), float(st.pred_tol), st.qp_solver
+        self._built_for: tuple | None = None
 
-    def _build_subproblem(self) -> None:
-        """The one cvxpy Problem; only its Parameters change afterwards."""
+    def _build_subproblem(self, n: int, scale: np.ndarray, m: int) -> None:
+        """The one cvxpy Problem of n variables, trust-region scale (n,) and m linearised
+        node constraints; only its Parameters change afterwards."""
         import cvxpy as cp  # here, not at module level: importing solvers stays fast
 
         self.cp = cp
-        T = self.T
-        self.D = cp.Variable(T, name="D")
-        self.g = cp.Parameter(T, name="g")
-        self.L = cp.Parameter((T, T), name="L")
-        self.U_k = cp.Parameter(T, name="U_k")
+        self.D = cp.Variable(n, name="D")
+        self.g = cp.Parameter(n, name="g")
+        self.L = cp.Parameter((n, n), name="L")
+        self.U_k = cp.Parameter(n, name="U_k")
         self.rho = cp.Parameter(nonneg=True, name="rho")
         model = self.g @ self.D - 0.5 * cp.sum_squares(self.L @ self.D)
-        box = [self.U_k + self.D <= self.u_max, self.U_k + self.D >= -self.u_max,
-               self.D <= self.rho, self.D >= -self.rho]
+        box = [self.U_k + self.D <= self.upper, self.U_k + self.D >= self.lower,
+               self.D <= self.rho * scale, self.D >= -self.rho * scale]
+        if m:  # the node bounds, linearised at U_k: lbg <= c + J D <= ubg
+            self.c, self.J = cp.Parameter(m, name="c"), cp.Parameter((m, n), name="J")
+            lin = self.c + self.J @ self.D
+            box += [lin >= self.lbg_c, lin <= self.ubg_c]
         self.problem = cp.Problem(cp.Maximize(model), box)
         if not self.problem.is_dpp():  # pragma: no cover - a design error, not a runtime condition
             raise RuntimeError("the SCP subproblem must be DPP (compiled once)")
 
     def start(self, ctx: PlanningContext, robot: int, previous: np.ndarray | None) -> None:
         self.ctx, self.robot = ctx, robot
+        self.robot_model = rm = ctx.team.models[robot]
         self.reward_fn: ParametrisedReward = parametrised_reward(reward_key(ctx, robot))
-        self.U = np.clip(shifted(previous, self.T), -self.u_max, self.u_max)
+        pr = self.reward_fn
+        self.lower, self.upper = pr.lower, pr.upper
+        self.scale = np.repeat(rm.half_range, self.T)
+        finite = np.isfinite(pr.lbg) | np.isfinite(pr.ubg)
+        self.lbg_c = np.where(np.isfinite(pr.lbg), pr.lbg, -1e20)
+        self.ubg_c = np.where(np.isfinite(pr.ubg), pr.ubg, 1e20)
+        built_for = (pr.key, tuple(self.scale), int(finite.sum()))
+        if built_for != self._built_for:
+            self._build_subproblem(len(self.lower), self.scale, len(pr.lbg))
+            self._built_for = built_for
+        self.U = vec(rm.clip(shifted(previous, self.T, rm)))
         self.U_start = self.U.copy()
         self.rho_value = self.rho_init
         self.others: dict | None = None
@@ -138,7 +135,8 @@ class SCPSolver(RobotSolver):
         if not (self.converged_p is not None and np.array_equal(self.p, self.converged_p)):
             self._iterate()
             self.converged_p = self.p.copy() if self.success else None
-        return self.U.copy(), np.full(self.T, self.config.planner.min_std)
+        rm = self.robot_model
+        return unvec(self.U, rm.nu), np.repeat((self.config.planner.min_std * rm.half_range)[None], self.T, axis=0)
 
     def _model(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """The model factor L (T, T) at U, and the Hessian's eigenpairs (lambda (T,), V (T, T))
@@ -148,7 +146,7 @@ class SCPSolver(RobotSolver):
         curvature magnitude in every direction (saddle-free Newton); 'first': L = sqrt(mu) I.
         """
         if self.model == "first":
-            return np.sqrt(self.mu) * np.eye(self.T), None, None
+            return np.sqrt(self.mu) * np.eye(len(U)), None, None
         H = np.asarray(self.reward_fn.hessian(U, self.p), dtype=float)
         lam, V = np.linalg.eigh(0.5 * (H + H.T))
         mag = np.abs(lam)
@@ -165,7 +163,8 @@ class SCPSolver(RobotSolver):
         v = V[:, int(np.argmax(lam))]
         best = None
         for sign in (1.0, -1.0) if grad @ v >= 0 else (-1.0, 1.0):
-            D = np.clip(self.U + sign * self.rho_value * v / np.abs(v).max(), -self.u_max, self.u_max) - self.U
+            D = np.clip(self.U + sign * self.rho_value * self.scale * v / np.abs(v).max(), self.lower,
+                        self.upper) - self.U
             gain = float(grad @ D + 0.5 * np.sum(lam * (V.T @ D) ** 2))
             if best is None or gain > best[1]:
                 best = (D, gain)
@@ -182,6 +181,9 @@ class SCPSolver(RobotSolver):
             self.iterations += 1
             L, lam, V = self._model(self.U)
             self.g.value, self.L.value, self.U_k.value, self.rho.value = grad, L, self.U, self.rho_value
+            if len(self.reward_fn.lbg):
+                c, J = self.reward_fn.constraints(self.U, self.p)
+                self.c.value, self.J.value = np.asarray(c, float).ravel(), np.asarray(J, float)
             t0 = time.perf_counter()
             try:
                 self.problem.solve(solver=self.qp_solver)
@@ -194,7 +196,7 @@ class SCPSolver(RobotSolver):
             if self.problem.status not in (self.cp.OPTIMAL, self.cp.OPTIMAL_INACCURATE) or self.D.value is None:
                 self.status = f"subproblem {self.problem.status}"
                 return
-            D = np.clip(self.U + np.asarray(self.D.value, dtype=float), -self.u_max, self.u_max) - self.U
+            D = np.clip(self.U + np.asarray(self.D.value, dtype=float), self.lower, self.upper) - self.U
             predicted = float(grad @ D - 0.5 * np.sum((L @ D) ** 2))
             if predicted <= self.pred_tol * (1 + abs(f)):
                 escape = self._escape_step(grad, lam, V, f)
@@ -205,7 +207,7 @@ class SCPSolver(RobotSolver):
             U_new = self.U + D
             f_new = self.reward_fn.value(U_new, self.p)
             ratio = (f_new - f) / predicted
-            step = float(np.max(np.abs(D)))
+            step = float(np.max(np.abs(D) / self.scale))
             self.trace.append((f, f_new, predicted, ratio, self.rho_value, step))
             if f_new > f:  # accept: the true reward improved
                 self.U, self.accepted = U_new, self.accepted + 1
@@ -227,11 +229,12 @@ class SCPSolver(RobotSolver):
             raise RuntimeError("finish() before any improve() round")
         reward = self.reward_fn.value(self.U, self.p)
         start_reward, start_gradient = self.reward_fn.gradient(self.U_start, self.p)
-        hard = reference_reward(self.ctx, self.robot, self.others, self.U)
+        hard = reference_reward(self.ctx, self.robot, self.others, unvec(self.U, self.robot_model.nu))
         stats = {"success": self.success, "status": self.status, "iterations": self.iterations,
                  "accepted": self.accepted, "rho": self.rho_value, "saddle_escapes": self.escapes,
                  "qp_solves": self.qp_solves, "qp_time_s": self.qp_time,
                  "improvement": reward - float(start_reward),
                  "start_gradient": float(np.abs(np.asarray(start_gradient)).max(initial=0.0)),
                  "hard_reward": hard}
-        return RobotPlan(controls=self.U.copy(), first=float(self.U[0]), reward=reward, stats=stats)
+        U = unvec(self.U, self.robot_model.nu)
+        return RobotPlan(controls=U, first=U[0].copy(), reward=reward, stats=stats)

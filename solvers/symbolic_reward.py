@@ -8,25 +8,27 @@ parameter vector ``p``.  A solver is therefore built once per problem *size*
 
 Roles (rewards maximised):
 
-* PA: ``symbolic.pa_reward(T, N, estimator, points)``; parameters are the PA's state, the
-  current belief (mean (2, N), variance (N)), its goal and the model scalars.
-* EA: ``symbolic.mi_ucb_reward`` / ``si_reward`` / ``se_reward`` ``(T, N, B, 'smooth')``:
-  this escort's controls are column 0 of ``U_E`` (T, B), the teammates'
-  broadcast means are the other columns (parameters), every escort's state is a column of
-  ``x0_E`` (3, B).  SI and SE are summed over the active PAs; each PA's trajectory
-  ``X_A`` (2, T) is the rollout of its broadcast mean from its current state
+* PA: ``symbolic.pa_reward_expr`` of the PA model's symbolic rollout; parameters are the
+  PA's state, the current belief (mean (2, N), variance (N)), its goal, dt, the model's
+  parameters and the task scalars.
+* EA: ``symbolic.escort_reward_expr`` (MI-UCB / SI / SE, smooth indicator) of every
+  escort's planned positions: this escort's from its own controls, the teammates' from
+  their broadcast means (parameters ``U_mates``, one vec'd (T, nu) plan per column), each
+  escort's state a column of ``x0_E``.  SI and SE are summed over the active PAs; each PA's
+  trajectory ``X_A`` (2, T) is the rollout of its broadcast mean from its current state
   (certainty-equivalent: one PA trajectory, not samples).  The symbolic escort rewards use
   the closed-form avoid probability whatever ``planner.estimator`` says.
 
-The smooth indicator's ``sharpness`` (1/m) is a parameter.  The rollout's clip to
-``u_max`` is kept (the parameter is ``u_max``); the solvers bound ``U`` to the same box,
-so the clip is inactive at every point they evaluate.
+The decision variable is the robot's own controls ``U`` (T, nu), vec'd column by column
+(``U[:, 0]`` first) into the NLP's x; their box is the model's ``lower`` / ``upper``.
+Where the model bounds a state at the nodes (the bicycle's speed in ``[0, v_max]``), the
+own rollout's states are the constraints ``g`` with bounds ``lbg`` / ``ubg``.  The
+smooth indicator's ``sharpness`` (1/m) is a parameter.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import lru_cache
+from dataclasses import dataclass, field
 from typing import Mapping
 
 import casadi as ca
@@ -34,6 +36,8 @@ import numpy as np
 
 from escortopt import symbolic
 from escortopt.problem import PA, PlanningContext
+from escortopt.rewards import ESCORT_METHODS
+from escortopt.robots import CasadiRobot, RobotModel, Unicycle
 
 Layout = tuple[tuple[str, tuple[int, int]], ...]
 
@@ -42,7 +46,8 @@ Layout = tuple[tuple[str, tuple[int, int]], ...]
 class RewardKey:
     """Everything that fixes the SIZE of a robot's reward graph (not its numbers).
 
-    method: 'pa' for a principal, else the escort method 'mi-ucb' | 'si' | 'se';
+    method: 'pa' for a principal, else the escort method 'mi-ucb' | 'si' | 'se'; the
+    robot's model (and, for an escort, the escorts' model, every escort has it);
     horizon T; n_objects N; n_escorts B (escorts only, else 0); n_principals A (the active
     PAs in an SI/SE reward, else 0); estimator and points (the PA's avoid estimator).
     """
@@ -54,11 +59,23 @@ class RewardKey:
     n_principals: int = 0
     estimator: str = "closed"
     points: int = 6
+    model: RobotModel = field(default_factory=lambda: Unicycle(2.0, 0.6), compare=False)
+    model_key: str = ""
+    """The model's name and sizes: what of it fixes the graph (its numbers are parameters)."""
+
+
+def model_key(model: RobotModel) -> str:
+    """What of a model fixes a reward graph (its parameters are numbers in p): name, sizes,
+    bounds, and for a CasADi robot its function."""
+    fn = id(model.fn) if isinstance(model, CasadiRobot) else ""
+    bounds = [model.lower, model.upper, model.state_lower, model.state_upper]
+    return f"{model.name}/{model.nx}/{model.nu}/{fn}/" + "/".join(",".join(map(repr, b.tolist())) for b in bounds)
 
 
 @dataclass(frozen=True)
 class ParametrisedReward:
-    """reward(U (T), p (n_p)) -> scalar, its gradient and Hessian in U, and the layout of p.
+    """reward(U (T*nu), p (n_p)) -> scalar, its gradient and Hessian in U, the layout of
+    p, and the node constraints lbg <= g(U, p) <= ubg (the model's state bounds; maybe none).
 
     ``U`` and ``p`` are the SX symbols and ``expr`` the SX reward expression (for building
     an ``nlpsol``); ``layout`` names the blocks of ``p`` in order, each with its (rows,
@@ -71,8 +88,15 @@ class ParametrisedReward:
     expr: ca.SX
     layout: Layout
     reward: ca.Function  # (U, p) -> reward
-    gradient: ca.Function  # (U, p) -> (reward, gradient (T))
-    hessian: ca.Function  # (U, p) -> hessian (T, T)
+    gradient: ca.Function  # (U, p) -> (reward, gradient (T*nu))
+    hessian: ca.Function  # (U, p) -> hessian (T*nu, T*nu)
+    g: ca.SX
+    lbg: np.ndarray
+    ubg: np.ndarray
+    constraints: ca.Function  # (U, p) -> (g, jacobian of g in U)
+    lower: np.ndarray
+    upper: np.ndarray
+    """Bounds of the vec'd controls (T*nu,)."""
 
     @property
     def n_params(self) -> int:
@@ -89,118 +113,131 @@ class ParametrisedReward:
         return np.concatenate(parts) if parts else np.zeros(0)
 
     def value(self, U: np.ndarray, p: np.ndarray) -> float:
-        """reward at U (T,) with parameters p (n_p,)."""
+        """reward at the vec'd controls U (T*nu,) with parameters p (n_p,)."""
         return float(self.reward(U, p))
 
 
-_SCALARS_PA = ("speed", "dt", "u_max", "P_O", "r_O", "r_D")
-_SCALARS_EA = ("speed", "dt", "u_max", "R_S", "sigma")
+def vec(U: np.ndarray) -> np.ndarray:
+    """Controls (T, nu) as the NLP's decision vector (column by column)."""
+    return np.asarray(U, dtype=float).ravel(order="F")
 
 
-def _layout(key: RewardKey) -> Layout:
+def unvec(x: np.ndarray, nu: int) -> np.ndarray:
+    """The NLP's decision vector back to controls (T, nu)."""
+    return np.asarray(x, dtype=float).reshape((-1, nu), order="F")
+
+
+def _layout(key: RewardKey, escort_model: RobotModel | None) -> Layout:
     T, N, B, A = key.horizon, key.n_objects, key.n_escorts, key.n_principals
+    m = key.model
     if key.method == "pa":
-        return (("x0", (3, 1)), ("mean", (2, N)), ("variance", (N, 1)), ("goal", (2, 1)),
-                *((s, (1, 1)) for s in _SCALARS_PA))
+        return (("x0", (m.nx, 1)), ("mean", (2, N)), ("variance", (N, 1)), ("goal", (2, 1)), ("dt", (1, 1)),
+                ("model", (len(m.param_names), 1)), ("P_O", (1, 1)), ("r_O", (1, 1)), ("r_D", (1, 1)))
     blocks: list[tuple[str, tuple[int, int]]] = []
     if key.method in ("si", "se"):
         blocks.append(("X_A", (2, T * A)))
-    blocks += [("x0_E", (3, B)), ("U_mates", (T, B - 1)), ("mean", (2, N)), ("info", (N, 1)),
-               *((s, (1, 1)) for s in _SCALARS_EA)]
+    blocks += [("x0_E", (m.nx, B)), ("U_mates", (T * m.nu, B - 1)), ("mean", (2, N)), ("info", (N, 1)),
+               ("dt", (1, 1)), ("model", (len(m.param_names), 1)), ("R_S", (1, 1)), ("sigma", (1, 1))]
     if key.method in ("si", "se"):
         blocks += [("P_O", (1, 1)), ("r_O", (1, 1))]
     blocks.append(("sharpness", (1, 1)))
     return tuple(blocks)
 
 
-@lru_cache(maxsize=None)
+_REWARDS: dict[RewardKey, "ParametrisedReward"] = {}
+"""Built reward graphs by key (one per problem size and model)."""
+
+
 def parametrised_reward(key: RewardKey) -> ParametrisedReward:
     """Build (once per key) the robot's reward as SX functions of (U, p)."""
-    if key.method not in ("pa", "mi-ucb", "si", "se"):
+    if key in _REWARDS:
+        return _REWARDS[key]
+    if key.method not in ("pa", *ESCORT_METHODS):
         raise ValueError(f"method must be 'pa', 'mi-ucb', 'si' or 'se', got {key.method!r}")
     if key.method != "pa" and key.n_escorts < 1:
         raise ValueError(f"an escort reward needs n_escorts >= 1, got {key.n_escorts}")
-    T = key.horizon
-    layout = _layout(key)
-    U = ca.SX.sym("U", T)
+    T, m = key.horizon, key.model
+    layout = _layout(key, m)
+    Umat = ca.SX.sym("U", T, m.nu)
+    U = ca.vec(Umat)
     syms = {name: ca.SX.sym(name, *shape) for name, shape in layout}
     p = ca.vertcat(*[ca.vec(s) for s in syms.values()]) if syms else ca.SX(0, 1)
+    x0 = syms["x0"] if key.method == "pa" else syms["x0_E"][:, 0]
+    X_own = m.sym_rollout(x0, Umat, syms["dt"], syms["model"])
     if key.method == "pa":
-        f = symbolic.pa_reward(T, key.n_objects, key.estimator, key.points)
-        expr = f(x0=syms["x0"], U=U, mean=syms["mean"], variance=syms["variance"], goal=syms["goal"],
-                 **{s: syms[s] for s in _SCALARS_PA})["reward"]
+        expr = symbolic.pa_reward_expr(X_own[:2, 1:], syms["mean"], syms["variance"], syms["goal"], syms["P_O"],
+                                       syms["r_O"], syms["r_D"], key.estimator, key.points)
     else:
-        expr = _escort_expr(key, syms, U)
+        expr = _escort_expr(key, syms, X_own)
+    lo, hi = m.state_lower, m.state_upper
+    bounded = [j for j in range(m.nx) if np.isfinite(lo[j]) or np.isfinite(hi[j])]
+    g = ca.vertcat(*[X_own[j, 1:].T for j in bounded]) if bounded else ca.SX(0, 1)
+    lbg = np.concatenate([np.full(T, lo[j]) for j in bounded]) if bounded else np.zeros(0)
+    ubg = np.concatenate([np.full(T, hi[j]) for j in bounded]) if bounded else np.zeros(0)
     grad = ca.gradient(expr, U)
     hess = ca.jacobian(grad, U)
-    return ParametrisedReward(
+    built = ParametrisedReward(
         key=key, U=U, p=p, expr=expr, layout=layout,
         reward=ca.Function("reward", [U, p], [expr], ["U", "p"], ["reward"]),
         gradient=ca.Function("reward_gradient", [U, p], [expr, grad], ["U", "p"], ["reward", "gradient"]),
-        hessian=ca.Function("reward_hessian", [U, p], [hess], ["U", "p"], ["hessian"]))
+        hessian=ca.Function("reward_hessian", [U, p], [hess], ["U", "p"], ["hessian"]),
+        g=g, lbg=lbg, ubg=ubg,
+        constraints=ca.Function("node_constraints", [U, p], [g, ca.jacobian(g, U)], ["U", "p"], ["g", "jacobian"]),
+        lower=np.repeat(m.lower, T), upper=np.repeat(m.upper, T))
+    _REWARDS[key] = built
+    return built
 
 
-def _escort_expr(key: RewardKey, s: dict[str, ca.SX], U: ca.SX) -> ca.SX:
-    """``symbolic.{mi_ucb,si,se}_reward(T, N, B, 'smooth')`` with this escort's controls as
-    column 0 of U_E; SI and SE summed over the active PAs."""
-    T, N, B = key.horizon, key.n_objects, key.n_escorts
-    common = dict(x0_E=s["x0_E"], U_E=ca.horzcat(U, s["U_mates"]), mean=s["mean"], info=s["info"],
-                  sharpness=s["sharpness"], **{name: s[name] for name in _SCALARS_EA})
-    if key.method == "mi-ucb":
-        return symbolic.mi_ucb_reward(T, N, B, "smooth")(**common)["reward"]
-    f = (symbolic.si_reward if key.method == "si" else symbolic.se_reward)(T, N, B, "smooth")
-    expr = ca.SX(0)
-    for a in range(key.n_principals):  # the sum over the active PAs
-        expr += f(X_A=s["X_A"][:, a * T:(a + 1) * T], P_O=s["P_O"], r_O=s["r_O"], **common)["reward"]
+def _escort_expr(key: RewardKey, s: dict[str, ca.SX], X_own: ca.SX) -> ca.SX:
+    """``symbolic.escort_reward_expr`` with this escort's positions first, the mates' from
+    their broadcast plans; SI and SE summed over the active PAs."""
+    T, B, m = key.horizon, key.n_escorts, key.model
+    P = [X_own[:2, 1:]]
+    for b in range(1, B):
+        Ub = ca.reshape(s["U_mates"][:, b - 1], T, m.nu)
+        P.append(m.sym_rollout(s["x0_E"][:, b], Ub, s["dt"], s["model"])[:2, 1:])
+    X_A = [s["X_A"][:, a * T:(a + 1) * T] for a in range(key.n_principals)]
+    expr = symbolic.escort_reward_expr(key.method, ca.horzcat(*P), X_A, s["mean"], s["info"], s["R_S"],
+                                       s["sigma"], s.get("P_O"), s.get("r_O"), s["sharpness"])
     # the escorts' predicted information is the same in every PA's term: share it
     return ca.cse(expr) if key.n_principals > 1 else expr
 
 
 def reward_key(ctx: PlanningContext, robot: int) -> RewardKey:
     """The size of robot ``robot``'s reward in this planning problem."""
-    cfg, team = ctx.config, ctx.team
-    T, N = cfg.planner.horizon, len(ctx.belief_of(robot).info)
-    if team.roles[robot] == PA:
-        return RewardKey("pa", T, N, estimator=cfg.planner.estimator, points=cfg.planner.quadrature_points)
-    A = len(_active_principals(ctx)) if cfg.method in ("si", "se") else 0
-    return RewardKey(cfg.method, T, N, n_escorts=len(team.escorts), n_principals=A)
-
-
-def _active_principals(ctx: PlanningContext) -> list[int]:
-    return [r for r in ctx.team.principals if ctx.active[r]]
-
-
-def _mates(ctx: PlanningContext, robot: int) -> list[int]:
-    return [e for e in ctx.team.escorts if e != robot]
+    cfg, problem = ctx.config, ctx.problem(robot)
+    T, N = cfg.planner.horizon, len(problem.belief.info)
+    model = ctx.team.models[robot]
+    if problem.role == PA:
+        return RewardKey("pa", T, N, estimator=cfg.planner.estimator, points=cfg.planner.quadrature_points,
+                         model=model, model_key=model_key(model))
+    return RewardKey(cfg.method, T, N, n_escorts=len(problem.mates) + 1, n_principals=len(problem.principals),
+                     model=model, model_key=model_key(model))
 
 
 def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[np.ndarray, np.ndarray]],
                   sharpness: float) -> dict[str, np.ndarray | float]:
     """The numbers of every parameter block of robot ``robot``'s reward.
 
-    others: teammate -> broadcast (mean (T,), std (T,)); only the means are used (a
+    others: teammate -> broadcast (mean (T, nu), std (T, nu)); only the means are used (a
     teammate's plan is taken to be its mean).  Returns block name -> value in the shape of
     :func:`parametrised_reward`'s layout.
     """
-    cfg, team = ctx.config, ctx.team
-    dyn, task, sensor = cfg.dynamics, cfg.task, cfg.sensor
+    cfg, problem = ctx.config, ctx.problem(robot)
+    task, sensor, model = cfg.task, cfg.sensor, ctx.team.models[robot]
     T = cfg.planner.horizon
-    belief = ctx.belief_of(robot)
-    mean_cols = belief.mean.T  # (2, N)
-    if team.roles[robot] == PA:
-        goal = team.goals[team.principals.index(robot)]
-        return dict(x0=ctx.states[robot], mean=mean_cols, variance=belief.variance, goal=goal,
-                    speed=team.speeds[robot], dt=dyn.dt, u_max=dyn.u_max, P_O=task.p_obstacle,
-                    r_O=task.object_radius, r_D=task.reach_scale)
-    mates = _mates(ctx, robot)
+    belief = problem.belief
+    common = dict(mean=belief.mean.T, dt=cfg.dynamics.dt, model=model.param_values())
+    if problem.role == PA:
+        return dict(x0=ctx.states[robot], variance=belief.variance, goal=problem.goal, P_O=task.p_obstacle,
+                    r_O=task.object_radius, r_D=task.reach_scale, **common)
+    mates = problem.mates
     values: dict[str, np.ndarray | float] = dict(
-        x0_E=np.stack([ctx.states[e] for e in [robot, *mates]], axis=1),  # (3, B), own column first
-        U_mates=np.stack([np.asarray(others[e][0], float) for e in mates], axis=1) if mates else np.zeros((T, 0)),
-        mean=mean_cols, info=belief.info, speed=team.speeds[robot], dt=dyn.dt, u_max=dyn.u_max,
-        R_S=sensor.range, sigma=sensor.noise_std, sharpness=sharpness)
+        x0_E=np.stack([ctx.states[e] for e in [robot, *mates]], axis=1),  # (nx, B), own column first
+        U_mates=np.stack([vec(others[e][0]) for e in mates], axis=1) if mates else np.zeros((T * model.nu, 0)),
+        info=belief.info, R_S=sensor.range, sigma=sensor.noise_std, sharpness=sharpness, **common)
     if cfg.method in ("si", "se"):
-        pas = _active_principals(ctx)
-        X = [ctx.positions(a, np.asarray(others[a][0], float)[None])[0].T for a in pas]  # each (2, T)
+        X = [ctx.positions(a, np.asarray(others[a][0], float)[None])[0].T for a in problem.principals]  # (2, T)
         values.update(X_A=np.concatenate(X, axis=1) if X else np.zeros((2, 0)),
                       P_O=task.p_obstacle, r_O=task.object_radius)
     return values
@@ -208,7 +245,7 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
 
 def reference_reward(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[np.ndarray, np.ndarray]],
                      U: np.ndarray) -> float:
-    """The numpy reference objective (hard indicator, ``planner.estimator``) at U (T,),
+    """The numpy reference objective (hard indicator, ``planner.estimator``) at U (T, nu),
     with each teammate at its broadcast mean: the value every solver is scored on."""
     objective = ctx.objective(robot)
     fixed = {o: np.asarray(others[o][0], float)[None] for o in objective.others}

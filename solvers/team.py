@@ -11,8 +11,9 @@ Per replanning step (paper Alg. 1, with a :class:`~solvers.base.RobotSolver` per
    which this process visits them does not matter;
 3. every robot applies the first control of its plan.
 
-A teammate not heard from yet is taken as ``N(0, init_std^2)``; the tail of a shifted
-message is padded with the same default.  A solver that raises, reports
+A teammate not heard from yet is taken as ``N(neutral, (init_std x half-range)^2)`` of its
+model (:func:`~solvers.base.default_distribution`); the tail of a shifted message is
+padded with the same default.  A solver that raises, reports
 ``success = False`` or returns non-finite controls does not stop the episode: that robot
 applies its previous plan shifted by one step and the step's statistics record the
 failure (``success``, ``status``, ``fallback``).
@@ -31,7 +32,7 @@ from escortopt.params import Config
 from escortopt.problem import PlanningContext, Team
 from escortopt.simulation import TeamPlan
 
-from .base import Distribution, RobotSolver, make_solver, parse_solver_spec, shifted
+from .base import Distribution, RobotSolver, default_distribution, make_solver, parse_solver_spec, shifted
 
 
 class RobotAgent:
@@ -44,6 +45,7 @@ class RobotAgent:
 
     def __init__(self, robot: int, solver: RobotSolver, config: Config):
         self.robot, self.solver, self.config = robot, solver, config
+        self.models = Team.from_config(config).models
         self.previous: np.ndarray | None = None
 
     def _timed(self, fn, *args):
@@ -57,10 +59,10 @@ class RobotAgent:
         finally:
             self.elapsed += time.perf_counter() - t0
 
-    def distribution_from(self, message, now: int) -> Distribution:
+    def distribution_from(self, sender: int, message, now: int) -> Distribution:
         """A teammate's distribution from its latest message, aligned to step ``now``."""
         p = self.config.planner
-        mean, std = np.zeros(p.horizon), np.full(p.horizon, p.init_std)
+        mean, std = default_distribution(self.models[sender], self.config)
         if message is not None:
             sent, m, s = message
             k = now - sent
@@ -76,25 +78,26 @@ class RobotAgent:
         """One round: returns the message to broadcast, or None after a failure."""
         if self.error is not None:
             return None
-        others = {o: self.distribution_from(inbox.get(o), self.now) for o in range(n_robots) if o != self.robot}
+        others = {o: self.distribution_from(o, inbox.get(o), self.now) for o in range(n_robots) if o != self.robot}
         dist = self._timed(self.solver.improve, others)
         if dist is None:
             return None
         return (self.now, np.asarray(dist[0], float).copy(), np.asarray(dist[1], float).copy())
 
-    def finish(self) -> tuple[np.ndarray, float, dict[str, Any]]:
-        """The step's plan (T,), the control to apply, and the statistics; a failed or
-        non-finite plan becomes the previous plan shifted, recorded as a failure."""
-        T, name = self.config.planner.horizon, self.solver.name
+    def finish(self) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        """The step's plan (T, nu), the control (nu,) to apply, and the statistics; a failed
+        or non-finite plan becomes the previous plan shifted, recorded as a failure."""
+        T, name, model = self.config.planner.horizon, self.solver.name, self.models[self.robot]
         plan = self._timed(self.solver.finish) if self.error is None else None
         ok = (plan is not None and bool(plan.stats.get("success", False))
-              and np.all(np.isfinite(plan.controls)) and np.isfinite(plan.first))
+              and np.all(np.isfinite(plan.controls)) and np.all(np.isfinite(plan.first)))
         if ok:
-            controls, first = np.asarray(plan.controls, float), float(plan.first)
+            controls = np.asarray(plan.controls, float).reshape(T, model.nu)
+            first = np.asarray(plan.first, float).reshape(model.nu)
             st = {"solver": name, **plan.stats, "reward": _finite_or_none(plan.reward)}
         else:
-            controls = shifted(self.previous, T)
-            first = float(controls[0])
+            controls = shifted(self.previous, T, model)
+            first = controls[0].copy()
             status = self.error or (plan.stats.get("status", "failed") if plan is not None else "failed")
             if plan is not None and plan.stats.get("success", False):
                 status = "non-finite controls"
@@ -146,6 +149,7 @@ class DecentralisedTeam:
 
     def plan(self, ctx: PlanningContext) -> TeamPlan:
         R, T = len(self.team), self.config.planner.horizon
+        models = self.team.models
         now = self.step
         self.step += 1
         active = [r for r in range(R) if ctx.active[r]]
@@ -160,7 +164,9 @@ class DecentralisedTeam:
                     self.channel.broadcast(r, sent[r])
             self.channel.end_round()
         done = self._call("finish", {r: () for r in active})
-        controls, first, stats = np.zeros((R, T)), np.zeros(R), []
+        controls = [shifted(None, T, m) for m in models]
+        first = [c[0].copy() for c in controls]
+        stats = []
         for r in range(R):
             if r in done:
                 controls[r], first[r], st = done[r]

@@ -8,7 +8,7 @@ Figures:
 * ``pa_reward_mterms`` -- PA-reward throughput, K = 1000, T = 20, 20 objects, in million
   avoid terms (K x T x N) per second, rollout included;
 * ``ipopt_pa_warm`` -- one warm IPOPT re-solve of the PA's problem (T = 20, N = 20), and
-  ``ipopt_pa_warm_options`` the same with IPOPT's warm-start options (:data:`WARM_IPOPT`);
+  ``ipopt_pa_warm_options`` the same with IPOPT's warm-start options (``solvers.ipopt.warm_start``);
 * ``ipopt_joint_warm`` (``_options``) -- the same for the centralised problem of the PA and
   the 3 escorts of the step's setting (:class:`solvers.CentralisedIpopt`);
 * ``worker_peak_mb`` -- peak resident memory of a fresh process that runs one default
@@ -33,7 +33,7 @@ from dataclasses import replace
 import numpy as np
 
 from escortopt import Config, PlanningContext, Team, environment
-from escortopt.params import Planner
+from escortopt.params import Planner, Robot
 from escortopt.sensor import measure
 
 
@@ -49,13 +49,15 @@ def _timed(fn, repeats: int, warmup: int = 2) -> list[float]:
 
 
 def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_objects: int = 20,
-                  method: str = "se") -> PlanningContext:
+                  method: str = "se", pa: Robot | None = None) -> PlanningContext:
     """A mid-episode planning problem: PA 10 m along, escorts fanned out ahead of it.
     More than 20 objects come on a map scaled to keep the paper's object density, with
     the robots at the same place relative to the object region."""
     cfg = Config(method=method, escorts=escorts, seed=0,
                  planner=Planner(samples=samples, elites=max(2, samples // 10), iterations=5, rounds=2,
                                  horizon=horizon))
+    if pa is not None:
+        cfg = cfg.replace(robots=replace(cfg.robots, pa=pa))
     scale = max(1.0, (n_objects / 20) ** 0.5)
     sc = cfg.scenario
     cfg = cfg.replace(scenario=replace(sc, n_objects=n_objects, map_size=sc.map_size * scale,
@@ -66,15 +68,15 @@ def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_obj
     objects, belief = environment(cfg)
     # the robots sit where they do on the paper's map relative to the objects (the PA at
     # the left edge of the object region, mid-height): the same neighbourhood at any scale
-    states = team.starts.copy()
+    states = [x.copy() for x in team.starts]
     x, y = cfg.scenario.object_region[0], cfg.scenario.start[1]
-    states[0] = (x, y, 0.0)
+    states[0][:3] = (x, y, 0.0)
     for j, r in enumerate(team.escorts):
-        states[r] = (x + 20.0, y + 15.0 * (j - (escorts - 1) / 2), 0.0)
-    meas = measure(states[team.escorts, :2], objects, cfg.sensor.range, cfg.sensor.noise_std,
+        states[r][:3] = (x + 20.0, y + 15.0 * (j - (escorts - 1) / 2), 0.0)
+    meas = measure(np.array([states[r][:2] for r in team.escorts]), objects, cfg.sensor.range, cfg.sensor.noise_std,
                    np.random.default_rng(1))
     belief = belief.update(meas, cfg.sensor.noise_std)
-    return PlanningContext(cfg, team, states, belief, (True,) * len(team))
+    return PlanningContext(cfg, team, tuple(states), belief, (True,) * len(team))
 
 
 def _summary(name: str, seconds: list[float], unit_scale: float, unit: str) -> dict:
@@ -96,50 +98,64 @@ def step_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     return _timed(lambda: planner.plan(ctx), repeats)
 
 
+def custom_robot() -> Robot | None:
+    """The config of the example's robot given only symbolically (a unicycle with a speed
+    control, ``examples/custom_robot.py``), saved to a temporary file; None if the example
+    is not there (an installed package without the repository)."""
+    import importlib.util
+    import tempfile
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "custom_robot.py"
+    if not path.is_file():
+        return None
+    spec = importlib.util.spec_from_file_location("custom_robot", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.robot_config(Path(tempfile.mkdtemp(prefix="escortopt-bench-")) / "speed_unicycle.casadi")
+
+
 def pa_reward_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     score = ctx.objective(0).condition({})
-    U = np.random.default_rng(0).normal(0, 0.3, (ctx.config.planner.samples, ctx.config.planner.horizon))
+    U = np.random.default_rng(0).normal(0, 0.3, (ctx.config.planner.samples, ctx.config.planner.horizon, 1))
     return _timed(lambda: score(U), repeats)
 
 
-WARM_IPOPT = {"mu_init": 1e-8, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
-              "warm_start_mult_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9}
-"""IPOPT options for a start point near the solution: a small initial barrier parameter
-and IPOPT's own warm start, which also takes the previous bound multipliers (not the
-solvers' default; pass them as ``ipopt_options``)."""
+def with_warm_ipopt(ctx: PlanningContext) -> PlanningContext:
+    """The context with ``solvers.ipopt.warm_start`` on (IPOPT's own warm start)."""
+    sol = ctx.config.solvers
+    return replace(ctx, config=ctx.config.replace(solvers=replace(sol, ipopt=replace(sol.ipopt, warm_start=True))))
 
 
-def ipopt_warm_seconds(ctx: PlanningContext, repeats: int, options: dict | None = None) -> list[float]:
-    """One IPOPT re-solve of the PA's problem, warm-started from its own last solution."""
+def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
+    """One IPOPT re-solve of the PA's problem from its own last solution (given as the
+    initial guess, with its bound multipliers)."""
     from solvers.ipopt_mpc import IpoptSolver
 
-    solver = IpoptSolver(ctx.config, np.random.default_rng(0), ipopt_options=options)
+    solver = IpoptSolver(ctx.config, np.random.default_rng(0))
     solver.start(ctx, 0, None)
     solver.improve({})
-    plan = np.append(0.0, solver.finish().controls[:-1])  # shifted() turns this back into the solution
-    multipliers = np.append(0.0, solver.multipliers[:-1])
+    plan, multipliers = solver.finish().controls, solver.multipliers
 
     def resolve():
-        solver.multipliers = multipliers
-        solver.start(ctx, 0, plan)
+        solver.start(ctx, 0, None)
+        solver.set_initial_guess(plan, multipliers)
         solver.improve({})
     return _timed(resolve, repeats)
 
 
-def joint_warm_seconds(ctx: PlanningContext, repeats: int, options: dict | None = None) -> list[float]:
-    """One re-solve of the centralised IPOPT problem (every robot's controls at once),
-    warm-started from its own last solution."""
+def joint_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
+    """One re-solve of the centralised IPOPT problem (every robot's controls at once)
+    from its own last solution (given as the initial guess, with its multipliers)."""
     from solvers import CentralisedIpopt
 
-    planner = CentralisedIpopt(ipopt_options=options)
+    planner = CentralisedIpopt()
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
     solution = planner.plan(ctx).controls
-    start = np.roll(solution, 1, axis=1)  # shifted by the planner, this is the solution again
-
-    multipliers = np.roll(planner.multipliers, 1, axis=1)
+    multipliers = [m.copy() for m in planner.multipliers]
 
     def resolve():
-        planner.previous, planner.multipliers = start, multipliers
+        planner.set_initial_guess(solution, multipliers)
         planner.plan(ctx)
     return _timed(resolve, repeats)
 
@@ -274,6 +290,16 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     fast, slow = step_seconds(ctx, repeats), step_seconds(with_backend(ctx, "numpy"), max(3, repeats // 3))
     results["figures"].append(_row("dec_cem_step", "ms", "1 PA + 3 EAs, K=500, 10 iterations (2 rounds x 5), "
                                    "T=20, N=20, SE", [1e3 * v for v in fast], [1e3 * v for v in slow]))
+    bike = step_seconds(bench_context(pa=Robot(model="bicycle")), repeats)
+    results["figures"].append(_row("dec_cem_step_bicycle", "ms", "the same with a bicycle PA",
+                                   [1e3 * v for v in bike]))
+    results["figures"][-1]["ratio_vs_unicycle"] = statistics.median(bike) / statistics.median(fast)
+    custom = custom_robot()
+    if custom is not None:
+        own = step_seconds(bench_context(pa=custom), max(3, repeats // 3))
+        results["figures"].append(_row("dec_cem_step_casadi_pa", "ms", "the same with the PA given only as a "
+                                       "CasADi step (examples/custom_robot.py)", [1e3 * v for v in own]))
+        results["figures"][-1]["ratio_vs_unicycle"] = statistics.median(own) / statistics.median(fast)
     ctx_pa = bench_context(escorts=1, samples=1000)
     terms = 1000 * 20 * len(ctx_pa.belief.info) / 1e6
     fast = pa_reward_seconds(ctx_pa, repeats * 4)
@@ -282,13 +308,14 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
                                    [terms / v for v in fast], [terms / v for v in slow], higher_is_better=True))
     results["figures"].append(_row("ipopt_pa_warm", "ms", "PA alone, T=20, N=20, warm re-solve",
                                    [1e3 * v for v in ipopt_warm_seconds(ctx_pa, repeats * 2)]))
-    results["figures"].append(_row("ipopt_pa_warm_options", "ms", "the same with the WARM_IPOPT options",
-                                   [1e3 * v for v in ipopt_warm_seconds(ctx_pa, repeats * 2, WARM_IPOPT)]))
-    for name, options in (("ipopt_joint_warm", None), ("ipopt_joint_warm_options", WARM_IPOPT)):
-        setting = ("PA + 3 EAs in one problem, T=20, N=20, SE, warm re-solve" if options is None
-                   else "the same with the WARM_IPOPT options")
+    results["figures"].append(_row("ipopt_pa_warm_options", "ms", "the same with the solvers.ipopt.warm_start options",
+                                   [1e3 * v for v in ipopt_warm_seconds(with_warm_ipopt(ctx_pa), repeats * 2)]))
+    for name, warm in (("ipopt_joint_warm", False), ("ipopt_joint_warm_options", True)):
+        setting = ("PA + 3 EAs in one problem, T=20, N=20, SE, warm re-solve" if not warm
+                   else "the same with the solvers.ipopt.warm_start options")
         results["figures"].append(_row(name, "ms", setting,
-                                       [1e3 * v for v in joint_warm_seconds(ctx, max(3, repeats // 2), options)]))
+                                       [1e3 * v for v in joint_warm_seconds(with_warm_ipopt(ctx) if warm else ctx,
+                                                                            max(3, repeats // 2))]))
     results["figures"].append(_row("worker_peak_mb", "MB", "fresh process, one default SE episode",
                                    [worker_peak_mb()]))
     print(f"{'figure':<22}{'median':>9}{'min':>9}{'max':>9}  {'unit':<8}{'numpy':>9}{'ratio':>7}  setting")

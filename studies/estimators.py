@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from escortopt import dynamics
+from escortopt import Team
 from escortopt import satisfaction as sat
 from escortopt.params import Config
 
@@ -37,12 +37,14 @@ def bias_rows(record: dict[str, Any], points: int = EXACT_POINTS) -> list[dict[s
     """One row per step of a stored episode: closed and exact log P_avoid of the PA's plan."""
     ep = record["episode"]
     p = ep["parameters"]
-    dyn, task = p["dynamics"], p["task"]
+    task = p["task"]
+    cfg = Config.from_dict(p)  # a stored config of any version
+    pa, dt = Team.from_config(cfg).models[0], cfg.dynamics.dt
     rec = ep["record"]
     rows = []
-    for k, (poses, plans) in enumerate(zip(rec["poses"], rec["plans"])):
-        X = dynamics.rollout(np.asarray(poses[0]), np.asarray(plans[0])[None], dyn["pa_speed"], dyn["dt"],
-                             dyn["u_max"])[:, 1:, :2]
+    states = rec.get("states") or rec["poses"]  # full states (poses in records before they were kept)
+    for k, (state, plans) in enumerate(zip(states, rec["plans"])):
+        X = pa.positions(np.asarray(state[0], float), np.asarray(plans[0], float).reshape(1, -1, pa.nu), dt)
         mean, var = np.asarray(rec["belief_mean"][k]), np.asarray(rec["belief_var"][k])
         closed = float(sat.log_avoid_closed(X, mean, var, task["p_obstacle"], task["object_radius"])[0])
         exact = float(sat.log_avoid_exact(X, mean, var, task["p_obstacle"], task["object_radius"], points)[0])

@@ -175,3 +175,40 @@ def draw_comms(rows: list[dict[str, Any]], path, rounds: int = 2) -> Path:
     fig.suptitle(f"Dec-CEM with a degraded channel, 2 escorts ({'/'.join(map(str, n))} environments per point)")
     fig.tight_layout()
     return _save(fig, path)
+
+
+PA_STYLE = {"unicycle": ("unicycle PA", "#9ecae1", ""), "bicycle": ("bicycle PA", "#3182bd", "//")}
+
+
+def draw_vehicles(summary: list[dict[str, Any]], path) -> Path:
+    """Failure rate (Wilson 95% intervals) and median time to goal per method and team size,
+    the unicycle PA beside the bicycle PA."""
+    cells = sorted({(r["escorts"], r["method"]) for r in summary},
+                   key=lambda c: (c[0], list(METHOD_STYLE).index(c[1]) if c[1] in METHOD_STYLE else 9))
+    fig = Figure(figsize=(13, 4.2))
+    axes = fig.subplots(1, 2)
+    x = np.arange(len(cells))
+    for j, pa in enumerate(PA_STYLE):
+        rows = [next((r for r in summary if (r["escorts"], r["method"]) == c and r["pa_model"] == pa), None)
+                for c in cells]
+        label, color, hatch = PA_STYLE[pa]
+        off = (j - 0.5) * 0.4
+        v = np.array([np.nan if r is None else r["failure_rate"] for r in rows])
+        err = np.array([[0, 0] if r is None else [r["failure_rate"] - r["failure_lo"], r["failure_hi"] - r["failure_rate"]]
+                        for r in rows]).T
+        axes[0].bar(x + off, v, 0.38, yerr=np.clip(err, 0, None), capsize=3, color=color, hatch=hatch, label=label,
+                    edgecolor="black", linewidth=0.5)
+        t = np.array([np.nan if r is None or r["time_to_goal_median"] is None else r["time_to_goal_median"]
+                      for r in rows])
+        axes[1].bar(x + off, t, 0.38, color=color, hatch=hatch, label=label, edgecolor="black", linewidth=0.5)
+    names = [f"{METHOD_STYLE.get(m, (m,))[0]}\n{e} EA" + ("s" if e > 1 else "") for e, m in cells]
+    for ax, ylabel in zip(axes, ("PA failure rate (collision)", "median time to goal [s]")):
+        ax.set_xticks(x, names, fontsize=8)
+        ax.set_ylabel(ylabel)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylim(0, 1)
+    axes[0].legend(loc="upper right")
+    n = max((r["envs"] for r in summary), default=0)
+    fig.suptitle(f"Bicycle PA against unicycle PA, unicycle escorts ({n} environments per cell)")
+    fig.tight_layout()
+    return _save(fig, path)

@@ -53,7 +53,7 @@ def problem_set(base: Config, n_problems: int = 50, n_envs: int = 4, stride: int
         team = Team.from_config(cfg)
         for k in range(0, len(res.times), stride):
             belief = Belief(mean=res.belief_mean[k], info=1.0 / res.belief_var[k])
-            ctx = PlanningContext(cfg, team, res.poses[k].copy(), belief, (True,) * len(team))
+            ctx = PlanningContext(cfg, team, tuple(x.copy() for x in res.states[k]), belief, (True,) * len(team))
             for robot in (0, team.escorts[0]):
                 plans = {o: res.plans[k][o] for o in range(len(team)) if o != robot}
                 found.append({"env": env, "step": k, "robot": robot, "role": team.roles[robot],
@@ -80,8 +80,9 @@ def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed
         planner = replace(ctx.config.planner, samples=samples, elites=max(2, samples // 10))
         ctx = replace(ctx, config=ctx.config.replace(planner=planner))
     cfg = ctx.config
-    std = np.full(cfg.planner.horizon, cfg.planner.min_std)
-    others = {o: (np.asarray(plan, float), std) for o, plan in problem["plans"].items()}
+    models = ctx.team.models
+    others = {o: (np.asarray(plan, float), np.broadcast_to(cfg.planner.min_std * models[o].half_range, np.shape(plan)))
+              for o, plan in problem["plans"].items()}
     s = make_solver(solver, cfg, np.random.default_rng(seed))
     t0 = time.perf_counter()
     try:
@@ -91,7 +92,7 @@ def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed
         plan = s.finish()
         ok, status, U = bool(plan.stats.get("success")), str(plan.stats.get("status")), plan.controls
     except Exception as exc:  # a failure is data
-        ok, status, U = False, f"{type(exc).__name__}: {exc}", np.zeros(cfg.planner.horizon)
+        ok, status, U = False, f"{type(exc).__name__}: {exc}", np.zeros((cfg.planner.horizon, models[problem["robot"]].nu))
     elapsed = time.perf_counter() - t0
     return {"solver": solver if samples is None else f"cem-{samples}", "family": solver,
             "samples": samples, "success": ok, "status": status, "time_s": elapsed,

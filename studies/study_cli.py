@@ -267,8 +267,34 @@ def format_comms(rows, tests) -> str:
     return "\n".join(lines)
 
 
+def cmd_vehicles(args) -> int:
+    from . import vehicles as vs
+    from .figures import draw_vehicles
+
+    envs, n_problems = (vs.FULL_ENVS, 100) if args.full else (args.envs, args.problems)
+    if envs < 1 or n_problems < 1:
+        raise ConfigError(f"envs and problems must be integers >= 1, got {envs} and {n_problems}")
+    base = load_config(args.config)
+    store = open_store(args)
+    records = list(run_specs(args, vs.closed_loop_runs(base, envs, base_seed=args.base_seed), store).values())
+    summary, pairs = vs.summarise(records)
+    out = Path(args.out)
+    write_csv(summary, out / "summary.csv")
+    write_csv(pairs, out / "pairwise.csv")
+    open_summary = None
+    if not args.skip_open:
+        print(f"open loop: {n_problems} problems of bicycle robots ...")
+        rows, open_summary = vs.open_loop(base, n_problems, progress=not args.quiet)
+        write_csv(rows, out / "open_loop.csv")
+        write_csv(open_summary, out / "open_loop_summary.csv")
+    png = draw_vehicles(summary, out / "vehicles.png")
+    print(vs.format_tables(summary, pairs, open_summary))
+    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
+    return 0
+
+
 def add_study_parser(sub) -> None:
-    study = sub.add_parser("study", help="run a sweep-backed study (fig3, fig4, estimators, solvers, comms)")
+    study = sub.add_parser("study", help="run a sweep-backed study (fig3, fig4, estimators, solvers, comms, vehicles)")
     ssub = study.add_subparsers(dest="study", required=True)
 
     f3 = ssub.add_parser("fig3", help="PA failure rate per method and team size (paper Fig. 3)")
@@ -298,6 +324,14 @@ def add_study_parser(sub) -> None:
     co.add_argument("--full", action="store_true", help="100 environments per point")
     add_engine_args(co, "out/comms")
     co.set_defaults(func=cmd_comms)
+
+    ve = ssub.add_parser("vehicles", help="bicycle PA against the unicycle PA (blind, SE, MI-UCB, 1-3 escorts)")
+    ve.add_argument("--envs", type=int, default=10, help="environments per cell (default: 10)")
+    ve.add_argument("--problems", type=int, default=30, help="open-loop bicycle problems (default: 30)")
+    ve.add_argument("--full", action="store_true", help="100 environments per cell and 100 open-loop problems")
+    ve.add_argument("--skip-open", action="store_true", help="only the closed-loop part")
+    add_engine_args(ve, "out/vehicles")
+    ve.set_defaults(func=cmd_vehicles)
 
     es = ssub.add_parser("estimators", help="closed-form versus exact avoid probability: bias and outcomes")
     es.add_argument("--envs", type=int, default=6, help="environments (default: 6; 100 for the full study)")

@@ -50,16 +50,23 @@ def env_seed(base_seed: int, env: int) -> int:
 
 
 def set_field(cfg: Config, dotted: str, value: Any) -> Config:
-    """A copy of cfg with ``section.field`` (or a top-level field) set; validated."""
+    """A copy of cfg with ``section.field`` or ``section.table.field`` (``robots.pa.model``)
+    or a top-level field set; validated."""
     parts = dotted.split(".")
     if len(parts) == 1:
         return cfg.replace(**{parts[0]: value})
-    if len(parts) != 2 or not hasattr(cfg, parts[0]) or not dataclasses.is_dataclass(getattr(cfg, parts[0])):
-        raise ConfigError(f"grid axis {dotted!r} must be 'field' or 'section.field'")
-    section = getattr(cfg, parts[0])
-    if parts[1] not in {f.name for f in dataclasses.fields(section)}:
-        raise ConfigError(f"grid axis {dotted!r}: {parts[0]} has no field {parts[1]!r}")
-    return cfg.replace(**{parts[0]: dataclasses.replace(section, **{parts[1]: value})})
+
+    def put(obj, names: list[str]):
+        if not dataclasses.is_dataclass(obj) or names[0] not in {f.name for f in dataclasses.fields(obj)}:
+            raise ConfigError(f"grid axis {dotted!r} must name a field ('field', 'section.field' or "
+                              f"'section.table.field'); no {names[0]!r} there")
+        if len(names) == 1:
+            return dataclasses.replace(obj, **{names[0]: value})
+        return dataclasses.replace(obj, **{names[0]: put(getattr(obj, names[0]), names[1:])})
+
+    if len(parts) > 3:
+        raise ConfigError(f"grid axis {dotted!r} must be 'field', 'section.field' or 'section.table.field'")
+    return put(cfg, parts)
 
 
 def run_key(config: dict[str, Any], solver: Any, keep_episode: bool) -> str:
