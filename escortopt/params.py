@@ -392,15 +392,32 @@ def _build(cls, data: dict[str, Any], prefix: str):
         raise ConfigError(str(exc)) from None
 
 
+def read_config_text(path: str | Path) -> str:
+    """The text of a config file, or a one-line :class:`ConfigError` naming the file: it is
+    missing, a directory, unreadable or not UTF-8 text."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(p)!r} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {str(p)!r} is a directory, not a file") from None
+    except (OSError, ValueError) as exc:  # permission denied, an I/O error, a NUL in the name
+        raise ConfigError(f"config file {str(p)!r} cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file {str(p)!r} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                          f"{exc.start})") from None
+
+
 def load_config(path: str | Path | None = None, **overrides: Any) -> Config:
     """Read a TOML file (optional) and apply top-level overrides (None values ignored)."""
     data: dict[str, Any] = {}
     if path is not None:
         p = Path(path)
         try:
-            data = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file {str(p)!r} does not exist") from None
+            data = tomllib.loads(read_config_text(p))
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
     for key, value in overrides.items():
