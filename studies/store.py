@@ -3,13 +3,15 @@
 Only the parent process writes.  Every record is written as one line, flushed and fsynced
 before the next run is awaited, so a sweep that is killed loses at most the runs that
 were still executing.  A truncated last line (a kill in the middle of a write) is
-tolerated on reading.  A key may appear more than once (a failed run that was retried on
-``--resume``); the LAST record of a key is the one that counts.  A store whose name ends
-in ``.gz`` (a compressed copy, for committing large stores) can be read, not appended to.
+tolerated on reading; a write that fails (a full disk) is cut back, leaving no torn
+line.  A key may appear more than once (a failed run that was retried on ``--resume``);
+the LAST record of a key is the one that counts.  A store whose name ends in ``.gz`` (a
+compressed copy, for committing large stores) can be read, not appended to.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import gzip
 import json
@@ -26,15 +28,25 @@ class ResultStore:
         self.path = Path(path)
 
     def append(self, record: dict[str, Any]) -> None:
-        """Write one record as one line, then flush and fsync."""
+        """Write one record as one line (one write call), then fsync.  If writing fails (a
+        full disk), the file is cut back to its previous size, so that no torn line is left,
+        and the OSError is raised."""
         if self.path.suffix == ".gz":
             raise ValueError(f"{self.path}: a compressed store is read-only")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        line = json.dumps(record, allow_nan=False, separators=(",", ":"))
-        with self.path.open("a", encoding="utf-8") as fh:
-            fh.write(line + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+        data = (json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n").encode("utf-8")
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        try:
+            size = os.fstat(fd).st_size
+            try:
+                _write_all(fd, data)
+                os.fsync(fd)
+            except OSError:
+                with contextlib.suppress(OSError):
+                    os.ftruncate(fd, size)
+                raise
+        finally:
+            os.close(fd)
 
     def records(self) -> list[dict[str, Any]]:
         """Every complete record in file order; an unreadable last line is skipped."""
@@ -74,6 +86,13 @@ class ResultStore:
         if data and not data.endswith(b"\n"):
             cut = data.rfind(b"\n") + 1
             self.path.write_bytes(data[:cut])
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    """One write call (a short write, as when the disk fills, is continued or fails)."""
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
 
 
 def stored_results(directory: str | Path) -> Path:

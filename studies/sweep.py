@@ -12,7 +12,8 @@ run's environment, and every method meets the same environments.
 
 :func:`execute` runs the specs in a local process pool (spawn start method, ``workers``
 processes) or on a Dask cluster through its ``concurrent.futures`` executor, and hands
-every finished record to the parent, which appends it to the :class:`ResultStore`.  A
+every finished record to the parent, which appends it to the :class:`ResultStore` (a
+write that fails, as on a full disk, stops the sweep with a ConfigError naming the store).  A
 run that raises is recorded with its error and the sweep goes on.  A worker that dies
 (killed, out of memory) breaks a local pool: the runs that were executing are re-run one
 at a time in a fresh process to find the one that killed it; a run that kills its worker
@@ -22,6 +23,7 @@ twice is recorded as failed; every other run goes on, and no finished record is 
 from __future__ import annotations
 
 import dataclasses
+import errno
 import functools
 import hashlib
 import itertools
@@ -200,7 +202,13 @@ def execute(specs: Iterable[RunSpec], store: ResultStore, *, workers: int = 2, e
         bar = tqdm(total=len(specs), initial=counts["skipped"], unit="run", desc=specs[0].study if specs else "")
 
     def record(rec: dict[str, Any]) -> None:
-        store.append(rec)
+        try:
+            store.append(rec)
+        except OSError as exc:  # the sweep stops; the records written so far stay whole
+            full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+            raise ConfigError(f"{store.path}: {'disk full' if full else 'cannot append a record'} "
+                              f"({exc.strerror or exc}); the sweep stopped, the runs recorded so far are kept "
+                              "(--resume continues)") from None
         counts["ok" if rec["status"] == "ok" else "error"] += 1
         if bar is not None:
             bar.update(1)
