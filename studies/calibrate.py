@@ -18,6 +18,8 @@ from pathlib import Path
 
 from escortopt.params import Config, load_config
 
+from .files import check_output_dir
+
 ROWS = (
     ("no objects", "blind", 0, {"n_objects": 0}),
     ("known objects (oracle)", "blind", 0, {"prior_variance": 1e-6}),
@@ -54,6 +56,7 @@ def run_calibration(seeds: int = 10, workers: int = 2, out: Path = Path("out"),
     from tqdm import tqdm
 
     base = load_config(config_path)
+    check_output_dir(out)  # before the episodes, not after them
     jobs = calibration_jobs(base, seeds)
     results = []
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:

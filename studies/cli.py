@@ -9,7 +9,10 @@
     escortopt study fig3 [--envs N | --full] [--escorts 1,2,3] [--workers W] [--engine local|dask] [--resume]
 
 Bad input (an unknown method, a negative variance, a horizon below 1, ...) is reported
-as ``error: <field> must be ...`` before any work, with exit status 2 and no traceback.
+as ``error: <field> must be ...`` before any work, with exit status 2 and no traceback;
+so is a file named on the command line that cannot be used (a config that is missing or
+not TOML, an output directory that cannot be written, a store of another study or one
+that another sweep holds: see :mod:`studies.files`).
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ import sys
 from pathlib import Path
 
 from escortopt.params import METHODS, ConfigError, load_config
+
+from .files import check_output_dir, check_output_file
 
 
 def parse_solver(text: str):
@@ -62,8 +67,7 @@ def cmd_run(args) -> int:
     if args.centralised and (args.solver != "cem" or args.decentralised != "in-process"):
         raise ConfigError("--centralised plans every robot in one IPOPT problem: it takes no --solver "
                           "or --decentralised")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(args.out)
     result = _episode(cfg, progress=not args.quiet, solver=solver, processes=args.decentralised == "processes",
                       centralised=args.centralised)
     data = {"solver": "centralised-ipopt" if args.centralised else solver,
@@ -89,6 +93,9 @@ def cmd_run(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import run_bench
 
+    for path in (args.json, args.markdown):
+        if path is not None:
+            check_output_file(path)
     run_bench(repeats=args.repeats, json_path=args.json, scaling=args.scaling, markdown_path=args.markdown,
               breakdown=args.breakdown)
     return 0
@@ -115,6 +122,7 @@ def cmd_export(args) -> int:
         if getattr(args, name) < 1:
             print(f"error: --{name} must be an integer >= 1, got {getattr(args, name)}", file=sys.stderr)
             return 2
+    check_output_dir(args.out)
     written = export_models(args.out, args.horizon, args.objects, args.escorts, c_code=not args.no_c)
     print(f"wrote {len(written)} files to {args.out}: " + ", ".join(p.name for p in written))
     return 0

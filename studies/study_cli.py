@@ -12,6 +12,7 @@ from typing import Any
 
 from escortopt.params import METHODS, ConfigError, load_config
 
+from .files import check_output_dir
 from .store import ResultStore, flatten, write_csv
 from .sweep import execute
 
@@ -47,7 +48,7 @@ def add_engine_args(p: argparse.ArgumentParser, default_out: str) -> None:
 
 
 def open_store(args) -> ResultStore:
-    out = Path(args.out)
+    out = check_output_dir(args.out, "study directory")
     store = ResultStore(out / "results.jsonl")
     if store.path.exists() and not (args.resume or args.fresh):
         raise ConfigError(f"{store.path} exists: pass --resume to continue it or --fresh to start over")

@@ -58,6 +58,106 @@ def tiny(tmp_path):
     return path
 
 
+# ---------------------------------------------------------------------------- config files
+
+
+def _unreadable(path, monkeypatch):
+    path.write_text(TINY)
+    path.chmod(0)
+    if os.geteuid() == 0:  # root reads it anyway: make reading it fail as it would for a user
+        real = pathlib.Path.read_bytes
+
+        def read_bytes(self):
+            if self == path:
+                raise PermissionError(errno.EACCES, "Permission denied", str(self))
+            return real(self)
+
+        monkeypatch.setattr(pathlib.Path, "read_bytes", read_bytes)
+
+
+CONFIG_CASES = {
+    "missing": (lambda p, mp: None, "does not exist"),
+    "directory": (lambda p, mp: p.mkdir(), "is a directory"),
+    "unreadable": (_unreadable, "cannot be read (Permission denied)"),
+    "not utf-8": (lambda p, mp: p.write_bytes(b"[planner]\nsamples = 30 # \xff\xfe\n"), "not UTF-8 text"),
+    "not toml": (lambda p, mp: p.write_text("[planner\nsamples = 30\n"), "is not valid TOML"),
+}
+
+
+@pytest.mark.parametrize("case", CONFIG_CASES)
+@pytest.mark.parametrize("command", [["run", "--quiet"], ["config"], FIG3, ["calibrate", "--seeds", "1"],
+                                     ["study", "solvers", "--quiet"]])
+def test_a_bad_config_file_is_one_line_naming_it(case, command, tmp_path, monkeypatch, capsys, no_work):
+    path = tmp_path / "c.toml"
+    make, reason = CONFIG_CASES[case]
+    make(path, monkeypatch)
+    out = tmp_path / "out"
+    args = command + ["--config", str(path)] + ([] if command == ["config"] else ["--out", str(out)])
+    assert main(args) == 2
+    assert reason in one_error_line(capsys, f"config file {str(path)!r}")
+    assert not out.exists()
+
+
+def test_a_bad_config_file_exits_2_without_traceback_as_a_process(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n")
+    proc = subprocess.run([sys.executable, "-m", "studies.cli", "config", "--config", str(path)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr == f"error: config file {str(path)!r} is not UTF-8 text (byte 0x89 at offset 0)\n"
+
+
+# ---------------------------------------------------------------------------- output directories
+
+
+def _unwritable(path, monkeypatch):
+    path.mkdir(parents=True)
+    path.chmod(0o555)
+    if os.geteuid() == 0:  # root writes anyway: make the write test fail as it would for a user
+        import studies.files
+
+        def refuse(*args, dir=None, **kwargs):
+            raise PermissionError(errno.EACCES, "Permission denied", str(dir))
+
+        monkeypatch.setattr(studies.files.tempfile, "NamedTemporaryFile", refuse)
+
+
+OUT_CASES = {
+    "under a file": (lambda p, mp: p.parent.write_text("x"), "cannot be created (Not a directory)"),
+    "a file": (lambda p, mp: p.parent.mkdir() or p.write_text("x"), "is not a directory"),
+    "unwritable": (_unwritable, "cannot be written (Permission denied)"),
+}
+OUT_COMMANDS = {
+    "run": ["run", "--quiet", "--out"],
+    "fig3": FIG3 + ["--out"],
+    "solvers": ["study", "solvers", "--quiet", "--out"],
+    "calibrate": ["calibrate", "--seeds", "1", "--out"],
+    "export": ["export", "--out"],
+    "bench json": ["bench", "--json"],
+}
+
+
+@pytest.mark.parametrize("case", OUT_CASES)
+@pytest.mark.parametrize("command", OUT_COMMANDS)
+def test_a_bad_output_directory_is_one_line_naming_it(case, command, tmp_path, monkeypatch, capsys, no_work, tiny):
+    out = tmp_path / "sub" / "out"
+    make, reason = OUT_CASES[case]
+    make(out, monkeypatch)
+    target = out / "bench.json" if command == "bench json" else out
+    extra = ["--config", str(tiny)] if command in ("run", "fig3", "solvers", "calibrate") else []
+    try:
+        assert main(OUT_COMMANDS[command] + [str(target)] + extra) == 2
+        assert reason in one_error_line(capsys, repr(str(out)))
+    finally:
+        if out.is_dir():
+            out.chmod(0o755)
+
+
+def test_an_output_file_that_is_a_directory_is_refused(tmp_path, capsys, no_work):
+    assert main(["bench", "--markdown", str(tmp_path)]) == 2
+    assert "is a directory" in one_error_line(capsys, repr(str(tmp_path)))
+
+
 # ---------------------------------------------------------------------------- a full disk
 
 
