@@ -7,12 +7,13 @@ record per finished run), tidy CSV tables and the figure drawn from them.
 from __future__ import annotations
 
 import argparse
+import contextlib
 from pathlib import Path
 from typing import Any
 
 from escortopt.params import METHODS, ConfigError, load_config
 
-from .files import check_output_dir
+from .files import check_output_dir, check_store, store_lock
 from .store import ResultStore, flatten, write_csv
 from .sweep import execute
 
@@ -47,14 +48,23 @@ def add_engine_args(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def open_store(args) -> ResultStore:
+@contextlib.contextmanager
+def open_store(args, study: str):
+    """The study's store, checked before any work and locked for the body: the output
+    directory can be written, no other sweep holds the store, and a store to resume holds
+    records of this study (see :mod:`studies.files`)."""
     out = check_output_dir(args.out, "study directory")
     store = ResultStore(out / "results.jsonl")
-    if store.path.exists() and not (args.resume or args.fresh):
-        raise ConfigError(f"{store.path} exists: pass --resume to continue it or --fresh to start over")
-    if args.fresh and store.path.exists():
-        store.path.unlink()
-    return store
+    with store_lock(store):
+        if store.path.exists() and not (args.resume or args.fresh):
+            raise ConfigError(f"{store.path} exists: pass --resume to continue it or --fresh to start over")
+        if args.fresh and store.path.exists():
+            if not store.path.is_file():
+                raise ConfigError(f"{store.path}: not a store (not a file); --fresh only discards a store")
+            store.path.unlink()
+        if args.resume:
+            check_store(store, study)
+        yield store
 
 
 def run_specs(args, specs, store: ResultStore) -> dict:
@@ -75,8 +85,8 @@ def cmd_fig3(args) -> int:
         raise ConfigError(f"envs must be an integer >= 1, got {envs}")
     study = fig3_study(load_config(args.config), envs=envs, escorts=args.escorts, methods=args.methods,
                        base_seed=args.base_seed)
-    store = open_store(args)
-    records = list(run_specs(args, study.runs(), store).values())
+    with open_store(args, study.name) as store:
+        records = list(run_specs(args, study.runs(), store).values())
     summary, pairwise = summarise(records, args.escorts, args.methods)
     out = Path(args.out)
     write_csv([flatten(r) for r in records], out / "runs.csv")
@@ -135,8 +145,8 @@ def cmd_fig4(args) -> int:
     study = Study(name="fig4", base=base, axes={"method": list(FIG4_METHODS), "escorts": [2]}, envs=args.env + 1,
                   base_seed=args.base_seed, keep_episode=True)
     specs = [s for s in study.runs() if s.tags["env"] == args.env]
-    store = open_store(args)
-    episodes = fig4_episodes(run_specs(args, specs, store).values())
+    with open_store(args, study.name) as store:
+        episodes = fig4_episodes(run_specs(args, specs, store).values())
     out = Path(args.out)
     for m, ep in episodes.items():
         (out / "episodes").mkdir(parents=True, exist_ok=True)
@@ -153,8 +163,8 @@ def cmd_estimators(args) -> int:
     from .figures import draw_estimator_bias
 
     study = est.estimator_study(load_config(args.config), envs=args.envs, base_seed=args.base_seed)
-    store = open_store(args)
-    records = list(run_specs(args, study.runs(), store).values())
+    with open_store(args, study.name) as store:
+        records = list(run_specs(args, study.runs(), store).values())
     bias, outcome, pairs = est.summarise(records)
     out = Path(args.out)
     write_csv(bias, out / "bias.csv")
@@ -194,21 +204,21 @@ def cmd_solvers(args) -> int:
         raise ConfigError(f"problems and envs must be integers >= 1, got {n_problems} and {envs}")
     base = load_config(args.config)
     out = Path(args.out)
-    store = open_store(args)  # fails early if the closed-loop store exists without --resume
-    print(f"open loop: collecting {n_problems} problems from closed-loop episodes ...")
-    problems = ss.problem_set(base, n_problems)
-    rows = ss.open_loop(problems, progress=not args.quiet)
-    summary = ss.open_loop_summary(rows)
-    write_csv(rows, out / "open_loop.csv")
-    write_csv(summary, out / "open_loop_summary.csv")
-    png = draw_solver_pareto(summary, out / "solvers.png")
-    print(format_open_loop(summary))
-    if not args.skip_closed:
-        records = list(run_specs(args, ss.closed_loop_runs(base, envs, base_seed=args.base_seed), store).values())
-        closed, pairs = ss.closed_loop_summary(records)
-        write_csv(closed, out / "closed_loop_summary.csv")
-        write_csv(pairs, out / "closed_loop_pairwise.csv")
-        print(format_closed_loop(closed, pairs))
+    with open_store(args, "solvers") as store:  # fails early (a bad store, a running sweep), held to the end
+        print(f"open loop: collecting {n_problems} problems from closed-loop episodes ...")
+        problems = ss.problem_set(base, n_problems)
+        rows = ss.open_loop(problems, progress=not args.quiet)
+        summary = ss.open_loop_summary(rows)
+        write_csv(rows, out / "open_loop.csv")
+        write_csv(summary, out / "open_loop_summary.csv")
+        png = draw_solver_pareto(summary, out / "solvers.png")
+        print(format_open_loop(summary))
+        if not args.skip_closed:
+            records = list(run_specs(args, ss.closed_loop_runs(base, envs, base_seed=args.base_seed), store).values())
+            closed, pairs = ss.closed_loop_summary(records)
+            write_csv(closed, out / "closed_loop_summary.csv")
+            write_csv(pairs, out / "closed_loop_pairwise.csv")
+            print(format_closed_loop(closed, pairs))
     print(f"wrote {out / 'open_loop.csv'}, {out / 'open_loop_summary.csv'}, {png}"
           + ("" if args.skip_closed else f", {out / 'closed_loop_summary.csv'}, {out / 'closed_loop_pairwise.csv'}"))
     return 0
@@ -244,8 +254,8 @@ def cmd_comms(args) -> int:
     if envs < 1:
         raise ConfigError(f"envs must be an integer >= 1, got {envs}")
     base = load_config(args.config)
-    store = open_store(args)
-    records = list(run_specs(args, cs.comms_runs(base, envs, args.base_seed), store).values())
+    with open_store(args, "comms") as store:
+        records = list(run_specs(args, cs.comms_runs(base, envs, args.base_seed), store).values())
     rows, tests = cs.summarise(records)
     out = Path(args.out)
     write_csv(rows, out / "summary.csv")

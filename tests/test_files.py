@@ -158,6 +158,115 @@ def test_an_output_file_that_is_a_directory_is_refused(tmp_path, capsys, no_work
     assert "is a directory" in one_error_line(capsys, repr(str(tmp_path)))
 
 
+# ---------------------------------------------------------------------------- stores to resume
+
+
+def _store(out, lines: bytes):
+    out.mkdir()
+    (out / "results.jsonl").write_bytes(lines)
+
+
+def _rec(study, key="k1"):
+    return json.dumps({"key": key, "study": study, "status": "ok"}).encode() + b"\n"
+
+
+STORE_CASES = {
+    "another study": (lambda out: _store(out, _rec("fig3") + _rec("fig4", "k2")), "record 2 is of study 'fig4'"),
+    "not json lines": (lambda out: _store(out, b"method,escorts\nse,2\nblind,0\n"), "line 1 is not valid JSON"),
+    "json, not records": (lambda out: _store(out, b"[1, 2]\n{}\n"), "record 1 is not a run record"),
+    "not utf-8": (lambda out: _store(out, b"\x1f\x8b\x08\x00 gzip bytes\n"), "not UTF-8 text"),
+    "a directory": (lambda out: (out / "results.jsonl").mkdir(parents=True), "not a file"),
+}
+
+
+@pytest.mark.parametrize("case", STORE_CASES)
+def test_resuming_a_store_of_another_study_is_refused(case, tmp_path, capsys, no_work, tiny):
+    out = tmp_path / "out"
+    make, reason = STORE_CASES[case]
+    make(out)
+    store = out / "results.jsonl"
+    before = store.read_bytes() if store.is_file() else None
+    assert main(FIG3 + ["--config", str(tiny), "--out", str(out), "--resume"]) == 2
+    assert reason in one_error_line(capsys, f"{store}: not a store of study 'fig3'")
+    assert (store.read_bytes() if store.is_file() else None) == before  # not repaired, not touched
+
+
+def test_resuming_a_store_of_this_study_with_a_torn_last_line_is_accepted(tmp_path, monkeypatch, capsys, tiny):
+    out = tmp_path / "out"
+    _store(out, _rec("fig3") + b'{"key": "k2", "st')
+    monkeypatch.setattr(study_cli, "execute", functools.partial(sweep.execute, worker_fn=sweep_helpers.instant))
+    assert main(FIG3 + ["--config", str(tiny), "--out", str(out), "--resume"]) == 0
+    assert len(ResultStore(out / "results.jsonl").records()) == 3  # the torn line repaired, two runs added
+
+
+def test_fresh_refuses_to_discard_a_directory(tmp_path, capsys, no_work, tiny):
+    out = tmp_path / "out"
+    (out / "results.jsonl").mkdir(parents=True)
+    assert main(FIG3 + ["--config", str(tiny), "--out", str(out), "--fresh"]) == 2
+    one_error_line(capsys, out / "results.jsonl")
+    assert (out / "results.jsonl").is_dir()
+
+
+# ---------------------------------------------------------------------------- the store lock
+
+
+def _hold_lock(out):
+    out.mkdir(exist_ok=True)
+    fd = os.open(out / "results.jsonl.lock", os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise
+    return fd
+
+
+@pytest.mark.parametrize("flags", [[], ["--resume"], ["--fresh"]])
+def test_a_second_sweep_on_a_locked_store_refuses(flags, tmp_path, capsys, no_work, tiny):
+    out = tmp_path / "out"
+    fd = _hold_lock(out)
+    ResultStore(out / "results.jsonl").append({"key": "k1", "study": "fig3", "status": "ok"})
+    before = (out / "results.jsonl").read_bytes()
+    try:
+        assert main(FIG3 + ["--config", str(tiny), "--out", str(out)] + flags) == 2
+        assert "another sweep is running" in one_error_line(capsys, out / "results.jsonl")
+        assert (out / "results.jsonl").read_bytes() == before  # --fresh did not discard it
+        # the solver study refuses before its open-loop part too
+        assert main(["study", "solvers", "--quiet", "--config", str(tiny), "--out", str(out), "--resume"]) == 2
+        one_error_line(capsys, out / "results.jsonl")
+    finally:
+        os.close(fd)
+
+
+def test_a_second_sweep_process_refuses_while_the_lock_is_held(tmp_path, tiny):
+    out = tmp_path / "out"
+    fd = _hold_lock(out)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "studies.cli", *FIG3, "--config", str(tiny), "--out", str(out),
+                               "--resume"], capture_output=True, text=True, timeout=120)
+    finally:
+        os.close(fd)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.startswith(f"error: {out / 'results.jsonl'}: another sweep") and proc.stderr.count("\n") == 1
+    assert not (out / "results.jsonl").exists()
+
+
+def test_the_lock_is_held_for_the_whole_sweep_and_released_after(tmp_path, monkeypatch, tiny):
+    out = tmp_path / "out"
+    seen = []
+
+    def execute(specs, store, **kw):
+        with pytest.raises(BlockingIOError):
+            os.close(_hold_lock(out))
+        seen.append(len(specs))
+        return sweep.execute(specs, store, **kw, worker_fn=sweep_helpers.instant)
+
+    monkeypatch.setattr(study_cli, "execute", execute)
+    assert main(FIG3 + ["--config", str(tiny), "--out", str(out)]) == 0
+    assert seen == [2]
+    os.close(_hold_lock(out))  # released: a later sweep may take it
+
+
 # ---------------------------------------------------------------------------- a full disk
 
 
