@@ -286,18 +286,18 @@ def cmd_vehicles(args) -> int:
     if envs < 1 or n_problems < 1:
         raise ConfigError(f"envs and problems must be integers >= 1, got {envs} and {n_problems}")
     base = load_config(args.config)
-    store = open_store(args)
-    records = list(run_specs(args, vs.closed_loop_runs(base, envs, base_seed=args.base_seed), store).values())
-    summary, pairs = vs.summarise(records)
     out = Path(args.out)
-    write_csv(summary, out / "summary.csv")
-    write_csv(pairs, out / "pairwise.csv")
     open_summary = None
-    if not args.skip_open:
-        print(f"open loop: {n_problems} problems of bicycle robots ...")
-        rows, open_summary = vs.open_loop(base, n_problems, progress=not args.quiet)
-        write_csv(rows, out / "open_loop.csv")
-        write_csv(open_summary, out / "open_loop_summary.csv")
+    with open_store(args, "vehicles") as store:
+        records = list(run_specs(args, vs.closed_loop_runs(base, envs, base_seed=args.base_seed), store).values())
+        summary, pairs = vs.summarise(records)
+        write_csv(summary, out / "summary.csv")
+        write_csv(pairs, out / "pairwise.csv")
+        if not args.skip_open:
+            print(f"open loop: {n_problems} problems of bicycle robots ...")
+            rows, open_summary = vs.open_loop(base, n_problems, progress=not args.quiet)
+            write_csv(rows, out / "open_loop.csv")
+            write_csv(open_summary, out / "open_loop_summary.csv")
     png = draw_vehicles(summary, out / "vehicles.png")
     print(vs.format_tables(summary, pairs, open_summary))
     print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
