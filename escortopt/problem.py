@@ -126,12 +126,17 @@ class PlanningContext:
         """Planned positions (K, T, 2) of robot r under controls U (K, T, nu), excluding now."""
         return self.team.models[r].positions(self.states[r], U, self.config.dynamics.dt, self.fast)
 
+    @property
+    def active_principals(self) -> tuple[int, ...]:
+        """The principals still planning (not yet at their goals)."""
+        return tuple(p for p in self.team.principals if self.active[p])
+
     def problem(self, r: int) -> RobotProblem:
         """Robot r's reward inputs (see :class:`RobotProblem`)."""
         team = self.team
         if team.roles[r] == PA:
             return RobotProblem(r, PA, self.belief_of(r), team.goals[team.principals.index(r)], (), ())
-        pas = tuple(p for p in team.principals if self.active[p]) if self.config.method in ("si", "se") else ()
+        pas = self.active_principals if self.config.method in ("si", "se") else ()
         return RobotProblem(r, EA, self.belief_of(r), None, pas, tuple(e for e in team.escorts if e != r))
 
     def objective(self, r: int) -> Objective:

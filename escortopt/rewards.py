@@ -70,83 +70,31 @@ def escort_reward(method: str, pa_P: np.ndarray, belief: Belief, info_pred: np.n
     return (binary_entropy_from_log(lp_cur) - binary_entropy_from_log(lp_pred)).sum(-1)
 
 
-class EscortScorer:
-    """Escort reward of K own trajectories against K fixed joint samples of the others.
+class _Avoid:
+    """The PA samples' log avoid under the current belief and under predicted information:
+    one estimator on one backend (chosen once, by :class:`EscortScorer`)."""
 
-    pa_P: (K, A, T, 2) PA samples; other_counts: (K, N) planned in-range counts of the
-    other escorts' samples (zeros if none).  Calling with own positions (K, T, 2)
-    returns the reward (K,); it equals :func:`escort_reward` on the same inputs.
-    ``reach = (x, y, radius)``: a disk that contains every own position the scorer will
-    be called with (the compiled backend then never visits the objects out of sensing
-    range of it; see :class:`~escortopt.kernels.EscortKernel`).
-    """
+    lp_cur: np.ndarray  # (K, A)
 
-    def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts: np.ndarray,
-                 sensing_range: float, noise_std: float, p_obstacle: float, r_obj: float,
-                 estimator: str = "closed", points: int = 6, backend: str = "numpy", reach=None):
-        if method not in ESCORT_METHODS:
-            raise ValueError(f"escort method must be one of {ESCORT_METHODS}, got {method!r}")
-        self.method, self.belief = method, belief
-        self.range, self.w = sensing_range, noise_std**-2
-        self.p_obstacle, self.r_obj = p_obstacle, r_obj
-        self.estimator, self.points = estimator, points
-        self.fast = backend == "numba"
-        self._counts = kernels.visit_counts if self.fast else visit_counts
-        self.pa_P, self.other_counts = pa_P, other_counts
-        self.kernel = None
-        if self.fast and estimator == "closed":
-            # the whole call is one compiled function (counts, prediction, reward)
-            self.kernel = kernels.EscortKernel(method, belief.mean, belief.info, pa_P, other_counts, sensing_range,
-                                               noise_std, p_obstacle, r_obj, reach)
-            return
-        if method == "mi-ucb":
-            return
-        if self.fast:
-            self.Z, self.logw = sat.gauss_hermite_2d(points)
-            self.terms_cur = kernels.log_avoid_exact_terms(pa_P, belief.mean, belief.variance, self.Z, self.logw,
-                                                           p_obstacle, r_obj)
-            self.lp_cur = self.terms_cur.sum(-1)
-        elif estimator == "closed":
-            d2 = sat.sq_dist(pa_P, belief.mean)  # (K, A, T, N)
-            self.terms_cur = sat.log_avoid_terms(d2, belief.variance, p_obstacle, r_obj)  # (K, A, N)
-            self.lp_cur = self.terms_cur.sum(-1)
-            # (K, N, A, T): one contiguous row of PA distances per (sample, object) pair,
-            # so the pairs whose variance changes can be gathered cheaply
-            self.d2 = np.ascontiguousarray(d2.transpose(0, 3, 1, 2))
-        else:
-            self.lp_cur = sat.log_avoid_exact(pa_P, belief.mean, belief.variance, p_obstacle, r_obj, points)
-        self.h_cur = binary_entropy_from_log(self.lp_cur)
-        self.p_cur = np.exp(self.lp_cur)
+    def predicted(self, info_pred: np.ndarray) -> np.ndarray:
+        """log P_avoid (K, A) of every PA sample under info_pred (K, N)."""
+        raise NotImplementedError
 
-    def predicted_info(self, own_P: np.ndarray) -> np.ndarray:
-        """(K, N) information after the others' and these own planned poses."""
-        return self.belief.info + self.w * (self.other_counts + self._counts(own_P, self.belief.mean, self.range))
 
-    def __call__(self, own_P: np.ndarray) -> np.ndarray:
-        if self.kernel is not None:
-            return self.kernel(own_P)
-        info_pred = self.predicted_info(own_P)
-        if self.method == "mi-ucb":
-            return np.log(info_pred / self.belief.info).sum(-1)
-        if self.fast:
-            lp_pred = kernels.log_avoid_exact_predicted(self.pa_P, self.belief.mean, self.belief.info, info_pred,
-                                                        self.terms_cur, self.Z, self.logw, self.p_obstacle,
-                                                        self.r_obj)
-        elif self.estimator == "closed":
-            lp_pred = self._log_avoid_predicted(info_pred)
-        else:
-            lp_pred = sat.log_avoid_exact(self.pa_P, self.belief.mean, 1.0 / info_pred[:, None, :],
-                                          self.p_obstacle, self.r_obj, self.points)
-        if self.method == "si":
-            return (np.exp(lp_pred) - self.p_cur).sum(-1)
-        return (self.h_cur - binary_entropy_from_log(lp_pred)).sum(-1)
+class _ClosedNumpy(_Avoid):
+    """Closed form, numpy: only the (sample, object) pairs whose information changed are
+    recomputed; every other pair keeps its current term exactly."""
 
-    def _log_avoid_predicted(self, info_pred: np.ndarray) -> np.ndarray:
-        """Closed-form log P_avoid of every PA sample under the predicted belief (K, A).
+    def __init__(self, pa_P, belief, p_obstacle, r_obj):
+        self.belief, self.p_obstacle, self.r_obj = belief, p_obstacle, r_obj
+        d2 = sat.sq_dist(pa_P, belief.mean)  # (K, A, T, N)
+        self.terms_cur = sat.log_avoid_terms(d2, belief.variance, p_obstacle, r_obj)  # (K, A, N)
+        self.lp_cur = self.terms_cur.sum(-1)
+        # (K, N, A, T): one contiguous row of PA distances per (sample, object) pair,
+        # so the pairs whose variance changes can be gathered cheaply
+        self.d2 = np.ascontiguousarray(d2.transpose(0, 3, 1, 2))
 
-        Only the (sample, object) pairs whose information changed are recomputed; every
-        other pair keeps its current term exactly, so this equals the full evaluation.
-        """
+    def predicted(self, info_pred):
         k_idx, i_idx = np.nonzero(info_pred != self.belief.info)
         lp = self.lp_cur.copy()
         if len(k_idx) == 0:
@@ -162,3 +110,83 @@ class EscortScorer:
         for a in range(lp.shape[1]):
             lp[:, a] += np.bincount(k_idx, weights=delta[:, a], minlength=K)
         return lp
+
+
+class _ExactNumpy(_Avoid):
+    """Gauss-Hermite over each object's position, numpy."""
+
+    def __init__(self, pa_P, belief, p_obstacle, r_obj, points):
+        self.args = (pa_P, belief.mean, p_obstacle, r_obj)
+        self.points = points
+        self.lp_cur = sat.log_avoid_exact(pa_P, belief.mean, belief.variance, p_obstacle, r_obj, points)
+
+    def predicted(self, info_pred):
+        pa_P, mean, p_obstacle, r_obj = self.args
+        return sat.log_avoid_exact(pa_P, mean, 1.0 / info_pred[:, None, :], p_obstacle, r_obj, self.points)
+
+
+class _ExactKernel(_Avoid):
+    """Gauss-Hermite, compiled: unchanged pairs reuse their current terms."""
+
+    def __init__(self, pa_P, belief, p_obstacle, r_obj, points):
+        self.pa_P, self.belief, self.p_obstacle, self.r_obj = pa_P, belief, p_obstacle, r_obj
+        self.Z, self.logw = sat.gauss_hermite_2d(points)
+        self.terms_cur = kernels.log_avoid_exact_terms(pa_P, belief.mean, belief.variance, self.Z, self.logw,
+                                                       p_obstacle, r_obj)
+        self.lp_cur = self.terms_cur.sum(-1)
+
+    def predicted(self, info_pred):
+        return kernels.log_avoid_exact_predicted(self.pa_P, self.belief.mean, self.belief.info, info_pred,
+                                                 self.terms_cur, self.Z, self.logw, self.p_obstacle, self.r_obj)
+
+
+class EscortScorer:
+    """Escort reward of K own trajectories against K fixed joint samples of the others.
+
+    pa_P: (K, A, T, 2) PA samples; other_counts: (K, N) planned in-range counts of the
+    other escorts' samples (zeros if none).  Calling with own positions (K, T, 2)
+    returns the reward (K,); it equals :func:`escort_reward` on the same inputs.
+    ``reach = (x, y, radius)``: a disk that contains every own position the scorer will
+    be called with (the compiled backend then never visits the objects out of sensing
+    range of it; see :class:`~escortopt.kernels.EscortKernel`).
+
+    The strategy is chosen once, here: the compiled closed-form path is one fused kernel
+    (counts, prediction and reward in one call); every other path predicts the
+    information and asks its avoid estimator (:class:`_Avoid`: closed or exact, numpy or
+    compiled) for the PA samples' log avoid under it; MI-UCB needs no avoid estimator.
+    """
+
+    def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts: np.ndarray,
+                 sensing_range: float, noise_std: float, p_obstacle: float, r_obj: float,
+                 estimator: str = "closed", points: int = 6, backend: str = "numpy", reach=None):
+        if method not in ESCORT_METHODS:
+            raise ValueError(f"escort method must be one of {ESCORT_METHODS}, got {method!r}")
+        self.method, self.belief = method, belief
+        self.range, self.w = sensing_range, noise_std**-2
+        fast = backend == "numba"
+        self._counts = kernels.visit_counts if fast else visit_counts
+        self.other_counts = other_counts
+        self.kernel = self.avoid = None
+        if fast and estimator == "closed":
+            self.kernel = kernels.EscortKernel(method, belief.mean, belief.info, pa_P, other_counts, sensing_range,
+                                               noise_std, p_obstacle, r_obj, reach)
+        elif method != "mi-ucb":
+            self.avoid = (_ClosedNumpy(pa_P, belief, p_obstacle, r_obj) if estimator == "closed"
+                          else (_ExactKernel if fast else _ExactNumpy)(pa_P, belief, p_obstacle, r_obj, points))
+            self.h_cur = binary_entropy_from_log(self.avoid.lp_cur)
+            self.p_cur = np.exp(self.avoid.lp_cur)
+
+    def predicted_info(self, own_P: np.ndarray) -> np.ndarray:
+        """(K, N) information after the others' and these own planned poses."""
+        return self.belief.info + self.w * (self.other_counts + self._counts(own_P, self.belief.mean, self.range))
+
+    def __call__(self, own_P: np.ndarray) -> np.ndarray:
+        if self.kernel is not None:
+            return self.kernel(own_P)
+        info_pred = self.predicted_info(own_P)
+        if self.avoid is None:  # MI-UCB
+            return np.log(info_pred / self.belief.info).sum(-1)
+        lp_pred = self.avoid.predicted(info_pred)
+        if self.method == "si":
+            return (np.exp(lp_pred) - self.p_cur).sum(-1)
+        return (self.h_cur - binary_entropy_from_log(lp_pred)).sum(-1)

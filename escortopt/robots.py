@@ -89,6 +89,14 @@ class RobotModel(ABC):
         """Controls (..., nu) clipped to the bounds."""
         return np.clip(np.asarray(U, dtype=float), self.lower, self.upper)
 
+    def batch(self, U: np.ndarray) -> np.ndarray:
+        """U as a control batch (K, T, nu), checked: a clear error for any other shape."""
+        U = np.asarray(U, dtype=float)
+        if U.ndim != 3 or U.shape[2] != self.nu:
+            raise ValueError(f"{self.name} controls must be a batch (K, T, {self.nu}) of "
+                             f"({', '.join(self.control_names)}), got shape {U.shape}")
+        return U
+
     @abstractmethod
     def start(self, x: float, y: float, heading: float) -> np.ndarray:
         """The state (nx,) of a robot at rest... or cruising, as the model starts."""
@@ -185,10 +193,10 @@ class Unicycle(RobotModel):
         return dynamics.step(state, np.asarray(u, float).reshape(-1)[0], self.v, dt, self.u_max)
 
     def rollout(self, x0, U, dt):
-        return dynamics.rollout(x0, np.asarray(U, float)[..., 0], self.v, dt, self.u_max)
+        return dynamics.rollout(x0, self.batch(U)[..., 0], self.v, dt, self.u_max)
 
     def positions(self, x0, U, dt, fast=False):
-        U = np.asarray(U, dtype=float)[..., 0]
+        U = self.batch(U)[..., 0]
         if fast:
             return kernels.rollout_positions(x0, U, self.v, dt, self.u_max)
         return dynamics.rollout(x0, U, self.v, dt, self.u_max)[:, 1:, :2]
@@ -295,7 +303,7 @@ class Bicycle(RobotModel):
         return np.array([state[0] + c * np.cos(th), state[1] + c * np.sin(th), state[2] + k * s, v1])
 
     def rollout(self, x0, U, dt):
-        U = self.clip(U)
+        U = self.clip(self.batch(U))
         K, T = U.shape[:2]
         X = np.empty((K, T + 1, 4))
         X[:, 0] = x0
@@ -314,7 +322,7 @@ class Bicycle(RobotModel):
 
     def positions(self, x0, U, dt, fast=False):
         if fast:
-            return kernels.bicycle_positions(x0, U, dt, self.l_f, self.l_r, self.delta_max, self.a_min, self.a_max,
+            return kernels.bicycle_positions(x0, self.batch(U), dt, self.l_f, self.l_r, self.delta_max, self.a_min, self.a_max,
                                              self.v_max)
         return self.rollout(x0, U, dt)[:, 1:, :2]
 
@@ -469,7 +477,7 @@ class CasadiRobot(RobotModel):
         return self._batched[key]
 
     def rollout(self, x0, U, dt):
-        U = self.clip(U)
+        U = self.clip(self.batch(U))
         K, T = U.shape[:2]
         Ucols = U.transpose(2, 0, 1).reshape(self.nu, K * T)  # column k*T + t
         out = np.asarray(self._rollout_fn(T, K)(np.asarray(x0, float), Ucols, dt, self.params), dtype=float)

@@ -14,7 +14,10 @@ draws its own world with numpy (N objects uniform in [20, 80]^2 and a noisy prio
 them), builds ONE ``Opti`` problem over the T x 2 controls with the state, the belief and
 the goal as parameters, maximises the reward with IPOPT under the control bounds and the
 speed bounds at the rollout's nodes, and closes the loop with ``bicycle_step``.  Each
-step only sets the parameters and warm-starts from the previous plan shifted by one step.
+step only sets the parameters and warm-starts from the previous plan shifted by one step
+(plus three fixed turn-right / straight / turn-left starts, keeping the best plan: see
+:func:`solve`), applies the plan's first control and checks collision and goal reach on
+sub-steps of the step.
 ``--known`` plans on the true objects (tiny variance) instead of the prior.
 
 The exported step is the unclipped closed form (the speed is affine in the accelerations),
@@ -108,13 +111,13 @@ def solve(opti: ca.Opti, U, initial_plans: list[np.ndarray]) -> np.ndarray:
     Multi-start because IPOPT is local: with the speed a decision, a stop (v = 0, where
     the steering has no effect and no gradient) in front of an object is a stationary
     point that the warm start alone never leaves."""
-    best, best_f = None, np.inf
-    for guess in initial_plans:
+    best, best_f, fallback = None, np.inf, None
+    for i, guess in enumerate(initial_plans):
         opti.set_initial(U, guess)
         try:
             sol = opti.solve()
         except RuntimeError:  # not converged from this start
-            if best is None and guess is initial_plans[0]:
+            if i == 0:  # used if no start converges: IPOPT's last iterate from the warm start
                 fallback = np.asarray(opti.debug.value(U)).reshape(guess.shape)
             continue
         f = float(sol.value(opti.f))

@@ -174,7 +174,7 @@ class CentralisedIpopt:
         """The step's problem size, the robots it plans (active PAs, then escorts) and its
         parameter vector."""
         cfg, team = self.config, self.team
-        pas = [r for r in team.principals if ctx.active[r]]
+        pas = list(ctx.active_principals)
         robots = pas + list(team.escorts)
         ma, me = team.models[team.principals[0]], team.models[team.escorts[0]] if team.escorts else \
             robot_model(cfg.robots.ea)

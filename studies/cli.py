@@ -128,6 +128,24 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_rerun(args) -> int:
+    from .rerun import rerun
+
+    total = same = 0
+    for store in args.stores:
+        if not Path(store).is_file():
+            raise ConfigError(f"store {store!r} is not a file")
+        rows = rerun(store, args.sample, args.seed)
+        for row in rows:
+            total += 1
+            same += not row["differs"]
+            tags = ", ".join(f"{k}={v}" for k, v in row["tags"].items())
+            print(f"{'identical' if not row['differs'] else 'DIFFERS: ' + ', '.join(row['differs'])}  "
+                  f"{row['study']} {row['solver']} {tags}")
+    print(f"{same} of {total} re-run records identical")
+    return 0 if same == total else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="escortopt", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -176,6 +194,12 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--no-c", action="store_true", help="only the serialised .casadi files")
     exp.set_defaults(func=cmd_export)
 
+    rr = sub.add_parser("rerun", help="re-run a sample of stored runs and check the results are identical")
+    rr.add_argument("stores", nargs="+", help="result stores (results.jsonl or .jsonl.gz)")
+    rr.add_argument("--sample", type=int, default=10, help="records re-run per store (default: 10)")
+    rr.add_argument("--seed", type=int, default=0, help="seed of the sample (default: 0)")
+    rr.set_defaults(func=cmd_rerun)
+
     conf = sub.add_parser("config", help="print every parameter as a commented TOML file")
     conf.add_argument("--config", default=None, help="start from this TOML file instead of the defaults")
     conf.set_defaults(func=cmd_config)
@@ -184,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    for name in ("repeats", "seeds", "workers", "envs"):
+    for name in ("repeats", "seeds", "workers", "envs", "sample"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
             print(f"error: --{name} must be an integer >= 1, got {value}", file=sys.stderr)

@@ -71,8 +71,10 @@ class ResultStore:
         return out
 
     def latest(self) -> dict[str, dict[str, Any]]:
-        """The last record of every key."""
-        return {r["key"]: r for r in self.records()}
+        """The last record of every run, by the run's key as this version computes it
+        (:func:`current_key`: a record written before a configuration field was added
+        counts as the same run)."""
+        return {current_key(r): r for r in self.records()}
 
     def finished_keys(self) -> set[str]:
         """Keys whose latest record is a success (what ``--resume`` skips)."""
@@ -86,6 +88,28 @@ class ResultStore:
         if data and not data.endswith(b"\n"):
             cut = data.rfind(b"\n") + 1
             self.path.write_bytes(data[:cut])
+
+
+def current_key(record: dict[str, Any]) -> str:
+    """The key of a stored record's run as :func:`studies.sweep.run_key` computes it now.
+
+    A record's key hashes its full configuration; a record written before ``[robots]``
+    and ``[solvers]`` existed (escortopt 0.1) holds a configuration without them, which
+    :meth:`~escortopt.params.Config.from_dict` reads as the run it was (unicycles, the
+    default solver settings).  Its key is recomputed from that reading, so ``--resume``
+    and the studies' summaries find the run under the key a new spec of it has."""
+    config = record.get("config")
+    if not isinstance(config, dict) or ("robots" in config and "solvers" in config):
+        return record["key"]
+    from escortopt.params import Config
+
+    from .sweep import run_key
+
+    try:
+        upgraded = Config.from_dict(config).to_dict()
+    except ValueError:  # not a configuration this version can read: keep its own key
+        return record["key"]
+    return run_key(upgraded, record.get("solver"), "episode" in record)
 
 
 def _write_all(fd: int, data: bytes) -> None:

@@ -41,6 +41,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from escortopt.params import Config, ConfigError
+from escortopt.problem import Team
 
 from .store import ResultStore
 
@@ -144,6 +145,16 @@ def _init_worker() -> None:
     os.environ["OMP_NUM_THREADS"] = "1"
 
 
+def _pa_speeds(result) -> dict[str, float | None]:
+    """The principals' slowest and mean speed over the episode (m/s; a unicycle's is its
+    fixed speed): whether a PA that can slow down does."""
+    pas = [r for r, role in enumerate(Team.from_config(result.config).roles) if role == "pa"]
+    v = np.array([[s[r] for r in pas] for s in result.speeds], dtype=float)
+    if not v.size:
+        return {"pa_speed_min": None, "pa_speed_mean": None}
+    return {"pa_speed_min": float(v.min()), "pa_speed_mean": float(v.mean())}
+
+
 def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one spec (a RunSpec dict) to a record; an exception becomes an error record."""
     from escortopt import run_episode
@@ -162,6 +173,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
                   "time_to_goal": ep["time_to_goal"], "min_clearance": ep["min_clearance"],
                   "information_gain": ep["information_gain"], "steps": ep["steps"],
                   "solver_failures": ep["solver_failures"],
+                  **_pa_speeds(result),
                   "plan_time_median_s": float(np.median(med)) if med else None,
                   "wall_time_s": time.perf_counter() - t0}
         if spec.get("keep_episode"):

@@ -32,6 +32,9 @@ ESCORTS = (1, 2, 3)
 PA_MODELS = ("unicycle", "bicycle")
 FULL_ENVS = 100
 OPEN_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt")
+SLOW = 0.9
+"""An episode in which the PA's slowest speed is below this fraction of its mean speed
+counts as one where it slowed down."""
 
 
 def closed_loop_runs(base: Config | None = None, envs: int = 10, escorts=ESCORTS, methods=METHODS,
@@ -80,6 +83,9 @@ def summarise(records: list[dict[str, Any]], escorts=ESCORTS, methods=METHODS) -
                                 "failure_rate": fail / n, "failure_lo": f_lo, "failure_hi": f_hi,
                                 "reached": reach, "reach_rate": reach / n, "reach_lo": r_lo, "reach_hi": r_hi,
                                 "time_to_goal_median": statistics.median(ttg) if ttg else None,
+                                "pa_speed_mean": statistics.fmean(r["pa_speed_mean"] for r in runs),
+                                "pa_speed_min": min(r["pa_speed_min"] for r in runs),
+                                "slowed": sum(r["pa_speed_min"] < SLOW * r["pa_speed_mean"] for r in runs),
                                 "plan_time_median_ms": 1e3 * statistics.median(
                                     r["plan_time_median_s"] for r in runs if r["plan_time_median_s"] is not None)})
             uni, bike = groups.get(("unicycle", m, e), {}), groups.get(("bicycle", m, e), {})
@@ -116,9 +122,10 @@ def format_tables(summary, pairs, open_summary=None) -> str:
 
     lines = markdown_table(
         ["escorts", "method", "PA", "envs", "failure rate [95% CI]", "reach rate [95% CI]", "time to goal (median)",
-         "planning time per robot-step"],
+         "PA speed: mean, slowest", "episodes it slowed", "planning time per robot-step"],
         [[r["escorts"], r["method"], r["pa_model"], r["envs"], _rate(r, "failure"), _rate(r, "reach"),
           f"{r['time_to_goal_median']:.0f} s" if r["time_to_goal_median"] is not None else "-",
+          f"{r['pa_speed_mean']:.2f}, {r['pa_speed_min']:.2f} m/s", r["slowed"],
           f"{r['plan_time_median_ms']:.1f} ms"] for r in summary])
     lines += [""] + markdown_table(
         ["escorts", "method", "envs", "unicycle failed", "bicycle failed", "only unicycle", "only bicycle",

@@ -34,7 +34,7 @@ def test_nonfinite_rewards_rank_last_and_are_counted():
         R[U[:, 0] < -0.5] = np.inf  # +inf is not a reward either
         return R
 
-    cem = GaussianCEM(mean=np.zeros(2), std=np.ones(2), bound=np.inf, samples=200, elites=20,
+    cem = GaussianCEM(mean=np.zeros(2), std=np.ones(2), lower=-np.inf, upper=np.inf, samples=200, elites=20,
                       min_std=1e-9, rng=np.random.default_rng(2))
     cem.iterate(f, 1)
     assert cem.nonfinite > 0
@@ -43,7 +43,7 @@ def test_nonfinite_rewards_rank_last_and_are_counted():
 
 
 def test_early_stop_on_variance():
-    cem = GaussianCEM(mean=np.zeros(3), std=np.full(3, 1.0), bound=np.inf, samples=100, elites=10,
+    cem = GaussianCEM(mean=np.zeros(3), std=np.full(3, 1.0), lower=-np.inf, upper=np.inf, samples=100, elites=10,
                       min_std=0.05, rng=np.random.default_rng(3))
     cem.iterate(lambda U: -(U**2).sum(-1), 500)
     assert cem.converged
@@ -51,7 +51,7 @@ def test_early_stop_on_variance():
 
 
 def test_samples_respect_the_bound():
-    cem = GaussianCEM(mean=np.zeros(4), std=np.full(4, 5.0), bound=0.6, samples=1000, elites=10,
+    cem = GaussianCEM(mean=np.zeros(4), std=np.full(4, 5.0), lower=-0.6, upper=0.6, samples=1000, elites=10,
                       min_std=1e-3, rng=np.random.default_rng(4))
     U = cem.sample()
     assert U.shape == (1000, 4) and np.abs(U).max() <= 0.6

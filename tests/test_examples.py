@@ -26,3 +26,41 @@ def test_opti_controller_planning_on_the_prior_is_the_blind_baseline():
     res = _load().run(seed=0, known=False, steps=60)
     assert res["outcome"] in ("collided", "reached", "timeout")
     assert res["path"].shape[1] == 3
+
+
+BICYCLE_EXAMPLE = EXAMPLE.parent / "bicycle_mpc.py"
+
+
+def _load_bicycle():
+    spec = importlib.util.spec_from_file_location("bicycle_mpc", BICYCLE_EXAMPLE)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_bicycle_mpc_on_the_exported_files_reaches_the_goal_when_it_knows_the_objects(tmp_path):
+    from escortopt.export import export_models
+
+    export_models(tmp_path, c_code=False)
+    res = _load_bicycle().run(tmp_path, seed=0, known=True, steps=50)
+    assert res["outcome"] == "reached"
+    assert res["steps"] < 50
+    assert res["min_clearance"] > 2.0  # the collision radius
+    assert np.linalg.norm(res["path"][-1, :2] - (90, 50)) < 7.5  # within the goal radius plus one step
+    assert res["path"].shape == (res["steps"] + 1, 4)
+    assert np.all(res["speeds"] >= 0.0) and np.all(res["speeds"] <= 2.0 + 1e-9)
+
+
+def test_bicycle_mpc_imports_nothing_of_escortopt_solvers_or_studies():
+    import ast
+
+    tree = ast.parse(BICYCLE_EXAMPLE.read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, "no relative imports"
+            names.add(node.module.split(".")[0])
+    assert names, "the parse found the imports"
+    assert not names & {"escortopt", "solvers", "studies"}, names

@@ -7,6 +7,7 @@ keep the CasADi build times low.
 """
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from solvers import DecentralisedTeam, make_solver, register
 from solvers.cem import cem_maximise
 from solvers.ipopt_mpc import IpoptSolver
 from solvers.scp import SCPSolver
-from solvers.symbolic_reward import RewardKey, parametrised_reward, reward_key, reward_values
+from solvers.symbolic_reward import RewardKey, model_key, parametrised_reward, reward_key, reward_values, vec
 
 T = 10
 SOLVER_NAMES = ["ipopt", "scp"]
@@ -29,20 +30,27 @@ def pa_context(objects, heading, horizon=T):
                  scenario=Scenario(objects=objects, start_heading=heading), planner=Planner(horizon=horizon))
     _, belief = environment(cfg)
     team = Team.from_config(cfg)
-    return PlanningContext(cfg, team, team.starts.copy(), belief, (True,)), belief
+    return PlanningContext(cfg, team, team.starts, belief, (True,)), belief
 
 
 def pa_reference(ctx, U):
-    """The numpy reference PA reward of the plans U (K, T)."""
-    return ctx.objective(0).condition({})(np.atleast_2d(U))
+    """The numpy reference PA reward of the plans U (K, T, nu), or of one plan (T, nu)."""
+    U = np.asarray(U, dtype=float)
+    return ctx.objective(0).condition({})(U[None] if U.ndim == 2 else U)
 
 
-def plan_alone(name, ctx, robot=0, previous=None, others=None, **options):
+def with_settings(cfg, solver, **settings):
+    """cfg with [solvers.<solver>] settings changed ('ipopt' or 'scp')."""
+    return cfg.replace(solvers=replace(cfg.solvers, **{solver: replace(getattr(cfg.solvers, solver), **settings)}))
+
+
+def plan_alone(name, ctx, robot=0, previous=None, others=None, **settings):
+    """One step of solver ``name`` for ``robot``; ``settings`` go to [solvers.<name>]."""
     cls = {"ipopt": IpoptSolver, "scp": SCPSolver}[name]
-    solver = cls(ctx.config, np.random.default_rng(0), **options)
+    solver = cls(with_settings(ctx.config, name, **settings), np.random.default_rng(0))
     solver.start(ctx, robot, previous)
     H = ctx.config.planner.horizon
-    others = others or {o: (np.zeros(H), np.full(H, 0.01)) for o in range(len(ctx.team)) if o != robot}
+    others = others or {o: (np.zeros((H, 1)), np.full((H, 1), 0.01)) for o in range(len(ctx.team)) if o != robot}
     solver.improve(others)
     return solver, solver.finish()
 
@@ -53,11 +61,12 @@ def plan_alone(name, ctx, robot=0, previous=None, others=None, **options):
 def test_pa_reward_improves_from_a_start_pointing_away_from_the_goal(name):
     ctx, _ = pa_context(((25.0, 55.0), (30.0, 42.0)), heading=math.pi)  # heading -x, goal is at +x
     solver, plan = plan_alone(name, ctx)
-    before, after = pa_reference(ctx, np.zeros(T))[0], pa_reference(ctx, plan.controls)[0]
+    before, after = pa_reference(ctx, np.zeros((T, 1)))[0], pa_reference(ctx, plan.controls)[0]
     assert plan.stats["success"], plan.stats
+    assert plan.controls.shape == (T, 1) and plan.first.shape == (1,)
     assert after > before + 5.0  # turning towards the goal is worth many nats
-    assert np.abs(plan.controls).max() <= ctx.config.dynamics.u_max + 1e-12
-    assert plan.first == plan.controls[0]
+    assert np.abs(plan.controls).max() <= ctx.config.robots.pa.u_max + 1e-12
+    np.testing.assert_array_equal(plan.first, plan.controls[0])
     # the PA reward has no indicator: the solver's reward is the reference reward
     assert plan.reward == pytest.approx(after, rel=1e-9, abs=1e-9)
     assert plan.stats["hard_reward"] == pytest.approx(after, rel=1e-9, abs=1e-9)
@@ -70,11 +79,11 @@ def test_scp_escapes_the_saddle_of_a_pa_pointing_exactly_away_from_its_goal():
     cfg = Config(method="blind", escorts=0, scenario=Scenario(start_heading=math.pi), planner=Planner(horizon=T))
     team = Team.from_config(cfg)
     belief = Belief(mean=np.array([[40.0, 60.0], [40.0, 40.0]]), info=np.full(2, 1 / 25))
-    ctx = PlanningContext(cfg, team, team.starts.copy(), belief, (True,))
+    ctx = PlanningContext(cfg, team, team.starts, belief, (True,))
     _, plan = plan_alone("scp", ctx)
     assert plan.stats["start_gradient"] < 1e-9
     assert plan.stats["success"] and plan.stats["saddle_escapes"] >= 1
-    assert pa_reference(ctx, plan.controls)[0] > pa_reference(ctx, np.zeros(T))[0] + 5.0
+    assert pa_reference(ctx, plan.controls)[0] > pa_reference(ctx, np.zeros((T, 1)))[0] + 5.0
     _, first_order = plan_alone("scp", ctx, model="first")  # no curvature: it stays at the saddle
     assert first_order.stats["success"] and first_order.stats["improvement"] < 1e-9
 
@@ -86,15 +95,15 @@ def test_ipopt_and_cem_agree_on_a_smooth_single_robot_problem():
     # turn right towards the goal
     ctx, _ = pa_context(((60.0, 90.0),), heading=math.pi / 2)
     _, plan = plan_alone("ipopt", ctx)
-    u_max = ctx.config.dynamics.u_max
-    cem = cem_maximise(lambda U: pa_reference(ctx, U), T, np.random.default_rng(0), std=0.3, bound=u_max,
+    u_max = ctx.config.robots.pa.u_max
+    cem = cem_maximise(lambda U: pa_reference(ctx, U[..., None]), T, np.random.default_rng(0), std=0.3, bound=u_max,
                        samples=400, elites=40, iterations=80, min_std=1e-5)
     r_ipopt, r_cem = pa_reference(ctx, plan.controls)[0], cem.best_reward
     # IPOPT finds the (local = global) optimum; CEM gets within 1e-3 relative of it, never above
     assert r_ipopt >= r_cem - 1e-6 * abs(r_ipopt)
     assert abs(r_ipopt - r_cem) <= 1e-3 * abs(r_ipopt)
     # the applied control agrees; the tail of the horizon barely matters and may differ
-    assert abs(plan.first - cem.mean[0]) < 0.02
+    assert abs(plan.first[0] - cem.mean[0]) < 0.02
 
 
 def test_scp_reaches_the_ipopt_optimum():
@@ -112,7 +121,7 @@ class OneIterationIpopt(IpoptSolver):
     """IPOPT that may take one iteration only: it fails on any problem that is not trivial."""
 
     def __init__(self, config, rng):
-        super().__init__(config, rng, max_iter=1)
+        super().__init__(with_settings(config, "ipopt", max_iter=1), rng)
 
 
 def test_forced_ipopt_failure_is_survived_and_recorded():
@@ -146,7 +155,7 @@ def escort_context(method, objects=((22.0, 51.0),), escort_state=(10.0, 38.0, 0.
     cfg = Config(method=method, escorts=1, seed=0, scenario=Scenario(objects=objects),
                  planner=Planner(horizon=T))
     team = Team.from_config(cfg)
-    states = np.array([[10.0, 50.0, 0.0], escort_state])
+    states = (np.array([10.0, 50.0, 0.0]), np.array(escort_state, float))
     belief = Belief(mean=np.array(objects, float), info=np.full(len(objects), 1 / 25))
     return PlanningContext(cfg, team, states, belief, (True, True))
 
@@ -157,9 +166,9 @@ def test_escort_ipopt_improves_the_hard_reward_over_the_zero_plan(method):
     # escort passes it at 13 m, out of range (10 m): the zero plan measures nothing, and only
     # the smooth indicator sees the object
     ctx = escort_context(method)
-    others = {0: (np.zeros(T), np.full(T, 0.01))}
+    others = {0: (np.zeros((T, 1)), np.full((T, 1), 0.01))}
     objective = ctx.objective(1).condition({o: others[o][0][None] for o in ctx.objective(1).others})
-    zero = objective(np.zeros((1, T)))[0]
+    zero = objective(np.zeros((1, T, 1)))[0]
     solver, plan = plan_alone("ipopt", ctx, robot=1, others=others)
     assert zero == 0.0  # no measurement predicted, no reward
     assert plan.stats["success"] and plan.stats["iterations"] > 0
@@ -173,20 +182,22 @@ def test_escort_reward_sums_over_the_active_principals_only():
     team = Team.from_config(cfg)
     _, belief = environment(cfg)
     for active, A in (((True, True, True, True), 2), ((False, True, True, True), 1)):
-        ctx = PlanningContext(cfg, team, team.starts.copy(), belief, active)
-        assert reward_key(ctx, 2) == RewardKey("se", T, 20, n_escorts=2, n_principals=A)
-        others = {o: (np.full(T, 0.1 * o), np.full(T, 0.01)) for o in range(4) if o != 2}
+        ctx = PlanningContext(cfg, team, team.starts, belief, active)
+        assert reward_key(ctx, 2) == RewardKey("se", T, 20, n_escorts=2, n_principals=A,
+                                               model_key=model_key(team.models[2]))
+        others = {o: (np.full((T, 1), 0.1 * o), np.full((T, 1), 0.01)) for o in range(4) if o != 2}
         _, plan = plan_alone("ipopt", ctx, robot=2, others=others)
         assert plan.stats["success"]
         # the solver's reward is the whole symbolic SE reward, summed over the active PAs, each
         # flying its broadcast plan from its own state
         se = symbolic.se_reward(T, 20, 2, "smooth")
-        dyn = cfg.dynamics
+        dt, pa_robot, ea_robot = cfg.dynamics.dt, cfg.robots.pa, cfg.robots.ea
         total = 0.0
         for pa in (0, 1)[2 - A:]:
-            X_A = symbolic.rollout(T)(ctx.states[pa], others[pa][0], dyn.pa_speed, dyn.dt, dyn.u_max)[:2, 1:]
-            total += float(se(X_A=X_A, x0_E=ctx.states[2:].T, U_E=np.stack([plan.controls, others[3][0]], axis=1),
-                              mean=belief.mean.T, info=belief.info, speed=dyn.ea_speed, dt=dyn.dt, u_max=dyn.u_max,
+            X_A = symbolic.rollout(T)(ctx.states[pa], others[pa][0][:, 0], pa_robot.speed, dt, pa_robot.u_max)[:2, 1:]
+            total += float(se(X_A=X_A, x0_E=np.stack(ctx.states[2:], axis=1),
+                              U_E=np.stack([plan.controls[:, 0], others[3][0][:, 0]], axis=1),
+                              mean=belief.mean.T, info=belief.info, speed=ea_robot.speed, dt=dt, u_max=ea_robot.u_max,
                               R_S=cfg.sensor.range, sigma=cfg.sensor.noise_std, P_O=cfg.task.p_obstacle,
                               r_O=cfg.task.object_radius, sharpness=2.0)["reward"])
         assert plan.reward == pytest.approx(total, rel=1e-10, abs=1e-14)
@@ -198,7 +209,7 @@ def test_escort_far_from_every_object_reports_its_start_point_honestly(name):
     _, plan = plan_alone(name, ctx, robot=1)
     assert plan.stats["success"]  # converged: nothing to gain
     assert plan.stats["start_gradient"] < 1e-100 and plan.stats["improvement"] == 0.0
-    np.testing.assert_array_equal(plan.controls, np.zeros(T))
+    np.testing.assert_array_equal(plan.controls, np.zeros((T, 1)))
 
 
 @pytest.mark.parametrize("method", ["mi-ucb", "si", "se"])
@@ -208,9 +219,9 @@ def test_escort_with_a_far_object_still_solves(method):
     # Invalid_Number_Detected; symbolic.py now writes the logistic with tanh)
     ctx = escort_context(method, objects=((22.0, 51.0), (98.0, 95.0)))
     solver, plan = plan_alone("ipopt", ctx, robot=1)
-    _, grad = solver.problem.gradient(plan.controls, solver.p)
+    _, grad = solver.problem.gradient(vec(plan.controls), solver.p)
     assert np.all(np.isfinite(np.asarray(grad)))
-    assert np.all(np.isfinite(np.asarray(solver.problem.hessian(plan.controls, solver.p))))
+    assert np.all(np.isfinite(np.asarray(solver.problem.hessian(vec(plan.controls), solver.p))))
     assert plan.stats["success"], plan.stats
     assert plan.stats["improvement"] > 0
 
@@ -220,6 +231,7 @@ def test_escort_with_a_far_object_still_solves(method):
 def test_scp_subproblem_is_dpp_and_compiled_once(monkeypatch):
     ctx, _ = pa_context(((25.0, 55.0), (30.0, 42.0)), heading=math.pi)
     solver = SCPSolver(ctx.config, np.random.default_rng(0))
+    solver.start(ctx, 0, None)  # the subproblem is built for the robot's model (its size) here
     problem = solver.problem
     assert problem.is_dpp()
     chains = []
@@ -243,21 +255,21 @@ def test_ipopt_nlpsol_is_built_once_per_problem_size():
     ctx, _ = pa_context(((25.0, 55.0), (30.0, 42.0)), heading=math.pi)
     a, _ = plan_alone("ipopt", ctx)
     b, _ = plan_alone("ipopt", ctx)
-    a.start(ctx, 0, np.full(T, 0.1))
+    a.start(ctx, 0, np.full((T, 1), 0.1))
     assert a.nlpsol is b.nlpsol
     other, _ = pa_context(((25.0, 55.0),), heading=math.pi)  # N = 1: another size
     c, _ = plan_alone("ipopt", other)
     assert c.nlpsol is not a.nlpsol
-    assert reward_key(ctx, 0) == RewardKey("pa", T, 2)
+    assert reward_key(ctx, 0) == RewardKey("pa", T, 2, model_key=model_key(ctx.team.models[0]))
 
 
 def test_warm_start_is_the_shifted_previous_plan():
     ctx, _ = pa_context(((25.0, 55.0), (30.0, 42.0)), heading=math.pi)
     _, first = plan_alone("ipopt", ctx, max_iter=0)  # no iteration: the plan is the start point
-    np.testing.assert_array_equal(first.controls, np.zeros(T))
-    previous = np.linspace(-0.5, 0.5, T)
+    np.testing.assert_array_equal(first.controls, np.zeros((T, 1)))
+    previous = np.linspace(-0.5, 0.5, T)[:, None]
     solver, plan = plan_alone("ipopt", ctx, previous=previous, max_iter=0)
-    np.testing.assert_array_equal(solver.U_start, np.append(previous[1:], 0.0))
+    np.testing.assert_array_equal(solver.U_start, np.append(previous[1:, 0], 0.0)[:, None])
     np.testing.assert_allclose(plan.controls, solver.U_start, atol=1e-12)  # IPOPT's x0 was the shift
 
 
@@ -265,13 +277,15 @@ def test_solvers_are_registered_and_options_checked():
     cfg = Config(method="blind", escorts=0)
     assert isinstance(make_solver("ipopt", cfg, np.random.default_rng(0)), IpoptSolver)
     assert isinstance(make_solver("scp", cfg, np.random.default_rng(0)), SCPSolver)
-    with pytest.raises(ValueError, match="sharpness"):
-        IpoptSolver(cfg, np.random.default_rng(0), sharpness=0.0)
-    with pytest.raises(ValueError, match="model"):
-        SCPSolver(cfg, np.random.default_rng(0), model="third")
+    with pytest.raises(ValueError, match="solvers.ipopt.sharpness"):
+        IpoptSolver(with_settings(cfg, "ipopt", sharpness=0.0), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="solvers.scp.model"):
+        SCPSolver(with_settings(cfg, "scp", model="third"), np.random.default_rng(0))
     # the parameters are laid out as documented
     ctx, belief = pa_context(((25.0, 55.0), (30.0, 42.0)), heading=0.0)
     pr = parametrised_reward(reward_key(ctx, 0))
     p = pr.pack(reward_values(ctx, 0, {}, 2.0))
-    assert p.shape == (pr.n_params,) == (3 + 4 + 2 + 2 + 6,)
+    assert [name for name, _ in pr.layout] == ["x0", "mean", "variance", "goal", "dt", "model", "P_O", "r_O", "r_D"]
+    assert p.shape == (pr.n_params,) == (3 + 4 + 2 + 2 + 1 + 2 + 3,)
     np.testing.assert_array_equal(p[3:7], belief.mean.T.ravel(order="F"))
+    np.testing.assert_array_equal(p[12:14], [cfg.robots.pa.speed, cfg.robots.pa.u_max])  # the unicycle's model block

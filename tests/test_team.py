@@ -12,7 +12,7 @@ from .conftest import small_config
 @register("test-raises")
 class Raises(RobotSolver):
     def start(self, ctx, robot, previous):
-        self.T = ctx.config.planner.horizon
+        self.T, self.nu = ctx.config.planner.horizon, ctx.team.models[robot].nu
 
     def improve(self, others):
         raise RuntimeError("solver exploded")
@@ -24,20 +24,20 @@ class Raises(RobotSolver):
 @register("test-nan")
 class ReturnsNaN(RobotSolver):
     def start(self, ctx, robot, previous):
-        self.T = ctx.config.planner.horizon
+        self.T, self.nu = ctx.config.planner.horizon, ctx.team.models[robot].nu
 
     def improve(self, others):
-        return np.zeros(self.T), np.ones(self.T)
+        return np.zeros((self.T, self.nu)), np.ones((self.T, self.nu))
 
     def finish(self):
-        return RobotPlan(controls=np.full(self.T, np.nan), first=np.nan, reward=np.nan,
+        return RobotPlan(controls=np.full((self.T, self.nu), np.nan), first=np.full(self.nu, np.nan), reward=np.nan,
                          stats={"success": True, "status": "ok", "iterations": 1})
 
 
 @register("test-unconverged")
 class Unconverged(ReturnsNaN):
     def finish(self):
-        return RobotPlan(controls=np.full(self.T, 0.5), first=0.5, reward=-1.0,
+        return RobotPlan(controls=np.full((self.T, self.nu), 0.5), first=np.full(self.nu, 0.5), reward=-1.0,
                          stats={"success": False, "status": "Maximum_Iterations_Exceeded", "iterations": 1})
 
 
@@ -70,8 +70,8 @@ def test_one_joint_sample_is_shared_by_every_own_sample():
     ctx = bench_context(samples=8)
     rng = np.random.default_rng(0)
     obj = ctx.objective(1)
-    one = {o: rng.normal(0, 0.3, (1, 20)) for o in obj.others}
-    U = rng.normal(0, 0.3, (8, 20))
+    one = {o: rng.normal(0, 0.3, (1, 20, 1)) for o in obj.others}
+    U = rng.normal(0, 0.3, (8, 20, 1))
     shared = obj.condition(one)(U)
     tiled = obj.condition({o: np.repeat(v, 8, axis=0) for o, v in one.items()})(U)
     np.testing.assert_array_equal(shared, tiled)

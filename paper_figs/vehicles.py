@@ -1,0 +1,43 @@
+"""Draw the vehicles figure (bicycle PA against unicycle PA) from the stored vehicles study.
+
+    python paper_figs/vehicles.py [paper_figs/results/vehicles] [--out paper_figs/vehicles.png]
+
+Reads the study's result store and its open-loop table (written by ``escortopt study
+vehicles``); never solves.  Prints the README's tables.
+"""
+
+import argparse
+import csv
+from pathlib import Path
+
+from studies.figures import draw_vehicles
+from studies.store import ResultStore, stored_results
+from studies.vehicles import format_tables, summarise
+
+HERE = Path(__file__).resolve().parent
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("study", nargs="?", type=Path, default=HERE / "results" / "vehicles")
+    parser.add_argument("--out", type=Path, default=HERE / "vehicles.png")
+    args = parser.parse_args()
+    store = stored_results(args.study)
+    records = [r for r in ResultStore(store).latest().values() if r.get("study") == "vehicles"]
+    if not records:
+        raise SystemExit(f"error: no vehicles records in {store}")
+    summary, pairs = summarise(records)
+    open_path = args.study / "open_loop_summary.csv"
+    open_summary = None
+    if open_path.exists():
+        with open_path.open() as fh:
+            open_summary = [{k: (float(v) if k not in ("role", "solver", "family") and v not in ("", None) else v)
+                             for k, v in row.items()} for row in csv.DictReader(fh)]
+            for r in open_summary:
+                r["problems"] = int(r["problems"])
+    print(format_tables(summary, pairs, open_summary))
+    print(f"wrote {draw_vehicles(summary, args.out)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,61 @@
+"""``escortopt rerun``: re-run stored runs and check the code still gives their results.
+
+A refactor that should not change results proves it here: a seeded sample of a store's
+successful records is run again from each record's own configuration and solver (a
+configuration of any earlier version is read as it was meant, see
+:func:`escortopt.params.Config.from_dict`), and every stored outcome field is compared
+exactly (``==`` on the floats: bit for bit).  A record that kept its whole episode
+(``keep_episode``: Fig. 4, the estimator study) is also compared pose by pose, plan by
+plan and belief by belief.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .store import ResultStore
+
+FIELDS = ("outcome", "collided", "reached", "time_to_goal", "min_clearance", "information_gain", "steps",
+          "solver_failures")
+RECORD_ARRAYS = ("poses", "belief_mean", "belief_var", "n_measurements", "time", "final_poses")
+"""Episode arrays compared when a record kept its episode (controls and plans too, as
+numbers: their nesting changed when controls became (T, nu))."""
+
+
+def _same_arrays(a, b) -> bool:
+    return np.array_equal(np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel())
+
+
+def compare(stored: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """The names of what differs between a stored record and its re-run ([] = identical)."""
+    diff = [f for f in FIELDS if stored.get(f) != new.get(f)]
+    if new.get("status") != "ok":
+        return [f"status: {new.get('error')}"]
+    if "episode" in stored and "episode" in new:
+        ra, rb = stored["episode"]["record"], new["episode"]["record"]
+        diff += [k for k in RECORD_ARRAYS + ("controls", "plans") if not _same_arrays(ra[k], rb[k])]
+    return diff
+
+
+def rerun(path: str | Path, sample: int = 10, seed: int = 0, solvers: set[str] | None = None) -> list[dict]:
+    """Re-run ``sample`` successful records of the store at ``path`` (drawn with ``seed``;
+    only those whose solver is in ``solvers`` if given); one row per record."""
+    from .sweep import run_one
+
+    records = [r for r in ResultStore(path).latest().values() if r.get("status") == "ok"
+               and (solvers is None or json.dumps(r.get("solver")) in solvers or r.get("solver") in solvers)]
+    rng = np.random.default_rng(seed)
+    pick = sorted(rng.choice(len(records), size=min(sample, len(records)), replace=False)) if records else []
+    rows = []
+    for i in pick:
+        r = records[i]
+        spec = {"key": r["key"], "study": r["study"], "tags": r["tags"], "solver": r["solver"], "config": r["config"],
+                "keep_episode": "episode" in r}
+        new = run_one(spec)
+        rows.append({"key": r["key"], "study": r["study"], "solver": r["solver"], "tags": r["tags"],
+                     "differs": compare(r, new)})
+    return rows
