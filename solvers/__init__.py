@@ -7,7 +7,7 @@ them only through the communication channel.  :class:`DecCEM` is the paper's pla
 """
 
 from . import cma_es, hybrid, ipopt_mpc, scp  # noqa: F401  (registers the solvers)
-from .base import SOLVERS, RobotPlan, RobotSolver, make_solver, parse_solver_spec, register
+from .base import SOLVERS, PlanStats, RobotPlan, RobotSolver, make_solver, parse_solver_spec, register
 from .cem import CEMSolver, GaussianCEM, cem_maximise
 from .dec_cem import DecCEM
 from .joint import CentralisedIpopt
@@ -24,5 +24,5 @@ def team_planner(spec):
     return CentralisedIpopt() if spec == CENTRALISED else DecentralisedTeam(spec)
 
 
-__all__ = ["CENTRALISED", "CEMSolver", "CentralisedIpopt", "DecCEM", "DecentralisedTeam", "ProcessTeam", "RobotAgent", "GaussianCEM", "RobotPlan", "RobotSolver", "SOLVERS",
+__all__ = ["CENTRALISED", "CEMSolver", "CentralisedIpopt", "DecCEM", "DecentralisedTeam", "ProcessTeam", "RobotAgent", "GaussianCEM", "PlanStats", "RobotPlan", "RobotSolver", "SOLVERS",
            "cem_maximise", "make_solver", "parse_solver_spec", "register", "team_planner"]

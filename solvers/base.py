@@ -12,8 +12,8 @@ round by the team planner (:class:`solvers.team.DecentralisedTeam`):
 * ``finish()`` -- the :class:`RobotPlan`: controls, the control to apply now, the reward
   reached (the solver's own objective, maximised) and the solver statistics.
 
-A solver reports failure through ``stats['success'] = False`` (or by raising); the team
-then applies the robot's previous plan shifted by one step and records the failure.
+A solver reports failure through ``PlanStats(success=False, ...)`` (or by raising); the
+team then applies the robot's previous plan shifted by one step and records the failure.
 """
 
 from __future__ import annotations
@@ -32,15 +32,35 @@ Distribution = tuple[np.ndarray, np.ndarray]
 
 
 @dataclass
+class PlanStats:
+    """What a solver reports of one step: whether it succeeded, its status, its iteration
+    count, and its own further numbers (``details``: JSON-able, e.g. IPOPT's solve time).
+    ``stats[name]`` reads a field or a detail; :meth:`to_dict` is the record's form."""
+
+    success: bool
+    status: str
+    iterations: int
+    details: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> Any:
+        if name in ("success", "status", "iterations"):
+            return getattr(self, name)
+        return self.details[name]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"success": bool(self.success), "status": str(self.status), "iterations": int(self.iterations),
+                **self.details}
+
+
+@dataclass
 class RobotPlan:
     """controls: (T, nu) planned controls; first: (nu,) the one to apply now; reward: the
-    objective value the solver reached; stats: at least 'solver', 'success', 'status',
-    'iterations'."""
+    objective value the solver reached; stats: the solver's :class:`PlanStats`."""
 
     controls: np.ndarray
     first: np.ndarray
     reward: float
-    stats: dict[str, Any] = field(default_factory=dict)
+    stats: PlanStats
 
 
 class RobotSolver(ABC):

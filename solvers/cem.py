@@ -19,7 +19,7 @@ from numba import njit
 from escortopt.problem import PlanningContext
 from escortopt.sampling import clipped_gaussian
 
-from .base import Distribution, RobotPlan, RobotSolver, default_distribution, register, shifted
+from .base import Distribution, PlanStats, RobotPlan, RobotSolver, default_distribution, register, shifted
 
 
 @dataclass
@@ -141,6 +141,6 @@ class CEMSolver(RobotSolver):
         cem = self.cem
         first = cem.sample(1)[0, 0] if self.config.planner.action == "sample" else cem.mean[0]
         return RobotPlan(controls=cem.mean.copy(), first=np.array(first, dtype=float), reward=cem.best_reward,
-                         stats={"success": True, "status": "converged" if cem.converged else "iterations",
-                                "iterations": cem.iterations, "nonfinite": cem.nonfinite,
-                                "final_std": float((cem.std / cem.scale).mean())})
+                         stats=PlanStats(True, "converged" if cem.converged else "iterations", cem.iterations,
+                                         {"nonfinite": cem.nonfinite,
+                                          "final_std": float((cem.std / cem.scale).mean())}))

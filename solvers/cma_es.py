@@ -15,7 +15,7 @@ import numpy as np
 
 from escortopt.problem import PlanningContext
 
-from .base import Distribution, RobotPlan, RobotSolver, register, shifted
+from .base import Distribution, PlanStats, RobotPlan, RobotSolver, register, shifted
 
 
 @register("cma-es")
@@ -67,5 +67,5 @@ class CMAESSolver(RobotSolver):
     def finish(self) -> RobotPlan:
         U = self.x.reshape(self.shape)
         return RobotPlan(controls=U.copy(), first=U[0].copy(), reward=self.best,
-                         stats={"success": bool(np.isfinite(self.best)), "status": self.status,
-                                "iterations": self.iterations, "evaluations": self.evaluations})
+                         stats=PlanStats(bool(np.isfinite(self.best)), self.status, self.iterations,
+                                         {"evaluations": self.evaluations}))

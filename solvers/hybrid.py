@@ -17,7 +17,7 @@ import numpy as np
 from escortopt.params import Config
 from escortopt.problem import PlanningContext
 
-from .base import Distribution, RobotPlan, RobotSolver, register
+from .base import Distribution, PlanStats, RobotPlan, RobotSolver, register
 from .cem import CEMSolver
 from .ipopt_mpc import IpoptSolver
 from .symbolic_reward import reference_reward
@@ -49,13 +49,13 @@ class CEMIpoptSolver(RobotSolver):
         polished = self.ipopt.finish()
         ref_cem = reference_reward(self.ctx, self.robot, self.others, cem_plan.controls)
         ref_pol = reference_reward(self.ctx, self.robot, self.others, polished.controls)
-        use_polish = bool(polished.stats["success"]) and ref_pol > ref_cem
+        use_polish = bool(polished.stats.success) and ref_pol > ref_cem
         plan = polished if use_polish else cem_plan
-        stats = {**cem_plan.stats, "success": True,
-                 "status": "polished" if use_polish else f"kept CEM plan (IPOPT: {polished.stats['status']})",
-                 "iterations": cem_plan.stats["iterations"] + polished.stats["iterations"],
-                 "ipopt_iterations": polished.stats["iterations"], "ipopt_success": polished.stats["success"],
-                 "reference_cem": ref_cem, "reference_polished": ref_pol}
+        stats = PlanStats(True, "polished" if use_polish else f"kept CEM plan (IPOPT: {polished.stats.status})",
+                          cem_plan.stats.iterations + polished.stats.iterations,
+                          {**cem_plan.stats.details, "ipopt_iterations": polished.stats.iterations,
+                           "ipopt_success": polished.stats.success, "reference_cem": ref_cem,
+                           "reference_polished": ref_pol})
         first = plan.controls[0] if use_polish else cem_plan.first
         return RobotPlan(controls=plan.controls.copy(), first=np.array(first, dtype=float),
                          reward=ref_pol if use_polish else ref_cem, stats=stats)

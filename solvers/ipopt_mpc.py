@@ -43,7 +43,7 @@ import numpy as np
 from escortopt.params import Config
 from escortopt.problem import PlanningContext
 
-from .base import Distribution, RobotPlan, RobotSolver, register, shifted
+from .base import Distribution, PlanStats, RobotPlan, RobotSolver, register, shifted
 from .symbolic_reward import ParametrisedReward, parametrised_reward, reference_reward, reward_key, reward_values, \
     unvec, vec
 
@@ -147,11 +147,11 @@ class IpoptSolver(RobotSolver):
         reward = self.problem.value(vec(self.U), self.p)
         start_reward, start_gradient = self.problem.gradient(vec(self.U_start), self.p)
         hard = reference_reward(self.ctx, self.robot, self.others, self.U)
-        stats = {"success": self.success, "status": self.status, "iterations": self.iterations,
+        stats = PlanStats(self.success, self.status, self.iterations, {
                  "solves": self.solves, "solve_time_s": self.solve_time,
                  "improvement": reward - float(start_reward),
                  "start_gradient": float(np.abs(np.asarray(start_gradient)).max(initial=0.0)),
-                 "hard_reward": hard}
+                 "hard_reward": hard})
         return RobotPlan(controls=self.U.copy(), first=self.U[0].copy(), reward=reward, stats=stats)
 
 

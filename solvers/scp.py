@@ -58,7 +58,7 @@ import numpy as np
 from escortopt.params import Config
 from escortopt.problem import PlanningContext
 
-from .base import Distribution, RobotPlan, RobotSolver, register, shifted
+from .base import Distribution, PlanStats, RobotPlan, RobotSolver, register, shifted
 from .symbolic_reward import (ParametrisedReward, parametrised_reward, reference_reward, reward_key, reward_values,
                               unvec, vec)
 
@@ -230,11 +230,11 @@ class SCPSolver(RobotSolver):
         reward = self.reward_fn.value(self.U, self.p)
         start_reward, start_gradient = self.reward_fn.gradient(self.U_start, self.p)
         hard = reference_reward(self.ctx, self.robot, self.others, unvec(self.U, self.robot_model.nu))
-        stats = {"success": self.success, "status": self.status, "iterations": self.iterations,
+        stats = PlanStats(self.success, self.status, self.iterations, {
                  "accepted": self.accepted, "rho": self.rho_value, "saddle_escapes": self.escapes,
                  "qp_solves": self.qp_solves, "qp_time_s": self.qp_time,
                  "improvement": reward - float(start_reward),
                  "start_gradient": float(np.abs(np.asarray(start_gradient)).max(initial=0.0)),
-                 "hard_reward": hard}
+                 "hard_reward": hard})
         U = unvec(self.U, self.robot_model.nu)
         return RobotPlan(controls=U, first=U[0].copy(), reward=reward, stats=stats)

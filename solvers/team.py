@@ -89,22 +89,21 @@ class RobotAgent:
         or non-finite plan becomes the previous plan shifted, recorded as a failure."""
         T, name, model = self.config.planner.horizon, self.solver.name, self.models[self.robot]
         plan = self._timed(self.solver.finish) if self.error is None else None
-        ok = (plan is not None and bool(plan.stats.get("success", False))
+        ok = (plan is not None and bool(plan.stats.success)
               and np.all(np.isfinite(plan.controls)) and np.all(np.isfinite(plan.first)))
         if ok:
             controls = np.asarray(plan.controls, float).reshape(T, model.nu)
             first = np.asarray(plan.first, float).reshape(model.nu)
-            st = {"solver": name, **plan.stats, "reward": _finite_or_none(plan.reward)}
+            st = {"solver": name, **plan.stats.to_dict(), "reward": _finite_or_none(plan.reward)}
         else:
             controls = shifted(self.previous, T, model)
             first = controls[0].copy()
-            status = self.error or (plan.stats.get("status", "failed") if plan is not None else "failed")
-            if plan is not None and plan.stats.get("success", False):
+            status = self.error or (plan.stats.status if plan is not None else "failed")
+            if plan is not None and plan.stats.success:
                 status = "non-finite controls"
-            st = {"solver": name, **(plan.stats if plan is not None else {}), "success": False,
-                  "status": status, "fallback": "previous plan shifted",
+            st = {"solver": name, **(plan.stats.to_dict() if plan is not None else {"iterations": 0}),
+                  "success": False, "status": status, "fallback": "previous plan shifted",
                   "reward": _finite_or_none(plan.reward) if plan is not None else None}
-            st.setdefault("iterations", 0)
         st["time_s"] = float(self.elapsed)
         self.previous = controls.copy()
         return controls, first, st

@@ -170,7 +170,9 @@ def _describe(episode: dict) -> str:
     ttg = episode.get("time_to_goal")
     clr = episode.get("min_clearance")
     clr_s = f"{clr:.2f} m" if isinstance(clr, (int, float)) and np.isfinite(clr) else "n/a"
-    return (f"{episode['method']} | escorts={episode['escorts']} | seed={episode['seed']} | "
+    models = sorted({(r, m["model"]) for r, m in zip(episode["roles"], episode.get("robots", []))})
+    robots = " | " + ", ".join(f"{'PA' if r == 'pa' else 'escorts'}: {m}" for r, m in models) if models else ""
+    return (f"{episode['method']}{robots} | escorts={episode['escorts']} | seed={episode['seed']} | "
             f"{episode['outcome']} | time to goal={'n/a' if ttg is None else f'{ttg:g} s'} | "
             f"min clearance={clr_s}")
 
@@ -184,17 +186,45 @@ def _save(fig: Figure, path, dpi: int) -> Path:
     return path
 
 
+def draw_speeds(ax, episode: dict):
+    """Every robot's speed over the episode (PAs green, escorts blue), labelled with its
+    motion model."""
+    rec = episode["record"]
+    v = np.asarray(rec["speeds"], dtype=float)
+    t = np.asarray(rec["time"], dtype=float)
+    models = [r["model"] for r in episode.get("robots", [])] or ["?"] * v.shape[1]
+    seen = set()
+    for r, role in enumerate(episode["roles"]):
+        label = f"{'PA' if role == 'pa' else 'escort'} ({models[r]})"
+        ax.step(t, v[:, r], where="post", color=PA_COLOR if role == "pa" else EA_COLOR, lw=1.4,
+                label=None if label in seen else label, zorder=3 if role == "pa" else 2)
+        seen.add(label)
+    ax.set_xlabel("t [s]", fontsize=8)
+    ax.set_ylabel("speed [m/s]", fontsize=8)
+    ax.set_ylim(0, max(1.0, 1.15 * float(np.nanmax(v)) if v.size else 1.0))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title("speeds", fontsize=10)
+    ax.tick_params(labelsize=7)
+    return ax
+
+
 def draw_episode(episode: dict, path, *, fractions=(0.25, 0.5, 0.75, 1.0), dpi: int = 150) -> Path:
-    """Write a PNG strip of panels at the given fractions of the episode (1.0 = final state).
+    """Write a PNG strip of panels at the given fractions of the episode (1.0 = final state),
+    and every robot's speed over time (records that keep speeds: escortopt 0.2 on).
 
     The suptitle gives method, escorts, seed, outcome, time to goal and min clearance.
     """
     last = n_frames(episode) - 1
     frames = [int(round(f * last)) for f in fractions]
-    fig = Figure(figsize=(3.6 * len(frames), 4.0))
-    axes = fig.subplots(1, len(frames), squeeze=False)[0]
+    speeds = bool(episode["record"].get("speeds"))
+    fig = Figure(figsize=(3.6 * len(frames) + (3.2 if speeds else 0.0), 4.0))
+    axes = fig.subplots(1, len(frames) + speeds, squeeze=False,
+                        gridspec_kw={"width_ratios": [1.0] * len(frames) + ([0.9] if speeds else [])})[0]
     for ax, k in zip(axes, frames):
         draw_panel(ax, episode, k, title=f"t = {frame_time(episode, k):g} s" + (" (final)" if k == last else ""))
+    if speeds:
+        draw_speeds(axes[-1], episode)
     fig.suptitle(_describe(episode), fontsize=11)
     fig.tight_layout()
     return _save(fig, path, dpi)

@@ -90,7 +90,7 @@ def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed
         for _ in range(cfg.planner.rounds):
             s.improve(others)
         plan = s.finish()
-        ok, status, U = bool(plan.stats.get("success")), str(plan.stats.get("status")), plan.controls
+        ok, status, U = bool(plan.stats.success), str(plan.stats.status), plan.controls
     except Exception as exc:  # a failure is data
         ok, status, U = False, f"{type(exc).__name__}: {exc}", np.zeros((cfg.planner.horizon, models[problem["robot"]].nu))
     elapsed = time.perf_counter() - t0

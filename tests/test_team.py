@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from escortopt import run_episode
-from solvers import DecentralisedTeam, RobotPlan, RobotSolver, register
+from solvers import DecentralisedTeam, PlanStats, RobotPlan, RobotSolver, register
 
 from .conftest import small_config
 
@@ -31,14 +31,14 @@ class ReturnsNaN(RobotSolver):
 
     def finish(self):
         return RobotPlan(controls=np.full((self.T, self.nu), np.nan), first=np.full(self.nu, np.nan), reward=np.nan,
-                         stats={"success": True, "status": "ok", "iterations": 1})
+                         stats=PlanStats(True, "ok", 1))
 
 
 @register("test-unconverged")
 class Unconverged(ReturnsNaN):
     def finish(self):
         return RobotPlan(controls=np.full((self.T, self.nu), 0.5), first=np.full(self.nu, 0.5), reward=-1.0,
-                         stats={"success": False, "status": "Maximum_Iterations_Exceeded", "iterations": 1})
+                         stats=PlanStats(False, "Maximum_Iterations_Exceeded", 1))
 
 
 @pytest.mark.parametrize("name, status", [("test-raises", "RuntimeError: solver exploded"),
