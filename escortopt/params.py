@@ -1,20 +1,26 @@
 """All parameters of the coordinated escort problem, in one place.
 
-Five frozen dataclasses, one per concern, gathered in :class:`Config`:
+Frozen dataclasses, one per concern, gathered in :class:`Config`:
 
 * :class:`Scenario` -- the world: map, objects, start, goal (paper values).
-* :class:`Dynamics` -- the unicycle robots (paper speeds; ``dt`` and ``u_max`` chosen).
+* :class:`Dynamics` -- the control period ``dt`` (chosen).
+* :class:`Robots`   -- each role's motion model, a :class:`Robot` each (``[robots.pa]``,
+  ``[robots.ea]``: the paper's unicycles by default, the kinematic bicycle, or a CasADi step).
 * :class:`Sensor`   -- the escorts' range sensor (values chosen).
 * :class:`Task`     -- the reach-avoid task and the episode's success/failure rules.
 * :class:`Planner`  -- Dec-CEM settings and the reward estimator.
 * :class:`Comms`    -- the communication channel (delay, loss, range, blackout).
+* :class:`Solvers`  -- the other solvers' settings (``[solvers.ipopt]``, ``[solvers.scp]``,
+  ``[solvers.cma_es]``).
 
 Values the paper gives are marked *paper*; every other value is a choice (SPEC section 5)
 with its reason next to it.  Every field is validated when the dataclass is built, so a
 bad value fails before any work starts with a :class:`ConfigError` that names the field
 and the allowed range.  :func:`load_config` reads a TOML file whose tables ``[scenario]``,
-``[dynamics]``, ``[sensor]``, ``[task]``, ``[planner]``, ``[comms]`` and top-level keys ``method``,
-``escorts``, ``seed`` override any field.
+``[dynamics]``, ``[robots.pa]``, ``[robots.ea]``, ``[sensor]``, ``[task]``, ``[planner]``, ``[comms]``,
+``[solvers.*]`` and top-level keys ``method``, ``escorts``, ``seed`` override any field.  A
+configuration written before ``[robots]`` existed (``[dynamics] pa_speed / ea_speed /
+u_max``) is read as the run it was (:func:`_upgrade`).
 """
 
 from __future__ import annotations
@@ -27,9 +33,9 @@ from pathlib import Path
 from typing import Any
 
 METHODS = ("blind", "mi-ucb", "si", "se")
+"""Escort methods: ``blind`` has no escorts; the others name the escorts' reward."""
 MAX_STEPS = 1e6
 """Most steps an episode may have (task.time_limit / dynamics.dt)."""
-"""Escort methods: ``blind`` has no escorts; the others name the escorts' reward."""
 
 
 class ConfigError(ValueError):

@@ -44,10 +44,10 @@ from escortopt.params import Config
 from escortopt.problem import PlanningContext
 
 from .base import Distribution, PlanStats, RobotPlan, RobotSolver, register, shifted
-from .symbolic_reward import ParametrisedReward, parametrised_reward, reference_reward, reward_key, reward_values, \
+from .symbolic_reward import BoundedCache, ParametrisedReward, parametrised_reward, reference_reward, reward_key, reward_values, \
     unvec, vec
 
-_NLPSOLS: dict[tuple, ca.Function] = {}
+_NLPSOLS: BoundedCache = BoundedCache()
 """Built IPOPT solvers by (RewardKey, options); shared by every IpoptSolver."""
 
 
@@ -57,14 +57,13 @@ def ipopt_solver(problem: ParametrisedReward, options: tuple[tuple[str, Any], ..
 
     options: IPOPT options as sorted (name, value) pairs (hashable).
     """
-    cache_key = (problem.key, options)
-    if cache_key not in _NLPSOLS:
+    def build() -> ca.Function:
         nlp = {"x": problem.U, "p": problem.p, "f": -problem.expr}  # maximise the reward
         if problem.g.numel():
             nlp["g"] = problem.g
         opts = {"expand": True, "print_time": False, "error_on_fail": False, "ipopt": dict(options)}
-        _NLPSOLS[cache_key] = ca.nlpsol(f"ipopt_{problem.key.method.replace('-', '_')}", "ipopt", nlp, opts)
-    return _NLPSOLS[cache_key]
+        return ca.nlpsol(f"ipopt_{problem.key.method.replace('-', '_')}", "ipopt", nlp, opts)
+    return _NLPSOLS.get_or_build((problem.key, options), build)
 
 
 @register("ipopt")

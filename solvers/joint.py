@@ -41,7 +41,7 @@ from escortopt.simulation import TeamPlan
 
 from .base import shifted
 from .ipopt_mpc import _shift_multipliers
-from .symbolic_reward import model_key, unvec, vec
+from .symbolic_reward import BoundedCache, model_key, unvec, vec
 
 
 @dataclass(frozen=True)
@@ -126,19 +126,20 @@ def joint_reward(key: JointKey) -> JointProblem:
                         lower, upper)
 
 
-_NLPSOLS: dict[tuple, tuple[ca.Function, JointProblem]] = {}
+_NLPSOLS: BoundedCache = BoundedCache()
+"""Built joint IPOPT solvers by (JointKey, options)."""
 
 
 def joint_solver(key: JointKey, options: tuple[tuple[str, Any], ...]) -> tuple[ca.Function, JointProblem]:
     """The cached ``nlpsol`` minimising -joint reward (IPOPT, expanded SX, exact Hessian)."""
-    if (key, options) not in _NLPSOLS:
+    def build() -> tuple[ca.Function, JointProblem]:
         jp = joint_reward(key)
         nlp = {"x": jp.x, "p": jp.p, "f": -jp.expr}
         if jp.g.numel():
             nlp["g"] = jp.g
         opts = {"expand": True, "print_time": False, "error_on_fail": False, "ipopt": dict(options)}
-        _NLPSOLS[key, options] = (ca.nlpsol("ipopt_joint", "ipopt", nlp, opts), jp)
-    return _NLPSOLS[key, options]
+        return ca.nlpsol("ipopt_joint", "ipopt", nlp, opts), jp
+    return _NLPSOLS.get_or_build((key, options), build)
 
 
 class CentralisedIpopt:

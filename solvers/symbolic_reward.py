@@ -28,6 +28,7 @@ smooth indicator's ``sharpness`` (1/m) is a parameter.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -144,14 +145,38 @@ def _layout(key: RewardKey, escort_model: RobotModel | None) -> Layout:
     return tuple(blocks)
 
 
-_REWARDS: dict[RewardKey, "ParametrisedReward"] = {}
+CACHE_SIZE = 32
+"""Built graphs kept per cache (rewards here, IPOPT solvers in solvers.ipopt_mpc and
+solvers.joint): a study of many problem sizes rebuilds the least recently used ones."""
+
+
+class BoundedCache(OrderedDict):
+    """A dict that keeps the ``size`` most recently used entries."""
+
+    def __init__(self, size: int = CACHE_SIZE):
+        super().__init__()
+        self.size = size
+
+    def get_or_build(self, key, build):
+        if key in self:
+            self.move_to_end(key)
+            return self[key]
+        value = self[key] = build()
+        while len(self) > self.size:
+            self.popitem(last=False)
+        return value
+
+
+_REWARDS: BoundedCache = BoundedCache()
 """Built reward graphs by key (one per problem size and model)."""
 
 
 def parametrised_reward(key: RewardKey) -> ParametrisedReward:
-    """Build (once per key) the robot's reward as SX functions of (U, p)."""
-    if key in _REWARDS:
-        return _REWARDS[key]
+    """Build (once per key, kept in a bounded cache) the robot's reward as SX functions of (U, p)."""
+    return _REWARDS.get_or_build(key, lambda: _build_reward(key))
+
+
+def _build_reward(key: RewardKey) -> ParametrisedReward:
     if key.method not in ("pa", *ESCORT_METHODS):
         raise ValueError(f"method must be 'pa', 'mi-ucb', 'si' or 'se', got {key.method!r}")
     if key.method != "pa" and key.n_escorts < 1:
@@ -184,7 +209,6 @@ def parametrised_reward(key: RewardKey) -> ParametrisedReward:
         g=g, lbg=lbg, ubg=ubg,
         constraints=ca.Function("node_constraints", [U, p], [g, ca.jacobian(g, U)], ["U", "p"], ["g", "jacobian"]),
         lower=np.repeat(m.lower, T), upper=np.repeat(m.upper, T))
-    _REWARDS[key] = built
     return built
 
 

@@ -1,0 +1,20 @@
+"""The solvers' module-level caches of built graphs are bounded (least recently used out)."""
+
+from solvers.symbolic_reward import BoundedCache
+
+
+def test_bounded_cache_keeps_the_most_recently_used_entries():
+    built = []
+
+    def build(k):
+        built.append(k)
+        return k * 10
+
+    cache = BoundedCache(size=2)
+    assert cache.get_or_build(1, lambda: build(1)) == 10
+    assert cache.get_or_build(2, lambda: build(2)) == 20
+    assert cache.get_or_build(1, lambda: build(1)) == 10  # a hit: 1 is now the most recent
+    assert cache.get_or_build(3, lambda: build(3)) == 30  # 2, the least recent, goes
+    assert list(cache) == [1, 3] and built == [1, 2, 3]
+    assert cache.get_or_build(2, lambda: build(2)) == 20 and built == [1, 2, 3, 2]
+    assert len(cache) == 2
