@@ -31,7 +31,7 @@ bench: $(STAMP)
 calibrate: $(STAMP)
 	$(BIN)/escortopt calibrate
 
-# every study at full size and its figure (about 17 min on 2 cores); --resume continues a cut run
+# every study at full size and its figure (about 25 min on 2 cores); --resume continues a cut run
 figures: $(STAMP)
 	$(BIN)/escortopt study fig3 --full --out paper_figs/results/fig3 --resume
 	$(BIN)/escortopt study fig4 --out paper_figs/results/fig4 --resume
@@ -40,11 +40,14 @@ figures: $(STAMP)
 	$(BIN)/escortopt study solvers --full --out paper_figs/results/solvers --resume
 	$(BIN)/escortopt study comms --full --out paper_figs/results/comms --resume
 	gzip -kf paper_figs/results/comms/results.jsonl
+	$(BIN)/escortopt study vehicles --full --out paper_figs/results/vehicles --resume
+	gzip -kf paper_figs/results/vehicles/results.jsonl
 	$(BIN)/python paper_figs/fig3.py
 	$(BIN)/python paper_figs/fig4.py
 	$(BIN)/python paper_figs/estimators.py
 	$(BIN)/python paper_figs/solvers.py
 	$(BIN)/python paper_figs/comms.py
+	$(BIN)/python paper_figs/vehicles.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis build *.egg-info

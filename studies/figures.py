@@ -200,7 +200,7 @@ def draw_vehicles(summary: list[dict[str, Any]], path) -> Path:
                     edgecolor="black", linewidth=0.5)
         t = np.array([np.nan if r is None or r["time_to_goal_median"] is None else r["time_to_goal_median"]
                       for r in rows])
-        axes[1].bar(x + off, t, 0.38, color=color, hatch=hatch, label=label, edgecolor="black", linewidth=0.5)
+        axes[1].plot(x + off, t, "os"[j], color=color, mec="black", ms=7, label=label, ls="none")
     names = [f"{METHOD_STYLE.get(m, (m,))[0]}\n{e} EA" + ("s" if e > 1 else "") for e, m in cells]
     for ax, ylabel in zip(axes, ("PA failure rate (collision)", "median time to goal [s]")):
         ax.set_xticks(x, names, fontsize=8)
@@ -208,6 +208,11 @@ def draw_vehicles(summary: list[dict[str, Any]], path) -> Path:
         ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylim(0, 1)
     axes[0].legend(loc="upper right")
+    axes[1].set_title("median time to goal of the episodes that reached it", fontsize=9)
+    times = [r["time_to_goal_median"] for r in summary if r["time_to_goal_median"] is not None]
+    if times:
+        axes[1].set_ylim(min(times) - 1.0, max(times) + 1.5)
+    axes[1].legend(loc="upper center", ncol=2)
     n = max((r["envs"] for r in summary), default=0)
     fig.suptitle(f"Bicycle PA against unicycle PA, unicycle escorts ({n} environments per cell)")
     fig.tight_layout()
