@@ -5,6 +5,10 @@ Figures:
 * ``dec_cem_step_ms`` -- one Dec-CEM replanning step for 1 PA + 3 escorts, K = 500
   samples, 10 CEM iterations (2 rounds x 5), T = 20, 20 objects, SE reward, on the
   seed-0 environment with the escorts 15 s into a spread-out formation;
+* ``dec_cem_step_bicycle`` -- the same step with a bicycle PA (``[robots.pa] model =
+  "bicycle"``), and ``dec_cem_step_casadi_pa`` with the PA given only as a CasADi step
+  function (``examples/custom_robot.py``, rolled out through CasADi); each with its ratio
+  to the unicycle step of the same run;
 * ``pa_reward_mterms`` -- PA-reward throughput, K = 1000, T = 20, 20 objects, in million
   avoid terms (K x T x N) per second, rollout included;
 * ``ipopt_pa_warm`` -- one warm IPOPT re-solve of the PA's problem (T = 20, N = 20), and
@@ -320,7 +324,8 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
                                    [worker_peak_mb()]))
     print(f"{'figure':<22}{'median':>9}{'min':>9}{'max':>9}  {'unit':<8}{'numpy':>9}{'ratio':>7}  setting")
     for f in results["figures"]:
-        base = f"{f['numpy_median']:>9.2f}{f['ratio_vs_numpy']:>6.1f}x" if "numpy_median" in f else " " * 16
+        base = (f"{f['numpy_median']:>9.2f}{f['ratio_vs_numpy']:>6.1f}x" if "numpy_median" in f else
+                f"{'':>9}{f['ratio_vs_unicycle']:>6.2f}u" if "ratio_vs_unicycle" in f else " " * 16)
         print(f"{f['figure']:<22}{f['median']:>9.2f}{f['min']:>9.2f}{f['max']:>9.2f}  {f['unit']:<8}{base}  "
               f"{f['setting']}")
     if breakdown:
@@ -349,7 +354,8 @@ def markdown(results: dict) -> str:
     lines = [f"Python {m['python']}, numpy {m['numpy']}.", "",
              "| figure | median | min | max | unit | numpy reference (same run) | ratio |", "|---|---|---|---|---|---|---|"]
     for f in results["figures"]:
-        ref = (f"{f['numpy_median']:.1f} | {f['ratio_vs_numpy']:.1f}x" if "numpy_median" in f else "- | -")
+        ref = (f"{f['numpy_median']:.1f} | {f['ratio_vs_numpy']:.1f}x" if "numpy_median" in f else
+               f"- | {f['ratio_vs_unicycle']:.2f}x the unicycle step" if "ratio_vs_unicycle" in f else "- | -")
         lines.append(f"| {f['figure']} ({f['setting']}) | {f['median']:.1f} | {f['min']:.1f} | {f['max']:.1f} | "
                      f"{f['unit']} | {ref} |")
     if "breakdown" in results:
