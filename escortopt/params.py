@@ -423,8 +423,9 @@ class Planner:
         _integer("planner.elites", self.elites, 2, self.samples)
         _integer("planner.iterations", self.iterations, 1, 10_000)
         _integer("planner.rounds", self.rounds, 1, 10_000)
-        _in_range("planner.init_std", self.init_std, 0, 100, lo_open=True)
-        _in_range("planner.min_std", self.min_std, 0, 100, lo_open=True)
+        # fractions of each control's half-range; far beyond 1 the samples are simply clipped
+        _in_range("planner.init_std", self.init_std, 0, 1e6, lo_open=True)
+        _in_range("planner.min_std", self.min_std, 0, 1e6, lo_open=True)
         if not isinstance(self.warm_start, bool):
             raise ConfigError(f"planner.warm_start must be true or false, got {self.warm_start!r}")
         if self.action not in ACTIONS:
@@ -631,26 +632,46 @@ _LEGACY_DYNAMICS = {"pa_speed": ("pa", "speed"), "ea_speed": ("ea", "speed"), "u
 def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
     """A configuration written before [robots] existed (every stored run up to v0.1):
     [dynamics] pa_speed / ea_speed / u_max become the unicycles' [robots.pa] / [robots.ea]
-    speed and u_max."""
+    speed and u_max, and the samplers' standard deviations, then in rad/s of the turn rate,
+    become fractions of its half-range.  Values are moved, not checked: a bad one is
+    reported by the validation that follows, under its new name."""
     dyn = data.get("dynamics")
     if not isinstance(dyn, dict) or not set(dyn) & set(_LEGACY_DYNAMICS):
         return data
-    data = {**data, "dynamics": {k: v for k, v in dyn.items() if k not in _LEGACY_DYNAMICS}}
-    robots = {role: dict(t) for role, t in data.get("robots", {}).items()} if isinstance(data.get("robots"), dict) \
-        else {}
+    robots = data.get("robots", {})
+    if not isinstance(robots, dict):
+        raise ConfigError(f"robots must be a table, got {robots!r}")
+    robots = dict(robots)
     for key, (roles, name) in _LEGACY_DYNAMICS.items():
-        if key in dyn:
-            for role in (roles if isinstance(roles, tuple) else (roles,)):
-                robots.setdefault(role, {}).setdefault(name, dyn[key])
-    data["robots"] = robots
-    # the samplers' standard deviations were in rad/s of the turn rate; now they are
-    # fractions of each control's half-range
-    half = float(dyn.get("u_max", Robot.u_max))
-    planner = dict(data.get("planner", {}))
-    for name in ("init_std", "min_std"):
-        planner[name] = float(planner.get(name, {"init_std": 0.3, "min_std": 0.01}[name])) / half
-    data["planner"] = planner
-    return data
+        if key not in dyn:
+            continue
+        for role in (roles if isinstance(roles, tuple) else (roles,)):
+            table = robots.get(role, {})
+            if not isinstance(table, dict):
+                raise ConfigError(f"robots.{role} must be a table, got {table!r}")
+            robots[role] = {name: dyn[key], **table}
+    planner = data.get("planner", {})
+    if not isinstance(planner, dict):
+        raise ConfigError(f"planner must be a table, got {planner!r}")
+    planner = dict(planner)
+    half = dyn.get("u_max", Robot.u_max)
+    if _is_number(half) and half > 0:
+        for name, legacy_default in (("init_std", 0.3), ("min_std", 0.01)):
+            value = planner.get(name, legacy_default)
+            if _is_number(value):
+                planner[name] = float(value) / float(half)
+    return {**data, "dynamics": {k: v for k, v in dyn.items() if k not in _LEGACY_DYNAMICS}, "robots": robots,
+            "planner": planner}
+
+
+def _is_number(value: Any) -> bool:
+    """A finite int or float (not a bool)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an integer beyond the float range
+        return False
 
 
 def _build(cls, data: dict[str, Any], prefix: str):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from escortopt import environment, run_episode
-from escortopt.params import METHODS, Config, Dynamics, Planner, Scenario, Task
+from escortopt.params import METHODS, Config, Planner, Robot, Robots, Scenario, Task
 from solvers import DecCEM
 
 from .conftest import small_config
@@ -23,8 +23,11 @@ def test_one_short_episode_per_method(method):
     assert n >= 1
     R = 1 + escorts
     assert np.asarray(r.poses).shape == (n, R, 3)
-    assert np.asarray(r.controls).shape == (n, R)
-    assert np.abs(np.asarray(r.controls)).max() <= cfg.dynamics.u_max
+    assert np.asarray(r.controls).shape == (n, R, 1)  # each robot's (nu,) control, unicycle nu = 1
+    controls = np.asarray(r.controls)[:, :, 0]
+    assert np.abs(controls[:, 0]).max() <= cfg.robots.pa.u_max
+    if escorts:
+        assert np.abs(controls[:, 1:]).max() <= cfg.robots.ea.u_max
     assert np.asarray(r.belief_var).shape == (n, cfg.scenario.n_objects)
     # the belief only ever sharpens, and only escorts measure
     var = np.asarray(r.belief_var)
@@ -49,7 +52,7 @@ def test_collision_is_detected_along_the_step_not_only_at_samples():
     # a 6 m step passing 1.5-1.95 m (however it turns) from an object that is more than
     # 3 m from both ends of the step: the samples alone would miss it
     cfg = Config(method="blind", escorts=0, scenario=Scenario(objects=((13.0, 51.5),), prior_variance=1e6),
-                 dynamics=Dynamics(pa_speed=6.0),
+                 robots=Robots(pa=Robot(speed=6.0)),
                  planner=Planner(samples=20, elites=4, iterations=1, rounds=1, horizon=3),
                  task=Task(time_limit=3))
     r = run_episode(cfg, DecCEM())

@@ -92,7 +92,7 @@ def test_planner_objectives_agree_between_backends(robot):
     ctx = bench_context(samples=64)
     slow = replace(ctx, config=ctx.config.replace(planner=replace(ctx.config.planner, backend="numpy")))
     rng = np.random.default_rng(robot)
-    Us = {r: rng.normal(0, 0.3, (64, 20)) for r in range(len(ctx.team))}
+    Us = {r: rng.normal(0, 0.3, (64, 20, 1)) for r in range(len(ctx.team))}  # (K, T, nu), unicycle nu = 1
     fast_obj, slow_obj = ctx.objective(robot), slow.objective(robot)
     others = {o: Us[o] for o in fast_obj.others}
     np.testing.assert_allclose(fast_obj.condition(others)(Us[robot]), slow_obj.condition(others)(Us[robot]),
@@ -123,7 +123,7 @@ def test_exact_pa_objective_agrees_between_backends():
     cfg = ctx.config.replace(planner=replace(ctx.config.planner, estimator="exact", quadrature_points=4))
     fast = replace(ctx, config=cfg)
     slow = replace(ctx, config=cfg.replace(planner=replace(cfg.planner, backend="numpy")))
-    U = np.random.default_rng(0).normal(0, 0.3, (16, 20))
+    U = np.random.default_rng(0).normal(0, 0.3, (16, 20, 1))  # (K, T, nu)
     np.testing.assert_allclose(fast.objective(0).condition({})(U), slow.objective(0).condition({})(U),
                                rtol=1e-10, atol=1e-10)
 

@@ -1,10 +1,14 @@
 """Parameter validation: every bad value is rejected before any work, naming the field."""
 
+import dataclasses
 import math
+import tomllib
 
+import casadi as ca
 import pytest
 
-from escortopt.params import Config, ConfigError, Dynamics, Planner, Scenario, Sensor, Task, load_config
+from escortopt.params import (CmaEs, Config, ConfigError, Dynamics, Ipopt, Planner, Robot, Robots, Scenario, Scp,
+                              Sensor, Solvers, Task, load_config)
 
 
 @pytest.mark.parametrize("build, field", [
@@ -18,8 +22,23 @@ from escortopt.params import Config, ConfigError, Dynamics, Planner, Scenario, S
     (lambda: Scenario(object_region=(80.0, 20.0)), "scenario.object_region"),
     (lambda: Scenario(n_principals=0), "scenario.n_principals"),
     (lambda: Dynamics(dt=0.0), "dynamics.dt"),
-    (lambda: Dynamics(u_max=-0.1), "dynamics.u_max"),
-    (lambda: Dynamics(pa_speed=math.nan), "dynamics.pa_speed"),
+    (lambda: Robots(pa=Robot(u_max=-0.1)), "robots.pa.u_max"),
+    (lambda: Robots(pa=Robot(speed=math.nan)), "robots.pa.speed"),
+    (lambda: Robots(ea=Robot(speed=4.0, u_max=0.0)), "robots.ea.u_max"),
+    (lambda: Config(robots=Robots(ea=Robot(speed=-4.0))), "robots.ea.speed"),
+    (lambda: Robots(pa=Robot(model="bicycle", delta_max=0.0)), "robots.pa.delta_max"),
+    (lambda: Robots(pa=Robot(model="bicycle", delta_max=-0.2)), "robots.pa.delta_max"),
+    (lambda: Robots(pa=Robot(model="bicycle", delta_max=1.6)), "robots.pa.delta_max"),
+    (lambda: Robots(pa=Robot(model="bicycle", v_max=2.0, v_start=2.5)), "robots.pa.v_start"),
+    (lambda: Robots(ea=Robot(model="bicycle", v_max=4.0, v_start=4.0 + 1e-9)), "robots.ea.v_start"),
+    (lambda: Robots(ea=Robot(model="bicycle", a_min=0.0)), "robots.ea.a_min"),
+    (lambda: Robots(ea=Robot(model="bicycle", a_min=0.5)), "robots.ea.a_min"),
+    (lambda: Robots(pa=Robot(model="car")), "robots.pa.model"),
+    (lambda: Robots(ea=Robot(model="Bicycle")), "robots.ea.model"),
+    (lambda: Robots(pa=Robot(model="casadi")), "robots.pa.step_file"),
+    (lambda: Robots(pa=Robot(model="casadi", step_file="")), "robots.pa.step_file"),
+    (lambda: Config.from_dict({"robots": {"pa": {"model": "bicycle", "delta_max": 1.5000001}}}), "robots.pa.delta_max"),
+    (lambda: Config.from_dict({"robots": {"ea": {"model": "bicycle", "v_start": 5.0}}}), "robots.ea.v_start"),
     (lambda: Sensor(noise_std=-1.0), "sensor.noise_std"),
     (lambda: Sensor(range=0.0), "sensor.range"),
     (lambda: Task(p_obstacle=1.0), "task.p_obstacle"),
@@ -88,3 +107,147 @@ def test_printed_toml_documents_every_field_and_loads_back(tmp_path):
     for cls in (Config, Scenario, Dynamics, Sensor, Task, Planner):
         docs = field_docs(cls)
         assert all(docs.get(f) for f in cls.__dataclass_fields__), cls
+
+
+def _casadi_step_file(path):
+    """A real step function file: a unicycle with a speed state (x, y, heading, v), controls
+    (acceleration, turn rate)."""
+    x, u, dt = ca.SX.sym("state", 4), ca.SX.sym("control", 2), ca.SX.sym("dt")
+    nxt = ca.vertcat(x[0] + dt * x[3] * ca.cos(x[2]), x[1] + dt * x[3] * ca.sin(x[2]), x[2] + dt * u[1],
+                     x[3] + dt * u[0])
+    ca.Function("speed_unicycle", [x, u, dt], [nxt]).save(str(path))
+    return str(path)
+
+
+def test_casadi_robot_parameters_are_checked_naming_the_field(tmp_path):
+    missing = str(tmp_path / "missing.casadi")
+    with pytest.raises(ConfigError) as exc:
+        Robots(pa=Robot(model="casadi", step_file=missing, control_lower=(-1.0, -0.5), control_upper=(1.0, 0.5)))
+    msg = str(exc.value)
+    assert msg.startswith("robots.pa.step_file") and missing in msg, msg
+    with pytest.raises(ConfigError, match=r"^robots\.ea\.step_file .* is not a file"):
+        Config.from_dict({"robots": {"ea": {"model": "casadi", "step_file": str(tmp_path),  # a directory
+                                            "control_lower": [-1.0, -0.5], "control_upper": [1.0, 0.5]}}})
+    step = _casadi_step_file(tmp_path / "step.casadi")
+    ok = dict(model="casadi", step_file=step, start_extra=(1.0,))
+    assert Robots(pa=Robot(**ok, control_lower=(-1.0, -0.5), control_upper=(1.0, 0.5))).pa.step_file == step
+    for lower, upper, field in [((-1.0, 0.5), (1.0, 0.5), "robots.pa.control_lower[1]"),  # equal
+                                ((2.0, -0.5), (1.0, 0.5), "robots.pa.control_lower[0]"),  # above
+                                ((-1.0,), (1.0, 0.5), "robots.pa.control_lower"),  # lengths differ
+                                (None, (1.0, 0.5), "robots.pa.control_lower")]:
+        with pytest.raises(ConfigError) as exc:
+            Robots(pa=Robot(**ok, control_lower=lower, control_upper=upper))
+        msg = str(exc.value)
+        assert msg.startswith(field) and "must" in msg, (lower, upper, msg)
+    with pytest.raises(ConfigError, match=r"^robots\.ea\.control_lower\[0\] must be below control_upper\[0\]"):
+        Config.from_dict({"robots": {"ea": {**ok, "control_lower": [1.0, -0.5], "control_upper": [1.0, 0.5]}}})
+
+
+LEGACY = {"dynamics": {"pa_speed": 2.0, "ea_speed": 4.0, "dt": 1.0, "u_max": 0.6},
+          "planner": {"init_std": 0.3, "min_std": 0.01}}
+"""A configuration as written before [robots] existed: the unicycles' speeds and turn-rate
+bound in [dynamics], the samplers' standard deviations in rad/s."""
+
+
+def test_a_legacy_config_is_the_new_default():
+    assert Config.from_dict(LEGACY) == Config()
+    assert Config.from_dict({"dynamics": {"pa_speed": 2.0, "ea_speed": 4.0, "u_max": 0.6}}) == Config()
+    # the stds stay the same in rad/s: 0.3 rad/s of +-0.3 rad/s is the whole half-range
+    cfg = Config.from_dict({**LEGACY, "dynamics": {**LEGACY["dynamics"], "u_max": 0.3, "ea_speed": 5.0}})
+    assert (cfg.robots.pa.u_max, cfg.robots.ea.u_max, cfg.robots.ea.speed) == (0.3, 0.3, 5.0)
+    assert cfg.planner.init_std == pytest.approx(1.0) and cfg.planner.min_std == pytest.approx(0.01 / 0.3)
+    assert cfg.robots.pa.model == cfg.robots.ea.model == "unicycle"
+
+
+def test_a_legacy_toml_file_loads_as_the_new_default(tmp_path):
+    path = tmp_path / "old.toml"
+    path.write_text("[dynamics]\npa_speed = 2.0\nea_speed = 4.0\ndt = 1.0\nu_max = 0.6\n"
+                    "[planner]\ninit_std = 0.3\nmin_std = 0.01\n")
+    assert load_config(path) == Config()
+
+
+@pytest.mark.parametrize("data, fields", [
+    ({"dynamics": {"u_max": None}}, ("dynamics.u_max", "robots.pa.u_max")),
+    ({"dynamics": {"u_max": 0.0}}, ("dynamics.u_max", "robots.pa.u_max")),
+    ({"dynamics": {"u_max": [0.6]}}, ("dynamics.u_max", "robots.pa.u_max")),
+    ({"dynamics": {"u_max": True}}, ("dynamics.u_max", "robots.pa.u_max")),
+    ({"dynamics": {"pa_speed": None}}, ("dynamics.pa_speed", "robots.pa.speed")),
+    ({"dynamics": {"ea_speed": -1.0}}, ("dynamics.ea_speed", "robots.ea.speed")),
+    ({"dynamics": {"u_max": 0.6}, "planner": {"init_std": None}}, ("planner.init_std",)),
+    ({"dynamics": {"u_max": 0.6}, "planner": {"min_std": "0.01"}}, ("planner.min_std",)),
+    ({"dynamics": {"pa_speed": 2.0}, "planner": 5}, ("planner",)),
+    ({"dynamics": {"pa_speed": 2.0}, "robots": 5}, ("robots",)),
+    ({"dynamics": {"pa_speed": 2.0}, "robots": {"pa": 5}}, ("robots.pa",)),
+], ids=["u_max-None", "u_max-0", "u_max-list", "u_max-bool", "pa_speed-None", "ea_speed-negative",
+        "init_std-None", "min_std-str", "planner-int", "robots-int", "robots.pa-int"])
+def test_bad_values_in_a_legacy_config_name_the_field(data, fields):
+    """As for a new configuration: a ConfigError naming the field, never another exception,
+    never silently accepted."""
+    with pytest.raises(ConfigError) as exc:
+        Config.from_dict(data)
+    msg = str(exc.value)
+    assert msg.split(" ", 1)[0] in fields and "must" in msg, msg
+
+
+def test_toml_with_a_bicycle_principal_loads(tmp_path):
+    from escortopt.problem import Team
+    from escortopt.robots import Bicycle, Unicycle
+
+    path = tmp_path / "bike.toml"
+    path.write_text('[robots.pa]\nmodel = "bicycle"\n')
+    cfg = load_config(path)
+    assert cfg.robots.pa == Robot(model="bicycle")
+    assert cfg.robots.ea == Robots().ea and cfg.robots.ea.model == "unicycle"
+    assert cfg == Config(robots=Robots(pa=Robot(model="bicycle")))
+    team = Team.from_config(cfg)
+    assert isinstance(team.models[0], Bicycle) and all(isinstance(m, Unicycle) for m in team.models[1:])
+    assert team.starts[0].shape == (4,) and team.starts[0][3] == cfg.robots.pa.v_start
+    path.write_text('[robots.pa]\nmodel = "bicycle"\ndelta_max = 0.4\nv_max = 3.0\nv_start = 0.0\n'
+                    '[robots.ea]\nmodel = "bicycle"\na_min = -5.0\n')
+    cfg = load_config(path)
+    assert (cfg.robots.pa.delta_max, cfg.robots.pa.v_max, cfg.robots.pa.v_start) == (0.4, 3.0, 0.0)
+    # a table overrides the role's own defaults: the escorts' top speed stays 4
+    assert (cfg.robots.ea.model, cfg.robots.ea.a_min, cfg.robots.ea.v_max, cfg.robots.ea.v_start) == \
+        ("bicycle", -5.0, 4.0, 4.0)
+
+
+def _round_trip(text: str) -> Config:
+    return Config.from_dict(tomllib.loads(text))
+
+
+def test_printed_config_round_trips_through_tomllib(tmp_path, capsys):
+    from escortopt.params import field_docs, to_toml
+    from studies.cli import main
+
+    assert main(["config"]) == 0
+    text = capsys.readouterr().out
+    for table in ("[dynamics]", "[robots.pa]", "[robots.ea]", "[solvers.ipopt]", "[solvers.scp]",
+                  "[solvers.cma_es]"):
+        assert f"\n{table}\n" in text, table
+    assert _round_trip(text) == Config()
+    assert text.strip() == to_toml().strip()
+    # every table and field, changed from its default, comes back
+    step = _casadi_step_file(tmp_path / "step.casadi")
+    cfg = Config(method="si", escorts=3, seed=11, dynamics=Dynamics(dt=0.5),
+                 robots=Robots(pa=Robot(model="bicycle", l_f=0.7, l_r=0.9, delta_max=0.4, a_min=-2.5, a_max=1.5,
+                                        v_max=2.5, v_start=1.25),
+                               ea=Robot(model="casadi", speed=3.5, u_max=0.7, step_file=step,
+                                        control_lower=(-2.0, -0.8), control_upper=(1.0, 0.8), start_extra=(3.0,),
+                                        max_speed=4.5, speed_index=3, state_lower=(-1e9, -1e9, -1e9, 0.0),
+                                        state_upper=(1e9, 1e9, 1e9, 4.5), substeps=12)),
+                 planner=Planner(samples=64, elites=8, init_std=0.4, min_std=0.02),
+                 solvers=Solvers(ipopt=Ipopt(max_iter=7, centralised_max_iter=9, tol=1e-6, sharpness=3.0,
+                                             warm_start=True),
+                                 scp=Scp(max_iter=9, sharpness=1.5, model="first", mu=1e-4, rho_init=0.25,
+                                         rho_min=1e-4, rho_max=1.5, step_tol=1e-5, pred_tol=1e-8, qp_solver="OSQP"),
+                                 cma_es=CmaEs(budget=500, popsize=12, tolfun=1e-8)))
+    path = tmp_path / "c.toml"
+    path.write_text(to_toml(cfg))
+    assert main(["config", "--config", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert _round_trip(text) == cfg
+    assert _round_trip(text).robots.ea.step_file == step and _round_trip(text).solvers.scp.qp_solver == "OSQP"
+    for cls in (Robots, Robot, Solvers, Ipopt, Scp, CmaEs):
+        docs = field_docs(cls)
+        assert all(docs.get(f) for f in cls.__dataclass_fields__), cls
+    assert dataclasses.asdict(cfg) == dataclasses.asdict(_round_trip(text))

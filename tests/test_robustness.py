@@ -1,12 +1,14 @@
 """Robustness: any configuration either fails validation or runs a clean episode.
 
 1. Property-based (hypothesis): a configuration drawn over every section (map, objects
-   on the start or goal, several PAs, tiny and huge priors, speeds, sensor ranges and
-   noise, task radii, planner sizes, estimator and backend, method and team size) is
+   on the start or goal, several PAs, tiny and huge priors, each role's robot model --
+   unicycle or kinematic bicycle -- and its parameters, sensor ranges and noise, task
+   radii, planner sizes, estimator and backend, method and team size) is
    built directly, from a dict, or from a TOML file.  With no corrupted field it must
-   build and a short episode must end in a valid outcome with finite poses, bounded
-   controls and strict-JSON output.  With corrupted fields (out of range, wrong type) it
-   must raise ConfigError naming one of them, and nothing else.
+   build and a short episode must end in a valid outcome with finite poses and states,
+   controls inside each model's bounds and strict-JSON output.  With corrupted fields
+   (out of range, wrong type) it must raise ConfigError naming one of them, and nothing
+   else.
 2. Numerical edge cases: binary entropy at the ends of [0, 1], rewards at variances
    1e-12 and 1e12 on both backends, objects on the start or the path, a start inside
    the goal, zero escorts, zero objects.
@@ -21,6 +23,7 @@ them are pinned by the regression tests in 3.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import os
@@ -36,12 +39,15 @@ from escortopt import params as P
 from escortopt import rewards as rw
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief
-from escortopt.params import (METHODS, Config, ConfigError, Dynamics, Planner, Scenario, Sensor, Task,
-                              load_config)
+from escortopt.params import (METHODS, Config, ConfigError, Dynamics, Planner, Robot, Robots, Scenario, Sensor,
+                              Task, load_config)
+from escortopt.problem import Team
 from escortopt.simulation import OUTCOMES, run_episode
 from solvers.team import DecentralisedTeam
 
-SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "sensor": Sensor, "task": Task, "planner": Planner}
+SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor, "task": Task,
+            "planner": Planner}
+ROLES = ("pa", "ea")
 ESCORT_METHODS = ("mi-ucb", "si", "se")
 
 
@@ -61,12 +67,21 @@ def run_clean(cfg: Config):
         assert "collided" in result.pa_outcomes
     elif result.outcome == "reached":
         assert set(result.pa_outcomes) == {"reached"} and math.isfinite(result.time_to_goal)
-    poses = np.asarray(result.poses, float).reshape(len(result.times), R, 3)
+    n = len(result.times)
+    poses = np.asarray(result.poses, float).reshape(n, R, 3)
     assert np.isfinite(poses).all(), "non-finite pose"
     assert np.isfinite(np.asarray(result.final_poses, float)).all(), "non-finite final pose"
-    controls = np.asarray(result.controls, float).reshape(len(result.times), R)
-    assert np.isfinite(controls).all()
-    assert (np.abs(controls) <= cfg.dynamics.u_max).all(), "control beyond u_max"
+    assert np.isfinite(np.asarray(result.speeds, float).reshape(n, R)).all(), "non-finite speed"
+    models = Team.from_config(cfg).models
+    assert len(models) == R
+    for r, model in enumerate(models):  # each robot's controls (nu,) and states (nx,) of its own model
+        controls = np.array([step[r] for step in result.controls], float).reshape(n, model.nu)
+        assert np.isfinite(controls).all()
+        assert ((controls >= model.lower) & (controls <= model.upper)).all(), f"robot {r}: control beyond its bounds"
+        states = np.array([step[r] for step in result.states] + [result.final_states[r]], float)
+        assert states.shape == (n + 1, model.nx) and np.isfinite(states).all(), f"robot {r}: non-finite state"
+        assert (states >= model.state_lower).all() and (states <= model.state_upper).all(), f"robot {r}: state bounds"
+        np.testing.assert_array_equal(states[:n, :3], poses[:, r])
     d = result.to_dict()
     json.dumps(d, allow_nan=False)  # strict JSON: no NaN or infinity anywhere
     assert d["outcome"] == result.outcome and d["steps"] == len(result.times)
@@ -122,8 +137,8 @@ def valid_specs(draw):
                     / max(n_pa - 1, 1),
                     prior_variance=draw(logfloat(1e-9, 1e6, 25.0)))
     dt = draw(logfloat(1e-6, 10.0, 1.0))
-    dynamics = dict(pa_speed=draw(logfloat(1e-3, 1e3, 2.0)), ea_speed=draw(logfloat(1e-3, 1e3, 4.0)),
-                    dt=dt, u_max=draw(logfloat(1e-6, 10.0, 0.6)))
+    dynamics = dict(dt=dt)
+    robots = {role: draw(robot_specs(speed)) for role, speed in (("pa", 2.0), ("ea", 4.0))}
     sensor = dict(range=draw(logfloat(1e-6, 1e5, 10.0)), noise_std=draw(logfloat(1e-6, 1e6, 1.0)))
     task = dict(p_obstacle=draw(st.one_of(st.sampled_from((0.0, 0.95, 1 - 2**-53)),
                                           st.floats(0.0, 1.0, exclude_max=True))),
@@ -133,14 +148,28 @@ def valid_specs(draw):
     samples = draw(st.integers(2, 16))
     planner = dict(horizon=draw(st.one_of(st.integers(1, 6), st.integers(1, 30))), samples=samples,
                    elites=draw(st.integers(2, samples)), iterations=draw(st.integers(1, 3)),
-                   rounds=draw(st.integers(1, 2)), init_std=draw(logfloat(1e-3, 1.0, 0.3)),
-                   min_std=draw(logfloat(1e-4, 0.1, 0.01)), warm_start=draw(st.booleans()),
+                   # fractions of each control's half-range (the defaults 0.5 and 1/60)
+                   rounds=draw(st.integers(1, 2)), init_std=draw(logfloat(1e-3, 1.0, 0.3, 0.5)),
+                   min_std=draw(logfloat(1e-4, 0.1, 0.01, 0.01 / 0.6)), warm_start=draw(st.booleans()),
                    action=draw(st.sampled_from(P.ACTIONS)), estimator=draw(st.sampled_from(P.ESTIMATORS)),
                    quadrature_points=draw(st.integers(1, 6)), backend=draw(st.sampled_from(P.BACKENDS)))
     method = draw(st.sampled_from(METHODS))
     escorts = 0 if method == "blind" else draw(st.integers(1, 3))
     return dict(method=method, escorts=escorts, seed=draw(st.integers(0, 2**63 - 1)), scenario=scenario,
-                dynamics=dynamics, sensor=sensor, task=task, planner=planner)
+                dynamics=dynamics, robots=robots, sensor=sensor, task=task, planner=planner)
+
+
+@st.composite
+def robot_specs(draw, speed: float):
+    """One role's [robots.*] table: a unicycle or a kinematic bicycle, every field drawn (the
+    other model's fields are validated too).  The casadi model needs a file: its fields are
+    tested in tests/test_params.py and tests/test_robots.py."""
+    v_max = draw(logfloat(1e-3, 1e3, speed))
+    return dict(model=draw(st.sampled_from(("unicycle", "bicycle"))), speed=draw(logfloat(1e-3, 1e3, speed)),
+                u_max=draw(logfloat(1e-6, 10.0, 0.6)), l_f=draw(logfloat(1e-3, 100.0, 0.8)),
+                l_r=draw(logfloat(1e-3, 100.0, 0.8)), delta_max=draw(logfloat(1e-3, 1.5, 0.46)),
+                a_min=-draw(logfloat(1e-3, 1e3, 3.0)), a_max=draw(logfloat(1e-3, 1e3, 2.0)), v_max=v_max,
+                v_start=draw(fraction) * v_max, substeps=draw(st.integers(1, 10_000)))
 
 
 NAN, INF = math.nan, math.inf
@@ -165,10 +194,7 @@ def bad_values(path: str, spec: dict) -> list:
         "scenario.n_principals": [0, -1, 101, 1.0, "1", None, True],
         "scenario.principal_spacing": [-1.0, 2 * M + 1, NAN, "5", None],
         "scenario.prior_variance": POSITIVE_BAD,
-        "dynamics.pa_speed": POSITIVE_BAD,
-        "dynamics.ea_speed": POSITIVE_BAD,
         "dynamics.dt": [0.0, -1.0, 10.000001, 11, NAN, INF, "1", None, True],
-        "dynamics.u_max": [0.0, -0.6, 10.5, NAN, INF, "0.6", None],
         "sensor.range": POSITIVE_BAD,
         "sensor.noise_std": POSITIVE_BAD,
         "task.p_obstacle": [1.0, 1.5, -0.01, -1e-300, NAN, INF, "0.95", None, False],
@@ -193,17 +219,35 @@ def bad_values(path: str, spec: dict) -> list:
         "escorts": [-1, 101, 1.5, None, True, "2", (1 if method == "blind" else 0)],
         "seed": [-1, 2**63, 1.5, None, "0"],
     }
+    for role in ROLES:
+        v_max = spec["robots"][role]["v_max"]
+        table.update({
+            f"robots.{role}.model": ["car", "Unicycle", "", None, 1],
+            f"robots.{role}.speed": POSITIVE_BAD + [1000.5],
+            f"robots.{role}.u_max": [0.0, -0.6, 10.5, NAN, INF, "0.6", None],
+            f"robots.{role}.l_f": POSITIVE_BAD + [100.5],
+            f"robots.{role}.l_r": POSITIVE_BAD + [100.5],
+            f"robots.{role}.delta_max": [0.0, -0.1, 1.5000001, 2.0, NAN, INF, "0.46", None, True],
+            f"robots.{role}.a_min": [0.0, -0.0, 1.0, -1000.5, NAN, -INF, "-3", None],
+            f"robots.{role}.a_max": POSITIVE_BAD + [1000.5],
+            f"robots.{role}.v_max": POSITIVE_BAD + [1000.5],
+            f"robots.{role}.v_start": [-1.0, -1e-300, 1.5 * v_max + 1.0, NAN, INF, "2", None],
+            f"robots.{role}.substeps": [0, -1, 10_001, 2.0, "20", None, True],
+        })
     return table[path]
 
 
 BAD_FIELDS = ("scenario.map_size scenario.n_objects scenario.object_region scenario.objects scenario.start "
               "scenario.goal scenario.start_heading scenario.n_principals scenario.principal_spacing "
-              "scenario.prior_variance dynamics.pa_speed dynamics.ea_speed dynamics.dt dynamics.u_max "
+              "scenario.prior_variance dynamics.dt "
               "sensor.range sensor.noise_std task.p_obstacle task.object_radius task.reach_scale "
               "task.collision_radius task.goal_radius task.time_limit planner.horizon planner.samples "
               "planner.elites planner.iterations planner.rounds planner.init_std planner.min_std "
               "planner.warm_start planner.action planner.estimator planner.quadrature_points "
-              "planner.backend method escorts seed").split()
+              "planner.backend method escorts seed").split() + [
+    f"robots.{role}.{name}" for role in ROLES
+    for name in ("model", "speed", "u_max", "l_f", "l_r", "delta_max", "a_min", "a_max", "v_max", "v_start",
+                 "substeps")]
 
 
 @st.composite
@@ -215,13 +259,13 @@ def specs(draw):
     corrupted = draw(st.lists(st.sampled_from(BAD_FIELDS), min_size=n_bad, max_size=n_bad, unique=True))
     for path in corrupted:
         value = draw(st.sampled_from(bad_values(path, valid)))
-        if "." in path:
-            section, name = path.split(".")
-            spec[section][name] = value
-            if name == "n_objects":  # given objects override n_objects
-                spec["scenario"]["objects"] = None
-        else:
-            spec[path] = value
+        *tables, name = path.split(".")
+        table = spec
+        for t in tables:  # 'section.field' or 'robots.role.field'
+            table = table[t]
+        table[name] = value
+        if path == "scenario.n_objects":  # given objects override n_objects
+            spec["scenario"]["objects"] = None
     return spec, set(corrupted), draw(st.sampled_from(("direct", "dict", "toml")))
 
 
@@ -230,8 +274,14 @@ def _as_tuples(v):
 
 
 def build_direct(spec: dict) -> Config:
-    """Config(...) from the section dataclasses, the way Python users write it."""
-    sections = {name: cls(**{k: _as_tuples(v) for k, v in spec[name].items()}) for name, cls in SECTIONS.items()}
+    """Config(...) from the section dataclasses, the way Python users write it.  A role's
+    robot table overrides that role's defaults (the escorts' speed 4), as a file does."""
+    sections = {name: cls(**{k: _as_tuples(v) for k, v in spec.get(name, {}).items()})
+                for name, cls in SECTIONS.items() if cls is not Robots}
+    roles = spec.get("robots", {})
+    sections["robots"] = Robots(**{role: dataclasses.replace(getattr(Robots(), role),
+                                                             **{k: _as_tuples(v) for k, v in fields.items()})
+                                   for role, fields in roles.items()})
     return Config(method=spec["method"], escorts=spec["escorts"], seed=spec["seed"], **sections)
 
 
@@ -262,9 +312,11 @@ def toml_text(spec: dict) -> str | None:
         if lit is None:
             return None
         lines.append(f"{key} = {lit}")
-    for name in SECTIONS:
+    tables = [(name, spec.get(name, {})) for name in SECTIONS if name != "robots"]
+    tables += [(f"robots.{role}", fields) for role, fields in spec.get("robots", {}).items()]
+    for name, fields in tables:
         lines.append(f"[{name}]")
-        for key, value in spec[name].items():
+        for key, value in fields.items():
             if value is None and (name, key) == ("scenario", "objects"):
                 continue
             lit = _toml(value)
@@ -304,27 +356,35 @@ def test_any_configuration_is_rejected_by_name_or_runs_a_clean_episode(drawn):
     # the configuration holds what was asked for (no field silently replaced)
     assert cfg.method == spec["method"] and cfg.escorts == spec["escorts"]
     assert cfg.planner.backend == spec["planner"]["backend"]
+    for role in ROLES:
+        assert dataclasses.asdict(getattr(cfg.robots, role)) == {**dataclasses.asdict(getattr(Robots(), role)),
+                                                                 **spec["robots"][role]}, role
     assert cfg.scenario.n_objects == (spec["scenario"]["n_objects"] if spec["scenario"]["objects"] is None
                                       else len(spec["scenario"]["objects"]))
+    event(f"robots: {cfg.robots.pa.model} pa, {cfg.robots.ea.model} ea" if cfg.escorts else
+          f"robots: {cfg.robots.pa.model} pa")
     event(f"ran ({how}): {run_clean(cfg).outcome}")
 
 
 def _get(spec, path):
-    if "." in path:
-        section, name = path.split(".")
-        return spec[section][name]
-    return spec[path]
+    for name in path.split("."):
+        spec = spec[name]
+    return spec
 
 
 def test_the_spec_builders_agree_and_corrupted_fields_are_caught_on_every_path():
     """The three build paths give the same Config; a corrupted field is caught by each."""
     spec = {"method": "si", "escorts": 2, "seed": 7,
             "scenario": {"objects": [[10.0, 50.0], [90.0, 50.0]], "n_principals": 2, "prior_variance": 1e-9},
-            "dynamics": {"dt": 0.5}, "sensor": {"range": 12.5}, "task": {"p_obstacle": 0.0, "time_limit": 1.5},
+            "dynamics": {"dt": 0.5}, "robots": {"pa": {"model": "bicycle", "v_max": 3.0, "v_start": 1.0},
+                                                "ea": {"speed": 5.0, "u_max": 0.4}},
+            "sensor": {"range": 12.5}, "task": {"p_obstacle": 0.0, "time_limit": 1.5},
             "planner": {"samples": 8, "elites": 2, "horizon": 3, "backend": "numpy"}}
     configs = [build(spec, how) for how in ("direct", "dict", "toml")]
     assert configs[0] == configs[1] == configs[2]
     assert configs[0].scenario.objects == ((10.0, 50.0), (90.0, 50.0)) and configs[0].task.time_limit == 1.5
+    assert configs[0].robots.pa == Robot(model="bicycle", v_max=3.0, v_start=1.0)
+    assert configs[0].robots.ea == Robot(speed=5.0, u_max=0.4, v_max=4.0, v_start=4.0)  # the escorts' defaults kept
     spec["planner"]["samples"] = 1
     for how in ("direct", "dict", "toml"):
         with pytest.raises(ConfigError, match=r"^planner\.samples must"):
@@ -398,9 +458,9 @@ def test_rewards_are_finite_and_backends_agree_at_extreme_variances(var, estimat
             assert np.abs(r_np).max() > 1e-3, method
 
 
-def _short(method="blind", escorts=0, *, planner=None, task=None, dynamics=None, **scenario):
+def _short(method="blind", escorts=0, *, planner=None, task=None, dynamics=None, robots=None, **scenario):
     return Config(method=method, escorts=escorts,
-                  scenario=Scenario(**scenario), dynamics=dynamics or Dynamics(),
+                  scenario=Scenario(**scenario), dynamics=dynamics or Dynamics(), robots=robots or Robots(),
                   planner=planner or Planner(samples=12, elites=3, iterations=2, rounds=1, horizon=4),
                   task=task or Task(time_limit=3.0))
 
@@ -417,7 +477,7 @@ def test_object_exactly_on_the_path_collides_on_the_step_that_crosses_it(x, step
     """u_max = 1e-10 keeps the PA on the line y = 50 at 2 m per step.  An object at x = 12
     is the end of step 1; one at x = 13 is in the middle of step 2, 1 m from both its end
     points, so only the check along the step (collision radius 0.1 m) finds it."""
-    cfg = _short(objects=((x, 50.0),), prior_variance=1e6, dynamics=Dynamics(u_max=1e-10),
+    cfg = _short(objects=((x, 50.0),), prior_variance=1e6, robots=Robots(pa=Robot(u_max=1e-10)),
                  task=Task(collision_radius=0.1, time_limit=5.0))
     r = run_clean(cfg)
     assert r.outcome == "collided" and len(r.times) == steps
@@ -552,8 +612,14 @@ def test_regression_subnormal_prior_variance_gives_nan_information_gain():
 
 def test_regression_huge_speed_gives_infinite_poses():
     _rejected_or_clean(lambda: Config(method="blind", escorts=0, planner=TINY, task=Task(time_limit=20.0),
-                                      dynamics=Dynamics(pa_speed=1e308, dt=10.0)),
-                       ("dynamics.pa_speed", "dynamics.dt"))
+                                      dynamics=Dynamics(dt=10.0), robots=Robots(pa=Robot(speed=1e308))),
+                       ("robots.pa.speed", "dynamics.dt"))
+    # and the bicycle's top speed and acceleration
+    _rejected_or_clean(lambda: Config(method="blind", escorts=0, planner=TINY, task=Task(time_limit=20.0),
+                                      dynamics=Dynamics(dt=10.0),
+                                      robots=Robots(pa=Robot(model="bicycle", a_max=1e308, v_max=1e308,
+                                                             v_start=1e308))),
+                       ("robots.pa.a_max", "robots.pa.v_max", "robots.pa.v_start", "dynamics.dt"))
 
 
 def test_regression_non_iterable_objects_raise_type_error():

@@ -57,7 +57,12 @@ def test_any_parameter_can_be_a_grid_axis():
     study = Study("grid", TINY, axes={"method": ["se"], "escorts": [1], "planner.samples": [30, 40]}, envs=2)
     runs = study.runs()
     assert sorted(r.config["planner"]["samples"] for r in runs) == [30, 30, 40, 40]
-    with pytest.raises(Exception, match="planner has no field"):
+    # a table inside a section: section.table.field
+    study = Study("grid", TINY, axes={"method": ["se"], "escorts": [1], "robots.pa.model": ["unicycle", "bicycle"]},
+                  envs=2)
+    assert sorted(r.config["robots"]["pa"]["model"] for r in study.runs()) == ["bicycle", "bicycle", "unicycle",
+                                                                                "unicycle"]
+    with pytest.raises(Exception, match=r"grid axis 'planner\.samplez' must name a field.*no 'samplez' there"):
         Study("bad", TINY, axes={"planner.samplez": [1]}, envs=1).runs()
 
 
