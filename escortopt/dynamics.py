@@ -69,15 +69,25 @@ def min_distance_along_step(state: np.ndarray, u: float, v: float, dt: float, u_
     x, y, th = (float(c) for c in state)
     p0 = np.array([x, y])
     end = step(np.asarray(state, float), np.asarray(u), v, dt, u_max)[:2]
-    d_end = np.minimum(np.linalg.norm(points - p0, axis=1), np.linalg.norm(points - end, axis=1))
     sweep = u * dt
+    if abs(sweep) < 1e-9:
+        return arc_distance(points, p0, end, None, 0.0, sweep)
+    rho = v / u  # signed turning radius: centre on the left for u > 0
+    centre = p0 + rho * np.array([-np.sin(th), np.cos(th)])
+    return arc_distance(points, p0, end, centre, abs(rho), sweep)
+
+
+def arc_distance(points: np.ndarray, p0: np.ndarray, end: np.ndarray, centre: np.ndarray | None, radius: float,
+                 sweep: float) -> np.ndarray:
+    """Exact minimum distance (N,) from a circular arc to each point (N, 2): the arc from
+    p0 to end around ``centre`` with ``radius``, turning by ``sweep`` rad (positive: to
+    the left); the segment p0-end when ``abs(sweep) < 1e-9`` (``centre`` unused)."""
+    d_end = np.minimum(np.linalg.norm(points - p0, axis=1), np.linalg.norm(points - end, axis=1))
     if abs(sweep) < 1e-9:  # straight segment
         seg = end - p0
         L2 = float(seg @ seg)
         t = np.clip((points - p0) @ seg / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(points))
         return np.linalg.norm(points - (p0 + t[:, None] * seg), axis=1)
-    rho = v / u  # signed turning radius: centre on the left for u > 0
-    centre = p0 + rho * np.array([-np.sin(th), np.cos(th)])
     rel = points - centre
     # angle of each point around the centre, measured from the start point's angle,
     # in the direction of travel
@@ -87,5 +97,5 @@ def min_distance_along_step(state: np.ndarray, u: float, v: float, dt: float, u_
         phi = -phi
     phi = np.mod(phi, 2 * np.pi)
     on_arc = phi <= abs(sweep)
-    radial = np.abs(np.linalg.norm(rel, axis=1) - abs(rho))
+    radial = np.abs(np.linalg.norm(rel, axis=1) - radius)
     return np.where(on_arc, np.minimum(radial, d_end), d_end)

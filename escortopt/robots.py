@@ -363,22 +363,11 @@ def arc_clearance(p0, heading: float, curvature: float, length: float, points: n
     sweep = curvature * length
     h = 0.5 * sweep
     end = p0 + length * float(dynamics.sinc(h)) * np.array([math.cos(heading + h), math.sin(heading + h)])
-    d_end = np.minimum(np.linalg.norm(points - p0, axis=1), np.linalg.norm(points - end, axis=1))
     if abs(sweep) < 1e-9:
-        seg = end - p0
-        L2 = float(seg @ seg)
-        t = np.clip((points - p0) @ seg / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(points))
-        return np.linalg.norm(points - (p0 + t[:, None] * seg), axis=1)
+        return dynamics.arc_distance(points, p0, end, None, 0.0, sweep)
     rho = 1.0 / curvature
     centre = p0 + rho * np.array([-math.sin(heading), math.cos(heading)])
-    rel = points - centre
-    phi0 = math.atan2(p0[1] - centre[1], p0[0] - centre[0])
-    phi = np.arctan2(rel[:, 1], rel[:, 0]) - phi0
-    if sweep < 0:
-        phi = -phi
-    phi = np.mod(phi, 2 * np.pi)
-    radial = np.abs(np.linalg.norm(rel, axis=1) - abs(rho))
-    return np.where(phi <= abs(sweep), np.minimum(radial, d_end), d_end)
+    return dynamics.arc_distance(points, p0, end, centre, abs(rho), sweep)
 
 
 # ------------------------------------------------------------------------------ your own

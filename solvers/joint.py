@@ -98,8 +98,12 @@ def joint_reward(key: JointKey) -> JointProblem:
          "dt": ca.SX.sym("dt"), "pa_model": ca.SX.sym("pa_model", len(ma.param_names)),
          "ea_model": ca.SX.sym("ea_model", len(me.param_names))}
     s.update({name: ca.SX.sym(name) for name in _PARAMS[8:]})
-    U_A = [ca.SX.sym(f"U_A{a}", T, ma.nu) for a in range(A)]
-    U_E = [ca.SX.sym(f"U_E{b}", T, me.nu) for b in range(B)]
+    # one decision vector, each robot's (T, nu) controls a column-major block of it
+    sizes = [T * ma.nu] * A + [T * me.nu] * B
+    x = ca.SX.sym("U", sum(sizes))
+    offsets = np.cumsum([0] + sizes)
+    blocks = [ca.reshape(x[int(o):int(o) + n], T, n // T) for o, n in zip(offsets[:-1], sizes)]
+    U_A, U_E = blocks[:A], blocks[A:]
     expr, X_A, g, lbg, ubg = ca.SX(0), [], [], [], []
     for a in range(A):
         X = ma.sym_rollout(s["x0_A"][:, a], U_A[a], s["dt"], s["pa_model"])
@@ -117,7 +121,6 @@ def joint_reward(key: JointKey) -> JointProblem:
                 dest += part
         expr += symbolic.escort_reward_expr(key.method, ca.horzcat(*P), X_A, s["mean"], 1.0 / s["variance"],
                                             s["R_S"], s["sigma"], s["P_O"], s["r_O"], s["sharpness"])
-    x = ca.vertcat(*[ca.vec(u) for u in U_A + U_E])
     p = ca.vertcat(*[ca.vec(s[name]) for name in _PARAMS])
     lower = np.concatenate([np.repeat(ma.lower, T)] * A + [np.repeat(me.lower, T)] * B) if A + B else np.zeros(0)
     upper = np.concatenate([np.repeat(ma.upper, T)] * A + [np.repeat(me.upper, T)] * B) if A + B else np.zeros(0)

@@ -131,15 +131,24 @@ def with_warm_ipopt(ctx: PlanningContext) -> PlanningContext:
     return replace(ctx, config=ctx.config.replace(solvers=replace(sol, ipopt=replace(sol.ipopt, warm_start=True))))
 
 
+def _as_shifted(U: np.ndarray) -> np.ndarray:
+    """A solution (T, nu) with its last control reset to zero, as a plan shifted by one step
+    ends: the start a receding-horizon re-solve has when nothing else has changed."""
+    return np.concatenate([np.asarray(U, float)[:-1], np.zeros((1,) + np.shape(U)[1:])])
+
+
 def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
-    """One IPOPT re-solve of the PA's problem from its own last solution (given as the
-    initial guess, with its bound multipliers)."""
+    """One IPOPT re-solve of the PA's problem from its own last solution, its last control
+    reset as a shifted plan's is (given as the initial guess, with the bound multipliers
+    likewise)."""
     from solvers.ipopt_mpc import IpoptSolver
 
     solver = IpoptSolver(ctx.config, np.random.default_rng(0))
     solver.start(ctx, 0, None)
     solver.improve({})
-    plan, multipliers = solver.finish().controls, solver.multipliers
+    plan = _as_shifted(solver.finish().controls)
+    nu = plan.shape[1]
+    multipliers = _as_shifted(solver.multipliers.reshape((-1, nu), order="F")).ravel(order="F")
 
     def resolve():
         solver.start(ctx, 0, None)
@@ -150,13 +159,15 @@ def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
 
 def joint_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     """One re-solve of the centralised IPOPT problem (every robot's controls at once)
-    from its own last solution (given as the initial guess, with its multipliers)."""
+    from its own last solution, each robot's last control reset as in
+    :func:`ipopt_warm_seconds` (given as the initial guess, with its multipliers)."""
     from solvers import CentralisedIpopt
 
     planner = CentralisedIpopt()
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
-    solution = planner.plan(ctx).controls
-    multipliers = [m.copy() for m in planner.multipliers]
+    solution = [_as_shifted(c) for c in planner.plan(ctx).controls]
+    multipliers = [_as_shifted(m.reshape((-1, c.shape[1]), order="F")).ravel(order="F")
+                   for m, c in zip(planner.multipliers, solution)]
 
     def resolve():
         planner.set_initial_guess(solution, multipliers)

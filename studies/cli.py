@@ -135,7 +135,7 @@ def cmd_rerun(args) -> int:
     for store in args.stores:
         if not Path(store).is_file():
             raise ConfigError(f"store {store!r} is not a file")
-        rows = rerun(store, args.sample, args.seed)
+        rows = rerun(store, args.sample, args.seed, set(args.solver) if args.solver else None)
         for row in rows:
             total += 1
             same += not row["differs"]
@@ -198,6 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("stores", nargs="+", help="result stores (results.jsonl or .jsonl.gz)")
     rr.add_argument("--sample", type=int, default=10, help="records re-run per store (default: 10)")
     rr.add_argument("--seed", type=int, default=0, help="seed of the sample (default: 0)")
+    rr.add_argument("--solver", action="append", default=None,
+                    help="only records of this solver spec (repeatable; e.g. centralised-ipopt, pa=ipopt,ea=cem)")
     rr.set_defaults(func=cmd_rerun)
 
     conf = sub.add_parser("config", help="print every parameter as a commented TOML file")

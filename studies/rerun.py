@@ -11,7 +11,6 @@ plan and belief by belief.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -41,13 +40,20 @@ def compare(stored: dict[str, Any], new: dict[str, Any]) -> list[str]:
     return diff
 
 
+def _spec(solver: Any) -> str:
+    """A record's solver as the CLI spells it ('cem', 'pa=ipopt,ea=cem')."""
+    if isinstance(solver, dict):
+        return ",".join(f"{role}={name}" for role, name in solver.items())
+    return str(solver)
+
+
 def rerun(path: str | Path, sample: int = 10, seed: int = 0, solvers: set[str] | None = None) -> list[dict]:
     """Re-run ``sample`` successful records of the store at ``path`` (drawn with ``seed``;
     only those whose solver is in ``solvers`` if given); one row per record."""
     from .sweep import run_one
 
     records = [r for r in ResultStore(path).latest().values() if r.get("status") == "ok"
-               and (solvers is None or json.dumps(r.get("solver")) in solvers or r.get("solver") in solvers)]
+               and (solvers is None or _spec(r.get("solver")) in solvers)]
     rng = np.random.default_rng(seed)
     pick = sorted(rng.choice(len(records), size=min(sample, len(records)), replace=False)) if records else []
     rows = []

@@ -41,12 +41,37 @@ def test_generated_c_code_compiles_and_gives_the_same_numbers(tmp_path):
     subprocess.run(["gcc", "-O1", "-fPIC", "-shared", str(tmp_path / "escortopt_models.c"), "-o", str(lib), "-lm"],
                    check=True)
     rng = np.random.default_rng(1)
-    for name in ("pa_reward", "se_reward", "mi_ucb_reward_hard", "rollout"):
+    for name in ("pa_reward", "se_reward", "mi_ucb_reward_hard", "rollout", "bicycle_step", "bicycle_pa_reward"):
         f = model_functions(T, N, B)[name]
         g = ca.external(name, str(lib))
         args = _random_args(f, rng)
         for a, b in zip(f.call(args), g.call(args)):
             np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
+
+
+def test_exported_bicycle_functions_are_the_model_the_simulator_steps():
+    """bicycle_step / bicycle_rollout / bicycle_pa_reward against escortopt.robots.Bicycle
+    (where the speed stays inside its bounds: the exported step is the unclipped form)."""
+    from escortopt.robots import Bicycle
+    from escortopt.satisfaction import log_avoid_closed, log_reach
+
+    fns = model_functions(T, N, B)
+    assert fns["bicycle_step"].name_in() == ["state", "control", "dt", "l_f", "l_r"]
+    assert fns["bicycle_pa_reward"].name_in() == ["x0", "U", "mean", "variance", "goal", "dt", "l_f", "l_r", "P_O",
+                                                   "r_O", "r_D"]
+    model = Bicycle(0.7, 0.9, 0.46, -3.0, 2.0, 10.0, 2.0)
+    rng = np.random.default_rng(2)
+    x0 = np.array([10.0, 50.0, 0.3, 2.0])
+    U = np.stack([rng.uniform(-0.3, 0.3, T), rng.uniform(-0.4, 0.4, T)], axis=1)
+    X = model.rollout(x0, U[None], 1.0)[0]
+    assert np.all((X[:, 3] > 0) & (X[:, 3] < 10.0))
+    np.testing.assert_allclose(np.asarray(fns["bicycle_rollout"](x0, U, 1.0, 0.7, 0.9)).T, X, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(fns["bicycle_step"](x0, U[0], 1.0, 0.7, 0.9)).ravel(), X[1], atol=1e-12)
+    mean, var, goal = rng.uniform(10, 20, (N, 2)), rng.uniform(1, 5, N), np.array([90.0, 50.0])
+    P = X[None, 1:, :2]
+    expected = log_avoid_closed(P, mean, var, 0.95, 3.0)[0] + log_reach(P, goal, 25.0)[0]
+    got = float(fns["bicycle_pa_reward"](x0, U, mean.T, var, goal, 1.0, 0.7, 0.9, 0.95, 3.0, 25.0))
+    assert got == pytest.approx(expected, rel=1e-12)
 
 
 def test_export_rejects_bad_sizes(capsys):
