@@ -67,6 +67,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .methods import escort_method
+
 PRUNE_Z = 40.0
 """Avoid terms whose exponent is below -PRUNE_Z are skipped (each < 4.3e-18)."""
 
@@ -534,7 +536,6 @@ def log_avoid_exact_predicted(P, mean, info, info_pred, terms_cur, Z, logw, p_ob
 
 # --- the escort rewards, fused ---------------------------------------------------------
 
-METHOD_CODES = {"mi-ucb": 0, "si": 1, "se": 2}
 
 
 @njit(cache=True)
@@ -702,7 +703,7 @@ class EscortKernel:
 
     def __init__(self, method, mean, info, pa_P, other_counts, sensing_range, noise_std, p_obstacle, r_obj,
                  reach=None):
-        self.method = METHOD_CODES[method]
+        self.method = escort_method(method).code
         mean, info = np.asarray(mean, dtype=float), np.asarray(info, dtype=float)
         self.range, self.w = float(sensing_range), float(noise_std) ** -2
         self.p_obstacle, self.r_obj = float(p_obstacle), float(r_obj)

@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-METHODS = ("blind", "mi-ucb", "si", "se")
-"""Escort methods: ``blind`` has no escorts; the others name the escorts' reward."""
+from .methods import BLIND, METHODS, ROLES
+
 MAX_STEPS = 1e6
 """Most steps an episode may have (task.time_limit / dynamics.dt)."""
 
@@ -282,7 +282,7 @@ class Robots:
     """The escort agents' model (paper: unicycle at 4 m/s)."""
 
     def __post_init__(self) -> None:
-        for role in ("pa", "ea"):
+        for role in ROLES:
             spec = getattr(self, role)
             if not isinstance(spec, Robot):
                 raise ConfigError(f"robots.{role} must be a table of robot parameters, got {spec!r}")
@@ -601,9 +601,9 @@ class Config:
             raise ConfigError(f"method must be one of {METHODS}, got {self.method!r}")
         _integer("escorts", self.escorts, 0, 100)
         _integer("seed", self.seed, 0, 2**63 - 1)
-        if self.method == "blind" and self.escorts != 0:
+        if self.method == BLIND and self.escorts != 0:
             raise ConfigError(f"escorts must be 0 for method 'blind' (it has no escorts), got {self.escorts}")
-        if self.method != "blind" and self.escorts == 0:
+        if self.method != BLIND and self.escorts == 0:
             raise ConfigError(f"escorts must be >= 1 for escort method {self.method!r}, got 0")
 
     def replace(self, **changes: Any) -> "Config":
@@ -732,7 +732,7 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> Config:
     for key, value in overrides.items():
         if value is not None:
             data[key] = value
-    if data.get("method") == "blind" and "escorts" not in data:
+    if data.get("method") == BLIND and "escorts" not in data:
         data["escorts"] = 0
     return Config.from_dict(data)
 

@@ -25,12 +25,12 @@ import numpy as np
 
 from . import kernels
 from .belief import Belief, visit_counts
+from .methods import EA, PA, needs_principals
 from .params import Config
 from .rewards import EscortScorer, pa_reward
 from .robots import RobotModel, robot_model
 from .satisfaction import gauss_hermite_2d, log_reach
 
-PA, EA = "pa", "ea"
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,7 @@ class PlanningContext:
         team = self.team
         if team.roles[r] == PA:
             return RobotProblem(r, PA, self.belief_of(r), team.goals[team.principals.index(r)], (), ())
-        pas = self.active_principals if self.config.method in ("si", "se") else ()
+        pas = self.active_principals if needs_principals(self.config.method) else ()
         return RobotProblem(r, EA, self.belief_of(r), None, pas, tuple(e for e in team.escorts if e != r))
 
     def objective(self, r: int) -> Objective:

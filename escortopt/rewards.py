@@ -22,8 +22,8 @@ import numpy as np
 from . import kernels
 from . import satisfaction as sat
 from .belief import Belief, visit_counts
+from .methods import escort_method
 
-ESCORT_METHODS = ("mi-ucb", "si", "se")
 
 
 def binary_entropy_from_log(log_p: np.ndarray) -> np.ndarray:
@@ -58,10 +58,8 @@ def escort_reward(method: str, pa_P: np.ndarray, belief: Belief, info_pred: np.n
     pa_P: (K, A, T, 2) PA trajectory samples (A principals); info_pred: (K, N) predicted
     information.  Returns (K,).
     """
-    if method == "mi-ucb":
+    if not escort_method(method).satisfaction:  # MI-UCB
         return np.log(info_pred / belief.info).sum(-1)
-    if method not in ("si", "se"):
-        raise ValueError(f"escort method must be one of {ESCORT_METHODS}, got {method!r}")
     lp_cur = sat.log_avoid(pa_P, belief.mean, belief.variance, p_obstacle, r_obj, estimator, points)
     lp_pred = sat.log_avoid(pa_P, belief.mean, 1.0 / info_pred[:, None, :], p_obstacle, r_obj,
                             estimator, points)
@@ -159,8 +157,7 @@ class EscortScorer:
     def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts: np.ndarray,
                  sensing_range: float, noise_std: float, p_obstacle: float, r_obj: float,
                  estimator: str = "closed", points: int = 6, backend: str = "numpy", reach=None):
-        if method not in ESCORT_METHODS:
-            raise ValueError(f"escort method must be one of {ESCORT_METHODS}, got {method!r}")
+        satisfaction = escort_method(method).satisfaction
         self.method, self.belief = method, belief
         self.range, self.w = sensing_range, noise_std**-2
         fast = backend == "numba"
@@ -170,7 +167,7 @@ class EscortScorer:
         if fast and estimator == "closed":
             self.kernel = kernels.EscortKernel(method, belief.mean, belief.info, pa_P, other_counts, sensing_range,
                                                noise_std, p_obstacle, r_obj, reach)
-        elif method != "mi-ucb":
+        elif satisfaction:
             self.avoid = (_ClosedNumpy(pa_P, belief, p_obstacle, r_obj) if estimator == "closed"
                           else (_ExactKernel if fast else _ExactNumpy)(pa_P, belief, p_obstacle, r_obj, points))
             self.h_cur = binary_entropy_from_log(self.avoid.lp_cur)

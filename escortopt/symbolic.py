@@ -38,6 +38,7 @@ from functools import lru_cache
 
 import casadi as ca
 
+from .methods import escort_method
 from .satisfaction import gauss_hermite_2d
 
 __all__ = ["bicycle_pa_reward", "bicycle_rollout", "bicycle_step", "binary_entropy", "escort_reward_expr",
@@ -268,10 +269,8 @@ def escort_reward_expr(method: str, P_E, X_A, mean, info, R_S, sigma, P_O, r_O, 
     by MI-UCB).  Any robot model's rollout composes with it (:mod:`solvers.symbolic_reward`);
     the ``*_reward`` functions above are it composed with the unicycle's."""
     info_pred = _predicted_info_expr(P_E, mean, info, R_S, sigma, sharpness, indicator)
-    if method == "mi-ucb":
+    if not escort_method(method).satisfaction:  # MI-UCB
         return ca.sum1(ca.log(info_pred / info))
-    if method not in ("si", "se"):
-        raise ValueError(f"escort method must be 'mi-ucb', 'si' or 'se', got {method!r}")
     total = ca.SX(0)
     for X in X_A:
         lp_cur = _log_avoid_expr(X, mean, 1 / info, P_O, r_O)

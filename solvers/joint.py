@@ -35,6 +35,7 @@ import numpy as np
 from escortopt import symbolic
 from escortopt.comms import Channel
 from escortopt.params import Config
+from escortopt.methods import BLIND
 from escortopt.problem import PlanningContext, Team
 from escortopt.robots import RobotModel, Unicycle, robot_model
 from escortopt.simulation import TeamPlan
@@ -182,7 +183,7 @@ class CentralisedIpopt:
         robots = pas + list(team.escorts)
         ma, me = team.models[team.principals[0]], team.models[team.escorts[0]] if team.escorts else \
             robot_model(cfg.robots.ea)
-        key = JointKey(cfg.method if team.escorts else "blind", cfg.planner.horizon, len(ctx.belief.info), len(pas),
+        key = JointKey(cfg.method if team.escorts else BLIND, cfg.planner.horizon, len(ctx.belief.info), len(pas),
                        len(team.escorts), cfg.planner.estimator, cfg.planner.quadrature_points, model_key(ma),
                        model_key(me), ma, me)
         task = cfg.task

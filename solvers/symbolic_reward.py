@@ -36,8 +36,8 @@ import casadi as ca
 import numpy as np
 
 from escortopt import symbolic
-from escortopt.problem import PA, PlanningContext
-from escortopt.rewards import ESCORT_METHODS
+from escortopt.methods import ESCORT_METHODS, PA, needs_principals
+from escortopt.problem import PlanningContext
 from escortopt.robots import CasadiRobot, RobotModel, Unicycle
 
 Layout = tuple[tuple[str, tuple[int, int]], ...]
@@ -131,15 +131,15 @@ def unvec(x: np.ndarray, nu: int) -> np.ndarray:
 def _layout(key: RewardKey, escort_model: RobotModel | None) -> Layout:
     T, N, B, A = key.horizon, key.n_objects, key.n_escorts, key.n_principals
     m = key.model
-    if key.method == "pa":
+    if key.method == PA:
         return (("x0", (m.nx, 1)), ("mean", (2, N)), ("variance", (N, 1)), ("goal", (2, 1)), ("dt", (1, 1)),
                 ("model", (len(m.param_names), 1)), ("P_O", (1, 1)), ("r_O", (1, 1)), ("r_D", (1, 1)))
     blocks: list[tuple[str, tuple[int, int]]] = []
-    if key.method in ("si", "se"):
+    if needs_principals(key.method):
         blocks.append(("X_A", (2, T * A)))
     blocks += [("x0_E", (m.nx, B)), ("U_mates", (T * m.nu, B - 1)), ("mean", (2, N)), ("info", (N, 1)),
                ("dt", (1, 1)), ("model", (len(m.param_names), 1)), ("R_S", (1, 1)), ("sigma", (1, 1))]
-    if key.method in ("si", "se"):
+    if needs_principals(key.method):
         blocks += [("P_O", (1, 1)), ("r_O", (1, 1))]
     blocks.append(("sharpness", (1, 1)))
     return tuple(blocks)
@@ -177,9 +177,9 @@ def parametrised_reward(key: RewardKey) -> ParametrisedReward:
 
 
 def _build_reward(key: RewardKey) -> ParametrisedReward:
-    if key.method not in ("pa", *ESCORT_METHODS):
-        raise ValueError(f"method must be 'pa', 'mi-ucb', 'si' or 'se', got {key.method!r}")
-    if key.method != "pa" and key.n_escorts < 1:
+    if key.method != PA and key.method not in ESCORT_METHODS:
+        raise ValueError(f"method must be {PA!r} or one of {tuple(ESCORT_METHODS)}, got {key.method!r}")
+    if key.method != PA and key.n_escorts < 1:
         raise ValueError(f"an escort reward needs n_escorts >= 1, got {key.n_escorts}")
     T, m = key.horizon, key.model
     layout = _layout(key, m)
@@ -187,9 +187,9 @@ def _build_reward(key: RewardKey) -> ParametrisedReward:
     U = ca.vec(Umat)
     syms = {name: ca.SX.sym(name, *shape) for name, shape in layout}
     p = ca.vertcat(*[ca.vec(s) for s in syms.values()]) if syms else ca.SX(0, 1)
-    x0 = syms["x0"] if key.method == "pa" else syms["x0_E"][:, 0]
+    x0 = syms["x0"] if key.method == PA else syms["x0_E"][:, 0]
     X_own = m.sym_rollout(x0, Umat, syms["dt"], syms["model"])
-    if key.method == "pa":
+    if key.method == PA:
         expr = symbolic.pa_reward_expr(X_own[:2, 1:], syms["mean"], syms["variance"], syms["goal"], syms["P_O"],
                                        syms["r_O"], syms["r_D"], key.estimator, key.points)
     else:
@@ -260,7 +260,7 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
         x0_E=np.stack([ctx.states[e] for e in [robot, *mates]], axis=1),  # (nx, B), own column first
         U_mates=np.stack([vec(others[e][0]) for e in mates], axis=1) if mates else np.zeros((T * model.nu, 0)),
         info=belief.info, R_S=sensor.range, sigma=sensor.noise_std, sharpness=sharpness, **common)
-    if cfg.method in ("si", "se"):
+    if needs_principals(cfg.method):
         X = [ctx.positions(a, np.asarray(others[a][0], float)[None])[0].T for a in problem.principals]  # (2, T)
         values.update(X_A=np.concatenate(X, axis=1) if X else np.zeros((2, 0)),
                       P_O=task.p_obstacle, r_O=task.object_radius)

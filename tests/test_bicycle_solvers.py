@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from escortopt import Belief, PlanningContext, Team, run_episode
+from escortopt.methods import BLIND, METHODS
 from escortopt.params import Config, Robot
 from escortopt.simulation import OUTCOMES
 from solvers import CentralisedIpopt, DecentralisedTeam, ProcessTeam, make_solver
@@ -48,9 +49,9 @@ def test_every_solver_runs_a_bicycle_pa(solver, escorts):
     _check_record(r, cfg)
 
 
-@pytest.mark.parametrize("method", ["mi-ucb", "si", "se", "blind"])
+@pytest.mark.parametrize("method", METHODS)
 def test_every_method_with_bicycles_centralised(method):
-    cfg = with_robots(small_config(method, 0 if method == "blind" else 2, time_limit=3.0))
+    cfg = with_robots(small_config(method, 0 if method == BLIND else 2, time_limit=3.0))
     r = run_episode(cfg, CentralisedIpopt())
     _check_record(r, cfg)
     assert all(s["success"] for step in r.plan_stats for s in step if s["status"] != "inactive")

@@ -12,6 +12,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from escortopt.methods import ESCORT_METHODS
+
 from escortopt import Belief, Config, PlanningContext, Team, environment, run_episode, symbolic
 from escortopt.params import Planner, Scenario, Task
 from solvers import DecentralisedTeam, make_solver, register
@@ -212,7 +214,7 @@ def test_escort_far_from_every_object_reports_its_start_point_honestly(name):
     np.testing.assert_array_equal(plan.controls, np.zeros((T, 1)))
 
 
-@pytest.mark.parametrize("method", ["mi-ucb", "si", "se"])
+@pytest.mark.parametrize("method", ESCORT_METHODS)
 def test_escort_with_a_far_object_still_solves(method):
     # poses ~90 m from an object mean: the smooth indicator's derivative must stay finite there
     # (1 / (1 + exp(-x)) overflowed to inf / inf = NaN and IPOPT stopped with

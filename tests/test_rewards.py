@@ -5,6 +5,8 @@ import zlib
 
 import numpy as np
 import pytest
+
+from escortopt.methods import ESCORT_METHODS
 from scipy import stats
 
 from escortopt import rewards as rw
@@ -160,7 +162,7 @@ def test_pa_reward_is_log_avoid_plus_log_reach():
 
 # ---------------------------------------------------------------- scorer
 
-@pytest.mark.parametrize("method", ["mi-ucb", "si", "se"])
+@pytest.mark.parametrize("method", ESCORT_METHODS)
 @pytest.mark.parametrize("estimator", ["closed", "exact"])
 @pytest.mark.parametrize("A", [1, 2])
 def test_scorer_equals_escort_reward(method, estimator, A):
@@ -182,7 +184,7 @@ def test_scorer_equals_escort_reward(method, estimator, A):
     assert np.any(got != 0)
 
 
-@pytest.mark.parametrize("method", ["mi-ucb", "si", "se"])
+@pytest.mark.parametrize("method", ESCORT_METHODS)
 @pytest.mark.parametrize("estimator", ["closed", "exact"])
 def test_plan_that_measures_nothing_scores_zero(method, estimator):
     rng = np.random.default_rng(55)

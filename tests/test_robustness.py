@@ -41,6 +41,7 @@ from escortopt import satisfaction as sat
 from escortopt.belief import Belief
 from escortopt.params import (METHODS, Config, ConfigError, Dynamics, Planner, Robot, Robots, Scenario, Sensor,
                               Task, load_config)
+from escortopt import methods
 from escortopt.problem import Team
 from escortopt.simulation import OUTCOMES, run_episode
 from solvers.team import DecentralisedTeam
@@ -48,7 +49,7 @@ from solvers.team import DecentralisedTeam
 SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor, "task": Task,
             "planner": Planner}
 ROLES = ("pa", "ea")
-ESCORT_METHODS = ("mi-ucb", "si", "se")
+ESCORT_METHODS = tuple(methods.ESCORT_METHODS)
 
 
 # ================================================================ shared checks
