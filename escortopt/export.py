@@ -61,3 +61,46 @@ def export_models(out: str | Path, T: int = 20, N: int = 20, B: int = 2, c_code:
         gen.generate(str(out) + "/")
         written += [out / "escortopt_models.c", out / "escortopt_models.h"]
     return written
+
+
+UNITS = {
+    "state": "x, y (m), heading (rad)[, speed (m/s)]", "next_state": "as state", "x0": "start state, as state",
+    "x0_E": "each escort's start state (a column each)", "turn_rate": "rad/s", "speed": "m/s", "dt": "s",
+    "u_max": "rad/s", "control": "(acceleration m/s^2, steering angle rad)", "U": "controls per step",
+    "U_E": "each escort's turn rates (a column each), rad/s", "l_f": "m", "l_r": "m", "X": "a trajectory, a column per step (m, rad)",
+    "X_A": "a PA's planned positions, m", "position": "m", "object_mean": "m", "object_variance": "m^2 per axis",
+    "mean": "belief means (a column per object), m", "variance": "belief variances per axis, m^2",
+    "info": "belief information (1/variance), 1/m^2", "goal": "m", "P_O": "probability", "r_O": "m", "r_D": "m",
+    "R_S": "sensing range, m", "sigma": "measurement noise std, m", "sharpness": "1/m (smooth indicator only)",
+    "log_p": "nats", "h": "nats", "p_avoid": "probability", "log_p_avoid": "nats", "log_p_reach": "nats",
+    "reward": "maximised", "info_pred": "1/m^2",
+}
+"""The unit (or meaning) of every input and output name of the exported functions."""
+
+
+def _shape(rows: int, cols: int, sizes: dict[int, str]) -> str:
+    def dim(n):
+        return sizes.get(n, str(n))
+    if cols == 1:
+        return "scalar" if rows == 1 else f"({dim(rows)})"
+    return f"({dim(rows)}, {dim(cols)})"
+
+
+def describe() -> str:
+    """Every exported function as a Markdown table: inputs and outputs with their shapes
+    (in terms of the horizon T, objects N and escorts B) and units.  Read off the functions
+    themselves, built at sizes that tell the symbols apart."""
+    T, N, B = 7, 5, 6
+    sizes = {T: "T", T + 1: "T+1", N: "N", B: "B"}
+    lines = ["| function | inputs | outputs |", "|---|---|---|"]
+    for name, f in model_functions(T, N, B).items():
+        def io(names, shapes):
+            return "<br>".join(f"`{n}` {_shape(*sh, sizes)}" + (f": {UNITS[n]}" if n in UNITS else "")
+                               for n, sh in zip(names, shapes))
+        ins = io(f.name_in(), [(f.size1_in(i), f.size2_in(i)) for i in range(f.n_in())])
+        outs = io(f.name_out(), [(f.size1_out(i), f.size2_out(i)) for i in range(f.n_out())])
+        label = name if name in ("unicycle_step", "expected_avoid", "binary_entropy", "bicycle_step") else \
+            f"{name}(T, N, B)" if name.startswith(("mi_ucb", "si_", "se_")) else \
+            f"{name}(T)" if name in ("rollout", "log_reach", "bicycle_rollout") else f"{name}(T, N)"
+        lines.append(f"| `{label}` | {ins} | {outs} |")
+    return "\n".join(lines) + "\n"

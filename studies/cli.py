@@ -116,7 +116,11 @@ def cmd_config(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from escortopt.export import export_models
+    from escortopt.export import describe, export_models
+
+    if args.describe:
+        print(describe(), end="")
+        return 0
 
     for name in ("horizon", "objects", "escorts"):
         if getattr(args, name) < 1:
@@ -192,6 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--objects", type=int, default=20, help="number of objects N (default: 20)")
     exp.add_argument("--escorts", type=int, default=2, help="number of escorts B (default: 2)")
     exp.add_argument("--no-c", action="store_true", help="only the serialised .casadi files")
+    exp.add_argument("--describe", action="store_true",
+                     help="print every exported function's inputs, outputs, shapes and units (Markdown) and exit")
     exp.set_defaults(func=cmd_export)
 
     rr = sub.add_parser("rerun", help="re-run a sample of stored runs and check the results are identical")

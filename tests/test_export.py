@@ -77,3 +77,11 @@ def test_exported_bicycle_functions_are_the_model_the_simulator_steps():
 def test_export_rejects_bad_sizes(capsys):
     assert main(["export", "--horizon", "0"]) == 2
     assert "--horizon must be an integer >= 1" in capsys.readouterr().err
+
+
+def test_describe_lists_every_exported_function_with_its_shapes(capsys):
+    assert main(["export", "--describe"]) == 0
+    out = capsys.readouterr().out
+    for name in model_functions(T, N, B):
+        assert f"`{name}" in out
+    assert "`U` (T, 2)" in out and "`mean` (2, N)" in out and "`U_E` (T, B)" in out and "`X` (4, T+1)" in out
