@@ -30,13 +30,13 @@ class Belief:
 
     @classmethod
     def prior(cls, true_objects: np.ndarray, prior_variance: float,
-              rng: np.random.Generator) -> "Belief":
+              rng: np.random.Generator) -> Belief:
         """Consistent prior: the mean is the truth corrupted by a draw from the prior."""
         true_objects = np.asarray(true_objects, dtype=float).reshape(-1, 2)
         mean = true_objects + rng.normal(0.0, np.sqrt(prior_variance), size=true_objects.shape)
         return cls(mean=mean, info=np.full(len(true_objects), 1.0 / prior_variance))
 
-    def update(self, meas: Measurements, noise_std: float) -> "Belief":
+    def update(self, meas: Measurements, noise_std: float) -> Belief:
         """Information-form update with a batch of measurements (any order, any count)."""
         if len(meas) == 0:
             return self
@@ -49,7 +49,7 @@ class Belief:
         mean = (self.info[:, None] * self.mean + w * ysum) / info[:, None]
         return Belief(mean=mean, info=info)
 
-    def information_gain(self, other: "Belief") -> float:
+    def information_gain(self, other: Belief) -> float:
         """Shannon information gained going from ``self`` to ``other`` (nats):
         1/2 log det Lambda' - 1/2 log det Lambda = sum_i log(info'_i / info_i)."""
         return float(np.sum(np.log(other.info / self.info)))

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def sinc(a: np.ndarray) -> np.ndarray:
+def sinc(a: np.ndarray | float) -> np.ndarray:
     """Unnormalised sinc, sin(a)/a, exact at 0."""
     return np.sinc(np.asarray(a) / np.pi)
 
@@ -88,6 +88,7 @@ def arc_distance(points: np.ndarray, p0: np.ndarray, end: np.ndarray, centre: np
         L2 = float(seg @ seg)
         t = np.clip((points - p0) @ seg / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(points))
         return np.linalg.norm(points - (p0 + t[:, None] * seg), axis=1)
+    assert centre is not None, "an arc that turns has a centre"
     rel = points - centre
     # angle of each point around the centre, measured from the start point's angle,
     # in the direction of travel

@@ -8,8 +8,10 @@
   Python.
 
 The bicycle's step, rollout and PA reward (``bicycle_*``) are exported beside the
-unicycle's; inputs are named as in :mod:`escortopt.symbolic`'s table.  The escort rewards are exported with the smooth range indicator (the form a gradient
-controller needs) and, as ``*_hard``, with the reference hard indicator.
+unicycle's; inputs are named as in :mod:`escortopt.symbolic`'s table.  The escort
+rewards are exported with the smooth range indicator (the form a gradient controller
+needs) and, as ``*_hard``, with the reference hard indicator.  :func:`describe` writes
+the table of every exported function (``escortopt export --describe``).
 """
 
 from __future__ import annotations
@@ -67,7 +69,8 @@ UNITS = {
     "state": "x, y (m), heading (rad)[, speed (m/s)]", "next_state": "as state", "x0": "start state, as state",
     "x0_E": "each escort's start state (a column each)", "turn_rate": "rad/s", "speed": "m/s", "dt": "s",
     "u_max": "rad/s", "control": "(acceleration m/s^2, steering angle rad)", "U": "controls per step",
-    "U_E": "each escort's turn rates (a column each), rad/s", "l_f": "m", "l_r": "m", "X": "a trajectory, a column per step (m, rad)",
+    "U_E": "each escort's turn rates (a column each), rad/s", "l_f": "m", "l_r": "m",
+    "X": "a trajectory, a column per step (m, rad)",
     "X_A": "a PA's planned positions, m", "position": "m", "object_mean": "m", "object_variance": "m^2 per axis",
     "mean": "belief means (a column per object), m", "variance": "belief variances per axis, m^2",
     "info": "belief information (1/variance), 1/m^2", "goal": "m", "P_O": "probability", "r_O": "m", "r_D": "m",
@@ -96,7 +99,7 @@ def describe() -> str:
     for name, f in model_functions(T, N, B).items():
         def io(names, shapes):
             return "<br>".join(f"`{n}` {_shape(*sh, sizes)}" + (f": {UNITS[n]}" if n in UNITS else "")
-                               for n, sh in zip(names, shapes))
+                               for n, sh in zip(names, shapes, strict=True))
         ins = io(f.name_in(), [(f.size1_in(i), f.size2_in(i)) for i in range(f.n_in())])
         outs = io(f.name_out(), [(f.size1_out(i), f.size2_out(i)) for i in range(f.n_out())])
         label = name if name in ("unicycle_step", "expected_avoid", "binary_entropy", "bicycle_step") else \

@@ -141,7 +141,7 @@ def _planes(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """x and y planes of positions P (K, T, 2) or (K, A, T, 2), samples last:
     (T, K) or (A, T, K), C-contiguous (no copy for the views this module returns)."""
     Q = np.asarray(P, dtype=float)
-    Q = Q.transpose((Q.ndim - 1,) + tuple(range(1, Q.ndim - 1)) + (0,))  # (2, ..., K)
+    Q = Q.transpose((Q.ndim - 1, *tuple(range(1, Q.ndim - 1)), 0))  # (2, ..., K)
     if not Q.flags.c_contiguous:
         Q = np.ascontiguousarray(Q)
     return Q[0], Q[1]
@@ -203,7 +203,7 @@ def rollout_positions(x0, U, v, dt, u_max) -> np.ndarray:
     """Positions (K, T, 2) after each of the T controls of every row of U (K, T): a view
     of a (2, T, K) buffer (see the module docstring)."""
     Ut = np.ascontiguousarray(np.asarray(U, dtype=float).T)
-    out = np.empty((2,) + Ut.shape)
+    out = np.empty((2, *Ut.shape))
     _rollout(np.asarray(x0, dtype=float), Ut, float(v), float(dt), float(u_max), out)
     return out.transpose(2, 1, 0)
 
@@ -255,7 +255,7 @@ def bicycle_positions(x0, U, dt, l_f, l_r, delta_max, a_min, a_max, v_max) -> np
     (2, T, K) buffer (see the module docstring)."""
     U = np.asarray(U, dtype=float)
     At, Dt = np.ascontiguousarray(U[..., 0].T), np.ascontiguousarray(U[..., 1].T)
-    out = np.empty((2,) + At.shape)
+    out = np.empty((2, *At.shape))
     _bicycle(np.asarray(x0, dtype=float), At, Dt, float(dt), float(l_f), float(l_r), float(delta_max), float(a_min),
              float(a_max), float(v_max), out)
     return out.transpose(2, 1, 0)
@@ -404,7 +404,7 @@ def _log_avoid_terms(X, Y, mean, info, info_pairs, p_obstacle, r_obj, chunk, blo
     the information info_pairs (N, K) -- or (N, 1), the same for every sample -- which is
     nowhere below info (N,).  With ``summed``, their sum over the objects instead, as
     (A, 1, K), without the (A, N, K) array (for the many objects out of an escort's reach)."""
-    A, T, K = X.shape
+    A, _T, K = X.shape
     N = mean.shape[0]
     wide = info_pairs.shape[1] > 1
     r2 = r_obj * r_obj
@@ -484,7 +484,7 @@ def _exact_object(X, Y, k0, box, mx, my, s, Z, logw, p_obstacle, inv, chunk, val
 def _log_avoid_exact_terms(X, Y, mean, std, Z, logw, p_obstacle, r_obj, chunk, blocks):
     """Per-object exact log avoid (A, N, K) of X, Y (A, T, K) with the object standard
     deviations std (N, K) -- or (N, 1), the same for every sample."""
-    A, T, K = X.shape
+    A, _T, K = X.shape
     N = mean.shape[0]
     wide = std.shape[1] > 1
     inv = 0.5 / (r_obj * r_obj)

@@ -26,6 +26,7 @@ u_max``) is read as the run it was (:func:`_upgrade`).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -252,7 +253,7 @@ class Robot:
         if len(lo) != len(hi) or not lo:
             raise ConfigError(f"{name}.control_lower and control_upper must be lists of one number per control "
                               f"of the same length, got {self.control_lower!r} and {self.control_upper!r}")
-        for i, (a, b) in enumerate(zip(lo, hi)):
+        for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
             if not a < b:
                 raise ConfigError(f"{name}.control_lower[{i}] must be below control_upper[{i}], got {a} and {b}")
         _vector(f"{name}.parameters", self.parameters)
@@ -606,7 +607,7 @@ class Config:
         if self.method != BLIND and self.escorts == 0:
             raise ConfigError(f"escorts must be >= 1 for escort method {self.method!r}, got 0")
 
-    def replace(self, **changes: Any) -> "Config":
+    def replace(self, **changes: Any) -> Config:
         """A copy with top-level fields replaced (validated again)."""
         return dataclasses.replace(self, **changes)
 
@@ -615,14 +616,15 @@ class Config:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "Config":
+    def from_dict(cls, data: dict[str, Any]) -> Config:
         """Build from nested plain data; unknown keys are an error that names them."""
         return _build(cls, _upgrade(data) if isinstance(data, dict) else data, "")
 
 
 _SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor, "task": Task,
              "planner": Planner, "comms": Comms, "solvers": Solvers}
-_SUBSECTIONS = {Robots: {"pa": Robot, "ea": Robot}, Solvers: {"ipopt": Ipopt, "scp": Scp, "cma_es": CmaEs}}
+_SUBSECTIONS: dict[type, dict[str, type]] = {Robots: {"pa": Robot, "ea": Robot},
+                                              Solvers: {"ipopt": Ipopt, "scp": Scp, "cma_es": CmaEs}}
 """Tables inside a section: [robots.pa] and [robots.ea]."""
 
 _LEGACY_DYNAMICS = {"pa_speed": ("pa", "speed"), "ea_speed": ("ea", "speed"), "u_max": (("pa", "ea"), "u_max")}
@@ -688,8 +690,8 @@ def _build(cls, data: dict[str, Any], prefix: str):
             kwargs[key] = _build(_SECTIONS[key], value, key + ".")
         elif key in _SUBSECTIONS.get(cls, {}):
             # a sub-table overrides the section's own default for it (the escorts' speed is 4)
-            sub = _build(_SUBSECTIONS[cls][key], value, prefix + key + ".")
-            given = {f.name: getattr(sub, f.name) for f in dataclasses.fields(sub) if f.name in value}
+            sub = _build(_SUBSECTIONS[cls][key], value, prefix + key + ".")  # checks that value is a table
+            given = {f.name: getattr(sub, f.name) for f in dataclasses.fields(sub) if f.name in dict(value)}
             kwargs[key] = dataclasses.replace(getattr(cls(), key), **given)
         elif isinstance(value, list):
             kwargs[key] = tuple(tuple(v) if isinstance(v, list) else v for v in value)
@@ -744,9 +746,11 @@ def field_docs(cls) -> dict[str, str]:
     import textwrap
 
     tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body
+    definition = tree.body[0]
+    assert isinstance(definition, ast.ClassDef)
+    body = definition.body
     docs = {}
-    for node, nxt in zip(body, body[1:]):
+    for node, nxt in itertools.pairwise(body):
         if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
                 and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
                 and isinstance(nxt.value.value, str)):
@@ -788,8 +792,10 @@ def to_toml(cfg: Config | None = None) -> str:
     emit(cfg)
     for name in _SECTIONS:
         section = getattr(cfg, name)
-        for sub, table in ([(s, getattr(section, s)) for s in _SUBSECTIONS[type(section)]]
-                           if type(section) in _SUBSECTIONS else [(None, section)]):
+        tables: list[tuple[str | None, Any]] = [(None, section)]
+        if type(section) in _SUBSECTIONS:
+            tables = [(s, getattr(section, s)) for s in _SUBSECTIONS[type(section)]]
+        for sub, table in tables:
             lines.append(f"[{name}]" if sub is None else f"[{name}.{sub}]")
             emit(table)
     return "\n".join(lines)

@@ -18,8 +18,8 @@ derived once, by :meth:`PlanningContext.problem`, for every solver.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -30,7 +30,6 @@ from .params import Config
 from .rewards import EscortScorer, pa_reward
 from .robots import RobotModel, robot_model
 from .satisfaction import gauss_hermite_2d, log_reach
-
 
 
 @dataclass(frozen=True)
@@ -44,7 +43,7 @@ class Team:
     goals: np.ndarray  # (A, 2) one goal per principal
 
     @classmethod
-    def from_config(cls, cfg: Config) -> "Team":
+    def from_config(cls, cfg: Config) -> Team:
         sc = cfg.scenario
         A, B = sc.n_principals, cfg.escorts
         pa, ea = robot_model(cfg.robots.pa), robot_model(cfg.robots.ea)

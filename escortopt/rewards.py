@@ -25,7 +25,6 @@ from .belief import Belief, visit_counts
 from .methods import escort_method
 
 
-
 def binary_entropy_from_log(log_p: np.ndarray) -> np.ndarray:
     """h(p) = -p log p - (1-p) log(1-p) from log p, accurate at p -> 0 and p -> 1 (nats).
 

@@ -160,7 +160,7 @@ class RobotModel(ABC):
         """Name, sizes, bounds and parameters, for records and printing."""
         return {"model": self.name, "state": list(self.state_names), "controls": list(self.control_names),
                 "lower": self.lower.tolist(), "upper": self.upper.tolist(),
-                "params": dict(zip(self.param_names, self.param_values().tolist()))}
+                "params": dict(zip(self.param_names, self.param_values().tolist(), strict=True))}
 
 
 # ------------------------------------------------------------------------------ unicycle
@@ -322,8 +322,8 @@ class Bicycle(RobotModel):
 
     def positions(self, x0, U, dt, fast=False):
         if fast:
-            return kernels.bicycle_positions(x0, self.batch(U), dt, self.l_f, self.l_r, self.delta_max, self.a_min, self.a_max,
-                                             self.v_max)
+            return kernels.bicycle_positions(x0, self.batch(U), dt, self.l_f, self.l_r, self.delta_max, self.a_min,
+                                             self.a_max, self.v_max)
         return self.rollout(x0, U, dt)[:, 1:, :2]
 
     def sym_step(self, x, u, dt, p):
@@ -420,7 +420,7 @@ class CasadiRobot(RobotModel):
         self._batched: dict[tuple[int, int], ca.Function] = {}
 
     @classmethod
-    def load(cls, path: str, **kwargs) -> "CasadiRobot":
+    def load(cls, path: str, **kwargs) -> CasadiRobot:
         """A robot whose step function was saved with ``casadi.Function.save``."""
         return cls(ca.Function.load(str(path)), **kwargs)
 

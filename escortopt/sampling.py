@@ -154,4 +154,4 @@ def clipped_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray
     hi = np.ascontiguousarray(np.broadcast_to(np.asarray(upper, dtype=float), shape)).reshape(-1)
     Z = _normals(rng, n * mean.size, None).reshape(n, mean.size)
     _affine_clip(Z, mean.reshape(-1), std.reshape(-1), lo, hi)
-    return Z.reshape((n,) + shape)
+    return Z.reshape((n, *shape))

@@ -22,7 +22,7 @@ broadcastable to (..., N).  The CasADi twins are in :mod:`escortopt.symbolic`.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 from scipy.special import logsumexp
@@ -71,11 +71,11 @@ def log_avoid_closed(P: np.ndarray, mean: np.ndarray, var, p_obstacle: float, r_
     """Closed-form log P_avoid(X | belief) = sum_tau sum_i log E[P_avoid]. -> (...)."""
     if len(mean) == 0:
         return np.zeros(P.shape[:-2])
-    var = np.broadcast_to(np.asarray(var, dtype=float), P.shape[:-2] + (len(mean),))
+    var = np.broadcast_to(np.asarray(var, dtype=float), (*P.shape[:-2], len(mean)))
     return log_avoid_terms(sq_dist(P, mean), var, p_obstacle, r_obj, overwrite=True).sum(-1)
 
 
-@lru_cache(maxsize=None)
+@cache
 def gauss_hermite_2d(n: int) -> tuple[np.ndarray, np.ndarray]:
     """Nodes (n*n, 2) and log weights (n*n,) for E over z ~ N(0, I_2) of f(z)."""
     z, w = np.polynomial.hermite_e.hermegauss(n)  # probabilists': weight exp(-z^2/2)
@@ -95,7 +95,7 @@ def log_avoid_exact(P: np.ndarray, mean: np.ndarray, var, p_obstacle: float, r_o
     if len(mean) == 0:
         return np.zeros(P.shape[:-2])
     Z, logw = gauss_hermite_2d(points)
-    std = np.sqrt(np.broadcast_to(np.asarray(var, dtype=float), P.shape[:-2] + (len(mean),)))
+    std = np.sqrt(np.broadcast_to(np.asarray(var, dtype=float), (*P.shape[:-2], len(mean))))
     nodes = mean[:, None, :] + std[..., None, None] * Z  # (..., N, J, 2)
     dx = P[..., :, None, None, 0] - nodes[..., None, :, :, 0]  # (..., T, N, J)
     dy = P[..., :, None, None, 1] - nodes[..., None, :, :, 1]

@@ -25,7 +25,7 @@ class Measurements:
     sensor: np.ndarray
 
     @classmethod
-    def empty(cls) -> "Measurements":
+    def empty(cls) -> Measurements:
         return cls(np.zeros(0, int), np.zeros((0, 2)), np.zeros(0, int))
 
     def __len__(self) -> int:

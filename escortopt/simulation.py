@@ -20,8 +20,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -177,7 +178,7 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
     status = ["active"] * len(pas)  # active | reached | collided
     time_to_goal: list[float | None] = [None] * len(pas)
     clearance = math.inf
-    n_steps = int(math.ceil(task.time_limit / dyn.dt - 1e-9))
+    n_steps = math.ceil(task.time_limit / dyn.dt - 1e-9)
     result = EpisodeResult(config=cfg, outcome="timeout", pa_outcomes=[], time_to_goal=None,
                            min_clearance=math.inf, objects=objects)
 
@@ -203,16 +204,17 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
         plan = planner.plan(ctx)
         # the team planners already replace a non-finite plan by the previous one; a
         # TeamPlanner of your own that returns NaN gets the neutral control (0), not a crash
-        u = [m.clip(np.nan_to_num(np.asarray(f, float).reshape(m.nu))) for m, f in zip(models, plan.first)]
+        u = [m.clip(np.nan_to_num(np.asarray(f, float).reshape(m.nu))) for m, f in zip(models, plan.first, strict=True)]
 
         if not cfg.comms.perfect:
             result.robot_belief_var.append(np.array([b.variance for b in beliefs]))
         result.times.append(t)
         result.poses.append(_poses(states))
-        result.speeds.append(np.array([m.speed(x) for m, x in zip(models, states)]))
+        result.speeds.append(np.array([m.speed(x) for m, x in zip(models, states, strict=True)]))
         result.states.append([x.copy() for x in states])
         result.controls.append([x.copy() for x in u])
-        result.plans.append([np.asarray(c, float).reshape(-1, m.nu).copy() for m, c in zip(models, plan.controls)])
+        result.plans.append([np.asarray(c, float).reshape(-1, m.nu).copy()
+                             for m, c in zip(models, plan.controls, strict=True)])
         result.belief_mean.append(belief.mean.copy())
         result.belief_var.append(belief.variance.copy())
         result.n_measurements.append(len(meas))

@@ -20,7 +20,8 @@ object means ``(2, N)``.  Units: metres, seconds, radians; rewards are maximised
 ``pa_reward(T, N)``        x0, U, mean, variance, goal, speed, dt, u_max, P_O, r_O, r_D -> reward
 ``predicted_information``  (P, N, indicator) P_E (2, P), mean, info (N), R_S, sigma, sharpness -> info_pred (N)
 ``mi_ucb_reward(T,N,B)``   x0_E (3, B), U_E (T, B), mean, info, speed, dt, u_max, R_S, sigma, sharpness -> reward
-``si_reward(T,N,B)``       X_A (2, T), x0_E, U_E, mean, info, speed, dt, u_max, R_S, sigma, P_O, r_O, sharpness -> reward
+``si_reward(T,N,B)``       X_A (2, T), x0_E, U_E, mean, info, speed, dt, u_max, R_S, sigma, P_O, r_O, sharpness
+                           -> reward
 ``se_reward(T,N,B)``       same inputs as si_reward -> reward
 =========================  ====================================================================
 
@@ -34,16 +35,32 @@ which is ``logistic(sharpness * (R_S - d))`` to first order at the range edge
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 
 from .methods import escort_method
 from .satisfaction import gauss_hermite_2d
 
-__all__ = ["bicycle_pa_reward", "bicycle_rollout", "bicycle_step", "binary_entropy", "escort_reward_expr",
-           "expected_avoid", "pa_reward_expr", "log_avoid", "log_avoid_exact", "log_reach", "mi_ucb_reward",
-           "pa_reward", "predicted_information", "rollout", "se_reward", "si_reward", "unicycle_step"]
+__all__ = [
+    "bicycle_pa_reward",
+    "bicycle_rollout",
+    "bicycle_step",
+    "binary_entropy",
+    "escort_reward_expr",
+    "expected_avoid",
+    "log_avoid",
+    "log_avoid_exact",
+    "log_reach",
+    "mi_ucb_reward",
+    "pa_reward",
+    "pa_reward_expr",
+    "predicted_information",
+    "rollout",
+    "se_reward",
+    "si_reward",
+    "unicycle_step",
+]
 
 SX = ca.SX
 
@@ -115,7 +132,7 @@ def _rollout_expr(x0, U, v, dt, u_max):
     return ca.horzcat(*cols)
 
 
-@lru_cache(maxsize=None)
+@cache
 def rollout(T: int) -> ca.Function:
     """X (3, T+1) of a unicycle from x0 under T turn rates (clipped to +-u_max)."""
     x0, U, v, dt, u_max = SX.sym("x0", 3), SX.sym("U", T), SX.sym("speed"), SX.sym("dt"), SX.sym("u_max")
@@ -123,7 +140,7 @@ def rollout(T: int) -> ca.Function:
                        ["x0", "U", "speed", "dt", "u_max"], ["X"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def bicycle_rollout(T: int) -> ca.Function:
     """X (4, T+1) of a kinematic bicycle from x0 = (x, y, psi, v) under U (T, 2) =
     (acceleration, steering angle), the exact step of :data:`bicycle_step` (unclipped: keep
@@ -137,7 +154,7 @@ def bicycle_rollout(T: int) -> ca.Function:
                        ["x0", "U", "dt", "l_f", "l_r"], ["X"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def bicycle_pa_reward(T: int, N: int, estimator: str = "closed", points: int = 6) -> ca.Function:
     """R_A of a bicycle PA: :func:`pa_reward` with the rollout of :func:`bicycle_rollout`."""
     x0, U, mu, var, goal = SX.sym("x0", 4), SX.sym("U", T, 2), SX.sym("mean", 2, N), SX.sym("variance", N), \
@@ -181,7 +198,7 @@ def _log_reach_expr(X, goal, r_d):
     return -ca.sumsqr(X - ca.repmat(goal, 1, X.shape[1])) / (2 * r_d**2)
 
 
-@lru_cache(maxsize=None)
+@cache
 def log_avoid(T: int, N: int) -> ca.Function:
     """Closed-form log P_avoid(X | belief) (product of per-step expectations)."""
     X, mu, var, p_o, r_o = SX.sym("X", 2, T), SX.sym("mean", 2, N), SX.sym("variance", N), SX.sym("P_O"), SX.sym("r_O")
@@ -189,7 +206,7 @@ def log_avoid(T: int, N: int) -> ca.Function:
                        ["X", "mean", "variance", "P_O", "r_O"], ["log_p_avoid"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def log_avoid_exact(T: int, N: int, points: int = 6) -> ca.Function:
     """log E_O[prod_tau prod_i P_avoid] with each object's product over time integrated
     jointly by ``points`` x ``points`` Gauss-Hermite quadrature (exact in the limit)."""
@@ -199,7 +216,7 @@ def log_avoid_exact(T: int, N: int, points: int = 6) -> ca.Function:
                        ["X", "mean", "variance", "P_O", "r_O"], ["log_p_avoid"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def log_reach(T: int) -> ca.Function:
     """log P_reach(X) = -sum_tau |x_tau - goal|^2 / (2 r_D^2) (unnormalised)."""
     X, goal, r_d = SX.sym("X", 2, T), SX.sym("goal", 2), SX.sym("r_D")
@@ -207,10 +224,11 @@ def log_reach(T: int) -> ca.Function:
                        ["X", "goal", "r_D"], ["log_p_reach"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def pa_reward(T: int, N: int, estimator: str = "closed", points: int = 6) -> ca.Function:
     """R_A = log P_avoid + log P_reach of the PA's rollout from x0 under U (T)."""
-    x0, U, mu, var, goal = SX.sym("x0", 3), SX.sym("U", T), SX.sym("mean", 2, N), SX.sym("variance", N), SX.sym("goal", 2)
+    x0, U, mu, var = SX.sym("x0", 3), SX.sym("U", T), SX.sym("mean", 2, N), SX.sym("variance", N)
+    goal = SX.sym("goal", 2)
     v, dt, u_max, p_o, r_o, r_d = (SX.sym(n) for n in ("speed", "dt", "u_max", "P_O", "r_O", "r_D"))
     X = _rollout_expr(x0, U, v, dt, u_max)[:2, 1:]
     la = _log_avoid_expr(X, mu, var, p_o, r_o) if estimator == "closed" else \
@@ -241,7 +259,7 @@ def _predicted_info_expr(P, mu, info, r_s, sigma, sharpness, indicator):
     return ca.vertcat(*rows)
 
 
-@lru_cache(maxsize=None)
+@cache
 def predicted_information(P: int, N: int, indicator: str = "hard") -> ca.Function:
     """info' = info + sigma^-2 * (in-range count of the P planned escort poses, per object)."""
     PE, mu, info = SX.sym("P_E", 2, P), SX.sym("mean", 2, N), SX.sym("info", N)
@@ -287,14 +305,14 @@ def pa_reward_expr(X, mean, variance, goal, P_O, r_O, r_D, estimator="closed", p
     return la + _log_reach_expr(X, goal, r_D)
 
 
-@lru_cache(maxsize=None)
+@cache
 def mi_ucb_reward(T: int, N: int, B: int, indicator: str = "hard") -> ca.Function:
     """MI-UCB: sum_i log(info'_i / info_i) of the escorts' joint plan U_E (T, B)."""
     s = _escort_syms(T, N, B)
     k = SX.sym("sharpness")
     info_pred = _escort_info_pred(s, T, B, indicator, k)
     reward = ca.sum1(ca.log(info_pred / s["info"]))
-    names = list(s) + ["sharpness"]
+    names = [*list(s), "sharpness"]
     return ca.Function("mi_ucb_reward", [*s.values(), k], [reward], names, ["reward"])
 
 
@@ -312,13 +330,13 @@ def _satisfaction_reward(name, T, N, B, indicator):
     return ca.Function(name, [XA, *s.values(), p_o, r_o, k], [reward], names, ["reward"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def si_reward(T: int, N: int, B: int, indicator: str = "hard") -> ca.Function:
     """SI for one PA trajectory X_A (2, T): P_avoid(X_A | predicted) - P_avoid(X_A | current)."""
     return _satisfaction_reward("si_reward", T, N, B, indicator)
 
 
-@lru_cache(maxsize=None)
+@cache
 def se_reward(T: int, N: int, B: int, indicator: str = "hard") -> ca.Function:
     """SE for one PA trajectory X_A (2, T): h(P_avoid | current) - h(P_avoid | predicted)."""
     return _satisfaction_reward("se_reward", T, N, B, indicator)

@@ -24,5 +24,22 @@ def team_planner(spec):
     return CentralisedIpopt() if spec == CENTRALISED else DecentralisedTeam(spec)
 
 
-__all__ = ["CENTRALISED", "CEMSolver", "CentralisedIpopt", "DecCEM", "DecentralisedTeam", "ProcessTeam", "RobotAgent", "GaussianCEM", "PlanStats", "RobotPlan", "RobotSolver", "SOLVERS",
-           "cem_maximise", "make_solver", "parse_solver_spec", "register", "team_planner"]
+__all__ = [
+    "CENTRALISED",
+    "SOLVERS",
+    "CEMSolver",
+    "CentralisedIpopt",
+    "DecCEM",
+    "DecentralisedTeam",
+    "GaussianCEM",
+    "PlanStats",
+    "ProcessTeam",
+    "RobotAgent",
+    "RobotPlan",
+    "RobotSolver",
+    "cem_maximise",
+    "make_solver",
+    "parse_solver_spec",
+    "register",
+    "team_planner",
+]

@@ -10,8 +10,8 @@ each control's half-range, falls below ``min_std``; half of that floors the std.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from numba import njit

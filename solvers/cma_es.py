@@ -3,8 +3,9 @@
 Each round runs ``cma.CMAEvolutionStrategy`` on the robot's numpy objective with the
 teammates at their broadcast means (as the gradient solvers see them), with the same
 evaluation budget as one round of CEM (``samples x iterations``, or
-``solvers.cma_es.budget``), bounded to the control box, warm-started from the shifted previous plan and continuing from the best plan across
-rounds.  The population size is ``cma``'s default (4 + 3 ln T).
+``solvers.cma_es.budget``), bounded to the control box, warm-started from the shifted
+previous plan and continuing from the best plan across rounds.  The population size is
+``cma``'s default (4 + 3 ln(T nu)) or ``solvers.cma_es.popsize``.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ class CMAESSolver(RobotSolver):
             es = cma.CMAEvolutionStrategy(self.x, p.init_std * float(scale.max()), opts)
             while not es.stop():
                 X = np.asarray(es.ask())
-                R = score(X.reshape((len(X),) + self.shape))
+                R = score(X.reshape((len(X), *self.shape)))
                 R = np.where(np.isfinite(R), R, -np.inf)
                 es.tell(list(X), list(-R))  # cma minimises: the one place the reward is negated
                 self.iterations += 1

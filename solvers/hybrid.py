@@ -42,13 +42,16 @@ class CEMIpoptSolver(RobotSolver):
         return self.cem.improve(others)
 
     def finish(self) -> RobotPlan:
+        others = self.others
+        if others is None:
+            raise RuntimeError("finish() before any improve() round")
         cem_plan = self.cem.finish()
         self.ipopt.start(self.ctx, self.robot, None)
         self.ipopt.set_initial_guess(cem_plan.controls)
-        self.ipopt.improve(self.others)
+        self.ipopt.improve(others)
         polished = self.ipopt.finish()
-        ref_cem = reference_reward(self.ctx, self.robot, self.others, cem_plan.controls)
-        ref_pol = reference_reward(self.ctx, self.robot, self.others, polished.controls)
+        ref_cem = reference_reward(self.ctx, self.robot, others, cem_plan.controls)
+        ref_pol = reference_reward(self.ctx, self.robot, others, polished.controls)
         use_polish = bool(polished.stats.success) and ref_pol > ref_cem
         plan = polished if use_polish else cem_plan
         stats = PlanStats(True, "polished" if use_polish else f"kept CEM plan (IPOPT: {polished.stats.status})",

@@ -11,7 +11,8 @@ cached in this module, so every step and every round only re-solves with new num
 
 Per step: ``start`` warm-starts from the previous plan shifted by one step (zero if
 there is none), and the bound multipliers likewise (IPOPT uses them only when its
-``warm_start_init_point`` option is set: ``solvers.ipopt.warm_start``); each ``improve`` round re-solves with the round's messages, warm-started
+``warm_start_init_point`` option is set: ``solvers.ipopt.warm_start``); each ``improve``
+round re-solves with the round's messages, warm-started
 from the last solution (a round whose parameters equal those of the last successful
 solve is skipped: it would return its start point); ``finish`` returns the plan.
 
@@ -44,8 +45,16 @@ from escortopt.params import Config
 from escortopt.problem import PlanningContext
 
 from .base import Distribution, PlanStats, RobotPlan, RobotSolver, register, shifted
-from .symbolic_reward import BoundedCache, ParametrisedReward, parametrised_reward, reference_reward, reward_key, reward_values, \
-    unvec, vec
+from .symbolic_reward import (
+    BoundedCache,
+    ParametrisedReward,
+    parametrised_reward,
+    reference_reward,
+    reward_key,
+    reward_values,
+    unvec,
+    vec,
+)
 
 _NLPSOLS: BoundedCache = BoundedCache()
 """Built IPOPT solvers by (RewardKey, options); shared by every IpoptSolver."""
@@ -61,7 +70,7 @@ def ipopt_solver(problem: ParametrisedReward, options: tuple[tuple[str, Any], ..
         nlp = {"x": problem.U, "p": problem.p, "f": -problem.expr}  # maximise the reward
         if problem.g.numel():
             nlp["g"] = problem.g
-        opts = {"expand": True, "print_time": False, "error_on_fail": False, "ipopt": dict(options)}
+        opts: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False, "ipopt": dict(options)}
         return ca.nlpsol(f"ipopt_{problem.key.method.replace('-', '_')}", "ipopt", nlp, opts)
     return _NLPSOLS.get_or_build((problem.key, options), build)
 
@@ -114,16 +123,16 @@ class IpoptSolver(RobotSolver):
                 self.lam = self.guess_multipliers.copy()
             self.guess, self.solved_p = None, None
         self.others = others
-        self.p = self.problem.pack(reward_values(self.ctx, self.robot, others, self.sharpness))
-        if not (self.solved_p is not None and np.array_equal(self.p, self.solved_p)):
-            self._solve()
+        self.p = p = self.problem.pack(reward_values(self.ctx, self.robot, others, self.sharpness))
+        if not (self.solved_p is not None and np.array_equal(p, self.solved_p)):
+            self._solve(p)
         std = np.repeat((self.config.planner.min_std * self.model.half_range)[None], self.horizon, axis=0)
         return self.U.copy(), std
 
-    def _solve(self) -> None:
+    def _solve(self, p: np.ndarray) -> None:
         pr = self.problem
         t0 = time.perf_counter()
-        args = dict(x0=vec(self.U), lam_x0=self.lam, p=self.p, lbx=pr.lower, ubx=pr.upper)
+        args: dict[str, Any] = dict(x0=vec(self.U), lam_x0=self.lam, p=p, lbx=pr.lower, ubx=pr.upper)
         if pr.g.numel():
             args.update(lbg=pr.lbg, ubg=pr.ubg)
         sol = self.nlpsol(**args)
@@ -138,10 +147,10 @@ class IpoptSolver(RobotSolver):
             self.lam = self.multipliers = np.asarray(sol["lam_x"], dtype=float).ravel()
         else:  # keep the last finite plan
             self.status, self.success = f"non-finite solution ({self.status})", False
-        self.solved_p = self.p.copy() if self.success else None
+        self.solved_p = p.copy() if self.success else None
 
     def finish(self) -> RobotPlan:
-        if self.p is None:
+        if self.p is None or self.others is None:
             raise RuntimeError("finish() before any improve() round")
         reward = self.problem.value(vec(self.U), self.p)
         start_reward, start_gradient = self.problem.gradient(vec(self.U_start), self.p)

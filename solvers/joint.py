@@ -25,6 +25,7 @@ the shifted previous plans and is recorded in every robot's statistics.
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,8 +35,8 @@ import numpy as np
 
 from escortopt import symbolic
 from escortopt.comms import Channel
-from escortopt.params import Config
 from escortopt.methods import BLIND
+from escortopt.params import Config
 from escortopt.problem import PlanningContext, Team
 from escortopt.robots import RobotModel, Unicycle, robot_model
 from escortopt.simulation import TeamPlan
@@ -102,30 +103,33 @@ def joint_reward(key: JointKey) -> JointProblem:
     # one decision vector, each robot's (T, nu) controls a column-major block of it
     sizes = [T * ma.nu] * A + [T * me.nu] * B
     x = ca.SX.sym("U", sum(sizes))
-    offsets = np.cumsum([0] + sizes)
-    blocks = [ca.reshape(x[int(o):int(o) + n], T, n // T) for o, n in zip(offsets[:-1], sizes)]
+    offsets = np.cumsum([0, *sizes])
+    blocks = [ca.reshape(x[int(o):int(o) + n], T, n // T) for o, n in zip(offsets[:-1], sizes, strict=True)]
     U_A, U_E = blocks[:A], blocks[A:]
-    expr, X_A, g, lbg, ubg = ca.SX(0), [], [], [], []
+    expr, X_A = ca.SX(0), []
+    g: list[ca.SX] = []
+    lbg: list[np.ndarray] = []
+    ubg: list[np.ndarray] = []
     for a in range(A):
         X = ma.sym_rollout(s["x0_A"][:, a], U_A[a], s["dt"], s["pa_model"])
         expr += symbolic.pa_reward_expr(X[:2, 1:], s["mean"], s["variance"], s["goal"][:, a], s["P_O"], s["r_O"],
                                         s["r_D"], key.estimator, key.points)
         X_A.append(X[:2, 1:])
-        for part, dest in zip(_node_bounds(ma, X, T), (g, lbg, ubg)):
+        for part, dest in zip(_node_bounds(ma, X, T), (g, lbg, ubg), strict=True):
             dest += part
     if B:
         P = []
         for b in range(B):
             X = me.sym_rollout(s["x0_E"][:, b], U_E[b], s["dt"], s["ea_model"])
             P.append(X[:2, 1:])
-            for part, dest in zip(_node_bounds(me, X, T), (g, lbg, ubg)):
+            for part, dest in zip(_node_bounds(me, X, T), (g, lbg, ubg), strict=True):
                 dest += part
         expr += symbolic.escort_reward_expr(key.method, ca.horzcat(*P), X_A, s["mean"], 1.0 / s["variance"],
                                             s["R_S"], s["sigma"], s["P_O"], s["r_O"], s["sharpness"])
     p = ca.vertcat(*[ca.vec(s[name]) for name in _PARAMS])
     lower = np.concatenate([np.repeat(ma.lower, T)] * A + [np.repeat(me.lower, T)] * B) if A + B else np.zeros(0)
     upper = np.concatenate([np.repeat(ma.upper, T)] * A + [np.repeat(me.upper, T)] * B) if A + B else np.zeros(0)
-    return JointProblem(x, p, expr, ca.vertcat(*g) if g else ca.SX(0, 1),
+    return JointProblem(x, p, expr, ca.vertcat(*g) if g else ca.SX.zeros(0, 1),
                         np.concatenate(lbg) if lbg else np.zeros(0), np.concatenate(ubg) if ubg else np.zeros(0),
                         lower, upper)
 
@@ -141,7 +145,7 @@ def joint_solver(key: JointKey, options: tuple[tuple[str, Any], ...]) -> tuple[c
         nlp = {"x": jp.x, "p": jp.p, "f": -jp.expr}
         if jp.g.numel():
             nlp["g"] = jp.g
-        opts = {"expand": True, "print_time": False, "error_on_fail": False, "ipopt": dict(options)}
+        opts: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False, "ipopt": dict(options)}
         return ca.nlpsol("ipopt_joint", "ipopt", nlp, opts), jp
     return _NLPSOLS.get_or_build((key, options), build)
 
@@ -221,8 +225,8 @@ class CentralisedIpopt:
             x = np.asarray(sol["x"], dtype=float).ravel()
             lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
             sizes = np.cumsum([0] + [T * models[r].nu for r in robots])
-            U = [unvec(x[a:b], models[r].nu) for r, a, b in zip(robots, sizes[:-1], sizes[1:])]
-            lam = [lam_x[a:b] for a, b in zip(sizes[:-1], sizes[1:])]
+            U = [unvec(x[a:b], models[r].nu) for r, a, b in zip(robots, sizes[:-1], sizes[1:], strict=True)]
+            lam = [lam_x[a:b] for a, b in itertools.pairwise(sizes)]
             if not np.all(np.isfinite(x)):
                 status, success = f"non-finite solution ({status})", False
             reward = -float(sol["f"])

@@ -55,7 +55,7 @@ class ProcessTeam(DecentralisedTeam):
         self.queues = [(ctx.Queue(), ctx.Queue()) for _ in names]
         self.procs = [ctx.Process(target=_agent_process, args=(r, name, self.config.to_dict(), sd, q_in, q_out),
                                   name=f"escortopt-robot-{r}", daemon=True)
-                      for r, (name, sd, (q_in, q_out)) in enumerate(zip(names, seeds, self.queues))]
+                      for r, (name, sd, (q_in, q_out)) in enumerate(zip(names, seeds, self.queues, strict=True))]
         for p in self.procs:
             p.start()
 
@@ -77,7 +77,7 @@ class ProcessTeam(DecentralisedTeam):
 
     def close(self) -> None:
         """Stop the robots' processes."""
-        for (q_in, _), p in zip(getattr(self, "queues", []), getattr(self, "procs", [])):
+        for (q_in, _), p in zip(getattr(self, "queues", []), getattr(self, "procs", []), strict=True):
             if p.is_alive():
                 q_in.put(None)
         for p in getattr(self, "procs", []):

@@ -59,8 +59,15 @@ from escortopt.params import Config
 from escortopt.problem import PlanningContext
 
 from .base import Distribution, PlanStats, RobotPlan, RobotSolver, register, shifted
-from .symbolic_reward import (ParametrisedReward, parametrised_reward, reference_reward, reward_key, reward_values,
-                              unvec, vec)
+from .symbolic_reward import (
+    ParametrisedReward,
+    parametrised_reward,
+    reference_reward,
+    reward_key,
+    reward_values,
+    unvec,
+    vec,
+)
 
 _TINY = 1e-12
 
@@ -131,14 +138,18 @@ class SCPSolver(RobotSolver):
 
     def improve(self, others: dict[int, Distribution]) -> Distribution:
         self.others = others
-        self.p = self.reward_fn.pack(reward_values(self.ctx, self.robot, others, self.sharpness))
-        if not (self.converged_p is not None and np.array_equal(self.p, self.converged_p)):
-            self._iterate()
-            self.converged_p = self.p.copy() if self.success else None
+        self.p = p = self.reward_fn.pack(reward_values(self.ctx, self.robot, others, self.sharpness))
+        if not (self.converged_p is not None and np.array_equal(p, self.converged_p)):
+            self._iterate(p)
+            self.converged_p = p.copy() if self.success else None
         rm = self.robot_model
         return unvec(self.U, rm.nu), np.repeat((self.config.planner.min_std * rm.half_range)[None], self.T, axis=0)
 
-    def _model(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    def _value_and_gradient(self, U: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
+        f, grad = self.reward_fn.gradient(U, p)
+        return float(f), np.asarray(grad, dtype=float).ravel()
+
+    def _model(self, U: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """The model factor L (T, T) at U, and the Hessian's eigenpairs (lambda (T,), V (T, T))
         for the second-order model (None for the first-order one).
 
@@ -147,42 +158,42 @@ class SCPSolver(RobotSolver):
         """
         if self.model == "first":
             return np.sqrt(self.mu) * np.eye(len(U)), None, None
-        H = np.asarray(self.reward_fn.hessian(U, self.p), dtype=float)
+        H = np.asarray(self.reward_fn.hessian(U, p), dtype=float)
         lam, V = np.linalg.eigh(0.5 * (H + H.T))
         mag = np.abs(lam)
         floor = self.mu * max(float(mag.max()), _TINY)  # relative: the rewards differ in scale by 1e5
         return np.sqrt(np.maximum(mag, floor))[:, None] * V.T, lam, V
 
-    def _escape_step(self, grad: np.ndarray, lam: np.ndarray | None, V: np.ndarray | None, f: float):
+    def _escape_step(self, grad: np.ndarray, lam: np.ndarray | None, V: np.ndarray | None,
+                     f: float) -> tuple[np.ndarray, float] | None:
         """At a point where the concave model predicts no gain (a saddle or a minimum of the
         reward, e.g. a PA pointing straight away from its goal): the step of inf-norm rho along
         the Hessian's most positive curvature direction, with its predicted gain (quadratic
         model), or None if no direction promises more than ``pred_tol`` (a local maximum)."""
-        if lam is None or lam.max() <= self.mu * max(float(np.abs(lam).max()), _TINY):
+        if lam is None or V is None or lam.max() <= self.mu * max(float(np.abs(lam).max()), _TINY):
             return None
         v = V[:, int(np.argmax(lam))]
-        best = None
+        best: tuple[np.ndarray, float] | None = None
         for sign in (1.0, -1.0) if grad @ v >= 0 else (-1.0, 1.0):
             D = np.clip(self.U + sign * self.rho_value * self.scale * v / np.abs(v).max(), self.lower,
                         self.upper) - self.U
             gain = float(grad @ D + 0.5 * np.sum(lam * (V.T @ D) ** 2))
             if best is None or gain > best[1]:
                 best = (D, gain)
-        return best if best[1] > self.pred_tol * (1 + abs(f)) else None
+        return best if best is not None and best[1] > self.pred_tol * (1 + abs(f)) else None
 
-    def _iterate(self) -> None:
-        f, grad = self.reward_fn.gradient(self.U, self.p)
-        f, grad = float(f), np.asarray(grad, dtype=float).ravel()
+    def _iterate(self, p: np.ndarray) -> None:
+        f, grad = self._value_and_gradient(self.U, p)
         self.status, self.success = "max_iter", False
         for _ in range(self.max_iter):
             if not (np.isfinite(f) and np.all(np.isfinite(grad))):
                 self.status = "non-finite reward or gradient"
                 return
             self.iterations += 1
-            L, lam, V = self._model(self.U)
+            L, lam, V = self._model(self.U, p)
             self.g.value, self.L.value, self.U_k.value, self.rho.value = grad, L, self.U, self.rho_value
             if len(self.reward_fn.lbg):
-                c, J = self.reward_fn.constraints(self.U, self.p)
+                c, J = self.reward_fn.constraints(self.U, p)
                 self.c.value, self.J.value = np.asarray(c, float).ravel(), np.asarray(J, float)
             t0 = time.perf_counter()
             try:
@@ -205,14 +216,13 @@ class SCPSolver(RobotSolver):
                     return
                 (D, predicted), self.escapes = escape, self.escapes + 1
             U_new = self.U + D
-            f_new = self.reward_fn.value(U_new, self.p)
+            f_new = self.reward_fn.value(U_new, p)
             ratio = (f_new - f) / predicted
             step = float(np.max(np.abs(D) / self.scale))
             self.trace.append((f, f_new, predicted, ratio, self.rho_value, step))
             if f_new > f:  # accept: the true reward improved
                 self.U, self.accepted = U_new, self.accepted + 1
-                f, grad = self.reward_fn.gradient(self.U, self.p)
-                f, grad = float(f), np.asarray(grad, dtype=float).ravel()
+                f, grad = self._value_and_gradient(self.U, p)
                 if step < self.step_tol:
                     self.status, self.success = "converged: small step", True
                     return
@@ -225,7 +235,7 @@ class SCPSolver(RobotSolver):
                 return
 
     def finish(self) -> RobotPlan:
-        if self.p is None:
+        if self.p is None or self.others is None:
             raise RuntimeError("finish() before any improve() round")
         reward = self.reward_fn.value(self.U, self.p)
         start_reward, start_gradient = self.reward_fn.gradient(self.U_start, self.p)

@@ -29,8 +29,8 @@ smooth indicator's ``sharpness`` (1/m) is a parameter.
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import casadi as ca
 import numpy as np
@@ -251,8 +251,10 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
     task, sensor, model = cfg.task, cfg.sensor, ctx.team.models[robot]
     T = cfg.planner.horizon
     belief = problem.belief
-    common = dict(mean=belief.mean.T, dt=cfg.dynamics.dt, model=model.param_values())
+    common: dict[str, np.ndarray | float] = dict(mean=belief.mean.T, dt=cfg.dynamics.dt,
+                                                 model=model.param_values())
     if problem.role == PA:
+        assert problem.goal is not None, "a principal has a goal"
         return dict(x0=ctx.states[robot], variance=belief.variance, goal=problem.goal, P_O=task.p_obstacle,
                     r_O=task.object_radius, r_D=task.reach_scale, **common)
     mates = problem.mates

@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -91,7 +92,7 @@ class RobotAgent:
         plan = self._timed(self.solver.finish) if self.error is None else None
         ok = (plan is not None and bool(plan.stats.success)
               and np.all(np.isfinite(plan.controls)) and np.all(np.isfinite(plan.first)))
-        if ok:
+        if ok and plan is not None:
             controls = np.asarray(plan.controls, float).reshape(T, model.nu)
             first = np.asarray(plan.first, float).reshape(model.nu)
             st = {"solver": name, **plan.stats.to_dict(), "reward": _finite_or_none(plan.reward)}
@@ -136,7 +137,7 @@ class DecentralisedTeam:
 
     def _start_agents(self, names: list[str], seeds: list[np.random.SeedSequence]) -> None:
         self.agents = [RobotAgent(r, make_solver(name, self.config, np.random.default_rng(sd)), self.config)
-                       for r, (name, sd) in enumerate(zip(names, seeds))]
+                       for r, (name, sd) in enumerate(zip(names, seeds, strict=True))]
         self.names = names
 
     def _call(self, method: str, args: dict[int, tuple]) -> dict[int, Any]:
@@ -147,6 +148,8 @@ class DecentralisedTeam:
         """Nothing to release for in-process agents."""
 
     def plan(self, ctx: PlanningContext) -> TeamPlan:
+        if self.team is None:
+            raise RuntimeError("plan() before reset()")
         R, T = len(self.team), self.config.planner.horizon
         models = self.team.models
         now = self.step
