@@ -47,7 +47,7 @@ def explicit_update(belief, meas, noise_std):
     mean = belief.mean.copy()
     info = belief.info.copy()
     w = noise_std**-2
-    for i, y in zip(meas.index, meas.value):
+    for i, y in zip(meas.index, meas.value, strict=True):
         new = info[i] + w
         mean[i] = (info[i] * mean[i] + w * y) / new
         info[i] = new
@@ -200,7 +200,7 @@ def test_measure_only_objects_in_true_range():
     escorts = rng.uniform(0, 100, size=(4, 2))
     r_s = 18.0
     meas = sensor.measure(escorts, truth, r_s, 1.0, np.random.default_rng(3))
-    got = sorted(zip(meas.sensor.tolist(), meas.index.tolist()))
+    got = sorted(zip(meas.sensor.tolist(), meas.index.tolist(), strict=True))
     ref = sorted((b, i) for b in range(4) for i in range(60)
                  if math.hypot(*(escorts[b] - truth[i])) < r_s)
     assert got == ref and len(ref) > 0

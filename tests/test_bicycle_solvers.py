@@ -29,11 +29,14 @@ def _check_record(r, cfg):
     n, team = len(r.times), Team.from_config(cfg)
     speeds = np.asarray(r.speeds)
     assert speeds.shape == (n, len(team))
-    for m, step_controls, step_plans, states in zip(team.models, zip(*r.controls), zip(*r.plans), zip(*r.states)):
+    per_robot = zip(team.models, zip(*r.controls, strict=True), zip(*r.plans, strict=True),
+                    zip(*r.states, strict=True), strict=True)
+    for m, step_controls, step_plans, states in per_robot:
         assert all(np.shape(u) == (m.nu,) for u in step_controls)
         assert all(np.shape(p) == (cfg.planner.horizon, m.nu) for p in step_plans)
         assert all(np.shape(x) == (m.nx,) for x in states)
-        assert np.all(np.asarray(step_controls) >= m.lower - 1e-12) and np.all(np.asarray(step_controls) <= m.upper + 1e-12)
+        u = np.asarray(step_controls)
+        assert np.all(u >= m.lower - 1e-12) and np.all(u <= m.upper + 1e-12)
     if team.models[0].name == "bicycle":
         assert np.all((speeds[:, 0] >= 0) & (speeds[:, 0] <= cfg.robots.pa.v_max))
     d = r.to_dict()

@@ -29,7 +29,7 @@ def test_export_command_writes_every_function(tmp_path, capsys):
         g = ca.Function.load(str(tmp_path / f"{name}.casadi"))
         assert g.name_in() == f.name_in() and g.name_out() == f.name_out()
         args = _random_args(f, rng)
-        for a, b in zip(f.call(args), g.call(args)):
+        for a, b in zip(f.call(args), g.call(args), strict=True):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
@@ -45,7 +45,7 @@ def test_generated_c_code_compiles_and_gives_the_same_numbers(tmp_path):
         f = model_functions(T, N, B)[name]
         g = ca.external(name, str(lib))
         args = _random_args(f, rng)
-        for a, b in zip(f.call(args), g.call(args)):
+        for a, b in zip(f.call(args), g.call(args), strict=True):
             np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
 
 

@@ -12,9 +12,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from escortopt.methods import ESCORT_METHODS
-
 from escortopt import Belief, Config, PlanningContext, Team, environment, run_episode, symbolic
+from escortopt.methods import ESCORT_METHODS
 from escortopt.params import Planner, Scenario, Task
 from solvers import DecentralisedTeam, make_solver, register
 from solvers.cem import cem_maximise
@@ -62,7 +61,7 @@ def plan_alone(name, ctx, robot=0, previous=None, others=None, **settings):
 @pytest.mark.parametrize("name", SOLVER_NAMES)
 def test_pa_reward_improves_from_a_start_pointing_away_from_the_goal(name):
     ctx, _ = pa_context(((25.0, 55.0), (30.0, 42.0)), heading=math.pi)  # heading -x, goal is at +x
-    solver, plan = plan_alone(name, ctx)
+    _solver, plan = plan_alone(name, ctx)
     before, after = pa_reference(ctx, np.zeros((T, 1)))[0], pa_reference(ctx, plan.controls)[0]
     assert plan.stats["success"], plan.stats
     assert plan.controls.shape == (T, 1) and plan.first.shape == (1,)
@@ -279,9 +278,9 @@ def test_solvers_are_registered_and_options_checked():
     cfg = Config(method="blind", escorts=0)
     assert isinstance(make_solver("ipopt", cfg, np.random.default_rng(0)), IpoptSolver)
     assert isinstance(make_solver("scp", cfg, np.random.default_rng(0)), SCPSolver)
-    with pytest.raises(ValueError, match="solvers.ipopt.sharpness"):
+    with pytest.raises(ValueError, match=r"solvers\.ipopt\.sharpness"):
         IpoptSolver(with_settings(cfg, "ipopt", sharpness=0.0), np.random.default_rng(0))
-    with pytest.raises(ValueError, match="solvers.scp.model"):
+    with pytest.raises(ValueError, match=r"solvers\.scp\.model"):
         SCPSolver(with_settings(cfg, "scp", model="third"), np.random.default_rng(0))
     # the parameters are laid out as documented
     ctx, belief = pa_context(((25.0, 55.0), (30.0, 42.0)), heading=0.0)

@@ -77,7 +77,7 @@ def test_pruned_terms_are_within_the_stated_bound():
 @pytest.mark.parametrize("method", ["se", "si", "mi-ucb"])
 @pytest.mark.parametrize("seed", range(3))
 def test_escort_scorer_backends_agree(method, seed):
-    rng, U, x0, mean, var, P = _inputs(seed)
+    rng, _U, _x0, mean, var, P = _inputs(seed)
     belief = Belief(mean=mean, info=1.0 / var)
     others = rng.integers(0, 3, (P.shape[0], len(var))).astype(float)
     own = rng.uniform(0, 100, (P.shape[0], 12, 2))
@@ -109,7 +109,7 @@ def test_exact_estimator_kernels_match_reference(seed):
 
 @pytest.mark.parametrize("method", ["se", "si"])
 def test_exact_escort_scorer_backends_agree(method):
-    rng, U, x0, mean, var, P = _inputs(5, K=20, N=8)
+    rng, _U, _x0, mean, var, P = _inputs(5, K=20, N=8)
     belief = Belief(mean=mean, info=1.0 / var)
     others = rng.integers(0, 3, (20, 8)).astype(float)
     own = rng.uniform(0, 100, (20, 12, 2))
@@ -188,7 +188,7 @@ def test_many_blocks_and_any_layout_match_reference():
     np.testing.assert_array_equal(kernels.visit_counts(flat, mean, 30.0), visit_counts(flat, mean, 30.0))
     stacked = kernels.stack_positions([P[:, 0], P[:, 1]])
     np.testing.assert_array_equal(stacked, P)
-    X, Y = kernels._planes(stacked)
+    X, _Y = kernels._planes(stacked)
     assert X.base is not None and np.shares_memory(X, stacked)  # the planes are views, not copies
     rng = np.random.default_rng(1)
     belief = Belief(mean=mean, info=1.0 / var)

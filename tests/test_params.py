@@ -7,8 +7,22 @@ import tomllib
 import casadi as ca
 import pytest
 
-from escortopt.params import (CmaEs, Config, ConfigError, Dynamics, Ipopt, Planner, Robot, Robots, Scenario, Scp,
-                              Sensor, Solvers, Task, load_config)
+from escortopt.params import (
+    CmaEs,
+    Config,
+    ConfigError,
+    Dynamics,
+    Ipopt,
+    Planner,
+    Robot,
+    Robots,
+    Scenario,
+    Scp,
+    Sensor,
+    Solvers,
+    Task,
+    load_config,
+)
 
 
 @pytest.mark.parametrize("build, field", [
@@ -82,7 +96,7 @@ def test_toml_overrides_any_field(tmp_path):
 def test_unknown_keys_and_bad_files_are_clear_errors(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[planner]\nsamplez = 3\n")
-    with pytest.raises(ConfigError, match="planner.samplez"):
+    with pytest.raises(ConfigError, match=r"planner\.samplez"):
         load_config(bad)
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(tmp_path / "missing.toml")

@@ -5,13 +5,12 @@ import zlib
 
 import numpy as np
 import pytest
-
-from escortopt.methods import ESCORT_METHODS
 from scipy import stats
 
 from escortopt import rewards as rw
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief, visit_counts
+from escortopt.methods import ESCORT_METHODS
 
 P_O, R_O, R_S, SIGMA = 0.95, 3.0, 10.0, 0.8  # sigma != 1 so a missing sigma^-2 shows
 
@@ -70,7 +69,7 @@ def closed_avoid_prob(X, mean, var):
     """P_avoid(X | belief) = prod_tau prod_i (1 - P_O r^2/(r^2+s_i^2) exp(-d^2 / (2 (r^2+s_i^2))))."""
     p = 1.0
     for x in X:
-        for m, v in zip(mean, var):
+        for m, v in zip(mean, var, strict=True):
             b = R_O**2 + v
             d2 = (x[0] - m[0]) ** 2 + (x[1] - m[1]) ** 2
             p *= 1 - P_O * R_O**2 / b * math.exp(-d2 / (2 * b))

@@ -6,6 +6,7 @@ dense sampling of that path for the swept-arc clearance, a plain numpy loop for 
 given as a CasADi step function, and :mod:`escortopt.dynamics` for the unicycle.
 """
 
+import itertools
 import math
 
 import casadi as ca
@@ -23,7 +24,7 @@ def _beta(delta, l_f, l_r):
 
 
 def _bicycle_rhs(z, a, beta, l_r):
-    x, y, psi, v = z
+    _x, _y, psi, v = z
     return np.array([v * math.cos(psi + beta), v * math.sin(psi + beta), v / l_r * math.sin(beta), a])
 
 
@@ -58,7 +59,7 @@ def rk4_bicycle_path(state, a, delta, dt, l_f, l_r, v_max, n=2000):
         t_switch = (v_max - v0) / a  # reaches the top speed
     else:
         return _rk4(z, a, beta, l_r, dt, n)
-    n1 = int(round(n * t_switch / dt))
+    n1 = round(n * t_switch / dt)
     n1 = min(max(n1, 1 if t_switch > 0 else 0), n - 1)
     first = _rk4(z, a, beta, l_r, t_switch, max(n1, 1))[: n1 + 1] if n1 > 0 else z[None]
     z = first[-1].copy()
@@ -494,7 +495,7 @@ def test_casadi_robot_clearance_within_substep_travel(u):
         corners.append(z[:2])
     corners = np.array(corners)
     poly = np.full(len(pts), np.inf)
-    for a, b in zip(corners[:-1], corners[1:]):
+    for a, b in itertools.pairwise(corners):
         seg = b - a
         t = np.clip((pts - a) @ seg / max(seg @ seg, 1e-300), 0.0, 1.0)
         poly = np.minimum(poly, np.linalg.norm(pts - (a + t[:, None] * seg), axis=1))

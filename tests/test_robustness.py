@@ -34,14 +34,24 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from escortopt import kernels
+from escortopt import kernels, methods
 from escortopt import params as P
 from escortopt import rewards as rw
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief
-from escortopt.params import (METHODS, Config, ConfigError, Dynamics, Planner, Robot, Robots, Scenario, Sensor,
-                              Task, load_config)
-from escortopt import methods
+from escortopt.params import (
+    METHODS,
+    Config,
+    ConfigError,
+    Dynamics,
+    Planner,
+    Robot,
+    Robots,
+    Scenario,
+    Sensor,
+    Task,
+    load_config,
+)
 from escortopt.problem import Team
 from escortopt.simulation import OUTCOMES, run_episode
 from solvers.team import DecentralisedTeam
@@ -58,7 +68,7 @@ ESCORT_METHODS = tuple(methods.ESCORT_METHODS)
 def run_clean(cfg: Config):
     """Run a short episode and check every property a clean episode must have."""
     result = run_episode(cfg, DecentralisedTeam("cem"))
-    n_steps = int(math.ceil(cfg.task.time_limit / cfg.dynamics.dt - 1e-9))
+    n_steps = math.ceil(cfg.task.time_limit / cfg.dynamics.dt - 1e-9)
     R = cfg.scenario.n_principals + cfg.escorts
     assert result.outcome in OUTCOMES
     assert len(result.times) <= n_steps
@@ -104,7 +114,7 @@ def field_of(message: str) -> str:
 def logfloat(lo: float, hi: float, *extra: float):
     """Floats spread over the decades of [lo, hi], plus the listed boundary values."""
     decades = st.floats(math.log10(lo), math.log10(hi)).map(lambda e: min(max(10.0 ** e, lo), hi))
-    return st.one_of(st.sampled_from((lo, hi) + extra), decades)
+    return st.one_of(st.sampled_from((lo, hi, *extra)), decades)
 
 
 fraction = st.one_of(st.sampled_from((0.0, 0.5, 1.0)), st.floats(0.0, 1.0))
@@ -224,14 +234,14 @@ def bad_values(path: str, spec: dict) -> list:
         v_max = spec["robots"][role]["v_max"]
         table.update({
             f"robots.{role}.model": ["car", "Unicycle", "", None, 1],
-            f"robots.{role}.speed": POSITIVE_BAD + [1000.5],
+            f"robots.{role}.speed": [*POSITIVE_BAD, 1000.5],
             f"robots.{role}.u_max": [0.0, -0.6, 10.5, NAN, INF, "0.6", None],
-            f"robots.{role}.l_f": POSITIVE_BAD + [100.5],
-            f"robots.{role}.l_r": POSITIVE_BAD + [100.5],
+            f"robots.{role}.l_f": [*POSITIVE_BAD, 100.5],
+            f"robots.{role}.l_r": [*POSITIVE_BAD, 100.5],
             f"robots.{role}.delta_max": [0.0, -0.1, 1.5000001, 2.0, NAN, INF, "0.46", None, True],
             f"robots.{role}.a_min": [0.0, -0.0, 1.0, -1000.5, NAN, -INF, "-3", None],
-            f"robots.{role}.a_max": POSITIVE_BAD + [1000.5],
-            f"robots.{role}.v_max": POSITIVE_BAD + [1000.5],
+            f"robots.{role}.a_max": [*POSITIVE_BAD, 1000.5],
+            f"robots.{role}.v_max": [*POSITIVE_BAD, 1000.5],
             f"robots.{role}.v_start": [-1.0, -1e-300, 1.5 * v_max + 1.0, NAN, INF, "2", None],
             f"robots.{role}.substeps": [0, -1, 10_001, 2.0, "20", None, True],
         })
@@ -404,7 +414,7 @@ def test_binary_entropy_from_log_at_the_ends_of_the_unit_interval():
     assert h[1] == pytest.approx(1e-300 * (1 - math.log(1e-300)), rel=1e-12)
     # p = exp(-745) ~ 5e-324 (subnormal): h ~ p (1 - log p), positive and tiny
     assert 0.0 < h[2] < 1e-318
-    for lp, ref in zip(log_p, h):  # scalars give the same
+    for lp, ref in zip(log_p, h, strict=True):  # scalars give the same
         assert float(rw.binary_entropy_from_log(lp)) == ref
 
 
@@ -541,7 +551,7 @@ def test_escort_method_with_no_objects_runs_with_zero_escort_rewards(method, est
     assert r.outcome in ("timeout", "reached") and len(r.times) >= 1
     assert r.objects.shape == (0, 2) and sum(r.n_measurements) == 0 and r.information_gain == 0.0
     for step in r.plan_stats:
-        for robot, st_ in zip(r.to_dict()["roles"], step):
+        for robot, st_ in zip(r.to_dict()["roles"], step, strict=True):
             assert st_["success"], st_
             if robot == "ea":
                 assert st_["reward"] == 0.0, st_

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from escortopt.sampling import R, _W, standard_normal
+from escortopt.sampling import _W, R, standard_normal
 
 
 def test_distribution_is_standard_normal():

@@ -3,13 +3,16 @@
 Sizes are small (T <= 6, N <= 3, points <= 3) to keep the SX build time low.
 """
 
+import itertools
 import math
 
 import casadi as ca
 import numpy as np
 import pytest
 
-from escortopt import dynamics, rewards, satisfaction as sat, symbolic as sym
+from escortopt import dynamics, rewards
+from escortopt import satisfaction as sat
+from escortopt import symbolic as sym
 from escortopt.belief import Belief, predicted_information
 
 SEEDS = [0, 1, 2]
@@ -184,7 +187,7 @@ def test_smooth_indicator_approaches_hard():
     smooth = sym.predicted_information(P, N, "smooth")
     errs = [np.abs(num(smooth(PE.T, mean.T, info, R_S, SIGMA, k)).ravel() - hard).max()
             for k in (0.5, 1.0, 5.0, 20.0, 100.0)]
-    assert all(a > b or b == 0.0 for a, b in zip(errs, errs[1:])), errs
+    assert all(a > b or b == 0.0 for a, b in itertools.pairwise(errs)), errs
     assert errs[0] > 1e-2 and errs[-1] < 1e-9
     # the smooth indicator is 1/2 exactly at the range edge
     on_edge = (mean[0] + np.array([R_S, 0.0]))[:, None]

@@ -20,11 +20,11 @@ def test_nested_grid_axes_set_a_robot_field_and_name_bad_ones():
     cfg = set_field(Config(), "robots.pa.model", "bicycle")
     assert cfg.robots.pa.model == "bicycle" and cfg.robots.ea.model == "unicycle"
     assert set_field(Config(), "robots.ea.speed", 3.0).robots.ea.speed == 3.0
-    with pytest.raises(ConfigError, match="robots.pa.delta_max"):
+    with pytest.raises(ConfigError, match=r"robots\.pa\.delta_max"):
         set_field(Config(), "robots.pa.delta_max", 9.0)
     with pytest.raises(ConfigError, match="no 'wheels'"):
         set_field(Config(), "robots.pa.wheels", 3)
-    with pytest.raises(ConfigError, match="section.table.field"):
+    with pytest.raises(ConfigError, match=r"section\.table\.field"):
         set_field(Config(), "robots.pa.model.x", 1)
 
 
@@ -89,7 +89,7 @@ def test_vehicles_study_runs_from_the_cli_and_resumes(tmp_path, capsys):
     assert {r["tags"]["robots.pa.model"] for r in recs} == {"unicycle", "bicycle"}
     assert {r["config"]["robots"]["pa"]["model"] for r in recs} == {"unicycle", "bicycle"}
     assert (out / "summary.csv").exists() and (out / "vehicles.png").read_bytes()[:4] == b"\x89PNG"
-    assert main(args + ["--resume"]) == 0
+    assert main([*args, "--resume"]) == 0
     assert "14 already done" in capsys.readouterr().out
     assert len(ResultStore(out / "results.jsonl").records()) == 14
 
