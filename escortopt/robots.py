@@ -99,7 +99,8 @@ class RobotModel(ABC):
 
     @abstractmethod
     def start(self, x: float, y: float, heading: float) -> np.ndarray:
-        """The state (nx,) of a robot at rest... or cruising, as the model starts."""
+        """The start state (nx,) at the pose (x, y, heading); the other components are the
+        model's start values (the bicycle's ``v_start``)."""
 
     def speed(self, state: np.ndarray) -> float:
         """The robot's speed in this state, m/s."""
