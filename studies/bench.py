@@ -19,9 +19,13 @@ Figures:
   SE episode the way a sweep worker does.
 
 The first two are also run on the plain numpy reference backend in the same run, and the
-ratio is printed.  ``--markdown FILE`` writes the tables as the README shows them; ``--breakdown`` adds where
-the step's time goes (a timer around each hot-path entry point).  ``--scaling`` adds a table of the step time against the number of
-objects (map scaled to keep the density), escorts, horizon and samples.
+ratio is printed.  ``--markdown FILE`` writes the tables as the README shows them;
+``--breakdown`` adds where the step's time goes (a timer around each hot-path entry point).
+``--scaling`` adds a table of the step time against the number of objects (map scaled to
+keep the density), escorts, horizon and samples.  ``--drawing`` adds ``draw_episode_2000``:
+``escortopt run``'s figure of the default episode on a 1,000 m map with 2,000 objects, in
+seconds, with its ratio to that episode's planning time (printed with a ``p``; the target
+is at most 2x); it plans one such episode (100 steps), so it is not in the default run.
 
 Run it on an otherwise idle machine; it uses one core.
 """
@@ -52,6 +56,18 @@ def _timed(fn, repeats: int, warmup: int = 2) -> list[float]:
     return out
 
 
+def scaled(cfg: Config, n_objects: int) -> Config:
+    """``cfg`` with ``n_objects`` objects; more than 20 come on a map scaled to keep the
+    paper's object density (2,000 objects: a 1,000 m map), the object region, start
+    height and goal scaled with it."""
+    scale = max(1.0, (n_objects / 20) ** 0.5)
+    sc = cfg.scenario
+    return cfg.replace(scenario=replace(sc, n_objects=n_objects, map_size=sc.map_size * scale,
+                                        object_region=(sc.object_region[0] * scale, sc.object_region[1] * scale),
+                                        start=(sc.start[0], sc.start[1] * scale),
+                                        goal=(sc.goal[0] * scale, sc.goal[1] * scale)))
+
+
 def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_objects: int = 20,
                   method: str = "se", pa: Robot | None = None) -> PlanningContext:
     """A mid-episode planning problem: PA 10 m along, escorts fanned out ahead of it.
@@ -62,12 +78,7 @@ def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_obj
                                  horizon=horizon))
     if pa is not None:
         cfg = cfg.replace(robots=replace(cfg.robots, pa=pa))
-    scale = max(1.0, (n_objects / 20) ** 0.5)
-    sc = cfg.scenario
-    cfg = cfg.replace(scenario=replace(sc, n_objects=n_objects, map_size=sc.map_size * scale,
-                                       object_region=(sc.object_region[0] * scale, sc.object_region[1] * scale),
-                                       start=(sc.start[0], sc.start[1] * scale), goal=(sc.goal[0] * scale,
-                                                                                          sc.goal[1] * scale)))
+    cfg = scaled(cfg, n_objects)
     team = Team.from_config(cfg)
     objects, belief = environment(cfg)
     # the robots sit where they do on the paper's map relative to the objects (the PA at
@@ -297,8 +308,42 @@ def scaling_table(repeats: int = 5, objects=(20, 200, 2000), escorts=(1, 2, 3), 
     return rows
 
 
+def drawing_row(n_objects: int = 2000, repeats: int = 3, base: Config | None = None) -> dict:
+    """``escortopt run``'s figure at scale, against the episode's planning time.
+
+    The default episode (SE, 2 escorts, 100 s time limit) on the map of :func:`scaled`
+    with ``n_objects`` objects (2,000: a 1,000 m map), planned in this process as
+    ``escortopt run`` plans it (after a one-step episode of the same setting as a
+    warm-up), then :func:`studies.plots.draw_episode` of its record, ``repeats`` times
+    (the first, cold one included).  The planning time is the recorded time of every
+    plan, summed over steps and robots (they plan one after another in one process);
+    the target is drawing <= 2x planning.  ``base`` replaces the default config (the
+    tests' small planner).
+    """
+    import tempfile
+    from pathlib import Path
+
+    from escortopt import run_episode
+    from solvers import DecentralisedTeam
+
+    from .plots import draw_episode
+
+    cfg = scaled(base if base is not None else Config(), n_objects)
+    run_episode(cfg.replace(task=replace(cfg.task, time_limit=cfg.dynamics.dt)), DecentralisedTeam("cem"))
+    data = run_episode(cfg, DecentralisedTeam("cem")).to_dict()
+    planning = float(np.sum(data["planning_time_s"]["per_step_per_robot"]))
+    with tempfile.TemporaryDirectory(prefix="escortopt-bench-") as tmp:
+        seconds = _timed(lambda: draw_episode(data, Path(tmp) / "episode.png"), repeats, warmup=0)
+    size = data["parameters"]["scenario"]["map_size"]
+    row = _row(f"draw_episode_{n_objects}", "s", f"escortopt run's figure of the default episode on a {size:g} m "
+               f"map with {n_objects} objects ({data['steps']} steps, planned in {planning:.1f} s)", seconds)
+    row.update(planning_s=planning, episode_wall_s=float(data["wall_time_s"]), steps=int(data["steps"]),
+               ratio_vs_planning=row["median"] / planning)
+    return row
+
+
 def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = False,
-              markdown_path: str | None = None, breakdown: bool = False) -> dict:
+              markdown_path: str | None = None, breakdown: bool = False, drawing: bool = False) -> dict:
     results = {"machine": {"python": platform.python_version(), "numpy": np.__version__,
                            "processor": platform.processor() or platform.machine()}, "figures": []}
     ctx = bench_context()
@@ -333,10 +378,13 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
                                                                             max(3, repeats // 2))]))
     results["figures"].append(_row("worker_peak_mb", "MB", "fresh process, one default SE episode",
                                    [worker_peak_mb()]))
+    if drawing:
+        results["figures"].append(drawing_row(repeats=max(3, repeats // 5)))
     print(f"{'figure':<22}{'median':>9}{'min':>9}{'max':>9}  {'unit':<8}{'numpy':>9}{'ratio':>7}  setting")
     for f in results["figures"]:
         base = (f"{f['numpy_median']:>9.2f}{f['ratio_vs_numpy']:>6.1f}x" if "numpy_median" in f else
-                f"{'':>9}{f['ratio_vs_unicycle']:>6.2f}u" if "ratio_vs_unicycle" in f else " " * 16)
+                f"{'':>9}{f['ratio_vs_unicycle']:>6.2f}u" if "ratio_vs_unicycle" in f else
+                f"{'':>9}{f['ratio_vs_planning']:>6.2f}p" if "ratio_vs_planning" in f else " " * 16)
         print(f"{f['figure']:<22}{f['median']:>9.2f}{f['min']:>9.2f}{f['max']:>9.2f}  {f['unit']:<8}{base}  "
               f"{f['setting']}")
     if breakdown:
@@ -366,7 +414,9 @@ def markdown(results: dict) -> str:
              "| figure | median | min | max | unit | numpy reference (same run) | ratio |", "|---|---|---|---|---|---|---|"]
     for f in results["figures"]:
         ref = (f"{f['numpy_median']:.1f} | {f['ratio_vs_numpy']:.1f}x" if "numpy_median" in f else
-               f"- | {f['ratio_vs_unicycle']:.2f}x the unicycle step" if "ratio_vs_unicycle" in f else "- | -")
+               f"- | {f['ratio_vs_unicycle']:.2f}x the unicycle step" if "ratio_vs_unicycle" in f else
+               f"- | {f['ratio_vs_planning']:.2f}x the episode's planning time" if "ratio_vs_planning" in f
+               else "- | -")
         lines.append(f"| {f['figure']} ({f['setting']}) | {f['median']:.1f} | {f['min']:.1f} | {f['max']:.1f} | "
                      f"{f['unit']} | {ref} |")
     if "breakdown" in results:

@@ -2,7 +2,7 @@
 
     escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes] [--centralised]
                   [--config FILE] [--out DIR] [--gif]
-    escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown]
+    escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown] [--drawing]
     escortopt calibrate [--seeds N] [--workers W] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
     escortopt export [--out DIR] [--horizon T] [--objects N] [--escorts B]   (CasADi files + C code)
@@ -97,7 +97,7 @@ def cmd_bench(args) -> int:
         if path is not None:
             check_output_file(path)
     run_bench(repeats=args.repeats, json_path=args.json, scaling=args.scaling, markdown_path=args.markdown,
-              breakdown=args.breakdown)
+              breakdown=args.breakdown, drawing=args.drawing)
     return 0
 
 
@@ -174,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--breakdown", action="store_true", help="also time each hot-path entry point of the step")
     bench.add_argument("--scaling", action="store_true",
                        help="also time the step against objects, escorts, horizon and samples")
+    bench.add_argument("--drawing", action="store_true",
+                       help="also time escortopt run's figure of an episode with 2,000 objects on a 1,000 m map, "
+                            "against the episode's planning time")
     bench.set_defaults(func=cmd_bench)
 
     cal = sub.add_parser("calibrate", help="outcome per method over seeds (the README table)")

@@ -131,3 +131,23 @@ def test_scaling_table_grows_the_map_with_the_objects():
     rows = scaling_table(1, objects=(20, 80), escorts=(1,), horizons=(5,), samples=(50,))
     assert [r["axis"] for r in rows] == ["objects", "objects", "escorts", "horizon", "samples"]
     assert rows[0]["vs_bench_setting"] == 1.0 and all(r["step_ms"] > 0 for r in rows)
+
+
+def test_bench_drawing_flag_is_passed_on(monkeypatch):
+    import studies.bench
+
+    seen = {}
+    monkeypatch.setattr(studies.bench, "run_bench", lambda **kw: seen.update(kw))
+    assert main(["bench", "--repeats", "1", "--drawing"]) == 0 and seen["drawing"] is True
+    assert main(["bench", "--repeats", "1"]) == 0 and seen["drawing"] is False
+
+
+def test_drawing_row_times_the_figure_against_the_planning(small):
+    from studies.bench import drawing_row, markdown
+
+    row = drawing_row(n_objects=80, repeats=1, base=small(escorts=2, time_limit=3.0))
+    assert row["figure"] == "draw_episode_80" and "200 m map with 80 objects (3 steps" in row["setting"]
+    assert row["median"] > 0 and row["planning_s"] > 0 and row["steps"] == 3
+    assert row["ratio_vs_planning"] == pytest.approx(row["median"] / row["planning_s"])
+    table = markdown({"machine": {"python": "3", "numpy": "2"}, "figures": [row]})
+    assert "x the episode's planning time |" in table
