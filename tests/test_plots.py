@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,6 +40,55 @@ def synthetic() -> dict:
                    "belief_mean": [[[31.0, 41.0], [58.0, 62.0]]] * 3,
                    "belief_var": [[25.0, 25.0], [25.0, 0.5], [25.0, 0.01]]},
     }
+
+
+def many_objects(n: int = 2000, steps: int = 3, seed: int = 0) -> dict:
+    """A synthetic episode at scale: ``n`` objects in [200, 800]^2 on a 1,000 m map (the
+    paper's density), two robots, ``steps`` recorded steps with speeds, no planning."""
+    rng = np.random.default_rng(seed)
+    objs = rng.uniform(200.0, 800.0, (n, 2))
+    means = [(objs + rng.normal(0, 3.0, objs.shape)).tolist() for _ in range(steps)]
+    var = [rng.uniform(0.1, 25.0, n).tolist() for _ in range(steps)]
+    poses = [[[10.0 + 2 * k, 500.0, 0.0], [10.0 + 4 * k, 500.0 + k, 0.3]] for k in range(steps)]
+    return {
+        "method": "se", "escorts": 1, "seed": seed, "outcome": "timeout", "time_to_goal": None,
+        "min_clearance": 3.0, "roles": ["pa", "ea"],
+        "parameters": {"scenario": {"map_size": 1000.0, "goal": [900.0, 500.0], "n_principals": 1,
+                                    "principal_spacing": 5.0},
+                       "task": {"goal_radius": 5.0, "collision_radius": 2.0}, "dynamics": {"dt": 1.0}},
+        "record": {"true_objects": objs.tolist(), "time": [float(k) for k in range(steps)], "poses": poses,
+                   "final_poses": [[10.0 + 2 * steps, 500.0, 0.0], [10.0 + 4 * steps, 500.0 + steps, 0.3]],
+                   "speeds": [[2.0, 4.0]] * steps, "belief_mean": means, "belief_var": var},
+    }
+
+
+def direct_heatmap(episode: dict, k: int, n: int = 200, min_std: float | None = None) -> np.ndarray:
+    """The belief map as the direct sum of every object's density at every cell (the
+    original implementation), the reference of :func:`plots.belief_heatmap`."""
+    rec = episode["record"]
+    j = min(k, len(rec["belief_mean"]) - 1)
+    mean = np.asarray(rec["belief_mean"][j], dtype=float).reshape(-1, 2)
+    var = np.asarray(rec["belief_var"][j], dtype=float).reshape(-1)
+    xy, _, size = plots._grid(episode, n)
+    floor = max(size / n, 0.01 * size) if min_std is None else min_std
+    var = np.maximum(var, floor ** 2)
+    d2 = ((xy[:, :, None, :] - mean[None, None]) ** 2).sum(-1)
+    dens = (np.exp(-d2 / (2 * var)) / (2 * np.pi * var)).sum(-1)
+    return dens / dens.max()
+
+
+DEMO = Path(__file__).resolve().parents[1] / "paper_figs" / "demo" / "episode.json"
+
+
+def test_belief_heatmap_is_the_direct_sum(synthetic):
+    """The separable product is the direct sum to rounding: 1e-12 of the maximum at every
+    cell (the docstring's claim), on the demo episode, the toy and 500 objects at scale."""
+    demo = json.loads(DEMO.read_text())
+    cases = [(demo, k, 200, None) for k in (0, 10, plots.n_frames(demo) - 1)]
+    cases += [(synthetic, 2, 100, None), (synthetic, 2, 100, 0.05), (many_objects(500, 1), 0, 120, None)]
+    for ep, k, n, min_std in cases:
+        np.testing.assert_allclose(plots.belief_heatmap(ep, k, n, min_std), direct_heatmap(ep, k, n, min_std),
+                                   rtol=0, atol=1e-12)
 
 
 def test_belief_heatmap_normalised(synthetic, episode):
