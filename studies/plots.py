@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import EllipseCollection
 from matplotlib.colors import LinearSegmentedColormap, PowerNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
@@ -132,6 +133,39 @@ def _triangle(x: float, y: float, th: float, size: float) -> np.ndarray:
     return local @ np.array([[c, s], [-s, c]]) + (x, y)
 
 
+VIEW_MARGIN = 0.05
+"""Objects farther outside a panel's view than the collision radius plus this fraction of
+the view's larger side are not drawn (see :func:`_draw_objects`)."""
+
+
+def _in_view(points: np.ndarray, view, margin: float) -> np.ndarray:
+    """Mask of the points (M, 2) within ``margin`` of the box ``view`` = (x0, x1, y0, y1)
+    (either order of each pair)."""
+    x0, x1 = sorted(view[:2])
+    y0, y1 = sorted(view[2:])
+    x, y = points[:, 0], points[:, 1]
+    return (x >= x0 - margin) & (x <= x1 + margin) & (y >= y0 - margin) & (y <= y1 + margin)
+
+
+def _draw_objects(ax, objs: np.ndarray, rc: float, view) -> None:
+    """True objects: a black collision-radius circle and a black 'x' each, the circles as
+    one :class:`~matplotlib.collections.EllipseCollection` in data units and the markers as
+    one line of markers, whatever the number of objects.
+
+    Only objects within ``rc + VIEW_MARGIN x`` (the view's larger side) of the view are
+    drawn.  Nothing that could show is left out: such a circle is more than its radius
+    plus the margin away, and an 'x' (5 pt with a 1.2 pt stroke) reaches at most 3.1 pt
+    from its centre along either axis, under 5% of any panel at least 62 pt (0.9 in)
+    across.
+    """
+    x0, x1, y0, y1 = view
+    objs = objs[_in_view(objs, view, rc + VIEW_MARGIN * max(abs(x1 - x0), abs(y1 - y0)))]
+    ax.add_collection(EllipseCollection(2 * rc, 2 * rc, 0.0, units="xy", offsets=objs,
+                                        offset_transform=ax.transData, facecolors="none", edgecolors="black",
+                                        linewidths=0.8, zorder=3), autolim=False)
+    ax.plot(objs[:, 0], objs[:, 1], "x", color="black", ms=5, mew=1.2, zorder=3)
+
+
 def draw_panel(ax, episode: dict, step: int, *, extent=None, grid: int = 200, title: str | None = None,
                gamma: float = 0.5):
     """Draw one Fig. 4 panel of frame ``step`` on ``ax``.
@@ -140,8 +174,9 @@ def draw_panel(ax, episode: dict, step: int, *, extent=None, grid: int = 200, ti
     objects as black 'x' with a collision-radius circle; path histories up to ``step``
     (PAs green, escorts blue) and an oriented triangle at each current pose; title
     't = ... s' (or ``title``).  ``extent`` = (xmin, xmax, ymin, ymax) overrides the map
-    limits [0, map_size]^2.  The belief colour scale is a power law (``gamma``; 1 = linear)
-    so that still-uncertain objects, whose peak density is far below the maximum, show.
+    limits [0, map_size]^2; objects outside it are not drawn (:func:`_draw_objects`).  The
+    belief colour scale is a power law (``gamma``; 1 = linear) so that still-uncertain
+    objects, whose peak density is far below the maximum, show.
     """
     p = episode["parameters"]
     size = float(p["scenario"]["map_size"])
@@ -152,11 +187,9 @@ def draw_panel(ax, episode: dict, step: int, *, extent=None, grid: int = 200, ti
               norm=PowerNorm(gamma, vmin=0, vmax=1), interpolation="bilinear", zorder=1)
     for g in goals(episode):
         ax.add_patch(Circle(g, p["task"]["goal_radius"], fill=False, ec="darkgreen", lw=1.2, ls="--", zorder=2))
-    objs = np.asarray(episode["record"]["true_objects"], dtype=float).reshape(-1, 2)
-    rc = float(p["task"]["collision_radius"])
-    for o in objs:
-        ax.add_patch(Circle(o, rc, fill=False, ec="black", lw=0.8, zorder=3))
-    ax.plot(objs[:, 0], objs[:, 1], "x", color="black", ms=5, mew=1.2, zorder=3)
+    view = tuple(extent) if extent else (0.0, size, 0.0, size)
+    _draw_objects(ax, np.asarray(episode["record"]["true_objects"], dtype=float).reshape(-1, 2),
+                  float(p["task"]["collision_radius"]), view)
     hist = pose_history(episode, step)
     tri = 0.03 * size
     for r, role in enumerate(episode["roles"]):

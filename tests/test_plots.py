@@ -7,7 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from matplotlib.collections import EllipseCollection
 from matplotlib.figure import Figure
+from matplotlib.patches import Circle
 from PIL import Image
 
 from escortopt import Config, run_episode
@@ -77,6 +79,13 @@ def direct_heatmap(episode: dict, k: int, n: int = 200, min_std: float | None = 
     return dens / dens.max()
 
 
+def patch_objects(ax, objs, rc, view):
+    """The objects as the original draw_panel drew them: one Circle patch each, none culled."""
+    for o in objs:
+        ax.add_patch(Circle(o, rc, fill=False, ec="black", lw=0.8, zorder=3))
+    ax.plot(objs[:, 0], objs[:, 1], "x", color="black", ms=5, mew=1.2, zorder=3)
+
+
 DEMO = Path(__file__).resolve().parents[1] / "paper_figs" / "demo" / "episode.json"
 
 
@@ -89,6 +98,64 @@ def test_belief_heatmap_is_the_direct_sum(synthetic):
     for ep, k, n, min_std in cases:
         np.testing.assert_allclose(plots.belief_heatmap(ep, k, n, min_std), direct_heatmap(ep, k, n, min_std),
                                    rtol=0, atol=1e-12)
+
+
+def _pixels(path) -> np.ndarray:
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGBA"), dtype=int)
+
+
+def test_paper_figure_unchanged(tmp_path, monkeypatch):
+    """paper_figs/demo at the paper's size (100 m, 20 objects) drawn as before (direct
+    heat-map, a patch per circle) and as now: the same image up to the anti-aliasing of the
+    circles drawn as one collection.  Tolerance: at most 0.5% of the pixels differ, by at
+    most 8 of 255 levels in any channel, 0.01 levels on average (measured: 0.15% of the
+    pixels, by at most 2 levels, 0.001 on average; the heat-maps alone are pixel-identical)."""
+    demo = json.loads(DEMO.read_text())
+    new = _pixels(plots.draw_episode(demo, tmp_path / "new.png"))
+    monkeypatch.setattr(plots, "belief_heatmap", direct_heatmap)
+    monkeypatch.setattr(plots, "_draw_objects", patch_objects)
+    old = _pixels(plots.draw_episode(demo, tmp_path / "old.png"))
+    assert new.shape == old.shape
+    diff = np.abs(new - old)
+    assert (diff.max(-1) > 0).mean() <= 0.005 and diff.max() <= 8 and diff.mean() <= 0.01
+
+
+def test_objects_are_one_collection_and_one_line():
+    ep = many_objects(2000, 2)
+    fig = Figure()
+    ax = fig.add_subplot(1, 1, 1)
+    plots.draw_panel(ax, ep, 1)
+    circles = [c for c in ax.collections if isinstance(c, EllipseCollection)]
+    assert len(circles) == 1 and circles[0].get_offsets().shape == (2000, 2)
+    assert len(ax.patches) == 1 + len(ep["roles"])  # the goal circle and a triangle per robot, no per-object patch
+    markers = [ln for ln in ax.lines if ln.get_marker() == "x"]
+    assert len(markers) == 1 and len(markers[0].get_xdata()) == 2000
+
+
+def test_objects_outside_the_view_are_not_drawn(synthetic):
+    """Objects (30, 40) and (60, 60), collision radius 2: the margin is 2 m plus 5% of the
+    view's larger side."""
+    def drawn(extent):
+        fig = Figure()
+        ax = fig.add_subplot(1, 1, 1)
+        plots.draw_panel(ax, synthetic, 3, extent=extent)
+        (circles,) = ax.collections
+        (marks,) = [ln for ln in ax.lines if ln.get_marker() == "x"]
+        assert np.array_equal(circles.get_offsets(), np.column_stack([marks.get_xdata(), marks.get_ydata()]))
+        return circles.get_offsets().tolist()
+
+    assert drawn(None) == [[30.0, 40.0], [60.0, 60.0]]
+    assert drawn((0, 50, 20, 80)) == [[30.0, 40.0]]  # 60 > 50 + 2 + 0.05 * 60
+    assert drawn((0, 57, 0, 100)) == [[30.0, 40.0], [60.0, 60.0]]  # 60 <= 57 + 2 + 0.05 * 100: its circle may show
+    assert drawn((50, 0, 80, 20)) == [[30.0, 40.0]]  # limits in either order
+    assert drawn((70, 100, 0, 30)) == []
+
+
+def test_figure_at_scale_renders(tmp_path):
+    """2,000 objects on a 1,000 m map, a synthetic record of a few steps (no planning)."""
+    out = plots.draw_episode(many_objects(2000, 3), tmp_path / "big.png")
+    assert _is_png(out)
 
 
 def test_belief_heatmap_normalised(synthetic, episode):
