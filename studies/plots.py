@@ -211,7 +211,8 @@ def _describe(episode: dict) -> str:
     ttg = episode.get("time_to_goal")
     clr = episode.get("min_clearance")
     clr_s = f"{clr:.2f} m" if isinstance(clr, (int, float)) and np.isfinite(clr) else "n/a"
-    models = sorted({(r, m["model"]) for r, m in zip(episode["roles"], episode.get("robots", []))})
+    models = sorted({(r, m["model"]) for r, m in zip(episode["roles"], episode.get("robots", []), strict=False)},
+                    key=lambda rm: rm[0] != "pa")  # (records before 0.2 have no "robots": none shown)
     robots = " | " + ", ".join(f"{'PA' if r == 'pa' else 'escorts'}: {m}" for r, m in models) if models else ""
     return (f"{episode['method']}{robots} | escorts={episode['escorts']} | seed={episode['seed']} | "
             f"{episode['outcome']} | time to goal={'n/a' if ttg is None else f'{ttg:g} s'} | "
