@@ -6,74 +6,13 @@ record per finished run), tidy CSV tables and the figure drawn from them.
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 from pathlib import Path
-from typing import Any
 
 from escortopt.params import METHODS, ConfigError, load_config
 
-from .files import check_output_dir, check_store, store_lock
-from .store import ResultStore, flatten, write_csv
-from .sweep import execute
-
-
-def _int_list(text: str) -> list[int]:
-    try:
-        values = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    if not values or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"escorts must be integers >= 1, got {text!r}")
-    return values
-
-
-def _methods(text: str) -> list[str]:
-    values = [v.strip() for v in text.split(",") if v.strip()]
-    bad = [v for v in values if v not in METHODS]
-    if bad or not values:
-        raise argparse.ArgumentTypeError(f"methods must be among {', '.join(METHODS)}, got {text!r}")
-    return values
-
-
-def add_engine_args(p: argparse.ArgumentParser, default_out: str) -> None:
-    p.add_argument("--workers", type=int, default=2, help="local worker processes (default: 2)")
-    p.add_argument("--engine", choices=("local", "dask"), default="local", help="where runs execute")
-    p.add_argument("--address", default=None, help="Dask scheduler HOST:PORT (with --engine dask)")
-    p.add_argument("--resume", action="store_true", help="continue the store, skipping finished runs")
-    p.add_argument("--fresh", action="store_true", help="discard an existing store and start over")
-    p.add_argument("--config", default=None, help="TOML file overriding any parameter")
-    p.add_argument("--base-seed", type=int, default=0, help="seed of the study's environments (default: 0)")
-    p.add_argument("--out", default=default_out, help=f"study directory (default: {default_out})")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
-@contextlib.contextmanager
-def open_store(args, study: str):
-    """The study's store, checked before any work and locked for the body: the output
-    directory can be written, no other sweep holds the store, and a store to resume holds
-    records of this study (see :mod:`studies.files`)."""
-    out = check_output_dir(args.out, "study directory")
-    store = ResultStore(out / "results.jsonl")
-    with store_lock(store):
-        if store.path.exists() and not (args.resume or args.fresh):
-            raise ConfigError(f"{store.path} exists: pass --resume to continue it or --fresh to start over")
-        if args.fresh and store.path.exists():
-            if not store.path.is_file():
-                raise ConfigError(f"{store.path}: not a store (not a file); --fresh only discards a store")
-            store.path.unlink()
-        if args.resume:
-            check_store(store, study)
-        yield store
-
-
-def run_specs(args, specs, store: ResultStore) -> dict:
-    counts = execute(specs, store, workers=args.workers, engine=args.engine, address=args.address,
-                     resume=args.resume, progress=not args.quiet)
-    print(f"runs: {counts['total']} ({counts['skipped']} already done, {counts['ok']} ok, {counts['error']} failed"
-          + (f", {counts['worker_died']} worker deaths survived" if counts["worker_died"] else "") + ")")
-    keys = {s.key for s in specs}
-    return {k: r for k, r in store.latest().items() if k in keys}
+from .runner import add_engine_args, int_list, method_list, open_store, run_specs
+from .store import flatten, write_csv
+from .tables import markdown_table, rate_ci
 
 
 def cmd_fig3(args) -> int:
@@ -98,22 +37,12 @@ def cmd_fig3(args) -> int:
     return 0
 
 
-def _rate_ci(rate: float, lo: float, hi: float) -> str:
-    return f"{rate:.2f} [{lo:.2f}, {hi:.2f}]"
-
-
-def markdown_table(header: list[str], rows: list[list[Any]]) -> list[str]:
-    """Lines of a Markdown table."""
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + \
-        ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-
-
 def format_fig3(summary, pairwise) -> str:
     """Markdown tables of the Fig. 3 summary and the paired tests."""
     lines = markdown_table(
         ["escorts", "method", "envs", "failure rate [95% CI]", "reach rate [95% CI]", "time to goal (median)"],
-        [[r["escorts"], r["method"], r["envs"], _rate_ci(r["failure_rate"], r["failure_lo"], r["failure_hi"]),
-          _rate_ci(r["reach_rate"], r["reach_lo"], r["reach_hi"]),
+        [[r["escorts"], r["method"], r["envs"], rate_ci(r, "failure"),
+          rate_ci(r, "reach"),
           f"{r['time_to_goal_median']:.0f} s" if r["time_to_goal_median"] is not None else "-"]
          for r in summary if r["envs"]])
     lines += [""] + markdown_table(
@@ -186,7 +115,7 @@ def format_estimators(summary: dict, outcome, pairs) -> str:
              f"{summary.get('median_p_closed', nan):.3f} vs exact {summary.get('median_p_exact', nan):.3f}", ""]
     lines += markdown_table(
         ["method", "planner estimator", "envs", "failure rate [95% CI]", "reached", "planning time per robot-step"],
-        [[r["method"], r["estimator"], r["envs"], _rate_ci(r["failure_rate"], r["failure_lo"], r["failure_hi"]),
+        [[r["method"], r["estimator"], r["envs"], rate_ci(r, "failure"),
           f"{r['reached']}/{r['envs']}", f"{r['plan_time_median_ms']:.0f} ms"] for r in outcome if r["envs"]])
     lines += [""] + markdown_table(
         ["method", "envs", "only closed failed", "only exact failed", "McNemar p"],
@@ -237,7 +166,7 @@ def format_closed_loop(summary, pairs) -> str:
     lines = markdown_table(
         ["method", "solver", "envs", "failure rate [95% CI]", "reach rate", "solver failures",
          "planning time per robot-step"],
-        [[r["method"], r["solver"], r["envs"], _rate_ci(r["failure_rate"], r["failure_lo"], r["failure_hi"]),
+        [[r["method"], r["solver"], r["envs"], rate_ci(r, "failure"),
           f"{r['reach_rate']:.2f}", r["solver_failures"], f"{r['plan_time_median_ms']:.0f} ms"] for r in summary])
     lines += [""] + markdown_table(
         ["method", "solver vs cem", "envs", "only cem failed", "only solver failed", "McNemar p"],
@@ -270,7 +199,7 @@ def format_comms(rows, tests) -> str:
     lines = markdown_table(
         ["method", "loss", "delay [exchanges]", "envs", "failure rate [95% CI]", "reach rate"],
         [[r["method"], f"{r['loss']:g}", r["delay"], r["envs"],
-          _rate_ci(r["failure_rate"], r["failure_lo"], r["failure_hi"]), f"{r['reach_rate']:.2f}"] for r in rows])
+          rate_ci(r, "failure"), f"{r['reach_rate']:.2f}"] for r in rows])
     lines += [""] + markdown_table(
         ["method", "loss", "delay", "envs", "only perfect failed", "only degraded failed", "McNemar p"],
         [[t["method"], f"{t['loss']:g}", t["delay"], t["envs"], t["only_perfect_failed"], t["only_degraded_failed"],
@@ -311,8 +240,8 @@ def add_study_parser(sub) -> None:
     f3 = ssub.add_parser("fig3", help="PA failure rate per method and team size (paper Fig. 3)")
     f3.add_argument("--envs", type=int, default=10, help="environments per cell (default: 10, the paper's)")
     f3.add_argument("--full", action="store_true", help="100 environments per cell")
-    f3.add_argument("--escorts", type=_int_list, default=[1, 2, 3], help="team sizes (default: 1,2,3)")
-    f3.add_argument("--methods", type=_methods, default=list(METHODS), help="methods (default: all four)")
+    f3.add_argument("--escorts", type=int_list, default=[1, 2, 3], help="team sizes (default: 1,2,3)")
+    f3.add_argument("--methods", type=method_list, default=list(METHODS), help="methods (default: all four)")
     add_engine_args(f3, "out/fig3")
     f3.set_defaults(func=cmd_fig3)
 

@@ -26,6 +26,7 @@ from escortopt.params import Config, Robot
 
 from .stats import mcnemar_exact, wilson
 from .sweep import RunSpec, Study
+from .tables import markdown_table, rate_ci
 
 METHODS = ("blind", "se", "mi-ucb")
 ESCORTS = (1, 2, 3)
@@ -112,18 +113,12 @@ def open_loop(base: Config, n_problems: int = 50, progress: bool = True):
     return rows, ss.open_loop_summary(rows)
 
 
-def _rate(r, name):
-    return f"{r[name + '_rate']:.2f} [{r[name + '_lo']:.2f}, {r[name + '_hi']:.2f}]"
-
-
 def format_tables(summary, pairs, open_summary=None) -> str:
     """The README's tables."""
-    from .study_cli import markdown_table
-
     lines = markdown_table(
         ["escorts", "method", "PA", "envs", "failure rate [95% CI]", "reach rate [95% CI]", "time to goal (median)",
          "PA speed: mean, slowest", "episodes it slowed", "planning time per robot-step"],
-        [[r["escorts"], r["method"], r["pa_model"], r["envs"], _rate(r, "failure"), _rate(r, "reach"),
+        [[r["escorts"], r["method"], r["pa_model"], r["envs"], rate_ci(r, "failure"), rate_ci(r, "reach"),
           f"{r['time_to_goal_median']:.0f} s" if r["time_to_goal_median"] is not None else "-",
           f"{r['pa_speed_mean']:.2f}, {r['pa_speed_min']:.2f} m/s", r["slowed"],
           f"{r['plan_time_median_ms']:.1f} ms"] for r in summary])

@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-from studies import cli, study_cli, sweep
+from studies import cli, runner, sweep
 from studies.cli import main
 from studies.store import ResultStore
 
@@ -35,7 +35,7 @@ def no_work(monkeypatch):
     from studies import bench, calibrate, solver_study
 
     monkeypatch.setattr(cli, "_episode", _no_work)
-    monkeypatch.setattr(study_cli, "execute", _no_work)
+    monkeypatch.setattr(runner, "execute", _no_work)
     monkeypatch.setattr(solver_study, "problem_set", _no_work)
     monkeypatch.setattr(calibrate, "calibration_jobs", _no_work)
     monkeypatch.setattr(bench, "run_bench", _no_work)
@@ -194,7 +194,7 @@ def test_resuming_a_store_of_another_study_is_refused(case, tmp_path, capsys, no
 def test_resuming_a_store_of_this_study_with_a_torn_last_line_is_accepted(tmp_path, monkeypatch, capsys, tiny):
     out = tmp_path / "out"
     _store(out, _rec("fig3") + b'{"key": "k2", "st')
-    monkeypatch.setattr(study_cli, "execute", functools.partial(sweep.execute, worker_fn=sweep_helpers.instant))
+    monkeypatch.setattr(runner, "execute", functools.partial(sweep.execute, worker_fn=sweep_helpers.instant))
     assert main(FIG3 + ["--config", str(tiny), "--out", str(out), "--resume"]) == 0
     assert len(ResultStore(out / "results.jsonl").records()) == 3  # the torn line repaired, two runs added
 
@@ -261,7 +261,7 @@ def test_the_lock_is_held_for_the_whole_sweep_and_released_after(tmp_path, monke
         seen.append(len(specs))
         return sweep.execute(specs, store, **kw, worker_fn=sweep_helpers.instant)
 
-    monkeypatch.setattr(study_cli, "execute", execute)
+    monkeypatch.setattr(runner, "execute", execute)
     assert main(FIG3 + ["--config", str(tiny), "--out", str(out)]) == 0
     assert seen == [2]
     os.close(_hold_lock(out))  # released: a later sweep may take it
@@ -285,7 +285,7 @@ def test_a_full_disk_stops_the_sweep_with_one_line_and_no_torn_record(tmp_path, 
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(studies.store, "_write_all", fills_up)
-    monkeypatch.setattr(study_cli, "execute", functools.partial(sweep.execute, worker_fn=sweep_helpers.instant))
+    monkeypatch.setattr(runner, "execute", functools.partial(sweep.execute, worker_fn=sweep_helpers.instant))
     args = ["study", "fig3", "--envs", "2", "--escorts", "1,2", "--methods", "blind,se", "--quiet", "--workers", "1",
             "--config", str(tiny), "--out", str(out)]
     assert main(args) == 2
