@@ -8,7 +8,7 @@ Reads the study's result store (written by ``escortopt study comms``); never sol
 import argparse
 from pathlib import Path
 
-from studies.comms_study import summarise
+from studies.comms import summarise
 from studies.figures import draw_comms
 from studies.store import ResultStore, stored_results
 from studies.study_cli import format_comms

@@ -125,7 +125,7 @@ def format_estimators(summary: dict, outcome, pairs) -> str:
 
 
 def cmd_solvers(args) -> int:
-    from . import solver_study as ss
+    from . import solvers as ss
     from .figures import draw_solver_pareto
 
     n_problems, envs = (100, 50) if args.full else (args.problems, args.envs)
@@ -176,7 +176,7 @@ def format_closed_loop(summary, pairs) -> str:
 
 
 def cmd_comms(args) -> int:
-    from . import comms_study as cs
+    from . import comms as cs
     from .figures import draw_comms
 
     envs = 100 if args.full else args.envs

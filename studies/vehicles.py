@@ -8,7 +8,7 @@ median time to goal; per (method, team size) a paired McNemar test of bicycle ag
 unicycle on the same environments.
 
 **Open loop.** A solver-study cell with bicycle robots (PA and escorts): planning problems
-taken from closed-loop episodes of bicycles (:func:`studies.solver_study.problem_set`),
+taken from closed-loop episodes of bicycles (:func:`studies.solvers.problem_set`),
 solved cold by cem, ipopt, scp and cem+ipopt and scored on the reference reward (hard
 indicator, exact estimator): regret against the best plan found and solve time.
 
@@ -106,7 +106,7 @@ def summarise(records: list[dict[str, Any]], escorts=ESCORTS, methods=METHODS) -
 
 def open_loop(base: Config, n_problems: int = 50, progress: bool = True):
     """The open-loop bicycle cell: rows and their per-role summary."""
-    from . import solver_study as ss
+    from . import solvers as ss
 
     problems = ss.problem_set(bicycle_config(base), n_problems)
     rows = ss.open_loop(problems, solvers=OPEN_LOOP_SOLVERS, budgets=(), progress=progress)

@@ -32,7 +32,8 @@ def _no_work(*args, **kwargs):
 def no_work(monkeypatch):
     """Every command's work fails the test if it starts."""
     import escortopt.export
-    from studies import bench, calibrate, solver_study
+    from studies import bench, calibrate
+    from studies import solvers as solver_study
 
     monkeypatch.setattr(cli, "_episode", _no_work)
     monkeypatch.setattr(runner, "execute", _no_work)

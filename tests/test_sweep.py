@@ -226,7 +226,7 @@ def test_a_gzipped_store_reads_the_same_and_is_read_only(tmp_path):
 
 
 def test_solver_study_scores_every_solver_on_the_same_reference(tmp_path):
-    from studies import solver_study as ss
+    from studies import solvers as ss
 
     problems = ss.problem_set(TINY, n_problems=4, n_envs=1, stride=2)
     assert len(problems) == 4 and {p["role"] for p in problems} == {"pa", "ea"}
@@ -265,7 +265,7 @@ def test_comms_study_and_its_script(tmp_path):
     subprocess.run([sys.executable, "-m", "studies.cli", "study", "comms", "--envs", "1", "--config", str(cfg),
                     "--quiet", "--out", str(out)], check=True, capture_output=True)
     recs = ResultStore(out / "results.jsonl").latest().values()
-    from studies.comms_study import DELAYS, LOSSES, METHODS
+    from studies.comms import DELAYS, LOSSES, METHODS
     assert len(recs) == len(METHODS) * (len(LOSSES) + len(DELAYS) - 1) + 1  # the perfect point once, blind once
     root = Path(__file__).resolve().parents[1]
     png = tmp_path / "c.png"

@@ -12,6 +12,11 @@ problem, ``regret`` is the best reference reward any solver reached minus this o
 **Closed loop.** Outcome rates per solver (every robot using it, or the centralised IPOPT
 planner of :mod:`solvers.joint`) for blind and SE with 2 escorts over seeded
 environments, with Wilson intervals and McNemar tests against CEM.
+
+This module is ``studies.solvers``; the solvers themselves are the top-level package
+``solvers``, imported inside the functions that solve: a script run from ``paper_figs/``
+has that directory first on ``sys.path``, where ``paper_figs/solvers.py`` would be found
+under the same name.
 """
 
 from __future__ import annotations
@@ -24,7 +29,6 @@ from typing import Any
 import numpy as np
 
 from escortopt import Belief, Config, PlanningContext, Team, run_episode
-from solvers import DecCEM, make_solver
 
 from .stats import mcnemar_exact, wilson
 from .sweep import RunSpec, Study
@@ -44,6 +48,8 @@ def problem_set(base: Config, n_problems: int = 50, n_envs: int = 4, stride: int
     needed); from every ``stride``-th step the PA problem and the first escort's problem
     are taken, and ``n_problems`` of them are picked evenly spread over all.
     """
+    from solvers import DecCEM  # the top-level package; imported here, see the module docstring
+
     cfg0 = base.replace(method="se", escorts=2)
     found: list[dict[str, Any]] = []
     env = 0
@@ -75,6 +81,8 @@ def reference_score(problem: dict[str, Any], U: np.ndarray) -> float:
 
 def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed: int = 0) -> dict[str, Any]:
     """One cold solve of a problem; the plan's reference score and the wall time."""
+    from solvers import make_solver
+
     ctx = problem["ctx"]
     if samples is not None:
         planner = replace(ctx.config.planner, samples=samples, elites=max(2, samples // 10))
