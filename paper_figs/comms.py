@@ -8,10 +8,9 @@ Reads the study's result store (written by ``escortopt study comms``); never sol
 import argparse
 from pathlib import Path
 
-from studies.comms import summarise
+from studies.comms import format_tables, summarise
 from studies.figures import draw_comms
 from studies.store import ResultStore, stored_results
-from studies.study_cli import format_comms
 
 HERE = Path(__file__).resolve().parent
 
@@ -26,7 +25,7 @@ def main() -> None:
         raise SystemExit(f"error: no comms-study records in {args.results}")
     rows, tests = summarise(records)
     rounds = records[0]["config"]["planner"]["rounds"]
-    print(format_comms(rows, tests))
+    print(format_tables(rows, tests))
     print(f"wrote {draw_comms(rows, args.out, rounds)}")
 
 

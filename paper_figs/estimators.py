@@ -12,7 +12,6 @@ from pathlib import Path
 from studies import estimators as est
 from studies.figures import draw_estimator_bias
 from studies.store import ResultStore, stored_results
-from studies.study_cli import format_estimators
 
 HERE = Path(__file__).resolve().parent
 
@@ -26,7 +25,7 @@ def main() -> None:
     if not records:
         raise SystemExit(f"error: no estimator-study records in {args.results}")
     bias, outcome, pairs = est.summarise(records)
-    print(format_estimators(est.bias_summary(bias), outcome, pairs))
+    print(est.format_tables(bias, outcome, pairs))
     print(f"wrote {draw_estimator_bias(bias, args.out)}")
 
 

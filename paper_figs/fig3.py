@@ -10,10 +10,9 @@ against them, as Markdown tables.
 import argparse
 from pathlib import Path
 
-from studies.fig3 import claims, format_claims, summarise
+from studies.fig3 import claims, format_claims, format_tables, summarise
 from studies.figures import draw_fig3
 from studies.store import ResultStore, stored_results
-from studies.study_cli import format_fig3
 
 HERE = Path(__file__).resolve().parent
 
@@ -29,7 +28,7 @@ def main() -> None:
     escorts = sorted({r["tags"]["escorts"] for r in records if r["tags"]["method"] != "blind"})
     methods = [m for m in ("blind", "mi-ucb", "si", "se") if any(r["tags"]["method"] == m for r in records)]
     summary, pairwise = summarise(records, escorts, methods)
-    print(format_fig3(summary, pairwise))
+    print(format_tables(summary, pairwise))
     if {"blind", "mi-ucb", "si", "se"} <= set(methods):
         print()
         print(format_claims(claims(summary, pairwise)))

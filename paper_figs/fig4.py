@@ -9,9 +9,9 @@ Reads the study's result store (written by ``escortopt study fig4``); never solv
 import argparse
 from pathlib import Path
 
+from studies import fig4
 from studies.plots import draw_snapshot_grid
 from studies.store import ResultStore, stored_results
-from studies.study_cli import FIG4_TIMES, fig4_episodes
 
 HERE = Path(__file__).resolve().parent
 
@@ -21,12 +21,12 @@ def main() -> None:
     parser.add_argument("results", nargs="?", type=Path, default=stored_results(HERE / "results" / "fig4"))
     parser.add_argument("--out", type=Path, default=HERE / "fig4.png")
     args = parser.parse_args()
-    episodes = fig4_episodes(ResultStore(args.results).latest().values())
+    records = list(ResultStore(args.results).latest().values())
+    episodes = fig4.episodes(records)
     if not episodes:
         raise SystemExit(f"error: no stored Fig. 4 episodes in {args.results}")
-    for m, ep in episodes.items():
-        print(f"{m:>7}: {ep['outcome']}" + (f", {ep['time_to_goal']:.0f} s" if ep["time_to_goal"] else ""))
-    print(f"wrote {draw_snapshot_grid(episodes, list(FIG4_TIMES), args.out)}")
+    print(fig4.format_tables(fig4.summarise(records)))
+    print(f"wrote {draw_snapshot_grid(episodes, list(fig4.TIMES), args.out)}")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ import csv
 from pathlib import Path
 
 from studies.figures import draw_solver_pareto
-from studies.study_cli import format_closed_loop, format_open_loop
+from studies.solvers import format_tables
 
 HERE = Path(__file__).resolve().parent
 
@@ -37,11 +37,11 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=HERE / "solvers.png")
     args = parser.parse_args()
     summary = _read(args.study / "open_loop_summary.csv")
-    print(format_open_loop(summary))
     closed = args.study / "closed_loop_summary.csv"
     if closed.exists():
-        print()
-        print(format_closed_loop(_read(closed), _read(args.study / "closed_loop_pairwise.csv")))
+        print(format_tables(summary, _read(closed), _read(args.study / "closed_loop_pairwise.csv")))
+    else:
+        print(format_tables(summary))
     print(f"wrote {draw_solver_pareto(summary, args.out)}")
 
 

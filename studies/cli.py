@@ -18,6 +18,7 @@ that another sweep holds: see :mod:`studies.files`).
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -25,6 +26,12 @@ from pathlib import Path
 from escortopt.params import METHODS, ConfigError, load_config
 
 from .files import check_output_dir, check_output_file
+from .runner import add_engine_args
+
+STUDIES = ("fig3", "fig4", "estimators", "solvers", "comms", "vehicles")
+"""The studies, one line each: ``escortopt study <name>`` runs the module
+``studies/<name>.py`` (its ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)``;
+see docs/adding-a-study.md)."""
 
 
 def parse_solver(text: str):
@@ -146,6 +153,15 @@ def cmd_rerun(args) -> int:
     return 0 if same == total else 1
 
 
+def add_study_command(sub, module, name: str | None = None) -> None:
+    """A study's command: its own options (``module.add_arguments``), then the engine and
+    store options every study has; it runs ``module.run(args)``."""
+    p = sub.add_parser(name or module.NAME, help=module.HELP)
+    module.add_arguments(p)
+    add_engine_args(p, f"out/{module.NAME}")
+    p.set_defaults(func=module.run)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="escortopt", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -182,9 +198,10 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--config", default=None, help="TOML file overriding any parameter")
     cal.add_argument("--out", default="out", help="output directory (default: out)")
     cal.set_defaults(func=cmd_calibrate)
-    from .study_cli import add_study_parser
-
-    add_study_parser(sub)
+    study = sub.add_parser("study", help=f"run a sweep-backed study ({', '.join(STUDIES)})")
+    studies = study.add_subparsers(dest="study", required=True)
+    for name in STUDIES:
+        add_study_command(studies, importlib.import_module(f"{__package__}.{name}"))
 
     exp = sub.add_parser("export", help="write the symbolic models as CasADi files and C code")
     exp.add_argument("--out", default="out/export", help="output directory (default: out/export)")

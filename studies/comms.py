@@ -11,25 +11,39 @@ still measure for themselves.  Delays are in channel exchanges; a step has
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
-from escortopt.params import Config
+from escortopt.params import Config, ConfigError, load_config
 
+from .runner import open_store, run_specs
 from .stats import mcnemar_exact, wilson
+from .store import write_csv
 from .sweep import RunSpec, Study
+from .tables import markdown_table, rate_ci
 
+NAME = "comms"
+HELP = "PA failure rate as messages are lost or delayed (SE, MI-UCB, 2 escorts)"
+FULL_ENVS = 100
 LOSSES = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)
 DELAYS = (0, 1, 3, 6, 12)
 METHODS = ("se", "mi-ucb")
 
 
-def comms_runs(base: Config, envs: int, base_seed: int = 0) -> list[RunSpec]:
+def add_arguments(p) -> None:
+    p.add_argument("--envs", type=int, default=10, help="environments per point (default: 10)")
+    p.add_argument("--full", action="store_true", help="100 environments per point")
+
+
+def runs(base: Config, envs: int, base_seed: int = 0) -> list[RunSpec]:
+    """Each method along the loss axis and along the delay axis (the perfect channel once),
+    and blind."""
     base = base.replace(method="se", escorts=2)
-    loss = Study("comms", base, axes={"method": list(METHODS), "escorts": [2], "comms.loss": list(LOSSES)},
+    loss = Study(NAME, base, axes={"method": list(METHODS), "escorts": [2], "comms.loss": list(LOSSES)},
                  envs=envs, base_seed=base_seed)
-    delay = Study("comms", base, axes={"method": list(METHODS), "escorts": [2], "comms.delay": list(DELAYS)},
+    delay = Study(NAME, base, axes={"method": list(METHODS), "escorts": [2], "comms.delay": list(DELAYS)},
                   envs=envs, base_seed=base_seed)
-    blind = Study("comms", base, axes={"method": ["blind"]}, envs=envs, base_seed=base_seed)
+    blind = Study(NAME, base, axes={"method": ["blind"]}, envs=envs, base_seed=base_seed)
     specs: dict[str, RunSpec] = {}
     for s in loss.runs() + delay.runs() + blind.runs():
         specs.setdefault(s.key, s)
@@ -57,3 +71,35 @@ def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
             tests.append({"method": method, "loss": loss, "delay": delay, "envs": len(envs),
                           "only_perfect_failed": t["n10"], "only_degraded_failed": t["n01"], "p_mcnemar": t["p"]})
     return rows, tests
+
+
+def format_tables(rows, tests) -> str:
+    lines = markdown_table(
+        ["method", "loss", "delay [exchanges]", "envs", "failure rate [95% CI]", "reach rate"],
+        [[r["method"], f"{r['loss']:g}", r["delay"], r["envs"], rate_ci(r, "failure"), f"{r['reach_rate']:.2f}"]
+         for r in rows])
+    lines += [""] + markdown_table(
+        ["method", "loss", "delay", "envs", "only perfect failed", "only degraded failed", "McNemar p"],
+        [[t["method"], f"{t['loss']:g}", t["delay"], t["envs"], t["only_perfect_failed"], t["only_degraded_failed"],
+          f"{t['p_mcnemar']:.3g}"] for t in tests])
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    """``escortopt study comms``: the sweep, its tables and the figure."""
+    from .figures import draw_comms
+
+    envs = FULL_ENVS if args.full else args.envs
+    if envs < 1:
+        raise ConfigError(f"envs must be an integer >= 1, got {envs}")
+    base = load_config(args.config)
+    with open_store(args, NAME) as store:
+        records = list(run_specs(args, runs(base, envs, args.base_seed), store).values())
+    rows, tests = summarise(records)
+    out = Path(args.out)
+    write_csv(rows, out / "summary.csv")
+    write_csv(tests, out / "pairwise.csv")
+    png = draw_comms(rows, out / "comms.png", base.planner.rounds)
+    print(format_tables(rows, tests))
+    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
+    return 0

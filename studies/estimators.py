@@ -11,26 +11,41 @@ does planning with the exact estimator change the outcomes?
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from escortopt import Team
 from escortopt import satisfaction as sat
-from escortopt.params import Config
+from escortopt.params import Config, load_config
 
+from .runner import open_store, run_specs
 from .stats import mcnemar_exact, wilson
-from .sweep import Study
+from .store import flatten, write_csv
+from .sweep import RunSpec, Study
+from .tables import markdown_table, rate_ci
 
+NAME = "estimators"
+HELP = "closed-form versus exact avoid probability: bias and outcomes"
 EXACT_POINTS = 16
 METHODS = ("blind", "se")
 ESTIMATORS = ("closed", "exact")
 
 
+def add_arguments(p) -> None:
+    p.add_argument("--envs", type=int, default=6, help="environments (default: 6; 100 for the full study)")
+
+
 def estimator_study(base: Config | None = None, envs: int = 10, base_seed: int = 0) -> Study:
     base = (base or Config()).replace(method="se", escorts=2)
-    return Study(name="estimators", base=base, envs=envs, base_seed=base_seed, keep_episode=True,
+    return Study(name=NAME, base=base, envs=envs, base_seed=base_seed, keep_episode=True,
                  axes={"method": list(METHODS), "escorts": [2], "planner.estimator": list(ESTIMATORS)})
+
+
+def runs(base: Config | None = None, envs: int = 10, base_seed: int = 0) -> list[RunSpec]:
+    """Blind and SE (2 escorts) x closed and exact planner estimator, episodes kept."""
+    return estimator_study(base, envs, base_seed).runs()
 
 
 def bias_rows(record: dict[str, Any], points: int = EXACT_POINTS) -> list[dict[str, Any]]:
@@ -89,3 +104,44 @@ def bias_summary(bias: list[dict]) -> dict[str, float]:
             "fraction_closed_below_exact": float(np.mean(b < 0)),
             "median_p_closed": float(np.median(pc)), "median_p_exact": float(np.median(pe)),
             "mean_abs_p_error": float(np.mean(np.abs(pc - pe)))}
+
+
+def format_tables(bias: list[dict], outcome, pairs) -> str:
+    """The bias in one line (the closed-estimator runs' planned trajectories), then the
+    outcome table and the paired tests."""
+    summary = bias_summary(bias)
+    nan = float("nan")
+    lines = [f"closed-form bias on {summary['trajectories']} planned PA trajectories: median "
+             f"{summary.get('median_bias_nats', nan):.2f} nats (10-90%: {summary.get('q10_bias_nats', nan):.2f}"
+             f" to {summary.get('q90_bias_nats', nan):.2f}); closed below exact in "
+             f"{100 * summary.get('fraction_closed_below_exact', nan):.0f}% of them; median P_avoid closed "
+             f"{summary.get('median_p_closed', nan):.3f} vs exact {summary.get('median_p_exact', nan):.3f}", ""]
+    lines += markdown_table(
+        ["method", "planner estimator", "envs", "failure rate [95% CI]", "reached", "planning time per robot-step"],
+        [[r["method"], r["estimator"], r["envs"], rate_ci(r, "failure"),
+          f"{r['reached']}/{r['envs']}", f"{r['plan_time_median_ms']:.0f} ms"] for r in outcome if r["envs"]])
+    lines += [""] + markdown_table(
+        ["method", "envs", "only closed failed", "only exact failed", "McNemar p"],
+        [[r["method"], r["envs"], r["only_closed_failed"], r["only_exact_failed"], f"{r['p_mcnemar']:.3g}"]
+         for r in pairs])
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    """``escortopt study estimators``: the sweep, the bias of its stored plans, the tables
+    and the figure."""
+    from .figures import draw_estimator_bias
+
+    study = estimator_study(load_config(args.config), envs=args.envs, base_seed=args.base_seed)
+    with open_store(args, study.name) as store:
+        records = list(run_specs(args, study.runs(), store).values())
+    bias, outcome, pairs = summarise(records)
+    out = Path(args.out)
+    write_csv(bias, out / "bias.csv")
+    write_csv(outcome, out / "outcomes.csv")
+    write_csv(pairs, out / "pairwise.csv")
+    write_csv([flatten(r) for r in records], out / "runs.csv")
+    png = draw_estimator_bias(bias, out / "estimators.png")
+    print(format_tables(bias, outcome, pairs))
+    print(f"wrote {out / 'bias.csv'}, {out / 'outcomes.csv'}, {out / 'pairwise.csv'}, {png}")
+    return 0

@@ -5,6 +5,7 @@ method (blind runs once per environment and is shown in every group).  The summa
 per (method, escorts), the failure (collision) rate and the reach rate with Wilson 95%
 intervals and the time to goal; ``pairwise`` compares every two methods of a group on
 the SAME environments with McNemar's exact test on the discordant environments.
+:func:`claims` checks the paper's Fig. 3 claims against them.
 """
 
 from __future__ import annotations
@@ -12,22 +13,42 @@ from __future__ import annotations
 import itertools
 import statistics
 from collections import defaultdict
+from pathlib import Path
 from typing import Any
 
-from escortopt.params import Config
+from escortopt.params import METHODS as ALL_METHODS
+from escortopt.params import Config, ConfigError, load_config
 
+from .runner import int_list, method_list, open_store, run_specs
 from .stats import mcnemar_exact, wilson
-from .sweep import Study
+from .store import flatten, write_csv
+from .sweep import RunSpec, Study
+from .tables import markdown_table, rate_ci, seconds
 
+NAME = "fig3"
+HELP = "PA failure rate per method and team size (paper Fig. 3)"
 METHODS = ("blind", "mi-ucb", "si", "se")
 ESCORTS = (1, 2, 3)
 FULL_ENVS = 100
 
 
+def add_arguments(p) -> None:
+    p.add_argument("--envs", type=int, default=10, help="environments per cell (default: 10, the paper's)")
+    p.add_argument("--full", action="store_true", help="100 environments per cell")
+    p.add_argument("--escorts", type=int_list, default=[1, 2, 3], help="team sizes (default: 1,2,3)")
+    p.add_argument("--methods", type=method_list, default=list(ALL_METHODS), help="methods (default: all four)")
+
+
 def fig3_study(base: Config | None = None, envs: int = 10, escorts=ESCORTS, methods=METHODS,
                base_seed: int = 0, solver: Any = "cem") -> Study:
-    return Study(name="fig3", base=base or Config(), axes={"method": list(methods), "escorts": list(escorts)},
+    return Study(name=NAME, base=base or Config(), axes={"method": list(methods), "escorts": list(escorts)},
                  envs=envs, base_seed=base_seed, solver=solver)
+
+
+def runs(base: Config | None = None, envs: int = 10, escorts=ESCORTS, methods=METHODS,
+         base_seed: int = 0) -> list[RunSpec]:
+    """Every method x team size on ``envs`` environments (blind once per environment)."""
+    return fig3_study(base, envs, escorts, methods, base_seed).runs()
 
 
 def _groups(records: list[dict[str, Any]], escorts) -> dict[tuple[str, int], dict[int, dict]]:
@@ -134,7 +155,42 @@ def claims(summary: list[dict], pairwise: list[dict], alpha: float = 0.05) -> li
     return rows
 
 
+def format_tables(summary, pairwise) -> str:
+    """Markdown tables of the Fig. 3 summary and the paired tests."""
+    lines = markdown_table(
+        ["escorts", "method", "envs", "failure rate [95% CI]", "reach rate [95% CI]", "time to goal (median)"],
+        [[r["escorts"], r["method"], r["envs"], rate_ci(r, "failure"), rate_ci(r, "reach"),
+          seconds(r["time_to_goal_median"])] for r in summary if r["envs"]])
+    lines += [""] + markdown_table(
+        ["escorts", "a", "b", "a failed", "b failed", "only a", "only b", "McNemar p"],
+        [[r["escorts"], r["a"], r["b"], f"{r['a_failures']}/{r['envs']}", f"{r['b_failures']}/{r['envs']}",
+          r["only_a_failed"], r["only_b_failed"], f"{r['p_mcnemar']:.3g}"] for r in pairwise])
+    return "\n".join(lines)
+
+
 def format_claims(rows: list[dict[str, str]]) -> str:
     lines = ["| claim (paper) | ours: failure rates, paired McNemar p | verdict |", "|---|---|---|"]
     lines += [f"| {r['claim']} | {r['ours']} | {r['verdict']} |" for r in rows]
     return "\n".join(lines)
+
+
+def run(args) -> int:
+    """``escortopt study fig3``: the sweep, its tables (CSV and printed) and the figure."""
+    from .figures import draw_fig3
+
+    envs = FULL_ENVS if args.full else args.envs
+    if envs < 1:
+        raise ConfigError(f"envs must be an integer >= 1, got {envs}")
+    study = fig3_study(load_config(args.config), envs=envs, escorts=args.escorts, methods=args.methods,
+                       base_seed=args.base_seed)
+    with open_store(args, study.name) as store:
+        records = list(run_specs(args, study.runs(), store).values())
+    summary, pairwise = summarise(records, args.escorts, args.methods)
+    out = Path(args.out)
+    write_csv([flatten(r) for r in records], out / "runs.csv")
+    write_csv(summary, out / "summary.csv")
+    write_csv(pairwise, out / "pairwise.csv")
+    png = draw_fig3(summary, out / "fig3.png")
+    print(format_tables(summary, pairwise))
+    print(f"wrote {out / 'runs.csv'}, {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
+    return 0

@@ -24,21 +24,36 @@ from __future__ import annotations
 import statistics
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from escortopt import Belief, Config, PlanningContext, Team, run_episode
+from escortopt.params import ConfigError, load_config
 
+from .runner import open_store, run_specs
 from .stats import mcnemar_exact, wilson
+from .store import write_csv
 from .sweep import RunSpec, Study
+from .tables import markdown_table, rate_ci
 
+NAME = "solvers"
+HELP = "every solver on the same problems: open loop and closed loop"
+FULL_PROBLEMS, FULL_ENVS = 100, 50
 SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "cma-es")
 CEM_BUDGETS = (25, 50, 100, 200, 500, 1000)
 CLOSED_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "centralised-ipopt")
 PER_ROLE = ("pa=ipopt,ea=cem", "pa=cem,ea=ipopt", "pa=cem+ipopt,ea=cem", "pa=cem,ea=cem+ipopt")
 """SE teams mixing solvers by role: which role does a gradient solver hurt?"""
 REFERENCE_POINTS = 8
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--problems", type=int, default=50, help="open-loop problems (default: 50)")
+    p.add_argument("--envs", type=int, default=5, help="closed-loop environments per cell (default: 5)")
+    p.add_argument("--full", action="store_true", help="100 problems and 50 environments per cell")
+    p.add_argument("--skip-closed", action="store_true", help="only the open-loop part")
 
 
 def problem_set(base: Config, n_problems: int = 50, n_envs: int = 4, stride: int = 3) -> list[dict[str, Any]]:
@@ -158,18 +173,20 @@ def open_loop_summary(rows: list[dict[str, Any]], tol: float = 1e-2) -> list[dic
     return out
 
 
-def closed_loop_runs(base: Config, envs: int, solvers=CLOSED_LOOP_SOLVERS, per_role=PER_ROLE,
-                     base_seed: int = 0) -> list[RunSpec]:
-    """Blind and SE with every solver on every robot, and SE with solvers mixed by role."""
+def runs(base: Config, envs: int, solvers=CLOSED_LOOP_SOLVERS, per_role=PER_ROLE,
+         base_seed: int = 0) -> list[RunSpec]:
+    """The closed loop: blind and SE with every solver on every robot, and SE with solvers
+    mixed by role."""
     base = base.replace(method="se", escorts=2)
-    everyone = Study(name="solvers", base=base, envs=envs, base_seed=base_seed,
+    everyone = Study(name=NAME, base=base, envs=envs, base_seed=base_seed,
                      axes={"method": ["blind", "se"], "escorts": [2], "solver": list(solvers)})
-    mixed = Study(name="solvers", base=base, envs=envs, base_seed=base_seed,
+    mixed = Study(name=NAME, base=base, envs=envs, base_seed=base_seed,
                   axes={"method": ["se"], "escorts": [2], "solver": list(per_role)})
     return everyone.runs() + (mixed.runs() if per_role else [])
 
 
-def closed_loop_summary(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
+def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
+    """The closed loop: outcome rows per (method, solver) and McNemar tests against CEM."""
     ok = [r for r in records if r.get("status") == "ok"]
     groups: dict[tuple[str, str], dict[int, dict]] = {}
     for r in ok:
@@ -192,3 +209,61 @@ def closed_loop_summary(records: list[dict[str, Any]]) -> tuple[list[dict], list
             pairs.append({"method": method, "solver": solver, "envs": len(envs), "only_cem_failed": t["n10"],
                           "only_solver_failed": t["n01"], "p_mcnemar": t["p"]})
     return summary, pairs
+
+
+def format_open_loop(summary) -> str:
+    return "\n".join(markdown_table(
+        ["role", "solver", "problems", "median regret", "mean regret", "within 0.01 of best", "success",
+         "median time"],
+        [[r["role"], r["solver"], r["problems"], f"{r['median_regret']:.3g}", f"{r['mean_regret']:.3g}",
+          f"{100 * r['within_tol']:.0f}%", f"{100 * r['success_rate']:.0f}%", f"{r['median_time_ms']:.1f} ms"]
+         for r in summary]))
+
+
+def format_closed_loop(summary, pairs) -> str:
+    lines = markdown_table(
+        ["method", "solver", "envs", "failure rate [95% CI]", "reach rate", "solver failures",
+         "planning time per robot-step"],
+        [[r["method"], r["solver"], r["envs"], rate_ci(r, "failure"),
+          f"{r['reach_rate']:.2f}", r["solver_failures"], f"{r['plan_time_median_ms']:.0f} ms"] for r in summary])
+    lines += [""] + markdown_table(
+        ["method", "solver vs cem", "envs", "only cem failed", "only solver failed", "McNemar p"],
+        [[r["method"], r["solver"], r["envs"], r["only_cem_failed"], r["only_solver_failed"],
+          f"{r['p_mcnemar']:.3g}"] for r in pairs])
+    return "\n".join(lines)
+
+
+def format_tables(open_summary, summary=None, pairs=None) -> str:
+    """The open-loop table, then (if there is a closed loop) its outcome and paired tables."""
+    text = format_open_loop(open_summary)
+    return text if summary is None else text + "\n\n" + format_closed_loop(summary, pairs)
+
+
+def run(args) -> int:
+    """``escortopt study solvers``: the open loop (not a sweep: every solver on one problem
+    set, in this process), then the closed-loop sweep; their tables and the figure."""
+    from .figures import draw_solver_pareto
+
+    n_problems, envs = (FULL_PROBLEMS, FULL_ENVS) if args.full else (args.problems, args.envs)
+    if n_problems < 1 or envs < 1:
+        raise ConfigError(f"problems and envs must be integers >= 1, got {n_problems} and {envs}")
+    base = load_config(args.config)
+    out = Path(args.out)
+    with open_store(args, NAME) as store:  # fails early (a bad store, a running sweep), held to the end
+        print(f"open loop: collecting {n_problems} problems from closed-loop episodes ...")
+        problems = problem_set(base, n_problems)
+        rows = open_loop(problems, progress=not args.quiet)
+        open_summary = open_loop_summary(rows)
+        write_csv(rows, out / "open_loop.csv")
+        write_csv(open_summary, out / "open_loop_summary.csv")
+        png = draw_solver_pareto(open_summary, out / "solvers.png")
+        print(format_open_loop(open_summary))
+        if not args.skip_closed:
+            records = list(run_specs(args, runs(base, envs, base_seed=args.base_seed), store).values())
+            closed, pairs = summarise(records)
+            write_csv(closed, out / "closed_loop_summary.csv")
+            write_csv(pairs, out / "closed_loop_pairwise.csv")
+            print(format_closed_loop(closed, pairs))
+    print(f"wrote {out / 'open_loop.csv'}, {out / 'open_loop_summary.csv'}, {png}"
+          + ("" if args.skip_closed else f", {out / 'closed_loop_summary.csv'}, {out / 'closed_loop_pairwise.csv'}"))
+    return 0

@@ -1,16 +1,20 @@
-"""Small, exact statistics for outcome rates: Wilson intervals and McNemar's exact test."""
+"""Small, exact statistics for outcome rates: Wilson intervals and McNemar's exact test.
+
+scipy.stats is imported when a statistic is computed, not with this module: every study
+module imports it, and the command line imports every study module to build its parser.
+"""
 
 from __future__ import annotations
 
 import math
-
-from scipy.stats import binomtest, norm
 
 
 def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion (0, 1 for n = 0)."""
     if n == 0:
         return 0.0, 1.0
+    from scipy.stats import norm
+
     z = norm.ppf(0.5 + confidence / 2)
     p = successes / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
@@ -26,6 +30,8 @@ def mcnemar_exact(a: list[bool], b: list[bool]) -> dict[str, float]:
     """
     if len(a) != len(b):
         raise ValueError("paired outcomes must have the same length")
+    from scipy.stats import binomtest
+
     n10 = sum(x and not y for x, y in zip(a, b))
     n01 = sum(y and not x for x, y in zip(a, b))
     p = 1.0 if n01 + n10 == 0 else binomtest(n10, n01 + n10, 0.5).pvalue

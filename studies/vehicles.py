@@ -20,28 +20,41 @@ from __future__ import annotations
 
 import statistics
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
-from escortopt.params import Config, Robot
+from escortopt.params import Config, ConfigError, Robot, load_config
 
+from .runner import open_store, run_specs
 from .stats import mcnemar_exact, wilson
+from .store import write_csv
 from .sweep import RunSpec, Study
-from .tables import markdown_table, rate_ci
+from .tables import markdown_table, rate_ci, seconds
 
+NAME = "vehicles"
+HELP = "bicycle PA against the unicycle PA (blind, SE, MI-UCB, 1-3 escorts)"
 METHODS = ("blind", "se", "mi-ucb")
 ESCORTS = (1, 2, 3)
 PA_MODELS = ("unicycle", "bicycle")
 FULL_ENVS = 100
+FULL_PROBLEMS = 100
 OPEN_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt")
 SLOW = 0.9
 """An episode in which the PA's slowest speed is below this fraction of its mean speed
 counts as one where it slowed down."""
 
 
-def closed_loop_runs(base: Config | None = None, envs: int = 10, escorts=ESCORTS, methods=METHODS,
-                     base_seed: int = 0) -> list[RunSpec]:
-    """Every method x team size x PA model on ``envs`` Fig. 3 environments."""
-    return Study(name="vehicles", base=base or Config(), envs=envs, base_seed=base_seed,
+def add_arguments(p) -> None:
+    p.add_argument("--envs", type=int, default=10, help="environments per cell (default: 10)")
+    p.add_argument("--problems", type=int, default=30, help="open-loop bicycle problems (default: 30)")
+    p.add_argument("--full", action="store_true", help="100 environments per cell and 100 open-loop problems")
+    p.add_argument("--skip-open", action="store_true", help="only the closed-loop part")
+
+
+def runs(base: Config | None = None, envs: int = 10, escorts=ESCORTS, methods=METHODS,
+         base_seed: int = 0) -> list[RunSpec]:
+    """The closed loop: every method x team size x PA model on ``envs`` Fig. 3 environments."""
+    return Study(name=NAME, base=base or Config(), envs=envs, base_seed=base_seed,
                  axes={"method": list(methods), "escorts": list(escorts),
                        "robots.pa.model": list(PA_MODELS)}).runs()
 
@@ -106,7 +119,7 @@ def summarise(records: list[dict[str, Any]], escorts=ESCORTS, methods=METHODS) -
 
 def open_loop(base: Config, n_problems: int = 50, progress: bool = True):
     """The open-loop bicycle cell: rows and their per-role summary."""
-    from . import solvers as ss
+    from . import solvers as ss  # the solver study (studies/solvers.py)
 
     problems = ss.problem_set(bicycle_config(base), n_problems)
     rows = ss.open_loop(problems, solvers=OPEN_LOOP_SOLVERS, budgets=(), progress=progress)
@@ -119,7 +132,7 @@ def format_tables(summary, pairs, open_summary=None) -> str:
         ["escorts", "method", "PA", "envs", "failure rate [95% CI]", "reach rate [95% CI]", "time to goal (median)",
          "PA speed: mean, slowest", "episodes it slowed", "planning time per robot-step"],
         [[r["escorts"], r["method"], r["pa_model"], r["envs"], rate_ci(r, "failure"), rate_ci(r, "reach"),
-          f"{r['time_to_goal_median']:.0f} s" if r["time_to_goal_median"] is not None else "-",
+          seconds(r["time_to_goal_median"]),
           f"{r['pa_speed_mean']:.2f}, {r['pa_speed_min']:.2f} m/s", r["slowed"],
           f"{r['plan_time_median_ms']:.1f} ms"] for r in summary])
     lines += [""] + markdown_table(
@@ -129,13 +142,38 @@ def format_tables(summary, pairs, open_summary=None) -> str:
           r["only_unicycle_failed"], r["only_bicycle_failed"], f"{r['p_mcnemar']:.3g}", r["both_reached"],
           f"{r['median_extra_time_s']:+.0f} s" if r["median_extra_time_s"] is not None else "-"] for r in pairs])
     if open_summary:
-        lines += [""] + markdown_table(
-            ["role", "solver", "problems", "median regret", "mean regret", "within 0.01 of best", "success",
-             "median time"],
-            [[r["role"], r["solver"], r["problems"], f"{r['median_regret']:.3g}", f"{r['mean_regret']:.3g}",
-              f"{100 * r['within_tol']:.0f}%", f"{100 * r['success_rate']:.0f}%", f"{r['median_time_ms']:.1f} ms"]
-             for r in open_summary])
+        from .solvers import format_open_loop  # the solver study's open-loop table
+
+        lines += ["", format_open_loop(open_summary)]
     return "\n".join(lines)
 
 
-__all__ = ["PA_MODELS", "Robot", "bicycle_config", "closed_loop_runs", "format_tables", "open_loop", "summarise"]
+def run(args) -> int:
+    """``escortopt study vehicles``: the closed-loop sweep, then (unless ``--skip-open``)
+    the open-loop bicycle cell; their tables and the figure."""
+    from .figures import draw_vehicles
+
+    envs, n_problems = (FULL_ENVS, FULL_PROBLEMS) if args.full else (args.envs, args.problems)
+    if envs < 1 or n_problems < 1:
+        raise ConfigError(f"envs and problems must be integers >= 1, got {envs} and {n_problems}")
+    base = load_config(args.config)
+    out = Path(args.out)
+    open_summary = None
+    with open_store(args, NAME) as store:
+        records = list(run_specs(args, runs(base, envs, base_seed=args.base_seed), store).values())
+        summary, pairs = summarise(records)
+        write_csv(summary, out / "summary.csv")
+        write_csv(pairs, out / "pairwise.csv")
+        if not args.skip_open:
+            print(f"open loop: {n_problems} problems of bicycle robots ...")
+            rows, open_summary = open_loop(base, n_problems, progress=not args.quiet)
+            write_csv(rows, out / "open_loop.csv")
+            write_csv(open_summary, out / "open_loop_summary.csv")
+    png = draw_vehicles(summary, out / "vehicles.png")
+    print(format_tables(summary, pairs, open_summary))
+    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
+    return 0
+
+
+__all__ = ["NAME", "PA_MODELS", "Robot", "add_arguments", "bicycle_config", "format_tables", "open_loop", "run",
+           "runs", "summarise"]
