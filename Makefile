@@ -29,7 +29,7 @@ bench: $(STAMP)
 	$(BIN)/escortopt bench
 
 calibrate: $(STAMP)
-	$(BIN)/escortopt calibrate
+	$(BIN)/escortopt calibrate --resume
 
 # every study at full size and its figure (about 25 min on 2 cores); --resume continues a cut run
 figures: $(STAMP)

@@ -1,86 +1,107 @@
 """``escortopt calibrate``: do the defaults make the paper's setting meaningful?
 
-Runs, on environments ``0..seeds-1``, a PA with no objects, a PA that knows the true
+On environments (seeds) ``0..seeds-1``: a PA with no objects, a PA that knows the true
 objects (prior variance 1e-6: the oracle), the blind PA, and MI-UCB / SI / SE with the
-default 2 escorts, and prints the outcome counts as a Markdown table (the README's
-calibration table).  Episodes run in a process pool (spawn start method).
+default 2 escorts; the outcome counts per case are the README's calibration table.
+
+A study like the others: each case is a :class:`~studies.sweep.Study` (its scenario
+overrides as grid axes), run by the sweep runner into the store under ``--out``, so it
+resumes (``--resume``), runs on ``--workers`` processes or a Dask cluster.  Its
+environments are the plain seeds ``base_seed + e`` (``plain_seeds``), the seeds
+``escortopt run --seed`` takes, so any row can be replayed as one episode.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
-import multiprocessing as mp
-import os
 import statistics
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from escortopt.params import Config, load_config
 
-from .files import check_output_dir
+from .runner import open_store, run_specs
+from .sweep import RunSpec, Study
+from .tables import markdown_table, seconds
 
-ROWS = (
-    ("no objects", "blind", 0, {"n_objects": 0}),
-    ("known objects (oracle)", "blind", 0, {"prior_variance": 1e-6}),
+NAME = "calibrate"
+HELP = "outcome per method over seeds (the README table)"
+CASES = (  # label, method, escorts, scenario overrides (as grid axes)
+    ("no objects", "blind", 0, {"scenario.n_objects": 0}),
+    ("known objects (oracle)", "blind", 0, {"scenario.prior_variance": 1e-6}),
     ("blind", "blind", 0, {}),
     ("mi-ucb, 2 escorts", "mi-ucb", 2, {}),
     ("si, 2 escorts", "si", 2, {}),
     ("se, 2 escorts", "se", 2, {}),
 )
+OUTCOMES = ("reached", "collided", "timeout")
 
 
-def _one(args: tuple[str, dict]) -> tuple[str, str, float | None, float | None]:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    from escortopt import run_episode
-    from solvers import DecCEM
-
-    label, cfg_dict = args
-    r = run_episode(Config.from_dict(cfg_dict), DecCEM())
-    clearance = r.min_clearance if r.min_clearance != float("inf") else None
-    return label, r.outcome, r.time_to_goal, clearance
+def add_arguments(p) -> None:
+    p.add_argument("--seeds", type=int, default=10, help="environments (seeds) 0..N-1, or from --base-seed on (default: 10)")
 
 
-def calibration_jobs(base: Config, seeds: int) -> list[tuple[str, dict]]:
-    jobs = []
-    for label, method, escorts, scen in ROWS:
-        for seed in range(seeds):
-            cfg = base.replace(method=method, escorts=escorts, seed=seed,
-                               scenario=replace(base.scenario, **scen))
-            jobs.append((label, cfg.to_dict()))
-    return jobs
+def runs(base: Config | None = None, seeds: int = 10, base_seed: int = 0) -> list[RunSpec]:
+    """Every case on seeds ``base_seed .. base_seed + seeds - 1``, tagged with its case.
+
+    Two cases that are the same run (a config without objects makes 'blind' the 'no
+    objects' run) give two specs of one key: the run is made once and counted in both."""
+    specs = []
+    for label, method, escorts, overrides in CASES:
+        study = Study(name=NAME, base=base or Config(), envs=seeds, base_seed=base_seed, plain_seeds=True,
+                      axes={"method": [method], "escorts": [escorts], **{k: [v] for k, v in overrides.items()}})
+        specs += [dataclasses.replace(s, tags={"case": label, **s.tags}) for s in study.runs()]
+    return specs
 
 
-def run_calibration(seeds: int = 10, workers: int = 2, out: Path = Path("out"),
-                    config_path: str | None = None) -> list[dict]:
-    from tqdm import tqdm
+def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per case: the outcome counts of its successful runs, the median time to
+    goal of those that reached it, and the number of runs that failed (errors)."""
+    rows = []
+    for label, *_ in CASES:
+        mine = [r for r in records if r["tags"].get("case") == label]
+        ok = [r for r in mine if r.get("status") == "ok"]
+        ttg = [r["time_to_goal"] for r in ok if r["time_to_goal"] is not None]
+        rows.append({"case": label, "episodes": len(ok), **{o: sum(r["outcome"] == o for r in ok) for o in OUTCOMES},
+                     "median_time_to_goal_s": statistics.median(ttg) if ttg else None,
+                     "errors": len(mine) - len(ok)})
+    return rows
 
-    base = load_config(config_path)
-    check_output_dir(out)  # before the episodes, not after them
-    jobs = calibration_jobs(base, seeds)
-    results = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        for res in tqdm(pool.map(_one, jobs), total=len(jobs), unit="episode", desc="calibrate"):
-            results.append(res)
-    table = []
-    for label, *_ in ROWS:
-        mine = [r for r in results if r[0] == label]
-        ttg = [r[2] for r in mine if r[2] is not None]
-        row = {"case": label, "episodes": len(mine),
-               **{o: sum(r[1] == o for r in mine) for o in ("reached", "collided", "timeout")},
-               "median_time_to_goal_s": statistics.median(ttg) if ttg else None}
-        table.append(row)
-    cmd = f"escortopt calibrate --seeds {seeds}" + (f" --config {config_path}" if config_path else "")
-    lines = [f"Outcomes over environments (seeds) 0..{seeds - 1}; `{cmd}`:", "",
-             "| case | reached | collided | timeout | median time to goal |",
-             "|---|---|---|---|---|"]
-    for row in table:
-        ttg = f"{row['median_time_to_goal_s']:.0f} s" if row["median_time_to_goal_s"] is not None else "-"
-        lines.append(f"| {row['case']} | {row['reached']}/{row['episodes']} | {row['collided']}/{row['episodes']} "
-                     f"| {row['timeout']}/{row['episodes']} | {ttg} |")
-    text = "\n".join(lines)
+
+def format_tables(rows: list[dict[str, Any]], seeds: range, command: str) -> str:
+    """The README's calibration table, headed by the seeds and the command that made it."""
+    lines = [f"Outcomes over environments (seeds) {seeds[0]}..{seeds[-1]}; `{command}`:", ""]
+    lines += markdown_table(
+        ["case", "reached", "collided", "timeout", "median time to goal"],
+        [[r["case"], *(f"{r[o]}/{r['episodes']}" for o in OUTCOMES), seconds(r["median_time_to_goal_s"])]
+         for r in rows])
+    failed = [f"{r['case']}: {r['errors']}" for r in rows if r["errors"]]
+    if failed:
+        lines += ["", f"Runs that failed (not counted above; their errors are in the store): {', '.join(failed)}"]
+    return "\n".join(lines)
+
+
+def command(args) -> str:
+    """The command line that reproduces the table (as the README quotes it)."""
+    return (f"escortopt calibrate --seeds {args.seeds}" + (f" --base-seed {args.base_seed}" if args.base_seed else "")
+            + (f" --config {args.config}" if args.config else ""))
+
+
+def run(args) -> int:
+    """``escortopt calibrate``: the sweep, then the table printed and written
+    (``calibration.md``, ``calibration.json``) next to the store."""
+    base = load_config(args.config)
+    with open_store(args, NAME) as store:
+        specs = runs(base, args.seeds, args.base_seed)
+        by_key = run_specs(args, specs, store)
+    records = [{**by_key[s.key], "tags": s.tags} for s in specs if s.key in by_key]  # each case its own tags
+    rows = summarise(records)
+    text = format_tables(rows, range(args.base_seed, args.base_seed + args.seeds), command(args))
     print(text)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(args.out)
     (out / "calibration.md").write_text(text + "\n")
-    (out / "calibration.json").write_text(json.dumps({"seeds": seeds, "rows": table}, indent=2))
-    return table
+    (out / "calibration.json").write_text(json.dumps({"seeds": args.seeds, "base_seed": args.base_seed,
+                                                      "rows": rows}, indent=2))
+    print(f"wrote {out / 'calibration.md'}, {out / 'calibration.json'}")
+    return 0

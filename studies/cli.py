@@ -3,10 +3,12 @@
     escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes] [--centralised]
                   [--config FILE] [--out DIR] [--gif]
     escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown]
-    escortopt calibrate [--seeds N] [--workers W] [--out DIR]
+    escortopt calibrate [--seeds N] [--workers W] [--engine local|dask] [--resume | --fresh] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
     escortopt export [--out DIR] [--horizon T] [--objects N] [--escorts B]   (CasADi files + C code)
-    escortopt study fig3 [--envs N | --full] [--escorts 1,2,3] [--workers W] [--engine local|dask] [--resume]
+    escortopt study fig3|fig4|estimators|solvers|comms|vehicles|calibrate [its options]
+                    [--workers W] [--engine local|dask --address H:P] [--resume | --fresh] [--out DIR]
+                    (each study is the module studies/<name>.py; ``calibrate`` is ``study calibrate``)
 
 Bad input (an unknown method, a negative variance, a horizon below 1, ...) is reported
 as ``error: <field> must be ...`` before any work, with exit status 2 and no traceback;
@@ -28,7 +30,7 @@ from escortopt.params import METHODS, ConfigError, load_config
 from .files import check_output_dir, check_output_file
 from .runner import add_engine_args
 
-STUDIES = ("fig3", "fig4", "estimators", "solvers", "comms", "vehicles")
+STUDIES = ("fig3", "fig4", "estimators", "solvers", "comms", "vehicles", "calibrate")
 """The studies, one line each: ``escortopt study <name>`` runs the module
 ``studies/<name>.py`` (its ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)``;
 see docs/adding-a-study.md)."""
@@ -105,13 +107,6 @@ def cmd_bench(args) -> int:
             check_output_file(path)
     run_bench(repeats=args.repeats, json_path=args.json, scaling=args.scaling, markdown_path=args.markdown,
               breakdown=args.breakdown)
-    return 0
-
-
-def cmd_calibrate(args) -> int:
-    from .calibrate import run_calibration
-
-    run_calibration(seeds=args.seeds, workers=args.workers, out=Path(args.out), config_path=args.config)
     return 0
 
 
@@ -192,12 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="also time the step against objects, escorts, horizon and samples")
     bench.set_defaults(func=cmd_bench)
 
-    cal = sub.add_parser("calibrate", help="outcome per method over seeds (the README table)")
-    cal.add_argument("--seeds", type=int, default=10, help="environments 0..N-1 (default: 10)")
-    cal.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
-    cal.add_argument("--config", default=None, help="TOML file overriding any parameter")
-    cal.add_argument("--out", default="out", help="output directory (default: out)")
-    cal.set_defaults(func=cmd_calibrate)
+    add_study_command(sub, importlib.import_module(f"{__package__}.calibrate"))  # also 'study calibrate'
     study = sub.add_parser("study", help=f"run a sweep-backed study ({', '.join(STUDIES)})")
     studies = study.add_subparsers(dest="study", required=True)
     for name in STUDIES:

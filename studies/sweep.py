@@ -8,7 +8,9 @@ two grid points that mean the same run (blind with any team size) collapse into 
 
 Environment ``e`` of a study gets the seed ``SeedSequence([base_seed, e])``: it depends
 on the environment index only, so adding a method or a team size never changes another
-run's environment, and every method meets the same environments.
+run's environment, and every method meets the same environments.  A study with
+``plain_seeds`` gives environment ``e`` the seed ``base_seed + e`` itself instead, the
+seed ``escortopt run --seed`` takes (the calibration's environments are seeds 0..N-1).
 
 :func:`execute` runs the specs in a local process pool (spawn start method, ``workers``
 processes) or on a Dask cluster through its ``concurrent.futures`` executor, and hands
@@ -98,7 +100,8 @@ class RunSpec:
 class Study:
     """A grid of runs. ``axes`` maps a field ('method', 'escorts', 'planner.samples', ...,
     or 'solver') to its values; ``envs`` environments each; ``solver`` a name or a
-    per-role mapping, used when 'solver' is not an axis."""
+    per-role mapping, used when 'solver' is not an axis; ``plain_seeds``: environment
+    ``e`` has the seed ``base_seed + e``, not one drawn from ``SeedSequence([base_seed, e])``."""
 
     name: str
     base: Config
@@ -107,6 +110,7 @@ class Study:
     base_seed: int = 0
     solver: Any = "cem"
     keep_episode: bool = False
+    plain_seeds: bool = False
 
     def runs(self) -> list[RunSpec]:
         if self.envs < 1:
@@ -127,7 +131,7 @@ class Study:
                 if name not in top:
                     cfg = set_field(cfg, name, value)
             for env in range(self.envs):
-                c = cfg.replace(seed=env_seed(self.base_seed, env))
+                c = cfg.replace(seed=self.base_seed + env if self.plain_seeds else env_seed(self.base_seed, env))
                 d = c.to_dict()
                 key = run_key(d, solver, self.keep_episode)
                 tags = {**point, "method": c.method, "escorts": c.escorts, "env": env}

@@ -38,7 +38,7 @@ def no_work(monkeypatch):
     monkeypatch.setattr(cli, "_episode", _no_work)
     monkeypatch.setattr(runner, "execute", _no_work)
     monkeypatch.setattr(solver_study, "problem_set", _no_work)
-    monkeypatch.setattr(calibrate, "calibration_jobs", _no_work)
+    monkeypatch.setattr(calibrate, "runs", _no_work)
     monkeypatch.setattr(bench, "run_bench", _no_work)
     monkeypatch.setattr(escortopt.export, "export_models", _no_work)
 

@@ -51,3 +51,53 @@ def test_the_command_line_module_holds_no_study():
     assert not {f for f in functions if f.startswith("cmd_") and f[4:] in cli.STUDIES}
     assert not {f for f in functions if f.startswith("format_")}
     assert not (ROOT / "studies" / "study_cli.py").exists()
+
+
+TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+        '[task]\ntime_limit = 5.0\n')
+
+
+def _table(text: str) -> list[str]:
+    return [line for line in text.splitlines() if line.startswith(("|", "Outcomes"))]
+
+
+def test_calibrate_runs_through_the_sweep_runner_and_resumes(tmp_path, capsys):
+    from studies.store import ResultStore
+
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    out = tmp_path / "cal"
+    args = ["calibrate", "--seeds", "2", "--config", str(config), "--out", str(out), "--quiet", "--workers", "1"]
+    assert cli.main(args) == 0
+    first = capsys.readouterr().out
+    table = _table(first)
+    assert table[0] == f"Outcomes over environments (seeds) 0..1; `escortopt calibrate --seeds 2 --config {config}`:"
+    assert table[1] == "| case | reached | collided | timeout | median time to goal |"
+    assert [row.split(" | ")[0] for row in table[3:]] == ["| no objects", "| known objects (oracle)", "| blind",
+                                                          "| mi-ucb, 2 escorts", "| si, 2 escorts", "| se, 2 escorts"]
+    assert (out / "calibration.md").read_text().splitlines()[0] == table[0]
+    records = ResultStore(out / "results.jsonl").records()
+    assert len(records) == 12 and {r["study"] for r in records} == {"calibrate"}
+    assert all(r["seed"] == r["tags"]["env"] for r in records)  # plain seeds: 'escortopt run --seed' replays a row
+    assert {r["config"]["scenario"]["n_objects"] for r in records if r["tags"]["case"] == "no objects"} == {0}
+    assert cli.main(args) == 2  # the store exists: --resume or --fresh, as for every study
+    capsys.readouterr()
+    assert cli.main(["study"] + args + ["--resume"]) == 0  # 'study calibrate' is the same command
+    again = capsys.readouterr().out
+    assert "12 already done" in again and _table(again) == table
+    assert len(ResultStore(out / "results.jsonl").records()) == 12
+
+
+def test_calibration_cases_that_are_one_run_are_run_once_and_counted_in_each(tmp_path, capsys):
+    config = tmp_path / "no-objects.toml"
+    config.write_text(TINY + "[scenario]\nn_objects = 0\n")
+    out = tmp_path / "cal"
+    assert cli.main(["calibrate", "--seeds", "1", "--config", str(config), "--out", str(out), "--quiet",
+                     "--workers", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "runs: 5 " in text  # 'blind' is the 'no objects' run here
+    rows = {row.split(" | ")[0][2:]: row for row in _table(text)[3:]}
+    assert rows["no objects"].split(" | ")[1:] == rows["blind"].split(" | ")[1:]
+    for row in rows.values():  # every case has its one episode
+        counts = row.split(" | ")[1:4]
+        assert all(c.endswith("/1") for c in counts) and sum(int(c[0]) for c in counts) == 1, row
