@@ -39,7 +39,8 @@ OUTCOMES = ("reached", "collided", "timeout")
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--seeds", type=int, default=10, help="environments (seeds) 0..N-1, or from --base-seed on (default: 10)")
+    p.add_argument("--seeds", type=int, default=10,
+                   help="environments (seeds) 0..N-1, or from --base-seed on (default: 10)")
 
 
 def runs(base: Config | None = None, seeds: int = 10, base_seed: int = 0) -> list[RunSpec]:

@@ -148,10 +148,10 @@ def cmd_rerun(args) -> int:
     return 0 if same == total else 1
 
 
-def add_study_command(sub, module, name: str | None = None) -> None:
+def add_study_command(sub, module) -> None:
     """A study's command: its own options (``module.add_arguments``), then the engine and
     store options every study has; it runs ``module.run(args)``."""
-    p = sub.add_parser(name or module.NAME, help=module.HELP)
+    p = sub.add_parser(module.NAME, help=module.HELP)
     module.add_arguments(p)
     add_engine_args(p, f"out/{module.NAME}")
     p.set_defaults(func=module.run)
