@@ -82,7 +82,7 @@ def test_calibrate_runs_through_the_sweep_runner_and_resumes(tmp_path, capsys):
     assert {r["config"]["scenario"]["n_objects"] for r in records if r["tags"]["case"] == "no objects"} == {0}
     assert cli.main(args) == 2  # the store exists: --resume or --fresh, as for every study
     capsys.readouterr()
-    assert cli.main(["study"] + args + ["--resume"]) == 0  # 'study calibrate' is the same command
+    assert cli.main(["study", *args, "--resume"]) == 0  # 'study calibrate' is the same command
     again = capsys.readouterr().out
     assert "12 already done" in again and _table(again) == table
     assert len(ResultStore(out / "results.jsonl").records()) == 12
