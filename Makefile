@@ -1,19 +1,20 @@
 # Two entry points, both working on a fresh machine with only Python 3.11+ and make:
 #   make demo  -- set up .venv, run one default episode (SE, 2 escorts), write out/
 #   make test  -- set up .venv, run the test suite (slow tests excluded)
+#   make lint  -- ruff (style, imports, bug patterns) and mypy (types), as CI runs them
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench calibrate figures clean
+.PHONY: demo test lint test-slow bench calibrate figures clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test,lint]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -21,6 +22,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow || [ $$? -eq 5 ]  # 5: no slow tests collected
@@ -50,4 +55,4 @@ figures: $(STAMP)
 	$(BIN)/python paper_figs/vehicles.py
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis build *.egg-info
+	rm -rf $(VENV) out .pytest_cache .hypothesis .mypy_cache .ruff_cache build *.egg-info

@@ -37,6 +37,7 @@ import platform
 import statistics
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -125,6 +126,8 @@ def custom_robot() -> Robot | None:
     if not path.is_file():
         return None
     spec = importlib.util.spec_from_file_location("custom_robot", path)
+    if spec is None or spec.loader is None:
+        return None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module.robot_config(Path(tempfile.mkdtemp(prefix="escortopt-bench-")) / "speed_unicycle.casadi")
@@ -145,7 +148,7 @@ def with_warm_ipopt(ctx: PlanningContext) -> PlanningContext:
 def _as_shifted(U: np.ndarray) -> np.ndarray:
     """A solution (T, nu) with its last control reset to zero, as a plan shifted by one step
     ends: the start a receding-horizon re-solve has when nothing else has changed."""
-    return np.concatenate([np.asarray(U, float)[:-1], np.zeros((1,) + np.shape(U)[1:])])
+    return np.concatenate([np.asarray(U, float)[:-1], np.zeros((1, *np.shape(U)[1:]))])
 
 
 def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
@@ -159,6 +162,7 @@ def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     solver.improve({})
     plan = _as_shifted(solver.finish().controls)
     nu = plan.shape[1]
+    assert solver.multipliers is not None, "a solve leaves its multipliers"
     multipliers = _as_shifted(solver.multipliers.reshape((-1, nu), order="F")).ravel(order="F")
 
     def resolve():
@@ -178,7 +182,7 @@ def joint_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
     solution = [_as_shifted(c) for c in planner.plan(ctx).controls]
     multipliers = [_as_shifted(m.reshape((-1, c.shape[1]), order="F")).ravel(order="F")
-                   for m, c in zip(planner.multipliers, solution)]
+                   for m, c in zip(planner.multipliers, solution, strict=True)]
 
     def resolve():
         planner.set_initial_guess(solution, multipliers)
@@ -279,8 +283,8 @@ def step_breakdown(ctx: PlanningContext, repeats: int) -> list[dict]:
     finally:
         for owner, name, original in restore:
             setattr(owner, name, original)
-    rows = [{"part": label, "ms_per_step": 1e3 * spent[label] / repeats, "calls_per_step": calls[label] / repeats}
-            for label in spent]
+    rows: list[dict[str, Any]] = [{"part": label, "ms_per_step": 1e3 * spent[label] / repeats,
+                                   "calls_per_step": calls[label] / repeats} for label in spent]
     rows.append({"part": "everything else (Python: CEM loop, team, channel)",
                  "ms_per_step": 1e3 * total - sum(r["ms_per_step"] for r in rows), "calls_per_step": None})
     rows.append({"part": "whole step", "ms_per_step": 1e3 * total, "calls_per_step": None})
@@ -344,7 +348,7 @@ def drawing_row(n_objects: int = 2000, repeats: int = 3, base: Config | None = N
 
 def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = False,
               markdown_path: str | None = None, breakdown: bool = False, drawing: bool = False) -> dict:
-    results = {"machine": {"python": platform.python_version(), "numpy": np.__version__,
+    results: dict[str, Any] = {"machine": {"python": platform.python_version(), "numpy": np.__version__,
                            "processor": platform.processor() or platform.machine()}, "figures": []}
     ctx = bench_context()
     fast, slow = step_seconds(ctx, repeats), step_seconds(with_backend(ctx, "numpy"), max(3, repeats // 3))
@@ -411,7 +415,8 @@ def markdown(results: dict) -> str:
     """The figures (and the scaling table) as the README's markdown tables."""
     m = results["machine"]
     lines = [f"Python {m['python']}, numpy {m['numpy']}.", "",
-             "| figure | median | min | max | unit | numpy reference (same run) | ratio |", "|---|---|---|---|---|---|---|"]
+             "| figure | median | min | max | unit | numpy reference (same run) | ratio |",
+             "|---|---|---|---|---|---|---|"]
     for f in results["figures"]:
         ref = (f"{f['numpy_median']:.1f} | {f['ratio_vs_numpy']:.1f}x" if "numpy_median" in f else
                f"- | {f['ratio_vs_unicycle']:.2f}x the unicycle step" if "ratio_vs_unicycle" in f else

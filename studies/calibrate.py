@@ -27,7 +27,7 @@ from .tables import markdown_table, seconds
 
 NAME = "calibrate"
 HELP = "outcome per method over seeds (the README table)"
-CASES = (  # label, method, escorts, scenario overrides (as grid axes)
+CASES: tuple[tuple[str, str, int, dict[str, Any]], ...] = (  # label, method, escorts, overrides (grid axes)
     ("no objects", "blind", 0, {"scenario.n_objects": 0}),
     ("known objects (oracle)", "blind", 0, {"scenario.prior_variance": 1e-6}),
     ("blind", "blind", 0, {}),

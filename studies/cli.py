@@ -25,7 +25,8 @@ import json
 import sys
 from pathlib import Path
 
-from escortopt.params import METHODS, ConfigError, load_config
+from escortopt.methods import METHODS
+from escortopt.params import ConfigError, load_config
 
 from .files import check_output_dir, check_output_file
 from .runner import add_engine_args
@@ -57,7 +58,7 @@ def _episode(cfg, progress: bool, solver="cem", processes: bool = False, central
         return run_episode(cfg, team)
     from tqdm import tqdm
 
-    bar = tqdm(total=int(round(cfg.task.time_limit / cfg.dynamics.dt)), unit="step",
+    bar = tqdm(total=round(cfg.task.time_limit / cfg.dynamics.dt), unit="step",
                desc=f"{cfg.method} x{cfg.escorts} seed {cfg.seed}", file=sys.stderr)
 
     def on_step(k, n):

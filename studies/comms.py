@@ -78,10 +78,10 @@ def format_tables(rows, tests) -> str:
         ["method", "loss", "delay [exchanges]", "envs", "failure rate [95% CI]", "reach rate"],
         [[r["method"], f"{r['loss']:g}", r["delay"], r["envs"], rate_ci(r, "failure"), f"{r['reach_rate']:.2f}"]
          for r in rows])
-    lines += [""] + markdown_table(
+    lines += ["", *markdown_table(
         ["method", "loss", "delay", "envs", "only perfect failed", "only degraded failed", "McNemar p"],
         [[t["method"], f"{t['loss']:g}", t["delay"], t["envs"], t["only_perfect_failed"], t["only_degraded_failed"],
-          f"{t['p_mcnemar']:.3g}"] for t in tests])
+          f"{t['p_mcnemar']:.3g}"] for t in tests])]
     return "\n".join(lines)
 
 

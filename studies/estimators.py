@@ -58,7 +58,7 @@ def bias_rows(record: dict[str, Any], points: int = EXACT_POINTS) -> list[dict[s
     rec = ep["record"]
     rows = []
     states = rec.get("states") or rec["poses"]  # full states (poses in records before they were kept)
-    for k, (state, plans) in enumerate(zip(states, rec["plans"])):
+    for k, (state, plans) in enumerate(zip(states, rec["plans"], strict=True)):
         X = pa.positions(np.asarray(state[0], float), np.asarray(plans[0], float).reshape(1, -1, pa.nu), dt)
         mean, var = np.asarray(rec["belief_mean"][k]), np.asarray(rec["belief_var"][k])
         closed = float(sat.log_avoid_closed(X, mean, var, task["p_obstacle"], task["object_radius"])[0])
@@ -87,7 +87,8 @@ def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict], li
                             "plan_time_median_ms": 1e3 * float(np.median([r["plan_time_median_s"] for r in runs]))
                             if runs else None})
         envs = sorted(set(by_est["closed"]) & set(by_est["exact"]))
-        t = mcnemar_exact([by_est["closed"][e]["collided"] for e in envs], [by_est["exact"][e]["collided"] for e in envs])
+        t = mcnemar_exact([by_est["closed"][e]["collided"] for e in envs],
+                          [by_est["exact"][e]["collided"] for e in envs])
         pairs.append({"method": m, "envs": len(envs), "only_closed_failed": t["n10"], "only_exact_failed": t["n01"],
                       "p_mcnemar": t["p"]})
     return bias, outcome, pairs
@@ -99,7 +100,7 @@ def bias_summary(bias: list[dict]) -> dict[str, float]:
         return {"trajectories": 0}
     pc = np.exp([r["log_p_closed"] for r in bias])
     pe = np.exp([r["log_p_exact"] for r in bias])
-    return {"trajectories": int(len(b)), "median_bias_nats": float(np.median(b)),
+    return {"trajectories": len(b), "median_bias_nats": float(np.median(b)),
             "q10_bias_nats": float(np.quantile(b, 0.1)), "q90_bias_nats": float(np.quantile(b, 0.9)),
             "fraction_closed_below_exact": float(np.mean(b < 0)),
             "median_p_closed": float(np.median(pc)), "median_p_exact": float(np.median(pe)),
@@ -120,10 +121,10 @@ def format_tables(bias: list[dict], outcome, pairs) -> str:
         ["method", "planner estimator", "envs", "failure rate [95% CI]", "reached", "planning time per robot-step"],
         [[r["method"], r["estimator"], r["envs"], rate_ci(r, "failure"),
           f"{r['reached']}/{r['envs']}", f"{r['plan_time_median_ms']:.0f} ms"] for r in outcome if r["envs"]])
-    lines += [""] + markdown_table(
+    lines += ["", *markdown_table(
         ["method", "envs", "only closed failed", "only exact failed", "McNemar p"],
         [[r["method"], r["envs"], r["only_closed_failed"], r["only_exact_failed"], f"{r['p_mcnemar']:.3g}"]
-         for r in pairs])
+         for r in pairs])]
     return "\n".join(lines)
 
 

@@ -16,7 +16,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from escortopt.params import METHODS as ALL_METHODS
+from escortopt.methods import METHODS as ALL_METHODS
 from escortopt.params import Config, ConfigError, load_config
 
 from .runner import int_list, method_list, open_store, run_specs
@@ -27,7 +27,7 @@ from .tables import markdown_table, rate_ci, seconds
 
 NAME = "fig3"
 HELP = "PA failure rate per method and team size (paper Fig. 3)"
-METHODS = ("blind", "mi-ucb", "si", "se")
+METHODS = ALL_METHODS
 ESCORTS = (1, 2, 3)
 FULL_ENVS = 100
 
@@ -66,7 +66,7 @@ def _groups(records: list[dict[str, Any]], escorts) -> dict[tuple[str, int], dic
 def summarise(records: list[dict[str, Any]], escorts=ESCORTS, methods=METHODS) -> tuple[list[dict], list[dict]]:
     """Summary rows (one per method and team size) and pairwise McNemar rows."""
     groups = _groups(records, escorts)
-    errors = defaultdict(int)
+    errors: defaultdict[tuple[str, int], int] = defaultdict(int)
     for r in records:
         if r.get("status") != "ok":
             errors[(r["tags"]["method"], r["tags"]["escorts"])] += 1
@@ -161,10 +161,10 @@ def format_tables(summary, pairwise) -> str:
         ["escorts", "method", "envs", "failure rate [95% CI]", "reach rate [95% CI]", "time to goal (median)"],
         [[r["escorts"], r["method"], r["envs"], rate_ci(r, "failure"), rate_ci(r, "reach"),
           seconds(r["time_to_goal_median"])] for r in summary if r["envs"]])
-    lines += [""] + markdown_table(
+    lines += ["", *markdown_table(
         ["escorts", "a", "b", "a failed", "b failed", "only a", "only b", "McNemar p"],
         [[r["escorts"], r["a"], r["b"], f"{r['a_failures']}/{r['envs']}", f"{r['b_failures']}/{r['envs']}",
-          r["only_a_failed"], r["only_b_failed"], f"{r['p_mcnemar']:.3g}"] for r in pairwise])
+          r["only_a_failed"], r["only_b_failed"], f"{r['p_mcnemar']:.3g}"] for r in pairwise])]
     return "\n".join(lines)
 
 

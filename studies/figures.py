@@ -13,12 +13,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-METHOD_STYLE = {  # the paper's Fig. 3 colours
-    "blind": ("blind", "#404040"),
-    "mi-ucb": ("MI-UCB", "#b0b0b0"),
-    "si": ("SI", "#d62728"),
-    "se": ("SE", "#2ca02c"),
-}
+from escortopt.methods import METHOD_STYLE
 
 
 def _save(fig: Figure, path) -> Path:
@@ -60,7 +55,7 @@ def draw_fig3(summary: list[dict[str, Any]], path, title: str = "") -> Path:
     axes[1].set_ylim(0, 1.05)
     width = 0.8 / len(methods)
     for j, m in enumerate(methods):  # median time to goal with its interquartile range
-        label, color = METHOD_STYLE.get(m, (m, None))
+        _label, color = METHOD_STYLE.get(m, (m, None))
         for i, e in enumerate(escorts):
             r = next((r for r in summary if r["method"] == m and r["escorts"] == e), None)
             if r is None or r["time_to_goal_median"] is None:
@@ -74,7 +69,8 @@ def draw_fig3(summary: list[dict[str, Any]], path, title: str = "") -> Path:
     axes[2].grid(axis="y", alpha=0.3)
     n = sorted({r["envs"] for r in summary})
     axes[0].legend(loc="upper right", fontsize=8)
-    fig.suptitle(title or f"Fig. 3 -- {'/'.join(map(str, n))} environments per bar; blind (no escorts) repeated in each group")
+    fig.suptitle(title or f"Fig. 3 -- {'/'.join(map(str, n))} environments per bar; "
+                          "blind (no escorts) repeated in each group")
     fig.tight_layout()
     return _save(fig, path)
 
@@ -114,13 +110,14 @@ def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
     fig = Figure(figsize=(6.5 * len(roles), 5.2))
     axes = np.atleast_1d(fig.subplots(1, len(roles)))
     colors = {"cem": "#2ca02c", "ipopt": "#1f77b4", "scp": "#ff7f0e", "cem+ipopt": "#9467bd", "cma-es": "#8c564b"}
-    for ax, role in zip(axes, roles):
+    for ax, role in zip(axes, roles, strict=True):
         rows = [r for r in summary if r["role"] == role and r["mean_regret"] is not None]
         floor = 1e-6  # a regret of 0 is drawn on the floor
         budget = sorted((r for r in rows if r["samples"] is not None), key=lambda r: r["samples"])
         if budget:
             ax.plot([r["median_time_ms"] for r in budget], [max(r["mean_regret"], floor) for r in budget], "-o",
-                    color=colors["cem"], alpha=0.5, ms=4, label="CEM at K = " + ", ".join(str(r["samples"]) for r in budget))
+                    color=colors["cem"], alpha=0.5, ms=4,
+                    label="CEM at K = " + ", ".join(str(r["samples"]) for r in budget))
             for r in budget:
                 ax.annotate(f"K={r['samples']}", (r["median_time_ms"], max(r["mean_regret"], floor)), fontsize=7,
                             xytext=(3, 4), textcoords="offset points", color="#2ca02c")
@@ -194,15 +191,15 @@ def draw_vehicles(summary: list[dict[str, Any]], path) -> Path:
         label, color, hatch = PA_STYLE[pa]
         off = (j - 0.5) * 0.4
         v = np.array([np.nan if r is None else r["failure_rate"] for r in rows])
-        err = np.array([[0, 0] if r is None else [r["failure_rate"] - r["failure_lo"], r["failure_hi"] - r["failure_rate"]]
-                        for r in rows]).T
+        err = np.array([[0, 0] if r is None else
+                        [r["failure_rate"] - r["failure_lo"], r["failure_hi"] - r["failure_rate"]] for r in rows]).T
         axes[0].bar(x + off, v, 0.38, yerr=np.clip(err, 0, None), capsize=3, color=color, hatch=hatch, label=label,
                     edgecolor="black", linewidth=0.5)
         t = np.array([np.nan if r is None or r["time_to_goal_median"] is None else r["time_to_goal_median"]
                       for r in rows])
         axes[1].plot(x + off, t, "os"[j], color=color, mec="black", ms=7, label=label, ls="none")
     names = [f"{METHOD_STYLE.get(m, (m,))[0]}\n{e} EA" + ("s" if e > 1 else "") for e, m in cells]
-    for ax, ylabel in zip(axes, ("PA failure rate (collision)", "median time to goal [s]")):
+    for ax, ylabel in zip(axes, ("PA failure rate (collision)", "median time to goal [s]"), strict=True):
         ax.set_xticks(x, names, fontsize=8)
         ax.set_ylabel(ylabel)
         ax.grid(axis="y", alpha=0.3)

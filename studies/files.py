@@ -18,8 +18,8 @@ import contextlib
 import os
 import tempfile
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 from escortopt.params import ConfigError
 
@@ -28,7 +28,7 @@ from .store import ResultStore
 try:
     import fcntl
 except ImportError:  # pragma: no cover - not POSIX: no store lock
-    fcntl = None
+    fcntl = None  # type: ignore[assignment]  # (None marks a platform without flock)
 
 
 def _reason(exc: BaseException) -> str:

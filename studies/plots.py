@@ -258,12 +258,12 @@ def draw_episode(episode: dict, path, *, fractions=(0.25, 0.5, 0.75, 1.0), dpi: 
     The suptitle gives method, escorts, seed, outcome, time to goal and min clearance.
     """
     last = n_frames(episode) - 1
-    frames = [int(round(f * last)) for f in fractions]
+    frames = [round(f * last) for f in fractions]
     speeds = bool(episode["record"].get("speeds"))
     fig = Figure(figsize=(3.6 * len(frames) + (3.2 if speeds else 0.0), 4.0))
     axes = fig.subplots(1, len(frames) + speeds, squeeze=False,
                         gridspec_kw={"width_ratios": [1.0] * len(frames) + ([0.9] if speeds else [])})[0]
-    for ax, k in zip(axes, frames):
+    for ax, k in zip(axes, frames, strict=False):  # the last axis is the speed panel, when there is one
         draw_panel(ax, episode, k, title=f"t = {frame_time(episode, k):g} s" + (" (final)" if k == last else ""))
     if speeds:
         draw_speeds(axes[-1], episode)
@@ -309,7 +309,7 @@ def write_gif(episode: dict, path, fps: float = 8, *, size_px: int = 600, grid: 
         fig.tight_layout()
         canvas.draw()
         rgba = np.asarray(canvas.buffer_rgba())
-        frames.append(Image.fromarray(rgba[:, :, :3].copy()).convert("P", palette=Image.ADAPTIVE))
+        frames.append(Image.fromarray(rgba[:, :, :3].copy()).convert("P", palette=Image.Palette.ADAPTIVE))
     fig.clf()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

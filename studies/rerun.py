@@ -36,7 +36,7 @@ def compare(stored: dict[str, Any], new: dict[str, Any]) -> list[str]:
         return [f"status: {new.get('error')}"]
     if "episode" in stored and "episode" in new:
         ra, rb = stored["episode"]["record"], new["episode"]["record"]
-        diff += [k for k in RECORD_ARRAYS + ("controls", "plans") if not _same_arrays(ra[k], rb[k])]
+        diff += [k for k in (*RECORD_ARRAYS, "controls", "plans") if not _same_arrays(ra[k], rb[k])]
     return diff
 
 

@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 
-from escortopt.params import METHODS, ConfigError
+from escortopt.methods import METHODS
+from escortopt.params import ConfigError
 
 from .files import check_output_dir, check_store, store_lock
 from .store import ResultStore

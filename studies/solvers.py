@@ -115,7 +115,8 @@ def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed
         plan = s.finish()
         ok, status, U = bool(plan.stats.success), str(plan.stats.status), plan.controls
     except Exception as exc:  # a failure is data
-        ok, status, U = False, f"{type(exc).__name__}: {exc}", np.zeros((cfg.planner.horizon, models[problem["robot"]].nu))
+        U = np.zeros((cfg.planner.horizon, models[problem["robot"]].nu))
+        ok, status = False, f"{type(exc).__name__}: {exc}"
     elapsed = time.perf_counter() - t0
     return {"solver": solver if samples is None else f"cem-{samples}", "family": solver,
             "samples": samples, "success": ok, "status": status, "time_s": elapsed,
@@ -226,10 +227,10 @@ def format_closed_loop(summary, pairs) -> str:
          "planning time per robot-step"],
         [[r["method"], r["solver"], r["envs"], rate_ci(r, "failure"),
           f"{r['reach_rate']:.2f}", r["solver_failures"], f"{r['plan_time_median_ms']:.0f} ms"] for r in summary])
-    lines += [""] + markdown_table(
+    lines += ["", *markdown_table(
         ["method", "solver vs cem", "envs", "only cem failed", "only solver failed", "McNemar p"],
         [[r["method"], r["solver"], r["envs"], r["only_cem_failed"], r["only_solver_failed"],
-          f"{r['p_mcnemar']:.3g}"] for r in pairs])
+          f"{r['p_mcnemar']:.3g}"] for r in pairs])]
     return "\n".join(lines)
 
 

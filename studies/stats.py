@@ -32,7 +32,7 @@ def mcnemar_exact(a: list[bool], b: list[bool]) -> dict[str, float]:
         raise ValueError("paired outcomes must have the same length")
     from scipy.stats import binomtest
 
-    n10 = sum(x and not y for x, y in zip(a, b))
-    n01 = sum(y and not x for x, y in zip(a, b))
+    n10 = sum(x and not y for x, y in zip(a, b, strict=True))
+    n01 = sum(y and not x for x, y in zip(a, b, strict=True))
     p = 1.0 if n01 + n10 == 0 else binomtest(n10, n01 + n10, 0.5).pvalue
     return {"n10": n10, "n01": n01, "p": float(p)}

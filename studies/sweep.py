@@ -35,10 +35,11 @@ import os
 import tempfile
 import time
 import traceback
+from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -61,8 +62,9 @@ def set_field(cfg: Config, dotted: str, value: Any) -> Config:
     if len(parts) == 1:
         return cfg.replace(**{parts[0]: value})
 
-    def put(obj, names: list[str]):
-        if not dataclasses.is_dataclass(obj) or names[0] not in {f.name for f in dataclasses.fields(obj)}:
+    def put(obj: Any, names: list[str]) -> Any:
+        if (not dataclasses.is_dataclass(obj) or isinstance(obj, type)
+                or names[0] not in {f.name for f in dataclasses.fields(obj)}):
             raise ConfigError(f"grid axis {dotted!r} must name a field ('field', 'section.field' or "
                               f"'section.table.field'); no {names[0]!r} there")
         if len(names) == 1:
@@ -118,7 +120,7 @@ class Study:
         names = list(self.axes)
         specs: dict[str, RunSpec] = {}
         for values in itertools.product(*(self.axes[n] for n in names)):
-            point = dict(zip(names, values))
+            point = dict(zip(names, values, strict=True))
             solver = point.pop("solver", self.solver)
             if point.get("method") == "blind":
                 point["escorts"] = 0  # blind has no escorts: one run per environment
@@ -238,6 +240,7 @@ def execute(specs: Iterable[RunSpec], store: ResultStore, *, workers: int = 2, e
 
     try:
         if engine == "dask":
+            assert address is not None  # checked above
             client, executor = _dask_executor(address)
             try:
                 _drain(executor, todo, record, worker_fn)

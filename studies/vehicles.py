@@ -135,12 +135,12 @@ def format_tables(summary, pairs, open_summary=None) -> str:
           seconds(r["time_to_goal_median"]),
           f"{r['pa_speed_mean']:.2f}, {r['pa_speed_min']:.2f} m/s", r["slowed"],
           f"{r['plan_time_median_ms']:.1f} ms"] for r in summary])
-    lines += [""] + markdown_table(
+    lines += ["", *markdown_table(
         ["escorts", "method", "envs", "unicycle failed", "bicycle failed", "only unicycle", "only bicycle",
          "McNemar p", "both reached", "bicycle's extra time (median)"],
         [[r["escorts"], r["method"], r["envs"], r["unicycle_failures"], r["bicycle_failures"],
           r["only_unicycle_failed"], r["only_bicycle_failed"], f"{r['p_mcnemar']:.3g}", r["both_reached"],
-          f"{r['median_extra_time_s']:+.0f} s" if r["median_extra_time_s"] is not None else "-"] for r in pairs])
+          f"{r['median_extra_time_s']:+.0f} s" if r["median_extra_time_s"] is not None else "-"] for r in pairs])]
     if open_summary:
         from .solvers import format_open_loop  # the solver study's open-loop table
 

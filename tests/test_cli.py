@@ -44,7 +44,7 @@ def test_run_writes_episode_json_png_and_gif(tmp_path, tiny_config, capsys):
     (["run", "--seed", "-3"], "seed"),
 ])
 def test_bad_input_exits_2_with_a_message(args, field, tmp_path, capsys):
-    assert main(args + ["--out", str(tmp_path / "o")]) == 2
+    assert main([*args, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"error: {field}")
     assert not (tmp_path / "o" / "episode.json").exists()

@@ -130,7 +130,7 @@ OUT_CASES = {
 }
 OUT_COMMANDS = {
     "run": ["run", "--quiet", "--out"],
-    "fig3": FIG3 + ["--out"],
+    "fig3": [*FIG3, "--out"],
     "solvers": ["study", "solvers", "--quiet", "--out"],
     "calibrate": ["calibrate", "--seeds", "1", "--out"],
     "export": ["export", "--out"],
@@ -187,7 +187,7 @@ def test_resuming_a_store_of_another_study_is_refused(case, tmp_path, capsys, no
     make(out)
     store = out / "results.jsonl"
     before = store.read_bytes() if store.is_file() else None
-    assert main(FIG3 + ["--config", str(tiny), "--out", str(out), "--resume"]) == 2
+    assert main([*FIG3, "--config", str(tiny), "--out", str(out), "--resume"]) == 2
     assert reason in one_error_line(capsys, f"{store}: not a store of study 'fig3'")
     assert (store.read_bytes() if store.is_file() else None) == before  # not repaired, not touched
 
@@ -196,14 +196,14 @@ def test_resuming_a_store_of_this_study_with_a_torn_last_line_is_accepted(tmp_pa
     out = tmp_path / "out"
     _store(out, _rec("fig3") + b'{"key": "k2", "st')
     monkeypatch.setattr(runner, "execute", functools.partial(sweep.execute, worker_fn=sweep_helpers.instant))
-    assert main(FIG3 + ["--config", str(tiny), "--out", str(out), "--resume"]) == 0
+    assert main([*FIG3, "--config", str(tiny), "--out", str(out), "--resume"]) == 0
     assert len(ResultStore(out / "results.jsonl").records()) == 3  # the torn line repaired, two runs added
 
 
 def test_fresh_refuses_to_discard_a_directory(tmp_path, capsys, no_work, tiny):
     out = tmp_path / "out"
     (out / "results.jsonl").mkdir(parents=True)
-    assert main(FIG3 + ["--config", str(tiny), "--out", str(out), "--fresh"]) == 2
+    assert main([*FIG3, "--config", str(tiny), "--out", str(out), "--fresh"]) == 2
     one_error_line(capsys, out / "results.jsonl")
     assert (out / "results.jsonl").is_dir()
 
@@ -229,7 +229,7 @@ def test_a_second_sweep_on_a_locked_store_refuses(flags, tmp_path, capsys, no_wo
     ResultStore(out / "results.jsonl").append({"key": "k1", "study": "fig3", "status": "ok"})
     before = (out / "results.jsonl").read_bytes()
     try:
-        assert main(FIG3 + ["--config", str(tiny), "--out", str(out)] + flags) == 2
+        assert main([*FIG3, "--config", str(tiny), "--out", str(out), *flags]) == 2
         assert "another sweep is running" in one_error_line(capsys, out / "results.jsonl")
         assert (out / "results.jsonl").read_bytes() == before  # --fresh did not discard it
         # the solver study refuses before its open-loop part too
@@ -263,7 +263,7 @@ def test_the_lock_is_held_for_the_whole_sweep_and_released_after(tmp_path, monke
         return sweep.execute(specs, store, **kw, worker_fn=sweep_helpers.instant)
 
     monkeypatch.setattr(runner, "execute", execute)
-    assert main(FIG3 + ["--config", str(tiny), "--out", str(out)]) == 0
+    assert main([*FIG3, "--config", str(tiny), "--out", str(out)]) == 0
     assert seen == [2]
     os.close(_hold_lock(out))  # released: a later sweep may take it
 
@@ -299,7 +299,7 @@ def test_a_full_disk_stops_the_sweep_with_one_line_and_no_torn_record(tmp_path, 
     assert not (out / "runs.csv").exists()
     # space freed: --resume runs the rest, each run recorded once
     monkeypatch.setattr(studies.store, "_write_all", real)
-    assert main(args + ["--resume"]) == 0
+    assert main([*args, "--resume"]) == 0
     keys = [r["key"] for r in ResultStore(store).records()]
     assert len(keys) == len(set(keys)) == 6 and "2 already done" in capsys.readouterr().out
 

@@ -26,7 +26,7 @@ DETERMINISTIC = ("key", "status", "tags", "seed", "outcome", "time_to_goal", "mi
 
 
 def _essence(records):
-    return sorted((tuple(json.dumps(r.get(k), sort_keys=True) for k in DETERMINISTIC) for r in records))
+    return sorted(tuple(json.dumps(r.get(k), sort_keys=True) for k in DETERMINISTIC) for r in records)
 
 
 def tiny_study(envs=2, methods=("blind", "se"), escorts=(1,)):
@@ -71,7 +71,7 @@ def test_errors_are_recorded_and_the_sweep_goes_on(tmp_path):
     bad = specs[0]
     broken = type(bad)(bad.key, bad.study, bad.tags, {**bad.config, "planner": {**bad.config["planner"], "horizon": 0}})
     store = ResultStore(tmp_path / "r.jsonl")
-    counts = execute([broken] + specs[1:], store, workers=2, progress=False)
+    counts = execute([broken, *specs[1:]], store, workers=2, progress=False)
     recs = store.latest()
     assert counts["error"] == 1 and counts["ok"] == len(specs) - 1
     assert recs[bad.key]["status"] == "error" and "planner.horizon" in recs[bad.key]["error"]
@@ -113,8 +113,8 @@ def test_killed_sweep_resumes_to_exactly_the_uninterrupted_records(tmp_path):
     base = [sys.executable, "-m", "studies.cli", "study", "fig3", "--envs", "8", "--escorts", "1",
             "--methods", "blind,se", "--config", str(cfg), "--quiet", "--workers", "2"]
     full, cut = tmp_path / "full", tmp_path / "cut"
-    subprocess.run(base + ["--out", str(full)], check=True, capture_output=True)
-    proc = subprocess.Popen(base + ["--out", str(cut)], start_new_session=True,
+    subprocess.run([*base, "--out", str(full)], check=True, capture_output=True)
+    proc = subprocess.Popen([*base, "--out", str(cut)], start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     results = cut / "results.jsonl"
     deadline = time.time() + 120
@@ -124,7 +124,7 @@ def test_killed_sweep_resumes_to_exactly_the_uninterrupted_records(tmp_path):
     proc.wait()
     n_cut = results.read_text().count("\n")
     assert 2 <= n_cut < 16, "the sweep was killed mid-way"
-    subprocess.run(base + ["--out", str(cut), "--resume"], check=True, capture_output=True)
+    subprocess.run([*base, "--out", str(cut), "--resume"], check=True, capture_output=True)
     a = ResultStore(full / "results.jsonl").latest().values()
     b = ResultStore(cut / "results.jsonl").latest().values()
     assert len(a) == 16 and _essence(a) == _essence(b)
