@@ -11,7 +11,7 @@ Frozen dataclasses, one per concern, gathered in :class:`Config`:
 * :class:`Planner`  -- Dec-CEM settings and the reward estimator.
 * :class:`Comms`    -- the communication channel (delay, loss, range, blackout).
 * :class:`Solvers`  -- the other solvers' settings (``[solvers.ipopt]``, ``[solvers.scp]``,
-  ``[solvers.cma_es]``).
+  ``[solvers.cma_es]``, ``[solvers.icem]``, ``[solvers.mppi]``, ``[solvers.predictive_sampling]``).
 
 Values the paper gives are marked *paper*; every other value is a choice (SPEC section 5)
 with its reason next to it.  Every field is validated when the dataclass is built, so a
@@ -546,6 +546,118 @@ class CmaEs:
         _in_range("solvers.cma_es.tolfun", self.tolfun, 0, 1e6)
 
 
+SAMPLER_ACTIONS = ("best", "mean")
+
+
+@dataclass(frozen=True)
+class Icem:
+    """iCEM (solvers.icem; Pinneri et al. 2020): CEM with colored noise, a decaying
+    population, kept and shifted elites, momentum and the best sample executed.  The
+    defaults are the paper's except where a field says otherwise."""
+
+    samples: int = 200
+    """Population of the first iteration of a step. Chosen: Dec-CEM's planner.samples, so
+    the two start every step from populations of the same size."""
+    elites: int = 10
+    """Best samples the Gaussian is refitted to (paper: 10)."""
+    iterations: int = 3
+    """Iterations per communication round (paper: 3 per step)."""
+    decay: float = 1.25
+    """gamma: each iteration's population is the previous one divided by this, and never
+    below 2 x elites (paper: 1.25): the population follows the shrinking std."""
+    keep_fraction: float = 0.3
+    """xi: the fraction of the elites carried into the next iteration and, shifted by one
+    step, into the next step's first iteration (paper: 0.3; all of them would collapse the
+    variance of the first iteration)."""
+    keep_elites: bool = True
+    """Carry the best keep_fraction of an iteration's elites into the next (paper: on)."""
+    shift_elites: bool = True
+    """Carry the best keep_fraction of a step's final elites into the next step's first
+    iteration, advanced by one step with a fresh last control (paper: on)."""
+    momentum: float = 0.1
+    """alpha: the refitted mean and std keep this weight of their previous values (paper: 0.1)."""
+    beta: float = 2.0
+    """Exponent of the noise's power spectrum 1/f^beta along the horizon (0: white).
+    Chosen: the paper's range for low-frequency control is 2-3.5, and turn-rate and
+    steering plans are low-frequency; 2 is brown noise."""
+    init_std: float = 0.5
+    """Standard deviation every step starts from, as a fraction of each control's
+    half-range (paper: 0.5)."""
+    add_mean: bool = True
+    """Put the mean among the samples of every round's last iteration (paper: on, last
+    iteration only), so the distribution broadcast has been scored."""
+    action: str = "best"
+    """Plan executed: 'best' (the best sample of the last iteration, paper) or 'mean' (the
+    Gaussian's mean, as Dec-CEM's default)."""
+
+    def __post_init__(self) -> None:
+        _integer("solvers.icem.samples", self.samples, 2, 1_000_000)
+        _integer("solvers.icem.elites", self.elites, 1, 100_000)
+        if 2 * self.elites > self.samples:
+            raise ConfigError(f"solvers.icem.samples must be at least 2 x elites = {2 * self.elites}, "
+                              f"got {self.samples}")
+        _integer("solvers.icem.iterations", self.iterations, 1, 10_000)
+        _in_range("solvers.icem.decay", self.decay, 1, 100)
+        _in_range("solvers.icem.keep_fraction", self.keep_fraction, 0, 1)
+        _in_range("solvers.icem.momentum", self.momentum, 0, 1, hi_open=True)
+        _in_range("solvers.icem.beta", self.beta, 0, 10)
+        _in_range("solvers.icem.init_std", self.init_std, 0, 1e6, lo_open=True)
+        for name in ("keep_elites", "shift_elites", "add_mean"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"solvers.icem.{name} must be true or false, got {getattr(self, name)!r}")
+        if self.action not in SAMPLER_ACTIONS:
+            raise ConfigError(f"solvers.icem.action must be one of {SAMPLER_ACTIONS}, got {self.action!r}")
+
+
+@dataclass(frozen=True)
+class Mppi:
+    """MPPI (solvers.mppi; Williams et al. 2017, as pytorch_mppi does it)."""
+
+    samples: int = 200
+    """Perturbed plans per iteration. Chosen with iterations: Dec-CEM's budget per round
+    (planner.samples x iterations), so the solvers compare at one budget."""
+    iterations: int = 5
+    """Iterations per communication round, each from the plan the last one updated."""
+    temperature: float = 1.0
+    """lambda, in nats of reward: a sample 1 x lambda worse than the best weighs 1/e as
+    much (pytorch_mppi's default 1; the rewards are log-probabilities)."""
+    noise: float = 0.5
+    """Standard deviation of the perturbations, as a fraction of each control's half-range.
+    Chosen: planner.init_std, the spread Dec-CEM starts every step from."""
+    control_cost: float = 1.0
+    """Weight of the control-cost term lambda (U - neutral)^T Sigma^-1 eps in the cost, as
+    a multiple of it: 1 is Williams et al.'s and pytorch_mppi's (the plan then tends to
+    the mean of N(neutral, Sigma) reweighted by exp(reward / lambda), pulled towards the
+    neutral control); 0 drops it (the weighted mean's fixed point is the reward's optimum);
+    in between is Williams et al.'s later (1 - alpha)."""
+
+    def __post_init__(self) -> None:
+        _integer("solvers.mppi.samples", self.samples, 1, 1_000_000)
+        _integer("solvers.mppi.iterations", self.iterations, 1, 10_000)
+        _in_range("solvers.mppi.temperature", self.temperature, 0, 1e9, lo_open=True)
+        _in_range("solvers.mppi.noise", self.noise, 0, 1e6, lo_open=True)
+        _in_range("solvers.mppi.control_cost", self.control_cost, 0, 1e6)
+
+
+@dataclass(frozen=True)
+class PredictiveSampling:
+    """Predictive sampling (solvers.predictive_sampling; MuJoCo MPC's default planner)."""
+
+    samples: int = 200
+    """Plans scored per iteration: the nominal and samples - 1 noisy copies. Chosen with
+    iterations: Dec-CEM's budget per round (planner.samples x iterations)."""
+    iterations: int = 5
+    """Iterations per communication round, each from the best plan of the last."""
+    noise: float = 0.1
+    """Standard deviation of the copies' noise, as a fraction of each control's half-range
+    (MuJoCo MPC's default sampling_exploration, 0.1 of the half-range)."""
+
+    def __post_init__(self) -> None:
+        _integer("solvers.predictive_sampling.samples", self.samples, 2, 1_000_000)
+        _integer("solvers.predictive_sampling.iterations", self.iterations, 1, 10_000)
+        _in_range("solvers.predictive_sampling.noise", self.noise, 0, 1e6, lo_open=True)
+
+
 @dataclass(frozen=True)
 class Solvers:
     """Settings of the solvers other than Dec-CEM (whose settings are [planner])."""
@@ -556,9 +668,15 @@ class Solvers:
     """[solvers.scp]: sequential convex programming."""
     cma_es: CmaEs = field(default_factory=CmaEs)
     """[solvers.cma_es]: CMA-ES."""
+    icem: Icem = field(default_factory=Icem)
+    """[solvers.icem]: iCEM."""
+    mppi: Mppi = field(default_factory=Mppi)
+    """[solvers.mppi]: MPPI."""
+    predictive_sampling: PredictiveSampling = field(default_factory=PredictiveSampling)
+    """[solvers.predictive_sampling]: predictive sampling."""
 
     def __post_init__(self) -> None:
-        for name, cls in (("ipopt", Ipopt), ("scp", Scp), ("cma_es", CmaEs)):
+        for name, cls in _SUBSECTIONS[Solvers].items():
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"solvers.{name} must be a table, got {getattr(self, name)!r}")
 
@@ -624,8 +742,9 @@ class Config:
 _SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor, "task": Task,
              "planner": Planner, "comms": Comms, "solvers": Solvers}
 _SUBSECTIONS: dict[type, dict[str, type]] = {Robots: {"pa": Robot, "ea": Robot},
-                                              Solvers: {"ipopt": Ipopt, "scp": Scp, "cma_es": CmaEs}}
-"""Tables inside a section: [robots.pa] and [robots.ea]."""
+                                              Solvers: {"ipopt": Ipopt, "scp": Scp, "cma_es": CmaEs, "icem": Icem,
+                                                        "mppi": Mppi, "predictive_sampling": PredictiveSampling}}
+"""Tables inside a section: [robots.pa] and [robots.ea], [solvers.ipopt], ..."""
 
 _LEGACY_DYNAMICS = {"pa_speed": ("pa", "speed"), "ea_speed": ("ea", "speed"), "u_max": (("pa", "ea"), "u_max")}
 """Fields of [dynamics] before the robot models were a choice, and where they live now."""
