@@ -155,3 +155,68 @@ def clipped_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray
     Z = _normals(rng, n * mean.size, None).reshape(n, mean.size)
     _affine_clip(Z, mean.reshape(-1), std.reshape(-1), lo, hi)
     return Z.reshape((n, *shape))
+
+
+def colored_scales(beta: float, n: int) -> tuple[np.ndarray, float]:
+    """The amplitude of each rfft frequency of a length-n series with power spectrum
+    1/f^beta (the zero frequency at the lowest, 1/n, as Timmer and Koenig's), and the
+    series' standard deviation before normalising (colorednoise's ``sigma``)."""
+    f = np.fft.rfftfreq(n)
+    f[0] = 1.0 / n
+    s = f ** (-beta / 2.0)
+    w = s[1:].copy()
+    w[-1] *= (1 + n % 2) / 2.0  # the Nyquist frequency (even n) counts once
+    return s, 2.0 * float(np.sqrt(np.sum(w**2))) / n
+
+
+def colored_from_white(beta: float, n: int, real: np.ndarray, imag: np.ndarray) -> np.ndarray:
+    """Gaussian noise of unit variance with power spectrum 1/f^beta along the last axis
+    (length n), from standard normals ``real`` and ``imag`` (..., n // 2 + 1): each
+    frequency's real and imaginary part (Timmer and Koenig 1995; the same arithmetic as
+    the ``colorednoise`` package's ``powerlaw_psd_gaussian`` with fmin = 0)."""
+    s, sigma = colored_scales(beta, n)
+    sr, si = real * s, imag * s
+    if n % 2 == 0:  # the Nyquist coefficient of an even length is real
+        si[..., -1] = 0.0
+        sr[..., -1] *= np.sqrt(2.0)
+    si[..., 0] = 0.0  # so is the mean's
+    sr[..., 0] *= np.sqrt(2.0)
+    return np.fft.irfft(sr + 1j * si, n=n, axis=-1) / sigma
+
+
+def colored_variance(beta: float, n: int) -> float:
+    """The variance of every step of :func:`colored_noise` of length n: 1 plus the zero
+    frequency's share, which the normalisation leaves out (as colorednoise's does):
+    1 + s_0^2 / (2 sum_{f>0} w_f^2), e.g. 1.36 for beta = 2 over 8 steps."""
+    if beta == 0 or n < 2:
+        return 1.0
+    s, sigma = colored_scales(beta, n)
+    return 1.0 + 2.0 * s[0] ** 2 / (n * sigma) ** 2
+
+
+def colored_noise(rng: np.random.Generator, beta: float, shape) -> np.ndarray:
+    """Gaussian noise of the given shape, zero mean, correlated along the LAST axis with
+    power spectrum 1/f^beta (0: white, 1: pink, 2: brown), normalised as the
+    ``colorednoise`` package does (so as iCEM's reference code samples: each step's
+    variance is :func:`colored_variance`, slightly above 1); the white normals are this
+    module's ziggurat draws.  A series of length 1 is white."""
+    shape = tuple(int(d) for d in np.atleast_1d(shape))
+    n = shape[-1]
+    if beta == 0 or n < 2:
+        return standard_normal(rng, shape)
+    half = (*shape[:-1], n // 2 + 1)
+    return colored_from_white(beta, n, standard_normal(rng, half), standard_normal(rng, half))
+
+
+def clipped_colored_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray, n: int, lower, upper,
+                             beta: float) -> np.ndarray:
+    """n samples (n, T, nu) of mean + std x noise, clipped to [lower, upper], the noise
+    of each control correlated over the T steps with power spectrum 1/f^beta
+    (:func:`colored_noise`); beta = 0 is :func:`clipped_gaussian`'s distribution."""
+    mean, std = np.asarray(mean, dtype=float), np.asarray(std, dtype=float)
+    T, nu = mean.shape
+    lo = np.ascontiguousarray(np.broadcast_to(np.asarray(lower, dtype=float), mean.shape)).reshape(-1)
+    hi = np.ascontiguousarray(np.broadcast_to(np.asarray(upper, dtype=float), mean.shape)).reshape(-1)
+    Z = np.ascontiguousarray(colored_noise(rng, beta, (n, nu, T)).transpose(0, 2, 1)).reshape(n, T * nu)
+    _affine_clip(Z, mean.reshape(-1), std.reshape(-1), lo, hi)
+    return Z.reshape(n, T, nu)
