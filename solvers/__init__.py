@@ -6,12 +6,13 @@ them only through the communication channel.  :class:`DecCEM` is the paper's pla
 :class:`CentralisedIpopt` plans every robot in one IPOPT problem, as a baseline.
 """
 
-from . import cma_es, hybrid, ipopt_mpc, scp  # noqa: F401  (registers the solvers)
+from . import cma_es, hybrid, ipopt_mpc, samplers, scp  # noqa: F401  (registers the solvers)
 from .base import SOLVERS, PlanStats, RobotPlan, RobotSolver, make_solver, parse_solver_spec, register
 from .cem import CEMSolver, GaussianCEM, cem_maximise
 from .dec_cem import DecCEM
 from .joint import CentralisedIpopt
 from .processes import ProcessTeam
+from .samplers import ICEMSolver, MPPISolver, PredictiveSamplingSolver
 from .team import DecentralisedTeam, RobotAgent
 
 CENTRALISED = CentralisedIpopt.name
@@ -32,7 +33,10 @@ __all__ = [
     "DecCEM",
     "DecentralisedTeam",
     "GaussianCEM",
+    "ICEMSolver",
+    "MPPISolver",
     "PlanStats",
+    "PredictiveSamplingSolver",
     "ProcessTeam",
     "RobotAgent",
     "RobotPlan",
