@@ -94,13 +94,15 @@ class ResultStore:
 def current_key(record: dict[str, Any]) -> str:
     """The key of a stored record's run as :func:`studies.sweep.run_key` computes it now.
 
-    A record's key hashes its full configuration; a record written before ``[robots]``
-    and ``[solvers]`` existed (escortopt 0.1) holds a configuration without them, which
-    :meth:`~escortopt.params.Config.from_dict` reads as the run it was (unicycles, the
-    default solver settings).  Its key is recomputed from that reading, so ``--resume``
-    and the studies' summaries find the run under the key a new spec of it has."""
+    A record's key hashes its full configuration, and the configuration grows: a record
+    written before a section existed (``[robots]`` and ``[solvers]`` in escortopt 0.2, a
+    sampler's settings later) holds a configuration without it, which
+    :meth:`~escortopt.params.Config.from_dict` reads as the run it was (a missing field
+    takes its default, which keeps the earlier behaviour).  The key is recomputed from that
+    reading, so ``--resume`` and the studies' summaries find the run under the key a new
+    spec of it has; a configuration this version cannot read keeps its stored key."""
     config = record.get("config")
-    if not isinstance(config, dict) or ("robots" in config and "solvers" in config):
+    if not isinstance(config, dict):
         return record["key"]
     from escortopt.params import Config
 
@@ -108,7 +110,7 @@ def current_key(record: dict[str, Any]) -> str:
 
     try:
         upgraded = Config.from_dict(config).to_dict()
-    except ValueError:  # not a configuration this version can read: keep its own key
+    except ValueError:
         return record["key"]
     return run_key(upgraded, record.get("solver"), "episode" in record)
 
