@@ -706,7 +706,7 @@ class Config:
     comms: Comms = field(default_factory=Comms)
     """The communication channel (delay, loss, range, blackout)."""
     solvers: Solvers = field(default_factory=Solvers)
-    """The gradient solvers' and CMA-ES's settings."""
+    """The settings of every solver but Dec-CEM (whose are [planner])."""
 
     def __post_init__(self) -> None:
         for name, cls in _SECTIONS.items():
