@@ -36,7 +36,7 @@ bench: $(STAMP)
 calibrate: $(STAMP)
 	$(BIN)/escortopt calibrate --resume
 
-# every study at full size and its figure (about 25 min on 2 cores); --resume continues a cut run
+# every study at full size and its figure (about 35 min on 2 cores); --resume continues a cut run
 figures: $(STAMP)
 	$(BIN)/escortopt study fig3 --full --out paper_figs/results/fig3 --resume
 	$(BIN)/escortopt study fig4 --out paper_figs/results/fig4 --resume
@@ -47,12 +47,15 @@ figures: $(STAMP)
 	gzip -kf paper_figs/results/comms/results.jsonl
 	$(BIN)/escortopt study vehicles --full --out paper_figs/results/vehicles --resume
 	gzip -kf paper_figs/results/vehicles/results.jsonl
+	$(BIN)/escortopt study samplers --full --out paper_figs/results/samplers --resume
+	gzip -kf paper_figs/results/samplers/results.jsonl
 	$(BIN)/python paper_figs/fig3.py
 	$(BIN)/python paper_figs/fig4.py
 	$(BIN)/python paper_figs/estimators.py
 	$(BIN)/python paper_figs/solvers.py
 	$(BIN)/python paper_figs/comms.py
 	$(BIN)/python paper_figs/vehicles.py
+	$(BIN)/python paper_figs/samplers.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis .mypy_cache .ruff_cache build *.egg-info

@@ -105,13 +105,18 @@ def with_backend(ctx: PlanningContext, backend: str) -> PlanningContext:
     return replace(ctx, config=ctx.config.replace(planner=replace(ctx.config.planner, backend=backend)))
 
 
-def step_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
-    """Wall times of repeated Dec-CEM replanning steps on one problem."""
-    from solvers import DecCEM
+def step_seconds(ctx: PlanningContext, repeats: int, solver: str = "cem") -> list[float]:
+    """Wall times of repeated team replanning steps on one problem, every robot planning
+    with ``solver`` (Dec-CEM by default)."""
+    from solvers import DecentralisedTeam
 
-    planner = DecCEM()
+    planner = DecentralisedTeam(solver)
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
     return _timed(lambda: planner.plan(ctx), repeats)
+
+
+SAMPLERS = ("icem", "mppi", "predictive-sampling")
+"""The sampling planners timed beside Dec-CEM, each at its configured budget."""
 
 
 def custom_robot() -> Robot | None:
@@ -355,15 +360,22 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     results["figures"].append(_row("dec_cem_step", "ms", "1 PA + 3 EAs, K=500, 10 iterations (2 rounds x 5), "
                                    "T=20, N=20, SE", [1e3 * v for v in fast], [1e3 * v for v in slow]))
     bike = step_seconds(bench_context(pa=Robot(model="bicycle")), repeats)
+    for name in SAMPLERS:
+        own = step_seconds(ctx, repeats, name)
+        budget = getattr(ctx.config.solvers, name.replace("-", "_"))
+        results["figures"].append(_row(f"step_{name.replace('-', '_')}", "ms",
+                                       f"the same team step with {name} on every robot ({budget.samples} samples x "
+                                       f"{budget.iterations} iterations a round)", [1e3 * v for v in own]))
+        results["figures"][-1]["ratio_vs_step"] = statistics.median(own) / statistics.median(fast)
     results["figures"].append(_row("dec_cem_step_bicycle", "ms", "the same with a bicycle PA",
                                    [1e3 * v for v in bike]))
-    results["figures"][-1]["ratio_vs_unicycle"] = statistics.median(bike) / statistics.median(fast)
+    results["figures"][-1]["ratio_vs_step"] = statistics.median(bike) / statistics.median(fast)
     custom = custom_robot()
     if custom is not None:
         own = step_seconds(bench_context(pa=custom), max(3, repeats // 3))
         results["figures"].append(_row("dec_cem_step_casadi_pa", "ms", "the same with the PA given only as a "
                                        "CasADi step (examples/custom_robot.py)", [1e3 * v for v in own]))
-        results["figures"][-1]["ratio_vs_unicycle"] = statistics.median(own) / statistics.median(fast)
+        results["figures"][-1]["ratio_vs_step"] = statistics.median(own) / statistics.median(fast)
     ctx_pa = bench_context(escorts=1, samples=1000)
     terms = 1000 * 20 * len(ctx_pa.belief.info) / 1e6
     fast = pa_reward_seconds(ctx_pa, repeats * 4)
@@ -387,7 +399,7 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     print(f"{'figure':<22}{'median':>9}{'min':>9}{'max':>9}  {'unit':<8}{'numpy':>9}{'ratio':>7}  setting")
     for f in results["figures"]:
         base = (f"{f['numpy_median']:>9.2f}{f['ratio_vs_numpy']:>6.1f}x" if "numpy_median" in f else
-                f"{'':>9}{f['ratio_vs_unicycle']:>6.2f}u" if "ratio_vs_unicycle" in f else
+                f"{'':>9}{f['ratio_vs_step']:>6.2f}u" if "ratio_vs_step" in f else
                 f"{'':>9}{f['ratio_vs_planning']:>6.2f}p" if "ratio_vs_planning" in f else " " * 16)
         print(f"{f['figure']:<22}{f['median']:>9.2f}{f['min']:>9.2f}{f['max']:>9.2f}  {f['unit']:<8}{base}  "
               f"{f['setting']}")
@@ -419,7 +431,7 @@ def markdown(results: dict) -> str:
              "|---|---|---|---|---|---|---|"]
     for f in results["figures"]:
         ref = (f"{f['numpy_median']:.1f} | {f['ratio_vs_numpy']:.1f}x" if "numpy_median" in f else
-               f"- | {f['ratio_vs_unicycle']:.2f}x the unicycle step" if "ratio_vs_unicycle" in f else
+               f"- | {f['ratio_vs_step']:.2f}x dec_cem_step" if "ratio_vs_step" in f else
                f"- | {f['ratio_vs_planning']:.2f}x the episode's planning time" if "ratio_vs_planning" in f
                else "- | -")
         lines.append(f"| {f['figure']} ({f['setting']}) | {f['median']:.1f} | {f['min']:.1f} | {f['max']:.1f} | "

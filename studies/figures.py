@@ -214,3 +214,39 @@ def draw_vehicles(summary: list[dict[str, Any]], path) -> Path:
     fig.suptitle(f"Bicycle PA against unicycle PA, unicycle escorts ({n} environments per cell)")
     fig.tight_layout()
     return _save(fig, path)
+
+
+SAMPLER_STYLE = {"cem": ("#2ca02c", "o"), "icem": ("#9467bd", "s"), "mppi": ("#1f77b4", "^"),
+                 "predictive-sampling": ("#ff7f0e", "D")}
+
+
+def draw_samplers(summary: list[dict[str, Any]], path) -> Path:
+    """Failure rate (Wilson 95% intervals) against planning time per robot-step, one panel
+    per method and team size; each sampler's default budget filled, its low budget hollow."""
+    panels = sorted({(r["method"], r["escorts"]) for r in summary}, key=lambda p: (p[0] != "se", p[1]))
+    fig = Figure(figsize=(3.4 * max(1, len(panels) // 2 or 1), 6.4 if len(panels) > 3 else 3.4))
+    rows = 2 if len(panels) > 3 else 1
+    axes = np.atleast_1d(fig.subplots(rows, (len(panels) + rows - 1) // rows, squeeze=False)).ravel()
+    for ax, (method, escorts) in zip(axes, panels, strict=False):
+        for r in (r for r in summary if (r["method"], r["escorts"]) == (method, escorts)):
+            colour, marker = SAMPLER_STYLE.get(r["solver"], ("black", "o"))
+            low = r["cell"].endswith("-low")
+            err = [[max(0.0, r["failure_rate"] - r["failure_lo"])], [max(0.0, r["failure_hi"] - r["failure_rate"])]]
+            ax.errorbar(r["plan_time_median_ms"], r["failure_rate"], yerr=err, fmt=marker, color=colour,
+                        mfc="white" if low else colour, ms=7, capsize=2,
+                        label=r["cell"] if (method, escorts) == panels[0] else None)
+        ax.set_title(f"{METHOD_STYLE.get(method, (method,))[0]}, {escorts} escort{'s' if escorts > 1 else ''}",
+                     fontsize=9)
+        ax.set_xlabel("planning time per robot-step [ms]", fontsize=8)
+        ax.set_ylabel("PA failure rate", fontsize=8)
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+    for ax in axes[len(panels):]:
+        ax.set_visible(False)
+    if panels:
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=4, fontsize=8)
+    n = max((r["envs"] for r in summary), default=0)
+    fig.suptitle(f"Sampling planners against Dec-CEM ({n} environments per point; hollow: the low budget)")
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    return _save(fig, path)

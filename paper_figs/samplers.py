@@ -1,0 +1,34 @@
+"""Draw the samplers figure (icem, mppi, predictive-sampling against Dec-CEM) from the stored study.
+
+    python paper_figs/samplers.py [paper_figs/results/samplers] [--out paper_figs/samplers.png]
+
+Reads the study's result store (written by ``escortopt study samplers``); never solves.
+Prints the tables of docs/solvers.md.
+"""
+
+import argparse
+from pathlib import Path
+
+from studies.figures import draw_samplers
+from studies.samplers import NAME, format_tables, summarise
+from studies.store import ResultStore, stored_results
+
+HERE = Path(__file__).resolve().parent
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("study", nargs="?", type=Path, default=HERE / "results" / NAME)
+    parser.add_argument("--out", type=Path, default=HERE / "samplers.png")
+    args = parser.parse_args()
+    store = stored_results(args.study)
+    records = [r for r in ResultStore(store).latest().values() if r.get("study") == NAME]
+    if not records:
+        raise SystemExit(f"error: no {NAME} records in {store}")
+    summary, pairs = summarise(records)
+    print(format_tables(summary, pairs))
+    print(f"wrote {draw_samplers(summary, args.out)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,135 @@
+"""``escortopt study samplers``: the sampling planners against Dec-CEM, closed loop.
+
+On the Fig. 3 environments (``base_seed`` 0), SE and MI-UCB with 1-3 escorts, every robot
+planning with one sampler: Dec-CEM at its default (K = 200, 2 rounds x 5 iterations), and
+``icem``, ``mppi`` and ``predictive-sampling`` each at its default budget and at a low one.
+Per cell: failure and reach rates with Wilson 95% intervals and the median planning time
+per robot-step; per (method, team size, cell) a paired McNemar test against Dec-CEM on
+the same environments.
+
+The low budgets (:data:`CELLS`) were fixed before this study ran, from a tuning run of SE
+with 1 and 3 escorts on 30 other environments (``base_seed`` 1): 50 samples for each
+sampler, and 2 iterations a round for MPPI and predictive sampling.  Nothing was tuned on
+the environments that judge them.
+"""
+
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+from typing import Any
+
+from escortopt.params import Config, ConfigError, load_config
+
+from .runner import int_list, open_store, run_specs
+from .stats import mcnemar_exact, wilson
+from .store import write_csv
+from .sweep import RunSpec, Study
+from .tables import markdown_table, rate_ci
+
+NAME = "samplers"
+HELP = "icem, mppi and predictive-sampling against Dec-CEM (SE, MI-UCB, 1-3 escorts)"
+METHODS = ("se", "mi-ucb")
+ESCORTS = (1, 2, 3)
+FULL_ENVS = 100
+CELLS: dict[str, tuple[str, dict[str, Any]]] = {
+    "cem": ("cem", {}),
+    "icem": ("icem", {}),
+    "icem-low": ("icem", {"solvers.icem.samples": 50}),
+    "mppi": ("mppi", {}),
+    "mppi-low": ("mppi", {"solvers.mppi.samples": 50, "solvers.mppi.iterations": 2}),
+    "predictive-sampling": ("predictive-sampling", {}),
+    "predictive-sampling-low": ("predictive-sampling", {"solvers.predictive_sampling.samples": 50,
+                                                        "solvers.predictive_sampling.iterations": 2}),
+}
+"""Cell name -> (solver of every robot, the settings that differ from the config's)."""
+REFERENCE = "cem"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--envs", type=int, default=10, help="environments per cell (default: 10)")
+    p.add_argument("--full", action="store_true", help="100 environments per cell")
+    p.add_argument("--escorts", type=int_list, default=list(ESCORTS), help="team sizes (default: 1,2,3)")
+
+
+def runs(base: Config | None = None, envs: int = 10, escorts=ESCORTS, methods=METHODS,
+         base_seed: int = 0) -> list[RunSpec]:
+    """Every cell x method x team size on ``envs`` Fig. 3 environments (tag ``cell``)."""
+    specs = []
+    for cell, (solver, fields) in CELLS.items():
+        axes = {"method": list(methods), "escorts": list(escorts), **{k: [v] for k, v in fields.items()}}
+        for spec in Study(name=NAME, base=base or Config(), axes=axes, envs=envs, base_seed=base_seed,
+                          solver=solver).runs():
+            spec.tags["cell"] = cell
+            specs.append(spec)
+    return specs
+
+
+def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
+    """Summary rows (method x team size x cell) and the paired tests against Dec-CEM."""
+    groups: dict[tuple[str, int, str], dict[int, dict]] = {}
+    for r in records:
+        if r.get("status") == "ok":
+            t = r["tags"]
+            groups.setdefault((t["method"], t["escorts"], t["cell"]), {})[t["env"]] = r
+    summary, pairs = [], []
+    for (method, escorts, cell), by_env in sorted(groups.items(), key=lambda g: (g[0][0], g[0][1],
+                                                                                  list(CELLS).index(g[0][2]))):
+        rs = list(by_env.values())
+        n, fail, reach = len(rs), sum(r["collided"] for r in rs), sum(r["reached"] for r in rs)
+        lo, hi = wilson(fail, n)
+        r_lo, r_hi = wilson(reach, n)
+        times = [r["plan_time_median_s"] for r in rs if r["plan_time_median_s"] is not None]
+        summary.append({"method": method, "escorts": escorts, "cell": cell, "solver": CELLS[cell][0], "envs": n,
+                        "failures": fail, "failure_rate": fail / n, "failure_lo": lo, "failure_hi": hi,
+                        "reach_rate": reach / n, "reach_lo": r_lo, "reach_hi": r_hi,
+                        "plan_time_median_ms": 1e3 * statistics.median(times) if times else None})
+        ref = groups.get((method, escorts, REFERENCE))
+        if cell != REFERENCE and ref:
+            envs = sorted(set(ref) & set(by_env))
+            test = mcnemar_exact([ref[e]["collided"] for e in envs], [by_env[e]["collided"] for e in envs])
+            pairs.append({"method": method, "escorts": escorts, "cell": cell, "envs": len(envs),
+                          "cem_failures": sum(ref[e]["collided"] for e in envs),
+                          "failures": sum(by_env[e]["collided"] for e in envs),
+                          "only_cem_failed": test["n10"], "only_cell_failed": test["n01"], "p_mcnemar": test["p"]})
+    ref_time = {(r["method"], r["escorts"]): r["plan_time_median_ms"] for r in summary if r["cell"] == REFERENCE}
+    for r in summary:
+        base = ref_time.get((r["method"], r["escorts"]))
+        r["time_vs_cem"] = r["plan_time_median_ms"] / base if base and r["plan_time_median_ms"] else None
+    return summary, pairs
+
+
+def format_tables(summary, pairs) -> str:
+    """The README's tables: outcomes and time per cell, then the paired tests."""
+    lines = markdown_table(
+        ["method", "escorts", "cell", "envs", "failure rate [95% CI]", "reach rate [95% CI]",
+         "planning time per robot-step", "x Dec-CEM's time"],
+        [[r["method"], r["escorts"], r["cell"], r["envs"], rate_ci(r, "failure"), rate_ci(r, "reach"),
+          f"{r['plan_time_median_ms']:.2f} ms" if r["plan_time_median_ms"] is not None else "-",
+          f"{r['time_vs_cem']:.2f}" if r["time_vs_cem"] is not None else "-"] for r in summary])
+    lines += ["", *markdown_table(
+        ["method", "escorts", "cell vs cem", "envs", "cem failed", "cell failed", "only cem", "only cell", "McNemar p"],
+        [[r["method"], r["escorts"], r["cell"], r["envs"], r["cem_failures"], r["failures"], r["only_cem_failed"],
+          r["only_cell_failed"], f"{r['p_mcnemar']:.3g}"] for r in pairs])]
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    """``escortopt study samplers``: the sweep, its tables and the figure."""
+    from .figures import draw_samplers
+
+    envs = FULL_ENVS if args.full else args.envs
+    if envs < 1:
+        raise ConfigError(f"envs must be an integer >= 1, got {envs}")
+    base = load_config(args.config)
+    out = Path(args.out)
+    with open_store(args, NAME) as store:
+        records = list(run_specs(args, runs(base, envs, escorts=args.escorts, base_seed=args.base_seed),
+                                 store).values())
+    summary, pairs = summarise(records)
+    write_csv(summary, out / "summary.csv")
+    write_csv(pairs, out / "pairwise.csv")
+    png = draw_samplers(summary, out / "samplers.png")
+    print(format_tables(summary, pairs))
+    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
+    return 0
