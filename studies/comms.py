@@ -14,9 +14,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from escortopt.params import Config, ConfigError, load_config
+from escortopt.params import Config, load_config
 
-from .runner import open_store, run_specs
+from .runner import envs_of, open_store, run_specs
 from .stats import mcnemar_exact, wilson
 from .store import write_csv
 from .sweep import RunSpec, Study
@@ -89,9 +89,7 @@ def run(args) -> int:
     """``escortopt study comms``: the sweep, its tables and the figure."""
     from .figures import draw_comms
 
-    envs = FULL_ENVS if args.full else args.envs
-    if envs < 1:
-        raise ConfigError(f"envs must be an integer >= 1, got {envs}")
+    envs = envs_of(args, FULL_ENVS)
     base = load_config(args.config)
     with open_store(args, NAME) as store:
         records = list(run_specs(args, runs(base, envs, args.base_seed), store).values())

@@ -17,9 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from escortopt.methods import METHODS as ALL_METHODS
-from escortopt.params import Config, ConfigError, load_config
+from escortopt.params import Config, load_config
 
-from .runner import int_list, method_list, open_store, run_specs
+from .runner import envs_of, int_list, method_list, open_store, run_specs
 from .stats import mcnemar_exact, wilson
 from .store import flatten, write_csv
 from .sweep import RunSpec, Study
@@ -178,9 +178,7 @@ def run(args) -> int:
     """``escortopt study fig3``: the sweep, its tables (CSV and printed) and the figure."""
     from .figures import draw_fig3
 
-    envs = FULL_ENVS if args.full else args.envs
-    if envs < 1:
-        raise ConfigError(f"envs must be an integer >= 1, got {envs}")
+    envs = envs_of(args, FULL_ENVS)
     study = fig3_study(load_config(args.config), envs=envs, escorts=args.escorts, methods=args.methods,
                        base_seed=args.base_seed)
     with open_store(args, study.name) as store:

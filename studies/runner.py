@@ -37,6 +37,15 @@ def method_list(text: str) -> list[str]:
     return values
 
 
+def envs_of(args, full: int) -> int:
+    """Environments per cell of a study command: ``full`` with ``--full``, else ``--envs``
+    (checked: an integer >= 1)."""
+    envs = full if args.full else args.envs
+    if envs < 1:
+        raise ConfigError(f"envs must be an integer >= 1, got {envs}")
+    return envs
+
+
 def add_engine_args(p: argparse.ArgumentParser, default_out: str) -> None:
     """The options every study has: where its runs execute, its store, its config and seed."""
     p.add_argument("--workers", type=int, default=2, help="local worker processes (default: 2)")

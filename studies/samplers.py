@@ -19,9 +19,9 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-from escortopt.params import Config, ConfigError, load_config
+from escortopt.params import Config, load_config
 
-from .runner import int_list, open_store, run_specs
+from .runner import envs_of, int_list, open_store, run_specs
 from .stats import mcnemar_exact, wilson
 from .store import write_csv
 from .sweep import RunSpec, Study
@@ -118,9 +118,7 @@ def run(args) -> int:
     """``escortopt study samplers``: the sweep, its tables and the figure."""
     from .figures import draw_samplers
 
-    envs = FULL_ENVS if args.full else args.envs
-    if envs < 1:
-        raise ConfigError(f"envs must be an integer >= 1, got {envs}")
+    envs = envs_of(args, FULL_ENVS)
     base = load_config(args.config)
     out = Path(args.out)
     with open_store(args, NAME) as store:
