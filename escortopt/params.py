@@ -459,9 +459,24 @@ class Ipopt:
     """IPOPT's own warm start from the previous solution and bound multipliers (mu_init
     1e-8, warm_start_init_point, pushes 1e-9): faster re-solves near the last plan; off
     by default (IPOPT's defaults, as every stored study ran)."""
+    restarts: int = 0
+    """Extra starts per solve of the IPOPT MPC besides its shifted previous plan: the best
+    ``restarts`` of planner.samples control sequences drawn from Dec-CEM's first
+    distribution N(neutral, planner.init_std), scored on the reference objective with the
+    teammates at their broadcast means; the best successful local optimum (on the reward
+    IPOPT maximises) is kept.  0: one start (as every stored study ran).  A remedy for a
+    local solver that stays in its previous basin (docs/solvers.md)."""
+    broadcast_std: float = 0.0
+    """Standard deviation an IPOPT robot broadcasts with its plan, as a fraction of each
+    control's half-range, never below planner.min_std (0: that floor, as every stored study
+    ran).  The teammates sample its plan from it: a wider one makes the escorts plan for
+    the paths near the PA's plan too, as Dec-CEM's PA spread (about 0.25 after its first
+    round) does."""
 
     def __post_init__(self) -> None:
         _integer("solvers.ipopt.max_iter", self.max_iter, 0, 100_000)
+        _integer("solvers.ipopt.restarts", self.restarts, 0, 10_000)
+        _in_range("solvers.ipopt.broadcast_std", self.broadcast_std, 0, 1e6)
         _integer("solvers.ipopt.centralised_max_iter", self.centralised_max_iter, 0, 100_000)
         _in_range("solvers.ipopt.tol", self.tol, 0, 1, lo_open=True)
         _in_range("solvers.ipopt.sharpness", self.sharpness, 0, 1e6, lo_open=True)

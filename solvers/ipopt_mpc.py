@@ -19,8 +19,11 @@ solve is skipped: it would return its start point); ``finish`` returns the plan.
 Settings: ``[solvers.ipopt]`` of the config (``max_iter``, ``tol``, ``sharpness`` of the
 escorts' smooth range indicator, ``warm_start`` for IPOPT's own warm start); reaching
 ``max_iter`` is a failure (``success`` False, status ``Maximum_Iterations_Exceeded``),
-and the team then applies the previous plan shifted.  ``ipopt_options`` (constructor) adds
-raw IPOPT options.  :meth:`IpoptSolver.set_initial_guess` starts the next round from a
+and the team then applies the previous plan shifted.  With ``restarts`` > 0 every solve
+also starts from that many of Dec-CEM's first-iteration samples (the best of
+``planner.samples`` on the reference objective) and keeps the best successful optimum;
+``broadcast_std`` widens the std broadcast with the plan.  ``ipopt_options``
+(constructor) adds raw IPOPT options.  :meth:`IpoptSolver.set_initial_guess` starts the next round from a
 given plan (the cem+ipopt hybrid's polish).
 
 Statistics (``finish().stats``): ``success`` and ``status`` (IPOPT's return status) of the
@@ -43,6 +46,7 @@ import numpy as np
 
 from escortopt.params import Config
 from escortopt.problem import PlanningContext
+from escortopt.sampling import clipped_gaussian
 
 from .base import Distribution, PlanStats, RobotPlan, RobotSolver, register, shifted
 from .symbolic_reward import (
@@ -78,7 +82,8 @@ def ipopt_solver(problem: ParametrisedReward, options: tuple[tuple[str, Any], ..
 @register("ipopt")
 class IpoptSolver(RobotSolver):
     """One robot's IPOPT MPC; see the module docstring.  It broadcasts its plan (T, nu)
-    with the floor std ``planner.min_std`` x half-range."""
+    with the std ``max(solvers.ipopt.broadcast_std, planner.min_std)`` x half-range (by
+    default the floor ``planner.min_std``)."""
 
     def __init__(self, config: Config, rng: np.random.Generator, *, ipopt_options: dict[str, Any] | None = None):
         super().__init__(config, rng)
@@ -88,6 +93,8 @@ class IpoptSolver(RobotSolver):
         opts.update(ipopt_options or {})
         self.options = tuple(sorted(opts.items()))
         self.horizon = config.planner.horizon
+        self.restarts = int(settings.restarts)
+        self.broadcast_std = max(float(settings.broadcast_std), config.planner.min_std)
         self.multipliers: np.ndarray | None = None  # of the bounds at the last solution (T*nu,)
         self.guess: np.ndarray | None = None
 
@@ -126,28 +133,56 @@ class IpoptSolver(RobotSolver):
         self.p = p = self.problem.pack(reward_values(self.ctx, self.robot, others, self.sharpness))
         if not (self.solved_p is not None and np.array_equal(p, self.solved_p)):
             self._solve(p)
-        std = np.repeat((self.config.planner.min_std * self.model.half_range)[None], self.horizon, axis=0)
+        std = np.repeat((self.broadcast_std * self.model.half_range)[None], self.horizon, axis=0)
         return self.U.copy(), std
 
     def _solve(self, p: np.ndarray) -> None:
-        pr = self.problem
         t0 = time.perf_counter()
-        args: dict[str, Any] = dict(x0=vec(self.U), lam_x0=self.lam, p=p, lbx=pr.lower, ubx=pr.upper)
-        if pr.g.numel():
-            args.update(lbg=pr.lbg, ubg=pr.ubg)
-        sol = self.nlpsol(**args)
+        U, lam, status, success = self._solve_from(self.U, self.lam, p)
+        if self.restarts and np.all(np.isfinite(U)):
+            best = self.problem.value(vec(U), p) if success else -np.inf
+            for start in self._restart_points():
+                U2, lam2, status2, success2 = self._solve_from(start, np.zeros_like(self.lam), p)
+                value = self.problem.value(vec(U2), p) if success2 and np.all(np.isfinite(U2)) else -np.inf
+                if value > best:
+                    U, lam, status, success, best = U2, lam2, status2, success2, value
         self.solve_time += time.perf_counter() - t0
-        st = self.nlpsol.stats()  # the shared solver's stats of THIS call: read them now
-        self.solves += 1
-        self.iterations += int(st.get("iter_count", 0))
-        self.status, self.success = str(st.get("return_status", "unknown")), bool(st.get("success", False))
-        U = np.asarray(sol["x"], dtype=float).ravel()
+        self.status, self.success = status, success
         if np.all(np.isfinite(U)):
             self.U = self.model.clip(unvec(U, self.model.nu))
-            self.lam = self.multipliers = np.asarray(sol["lam_x"], dtype=float).ravel()
+            self.lam = self.multipliers = lam
         else:  # keep the last finite plan
             self.status, self.success = f"non-finite solution ({self.status})", False
         self.solved_p = p.copy() if self.success else None
+
+    def _solve_from(self, U: np.ndarray, lam: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, str, bool]:
+        """One IPOPT solve from controls U (T, nu) and bound multipliers lam: the vec'd
+        solution, its multipliers, IPOPT's status and success."""
+        pr = self.problem
+        args: dict[str, Any] = dict(x0=vec(U), lam_x0=lam, p=p, lbx=pr.lower, ubx=pr.upper)
+        if pr.g.numel():
+            args.update(lbg=pr.lbg, ubg=pr.ubg)
+        sol = self.nlpsol(**args)
+        st = self.nlpsol.stats()  # the shared solver's stats of THIS call: read them now
+        self.solves += 1
+        self.iterations += int(st.get("iter_count", 0))
+        return (np.asarray(sol["x"], dtype=float).ravel(), np.asarray(sol["lam_x"], dtype=float).ravel(),
+                str(st.get("return_status", "unknown")), bool(st.get("success", False)))
+
+    def _restart_points(self) -> list[np.ndarray]:
+        """The ``restarts`` best of planner.samples draws from Dec-CEM's first distribution
+        N(neutral, planner.init_std x half-range), on the reference objective (teammates at
+        their broadcast means)."""
+        m, planner = self.model, self.config.planner
+        mean = np.broadcast_to(m.neutral, (self.horizon, m.nu))
+        std = np.broadcast_to(planner.init_std * m.half_range, (self.horizon, m.nu))
+        S = clipped_gaussian(self.rng, mean, std, planner.samples, m.lower, m.upper)
+        objective = self.ctx.objective(self.robot)
+        others = self.others or {}
+        fixed = {o: np.asarray(others[o][0], float)[None] for o in objective.others}
+        R = np.asarray(objective.condition(fixed)(S), dtype=float)
+        order = np.argsort(-np.where(np.isfinite(R), R, -np.inf), kind="stable")[: self.restarts]
+        return [S[i] for i in order]
 
     def finish(self) -> RobotPlan:
         if self.p is None or self.others is None:

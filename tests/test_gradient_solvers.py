@@ -290,3 +290,22 @@ def test_solvers_are_registered_and_options_checked():
     assert p.shape == (pr.n_params,) == (3 + 4 + 2 + 2 + 1 + 2 + 3,)
     np.testing.assert_array_equal(p[3:7], belief.mean.T.ravel(order="F"))
     np.testing.assert_array_equal(p[12:14], [cfg.robots.pa.speed, cfg.robots.pa.u_max])  # the unicycle's model block
+
+
+def test_ipopt_restarts_leave_the_basin_of_the_previous_plan():
+    # an object on the PA's line with two more above it: passing below is the better basin,
+    # but a previous plan turning up (left) warm-starts IPOPT in the upper one
+    cfg = Config(method="blind", escorts=0, planner=Planner(horizon=T))
+    team = Team.from_config(cfg)
+    belief = Belief(mean=np.array([[20.0, 50.0], [22.0, 56.0]]), info=np.full(2, 1 / 0.5))
+    ctx = PlanningContext(cfg, team, team.starts, belief, (True,))
+    previous = np.full((T, 1), 0.3)
+    _, warm = plan_alone("ipopt", ctx, previous=previous)
+    _, restarted = plan_alone("ipopt", ctx, previous=previous, restarts=8)
+    assert warm.stats["success"] and restarted.stats["success"]
+    assert warm.stats["solves"] == 1 and restarted.stats["solves"] == 9
+    assert warm.first[0] > 0.5 and restarted.first[0] < -0.5  # up against down
+    assert pa_reference(ctx, restarted.controls)[0] > pa_reference(ctx, warm.controls)[0] + 2.0
+    # without a better basin the restarts change nothing: the warm start's optimum is kept
+    _, again = plan_alone("ipopt", ctx, previous=restarted.controls, restarts=8)
+    np.testing.assert_allclose(again.controls, restarted.controls, atol=1e-6)

@@ -1,0 +1,69 @@
+"""``escortopt study pa-failures``: the classification of an IPOPT PA's collisions, on an
+episode built to collide for a known reason, and the command on a tiny configuration."""
+
+import json
+
+import numpy as np
+
+from escortopt import Config
+from escortopt.params import Planner, Scenario, Sensor, Task
+from studies import pa_failures
+from studies.cli import main
+from studies.store import ResultStore
+from studies.sweep import run_key, run_one
+
+# one object on the PA's straight line, escorts that cannot sense it (range 0.1 m) and a
+# wide prior (std 6.3 m): the PA drives into it on its prior belief
+BLIND_SPOT = Config(method="se", escorts=2, seed=23,
+                    scenario=Scenario(objects=((30.0, 50.0),), prior_variance=40.0),
+                    sensor=Sensor(range=0.1), planner=Planner(samples=30, elites=5, iterations=2, rounds=1, horizon=6),
+                    task=Task(time_limit=20.0))
+
+
+def _record(cfg):
+    d = cfg.to_dict()
+    spec = {"key": run_key(d, pa_failures.SUBJECT, True), "study": pa_failures.NAME, "tags": {"env": 0, "cell": "x"},
+            "config": d, "solver": pa_failures.SUBJECT, "keep_episode": True}
+    record = run_one(spec)
+    assert record["status"] == "ok" and record["collided"], record.get("error")
+    return record
+
+
+def test_a_collision_with_an_object_the_belief_put_elsewhere_is_other_and_surprised():
+    record = _record(BLIND_SPOT)  # this seed's prior mean is 13 m off, 2.06 stds
+    f = pa_failures.classify(record)
+    assert f["object"] == 0 and f["collision_step"] == record["steps"] - 1
+    assert not f["measured"] and not f["solver_failure"]
+    prior = np.asarray(record["episode"]["record"]["belief_mean"][0][0])
+    assert f["prior_error_m"] == f["belief_error_m"] == np.linalg.norm(prior - [30.0, 50.0])
+    assert f["surprised"] and f["belief_error_m"] > pa_failures.SURPRISE * f["belief_std_m"]
+    assert not f["symmetric"] and f["min_offset_scaled"] > 1.0
+    assert not f["better_basin_any"] and abs(f["max_gain"]) < 1e-9  # IPOPT's plan is the best the search finds
+    assert f["cause"] == "other"
+
+
+def test_a_plan_through_the_hit_objects_mean_is_a_symmetric_point():
+    record = _record(BLIND_SPOT.replace(seed=3))  # this prior mean lies 0.6 m off the PA's line
+    f = pa_failures.classify(record)
+    assert f["symmetric"] and f["min_offset_scaled"] < pa_failures.SYMMETRIC_TOL
+    assert not f["surprised"] and not f["measured"]
+    assert f["cause"] == "symmetric point"
+
+
+def test_the_command_runs_every_cell_and_writes_its_tables(tmp_path, capsys):
+    config = tmp_path / "tiny.toml"
+    config.write_text('[planner]\nsamples = 20\nelites = 4\niterations = 1\nrounds = 1\nhorizon = 5\n'
+                      '[task]\ntime_limit = 3.0\n')
+    out = tmp_path / "paf"
+    assert main(["study", "pa-failures", "--envs", "2", "--config", str(config), "--out", str(out), "--quiet"]) == 0
+    recs = ResultStore(out / "results.jsonl").records()
+    assert {r["tags"]["cell"] for r in recs} == set(pa_failures.CELLS) and len(recs) == 2 * len(pa_failures.CELLS)
+    kept = [r for r in recs if "episode" in r]
+    assert {r["tags"]["cell"] for r in kept} == {pa_failures.SUBJECT}  # only the subject keeps its episodes
+    restarts = next(r for r in recs if r["tags"]["cell"] == "pa=ipopt+restarts,ea=cem")
+    assert restarts["config"]["solvers"]["ipopt"]["restarts"] == 8 and restarts["solver"] == pa_failures.SUBJECT
+    text = capsys.readouterr().out
+    assert "counted cause" in text and "McNemar" in text
+    for name in ("summary.csv", "pairwise.csv", "causes.csv"):
+        assert (out / name).exists(), name
+    json.dumps(pa_failures.cause_counts([]))
