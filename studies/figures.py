@@ -113,14 +113,17 @@ def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
     for ax, role in zip(axes, roles, strict=True):
         rows = [r for r in summary if r["role"] == role and r["mean_regret"] is not None]
         floor = 1e-6  # a regret of 0 is drawn on the floor
-        budget = sorted((r for r in rows if r["samples"] is not None), key=lambda r: r["samples"])
-        if budget:
-            ax.plot([r["median_time_ms"] for r in budget], [max(r["mean_regret"], floor) for r in budget], "-o",
-                    color=colors["cem"], alpha=0.5, ms=4,
-                    label="CEM at K = " + ", ".join(str(r["samples"]) for r in budget))
-            for r in budget:
-                ax.annotate(f"K={r['samples']}", (r["median_time_ms"], max(r["mean_regret"], floor)), fontsize=7,
-                            xytext=(3, 4), textcoords="offset points", color="#2ca02c")
+        for family in dict.fromkeys(r["family"] for r in rows if r["samples"] is not None):
+            budget = sorted((r for r in rows if r["samples"] is not None and r["family"] == family),
+                            key=lambda r: r["samples"])
+            colour, marker = (colors["cem"], "o") if family == "cem" else SAMPLER_STYLE.get(family, ("grey", "o"))
+            ax.plot([r["median_time_ms"] for r in budget], [max(r["mean_regret"], floor) for r in budget],
+                    "-" + marker, color=colour, alpha=0.6, ms=4,
+                    label=f"{'Dec-CEM' if family == 'cem' else family} at K = "
+                          + ", ".join(str(r["samples"]) for r in budget))
+            for r in budget[:: max(1, len(budget) - 1)]:  # the ends of each curve
+                ax.annotate(f"{r['samples']}", (r["median_time_ms"], max(r["mean_regret"], floor)), fontsize=6,
+                            xytext=(3, 3), textcoords="offset points", color=colour)
         for r in rows:
             if r["samples"] is None:
                 ax.plot(r["median_time_ms"], max(r["mean_regret"], floor), "s", ms=9,
@@ -216,8 +219,9 @@ def draw_vehicles(summary: list[dict[str, Any]], path) -> Path:
     return _save(fig, path)
 
 
-SAMPLER_STYLE = {"cem": ("#2ca02c", "o"), "icem": ("#9467bd", "s"), "mppi": ("#1f77b4", "^"),
-                 "predictive-sampling": ("#ff7f0e", "D")}
+SAMPLER_STYLE = {"cem": ("#2ca02c", "o"), "icem": ("#d62728", "s"), "mppi": ("#17becf", "^"),
+                 "predictive-sampling": ("#e377c2", "D")}
+"""Colour and marker per sampler (apart from the gradient solvers' colours of the solvers figure)."""
 
 
 def draw_samplers(summary: list[dict[str, Any]], path) -> Path:

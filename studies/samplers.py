@@ -11,6 +11,14 @@ The low budgets (:data:`CELLS`) were fixed before this study ran, from a tuning 
 with 1 and 3 escorts on 30 other environments (``base_seed`` 1): 50 samples for each
 sampler, and 2 iterations a round for MPPI and predictive sampling.  Nothing was tuned on
 the environments that judge them.
+
+The two candidates for issue 12's target (:data:`FAST_CELLS`: a team at <= 1/3 of
+Dec-CEM's planning time, failures not detectably worse with SE) were chosen the same way:
+``escortopt study samplers --tune --envs 50`` runs the :data:`TUNING_CELLS` (SE, 1-3
+escorts, 50 environments of ``base_seed`` 1) in three rounds, each adding candidates after
+the last; the final run then judged the two picks once, on the Fig. 3 environments.
+The cells run environment by environment, every cell in turn, so they share the
+machine's load and their times compare within one run.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-from escortopt.params import Config, load_config
+from escortopt.params import Config, ConfigError, load_config
 
 from .runner import envs_of, int_list, open_store, run_specs
 from .stats import mcnemar_exact, wilson
@@ -41,32 +49,85 @@ CELLS: dict[str, tuple[str, dict[str, Any]]] = {
     "predictive-sampling": ("predictive-sampling", {}),
     "predictive-sampling-low": ("predictive-sampling", {"solvers.predictive_sampling.samples": 50,
                                                         "solvers.predictive_sampling.iterations": 2}),
+    # the candidates for a team at a third of Dec-CEM's time, fixed from --tune (TUNING_CELLS)
+    "mppi-200x1-1round": ("mppi", {"solvers.mppi.samples": 200, "solvers.mppi.iterations": 1, "planner.rounds": 1}),
+    "mppi-100x2-1round": ("mppi", {"solvers.mppi.samples": 100, "solvers.mppi.iterations": 2, "planner.rounds": 1}),
 }
 """Cell name -> (solver of every robot, the settings that differ from the config's)."""
+FAST_CELLS = ("mppi-200x1-1round", "mppi-100x2-1round")
+"""The two candidates for the target (<= 1/3 of Dec-CEM's time, failures not detectably
+worse), chosen from the tuning run before the final one: the safest tuning cell at about
+a third of the time (0.25-0.38 x), and the only one at or under a third with every team
+size (0.24-0.30 x)."""
 REFERENCE = "cem"
+TUNING_SEED = 1
+"""``base_seed`` of the tuning environments (``--tune``): not the Fig. 3 ones that judge."""
+TUNING_CELLS: dict[str, tuple[str, dict[str, Any]]] = {
+    "cem": ("cem", {}),
+    "cem-fast": ("cem", {"planner.samples": 100, "planner.elites": 10, "planner.iterations": 2}),
+    "icem-mean": ("icem", {"solvers.icem.action": "mean"}),
+    "icem-mean-fast": ("icem", {"solvers.icem.action": "mean", "solvers.icem.samples": 100,
+                                "solvers.icem.iterations": 2}),
+    "mppi-100x2": ("mppi", {"solvers.mppi.samples": 100, "solvers.mppi.iterations": 2}),
+    "mppi-200x1": ("mppi", {"solvers.mppi.samples": 200, "solvers.mppi.iterations": 1}),
+    "mppi-150x2": ("mppi", {"solvers.mppi.samples": 150, "solvers.mppi.iterations": 2}),
+    "predictive-sampling-150x2": ("predictive-sampling", {"solvers.predictive_sampling.samples": 150,
+                                                          "solvers.predictive_sampling.iterations": 2}),
+    "predictive-sampling-300x1": ("predictive-sampling", {"solvers.predictive_sampling.samples": 300,
+                                                          "solvers.predictive_sampling.iterations": 1}),
+    # second round (after the first showed a floor of about 0.4 x at two rounds of >= 2 iterations)
+    "mppi-100x1": ("mppi", {"solvers.mppi.samples": 100, "solvers.mppi.iterations": 1}),
+    "mppi-150x1": ("mppi", {"solvers.mppi.samples": 150, "solvers.mppi.iterations": 1}),
+    "mppi-100x2-1round": ("mppi", {"solvers.mppi.samples": 100, "solvers.mppi.iterations": 2, "planner.rounds": 1}),
+    "mppi-200x2-1round": ("mppi", {"solvers.mppi.samples": 200, "solvers.mppi.iterations": 2, "planner.rounds": 1}),
+    "predictive-sampling-200x1": ("predictive-sampling", {"solvers.predictive_sampling.samples": 200,
+                                                          "solvers.predictive_sampling.iterations": 1}),
+    "predictive-sampling-400x1-1round": ("predictive-sampling", {"solvers.predictive_sampling.samples": 400,
+                                                                 "solvers.predictive_sampling.iterations": 1,
+                                                                 "planner.rounds": 1}),
+    "cem-fast-1round": ("cem", {"planner.samples": 100, "planner.elites": 10, "planner.iterations": 3,
+                                "planner.rounds": 1}),
+    # third round: one round (the teammates' joint samples are drawn once a step, the
+    # escorts' largest fixed cost) and one iteration, between the second round's best two
+    "mppi-200x1-1round": ("mppi", {"solvers.mppi.samples": 200, "solvers.mppi.iterations": 1, "planner.rounds": 1}),
+    "mppi-300x1-1round": ("mppi", {"solvers.mppi.samples": 300, "solvers.mppi.iterations": 1, "planner.rounds": 1}),
+    "predictive-sampling-300x1-1round": ("predictive-sampling", {"solvers.predictive_sampling.samples": 300,
+                                                                 "solvers.predictive_sampling.iterations": 1,
+                                                                 "planner.rounds": 1}),
+}
+"""Candidates for a team at a third of Dec-CEM's time, tried (``--tune``) with SE on the
+tuning environments before any of them ran on the Fig. 3 ones."""
 
 
 def add_arguments(p) -> None:
     p.add_argument("--envs", type=int, default=10, help="environments per cell (default: 10)")
     p.add_argument("--full", action="store_true", help="100 environments per cell")
     p.add_argument("--escorts", type=int_list, default=list(ESCORTS), help="team sizes (default: 1,2,3)")
+    p.add_argument("--tune", action="store_true",
+                   help=f"the tuning candidates instead (SE only, base_seed {TUNING_SEED}: "
+                        "not the judging environments)")
 
 
 def runs(base: Config | None = None, envs: int = 10, escorts=ESCORTS, methods=METHODS,
-         base_seed: int = 0) -> list[RunSpec]:
-    """Every cell x method x team size on ``envs`` Fig. 3 environments (tag ``cell``)."""
+         base_seed: int = 0, cells=None) -> list[RunSpec]:
+    """Every cell (of ``cells``, default :data:`CELLS`) x method x team size on ``envs``
+    environments (tag ``cell``)."""
     specs = []
-    for cell, (solver, fields) in CELLS.items():
+    for cell, (solver, fields) in (cells or CELLS).items():
         axes = {"method": list(methods), "escorts": list(escorts), **{k: [v] for k, v in fields.items()}}
         for spec in Study(name=NAME, base=base or Config(), axes=axes, envs=envs, base_seed=base_seed,
                           solver=solver).runs():
             spec.tags["cell"] = cell
             specs.append(spec)
-    return specs
+    # environment by environment, every cell in turn: the cells share the machine's load
+    # over the sweep, so their planning times compare within one run
+    return sorted(specs, key=lambda s: (s.tags["env"], s.tags["method"], s.tags["escorts"]))
 
 
-def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
-    """Summary rows (method x team size x cell) and the paired tests against Dec-CEM."""
+def summarise(records: list[dict[str, Any]], cells=None) -> tuple[list[dict], list[dict]]:
+    """Summary rows (method x team size x cell) and the paired tests against Dec-CEM.
+    ``cells`` (default :data:`CELLS`) orders the rows and names each cell's solver."""
+    cells = cells or CELLS
     groups: dict[tuple[str, int, str], dict[int, dict]] = {}
     for r in records:
         if r.get("status") == "ok":
@@ -74,13 +135,13 @@ def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
             groups.setdefault((t["method"], t["escorts"], t["cell"]), {})[t["env"]] = r
     summary, pairs = [], []
     for (method, escorts, cell), by_env in sorted(groups.items(), key=lambda g: (g[0][0], g[0][1],
-                                                                                  list(CELLS).index(g[0][2]))):
+                                                                                  list(cells).index(g[0][2]))):
         rs = list(by_env.values())
         n, fail, reach = len(rs), sum(r["collided"] for r in rs), sum(r["reached"] for r in rs)
         lo, hi = wilson(fail, n)
         r_lo, r_hi = wilson(reach, n)
         times = [r["plan_time_median_s"] for r in rs if r["plan_time_median_s"] is not None]
-        summary.append({"method": method, "escorts": escorts, "cell": cell, "solver": CELLS[cell][0], "envs": n,
+        summary.append({"method": method, "escorts": escorts, "cell": cell, "solver": cells[cell][0], "envs": n,
                         "failures": fail, "failure_rate": fail / n, "failure_lo": lo, "failure_hi": hi,
                         "reach_rate": reach / n, "reach_lo": r_lo, "reach_hi": r_hi,
                         "plan_time_median_ms": 1e3 * statistics.median(times) if times else None})
@@ -121,10 +182,16 @@ def run(args) -> int:
     envs = envs_of(args, FULL_ENVS)
     base = load_config(args.config)
     out = Path(args.out)
+    if args.tune:
+        if args.base_seed not in (0, TUNING_SEED):
+            raise ConfigError(f"--tune runs on base_seed {TUNING_SEED}; got --base-seed {args.base_seed}")
+        specs = runs(base, envs, escorts=args.escorts, methods=("se",), base_seed=TUNING_SEED, cells=TUNING_CELLS)
+    else:
+        specs = runs(base, envs, escorts=args.escorts, base_seed=args.base_seed)
+    cells = TUNING_CELLS if args.tune else CELLS
     with open_store(args, NAME) as store:
-        records = list(run_specs(args, runs(base, envs, escorts=args.escorts, base_seed=args.base_seed),
-                                 store).values())
-    summary, pairs = summarise(records)
+        records = list(run_specs(args, specs, store).values())
+    summary, pairs = summarise(records, cells)
     write_csv(summary, out / "summary.csv")
     write_csv(pairs, out / "pairwise.csv")
     png = draw_samplers(summary, out / "samplers.png")

@@ -35,7 +35,7 @@ from escortopt.params import ConfigError, load_config
 from .runner import open_store, run_specs
 from .stats import mcnemar_exact, wilson
 from .store import write_csv
-from .sweep import RunSpec, Study
+from .sweep import RunSpec, Study, set_field
 from .tables import markdown_table, rate_ci
 
 NAME = "solvers"
@@ -43,6 +43,16 @@ HELP = "every solver on the same problems: open loop and closed loop"
 FULL_PROBLEMS, FULL_ENVS = 100, 50
 SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "cma-es")
 CEM_BUDGETS = (25, 50, 100, 200, 500, 1000)
+BUDGETS: dict[str, tuple[int, ...]] = {
+    "cem": CEM_BUDGETS,
+    "icem": (25, 50, 100, 200, 500),
+    "mppi": (25, 50, 100, 200, 500),
+    "predictive-sampling": (25, 50, 100, 200, 500),
+}
+"""The sampling planners at several budgets (samples per iteration; every other setting
+at its default): the regret-against-time curves.  200 is each one's default."""
+SAMPLES_FIELD = {"cem": "planner.samples", "icem": "solvers.icem.samples", "mppi": "solvers.mppi.samples",
+                 "predictive-sampling": "solvers.predictive_sampling.samples"}
 CLOSED_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "centralised-ipopt")
 PER_ROLE = ("pa=ipopt,ea=cem", "pa=cem,ea=ipopt", "pa=cem+ipopt,ea=cem", "pa=cem,ea=cem+ipopt")
 """SE teams mixing solvers by role: which role does a gradient solver hurt?"""
@@ -94,14 +104,25 @@ def reference_score(problem: dict[str, Any], U: np.ndarray) -> float:
     return float(objective.condition(fixed)(np.asarray(U, float)[None])[0])
 
 
+def with_samples(cfg: Config, solver: str, samples: int) -> Config:
+    """``cfg`` with the sampler ``solver`` at ``samples`` per iteration (Dec-CEM keeps its
+    10% elites; iCEM's population stays at least twice its elites)."""
+    cfg = set_field(cfg, SAMPLES_FIELD[solver], samples)
+    if solver == "cem":
+        cfg = set_field(cfg, "planner.elites", max(2, samples // 10))
+    elif solver == "icem":
+        cfg = set_field(cfg, "solvers.icem.elites", min(cfg.solvers.icem.elites, samples // 2))
+    return cfg
+
+
 def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed: int = 0) -> dict[str, Any]:
-    """One cold solve of a problem; the plan's reference score and the wall time."""
+    """One cold solve of a problem; the plan's reference score and the wall time.  With
+    ``samples`` the sampler ``solver`` runs at that budget (:func:`with_samples`)."""
     from solvers import make_solver
 
     ctx = problem["ctx"]
     if samples is not None:
-        planner = replace(ctx.config.planner, samples=samples, elites=max(2, samples // 10))
-        ctx = replace(ctx, config=ctx.config.replace(planner=planner))
+        ctx = replace(ctx, config=with_samples(ctx.config, solver, samples))
     cfg = ctx.config
     models = ctx.team.models
     others = {o: (np.asarray(plan, float), np.broadcast_to(cfg.planner.min_std * models[o].half_range, np.shape(plan)))
@@ -118,7 +139,7 @@ def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed
         U = np.zeros((cfg.planner.horizon, models[problem["robot"]].nu))
         ok, status = False, f"{type(exc).__name__}: {exc}"
     elapsed = time.perf_counter() - t0
-    return {"solver": solver if samples is None else f"cem-{samples}", "family": solver,
+    return {"solver": solver if samples is None else f"{solver}-{samples}", "family": solver,
             "samples": samples, "success": ok, "status": status, "time_s": elapsed,
             "reference": reference_score(problem, U) if np.all(np.isfinite(U)) else None}
 
@@ -135,11 +156,13 @@ def warm_up(problems: list[dict[str, Any]], solvers=SOLVERS) -> None:
             solve(pr, name)
 
 
-def open_loop(problems: list[dict[str, Any]], solvers=SOLVERS, budgets=CEM_BUDGETS,
+def open_loop(problems: list[dict[str, Any]], solvers=SOLVERS, budgets=None,
               progress: bool = True) -> list[dict[str, Any]]:
-    """Every solver (and CEM at every budget) on every problem: tidy rows with regret."""
-    warm_up(problems, solvers)
-    jobs = [(name, None) for name in solvers] + [("cem", k) for k in budgets]
+    """Every solver, and every sampler at every budget of ``budgets`` (default
+    :data:`BUDGETS`), on every problem: tidy rows with regret."""
+    budgets = BUDGETS if budgets is None else budgets
+    warm_up(problems, tuple(dict.fromkeys((*solvers, *budgets))))
+    jobs = [(name, None) for name in solvers] + [(name, k) for name, ks in budgets.items() for k in ks]
     rows = []
     it = range(len(problems))
     if progress:

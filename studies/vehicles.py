@@ -122,7 +122,7 @@ def open_loop(base: Config, n_problems: int = 50, progress: bool = True):
     from . import solvers as ss  # the solver study (studies/solvers.py)
 
     problems = ss.problem_set(bicycle_config(base), n_problems)
-    rows = ss.open_loop(problems, solvers=OPEN_LOOP_SOLVERS, budgets=(), progress=progress)
+    rows = ss.open_loop(problems, solvers=OPEN_LOOP_SOLVERS, budgets={}, progress=progress)
     return rows, ss.open_loop_summary(rows)
 
 

@@ -38,3 +38,24 @@ def test_samplers_study_runs_every_cell_pairs_it_with_cem_and_draws(tmp_path, ca
     done = subprocess.run([sys.executable, str(ROOT / "paper_figs" / "samplers.py"), str(out), "--out",
                            str(tmp_path / "fig.png")], capture_output=True, text=True, check=True)
     assert "| se | 1 | icem |" in done.stdout and (tmp_path / "fig.png").exists()
+
+
+def test_tuning_cells_run_on_other_environments_and_cells_interleave():
+    from studies.sweep import env_seed
+
+    tune = samplers.runs(envs=2, escorts=(1,), methods=("se",), base_seed=samplers.TUNING_SEED,
+                         cells=samplers.TUNING_CELLS)
+    judge = samplers.runs(envs=2, escorts=(1,), methods=("se",))
+    assert {r.tags["cell"] for r in tune} == set(samplers.TUNING_CELLS)
+    assert {r.config["seed"] for r in tune} == {env_seed(samplers.TUNING_SEED, e) for e in range(2)}
+    assert not {r.config["seed"] for r in tune} & {r.config["seed"] for r in judge}
+    # environment by environment, every cell in turn
+    assert [r.tags["env"] for r in judge] == [0] * len(samplers.CELLS) + [1] * len(samplers.CELLS)
+    assert set(samplers.FAST_CELLS) <= set(samplers.CELLS) and set(samplers.FAST_CELLS) <= set(samplers.TUNING_CELLS)
+    assert all(samplers.CELLS[c] == samplers.TUNING_CELLS[c] for c in samplers.FAST_CELLS)  # judged as tuned
+
+
+def test_tune_refuses_other_environments_before_any_work(tmp_path, capsys):
+    assert main(["study", "samplers", "--tune", "--base-seed", "7", "--envs", "1", "--out", str(tmp_path / "t")]) == 2
+    assert "--tune runs on base_seed 1" in capsys.readouterr().err
+    assert not (tmp_path / "t" / "results.jsonl").exists()

@@ -227,11 +227,13 @@ def test_a_gzipped_store_reads_the_same_and_is_read_only(tmp_path):
 
 def test_solver_study_scores_every_solver_on_the_same_reference(tmp_path):
     from studies import solvers as ss
+    from studies.figures import draw_solver_pareto
 
     problems = ss.problem_set(TINY, n_problems=4, n_envs=1, stride=2)
     assert len(problems) == 4 and {p["role"] for p in problems} == {"pa", "ea"}
-    rows = ss.open_loop(problems, budgets=(10, 40), progress=False)
-    assert len(rows) == 4 * (len(ss.SOLVERS) + 2)
+    budgets = {"cem": (10, 40), "icem": (20,), "mppi": (10,), "predictive-sampling": (10,)}
+    rows = ss.open_loop(problems, budgets=budgets, progress=False)
+    assert len(rows) == 4 * (len(ss.SOLVERS) + 5)
     for i in range(4):
         regrets = [r["regret"] for r in rows if r["problem"] == i]
         assert min(regrets) == 0.0 and all(g >= 0 for g in regrets)
@@ -239,7 +241,10 @@ def test_solver_study_scores_every_solver_on_the_same_reference(tmp_path):
     r0 = next(r for r in rows if r["problem"] == 0 and r["solver"] == "cem")
     assert isinstance(r0["reference"], float)
     summary = ss.open_loop_summary(rows)
-    assert {s["solver"] for s in summary} >= {"cem", "ipopt", "scp", "cem+ipopt", "cma-es", "cem-10", "cem-40"}
+    assert {s["solver"] for s in summary} == {"cem", "ipopt", "scp", "cem+ipopt", "cma-es", "cem-10", "cem-40",
+                                              "icem-20", "mppi-10", "predictive-sampling-10"}
+    assert {s["samples"] for s in summary if s["family"] == "mppi"} == {10}
+    draw_solver_pareto(summary, tmp_path / "pareto.png")  # the budget curves of every family draw
 
 
 def test_solver_study_command_runs_small(tmp_path):
