@@ -292,7 +292,8 @@ class Robots:
 
 @dataclass(frozen=True)
 class Sensor:
-    """Escort range sensor: y = o + eps, eps ~ N(0, noise_std^2 I), if |o - x| < range."""
+    """Escort range sensor: y = o + eps, eps ~ N(0, noise_std^2 I), if |o - x| < range
+    (and the object is detected, with probability detection_probability)."""
 
     range: float = 10.0
     """Sensing range R_S, m. Chosen: a 20 m swath, so 1-3 escorts cover a useful but not
@@ -300,9 +301,14 @@ class Sensor:
     noise_std: float = 1.0
     """Measurement noise standard deviation sigma, m. Chosen: one measurement cuts the
     prior variance from 25 to 0.96 m^2, below the object radius squared."""
+    detection_probability: float = 1.0
+    """p_D: probability that an object within range is detected at a step, independently
+    per escort and step (paper: 1, every object in range is measured).  The planners'
+    predictions assume 1 (the paper's); below 1 the sensor misses some looks."""
 
     def __post_init__(self) -> None:
         _in_range("sensor.range", self.range, 0, 1e5, lo_open=True)
+        _in_range("sensor.detection_probability", self.detection_probability, 0, 1, lo_open=True)
         # the information weight noise_std^-2 must stay a normal double
         _in_range("sensor.noise_std", self.noise_std, 1e-6, 1e6)
 

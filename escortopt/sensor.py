@@ -2,7 +2,9 @@
 
 An escort at position ``x`` measures every object whose TRUE distance is below the range:
 ``y_i = o_i + eps``, ``eps ~ N(0, noise_std^2 I)``, with known data association (each
-measurement carries its object's index).
+measurement carries its object's index).  With a detection probability ``p_D < 1`` each
+object in range is detected independently with probability ``p_D`` (per escort and step);
+a missed object gives no measurement.
 """
 
 from __future__ import annotations
@@ -39,10 +41,15 @@ def in_range(positions: np.ndarray, objects: np.ndarray, sensing_range: float) -
 
 
 def measure(positions: np.ndarray, true_objects: np.ndarray, sensing_range: float,
-            noise_std: float, rng: np.random.Generator) -> Measurements:
-    """Measurements of every escort at ``positions`` (B, 2) of ``true_objects`` (N, 2)."""
+            noise_std: float, rng: np.random.Generator, detection_probability: float = 1.0) -> Measurements:
+    """Measurements of every escort at ``positions`` (B, 2) of ``true_objects`` (N, 2).
+
+    With ``detection_probability`` 1 (the paper's sensor) no detection draw is made, so the
+    noise stream is the same as without the option."""
     positions = np.atleast_2d(np.asarray(positions, dtype=float)).reshape(-1, 2)
     mask = in_range(positions, true_objects, sensing_range)
+    if detection_probability < 1.0:
+        mask &= rng.random(mask.shape) < detection_probability
     sensor, index = np.nonzero(mask)
     noise = rng.normal(0.0, noise_std, size=(len(index), 2))
     return Measurements(index=index, value=np.asarray(true_objects)[index] + noise, sensor=sensor)

@@ -97,6 +97,7 @@ class EpisodeResult:
     belief_mean: list[np.ndarray] = field(default_factory=list)  # per step (N, 2)
     belief_var: list[np.ndarray] = field(default_factory=list)  # per step (N,)
     n_measurements: list[int] = field(default_factory=list)
+    object_measurements: list[np.ndarray] = field(default_factory=list)  # per step (N,): measurements of each object
     robot_belief_var: list[np.ndarray] = field(default_factory=list)  # per step (R, N), lossy channels only
     channel_stats: dict[str, int] = field(default_factory=dict)
     plan_stats: list[list[dict[str, Any]]] = field(default_factory=list)
@@ -142,6 +143,7 @@ class EpisodeResult:
                 "belief_mean": [m.tolist() for m in self.belief_mean],
                 "belief_var": [v.tolist() for v in self.belief_var],
                 "n_measurements": self.n_measurements,
+                "object_measurements": [c.tolist() for c in self.object_measurements],
                 "robot_belief_var": [v.tolist() for v in self.robot_belief_var],
                 "plan_stats": self.plan_stats,
             },
@@ -187,7 +189,8 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
         channel.set_positions(_positions(states))
         own = {}  # each escort's batch of this step
         for b in eas:
-            m = measure(states[b][None, :2], objects, sensor.range, sensor.noise_std, noise_rng)
+            m = measure(states[b][None, :2], objects, sensor.range, sensor.noise_std, noise_rng,
+                        sensor.detection_probability)
             own[b] = dataclasses.replace(m, sensor=np.full(len(m), b))
             channel.broadcast(b, own[b], kind="meas")
         channel.end_round()  # the measurement exchange
@@ -218,6 +221,7 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
         result.belief_mean.append(belief.mean.copy())
         result.belief_var.append(belief.variance.copy())
         result.n_measurements.append(len(meas))
+        result.object_measurements.append(np.bincount(meas.index, minlength=len(objects)))
         result.plan_stats.append(plan.stats)
 
         new_states = list(states)

@@ -37,6 +37,7 @@ import numpy as np
 from escortopt import Belief, PlanningContext, Team
 from escortopt.params import Config, load_config
 
+from .collisions import hit_object
 from .runner import envs_of, open_store, run_specs
 from .stats import mcnemar_exact, wilson
 from .store import write_csv
@@ -137,9 +138,7 @@ def classify(record: dict[str, Any]) -> dict[str, Any]:
     rec = record["episode"]["record"]
     objects = np.asarray(rec["true_objects"], float)
     last = len(rec["time"]) - 1
-    d_last = model.clearance(np.asarray(rec["states"][last][pa], float), np.asarray(rec["controls"][last][pa], float),
-                             cfg.dynamics.dt, objects)
-    hit = int(np.argmin(d_last))
+    hit = hit_object(record)
     r_o, p_o = cfg.task.object_radius, cfg.task.p_obstacle
     flags = {"solver_failure": False, "better_basin": False, "better_basin_any": False, "symmetric": False}
     steps = []

@@ -229,3 +229,26 @@ def test_measure_noise_statistics(noise_std):
     assert np.abs(err.mean(0)).max() < 5 * noise_std / math.sqrt(len(truth))
     np.testing.assert_allclose(err.std(0), noise_std, rtol=0.03)
     assert abs(np.corrcoef(err.T)[0, 1]) < 0.05
+
+
+@pytest.mark.parametrize("p_d", [0.3, 0.8])
+def test_detection_probability_thins_the_looks_independently(p_d):
+    truth = np.random.default_rng(5).uniform(-5, 5, size=(4000, 2))  # all within range of both escorts
+    escorts = np.array([[0.0, 0.0], [1.0, 0.0]])
+    meas = sensor.measure(escorts, truth, 10.0, 1.0, np.random.default_rng(6), detection_probability=p_d)
+    n = 2 * len(truth)
+    assert abs(len(meas) - p_d * n) < 4 * math.sqrt(n * p_d * (1 - p_d))  # binomial, 4 sigma
+    both = np.intersect1d(meas.index[meas.sensor == 0], meas.index[meas.sensor == 1])
+    assert abs(len(both) - p_d**2 * len(truth)) < 4 * math.sqrt(len(truth) * p_d**2 * (1 - p_d**2))
+    # a detected object is measured as always: truth plus the noise
+    err = meas.value - truth[meas.index]
+    np.testing.assert_allclose(err.std(0), 1.0, rtol=0.05)
+
+
+def test_detection_probability_one_is_the_papers_sensor_bit_for_bit():
+    rng = np.random.default_rng(21)
+    truth, escorts = rng.uniform(0, 100, size=(60, 2)), rng.uniform(0, 100, size=(4, 2))
+    a = sensor.measure(escorts, truth, 18.0, 1.0, np.random.default_rng(3))
+    b = sensor.measure(escorts, truth, 18.0, 1.0, np.random.default_rng(3), detection_probability=1.0)
+    np.testing.assert_array_equal(a.index, b.index)
+    np.testing.assert_array_equal(a.value, b.value)

@@ -106,3 +106,21 @@ def test_escorts_measure_and_information_is_gained():
     prior_var = r.config.scenario.prior_variance
     assert math.isclose(r.information_gain, float(np.log(prior_var / np.asarray(r.belief_var[-1])).sum()),
                         rel_tol=1e-9)
+
+
+def test_every_objects_measurements_are_recorded_and_detection_thins_them():
+    from escortopt.params import Sensor
+
+    full = run_episode(small_config("se", 2, time_limit=12), DecCEM())
+    counts = np.asarray(full.object_measurements)
+    assert counts.shape == (len(full.times), len(full.objects))
+    np.testing.assert_array_equal(counts.sum(1), full.n_measurements)
+    # an object's variance falls exactly at the steps it is measured (no negative information)
+    var = np.asarray(full.belief_var)
+    prior = full.config.scenario.prior_variance
+    measured = counts.cumsum(0) > 0
+    np.testing.assert_array_equal(measured, var < prior)
+    record = full.to_dict()["record"]["object_measurements"]
+    assert record == counts.tolist()
+    thinned = run_episode(small_config("se", 2, time_limit=12, sensor=Sensor(detection_probability=0.3)), DecCEM())
+    assert 0 < sum(thinned.n_measurements) < sum(full.n_measurements)

@@ -265,3 +265,11 @@ def test_printed_config_round_trips_through_tomllib(tmp_path, capsys):
         docs = field_docs(cls)
         assert all(docs.get(f) for f in cls.__dataclass_fields__), cls
     assert dataclasses.asdict(cfg) == dataclasses.asdict(_round_trip(text))
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.1, 1.5])
+def test_detection_probability_is_checked_with_its_range(bad):
+    from escortopt.params import ConfigError, Sensor
+
+    with pytest.raises(ConfigError, match=r"sensor\.detection_probability"):
+        Sensor(detection_probability=bad)

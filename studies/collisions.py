@@ -1,0 +1,136 @@
+"""``escortopt study collisions``: what the PA hit in a stored study, and whether any escort
+ever looked at it.
+
+For every collision in a store (by default the stored Fig. 3 study), the run is repeated
+from its own configuration and solver with its episode kept.  The repeat must give the
+stored outcome bit for bit (checked with :func:`studies.rerun.compare`; a repeat that
+differs is counted and left out).  From the episode's measurement record
+(``object_measurements``: every object's measurements at every step, taken from the
+sensor's output, not inferred from the belief's variance) each collision gets:
+
+- the object hit: the true object nearest the PA's last step;
+- whether any escort ever measured it, and how often;
+- how far its prior mean lay from the truth, how far its belief mean lay when the PA hit
+  it, and the belief's standard deviation then.
+
+One table row per method and team size.  It tells whether detection-aware escorts
+(issue 13) target the real cause: an object that was never measured because its prior
+mean was far from where it is.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from escortopt import Config, Team
+from escortopt.params import ConfigError
+
+from .rerun import compare
+from .runner import open_store, run_specs
+from .store import ResultStore, stored_results, write_csv
+from .sweep import RunSpec, run_key
+from .tables import markdown_table
+
+NAME = "collisions"
+HELP = "every collision of a stored study: the object hit, whether it was ever measured, how wrong its belief was"
+DEFAULT_STORE = Path("paper_figs/results/fig3")
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--of", type=Path, default=DEFAULT_STORE,
+                   help=f"the study directory or store whose collisions to analyse (default: {DEFAULT_STORE})")
+
+
+def runs(records: list[dict[str, Any]]) -> list[RunSpec]:
+    """The collided runs of a store again, with their episodes kept (tags gain ``of``, the
+    stored key)."""
+    specs = []
+    for r in records:
+        if r.get("status") == "ok" and r.get("collided"):
+            key = run_key(r["config"], r["solver"], True)
+            specs.append(RunSpec(key, NAME, {**r["tags"], "of": r["key"]}, r["config"], r["solver"], True))
+    return specs
+
+
+def hit_object(record: dict[str, Any]) -> int:
+    """The index of the true object nearest the (first) PA's last step of a kept episode."""
+    cfg = Config.from_dict(record["config"])
+    team = Team.from_config(cfg)
+    pa = team.principals[0]
+    rec = record["episode"]["record"]
+    last = len(rec["time"]) - 1
+    d = team.models[pa].clearance(np.asarray(rec["states"][last][pa], float),
+                                  np.asarray(rec["controls"][last][pa], float), cfg.dynamics.dt,
+                                  np.asarray(rec["true_objects"], float))
+    return int(np.argmin(d))
+
+
+def facts(record: dict[str, Any]) -> dict[str, Any]:
+    """One collision: the object hit, its measurements, its prior and final belief errors."""
+    rec = record["episode"]["record"]
+    hit = hit_object(record)
+    truth = np.asarray(rec["true_objects"][hit], float)
+    counts = np.asarray(rec["object_measurements"], int)[:, hit]
+    return {**{k: record["tags"][k] for k in ("method", "escorts", "env")}, "object": hit,
+            "measured": bool(counts.sum() > 0), "measurements": int(counts.sum()),
+            "prior_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][0][hit]) - truth)),
+            "belief_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][-1][hit]) - truth)),
+            "belief_std_m": math.sqrt(rec["belief_var"][-1][hit])}
+
+
+def _median(xs) -> float | None:
+    xs = list(xs)
+    return statistics.median(xs) if xs else None
+
+
+def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per method and team size: collisions, never-measured ones, median errors."""
+    out = []
+    for method, escorts in sorted({(r["method"], r["escorts"]) for r in rows}, key=lambda k: (k[0] != "blind", k)):
+        mine = [r for r in rows if (r["method"], r["escorts"]) == (method, escorts)]
+        never = [r for r in mine if not r["measured"]]
+        out.append({"method": method, "escorts": escorts, "collisions": len(mine), "never_measured": len(never),
+                    "median_prior_error_never_m": _median(r["prior_error_m"] for r in never),
+                    "median_prior_error_measured_m": _median(r["prior_error_m"] for r in mine if r["measured"]),
+                    "median_belief_error_at_hit_m": _median(r["belief_error_m"] for r in mine),
+                    "median_belief_std_at_hit_m": _median(r["belief_std_m"] for r in mine)})
+    return out
+
+
+def format_table(summary: list[dict[str, Any]]) -> str:
+    def m(x):
+        return "-" if x is None else f"{x:.1f}"
+
+    return "\n".join(markdown_table(
+        ["method", "escorts", "collisions", "hit object never measured", "its prior error (median)",
+         "prior error when measured (median)", "belief error at the hit (median)", "belief std at the hit (median)"],
+        [[r["method"], r["escorts"], r["collisions"], r["never_measured"], m(r["median_prior_error_never_m"]),
+          m(r["median_prior_error_measured_m"]), m(r["median_belief_error_at_hit_m"]),
+          m(r["median_belief_std_at_hit_m"])] for r in summary]))
+
+
+def run(args) -> int:
+    """``escortopt study collisions``: repeat the collided runs, check them, tabulate."""
+    source = args.of if args.of.is_file() else stored_results(args.of)
+    if not source.is_file():
+        raise ConfigError(f"--of {args.of}: no store there (results.jsonl or results.jsonl.gz)")
+    stored = list(ResultStore(source).latest().values())
+    by_key = {r["key"]: r for r in stored}
+    out = Path(args.out)
+    with open_store(args, NAME) as store:
+        records = list(run_specs(args, runs(stored), store).values())
+    same = [r for r in records if r.get("status") == "ok" and not compare(by_key[r["tags"]["of"]], r)]
+    rows = [facts(r) for r in sorted(same, key=lambda r: (r["tags"]["method"], r["tags"]["escorts"], r["tags"]["env"]))]
+    summary = summarise(rows)
+    write_csv(rows, out / "collisions.csv")
+    write_csv(summary, out / "summary.csv")
+    print(format_table(summary))
+    print(f"{len(same)} of {len(records)} repeated collisions gave the stored outcome bit for bit"
+          + ("" if len(same) == len(records) else " (the others are left out)"))
+    print(f"wrote {out / 'collisions.csv'}, {out / 'summary.csv'}")
+    return 0 if len(same) == len(records) else 1

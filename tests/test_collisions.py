@@ -1,0 +1,44 @@
+"""``escortopt study collisions``: a store's collisions repeated bit for bit, the object hit
+and its measurement record."""
+
+from escortopt import Config
+from escortopt.params import Planner, Scenario, Sensor, Task
+from studies import collisions
+from studies.cli import main
+from studies.store import ResultStore
+from studies.sweep import Study, run_one
+
+BASE = Config(method="se", escorts=1, scenario=Scenario(objects=((30.0, 50.0), (60.0, 30.0)), prior_variance=40.0),
+              planner=Planner(samples=30, elites=5, iterations=2, rounds=1, horizon=6), task=Task(time_limit=20.0))
+
+
+def _store(path, cfgs):
+    store = ResultStore(path / "results.jsonl")
+    for i, cfg in enumerate(cfgs):
+        spec = Study(name="fig3", base=cfg, envs=1, base_seed=i, plain_seeds=True).runs()[0]
+        store.append(run_one(spec.to_dict()))
+    return store
+
+
+def test_collisions_are_repeated_checked_and_described(tmp_path, capsys):
+    blind_spot = BASE.replace(sensor=Sensor(range=0.1))  # no escort can measure anything
+    store = _store(tmp_path, [blind_spot.replace(seed=23), BASE.replace(scenario=Scenario(objects=((30.0, 90.0),)))])
+    stored = store.records()
+    assert [r["collided"] for r in stored] == [True, False]
+    out = tmp_path / "out"
+    assert main(["study", "collisions", "--of", str(tmp_path), "--out", str(out), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "1 of 1 repeated collisions gave the stored outcome bit for bit" in text
+    repeated = [r for r in ResultStore(out / "results.jsonl").records()]
+    assert len(repeated) == 1 and repeated[0]["tags"]["of"] == stored[0]["key"] and "episode" in repeated[0]
+    row = collisions.facts(repeated[0])
+    assert row["object"] == 0 and not row["measured"] and row["measurements"] == 0
+    assert row["prior_error_m"] == row["belief_error_m"] > 5  # never measured: the belief is the prior
+    summary = collisions.summarise([row])
+    assert summary[0]["collisions"] == summary[0]["never_measured"] == 1
+    assert (out / "collisions.csv").exists() and "| se | 1 | 1 | 1 |" in text
+
+
+def test_a_missing_store_is_a_clear_error_before_any_work(tmp_path, capsys):
+    assert main(["study", "collisions", "--of", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    assert "no store there" in capsys.readouterr().err
