@@ -49,6 +49,12 @@ figures: $(STAMP)
 	gzip -kf paper_figs/results/vehicles/results.jsonl
 	$(BIN)/escortopt study samplers --full --out paper_figs/results/samplers --resume
 	gzip -kf paper_figs/results/samplers/results.jsonl
+	$(BIN)/escortopt study samplers --tune --envs 50 --out paper_figs/results/samplers-tuning --resume
+	gzip -kf paper_figs/results/samplers-tuning/results.jsonl
+	$(BIN)/escortopt study pa-failures --full --out paper_figs/results/pa-failures --resume
+	gzip -kf paper_figs/results/pa-failures/results.jsonl
+	$(BIN)/escortopt study collisions --of paper_figs/results/fig3 --out paper_figs/results/collisions --resume
+	gzip -kf paper_figs/results/collisions/results.jsonl
 	$(BIN)/python paper_figs/fig3.py
 	$(BIN)/python paper_figs/fig4.py
 	$(BIN)/python paper_figs/estimators.py

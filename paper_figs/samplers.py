@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from studies.figures import draw_samplers
-from studies.samplers import NAME, format_tables, summarise
+from studies.samplers import FAST_CELLS, NAME, format_tables, summarise
 from studies.store import ResultStore, stored_results
 
 HERE = Path(__file__).resolve().parent
@@ -27,7 +27,7 @@ def main() -> None:
         raise SystemExit(f"error: no {NAME} records in {store}")
     summary, pairs = summarise(records)
     print(format_tables(summary, pairs))
-    print(f"wrote {draw_samplers(summary, args.out)}")
+    print(f"wrote {draw_samplers(summary, args.out, fast=FAST_CELLS)}")
 
 
 if __name__ == "__main__":

@@ -5,6 +5,11 @@ Figures:
 * ``dec_cem_step_ms`` -- one Dec-CEM replanning step for 1 PA + 3 escorts, K = 500
   samples, 10 CEM iterations (2 rounds x 5), T = 20, 20 objects, SE reward, on the
   seed-0 environment with the escorts 15 s into a spread-out formation;
+* ``step_icem``, ``step_mppi``, ``step_predictive_sampling`` -- the same team step with
+  each sampler on every robot at its configured budget, with its ratio to the step;
+* ``dec_cem_step_k200`` -- the same step at Dec-CEM's default K = 200, and
+  ``step_fast_team`` with the samplers study's fast team (``FAST_CELLS[0]``: MPPI, 200
+  samples, 1 iteration, 1 round) and its ratio to that (printed with a ``k``);
 * ``dec_cem_step_bicycle`` -- the same step with a bicycle PA (``[robots.pa] model =
   "bicycle"``), and ``dec_cem_step_casadi_pa`` with the PA given only as a CasADi step
   function (``examples/custom_robot.py``, rolled out through CasADi); each with its ratio
@@ -117,6 +122,19 @@ def step_seconds(ctx: PlanningContext, repeats: int, solver: str = "cem") -> lis
 
 SAMPLERS = ("icem", "mppi", "predictive-sampling")
 """The sampling planners timed beside Dec-CEM, each at its configured budget."""
+
+
+def fast_team(ctx: PlanningContext) -> tuple[str, str, PlanningContext]:
+    """The samplers study's first fast cell on ``ctx``: its name, its solver and the
+    context with its settings."""
+    from .samplers import CELLS, FAST_CELLS
+    from .sweep import set_field
+
+    cell = FAST_CELLS[0]
+    cfg = ctx.config
+    for name, value in CELLS[cell][1].items():
+        cfg = set_field(cfg, name, value)
+    return cell, CELLS[cell][0], replace(ctx, config=cfg)
 
 
 def custom_robot() -> Robot | None:
@@ -367,6 +385,18 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
                                        f"the same team step with {name} on every robot ({budget.samples} samples x "
                                        f"{budget.iterations} iterations a round)", [1e3 * v for v in own]))
         results["figures"][-1]["ratio_vs_step"] = statistics.median(own) / statistics.median(fast)
+    # the target of a team at a third of Dec-CEM's time: Dec-CEM at its default K = 200
+    # against the fast team of the samplers study, on the same problem
+    ctx200 = bench_context(samples=Planner().samples)
+    default = step_seconds(ctx200, repeats)
+    results["figures"].append(_row("dec_cem_step_k200", "ms", "the same step at Dec-CEM's default K=200",
+                                   [1e3 * v for v in default]))
+    cell, solver, quick = fast_team(ctx200)
+    own = step_seconds(quick, repeats, solver)
+    results["figures"].append(_row("step_fast_team", "ms", f"the samplers study's {cell} on every robot",
+                                   [1e3 * v for v in own]))
+    results["figures"][-1].update(ratio_vs_step=statistics.median(own) / statistics.median(default),
+                                  ratio_of="dec_cem_step_k200")
     results["figures"].append(_row("dec_cem_step_bicycle", "ms", "the same with a bicycle PA",
                                    [1e3 * v for v in bike]))
     results["figures"][-1]["ratio_vs_step"] = statistics.median(bike) / statistics.median(fast)
@@ -399,7 +429,7 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     print(f"{'figure':<22}{'median':>9}{'min':>9}{'max':>9}  {'unit':<8}{'numpy':>9}{'ratio':>7}  setting")
     for f in results["figures"]:
         base = (f"{f['numpy_median']:>9.2f}{f['ratio_vs_numpy']:>6.1f}x" if "numpy_median" in f else
-                f"{'':>9}{f['ratio_vs_step']:>6.2f}u" if "ratio_vs_step" in f else
+                f"{'':>9}{f['ratio_vs_step']:>6.2f}{'u' if 'ratio_of' not in f else 'k'}" if "ratio_vs_step" in f else
                 f"{'':>9}{f['ratio_vs_planning']:>6.2f}p" if "ratio_vs_planning" in f else " " * 16)
         print(f"{f['figure']:<22}{f['median']:>9.2f}{f['min']:>9.2f}{f['max']:>9.2f}  {f['unit']:<8}{base}  "
               f"{f['setting']}")
@@ -431,7 +461,7 @@ def markdown(results: dict) -> str:
              "|---|---|---|---|---|---|---|"]
     for f in results["figures"]:
         ref = (f"{f['numpy_median']:.1f} | {f['ratio_vs_numpy']:.1f}x" if "numpy_median" in f else
-               f"- | {f['ratio_vs_step']:.2f}x dec_cem_step" if "ratio_vs_step" in f else
+               f"- | {f['ratio_vs_step']:.2f}x {f.get('ratio_of', 'dec_cem_step')}" if "ratio_vs_step" in f else
                f"- | {f['ratio_vs_planning']:.2f}x the episode's planning time" if "ratio_vs_planning" in f
                else "- | -")
         lines.append(f"| {f['figure']} ({f['setting']}) | {f['median']:.1f} | {f['min']:.1f} | {f['max']:.1f} | "

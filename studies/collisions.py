@@ -52,8 +52,9 @@ def runs(records: list[dict[str, Any]]) -> list[RunSpec]:
     specs = []
     for r in records:
         if r.get("status") == "ok" and r.get("collided"):
-            key = run_key(r["config"], r["solver"], True)
-            specs.append(RunSpec(key, NAME, {**r["tags"], "of": r["key"]}, r["config"], r["solver"], True))
+            config = Config.from_dict(r["config"]).to_dict()  # as this version writes it (see current_key)
+            specs.append(RunSpec(run_key(config, r["solver"], True), NAME, {**r["tags"], "of": r["key"]}, config,
+                                 r["solver"], True))
     return specs
 
 
@@ -102,7 +103,19 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def format_table(summary: list[dict[str, Any]]) -> str:
+def escort_totals(rows: list[dict[str, Any]], prior_variance: float) -> str:
+    """One sentence over the collisions of teams with escorts: how many hit a never-measured
+    object, and how far those objects' prior means lay from the truth, beside the prior's
+    own median error (the Rayleigh median s sqrt(2 ln 2) of an isotropic Gaussian)."""
+    mine = [r for r in rows if r["escorts"] > 0]
+    never = [r["prior_error_m"] for r in mine if not r["measured"]]
+    typical = math.sqrt(prior_variance) * math.sqrt(2 * math.log(2))
+    median = f"{statistics.median(never):.1f} m" if never else "-"
+    return (f"With escorts: {len(never)} of {len(mine)} collisions hit an object never measured; its prior mean lay "
+            f"{median} from the truth (median), against {typical:.1f} m for a typical object (the prior's median).")
+
+
+def format_tables(summary: list[dict[str, Any]]) -> str:
     def m(x):
         return "-" if x is None else f"{x:.1f}"
 
@@ -121,6 +134,8 @@ def run(args) -> int:
         raise ConfigError(f"--of {args.of}: no store there (results.jsonl or results.jsonl.gz)")
     stored = list(ResultStore(source).latest().values())
     by_key = {r["key"]: r for r in stored}
+    if not any(r.get("status") == "ok" and r.get("collided") for r in stored):
+        raise ConfigError(f"--of {args.of}: no collisions in {source}")
     out = Path(args.out)
     with open_store(args, NAME) as store:
         records = list(run_specs(args, runs(stored), store).values())
@@ -129,7 +144,9 @@ def run(args) -> int:
     summary = summarise(rows)
     write_csv(rows, out / "collisions.csv")
     write_csv(summary, out / "summary.csv")
-    print(format_table(summary))
+    print(format_tables(summary))
+    if rows:
+        print(escort_totals(rows, Config.from_dict(same[0]["config"]).scenario.prior_variance))
     print(f"{len(same)} of {len(records)} repeated collisions gave the stored outcome bit for bit"
           + ("" if len(same) == len(records) else " (the others are left out)"))
     print(f"wrote {out / 'collisions.csv'}, {out / 'summary.csv'}")

@@ -107,7 +107,7 @@ def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
     from matplotlib.ticker import NullFormatter, ScalarFormatter
 
     roles = sorted({r["role"] for r in summary})
-    fig = Figure(figsize=(6.5 * len(roles), 5.2))
+    fig = Figure(figsize=(6.5 * len(roles), 6.6))
     axes = np.atleast_1d(fig.subplots(1, len(roles)))
     colors = {"cem": "#2ca02c", "ipopt": "#1f77b4", "scp": "#ff7f0e", "cem+ipopt": "#9467bd", "cma-es": "#8c564b"}
     for ax, role in zip(axes, roles, strict=True):
@@ -138,10 +138,10 @@ def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
         ax.set_ylabel("mean regret to the best plan found [reference reward]")
         ax.set_title(f"{'PA' if role == 'pa' else 'escort (SE)'} problems ({rows[0]['problems'] if rows else 0})")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1, frameon=False)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=1, frameon=False)
     fig.suptitle("Open loop: every solver on the same problems, scored on one reference reward "
                  "(hard indicator, exact estimator)", fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.9, bottom=0.38, wspace=0.25)  # the legends go below
     return _save(fig, path)
 
 
@@ -224,9 +224,15 @@ SAMPLER_STYLE = {"cem": ("#2ca02c", "o"), "icem": ("#d62728", "s"), "mppi": ("#1
 """Colour and marker per sampler (apart from the gradient solvers' colours of the solvers figure)."""
 
 
-def draw_samplers(summary: list[dict[str, Any]], path) -> Path:
+FAST_MARKERS = ("*", "P")
+"""Markers of the fast cells (the candidates for a team at a third of Dec-CEM's time)."""
+
+
+def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = ()) -> Path:
     """Failure rate (Wilson 95% intervals) against planning time per robot-step, one panel
-    per method and team size; each sampler's default budget filled, its low budget hollow."""
+    per method and team size; each sampler's default budget filled, its low budget hollow,
+    the ``fast`` cells as stars and crosses; a dotted line at a third of Dec-CEM's time."""
+    fast = tuple(fast)
     panels = sorted({(r["method"], r["escorts"]) for r in summary}, key=lambda p: (p[0] != "se", p[1]))
     fig = Figure(figsize=(3.4 * max(1, len(panels) // 2 or 1), 6.4 if len(panels) > 3 else 3.4))
     rows = 2 if len(panels) > 3 else 1
@@ -235,12 +241,18 @@ def draw_samplers(summary: list[dict[str, Any]], path) -> Path:
         for r in (r for r in summary if (r["method"], r["escorts"]) == (method, escorts)):
             colour, marker = SAMPLER_STYLE.get(r["solver"], ("black", "o"))
             low = r["cell"].endswith("-low")
+            if r["cell"] in fast:
+                marker, low = FAST_MARKERS[fast.index(r["cell"]) % len(FAST_MARKERS)], False
             err = [[max(0.0, r["failure_rate"] - r["failure_lo"])], [max(0.0, r["failure_hi"] - r["failure_rate"])]]
             ax.errorbar(r["plan_time_median_ms"], r["failure_rate"], yerr=err, fmt=marker, color=colour,
                         mfc="white" if low else colour, ms=7, capsize=2,
                         label=r["cell"] if (method, escorts) == panels[0] else None)
         ax.set_title(f"{METHOD_STYLE.get(method, (method,))[0]}, {escorts} escort{'s' if escorts > 1 else ''}",
                      fontsize=9)
+        ref = [r for r in summary if (r["method"], r["escorts"], r["cell"]) == (method, escorts, "cem")]
+        if ref and ref[0]["plan_time_median_ms"]:
+            ax.axvline(ref[0]["plan_time_median_ms"] / 3, color="grey", ls=":", lw=1,
+                       label="a third of Dec-CEM's time" if (method, escorts) == panels[0] else None)
         ax.set_xlabel("planning time per robot-step [ms]", fontsize=8)
         ax.set_ylabel("PA failure rate", fontsize=8)
         ax.set_ylim(0, 1)
@@ -249,8 +261,9 @@ def draw_samplers(summary: list[dict[str, Any]], path) -> Path:
     for ax in axes[len(panels):]:
         ax.set_visible(False)
     if panels:
-        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=4, fontsize=8)
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=5, fontsize=7)
     n = max((r["envs"] for r in summary), default=0)
-    fig.suptitle(f"Sampling planners against Dec-CEM ({n} environments per point; hollow: the low budget)")
+    fig.suptitle(f"Sampling planners against Dec-CEM ({n} environments per point; hollow: the low budget; "
+                 "stars and crosses: one round)")
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     return _save(fig, path)

@@ -194,7 +194,7 @@ def run(args) -> int:
     summary, pairs = summarise(records, cells)
     write_csv(summary, out / "summary.csv")
     write_csv(pairs, out / "pairwise.csv")
-    png = draw_samplers(summary, out / "samplers.png")
+    png = draw_samplers(summary, out / "samplers.png", fast=FAST_CELLS)
     print(format_tables(summary, pairs))
     print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
     return 0

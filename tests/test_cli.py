@@ -85,6 +85,11 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     assert table[2].startswith("| figure |") and table[4 + len(figures)] == ""
     assert any(line.startswith("| dec_cem_step (") for line in table)
     assert 50 < figures["worker_peak_mb"]["median"] < 5000
+    # the fast team is timed against Dec-CEM at its default budget, in the same run
+    fast, k200 = figures["step_fast_team"], figures["dec_cem_step_k200"]
+    assert fast["ratio_of"] == "dec_cem_step_k200"
+    assert fast["ratio_vs_step"] == pytest.approx(fast["median"] / k200["median"])
+    assert any(line.startswith("| step_fast_team (") and "x dec_cem_step_k200 |" in line for line in table)
     assert "dec_cem_step" in capsys.readouterr().out
 
 

@@ -16,7 +16,9 @@ def _store(path, cfgs):
     store = ResultStore(path / "results.jsonl")
     for i, cfg in enumerate(cfgs):
         spec = Study(name="fig3", base=cfg, envs=1, base_seed=i, plain_seeds=True).runs()[0]
-        store.append(run_one(spec.to_dict()))
+        record = run_one(spec.to_dict())
+        del record["config"]["sensor"]["detection_probability"]  # written before the field existed
+        store.append(record)
     return store
 
 
@@ -37,6 +39,8 @@ def test_collisions_are_repeated_checked_and_described(tmp_path, capsys):
     summary = collisions.summarise([row])
     assert summary[0]["collisions"] == summary[0]["never_measured"] == 1
     assert (out / "collisions.csv").exists() and "| se | 1 | 1 | 1 |" in text
+    assert "With escorts: 1 of 1 collisions hit an object never measured" in text
+    assert "against 7.4 m for a typical object" in collisions.escort_totals([row], 40.0)  # sqrt(40 x 2 ln 2)
 
 
 def test_a_missing_store_is_a_clear_error_before_any_work(tmp_path, capsys):

@@ -59,3 +59,14 @@ def test_tune_refuses_other_environments_before_any_work(tmp_path, capsys):
     assert main(["study", "samplers", "--tune", "--base-seed", "7", "--envs", "1", "--out", str(tmp_path / "t")]) == 2
     assert "--tune runs on base_seed 1" in capsys.readouterr().err
     assert not (tmp_path / "t" / "results.jsonl").exists()
+
+
+def test_the_bench_times_the_first_fast_cell_as_the_study_runs_it():
+    from studies.bench import bench_context, fast_team
+
+    cell, solver, ctx = fast_team(bench_context(samples=200))
+    assert cell == samplers.FAST_CELLS[0] and solver == samplers.CELLS[cell][0]
+    settings = samplers.CELLS[cell][1]
+    assert ctx.config.planner.rounds == settings["planner.rounds"]
+    assert ctx.config.solvers.mppi.samples == settings["solvers.mppi.samples"]
+    assert ctx.config.solvers.mppi.iterations == settings["solvers.mppi.iterations"]

@@ -18,10 +18,10 @@ def test_every_study_module_has_the_same_shape(name):
     module = importlib.import_module(f"studies.{name}")
     missing = [a for a in SHAPE if not hasattr(module, a)]
     assert not missing, f"studies/{name}.py lacks {missing}"
-    assert module.NAME == name
+    assert module.NAME.replace("-", "_") == name  # the command's name; its module's with _ for -
     parser = cli.build_parser()
-    args = parser.parse_args(["study", name])
-    assert args.func is module.run and args.out == f"out/{name}"
+    args = parser.parse_args(["study", module.NAME])
+    assert args.func is module.run and args.out == f"out/{module.NAME}"
     for option in ("workers", "engine", "address", "resume", "fresh", "config", "base_seed", "quiet"):
         assert hasattr(args, option), option
 
