@@ -273,3 +273,11 @@ def test_detection_probability_is_checked_with_its_range(bad):
 
     with pytest.raises(ConfigError, match=r"sensor\.detection_probability"):
         Sensor(detection_probability=bad)
+
+
+@pytest.mark.parametrize(("field", "bad"), [("restarts", -1), ("restarts", 1.5), ("broadcast_std", -0.1)])
+def test_ipopt_analysis_options_are_checked_with_their_ranges(field, bad):
+    from escortopt.params import ConfigError, Ipopt
+
+    with pytest.raises(ConfigError, match=rf"solvers\.ipopt\.{field}"):
+        Ipopt(**{field: bad})
