@@ -52,6 +52,9 @@ CELLS: dict[str, tuple[str, dict[str, Any]]] = {
     # the candidates for a team at a third of Dec-CEM's time, fixed from --tune (TUNING_CELLS)
     "mppi-200x1-1round": ("mppi", {"solvers.mppi.samples": 200, "solvers.mppi.iterations": 1, "planner.rounds": 1}),
     "mppi-100x2-1round": ("mppi", {"solvers.mppi.samples": 100, "solvers.mppi.iterations": 2, "planner.rounds": 1}),
+    # iCEM by role: is its weakness with SE the PA's or the escorts'? (a diagnostic, untuned)
+    "pa=icem,ea=cem": ("pa=icem,ea=cem", {}),
+    "pa=cem,ea=icem": ("pa=cem,ea=icem", {}),
 }
 """Cell name -> (solver of every robot, the settings that differ from the config's)."""
 FAST_CELLS = ("mppi-200x1-1round", "mppi-100x2-1round")
