@@ -13,7 +13,7 @@ from scipy import integrate, special, stats
 
 from escortopt import detection as det
 from escortopt import satisfaction as sat
-from escortopt.belief import Belief
+from escortopt.belief import Belief, predicted_information
 from escortopt.sensor import Measurements
 
 
@@ -512,3 +512,180 @@ def test_log_avoid_closed_full_sums_the_log_terms_and_broadcasts_covariances():
     for k in range(4):
         ref = np.log(det.expected_avoid_full(P[k], mean, cov[k], 0.9, 3.0)).sum()
         assert got[k] == pytest.approx(ref, rel=1e-13)
+
+
+# --- detected along a plan ----------------------------------------------------------
+
+def mc_plan(mean, var, poses, R, p_D, noise_std=1.0, n=200_000, seed=21):
+    """Monte Carlo of (P_any, V) with their standard errors, for one item: o ~ N(mean, var I),
+    n(o) the in-range count, P_any = E[1 - (1 - p_D)^n], V = E[h(n)] (h exact given n)."""
+    o = np.asarray(mean) + math.sqrt(var) * np.random.default_rng(seed).standard_normal((n, 2))
+    count = (np.hypot(o[:, None, 0] - poses[:, 0], o[:, None, 1] - poses[:, 1]) < R).sum(1)
+    f = 1.0 - (1.0 - p_D) ** count
+    g = det.variance_weights(var, p_D, noise_std, len(poses))[count]
+    return f.mean(), f.std() / math.sqrt(n), g.mean(), g.std() / math.sqrt(n)
+
+
+def line(n, spacing, offset):
+    """n poses ``spacing`` apart on the line y = offset, centred on x = 0."""
+    return np.stack([(np.arange(n) - (n - 1) / 2) * spacing, np.full(n, offset)], -1)
+
+
+def test_spec_example_of_correlated_looks():
+    # SPEC 7's 0.998 against 0.654: s = 5, R = 10, 21 looks 2 m apart on a line 8 m from the
+    # mean (a 40 m segment centred on the foot of the perpendicular); p_D = 1
+    P = line(21, 2.0, 8.0)
+    indep = 1 - np.prod(1 - det.p_in(np.hypot(*P.T), 5.0, 10.0))
+    assert indep == pytest.approx(0.998, abs=5e-4)
+    mc, se, *_ = mc_plan(np.zeros(2), 25.0, P, 10.0, 1.0, n=400_000)
+    assert mc == pytest.approx(0.654, abs=4 * se + 5e-4)
+    assert abs(float(det.p_detected_any(np.zeros(2), 25.0, P, 10.0)) - mc) <= det.P_ANY_MAX_ERROR + 4 * se
+    # 1 m apart (a 20 m segment) the independent product is 0.99999, not 0.998
+    assert 1 - np.prod(1 - det.p_in(np.hypot(*line(21, 1.0, 8.0).T), 5.0, 10.0)) > 0.9999
+
+
+@pytest.mark.parametrize("i", range(8))
+def test_plan_estimators_against_monte_carlo(i):
+    means, var, poses, m, p_D = det.bench_cases(8, seed=31)
+    P = poses[i, :m[i]]
+    mc_p, se_p, mc_v, se_v = mc_plan(means[i], var[i], P, 10.0, p_D[i], seed=40 + i)
+    got_p = float(det.p_detected_any(means[i], var[i], P, 10.0, p_D[i]))
+    got_v = float(det.expected_variance_after(means[i], var[i], P, 10.0, p_D[i], 1.0))
+    assert abs(got_p - mc_p) <= det.P_ANY_TYPICAL_ERROR + 4 * se_p
+    assert abs(got_v - mc_v) <= det.VAR_AFTER_MAX_REL_ERROR * var[i] + 4 * se_v
+
+
+def test_plan_estimators_are_far_better_than_independent_looks():
+    means, var, poses, m, p_D = det.bench_cases(8, seed=31)
+    worst_ind = 0.0
+    for i in range(8):
+        P = poses[i, :m[i]]
+        mc_p, *_ = mc_plan(means[i], var[i], P, 10.0, p_D[i], n=50_000, seed=40 + i)
+        Pt = p_D[i] * det.p_in(np.hypot(*(P - means[i]).T), math.sqrt(var[i]), 10.0)
+        worst_ind = max(worst_ind, abs(1 - np.prod(1 - Pt) - mc_p))
+        got = float(det.p_detected_any(means[i], var[i], P, 10.0, p_D[i]))
+        assert Pt.max() - det.P_ANY_TYPICAL_ERROR <= got <= 1 - np.prod(1 - Pt) + det.P_ANY_TYPICAL_ERROR
+    assert worst_ind > 0.1
+
+
+@njit
+def _p_any_many(means, var, poses, R, p_D):
+    """p_detected_any_kernel called from another compiled function."""
+    out = np.empty(len(var))
+    for i in range(len(var)):
+        out[i] = det.p_detected_any_kernel(means[i, 0], means[i, 1], var[i], poses[i], R, p_D[i])
+    return out
+
+
+def test_kernels_match_the_numpy_version():
+    means, var, poses, _, p_D = det.bench_cases(30, seed=5)
+    poses = poses[:, :20]  # the first escort of each
+    hist = det.count_distribution(means, var, poses, 10.0)
+    for i in range(30):
+        np.testing.assert_allclose(det.count_distribution_kernel(means[i, 0], means[i, 1], var[i], poses[i], 10.0),
+                                   hist[i], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(hist.sum(-1), 1.0, rtol=0, atol=1e-13)
+    assert hist.min() >= -1e-15
+    ref = det.p_detected_any(means, var, poses, 10.0, p_D)
+    # p_D = 1 takes the kernel's union-only sweep (other arithmetic)
+    np.testing.assert_allclose(_p_any_many(means, var, poses, 10.0, p_D), ref, rtol=0, atol=1e-13)
+    assert np.ptp(ref) > 0.5
+    # broadcasting: objects (N, 2) against pose sets (K, 1, M, 2)
+    out = det.p_detected_any(means[:5], var[:5], poses[:3, None], 10.0)
+    assert out.shape == (3, 5)
+    assert out[2, 4] == pytest.approx(float(det.p_detected_any(means[4], var[4], poses[2], 10.0)), abs=1e-14)
+
+
+def test_one_pose_is_p_in_and_the_bound_is_a_measurement():
+    # the worst geometry for rays from the mean: the mean on the disc's circle
+    rng = np.random.default_rng(8)
+    s = rng.uniform(0.3, 10.0, 3000)
+    d = np.abs(10.0 + rng.uniform(-0.3, 0.3, s.shape) * s)
+    th = rng.uniform(0, 2 * np.pi, s.shape)
+    poses = (d * np.stack([np.cos(th), np.sin(th)]))[:, :, None].transpose(1, 2, 0)  # (n, 1, 2)
+    err = np.abs(det.p_detected_any(np.zeros(2), s * s, poses, 10.0, 0.6) - 0.6 * det.p_in(d, s, 10.0))
+    assert err.max() <= 0.6 * det.P_ANY_MAX_ERROR
+    assert err.max() > 0.6 * det.P_ANY_MAX_ERROR / 3
+    # and the typical geometry is far better
+    far = det.p_detected_any(np.zeros(2), 4.0, np.array([[[13.0, 0.0]], [[6.0, 0.0]]]), 10.0)
+    np.testing.assert_allclose(far, det.p_in(np.array([13.0, 6.0]), 2.0, 10.0), atol=1e-4)
+
+
+def test_mean_count_is_the_sum_of_the_in_range_probabilities():
+    means, var, poses, m, _ = det.bench_cases(10, seed=6)
+    for i in range(10):
+        P = poses[i, :m[i]]
+        hist = det.count_distribution(means[i], var[i], P, 10.0)
+        exact = det.p_in(np.hypot(*(P - means[i]).T), math.sqrt(var[i]), 10.0).sum()
+        assert hist @ np.arange(m[i] + 1) == pytest.approx(exact, abs=0.2 * det.P_ANY_MAX_ERROR * m[i])
+
+
+def test_order_duplicates_and_limits():
+    means, var, poses, m, _ = det.bench_cases(3, seed=2)
+    P, mu, v = poses[2, :m[2]], means[2], var[2]
+    base = det.count_distribution(mu, v, P, 10.0)
+    perm = np.random.default_rng(0).permutation(len(P))
+    np.testing.assert_allclose(det.count_distribution(mu, v, P[perm], 10.0), base, atol=1e-14)
+    # a pose twice: the same union; with p_D < 1, one look of p_D' = 1 - (1 - p_D)^2
+    one = np.array([[7.0, 2.0]])
+    twice = np.array([[7.0, 2.0], [7.0, 2.0]])
+    assert float(det.p_detected_any(mu, 9.0, twice, 10.0)) == pytest.approx(
+        float(det.p_detected_any(mu, 9.0, one, 10.0)), abs=1e-14)
+    assert float(det.p_detected_any(mu, 9.0, twice, 10.0, 0.7)) == pytest.approx(
+        float(det.p_detected_any(mu, 9.0, one, 10.0, 0.91)), abs=1e-14)
+    # nothing within reach: exactly 0 and the prior variance; the mean deep inside: 1
+    far = P + 1000.0
+    assert float(det.p_detected_any(mu, v, far, 10.0)) == 0.0
+    assert det.p_detected_any_kernel(mu[0], mu[1], v, far, 10.0, 1.0) == 0.0
+    assert float(det.expected_variance_after(mu, v, far, 10.0, 0.7)) == pytest.approx(v, rel=1e-14)
+    assert float(det.p_detected_any(P[5], 0.01, P, 10.0)) == pytest.approx(1.0, abs=1e-14)
+    assert float(det.p_detected_any(mu, v, P, 10.0, 0.0)) == 0.0
+
+
+def test_continuous_in_the_poses():
+    # the ends move continuously with the poses: no jumps, even as rays start or stop
+    # hitting discs (a finite-difference gradient is usable; no analytic one is given)
+    P = line(20, 4.0, 9.0)
+    shift = np.linspace(0, 4.0, 4001)[:, None, None] * np.array([0.3, 1.0])
+    p = det.p_detected_any(np.zeros(2), 16.0, P + shift, 10.0)
+    step = np.abs(np.diff(p))
+    assert step.max() < 1e-3  # 1 mm steps: |dP/dx| below 1 per m (measured 0.64)
+    assert p[0] - p[-1] > 0.3
+
+
+def test_expected_variance_after_one_pose_and_the_paper():
+    # one pose: the detect/miss mixture of expected_posterior_variance
+    d = np.array([0.0, 5.0, 9.0, 14.0])
+    poses = np.stack([d, np.zeros(4)], -1)[:, None, :]
+    got = det.expected_variance_after(np.zeros(2), 25.0, poses, 10.0, 0.7, 1.5)
+    want = det.expected_posterior_variance(0.7 * det.p_in(d, 5.0, 10.0), 1 / 25.0, 1.5)
+    np.testing.assert_allclose(got, want, rtol=0, atol=25.0 * det.VAR_AFTER_MAX_REL_ERROR)
+    # a plan passing 11 m from the mean: the paper (the count at the mean) predicts no
+    # change, 25 m^2, though the object is detected with probability 0.42 (V = 14.7 m^2);
+    # 8 m away it predicts 0.49 m^2 (two poses in range of the mean) against 8.9 m^2
+    for off, paper_v in ((11.0, 25.0), (8.0, 0.49)):
+        P = line(20, 4.0, off)
+        _, _, mc_v, se_v = mc_plan(np.zeros(2), 25.0, P, 10.0, 1.0, n=100_000)
+        paper = 1 / predicted_information(np.array([1 / 25.0]), P, np.zeros((1, 2)), 10.0, 1.0)[0]
+        assert paper == pytest.approx(paper_v, abs=0.01)
+        got = float(det.expected_variance_after(np.zeros(2), 25.0, P, 10.0, 1.0, 1.0))
+        assert abs(got - mc_v) <= 25.0 * det.VAR_AFTER_MAX_REL_ERROR + 4 * se_v
+        assert abs(paper - mc_v) > 8.0
+
+
+def test_variance_weights():
+    h = det.variance_weights(4.0, 1.0, 0.5, 6)
+    np.testing.assert_allclose(h, 1 / (0.25 + 4.0 * np.arange(7)), rtol=1e-14)
+    h = det.variance_weights(4.0, 0.7, 0.5, 6)
+    n = 5
+    want = sum(math.comb(n, k) * 0.7**k * 0.3 ** (n - k) / (0.25 + 4.0 * k) for k in range(n + 1))
+    assert h[n] == pytest.approx(want, rel=1e-13)
+    assert h[0] == pytest.approx(4.0, rel=1e-14) and np.all(np.diff(h) < 0)
+    # the compiled table agrees
+    np.testing.assert_allclose(det._variance_table(0.25, 4.0, 0.7, 6), h, rtol=1e-12)
+
+
+def test_bench_estimators_runs_and_ranks():
+    table = det.bench_estimators(n_cases=12, mc_draws=20_000, repeats=1, verbose=False)
+    assert table["rays 64"]["p_max"] < table["independent 1-prod(1-P_t)"]["p_max"] / 5
+    assert table["rays 64"]["p_ref_max"] <= det.P_ANY_TYPICAL_ERROR
