@@ -220,7 +220,9 @@ def draw_vehicles(summary: list[dict[str, Any]], path) -> Path:
 
 
 SAMPLER_STYLE = {"cem": ("#2ca02c", "o"), "icem": ("#d62728", "s"), "mppi": ("#17becf", "^"),
-                 "predictive-sampling": ("#e377c2", "D")}
+                 "predictive-sampling": ("#e377c2", "D"),
+                 # iCEM in one role, Dec-CEM in the other (the PA's role points the triangle left)
+                 "pa=icem,ea=cem": ("#7f0000", "<"), "pa=cem,ea=icem": ("#7f0000", ">")}
 """Colour and marker per sampler (apart from the gradient solvers' colours of the solvers figure)."""
 
 

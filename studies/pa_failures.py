@@ -23,7 +23,8 @@ classifies every collision from what happened at the :data:`WINDOW` steps before
 The first cause that applies is the one counted (that order); every flag is also counted
 on its own.  Then one remedy per confirmed cause runs on the same environments, each
 paired (McNemar) against the IPOPT PA and against Dec-CEM.  The settings here were fixed
-before the final run.
+before the final run.  Last, :func:`broadcast_spreads` measures the spread each PA solver
+broadcasts to its escorts (the cause the remedies point to).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from escortopt import Belief, PlanningContext, Team
+from escortopt import Belief, PlanningContext, Team, environment
 from escortopt.params import Config, load_config
 
 from .collisions import hit_object
@@ -95,6 +96,37 @@ def runs(base: Config, envs: int, base_seed: int = 0) -> list[RunSpec]:
 
 
 # ---------------------------------------------------------------------------- analysis
+
+SPREAD_SOLVERS = ("ipopt", "icem", "cem", "mppi")
+"""The PA solvers whose broadcast spread :func:`broadcast_spreads` measures."""
+SPREAD_ENVS = 10
+
+
+def broadcast_spreads(base: Config, envs: int = SPREAD_ENVS) -> list[dict[str, Any]]:
+    """The spread each PA solver broadcasts: the median std (as a fraction of the
+    control's half-range) it sends after each communication round of the first step, on
+    SE environments 0.. envs-1 with 2 escorts (the solvers study's; the PA's reward does
+    not depend on its escorts, so it plans alone).  What the escorts' SE reward samples
+    the PA's plan from."""
+    from solvers import make_solver
+
+    rows = []
+    for name in SPREAD_SOLVERS:
+        per_round: list[list[float]] = [[] for _ in range(base.planner.rounds)]
+        for spec in Study(name=NAME, base=base.replace(method="se", escorts=2), envs=envs).runs():
+            cfg = Config.from_dict(spec.config)
+            team = Team.from_config(cfg)
+            _, belief = environment(cfg)
+            ctx = PlanningContext(cfg, team, team.starts, belief, (True,) * len(team))
+            pa = team.principals[0]
+            solver = make_solver(name, cfg, np.random.default_rng(0))
+            solver.start(ctx, pa, None)
+            for k in range(cfg.planner.rounds):
+                _, std = solver.improve({})
+                per_round[k].append(float(np.median(np.asarray(std) / team.models[pa].half_range)))
+        rows.append({"pa_solver": name, "envs": envs,
+                     **{f"round_{k + 1}": float(np.median(v)) for k, v in enumerate(per_round)}})
+    return rows
 
 
 def _context(cfg: Config, team: Team, rec: dict[str, Any], k: int) -> PlanningContext:
@@ -234,7 +266,7 @@ def cause_counts(failures: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def format_tables(summary, pairs, failures, counts) -> str:
+def format_tables(summary, pairs, failures, counts, spreads=()) -> str:
     lines = markdown_table(
         ["cell", "envs", "failure rate [95% CI]", "reach rate", "solver failures", "planning time per robot-step"],
         [[r["cell"], r["envs"], rate_ci(r, "failure"), f"{r['reach_rate']:.2f}", r["solver_failures"],
@@ -247,6 +279,12 @@ def format_tables(summary, pairs, failures, counts) -> str:
     lines += ["", *markdown_table(["counted cause", "collisions", *[f"{c} avoided" for c in others]],
                                   [[r["cause"], r["collisions"], *[r.get(f"{c} avoided", "-") for c in others]]
                                    for r in counts])]
+    if spreads:
+        rounds = [k for k in spreads[0] if k.startswith("round_")]
+        lines += ["", *markdown_table(["PA solver", "envs", *[f"spread broadcast after {k.replace('_', ' ')}"
+                                                              for k in rounds]],
+                                      [[r["pa_solver"], r["envs"], *[f"{r[k]:.3f}" for k in rounds]]
+                                       for r in spreads])]
     n = len(failures)
     if n:
         flag = {k: sum(f[k] for f in failures) for k in ("solver_failure", "better_basin_any", "better_basin",
@@ -270,10 +308,13 @@ def run(args) -> int:
     with open_store(args, NAME) as store:
         records = list(run_specs(args, runs(base, envs, base_seed=args.base_seed), store).values())
     summary, pairs, failures, counts = summarise(records, progress=not args.quiet)
+    spreads = broadcast_spreads(base)
+    write_csv(spreads, out / "spreads.csv")
     write_csv(summary, out / "summary.csv")
     write_csv(pairs, out / "pairwise.csv")
     write_csv(failures, out / "failures.csv")
     write_csv(counts, out / "causes.csv")
-    print(format_tables(summary, pairs, failures, counts))
-    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {out / 'failures.csv'}, {out / 'causes.csv'}")
+    print(format_tables(summary, pairs, failures, counts, spreads))
+    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {out / 'failures.csv'}, {out / 'causes.csv'}, "
+          f"{out / 'spreads.csv'}")
     return 0

@@ -64,6 +64,18 @@ def test_the_command_runs_every_cell_and_writes_its_tables(tmp_path, capsys):
     assert restarts["config"]["solvers"]["ipopt"]["restarts"] == 8 and restarts["solver"] == pa_failures.SUBJECT
     text = capsys.readouterr().out
     assert "counted cause" in text and "McNemar" in text
-    for name in ("summary.csv", "pairwise.csv", "causes.csv"):
+    for name in ("summary.csv", "pairwise.csv", "causes.csv", "spreads.csv"):
         assert (out / name).exists(), name
+    assert "spread broadcast after round 1" in text
     json.dumps(pa_failures.cause_counts([]))
+
+
+def test_broadcast_spreads_are_what_each_pa_solver_sends():
+    from escortopt.params import Planner
+
+    rows = {r["pa_solver"]: r for r in pa_failures.broadcast_spreads(Config(planner=Planner(horizon=8)), envs=2)}
+    assert set(rows) == set(pa_failures.SPREAD_SOLVERS)
+    assert rows["ipopt"]["round_1"] == rows["ipopt"]["round_2"] == Config().planner.min_std  # the floor
+    assert rows["mppi"]["round_1"] == Config().solvers.mppi.noise  # its noise, every round
+    # a CEM's spread shrinks from round to round, below its initial std
+    assert Config().planner.init_std > rows["cem"]["round_1"] > rows["cem"]["round_2"] > rows["ipopt"]["round_1"]
