@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from studies.figures import draw_samplers
-from studies.samplers import FAST_CELLS, NAME, format_tables, summarise
+from studies.samplers import FAST_CELLS, NAME, format_tables, judging, summarise
 from studies.store import ResultStore, stored_results
 
 HERE = Path(__file__).resolve().parent
@@ -20,9 +20,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("study", nargs="?", type=Path, default=HERE / "results" / NAME)
     parser.add_argument("--out", type=Path, default=HERE / "samplers.png")
+    parser.add_argument("--base-seed", type=int, default=0, help="the judging run's base_seed (default: 0)")
     args = parser.parse_args()
     store = stored_results(args.study)
-    records = [r for r in ResultStore(store).latest().values() if r.get("study") == NAME]
+    records = judging([r for r in ResultStore(store).latest().values() if r.get("study") == NAME], args.base_seed)
     if not records:
         raise SystemExit(f"error: no {NAME} records in {store}")
     summary, pairs = summarise(records)

@@ -139,8 +139,8 @@ class IpoptSolver(RobotSolver):
     def _solve(self, p: np.ndarray) -> None:
         t0 = time.perf_counter()
         U, lam, status, success = self._solve_from(self.U, self.lam, p)
-        if self.restarts and np.all(np.isfinite(U)):
-            best = self.problem.value(vec(U), p) if success else -np.inf
+        if self.restarts:
+            best = self.problem.value(vec(U), p) if success and np.all(np.isfinite(U)) else -np.inf
             for start in self._restart_points():
                 U2, lam2, status2, success2 = self._solve_from(start, np.zeros_like(self.lam), p)
                 value = self.problem.value(vec(U2), p) if success2 and np.all(np.isfinite(U2)) else -np.inf

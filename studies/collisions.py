@@ -2,9 +2,10 @@
 ever looked at it.
 
 For every collision in a store (by default the stored Fig. 3 study), the run is repeated
-from its own configuration and solver with its episode kept.  The repeat must give the
-stored outcome bit for bit (checked with :func:`studies.rerun.compare`; a repeat that
-differs is counted and left out).  From the episode's measurement record
+from its own configuration and solver with its episode kept.  The repeat must give every
+stored outcome field bit for bit (checked with :func:`studies.rerun.compare`: outcome,
+time to goal, clearance, information gain, steps...; a store that kept no episodes has no
+trajectories to compare); a repeat that differs is counted and left out.  From the episode's measurement record
 (``object_measurements``: every object's measurements at every step, taken from the
 sensor's output, not inferred from the belief's variance) each collision gets:
 
@@ -30,7 +31,7 @@ import numpy as np
 from escortopt import Config, Team
 from escortopt.params import ConfigError
 
-from .rerun import compare
+from .rerun import compare, solver_spec
 from .runner import open_store, run_specs
 from .store import ResultStore, stored_results, write_csv
 from .sweep import RunSpec, run_key
@@ -58,11 +59,18 @@ def runs(records: list[dict[str, Any]]) -> list[RunSpec]:
     return specs
 
 
+def collided_pa(record: dict[str, Any], team: Team) -> int:
+    """The robot index of the PA that collided in a kept episode (the first PA if the
+    record does not say)."""
+    outcomes = record["episode"].get("pa_outcomes") or []
+    return team.principals[outcomes.index("collided") if "collided" in outcomes else 0]
+
+
 def hit_object(record: dict[str, Any]) -> int:
-    """The index of the true object nearest the (first) PA's last step of a kept episode."""
+    """The index of the true object nearest the collided PA's last step of a kept episode."""
     cfg = Config.from_dict(record["config"])
     team = Team.from_config(cfg)
-    pa = team.principals[0]
+    pa = collided_pa(record, team)
     rec = record["episode"]["record"]
     last = len(rec["time"]) - 1
     d = team.models[pa].clearance(np.asarray(rec["states"][last][pa], float),
@@ -77,7 +85,8 @@ def facts(record: dict[str, Any]) -> dict[str, Any]:
     hit = hit_object(record)
     truth = np.asarray(rec["true_objects"][hit], float)
     counts = np.asarray(rec["object_measurements"], int)[:, hit]
-    return {**{k: record["tags"][k] for k in ("method", "escorts", "env")}, "object": hit,
+    return {**{k: record["tags"][k] for k in ("method", "escorts", "env")}, "solver": solver_spec(record["solver"]),
+            "object": hit,
             "measured": bool(counts.sum() > 0), "measurements": int(counts.sum()),
             "prior_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][0][hit]) - truth)),
             "belief_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][-1][hit]) - truth)),
@@ -90,12 +99,15 @@ def _median(xs) -> float | None:
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per method and team size: collisions, never-measured ones, median errors."""
+    """Per method, team size and solver: collisions, never-measured ones, median errors.
+    (A store with other sweep axes would pool them; the solver is kept apart.)"""
     out = []
-    for method, escorts in sorted({(r["method"], r["escorts"]) for r in rows}, key=lambda k: (k[0] != "blind", k)):
-        mine = [r for r in rows if (r["method"], r["escorts"]) == (method, escorts)]
+    for method, escorts, solver in sorted({(r["method"], r["escorts"], r["solver"]) for r in rows},
+                                          key=lambda k: (k[0] != "blind", k)):
+        mine = [r for r in rows if (r["method"], r["escorts"], r["solver"]) == (method, escorts, solver)]
         never = [r for r in mine if not r["measured"]]
-        out.append({"method": method, "escorts": escorts, "collisions": len(mine), "never_measured": len(never),
+        out.append({"method": method, "escorts": escorts, "solver": solver, "collisions": len(mine),
+                    "never_measured": len(never),
                     "median_prior_error_never_m": _median(r["prior_error_m"] for r in never),
                     "median_prior_error_measured_m": _median(r["prior_error_m"] for r in mine if r["measured"]),
                     "median_belief_error_at_hit_m": _median(r["belief_error_m"] for r in mine),
@@ -119,12 +131,14 @@ def format_tables(summary: list[dict[str, Any]]) -> str:
     def m(x):
         return "-" if x is None else f"{x:.1f}"
 
+    several = len({r["solver"] for r in summary}) > 1  # a solver column only when it tells them apart
     return "\n".join(markdown_table(
-        ["method", "escorts", "collisions", "hit object never measured", "its prior error (median)",
-         "prior error when measured (median)", "belief error at the hit (median)", "belief std at the hit (median)"],
-        [[r["method"], r["escorts"], r["collisions"], r["never_measured"], m(r["median_prior_error_never_m"]),
-          m(r["median_prior_error_measured_m"]), m(r["median_belief_error_at_hit_m"]),
-          m(r["median_belief_std_at_hit_m"])] for r in summary]))
+        ["method", "escorts", *(["solver"] if several else []), "collisions", "hit object never measured",
+         "its prior error (median)", "prior error when measured (median)", "belief error at the hit (median)",
+         "belief std at the hit (median)"],
+        [[r["method"], r["escorts"], *([r["solver"]] if several else []), r["collisions"], r["never_measured"],
+          m(r["median_prior_error_never_m"]), m(r["median_prior_error_measured_m"]),
+          m(r["median_belief_error_at_hit_m"]), m(r["median_belief_std_at_hit_m"])] for r in summary]))
 
 
 def run(args) -> int:
@@ -139,7 +153,8 @@ def run(args) -> int:
     out = Path(args.out)
     with open_store(args, NAME) as store:
         records = list(run_specs(args, runs(stored), store).values())
-    same = [r for r in records if r.get("status") == "ok" and not compare(by_key[r["tags"]["of"]], r)]
+    same = [r for r in records if r.get("status") == "ok" and r["tags"]["of"] in by_key
+            and not compare(by_key[r["tags"]["of"]], r)]
     rows = [facts(r) for r in sorted(same, key=lambda r: (r["tags"]["method"], r["tags"]["escorts"], r["tags"]["env"]))]
     summary = summarise(rows)
     write_csv(rows, out / "collisions.csv")
@@ -147,7 +162,7 @@ def run(args) -> int:
     print(format_tables(summary))
     if rows:
         print(escort_totals(rows, Config.from_dict(same[0]["config"]).scenario.prior_variance))
-    print(f"{len(same)} of {len(records)} repeated collisions gave the stored outcome bit for bit"
+    print(f"{len(same)} of {len(records)} repeated collisions gave every stored outcome field bit for bit"
           + ("" if len(same) == len(records) else " (the others are left out)"))
     print(f"wrote {out / 'collisions.csv'}, {out / 'summary.csv'}")
     return 0 if len(same) == len(records) else 1

@@ -38,7 +38,7 @@ import numpy as np
 from escortopt import Belief, PlanningContext, Team, environment
 from escortopt.params import Config, load_config
 
-from .collisions import hit_object
+from .collisions import collided_pa, hit_object
 from .runner import envs_of, open_store, run_specs
 from .stats import mcnemar_exact, wilson
 from .store import write_csv
@@ -141,8 +141,9 @@ def _pa_reward(ctx: PlanningContext, pa: int, U: np.ndarray) -> float:
 
 def best_plan(ctx: PlanningContext, pa: int) -> tuple[np.ndarray, float]:
     """The best PA plan a multi-start search finds from this context: IPOPT from
-    :data:`SEARCH_RESTARTS` of Dec-CEM's first samples and Dec-CEM then IPOPT, every
-    candidate scored on the PA reward (the planner's own)."""
+    :data:`SEARCH_RESTARTS` of Dec-CEM's first samples (and from the zero plan), and
+    Dec-CEM polished by IPOPT (that polish with the same restarts), every candidate
+    scored on the PA reward (the planner's own)."""
     from solvers import make_solver
 
     cfg = set_field(ctx.config, "solvers.ipopt.restarts", SEARCH_RESTARTS)
@@ -165,7 +166,7 @@ def classify(record: dict[str, Any]) -> dict[str, Any]:
     """One collided episode of the subject: the flags and the counted cause."""
     cfg = Config.from_dict(record["config"])
     team = Team.from_config(cfg)
-    pa = team.principals[0]
+    pa = collided_pa(record, team)
     model = team.models[pa]
     rec = record["episode"]["record"]
     objects = np.asarray(rec["true_objects"], float)
@@ -188,8 +189,9 @@ def classify(record: dict[str, Any]) -> dict[str, Any]:
                                    * np.exp(-0.5 * np.sum((P - mu) ** 2, axis=1) / scale**2)))
         reward = _pa_reward(ctx, pa, U)
         U_best, r_best = best_plan(ctx, pa)
-        P_best = model.positions(x0, U_best[None], cfg.dynamics.dt)[0]
-        clear_best = float(np.min(np.linalg.norm(P_best - objects[hit], axis=1)))
+        X_best = model.rollout(x0, U_best[None], cfg.dynamics.dt)[0]
+        clear_best = min(float(model.clearance(X_best[t], U_best[t], cfg.dynamics.dt, objects[hit:hit + 1])[0])
+                         for t in range(len(U_best)))  # along the swept arcs, as the episode judges
         better = r_best > reward + BETTER_TOL
         flags["solver_failure"] |= not stats.get("success", True)
         flags["better_basin_any"] |= better
@@ -200,12 +202,16 @@ def classify(record: dict[str, Any]) -> dict[str, Any]:
                       "offset_scaled": offset / scale, "belief_risk": risk})
     prior_var = cfg.scenario.prior_variance
     var_last = rec["belief_var"][last][hit]
+    if "object_measurements" in rec:  # from the sensor's output
+        measured = bool(np.asarray(rec["object_measurements"], int)[:, hit].sum() > 0)
+    else:  # an episode recorded before the measurement record: its variance fell (no negative information)
+        measured = bool(var_last < prior_var * (1 - 1e-12))
     error = float(np.linalg.norm(np.asarray(rec["belief_mean"][last][hit]) - objects[hit]))
     cause = ("solver failure" if flags["solver_failure"] else "stayed in the previous basin" if flags["better_basin"]
              else "symmetric point" if flags["symmetric"] else "other")
     return {"env": record["tags"]["env"], "seed": record["seed"], "collision_step": last, "object": hit,
             "cause": cause, **flags,
-            "measured": bool(var_last < prior_var * (1 - 1e-12)),
+            "measured": measured,
             "belief_error_m": error, "belief_std_m": math.sqrt(var_last),
             "surprised": bool(error > SURPRISE * math.sqrt(var_last)),
             "prior_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][0][hit]) - objects[hit])),

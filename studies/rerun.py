@@ -40,7 +40,7 @@ def compare(stored: dict[str, Any], new: dict[str, Any]) -> list[str]:
     return diff
 
 
-def _spec(solver: Any) -> str:
+def solver_spec(solver: Any) -> str:
     """A record's solver as the CLI spells it ('cem', 'pa=ipopt,ea=cem')."""
     if isinstance(solver, dict):
         return ",".join(f"{role}={name}" for role, name in solver.items())
@@ -53,7 +53,7 @@ def rerun(path: str | Path, sample: int = 10, seed: int = 0, solvers: set[str] |
     from .sweep import run_one
 
     records = [r for r in ResultStore(path).latest().values() if r.get("status") == "ok"
-               and (solvers is None or _spec(r.get("solver")) in solvers)]
+               and (solvers is None or solver_spec(r.get("solver")) in solvers)]
     rng = np.random.default_rng(seed)
     pick = sorted(rng.choice(len(records), size=min(sample, len(records)), replace=False)) if records else []
     rows = []

@@ -49,7 +49,7 @@ CELLS: dict[str, tuple[str, dict[str, Any]]] = {
     "predictive-sampling": ("predictive-sampling", {}),
     "predictive-sampling-low": ("predictive-sampling", {"solvers.predictive_sampling.samples": 50,
                                                         "solvers.predictive_sampling.iterations": 2}),
-    # the candidates for a team at a third of Dec-CEM's time, fixed from --tune (TUNING_CELLS)
+    # the candidates for a team at a third of Dec-CEM's time, fixed from --tune (TUNING_CELLS; see FAST_CELLS)
     "mppi-200x1-1round": ("mppi", {"solvers.mppi.samples": 200, "solvers.mppi.iterations": 1, "planner.rounds": 1}),
     "mppi-100x2-1round": ("mppi", {"solvers.mppi.samples": 100, "solvers.mppi.iterations": 2, "planner.rounds": 1}),
     # iCEM by role: is its weakness with SE the PA's or the escorts'? (a diagnostic, untuned)
@@ -60,8 +60,11 @@ CELLS: dict[str, tuple[str, dict[str, Any]]] = {
 FAST_CELLS = ("mppi-200x1-1round", "mppi-100x2-1round")
 """The two candidates for the target (<= 1/3 of Dec-CEM's time, failures not detectably
 worse), chosen from the tuning run before the final one: the safest tuning cell at about
-a third of the time (0.25-0.38 x), and the only one at or under a third with every team
-size (0.24-0.30 x)."""
+a third of the time (0.25 / 0.34 / 0.38 x with 1 / 2 / 3 escorts), and of the three at or
+under a third with every team size, the one that neither timed out most of its runs
+(``cem-fast-1round`` reached the goal in 28-38%) nor failed more with 3 escorts
+(``predictive-sampling-300x1-1round``: 7 against 1, p = 0.03): ``mppi-100x2-1round``
+(0.24 / 0.29 / 0.30 x)."""
 REFERENCE = "cem"
 TUNING_SEED = 1
 """``base_seed`` of the tuning environments (``--tune``): not the Fig. 3 ones that judge."""
@@ -125,6 +128,16 @@ def runs(base: Config | None = None, envs: int = 10, escorts=ESCORTS, methods=ME
     # environment by environment, every cell in turn: the cells share the machine's load
     # over the sweep, so their planning times compare within one run
     return sorted(specs, key=lambda s: (s.tags["env"], s.tags["method"], s.tags["escorts"]))
+
+
+def judging(records: list[dict[str, Any]], base_seed: int = 0) -> list[dict[str, Any]]:
+    """The records of the judging run in a store: cells of :data:`CELLS` on the
+    environments of ``base_seed`` (a store that also holds tuning records, whose
+    environment indices repeat with other seeds, keeps them apart)."""
+    from .sweep import env_seed
+
+    return [r for r in records if r.get("tags", {}).get("cell") in CELLS
+            and r.get("seed", r.get("config", {}).get("seed")) == env_seed(base_seed, r["tags"]["env"])]
 
 
 def summarise(records: list[dict[str, Any]], cells=None) -> tuple[list[dict], list[dict]]:
@@ -192,6 +205,9 @@ def run(args) -> int:
     else:
         specs = runs(base, envs, escorts=args.escorts, base_seed=args.base_seed)
     cells = TUNING_CELLS if args.tune else CELLS
+    if args.tune and args.out == f"out/{NAME}":  # never the judging run's default store
+        args.out = f"out/{NAME}-tuning"
+        out = Path(args.out)
     with open_store(args, NAME) as store:
         records = list(run_specs(args, specs, store).values())
     summary, pairs = summarise(records, cells)

@@ -106,13 +106,15 @@ def reference_score(problem: dict[str, Any], U: np.ndarray) -> float:
 
 def with_samples(cfg: Config, solver: str, samples: int) -> Config:
     """``cfg`` with the sampler ``solver`` at ``samples`` per iteration (Dec-CEM keeps its
-    10% elites; iCEM's population stays at least twice its elites)."""
-    cfg = set_field(cfg, SAMPLES_FIELD[solver], samples)
+    10% elites; iCEM's population stays at least twice its elites).  The budget and the
+    elites change together: either alone could be invalid in between."""
     if solver == "cem":
-        cfg = set_field(cfg, "planner.elites", max(2, samples // 10))
-    elif solver == "icem":
-        cfg = set_field(cfg, "solvers.icem.elites", min(cfg.solvers.icem.elites, samples // 2))
-    return cfg
+        return cfg.replace(planner=replace(cfg.planner, samples=samples, elites=max(2, samples // 10)))
+    if solver == "icem":
+        icem = cfg.solvers.icem
+        icem = replace(icem, samples=samples, elites=max(1, min(icem.elites, samples // 2)))
+        return cfg.replace(solvers=replace(cfg.solvers, icem=icem))
+    return set_field(cfg, SAMPLES_FIELD[solver], samples)
 
 
 def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed: int = 0) -> dict[str, Any]:

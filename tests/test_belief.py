@@ -246,9 +246,15 @@ def test_detection_probability_thins_the_looks_independently(p_d):
 
 
 def test_detection_probability_one_is_the_papers_sensor_bit_for_bit():
+    # the paper's sensor draws exactly one normal pair per in-range object and nothing else
     rng = np.random.default_rng(21)
     truth, escorts = rng.uniform(0, 100, size=(60, 2)), rng.uniform(0, 100, size=(4, 2))
-    a = sensor.measure(escorts, truth, 18.0, 1.0, np.random.default_rng(3))
-    b = sensor.measure(escorts, truth, 18.0, 1.0, np.random.default_rng(3), detection_probability=1.0)
-    np.testing.assert_array_equal(a.index, b.index)
-    np.testing.assert_array_equal(a.value, b.value)
+    used = np.random.default_rng(3)
+    m = sensor.measure(escorts, truth, 18.0, 1.0, used, detection_probability=1.0)
+    ref = np.random.default_rng(3)
+    noise = ref.normal(0.0, 1.0, size=(len(m), 2))
+    assert used.bit_generator.state == ref.bit_generator.state  # no detection draw was made
+    np.testing.assert_array_equal(m.value, truth[m.index] + noise)
+    thinned = np.random.default_rng(3)
+    sensor.measure(escorts, truth, 18.0, 1.0, thinned, detection_probability=0.999)
+    assert thinned.bit_generator.state != ref.bit_generator.state  # below 1 the draw is made

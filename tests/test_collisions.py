@@ -30,7 +30,7 @@ def test_collisions_are_repeated_checked_and_described(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["study", "collisions", "--of", str(tmp_path), "--out", str(out), "--quiet"]) == 0
     text = capsys.readouterr().out
-    assert "1 of 1 repeated collisions gave the stored outcome bit for bit" in text
+    assert "1 of 1 repeated collisions gave every stored outcome field bit for bit" in text
     repeated = [r for r in ResultStore(out / "results.jsonl").records()]
     assert len(repeated) == 1 and repeated[0]["tags"]["of"] == stored[0]["key"] and "episode" in repeated[0]
     row = collisions.facts(repeated[0])

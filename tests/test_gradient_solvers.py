@@ -304,6 +304,7 @@ def test_ipopt_restarts_leave_the_basin_of_the_previous_plan():
     _, restarted = plan_alone("ipopt", ctx, previous=previous, restarts=8)
     assert warm.stats["success"] and restarted.stats["success"]
     assert warm.stats["solves"] == 1 and restarted.stats["solves"] == 9
+    assert restarted.stats["iterations"] > warm.stats["iterations"]  # summed over the nine solves
     assert warm.first[0] > 0.5 and restarted.first[0] < -0.5  # up against down
     assert pa_reference(ctx, restarted.controls)[0] > pa_reference(ctx, warm.controls)[0] + 2.0
     # without a better basin the restarts change nothing: the warm start's optimum is kept

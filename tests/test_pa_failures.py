@@ -12,10 +12,11 @@ from studies.cli import main
 from studies.store import ResultStore
 from studies.sweep import run_key, run_one
 
-# one object on the PA's straight line, escorts that cannot sense it (range 0.1 m) and a
-# wide prior (std 6.3 m): the PA drives into it on its prior belief
-BLIND_SPOT = Config(method="se", escorts=2, seed=23,
-                    scenario=Scenario(objects=((30.0, 50.0),), prior_variance=40.0),
+# an object on the PA's straight line and one far from it (listed first, so the index of
+# the object hit matters), escorts that cannot sense anything (range 0.1 m) and a wide
+# prior (std 6.3 m): the PA drives into the first on its prior belief
+BLIND_SPOT = Config(method="se", escorts=2, seed=7,
+                    scenario=Scenario(objects=((70.0, 15.0), (30.0, 50.0)), prior_variance=40.0),
                     sensor=Sensor(range=0.1), planner=Planner(samples=30, elites=5, iterations=2, rounds=1, horizon=6),
                     task=Task(time_limit=20.0))
 
@@ -30,11 +31,11 @@ def _record(cfg):
 
 
 def test_a_collision_with_an_object_the_belief_put_elsewhere_is_other_and_surprised():
-    record = _record(BLIND_SPOT)  # this seed's prior mean is 13 m off, 2.06 stds
+    record = _record(BLIND_SPOT)  # this seed's prior mean of the object hit is off by over 2 stds
     f = pa_failures.classify(record)
-    assert f["object"] == 0 and f["collision_step"] == record["steps"] - 1
+    assert f["object"] == 1 and f["collision_step"] == record["steps"] - 1
     assert not f["measured"] and not f["solver_failure"]
-    prior = np.asarray(record["episode"]["record"]["belief_mean"][0][0])
+    prior = np.asarray(record["episode"]["record"]["belief_mean"][0][1])
     assert f["prior_error_m"] == f["belief_error_m"] == np.linalg.norm(prior - [30.0, 50.0])
     assert f["surprised"] and f["belief_error_m"] > pa_failures.SURPRISE * f["belief_std_m"]
     assert not f["symmetric"] and f["min_offset_scaled"] > 1.0
@@ -42,8 +43,39 @@ def test_a_collision_with_an_object_the_belief_put_elsewhere_is_other_and_surpri
     assert f["cause"] == "other"
 
 
+def test_the_window_is_the_last_steps_and_each_cause_is_counted_in_its_order(monkeypatch):
+    record = _record(BLIND_SPOT)
+    last = record["steps"] - 1
+    seen = []
+    real = pa_failures.best_plan
+
+    def spy(ctx, pa):
+        seen.append(ctx.states[pa].copy())
+        return real(ctx, pa)
+
+    monkeypatch.setattr(pa_failures, "best_plan", spy)
+    pa_failures.classify(record)
+    states = record["episode"]["record"]["states"]
+    expected = [np.asarray(states[k][0]) for k in range(last - pa_failures.WINDOW + 1, last + 1)]
+    assert len(seen) == pa_failures.WINDOW and all(np.array_equal(a, b) for a, b in zip(seen, expected, strict=True))
+    # a better plan that clears the object: the previous basin (a worse one would not count)
+    clear = np.full((BLIND_SPOT.planner.horizon, 1), 0.6)  # a hard left turn, away from the line
+    monkeypatch.setattr(pa_failures, "best_plan", lambda ctx, pa: (clear, 1e6))
+    assert pa_failures.classify(record)["cause"] == "stayed in the previous basin"
+    monkeypatch.setattr(pa_failures, "best_plan", lambda ctx, pa: (clear, -1e6))
+    assert pa_failures.classify(record)["cause"] == "other"
+    # a solver failure in the window comes first, one before it does not count
+    failed = json.loads(json.dumps(record))
+    failed["episode"]["record"]["plan_stats"][last - 1][0]["success"] = False
+    f = pa_failures.classify(failed)
+    assert f["solver_failure"] and f["cause"] == "solver failure"
+    early = json.loads(json.dumps(record))
+    early["episode"]["record"]["plan_stats"][last - pa_failures.WINDOW][0]["success"] = False
+    assert not pa_failures.classify(early)["solver_failure"]
+
+
 def test_a_plan_through_the_hit_objects_mean_is_a_symmetric_point():
-    record = _record(BLIND_SPOT.replace(seed=3))  # this prior mean lies 0.6 m off the PA's line
+    record = _record(BLIND_SPOT.replace(seed=0))  # this prior mean lies 0.04 m off the PA's line
     f = pa_failures.classify(record)
     assert f["symmetric"] and f["min_offset_scaled"] < pa_failures.SYMMETRIC_TOL
     assert not f["surprised"] and not f["measured"]

@@ -247,6 +247,21 @@ def test_solver_study_scores_every_solver_on_the_same_reference(tmp_path):
     draw_solver_pareto(summary, tmp_path / "pareto.png")  # the budget curves of every family draw
 
 
+@pytest.mark.parametrize("solver", ["cem", "icem", "mppi", "predictive-sampling"])
+@pytest.mark.parametrize("samples", [10, 19, 500])
+def test_with_samples_sets_each_samplers_budget_and_keeps_it_valid(solver, samples):
+    from studies.solvers import with_samples
+
+    cfg = with_samples(Config(), solver, samples)
+    got = {"cem": cfg.planner.samples, "icem": cfg.solvers.icem.samples, "mppi": cfg.solvers.mppi.samples,
+           "predictive-sampling": cfg.solvers.predictive_sampling.samples}[solver]
+    assert got == samples
+    if solver == "cem":
+        assert cfg.planner.elites == max(2, samples // 10)
+    if solver == "icem":
+        assert 2 * cfg.solvers.icem.elites <= samples
+
+
 def test_solver_study_command_runs_small(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY_TOML)
