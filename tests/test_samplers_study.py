@@ -70,3 +70,13 @@ def test_the_bench_times_the_first_fast_cell_as_the_study_runs_it():
     assert ctx.config.planner.rounds == settings["planner.rounds"]
     assert ctx.config.solvers.mppi.samples == settings["solvers.mppi.samples"]
     assert ctx.config.solvers.mppi.iterations == settings["solvers.mppi.iterations"]
+
+
+def test_tune_writes_its_own_store_by_default(tmp_path, monkeypatch):
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    monkeypatch.chdir(tmp_path)
+    assert main(["study", "samplers", "--tune", "--envs", "1", "--escorts", "1", "--config", str(config),
+                 "--quiet"]) == 0
+    assert (tmp_path / "out" / "samplers-tuning" / "results.jsonl").exists()
+    assert not (tmp_path / "out" / "samplers").exists()  # never the judging run's default store
