@@ -35,6 +35,14 @@ already puts every term past the pruning threshold (or every pose out of sensing
 is skipped for the whole block.  It would have contributed exactly nothing; this only
 saves the work, which matters with many objects.
 
+**Full covariances** (issue 13, not wired in yet).  :func:`pa_reward_full` is
+:func:`pa_reward` for beliefs ``N(mu_i, S_i)``: the term is ``log(1 - amp_i exp(-z))`` with
+``amp_i = P_O r_O^2 / sqrt(det B_i)``, ``B_i = r_O^2 I + S_i`` and ``z = e' B_i^-1 e / 2`` (both
+precomputed per object), so the same exp, products and chunks apply (``amp_i <= P_O``
+still, as ``det B_i >= r_O^4``), the per-term pruning tests the exact ``z`` (the same bound),
+and the culling bounds ``z >= |e|^2 / (2 lambda_max(B_i))`` -- with a margin
+(:data:`CULL_MARGIN`) over the rounding of ``z``, so that it still only saves work.
+
 **Only what the own controls change, per CEM iteration.** :class:`EscortKernel` computes,
 once per set of joint samples, the PA samples' terms under the current belief and under
 the information the other escorts' samples predict; a call then re-evaluates only the
@@ -396,6 +404,170 @@ def pa_reward(P, mean, var, goal, p_obstacle, r_obj, r_goal) -> np.ndarray:
     return _pa_reward(X, Y, np.asarray(mean, dtype=float), np.asarray(var, dtype=float),
                       np.asarray(goal, dtype=float), float(p_obstacle), float(r_obj), float(r_goal),
                       _chunk(p_obstacle), _blocks(X.shape[1]))
+
+
+# --- closed-form avoid terms, full covariances ------------------------------------------
+
+CULL_MARGIN = 1e-9
+"""Relative margin of the full-covariance block culling over the pruning threshold: it
+covers the rounding of the quadratic form (relative error a few eps * cond(r_O^2 I + S)),
+so that a culled object is one whose every term the per-term test would prune as well
+(for cond(r_O^2 I + S) up to about 1e6, measured 1.3e-16 cond; note that
+cond(r_O^2 I + S) <= 1 + lambda_max(S) / r_O^2)."""
+
+
+@njit(fastmath=_SIMD, cache=True)
+def _mul_factors_full(X, Y, t0, t1, k0, mx, my, amp, qxx, qxy, qyy, prod):
+    """prod[j] *= prod over t in [t0, t1) of (1 - amp exp(-z)), z = qxx dx^2 + qxy dx dy +
+    qyy dy^2 the quadratic form of sample k0 + j's offset (dx, dy) from (mx, my); terms
+    with z past the pruning threshold left out."""
+    n = prod.shape[0]
+    for t in range(t0, t1):
+        xt, yt = X[t, k0:k0 + n], Y[t, k0:k0 + n]
+        for j in range(n):
+            dx = xt[j] - mx
+            dy = yt[j] - my
+            z = (qxx * dx + qxy * dy) * dx + qyy * (dy * dy)
+            f = 1.0 - amp * _exp_neg(min(max(z, 0.0), PRUNE_Z))
+            prod[j] *= f if z < PRUNE_Z else 1.0
+
+
+@njit(cache=True)
+def _add_object_full(X, Y, k0, mx, my, amp, qxx, qxy, qyy, prod, acc, count, chunk):
+    """:func:`_add_object` for one full-covariance object (its coefficients scalars)."""
+    T = X.shape[0]
+    for t0 in range(0, T, chunk):
+        t1 = min(T, t0 + chunk)
+        if count + (t1 - t0) > chunk:
+            _flush(prod, acc)
+            count = 0
+        _mul_factors_full(X, Y, t0, t1, k0, mx, my, amp, qxx, qxy, qyy, prod)
+        count += t1 - t0
+    return count
+
+
+@njit(cache=True)
+def _pa_reward_full(X, Y, mean, coef, goal, r_goal, chunk, blocks):
+    """:func:`_pa_reward` with the per-object coefficients coef (N, 5) of
+    :func:`_full_coefficients` (amplitude, quadratic form, culling factor)."""
+    T, K = X.shape
+    N = mean.shape[0]
+    out = np.zeros(K)
+    for t in range(T):
+        for k in range(K):
+            gx, gy = X[t, k] - goal[0], Y[t, k] - goal[1]
+            out[k] += gx * gx + gy * gy
+    out *= -0.5 / (r_goal * r_goal)
+    cull_z = PRUNE_Z * (1.0 + CULL_MARGIN)
+    for b in range(blocks.shape[0] - 1):
+        k0, k1 = blocks[b], blocks[b + 1]
+        n = k1 - k0
+        box = _block_box(X, Y, k0, k1)
+        prod, acc = np.ones(n), np.zeros(n)
+        count = 0
+        for i in range(N):
+            mx, my = mean[i, 0], mean[i, 1]
+            if _box_d2(box, mx, my) * coef[i, 4] >= cull_z:
+                continue  # every term of the block is past the pruning threshold
+            count = _add_object_full(X, Y, k0, mx, my, coef[i, 0], coef[i, 1], coef[i, 2], coef[i, 3], prod, acc,
+                                     count, chunk)
+        _flush(prod, acc)
+        out[k0:k1] += acc
+    return out
+
+
+def _full_coefficients(cov, p_obstacle: float, r_obj: float) -> np.ndarray:
+    """Per-object coefficients (N, 5) of the full-covariance avoid terms.
+
+    With B = r_O^2 I + S and A = B^-1 (by the adjugate, as the numpy reference computes
+    it), a term is ``log(1 - amp exp(-z))`` with ``amp = P_O r_O^2 / sqrt(det B)`` and
+    ``z = e' A e / 2 = qxx dx^2 + qxy dx dy + qyy dy^2``; the last column is
+    ``1 / (2 lambda_max(B))``, so that ``z >= |e|^2 / (2 lambda_max(B))`` bounds every
+    term of a block from below by its bounding box.
+
+    S must be symmetric positive semi-definite (its antisymmetric part, which only
+    rounding would put there, is dropped); then ``det B >= r_O^4`` and ``amp <= P_O``,
+    which the pruning bound and the product chunks rely on."""
+    S = np.asarray(cov, dtype=float).reshape(-1, 2, 2)
+    sxx, syy = S[:, 0, 0], S[:, 1, 1]
+    sxy = 0.5 * (S[:, 0, 1] + S[:, 1, 0])
+    mid = 0.5 * (sxx + syy)
+    rad = np.hypot(0.5 * (sxx - syy), sxy)
+    if np.any(mid - rad < -1e-12 * np.maximum(np.abs(mid), 1.0)) or not np.all(np.isfinite(S)):
+        raise ValueError("covariances must be finite, symmetric and positive semi-definite")
+    r2 = r_obj * r_obj
+    bxx, byy = sxx + r2, syy + r2
+    det = bxx * byy - sxy * sxy
+    coef = np.empty((len(S), 5))
+    coef[:, 0] = p_obstacle * r2 / np.sqrt(det)
+    coef[:, 1] = 0.5 * (byy / det)
+    coef[:, 2] = -(sxy / det)  # the two off-diagonal entries of A, halved, together
+    coef[:, 3] = 0.5 * (bxx / det)
+    coef[:, 4] = 0.5 / (mid + r2 + rad)
+    return coef
+
+
+def pa_reward_full(P, mean, cov, goal, p_obstacle, r_obj, r_goal) -> np.ndarray:
+    """log P_avoid (closed form, full covariances) + log P_reach of each row of P
+    (K, T, 2) -> (K,): the kernel of
+    ``detection.log_avoid_closed_full(P, mean, cov, ...) + satisfaction.log_reach(P, goal, r_goal)``,
+    and :func:`pa_reward` for ``cov = var I``.  mean (N, 2); cov (N, 2, 2), symmetric
+    positive semi-definite.
+
+    The tricks of :func:`pa_reward` carry over exactly: the per-term pruning tests the
+    exact quadratic form, and ``amp <= P_O`` still holds (``det(r_O^2 I + S) >= r_O^4``), so
+    a pruned term is below 4.3e-18 as before and every factor is at least ``1 - P_O``
+    (the same ``_chunk``).  The block culling uses ``z >= |e|^2 / (2 lambda_max(r_O^2 I + S))``
+    (the smallest eigenvalue of A), with the margin :data:`CULL_MARGIN`, so a culled object
+    is one whose terms would all have been pruned: culling changes no result."""
+    X, Y = _planes(P)
+    mean = np.ascontiguousarray(np.asarray(mean, dtype=float).reshape(-1, 2))
+    coef = _full_coefficients(cov, float(p_obstacle), float(r_obj))
+    if len(coef) != len(mean):
+        raise ValueError(f"{len(mean)} means but {len(coef)} covariances")
+    return _pa_reward_full(X, Y, mean, coef, np.asarray(goal, dtype=float), float(r_goal), _chunk(p_obstacle),
+                           _blocks(X.shape[1]))
+
+
+def bench_pa_reward_full(K: int = 1000, T: int = 20, N: int = 20, repeats: int = 31, seed: int = 0) -> dict:
+    """Median seconds of :func:`pa_reward_full` against :func:`pa_reward` on K unicycle
+    samples of T steps among N objects, printed and returned.
+
+    Two scenes: ``spread`` (objects uniform over the region the samples sweep, anisotropic
+    covariances of condition numbers up to 50, the isotropic kernel given var = trace/2)
+    and ``near`` (every object within a few metres of the samples' start, so neither kernel
+    culls anything: the per-term cost)."""
+    import time
+
+    rng = np.random.default_rng(seed)
+    U = rng.uniform(-0.6, 0.6, (K, T))
+    P = rollout_positions(np.array([0.0, 50.0, 0.0]), U, 4.0, 1.0, 0.6)
+    goal = np.array([100.0, 50.0])
+    lam = np.exp(rng.uniform(np.log(0.5), np.log(25.0), (N, 2)))
+    th = rng.uniform(0, np.pi, N)
+    R = np.stack([np.stack([np.cos(th), -np.sin(th)], -1), np.stack([np.sin(th), np.cos(th)], -1)], -1)
+    cov = np.einsum("nij,nj,nkj->nik", R, lam, R)
+    var = 0.5 * (cov[:, 0, 0] + cov[:, 1, 1])
+    scenes = {"spread": np.stack([rng.uniform(0, 100, N), rng.uniform(20, 80, N)], -1),
+              "near": np.stack([rng.uniform(0, 8, N), rng.uniform(46, 54, N)], -1)}
+
+    def median_time(f, *args):
+        f(*args)  # compiled (or loaded from the cache) outside the timing
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            f(*args)
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times))
+
+    out = {}
+    for name, mean in scenes.items():
+        full = median_time(pa_reward_full, P, mean, cov, goal, 0.95, 3.0, 25.0)
+        iso = median_time(pa_reward, P, mean, var, goal, 0.95, 3.0, 25.0)
+        out[name] = {"full_s": full, "isotropic_s": iso, "ratio": full / iso}
+        print(f"{name:7s} K={K} T={T} N={N}: full {full * 1e3:.3f} ms, isotropic {iso * 1e3:.3f} ms, "
+              f"ratio {full / iso:.2f} (median of {repeats})")
+    return out
 
 
 @njit(cache=True)

@@ -16,14 +16,21 @@ object means ``(2, N)``.  Units: metres, seconds, radians; rewards are maximised
 ``rollout(T)``             x0 (3), U (T), speed, dt, u_max -> X (3, T+1)
 ``log_avoid(T, N)``        X (2, T), mean (2, N), variance (N), P_O, r_O -> log_p_avoid
 ``log_avoid_exact(T,N,n)`` same, Gauss-Hermite over each object (n x n points) -> log_p_avoid
+``log_avoid_full(T, N)``   X (2, T), mean (2, N), covariance (3, N), P_O, r_O -> log_p_avoid
 ``log_reach(T)``           X (2, T), goal (2), r_D -> log_p_reach
 ``pa_reward(T, N)``        x0, U, mean, variance, goal, speed, dt, u_max, P_O, r_O, r_D -> reward
+``pa_reward_full(T, N)``   x0, U, mean, covariance, goal, speed, dt, u_max, P_O, r_O, r_D -> reward
 ``predicted_information``  (P, N, indicator) P_E (2, P), mean, info (N), R_S, sigma, sharpness -> info_pred (N)
 ``mi_ucb_reward(T,N,B)``   x0_E (3, B), U_E (T, B), mean, info, speed, dt, u_max, R_S, sigma, sharpness -> reward
 ``si_reward(T,N,B)``       X_A (2, T), x0_E, U_E, mean, info, speed, dt, u_max, R_S, sigma, P_O, r_O, sharpness
                            -> reward
 ``se_reward(T,N,B)``       same inputs as si_reward -> reward
 =========================  ====================================================================
+
+``covariance`` holds the three distinct entries of each object's 2x2 covariance S_i as a
+column ``(s_xx, s_xy, s_yy)`` (so (3, N)); the ``_full`` functions are the closed-form
+avoid term of :func:`escortopt.detection.log_avoid_closed_full` and equal the isotropic
+ones for ``(var, 0, var)``.
 
 ``indicator`` is ``'hard'`` (the reference: 1 if the distance to the mean is below R_S)
 or ``'smooth'`` for gradient solvers: ``logistic(sharpness * (R_S^2 - d^2) / (2 R_S))``,
@@ -51,10 +58,13 @@ __all__ = [
     "expected_avoid",
     "log_avoid",
     "log_avoid_exact",
+    "log_avoid_full",
     "log_reach",
     "mi_ucb_reward",
     "pa_reward",
     "pa_reward_expr",
+    "pa_reward_full",
+    "pa_reward_full_expr",
     "predicted_information",
     "rollout",
     "se_reward",
@@ -216,6 +226,32 @@ def log_avoid_exact(T: int, N: int, points: int = 6) -> ca.Function:
                        ["X", "mean", "variance", "P_O", "r_O"], ["log_p_avoid"])
 
 
+def _log_avoid_full_expr(X, mu, cov, p_o, r_o):
+    """Closed-form log avoid with full covariances, cov (3, N) = (s_xx, s_xy, s_yy) per
+    object: sum over t, i of log(1 - P_O r_O^2/sqrt(det B) exp(-e' B^-1 e / 2)), B = r_O^2 I + S_i."""
+    total = 0
+    r2 = r_o**2
+    for i in range(mu.shape[1]):
+        bxx, bxy, byy = cov[0, i] + r2, cov[1, i], cov[2, i] + r2
+        det = bxx * byy - bxy**2
+        amp = p_o * r2 / ca.sqrt(det)
+        for t in range(X.shape[1]):
+            dx, dy = X[0, t] - mu[0, i], X[1, t] - mu[1, i]
+            quad = (byy * dx**2 - 2 * bxy * dx * dy + bxx * dy**2) / det
+            total += ca.log1p(-amp * ca.exp(-quad / 2))
+    return total
+
+
+@cache
+def log_avoid_full(T: int, N: int) -> ca.Function:
+    """Closed-form log P_avoid(X | belief) with full covariances: ``covariance`` (3, N) is
+    (s_xx, s_xy, s_yy) per object (the twin of :func:`escortopt.detection.log_avoid_closed_full`)."""
+    X, mu, cov = SX.sym("X", 2, T), SX.sym("mean", 2, N), SX.sym("covariance", 3, N)
+    p_o, r_o = SX.sym("P_O"), SX.sym("r_O")
+    return ca.Function("log_avoid_full", [X, mu, cov, p_o, r_o], [_log_avoid_full_expr(X, mu, cov, p_o, r_o)],
+                       ["X", "mean", "covariance", "P_O", "r_O"], ["log_p_avoid"])
+
+
 @cache
 def log_reach(T: int) -> ca.Function:
     """log P_reach(X) = -sum_tau |x_tau - goal|^2 / (2 r_D^2) (unnormalised)."""
@@ -236,6 +272,20 @@ def pa_reward(T: int, N: int, estimator: str = "closed", points: int = 6) -> ca.
     return ca.Function("pa_reward", [x0, U, mu, var, goal, v, dt, u_max, p_o, r_o, r_d],
                        [la + _log_reach_expr(X, goal, r_d)],
                        ["x0", "U", "mean", "variance", "goal", "speed", "dt", "u_max", "P_O", "r_O", "r_D"],
+                       ["reward"])
+
+
+@cache
+def pa_reward_full(T: int, N: int) -> ca.Function:
+    """:func:`pa_reward` (closed form) with full covariances: ``covariance`` (3, N) is
+    (s_xx, s_xy, s_yy) per object, in place of ``variance``."""
+    x0, U, mu, cov = SX.sym("x0", 3), SX.sym("U", T), SX.sym("mean", 2, N), SX.sym("covariance", 3, N)
+    goal = SX.sym("goal", 2)
+    v, dt, u_max, p_o, r_o, r_d = (SX.sym(n) for n in ("speed", "dt", "u_max", "P_O", "r_O", "r_D"))
+    X = _rollout_expr(x0, U, v, dt, u_max)[:2, 1:]
+    return ca.Function("pa_reward_full", [x0, U, mu, cov, goal, v, dt, u_max, p_o, r_o, r_d],
+                       [pa_reward_full_expr(X, mu, cov, goal, p_o, r_o, r_d)],
+                       ["x0", "U", "mean", "covariance", "goal", "speed", "dt", "u_max", "P_O", "r_O", "r_D"],
                        ["reward"])
 
 
@@ -303,6 +353,13 @@ def pa_reward_expr(X, mean, variance, goal, P_O, r_O, r_D, estimator="closed", p
     la = _log_avoid_expr(X, mean, variance, P_O, r_O) if estimator == "closed" else \
         _log_avoid_exact_expr(X, mean, variance, P_O, r_O, points)
     return la + _log_reach_expr(X, goal, r_D)
+
+
+def pa_reward_full_expr(X, mean, covariance, goal, P_O, r_O, r_D):
+    """R_A of PA positions X (2, T) with full covariances (closed form): log P_avoid +
+    log P_reach, ``covariance`` (3, N) = (s_xx, s_xy, s_yy) per object.  Composes with any
+    robot model's rollout, as :func:`pa_reward_expr`."""
+    return _log_avoid_full_expr(X, mean, covariance, P_O, r_O) + _log_reach_expr(X, goal, r_D)
 
 
 @cache
