@@ -53,8 +53,7 @@ figures: $(STAMP)
 	gzip -kf paper_figs/results/samplers-tuning/results.jsonl
 	$(BIN)/escortopt study pa-failures --full --out paper_figs/results/pa-failures --resume
 	gzip -kf paper_figs/results/pa-failures/results.jsonl
-	$(BIN)/escortopt study collisions --of paper_figs/results/fig3 --out paper_figs/results/collisions --resume
-	gzip -kf paper_figs/results/collisions/results.jsonl
+	$(BIN)/escortopt study collisions --of paper_figs/results/fig3 --out paper_figs/results/collisions --fresh
 	$(BIN)/python paper_figs/fig3.py
 	$(BIN)/python paper_figs/fig4.py
 	$(BIN)/python paper_figs/estimators.py
