@@ -1222,3 +1222,13 @@ def bench_estimators(n_cases: int = 240, mc_draws: int = 400_000, seed: int = 20
             print(f"{name:28s} {row['p_max']:8.4f} {row['p_mean']:8.4f} {row['p_ref_max']:8.4f} "
                   f"{row['p_ref_mean']:8.4f} {row['v_max']:8.4f} {row['v_mean']:8.4f} {us:8.2f}")
     return table
+
+
+@njit(cache=True)
+def p_detected_any_batch(means, var, poses, R, p_D, n_rays, out):
+    """out[k, i] = :func:`p_detected_any_kernel` of object i (means (N, 2), var (N,))
+    against pose set k (poses (K, M, 2)), in place (out (K, N))."""
+    for k in range(poses.shape[0]):
+        for i in range(means.shape[0]):
+            out[k, i] = p_detected_any_kernel(means[i, 0], means[i, 1], var[i], poses[k], R, p_D, n_rays)
+

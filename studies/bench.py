@@ -476,3 +476,39 @@ def markdown(results: dict) -> str:
         lines += [f"| {r['axis']} | {r['value']} | {r['step_ms']:.1f} | {r['vs_bench_setting']:.2f} |"
                   for r in results["scaling"]]
     return "\n".join(lines) + "\n"
+
+
+def bench_detection_prediction(samples: int = 200, escorts: int = 3, horizon: int = 20, rays=(16, 64), repeats: int = 5,
+                   seed: int = 0) -> list[dict]:
+    """What a naive detection-aware prediction (issue 13) would cost per CEM iteration in
+    the bench setting (:func:`bench_context`: 1 PA + 3 escorts, 20 objects, the escorts
+    mid-field): ``escortopt.detection.p_detected_any_kernel`` for every (sample, object)
+    pair against all the escorts' poses of that joint sample (escorts x horizon poses),
+    recomputed from scratch.  Printed and returned (median seconds per iteration, per
+    number of rays).  Not in ``escortopt bench``: run it on demand with
+    ``python -c "from studies.bench import bench_detection_prediction as b; b()"``."""
+    import time
+
+    from escortopt.detection import p_detected_any_batch
+
+    ctx = bench_context(escorts=escorts, samples=samples, horizon=horizon)
+    rng = np.random.default_rng(seed)
+    team, cfg = ctx.team, ctx.config
+    P = np.concatenate([team.models[r].positions(ctx.states[r], rng.uniform(-0.6, 0.6, (samples, horizon, 1)),
+                                                 cfg.dynamics.dt) for r in team.escorts], axis=1)
+    poses = np.ascontiguousarray(P)
+    means, var = ctx.belief.mean, ctx.belief.variance
+    out = np.empty((samples, len(var)))
+    rows = []
+    for n in rays:
+        p_detected_any_batch(means, var, poses, cfg.sensor.range, 1.0, n, out)  # compile
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            p_detected_any_batch(means, var, poses, cfg.sensor.range, 1.0, n, out)
+            times.append(time.perf_counter() - t0)
+        rows.append({"rays": n, "seconds_per_iteration": float(np.median(times)), "pairs": out.size,
+                     "poses_per_pair": poses.shape[1]})
+        print(f"{n:>3} rays: {1e3 * rows[-1]['seconds_per_iteration']:.1f} ms per iteration "
+              f"({out.size} (sample, object) pairs x {poses.shape[1]} poses)")
+    return rows

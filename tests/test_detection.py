@@ -689,3 +689,25 @@ def test_bench_estimators_runs_and_ranks():
     table = det.bench_estimators(n_cases=12, mc_draws=20_000, repeats=1, verbose=False)
     assert table["rays 64"]["p_max"] < table["independent 1-prod(1-P_t)"]["p_max"] / 5
     assert table["rays 64"]["p_ref_max"] <= det.P_ANY_TYPICAL_ERROR
+
+
+def test_the_batch_kernel_is_the_scalar_one_for_every_pair():
+    from escortopt.detection import p_detected_any_batch, p_detected_any_kernel
+
+    rng = np.random.default_rng(4)
+    means, var = rng.uniform(0, 40, (5, 2)), rng.uniform(1, 30, 5)
+    poses = np.ascontiguousarray(rng.uniform(0, 40, (3, 12, 2)))
+    out = np.empty((3, 5))
+    p_detected_any_batch(means, var, poses, 10.0, 0.7, 16, out)
+    for k in range(3):
+        for i in range(5):
+            assert out[k, i] == p_detected_any_kernel(means[i, 0], means[i, 1], var[i], poses[k], 10.0, 0.7, 16)
+    assert 0.0 < out.min() and out.max() < 1.0
+
+
+def test_the_detection_prediction_benchmark_runs_small():
+    from studies.bench import bench_detection_prediction
+
+    rows = bench_detection_prediction(samples=4, escorts=1, horizon=5, rays=(8,), repeats=1)
+    assert rows[0]["rays"] == 8 and rows[0]["pairs"] == 4 * 20 and rows[0]["poses_per_pair"] == 5
+    assert rows[0]["seconds_per_iteration"] > 0
