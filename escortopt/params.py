@@ -610,6 +610,10 @@ class Icem:
     action: str = "best"
     """Plan executed: 'best' (the best sample of the last iteration, paper) or 'mean' (the
     Gaussian's mean, as Dec-CEM's default)."""
+    broadcast_std: float = 0.0
+    """Floor of the std broadcast with the mean, as a fraction of each control's
+    half-range (0: its own std, as every stored study ran).  A test of what an iCEM PA's
+    narrow spread does to its escorts (docs/solvers.md)."""
 
     def __post_init__(self) -> None:
         _integer("solvers.icem.samples", self.samples, 2, 1_000_000)
@@ -628,6 +632,7 @@ class Icem:
                 raise ConfigError(f"solvers.icem.{name} must be true or false, got {getattr(self, name)!r}")
         if self.action not in SAMPLER_ACTIONS:
             raise ConfigError(f"solvers.icem.action must be one of {SAMPLER_ACTIONS}, got {self.action!r}")
+        _in_range("solvers.icem.broadcast_std", self.broadcast_std, 0, 1e6)
 
 
 @dataclass(frozen=True)

@@ -175,7 +175,7 @@ class ICEMSolver(_Sampler):
             self.population = n
             self.iterations += 1
         self._count(f)
-        return self.mean.copy(), self.std.copy()
+        return self.mean.copy(), np.maximum(self.std, s.broadcast_std * self.model.half_range)
 
     def finish(self) -> RobotPlan:
         s = self.config.solvers.icem

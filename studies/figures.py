@@ -223,6 +223,8 @@ SAMPLER_STYLE = {"cem": ("#2ca02c", "o"), "icem": ("#d62728", "s"), "mppi": ("#1
                  "predictive-sampling": ("#e377c2", "D"),
                  # iCEM in one role, Dec-CEM in the other (the PA's role points the triangle left)
                  "pa=icem,ea=cem": ("#7f0000", "<"), "pa=cem,ea=icem": ("#7f0000", ">")}
+SAMPLER_CELL_STYLE = {"pa=icem+spread,ea=cem": ("#ff9896", "<")}
+"""Cells drawn apart from their solver's style."""
 """Colour and marker per sampler (apart from the gradient solvers' colours of the solvers figure)."""
 
 
@@ -241,7 +243,7 @@ def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = (
     axes = np.atleast_1d(fig.subplots(rows, (len(panels) + rows - 1) // rows, squeeze=False)).ravel()
     for ax, (method, escorts) in zip(axes, panels, strict=False):
         for r in (r for r in summary if (r["method"], r["escorts"]) == (method, escorts)):
-            colour, marker = SAMPLER_STYLE.get(r["solver"], ("black", "o"))
+            colour, marker = SAMPLER_CELL_STYLE.get(r["cell"], SAMPLER_STYLE.get(r["solver"], ("black", "o")))
             low = r["cell"].endswith("-low")
             if r["cell"] in fast:
                 marker, low = FAST_MARKERS[fast.index(r["cell"]) % len(FAST_MARKERS)], False

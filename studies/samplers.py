@@ -55,6 +55,9 @@ CELLS: dict[str, tuple[str, dict[str, Any]]] = {
     # iCEM by role: is its weakness with SE the PA's or the escorts'? (a diagnostic, untuned)
     "pa=icem,ea=cem": ("pa=icem,ea=cem", {}),
     "pa=cem,ea=icem": ("pa=cem,ea=icem", {}),
+    # ... and the iCEM PA broadcasting at least Dec-CEM's first-round spread (0.25, fixed
+    # before its only run: the IPOPT-PA remedy's value)
+    "pa=icem+spread,ea=cem": ("pa=icem,ea=cem", {"solvers.icem.broadcast_std": 0.25}),
 }
 """Cell name -> (solver of every robot, the settings that differ from the config's)."""
 FAST_CELLS = ("mppi-200x1-1round", "mppi-100x2-1round")

@@ -281,3 +281,10 @@ def test_ipopt_analysis_options_are_checked_with_their_ranges(field, bad):
 
     with pytest.raises(ConfigError, match=rf"solvers\.ipopt\.{field}"):
         Ipopt(**{field: bad})
+
+
+def test_icem_broadcast_floor_is_checked():
+    from escortopt.params import ConfigError, Icem
+
+    with pytest.raises(ConfigError, match=r"solvers\.icem\.broadcast_std"):
+        Icem(broadcast_std=-0.5)

@@ -441,3 +441,17 @@ def test_sampler_settings_are_documented_and_round_trip():
     for table in ("[solvers.icem]", "[solvers.mppi]", "[solvers.predictive_sampling]"):
         assert f"\n{table}\n" in text
     assert Config.from_dict(tomllib.loads(text)) == cfg
+
+
+def test_icem_broadcast_floor_widens_only_what_it_broadcasts():
+    ctx, cfg = quadratic_context("unicycle", T=6)
+    m = ctx.team.models[0]
+    plain = make_solver("icem", cfg, np.random.default_rng(0))
+    floored = make_solver("icem", with_sampler(cfg, "icem", broadcast_std=0.25), np.random.default_rng(0))
+    for s in (plain, floored):
+        s.start(ctx, 0, None)
+    (m0, s0), (m1, s1) = plain.improve({}), floored.improve({})
+    np.testing.assert_array_equal(m0, m1)  # the same search ...
+    np.testing.assert_array_equal(s1, np.maximum(s0, 0.25 * m.half_range))  # ... a wider broadcast
+    assert (s0 < 0.25 * m.half_range).any()
+    np.testing.assert_array_equal(plain.finish().controls, floored.finish().controls)
