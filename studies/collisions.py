@@ -79,18 +79,24 @@ def hit_object(record: dict[str, Any]) -> int:
     return int(np.argmin(d))
 
 
-def facts(record: dict[str, Any]) -> dict[str, Any]:
-    """One collision: the object hit, its measurements, its prior and final belief errors."""
+def object_facts(record: dict[str, Any], hit: int) -> dict[str, Any]:
+    """What a kept episode says of object ``hit``: whether it was ever measured (from the
+    measurement record) and how often, and how far its prior and final belief means lay
+    from the truth, with the final belief's std."""
     rec = record["episode"]["record"]
-    hit = hit_object(record)
     truth = np.asarray(rec["true_objects"][hit], float)
     counts = np.asarray(rec["object_measurements"], int)[:, hit]
-    return {**{k: record["tags"][k] for k in ("method", "escorts", "env")}, "solver": solver_spec(record["solver"]),
-            "object": hit,
-            "measured": bool(counts.sum() > 0), "measurements": int(counts.sum()),
+    return {"measured": bool(counts.sum() > 0), "measurements": int(counts.sum()),
             "prior_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][0][hit]) - truth)),
             "belief_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][-1][hit]) - truth)),
             "belief_std_m": math.sqrt(rec["belief_var"][-1][hit])}
+
+
+def facts(record: dict[str, Any]) -> dict[str, Any]:
+    """One collision: the object hit, its measurements, its prior and final belief errors."""
+    hit = hit_object(record)
+    return {**{k: record["tags"][k] for k in ("method", "escorts", "env")}, "solver": solver_spec(record["solver"]),
+            "object": hit, **object_facts(record, hit)}
 
 
 def _median(xs) -> float | None:

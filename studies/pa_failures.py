@@ -38,7 +38,7 @@ import numpy as np
 from escortopt import Belief, PlanningContext, Team, environment
 from escortopt.params import Config, load_config
 
-from .collisions import collided_pa, hit_object
+from .collisions import collided_pa, hit_object, object_facts
 from .runner import envs_of, open_store, run_specs
 from .stats import mcnemar_exact, wilson
 from .store import write_csv
@@ -200,21 +200,15 @@ def classify(record: dict[str, Any]) -> dict[str, Any]:
         steps.append({"step": k, "success": bool(stats.get("success", True)), "reward": reward, "best_reward": r_best,
                       "gain": r_best - reward, "best_clearance_m": clear_best, "offset_m": offset,
                       "offset_scaled": offset / scale, "belief_risk": risk})
-    prior_var = cfg.scenario.prior_variance
-    var_last = rec["belief_var"][last][hit]
-    if "object_measurements" in rec:  # from the sensor's output
-        measured = bool(np.asarray(rec["object_measurements"], int)[:, hit].sum() > 0)
-    else:  # an episode recorded before the measurement record: its variance fell (no negative information)
-        measured = bool(var_last < prior_var * (1 - 1e-12))
-    error = float(np.linalg.norm(np.asarray(rec["belief_mean"][last][hit]) - objects[hit]))
     cause = ("solver failure" if flags["solver_failure"] else "stayed in the previous basin" if flags["better_basin"]
              else "symmetric point" if flags["symmetric"] else "other")
+    seen = object_facts(record, hit)  # measured (from the measurement record), prior and final belief errors
     return {"env": record["tags"]["env"], "seed": record["seed"], "collision_step": last, "object": hit,
             "cause": cause, **flags,
-            "measured": measured,
-            "belief_error_m": error, "belief_std_m": math.sqrt(var_last),
-            "surprised": bool(error > SURPRISE * math.sqrt(var_last)),
-            "prior_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][0][hit]) - objects[hit])),
+            "measured": seen["measured"],
+            "belief_error_m": seen["belief_error_m"], "belief_std_m": seen["belief_std_m"],
+            "surprised": bool(seen["belief_error_m"] > SURPRISE * seen["belief_std_m"]),
+            "prior_error_m": seen["prior_error_m"],
             "max_gain": max(s["gain"] for s in steps),
             "min_offset_scaled": min(s["offset_scaled"] for s in steps),
             "max_belief_risk": max(s["belief_risk"] for s in steps)}
