@@ -5,6 +5,13 @@ is additive (paper eq. 3): ``info_i += sum sigma^-2`` over the measurements of `
 ``mean_i = (info_old mean_old + sigma^-2 sum y) / info_new``.  The predicted belief
 after planned escort trajectories keeps the mean and adds ``sigma^-2`` per planned
 in-range pose (:func:`predicted_information`).
+
+Beyond the paper (``belief.negative_information``), a look that finds nothing is
+information too: :meth:`Belief.observe` moment-matches each missed object's belief
+(:func:`escortopt.detection.miss_update`).  The result is anisotropic and its variance
+can grow, so such a belief keeps a full 2 x 2 covariance per object (``cov``); its
+``info`` is then the isotropic equivalent ``2 / trace(cov)`` (what the escorts' predictions
+and the records use), while the PA's avoid term uses the full covariance.
 """
 
 from __future__ import annotations
@@ -18,10 +25,30 @@ from .sensor import Measurements
 
 @dataclass(frozen=True)
 class Belief:
-    """mean: (N, 2) object position means, m; info: (N,) information (1/variance), m^-2."""
+    """mean: (N, 2) object position means, m; info: (N,) information (1/variance), m^-2;
+    cov: (N, 2, 2) full covariances, m^2, or None (the paper's isotropic info^-1 I).
+    With ``cov`` set, ``info`` is its isotropic equivalent 2 / trace (:meth:`full`)."""
 
     mean: np.ndarray
     info: np.ndarray
+    cov: np.ndarray | None = None
+
+    @classmethod
+    def full(cls, mean: np.ndarray, cov: np.ndarray) -> Belief:
+        """A full-covariance belief (its ``info`` the isotropic equivalent)."""
+        cov = np.asarray(cov, dtype=float)
+        return cls(mean=np.asarray(mean, dtype=float), info=2.0 / (cov[:, 0, 0] + cov[:, 1, 1]), cov=cov)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """(N, 2, 2) covariances (var I for an isotropic belief)."""
+        if self.cov is not None:
+            return self.cov
+        return (1.0 / self.info)[:, None, None] * np.eye(2)
+
+    def as_full(self) -> Belief:
+        """The same belief with an explicit covariance per object."""
+        return self if self.cov is not None else Belief(mean=self.mean, info=self.info, cov=self.covariance)
 
     @property
     def variance(self) -> np.ndarray:
@@ -45,14 +72,79 @@ class Belief:
         count = np.bincount(meas.index, minlength=n).astype(float)
         ysum = np.stack([np.bincount(meas.index, weights=meas.value[:, k], minlength=n)
                          for k in range(2)], axis=1)
+        if self.cov is not None:
+            return self._update_full(count, ysum, w)
         info = self.info + w * count
         mean = (self.info[:, None] * self.mean + w * ysum) / info[:, None]
         return Belief(mean=mean, info=info)
 
+    def _update_full(self, count: np.ndarray, ysum: np.ndarray, w: float) -> Belief:
+        """Information-form update of full covariances: Lambda' = S^-1 + w n I,
+        mean' = Lambda'^-1 (S^-1 mean + w sum y); objects without measurements keep theirs."""
+        hit = count > 0
+        if not hit.any():
+            return self
+        mean, cov = self.mean.copy(), self.cov.copy()
+        lam = _inv2(cov[hit])
+        eta = np.einsum("nij,nj->ni", lam, mean[hit]) + w * ysum[hit]
+        lam[:, 0, 0] += w * count[hit]
+        lam[:, 1, 1] += w * count[hit]
+        S = _inv2(lam)
+        S = 0.5 * (S + S.transpose(0, 2, 1))
+        mean[hit] = np.einsum("nij,nj->ni", S, eta)
+        cov[hit] = S
+        return Belief.full(mean, cov)
+
+    def observe(self, meas: Measurements, noise_std: float, sensing_range: float,
+                detection_probability: float = 1.0, negative: bool = False) -> Belief:
+        """The update with one step's batch.  ``negative`` (belief.negative_information):
+        first every look of the batch (``meas.looks``) that did not measure an object
+        moment-matches its belief to the miss (SPEC 7), then the measurements update as
+        usual; the belief is then full-covariance.  Without it, :meth:`update`."""
+        if not negative:
+            return self.update(meas, noise_std)
+        from .detection import miss_update
+
+        b = self.as_full()
+        mean, cov = b.mean.copy(), b.cov.copy()
+        n = len(mean)
+        R = float(sensing_range)
+        for sensor, x, y in np.asarray(meas.looks, dtype=float).reshape(-1, 3):
+            missed = np.ones(n, dtype=bool)
+            missed[meas.index[meas.sensor == int(sensor)]] = False
+            # a look whose disc lies MISS_CUT_STD std beyond the mean changes nothing (mass < 1e-15)
+            tr = cov[:, 0, 0] + cov[:, 1, 1]
+            top = 0.5 * tr + np.sqrt(0.25 * (cov[:, 0, 0] - cov[:, 1, 1]) ** 2 + cov[:, 0, 1] ** 2)
+            near = np.hypot(mean[:, 0] - x, mean[:, 1] - y) < R + MISS_CUT_STD * np.sqrt(top)
+            sel = missed & near
+            if sel.any():
+                m2, c2 = miss_update(mean[sel], cov[sel], np.array([x, y]), R, detection_probability)
+                mean[sel], cov[sel] = m2, 0.5 * (c2 + c2.transpose(0, 2, 1))
+        return Belief.full(mean, cov).update(meas, noise_std)
+
     def information_gain(self, other: Belief) -> float:
         """Shannon information gained going from ``self`` to ``other`` (nats):
-        1/2 log det Lambda' - 1/2 log det Lambda = sum_i log(info'_i / info_i)."""
-        return float(np.sum(np.log(other.info / self.info)))
+        1/2 log det Lambda' - 1/2 log det Lambda = sum_i log(info'_i / info_i) (isotropic;
+        with full covariances 1/2 sum_i log(det S_i / det S'_i))."""
+        if self.cov is None and other.cov is None:
+            return float(np.sum(np.log(other.info / self.info)))
+        a, b = self.covariance, other.covariance
+        det = lambda S: S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]  # noqa: E731
+        return float(0.5 * np.sum(np.log(det(a) / det(b))))
+
+
+MISS_CUT_STD = 8.0
+"""A missed look farther than R + MISS_CUT_STD std (largest axis) from an object's mean
+leaves its belief as it is."""
+
+
+def _inv2(M: np.ndarray) -> np.ndarray:
+    """Inverses of (n, 2, 2) matrices (adjugate over determinant)."""
+    det = M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0]
+    out = np.empty_like(M)
+    out[:, 0, 0], out[:, 1, 1] = M[:, 1, 1] / det, M[:, 0, 0] / det
+    out[:, 0, 1], out[:, 1, 0] = -M[:, 0, 1] / det, -M[:, 1, 0] / det
+    return out
 
 
 def visit_counts(positions: np.ndarray, mean: np.ndarray, sensing_range: float) -> np.ndarray:

@@ -76,6 +76,7 @@ import numpy as np
 from numba import njit
 
 from .methods import escort_method
+from .prediction import _GL_W, _GL_X, CUT_STD, _escort_looks_k, predicted_info, predicted_info_k
 
 PRUNE_Z = 40.0
 """Avoid terms whose exponent is below -PRUNE_Z are skipped (each < 4.3e-18)."""
@@ -845,6 +846,42 @@ def _escort_reward(method, OX, OY, mean, sensing_range, w, info, base_info, XT, 
 
 
 @njit(cache=True)
+def _detection_reward(method, OX, OY, mean, std, sensing_range, p_D, gx, gw, w, max_looks, info, base_lm, base_det,
+                      base_info, XT, YT, boxes, terms_base, lp_cur, lp_base, p_obstacle, r_obj, chunk):
+    """The escort reward (K,) with the detection-aware prediction: own positions (planes
+    OX, OY (T, K)) add their terms (escortopt.prediction) to the others' sums base_lm,
+    base_det (N, K); the pairs the own plan sees get the information 1 / E[v'] and their
+    PA terms recomputed; the rest keep base_info (N, K) and terms_base (A, N, K)."""
+    N, K = base_info.shape
+    lm, det = base_lm.copy(), base_det.copy()
+    seen = np.zeros((N, K), np.bool_)
+    _escort_looks_k(OX, OY, mean, std, sensing_range, p_D, gx, gw, lm, det, seen)
+    pi, pk = _pairs_where(seen)
+    M = pi.shape[0]
+    info_new = np.empty(M)
+    for m in range(M):
+        info_new[m] = predicted_info_k(info[pi[m]], lm[pi[m], pk[m]], det[pi[m], pk[m]], w, max_looks)
+    if method == 0:
+        out = lp_base[0].copy()
+        for m in range(M):
+            out[pk[m]] += math.log(info_new[m] / base_info[pi[m], pk[m]])
+        return out
+    lp = lp_base.copy()
+    for a in range(XT.shape[0]):
+        new = _pair_terms(XT, YT, boxes, a, mean, pi, pk, info_new, p_obstacle, r_obj, chunk)
+        for m in range(M):
+            lp[a, pk[m]] += new[m] - terms_base[a, pi[m], pk[m]]
+    out = np.zeros(K)
+    for a in range(lp.shape[0]):
+        for k in range(K):
+            if method == 1:
+                out[k] += math.exp(lp[a, k]) - math.exp(lp_cur[a, k])
+            else:
+                out[k] += _entropy_from_log(lp_cur[a, k]) - _entropy_from_log(lp[a, k])
+    return out
+
+
+@njit(cache=True)
 def _sample_boxes(X, Y):
     """Bounding box (A, K, 4) of every sample of the planes X, Y (A, T, K)."""
     A, T, K = X.shape
@@ -914,3 +951,102 @@ class EscortKernel:
         return _escort_reward(self.method, OX, OY, self.mean, self.range, self.w, self.info, self.base_info, self.XT,
                               self.YT, self.boxes, self.terms_base, self.lp_cur, self.lp_base, self.p_obstacle,
                               self.r_obj, self.chunk, self.blocks)
+
+
+class DetectionKernel:
+    """:class:`EscortKernel` with the detection-aware prediction (planner.prediction =
+    'detection', :mod:`escortopt.prediction`): the others' per-(object, sample) sums
+    ``log_miss``, ``detections`` (N, K) are fixed here, with the PA samples' terms under
+    the information they alone predict; a call adds the own plan's terms and recomputes
+    the pairs it sees.  ``std`` (N,) is the belief's isotropic-equivalent std;
+    ``max_looks`` every escort pose planned.  ``reach`` as for EscortKernel: objects
+    farther than reach + R + CUT_STD std are never seen by the own plan."""
+
+    def __init__(self, method, mean, info, std, pa_P, others_lm, others_det, sensing_range, noise_std, p_D,
+                 max_looks, p_obstacle, r_obj, reach=None):
+        self.method = escort_method(method).code
+        mean, info, std = (np.asarray(x, dtype=float) for x in (mean, info, std))
+        self.range, self.w, self.noise_std = float(sensing_range), float(noise_std) ** -2, float(noise_std)
+        self.p_D, self.max_looks = float(p_D), float(max_looks)
+        self.p_obstacle, self.r_obj = float(p_obstacle), float(r_obj)
+        K = pa_P.shape[0]
+        self.blocks, self.chunk = _blocks(K), _chunk(p_obstacle)
+        if reach is None:
+            near = np.ones(len(info), dtype=bool)
+        else:
+            limit = (reach[2] + self.range + CUT_STD * std) * (1 + 1e-9) + 1e-9
+            near = np.hypot(mean[:, 0] - reach[0], mean[:, 1] - reach[1]) < limit
+        far = ~near
+        lm, det = np.asarray(others_lm, dtype=float), np.asarray(others_det, dtype=float)  # (N, K)
+        base_all = predicted_info(info, lm.T, det.T, self.noise_std, self.max_looks).T  # (N, K)
+        self.mean, self.info, self.std = np.ascontiguousarray(mean[near]), info[near], std[near]
+        self.base_lm, self.base_det = np.ascontiguousarray(lm[near]), np.ascontiguousarray(det[near])
+        self.base_info = np.ascontiguousarray(base_all[near])
+        base_far = np.ascontiguousarray(base_all[far])
+        PX, PY = _planes(pa_P)
+        self.XT, self.YT = np.ascontiguousarray(PX.transpose(0, 2, 1)), np.ascontiguousarray(PY.transpose(0, 2, 1))
+        self.boxes = _sample_boxes(PX, PY)
+        if self.method == 0:
+            self.terms_base, self.lp_cur = np.zeros((0, 0, 0)), np.zeros((0, 0))
+            gain = np.log(self.base_info / self.info[:, None]).sum(0) + np.log(base_far / info[far, None]).sum(0)
+            self.lp_base = gain[None, :]
+            return
+        blocks, chunk, p_o, r_o = self.blocks, self.chunk, self.p_obstacle, self.r_obj
+        mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
+        terms_cur = _log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk, blocks)
+        self.lp_cur = terms_cur.sum(1) + _log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None], p_o, r_o,
+                                                          chunk, blocks, True)[:, 0]
+        self.terms_base = _base_terms(self.XT, self.YT, self.boxes, self.mean, self.info, self.base_info, terms_cur,
+                                      p_o, r_o, chunk)
+        self.lp_base = self.terms_base.sum(1) + _log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o, r_o,
+                                                                 chunk, blocks, True)[:, 0]
+
+    def __call__(self, own_P) -> np.ndarray:
+        OX, OY = _planes(own_P)
+        return _detection_reward(self.method, OX, OY, self.mean, self.std, self.range, self.p_D, _GL_X, _GL_W,
+                                 self.w, self.max_looks, self.info, self.base_lm, self.base_det, self.base_info,
+                                 self.XT, self.YT, self.boxes, self.terms_base, self.lp_cur, self.lp_base,
+                                 self.p_obstacle, self.r_obj, self.chunk)
+
+
+@njit(cache=True)
+def _log_avoid_nodes(X, Y, nodes, logw, p_obstacle, inv, chunk, blocks):
+    """sum over objects of log sum_q w_q prod_t P_avoid(x_t, node_iq), per sample (K,):
+    X, Y (T, K); nodes (N, J, 2).  A node farther than the pruning bound from a block's
+    bounding box contributes its weight alone (every factor is then 1 to 4.3e-18)."""
+    _T, K = X.shape
+    N, J = nodes.shape[0], nodes.shape[1]
+    out = np.zeros(K)
+    vals = np.empty((J, BLOCK))
+    prod = np.empty(BLOCK)
+    for b in range(blocks.shape[0] - 1):
+        k0, k1 = blocks[b], blocks[b + 1]
+        n = k1 - k0
+        box = _block_box(X, Y, k0, k1)
+        amp, invs = np.full(n, p_obstacle), np.full(n, inv)
+        for i in range(N):
+            for q in range(J):
+                vals[q, :n] = logw[q]
+                mx, my = nodes[i, q, 0], nodes[i, q, 1]
+                if _box_d2(box, mx, my) * inv >= PRUNE_Z:
+                    continue
+                prod[:n] = 1.0
+                _add_object(X, Y, k0, np.full(n, mx), np.full(n, my), amp, invs, prod[:n], vals[q, :n], 0, chunk)
+                _flush(prod[:n], vals[q, :n])
+            for j in range(n):
+                top = -np.inf
+                for q in range(J):
+                    top = max(top, vals[q, j])
+                total = 0.0
+                for q in range(J):
+                    total += math.exp(vals[q, j] - top)
+                out[k0 + j] += top + math.log(total)
+    return out
+
+
+def log_avoid_nodes(P, nodes, logw, p_obstacle, r_obj) -> np.ndarray:
+    """Compiled :func:`escortopt.satisfaction.log_avoid_at_nodes`: P (K, T, 2), nodes
+    (N, J, 2) -> (K,)."""
+    X, Y = _planes(P)
+    return _log_avoid_nodes(X, Y, np.ascontiguousarray(nodes, dtype=float), np.asarray(logw, dtype=float),
+                            float(p_obstacle), 0.5 / (r_obj * r_obj), _chunk(p_obstacle), _blocks(X.shape[1]))

@@ -303,14 +303,29 @@ class Sensor:
     prior variance from 25 to 0.96 m^2, below the object radius squared."""
     detection_probability: float = 1.0
     """p_D: probability that an object within range is detected at a step, independently
-    per escort and step (paper: 1, every object in range is measured).  The planners'
-    predictions assume 1 (the paper's); below 1 the sensor misses some looks."""
+    per escort and step (paper: 1, every object in range is measured).  The paper's
+    prediction (planner.prediction = 'mean') assumes 1; 'detection' and
+    belief.negative_information use it."""
 
     def __post_init__(self) -> None:
         _in_range("sensor.range", self.range, 0, 1e5, lo_open=True)
         _in_range("sensor.detection_probability", self.detection_probability, 0, 1, lo_open=True)
         # the information weight noise_std^-2 must stay a normal double
         _in_range("sensor.noise_std", self.noise_std, 1e-6, 1e6)
+
+
+@dataclass(frozen=True)
+class BeliefSettings:
+    """How the belief is updated (beyond the paper's additive information update)."""
+
+    negative_information: bool = False
+    """A look that finds nothing updates the belief of every object it missed, by moment
+    matching (SPEC 7; escortopt.belief.Belief.observe); the beliefs are then full 2 x 2
+    covariances.  Off: the paper's update, where a miss changes nothing."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.negative_information, bool):
+            raise ConfigError(f"belief.negative_information must be true or false, got {self.negative_information!r}")
 
 
 @dataclass(frozen=True)
@@ -384,6 +399,7 @@ class Comms:
 ESTIMATORS = ("closed", "exact")
 ACTIONS = ("mean", "sample")
 BACKENDS = ("numba", "numpy")
+PREDICTIONS = ("mean", "detection")
 
 
 @dataclass(frozen=True)
@@ -423,6 +439,11 @@ class Planner:
     backend: str = "numba"
     """Sampler hot path: 'numba' (compiled kernels, escortopt.kernels; prunes avoid terms
     below exp(-40)) or 'numpy' (the vectorised reference). Same rewards to 1e-9."""
+    prediction: str = "mean"
+    """How the escorts predict what their planned looks will measure: 'mean' (the paper: a
+    pose within range of the belief mean counts one measurement) or 'detection' (the
+    probability that the object is within range, looks along a path correlated, and the
+    expected variance over detect and miss: escortopt.prediction)."""
 
     def __post_init__(self) -> None:
         _integer("planner.horizon", self.horizon, 1, 1000)
@@ -442,6 +463,8 @@ class Planner:
         _integer("planner.quadrature_points", self.quadrature_points, 1, 40)
         if self.backend not in BACKENDS:
             raise ConfigError(f"planner.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.prediction not in PREDICTIONS:
+            raise ConfigError(f"planner.prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
 
 
 QP_SOLVERS = ("CLARABEL", "OSQP")
@@ -725,6 +748,8 @@ class Config:
     """Each role's motion model."""
     sensor: Sensor = field(default_factory=Sensor)
     """The escorts' range sensor."""
+    belief: BeliefSettings = field(default_factory=BeliefSettings)
+    """How looks update the belief."""
     task: Task = field(default_factory=Task)
     """The reach-avoid task and the episode's judging rules."""
     planner: Planner = field(default_factory=Planner)
@@ -765,7 +790,8 @@ class Config:
         return _build(cls, _upgrade(data) if isinstance(data, dict) else data, "")
 
 
-_SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor, "task": Task,
+_SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor,
+             "belief": BeliefSettings, "task": Task,
              "planner": Planner, "comms": Comms, "solvers": Solvers}
 _SUBSECTIONS: dict[type, dict[str, type]] = {Robots: {"pa": Robot, "ea": Robot},
                                               Solvers: {"ipopt": Ipopt, "scp": Scp, "cma_es": CmaEs, "icem": Icem,

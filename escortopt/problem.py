@@ -25,11 +25,13 @@ import numpy as np
 
 from . import kernels
 from .belief import Belief, visit_counts
+from .detection import log_avoid_closed_full
 from .methods import EA, PA, needs_principals
 from .params import Config
+from .prediction import escort_looks, looks_kernel
 from .rewards import EscortScorer, pa_reward
 from .robots import RobotModel, robot_model
-from .satisfaction import gauss_hermite_2d, log_reach
+from .satisfaction import exact_nodes, gauss_hermite_2d, log_avoid_at_nodes, log_reach
 
 
 @dataclass(frozen=True)
@@ -149,6 +151,8 @@ class PlanningContext:
         """The PA's reward f(U (K, T, nu)) -> (K,), on the estimator and backend chosen."""
         task, planner = self.config.task, self.config.planner
         belief, goal, r = problem.belief, problem.goal, problem.robot
+        if belief.cov is not None:
+            return self._pa_score_full(problem)
         if not self.fast:
             return lambda U: pa_reward(self.positions(r, U), belief, goal, task.p_obstacle, task.object_radius,
                                        task.reach_scale, planner.estimator, planner.quadrature_points)
@@ -164,11 +168,36 @@ class PlanningContext:
             return terms[:, 0].sum(-1) + log_reach(P, goal, task.reach_scale)
         return exact
 
+    def _pa_score_full(self, problem: RobotProblem) -> Callable[[np.ndarray], np.ndarray]:
+        """The PA's reward on a full-covariance belief (belief.negative_information)."""
+        task, planner = self.config.task, self.config.planner
+        belief, goal, r = problem.belief, problem.goal, problem.robot
+        mean, cov = belief.mean, belief.cov
+        if planner.estimator == "exact":
+            Z, logw = gauss_hermite_2d(planner.quadrature_points)
+            nodes = exact_nodes(mean, cov, Z)
+            if self.fast:
+                def exact(U):
+                    P = self.positions(r, U)
+                    return (kernels.log_avoid_nodes(P, nodes, logw, task.p_obstacle, task.object_radius)
+                            + log_reach(P, goal, task.reach_scale))
+                return exact
+            return lambda U: (log_avoid_at_nodes(self.positions(r, U), nodes, logw, task.p_obstacle,
+                                                 task.object_radius)
+                              + log_reach(self.positions(r, U), goal, task.reach_scale))
+        if self.fast:
+            return lambda U: kernels.pa_reward_full(self.positions(r, U), mean, cov, goal, task.p_obstacle,
+                                                    task.object_radius, task.reach_scale)
+        return lambda U: (log_avoid_closed_full(self.positions(r, U), mean, cov, task.p_obstacle, task.object_radius)
+                          + log_reach(self.positions(r, U), goal, task.reach_scale))
+
     def _escort_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int) -> EscortScorer:
         """The escort reward against K fixed joint samples of the others (K, T, nu) each."""
         cfg, planner, task = self.config, self.config.planner, self.config.task
         belief = problem.belief
-        if self.fast:  # summed objects-first, (N, K), as the kernels keep them; passed as a (K, N) view
+        if planner.prediction == "detection":
+            counts = self._mates_looks(problem, others_U, K)
+        elif self.fast:  # summed objects-first, (N, K), as the kernels keep them; passed as a (K, N) view
             counts = np.zeros((len(belief.info), K))
             for e in problem.mates:
                 counts += kernels.visit_counts_t(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
@@ -185,7 +214,27 @@ class PlanningContext:
         reach = (*self.states[r][:2], self.team.models[r].reach(self.states[r], planner.horizon, cfg.dynamics.dt))
         return EscortScorer(cfg.method, belief, pa_P, counts, cfg.sensor.range, cfg.sensor.noise_std,
                             task.p_obstacle, task.object_radius, planner.estimator, planner.quadrature_points,
-                            planner.backend, reach)
+                            planner.backend, reach, planner.prediction, cfg.sensor.detection_probability,
+                            (len(problem.mates) + 1) * planner.horizon)
+
+    def _mates_looks(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int):
+        """The other escorts' summed detection-aware terms (log_miss, detections), (K, N)
+        each (escortopt.prediction.escort_looks), for K joint samples."""
+        cfg, belief = self.config, problem.belief
+        N = len(belief.info)
+        std = np.sqrt(1.0 / belief.info)
+        lm, det = np.zeros((N, K)), np.zeros((N, K))
+        for e in problem.mates:
+            P = self.positions(e, others_U[e])
+            if self.fast:
+                a, b = looks_kernel(P, belief.mean, std, cfg.sensor.range, cfg.sensor.detection_probability)
+                lm += a
+                det += b
+            else:
+                a, b = escort_looks(P, belief.mean, std, cfg.sensor.range, cfg.sensor.detection_probability)
+                lm += a.T
+                det += b.T
+        return lm.T, det.T
 
     def _escort_score(self, problem: RobotProblem, others_U: dict[int, np.ndarray]):
         """f(U_own (K, T, nu)) -> (K,): own sample k against joint sample k (a single joint

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import kernels
+from . import kernels, prediction
 from . import satisfaction as sat
 from .belief import Belief, visit_counts
 from .methods import escort_method
@@ -141,8 +141,9 @@ class EscortScorer:
     """Escort reward of K own trajectories against K fixed joint samples of the others.
 
     pa_P: (K, A, T, 2) PA samples; other_counts: (K, N) planned in-range counts of the
-    other escorts' samples (zeros if none).  Calling with own positions (K, T, 2)
-    returns the reward (K,); it equals :func:`escort_reward` on the same inputs.
+    other escorts' samples (zeros if none) -- with ``prediction = 'detection'`` the pair
+    (log_miss, detections) (K, N) of their summed :func:`escortopt.prediction.escort_looks`.
+    Calling with own positions (K, T, 2) returns the reward (K,); it equals :func:`escort_reward` on the same inputs.
     ``reach = (x, y, radius)``: a disk that contains every own position the scorer will
     be called with (the compiled backend then never visits the objects out of sensing
     range of it; see :class:`~escortopt.kernels.EscortKernel`).
@@ -153,17 +154,27 @@ class EscortScorer:
     compiled) for the PA samples' log avoid under it; MI-UCB needs no avoid estimator.
     """
 
-    def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts: np.ndarray,
+    def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts,
                  sensing_range: float, noise_std: float, p_obstacle: float, r_obj: float,
-                 estimator: str = "closed", points: int = 6, backend: str = "numpy", reach=None):
+                 estimator: str = "closed", points: int = 6, backend: str = "numpy", reach=None,
+                 prediction: str = "mean", detection_probability: float = 1.0, max_looks: float | None = None):
         satisfaction = escort_method(method).satisfaction
         self.method, self.belief = method, belief
-        self.range, self.w = sensing_range, noise_std**-2
+        self.range, self.w, self.noise_std = sensing_range, noise_std**-2, noise_std
         fast = backend == "numba"
         self._counts = kernels.visit_counts if fast else visit_counts
         self.other_counts = other_counts
+        self.detection = prediction == "detection"
+        if self.detection:  # other_counts: the others' (log_miss, detections), (K, N) each
+            self.p_D, self.std = detection_probability, np.sqrt(1.0 / belief.info)
+            self.max_looks = float(max_looks if max_looks is not None else pa_P.shape[2])
         self.kernel = self.avoid = None
-        if fast and estimator == "closed":
+        if fast and estimator == "closed" and self.detection:
+            lm, det = other_counts
+            self.kernel = kernels.DetectionKernel(method, belief.mean, belief.info, self.std, pa_P, lm.T, det.T,
+                                                  sensing_range, noise_std, detection_probability, self.max_looks,
+                                                  p_obstacle, r_obj, reach)
+        elif fast and estimator == "closed":
             self.kernel = kernels.EscortKernel(method, belief.mean, belief.info, pa_P, other_counts, sensing_range,
                                                noise_std, p_obstacle, r_obj, reach)
         elif satisfaction:
@@ -174,6 +185,11 @@ class EscortScorer:
 
     def predicted_info(self, own_P: np.ndarray) -> np.ndarray:
         """(K, N) information after the others' and these own planned poses."""
+        if self.detection:
+            lm, det = prediction.escort_looks(own_P, self.belief.mean, self.std, self.range, self.p_D)
+            lm_o, det_o = self.other_counts
+            return prediction.predicted_info(self.belief.info, lm_o + lm, det_o + det, self.noise_std,
+                                             self.max_looks)
         return self.belief.info + self.w * (self.other_counts + self._counts(own_P, self.belief.mean, self.range))
 
     def __call__(self, own_P: np.ndarray) -> np.ndarray:

@@ -103,6 +103,31 @@ def log_avoid_exact(P: np.ndarray, mean: np.ndarray, var, p_obstacle: float, r_o
     return logsumexp(log_f + logw, axis=-1).sum(-1)
 
 
+def exact_nodes(mean: np.ndarray, cov: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """Gauss-Hermite nodes (N, J, 2) of full-covariance beliefs: mean_i + L_i z_j with
+    L_i the Cholesky factor of cov_i (N, 2, 2) and Z (J, 2) the standard nodes."""
+    cov = np.asarray(cov, dtype=float)
+    l11 = np.sqrt(np.maximum(cov[:, 0, 0], 0.0))
+    l21 = np.where(l11 > 0, cov[:, 1, 0] / np.where(l11 > 0, l11, 1.0), 0.0)
+    l22 = np.sqrt(np.maximum(cov[:, 1, 1] - l21 * l21, 0.0))
+    x = mean[:, None, 0] + l11[:, None] * Z[None, :, 0]
+    y = mean[:, None, 1] + l21[:, None] * Z[None, :, 0] + l22[:, None] * Z[None, :, 1]
+    return np.stack([x, y], -1)
+
+
+def log_avoid_at_nodes(P: np.ndarray, nodes: np.ndarray, logw: np.ndarray, p_obstacle: float,
+                       r_obj: float) -> np.ndarray:
+    """The exact estimator on given per-object nodes (N, J, 2) (:func:`exact_nodes`): for
+    a full-covariance belief what :func:`log_avoid_exact` is for an isotropic one, and
+    equal to it for cov = var I.  P: (..., T, 2) -> (...)."""
+    if len(nodes) == 0:
+        return np.zeros(P.shape[:-2])
+    dx = P[..., :, None, None, 0] - nodes[..., 0]  # (..., T, N, J)
+    dy = P[..., :, None, None, 1] - nodes[..., 1]
+    log_f = np.log1p(-p_obstacle * np.exp(-0.5 * (dx * dx + dy * dy) / r_obj**2)).sum(-3)
+    return logsumexp(log_f + logw, axis=-1).sum(-1)
+
+
 def log_avoid_known(P: np.ndarray, objects: np.ndarray, p_obstacle: float, r_obj: float) -> np.ndarray:
     """log P_avoid(X | O) for known objects: the task model's own value. -> (...)."""
     if len(objects) == 0:

@@ -9,7 +9,7 @@ a missed object gives no measurement.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,12 +19,15 @@ class Measurements:
     """A batch of measurements taken at one time step.
 
     index: (M,) object index of each measurement; value: (M, 2) measured positions;
-    sensor: (M,) index of the escort that took it.
+    sensor: (M,) index of the escort that took it; looks: (S, 3) rows (sensor, x, y), where
+    each escort of the batch looked from (every object it did not measure was missed by
+    that look: what negative information uses; empty when not recorded).
     """
 
     index: np.ndarray
     value: np.ndarray
     sensor: np.ndarray
+    looks: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @classmethod
     def empty(cls) -> Measurements:

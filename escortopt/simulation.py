@@ -172,6 +172,7 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
          noise_rng: np.random.Generator, channel: Channel, t_start: float) -> EpisodeResult:
     """The episode's loop (run_episode sets it up and always closes the planner)."""
     dyn, task, sensor = cfg.dynamics, cfg.task, cfg.sensor
+    observing = (sensor.noise_std, sensor.range, sensor.detection_probability, cfg.belief.negative_information)
     prior = belief
     pas, eas = team.principals, team.escorts
     models = team.models
@@ -191,16 +192,16 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
         for b in eas:
             m = measure(states[b][None, :2], objects, sensor.range, sensor.noise_std, noise_rng,
                         sensor.detection_probability)
-            own[b] = dataclasses.replace(m, sensor=np.full(len(m), b))
+            own[b] = dataclasses.replace(m, sensor=np.full(len(m), b), looks=np.array([[b, *states[b][:2]]]))
             channel.broadcast(b, own[b], kind="meas")
         channel.end_round()  # the measurement exchange
         for r in range(len(team)):
             batches = dict(channel.collect(r))
             if r in own:
                 batches[r] = own[r]
-            beliefs[r] = beliefs[r].update(_concat([batches[s] for s in sorted(batches)]), sensor.noise_std)
+            beliefs[r] = beliefs[r].observe(_concat([batches[s] for s in sorted(batches)]), *observing)
         meas = _concat([own[b] for b in eas])
-        belief = belief.update(meas, sensor.noise_std)
+        belief = belief.observe(meas, *observing)
         active = tuple(status[j] == "active" for j in range(len(pas))) + (True,) * len(eas)
         ctx = PlanningContext(config=cfg, team=team, states=tuple(x.copy() for x in states), belief=belief,
                               active=active, beliefs=tuple(beliefs))
@@ -277,4 +278,5 @@ def _concat(batches: list[Measurements]) -> Measurements:
         return Measurements.empty()
     return Measurements(index=np.concatenate([m.index for m in batches]),
                         value=np.concatenate([m.value for m in batches]),
-                        sensor=np.concatenate([m.sensor for m in batches]))
+                        sensor=np.concatenate([m.sensor for m in batches]),
+                        looks=np.concatenate([np.reshape(m.looks, (-1, 3)) for m in batches]))

@@ -271,3 +271,51 @@ def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = (
                  "stars and crosses: one round)")
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     return _save(fig, path)
+
+
+SEARCH_VARIANTS = ("paper", "detection", "negative", "both")
+SEARCH_HATCH = {"paper": "", "detection": "//", "negative": "..", "both": "xx"}
+
+
+def draw_search(summary: list[dict[str, Any]], path) -> Path:
+    """Failure rate with 95% intervals per team size (one panel each): for every method its
+    variants side by side (closed form; the exact-estimator cells, where run, as open
+    bars after them), blind as a dashed line."""
+    sizes = sorted({r["escorts"] for r in summary if r["escorts"] > 0})
+    fig = Figure(figsize=(4.6 * max(len(sizes), 1), 4.4))
+    axes = np.atleast_1d(fig.subplots(1, max(len(sizes), 1), sharey=True))
+    blind = [r for r in summary if r["method"] == "blind"]
+    for ax, b in zip(axes, sizes, strict=False):
+        rows = [r for r in summary if r["escorts"] == b]
+        x, labels, ticks = 0.0, [], []
+        for method in ("se", "si", "mi-ucb"):
+            for est in ("closed", "exact"):
+                cells = [r for v in SEARCH_VARIANTS for r in rows
+                         if r["method"] == method and r["estimator"] == est and r["variant"] == v]
+                if not cells:
+                    continue
+                start = x
+                for r in cells:
+                    y = r["failure_rate"]
+                    err = [[y - r["failure_lo"]], [r["failure_hi"] - y]]
+                    color = METHOD_STYLE[method][1]
+                    ax.bar(x, y, width=0.8, color=color if est == "closed" else "white", edgecolor=color,
+                           hatch=SEARCH_HATCH[r["variant"]], alpha=0.85 if est == "closed" else 1.0,
+                           label=r["variant"] if (b == sizes[0] and method == "se" and est == "closed") else None)
+                    ax.errorbar(x, y, yerr=err, color="black", capsize=2, lw=0.8)
+                    x += 1
+                ticks.append((start + x - 1) / 2)
+                labels.append(METHOD_STYLE[method][0] + (" exact" if est == "exact" else ""))
+                x += 0.6
+        if blind:
+            ax.axhline(blind[0]["failure_rate"], color="grey", ls="--", lw=1, label="blind" if b == sizes[0] else None)
+        ax.set_xticks(ticks)
+        ax.set_xticklabels(labels, fontsize=8)
+        n = sorted({r["envs"] for r in rows})
+        ax.set_title(f"{b} escort{'s' if b > 1 else ''} ({'/'.join(map(str, n))} environments)")
+    axes[0].set_ylabel("PA failure rate (95% CI)")
+    if len(sizes):
+        axes[0].legend(fontsize=8, loc="upper right")
+    fig.suptitle("Escorts that search: detection-aware prediction and negative information")
+    fig.tight_layout()
+    return _save(fig, path)

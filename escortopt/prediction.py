@@ -1,0 +1,347 @@
+"""Detection-aware prediction of what the escorts' planned looks will tell (issue 13, SPEC 7).
+
+The paper predicts that an object is measured when a planned escort pose is within range
+of its belief MEAN (:func:`escortopt.belief.predicted_information`).  An object whose
+mean is a few metres off is then never worth looking for.  Here the prediction is over
+where the object may be:
+
+* **The probability of at least one detection along one escort's plan.** The union of
+  the discs of radius R around the planned poses is, for poses a few metres apart, a
+  corridor around the path.  The estimator straightens the path at the point closest to
+  the belief mean: a rectangle ``[0, L] x [-R, R]`` (L the path's length; the isotropic
+  Gaussian's mass in it is a product of two normal-cdf differences) plus the two half
+  discs at its ends (8-node Gauss-Legendre in the along coordinate).  Against Monte Carlo
+  on 240 realistic cases (:func:`escortopt.detection.bench_cases`, one escort's 20 poses
+  4 m apart, straight or turning) its error is at most 0.05 (0.013 on straight paths,
+  the scalloped edge; the rest where the path turns within a few std), mean 0.004:
+  ``tests/test_prediction.py`` checks it.  Looks at one object along a path are strongly
+  correlated, which is what this form captures; ``1 - prod(1 - P_t)`` over the looks
+  (independent looks) is off by up to 0.41 on the same cases.
+* **The expected number of looks** at the object: ``E[chord(x_perp)] / spacing`` times
+  the along mass (the count of poses within range of a point at perpendicular offset
+  ``x_perp`` on a long pass), at least one given a detection and at most the number of
+  poses.  With a detection probability ``p_D`` an escort detects an object it sees ``c``
+  times with probability ``1 - (1 - p_D)^c``.
+* **Several escorts** miss independently given their corridors:
+  ``P = 1 - prod_e (1 - P_e)``; their looks add.
+* **The expected variance** after the plan, over detect and miss (SPEC 7, not the
+  optimistic ``lambda + P sigma^-2``): ``E[v'] = (1 - P) v + P / (1/v + sigma^-2 c)``,
+  ``c`` the looks given a detection.  The predicted information is ``1 / E[v']``, and it
+  enters SI, SE and MI-UCB where the paper's count did.
+
+Everything is per (sample, object) and split so that the kernels can keep the other
+escorts' part fixed: :func:`escort_looks` gives one escort's ``log(1 - P_e)`` and its
+expected detections ``p_D n_e``; these add over escorts, and :func:`predicted_info`
+turns the sums into information.  A full-covariance belief enters through its
+isotropic equivalent (per-axis variance trace / 2).  An object farther than
+``R + CUT_STD s`` from every pose gets exactly 0 (its information is unchanged), so the
+kernels' pair pruning still applies.
+
+:func:`escort_looks` is the numpy reference; :func:`looks_kernel` the compiled twin
+(the same formulas; they agree to 1e-12), and :mod:`escortopt.symbolic` has the CasADi
+one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from scipy import special
+
+CUT_STD = 8.0
+"""An object whose mean is farther than R + CUT_STD s from the whole path is not seen
+(its detection probability is below 1e-15)."""
+CAP_STD = 6.0
+"""A half disc at an end of the path is skipped when the mean lies more than CAP_STD std
+on the other side of that end (its mass is below 1e-9)."""
+
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(6)
+_SQRT1_2 = 1.0 / math.sqrt(2.0)
+PHI_LO, PHI_SCALE = -9.0, 256.0
+"""The normal cdf is tabulated on [-9, 9] at steps of 1/256 and interpolated linearly
+(error below 5e-7; beyond the range it is 0 or 1): a table lookup instead of an erfc in
+the hot path, the same in numpy, numba and CasADi."""
+PHI_TABLE = special.ndtr(np.arange(int(2 * -PHI_LO * PHI_SCALE) + 1) / PHI_SCALE + PHI_LO)
+
+
+# ---------------------------------------------------------------------------- numpy
+
+
+def _phi(x):
+    """The standard normal cdf by linear interpolation in :data:`PHI_TABLE` (arrays)."""
+    t = (np.clip(np.asarray(x, float), PHI_LO, -PHI_LO) - PHI_LO) * PHI_SCALE
+    i = np.minimum(t.astype(np.int64), len(PHI_TABLE) - 2)
+    f = t - i
+    return PHI_TABLE[i] + f * (PHI_TABLE[i + 1] - PHI_TABLE[i])
+
+
+def _mass(lo, hi):
+    """Phi(hi) - Phi(lo) for the standard normal (arrays)."""
+    return _phi(hi) - _phi(lo)
+
+
+def _half_disc(a, p, s, R, sign):
+    """Mass of the half disc {|x| < R, sign x_1 > 0} under N((a, p), s^2 I) (arrays)."""
+    al = (_GL_X + 1.0) * (0.5 * R)  # (8,) along-coordinate nodes in (0, R)
+    half = np.sqrt(R * R - al * al)
+    a, p, s = (np.asarray(v, float)[..., None] for v in (a, p, s))
+    z = (sign * al - a) / s
+    dens = np.exp(-0.5 * z * z) / (math.sqrt(2.0 * math.pi) * s)
+    return (_GL_W * (0.5 * R) * dens * _mass((-half - p) / s, (half - p) / s)).sum(-1)
+
+
+def _chord_mean(p, s, R):
+    """E[2 sqrt(R^2 - x^2) 1(|x| < R)] for x ~ N(p, s^2) (arrays), 8-node Gauss-Legendre."""
+    x = _GL_X * R
+    p, s = (np.asarray(v, float)[..., None] for v in (p, s))
+    z = (x - p) / s
+    dens = np.exp(-0.5 * z * z) / (math.sqrt(2.0 * math.pi) * s)
+    return (_GL_W * R * dens * 2.0 * np.sqrt(R * R - x * x)).sum(-1)
+
+
+def corridor(P: np.ndarray, mean: np.ndarray, std: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray]:
+    """One escort's P_geom (probability that the object is within R of some planned pose)
+    and its expected looks n (poses with the object in range), per (sample, object).
+
+    P: (K, T, 2) planned poses; mean: (N, 2); std: (N,) isotropic std -> two (K, N)."""
+    P = np.asarray(P, float)
+    mean = np.asarray(mean, float)
+    std = np.asarray(std, float)
+    K, T, _ = P.shape
+    e0 = mean[None, None] - P[:, :, None]  # (K, T, N, 2) mean relative to each pose
+    if T > 1:
+        seg = P[:, 1:] - P[:, :-1]  # (K, T-1, 2)
+        length = np.hypot(seg[..., 0], seg[..., 1])
+        u = seg / np.maximum(length, 1e-12)[..., None]
+        u = np.where(length[..., None] > 1e-12, u, np.array([1.0, 0.0]))
+        start = np.concatenate([np.zeros((K, 1)), np.cumsum(length, 1)], 1)  # arclength of each pose
+        e = e0[:, :-1]
+        along = e[..., 0] * u[..., None, 0] + e[..., 1] * u[..., None, 1]  # (K, T-1, N)
+        t = np.clip(along, 0.0, length[..., None])
+        d2 = (e[..., 0] - t * u[..., None, 0]) ** 2 + (e[..., 1] - t * u[..., None, 1]) ** 2
+        j = d2.argmin(1)  # (K, N) closest segment (the first on ties)
+        kk = np.arange(K)[:, None]
+        uj = u[kk, j]  # (K, N, 2)
+        ej = e[kk, j, np.arange(len(mean))[None, :]]  # (K, N, 2)
+        a = start[kk, j] + (ej[..., 0] * uj[..., 0] + ej[..., 1] * uj[..., 1])
+        p = ej[..., 0] * uj[..., 1] - ej[..., 1] * uj[..., 0]
+        dist = np.sqrt(d2[kk, j, np.arange(len(mean))[None, :]])
+        L = start[:, -1:]  # (K, 1)
+        spacing = L / (T - 1)
+    else:
+        a = e0[:, 0, :, 0]
+        p = -e0[:, 0, :, 1]
+        dist = np.hypot(a, p)
+        L = np.zeros((K, 1))
+        spacing = np.zeros((K, 1))
+    s = np.broadcast_to(std, a.shape)
+    across = _mass((-R - p) / s, (R - p) / s)
+    along = _mass(-a / s, (L - a) / s)
+    cut = R + CUT_STD * s
+    # a half disc farther than the cut from the mean holds nothing (its end pose is its centre)
+    near0 = np.hypot(e0[:, 0, :, 0], e0[:, 0, :, 1]) <= cut
+    near1 = np.hypot(e0[:, -1, :, 0], e0[:, -1, :, 1]) <= cut
+    # and one the mean is CAP_STD std ahead of (behind, at the far end) holds below 1e-9
+    near0 &= a < CAP_STD * s
+    near1 &= a - L > -CAP_STD * s
+    pg = (along * across + np.where(near0, _half_disc(a, p, s, R, -1.0), 0.0)
+          + np.where(near1, _half_disc(a - L, p, s, R, 1.0), 0.0))
+    pg = np.minimum(pg, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        looks_rect = np.where(spacing > 0, along * _chord_mean(p, s, R) / np.where(spacing > 0, spacing, 1.0), 0.0)
+    looks = np.clip(looks_rect, pg, T * pg)
+    far = dist > cut
+    return np.where(far, 0.0, pg), np.where(far, 0.0, looks)
+
+
+def escort_looks(P: np.ndarray, mean: np.ndarray, std: np.ndarray, R: float,
+                 p_D: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """One escort's additive terms per (sample, object): ``log(1 - P_e)`` (P_e the
+    probability it detects the object at least once) and ``p_D n_e`` (its expected
+    detections).  P: (K, T, 2) -> two (K, N)."""
+    pg, looks = corridor(P, mean, std, R)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(pg > 0, looks / np.where(pg > 0, pg, 1.0), 1.0)
+    pe = pg * -np.expm1(c * math.log1p(-p_D)) if p_D < 1.0 else pg
+    return np.log1p(-np.minimum(pe, 1.0 - 1e-15)), p_D * looks
+
+
+def predicted_info(info: np.ndarray, log_miss: np.ndarray, detections: np.ndarray, noise_std: float,
+                   max_looks: float) -> np.ndarray:
+    """Information 1 / E[v'] after the plan from the summed per-escort terms.
+
+    info: (N,) current (isotropic-equivalent) information; log_miss, detections: (..., N)
+    sums over the escorts of :func:`escort_looks`; max_looks: every escort pose planned
+    (caps the looks given a detection).  Where log_miss is 0 the information is returned
+    unchanged, exactly."""
+    P = -np.expm1(log_miss)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.clip(np.where(P > 0, detections / np.where(P > 0, P, 1.0), 1.0), 1.0, max_looks)
+    v = 1.0 / info
+    ev = (1.0 - P) * v + P / (info + c * noise_std**-2)
+    return np.where(log_miss == 0.0, info, 1.0 / ev)
+
+
+# ---------------------------------------------------------------------------- compiled
+
+
+@njit(cache=True)
+def _phi_k(x):
+    t = (min(max(x, PHI_LO), -PHI_LO) - PHI_LO) * PHI_SCALE
+    i = min(int(t), PHI_TABLE.shape[0] - 2)
+    f = t - i
+    return PHI_TABLE[i] + f * (PHI_TABLE[i + 1] - PHI_TABLE[i])
+
+
+@njit(cache=True)
+def _mass_k(lo, hi):
+    return _phi_k(hi) - _phi_k(lo)
+
+
+@njit(cache=True)
+def _geometry_k(R, gx, gw):
+    """The quadratures' nodes for range R: half-disc along nodes, their half chords and
+    weights; chord nodes and weights times the chord (6 each)."""
+    n = gx.shape[0]
+    al, half, wa, xc, wc = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for g in range(n):
+        al[g] = (gx[g] + 1.0) * 0.5 * R
+        half[g] = math.sqrt(R * R - al[g] * al[g])
+        wa[g] = gw[g] * 0.5 * R / math.sqrt(2.0 * math.pi)
+        xc[g] = gx[g] * R
+        wc[g] = gw[g] * R / math.sqrt(2.0 * math.pi) * 2.0 * math.sqrt(R * R - xc[g] * xc[g])
+    return al, half, wa, xc, wc
+
+
+@njit(cache=True)
+def _half_disc_k(a, p, s, sign, al, half, wa):
+    out = 0.0
+    for g in range(al.shape[0]):
+        z = (sign * al[g] - a) / s
+        out += wa[g] * math.exp(-0.5 * z * z) * _mass_k((-half[g] - p) / s, (half[g] - p) / s)
+    return out / s
+
+
+@njit(cache=True)
+def _chord_mean_k(p, s, xc, wc):
+    out = 0.0
+    for g in range(xc.shape[0]):
+        z = (xc[g] - p) / s
+        out += wc[g] * math.exp(-0.5 * z * z)
+    return out / s
+
+
+@njit(cache=True)
+def _segments_k(X, Y):
+    """Per sample k of the planes X, Y (T, K): segment unit vectors and lengths (T-1, K),
+    each pose's arclength (T, K) and the bounding box (K, 4)."""
+    T, K = X.shape
+    ux, uy, ln = np.empty((max(T - 1, 1), K)), np.empty((max(T - 1, 1), K)), np.zeros((max(T - 1, 1), K))
+    arc = np.zeros((T, K))
+    box = np.empty((K, 4))
+    for k in range(K):
+        box[k, 0] = box[k, 1] = X[0, k]
+        box[k, 2] = box[k, 3] = Y[0, k]
+        for j in range(T - 1):
+            sx, sy = X[j + 1, k] - X[j, k], Y[j + 1, k] - Y[j, k]
+            length = math.hypot(sx, sy)
+            if length > 1e-12:
+                ux[j, k], uy[j, k] = sx / length, sy / length
+            else:
+                ux[j, k], uy[j, k] = 1.0, 0.0
+            ln[j, k] = length
+            arc[j + 1, k] = arc[j, k] + length
+            box[k, 0], box[k, 1] = min(box[k, 0], X[j + 1, k]), max(box[k, 1], X[j + 1, k])
+            box[k, 2], box[k, 3] = min(box[k, 2], Y[j + 1, k]), max(box[k, 3], Y[j + 1, k])
+        if T == 1:
+            ux[0, k], uy[0, k] = 1.0, 0.0
+    return ux, uy, ln, arc, box
+
+
+@njit(cache=True)
+def _corridor_k(X, Y, ux, uy, ln, arc, k, mx, my, s, R, geo):
+    """(P_geom, looks) of object (mx, my, std s) for sample k of the planes X, Y (T, K)."""
+    T = X.shape[0]
+    if T == 1:
+        a, p = mx - X[0, k], -(my - Y[0, k])
+        dist, L, spacing = math.hypot(a, p), 0.0, 0.0
+    else:
+        best, a, p = np.inf, 0.0, 0.0
+        for j in range(T - 1):
+            vx, vy = ux[j, k], uy[j, k]
+            ex, ey = mx - X[j, k], my - Y[j, k]
+            al = ex * vx + ey * vy
+            t = min(max(al, 0.0), ln[j, k])
+            d2 = (ex - t * vx) ** 2 + (ey - t * vy) ** 2
+            if d2 < best:
+                best, a, p = d2, arc[j, k] + al, ex * vy - ey * vx
+        L = arc[T - 1, k]
+        dist, spacing = math.sqrt(best), L / (T - 1)
+    cut = R + 8.0 * s  # CUT_STD
+    if dist > cut:
+        return 0.0, 0.0
+    across = _mass_k((-R - p) / s, (R - p) / s)
+    along = _mass_k(-a / s, (L - a) / s)
+    pg = along * across
+    # a half disc farther than the cut from the mean holds nothing (its end pose is its centre)
+    # and one the mean is CAP_STD std ahead of (behind, at the far end) holds below 1e-9
+    al, half, wa, xc, wc = geo
+    if math.hypot(mx - X[0, k], my - Y[0, k]) <= cut and a < 6.0 * s:
+        pg += _half_disc_k(a, p, s, -1.0, al, half, wa)
+    if math.hypot(mx - X[T - 1, k], my - Y[T - 1, k]) <= cut and a - L > -6.0 * s:
+        pg += _half_disc_k(a - L, p, s, 1.0, al, half, wa)
+    pg = min(pg, 1.0)
+    looks = along * _chord_mean_k(p, s, xc, wc) / spacing if spacing > 0.0 else 0.0
+    return pg, min(max(looks, pg), T * pg)
+
+
+@njit(cache=True)
+def _escort_looks_k(X, Y, mean, std, R, p_D, gx, gw, log_miss, detections, seen):
+    """Add one escort's terms (planes X, Y (T, K)) to log_miss and detections (N, K), in
+    place; seen (N, K) is set where the escort's term is not zero."""
+    K = X.shape[1]
+    lq = math.log1p(-p_D) if p_D < 1.0 else 0.0
+    ux, uy, ln, arc, box = _segments_k(X, Y)
+    geo = _geometry_k(R, gx, gw)
+    for i in range(mean.shape[0]):
+        mx, my, s = mean[i, 0], mean[i, 1], std[i]
+        cut = R + 8.0 * s
+        for k in range(K):
+            dx = max(box[k, 0] - mx, 0.0, mx - box[k, 1])
+            dy = max(box[k, 2] - my, 0.0, my - box[k, 3])
+            if dx * dx + dy * dy > cut * cut:
+                continue
+            pg, looks = _corridor_k(X, Y, ux, uy, ln, arc, k, mx, my, s, R, geo)
+            if pg <= 0.0:
+                continue
+            pe = pg
+            if p_D < 1.0:
+                pe = pg * -math.expm1(looks / pg * lq)
+            log_miss[i, k] += math.log1p(-min(pe, 1.0 - 1e-15))
+            detections[i, k] += p_D * looks
+            seen[i, k] = True
+
+
+def looks_kernel(P: np.ndarray, mean: np.ndarray, std: np.ndarray, R: float, p_D: float = 1.0):
+    """Compiled :func:`escort_looks`, objects first: two (N, K) arrays."""
+    from .kernels import _planes
+
+    X, Y = _planes(P)
+    N, K = len(mean), X.shape[1]
+    log_miss, det = np.zeros((N, K)), np.zeros((N, K))
+    _escort_looks_k(X, Y, np.ascontiguousarray(mean, dtype=float), np.ascontiguousarray(std, dtype=float),
+                    float(R), float(p_D), _GL_X, _GL_W, log_miss, det, np.zeros((N, K), np.bool_))
+    return log_miss, det
+
+
+@njit(cache=True)
+def predicted_info_k(info, log_miss, detections, w, max_looks):
+    """:func:`predicted_info` for one (object, sample): scalars."""
+    if log_miss == 0.0:
+        return info
+    P = -math.expm1(log_miss)
+    c = min(max(detections / P, 1.0), max_looks)
+    ev = (1.0 - P) / info + P / (info + c * w)
+    return 1.0 / ev

@@ -1,0 +1,202 @@
+"""``escortopt study search``: escorts that search (issue 13).
+
+The paper's escorts predict a measurement only where a planned pose is within range of
+an object's belief MEAN, and a look that finds nothing changes nothing.  This study
+crosses the two ideas of issue 13 with the paper's methods, on the Fig. 3 environments
+extended (``base_seed`` 0; the first 100 are Fig. 3's):
+
+* **variants** (:data:`VARIANTS`): ``paper``; ``detection`` (``planner.prediction =
+  'detection'``: the probability that the object is within range, looks along a path
+  correlated, the expected variance over detect and miss; :mod:`escortopt.prediction`);
+  ``negative`` (``belief.negative_information``: a miss moment-matches the belief,
+  full covariances); ``both``;
+* SE, SI and MI-UCB with 1 escort on 400 environments, every variant; with 2 and 3
+  escorts on 200, SE in every variant and SI and MI-UCB as the paper has them (the best
+  paper method at that size is among them);
+* the exact estimator with 1 escort for SE (paper, detection, both) on the first 100
+  environments: an exact-estimator episode takes about 9 s, 15 times a closed-form one,
+  so the full cross (12 cells x 400) would take about 12 hours on this machine;
+* blind for reference.
+
+Per cell: failure and reach rates with Wilson 95% intervals; per cell a paired McNemar
+test against the paper's version of its method (same estimator) and against the best
+paper method at that team size (lowest failure rate among the paper cells with the
+closed form).  Every setting of the new variants (:data:`escortopt.prediction.CUT_STD`,
+the quadratures, the estimator's form) was fixed before this study ran; nothing was
+tuned on these environments.
+"""
+
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+from typing import Any
+
+from escortopt.params import Config, load_config
+
+from .runner import open_store, run_specs
+from .stats import mcnemar_exact, wilson
+from .store import flatten, write_csv
+from .sweep import RunSpec, Study
+from .tables import markdown_table, rate_ci
+
+NAME = "search"
+HELP = "detection-aware prediction and negative information against the paper's escorts"
+VARIANTS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "detection": {"planner.prediction": "detection"},
+    "negative": {"belief.negative_information": True},
+    "both": {"planner.prediction": "detection", "belief.negative_information": True},
+}
+"""Variant name -> the settings that differ from the paper's."""
+METHODS = ("se", "si", "mi-ucb")
+FULL_ENVS = {1: 400, 2: 200, 3: 200}
+"""Environments per cell by team size (``--full``)."""
+EXACT = ("se", ("paper", "detection", "both"), 100)
+"""The exact-estimator cells: method, variants, environments (``--full``)."""
+MULTI = {"se": tuple(VARIANTS), "si": ("paper",), "mi-ucb": ("paper",)}
+"""With 2 and 3 escorts: the variants run per method."""
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--envs", type=int, default=4, help="environments per cell (default: 4; --full for the study)")
+    p.add_argument("--full", action="store_true",
+                   help="400 environments with 1 escort, 200 with 2 and 3, 100 for the exact estimator")
+    p.add_argument("--no-exact", action="store_true", help="leave out the exact-estimator cells")
+
+
+def _cell_runs(base: Config, method: str, escorts: int, variant: str, estimator: str, envs: int,
+               base_seed: int) -> list[RunSpec]:
+    axes = {"method": [method], "escorts": [escorts], "planner.estimator": [estimator],
+            **{k: [v] for k, v in VARIANTS[variant].items()}}
+    specs = Study(name=NAME, base=base, axes=axes, envs=envs, base_seed=base_seed).runs()
+    for s in specs:
+        s.tags.update(variant=variant, estimator=estimator)
+        s.tags.pop("planner.estimator", None)
+    return specs
+
+
+def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs: int | None = 4,
+         base_seed: int = 0) -> list[RunSpec]:
+    """Every cell (see the module docstring); ``envs`` per team size (or one number for
+    all), ``exact_envs`` for the exact-estimator cells (None: none).  Interleaved
+    environment by environment, so the cells share the machine's load."""
+    base = base or Config()
+    per = envs if isinstance(envs, dict) else {b: envs for b in (1, 2, 3)}
+    specs: list[RunSpec] = []
+    for method in METHODS:
+        for variant in VARIANTS:
+            specs += _cell_runs(base, method, 1, variant, "closed", per[1], base_seed)
+            for b in (2, 3):
+                if variant in MULTI[method]:
+                    specs += _cell_runs(base, method, b, variant, "closed", per[b], base_seed)
+    if exact_envs:
+        method, variants, _ = EXACT
+        for variant in variants:
+            specs += _cell_runs(base, method, 1, variant, "exact", exact_envs, base_seed)
+    blind = Study(name=NAME, base=base, axes={"method": ["blind"]}, envs=max(per.values()), base_seed=base_seed).runs()
+    for s in blind:
+        s.tags.update(variant="paper", estimator="closed")
+    specs += blind
+    return sorted(specs, key=lambda s: (s.tags["env"], s.tags["escorts"], s.tags["estimator"] == "exact"))
+
+
+def _groups(records):
+    out: dict[tuple[str, int, str, str], dict[int, dict]] = {}
+    for r in records:
+        if r.get("status") == "ok":
+            t = r["tags"]
+            out.setdefault((t["method"], t["escorts"], t["variant"], t["estimator"]), {})[t["env"]] = r
+    return out
+
+
+def _test(a: dict[int, dict], b: dict[int, dict]) -> dict[str, Any]:
+    envs = sorted(set(a) & set(b))
+    t = mcnemar_exact([a[e]["collided"] for e in envs], [b[e]["collided"] for e in envs])
+    return {"envs": len(envs), "ref_failures": sum(a[e]["collided"] for e in envs),
+            "failures": sum(b[e]["collided"] for e in envs), "only_ref_failed": t["n10"],
+            "only_cell_failed": t["n01"], "p_mcnemar": t["p"]}
+
+
+def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
+    """Summary rows (method x team size x variant x estimator) and the paired tests:
+    against the paper's version of the method (same estimator and environments) and
+    against the best paper method of the team size (closed form)."""
+    groups = _groups(records)
+    order = list(VARIANTS)
+    summary = []
+    for (method, escorts, variant, est), by_env in sorted(
+            groups.items(), key=lambda g: (g[0][1], g[0][0] != "blind", g[0][0], g[0][3], order.index(g[0][2]))):
+        rs = list(by_env.values())
+        n, fail, reach = len(rs), sum(r["collided"] for r in rs), sum(r["reached"] for r in rs)
+        lo, hi = wilson(fail, n)
+        r_lo, r_hi = wilson(reach, n)
+        times = [r["plan_time_median_s"] for r in rs if r.get("plan_time_median_s") is not None]
+        summary.append({"method": method, "escorts": escorts, "variant": variant, "estimator": est, "envs": n,
+                        "failures": fail, "failure_rate": fail / n, "failure_lo": lo, "failure_hi": hi,
+                        "reach_rate": reach / n, "reach_lo": r_lo, "reach_hi": r_hi,
+                        "plan_time_median_ms": 1e3 * statistics.median(times) if times else None})
+    best: dict[int, str] = {}
+    for b in sorted({r["escorts"] for r in summary if r["escorts"] > 0}):
+        paper = [r for r in summary if r["escorts"] == b and r["variant"] == "paper" and r["estimator"] == "closed"]
+        if paper:
+            best[b] = min(paper, key=lambda r: (r["failure_rate"], r["method"]))["method"]
+    pairs = []
+    for (method, escorts, variant, est), by_env in groups.items():
+        if method == "blind":
+            continue
+        ref = groups.get((method, escorts, "paper", est))
+        if variant != "paper" and ref:
+            pairs.append({"method": method, "escorts": escorts, "variant": variant, "estimator": est,
+                          "against": f"{method} paper ({est})", **_test(ref, by_env)})
+        top = best.get(escorts)
+        ref = groups.get((top, escorts, "paper", "closed")) if top else None
+        if ref and (method, variant, est) != (top, "paper", "closed"):
+            pairs.append({"method": method, "escorts": escorts, "variant": variant, "estimator": est,
+                          "against": f"best paper method ({top})", **_test(ref, by_env)})
+    pairs.sort(key=lambda r: (r["escorts"], r["against"], r["method"], r["estimator"], order.index(r["variant"])))
+    return summary, pairs
+
+
+def format_tables(summary, pairs) -> str:
+    """The README's tables: outcomes per cell, then the paired tests."""
+    lines = markdown_table(
+        ["escorts", "method", "variant", "estimator", "envs", "failure rate [95% CI]", "reach rate [95% CI]",
+         "planning time per robot-step"],
+        [[r["escorts"], r["method"], r["variant"], r["estimator"], r["envs"], rate_ci(r, "failure"),
+          rate_ci(r, "reach"), f"{r['plan_time_median_ms']:.1f} ms" if r["plan_time_median_ms"] else "-"]
+         for r in summary])
+    lines += ["", *markdown_table(
+        ["escorts", "cell", "against", "envs", "reference failed", "cell failed", "only reference", "only cell",
+         "McNemar p"],
+        [[r["escorts"], f"{r['method']} {r['variant']} ({r['estimator']})", r["against"], r["envs"],
+          r["ref_failures"], r["failures"], r["only_ref_failed"], r["only_cell_failed"], f"{r['p_mcnemar']:.3g}"]
+         for r in pairs])]
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    """``escortopt study search``: the sweep, its tables and the figure."""
+    from .figures import draw_search
+
+    base = load_config(args.config)
+    if args.full:
+        envs: dict[int, int] | int = dict(FULL_ENVS)
+        exact = None if args.no_exact else EXACT[2]
+    else:
+        if args.envs < 1:
+            from escortopt.params import ConfigError
+            raise ConfigError(f"envs must be an integer >= 1, got {args.envs}")
+        envs, exact = args.envs, None if args.no_exact else args.envs
+    specs = runs(base, envs, exact, args.base_seed)
+    out = Path(args.out)
+    with open_store(args, NAME) as store:
+        records = list(run_specs(args, specs, store).values())
+    summary, pairs = summarise(records)
+    write_csv(summary, out / "summary.csv")
+    write_csv(pairs, out / "pairwise.csv")
+    write_csv([flatten(r) for r in records], out / "runs.csv")
+    png = draw_search(summary, out / "search.png")
+    print(format_tables(summary, pairs))
+    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
+    return 0
