@@ -84,7 +84,7 @@ class Belief:
         hit = count > 0
         if not hit.any():
             return self
-        mean, cov = self.mean.copy(), self.cov.copy()
+        mean, cov = self.mean.copy(), self.covariance.copy()
         lam = _inv2(cov[hit])
         eta = np.einsum("nij,nj->ni", lam, mean[hit]) + w * ysum[hit]
         lam[:, 0, 0] += w * count[hit]
@@ -105,8 +105,7 @@ class Belief:
             return self.update(meas, noise_std)
         from .detection import miss_update
 
-        b = self.as_full()
-        mean, cov = b.mean.copy(), b.cov.copy()
+        mean, cov = self.mean.copy(), self.covariance.copy()
         n = len(mean)
         R = float(sensing_range)
         for sensor, x, y in np.asarray(meas.looks, dtype=float).reshape(-1, 3):

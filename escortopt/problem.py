@@ -172,7 +172,7 @@ class PlanningContext:
         """The PA's reward on a full-covariance belief (belief.negative_information)."""
         task, planner = self.config.task, self.config.planner
         belief, goal, r = problem.belief, problem.goal, problem.robot
-        mean, cov = belief.mean, belief.cov
+        mean, cov = belief.mean, belief.covariance
         if planner.estimator == "exact":
             Z, logw = gauss_hermite_2d(planner.quadrature_points)
             nodes = exact_nodes(mean, cov, Z)

@@ -168,7 +168,8 @@ class EscortScorer:
         if self.detection:  # other_counts: the others' (log_miss, detections), (K, N) each
             self.p_D, self.std = detection_probability, np.sqrt(1.0 / belief.info)
             self.max_looks = float(max_looks if max_looks is not None else pa_P.shape[2])
-        self.kernel = self.avoid = None
+        self.kernel: kernels.EscortKernel | kernels.DetectionKernel | None = None
+        self.avoid = None
         if fast and estimator == "closed" and self.detection:
             lm, det = other_counts
             self.kernel = kernels.DetectionKernel(method, belief.mean, belief.info, self.std, pa_P, lm.T, det.T,

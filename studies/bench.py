@@ -110,6 +110,10 @@ def with_backend(ctx: PlanningContext, backend: str) -> PlanningContext:
     return replace(ctx, config=ctx.config.replace(planner=replace(ctx.config.planner, backend=backend)))
 
 
+def with_prediction(ctx: PlanningContext, prediction: str) -> PlanningContext:
+    return replace(ctx, config=ctx.config.replace(planner=replace(ctx.config.planner, prediction=prediction)))
+
+
 def step_seconds(ctx: PlanningContext, repeats: int, solver: str = "cem") -> list[float]:
     """Wall times of repeated team replanning steps on one problem, every robot planning
     with ``solver`` (Dec-CEM by default)."""
@@ -377,6 +381,11 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     fast, slow = step_seconds(ctx, repeats), step_seconds(with_backend(ctx, "numpy"), max(3, repeats // 3))
     results["figures"].append(_row("dec_cem_step", "ms", "1 PA + 3 EAs, K=500, 10 iterations (2 rounds x 5), "
                                    "T=20, N=20, SE", [1e3 * v for v in fast], [1e3 * v for v in slow]))
+    # issue 13: the detection-aware SE step (planner.prediction = 'detection') beside it, in the same run
+    detect = step_seconds(with_prediction(ctx, "detection"), max(3, repeats // 3))
+    results["figures"].append(_row("dec_cem_step_detection", "ms", "the same step with the detection-aware "
+                                   "prediction (planner.prediction = 'detection')", [1e3 * v for v in detect]))
+    results["figures"][-1]["ratio_vs_step"] = statistics.median(detect) / statistics.median(fast)
     bike = step_seconds(bench_context(pa=Robot(model="bicycle")), repeats)
     for name in SAMPLERS:
         own = step_seconds(ctx, repeats, name)

@@ -37,7 +37,7 @@ from escortopt.params import Config, load_config
 from .runner import open_store, run_specs
 from .stats import mcnemar_exact, wilson
 from .store import flatten, write_csv
-from .sweep import RunSpec, Study
+from .sweep import RunSpec, Study, env_seed, set_field
 from .tables import markdown_table, rate_ci
 
 NAME = "search"
@@ -63,11 +63,14 @@ def add_arguments(p) -> None:
     p.add_argument("--full", action="store_true",
                    help="400 environments with 1 escort, 200 with 2 and 3, 100 for the exact estimator")
     p.add_argument("--no-exact", action="store_true", help="leave out the exact-estimator cells")
+    p.add_argument("--leftover", type=int, default=0, metavar="ENVS",
+                   help="instead: measure the mass a moment-matched miss leaves in the searched disc (SE, both, "
+                        "1 escort) on ENVS environments")
 
 
 def _cell_runs(base: Config, method: str, escorts: int, variant: str, estimator: str, envs: int,
                base_seed: int) -> list[RunSpec]:
-    axes = {"method": [method], "escorts": [escorts], "planner.estimator": [estimator],
+    axes: dict[str, list[Any]] = {"method": [method], "escorts": [escorts], "planner.estimator": [estimator],
             **{k: [v] for k, v in VARIANTS[variant].items()}}
     specs = Study(name=NAME, base=base, axes=axes, envs=envs, base_seed=base_seed).runs()
     for s in specs:
@@ -175,11 +178,62 @@ def format_tables(summary, pairs) -> str:
     return "\n".join(lines)
 
 
+def leftover_masses(envs: int = 10, base_seed: int = 0, method: str = "se", escorts: int = 1,
+                    variant: str = "both", base: Config | None = None) -> dict[str, Any]:
+    """How much a moment-matched miss leaves inside the disc just searched (issue 13's
+    question whether a Gaussian mixture per object is needed).  Episodes of ``variant``
+    (negative information on) run on ``envs`` environments; every miss update is wrapped
+    to measure, for each object it updates, the mass of the matched Gaussian inside the
+    disc (``detection.disc_mass``), against the exact posterior's ``(1 - p_D) P / Z``.
+    Only updates of objects with at least 5% of their mass in the disc before the miss
+    are counted (a far disc leaves nothing to discuss).  Returns the distribution."""
+    import numpy as np
+
+    import escortopt.detection as det
+    from escortopt.simulation import run_episode
+    from solvers import DecentralisedTeam
+
+    cfg = (base or Config()).replace(method=method, escorts=escorts)
+    for name, value in VARIANTS[variant].items():
+        cfg = set_field(cfg, name, value)
+    if not cfg.belief.negative_information:
+        raise ValueError(f"variant {variant!r} has no negative information")
+    before, after, exact = [], [], []
+    original = det.miss_update
+
+    def measured(mu, S, c, R, p_D=1.0):
+        mean, cov = original(mu, S, c, R, p_D)
+        mass0 = det.disc_mass(mu, S, c, R)
+        big = mass0 >= 0.05
+        if np.any(big):
+            before.extend(np.atleast_1d(mass0)[big])
+            after.extend(np.atleast_1d(det.disc_mass(mean[big], cov[big], c, R)))
+            exact.extend(np.atleast_1d((1 - p_D) * mass0[big] / (1 - p_D * mass0[big])))
+        return mean, cov
+
+    det.miss_update = measured
+    try:
+        for e in range(envs):
+            run_episode(cfg.replace(seed=env_seed(base_seed, e)), DecentralisedTeam("cem"))
+    finally:
+        det.miss_update = original
+    left, ex = np.array(after), np.array(exact)
+    q = (lambda a, p: float(np.quantile(a, p)) if len(a) else float("nan"))  # noqa: E731
+    return {"envs": envs, "variant": variant, "method": method, "escorts": escorts, "updates": len(left),
+            "mass_before_median": q(np.array(before), 0.5), "leftover_median": q(left, 0.5),
+            "leftover_q90": q(left, 0.9), "leftover_max": q(left, 1.0), "exact_posterior_max": q(ex, 1.0)}
+
+
 def run(args) -> int:
     """``escortopt study search``: the sweep, its tables and the figure."""
     from .figures import draw_search
 
     base = load_config(args.config)
+    if args.leftover:
+        row = leftover_masses(args.leftover, args.base_seed, base=base)
+        write_csv([row], Path(args.out) / "leftover.csv")
+        print(", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+        return 0
     if args.full:
         envs: dict[int, int] | int = dict(FULL_ENVS)
         exact = None if args.no_exact else EXACT[2]

@@ -90,6 +90,9 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     assert fast["ratio_of"] == "dec_cem_step_k200"
     assert fast["ratio_vs_step"] == pytest.approx(fast["median"] / k200["median"])
     assert any(line.startswith("| step_fast_team (") and "x dec_cem_step_k200 |" in line for line in table)
+    # the detection-aware SE step is timed beside the SE step, in the same run
+    det = figures["dec_cem_step_detection"]
+    assert det["ratio_vs_step"] == pytest.approx(det["median"] / figures["dec_cem_step"]["median"])
     assert "dec_cem_step" in capsys.readouterr().out
 
 
