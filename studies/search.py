@@ -83,7 +83,8 @@ def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs:
          base_seed: int = 0) -> list[RunSpec]:
     """Every cell (see the module docstring); ``envs`` per team size (or one number for
     all), ``exact_envs`` for the exact-estimator cells (None: none).  Interleaved
-    environment by environment, so the cells share the machine's load."""
+    environment by environment, so the cells share the machine's load: the one-escort
+    cells first, then 2 and 3 escorts, then the exact estimator."""
     base = base or Config()
     per = envs if isinstance(envs, dict) else {b: envs for b in (1, 2, 3)}
     specs: list[RunSpec] = []
@@ -101,7 +102,10 @@ def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs:
     for s in blind:
         s.tags.update(variant="paper", estimator="closed")
     specs += blind
-    return sorted(specs, key=lambda s: (s.tags["env"], s.tags["escorts"], s.tags["estimator"] == "exact"))
+    # the one-escort cells first (the target is there), then the larger teams, then the
+    # exact estimator; within each, environment by environment (the cells share the load)
+    return sorted(specs, key=lambda s: (s.tags["estimator"] == "exact", s.tags["escorts"] > 1, s.tags["env"],
+                                        s.tags["escorts"]))
 
 
 def _groups(records):

@@ -242,3 +242,17 @@ def test_episode_with_both_ideas(backend):
     r = run_episode(cfg, DecentralisedTeam("cem"))
     assert r.outcome in ("reached", "collided", "timeout") and len(r.times) > 0
     assert np.isfinite(r.information_gain) and np.all(np.isfinite(r.belief_var[-1]))
+
+
+@pytest.mark.parametrize("solver", ["icem", "mppi", "predictive-sampling", "cma-es"])
+def test_every_sampler_plans_with_both_ideas(solver):
+    from escortopt.simulation import run_episode
+    from solvers import DecentralisedTeam
+
+    from .conftest import small_config
+
+    cfg = small_config("si", 1, seed=2, time_limit=5)
+    cfg = cfg.replace(planner=replace(cfg.planner, prediction="detection"),
+                      belief=BeliefSettings(negative_information=True))
+    r = run_episode(cfg, DecentralisedTeam(solver))
+    assert len(r.times) > 0 and np.isfinite(r.information_gain)

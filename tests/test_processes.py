@@ -26,3 +26,21 @@ def test_processes_run_a_solver_per_role():
     cfg = small_config("mi-ucb", 1, time_limit=4)
     r = run_episode(cfg, ProcessTeam({"pa": "ipopt", "ea": "cem"}))
     assert [s["solver"] for s in r.plan_stats[0]] == ["ipopt", "cem"]
+
+
+def test_processes_with_searching_escorts():
+    """Detection-aware prediction, negative information and p_D < 1 in separate
+    processes: the same episode as in process (with lossy comms, so each robot's own
+    full-covariance belief differs from the fused one)."""
+    from dataclasses import replace
+
+    from escortopt.params import BeliefSettings
+
+    cfg = small_config("se", 2, seed=5, time_limit=6).replace(comms=Comms(loss=0.3))
+    cfg = cfg.replace(planner=replace(cfg.planner, prediction="detection"),
+                      belief=BeliefSettings(negative_information=True),
+                      sensor=replace(cfg.sensor, detection_probability=0.8))
+    here = run_episode(cfg, DecentralisedTeam("cem"))
+    there = run_episode(cfg, ProcessTeam("cem"))
+    np.testing.assert_array_equal(np.asarray(here.controls), np.asarray(there.controls))
+    np.testing.assert_array_equal(np.asarray(here.belief_var), np.asarray(there.belief_var))
