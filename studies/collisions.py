@@ -45,6 +45,19 @@ DEFAULT_STORE = Path("paper_figs/results/fig3")
 def add_arguments(p) -> None:
     p.add_argument("--of", type=Path, default=DEFAULT_STORE,
                    help=f"the study directory or store whose collisions to analyse (default: {DEFAULT_STORE})")
+    p.add_argument("--where", action="append", default=[], metavar="TAG=VALUE",
+                   help="only the stored runs with this tag value (repeatable; e.g. --where variant=both "
+                        "--where escorts=1 for the search study)")
+
+
+def where(records: list[dict[str, Any]], conditions: list[str]) -> list[dict[str, Any]]:
+    """The records whose tags match every ``TAG=VALUE`` (values compared as text)."""
+    wanted = []
+    for c in conditions:
+        if "=" not in c:
+            raise ConfigError(f"--where must be TAG=VALUE, got {c!r}")
+        wanted.append(tuple(c.split("=", 1)))
+    return [r for r in records if all(str(r.get("tags", {}).get(k)) == v for k, v in wanted)]
 
 
 def runs(records: list[dict[str, Any]]) -> list[RunSpec]:
@@ -95,8 +108,9 @@ def object_facts(record: dict[str, Any], hit: int) -> dict[str, Any]:
 def facts(record: dict[str, Any]) -> dict[str, Any]:
     """One collision: the object hit, its measurements, its prior and final belief errors."""
     hit = hit_object(record)
+    cell = {k: record["tags"][k] for k in ("variant", "estimator") if k in record["tags"]}
     return {**{k: record["tags"][k] for k in ("method", "escorts", "env")}, "solver": solver_spec(record["solver"]),
-            "object": hit, **object_facts(record, hit)}
+            **cell, "object": hit, **object_facts(record, hit)}
 
 
 def _median(xs) -> float | None:
@@ -108,11 +122,16 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per method, team size and solver: collisions, never-measured ones, median errors.
     (A store with other sweep axes would pool them; the solver is kept apart.)"""
     out = []
-    for method, escorts, solver in sorted({(r["method"], r["escorts"], r["solver"]) for r in rows},
-                                          key=lambda k: (k[0] != "blind", k)):
-        mine = [r for r in rows if (r["method"], r["escorts"], r["solver"]) == (method, escorts, solver)]
+
+    def group(r):
+        return r["method"], r["escorts"], r["solver"], r.get("variant", ""), r.get("estimator", "")
+
+    for key in sorted({group(r) for r in rows}, key=lambda k: (k[0] != "blind", k)):
+        method, escorts, solver, variant, estimator = key
+        mine = [r for r in rows if group(r) == key]
         never = [r for r in mine if not r["measured"]]
-        out.append({"method": method, "escorts": escorts, "solver": solver, "collisions": len(mine),
+        cell = {"variant": variant, "estimator": estimator} if variant else {}
+        out.append({"method": method, "escorts": escorts, "solver": solver, **cell, "collisions": len(mine),
                     "never_measured": len(never),
                     "median_prior_error_never_m": _median(r["prior_error_m"] for r in never),
                     "median_prior_error_measured_m": _median(r["prior_error_m"] for r in mine if r["measured"]),
@@ -138,11 +157,14 @@ def format_tables(summary: list[dict[str, Any]]) -> str:
         return "-" if x is None else f"{x:.1f}"
 
     several = len({r["solver"] for r in summary}) > 1  # a solver column only when it tells them apart
+    cells = any("variant" in r for r in summary)  # the search study's variants
     return "\n".join(markdown_table(
-        ["method", "escorts", *(["solver"] if several else []), "collisions", "hit object never measured",
+        ["method", "escorts", *(["solver"] if several else []), *(["variant", "estimator"] if cells else []),
+         "collisions", "hit object never measured",
          "its prior error (median)", "prior error when measured (median)", "belief error at the hit (median)",
          "belief std at the hit (median)"],
-        [[r["method"], r["escorts"], *([r["solver"]] if several else []), r["collisions"], r["never_measured"],
+        [[r["method"], r["escorts"], *([r["solver"]] if several else []),
+          *([r.get("variant", ""), r.get("estimator", "")] if cells else []), r["collisions"], r["never_measured"],
           m(r["median_prior_error_never_m"]), m(r["median_prior_error_measured_m"]),
           m(r["median_belief_error_at_hit_m"]), m(r["median_belief_std_at_hit_m"])] for r in summary]))
 
@@ -152,7 +174,7 @@ def run(args) -> int:
     source = args.of if args.of.is_file() else stored_results(args.of)
     if not source.is_file():
         raise ConfigError(f"--of {args.of}: no store there (results.jsonl or results.jsonl.gz)")
-    stored = list(ResultStore(source).latest().values())
+    stored = where(list(ResultStore(source).latest().values()), args.where)
     by_key = {r["key"]: r for r in stored}
     if not any(r.get("status") == "ok" and r.get("collided") for r in stored):
         raise ConfigError(f"--of {args.of}: no collisions in {source}")

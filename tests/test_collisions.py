@@ -1,6 +1,8 @@
 """``escortopt study collisions``: a store's collisions repeated bit for bit, the object hit
 and its measurement record."""
 
+import pytest
+
 from escortopt import Config
 from escortopt.params import Planner, Scenario, Sensor, Task
 from studies import collisions
@@ -46,3 +48,15 @@ def test_collisions_are_repeated_checked_and_described(tmp_path, capsys):
 def test_a_missing_store_is_a_clear_error_before_any_work(tmp_path, capsys):
     assert main(["study", "collisions", "--of", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
     assert "no store there" in capsys.readouterr().err
+
+
+def test_where_filters_stored_runs_by_tag():
+    from escortopt.params import ConfigError
+    from studies.collisions import where
+
+    recs = [{"tags": {"variant": "both", "escorts": 1}}, {"tags": {"variant": "paper", "escorts": 1}},
+            {"tags": {"variant": "both", "escorts": 2}}, {"tags": {}}]
+    assert where(recs, ["variant=both", "escorts=1"]) == recs[:1]
+    assert where(recs, []) == recs
+    with pytest.raises(ConfigError, match="TAG=VALUE"):
+        where(recs, ["variant"])
