@@ -182,6 +182,37 @@ def format_tables(summary, pairs) -> str:
     return "\n".join(lines)
 
 
+def compact_table(summary, pairs) -> str:
+    """The README's table: per team size, method and estimator, each variant's failure
+    rate [95% CI] with its McNemar p against the paper's version of the method (and, in
+    brackets, against the best paper method of the team size)."""
+    p_vs: dict[tuple, dict[str, float]] = {}
+    for r in pairs:
+        which = "paper" if r["against"].endswith(f"paper ({r['estimator']})") else "best"
+        p_vs.setdefault((r["escorts"], r["method"], r["variant"], r["estimator"]), {})[which] = r["p_mcnemar"]
+    rows = []
+    for key in sorted({(r["escorts"], r["method"], r["estimator"]) for r in summary if r["method"] != "blind"},
+                      key=lambda k: (k[0], k[2], k[1])):
+        b, method, est = key
+        cells = []
+        for v in VARIANTS:
+            row = next((r for r in summary if (r["escorts"], r["method"], r["estimator"], r["variant"]) ==
+                        (b, method, est, v)), None)
+            if row is None:
+                cells.append("")
+                continue
+            p = p_vs.get((b, method, v, est), {})
+            tail = []
+            if "paper" in p:
+                tail.append(f"p {p['paper']:.2g}")
+            if "best" in p:
+                tail.append(f"[{p['best']:.2g}]")
+            cells.append(f"{rate_ci(row, 'failure')}" + (f" ({', '.join(tail)})" if tail else ""))
+        n = next(r["envs"] for r in summary if (r["escorts"], r["method"], r["estimator"]) == key)
+        rows.append([b, method, est, n, *cells])
+    return "\n".join(markdown_table(["escorts", "method", "estimator", "envs", *VARIANTS], rows))
+
+
 def leftover_masses(envs: int = 10, base_seed: int = 0, method: str = "se", escorts: int = 1,
                     variant: str = "both", base: Config | None = None) -> dict[str, Any]:
     """How much a moment-matched miss leaves inside the disc just searched (issue 13's
@@ -256,5 +287,8 @@ def run(args) -> int:
     write_csv([flatten(r) for r in records], out / "runs.csv")
     png = draw_search(summary, out / "search.png")
     print(format_tables(summary, pairs))
+    print("\nfailure rate [95% CI] (McNemar p against the paper's version of the method; [against the best paper "
+          "method at that team size])")
+    print(compact_table(summary, pairs))
     print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
     return 0
