@@ -1,0 +1,36 @@
+"""Draw the search figure (escorts that search against the paper's) from the stored study.
+
+    python paper_figs/search.py [paper_figs/results/search] [--out paper_figs/search.png]
+
+Reads the study's result store (written by ``escortopt study search --full``); never
+solves.  Prints the tables of docs/studies.md and the README's compact table.
+"""
+
+import argparse
+from pathlib import Path
+
+from studies.figures import draw_search
+from studies.search import NAME, compact_table, format_tables, summarise
+from studies.store import ResultStore, stored_results
+
+HERE = Path(__file__).resolve().parent
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("study", nargs="?", type=Path, default=HERE / "results" / NAME)
+    parser.add_argument("--out", type=Path, default=HERE / "search.png")
+    args = parser.parse_args()
+    store = stored_results(args.study)
+    records = [r for r in ResultStore(store).latest().values() if r.get("study") == NAME]
+    if not records:
+        raise SystemExit(f"error: no {NAME} records in {store}")
+    summary, pairs = summarise(records)
+    print(format_tables(summary, pairs))
+    print()
+    print(compact_table(summary, pairs))
+    print(f"wrote {draw_search(summary, args.out)}")
+
+
+if __name__ == "__main__":
+    main()

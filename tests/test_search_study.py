@@ -1,0 +1,73 @@
+"""``escortopt study search``: its cells, its pairing, its tables, its figure."""
+
+from studies import cli, search
+from studies.store import ResultStore
+
+TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+        '[task]\ntime_limit = 4.0\n')
+
+
+def test_cells_are_the_issues_grid():
+    specs = search.runs(envs={1: 3, 2: 2, 3: 2}, exact_envs=1)
+    cells = {(s.tags["method"], s.tags["escorts"], s.tags["variant"], s.tags["estimator"]) for s in specs}
+    one = {c for c in cells if c[1] == 1 and c[3] == "closed"}
+    assert one == {(m, 1, v, "closed") for m in search.METHODS for v in search.VARIANTS}
+    assert {c for c in cells if c[1] == 2} == {("se", 2, v, "closed") for v in search.VARIANTS} | {
+        ("si", 2, "paper", "closed"), ("mi-ucb", 2, "paper", "closed")}
+    assert {c for c in cells if c[3] == "exact"} == {("se", 1, v, "exact") for v in ("paper", "detection", "both")}
+    assert ("blind", 0, "paper", "closed") in cells
+    by = {}
+    for s in specs:
+        by.setdefault((s.tags["method"], s.tags["escorts"], s.tags["variant"], s.tags["estimator"]), []).append(s)
+    assert len(by[("se", 1, "both", "closed")]) == 3 and len(by[("se", 3, "paper", "closed")]) == 2
+    # the variants set exactly their fields; the environments are the same in every cell
+    both = by[("se", 1, "both", "closed")][0].config
+    assert both["planner"]["prediction"] == "detection" and both["belief"]["negative_information"] is True
+    paper = by[("se", 1, "paper", "closed")][0].config
+    assert paper["planner"]["prediction"] == "mean" and paper["belief"]["negative_information"] is False
+    assert [s.config["seed"] for s in by[("se", 1, "both", "closed")]] == [
+        s.config["seed"] for s in by[("mi-ucb", 1, "paper", "closed")]]
+    # the one-escort cells come first, the exact ones last
+    kinds = [(s.tags["estimator"] == "exact", s.tags["escorts"] > 1) for s in specs]
+    assert kinds == sorted(kinds)
+
+
+def _rec(method, b, variant, env, collided, est="closed"):
+    return {"status": "ok", "tags": {"method": method, "escorts": b, "variant": variant, "estimator": est,
+                                     "env": env}, "collided": collided, "reached": not collided,
+            "plan_time_median_s": 0.01}
+
+
+def test_pairs_against_the_papers_method_and_the_best_paper_method():
+    recs = [_rec("se", 1, "paper", e, e < 4) for e in range(10)]
+    recs += [_rec("si", 1, "paper", e, e < 2) for e in range(10)]  # the best paper method: SI
+    recs += [_rec("se", 1, "both", e, e == 9) for e in range(10)]
+    summary, pairs = search.summarise(recs)
+    rows = {(r["method"], r["variant"]): r for r in summary}
+    assert rows[("si", "paper")]["failure_rate"] == 0.2 and rows[("se", "both")]["failures"] == 1
+    got = {(r["method"], r["variant"], r["against"]): r for r in pairs}
+    vs_paper = got[("se", "both", "se paper (closed)")]
+    assert (vs_paper["only_ref_failed"], vs_paper["only_cell_failed"]) == (4, 1)
+    vs_best = got[("se", "both", "best paper method (si)")]
+    assert (vs_best["only_ref_failed"], vs_best["only_cell_failed"]) == (2, 1)
+    assert ("si", "paper", "best paper method (si)") not in got  # not against itself
+    assert "0.10 [" in search.compact_table(summary, pairs)
+
+
+def test_the_command_runs_stores_and_draws(tmp_path, capsys):
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    out = tmp_path / "search"
+    assert cli.main(["study", "search", "--envs", "1", "--no-exact", "--config", str(config), "--out", str(out),
+                     "--quiet", "--workers", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "| escorts | method | variant | estimator |" in text and "| escorts | method | estimator | envs |" in text
+    records = ResultStore(out / "results.jsonl").records()
+    assert len(records) == 12 + 2 * 6 + 1 and all(r["status"] == "ok" for r in records)
+    assert (out / "search.png").stat().st_size > 10_000 and (out / "pairwise.csv").exists()
+
+
+def test_bad_envs_is_refused_before_any_work(tmp_path, capsys):
+    assert cli.main(["study", "search", "--envs", "0", "--out", str(tmp_path / "s")]) != 0
+    assert "--envs must be an integer >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
