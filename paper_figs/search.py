@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from studies.figures import draw_search
-from studies.search import NAME, compact_table, format_tables, summarise
+from studies.search import NAME, against_fig3, compact_table, format_tables, summarise
 from studies.store import ResultStore, stored_results
 
 HERE = Path(__file__).resolve().parent
@@ -29,6 +29,11 @@ def main() -> None:
     print(format_tables(summary, pairs))
     print()
     print(compact_table(summary, pairs))
+    fig3 = stored_results(HERE / "results" / "fig3")
+    if fig3.exists():
+        n = against_fig3(records, list(ResultStore(fig3).latest().values()))
+        print(f"paper cells on the Fig. 3 environments: {n['identical']} of {n['compared']} identical to the stored "
+              f"Fig. 3 runs in every outcome field")
     print(f"wrote {draw_search(summary, args.out)}")
 
 

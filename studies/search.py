@@ -182,6 +182,28 @@ def format_tables(summary, pairs) -> str:
     return "\n".join(lines)
 
 
+def against_fig3(records: list[dict[str, Any]], fig3: list[dict[str, Any]]) -> dict[str, int]:
+    """The paper cells (closed form) of this study on the environments the Fig. 3 store
+    also ran: every stored outcome field compared bit for bit (:func:`studies.rerun.compare`)
+    -- the proof that the new options, off, leave the paper's planner as it was."""
+    from .rerun import compare
+
+    theirs = {(r["tags"]["method"], r["tags"]["escorts"], r["tags"]["env"]): r for r in fig3 if r.get("status") == "ok"}
+    same = differ = 0
+    for r in records:
+        t = r.get("tags", {})
+        if r.get("status") != "ok" or t.get("variant") != "paper" or t.get("estimator") != "closed":
+            continue
+        other = theirs.get((t["method"], t["escorts"], t["env"]))
+        if other is None:
+            continue
+        if compare(other, r):
+            differ += 1
+        else:
+            same += 1
+    return {"compared": same + differ, "identical": same, "different": differ}
+
+
 def compact_table(summary, pairs) -> str:
     """The README's table: per team size, method and estimator, each variant's failure
     rate [95% CI] with its McNemar p against the paper's version of the method (and, in

@@ -71,3 +71,12 @@ def test_bad_envs_is_refused_before_any_work(tmp_path, capsys):
     assert cli.main(["study", "search", "--envs", "0", "--out", str(tmp_path / "s")]) != 0
     assert "--envs must be an integer >= 1, got 0" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
+
+
+def test_against_fig3_counts_identical_and_different_runs():
+    ours = [{**_rec("se", 1, "paper", 0, True), "outcome": "collided"},
+            {**_rec("se", 1, "paper", 1, False), "outcome": "reached"},
+            {**_rec("se", 1, "both", 0, False), "outcome": "reached"}]
+    fig3 = [{**_rec("se", 1, "paper", 0, True), "outcome": "collided"},
+            {**_rec("se", 1, "paper", 1, True), "outcome": "collided"}]
+    assert search.against_fig3(ours, fig3) == {"compared": 2, "identical": 1, "different": 1}
