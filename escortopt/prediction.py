@@ -10,11 +10,16 @@ where the object may be:
   corridor around the path.  The estimator straightens the path at the point closest to
   the belief mean: a rectangle ``[0, L] x [-R, R]`` (L the path's length; the isotropic
   Gaussian's mass in it is a product of two normal-cdf differences) plus the two half
-  discs at its ends (8-node Gauss-Legendre in the along coordinate).  Against Monte Carlo
-  on 240 realistic cases (:func:`escortopt.detection.bench_cases`, one escort's 20 poses
-  4 m apart, straight or turning) its error is at most 0.05 (0.013 on straight paths,
-  the scalloped edge; the rest where the path turns within a few std), mean 0.004:
-  ``tests/test_prediction.py`` checks it.  Looks at one object along a path are strongly
+  discs at its ends (6-node Gauss-Legendre in the along coordinate).  Where the mean is
+  nearest an interior vertex (the outside of a turn) the path is straightened at that
+  vertex, the mean beside it at its true distance (extending the first segment past the
+  vertex instead overestimated there, by up to 0.6: an optimiser seeks such a spot out).
+  Against Monte Carlo on 240 realistic cases (:func:`escortopt.detection.bench_cases`, one
+  escort's 20 poses 4 m apart, straight or turning gently) its error is at most 0.05
+  (0.013 on straight paths, the scalloped edge), mean 0.004; on plans like the sampler's
+  (turn rates up to the unicycle's 0.6 rad/s, zig-zag or curling) at most 0.15, mean
+  0.012, the largest underestimates where a plan curls round the object:
+  ``tests/test_prediction.py`` checks both.  Looks at one object along a path are strongly
   correlated, which is what this form captures; ``1 - prod(1 - P_t)`` over the looks
   (independent looks) is off by up to 0.41 on the same cases.
 * **The expected number of looks** at the object: ``E[chord(x_perp)] / spacing`` times
@@ -93,7 +98,7 @@ def _half_disc(a, p, s, R, sign):
 
 
 def _chord_mean(p, s, R):
-    """E[2 sqrt(R^2 - x^2) 1(|x| < R)] for x ~ N(p, s^2) (arrays), 8-node Gauss-Legendre."""
+    """E[2 sqrt(R^2 - x^2) 1(|x| < R)] for x ~ N(p, s^2) (arrays), 6-node Gauss-Legendre."""
     x = _GL_X * R
     p, s = (np.asarray(v, float)[..., None] for v in (p, s))
     z = (x - p) / s
@@ -128,6 +133,13 @@ def corridor(P: np.ndarray, mean: np.ndarray, std: np.ndarray, R: float) -> tupl
         a = start[kk, j] + (ej[..., 0] * uj[..., 0] + ej[..., 1] * uj[..., 1])
         p = ej[..., 0] * uj[..., 1] - ej[..., 1] * uj[..., 0]
         dist = np.sqrt(d2[kk, j, np.arange(len(mean))[None, :]])
+        # nearest to an interior vertex (the outside of a turn): the path is straightened
+        # there, with the mean beside the vertex at its true distance (not on the first
+        # segment's line extended past the vertex, which would put it nearer the path)
+        tj, lj = t[kk, j, np.arange(len(mean))[None, :]], length[kk, j]
+        vertex = ((tj >= lj) & (j < T - 2)) | ((tj <= 0.0) & (j > 0))
+        a = np.where(vertex, start[kk, j] + tj, a)
+        p = np.where(vertex, dist, p)
         L = start[:, -1:]  # (K, 1)
         spacing = L / (T - 1)
     else:
@@ -268,7 +280,7 @@ def _corridor_k(X, Y, ux, uy, ln, arc, k, mx, my, s, R, geo):
         a, p = mx - X[0, k], -(my - Y[0, k])
         dist, L, spacing = math.hypot(a, p), 0.0, 0.0
     else:
-        best, a, p = np.inf, 0.0, 0.0
+        best, a, p, bt, bj = np.inf, 0.0, 0.0, 0.0, 0
         for j in range(T - 1):
             vx, vy = ux[j, k], uy[j, k]
             ex, ey = mx - X[j, k], my - Y[j, k]
@@ -276,9 +288,11 @@ def _corridor_k(X, Y, ux, uy, ln, arc, k, mx, my, s, R, geo):
             t = min(max(al, 0.0), ln[j, k])
             d2 = (ex - t * vx) ** 2 + (ey - t * vy) ** 2
             if d2 < best:
-                best, a, p = d2, arc[j, k] + al, ex * vy - ey * vx
+                best, a, p, bt, bj = d2, arc[j, k] + al, ex * vy - ey * vx, t, j
         L = arc[T - 1, k]
         dist, spacing = math.sqrt(best), L / (T - 1)
+        if (bt >= ln[bj, k] and bj < T - 2) or (bt <= 0.0 and bj > 0):  # an interior vertex (see corridor)
+            a, p = arc[bj, k] + bt, dist
     cut = R + 8.0 * s  # CUT_STD
     if dist > cut:
         return 0.0, 0.0

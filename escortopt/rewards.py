@@ -166,8 +166,10 @@ class EscortScorer:
         self.other_counts = other_counts
         self.detection = prediction == "detection"
         if self.detection:  # other_counts: the others' (log_miss, detections), (K, N) each
+            if max_looks is None:
+                raise ValueError("prediction 'detection' needs max_looks: every escort pose planned")
             self.p_D, self.std = detection_probability, np.sqrt(1.0 / belief.info)
-            self.max_looks = float(max_looks if max_looks is not None else pa_P.shape[2])
+            self.max_looks = float(max_looks)
         self.kernel: kernels.EscortKernel | kernels.DetectionKernel | None = None
         self.avoid = None
         if fast and estimator == "closed" and self.detection:

@@ -256,3 +256,48 @@ def test_every_sampler_plans_with_both_ideas(solver):
                       belief=BeliefSettings(negative_information=True))
     r = run_episode(cfg, DecentralisedTeam(solver))
     assert len(r.times) > 0 and np.isfinite(r.information_gain)
+
+
+def _sampler_like_paths(n, seed):
+    """Plans like the sampler's: 20 poses 4 m apart, turn rates N(0, 0.3) clipped to the
+    unicycle's 0.6 rad/s (zig-zag) or a constant turn up to 0.6 (curling), passing within
+    20 m of the mean at the origin; std 1-7 m."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        s = rng.uniform(1, 7)
+        turns = np.full(20, rng.uniform(-0.6, 0.6)) if i % 3 == 0 else np.clip(rng.normal(0, 0.3, 20), -0.6, 0.6)
+        head = rng.uniform(0, 2 * np.pi) + np.cumsum(turns)
+        path = np.cumsum(4.0 * np.stack([np.cos(head), np.sin(head)], -1), 0)
+        th = rng.uniform(0, 2 * np.pi)
+        path += rng.uniform(0, 20) * np.array([np.cos(th), np.sin(th)]) - path[rng.integers(20)]
+        out.append((path, s))
+    return out
+
+
+def test_sharp_turns_against_converged_rays():
+    """On sampler-like plans the corridor estimate stays within 0.16 of the converged rays
+    (1024 angles; equal to Monte Carlo to its standard error, tests/test_detection.py), mean
+    0.015; the compiled twin is the same."""
+    errs = []
+    for path, s in _sampler_like_paths(120, 11):
+        pg, _ = prediction.corridor(path[None], np.zeros((1, 2)), np.array([s]), R)
+        lm, _ = prediction.looks_kernel(path[None], np.zeros((1, 2)), np.array([s]), R)
+        assert -np.expm1(lm[0, 0]) == pytest.approx(min(pg[0, 0], 1 - 1e-15), abs=1e-12)
+        errs.append(pg[0, 0] - detection.p_detected_any(np.zeros(2), s * s, path, R, 1.0, n_rays=1024))
+    errs = np.abs(errs)
+    assert errs.max() < 0.16 and errs.mean() < 0.015
+
+
+def test_outside_of_a_turn_is_not_overestimated():
+    """A mean on the outside of a 34-degree turn, 11 m from the vertex (s = 1): the estimate
+    is the disc's, not a straight corridor's past the vertex (which gave 0.3-0.8)."""
+    ang = 0.6
+    path = np.concatenate([np.stack([np.linspace(-40, 0, 11), np.zeros(11)], -1),
+                           4 * np.arange(1, 10)[:, None] * np.array([np.cos(ang), np.sin(ang)])])
+    mu = 11 * np.array([np.cos(ang / 2 - np.pi / 2), np.sin(ang / 2 - np.pi / 2)])
+    ref = detection.p_detected_any(mu, 1.0, path, R, 1.0, n_rays=4096)
+    for eps in (-1e-6, 0.0, 1e-6):  # either side of a segment's normal at the vertex: continuous
+        rot = np.array([[np.cos(eps), -np.sin(eps)], [np.sin(eps), np.cos(eps)]])
+        pg, _ = prediction.corridor(path[None], (rot @ mu)[None], np.ones(1), R)
+        assert abs(pg[0, 0] - ref) < 0.03
