@@ -25,7 +25,16 @@ object means ``(2, N)``.  Units: metres, seconds, radians; rewards are maximised
 ``si_reward(T,N,B)``       X_A (2, T), x0_E, U_E, mean, info, speed, dt, u_max, R_S, sigma, P_O, r_O, sharpness
                            -> reward
 ``se_reward(T,N,B)``       same inputs as si_reward -> reward
+``detection_information``  (T, N, B) P_E (2, B*T), mean, info (N), R_S, sigma, p_D, max_looks -> info_pred (N)
 =========================  ====================================================================
+
+``detection_information`` is the detection-aware prediction (``planner.prediction =
+'detection'``, :mod:`escortopt.prediction`) of B escorts' plans, each its own corridor;
+its expression builders :func:`detection_info_expr` (a list of per-escort (2, T) plans)
+and :func:`escort_looks_expr` (one escort's additive terms) agree with the numpy
+reference to 1e-14 (tests/test_symbolic_detection.py), cuts, closest segment and all.
+Its normal cdf is the same table interpolated linearly (an ``interpolant`` call node):
+the first derivative is the table's slope, the second zero.
 
 ``covariance`` holds the three distinct entries of each object's 2x2 covariance S_i as a
 column ``(s_xx, s_xy, s_yy)`` (so (3, N)); the ``_full`` functions are the closed-form
@@ -42,10 +51,13 @@ which is ``logistic(sharpness * (R_S - d))`` to first order at the range edge
 
 from __future__ import annotations
 
+import math
 from functools import cache
 
 import casadi as ca
+import numpy as np
 
+from . import prediction as _pred
 from .methods import escort_method
 from .satisfaction import gauss_hermite_2d
 
@@ -54,6 +66,9 @@ __all__ = [
     "bicycle_rollout",
     "bicycle_step",
     "binary_entropy",
+    "detection_info_expr",
+    "detection_information",
+    "escort_looks_expr",
     "escort_reward_expr",
     "expected_avoid",
     "log_avoid",
@@ -319,6 +334,180 @@ def predicted_information(P: int, N: int, indicator: str = "hard") -> ca.Functio
                        ["P_E", "mean", "info", "R_S", "sigma", "sharpness"], ["info_pred"])
 
 
+# ------------------------------------------------ the detection-aware prediction (issue 13)
+#
+# The twin of escortopt.prediction.escort_looks + predicted_info: the same formulas in
+# the same order of operations (so that the choice of the closest segment, decided by
+# rounding where two segments' distances tie at a vertex, is the same as numpy's), the
+# normal cdf the same linear interpolation in the same table.
+
+_PHI = ca.interpolant("phi", "linear", [np.arange(len(_pred.PHI_TABLE)) / _pred.PHI_SCALE + _pred.PHI_LO],
+                      _pred.PHI_TABLE)
+"""Linear interpolation in :data:`escortopt.prediction.PHI_TABLE` on its grid (a call node in
+an SX graph; its Hessian is zero, as the numpy function's)."""
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+
+def _phi_expr(x):
+    """:func:`escortopt.prediction._phi`: clamped to the table's range (the interpolant
+    would extrapolate), then interpolated."""
+    return _PHI(ca.fmin(ca.fmax(x, _pred.PHI_LO), -_pred.PHI_LO))
+
+
+def _mass_expr(lo, hi):
+    return _phi_expr(hi) - _phi_expr(lo)
+
+
+def _half_disc_expr(a, p, s, R, sign):
+    """:func:`escortopt.prediction._half_disc` (6-node Gauss-Legendre, summed in order)."""
+    total = 0
+    for x, w in zip(_pred._GL_X, _pred._GL_W, strict=True):
+        al = (float(x) + 1.0) * (0.5 * R)
+        half = ca.sqrt(R * R - al * al)
+        z = (sign * al - a) / s
+        dens = ca.exp(-0.5 * z * z) / (_SQRT_2PI * s)
+        total += float(w) * (0.5 * R) * dens * _mass_expr((-half - p) / s, (half - p) / s)
+    return total
+
+
+def _chord_mean_expr(p, s, R):
+    """:func:`escortopt.prediction._chord_mean`."""
+    total = 0
+    for x, w in zip(_pred._GL_X, _pred._GL_W, strict=True):
+        xc = float(x) * R
+        z = (xc - p) / s
+        dens = ca.exp(-0.5 * z * z) / (_SQRT_2PI * s)
+        total += float(w) * R * dens * 2.0 * ca.sqrt(R * R - xc * xc)
+    return total
+
+
+def _segments_expr(P):
+    """Per segment of one escort's planned poses P (2, T): unit vector (ux, uy), length,
+    and the arclength of its start pose (lists of T-1).  A zero-length segment has length
+    exactly 0 and u = (1, 0), as in numpy; its length's derivative is taken as 0 (hypot's
+    is NaN at the origin)."""
+    ux, uy, ln, start = [], [], [], []
+    arc = 0
+    for j in range(P.shape[1] - 1):
+        sx, sy = P[0, j + 1] - P[0, j], P[1, j + 1] - P[1, j]
+        moved = ca.logic_or(sx != 0, sy != 0)
+        length = ca.if_else(moved, ca.hypot(ca.if_else(moved, sx, 1), sy), 0)
+        big = length > 1e-12
+        ux.append(ca.if_else(big, sx / ca.fmax(length, 1e-12), 1.0))
+        uy.append(ca.if_else(big, sy / ca.fmax(length, 1e-12), 0.0))
+        ln.append(length)
+        start.append(arc)
+        arc = arc + length
+    return ux, uy, ln, start, arc
+
+
+def _corridor_expr(P, seg, mx, my, s, R):
+    """(P_geom, looks) of one object (mean (mx, my), std s) along one escort's poses P (2, T):
+    :func:`escortopt.prediction.corridor` for one (sample, object)."""
+    T = P.shape[1]
+    ex0, ey0 = mx - P[0, 0], my - P[1, 0]
+    if T > 1:
+        ux, uy, ln, start, L = seg
+        best = a = p = None
+        for j in range(T - 1):
+            ex, ey = mx - P[0, j], my - P[1, j]
+            along = ex * ux[j] + ey * uy[j]
+            t = ca.fmin(ca.fmax(along, 0.0), ln[j])
+            dx, dy = ex - t * ux[j], ey - t * uy[j]
+            d2 = dx * dx + dy * dy
+            aj = start[j] + (ex * ux[j] + ey * uy[j])
+            pj = ex * uy[j] - ey * ux[j]
+            if best is None:
+                best, a, p = d2, aj, pj
+            else:  # the first minimum, as numpy's argmin
+                closer = d2 < best
+                best, a, p = ca.if_else(closer, d2, best), ca.if_else(closer, aj, a), ca.if_else(closer, pj, p)
+        dist = ca.sqrt(best)
+        spacing = L / (T - 1)
+    else:
+        a, p = ex0, -ey0
+        dist = ca.hypot(a, p)
+        L = spacing = 0
+    across = _mass_expr((-R - p) / s, (R - p) / s)
+    along_mass = _mass_expr(-a / s, (L - a) / s)
+    cut = R + _pred.CUT_STD * s
+    exT, eyT = mx - P[0, T - 1], my - P[1, T - 1]
+    near0 = ca.logic_and(ca.hypot(ex0, ey0) <= cut, a < _pred.CAP_STD * s)
+    near1 = ca.logic_and(ca.hypot(exT, eyT) <= cut, a - L > -_pred.CAP_STD * s)
+    pg = (along_mass * across + ca.if_else(near0, _half_disc_expr(a, p, s, R, -1.0), 0.0)
+          + ca.if_else(near1, _half_disc_expr(a - L, p, s, R, 1.0), 0.0))
+    pg = ca.fmin(pg, 1.0)
+    if T > 1:
+        looks_rect = ca.if_else(spacing > 0, along_mass * _chord_mean_expr(p, s, R) / ca.if_else(spacing > 0, spacing,
+                                                                                                  1.0), 0.0)
+    else:
+        looks_rect = 0.0
+    looks = ca.fmin(ca.fmax(looks_rect, pg), T * pg)
+    far = dist > cut
+    return ca.if_else(far, 0.0, pg), ca.if_else(far, 0.0, looks)
+
+
+def escort_looks_expr(P, mean, info, R_S, p_D):
+    """One escort's additive terms per object, :func:`escortopt.prediction.escort_looks`:
+    ``log(1 - P_e)`` and ``p_D n_e``, two (N,) columns.  P: (2, T) its planned positions;
+    mean (2, N); info (N) (the isotropic std is ``sqrt(1 / info)``); ``p_D`` may be a
+    symbol (``p_D < 1`` is then an ``if_else``)."""
+    seg = _segments_expr(P) if P.shape[1] > 1 else None
+    pd_lt1 = p_D < 1
+    lq = ca.log1p(-ca.if_else(pd_lt1, p_D, 0.0))  # finite (and its branch unused) at p_D = 1
+    log_miss, det = [], []
+    for i in range(mean.shape[1]):
+        s = ca.sqrt(1 / info[i])
+        pg, looks = _corridor_expr(P, seg, mean[0, i], mean[1, i], s, R_S)
+        seen = pg > 0
+        c = ca.if_else(seen, looks / ca.if_else(seen, pg, 1.0), 1.0)
+        pe = ca.if_else(pd_lt1, pg * -ca.expm1(c * lq), pg)
+        log_miss.append(ca.log1p(-ca.fmin(pe, 1.0 - 1e-15)))
+        det.append(p_D * looks)
+    return ca.vertcat(*log_miss), ca.vertcat(*det)
+
+
+def _detection_info_from_sums(info, log_miss, detections, sigma, max_looks):
+    """:func:`escortopt.prediction.predicted_info` for (N,) columns."""
+    P = -ca.expm1(log_miss)
+    seen = P > 0
+    c = ca.fmin(ca.fmax(ca.if_else(seen, detections / ca.if_else(seen, P, 1.0), 1.0), 1.0), max_looks)
+    v = 1.0 / info
+    ev = (1.0 - P) * v + P / (info + c * sigma**-2)
+    return ca.if_else(log_miss == 0.0, info, 1.0 / ev)
+
+
+def detection_info_expr(P_list, mean, info, R_S, sigma, p_D, max_looks=None):
+    """The detection-aware predicted information (N,) after every escort's planned poses:
+    P_list one (2, T) position matrix per escort (each its own corridor; their
+    ``log(1 - P_e)`` and detections add in list order), mean (2, N), info (N), range R_S,
+    noise std sigma, detection probability p_D, and max_looks (the cap on the looks given
+    a detection: every escort pose planned; default the number of poses in P_list).  The
+    twin of :func:`escortopt.prediction.escort_looks` summed over the escorts, then
+    :func:`escortopt.prediction.predicted_info`."""
+    if not isinstance(P_list, (list, tuple)) or not P_list:
+        raise TypeError("P_list must be a non-empty list of per-escort (2, T) position matrices")
+    if max_looks is None:
+        max_looks = float(sum(P.shape[1] for P in P_list))
+    lm = det = 0
+    for P in P_list:
+        a, b = escort_looks_expr(P, mean, info, R_S, p_D)
+        lm, det = lm + a, det + b
+    return _detection_info_from_sums(info, lm, det, sigma, max_looks)
+
+
+@cache
+def detection_information(T: int, N: int, B: int) -> ca.Function:
+    """The detection-aware info' (N) of B escorts' plans: ``P_E`` (2, B*T) (escort b's T
+    poses are columns b*T .. b*T+T-1), mean, info (N), R_S, sigma, p_D, max_looks."""
+    PE, mu, info = SX.sym("P_E", 2, B * T), SX.sym("mean", 2, N), SX.sym("info", N)
+    r_s, sigma, p_d, ml = SX.sym("R_S"), SX.sym("sigma"), SX.sym("p_D"), SX.sym("max_looks")
+    P_list = [PE[:, b * T:(b + 1) * T] for b in range(B)]
+    return ca.Function("detection_information", [PE, mu, info, r_s, sigma, p_d, ml],
+                       [detection_info_expr(P_list, mu, info, r_s, sigma, p_d, ml)],
+                       ["P_E", "mean", "info", "R_S", "sigma", "p_D", "max_looks"], ["info_pred"])
+
+
 def _escort_syms(T, N, B):
     return dict(x0_E=SX.sym("x0_E", 3, B), U_E=SX.sym("U_E", T, B), mean=SX.sym("mean", 2, N),
                 info=SX.sym("info", N), speed=SX.sym("speed"), dt=SX.sym("dt"), u_max=SX.sym("u_max"),
@@ -331,12 +520,26 @@ def _escort_info_pred(s, T, B, indicator, sharpness):
     return _predicted_info_expr(P, s["mean"], s["info"], s["R_S"], s["sigma"], sharpness, indicator)
 
 
-def escort_reward_expr(method: str, P_E, X_A, mean, info, R_S, sigma, P_O, r_O, sharpness, indicator="smooth"):
-    """An escort reward from positions: ``P_E`` (2, P) every escort's planned poses,
-    ``X_A`` a list of the PAs' planned trajectories (2, T) (SI / SE sum over them; unused
-    by MI-UCB).  Any robot model's rollout composes with it (:mod:`solvers.symbolic_reward`);
-    the ``*_reward`` functions above are it composed with the unicycle's."""
-    info_pred = _predicted_info_expr(P_E, mean, info, R_S, sigma, sharpness, indicator)
+def escort_reward_expr(method: str, P_E, X_A, mean, info, R_S, sigma, P_O, r_O, sharpness, indicator="smooth", *,
+                       prediction="mean", p_D=1.0, max_looks=None):
+    """An escort reward from positions: ``P_E`` every escort's planned poses, ``X_A`` a
+    list of the PAs' planned trajectories (2, T) (SI / SE sum over them; unused by
+    MI-UCB).  Any robot model's rollout composes with it (:mod:`solvers.symbolic_reward`);
+    the ``*_reward`` functions above are it composed with the unicycle's.
+
+    ``prediction``: ``'mean'`` (the paper's in-range count at the belief mean, with
+    ``indicator`` and ``sharpness``; ``P_E`` (2, P) all poses, or a list of per-escort
+    (2, T) matrices, concatenated) or ``'detection'`` (:func:`detection_info_expr`: ``P_E``
+    must be the list of per-escort matrices, each escort its own corridor; ``p_D`` and
+    ``max_looks`` as there; indicator and sharpness unused)."""
+    if prediction == "detection":
+        info_pred = detection_info_expr(P_E, mean, info, R_S, sigma, p_D, max_looks)
+    elif prediction == "mean":
+        if isinstance(P_E, (list, tuple)):
+            P_E = ca.horzcat(*P_E)
+        info_pred = _predicted_info_expr(P_E, mean, info, R_S, sigma, sharpness, indicator)
+    else:
+        raise ValueError(f"prediction must be 'mean' or 'detection', got {prediction!r}")
     if not escort_method(method).satisfaction:  # MI-UCB
         return ca.sum1(ca.log(info_pred / info))
     total = ca.SX(0)
