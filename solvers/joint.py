@@ -11,10 +11,18 @@ with ``R_A`` the PA reward and ``R_E`` the escorts' reward (``method``: SI / SE 
 the active PAs, evaluated on their planned trajectories ``X_A``, or MI-UCB), both built
 from :mod:`escortopt.symbolic` with the smooth range indicator.  Every escort's reward in
 the decentralised problem is this same function of all escorts' controls, so ``R_E`` is
-counted once.  Unlike in the decentralised team, a PA's plan here also answers to the
-escorts' reward (through ``X_A``): the centralised planner may route a PA where its
-escorts learn more.  It plans on the fused belief (``context.belief``) and ignores the
-communication channel -- it is the all-knowing, all-talking reference.
+counted once.  As there, ``planner.prediction = 'detection'`` predicts the escorts'
+information with :func:`escortopt.symbolic.detection_info_expr` (two more parameters,
+``p_D`` and ``max_looks`` = escorts x horizon), and on a full-covariance belief
+(``belief.negative_information``) the PAs' rewards are the closed form on the full
+covariances (parameter ``covariance`` (3, N) in place of ``variance``; whatever
+``planner.estimator`` says) while the escorts' use the isotropic equivalent ``info``
+(a parameter then); the prediction is written in its ``'smooth'`` form
+(:data:`escortopt.symbolic.FORMS`, as in :class:`~solvers.symbolic_reward.RewardKey`).
+Unlike in the decentralised team, a PA's plan here also answers to the escorts' reward
+(through ``X_A``): the centralised planner may route a PA where its escorts learn more.
+It plans on the fused belief (``context.belief``) and ignores the communication channel
+-- it is the all-knowing, all-talking reference.
 
 Per step the NLP is warm-started from every robot's previous plan shifted by one step
 (and, for IPOPT's ``warm_start_init_point``, the bound multipliers shifted alike); it is
@@ -43,14 +51,16 @@ from escortopt.simulation import TeamPlan
 
 from .base import shifted
 from .ipopt_mpc import _shift_multipliers
-from .symbolic_reward import BoundedCache, model_key, unvec, vec
+from .symbolic_reward import BoundedCache, covariance_rows, model_key, unvec, vec
 
 
 @dataclass(frozen=True)
 class JointKey:
     """The size of a joint problem: escort method ('blind' with no escorts), horizon,
-    objects, active PAs, escorts, the PAs' avoid estimator, and the two roles' models
-    (their :func:`~solvers.symbolic_reward.model_key`; the models themselves ride along)."""
+    objects, active PAs, escorts, the PAs' avoid estimator, the two roles' models
+    (their :func:`~solvers.symbolic_reward.model_key`; the models themselves ride along),
+    the escorts' prediction ('mean' | 'detection') and whether the belief has full
+    covariances."""
 
     method: str
     horizon: int
@@ -63,10 +73,28 @@ class JointKey:
     ea_key: str = ""
     pa_model: RobotModel = field(default_factory=lambda: Unicycle(2.0, 0.6), compare=False)
     ea_model: RobotModel = field(default_factory=lambda: Unicycle(4.0, 0.6), compare=False)
+    prediction: str = "mean"
+    full_covariance: bool = False
+    detection_form: str = "smooth"
+    """How the detection-aware prediction is written (as RewardKey.detection_form)."""
 
 
 _PARAMS = ("x0_A", "x0_E", "mean", "variance", "goal", "dt", "pa_model", "ea_model", "P_O", "r_O", "r_D", "R_S",
            "sigma", "sharpness")
+"""The parameter blocks of the paper's problem (mean prediction, isotropic belief), in order."""
+
+
+def joint_params(key: JointKey) -> tuple[str, ...]:
+    """The parameter blocks of the joint problem, in order: :data:`_PARAMS`, with
+    ``covariance`` (3, N) and ``info`` (N) in place of ``variance`` on a full-covariance
+    belief, and ``p_D``, ``max_looks`` appended with the detection-aware prediction."""
+    names = list(_PARAMS)
+    if key.full_covariance:
+        i = names.index("variance")
+        names[i:i + 1] = ["covariance", "info"]
+    if key.prediction == "detection":
+        names += ["p_D", "max_looks"]
+    return tuple(names)
 
 
 @dataclass(frozen=True)
@@ -100,6 +128,12 @@ def joint_reward(key: JointKey) -> JointProblem:
          "dt": ca.SX.sym("dt"), "pa_model": ca.SX.sym("pa_model", len(ma.param_names)),
          "ea_model": ca.SX.sym("ea_model", len(me.param_names))}
     s.update({name: ca.SX.sym(name) for name in _PARAMS[8:]})
+    names = joint_params(key)
+    if key.full_covariance:
+        del s["variance"]
+        s.update(covariance=ca.SX.sym("covariance", 3, N), info=ca.SX.sym("info", N))
+    if key.prediction == "detection":
+        s.update(p_D=ca.SX.sym("p_D"), max_looks=ca.SX.sym("max_looks"))
     # one decision vector, each robot's (T, nu) controls a column-major block of it
     sizes = [T * ma.nu] * A + [T * me.nu] * B
     x = ca.SX.sym("U", sum(sizes))
@@ -112,8 +146,12 @@ def joint_reward(key: JointKey) -> JointProblem:
     ubg: list[np.ndarray] = []
     for a in range(A):
         X = ma.sym_rollout(s["x0_A"][:, a], U_A[a], s["dt"], s["pa_model"])
-        expr += symbolic.pa_reward_expr(X[:2, 1:], s["mean"], s["variance"], s["goal"][:, a], s["P_O"], s["r_O"],
-                                        s["r_D"], key.estimator, key.points)
+        if key.full_covariance:
+            expr += symbolic.pa_reward_full_expr(X[:2, 1:], s["mean"], s["covariance"], s["goal"][:, a], s["P_O"],
+                                                 s["r_O"], s["r_D"])
+        else:
+            expr += symbolic.pa_reward_expr(X[:2, 1:], s["mean"], s["variance"], s["goal"][:, a], s["P_O"],
+                                            s["r_O"], s["r_D"], key.estimator, key.points)
         X_A.append(X[:2, 1:])
         for part, dest in zip(_node_bounds(ma, X, T), (g, lbg, ubg), strict=True):
             dest += part
@@ -124,9 +162,15 @@ def joint_reward(key: JointKey) -> JointProblem:
             P.append(X[:2, 1:])
             for part, dest in zip(_node_bounds(me, X, T), (g, lbg, ubg), strict=True):
                 dest += part
-        expr += symbolic.escort_reward_expr(key.method, ca.horzcat(*P), X_A, s["mean"], 1.0 / s["variance"],
-                                            s["R_S"], s["sigma"], s["P_O"], s["r_O"], s["sharpness"])
-    p = ca.vertcat(*[ca.vec(s[name]) for name in _PARAMS])
+        info = s["info"] if key.full_covariance else 1.0 / s["variance"]
+        if key.prediction == "detection":
+            expr += symbolic.escort_reward_expr(key.method, P, X_A, s["mean"], info, s["R_S"], s["sigma"], s["P_O"],
+                                                s["r_O"], s["sharpness"], prediction="detection", p_D=s["p_D"],
+                                                max_looks=s["max_looks"], form=key.detection_form)
+        else:
+            expr += symbolic.escort_reward_expr(key.method, ca.horzcat(*P), X_A, s["mean"], info, s["R_S"],
+                                                s["sigma"], s["P_O"], s["r_O"], s["sharpness"])
+    p = ca.vertcat(*[ca.vec(s[name]) for name in names])
     lower = np.concatenate([np.repeat(ma.lower, T)] * A + [np.repeat(me.lower, T)] * B) if A + B else np.zeros(0)
     upper = np.concatenate([np.repeat(ma.upper, T)] * A + [np.repeat(me.upper, T)] * B) if A + B else np.zeros(0)
     return JointProblem(x, p, expr, ca.vertcat(*g) if g else ca.SX.zeros(0, 1),
@@ -187,17 +231,27 @@ class CentralisedIpopt:
         robots = pas + list(team.escorts)
         ma, me = team.models[team.principals[0]], team.models[team.escorts[0]] if team.escorts else \
             robot_model(cfg.robots.ea)
-        key = JointKey(cfg.method if team.escorts else BLIND, cfg.planner.horizon, len(ctx.belief.info), len(pas),
-                       len(team.escorts), cfg.planner.estimator, cfg.planner.quadrature_points, model_key(ma),
-                       model_key(me), ma, me)
+        belief = ctx.belief
+        cov = belief.cov
+        full = cov is not None
+        prediction = cfg.planner.prediction if team.escorts else "mean"
+        key = JointKey(cfg.method if team.escorts else BLIND, cfg.planner.horizon, len(belief.info), len(pas),
+                       len(team.escorts), "closed" if full else cfg.planner.estimator, cfg.planner.quadrature_points,
+                       model_key(ma), model_key(me), ma, me, prediction=prediction, full_covariance=full)
         task = cfg.task
         goals = team.goals[[team.principals.index(r) for r in pas]].T if pas else np.zeros((2, 0))
         x0_A = np.stack([ctx.states[r] for r in pas], axis=1) if pas else np.zeros((ma.nx, 0))
         x0_E = np.stack([ctx.states[r] for r in team.escorts], axis=1) if team.escorts else np.zeros((me.nx, 0))
-        values = [x0_A, x0_E, ctx.belief.mean.T, ctx.belief.variance, goals, cfg.dynamics.dt, ma.param_values(),
-                  me.param_values(), task.p_obstacle, task.object_radius, task.reach_scale, cfg.sensor.range,
-                  cfg.sensor.noise_std, self.sharpness]
-        p = np.concatenate([np.asarray(v, dtype=float).ravel(order="F") for v in values])
+        values: dict[str, Any] = dict(
+            x0_A=x0_A, x0_E=x0_E, mean=belief.mean.T, goal=goals, dt=cfg.dynamics.dt, pa_model=ma.param_values(),
+            ea_model=me.param_values(), P_O=task.p_obstacle, r_O=task.object_radius, r_D=task.reach_scale,
+            R_S=cfg.sensor.range, sigma=cfg.sensor.noise_std, sharpness=self.sharpness,
+            p_D=cfg.sensor.detection_probability, max_looks=float(len(team.escorts) * cfg.planner.horizon))
+        if cov is not None:
+            values.update(covariance=covariance_rows(cov), info=belief.info)
+        else:
+            values.update(variance=belief.variance)
+        p = np.concatenate([np.asarray(values[name], dtype=float).ravel(order="F") for name in joint_params(key)])
         return key, robots, p
 
     def plan(self, ctx: PlanningContext) -> TeamPlan:

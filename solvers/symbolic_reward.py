@@ -10,14 +10,27 @@ Roles (rewards maximised):
 
 * PA: ``symbolic.pa_reward_expr`` of the PA model's symbolic rollout; parameters are the
   PA's state, the current belief (mean (2, N), variance (N)), its goal, dt, the model's
-  parameters and the task scalars.
+  parameters and the task scalars.  On a full-covariance belief (``belief.cov`` set:
+  ``belief.negative_information``) it is ``symbolic.pa_reward_full_expr`` with the
+  parameter ``covariance`` (3, N) = (s_xx, s_xy, s_yy) in place of ``variance`` (the
+  closed form, whatever ``planner.estimator`` says, as for the escorts).
 * EA: ``symbolic.escort_reward_expr`` (MI-UCB / SI / SE, smooth indicator) of every
   escort's planned positions: this escort's from its own controls, the teammates' from
   their broadcast means (parameters ``U_mates``, one vec'd (T, nu) plan per column), each
   escort's state a column of ``x0_E``.  SI and SE are summed over the active PAs; each PA's
   trajectory ``X_A`` (2, T) is the rollout of its broadcast mean from its current state
   (certainty-equivalent: one PA trajectory, not samples).  The symbolic escort rewards use
-  the closed-form avoid probability whatever ``planner.estimator`` says.
+  the closed-form avoid probability whatever ``planner.estimator`` says, and on a
+  full-covariance belief its isotropic equivalent ``info`` (as the samplers do).  With
+  ``planner.prediction = 'detection'`` the predicted information is
+  ``symbolic.detection_info_expr`` of each escort's own positions (the mates' first, then
+  this escort's, the order the samplers add them in), with two more parameters: ``p_D``
+  (``sensor.detection_probability``) and ``max_looks`` (every escort pose planned:
+  escorts x horizon).  It is written in the ``'smooth'`` form
+  (``RewardKey.detection_form``, :data:`escortopt.symbolic.FORMS`): the normal cdf an erf
+  (within 5e-7 of the samplers' table) and the closest segment's ties kept to the
+  earlier one; the exact twin of the samplers' (``'twin'``) jumps at rounding level and
+  has a cdf whose slope jumps at every table node, and IPOPT does not converge on it.
 
 The decision variable is the robot's own controls ``U`` (T, nu), vec'd column by column
 (``U[:, 0]`` first) into the NLP's x; their box is the model's ``lower`` / ``upper``.
@@ -50,7 +63,11 @@ class RewardKey:
     method: 'pa' for a principal, else the escort method 'mi-ucb' | 'si' | 'se'; the
     robot's model (and, for an escort, the escorts' model, every escort has it);
     horizon T; n_objects N; n_escorts B (escorts only, else 0); n_principals A (the active
-    PAs in an SI/SE reward, else 0); estimator and points (the PA's avoid estimator).
+    PAs in an SI/SE reward, else 0); estimator and points (the PA's avoid estimator);
+    prediction (an escort's: 'mean' | 'detection'); full_covariance (a PA's belief has
+    full covariances); detection_form (how the detection-aware prediction is written,
+    :data:`escortopt.symbolic.FORMS`: 'smooth' by default; 'twin' is the exact twin of the
+    samplers', on which IPOPT runs to its iteration limit).
     """
 
     method: str
@@ -60,6 +77,9 @@ class RewardKey:
     n_principals: int = 0
     estimator: str = "closed"
     points: int = 6
+    prediction: str = "mean"
+    full_covariance: bool = False
+    detection_form: str = "smooth"
     model: RobotModel = field(default_factory=lambda: Unicycle(2.0, 0.6), compare=False)
     model_key: str = ""
     """The model's name and sizes: what of it fixes the graph (its numbers are parameters)."""
@@ -132,7 +152,8 @@ def _layout(key: RewardKey, escort_model: RobotModel | None) -> Layout:
     T, N, B, A = key.horizon, key.n_objects, key.n_escorts, key.n_principals
     m = key.model
     if key.method == PA:
-        return (("x0", (m.nx, 1)), ("mean", (2, N)), ("variance", (N, 1)), ("goal", (2, 1)), ("dt", (1, 1)),
+        spread = ("covariance", (3, N)) if key.full_covariance else ("variance", (N, 1))
+        return (("x0", (m.nx, 1)), ("mean", (2, N)), spread, ("goal", (2, 1)), ("dt", (1, 1)),
                 ("model", (len(m.param_names), 1)), ("P_O", (1, 1)), ("r_O", (1, 1)), ("r_D", (1, 1)))
     blocks: list[tuple[str, tuple[int, int]]] = []
     if needs_principals(key.method):
@@ -142,6 +163,8 @@ def _layout(key: RewardKey, escort_model: RobotModel | None) -> Layout:
     if needs_principals(key.method):
         blocks += [("P_O", (1, 1)), ("r_O", (1, 1))]
     blocks.append(("sharpness", (1, 1)))
+    if key.prediction == "detection":
+        blocks += [("p_D", (1, 1)), ("max_looks", (1, 1))]
     return tuple(blocks)
 
 
@@ -181,6 +204,10 @@ def _build_reward(key: RewardKey) -> ParametrisedReward:
         raise ValueError(f"method must be {PA!r} or one of {tuple(ESCORT_METHODS)}, got {key.method!r}")
     if key.method != PA and key.n_escorts < 1:
         raise ValueError(f"an escort reward needs n_escorts >= 1, got {key.n_escorts}")
+    if key.prediction not in ("mean", "detection"):
+        raise ValueError(f"prediction must be 'mean' or 'detection', got {key.prediction!r}")
+    if key.detection_form not in symbolic.FORMS:
+        raise ValueError(f"detection_form must be one of {tuple(symbolic.FORMS)}, got {key.detection_form!r}")
     T, m = key.horizon, key.model
     layout = _layout(key, m)
     Umat = ca.SX.sym("U", T, m.nu)
@@ -189,7 +216,10 @@ def _build_reward(key: RewardKey) -> ParametrisedReward:
     p = ca.vertcat(*[ca.vec(s) for s in syms.values()]) if syms else ca.SX(0, 1)
     x0 = syms["x0"] if key.method == PA else syms["x0_E"][:, 0]
     X_own = m.sym_rollout(x0, Umat, syms["dt"], syms["model"])
-    if key.method == PA:
+    if key.method == PA and key.full_covariance:
+        expr = symbolic.pa_reward_full_expr(X_own[:2, 1:], syms["mean"], syms["covariance"], syms["goal"],
+                                            syms["P_O"], syms["r_O"], syms["r_D"])
+    elif key.method == PA:
         expr = symbolic.pa_reward_expr(X_own[:2, 1:], syms["mean"], syms["variance"], syms["goal"], syms["P_O"],
                                        syms["r_O"], syms["r_D"], key.estimator, key.points)
     else:
@@ -221,8 +251,14 @@ def _escort_expr(key: RewardKey, s: dict[str, ca.SX], X_own: ca.SX) -> ca.SX:
         Ub = ca.reshape(s["U_mates"][:, b - 1], T, m.nu)
         P.append(m.sym_rollout(s["x0_E"][:, b], Ub, s["dt"], s["model"])[:2, 1:])
     X_A = [s["X_A"][:, a * T:(a + 1) * T] for a in range(key.n_principals)]
-    expr = symbolic.escort_reward_expr(key.method, ca.horzcat(*P), X_A, s["mean"], s["info"], s["R_S"],
-                                       s["sigma"], s.get("P_O"), s.get("r_O"), s["sharpness"])
+    if key.prediction == "detection":  # the mates' terms first, then the own: the samplers' order of the sums
+        expr = symbolic.escort_reward_expr(key.method, [*P[1:], P[0]], X_A, s["mean"], s["info"], s["R_S"],
+                                           s["sigma"], s.get("P_O"), s.get("r_O"), s["sharpness"],
+                                           prediction="detection", p_D=s["p_D"], max_looks=s["max_looks"],
+                                           form=key.detection_form)
+    else:
+        expr = symbolic.escort_reward_expr(key.method, ca.horzcat(*P), X_A, s["mean"], s["info"], s["R_S"],
+                                           s["sigma"], s.get("P_O"), s.get("r_O"), s["sharpness"])
     # the escorts' predicted information is the same in every PA's term: share it
     return ca.cse(expr) if key.n_principals > 1 else expr
 
@@ -233,10 +269,12 @@ def reward_key(ctx: PlanningContext, robot: int) -> RewardKey:
     T, N = cfg.planner.horizon, len(problem.belief.info)
     model = ctx.team.models[robot]
     if problem.role == PA:
+        if problem.belief.cov is not None:  # the closed form on full covariances, whatever the estimator
+            return RewardKey("pa", T, N, full_covariance=True, model=model, model_key=model_key(model))
         return RewardKey("pa", T, N, estimator=cfg.planner.estimator, points=cfg.planner.quadrature_points,
                          model=model, model_key=model_key(model))
     return RewardKey(cfg.method, T, N, n_escorts=len(problem.mates) + 1, n_principals=len(problem.principals),
-                     model=model, model_key=model_key(model))
+                     prediction=cfg.planner.prediction, model=model, model_key=model_key(model))
 
 
 def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[np.ndarray, np.ndarray]],
@@ -255,8 +293,9 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
                                                  model=model.param_values())
     if problem.role == PA:
         assert problem.goal is not None, "a principal has a goal"
-        return dict(x0=ctx.states[robot], variance=belief.variance, goal=problem.goal, P_O=task.p_obstacle,
-                    r_O=task.object_radius, r_D=task.reach_scale, **common)
+        spread = dict(variance=belief.variance) if belief.cov is None else dict(covariance=covariance_rows(belief.cov))
+        return dict(x0=ctx.states[robot], goal=problem.goal, P_O=task.p_obstacle, r_O=task.object_radius,
+                    r_D=task.reach_scale, **spread, **common)
     mates = problem.mates
     values: dict[str, np.ndarray | float] = dict(
         x0_E=np.stack([ctx.states[e] for e in [robot, *mates]], axis=1),  # (nx, B), own column first
@@ -266,7 +305,15 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
         X = [ctx.positions(a, np.asarray(others[a][0], float)[None])[0].T for a in problem.principals]  # (2, T)
         values.update(X_A=np.concatenate(X, axis=1) if X else np.zeros((2, 0)),
                       P_O=task.p_obstacle, r_O=task.object_radius)
+    if cfg.planner.prediction == "detection":
+        values.update(p_D=sensor.detection_probability, max_looks=float((len(mates) + 1) * T))
     return values
+
+
+def covariance_rows(cov: np.ndarray) -> np.ndarray:
+    """(N, 2, 2) covariances as the symbolic functions' ``covariance`` (3, N) = (s_xx, s_xy, s_yy)."""
+    cov = np.asarray(cov, dtype=float)
+    return np.stack([cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]])
 
 
 def reference_reward(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[np.ndarray, np.ndarray]],
