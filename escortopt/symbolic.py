@@ -438,7 +438,7 @@ def _corridor_expr(P, seg, mx, my, s, R, form):
     ex0, ey0 = mx - P[0, 0], my - P[1, 0]
     if T > 1:
         ux, uy, ln, start, L = seg
-        best = a = p = None
+        best = a = p = vertex = a_vertex = None
         for j in range(T - 1):
             ex, ey = mx - P[0, j], my - P[1, j]
             along = ex * ux[j] + ey * uy[j]
@@ -447,12 +447,18 @@ def _corridor_expr(P, seg, mx, my, s, R, form):
             d2 = dx * dx + dy * dy
             aj = start[j] + (ex * ux[j] + ey * uy[j])
             pj = ex * uy[j] - ey * ux[j]
+            # nearest an interior vertex: the path straightened there (prediction.corridor)
+            conds = ([t >= ln[j]] if j < T - 2 else []) + ([t <= 0.0] if j > 0 else [])
+            vj = conds[0] if len(conds) == 1 else ca.logic_or(*conds) if conds else 0.0
+            avj = start[j] + t
             if best is None:
-                best, a, p = d2, aj, pj
+                best, a, p, vertex, a_vertex = d2, aj, pj, vj, avj
             else:  # the first minimum, as numpy's argmin
                 closer = d2 < best * (1.0 - tie_rtol) if tie_rtol else d2 < best
                 best, a, p = ca.if_else(closer, d2, best), ca.if_else(closer, aj, a), ca.if_else(closer, pj, p)
+                vertex, a_vertex = ca.if_else(closer, vj, vertex), ca.if_else(closer, avj, a_vertex)
         dist = ca.sqrt(best)
+        a, p = ca.if_else(vertex, a_vertex, a), ca.if_else(vertex, dist, p)
         spacing = L / (T - 1)
     else:
         a, p = ex0, -ey0

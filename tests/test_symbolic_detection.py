@@ -156,16 +156,16 @@ def test_predicted_information_agrees_with_numpy(seed, T, p_D):
 
 def test_the_closest_segment_on_the_outside_of_a_turn_is_numpys():
     # a 34 degree turn: a mean on its outside is closest to the vertex, at the same distance
-    # from both segments; numpy keeps the first segment, whose frame counts the mean as
-    # nearly covered up to the later segment's normal, where the estimate jumps.  The twin
-    # must make the same choice on both sides of that line.
+    # from both segments.  The path is straightened at the vertex (prediction.corridor), so
+    # the estimate is continuous across the later segment's normal (extending the first
+    # segment past the vertex made it jump from 0.81 to 0.16 there); the twin agrees.
     h = np.r_[np.zeros(10), np.full(10, np.radians(34.0))]
     P = np.cumsum(4.0 * np.stack([np.cos(h), np.sin(h)], 1), 0) + np.array([20.0, 40.0])
     edge = np.radians(-90.0 + 34.0)
     pts = [P[9] + 11.0 * np.array([math.cos(edge + e), math.sin(edge + e)]) for e in (-1e-4, 1e-4, -0.3)]
     mean, info = np.array(pts), np.full(3, 1.0)
     pg, _ = prediction.corridor(P[None], mean, np.ones(3), R_S)
-    assert pg[0, 0] - pg[0, 1] > 0.5  # the two frames differ here (0.81 against 0.16)
+    assert abs(pg[0, 0] - pg[0, 1]) < 1e-6  # continuous across the normal
     ref = numpy_prediction([P], mean, info, 1.0)
     got = num(symbolic.detection_information(20, 3, 1)(P.T, mean.T, info, R_S, SIGMA, 1.0, 20)).ravel()
     np.testing.assert_allclose(got, ref, rtol=1e-12)
