@@ -458,7 +458,9 @@ def _corridor_expr(P, seg, mx, my, s, R, form):
                 best, a, p = ca.if_else(closer, d2, best), ca.if_else(closer, aj, a), ca.if_else(closer, pj, p)
                 vertex, a_vertex = ca.if_else(closer, vj, vertex), ca.if_else(closer, avj, a_vertex)
         dist = ca.sqrt(best)
-        a, p = ca.if_else(vertex, a_vertex, a), ca.if_else(vertex, dist, p)
+        # the same value; a finite gradient where the mean sits on a pose (sqrt'(0) = inf)
+        safe = ca.if_else(best > 0, ca.sqrt(ca.if_else(best > 0, best, 1.0)), 0.0)
+        a, p = ca.if_else(vertex, a_vertex, a), ca.if_else(vertex, safe, p)
         spacing = L / (T - 1)
     else:
         a, p = ex0, -ey0
