@@ -54,6 +54,11 @@ figures: $(STAMP)
 	$(BIN)/escortopt study pa-failures --full --out paper_figs/results/pa-failures --resume
 	gzip -kf paper_figs/results/pa-failures/results.jsonl
 	$(BIN)/escortopt study collisions --of paper_figs/results/fig3 --out paper_figs/results/collisions --fresh
+	$(BIN)/escortopt study search --full --out paper_figs/results/search --resume
+	gzip -kf paper_figs/results/search/results.jsonl
+	$(BIN)/escortopt study search --leftover 10 --out paper_figs/results/search
+	$(BIN)/escortopt study collisions --of paper_figs/results/search --where escorts=1 --where method=se \
+		--where variant=detection --where estimator=closed --out paper_figs/results/search-collisions --fresh
 	$(BIN)/python paper_figs/fig3.py
 	$(BIN)/python paper_figs/fig4.py
 	$(BIN)/python paper_figs/estimators.py
@@ -61,6 +66,7 @@ figures: $(STAMP)
 	$(BIN)/python paper_figs/comms.py
 	$(BIN)/python paper_figs/vehicles.py
 	$(BIN)/python paper_figs/samplers.py
+	$(BIN)/python paper_figs/search.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis .mypy_cache .ruff_cache build *.egg-info
