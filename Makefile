@@ -58,7 +58,7 @@ figures: $(STAMP)
 	gzip -kf paper_figs/results/search/results.jsonl
 	$(BIN)/escortopt study search --leftover 10 --out paper_figs/results/search
 	$(BIN)/escortopt study collisions --of paper_figs/results/search --where escorts=1 --where method=se \
-		--where variant=detection --where estimator=closed --out paper_figs/results/search-collisions --fresh
+		--where estimator=closed --out paper_figs/results/search-collisions --fresh
 	$(BIN)/python paper_figs/fig3.py
 	$(BIN)/python paper_figs/fig4.py
 	$(BIN)/python paper_figs/estimators.py
