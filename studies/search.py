@@ -108,7 +108,7 @@ def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs:
                                         s.tags["escorts"]))
 
 
-def _groups(records):
+def _groups(records: list[dict[str, Any]]) -> dict[tuple[str, int, str, str], dict[int, dict]]:
     out: dict[tuple[str, int, str, str], dict[int, dict]] = {}
     for r in records:
         if r.get("status") == "ok":
