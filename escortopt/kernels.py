@@ -1090,6 +1090,13 @@ class EscortKernel:
         self.mean, self.info = np.ascontiguousarray(mean[near]), info[near]
         self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts[near])  # (N_near, K)
         base_far = np.ascontiguousarray(info[far, None] + self.w * counts[far])
+        self._fix_pa_samples(pa_P, mean, info, far, base_far)
+
+    def _fix_pa_samples(self, pa_P, mean, info, far, base_far) -> None:
+        """Everything the own controls cannot change, from the near objects (self.mean,
+        self.info, self.base_info (N_near, K)) and the far ones (mean[far], info[far],
+        base_far): the PA samples' planes and boxes, their current log avoid and their log
+        avoid under base_info (for MI-UCB, the information gain the others bring)."""
         PX, PY = _planes(pa_P)
         self.XT, self.YT = np.ascontiguousarray(PX.transpose(0, 2, 1)), np.ascontiguousarray(PY.transpose(0, 2, 1))
         self.boxes = _sample_boxes(PX, PY)
@@ -1115,8 +1122,8 @@ class EscortKernel:
                               self.r_obj, self.chunk, self.blocks)
 
 
-class DetectionKernel:
-    """:class:`EscortKernel` with the detection-aware prediction (planner.prediction =
+class DetectionKernel(EscortKernel):
+    """:class:`EscortKernel` (whose fixed part it shares) with the detection-aware prediction (planner.prediction =
     'detection', :mod:`escortopt.prediction`): the others' per-(object, sample) sums
     ``log_miss``, ``detections`` (N, K) are fixed here, with the PA samples' terms under
     the information they alone predict; a call adds the own plan's terms and recomputes
@@ -1145,23 +1152,7 @@ class DetectionKernel:
         self.base_lm, self.base_det = np.ascontiguousarray(lm[near]), np.ascontiguousarray(det[near])
         self.base_info = np.ascontiguousarray(base_all[near])
         base_far = np.ascontiguousarray(base_all[far])
-        PX, PY = _planes(pa_P)
-        self.XT, self.YT = np.ascontiguousarray(PX.transpose(0, 2, 1)), np.ascontiguousarray(PY.transpose(0, 2, 1))
-        self.boxes = _sample_boxes(PX, PY)
-        if self.method == 0:
-            self.terms_base, self.lp_cur = np.zeros((0, 0, 0)), np.zeros((0, 0))
-            gain = np.log(self.base_info / self.info[:, None]).sum(0) + np.log(base_far / info[far, None]).sum(0)
-            self.lp_base = gain[None, :]
-            return
-        blocks, chunk, p_o, r_o = self.blocks, self.chunk, self.p_obstacle, self.r_obj
-        mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
-        terms_cur = _log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk, blocks)
-        self.lp_cur = terms_cur.sum(1) + _log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None], p_o, r_o,
-                                                          chunk, blocks, True)[:, 0]
-        self.terms_base = _base_terms(self.XT, self.YT, self.boxes, self.mean, self.info, self.base_info, terms_cur,
-                                      p_o, r_o, chunk)
-        self.lp_base = self.terms_base.sum(1) + _log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o, r_o,
-                                                                 chunk, blocks, True)[:, 0]
+        self._fix_pa_samples(pa_P, mean, info, far, base_far)
 
     def __call__(self, own_P) -> np.ndarray:
         OX, OY = _planes(own_P)
