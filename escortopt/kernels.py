@@ -794,10 +794,32 @@ def _own_pairs_delta(XT, YT, boxes, mean, info_base, counts, w, terms_base, p_ob
     info_new = np.empty(pi.shape[0])
     for m in range(pi.shape[0]):
         info_new[m] = info_base[pi[m], pk[m]] + w * counts[pi[m], pk[m]]
+    _pairs_delta(XT, YT, boxes, mean, pi, pk, info_new, terms_base, p_obstacle, r_obj, chunk, out)
+
+
+@njit(cache=True)
+def _pairs_delta(XT, YT, boxes, mean, pi, pk, info_new, terms_base, p_obstacle, r_obj, chunk, out):
+    """out (A, K) += the change of PA sample pk[m]'s term for object pi[m] from terms_base
+    (A, N, K) to its term under the information info_new[m], over the pairs m."""
     for a in range(XT.shape[0]):
         new = _pair_terms(XT, YT, boxes, a, mean, pi, pk, info_new, p_obstacle, r_obj, chunk)
         for m in range(pi.shape[0]):
             out[a, pk[m]] += new[m] - terms_base[a, pi[m], pk[m]]
+
+
+@njit(cache=True)
+def _method_reward(method, lp, lp_cur):
+    """SI (method 1) or SE (2) per sample (K,) from the PA samples' predicted and current
+    log avoid (A, K), summed over the PAs."""
+    K = lp.shape[1]
+    out = np.zeros(K)
+    for a in range(lp.shape[0]):
+        for k in range(K):
+            if method == 1:
+                out[k] += math.exp(lp[a, k]) - math.exp(lp_cur[a, k])
+            else:
+                out[k] += _entropy_from_log(lp_cur[a, k]) - _entropy_from_log(lp[a, k])
+    return out
 
 
 @njit(cache=True)
@@ -835,14 +857,7 @@ def _escort_reward(method, OX, OY, mean, sensing_range, w, info, base_info, XT, 
         return out
     lp = lp_base.copy()
     _own_pairs_delta(XT, YT, boxes, mean, base_info, counts, w, terms_base, p_obstacle, r_obj, chunk, lp)
-    out = np.zeros(K)
-    for a in range(lp.shape[0]):
-        for k in range(K):
-            if method == 1:
-                out[k] += math.exp(lp[a, k]) - math.exp(lp_cur[a, k])
-            else:
-                out[k] += _entropy_from_log(lp_cur[a, k]) - _entropy_from_log(lp[a, k])
-    return out
+    return _method_reward(method, lp, lp_cur)
 
 
 # --- the detection-aware prediction, compiled (escortopt.prediction is its numpy reference) ---
@@ -1029,18 +1044,8 @@ def _detection_reward(method, OX, OY, mean, std, sensing_range, p_D, gx, gw, w, 
             out[pk[m]] += math.log(info_new[m] / base_info[pi[m], pk[m]])
         return out
     lp = lp_base.copy()
-    for a in range(XT.shape[0]):
-        new = _pair_terms(XT, YT, boxes, a, mean, pi, pk, info_new, p_obstacle, r_obj, chunk)
-        for m in range(M):
-            lp[a, pk[m]] += new[m] - terms_base[a, pi[m], pk[m]]
-    out = np.zeros(K)
-    for a in range(lp.shape[0]):
-        for k in range(K):
-            if method == 1:
-                out[k] += math.exp(lp[a, k]) - math.exp(lp_cur[a, k])
-            else:
-                out[k] += _entropy_from_log(lp_cur[a, k]) - _entropy_from_log(lp[a, k])
-    return out
+    _pairs_delta(XT, YT, boxes, mean, pi, pk, info_new, terms_base, p_obstacle, r_obj, chunk, lp)
+    return _method_reward(method, lp, lp_cur)
 
 
 @njit(cache=True)
