@@ -1,21 +1,47 @@
 # Two entry points, both working on a fresh machine with only Python 3.11+ and make:
-#   make demo  -- set up .venv, run one default episode (SE, 2 escorts), write out/
-#   make test  -- set up .venv, run the test suite (slow tests excluded)
+#   make demo  -- set up .venv from the lock, run one default episode (SE, 2 escorts), write out/
+#   make test  -- set up .venv from the lock, run the test suite (slow tests excluded)
 #   make lint  -- ruff (style, imports, bug patterns) and mypy (types), as CI runs them
+#   make lock  -- re-resolve requirements.lock from pyproject.toml (the only step that picks new versions)
+#
+# Every install comes from requirements.lock: exact versions with their hashes, for every
+# platform and Python >= 3.11 (uv's universal resolution, one version of each package across
+# Pythons).  pip itself and the build backend (setuptools) are locked too, and the project is
+# installed without dependencies and without build isolation, so nothing is fetched unpinned.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+LOCK   := requirements.lock
+UV     := uv==0.13.15
+LOCK_EXTRAS := --extra test --extra lint
 
-.PHONY: demo test lint test-slow bench calibrate figures clean
+.PHONY: demo test lint lock test-slow bench calibrate figures clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-$(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,lint]'
+# The venv's own pip installs the lock (pip's locked version among it), then the project
+# itself, with no dependencies and the locked setuptools (no build isolation).
+# PIP_CONSTRAINT= : a machine-wide pip constraint file has no say over the lock.
+$(STAMP): pyproject.toml $(LOCK) | $(BIN)/python
+	PIP_CONSTRAINT= $(BIN)/python -m pip install --quiet --require-hashes --no-deps -r $(LOCK)
+	PIP_CONSTRAINT= $(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip check
 	touch $(STAMP)
+
+# The one step that picks new versions.  The lock tool is pinned and installed into .venv;
+# requirements-build.in adds pip and the build backend to pyproject's dependencies.
+lock: | $(BIN)/python
+	PIP_CONSTRAINT= $(BIN)/python -m pip install --quiet '$(UV)'
+	$(BIN)/uv pip compile pyproject.toml requirements-build.in $(LOCK_EXTRAS) --universal --fork-strategy fewest \
+		--python-version 3.11 --generate-hashes --no-header --quiet -o $(LOCK).new
+	{ echo '# The exact version (and hashes) of every package escortopt installs, made by "make lock":'; \
+	  echo '# $(UV) pip compile pyproject.toml requirements-build.in $(LOCK_EXTRAS) --universal'; \
+	  echo '# --fork-strategy fewest --python-version 3.11 --generate-hashes.  Edit pyproject.toml, then'; \
+	  echo '# run "make lock"; never edit this file by hand (tests/test_lock.py checks the two agree).'; \
+	  cat $(LOCK).new; } > $(LOCK)
+	rm -f $(LOCK).new
 
 demo: $(STAMP)
 	$(BIN)/escortopt run --out out

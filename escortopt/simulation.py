@@ -30,6 +30,7 @@ from .belief import Belief
 from .comms import Channel
 from .params import Config
 from .problem import PlanningContext, Team
+from .provenance import versions
 from .sensor import Measurements, measure
 
 OUTCOMES = ("reached", "collided", "timeout")
@@ -128,6 +129,7 @@ class EpisodeResult:
             "solver_failures": int(sum(not s.get("success", True) for st in self.plan_stats for s in st)),
             "channel": self.channel_stats,
             "parameters": cfg.to_dict(),
+            "versions": versions(),
             "roles": list(Team.from_config(cfg).roles),
             "robots": [m.describe() for m in Team.from_config(cfg).models],
             "record": {

@@ -323,7 +323,7 @@ def scaling_table(repeats: int = 5, objects=(20, 200, 2000), escorts=(1, 2, 3), 
     """Median step time as one size grows from the bench setting (N=20, 3 escorts, T=20,
     K=500); more objects come with a map scaled to keep the object density."""
     rows = []
-    base = dict(escorts=3, samples=500, horizon=20, n_objects=20)
+    base: dict[str, Any] = dict(escorts=3, samples=500, horizon=20, n_objects=20)
     grid = ([("objects", n, dict(base, n_objects=n)) for n in objects]
             + [("escorts", e, dict(base, escorts=e)) for e in escorts]
             + [("horizon", t, dict(base, horizon=t)) for t in horizons]

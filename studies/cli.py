@@ -150,6 +150,8 @@ def cmd_rerun(args) -> int:
             tags = ", ".join(f"{k}={v}" for k, v in row["tags"].items())
             print(f"{'identical' if not row['differs'] else 'DIFFERS: ' + ', '.join(row['differs'])}  "
                   f"{row['study']} {row['solver']} {tags}")
+            if row["versions"]:
+                print(f"  made with other versions than these: {'; '.join(row['versions'])}")
     print(f"{same} of {total} re-run records identical")
     return 0 if same == total else 1
 

@@ -6,7 +6,9 @@ configuration of any earlier version is read as it was meant, see
 :func:`escortopt.params.Config.from_dict`), and every stored outcome field is compared
 exactly (``==`` on the floats: bit for bit).  A record that kept its whole episode
 (``keep_episode``: Fig. 4, the estimator study) is also compared pose by pose, plan by
-plan and belief by belief.
+plan and belief by belief.  Each row also names where the record's package versions
+differ from the running ones (:func:`escortopt.provenance.version_differences`): a
+record made on other builds of numpy, numba or CasADi need not re-run bit for bit.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from escortopt.provenance import version_differences
 
 from .store import ResultStore
 
@@ -63,5 +67,5 @@ def rerun(path: str | Path, sample: int = 10, seed: int = 0, solvers: set[str] |
                 "keep_episode": "episode" in r}
         new = run_one(spec)
         rows.append({"key": r["key"], "study": r["study"], "solver": r["solver"], "tags": r["tags"],
-                     "differs": compare(r, new)})
+                     "differs": compare(r, new), "versions": version_differences(r.get("versions"))})
     return rows

@@ -131,7 +131,7 @@ def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
     against the best paper method of the team size (closed form)."""
     groups = _groups(records)
     order = list(VARIANTS)
-    summary = []
+    summary: list[dict[str, Any]] = []
     for (method, escorts, variant, est), by_env in sorted(
             groups.items(), key=lambda g: (g[0][1], g[0][0] != "blind", g[0][0], g[0][3], order.index(g[0][2]))):
         rs = list(by_env.values())

@@ -45,6 +45,7 @@ import numpy as np
 
 from escortopt.params import Config, ConfigError
 from escortopt.problem import Team
+from escortopt.provenance import versions
 
 from .store import ResultStore
 
@@ -168,7 +169,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     base = {"key": spec["key"], "study": spec["study"], "tags": spec["tags"], "solver": spec["solver"],
-            "config": spec["config"], "pid": os.getpid()}
+            "config": spec["config"], "pid": os.getpid(), "versions": versions()}
     try:
         cfg = Config.from_dict(spec["config"])
         result = run_episode(cfg, team_planner(spec["solver"]))
@@ -256,7 +257,7 @@ def execute(specs: Iterable[RunSpec], store: ResultStore, *, workers: int = 2, e
 
 def _failure(spec: RunSpec, error: str) -> dict[str, Any]:
     return {"key": spec.key, "study": spec.study, "tags": spec.tags, "solver": spec.solver,
-            "config": spec.config, "status": "error", "error": error}
+            "config": spec.config, "status": "error", "error": error, "versions": versions()}
 
 
 def _tracked(spec: dict[str, Any], worker_fn, marker_dir: str) -> dict[str, Any]:
