@@ -28,6 +28,8 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -246,8 +248,12 @@ class Robot:
             raise ConfigError(f"{name}.step_file must name a file saved by casadi.Function.save, got "
                               f"{self.step_file!r}")
         path = Path(self.step_file)
-        if not path.is_file():
-            raise ConfigError(f"{name}.step_file {self.step_file!r} is not a file")
+        if not path.is_file():  # a regular file (a FIFO or a device would block or never end)
+            try:
+                kind = f" ({file_kind(path.stat().st_mode)})"
+            except (OSError, ValueError):
+                kind = ""
+            raise ConfigError(f"{name}.step_file {self.step_file!r} is not a file{kind}")
         lo = _vector(f"{name}.control_lower", self.control_lower)
         hi = _vector(f"{name}.control_upper", self.control_upper)
         if len(lo) != len(hi) or not lo:
@@ -874,18 +880,55 @@ def _build(cls, data: dict[str, Any], prefix: str):
         raise ConfigError(str(exc)) from None
 
 
+MAX_CONFIG_BYTES = 16 * 2**20
+"""The largest config file read, bytes (16 MiB): four times the largest a valid config
+needs (``escortopt config`` writes 3.9 MiB for the 100,000 objects scenario.objects may
+list, at full precision), and a bound on what a file that is not a config can cost."""
+
+_FILE_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+               (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def file_kind(mode: int) -> str:
+    """What a file that is not a regular one is ('a FIFO', 'a character device', ...), from its st_mode."""
+    return next((kind for test, kind in _FILE_KINDS if test(mode)), "not a regular file")
+
+
 def read_config_text(path: str | Path) -> str:
     """The text of a config file, or a one-line :class:`ConfigError` naming the file: it is
-    missing, a directory, unreadable or not UTF-8 text."""
+    missing, a directory, not a regular file (a FIFO, /dev/zero: it would block or never
+    end), larger than :data:`MAX_CONFIG_BYTES`, unreadable or not UTF-8 text.
+
+    The file is opened non-blocking (a FIFO's open returns at once instead of waiting for a
+    writer) and checked with ``fstat`` on the open file, so it cannot be swapped for another
+    between the check and the read; at most ``MAX_CONFIG_BYTES + 1`` bytes are read."""
     p = Path(path)
     try:
-        data = p.read_bytes()
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
     except FileNotFoundError:
         raise ConfigError(f"config file {str(p)!r} does not exist") from None
-    except IsADirectoryError:
+    except IsADirectoryError:  # pragma: no cover - Linux opens a directory read-only; fstat tells below
         raise ConfigError(f"config file {str(p)!r} is a directory, not a file") from None
     except (OSError, ValueError) as exc:  # permission denied, an I/O error, a NUL in the name
         raise ConfigError(f"config file {str(p)!r} cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ConfigError(f"config file {str(p)!r} is a directory, not a file")
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"config file {str(p)!r} is not a regular file ({file_kind(st.st_mode)})")
+        if st.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"config file {str(p)!r} is larger than {MAX_CONFIG_BYTES // 2**20} MiB "
+                              f"({st.st_size} bytes)")
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(MAX_CONFIG_BYTES + 1)
+    except OSError as exc:  # an I/O error while reading
+        raise ConfigError(f"config file {str(p)!r} cannot be read ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+    if len(data) > MAX_CONFIG_BYTES:  # it grew after the check
+        raise ConfigError(f"config file {str(p)!r} is larger than {MAX_CONFIG_BYTES // 2**20} MiB")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -65,15 +65,15 @@ def tiny(tmp_path):
 def _unreadable(path, monkeypatch):
     path.write_text(TINY)
     path.chmod(0)
-    if os.geteuid() == 0:  # root reads it anyway: make reading it fail as it would for a user
-        real = pathlib.Path.read_bytes
+    if os.geteuid() == 0:  # root reads it anyway: make opening it fail as it would for a user
+        real = os.open
 
-        def read_bytes(self):
-            if self == path:
-                raise PermissionError(errno.EACCES, "Permission denied", str(self))
-            return real(self)
+        def refuse(file, *args, **kwargs):
+            if pathlib.Path(file) == path:
+                raise PermissionError(errno.EACCES, "Permission denied", str(file))
+            return real(file, *args, **kwargs)
 
-        monkeypatch.setattr(pathlib.Path, "read_bytes", read_bytes)
+        monkeypatch.setattr(os, "open", refuse)
 
 
 CONFIG_CASES = {
@@ -82,6 +82,8 @@ CONFIG_CASES = {
     "unreadable": (_unreadable, "cannot be read (Permission denied)"),
     "not utf-8": (lambda p, mp: p.write_bytes(b"[planner]\nsamples = 30 # \xff\xfe\n"), "not UTF-8 text"),
     "not toml": (lambda p, mp: p.write_text("[planner\nsamples = 30\n"), "is not valid TOML"),
+    "too big": (lambda p, mp: p.write_bytes(TINY.encode() + b"#" * (16 * 2**20)),
+                f"is larger than 16 MiB ({len(TINY) + 16 * 2**20} bytes)"),
 }
 
 
@@ -106,6 +108,51 @@ def test_a_bad_config_file_exits_2_without_traceback_as_a_process(tmp_path):
                           capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr == f"error: config file {str(path)!r} is not UTF-8 text (byte 0x89 at offset 0)\n"
+
+
+def _bounded(args, timeout=60):
+    """The command line as a process that cannot hang the test or eat the machine: killed
+    after ``timeout`` s, and its address space capped at 2 GiB (reading /dev/zero into
+    memory fails there instead of growing at 300 MB/s)."""
+    import resource
+
+    def cap():
+        resource.setrlimit(resource.RLIMIT_AS, (2 * 2**30, 2 * 2**30))
+
+    return subprocess.run([sys.executable, "-m", "studies.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, preexec_fn=cap)
+
+
+def _fifo(path):
+    os.mkfifo(path)
+    return path
+
+
+def _device(path):
+    path.symlink_to("/dev/zero")
+    return path
+
+
+@pytest.mark.parametrize("make, kind", [(_fifo, "a FIFO"), (_device, "a character device"),
+                                        (lambda p: pathlib.Path("/dev/zero"), "a character device")])
+@pytest.mark.parametrize("command", [["config"], ["run", "--quiet"]])
+def test_a_config_that_never_ends_is_refused_at_once(make, kind, command, tmp_path):
+    """A FIFO would block the read forever and /dev/zero would fill the memory: only a
+    regular file is read, checked on the open file before a byte is read."""
+    path = make(tmp_path / "c.toml")
+    out = tmp_path / "out"
+    proc = _bounded([*command, "--config", str(path)] + ([] if command == ["config"] else ["--out", str(out)]))
+    assert proc.returncode == 2 and proc.stdout == "", proc.stderr
+    assert proc.stderr == f"error: config file {str(path)!r} is not a regular file ({kind})\n"
+    assert not out.exists()
+
+
+def test_a_config_at_the_size_cap_is_read(tmp_path, capsys):
+    path = tmp_path / "c.toml"
+    path.write_bytes(TINY.encode() + b"#" * (16 * 2**20 - len(TINY)))
+    assert path.stat().st_size == 16 * 2**20
+    assert main(["config", "--config", str(path)]) == 0
+    assert "samples = 30" in capsys.readouterr().out
 
 
 # ---------------------------------------------------------------------------- output directories

@@ -142,6 +142,12 @@ def test_casadi_robot_parameters_are_checked_naming_the_field(tmp_path):
     with pytest.raises(ConfigError, match=r"^robots\.ea\.step_file .* is not a file"):
         Config.from_dict({"robots": {"ea": {"model": "casadi", "step_file": str(tmp_path),  # a directory
                                             "control_lower": [-1.0, -0.5], "control_upper": [1.0, 0.5]}}})
+    import os
+
+    os.mkfifo(tmp_path / "fifo")  # CasADi's load would block on it
+    for never_ends, kind in ((tmp_path / "fifo", "a FIFO"), ("/dev/zero", "a character device")):
+        with pytest.raises(ConfigError, match=rf"^robots\.pa\.step_file .* is not a file \({kind}\)$"):
+            Robots(pa=Robot(model="casadi", step_file=str(never_ends), control_lower=(-1.0,), control_upper=(1.0,)))
     step = _casadi_step_file(tmp_path / "step.casadi")
     ok = dict(model="casadi", step_file=step, start_extra=(1.0,))
     assert Robots(pa=Robot(**ok, control_lower=(-1.0, -0.5), control_upper=(1.0, 0.5))).pa.step_file == step
