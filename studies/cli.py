@@ -28,7 +28,7 @@ from pathlib import Path
 from escortopt.methods import METHODS
 from escortopt.params import ConfigError, load_config
 
-from .files import check_output_dir, check_output_file
+from .files import check_output_dir, check_output_file, run_lock, write_outputs
 from .runner import add_engine_args
 
 STUDIES = ("fig3", "fig4", "estimators", "solvers", "pa_failures", "collisions", "comms", "vehicles", "samplers",
@@ -79,18 +79,20 @@ def cmd_run(args) -> int:
         raise ConfigError("--centralised plans every robot in one IPOPT problem: it takes no --solver "
                           "or --decentralised")
     out = check_output_dir(args.out)
-    result = _episode(cfg, progress=not args.quiet, solver=solver, processes=args.decentralised == "processes",
-                      centralised=args.centralised)
-    data = {"solver": "centralised-ipopt" if args.centralised else solver,
-            "decentralised": "no (centralised)" if args.centralised else args.decentralised, **result.to_dict()}
-    (out / "episode.json").write_text(json.dumps(data))
-    from .plots import draw_episode, write_gif
+    with run_lock(out):  # one run at a time into a directory; refused here, before any work
+        result = _episode(cfg, progress=not args.quiet, solver=solver, processes=args.decentralised == "processes",
+                          centralised=args.centralised)
+        data = {"solver": "centralised-ipopt" if args.centralised else solver,
+                "decentralised": "no (centralised)" if args.centralised else args.decentralised, **result.to_dict()}
+        from . import plots
 
-    draw_episode(data, out / "episode.png")
-    written = [out / "episode.json", out / "episode.png"]
-    if args.gif:
-        write_gif(data, out / "episode.gif")
-        written.append(out / "episode.gif")
+        # the figures first and episode.json last: each to a temporary name, then renamed into place
+        writers = {"episode.png": lambda p: plots.draw_episode(data, p)}
+        if args.gif:
+            writers["episode.gif"] = lambda p: plots.write_gif(data, p)
+        writers["episode.json"] = lambda p: p.write_text(json.dumps(data))
+        write_outputs(out, writers, stale=() if args.gif else ("episode.gif",))
+    written = [out / "episode.json", out / "episode.png"] + ([out / "episode.gif"] if args.gif else [])
     ttg = f"{data['time_to_goal']:.0f} s" if data["time_to_goal"] is not None else "-"
     clr = f"{data['min_clearance']:.2f} m" if data["min_clearance"] is not None else "-"
     med = data["planning_time_s"]["median_per_robot"]

@@ -10,6 +10,18 @@ where it is read, by :func:`escortopt.params.load_config`.
 * :func:`store_lock` -- one sweep at a time on a store: an exclusive ``flock`` on
   ``results.jsonl.lock`` next to it, held for the whole sweep (released when the process
   ends, however it ends; the lock file itself stays, empty).
+* :func:`run_lock` -- one ``escortopt run`` at a time into an output directory: the same
+  lock on ``episode.json.lock`` in it, held from before the episode until its outputs are
+  in place; a second run into the directory is refused before any work.
+* :func:`write_outputs` -- each output written to a temporary name in its directory, then
+  renamed into place (``os.replace``): a run that fails or is killed while writing leaves
+  the previous run's files whole, never a torn one or a mix of two runs.
+
+Files a user names to read are checked where they are read: a config by
+:func:`escortopt.params.read_config_text` (a regular file of at most
+``MAX_CONFIG_BYTES``), a robot's ``step_file`` by the config's validation (a regular
+file), a store by :func:`check_store` and ``escortopt rerun`` (a regular file): a FIFO or
+a device is refused before it is opened for reading.
 """
 
 from __future__ import annotations
@@ -18,7 +30,7 @@ import contextlib
 import os
 import tempfile
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
 from escortopt.params import ConfigError
@@ -89,22 +101,87 @@ def check_store(store: ResultStore, study: str) -> None:
 
 
 @contextlib.contextmanager
-def store_lock(store: ResultStore) -> Iterator[None]:
-    """Hold an exclusive lock on the store for the body; a ConfigError if another process holds it."""
+def _exclusive(lock: Path, cannot_create: str, busy: str) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``lock`` (created if missing) for the body; a
+    ConfigError ``cannot_create`` (with the reason) or ``busy`` if another process holds it."""
     if fcntl is None:  # pragma: no cover
         yield
         return
-    lock = store.path.with_name(store.path.name + ".lock")
     try:
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as exc:
-        raise ConfigError(f"{store.path}: cannot create its lock file {lock.name} ({_reason(exc)})") from None
+        raise ConfigError(f"{cannot_create} ({_reason(exc)})") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise ConfigError(f"{store.path}: another sweep is running on this store (it holds {lock.name}); "
-                              "wait for it to end, or use another --out") from None
+            raise ConfigError(busy) from None
         yield
     finally:
         os.close(fd)  # releases the lock
+
+
+@contextlib.contextmanager
+def store_lock(store: ResultStore) -> Iterator[None]:
+    """Hold an exclusive lock on the store for the body; a ConfigError if another process holds it."""
+    lock = store.path.with_name(store.path.name + ".lock")
+    with _exclusive(lock, f"{store.path}: cannot create its lock file {lock.name}",
+                    f"{store.path}: another sweep is running on this store (it holds {lock.name}); "
+                    "wait for it to end, or use another --out"):
+        yield
+
+
+RUN_LOCK = "episode.json.lock"
+"""The lock file of ``escortopt run --out DIR`` in DIR (it stays there, empty)."""
+
+
+@contextlib.contextmanager
+def run_lock(out: Path) -> Iterator[None]:
+    """Hold the output directory of one ``escortopt run`` for the body; a ConfigError if
+    another run holds it."""
+    where = f"output directory {str(out)!r}"
+    with _exclusive(out / RUN_LOCK, f"{where}: cannot create its lock file {RUN_LOCK}",
+                    f"{where}: another escortopt run is writing its episode there (it holds {RUN_LOCK}); "
+                    "wait for it to end, or use another --out"):
+        yield
+
+
+def _temporary(out: Path, name: str) -> Path:
+    """A new empty file in ``out`` for output ``name``: hidden, with the output's suffix (the
+    writers choose the format by it) and the permissions a plain new file gets."""
+    suffix = Path(name).suffix
+    fd, tmp = tempfile.mkstemp(dir=out, prefix=f".{name}.", suffix=f".tmp{suffix}")
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
+    finally:
+        os.close(fd)
+    return Path(tmp)
+
+
+def write_outputs(out: Path, writers: Mapping[str, Callable[[Path], object]], stale: tuple[str, ...] = ()) -> None:
+    """Write the outputs ``name -> writer(path)`` of one run into ``out``: every one to a
+    temporary name first, then each renamed into place in the given order, then the
+    ``stale`` outputs of an earlier run removed.  Call it holding the directory (a
+    :func:`run_lock`): temporary files left by a killed run are removed first.  A writer's
+    OSError (a full disk) is a ConfigError naming the output, with every temporary file
+    removed and the previous outputs untouched."""
+    for name in writers:
+        for leftover in out.glob(f".{name}.*.tmp{Path(name).suffix}"):
+            leftover.unlink(missing_ok=True)
+    written: dict[str, Path] = {}
+    try:
+        for name, write in writers.items():
+            try:
+                written[name] = _temporary(out, name)
+                write(written[name])
+            except OSError as exc:
+                raise ConfigError(f"output directory {str(out)!r}: cannot write {name} ({_reason(exc)})") from None
+        for name, tmp in written.items():
+            os.replace(tmp, out / name)
+    finally:
+        for tmp in written.values():
+            tmp.unlink(missing_ok=True)  # (gone once renamed)
+    for name in stale:
+        (out / name).unlink(missing_ok=True)

@@ -159,3 +159,112 @@ def test_drawing_row_times_the_figure_against_the_planning(small):
     assert row["ratio_vs_planning"] == pytest.approx(row["median"] / row["planning_s"])
     table = markdown({"machine": {"python": "3", "numpy": "2"}, "figures": [row]})
     assert "x the episode's planning time |" in table
+
+
+# ---------------------------------------------------------------------------- one run at a time per --out
+
+
+def _hold_run_lock(out):
+    import fcntl
+    import os
+
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / "episode.json.lock", os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    return fd
+
+
+def test_a_run_into_a_directory_another_run_holds_is_refused_before_work(tmp_path, monkeypatch, capsys):
+    import os
+
+    from studies import cli
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the episode started")
+
+    monkeypatch.setattr(cli, "_episode", no_work)
+    out = tmp_path / "o"
+    fd = _hold_run_lock(out)
+    try:
+        assert main(["run", "--quiet", "--out", str(out)]) == 2
+    finally:
+        os.close(fd)
+    err = capsys.readouterr().err
+    assert err == (f"error: output directory {str(out)!r}: another escortopt run is writing its episode there "
+                   "(it holds episode.json.lock); wait for it to end, or use another --out\n")
+    assert sorted(p.name for p in out.iterdir()) == ["episode.json.lock"]
+
+
+def _same_run(out):
+    """episode.png is the figure of episode.json (drawn again from it, byte for byte)."""
+    from studies.plots import draw_episode
+
+    data = json.loads((out / "episode.json").read_text())
+    again = draw_episode(data, out.parent / "again.png")
+    return again.read_bytes() == (out / "episode.png").read_bytes(), data["seed"]
+
+
+def test_a_run_that_fails_while_writing_leaves_the_last_runs_outputs_whole(tmp_path, tiny_config, monkeypatch,
+                                                                           capsys):
+    import errno
+    import os
+
+    from studies import plots
+
+    out = tmp_path / "o"
+    assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "1", "--gif"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert _same_run(out) == (True, 1)
+
+    def disk_full(episode, path, **kwargs):
+        with open(path, "wb") as fh:
+            fh.write(b"\x89PNG\r\n")  # part of the figure reached the disk, then it was full
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(plots, "draw_episode", disk_full)
+    capsys.readouterr()
+    assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "2", "--gif"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: output directory {str(out)!r}: cannot write episode.png (No space left on "
+                          "device)") and err.count("\n") == 1, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the seed-1 outputs, no torn or temp file
+    monkeypatch.undo()
+    # a run without --gif does not leave the last run's animation beside its own outputs
+    assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "3"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["episode.json", "episode.json.lock", "episode.png"]
+    assert _same_run(out) == (True, 3)
+
+
+def test_two_runs_into_one_directory_at_once_one_is_refused(tmp_path, tiny_config):
+    """A slow run holds the directory; a second, started while it runs, is refused with one
+    line; once the first is killed the directory is free and a run there writes outputs of
+    one run only."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "o"
+    slow = tmp_path / "slow.toml"
+    slow.write_text("[planner]\nsamples = 4000\nelites = 40\n[task]\ntime_limit = 100.0\n")
+    with open(tmp_path / "first.err", "w+") as err:
+        first = subprocess.Popen([sys.executable, "-m", "studies.cli", "run", "--config", str(slow), "--out", str(out),
+                                  "--seed", "1"], stdout=subprocess.DEVNULL, stderr=err)
+        try:
+            deadline = time.monotonic() + 120
+            while "step" not in (tmp_path / "first.err").read_text():  # its progress bar: the episode runs
+                assert first.poll() is None and time.monotonic() < deadline, (tmp_path / "first.err").read_text()
+                time.sleep(0.2)
+            second = subprocess.run([sys.executable, "-m", "studies.cli", "run", "--quiet", "--config",
+                                     str(tiny_config), "--out", str(out), "--seed", "2"],
+                                    capture_output=True, text=True, timeout=120)
+            assert first.poll() is None  # the first still ran while the second was refused
+        finally:
+            os.kill(first.pid, signal.SIGKILL)
+            first.wait()
+    assert second.returncode == 2 and second.stdout == "", second.stderr
+    assert second.stderr.startswith(f"error: output directory {str(out)!r}: another escortopt run") \
+        and second.stderr.count("\n") == 1, second.stderr
+    assert not (out / "episode.json").exists() and not (out / "episode.png").exists()
+    assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "3"]) == 0
+    assert _same_run(out) == (True, 3)
+    assert sorted(p.name for p in out.iterdir()) == ["episode.json", "episode.json.lock", "episode.png"]

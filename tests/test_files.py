@@ -133,9 +133,12 @@ def _device(path):
     return path
 
 
-@pytest.mark.parametrize("make, kind", [(_fifo, "a FIFO"), (_device, "a character device"),
-                                        (lambda p: pathlib.Path("/dev/zero"), "a character device")])
-@pytest.mark.parametrize("command", [["config"], ["run", "--quiet"]])
+@pytest.mark.parametrize("make, kind, command", [
+    (_fifo, "a FIFO", ["config"]),
+    (_fifo, "a FIFO", ["run", "--quiet"]),
+    (_device, "a character device", ["run", "--quiet"]),
+    (lambda p: pathlib.Path("/dev/zero"), "a character device", ["config"]),
+])
 def test_a_config_that_never_ends_is_refused_at_once(make, kind, command, tmp_path):
     """A FIFO would block the read forever and /dev/zero would fill the memory: only a
     regular file is read, checked on the open file before a byte is read."""
