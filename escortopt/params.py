@@ -40,6 +40,9 @@ from .methods import BLIND, METHODS, ROLES
 MAX_STEPS = 1e6
 """Most steps an episode may have (task.time_limit / dynamics.dt)."""
 
+MAX_SEED = 2**63 - 1
+"""The largest seed (``seed``, ``escortopt run --seed``; a study's ``--base-seed``)."""
+
 
 class ConfigError(ValueError):
     """A parameter is outside its allowed range (the message names the field)."""
@@ -776,7 +779,7 @@ class Config:
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {METHODS}, got {self.method!r}")
         _integer("escorts", self.escorts, 0, 100)
-        _integer("seed", self.seed, 0, 2**63 - 1)
+        _integer("seed", self.seed, 0, MAX_SEED)
         if self.method == BLIND and self.escorts != 0:
             raise ConfigError(f"escorts must be 0 for method 'blind' (it has no escorts), got {self.escorts}")
         if self.method != BLIND and self.escorts == 0:

@@ -121,6 +121,8 @@ def parse_solver_spec(spec: str | dict[str, str]) -> str | dict[str, str]:
         roles = {}
         for part in spec.split(","):
             role, _, name = part.partition("=")
+            if role.strip() in roles:  # not the last one silently winning
+                raise ValueError(f"solver: give each role once (pa=...,ea=...), got {role.strip()} twice")
             roles[role.strip()] = name.strip()
         bad = sorted(set(roles) - {"pa", "ea"})
         if bad:

@@ -22,11 +22,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from pathlib import Path
 
 from escortopt.methods import METHODS
-from escortopt.params import ConfigError, load_config
+from escortopt.params import MAX_SEED, ConfigError, load_config
 
 from .files import check_output_dir, check_output_file, run_lock, write_outputs
 from .runner import add_engine_args
@@ -229,13 +230,50 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+MAX_ENVS = 10_000
+"""Most environments (``--envs`` per cell, ``--seeds``, ``--leftover``) or open-loop
+``--problems`` a command takes: 100 times the paper's full study (100 per cell).  A run spec
+costs about 6 KB and 1 ms to build, so Fig. 3's 10 cells at 10,000 are 100,000 runs
+(0.6 GB, 90 s before the first); 100,000,000 would fill the memory before any run."""
+
+MAX_WORKERS = 256
+"""Most local worker processes on any machine (each about 200 MB: docs/speed.md)."""
+
+
+def max_workers() -> int:
+    """The ``--workers`` bound: 4 x this machine's CPUs (the runs are CPU-bound: more
+    processes than that add memory, not speed), at most :data:`MAX_WORKERS`."""
+    return min(4 * (os.cpu_count() or 1), MAX_WORKERS)
+
+
+def _out_of_range(args) -> str | None:
+    """The first integer option of ``args`` outside its range, as an error line; None if all are in range."""
+    cpus = os.cpu_count() or 1
+    ranges: dict[str, tuple[int, int | None, str]] = {
+        "repeats": (1, None, ""), "sample": (1, None, ""),
+        "envs": (1, MAX_ENVS, ""), "seeds": (1, MAX_ENVS, ""), "problems": (1, MAX_ENVS, ""),
+        "leftover": (0, MAX_ENVS, ""),
+        "workers": (1, max_workers(), f" (4 x this machine's {cpus} CPUs, at most {MAX_WORKERS})"),
+    }
+    seeds = getattr(args, "seeds", None)
+    if seeds is not None and 1 <= seeds <= MAX_ENVS:  # calibrate's seeds are base_seed .. base_seed + seeds - 1
+        ranges["base_seed"] = (0, MAX_SEED - (seeds - 1), f" with --seeds {seeds}" if seeds > 1 else "")
+    else:
+        ranges["base_seed"] = (0, MAX_SEED, "")
+    for name, (lo, hi, why) in ranges.items():
+        value = getattr(args, name, None)
+        if value is not None and not (lo <= value and (hi is None or value <= hi)):
+            bounds = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+            return f"--{name.replace('_', '-')} must be an integer {bounds}{why}, got {value}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    for name in ("repeats", "seeds", "workers", "envs", "sample"):
-        value = getattr(args, name, None)
-        if value is not None and value < 1:
-            print(f"error: --{name} must be an integer >= 1, got {value}", file=sys.stderr)
-            return 2
+    bad = _out_of_range(args)
+    if bad is not None:
+        print(f"error: {bad}", file=sys.stderr)
+        return 2
     try:
         return args.func(args)
     except ConfigError as exc:

@@ -268,3 +268,74 @@ def test_two_runs_into_one_directory_at_once_one_is_refused(tmp_path, tiny_confi
     assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "3"]) == 0
     assert _same_run(out) == (True, 3)
     assert sorted(p.name for p in out.iterdir()) == ["episode.json", "episode.json.lock", "episode.png"]
+
+
+# ---------------------------------------------------------------------------- argument ranges
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Every command's work (episodes, sweeps, study builders) fails the test if it starts."""
+    from studies import calibrate, cli, fig3, runner, search
+    from studies import solvers as solver_study
+
+    def work(*args, **kwargs):
+        raise AssertionError("work started before the arguments were checked")
+
+    for module, name in ((cli, "_episode"), (runner, "execute"), (fig3, "fig3_study"), (calibrate, "runs"),
+                         (search, "leftover_masses"), (search, "runs"), (solver_study, "problem_set")):
+        monkeypatch.setattr(module, name, work)
+
+
+@pytest.mark.parametrize("spec, role", [("pa=ipopt,pa=cem,ea=cem", "pa"), ("pa=cem,ea=ipopt,ea=cem", "ea"),
+                                        ("ea=cem, pa=cem ,pa=cem", "pa")])
+def test_a_solver_role_given_twice_is_refused(spec, role, tmp_path, capsys, no_work):
+    assert main(["run", "--quiet", "--solver", spec, "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == f"error: solver: give each role once (pa=...,ea=...), got {role} twice\n"
+    assert not (tmp_path / "o").exists()
+
+
+MAX_SEED = 2**63 - 1
+FIG3_ONE = ["study", "fig3", "--envs", "1", "--escorts", "1", "--methods", "se", "--quiet"]
+
+
+def _cpus():
+    import os
+
+    return os.cpu_count() or 1
+
+
+@pytest.mark.parametrize("args, message", [
+    ([*FIG3_ONE, "--base-seed", "-1"], f"--base-seed must be an integer in [0, {MAX_SEED}], got -1"),
+    ([*FIG3_ONE, "--base-seed", str(MAX_SEED + 1)],
+     f"--base-seed must be an integer in [0, {MAX_SEED}], got {MAX_SEED + 1}"),
+    (["calibrate", "--seeds", "3", "--base-seed", str(MAX_SEED - 1)],  # its seeds are base_seed .. base_seed + 2
+     f"--base-seed must be an integer in [0, {MAX_SEED - 2}] with --seeds 3, got {MAX_SEED - 1}"),
+    (["run", "--seed", "-1"], f"seed must be an integer in [0, {MAX_SEED}], got -1"),
+    (["run", "--seed", str(MAX_SEED + 1)], f"seed must be an integer in [0, {MAX_SEED}], got {MAX_SEED + 1}"),
+    (["study", "fig3", "--envs", "100000000", "--quiet"], "--envs must be an integer in [1, 10000], got 100000000"),
+    (["study", "fig3", "--envs", "10001", "--quiet"], "--envs must be an integer in [1, 10000], got 10001"),
+    (["calibrate", "--seeds", "100000000"], "--seeds must be an integer in [1, 10000], got 100000000"),
+    (["study", "search", "--leftover", "-1", "--quiet"], "--leftover must be an integer in [0, 10000], got -1"),
+    (["study", "search", "--leftover", "20000", "--quiet"], "--leftover must be an integer in [0, 10000], got 20000"),
+    (["study", "solvers", "--problems", "100000000", "--quiet"],
+     "--problems must be an integer in [1, 10000], got 100000000"),
+    ([*FIG3_ONE, "--workers", "100000"],
+     f"--workers must be an integer in [1, {min(4 * _cpus(), 256)}] (4 x this machine's {_cpus()} CPUs, "
+     "at most 256), got 100000"),
+    ([*FIG3_ONE, "--workers", "0"], f"--workers must be an integer in [1, {min(4 * _cpus(), 256)}]"),
+])
+def test_out_of_range_arguments_are_one_line_naming_the_flag_and_range(args, message, tmp_path, capsys, no_work):
+    out = tmp_path / "o"
+    assert main([*args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {message}") and err.count("\n") == 1 and err.endswith("\n"), err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args", [
+    [*FIG3_ONE, "--base-seed", str(MAX_SEED)], [*FIG3_ONE, "--envs", "10000"], [*FIG3_ONE, "--workers", "1"],
+    ["calibrate", "--seeds", "3", "--base-seed", str(MAX_SEED - 2)], ["study", "search", "--leftover", "0"]])
+def test_arguments_at_the_ends_of_their_ranges_are_accepted(args, tmp_path, capsys, no_work):
+    with pytest.raises(AssertionError, match="work started"):  # past the checks, at the work
+        main([*args, "--out", str(tmp_path / "o")])

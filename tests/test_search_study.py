@@ -69,7 +69,7 @@ def test_the_command_runs_stores_and_draws(tmp_path, capsys):
 
 def test_bad_envs_is_refused_before_any_work(tmp_path, capsys):
     assert cli.main(["study", "search", "--envs", "0", "--out", str(tmp_path / "s")]) != 0
-    assert "--envs must be an integer >= 1, got 0" in capsys.readouterr().err
+    assert "--envs must be an integer in [1, 10000], got 0" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
 
 
