@@ -512,10 +512,10 @@ class Ipopt:
     round) does."""
 
     def __post_init__(self) -> None:
-        _integer("solvers.ipopt.max_iter", self.max_iter, 0, 100_000)
+        _integer("solvers.ipopt.max_iter", self.max_iter, 1, 100_000)
         _integer("solvers.ipopt.restarts", self.restarts, 0, 10_000)
         _in_range("solvers.ipopt.broadcast_std", self.broadcast_std, 0, 1e6)
-        _integer("solvers.ipopt.centralised_max_iter", self.centralised_max_iter, 0, 100_000)
+        _integer("solvers.ipopt.centralised_max_iter", self.centralised_max_iter, 1, 100_000)
         _in_range("solvers.ipopt.tol", self.tol, 0, 1, lo_open=True)
         _in_range("solvers.ipopt.sharpness", self.sharpness, 0, 1e6, lo_open=True)
         if not isinstance(self.warm_start, bool):

@@ -264,14 +264,31 @@ def test_ipopt_nlpsol_is_built_once_per_problem_size():
     assert reward_key(ctx, 0) == RewardKey("pa", T, 2, model_key=model_key(ctx.team.models[0]))
 
 
+class _RecordingSolver:
+    """A solver's shared nlpsol, recording the start point x0 of each call."""
+
+    def __init__(self, nlpsol):
+        self.nlpsol, self.x0 = nlpsol, []
+
+    def __call__(self, **args):
+        self.x0.append(np.asarray(args["x0"], dtype=float).copy())
+        return self.nlpsol(**args)
+
+    def stats(self):
+        return self.nlpsol.stats()
+
+
 def test_warm_start_is_the_shifted_previous_plan():
     ctx, _ = pa_context(((25.0, 55.0), (30.0, 42.0)), heading=math.pi)
-    _, first = plan_alone("ipopt", ctx, max_iter=0)  # no iteration: the plan is the start point
-    np.testing.assert_array_equal(first.controls, np.zeros((T, 1)))
     previous = np.linspace(-0.5, 0.5, T)[:, None]
-    solver, plan = plan_alone("ipopt", ctx, previous=previous, max_iter=0)
-    np.testing.assert_array_equal(solver.U_start, np.append(previous[1:, 0], 0.0)[:, None])
-    np.testing.assert_allclose(plan.controls, solver.U_start, atol=1e-12)  # IPOPT's x0 was the shift
+    for before, start in ((None, np.zeros((T, 1))), (previous, np.append(previous[1:, 0], 0.0)[:, None])):
+        solver = IpoptSolver(ctx.config, np.random.default_rng(0))
+        solver.start(ctx, 0, before)
+        np.testing.assert_array_equal(solver.U_start, start)
+        solver.nlpsol = spy = _RecordingSolver(solver.nlpsol)
+        solver.improve({})
+        assert len(spy.x0) == 1
+        np.testing.assert_array_equal(spy.x0[0], vec(start))  # IPOPT's x0 was the shift
 
 
 def test_solvers_are_registered_and_options_checked():

@@ -100,7 +100,7 @@ def test_joint_plan_beats_the_zero_plan_and_drives_an_episode():
 
 def test_a_failed_joint_solve_keeps_the_shifted_plans_and_says_so():
     ctx = context("se")
-    ctx = dataclasses.replace(ctx, config=with_ipopt(ctx.config, centralised_max_iter=0))
+    ctx = dataclasses.replace(ctx, config=with_ipopt(ctx.config, centralised_max_iter=1))  # too few to converge
     planner = CentralisedIpopt()
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
     previous = np.random.default_rng(2).uniform(-0.3, 0.3, (3, T))

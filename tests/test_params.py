@@ -294,3 +294,13 @@ def test_icem_broadcast_floor_is_checked():
 
     with pytest.raises(ConfigError, match=r"solvers\.icem\.broadcast_std"):
         Icem(broadcast_std=-0.5)
+
+
+@pytest.mark.parametrize("field", ["max_iter", "centralised_max_iter"])
+def test_ipopt_iteration_limits_are_at_least_one(field):
+    """0 iterations is no solve at all: every step a failure that returns the start point."""
+    with pytest.raises(ConfigError, match=rf"^solvers\.ipopt\.{field} must be an integer in \[1, 100000\], got 0$"):
+        Ipopt(**{field: 0})
+    with pytest.raises(ConfigError, match=rf"^solvers\.ipopt\.{field} must"):
+        Config.from_dict({"solvers": {"ipopt": {field: 0}}})
+    assert getattr(Ipopt(**{field: 1}), field) == 1
