@@ -12,7 +12,9 @@ every robot holds the same belief, the one built from all measurements.
 A PA *collides* when the arc it sweeps during a step passes within the collision radius
 of a true object (checked exactly along the arc), *reaches* when the arc passes within
 the goal radius; the episode ends on a collision, when every PA has reached, or at the
-time limit.
+time limit.  A PA's start or goal closer than the collision radius to a true object is
+surely not what was meant (the PA collides at its first step): the episode warns
+(:class:`ScenarioWarning`, :func:`scenario_warnings`) and runs as asked.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -76,6 +79,38 @@ def environment(cfg: Config) -> tuple[np.ndarray, Belief]:
         lo, hi = sc.object_region
         objects = rng.uniform(lo, hi, size=(sc.n_objects, 2))
     return objects, Belief.prior(objects, sc.prior_variance, rng)
+
+
+class ScenarioWarning(UserWarning):
+    """A PA starts or ends inside a true object (within task.collision_radius)."""
+
+
+def scenario_warnings(cfg: Config, objects: np.ndarray | None = None) -> list[str]:
+    """One sentence for each PA start or goal closer than ``task.collision_radius`` to a
+    true object (the collision check's own ``d < r``), naming the nearest such object.
+
+    objects: the true objects (N, 2), by default those of ``environment(cfg)``.  The PAs
+    are named by index (``PA 0``, ...) when there are several."""
+    if objects is None:
+        objects = environment(cfg)[0]
+    objects = np.asarray(objects, dtype=float).reshape(-1, 2)
+    if not len(objects):
+        return []
+    team, r = Team.from_config(cfg), cfg.task.collision_radius
+    several = cfg.scenario.n_principals > 1
+    given = cfg.scenario.objects is not None
+    out = []
+    for j, pa in enumerate(team.principals):
+        for what, point in (("start", team.starts[pa][:2]), ("goal", team.goals[j])):
+            d = np.linalg.norm(objects - point, axis=1)
+            i = int(np.argmin(d))
+            if d[i] < r:
+                name = f"PA {j}'s {what}" if several else f"scenario.{what}"
+                obj = f"scenario.objects[{i}]" if given else f"true object {i}"
+                out.append(f"{name} ({point[0]:g}, {point[1]:g}) is {d[i]:.2f} m from {obj} at "
+                           f"({objects[i, 0]:g}, {objects[i, 1]:g}), inside task.collision_radius = {r:g} m"
+                           + (": the PA collides at its first step" if what == "start" else ""))
+    return out
 
 
 @dataclass
@@ -156,6 +191,8 @@ def run_episode(cfg: Config, planner: TeamPlanner,
     t_start = time.perf_counter()
     team = Team.from_config(cfg)
     objects, belief = environment(cfg)
+    for message in scenario_warnings(cfg, objects):
+        warnings.warn(message, ScenarioWarning, stacklevel=2)
     _, noise_seed, planner_seed, channel_seed = np.random.SeedSequence(cfg.seed).spawn(4)
     noise_rng = np.random.default_rng(noise_seed)
     channel = Channel(len(team), cfg.comms, np.random.default_rng(channel_seed))

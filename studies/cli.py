@@ -24,6 +24,7 @@ import importlib
 import json
 import os
 import sys
+import warnings
 from pathlib import Path
 
 from escortopt.methods import METHODS
@@ -81,10 +82,18 @@ def cmd_run(args) -> int:
                           "or --decentralised")
     out = check_output_dir(args.out)
     with run_lock(out):  # one run at a time into a directory; refused here, before any work
-        result = _episode(cfg, progress=not args.quiet, solver=solver, processes=args.decentralised == "processes",
-                          centralised=args.centralised)
+        from escortopt.simulation import ScenarioWarning, scenario_warnings
+
+        notes = scenario_warnings(cfg)  # a start or goal inside a true object: said once, before the episode
+        for note in notes:
+            print(f"warning: {note}", file=sys.stderr)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScenarioWarning)  # (the episode's own copy of the same)
+            result = _episode(cfg, progress=not args.quiet, solver=solver,
+                              processes=args.decentralised == "processes", centralised=args.centralised)
         data = {"solver": "centralised-ipopt" if args.centralised else solver,
-                "decentralised": "no (centralised)" if args.centralised else args.decentralised, **result.to_dict()}
+                "decentralised": "no (centralised)" if args.centralised else args.decentralised, "warnings": notes,
+                **result.to_dict()}
         from . import plots
 
         # the figures first and episode.json last: each to a temporary name, then renamed into place

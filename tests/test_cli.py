@@ -339,3 +339,18 @@ def test_out_of_range_arguments_are_one_line_naming_the_flag_and_range(args, mes
 def test_arguments_at_the_ends_of_their_ranges_are_accepted(args, tmp_path, capsys, no_work):
     with pytest.raises(AssertionError, match="work started"):  # past the checks, at the work
         main([*args, "--out", str(tmp_path / "o")])
+
+
+def test_run_warns_in_one_line_when_the_start_is_inside_an_object(tmp_path, tiny_config, capsys):
+    config = tmp_path / "inside.toml"
+    config.write_text(tiny_config.read_text() + "[scenario]\nobjects = [[11.0, 50.0], [60.0, 60.0]]\n")
+    out = tmp_path / "o"
+    assert main(["run", "--quiet", "--config", str(config), "--out", str(out)]) == 0
+    warning = ("scenario.start (10, 50) is 1.00 m from scenario.objects[0] at (11, 50), inside "
+               "task.collision_radius = 2 m: the PA collides at its first step")
+    captured = capsys.readouterr()
+    assert captured.err == f"warning: {warning}\n"
+    data = json.loads((out / "episode.json").read_text())
+    assert data["outcome"] == "collided" and data["warnings"] == [warning]
+    assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out)]) == 0
+    assert capsys.readouterr().err == "" and json.loads((out / "episode.json").read_text())["warnings"] == []

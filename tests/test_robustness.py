@@ -350,6 +350,7 @@ def build(spec: dict, how: str) -> Config:
         return load_config(path)
 
 
+@pytest.mark.filterwarnings("ignore::escortopt.simulation.ScenarioWarning")  # drawn objects may sit on a start
 @settings(max_examples=60, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(specs())
 def test_any_configuration_is_rejected_by_name_or_runs_a_clean_episode(drawn):
@@ -478,9 +479,61 @@ def _short(method="blind", escorts=0, *, planner=None, task=None, dynamics=None,
 
 @pytest.mark.parametrize("method, escorts", [("blind", 0), ("se", 1), ("mi-ucb", 2)])
 def test_object_exactly_on_the_start_collides_at_the_first_step(method, escorts):
-    r = run_clean(_short(method, escorts, objects=((10.0, 50.0), (60.0, 60.0))))
+    from escortopt.simulation import ScenarioWarning
+
+    with pytest.warns(ScenarioWarning, match=r"^scenario\.start \(10, 50\) is 0\.00 m from scenario\.objects\[0\]"):
+        r = run_clean(_short(method, escorts, objects=((10.0, 50.0), (60.0, 60.0))))
     assert r.outcome == "collided" and r.pa_outcomes == ["collided"]
     assert len(r.times) == 1 and r.min_clearance == 0.0
+
+
+def _scenario_warnings(cfg):
+    """The messages of the warnings one short episode of ``cfg`` gives (the episode is run:
+    the warning is the episode's own), each a ScenarioWarning."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_clean(cfg)
+    mine = [w for w in caught if "collision_radius" in str(w.message)]
+    assert all(w.category.__name__ == "ScenarioWarning" and issubclass(w.category, UserWarning) for w in mine)
+    return [str(w.message) for w in mine]
+
+
+@pytest.mark.parametrize("objects, n_principals, expected", [
+    (((10.5, 49.0), (60.0, 60.0)), 1,
+     ["scenario.start (10, 50) is 1.12 m from scenario.objects[0] at (10.5, 49), inside task.collision_radius = 2 m: "
+      "the PA collides at its first step"]),
+    (((60.0, 60.0), (89.0, 51.5)), 1,
+     ["scenario.goal (90, 50) is 1.80 m from scenario.objects[1] at (89, 51.5), inside task.collision_radius = 2 m"]),
+    (((10.0, 50.0), (90.0, 55.0)), 3,  # PA 1 starts at (10, 50), PA 2 ends at (90, 55)
+     ["PA 1's start (10, 50) is 0.00 m from scenario.objects[0] at (10, 50), inside task.collision_radius = 2 m: "
+      "the PA collides at its first step",
+      "PA 2's goal (90, 55) is 0.00 m from scenario.objects[1] at (90, 55), inside task.collision_radius = 2 m"]),
+    (((12.0, 50.0), (90.0, 52.0), (10.0, 53.0)), 1, []),  # 2 m and 3 m away: not inside (the check is d < r)
+])
+def test_a_start_or_goal_inside_a_true_object_is_warned(objects, n_principals, expected):
+    cfg = _short(objects=objects, n_principals=n_principals)
+    assert _scenario_warnings(cfg) == expected
+
+
+def test_a_start_inside_a_random_object_is_warned_too():
+    """Objects drawn from the seed over a region that holds the start: the warning names the
+    drawn object; the paper's region [20, 80]^2 keeps them 10 m from start and goal."""
+    from escortopt.simulation import environment
+
+    def nearest(cfg):
+        d = np.linalg.norm(environment(cfg)[0] - (10.0, 50.0), axis=1)
+        return int(d.argmin()), float(d.min())
+
+    cfgs = [_short(n_objects=40, object_region=(0.0, 60.0)).replace(seed=s) for s in range(100)]
+    inside = next(c for c in cfgs if nearest(c)[1] < 2.0)
+    outside = next(c for c in cfgs if nearest(c)[1] > 2.5)
+    got = _scenario_warnings(inside)
+    assert len(got) == 1 and got[0].startswith(f"scenario.start (10, 50) is {nearest(inside)[1]:.2f} m from true "
+                                               f"object {nearest(inside)[0]} at ("), got
+    assert _scenario_warnings(outside) == []
+    assert _scenario_warnings(_short(n_objects=60)) == []  # the paper's scenario
 
 
 @pytest.mark.parametrize("x, steps", [(12.0, 1), (13.0, 2)])
