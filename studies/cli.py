@@ -12,9 +12,11 @@
 
 Bad input (an unknown method, a negative variance, a horizon below 1, ...) is reported
 as ``error: <field> must be ...`` before any work, with exit status 2 and no traceback;
-so is a file named on the command line that cannot be used (a config that is missing or
-not TOML, an output directory that cannot be written, a store of another study or one
-that another sweep holds: see :mod:`studies.files`).
+so is a file named on the command line that cannot be used (a config that is missing, not
+a regular file, over 16 MiB or not TOML, an output directory that cannot be written or that
+another ``escortopt run`` is writing, a store of another study or one that another sweep
+holds: see :mod:`studies.files`), and an option outside its range (``--envs``,
+``--workers``, ``--base-seed``, ...: :func:`_out_of_range`).
 """
 
 from __future__ import annotations
