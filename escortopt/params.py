@@ -28,6 +28,8 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +39,9 @@ from .methods import BLIND, METHODS, ROLES
 
 MAX_STEPS = 1e6
 """Most steps an episode may have (task.time_limit / dynamics.dt)."""
+
+MAX_SEED = 2**63 - 1
+"""The largest seed (``seed``, ``escortopt run --seed``; a study's ``--base-seed``)."""
 
 
 class ConfigError(ValueError):
@@ -246,8 +251,12 @@ class Robot:
             raise ConfigError(f"{name}.step_file must name a file saved by casadi.Function.save, got "
                               f"{self.step_file!r}")
         path = Path(self.step_file)
-        if not path.is_file():
-            raise ConfigError(f"{name}.step_file {self.step_file!r} is not a file")
+        if not path.is_file():  # a regular file (a FIFO or a device would block or never end)
+            try:
+                kind = f" ({file_kind(path.stat().st_mode)})"
+            except (OSError, ValueError):
+                kind = ""
+            raise ConfigError(f"{name}.step_file {self.step_file!r} is not a file{kind}")
         lo = _vector(f"{name}.control_lower", self.control_lower)
         hi = _vector(f"{name}.control_upper", self.control_upper)
         if len(lo) != len(hi) or not lo:
@@ -503,10 +512,10 @@ class Ipopt:
     round) does."""
 
     def __post_init__(self) -> None:
-        _integer("solvers.ipopt.max_iter", self.max_iter, 0, 100_000)
+        _integer("solvers.ipopt.max_iter", self.max_iter, 1, 100_000)
         _integer("solvers.ipopt.restarts", self.restarts, 0, 10_000)
         _in_range("solvers.ipopt.broadcast_std", self.broadcast_std, 0, 1e6)
-        _integer("solvers.ipopt.centralised_max_iter", self.centralised_max_iter, 0, 100_000)
+        _integer("solvers.ipopt.centralised_max_iter", self.centralised_max_iter, 1, 100_000)
         _in_range("solvers.ipopt.tol", self.tol, 0, 1, lo_open=True)
         _in_range("solvers.ipopt.sharpness", self.sharpness, 0, 1e6, lo_open=True)
         if not isinstance(self.warm_start, bool):
@@ -770,7 +779,7 @@ class Config:
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {METHODS}, got {self.method!r}")
         _integer("escorts", self.escorts, 0, 100)
-        _integer("seed", self.seed, 0, 2**63 - 1)
+        _integer("seed", self.seed, 0, MAX_SEED)
         if self.method == BLIND and self.escorts != 0:
             raise ConfigError(f"escorts must be 0 for method 'blind' (it has no escorts), got {self.escorts}")
         if self.method != BLIND and self.escorts == 0:
@@ -874,18 +883,55 @@ def _build(cls, data: dict[str, Any], prefix: str):
         raise ConfigError(str(exc)) from None
 
 
+MAX_CONFIG_BYTES = 16 * 2**20
+"""The largest config file read, bytes (16 MiB): four times the largest a valid config
+needs (``escortopt config`` writes 3.9 MiB for the 100,000 objects scenario.objects may
+list, at full precision), and a bound on what a file that is not a config can cost."""
+
+_FILE_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+               (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def file_kind(mode: int) -> str:
+    """What a file that is not a regular one is ('a FIFO', 'a character device', ...), from its st_mode."""
+    return next((kind for test, kind in _FILE_KINDS if test(mode)), "not a regular file")
+
+
 def read_config_text(path: str | Path) -> str:
     """The text of a config file, or a one-line :class:`ConfigError` naming the file: it is
-    missing, a directory, unreadable or not UTF-8 text."""
+    missing, a directory, not a regular file (a FIFO, /dev/zero: it would block or never
+    end), larger than :data:`MAX_CONFIG_BYTES`, unreadable or not UTF-8 text.
+
+    The file is opened non-blocking (a FIFO's open returns at once instead of waiting for a
+    writer) and checked with ``fstat`` on the open file, so it cannot be swapped for another
+    between the check and the read; at most ``MAX_CONFIG_BYTES + 1`` bytes are read."""
     p = Path(path)
     try:
-        data = p.read_bytes()
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
     except FileNotFoundError:
         raise ConfigError(f"config file {str(p)!r} does not exist") from None
-    except IsADirectoryError:
+    except IsADirectoryError:  # pragma: no cover - Linux opens a directory read-only; fstat tells below
         raise ConfigError(f"config file {str(p)!r} is a directory, not a file") from None
     except (OSError, ValueError) as exc:  # permission denied, an I/O error, a NUL in the name
         raise ConfigError(f"config file {str(p)!r} cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ConfigError(f"config file {str(p)!r} is a directory, not a file")
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"config file {str(p)!r} is not a regular file ({file_kind(st.st_mode)})")
+        if st.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"config file {str(p)!r} is larger than {MAX_CONFIG_BYTES // 2**20} MiB "
+                              f"({st.st_size} bytes)")
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(MAX_CONFIG_BYTES + 1)
+    except OSError as exc:  # an I/O error while reading
+        raise ConfigError(f"config file {str(p)!r} cannot be read ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+    if len(data) > MAX_CONFIG_BYTES:  # it grew after the check
+        raise ConfigError(f"config file {str(p)!r} is larger than {MAX_CONFIG_BYTES // 2**20} MiB")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:

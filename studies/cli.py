@@ -12,9 +12,11 @@
 
 Bad input (an unknown method, a negative variance, a horizon below 1, ...) is reported
 as ``error: <field> must be ...`` before any work, with exit status 2 and no traceback;
-so is a file named on the command line that cannot be used (a config that is missing or
-not TOML, an output directory that cannot be written, a store of another study or one
-that another sweep holds: see :mod:`studies.files`).
+so is a file named on the command line that cannot be used (a config that is missing, not
+a regular file, over 16 MiB or not TOML, an output directory that cannot be written or that
+another ``escortopt run`` is writing, a store of another study or one that another sweep
+holds: see :mod:`studies.files`), and an option outside its range (``--envs``,
+``--workers``, ``--base-seed``, ...: :func:`_out_of_range`).
 """
 
 from __future__ import annotations
@@ -22,13 +24,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
+import warnings
 from pathlib import Path
 
 from escortopt.methods import METHODS
-from escortopt.params import ConfigError, load_config
+from escortopt.params import MAX_SEED, ConfigError, load_config
 
-from .files import check_output_dir, check_output_file
+from .files import check_output_dir, check_output_file, run_lock, write_outputs
 from .runner import add_engine_args
 
 STUDIES = ("fig3", "fig4", "estimators", "solvers", "pa_failures", "collisions", "comms", "vehicles", "samplers",
@@ -79,18 +83,28 @@ def cmd_run(args) -> int:
         raise ConfigError("--centralised plans every robot in one IPOPT problem: it takes no --solver "
                           "or --decentralised")
     out = check_output_dir(args.out)
-    result = _episode(cfg, progress=not args.quiet, solver=solver, processes=args.decentralised == "processes",
-                      centralised=args.centralised)
-    data = {"solver": "centralised-ipopt" if args.centralised else solver,
-            "decentralised": "no (centralised)" if args.centralised else args.decentralised, **result.to_dict()}
-    (out / "episode.json").write_text(json.dumps(data))
-    from .plots import draw_episode, write_gif
+    with run_lock(out):  # one run at a time into a directory; refused here, before any work
+        from escortopt.simulation import ScenarioWarning, scenario_warnings
 
-    draw_episode(data, out / "episode.png")
-    written = [out / "episode.json", out / "episode.png"]
-    if args.gif:
-        write_gif(data, out / "episode.gif")
-        written.append(out / "episode.gif")
+        notes = scenario_warnings(cfg)  # a start or goal inside a true object: said once, before the episode
+        for note in notes:
+            print(f"warning: {note}", file=sys.stderr)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScenarioWarning)  # (the episode's own copy of the same)
+            result = _episode(cfg, progress=not args.quiet, solver=solver,
+                              processes=args.decentralised == "processes", centralised=args.centralised)
+        data = {"solver": "centralised-ipopt" if args.centralised else solver,
+                "decentralised": "no (centralised)" if args.centralised else args.decentralised, "warnings": notes,
+                **result.to_dict()}
+        from . import plots
+
+        # the figures first and episode.json last: each to a temporary name, then renamed into place
+        writers = {"episode.png": lambda p: plots.draw_episode(data, p)}
+        if args.gif:
+            writers["episode.gif"] = lambda p: plots.write_gif(data, p)
+        writers["episode.json"] = lambda p: p.write_text(json.dumps(data))
+        write_outputs(out, writers, stale=() if args.gif else ("episode.gif",))
+    written = [out / "episode.json", out / "episode.png"] + ([out / "episode.gif"] if args.gif else [])
     ttg = f"{data['time_to_goal']:.0f} s" if data["time_to_goal"] is not None else "-"
     clr = f"{data['min_clearance']:.2f} m" if data["min_clearance"] is not None else "-"
     med = data["planning_time_s"]["median_per_robot"]
@@ -229,13 +243,50 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+MAX_ENVS = 10_000
+"""Most environments (``--envs`` per cell, ``--seeds``, ``--leftover``) or open-loop
+``--problems`` a command takes: 100 times the paper's full study (100 per cell).  A run spec
+costs about 6 KB and 1 ms to build, so Fig. 3's 10 cells at 10,000 are 100,000 runs
+(0.6 GB, 90 s before the first); 100,000,000 would fill the memory before any run."""
+
+MAX_WORKERS = 256
+"""Most local worker processes on any machine (each about 200 MB: docs/speed.md)."""
+
+
+def max_workers() -> int:
+    """The ``--workers`` bound: 4 x this machine's CPUs (the runs are CPU-bound: more
+    processes than that add memory, not speed), at most :data:`MAX_WORKERS`."""
+    return min(4 * (os.cpu_count() or 1), MAX_WORKERS)
+
+
+def _out_of_range(args) -> str | None:
+    """The first integer option of ``args`` outside its range, as an error line; None if all are in range."""
+    cpus = os.cpu_count() or 1
+    ranges: dict[str, tuple[int, int | None, str]] = {
+        "repeats": (1, None, ""), "sample": (1, None, ""),
+        "envs": (1, MAX_ENVS, ""), "seeds": (1, MAX_ENVS, ""), "problems": (1, MAX_ENVS, ""),
+        "leftover": (0, MAX_ENVS, ""),
+        "workers": (1, max_workers(), f" (4 x this machine's {cpus} CPUs, at most {MAX_WORKERS})"),
+    }
+    seeds = getattr(args, "seeds", None)
+    if seeds is not None and 1 <= seeds <= MAX_ENVS:  # calibrate's seeds are base_seed .. base_seed + seeds - 1
+        ranges["base_seed"] = (0, MAX_SEED - (seeds - 1), f" with --seeds {seeds}" if seeds > 1 else "")
+    else:
+        ranges["base_seed"] = (0, MAX_SEED, "")
+    for name, (lo, hi, why) in ranges.items():
+        value = getattr(args, name, None)
+        if value is not None and not (lo <= value and (hi is None or value <= hi)):
+            bounds = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+            return f"--{name.replace('_', '-')} must be an integer {bounds}{why}, got {value}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    for name in ("repeats", "seeds", "workers", "envs", "sample"):
-        value = getattr(args, name, None)
-        if value is not None and value < 1:
-            print(f"error: --{name} must be an integer >= 1, got {value}", file=sys.stderr)
-            return 2
+    bad = _out_of_range(args)
+    if bad is not None:
+        print(f"error: {bad}", file=sys.stderr)
+        return 2
     try:
         return args.func(args)
     except ConfigError as exc:

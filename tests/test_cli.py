@@ -159,3 +159,198 @@ def test_drawing_row_times_the_figure_against_the_planning(small):
     assert row["ratio_vs_planning"] == pytest.approx(row["median"] / row["planning_s"])
     table = markdown({"machine": {"python": "3", "numpy": "2"}, "figures": [row]})
     assert "x the episode's planning time |" in table
+
+
+# ---------------------------------------------------------------------------- one run at a time per --out
+
+
+def _hold_run_lock(out):
+    import fcntl
+    import os
+
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / "episode.json.lock", os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    return fd
+
+
+def test_a_run_into_a_directory_another_run_holds_is_refused_before_work(tmp_path, monkeypatch, capsys):
+    import os
+
+    from studies import cli
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the episode started")
+
+    monkeypatch.setattr(cli, "_episode", no_work)
+    out = tmp_path / "o"
+    fd = _hold_run_lock(out)
+    try:
+        assert main(["run", "--quiet", "--out", str(out)]) == 2
+    finally:
+        os.close(fd)
+    err = capsys.readouterr().err
+    assert err == (f"error: output directory {str(out)!r}: another escortopt run is writing its episode there "
+                   "(it holds episode.json.lock); wait for it to end, or use another --out\n")
+    assert sorted(p.name for p in out.iterdir()) == ["episode.json.lock"]
+
+
+def _same_run(out):
+    """episode.png is the figure of episode.json (drawn again from it, byte for byte)."""
+    from studies.plots import draw_episode
+
+    data = json.loads((out / "episode.json").read_text())
+    again = draw_episode(data, out.parent / "again.png")
+    return again.read_bytes() == (out / "episode.png").read_bytes(), data["seed"]
+
+
+def test_a_run_that_fails_while_writing_leaves_the_last_runs_outputs_whole(tmp_path, tiny_config, monkeypatch,
+                                                                           capsys):
+    import errno
+    import os
+
+    from studies import plots
+
+    out = tmp_path / "o"
+    assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "1", "--gif"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert _same_run(out) == (True, 1)
+
+    def disk_full(episode, path, **kwargs):
+        with open(path, "wb") as fh:
+            fh.write(b"\x89PNG\r\n")  # part of the figure reached the disk, then it was full
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(plots, "draw_episode", disk_full)
+    capsys.readouterr()
+    assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "2", "--gif"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: output directory {str(out)!r}: cannot write episode.png (No space left on "
+                          "device)") and err.count("\n") == 1, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the seed-1 outputs, no torn or temp file
+    monkeypatch.undo()
+    # a run without --gif does not leave the last run's animation beside its own outputs
+    assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "3"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["episode.json", "episode.json.lock", "episode.png"]
+    assert _same_run(out) == (True, 3)
+
+
+def test_two_runs_into_one_directory_at_once_one_is_refused(tmp_path, tiny_config):
+    """A slow run holds the directory; a second, started while it runs, is refused with one
+    line; once the first is killed the directory is free and a run there writes outputs of
+    one run only."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "o"
+    slow = tmp_path / "slow.toml"
+    slow.write_text("[planner]\nsamples = 4000\nelites = 40\n[task]\ntime_limit = 100.0\n")
+    with open(tmp_path / "first.err", "w+") as err:
+        first = subprocess.Popen([sys.executable, "-m", "studies.cli", "run", "--config", str(slow), "--out", str(out),
+                                  "--seed", "1"], stdout=subprocess.DEVNULL, stderr=err)
+        try:
+            deadline = time.monotonic() + 120
+            while "step" not in (tmp_path / "first.err").read_text():  # its progress bar: the episode runs
+                assert first.poll() is None and time.monotonic() < deadline, (tmp_path / "first.err").read_text()
+                time.sleep(0.2)
+            second = subprocess.run([sys.executable, "-m", "studies.cli", "run", "--quiet", "--config",
+                                     str(tiny_config), "--out", str(out), "--seed", "2"],
+                                    capture_output=True, text=True, timeout=120)
+            assert first.poll() is None  # the first still ran while the second was refused
+        finally:
+            os.kill(first.pid, signal.SIGKILL)
+            first.wait()
+    assert second.returncode == 2 and second.stdout == "", second.stderr
+    assert second.stderr.startswith(f"error: output directory {str(out)!r}: another escortopt run") \
+        and second.stderr.count("\n") == 1, second.stderr
+    assert not (out / "episode.json").exists() and not (out / "episode.png").exists()
+    assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "3"]) == 0
+    assert _same_run(out) == (True, 3)
+    assert sorted(p.name for p in out.iterdir()) == ["episode.json", "episode.json.lock", "episode.png"]
+
+
+# ---------------------------------------------------------------------------- argument ranges
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Every command's work (episodes, sweeps, study builders) fails the test if it starts."""
+    from studies import calibrate, cli, fig3, runner, search
+    from studies import solvers as solver_study
+
+    def work(*args, **kwargs):
+        raise AssertionError("work started before the arguments were checked")
+
+    for module, name in ((cli, "_episode"), (runner, "execute"), (fig3, "fig3_study"), (calibrate, "runs"),
+                         (search, "leftover_masses"), (search, "runs"), (solver_study, "problem_set")):
+        monkeypatch.setattr(module, name, work)
+
+
+@pytest.mark.parametrize("spec, role", [("pa=ipopt,pa=cem,ea=cem", "pa"), ("pa=cem,ea=ipopt,ea=cem", "ea"),
+                                        ("ea=cem, pa=cem ,pa=cem", "pa")])
+def test_a_solver_role_given_twice_is_refused(spec, role, tmp_path, capsys, no_work):
+    assert main(["run", "--quiet", "--solver", spec, "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == f"error: solver: give each role once (pa=...,ea=...), got {role} twice\n"
+    assert not (tmp_path / "o").exists()
+
+
+MAX_SEED = 2**63 - 1
+FIG3_ONE = ["study", "fig3", "--envs", "1", "--escorts", "1", "--methods", "se", "--quiet"]
+
+
+def _cpus():
+    import os
+
+    return os.cpu_count() or 1
+
+
+@pytest.mark.parametrize("args, message", [
+    ([*FIG3_ONE, "--base-seed", "-1"], f"--base-seed must be an integer in [0, {MAX_SEED}], got -1"),
+    ([*FIG3_ONE, "--base-seed", str(MAX_SEED + 1)],
+     f"--base-seed must be an integer in [0, {MAX_SEED}], got {MAX_SEED + 1}"),
+    (["calibrate", "--seeds", "3", "--base-seed", str(MAX_SEED - 1)],  # its seeds are base_seed .. base_seed + 2
+     f"--base-seed must be an integer in [0, {MAX_SEED - 2}] with --seeds 3, got {MAX_SEED - 1}"),
+    (["run", "--seed", "-1"], f"seed must be an integer in [0, {MAX_SEED}], got -1"),
+    (["run", "--seed", str(MAX_SEED + 1)], f"seed must be an integer in [0, {MAX_SEED}], got {MAX_SEED + 1}"),
+    (["study", "fig3", "--envs", "100000000", "--quiet"], "--envs must be an integer in [1, 10000], got 100000000"),
+    (["study", "fig3", "--envs", "10001", "--quiet"], "--envs must be an integer in [1, 10000], got 10001"),
+    (["calibrate", "--seeds", "100000000"], "--seeds must be an integer in [1, 10000], got 100000000"),
+    (["study", "search", "--leftover", "-1", "--quiet"], "--leftover must be an integer in [0, 10000], got -1"),
+    (["study", "search", "--leftover", "20000", "--quiet"], "--leftover must be an integer in [0, 10000], got 20000"),
+    (["study", "solvers", "--problems", "100000000", "--quiet"],
+     "--problems must be an integer in [1, 10000], got 100000000"),
+    ([*FIG3_ONE, "--workers", "100000"],
+     f"--workers must be an integer in [1, {min(4 * _cpus(), 256)}] (4 x this machine's {_cpus()} CPUs, "
+     "at most 256), got 100000"),
+    ([*FIG3_ONE, "--workers", "0"], f"--workers must be an integer in [1, {min(4 * _cpus(), 256)}]"),
+])
+def test_out_of_range_arguments_are_one_line_naming_the_flag_and_range(args, message, tmp_path, capsys, no_work):
+    out = tmp_path / "o"
+    assert main([*args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {message}") and err.count("\n") == 1 and err.endswith("\n"), err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args", [
+    [*FIG3_ONE, "--base-seed", str(MAX_SEED)], [*FIG3_ONE, "--envs", "10000"], [*FIG3_ONE, "--workers", "1"],
+    ["calibrate", "--seeds", "3", "--base-seed", str(MAX_SEED - 2)], ["study", "search", "--leftover", "0"]])
+def test_arguments_at_the_ends_of_their_ranges_are_accepted(args, tmp_path, capsys, no_work):
+    with pytest.raises(AssertionError, match="work started"):  # past the checks, at the work
+        main([*args, "--out", str(tmp_path / "o")])
+
+
+def test_run_warns_in_one_line_when_the_start_is_inside_an_object(tmp_path, tiny_config, capsys):
+    config = tmp_path / "inside.toml"
+    config.write_text(tiny_config.read_text() + "[scenario]\nobjects = [[11.0, 50.0], [60.0, 60.0]]\n")
+    out = tmp_path / "o"
+    assert main(["run", "--quiet", "--config", str(config), "--out", str(out)]) == 0
+    warning = ("scenario.start (10, 50) is 1.00 m from scenario.objects[0] at (11, 50), inside "
+               "task.collision_radius = 2 m: the PA collides at its first step")
+    captured = capsys.readouterr()
+    assert captured.err == f"warning: {warning}\n"
+    data = json.loads((out / "episode.json").read_text())
+    assert data["outcome"] == "collided" and data["warnings"] == [warning]
+    assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out)]) == 0
+    assert capsys.readouterr().err == "" and json.loads((out / "episode.json").read_text())["warnings"] == []
