@@ -404,33 +404,17 @@ PREDICTIONS = ("mean", "detection")
 
 @dataclass(frozen=True)
 class Planner:
-    """Dec-CEM and reward-estimator settings."""
+    """The planning problem every solver is given, and the team's rounds: the horizon, the
+    avoid-probability estimator, the escorts' prediction and the samplers' backend.  Dec-CEM's
+    own settings are [solvers.cem] (before escortopt 0.2 they were here too, and a config
+    that puts them here is still read, see :func:`_move_cem_fields`)."""
 
     horizon: int = 20
     """T, planning horizon in steps (20 s at dt = 1: half the crossing)."""
-    samples: int = 200
-    """K, control sequences sampled per CEM iteration (SPEC 5 prototype: 200)."""
-    elites: int = 20
-    """N_e, best samples kept to refit the Gaussian (top-N_e, as the paper's code: 10%)."""
-    iterations: int = 5
-    """CEM iterations per communication round."""
     rounds: int = 2
-    """Communication rounds per replanning step (2 x 5 = 10 CEM iterations per step);
-    two rounds let each escort react once to the PA's refined distribution."""
-    init_std: float = 0.5
-    """sigma_0, initial standard deviation of every control, as a fraction of the control's
-    half-range (0.5: 0.3 rad/s for the unicycle's turn rate in +-0.6)."""
-    min_std: float = 0.01 / 0.6
-    """Early stop: a CEM stops when the mean standard deviation, as a fraction of each
-    control's half-range, falls below this (1/60: 0.01 rad/s for the unicycle's turn rate).
-    Half of it floors every standard deviation so the distribution never collapses."""
-    warm_start: bool = False
-    """Start each step from the previous elite mean shifted by one step (an allowed
-    option) instead of the paper's N(0, sigma_0^2). Off by default: a warm-started
-    escort stays in the basin of its previous plan and cannot answer a teammate that
-    already covers it (tests/test_coordination.py); the std is always reset to init_std."""
-    action: str = "mean"
-    """Applied control: 'mean' (elite mean, an allowed option) or 'sample' (paper)."""
+    """Communication rounds per replanning step (with Dec-CEM's 5 iterations: 10 CEM
+    iterations per step); two rounds let each escort react once to the PA's refined
+    distribution."""
     estimator: str = "closed"
     """Avoid-probability estimator the planners use: 'closed' (paper, product of
     per-step expectations) or 'exact' (Gauss-Hermite over each object's position)."""
@@ -447,17 +431,7 @@ class Planner:
 
     def __post_init__(self) -> None:
         _integer("planner.horizon", self.horizon, 1, 1000)
-        _integer("planner.samples", self.samples, 2, 1_000_000)
-        _integer("planner.elites", self.elites, 2, self.samples)
-        _integer("planner.iterations", self.iterations, 1, 10_000)
         _integer("planner.rounds", self.rounds, 1, 10_000)
-        # fractions of each control's half-range; far beyond 1 the samples are simply clipped
-        _in_range("planner.init_std", self.init_std, 0, 1e6, lo_open=True)
-        _in_range("planner.min_std", self.min_std, 0, 1e6, lo_open=True)
-        if not isinstance(self.warm_start, bool):
-            raise ConfigError(f"planner.warm_start must be true or false, got {self.warm_start!r}")
-        if self.action not in ACTIONS:
-            raise ConfigError(f"planner.action must be one of {ACTIONS}, got {self.action!r}")
         if self.estimator not in ESTIMATORS:
             raise ConfigError(f"planner.estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         _integer("planner.quadrature_points", self.quadrature_points, 1, 40)
@@ -465,6 +439,44 @@ class Planner:
             raise ConfigError(f"planner.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.prediction not in PREDICTIONS:
             raise ConfigError(f"planner.prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+
+
+@dataclass(frozen=True)
+class Cem:
+    """Dec-CEM's settings (solvers.cem; the paper's planner, and the default solver)."""
+
+    samples: int = 200
+    """K, control sequences sampled per CEM iteration (SPEC 5 prototype: 200)."""
+    elites: int = 20
+    """N_e, best samples kept to refit the Gaussian (top-N_e, as the paper's code: 10%)."""
+    iterations: int = 5
+    """CEM iterations per communication round."""
+    init_std: float = 0.5
+    """sigma_0, initial standard deviation of every control, as a fraction of the control's
+    half-range (0.5: 0.3 rad/s for the unicycle's turn rate in +-0.6)."""
+    min_std: float = 0.01 / 0.6
+    """Early stop: a CEM stops when the mean standard deviation, as a fraction of each
+    control's half-range, falls below this (1/60: 0.01 rad/s for the unicycle's turn rate).
+    Half of it floors every standard deviation so the distribution never collapses."""
+    warm_start: bool = False
+    """Start each step from the previous elite mean shifted by one step (an allowed
+    option) instead of the paper's N(0, sigma_0^2). Off by default: a warm-started
+    escort stays in the basin of its previous plan and cannot answer a teammate that
+    already covers it (tests/test_coordination.py); the std is always reset to init_std."""
+    action: str = "mean"
+    """Applied control: 'mean' (elite mean, an allowed option) or 'sample' (paper)."""
+
+    def __post_init__(self) -> None:
+        _integer("solvers.cem.samples", self.samples, 2, 1_000_000)
+        _integer("solvers.cem.elites", self.elites, 2, self.samples)
+        _integer("solvers.cem.iterations", self.iterations, 1, 10_000)
+        # fractions of each control's half-range; far beyond 1 the samples are simply clipped
+        _in_range("solvers.cem.init_std", self.init_std, 0, 1e6, lo_open=True)
+        _in_range("solvers.cem.min_std", self.min_std, 0, 1e6, lo_open=True)
+        if not isinstance(self.warm_start, bool):
+            raise ConfigError(f"solvers.cem.warm_start must be true or false, got {self.warm_start!r}")
+        if self.action not in ACTIONS:
+            raise ConfigError(f"solvers.cem.action must be one of {ACTIONS}, got {self.action!r}")
 
 
 QP_SOLVERS = ("CLARABEL", "OSQP")
@@ -490,14 +502,14 @@ class Ipopt:
     by default (IPOPT's defaults, as every stored study ran)."""
     restarts: int = 0
     """Extra starts per solve of the IPOPT MPC besides its shifted previous plan: the best
-    ``restarts`` of planner.samples control sequences drawn from Dec-CEM's first
-    distribution N(neutral, planner.init_std), scored on the reference objective with the
+    ``restarts`` of solvers.cem.samples control sequences drawn from Dec-CEM's first
+    distribution N(neutral, solvers.cem.init_std), scored on the reference objective with the
     teammates at their broadcast means; the best successful local optimum (on the reward
     IPOPT maximises) is kept.  0: one start (as every stored study ran).  A remedy for a
     local solver that stays in its previous basin (docs/solvers.md)."""
     broadcast_std: float = 0.0
     """Standard deviation an IPOPT robot broadcasts with its plan, as a fraction of each
-    control's half-range, never below planner.min_std (0: that floor, as every stored study
+    control's half-range, never below solvers.cem.min_std (0: that floor, as every stored study
     ran).  The teammates sample its plan from it: a wider one makes the escorts plan for
     the paths near the PA's plan too, as Dec-CEM's PA spread (about 0.25 after its first
     round) does."""
@@ -576,7 +588,7 @@ class CmaEs:
     """CMA-ES (solvers.cma_es, the ``cma`` package)."""
 
     budget: int | None = None
-    """Reward evaluations per round; unset: CEM's budget, planner.samples x iterations."""
+    """Reward evaluations per round; unset: CEM's budget, solvers.cem.samples x iterations."""
     popsize: int | None = None
     """Population size; unset: cma's default 4 + 3 ln(T nu)."""
     tolfun: float = 1e-10
@@ -600,7 +612,7 @@ class Icem:
     defaults are the paper's except where a field says otherwise."""
 
     samples: int = 200
-    """Population of the first iteration of a step. Chosen: Dec-CEM's planner.samples, so
+    """Population of the first iteration of a step. Chosen: Dec-CEM's solvers.cem.samples, so
     the two start every step from populations of the same size."""
     elites: int = 10
     """Best samples the Gaussian is refitted to (paper: 10)."""
@@ -664,7 +676,7 @@ class Mppi:
 
     samples: int = 200
     """Perturbed plans per iteration. Chosen with iterations: Dec-CEM's budget per round
-    (planner.samples x iterations), so the solvers compare at one budget."""
+    (solvers.cem.samples x iterations), so the solvers compare at one budget."""
     iterations: int = 5
     """Iterations per communication round, each from the plan the last one updated."""
     temperature: float = 1.0
@@ -672,7 +684,7 @@ class Mppi:
     much (pytorch_mppi's default 1; the rewards are log-probabilities)."""
     noise: float = 0.5
     """Standard deviation of the perturbations, as a fraction of each control's half-range.
-    Chosen: planner.init_std, the spread Dec-CEM starts every step from."""
+    Chosen: solvers.cem.init_std, the spread Dec-CEM starts every step from."""
     control_cost: float = 1.0
     """Weight of the control-cost term lambda (U - neutral)^T Sigma^-1 eps in the cost, as
     a multiple of it: 1 is Williams et al.'s and pytorch_mppi's (the plan then tends to
@@ -694,7 +706,7 @@ class PredictiveSampling:
 
     samples: int = 200
     """Plans scored per iteration: the nominal and samples - 1 noisy copies. Chosen with
-    iterations: Dec-CEM's budget per round (planner.samples x iterations)."""
+    iterations: Dec-CEM's budget per round (solvers.cem.samples x iterations)."""
     iterations: int = 5
     """Iterations per communication round, each from the best plan of the last."""
     noise: float = 0.1
@@ -709,8 +721,11 @@ class PredictiveSampling:
 
 @dataclass(frozen=True)
 class Solvers:
-    """Settings of the solvers other than Dec-CEM (whose settings are [planner])."""
+    """Every solver's own settings, one table each."""
 
+    cem: Cem = field(default_factory=Cem)
+    """[solvers.cem]: Dec-CEM, the paper's planner (the samples, elites and iterations of
+    each robot's CEM)."""
     ipopt: Ipopt = field(default_factory=Ipopt)
     """[solvers.ipopt]: IPOPT MPC, the cem+ipopt polish and the centralised planner."""
     scp: Scp = field(default_factory=Scp)
@@ -753,11 +768,11 @@ class Config:
     task: Task = field(default_factory=Task)
     """The reach-avoid task and the episode's judging rules."""
     planner: Planner = field(default_factory=Planner)
-    """Dec-CEM and reward-estimator settings."""
+    """The planning problem every solver is given (horizon, estimator, prediction, backend)."""
     comms: Comms = field(default_factory=Comms)
     """The communication channel (delay, loss, range, blackout)."""
     solvers: Solvers = field(default_factory=Solvers)
-    """The settings of every solver but Dec-CEM (whose are [planner])."""
+    """Every solver's own settings: [solvers.cem] (Dec-CEM), [solvers.ipopt], ..."""
 
     def __post_init__(self) -> None:
         for name, cls in _SECTIONS.items():
@@ -787,15 +802,16 @@ class Config:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Config:
         """Build from nested plain data; unknown keys are an error that names them."""
-        return _build(cls, _upgrade(data) if isinstance(data, dict) else data, "")
+        return _build(cls, _move_cem_fields(_upgrade(data)) if isinstance(data, dict) else data, "")
 
 
 _SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor,
              "belief": BeliefSettings, "task": Task,
              "planner": Planner, "comms": Comms, "solvers": Solvers}
 _SUBSECTIONS: dict[type, dict[str, type]] = {Robots: {"pa": Robot, "ea": Robot},
-                                              Solvers: {"ipopt": Ipopt, "scp": Scp, "cma_es": CmaEs, "icem": Icem,
-                                                        "mppi": Mppi, "predictive_sampling": PredictiveSampling}}
+                                              Solvers: {"cem": Cem, "ipopt": Ipopt, "scp": Scp, "cma_es": CmaEs,
+                                                        "icem": Icem, "mppi": Mppi,
+                                                        "predictive_sampling": PredictiveSampling}}
 """Tables inside a section: [robots.pa] and [robots.ea], [solvers.ipopt], ..."""
 
 _LEGACY_DYNAMICS = {"pa_speed": ("pa", "speed"), "ea_speed": ("ea", "speed"), "u_max": (("pa", "ea"), "u_max")}
@@ -835,6 +851,33 @@ def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
                 planner[name] = float(value) / float(half)
     return {**data, "dynamics": {k: v for k, v in dyn.items() if k not in _LEGACY_DYNAMICS}, "robots": robots,
             "planner": planner}
+
+
+CEM_FIELDS = tuple(f.name for f in dataclasses.fields(Cem))
+"""Dec-CEM's settings, in [planner] before escortopt 0.2 and in [solvers.cem] since."""
+
+
+def _move_cem_fields(data: dict[str, Any]) -> dict[str, Any]:
+    """A configuration written before [solvers.cem] existed (every stored run up to 0.2, and
+    a user's file of then) has Dec-CEM's samples, elites, iterations, init_std, min_std,
+    warm_start and action in [planner]: they move to [solvers.cem], unchanged.  The same
+    field in both places is an error (which one is meant?)."""
+    planner = data.get("planner")
+    if not isinstance(planner, dict) or not set(planner) & set(CEM_FIELDS):
+        return data
+    solvers = data.get("solvers", {})
+    if not isinstance(solvers, dict):
+        raise ConfigError(f"solvers must be a table, got {solvers!r}")
+    cem = solvers.get("cem", {})
+    if not isinstance(cem, dict):
+        raise ConfigError(f"solvers.cem must be a table, got {cem!r}")
+    both = sorted(set(planner) & set(cem) & set(CEM_FIELDS))
+    if both:
+        raise ConfigError(f"{', '.join('planner.' + b for b in both)} moved to solvers.cem, which sets "
+                          f"{'it' if len(both) == 1 else 'them'} too: give each once, in [solvers.cem]")
+    moved = {k: v for k, v in planner.items() if k in CEM_FIELDS}
+    return {**data, "planner": {k: v for k, v in planner.items() if k not in CEM_FIELDS},
+            "solvers": {**solvers, "cem": {**moved, **cem}}}
 
 
 def _is_number(value: Any) -> bool:

@@ -117,19 +117,19 @@ class CEMSolver(RobotSolver):
     per round).  It broadcasts its Gaussian (mean and std, (T, nu))."""
 
     def start(self, ctx: PlanningContext, robot: int, previous: np.ndarray | None) -> None:
-        p = self.config.planner
+        p, T = self.config.solvers.cem, self.config.planner.horizon
         self.ctx = ctx
         self.model = model = ctx.team.models[robot]
         self.objective = ctx.objective(robot)
         mean, _ = default_distribution(model, self.config)
         if p.warm_start:
-            mean = shifted(previous, p.horizon, model)
-        std = np.repeat((p.init_std * model.half_range)[None], p.horizon, axis=0)
+            mean = shifted(previous, T, model)
+        std = np.repeat((p.init_std * model.half_range)[None], T, axis=0)
         self.cem = GaussianCEM(mean=mean, std=std, lower=model.lower, upper=model.upper, samples=p.samples,
                                elites=p.elites, min_std=p.min_std, rng=self.rng, scale=model.half_range)
 
     def improve(self, others: dict[int, Distribution]) -> Distribution:
-        p, models = self.config.planner, self.ctx.team.models
+        p, models = self.config.solvers.cem, self.ctx.team.models
         others_U = {}
         for o in self.objective.others:
             mean, std = others[o]
@@ -139,7 +139,7 @@ class CEMSolver(RobotSolver):
 
     def finish(self) -> RobotPlan:
         cem = self.cem
-        first = cem.sample(1)[0, 0] if self.config.planner.action == "sample" else cem.mean[0]
+        first = cem.sample(1)[0, 0] if self.config.solvers.cem.action == "sample" else cem.mean[0]
         return RobotPlan(controls=cem.mean.copy(), first=np.array(first, dtype=float), reward=cem.best_reward,
                          stats=PlanStats(True, "converged" if cem.converged else "iterations", cem.iterations,
                                          {"nonfinite": cem.nonfinite,

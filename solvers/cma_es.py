@@ -37,12 +37,12 @@ class CMAESSolver(RobotSolver):
     def improve(self, others: dict[int, Distribution]) -> Distribution:
         import cma
 
-        p, settings, model = self.config.planner, self.config.solvers.cma_es, self.model
+        p, cem, settings, model = self.config.planner, self.config.solvers.cem, self.config.solvers.cma_es, self.model
         score = self.objective.condition({o: np.asarray(others[o][0], float)[None] for o in self.objective.others})
         lower, upper = np.tile(model.lower, p.horizon), np.tile(model.upper, p.horizon)
         scale = np.tile(model.half_range, p.horizon)
         opts = {"bounds": [lower.tolist(), upper.tolist()], "verbose": -9, "tolfun": settings.tolfun,
-                "maxfevals": settings.budget or p.samples * p.iterations,
+                "maxfevals": settings.budget or cem.samples * cem.iterations,
                 "seed": int(self.rng.integers(1, 2**31 - 1))}
         if settings.popsize is not None:
             opts["popsize"] = settings.popsize
@@ -50,7 +50,7 @@ class CMAESSolver(RobotSolver):
             opts["CMA_stds"] = (scale / scale.max()).tolist()  # each control in its own units
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            es = cma.CMAEvolutionStrategy(self.x, p.init_std * float(scale.max()), opts)
+            es = cma.CMAEvolutionStrategy(self.x, cem.init_std * float(scale.max()), opts)
             while not es.stop():
                 X = np.asarray(es.ask())
                 R = score(X.reshape((len(X), *self.shape)))
@@ -62,7 +62,7 @@ class CMAESSolver(RobotSolver):
                     self.best, self.x = float(R[k]), X[k].copy()
         self.evaluations += es.countevals
         self.status = ",".join(es.stop())
-        std = np.maximum(float(es.sigma) * np.ones(self.shape), p.min_std * model.half_range)
+        std = np.maximum(float(es.sigma) * np.ones(self.shape), cem.min_std * model.half_range)
         return self.x.reshape(self.shape).copy(), std
 
     def finish(self) -> RobotPlan:

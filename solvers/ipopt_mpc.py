@@ -21,7 +21,7 @@ escorts' smooth range indicator, ``warm_start`` for IPOPT's own warm start); rea
 ``max_iter`` is a failure (``success`` False, status ``Maximum_Iterations_Exceeded``),
 and the team then applies the previous plan shifted.  With ``restarts`` > 0 every solve
 also starts from that many of Dec-CEM's first-iteration samples (the best of
-``planner.samples`` on the reference objective) and keeps the best successful optimum;
+``solvers.cem.samples`` on the reference objective) and keeps the best successful optimum;
 ``broadcast_std`` widens the std broadcast with the plan.  ``ipopt_options``
 (constructor) adds raw IPOPT options.  :meth:`IpoptSolver.set_initial_guess` starts the next round from a
 given plan (the cem+ipopt hybrid's polish).
@@ -82,8 +82,8 @@ def ipopt_solver(problem: ParametrisedReward, options: tuple[tuple[str, Any], ..
 @register("ipopt")
 class IpoptSolver(RobotSolver):
     """One robot's IPOPT MPC; see the module docstring.  It broadcasts its plan (T, nu)
-    with the std ``max(solvers.ipopt.broadcast_std, planner.min_std)`` x half-range (by
-    default the floor ``planner.min_std``)."""
+    with the std ``max(solvers.ipopt.broadcast_std, solvers.cem.min_std)`` x half-range (by
+    default the floor ``solvers.cem.min_std``)."""
 
     def __init__(self, config: Config, rng: np.random.Generator, *, ipopt_options: dict[str, Any] | None = None):
         super().__init__(config, rng)
@@ -94,7 +94,7 @@ class IpoptSolver(RobotSolver):
         self.options = tuple(sorted(opts.items()))
         self.horizon = config.planner.horizon
         self.restarts = int(settings.restarts)
-        self.broadcast_std = max(float(settings.broadcast_std), config.planner.min_std)
+        self.broadcast_std = max(float(settings.broadcast_std), config.solvers.cem.min_std)
         self.multipliers: np.ndarray | None = None  # of the bounds at the last solution (T*nu,)
         self.guess: np.ndarray | None = None
 
@@ -170,13 +170,13 @@ class IpoptSolver(RobotSolver):
                 str(st.get("return_status", "unknown")), bool(st.get("success", False)))
 
     def _restart_points(self) -> list[np.ndarray]:
-        """The ``restarts`` best of planner.samples draws from Dec-CEM's first distribution
-        N(neutral, planner.init_std x half-range), on the reference objective (teammates at
+        """The ``restarts`` best of solvers.cem.samples draws from Dec-CEM's first distribution
+        N(neutral, solvers.cem.init_std x half-range), on the reference objective (teammates at
         their broadcast means)."""
-        m, planner = self.model, self.config.planner
+        m, cem = self.model, self.config.solvers.cem
         mean = np.broadcast_to(m.neutral, (self.horizon, m.nu))
-        std = np.broadcast_to(planner.init_std * m.half_range, (self.horizon, m.nu))
-        S = clipped_gaussian(self.rng, mean, std, planner.samples, m.lower, m.upper)
+        std = np.broadcast_to(cem.init_std * m.half_range, (self.horizon, m.nu))
+        S = clipped_gaussian(self.rng, mean, std, cem.samples, m.lower, m.upper)
         objective = self.ctx.objective(self.robot)
         others = self.others or {}
         fixed = {o: np.asarray(others[o][0], float)[None] for o in objective.others}

@@ -3,7 +3,7 @@
 Per replanning step (paper Alg. 1, with a :class:`~solvers.base.RobotSolver` per robot):
 
 1. every robot's solver starts the step (CEM: ``N(0, init_std^2)``, or the shifted previous
-   mean when ``planner.warm_start``; gradient solvers warm-start from the shifted plan);
+   mean when ``solvers.cem.warm_start``; gradient solvers warm-start from the shifted plan);
 2. for each of ``planner.rounds`` rounds, every robot reads what the channel has
    delivered -- in the first round of a step, the teammates' final distributions of the
    previous step, shifted by one step -- improves its plan (``improve``) and broadcasts

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from escortopt import Config, PlanningContext, Team, environment
-from escortopt.params import Planner, Robot
+from escortopt.params import Cem, Planner, Robot, Solvers
 from escortopt.sensor import measure
 
 
@@ -80,8 +80,8 @@ def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_obj
     More than 20 objects come on a map scaled to keep the paper's object density, with
     the robots at the same place relative to the object region."""
     cfg = Config(method=method, escorts=escorts, seed=0,
-                 planner=Planner(samples=samples, elites=max(2, samples // 10), iterations=5, rounds=2,
-                                 horizon=horizon))
+                 planner=Planner(rounds=2, horizon=horizon),
+                 solvers=Solvers(cem=Cem(samples=samples, elites=max(2, samples // 10), iterations=5)))
     if pa is not None:
         cfg = cfg.replace(robots=replace(cfg.robots, pa=pa))
     cfg = scaled(cfg, n_objects)
@@ -162,7 +162,7 @@ def custom_robot() -> Robot | None:
 
 def pa_reward_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     score = ctx.objective(0).condition({})
-    U = np.random.default_rng(0).normal(0, 0.3, (ctx.config.planner.samples, ctx.config.planner.horizon, 1))
+    U = np.random.default_rng(0).normal(0, 0.3, (ctx.config.solvers.cem.samples, ctx.config.planner.horizon, 1))
     return _timed(lambda: score(U), repeats)
 
 
@@ -396,7 +396,7 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
         results["figures"][-1]["ratio_vs_step"] = statistics.median(own) / statistics.median(fast)
     # the target of a team at a third of Dec-CEM's time: Dec-CEM at its default K = 200
     # against the fast team of the samplers study, on the same problem
-    ctx200 = bench_context(samples=Planner().samples)
+    ctx200 = bench_context(samples=Cem().samples)
     default = step_seconds(ctx200, repeats)
     results["figures"].append(_row("dec_cem_step_k200", "ms", "the same step at Dec-CEM's default K=200",
                                    [1e3 * v for v in default]))

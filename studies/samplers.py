@@ -73,7 +73,7 @@ TUNING_SEED = 1
 """``base_seed`` of the tuning environments (``--tune``): not the Fig. 3 ones that judge."""
 TUNING_CELLS: dict[str, tuple[str, dict[str, Any]]] = {
     "cem": ("cem", {}),
-    "cem-fast": ("cem", {"planner.samples": 100, "planner.elites": 10, "planner.iterations": 2}),
+    "cem-fast": ("cem", {"solvers.cem.samples": 100, "solvers.cem.elites": 10, "solvers.cem.iterations": 2}),
     "icem-mean": ("icem", {"solvers.icem.action": "mean"}),
     "icem-mean-fast": ("icem", {"solvers.icem.action": "mean", "solvers.icem.samples": 100,
                                 "solvers.icem.iterations": 2}),
@@ -94,7 +94,7 @@ TUNING_CELLS: dict[str, tuple[str, dict[str, Any]]] = {
     "predictive-sampling-400x1-1round": ("predictive-sampling", {"solvers.predictive_sampling.samples": 400,
                                                                  "solvers.predictive_sampling.iterations": 1,
                                                                  "planner.rounds": 1}),
-    "cem-fast-1round": ("cem", {"planner.samples": 100, "planner.elites": 10, "planner.iterations": 3,
+    "cem-fast-1round": ("cem", {"solvers.cem.samples": 100, "solvers.cem.elites": 10, "solvers.cem.iterations": 3,
                                 "planner.rounds": 1}),
     # third round: one round (the teammates' joint samples are drawn once a step, the
     # escorts' largest fixed cost) and one iteration, between the second round's best two

@@ -51,7 +51,7 @@ BUDGETS: dict[str, tuple[int, ...]] = {
 }
 """The sampling planners at several budgets (samples per iteration; every other setting
 at its default): the regret-against-time curves.  200 is each one's default."""
-SAMPLES_FIELD = {"cem": "planner.samples", "icem": "solvers.icem.samples", "mppi": "solvers.mppi.samples",
+SAMPLES_FIELD = {"cem": "solvers.cem.samples", "icem": "solvers.icem.samples", "mppi": "solvers.mppi.samples",
                  "predictive-sampling": "solvers.predictive_sampling.samples"}
 CLOSED_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "centralised-ipopt")
 PER_ROLE = ("pa=ipopt,ea=cem", "pa=cem,ea=ipopt", "pa=cem+ipopt,ea=cem", "pa=cem,ea=cem+ipopt")
@@ -109,7 +109,8 @@ def with_samples(cfg: Config, solver: str, samples: int) -> Config:
     10% elites; iCEM's population stays at least twice its elites).  The budget and the
     elites change together: either alone could be invalid in between."""
     if solver == "cem":
-        return cfg.replace(planner=replace(cfg.planner, samples=samples, elites=max(2, samples // 10)))
+        cem = replace(cfg.solvers.cem, samples=samples, elites=max(2, samples // 10))
+        return cfg.replace(solvers=replace(cfg.solvers, cem=cem))
     if solver == "icem":
         icem = cfg.solvers.icem
         icem = replace(icem, samples=samples, elites=max(1, min(icem.elites, samples // 2)))
@@ -127,7 +128,8 @@ def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed
         ctx = replace(ctx, config=with_samples(ctx.config, solver, samples))
     cfg = ctx.config
     models = ctx.team.models
-    others = {o: (np.asarray(plan, float), np.broadcast_to(cfg.planner.min_std * models[o].half_range, np.shape(plan)))
+    floor = cfg.solvers.cem.min_std
+    others = {o: (np.asarray(plan, float), np.broadcast_to(floor * models[o].half_range, np.shape(plan)))
               for o, plan in problem["plans"].items()}
     s = make_solver(solver, cfg, np.random.default_rng(seed))
     t0 = time.perf_counter()

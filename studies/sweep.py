@@ -1,7 +1,7 @@
 """The sweep runner: a grid of runs, each with a stable key, executed in a pool.
 
 A :class:`Study` is a base configuration and a grid: methods x team sizes x environments
-x any other parameter (dotted names such as ``planner.samples``).  :meth:`Study.runs`
+x any other parameter (dotted names such as ``solvers.cem.samples``).  :meth:`Study.runs`
 expands it into :class:`RunSpec` s.  Each run's key is a hash of its FULL configuration
 (every parameter, the seed) and its solver, so the same run always has the same key, and
 two grid points that mean the same run (blind with any team size) collapse into one.
@@ -101,7 +101,7 @@ class RunSpec:
 
 @dataclass
 class Study:
-    """A grid of runs. ``axes`` maps a field ('method', 'escorts', 'planner.samples', ...,
+    """A grid of runs. ``axes`` maps a field ('method', 'escorts', 'solvers.cem.samples', ...,
     or 'solver') to its values; ``envs`` environments each; ``solver`` a name or a
     per-role mapping, used when 'solver' is not an axis; ``plain_seeds``: environment
     ``e`` has the seed ``base_seed + e``, not one drawn from ``SeedSequence([base_seed, e])``."""

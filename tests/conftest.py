@@ -2,13 +2,13 @@
 
 import pytest
 
-from escortopt.params import Config, Planner, Task
+from escortopt.params import Cem, Config, Planner, Solvers, Task
 
 
 def small_config(method: str = "se", escorts: int = 1, seed: int = 0, time_limit: float = 8.0, **kw) -> Config:
     """A tiny planner and a short time limit: an episode in well under a second."""
     return Config(method=method, escorts=escorts, seed=seed,
-                  planner=Planner(samples=40, elites=6, iterations=2, rounds=2, horizon=8),
+                  planner=Planner(rounds=2, horizon=8), solvers=Solvers(cem=Cem(samples=40, elites=6, iterations=2)),
                   task=Task(time_limit=time_limit), **kw)
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from escortopt import Belief, PlanningContext, Team, run_episode
 from escortopt.methods import BLIND, METHODS
-from escortopt.params import Config, Robot
+from escortopt.params import Cem, Config, Robot, Solvers
 from escortopt.simulation import OUTCOMES
 from solvers import CentralisedIpopt, DecentralisedTeam, ProcessTeam, make_solver
 from solvers.cem import GaussianCEM
@@ -76,7 +76,7 @@ def _smooth_bicycle_problem(T=6):
     are different models by design."""
     cfg = Config(method="blind", escorts=0, seed=0).replace(
         robots=replace(Config().robots, pa=Robot(model="bicycle", v_start=0.5, v_max=30.0)),
-        planner=replace(Config().planner, horizon=T, samples=2000, elites=100))
+        planner=replace(Config().planner, horizon=T), solvers=Solvers(cem=Cem(samples=2000, elites=100)))
     cfg = cfg.replace(scenario=replace(cfg.scenario, n_objects=0, goal=(60.0, 80.0)))
     team = Team.from_config(cfg)
     ctx = PlanningContext(cfg, team, team.starts, Belief(np.zeros((0, 2)), np.zeros(0)), (True,))

@@ -8,7 +8,7 @@ import pytest
 
 from studies.cli import main
 
-TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+TINY = ('[planner]\nrounds = 1\nhorizon = 6\n[solvers.cem]\nsamples = 30\nelites = 5\niterations = 2\n'
         '[task]\ntime_limit = 6.0\n')
 
 
@@ -27,7 +27,7 @@ def test_run_writes_episode_json_png_and_gif(tmp_path, tiny_config, capsys):
                 "planning_time_s", "information_gain", "record"):
         assert key in data
     assert (data["method"], data["escorts"], data["seed"]) == ("se", 2, 2)
-    assert data["parameters"]["planner"]["samples"] == 30
+    assert data["parameters"]["solvers"]["cem"]["samples"] == 30
     rec = data["record"]
     assert len(rec["true_objects"]) == 20
     assert len(rec["poses"]) == len(rec["controls"]) == len(rec["belief_mean"]) == len(rec["belief_var"])

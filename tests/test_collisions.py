@@ -4,14 +4,15 @@ and its measurement record."""
 import pytest
 
 from escortopt import Config
-from escortopt.params import Planner, Scenario, Sensor, Task
+from escortopt.params import Cem, Planner, Scenario, Sensor, Solvers, Task
 from studies import collisions
 from studies.cli import main
 from studies.store import ResultStore
 from studies.sweep import Study, run_one
 
 BASE = Config(method="se", escorts=1, scenario=Scenario(objects=((30.0, 50.0), (60.0, 30.0)), prior_variance=40.0),
-              planner=Planner(samples=30, elites=5, iterations=2, rounds=1, horizon=6), task=Task(time_limit=20.0))
+              planner=Planner(rounds=1, horizon=6),
+              solvers=Solvers(cem=Cem(samples=30, elites=5, iterations=2)), task=Task(time_limit=20.0))
 
 
 def _store(path, cfgs):

@@ -13,7 +13,7 @@ import pytest
 from escortopt import Belief, Config, PlanningContext, Team
 from escortopt.belief import visit_counts
 from escortopt.comms import Channel
-from escortopt.params import Comms, Planner, Scenario
+from escortopt.params import Cem, Comms, Planner, Scenario, Solvers
 from solvers import DecCEM
 
 A, B = (45.0, 72.0), (45.0, 28.0)
@@ -26,7 +26,7 @@ def DeafChannel(n_robots):
 
 def _covered(channel_factory, seed):
     cfg = Config(method="mi-ucb", escorts=2, seed=0, scenario=Scenario(objects=(A, B)),
-                 planner=Planner(samples=200, elites=20, iterations=5, rounds=2, horizon=10))
+                 planner=Planner(rounds=2, horizon=10), solvers=Solvers(cem=Cem(samples=200, elites=20, iterations=5)))
     team = Team.from_config(cfg)
     states = np.array([[10, 50, 0], [30, 88, 0], [30, 50, 0]], float)  # PA, escort 1, escort 2
     belief = Belief(mean=np.array([A, B]), info=np.array([1 / 25, 1 / 1.5]))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from escortopt import environment, run_episode
-from escortopt.params import METHODS, Config, Planner, Robot, Robots, Scenario, Task
+from escortopt.params import METHODS, Cem, Config, Planner, Robot, Robots, Scenario, Solvers, Task
 from solvers import DecCEM
 
 from .conftest import small_config
@@ -41,7 +41,7 @@ def test_one_short_episode_per_method(method):
 
 def test_pa_reaches_goal_with_no_objects():
     cfg = Config(method="blind", escorts=0, scenario=Scenario(n_objects=0),
-                 planner=Planner(samples=60, elites=8, iterations=3, rounds=1, horizon=10))
+                 planner=Planner(rounds=1, horizon=10), solvers=Solvers(cem=Cem(samples=60, elites=8, iterations=3)))
     r = run_episode(cfg, DecCEM())
     assert r.outcome == "reached"
     assert 38 <= r.time_to_goal <= 45  # 80 m at 2 m/s, less the 5 m goal radius
@@ -53,7 +53,7 @@ def test_collision_is_detected_along_the_step_not_only_at_samples():
     # 3 m from both ends of the step: the samples alone would miss it
     cfg = Config(method="blind", escorts=0, scenario=Scenario(objects=((13.0, 51.5),), prior_variance=1e6),
                  robots=Robots(pa=Robot(speed=6.0)),
-                 planner=Planner(samples=20, elites=4, iterations=1, rounds=1, horizon=3),
+                 planner=Planner(rounds=1, horizon=3), solvers=Solvers(cem=Cem(samples=20, elites=4, iterations=1)),
                  task=Task(time_limit=3))
     r = run_episode(cfg, DecCEM())
     assert r.outcome == "collided"

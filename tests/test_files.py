@@ -19,7 +19,7 @@ from studies.store import ResultStore
 
 from . import sweep_helpers
 
-TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+TINY = ('[planner]\nrounds = 1\nhorizon = 6\n[solvers.cem]\nsamples = 30\nelites = 5\niterations = 2\n'
         '[task]\ntime_limit = 6.0\n')
 FIG3 = ["study", "fig3", "--envs", "1", "--escorts", "1", "--methods", "blind,se", "--quiet", "--workers", "1"]
 

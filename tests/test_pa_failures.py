@@ -6,7 +6,7 @@ import json
 import numpy as np
 
 from escortopt import Config
-from escortopt.params import Planner, Scenario, Sensor, Task
+from escortopt.params import Cem, Planner, Scenario, Sensor, Solvers, Task
 from studies import pa_failures
 from studies.cli import main
 from studies.store import ResultStore
@@ -17,7 +17,8 @@ from studies.sweep import run_key, run_one
 # prior (std 6.3 m): the PA drives into the first on its prior belief
 BLIND_SPOT = Config(method="se", escorts=2, seed=7,
                     scenario=Scenario(objects=((70.0, 15.0), (30.0, 50.0)), prior_variance=40.0),
-                    sensor=Sensor(range=0.1), planner=Planner(samples=30, elites=5, iterations=2, rounds=1, horizon=6),
+                    sensor=Sensor(range=0.1), planner=Planner(rounds=1, horizon=6),
+                    solvers=Solvers(cem=Cem(samples=30, elites=5, iterations=2)),
                     task=Task(time_limit=20.0))
 
 
@@ -84,7 +85,7 @@ def test_a_plan_through_the_hit_objects_mean_is_a_symmetric_point():
 
 def test_the_command_runs_every_cell_and_writes_its_tables(tmp_path, capsys):
     config = tmp_path / "tiny.toml"
-    config.write_text('[planner]\nsamples = 20\nelites = 4\niterations = 1\nrounds = 1\nhorizon = 5\n'
+    config.write_text('[planner]\nrounds = 1\nhorizon = 5\n[solvers.cem]\nsamples = 20\nelites = 4\niterations = 1\n'
                       '[task]\ntime_limit = 3.0\n')
     out = tmp_path / "paf"
     assert main(["study", "pa-failures", "--envs", "2", "--config", str(config), "--out", str(out), "--quiet"]) == 0
@@ -107,7 +108,7 @@ def test_broadcast_spreads_are_what_each_pa_solver_sends():
 
     rows = {r["pa_solver"]: r for r in pa_failures.broadcast_spreads(Config(planner=Planner(horizon=8)), envs=2)}
     assert set(rows) == set(pa_failures.SPREAD_SOLVERS)
-    assert rows["ipopt"]["round_1"] == rows["ipopt"]["round_2"] == Config().planner.min_std  # the floor
+    assert rows["ipopt"]["round_1"] == rows["ipopt"]["round_2"] == Config().solvers.cem.min_std  # the floor
     assert rows["mppi"]["round_1"] == Config().solvers.mppi.noise  # its noise, every round
     # a CEM's spread shrinks from round to round, below its initial std
-    assert Config().planner.init_std > rows["cem"]["round_1"] > rows["cem"]["round_2"] > rows["ipopt"]["round_1"]
+    assert Config().solvers.cem.init_std > rows["cem"]["round_1"] > rows["cem"]["round_2"] > rows["ipopt"]["round_1"]

@@ -8,6 +8,7 @@ import casadi as ca
 import pytest
 
 from escortopt.params import (
+    Cem,
     CmaEs,
     Config,
     ConfigError,
@@ -60,10 +61,10 @@ from escortopt.params import (
     (lambda: Task(time_limit=0.0), "task.time_limit"),
     (lambda: Planner(horizon=0), "planner.horizon"),
     (lambda: Planner(horizon=2.5), "planner.horizon"),
-    (lambda: Planner(samples=10, elites=20), "planner.elites"),
+    (lambda: Cem(samples=10, elites=20), "solvers.cem.elites"),
     (lambda: Planner(estimator="mc"), "planner.estimator"),
-    (lambda: Planner(action="best"), "planner.action"),
-    (lambda: Planner(warm_start="yes"), "planner.warm_start"),
+    (lambda: Cem(action="best"), "solvers.cem.action"),
+    (lambda: Cem(warm_start="yes"), "solvers.cem.warm_start"),
     (lambda: Config(method="greedy"), "method"),
     (lambda: Config(method="se", escorts=0), "escorts"),
     (lambda: Config(method="blind", escorts=2), "escorts"),
@@ -89,7 +90,7 @@ def test_toml_overrides_any_field(tmp_path):
                     '[scenario]\nobjects = [[30.0, 40.0], [50.5, 60.0]]\n[sensor]\nrange = 12.5\n')
     cfg = load_config(path, seed=4)
     assert (cfg.method, cfg.escorts, cfg.seed) == ("mi-ucb", 3, 4)
-    assert cfg.planner.samples == 64 and cfg.sensor.range == 12.5
+    assert cfg.solvers.cem.samples == 64 and cfg.sensor.range == 12.5
     assert cfg.scenario.objects == ((30.0, 40.0), (50.5, 60.0)) and cfg.scenario.n_objects == 2
 
 
@@ -114,7 +115,7 @@ def test_printed_toml_documents_every_field_and_loads_back(tmp_path):
     from escortopt.params import Planner, Scenario, field_docs, to_toml
 
     cfg = Config(method="mi-ucb", escorts=3, seed=9, scenario=Scenario(objects=((30.0, 40.0),)),
-                 planner=Planner(samples=64, elites=8, warm_start=True))
+                 planner=Planner(), solvers=Solvers(cem=Cem(samples=64, elites=8, warm_start=True)))
     path = tmp_path / "c.toml"
     path.write_text(to_toml(cfg))
     assert load_config(path) == cfg
@@ -169,7 +170,7 @@ def test_a_legacy_config_is_the_new_default():
     # the stds stay the same in rad/s: 0.3 rad/s of +-0.3 rad/s is the whole half-range
     cfg = Config.from_dict({**LEGACY, "dynamics": {**LEGACY["dynamics"], "u_max": 0.3, "ea_speed": 5.0}})
     assert (cfg.robots.pa.u_max, cfg.robots.ea.u_max, cfg.robots.ea.speed) == (0.3, 0.3, 5.0)
-    assert cfg.planner.init_std == pytest.approx(1.0) and cfg.planner.min_std == pytest.approx(0.01 / 0.3)
+    assert cfg.solvers.cem.init_std == pytest.approx(1.0) and cfg.solvers.cem.min_std == pytest.approx(0.01 / 0.3)
     assert cfg.robots.pa.model == cfg.robots.ea.model == "unicycle"
 
 
@@ -187,8 +188,8 @@ def test_a_legacy_toml_file_loads_as_the_new_default(tmp_path):
     ({"dynamics": {"u_max": True}}, ("dynamics.u_max", "robots.pa.u_max")),
     ({"dynamics": {"pa_speed": None}}, ("dynamics.pa_speed", "robots.pa.speed")),
     ({"dynamics": {"ea_speed": -1.0}}, ("dynamics.ea_speed", "robots.ea.speed")),
-    ({"dynamics": {"u_max": 0.6}, "planner": {"init_std": None}}, ("planner.init_std",)),
-    ({"dynamics": {"u_max": 0.6}, "planner": {"min_std": "0.01"}}, ("planner.min_std",)),
+    ({"dynamics": {"u_max": 0.6}, "planner": {"init_std": None}}, ("solvers.cem.init_std",)),
+    ({"dynamics": {"u_max": 0.6}, "planner": {"min_std": "0.01"}}, ("solvers.cem.min_std",)),
     ({"dynamics": {"pa_speed": 2.0}, "planner": 5}, ("planner",)),
     ({"dynamics": {"pa_speed": 2.0}, "robots": 5}, ("robots",)),
     ({"dynamics": {"pa_speed": 2.0}, "robots": {"pa": 5}}, ("robots.pa",)),
@@ -249,8 +250,9 @@ def test_printed_config_round_trips_through_tomllib(tmp_path, capsys):
                                         control_lower=(-2.0, -0.8), control_upper=(1.0, 0.8), start_extra=(3.0,),
                                         max_speed=4.5, speed_index=3, state_lower=(-1e9, -1e9, -1e9, 0.0),
                                         state_upper=(1e9, 1e9, 1e9, 4.5), substeps=12)),
-                 planner=Planner(samples=64, elites=8, init_std=0.4, min_std=0.02),
-                 solvers=Solvers(ipopt=Ipopt(max_iter=7, centralised_max_iter=9, tol=1e-6, sharpness=3.0,
+                 planner=Planner(),
+                 solvers=Solvers(cem=Cem(samples=64, elites=8, init_std=0.4, min_std=0.02),
+                                 ipopt=Ipopt(max_iter=7, centralised_max_iter=9, tol=1e-6, sharpness=3.0,
                                              warm_start=True),
                                  scp=Scp(max_iter=9, sharpness=1.5, model="first", mu=1e-4, rho_init=0.25,
                                          rho_min=1e-4, rho_max=1.5, step_tol=1e-5, pred_tol=1e-8, qp_solver="OSQP"),
@@ -288,3 +290,44 @@ def test_icem_broadcast_floor_is_checked():
 
     with pytest.raises(ConfigError, match=r"solvers\.icem\.broadcast_std"):
         Icem(broadcast_std=-0.5)
+
+
+def test_cem_settings_in_planner_are_read_as_solvers_cem(tmp_path):
+    """Before [solvers.cem] existed, Dec-CEM's settings were in [planner]: such a config (a
+    user's file, every stored record) still reads, each field moved unchanged."""
+    old = {"planner": {"samples": 64, "elites": 8, "iterations": 3, "init_std": 0.4, "min_std": 0.02,
+                       "warm_start": True, "action": "sample", "horizon": 12, "rounds": 1}}
+    new = {"planner": {"horizon": 12, "rounds": 1},
+           "solvers": {"cem": {"samples": 64, "elites": 8, "iterations": 3, "init_std": 0.4, "min_std": 0.02,
+                               "warm_start": True, "action": "sample"}}}
+    assert Config.from_dict(old) == Config.from_dict(new)
+    assert Config.from_dict(old).to_dict() == Config.from_dict(new).to_dict()
+    assert "samples" not in Config().to_dict()["planner"] and Config().to_dict()["solvers"]["cem"]["samples"] == 200
+    # a bad value is named where it lives now; the same field in both places is refused
+    with pytest.raises(ConfigError, match=r"^solvers\.cem\.elites must"):
+        Config.from_dict({"planner": {"samples": 10, "elites": 20}})
+    with pytest.raises(ConfigError, match=r"planner\.samples moved to solvers\.cem"):
+        Config.from_dict({"planner": {"samples": 10}, "solvers": {"cem": {"samples": 20}}})
+    path = tmp_path / "old.toml"
+    path.write_text("[planner]\nsamples = 64\nelites = 8\n[solvers.ipopt]\nmax_iter = 7\n")
+    cfg = load_config(path)
+    assert (cfg.solvers.cem.samples, cfg.solvers.cem.elites, cfg.solvers.ipopt.max_iter) == (64, 8, 7)
+
+
+def test_a_stored_record_of_before_the_split_reads_and_keeps_its_key():
+    """A committed Fig. 4 record (written with Dec-CEM's settings in [planner]) reads as the
+    same run and gets the key a new spec of it has."""
+    import json
+    from pathlib import Path
+
+    from studies.store import current_key
+
+    line = (Path(__file__).resolve().parents[1] / "paper_figs/results/fig4/results.jsonl").open().readline()
+    record = json.loads(line)
+    assert "samples" in record["config"]["planner"]
+    cfg = Config.from_dict(record["config"])
+    assert cfg.solvers.cem.samples == record["config"]["planner"]["samples"]
+    assert cfg.planner.horizon == record["config"]["planner"]["horizon"]
+    from studies.sweep import run_key
+
+    assert current_key(record) == run_key(cfg.to_dict(), record["solver"], "episode" in record)

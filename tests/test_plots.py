@@ -13,7 +13,7 @@ from matplotlib.patches import Circle
 from PIL import Image
 
 from escortopt import Config, run_episode
-from escortopt.params import Planner, Task
+from escortopt.params import Cem, Planner, Solvers, Task
 from solvers import DecCEM
 from studies import plots
 
@@ -21,7 +21,7 @@ from studies import plots
 @pytest.fixture(scope="module")
 def episode() -> dict:
     cfg = Config(method="se", escorts=1, seed=0, task=Task(time_limit=10),
-                 planner=Planner(samples=20, elites=5, iterations=1, rounds=1, horizon=5))
+                 planner=Planner(rounds=1, horizon=5), solvers=Solvers(cem=Cem(samples=20, elites=5, iterations=1)))
     # through JSON, as the plots only ever see episode.json
     return json.loads(json.dumps(run_episode(cfg, DecCEM()).to_dict()))
 

@@ -7,14 +7,15 @@ from importlib import metadata
 
 import numpy as np
 
-from escortopt.params import Config, Planner, Task
+from escortopt.params import Cem, Config, Planner, Solvers, Task
 from escortopt.provenance import version_differences, versions
 
 
 def tiny_spec() -> dict:
     from studies.sweep import Study
 
-    base = Config(planner=Planner(samples=20, elites=4, iterations=1, rounds=1, horizon=4), task=Task(time_limit=3))
+    base = Config(planner=Planner(rounds=1, horizon=4),
+                  solvers=Solvers(cem=Cem(samples=20, elites=4, iterations=1)), task=Task(time_limit=3))
     return Study("provenance", base, axes={"method": ["se"], "escorts": [1]}, envs=1).runs()[0].to_dict()
 
 

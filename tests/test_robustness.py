@@ -41,6 +41,7 @@ from escortopt import satisfaction as sat
 from escortopt.belief import Belief
 from escortopt.params import (
     METHODS,
+    Cem,
     Config,
     ConfigError,
     Dynamics,
@@ -49,6 +50,7 @@ from escortopt.params import (
     Robots,
     Scenario,
     Sensor,
+    Solvers,
     Task,
     load_config,
 )
@@ -157,17 +159,17 @@ def valid_specs(draw):
                 collision_radius=draw(logfloat(1e-3, 1e3, 2.0)), goal_radius=draw(logfloat(1e-3, 1e3, 5.0)),
                 time_limit=dt * draw(st.sampled_from((0.01, 1.0, 2.0, 3.0))))
     samples = draw(st.integers(2, 16))
-    planner = dict(horizon=draw(st.one_of(st.integers(1, 6), st.integers(1, 30))), samples=samples,
-                   elites=draw(st.integers(2, samples)), iterations=draw(st.integers(1, 3)),
-                   # fractions of each control's half-range (the defaults 0.5 and 1/60)
-                   rounds=draw(st.integers(1, 2)), init_std=draw(logfloat(1e-3, 1.0, 0.3, 0.5)),
-                   min_std=draw(logfloat(1e-4, 0.1, 0.01, 0.01 / 0.6)), warm_start=draw(st.booleans()),
-                   action=draw(st.sampled_from(P.ACTIONS)), estimator=draw(st.sampled_from(P.ESTIMATORS)),
-                   quadrature_points=draw(st.integers(1, 6)), backend=draw(st.sampled_from(P.BACKENDS)))
+    planner = dict(horizon=draw(st.one_of(st.integers(1, 6), st.integers(1, 30))), rounds=draw(st.integers(1, 2)),
+                   estimator=draw(st.sampled_from(P.ESTIMATORS)), quadrature_points=draw(st.integers(1, 6)),
+                   backend=draw(st.sampled_from(P.BACKENDS)))
+    cem = dict(samples=samples, elites=draw(st.integers(2, samples)), iterations=draw(st.integers(1, 3)),
+               # fractions of each control's half-range (the defaults 0.5 and 1/60)
+               init_std=draw(logfloat(1e-3, 1.0, 0.3, 0.5)), min_std=draw(logfloat(1e-4, 0.1, 0.01, 0.01 / 0.6)),
+               warm_start=draw(st.booleans()), action=draw(st.sampled_from(P.ACTIONS)))
     method = draw(st.sampled_from(METHODS))
     escorts = 0 if method == "blind" else draw(st.integers(1, 3))
     return dict(method=method, escorts=escorts, seed=draw(st.integers(0, 2**63 - 1)), scenario=scenario,
-                dynamics=dynamics, robots=robots, sensor=sensor, task=task, planner=planner)
+                dynamics=dynamics, robots=robots, sensor=sensor, task=task, planner=planner, solvers={"cem": cem})
 
 
 @st.composite
@@ -190,7 +192,7 @@ POSITIVE_BAD = [0, 0.0, -1.0, -1e-300, NAN, INF, -INF, "1.0", None, True, [1.0]]
 def bad_values(path: str, spec: dict) -> list:
     """Values of field ``path`` that are invalid whatever the other (valid) fields are."""
     M = spec["scenario"]["map_size"]
-    samples = spec["planner"]["samples"]
+    samples = spec["solvers"]["cem"]["samples"]
     method = spec["method"]
     table = {
         "scenario.map_size": POSITIVE_BAD,
@@ -215,14 +217,14 @@ def bad_values(path: str, spec: dict) -> list:
         "task.goal_radius": POSITIVE_BAD,
         "task.time_limit": [0.0, -1.0, 1.0000001e6, NAN, INF, "3", None],
         "planner.horizon": [0, -1, 1001, 2.0, "5", None, True],
-        "planner.samples": [1, 0, -8, 2.5, 8.0, "8", None],
-        "planner.elites": [1, samples + 1, 2.0, "2", None],
-        "planner.iterations": [0, -1, 1.5, None, True],
+        "solvers.cem.samples": [1, 0, -8, 2.5, 8.0, "8", None],
+        "solvers.cem.elites": [1, samples + 1, 2.0, "2", None],
+        "solvers.cem.iterations": [0, -1, 1.5, None, True],
         "planner.rounds": [0, 10_001, 1.0, None],
-        "planner.init_std": POSITIVE_BAD,
-        "planner.min_std": POSITIVE_BAD,
-        "planner.warm_start": ["yes", 1, 0, None, "false"],
-        "planner.action": ["best", "MEAN", None, 1],
+        "solvers.cem.init_std": POSITIVE_BAD,
+        "solvers.cem.min_std": POSITIVE_BAD,
+        "solvers.cem.warm_start": ["yes", 1, 0, None, "false"],
+        "solvers.cem.action": ["best", "MEAN", None, 1],
         "planner.estimator": ["mc", "Closed", None, 0],
         "planner.quadrature_points": [0, 41, 2.0, None],
         "planner.backend": ["cuda", "NUMBA", None, 1],
@@ -252,9 +254,9 @@ BAD_FIELDS = ("scenario.map_size scenario.n_objects scenario.object_region scena
               "scenario.goal scenario.start_heading scenario.n_principals scenario.principal_spacing "
               "scenario.prior_variance dynamics.dt "
               "sensor.range sensor.noise_std task.p_obstacle task.object_radius task.reach_scale "
-              "task.collision_radius task.goal_radius task.time_limit planner.horizon planner.samples "
-              "planner.elites planner.iterations planner.rounds planner.init_std planner.min_std "
-              "planner.warm_start planner.action planner.estimator planner.quadrature_points "
+              "task.collision_radius task.goal_radius task.time_limit planner.horizon solvers.cem.samples "
+              "solvers.cem.elites solvers.cem.iterations planner.rounds solvers.cem.init_std solvers.cem.min_std "
+              "solvers.cem.warm_start solvers.cem.action planner.estimator planner.quadrature_points "
               "planner.backend method escorts seed").split() + [
     f"robots.{role}.{name}" for role in ROLES
     for name in ("model", "speed", "u_max", "l_f", "l_r", "delta_max", "a_min", "a_max", "v_max", "v_start",
@@ -293,6 +295,8 @@ def build_direct(spec: dict) -> Config:
     sections["robots"] = Robots(**{role: dataclasses.replace(getattr(Robots(), role),
                                                              **{k: _as_tuples(v) for k, v in fields.items()})
                                    for role, fields in roles.items()})
+    sections["solvers"] = Solvers(**{name: cls(**spec.get("solvers", {}).get(name, {}))
+                                     for name, cls in (("cem", Cem),)})
     return Config(method=spec["method"], escorts=spec["escorts"], seed=spec["seed"], **sections)
 
 
@@ -325,6 +329,7 @@ def toml_text(spec: dict) -> str | None:
         lines.append(f"{key} = {lit}")
     tables = [(name, spec.get(name, {})) for name in SECTIONS if name != "robots"]
     tables += [(f"robots.{role}", fields) for role, fields in spec.get("robots", {}).items()]
+    tables += [(f"solvers.{name}", fields) for name, fields in spec.get("solvers", {}).items()]
     for name, fields in tables:
         lines.append(f"[{name}]")
         for key, value in fields.items():
@@ -390,15 +395,16 @@ def test_the_spec_builders_agree_and_corrupted_fields_are_caught_on_every_path()
             "dynamics": {"dt": 0.5}, "robots": {"pa": {"model": "bicycle", "v_max": 3.0, "v_start": 1.0},
                                                 "ea": {"speed": 5.0, "u_max": 0.4}},
             "sensor": {"range": 12.5}, "task": {"p_obstacle": 0.0, "time_limit": 1.5},
-            "planner": {"samples": 8, "elites": 2, "horizon": 3, "backend": "numpy"}}
+            "planner": {"horizon": 3, "backend": "numpy"},
+            "solvers": {"cem": {"samples": 8, "elites": 2}}}
     configs = [build(spec, how) for how in ("direct", "dict", "toml")]
     assert configs[0] == configs[1] == configs[2]
     assert configs[0].scenario.objects == ((10.0, 50.0), (90.0, 50.0)) and configs[0].task.time_limit == 1.5
     assert configs[0].robots.pa == Robot(model="bicycle", v_max=3.0, v_start=1.0)
     assert configs[0].robots.ea == Robot(speed=5.0, u_max=0.4, v_max=4.0, v_start=4.0)  # the escorts' defaults kept
-    spec["planner"]["samples"] = 1
+    spec["solvers"]["cem"]["samples"] = 1
     for how in ("direct", "dict", "toml"):
-        with pytest.raises(ConfigError, match=r"^planner\.samples must"):
+        with pytest.raises(ConfigError, match=r"^solvers\.cem\.samples must"):
             build(spec, how)
 
 
@@ -469,10 +475,11 @@ def test_rewards_are_finite_and_backends_agree_at_extreme_variances(var, estimat
             assert np.abs(r_np).max() > 1e-3, method
 
 
-def _short(method="blind", escorts=0, *, planner=None, task=None, dynamics=None, robots=None, **scenario):
+def _short(method="blind", escorts=0, *, planner=None, cem=None, task=None, dynamics=None, robots=None, **scenario):
     return Config(method=method, escorts=escorts,
                   scenario=Scenario(**scenario), dynamics=dynamics or Dynamics(), robots=robots or Robots(),
-                  planner=planner or Planner(samples=12, elites=3, iterations=2, rounds=1, horizon=4),
+                  planner=planner or Planner(rounds=1, horizon=4),
+                  solvers=Solvers(cem=cem or Cem(samples=12, elites=3, iterations=2)),
                   task=task or Task(time_limit=3.0))
 
 
@@ -546,8 +553,9 @@ def test_zero_escorts_with_an_escort_method_is_a_config_error_naming_escorts(met
 @pytest.mark.parametrize("estimator", P.ESTIMATORS)
 @pytest.mark.parametrize("method", ESCORT_METHODS)
 def test_escort_method_with_no_objects_runs_with_zero_escort_rewards(method, estimator, backend):
-    planner = Planner(samples=10, elites=3, iterations=2, rounds=2, horizon=5, estimator=estimator, backend=backend)
-    r = run_clean(_short(method, 2, planner=planner, n_objects=0, n_principals=2))
+    planner = Planner(rounds=2, horizon=5, estimator=estimator, backend=backend)
+    r = run_clean(_short(method, 2, planner=planner, cem=Cem(samples=10, elites=3, iterations=2), n_objects=0,
+                         n_principals=2))
     assert r.outcome in ("timeout", "reached") and len(r.times) >= 1
     assert r.objects.shape == (0, 2) and sum(r.n_measurements) == 0 and r.information_gain == 0.0
     for step in r.plan_stats:
@@ -578,22 +586,26 @@ def _rejected_or_clean(make, fields: tuple[str, ...]):
 
 
 NEAR = ((15.0, 52.0), (30.0, 50.0))  # an object within the escorts' 10 m range at the start
-TINY = Planner(samples=8, elites=2, iterations=1, rounds=1, horizon=3)
+TINY = Planner(rounds=1, horizon=3)
+TINY_CEM = Solvers(cem=Cem(samples=8, elites=2, iterations=1))
 
 
 def test_regression_huge_sensor_range_overflows():
     _rejected_or_clean(lambda: Config(method="se", escorts=1, sensor=Sensor(range=1e155), planner=TINY,
+                                      solvers=TINY_CEM,
                                       scenario=Scenario(n_objects=0), task=Task(time_limit=2.0)), ("sensor.range",))
 
 
 def test_regression_tiny_sensor_noise_overflows_the_belief_update():
     _rejected_or_clean(lambda: Config(method="se", escorts=1, sensor=Sensor(noise_std=1e-160), planner=TINY,
+                                      solvers=TINY_CEM,
                                       scenario=Scenario(objects=NEAR), task=Task(time_limit=2.0)),
                        ("sensor.noise_std",))
 
 
 def test_regression_small_sensor_noise_gives_nan_belief():
     _rejected_or_clean(lambda: Config(method="se", escorts=1, sensor=Sensor(noise_std=1e-154), planner=TINY,
+                                      solvers=TINY_CEM,
                                       scenario=Scenario(objects=NEAR), task=Task(time_limit=2.0)),
                        ("sensor.noise_std",))
 
@@ -608,7 +620,7 @@ def _stop(step, n_steps):
 
 def test_regression_tiny_dt_overflows_the_step_count():
     try:
-        cfg = Config(method="blind", escorts=0, dynamics=Dynamics(dt=1e-307), planner=TINY)
+        cfg = Config(method="blind", escorts=0, dynamics=Dynamics(dt=1e-307), planner=TINY, solvers=TINY_CEM)
     except ConfigError as exc:
         assert field_of(str(exc)) in ("dynamics.dt", "task.time_limit"), str(exc)
         return
@@ -617,16 +629,19 @@ def test_regression_tiny_dt_overflows_the_step_count():
 
 
 def test_regression_subnormal_prior_variance_gives_nan_information_gain():
-    _rejected_or_clean(lambda: Config(method="blind", escorts=0, planner=TINY, task=Task(time_limit=2.0),
+    _rejected_or_clean(lambda: Config(method="blind", escorts=0, planner=TINY,
+                                      solvers=TINY_CEM, task=Task(time_limit=2.0),
                                       scenario=Scenario(prior_variance=1e-310)), ("scenario.prior_variance",))
 
 
 def test_regression_huge_speed_gives_infinite_poses():
-    _rejected_or_clean(lambda: Config(method="blind", escorts=0, planner=TINY, task=Task(time_limit=20.0),
+    _rejected_or_clean(lambda: Config(method="blind", escorts=0, planner=TINY,
+                                      solvers=TINY_CEM, task=Task(time_limit=20.0),
                                       dynamics=Dynamics(dt=10.0), robots=Robots(pa=Robot(speed=1e308))),
                        ("robots.pa.speed", "dynamics.dt"))
     # and the bicycle's top speed and acceleration
-    _rejected_or_clean(lambda: Config(method="blind", escorts=0, planner=TINY, task=Task(time_limit=20.0),
+    _rejected_or_clean(lambda: Config(method="blind", escorts=0, planner=TINY,
+                                      solvers=TINY_CEM, task=Task(time_limit=20.0),
                                       dynamics=Dynamics(dt=10.0),
                                       robots=Robots(pa=Robot(model="bicycle", a_max=1e308, v_max=1e308,
                                                              v_start=1e308))),
@@ -651,31 +666,34 @@ def test_regression_huge_integer_raises_overflow_error():
 
 
 def test_regression_section_of_the_wrong_type_is_accepted():
-    _rejected_or_clean(lambda: Config(method="blind", escorts=0, planner=TINY, task=Task(time_limit=2.0),
+    _rejected_or_clean(lambda: Config(method="blind", escorts=0, planner=TINY,
+                                      solvers=TINY_CEM, task=Task(time_limit=2.0),
                                       scenario={"n_objects": 3}), ("scenario",))
 
 
 def test_regression_huge_sensor_noise_gives_nan_belief():
     _rejected_or_clean(lambda: Config(method="se", escorts=1, sensor=Sensor(noise_std=1.7e308), planner=TINY,
+                                      solvers=TINY_CEM,
                                       scenario=Scenario(objects=NEAR), task=Task(time_limit=2.0)),
                        ("sensor.noise_std",))
 
 
 def test_regression_huge_prior_variance_overflows_information_gain():
-    _rejected_or_clean(lambda: Config(method="se", escorts=1, planner=TINY, task=Task(time_limit=2.0),
+    _rejected_or_clean(lambda: Config(method="se", escorts=1, planner=TINY, solvers=TINY_CEM, task=Task(time_limit=2.0),
                                       scenario=Scenario(objects=NEAR, prior_variance=1e308)),
                        ("scenario.prior_variance",))
 
 
 def test_regression_huge_cem_std_gives_infinite_final_std():
     _rejected_or_clean(lambda: Config(method="blind", escorts=0, task=Task(time_limit=2.0),
-                                      planner=Planner(samples=8, elites=2, iterations=1, rounds=1, horizon=3,
-                                                      init_std=1.7e308, min_std=1.7e308)),
-                       ("planner.init_std", "planner.min_std"))
+                                      planner=Planner(rounds=1, horizon=3),
+                                      solvers=Solvers(cem=Cem(samples=8, elites=2, iterations=1, init_std=1.7e308,
+                                                              min_std=1.7e308))),
+                       ("solvers.cem.init_std", "solvers.cem.min_std"))
 
 
 def _tiny(backend="numba", estimator="closed"):
-    return Planner(samples=8, elites=2, iterations=1, rounds=1, horizon=3, backend=backend, estimator=estimator)
+    return Planner(rounds=1, horizon=3, backend=backend, estimator=estimator)
 
 
 @pytest.mark.parametrize("case, make", [
@@ -693,5 +711,6 @@ def _tiny(backend="numba", estimator="closed"):
         "noise_std-1e-160"])
 def test_regression_extreme_lengths_make_the_solvers_fail_silently(case, make):
     def build():
-        return Config(**{"method": "se", "escorts": 1, "scenario": Scenario(objects=((60.0, 60.0),)), **make()})
+        return Config(**{"method": "se", "escorts": 1, "scenario": Scenario(objects=((60.0, 60.0),)),
+                         "solvers": TINY_CEM, **make()})
     _rejected_or_clean(build, ("task.reach_scale", "task.object_radius", "sensor.noise_std"))

@@ -10,7 +10,7 @@ from studies.cli import main
 from studies.store import ResultStore
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ('[planner]\nsamples = 20\nelites = 4\niterations = 1\nrounds = 1\nhorizon = 5\n'
+TINY = ('[planner]\nrounds = 1\nhorizon = 5\n[solvers.cem]\nsamples = 20\nelites = 4\niterations = 1\n'
         '[task]\ntime_limit = 3.0\n'
         '[solvers.icem]\nsamples = 20\nelites = 4\niterations = 2\n'
         '[solvers.mppi]\nsamples = 20\niterations = 1\n'

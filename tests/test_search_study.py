@@ -3,7 +3,7 @@
 from studies import cli, search
 from studies.store import ResultStore
 
-TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+TINY = ('[planner]\nrounds = 1\nhorizon = 6\n[solvers.cem]\nsamples = 30\nelites = 5\niterations = 2\n'
         '[task]\ntime_limit = 4.0\n')
 
 

@@ -53,7 +53,7 @@ def test_the_command_line_module_holds_no_study():
     assert not (ROOT / "studies" / "study_cli.py").exists()
 
 
-TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+TINY = ('[planner]\nrounds = 1\nhorizon = 6\n[solvers.cem]\nsamples = 30\nelites = 5\niterations = 2\n'
         '[task]\ntime_limit = 5.0\n')
 
 

@@ -11,15 +11,16 @@ from pathlib import Path
 
 import pytest
 
-from escortopt.params import Config, Planner, Task
+from escortopt.params import Cem, Config, Planner, Solvers, Task
 from studies.fig3 import fig3_study, summarise
 from studies.store import ResultStore
 from studies.sweep import Study, env_seed, execute
 
 from . import sweep_helpers
 
-TINY = Config(planner=Planner(samples=30, elites=5, iterations=2, rounds=1, horizon=6), task=Task(time_limit=6))
-TINY_TOML = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+TINY = Config(planner=Planner(rounds=1, horizon=6),
+              solvers=Solvers(cem=Cem(samples=30, elites=5, iterations=2)), task=Task(time_limit=6))
+TINY_TOML = ('[planner]\nrounds = 1\nhorizon = 6\n[solvers.cem]\nsamples = 30\nelites = 5\niterations = 2\n'
              '[task]\ntime_limit = 8.0\n')
 DETERMINISTIC = ("key", "status", "tags", "seed", "outcome", "time_to_goal", "min_clearance", "information_gain",
                  "steps", "solver_failures")
@@ -36,7 +37,8 @@ def tiny_study(envs=2, methods=("blind", "se"), escorts=(1,)):
 def test_keys_are_stable_and_depend_on_every_parameter():
     a = {s.key for s in tiny_study().runs()}
     assert a == {s.key for s in tiny_study().runs()}
-    other = Config(planner=Planner(samples=31, elites=5, iterations=2, rounds=1, horizon=6), task=Task(time_limit=6))
+    other = Config(planner=Planner(rounds=1, horizon=6),
+                   solvers=Solvers(cem=Cem(samples=31, elites=5, iterations=2)), task=Task(time_limit=6))
     assert a.isdisjoint({s.key for s in fig3_study(other, envs=2, escorts=(1,), methods=("blind", "se")).runs()})
     # the key is a pure function of the run: known value guards against accidental change
     spec = tiny_study(envs=1, methods=("blind",)).runs()[0]
@@ -54,9 +56,9 @@ def test_blind_runs_once_per_environment_and_environments_do_not_depend_on_metho
 
 
 def test_any_parameter_can_be_a_grid_axis():
-    study = Study("grid", TINY, axes={"method": ["se"], "escorts": [1], "planner.samples": [30, 40]}, envs=2)
+    study = Study("grid", TINY, axes={"method": ["se"], "escorts": [1], "solvers.cem.samples": [30, 40]}, envs=2)
     runs = study.runs()
-    assert sorted(r.config["planner"]["samples"] for r in runs) == [30, 30, 40, 40]
+    assert sorted(r.config["solvers"]["cem"]["samples"] for r in runs) == [30, 30, 40, 40]
     # a table inside a section: section.table.field
     study = Study("grid", TINY, axes={"method": ["se"], "escorts": [1], "robots.pa.model": ["unicycle", "bicycle"]},
                   envs=2)
@@ -253,11 +255,11 @@ def test_with_samples_sets_each_samplers_budget_and_keeps_it_valid(solver, sampl
     from studies.solvers import with_samples
 
     cfg = with_samples(Config(), solver, samples)
-    got = {"cem": cfg.planner.samples, "icem": cfg.solvers.icem.samples, "mppi": cfg.solvers.mppi.samples,
+    got = {"cem": cfg.solvers.cem.samples, "icem": cfg.solvers.icem.samples, "mppi": cfg.solvers.mppi.samples,
            "predictive-sampling": cfg.solvers.predictive_sampling.samples}[solver]
     assert got == samples
     if solver == "cem":
-        assert cfg.planner.elites == max(2, samples // 10)
+        assert cfg.solvers.cem.elites == max(2, samples // 10)
     if solver == "icem":
         assert 2 * cfg.solvers.icem.elites <= samples
 

@@ -12,7 +12,7 @@ from studies.rerun import compare
 from studies.store import ResultStore, current_key
 from studies.sweep import run_key, set_field
 
-TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+TINY = ('[planner]\nrounds = 1\nhorizon = 6\n[solvers.cem]\nsamples = 30\nelites = 5\niterations = 2\n'
         '[task]\ntime_limit = 5.0\n')
 
 
