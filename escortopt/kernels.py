@@ -75,7 +75,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .methods import escort_method
+from .methods import escort_method, not_implemented
 from .prediction import _GL_W, _GL_X, CUT_STD, PHI_LO, PHI_SCALE, PHI_TABLE, predicted_info
 
 PRUNE_Z = 40.0
@@ -807,18 +807,41 @@ def _pairs_delta(XT, YT, boxes, mean, pi, pk, info_new, terms_base, p_obstacle, 
             out[a, pk[m]] += new[m] - terms_base[a, pi[m], pk[m]]
 
 
+MI_UCB_CODE, SI_CODE, SE_CODE = 0, 1, 2
+"""The kernel codes of the methods the compiled rewards implement: literals here, not read
+from :mod:`escortopt.methods` (numba's cache would not see a change there); a test checks
+them against the methods' codes.  Every fused kernel branches on each and raises for any
+other code."""
+
+KERNEL_CODES = {"mi-ucb": MI_UCB_CODE, "si": SI_CODE, "se": SE_CODE}
+"""The escort methods the compiled rewards implement, with their codes."""
+
+
+def kernel_code(method: str) -> int:
+    """The kernel code of escort method ``method``; a ValueError for a method the compiled
+    rewards do not implement."""
+    m = escort_method(method)
+    if KERNEL_CODES.get(m.name) != m.code:
+        raise not_implemented(m.name, "compiled", KERNEL_CODES)
+    return m.code
+
+
 @njit(cache=True)
 def _method_reward(method, lp, lp_cur):
-    """SI (method 1) or SE (2) per sample (K,) from the PA samples' predicted and current
-    log avoid (A, K), summed over the PAs."""
+    """SI (SI_CODE) or SE (SE_CODE) per sample (K,) from the PA samples' predicted and
+    current log avoid (A, K), summed over the PAs; any other code raises."""
     K = lp.shape[1]
     out = np.zeros(K)
-    for a in range(lp.shape[0]):
-        for k in range(K):
-            if method == 1:
+    if method == SI_CODE:
+        for a in range(lp.shape[0]):
+            for k in range(K):
                 out[k] += math.exp(lp[a, k]) - math.exp(lp_cur[a, k])
-            else:
+    elif method == SE_CODE:
+        for a in range(lp.shape[0]):
+            for k in range(K):
                 out[k] += _entropy_from_log(lp_cur[a, k]) - _entropy_from_log(lp[a, k])
+    else:
+        raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
     return out
 
 
@@ -847,8 +870,10 @@ def _escort_reward(method, OX, OY, mean, sensing_range, w, info, base_info, XT, 
     information gain it brings), terms_base (A, N, K) its terms, lp_cur (A, K) the current
     log avoid."""
     K = OX.shape[1]
+    if method != MI_UCB_CODE and method != SI_CODE and method != SE_CODE:
+        raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
     counts = _visit_counts(OX, OY, mean, sensing_range, blocks)
-    if method == 0:
+    if method == MI_UCB_CODE:
         out = lp_base[0].copy()
         for i in range(counts.shape[0]):
             for k in range(K):
@@ -1030,6 +1055,8 @@ def _detection_reward(method, OX, OY, mean, std, sensing_range, p_D, gx, gw, w, 
     base_det (N, K); the pairs the own plan sees get the information 1 / E[v'] and their
     PA terms recomputed; the rest keep base_info (N, K) and terms_base (A, N, K)."""
     N, K = base_info.shape
+    if method != MI_UCB_CODE and method != SI_CODE and method != SE_CODE:
+        raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
     lm, det = base_lm.copy(), base_det.copy()
     seen = np.zeros((N, K), np.bool_)
     _escort_looks_k(OX, OY, mean, std, sensing_range, p_D, gx, gw, lm, det, seen)
@@ -1038,7 +1065,7 @@ def _detection_reward(method, OX, OY, mean, std, sensing_range, p_D, gx, gw, w, 
     info_new = np.empty(M)
     for m in range(M):
         info_new[m] = predicted_info_k(info[pi[m]], lm[pi[m], pk[m]], det[pi[m], pk[m]], w, max_looks)
-    if method == 0:
+    if method == MI_UCB_CODE:
         out = lp_base[0].copy()
         for m in range(M):
             out[pk[m]] += math.log(info_new[m] / base_info[pi[m], pk[m]])
@@ -1079,7 +1106,7 @@ class EscortKernel:
 
     def __init__(self, method, mean, info, pa_P, other_counts, sensing_range, noise_std, p_obstacle, r_obj,
                  reach=None):
-        self.method = escort_method(method).code
+        self.method = kernel_code(method)
         mean, info = np.asarray(mean, dtype=float), np.asarray(info, dtype=float)
         self.range, self.w = float(sensing_range), float(noise_std) ** -2
         self.p_obstacle, self.r_obj = float(p_obstacle), float(r_obj)
@@ -1105,7 +1132,7 @@ class EscortKernel:
         PX, PY = _planes(pa_P)
         self.XT, self.YT = np.ascontiguousarray(PX.transpose(0, 2, 1)), np.ascontiguousarray(PY.transpose(0, 2, 1))
         self.boxes = _sample_boxes(PX, PY)
-        if self.method == 0:
+        if self.method == MI_UCB_CODE:
             self.terms_base, self.lp_cur = np.zeros((0, 0, 0)), np.zeros((0, 0))
             gain = np.log(self.base_info / self.info[:, None]).sum(0) + np.log(base_far / info[far, None]).sum(0)
             self.lp_base = gain[None, :]
@@ -1138,7 +1165,7 @@ class DetectionKernel(EscortKernel):
 
     def __init__(self, method, mean, info, std, pa_P, others_lm, others_det, sensing_range, noise_std, p_D,
                  max_looks, p_obstacle, r_obj, reach=None):
-        self.method = escort_method(method).code
+        self.method = kernel_code(method)
         mean, info, std = (np.asarray(x, dtype=float) for x in (mean, info, std))
         self.range, self.w, self.noise_std = float(sensing_range), float(noise_std) ** -2, float(noise_std)
         self.p_D, self.max_looks = float(p_D), float(max_looks)

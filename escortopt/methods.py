@@ -2,8 +2,10 @@
 
 Every other module (the rewards, the compiled kernels, the symbolic rewards, the CLI, the
 studies and the figures) takes the names, the kernels' dispatch codes, what a method's
-reward depends on and how figures label it from here.  ``docs/adding-a-method.md`` lists
-the places a new method touches.
+reward depends on and how figures label it from here.  ``docs/extending.md`` ("A new
+escort method") lists the places a new method touches: every form of the reward
+dispatches on the names (or kernel codes) below exhaustively, and raises
+:func:`not_implemented` for a method it has no formula for.
 """
 
 from __future__ import annotations
@@ -35,12 +37,15 @@ class EscortMethod:
     description: str
 
 
+MI_UCB, SI, SE = "mi-ucb", "si", "se"
+"""The paper's three escort methods, by name."""
+
 ESCORT_METHODS: dict[str, EscortMethod] = {m.name: m for m in (
-    EscortMethod("mi-ucb", 0, False, "MI-UCB", "#b0b0b0",
+    EscortMethod(MI_UCB, 0, False, "MI-UCB", "#b0b0b0",
                  "information gain: sum_i log(info'_i / info_i)"),
-    EscortMethod("si", 1, True, "SI", "#d62728",
+    EscortMethod(SI, 1, True, "SI", "#d62728",
                  "satisfaction improvement: P_avoid(predicted) - P_avoid(current), summed over the PAs"),
-    EscortMethod("se", 2, True, "SE", "#2ca02c",
+    EscortMethod(SE, 2, True, "SE", "#2ca02c",
                  "satisfaction entropy reduction: h(P_avoid(current)) - h(P_avoid(predicted)), summed over the PAs"),
 )}
 """The escort rewards by name (the paper's three)."""
@@ -64,3 +69,9 @@ def escort_method(name: str) -> EscortMethod:
 def needs_principals(method: str) -> bool:
     """Whether an escort's reward under ``method`` depends on the PAs' planned trajectories."""
     return method in ESCORT_METHODS and ESCORT_METHODS[method].satisfaction
+
+
+def not_implemented(method: str, form: str, implemented) -> ValueError:
+    """The error of a reward form (``form``: 'numpy', 'compiled', 'CasADi') asked for an
+    escort method it has no formula for; ``implemented``: the methods it has."""
+    return ValueError(f"escort method {method!r} has no {form} reward; the {form} rewards are {tuple(implemented)}")

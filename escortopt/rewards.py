@@ -22,7 +22,7 @@ import numpy as np
 from . import kernels, prediction
 from . import satisfaction as sat
 from .belief import Belief, visit_counts
-from .methods import escort_method
+from .methods import MI_UCB, SE, SI, escort_method, not_implemented
 
 
 def binary_entropy_from_log(log_p: np.ndarray) -> np.ndarray:
@@ -57,14 +57,50 @@ def escort_reward(method: str, pa_P: np.ndarray, belief: Belief, info_pred: np.n
     pa_P: (K, A, T, 2) PA trajectory samples (A principals); info_pred: (K, N) predicted
     information.  Returns (K,).
     """
-    if not escort_method(method).satisfaction:  # MI-UCB
-        return np.log(info_pred / belief.info).sum(-1)
+    if not escort_method(method).satisfaction:
+        return information_reward(method)(belief.info, info_pred)
+    term = satisfaction_term(method)
     lp_cur = sat.log_avoid(pa_P, belief.mean, belief.variance, p_obstacle, r_obj, estimator, points)
     lp_pred = sat.log_avoid(pa_P, belief.mean, 1.0 / info_pred[:, None, :], p_obstacle, r_obj,
                             estimator, points)
-    if method == "si":
-        return (np.exp(lp_pred) - np.exp(lp_cur)).sum(-1)
-    return (binary_entropy_from_log(lp_cur) - binary_entropy_from_log(lp_pred)).sum(-1)
+    return (term(lp_pred) - term(lp_cur)).sum(-1)
+
+
+def _neg_entropy(log_p: np.ndarray) -> np.ndarray:
+    return -binary_entropy_from_log(log_p)
+
+
+_SATISFACTION_TERMS = {SI: np.exp, SE: _neg_entropy}
+"""The numpy satisfaction rewards: a method's reward is the sum over the PAs of
+``term(log P_avoid | predicted) - term(log P_avoid | current)`` (SI: P_avoid; SE: minus the
+binary entropy h(P_avoid))."""
+
+
+def satisfaction_term(method: str):
+    """The per-PA term (log P_avoid (...) -> (...)) of satisfaction method ``method``; a
+    ValueError for a method with no numpy satisfaction reward."""
+    name = escort_method(method).name
+    if name not in _SATISFACTION_TERMS:
+        raise not_implemented(name, "numpy satisfaction", _SATISFACTION_TERMS)
+    return _SATISFACTION_TERMS[name]
+
+
+def _mi_ucb(info: np.ndarray, info_pred: np.ndarray) -> np.ndarray:
+    return np.log(info_pred / info).sum(-1)
+
+
+_INFORMATION_REWARDS = {MI_UCB: _mi_ucb}
+"""The numpy information rewards (no PAs): ``f(info (N,), info_pred (..., N)) -> (...)``
+(MI-UCB: ``sum_i log(info'_i / info_i)``)."""
+
+
+def information_reward(method: str):
+    """The reward ``f(info, info_pred)`` of information method ``method``; a ValueError for
+    a method with no numpy information reward."""
+    name = escort_method(method).name
+    if name not in _INFORMATION_REWARDS:
+        raise not_implemented(name, "numpy information", _INFORMATION_REWARDS)
+    return _INFORMATION_REWARDS[name]
 
 
 class _Avoid:
@@ -159,6 +195,9 @@ class EscortScorer:
                  estimator: str = "closed", points: int = 6, backend: str = "numpy", reach=None,
                  prediction: str = "mean", detection_probability: float = 1.0, max_looks: float | None = None):
         satisfaction = escort_method(method).satisfaction
+        # the method's numpy formula, looked up once (a ValueError for one it has none for)
+        self.term = satisfaction_term(method) if satisfaction else None
+        self.information = None if satisfaction else information_reward(method)
         self.method, self.belief = method, belief
         self.range, self.w, self.noise_std = sensing_range, noise_std**-2, noise_std
         fast = backend == "numba"
@@ -183,8 +222,7 @@ class EscortScorer:
         elif satisfaction:
             self.avoid = (_ClosedNumpy(pa_P, belief, p_obstacle, r_obj) if estimator == "closed"
                           else (_ExactKernel if fast else _ExactNumpy)(pa_P, belief, p_obstacle, r_obj, points))
-            self.h_cur = binary_entropy_from_log(self.avoid.lp_cur)
-            self.p_cur = np.exp(self.avoid.lp_cur)
+            self.term_cur = self.term(self.avoid.lp_cur)
 
     def predicted_info(self, own_P: np.ndarray) -> np.ndarray:
         """(K, N) information after the others' and these own planned poses."""
@@ -199,9 +237,6 @@ class EscortScorer:
         if self.kernel is not None:
             return self.kernel(own_P)
         info_pred = self.predicted_info(own_P)
-        if self.avoid is None:  # MI-UCB
-            return np.log(info_pred / self.belief.info).sum(-1)
-        lp_pred = self.avoid.predicted(info_pred)
-        if self.method == "si":
-            return (np.exp(lp_pred) - self.p_cur).sum(-1)
-        return (self.h_cur - binary_entropy_from_log(lp_pred)).sum(-1)
+        if self.avoid is None:
+            return self.information(self.belief.info, info_pred)
+        return (self.term(self.avoid.predicted(info_pred)) - self.term_cur).sum(-1)

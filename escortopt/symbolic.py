@@ -59,7 +59,7 @@ import casadi as ca
 import numpy as np
 
 from . import prediction as _pred
-from .methods import escort_method
+from .methods import MI_UCB, SE, SI, escort_method, not_implemented
 from .satisfaction import gauss_hermite_2d
 
 __all__ = [
@@ -573,6 +573,7 @@ def escort_reward_expr(method: str, P_E, X_A, mean, info, R_S, sigma, P_O, r_O, 
     (2, T) matrices, concatenated) or ``'detection'`` (:func:`detection_info_expr`: ``P_E``
     must be the list of per-escort matrices, each escort its own corridor; ``p_D``,
     ``max_looks`` and ``form`` as there; indicator and sharpness unused)."""
+    _check_method(method)
     if prediction == "detection":
         info_pred = detection_info_expr(P_E, mean, info, R_S, sigma, p_D, max_looks, form)
     elif prediction == "mean":
@@ -581,14 +582,37 @@ def escort_reward_expr(method: str, P_E, X_A, mean, info, R_S, sigma, P_O, r_O, 
         info_pred = _predicted_info_expr(P_E, mean, info, R_S, sigma, sharpness, indicator)
     else:
         raise ValueError(f"prediction must be 'mean' or 'detection', got {prediction!r}")
-    if not escort_method(method).satisfaction:  # MI-UCB
-        return ca.sum1(ca.log(info_pred / info))
+    if not escort_method(method).satisfaction:
+        return _information_expr(method, info, info_pred)
     total = ca.SX(0)
     for X in X_A:
         lp_cur = _log_avoid_expr(X, mean, 1 / info, P_O, r_O)
         lp_pred = _log_avoid_expr(X, mean, 1 / info_pred, P_O, r_O)
-        total += ca.exp(lp_pred) - ca.exp(lp_cur) if method == "si" else _entropy_expr(lp_cur) - _entropy_expr(lp_pred)
+        total += _satisfaction_expr(method, lp_cur, lp_pred)
     return total
+
+
+def _check_method(method: str) -> None:
+    """A ValueError, before any graph is built, for a method with no CasADi reward."""
+    name = escort_method(method).name
+    if name not in (MI_UCB, SI, SE):
+        raise not_implemented(name, "CasADi", (MI_UCB, SI, SE))
+
+
+def _information_expr(method, info, info_pred):
+    """The reward of an information method (no PAs): MI-UCB, sum_i log(info'_i / info_i)."""
+    if method == MI_UCB:
+        return ca.sum1(ca.log(info_pred / info))
+    raise not_implemented(method, "CasADi information", (MI_UCB,))
+
+
+def _satisfaction_expr(method, lp_cur, lp_pred):
+    """One PA's satisfaction reward from its current and predicted log P_avoid: SI or SE."""
+    if method == SI:
+        return ca.exp(lp_pred) - ca.exp(lp_cur)
+    if method == SE:
+        return _entropy_expr(lp_cur) - _entropy_expr(lp_pred)
+    raise not_implemented(method, "CasADi satisfaction", (SI, SE))
 
 
 def pa_reward_expr(X, mean, variance, goal, P_O, r_O, r_D, estimator="closed", points=6):
@@ -612,7 +636,7 @@ def mi_ucb_reward(T: int, N: int, B: int, indicator: str = "hard") -> ca.Functio
     s = _escort_syms(T, N, B)
     k = SX.sym("sharpness")
     info_pred = _escort_info_pred(s, T, B, indicator, k)
-    reward = ca.sum1(ca.log(info_pred / s["info"]))
+    reward = _information_expr(MI_UCB, s["info"], info_pred)
     names = [*list(s), "sharpness"]
     return ca.Function("mi_ucb_reward", [*s.values(), k], [reward], names, ["reward"])
 
@@ -623,10 +647,7 @@ def _satisfaction_reward(name, T, N, B, indicator):
     info_pred = _escort_info_pred(s, T, B, indicator, k)
     lp_cur = _log_avoid_expr(XA, s["mean"], 1 / s["info"], p_o, r_o)
     lp_pred = _log_avoid_expr(XA, s["mean"], 1 / info_pred, p_o, r_o)
-    if name == "si_reward":
-        reward = ca.exp(lp_pred) - ca.exp(lp_cur)
-    else:
-        reward = _entropy_expr(lp_cur) - _entropy_expr(lp_pred)
+    reward = _satisfaction_expr({"si_reward": SI, "se_reward": SE}[name], lp_cur, lp_pred)
     names = ["X_A", *s, "P_O", "r_O", "sharpness"]
     return ca.Function(name, [XA, *s.values(), p_o, r_o, k], [reward], names, ["reward"])
 

@@ -1,0 +1,125 @@
+"""Every escort-method dispatch is exhaustive: a method (or kernel code) that a form does
+not implement raises a ValueError naming it, in numpy, numba and CasADi, instead of being
+scored as another method (SE for a satisfaction method, MI-UCB for any other)."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from escortopt import kernels, methods, rewards, symbolic
+from escortopt.belief import Belief
+from escortopt.methods import EscortMethod
+
+TOY_SAT = EscortMethod("toy", 3, True, "toy", "#000000", "a satisfaction method no form implements")
+TOY_INFO = EscortMethod("toy-info", 4, False, "toy-info", "#000000", "an information method no form implements")
+
+
+@pytest.fixture
+def toys(monkeypatch):
+    """Two methods named in methods.py but given no reward formula anywhere."""
+    monkeypatch.setitem(methods.ESCORT_METHODS, TOY_SAT.name, TOY_SAT)
+    monkeypatch.setitem(methods.ESCORT_METHODS, TOY_INFO.name, TOY_INFO)
+
+
+def _scene(K=70, A=1, T=6, N=9, seed=0):
+    rng = np.random.default_rng(seed)
+    mean = rng.uniform(0, 40, (N, 2))
+    belief = Belief(mean=mean, info=np.full(N, 0.5))
+    pa_P = rng.uniform(0, 40, (K, A, T, 2))
+    own = rng.uniform(0, 40, (K, T, 2))
+    counts = rng.integers(0, 2, (K, N)).astype(float)
+    return belief, pa_P, own, counts
+
+
+@pytest.mark.parametrize("name", [TOY_SAT.name, TOY_INFO.name])
+def test_numpy_reference_reward_rejects_a_method_it_does_not_implement(toys, name):
+    belief, pa_P, _own, counts = _scene()
+    with pytest.raises(ValueError, match=name):
+        rewards.escort_reward(name, pa_P, belief, belief.info + counts, 0.95, 3.0)
+
+
+@pytest.mark.parametrize("name", [TOY_SAT.name, TOY_INFO.name])
+@pytest.mark.parametrize("backend, estimator", [("numpy", "closed"), ("numpy", "exact"), ("numba", "closed"),
+                                                ("numba", "exact")])
+def test_escort_scorer_rejects_a_method_no_backend_implements(toys, name, backend, estimator):
+    belief, pa_P, own, counts = _scene()
+    with pytest.raises(ValueError, match=name):
+        rewards.EscortScorer(name, belief, pa_P, counts, 10.0, 0.8, 0.95, 3.0, estimator, 3, backend=backend)(own)
+
+
+@pytest.mark.parametrize("name", [TOY_SAT.name, TOY_INFO.name])
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_detection_aware_scorer_rejects_a_method_no_backend_implements(toys, name, backend):
+    belief, pa_P, own, counts = _scene()
+    looks = (np.zeros_like(counts), np.zeros_like(counts))
+    with pytest.raises(ValueError, match=name):
+        rewards.EscortScorer(name, belief, pa_P, looks, 10.0, 0.8, 0.95, 3.0, backend=backend,
+                             prediction="detection", max_looks=12.0)(own)
+
+
+@pytest.mark.parametrize("code", [3, -1])
+def test_compiled_reduction_rejects_an_unknown_code(code):
+    lp = -np.abs(np.random.default_rng(1).normal(size=(2, 5)))
+    with pytest.raises(ValueError, match="escort method code"):
+        kernels._method_reward(code, lp, lp - 0.1)
+
+
+@pytest.mark.parametrize("kind", ["mean", "detection"])
+@pytest.mark.parametrize("code", [3, 4])
+def test_compiled_escort_kernels_reject_an_unknown_code(kind, code):
+    """The fused kernels themselves (not only their Python constructors) branch on every
+    code they know and raise for any other: a code that slipped past the validation is
+    never scored as SE or MI-UCB."""
+    belief, pa_P, own, counts = _scene()
+    if kind == "mean":
+        kernel = kernels.EscortKernel("se", belief.mean, belief.info, pa_P, counts, 10.0, 0.8, 0.95, 3.0)
+    else:
+        std = np.sqrt(1.0 / belief.info)
+        z = np.zeros_like(counts).T
+        kernel = kernels.DetectionKernel("se", belief.mean, belief.info, std, pa_P, z, z, 10.0, 0.8, 1.0, 12.0,
+                                         0.95, 3.0)
+    kernel.method = code
+    with pytest.raises(ValueError, match="escort method code"):
+        kernel(own)
+
+
+@pytest.mark.parametrize("name", [TOY_SAT.name, TOY_INFO.name])
+def test_compiled_kernel_constructors_reject_a_method_they_do_not_implement(toys, name):
+    belief, pa_P, _own, counts = _scene()
+    with pytest.raises(ValueError, match=name):
+        kernels.EscortKernel(name, belief.mean, belief.info, pa_P, counts, 10.0, 0.8, 0.95, 3.0)
+
+
+@pytest.mark.parametrize("name", [TOY_SAT.name, TOY_INFO.name])
+@pytest.mark.parametrize("prediction", ["mean", "detection"])
+def test_symbolic_reward_rejects_a_method_it_does_not_implement(toys, name, prediction):
+    rng = np.random.default_rng(2)
+    PE = [ca.DM(rng.uniform(0, 40, (2, 4)))]
+    XA = [ca.DM(rng.uniform(0, 40, (2, 4)))]
+    mean, info = ca.DM(rng.uniform(0, 40, (2, 3))), ca.DM(np.full(3, 0.5))
+    with pytest.raises(ValueError, match=name):
+        symbolic.escort_reward_expr(name, PE if prediction == "detection" else PE[0], XA, mean, info, 10.0, 0.8,
+                                    0.95, 3.0, 5.0, prediction=prediction, p_D=1.0, max_looks=4)
+
+
+@pytest.mark.parametrize("name", ["se", "si", "mi-ucb"])
+def test_every_paper_method_is_implemented_by_every_form(name):
+    belief, pa_P, own, counts = _scene()
+    ref = rewards.escort_reward(name, pa_P, belief, belief.info + 0.8**-2 * (counts + 0), 0.95, 3.0)
+    assert np.all(np.isfinite(ref))
+    for backend in ("numpy", "numba"):
+        got = rewards.EscortScorer(name, belief, pa_P, counts, 10.0, 0.8, 0.95, 3.0, backend=backend)(own)
+        assert np.all(np.isfinite(got))
+
+
+def test_unknown_method_names_are_rejected_naming_the_allowed_ones():
+    with pytest.raises(ValueError, match=r"'mi-ucb', 'si', 'se'.*'bogus'"):
+        methods.escort_method("bogus")
+
+
+def test_kernel_codes_are_the_methods_codes():
+    """The compiled kernels keep the codes as literals of their own file (numba's cache
+    tracks no other file): they must be methods.py's."""
+    assert kernels.KERNEL_CODES == {name: m.code for name, m in methods.ESCORT_METHODS.items()}
+    assert (kernels.MI_UCB_CODE, kernels.SI_CODE, kernels.SE_CODE) == tuple(
+        methods.ESCORT_METHODS[n].code for n in (methods.MI_UCB, methods.SI, methods.SE))
