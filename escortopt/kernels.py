@@ -76,7 +76,7 @@ import numpy as np
 from numba import njit
 
 from .methods import escort_method, not_implemented
-from .prediction import _GL_W, _GL_X, CUT_STD, PHI_LO, PHI_SCALE, PHI_TABLE, predicted_info
+from . import prediction
 
 PRUNE_Z = 40.0
 """Avoid terms whose exponent is below -PRUNE_Z are skipped (each < 4.3e-18)."""
@@ -888,22 +888,25 @@ def _escort_reward(method, OX, OY, mean, sensing_range, w, info, base_info, XT, 
 # --- the detection-aware prediction, compiled (escortopt.prediction is its numpy reference) ---
 
 @njit(cache=True)
-def _phi_k(x):
-    t = (min(max(x, PHI_LO), -PHI_LO) - PHI_LO) * PHI_SCALE
-    i = min(int(t), PHI_TABLE.shape[0] - 2)
+def _phi_k(x, rule):
+    """The normal cdf by linear interpolation in rule.phi_table (rule: a prediction.LookRule)."""
+    table, lo = rule.phi_table, rule.phi_lo
+    t = (min(max(x, lo), -lo) - lo) * rule.phi_scale
+    i = min(int(t), table.shape[0] - 2)
     f = t - i
-    return PHI_TABLE[i] + f * (PHI_TABLE[i + 1] - PHI_TABLE[i])
+    return table[i] + f * (table[i + 1] - table[i])
 
 
 @njit(cache=True)
-def _mass_k(lo, hi):
-    return _phi_k(hi) - _phi_k(lo)
+def _mass_k(lo, hi, rule):
+    return _phi_k(hi, rule) - _phi_k(lo, rule)
 
 
 @njit(cache=True)
-def _geometry_k(R, gx, gw):
+def _geometry_k(R, rule):
     """The quadratures' nodes for range R: half-disc along nodes, their half chords and
     weights; chord nodes and weights times the chord (6 each)."""
+    gx, gw = rule.gl_x, rule.gl_w
     n = gx.shape[0]
     al, half, wa, xc, wc = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     for g in range(n):
@@ -916,11 +919,11 @@ def _geometry_k(R, gx, gw):
 
 
 @njit(cache=True)
-def _half_disc_k(a, p, s, sign, al, half, wa):
+def _half_disc_k(a, p, s, sign, al, half, wa, rule):
     out = 0.0
     for g in range(al.shape[0]):
         z = (sign * al[g] - a) / s
-        out += wa[g] * math.exp(-0.5 * z * z) * _mass_k((-half[g] - p) / s, (half[g] - p) / s)
+        out += wa[g] * math.exp(-0.5 * z * z) * _mass_k((-half[g] - p) / s, (half[g] - p) / s, rule)
     return out / s
 
 
@@ -961,7 +964,7 @@ def _segments_k(X, Y):
 
 
 @njit(cache=True)
-def _corridor_k(X, Y, ux, uy, ln, arc, k, mx, my, s, R, geo):
+def _corridor_k(X, Y, ux, uy, ln, arc, k, mx, my, s, R, geo, rule):
     """(P_geom, looks) of object (mx, my, std s) for sample k of the planes X, Y (T, K)."""
     T = X.shape[0]
     if T == 1:
@@ -981,41 +984,42 @@ def _corridor_k(X, Y, ux, uy, ln, arc, k, mx, my, s, R, geo):
         dist, spacing = math.sqrt(best), L / (T - 1)
         if (bt >= ln[bj, k] and bj < T - 2) or (bt <= 0.0 and bj > 0):  # an interior vertex (see corridor)
             a, p = arc[bj, k] + bt, dist
-    cut = R + 8.0 * s  # CUT_STD
+    cut = R + rule.cut_std * s
     if dist > cut:
         return 0.0, 0.0
-    across = _mass_k((-R - p) / s, (R - p) / s)
-    along = _mass_k(-a / s, (L - a) / s)
+    across = _mass_k((-R - p) / s, (R - p) / s, rule)
+    along = _mass_k(-a / s, (L - a) / s, rule)
     pg = along * across
     # a half disc farther than the cut from the mean holds nothing (its end pose is its centre)
     # and one the mean is CAP_STD std ahead of (behind, at the far end) holds below 1e-9
     al, half, wa, xc, wc = geo
-    if math.hypot(mx - X[0, k], my - Y[0, k]) <= cut and a < 6.0 * s:
-        pg += _half_disc_k(a, p, s, -1.0, al, half, wa)
-    if math.hypot(mx - X[T - 1, k], my - Y[T - 1, k]) <= cut and a - L > -6.0 * s:
-        pg += _half_disc_k(a - L, p, s, 1.0, al, half, wa)
+    if math.hypot(mx - X[0, k], my - Y[0, k]) <= cut and a < rule.cap_std * s:
+        pg += _half_disc_k(a, p, s, -1.0, al, half, wa, rule)
+    if math.hypot(mx - X[T - 1, k], my - Y[T - 1, k]) <= cut and a - L > -rule.cap_std * s:
+        pg += _half_disc_k(a - L, p, s, 1.0, al, half, wa, rule)
     pg = min(pg, 1.0)
     looks = along * _chord_mean_k(p, s, xc, wc) / spacing if spacing > 0.0 else 0.0
     return pg, min(max(looks, pg), T * pg)
 
 
 @njit(cache=True)
-def _escort_looks_k(X, Y, mean, std, R, p_D, gx, gw, log_miss, detections, seen):
+def _escort_looks_k(X, Y, mean, std, R, p_D, rule, log_miss, detections, seen):
     """Add one escort's terms (planes X, Y (T, K)) to log_miss and detections (N, K), in
-    place; seen (N, K) is set where the escort's term is not zero."""
+    place; seen (N, K) is set where the escort's term is not zero.  rule: the estimator's
+    constants (a prediction.LookRule)."""
     K = X.shape[1]
     lq = math.log1p(-p_D) if p_D < 1.0 else 0.0
     ux, uy, ln, arc, box = _segments_k(X, Y)
-    geo = _geometry_k(R, gx, gw)
+    geo = _geometry_k(R, rule)
     for i in range(mean.shape[0]):
         mx, my, s = mean[i, 0], mean[i, 1], std[i]
-        cut = R + 8.0 * s
+        cut = R + rule.cut_std * s
         for k in range(K):
             dx = max(box[k, 0] - mx, 0.0, mx - box[k, 1])
             dy = max(box[k, 2] - my, 0.0, my - box[k, 3])
             if dx * dx + dy * dy > cut * cut:
                 continue
-            pg, looks = _corridor_k(X, Y, ux, uy, ln, arc, k, mx, my, s, R, geo)
+            pg, looks = _corridor_k(X, Y, ux, uy, ln, arc, k, mx, my, s, R, geo, rule)
             if pg <= 0.0:
                 continue
             pe = pg
@@ -1032,7 +1036,7 @@ def looks_kernel(P: np.ndarray, mean: np.ndarray, std: np.ndarray, R: float, p_D
     N, K = len(mean), X.shape[1]
     log_miss, det = np.zeros((N, K)), np.zeros((N, K))
     _escort_looks_k(X, Y, np.ascontiguousarray(mean, dtype=float), np.ascontiguousarray(std, dtype=float),
-                    float(R), float(p_D), _GL_X, _GL_W, log_miss, det, np.zeros((N, K), np.bool_))
+                    float(R), float(p_D), prediction.look_rule(), log_miss, det, np.zeros((N, K), np.bool_))
     return log_miss, det
 
 
@@ -1048,7 +1052,7 @@ def predicted_info_k(info, log_miss, detections, w, max_looks):
 
 
 @njit(cache=True)
-def _detection_reward(method, OX, OY, mean, std, sensing_range, p_D, gx, gw, w, max_looks, info, base_lm, base_det,
+def _detection_reward(method, OX, OY, mean, std, sensing_range, p_D, rule, w, max_looks, info, base_lm, base_det,
                       base_info, XT, YT, boxes, terms_base, lp_cur, lp_base, p_obstacle, r_obj, chunk):
     """The escort reward (K,) with the detection-aware prediction: own positions (planes
     OX, OY (T, K)) add their terms (escortopt.prediction) to the others' sums base_lm,
@@ -1059,7 +1063,7 @@ def _detection_reward(method, OX, OY, mean, std, sensing_range, p_D, gx, gw, w, 
         raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
     lm, det = base_lm.copy(), base_det.copy()
     seen = np.zeros((N, K), np.bool_)
-    _escort_looks_k(OX, OY, mean, std, sensing_range, p_D, gx, gw, lm, det, seen)
+    _escort_looks_k(OX, OY, mean, std, sensing_range, p_D, rule, lm, det, seen)
     pi, pk = _pairs_where(seen)
     M = pi.shape[0]
     info_new = np.empty(M)
@@ -1169,17 +1173,18 @@ class DetectionKernel(EscortKernel):
         mean, info, std = (np.asarray(x, dtype=float) for x in (mean, info, std))
         self.range, self.w, self.noise_std = float(sensing_range), float(noise_std) ** -2, float(noise_std)
         self.p_D, self.max_looks = float(p_D), float(max_looks)
+        self.rule = prediction.look_rule()
         self.p_obstacle, self.r_obj = float(p_obstacle), float(r_obj)
         K = pa_P.shape[0]
         self.blocks, self.chunk = _blocks(K), _chunk(p_obstacle)
         if reach is None:
             near = np.ones(len(info), dtype=bool)
         else:
-            limit = (reach[2] + self.range + CUT_STD * std) * (1 + 1e-9) + 1e-9
+            limit = (reach[2] + self.range + self.rule.cut_std * std) * (1 + 1e-9) + 1e-9
             near = np.hypot(mean[:, 0] - reach[0], mean[:, 1] - reach[1]) < limit
         far = ~near
         lm, det = np.asarray(others_lm, dtype=float), np.asarray(others_det, dtype=float)  # (N, K)
-        base_all = predicted_info(info, lm.T, det.T, self.noise_std, self.max_looks).T  # (N, K)
+        base_all = prediction.predicted_info(info, lm.T, det.T, self.noise_std, self.max_looks).T  # (N, K)
         self.mean, self.info, self.std = np.ascontiguousarray(mean[near]), info[near], std[near]
         self.base_lm, self.base_det = np.ascontiguousarray(lm[near]), np.ascontiguousarray(det[near])
         self.base_info = np.ascontiguousarray(base_all[near])
@@ -1188,7 +1193,7 @@ class DetectionKernel(EscortKernel):
 
     def __call__(self, own_P) -> np.ndarray:
         OX, OY = _planes(own_P)
-        return _detection_reward(self.method, OX, OY, self.mean, self.std, self.range, self.p_D, _GL_X, _GL_W,
+        return _detection_reward(self.method, OX, OY, self.mean, self.std, self.range, self.p_D, self.rule,
                                  self.w, self.max_looks, self.info, self.base_lm, self.base_det, self.base_info,
                                  self.XT, self.YT, self.boxes, self.terms_base, self.lp_cur, self.lp_base,
                                  self.p_obstacle, self.r_obj, self.chunk)

@@ -42,14 +42,15 @@ isotropic equivalent (per-axis variance trace / 2).  An object farther than
 ``R + CUT_STD s`` from every pose gets exactly 0 (its information is unchanged), so the
 kernels' pair pruning still applies.
 
-:func:`escort_looks` is the numpy reference; :func:`looks_kernel` the compiled twin
-(the same formulas; they agree to 1e-12), and :mod:`escortopt.symbolic` has the CasADi
-one.
+:func:`escort_looks` is the numpy reference; :func:`escortopt.kernels.looks_kernel` the
+compiled twin (the same formulas, this module's constants passed to it as a
+:class:`LookRule`; they agree to 1e-12), and :mod:`escortopt.symbolic` has the CasADi one.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from scipy import special
@@ -70,6 +71,26 @@ the hot path, the same in numpy, numba and CasADi."""
 PHI_TABLE = special.ndtr(np.arange(int(2 * -PHI_LO * PHI_SCALE) + 1) / PHI_SCALE + PHI_LO)
 
 
+class LookRule(NamedTuple):
+    """The estimator's constants as the compiled twin (:func:`escortopt.kernels.looks_kernel`)
+    takes them: an argument at every call, never a global of the kernels (numba's on-disk
+    cache checks a compiled function against its own file only, so a constant it read from
+    this file would stay the old one in the cache after a change here)."""
+
+    phi_table: np.ndarray
+    phi_lo: float
+    phi_scale: float
+    cut_std: float
+    cap_std: float
+    gl_x: np.ndarray
+    gl_w: np.ndarray
+
+
+def look_rule() -> LookRule:
+    """This module's constants, as they are now (:class:`LookRule`)."""
+    return LookRule(PHI_TABLE, float(PHI_LO), float(PHI_SCALE), float(CUT_STD), float(CAP_STD), _GL_X, _GL_W)
+
+
 # ---------------------------------------------------------------------------- numpy
 
 
@@ -88,7 +109,7 @@ def _mass(lo, hi):
 
 def _half_disc(a, p, s, R, sign):
     """Mass of the half disc {|x| < R, sign x_1 > 0} under N((a, p), s^2 I) (arrays)."""
-    al = (_GL_X + 1.0) * (0.5 * R)  # (8,) along-coordinate nodes in (0, R)
+    al = (_GL_X + 1.0) * (0.5 * R)  # (6,) along-coordinate nodes in (0, R)
     half = np.sqrt(R * R - al * al)
     a, p, s = (np.asarray(v, float)[..., None] for v in (a, p, s))
     z = (sign * al - a) / s
@@ -193,16 +214,3 @@ def predicted_info(info: np.ndarray, log_miss: np.ndarray, detections: np.ndarra
     v = 1.0 / info
     ev = (1.0 - P) * v + P / (info + c * noise_std**-2)
     return np.where(log_miss == 0.0, info, 1.0 / ev)
-
-
-# ---------------------------------------------------------------------------- compiled
-
-
-def looks_kernel(P: np.ndarray, mean: np.ndarray, std: np.ndarray, R: float, p_D: float = 1.0):
-    """Compiled :func:`escort_looks`, objects first: two (N, K) arrays
-    (:func:`escortopt.kernels.looks_kernel`; the compiled twin lives with the other
-    kernels, so that numba's cache, which tracks only a function's own file, never keeps a
-    stale copy of it inside the escort kernel that calls it)."""
-    from .kernels import looks_kernel as compiled
-
-    return compiled(P, mean, std, R, p_D)

@@ -28,7 +28,7 @@ from .belief import Belief, visit_counts
 from .detection import log_avoid_closed_full
 from .methods import EA, PA, needs_principals
 from .params import Config
-from .prediction import escort_looks, looks_kernel
+from .prediction import escort_looks
 from .rewards import EscortScorer, pa_reward
 from .robots import RobotModel, robot_model
 from .satisfaction import exact_nodes, gauss_hermite_2d, log_avoid_at_nodes, log_reach
@@ -227,7 +227,7 @@ class PlanningContext:
         for e in problem.mates:
             P = self.positions(e, others_U[e])
             if self.fast:
-                a, b = looks_kernel(P, belief.mean, std, cfg.sensor.range, cfg.sensor.detection_probability)
+                a, b = kernels.looks_kernel(P, belief.mean, std, cfg.sensor.range, cfg.sensor.detection_probability)
                 lm += a
                 det += b
             else:

@@ -34,3 +34,104 @@ def test_compiled_kernels_call_only_compiled_functions_of_their_own_file():
         foreign = [attr for attr, value in vars(module).items()
                    if isinstance(value, CPUDispatcher) and value.py_func.__module__ != name]
         assert not foreign, f"{name} imports compiled functions of other modules: {foreign}"
+
+
+COMPILED_MODULES = ("escortopt.kernels", "escortopt.prediction", "escortopt.detection", "escortopt.sampling",
+                    "solvers.cem")
+
+
+def _compiled_functions():
+    """(module name, name, dispatcher) of every compiled function of the compiled modules."""
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
+    for name in COMPILED_MODULES:
+        module = importlib.import_module(name)
+        for attr, value in vars(module).items():
+            if isinstance(value, CPUDispatcher) and value.py_func.__module__ == name:
+                yield name, attr, value
+
+
+def _code_names(code):
+    """The global names a function's code (and the code of functions nested in it) reads."""
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if hasattr(const, "co_names"):
+            names |= _code_names(const)
+    return names
+
+
+def _top_level_names(path):
+    """Names a module's own file binds at top level (assignments, defs, classes, not imports)."""
+    import ast
+
+    tree = ast.parse(open(path, encoding="utf-8").read())
+    names = set()
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            for target in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                names |= {n.id for n in ast.walk(target) if isinstance(n, ast.Name)}
+    return names
+
+
+def test_compiled_kernels_read_no_constants_of_another_file():
+    """numba freezes a global a compiled function reads (an array, a float) into the cached
+    machine code, and revalidates the cache against the function's own file only: a
+    constant imported from another module (prediction's normal-cdf table, say) would stay
+    the old one in the cache after that module changed.  So every global a compiled
+    function reads is a module (math, np), a builtin, or bound in its own file; anything
+    else is passed as an argument."""
+    import builtins
+    import types
+
+    bad = []
+    for module, attr, fn in _compiled_functions():
+        own = _top_level_names(fn.py_func.__code__.co_filename)
+        for name in sorted(_code_names(fn.py_func.__code__)):
+            value = fn.py_func.__globals__.get(name, getattr(builtins, name, None))
+            if name not in fn.py_func.__globals__ or isinstance(value, types.ModuleType):
+                continue  # a builtin, a module, or an attribute name (co_names holds those too)
+            if name not in own:
+                bad.append(f"{module}.{attr} reads {name}")
+    assert not bad, bad
+
+
+def test_the_compiled_corridor_takes_the_cut_and_cap_from_prediction(monkeypatch):
+    """The compiled corridor estimator's cut (CUT_STD) and end-cap (CAP_STD) bounds are
+    prediction's, passed at every call: changing them changes the compiled result as it
+    changes the numpy reference's, and the two still agree."""
+    import numpy as np
+
+    from escortopt import kernels, prediction
+
+    rng = np.random.default_rng(5)
+    K, T, N, R = 40, 8, 30, 6.0
+    P = np.cumsum(rng.uniform(-1, 3, (K, T, 2)), axis=1)
+    mean = rng.uniform(-10, 30, (N, 2))
+    std = rng.uniform(0.5, 4.0, N)
+    before = kernels.looks_kernel(P, mean, std, R, 0.8)
+    for name, value in (("CUT_STD", 1.5), ("CAP_STD", 0.5)):
+        with monkeypatch.context() as m:
+            m.setattr(prediction, name, value)
+            got = kernels.looks_kernel(P, mean, std, R, 0.8)
+            ref = prediction.escort_looks(P, mean, std, R, 0.8)
+            assert not np.array_equal(got[0], before[0]), name
+            for g, r in zip(got, ref, strict=True):
+                np.testing.assert_allclose(g, r.T, rtol=1e-10, atol=1e-12)
+
+
+def test_prediction_does_not_import_the_kernels():
+    """The numpy reference of the detection-aware prediction is imported by the kernels
+    (for its constants and its numpy functions), never the other way round."""
+    import ast
+
+    import escortopt.prediction as prediction
+
+    tree = ast.parse(open(prediction.__file__, encoding="utf-8").read())
+    imported = {node.module or "" for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+    imported |= {a.name for node in ast.walk(tree) if isinstance(node, (ast.Import, ast.ImportFrom))
+                 for a in node.names}
+    assert not any("kernels" in name for name in imported), imported

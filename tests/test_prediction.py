@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from escortopt import detection, prediction
+from escortopt import detection, kernels, prediction
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief
 from escortopt.kernels import log_avoid_nodes
@@ -96,7 +96,7 @@ def test_compiled_twin_equals_the_numpy_reference(T, p_D):
     mean[0] = P[5, -1] + (3.0, 0.0)  # right at a path's end
     std = rng.uniform(0.3, 7.0, 30)
     a, b = prediction.escort_looks(P, mean, std, R, p_D)
-    ak, bk = prediction.looks_kernel(P, mean, std, R, p_D)
+    ak, bk = kernels.looks_kernel(P, mean, std, R, p_D)
     np.testing.assert_allclose(ak.T, a, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(bk.T, b, rtol=1e-12, atol=1e-15)
     assert (a == 0).any() and (a < 0).any()  # both seen and unseen pairs are exercised
@@ -282,7 +282,7 @@ def test_sharp_turns_against_converged_rays():
     errs = []
     for path, s in _sampler_like_paths(120, 11):
         pg, _ = prediction.corridor(path[None], np.zeros((1, 2)), np.array([s]), R)
-        lm, _ = prediction.looks_kernel(path[None], np.zeros((1, 2)), np.array([s]), R)
+        lm, _ = kernels.looks_kernel(path[None], np.zeros((1, 2)), np.array([s]), R)
         assert -np.expm1(lm[0, 0]) == pytest.approx(min(pg[0, 0], 1 - 1e-15), abs=1e-12)
         errs.append(pg[0, 0] - detection.p_detected_any(np.zeros(2), s * s, path, R, 1.0, n_rays=1024))
     errs = np.abs(errs)
