@@ -75,8 +75,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .methods import escort_method, not_implemented
 from . import prediction
+from .methods import escort_method, not_implemented
 
 PRUNE_Z = 40.0
 """Avoid terms whose exponent is below -PRUNE_Z are skipped (each < 4.3e-18)."""
