@@ -2,8 +2,11 @@
 
 The paper predicts a look with the mean-based indicator ``1[|x_e - mu| <= R_S]`` and lets a
 look that finds nothing change nothing.  This module holds what a detection-aware
-prediction and a negative-information update need; nothing here is wired into the
-planners, :class:`escortopt.belief.Belief` or the configuration yet.
+prediction and a negative-information update need: :class:`escortopt.belief.Belief` takes
+its miss update (``belief.negative_information``), the PA's reward on such a belief its
+full-covariance avoid term, and the planners' detection-aware prediction
+(``planner.prediction = "detection"``) is :mod:`escortopt.prediction`, checked beside the
+references here.
 
 Notation (SPEC 7): an object believed at ``N(mu, s^2 I)`` (or ``N(mu, S)``, S a full 2x2
 covariance), an escort at ``c`` with sensing range ``R`` (= R_S), ``d = |mu - c|``,

@@ -35,7 +35,8 @@ already puts every term past the pruning threshold (or every pose out of sensing
 is skipped for the whole block.  It would have contributed exactly nothing; this only
 saves the work, which matters with many objects.
 
-**Full covariances** (issue 13, not wired in yet).  :func:`pa_reward_full` is
+**Full covariances** (the PA's reward on a belief with ``belief.negative_information``,
+:meth:`escortopt.problem.PlanningContext.objective`).  :func:`pa_reward_full` is
 :func:`pa_reward` for beliefs ``N(mu_i, S_i)``: the term is ``log(1 - amp_i exp(-z))`` with
 ``amp_i = P_O r_O^2 / sqrt(det B_i)``, ``B_i = r_O^2 I + S_i`` and ``z = e' B_i^-1 e / 2`` (both
 precomputed per object), so the same exp, products and chunks apply (``amp_i <= P_O``
