@@ -14,7 +14,7 @@ where the object may be:
   nearest an interior vertex (the outside of a turn) the path is straightened at that
   vertex, the mean beside it at its true distance (extending the first segment past the
   vertex instead overestimated there, by up to 0.6: an optimiser seeks such a spot out).
-  Against Monte Carlo on 240 realistic cases (:func:`escortopt.detection.bench_cases`, one
+  Against Monte Carlo on 240 realistic cases (:func:`escortopt.reference.detection.bench_cases`, one
   escort's 20 poses 4 m apart, straight or turning gently) its error is at most 0.05
   (0.013 on straight paths, the scalloped edge), mean 0.004; on plans like the sampler's
   (turn rates up to the unicycle's 0.6 rad/s, zig-zag or curling) at most 0.15, mean

@@ -491,14 +491,14 @@ def bench_detection_prediction(samples: int = 200, escorts: int = 3, horizon: in
                    seed: int = 0) -> list[dict]:
     """What a naive detection-aware prediction (issue 13) would cost per CEM iteration in
     the bench setting (:func:`bench_context`: 1 PA + 3 escorts, 20 objects, the escorts
-    mid-field): ``escortopt.detection.p_detected_any_kernel`` for every (sample, object)
+    mid-field): ``escortopt.reference.detection.p_detected_any_kernel`` for every (sample, object)
     pair against all the escorts' poses of that joint sample (escorts x horizon poses),
     recomputed from scratch.  Printed and returned (median seconds per iteration, per
     number of rays).  Not in ``escortopt bench``: run it on demand with
     ``python -c "from studies.bench import bench_detection_prediction as b; b()"``."""
     import time
 
-    from escortopt.detection import p_detected_any_batch
+    from escortopt.reference.detection import p_detected_any_batch
 
     ctx = bench_context(escorts=escorts, samples=samples, horizon=horizon)
     rng = np.random.default_rng(seed)

@@ -29,14 +29,16 @@ def test_compiled_kernels_call_only_compiled_functions_of_their_own_file():
 
     from numba.core.registry import CPUDispatcher
 
-    for name in ("escortopt.kernels", "escortopt.prediction", "escortopt.detection", "escortopt.sampling"):
+    for name in ("escortopt.kernels", "escortopt.prediction", "escortopt.detection", "escortopt.reference.detection",
+                 "escortopt.sampling"):
         module = importlib.import_module(name)
         foreign = [attr for attr, value in vars(module).items()
                    if isinstance(value, CPUDispatcher) and value.py_func.__module__ != name]
         assert not foreign, f"{name} imports compiled functions of other modules: {foreign}"
 
 
-COMPILED_MODULES = ("escortopt.kernels", "escortopt.prediction", "escortopt.detection", "escortopt.sampling",
+COMPILED_MODULES = ("escortopt.kernels", "escortopt.prediction", "escortopt.detection", "escortopt.reference.detection",
+                    "escortopt.sampling",
                     "solvers.cem")
 
 

@@ -14,6 +14,7 @@ from scipy import integrate, special, stats
 from escortopt import detection as det
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief, predicted_information
+from escortopt.reference import detection as rd
 from escortopt.sensor import Measurements
 
 
@@ -49,44 +50,44 @@ def ab_sample(seed=0, n=20000):
 
 def test_p_in_reference_at_d_zero_is_the_central_chi_square():
     b = np.array([1e-4, 0.1, 1.0, 3.0, 10.0, 40.0])
-    np.testing.assert_array_equal(det.p_in_reference(0.0, 1.0, b), -np.expm1(-0.5 * b * b))
+    np.testing.assert_array_equal(rd.p_in_reference(0.0, 1.0, b), -np.expm1(-0.5 * b * b))
     # continuous into d > 0 (the non-central branch)
-    np.testing.assert_allclose(det.p_in_reference(1e-7, 1.0, b), -np.expm1(-0.5 * b * b), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(rd.p_in_reference(1e-7, 1.0, b), -np.expm1(-0.5 * b * b), rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.parametrize(("a", "b"), [(0.0, 1.0), (0.5, 2.0), (3.0, 2.0), (8.3, 8.3), (20.0, 25.0), (40.0, 35.0)])
 def test_p_in_reference_matches_adaptive_quadrature(a, b):
-    assert det.p_in_reference(a * 2.0, 2.0, b * 2.0) == pytest.approx(rice_quad(a, b), abs=1e-13)
+    assert rd.p_in_reference(a * 2.0, 2.0, b * 2.0) == pytest.approx(rice_quad(a, b), abs=1e-13)
 
 
 def test_p_in_within_its_stated_bound():
     a, b = ab_sample()
-    ref = det.p_in_reference(a, 1.0, b)
-    err = np.abs(det.p_in(a, 1.0, b) - ref)
-    assert err.max() <= det.P_IN_MAX_ERROR
-    assert err.max() > det.P_IN_MAX_ERROR / 100  # the bound is a measurement, not a guess
+    ref = rd.p_in_reference(a, 1.0, b)
+    err = np.abs(rd.p_in(a, 1.0, b) - ref)
+    assert err.max() <= rd.P_IN_MAX_ERROR
+    assert err.max() > rd.P_IN_MAX_ERROR / 100  # the bound is a measurement, not a guess
     # the same in metres: only the ratios d/s and R/s matter
     s = np.exp(np.random.default_rng(1).uniform(-3, 3, a.shape))
-    assert np.abs(det.p_in(a * s, s, b * s) - ref).max() <= det.P_IN_MAX_ERROR
+    assert np.abs(rd.p_in(a * s, s, b * s) - ref).max() <= rd.P_IN_MAX_ERROR
 
 
 def test_plain_rule_on_zero_to_r_is_poor_so_the_window_is_needed():
-    x, w = det._GL_X, det._GL_W
+    x, w = rd._GL_X, rd._GL_W
     a, b = 45.0, 100.0  # s << R: a narrow Rice density the 16 plain nodes miss
     r = 0.5 * b * (x + 1)
     plain = 0.5 * b * np.sum(w * r * np.exp(-0.5 * (r - a) ** 2) * special.i0e(r * a))
     assert abs(plain - 1.0) > 0.1
-    assert det.p_in(a, 1.0, b) == pytest.approx(1.0, abs=det.P_IN_MAX_ERROR)
+    assert rd.p_in(a, 1.0, b) == pytest.approx(1.0, abs=rd.P_IN_MAX_ERROR)
 
 
 def test_p_in_broadcasts_and_has_its_limits():
     d = np.linspace(0, 30, 7)[:, None]
     s = np.array([0.5, 2.0, 5.0])
-    assert det.p_in(d, s, 10.0).shape == (7, 3)
-    assert det.p_in_reference(d, s, 10.0).shape == (7, 3)
-    assert float(det.p_in(5.0, 1.0, 0.0)) == 0.0
-    assert float(det.p_in(1000.0, 1.0, 10.0)) == 0.0
-    assert float(det.p_in(0.0, 0.1, 10.0)) == 1.0
+    assert rd.p_in(d, s, 10.0).shape == (7, 3)
+    assert rd.p_in_reference(d, s, 10.0).shape == (7, 3)
+    assert float(rd.p_in(5.0, 1.0, 0.0)) == 0.0
+    assert float(rd.p_in(1000.0, 1.0, 10.0)) == 0.0
+    assert float(rd.p_in(0.0, 0.1, 10.0)) == 1.0
 
 
 def test_dp_in_dd_matches_a_finite_difference_of_the_reference():
@@ -95,8 +96,8 @@ def test_dp_in_dd_matches_a_finite_difference_of_the_reference():
     d = rng.uniform(0, 30, 300)
     R = rng.uniform(1, 20, 300)
     h = 1e-4 * s
-    fd = (det.p_in_reference(d + h, s, R) - det.p_in_reference(d - h, s, R)) / (2 * h)
-    np.testing.assert_allclose(s * det.dp_in_dd(d, s, R), s * fd, rtol=0, atol=1e-7)
+    fd = (rd.p_in_reference(d + h, s, R) - rd.p_in_reference(d - h, s, R)) / (2 * h)
+    np.testing.assert_allclose(s * rd.dp_in_dd(d, s, R), s * fd, rtol=0, atol=1e-7)
 
 
 def test_log_p_in_is_concave_in_the_escort_position():
@@ -107,7 +108,7 @@ def test_log_p_in_is_concave_in_the_escort_position():
         start, direction = rng.uniform(-5, 5, 2), rotation(rng.uniform(0, 2 * np.pi))[:, 0]
         c = start + t[:, None] * direction  # escort positions on a line; the mean at 0
         with np.errstate(divide="ignore"):  # far positions underflow to 0; they are dropped
-            logp = np.log(det.p_in_reference(np.hypot(*c.T), s, R))
+            logp = np.log(rd.p_in_reference(np.hypot(*c.T), s, R))
         ok = np.isfinite(logp)
         second = np.diff(logp[ok], 2)
         assert second.max() <= 1e-9
@@ -119,7 +120,7 @@ def test_log_p_in_is_concave_in_the_escort_position():
 def _i0e_many(x):
     out = np.empty_like(x)
     for i in range(len(x)):
-        out[i] = det.i0e_kernel(x[i])
+        out[i] = rd.i0e_kernel(x[i])
     return out
 
 
@@ -128,26 +129,26 @@ def _p_in_many(d, s, R):
     """p_in_kernel called from another compiled function."""
     out = np.empty_like(d)
     for i in range(len(d)):
-        out[i] = det.p_in_kernel(d[i], s[i], R[i])
+        out[i] = rd.p_in_kernel(d[i], s[i], R[i])
     return out
 
 
 def test_i0e_kernel_within_its_stated_bound():
     x = np.concatenate([np.linspace(0, 8, 100001), np.geomspace(8, 1e8, 100001), np.geomspace(1e-300, 1, 500)])
     rel = np.abs(_i0e_many(x) / special.i0e(x) - 1)
-    assert rel.max() <= det.I0E_REL_ERROR
+    assert rel.max() <= rd.I0E_REL_ERROR
     np.testing.assert_array_equal(_i0e_many(-x), _i0e_many(x))  # even
-    assert det.i0e_kernel(0.0) == pytest.approx(1.0, abs=det.I0E_REL_ERROR)
-    assert det.i0e_kernel(np.inf) == 0.0
+    assert rd.i0e_kernel(0.0) == pytest.approx(1.0, abs=rd.I0E_REL_ERROR)
+    assert rd.i0e_kernel(np.inf) == 0.0
 
 
 def test_p_in_kernel_within_its_stated_bound():
     a, b = ab_sample(seed=4)
     s = np.exp(np.random.default_rng(5).uniform(-2, 2, a.shape))
     got = _p_in_many(a * s, s, b * s)
-    assert np.abs(got - det.p_in_reference(a, 1.0, b)).max() <= det.P_IN_MAX_ERROR
+    assert np.abs(got - rd.p_in_reference(a, 1.0, b)).max() <= rd.P_IN_MAX_ERROR
     # the same rule as the numpy version: only the i0e's rounding differs
-    assert np.abs(got - det.p_in(a * s, s, b * s)).max() <= 1e-14
+    assert np.abs(got - rd.p_in(a * s, s, b * s)).max() <= 1e-14
 
 
 # --- value of a look ----------------------------------------------------------------
@@ -164,10 +165,10 @@ def test_expected_posterior_variance_by_monte_carlo_of_the_detect_miss_mixture()
         post_mean = np.where(detected, sigma**-2 * z / (lam + sigma**-2), 0.0)
         mc = x.var() - post_mean.var()
         se = 4 * (x.var() / math.sqrt(n / 2))  # generous: the variance of a variance estimate
-        assert float(det.expected_posterior_variance(P, lam, sigma)) == pytest.approx(mc, abs=se)
+        assert float(rd.expected_posterior_variance(P, lam, sigma)) == pytest.approx(mc, abs=se)
     # and it is not the optimistic 1/(lam + P sigma^-2), except at P = 0 or 1
     P = np.linspace(0, 1, 11)
-    gap = det.expected_posterior_variance(P, lam, sigma) - 1 / (lam + P * sigma**-2)
+    gap = rd.expected_posterior_variance(P, lam, sigma) - 1 / (lam + P * sigma**-2)
     assert np.all(gap[1:-1] > 1.0) and abs(gap[0]) < 1e-12 and abs(gap[-1]) < 1e-12
 
 
@@ -182,24 +183,24 @@ def test_search_information_by_monte_carlo_of_its_definition(d, s, R, p_D):
     rng = np.random.default_rng(7)
     x = rng.normal(0, s, (400_000, 2)) + np.array([d, 0.0])
     inside = np.hypot(*x.T) <= R
-    P_in = float(det.p_in_reference(d, s, R))
+    P_in = float(rd.p_in_reference(d, s, R))
     P = p_D * P_in
     kl_in = special.xlogy(p_D, p_D / P) + special.xlogy(1 - p_D, (1 - p_D) / (1 - P))
     terms = np.where(inside, kl_in, -np.log1p(-P))
-    got = det.look_information(P_in, p_D, lam=1.0, sigma=np.inf)  # sigma = inf: no measurement term
+    got = rd.look_information(P_in, p_D, lam=1.0, sigma=np.inf)  # sigma = inf: no measurement term
     assert float(got) == pytest.approx(terms.mean(), abs=5 * terms.std() / math.sqrt(len(terms)))
 
 
 def test_search_term_peaks_at_one_half_only_for_perfect_detection():
     P_in = np.linspace(0, 1, 100001)
     for p_D in (1.0, 0.5, 0.8):
-        search = det.look_information(P_in, p_D, 1.0, np.inf)
+        search = rd.look_information(P_in, p_D, 1.0, np.inf)
         h = float(det.binary_entropy(p_D))
         expected = 1.0 / (p_D * (1.0 + math.exp(h / p_D)))  # the Z-channel's optimal input
         assert P_in[search.argmax()] == pytest.approx(expected, abs=1e-4)
-    assert det.look_information(0.5, 1.0, 1.0, np.inf) == pytest.approx(math.log(2))
-    assert det.look_information(1.0, 1.0, 0.04, 1.0) == pytest.approx(math.log((0.04 + 1.0) / 0.04))
-    assert det.look_information(0.0, 0.9, 0.04, 1.0) == 0.0
+    assert rd.look_information(0.5, 1.0, 1.0, np.inf) == pytest.approx(math.log(2))
+    assert rd.look_information(1.0, 1.0, 0.04, 1.0) == pytest.approx(math.log((0.04 + 1.0) / 0.04))
+    assert rd.look_information(0.0, 0.9, 0.04, 1.0) == 0.0
 
 
 def test_measurement_term_is_an_upper_bound_on_the_exact_one():
@@ -213,7 +214,7 @@ def test_measurement_term_is_an_upper_bound_on_the_exact_one():
     w = 1 / s**2 + 1 / sigma**2
     m = (np.array([d, 0.0]) / s**2 + z / sigma**2) / w
     log_p = (stats.multivariate_normal([d, 0.0], (s**2 + sigma**2) * np.eye(2)).logpdf(z)
-             + np.log(det.p_in_reference(np.hypot(*m.T), w**-0.5, R)) - np.log(det.p_in_reference(d, s, R)))
+             + np.log(rd.p_in_reference(np.hypot(*m.T), w**-0.5, R)) - np.log(rd.p_in_reference(d, s, R)))
     exact = -log_p.mean() - math.log(2 * math.pi * math.e * sigma**2)  # h(Z | D = 1) - h(Z | X)
     bound = math.log((1 / s**2 + 1 / sigma**2) * s**2)
     assert exact < bound - 0.3  # 2.71 against 3.26 nats here
@@ -227,7 +228,7 @@ def test_measurement_update_is_the_information_update_for_isotropic_beliefs():
     b = Belief(mean=rng.uniform(0, 100, (6, 2)), info=rng.uniform(0.01, 5, 6))
     y = rng.uniform(0, 100, (6, 2))
     after = b.update(Measurements(np.arange(6), y, np.zeros(6, int)), 0.7)
-    mean, cov = det.measurement_update(b.mean, b.variance[:, None, None] * np.eye(2), y, 0.7)
+    mean, cov = rd.measurement_update(b.mean, b.variance[:, None, None] * np.eye(2), y, 0.7)
     np.testing.assert_allclose(mean, after.mean, rtol=0, atol=1e-11)
     np.testing.assert_allclose(cov, after.variance[:, None, None] * np.eye(2), rtol=1e-13, atol=0)
 
@@ -238,7 +239,7 @@ def test_measurement_update_matches_the_textbook_kalman_form():
         S = covariance(*np.exp(rng.uniform(-2, 2, 2)), rng.uniform(0, np.pi))
         mu, y, sigma = rng.normal(0, 5, 2), rng.normal(0, 5, 2), rng.uniform(0.2, 3)
         K = S @ np.linalg.inv(S + sigma**2 * np.eye(2))
-        mean, cov = det.measurement_update(mu, S, y, sigma)
+        mean, cov = rd.measurement_update(mu, S, y, sigma)
         np.testing.assert_allclose(mean, mu + K @ (y - mu), atol=1e-12)
         np.testing.assert_allclose(cov, (np.eye(2) - K) @ S, atol=1e-12 * np.abs(S).max())
 
@@ -359,7 +360,7 @@ def test_an_all_but_impossible_miss_has_a_finite_limit():
         assert 0 < cov[0, 0] < s * s / 1000
     # a plausible miss agrees with it on the probability
     Z = det.miss_probability(np.array([8.0, 0.0]), 4.0 * np.eye(2), c, R, 0.8)
-    assert Z == pytest.approx(1 - 0.8 * det.p_in_reference(8.0, 2.0, R), rel=1e-12)
+    assert Z == pytest.approx(1 - 0.8 * rd.p_in_reference(8.0, 2.0, R), rel=1e-12)
 
 
 def test_a_belief_too_thin_for_the_quadrature_is_reported():
@@ -384,7 +385,7 @@ def test_disc_mass_against_p_in_and_monte_carlo():
     d, R = rng.uniform(0, 40, 300), rng.uniform(1, 30, 300)
     mu = np.stack([d, np.zeros(300)], -1)
     got = det.disc_mass(mu, (s * s)[:, None, None] * np.eye(2), np.zeros(2), R)
-    np.testing.assert_allclose(got, det.p_in_reference(d, s, R), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got, rd.p_in_reference(d, s, R), rtol=0, atol=1e-12)
     for mu, S, c, R, _ in MISS_CASES[2:]:
         x = rng.multivariate_normal(mu, S, 400_000)
         frac = np.mean(np.hypot(*(x - c).T) <= R)
@@ -394,12 +395,12 @@ def test_disc_mass_against_p_in_and_monte_carlo():
 def test_leftover_mass():
     c, s, R = np.zeros(2), 5.0, 10.0
     # SPEC 7's 11-49 % is the s = 5, R = 10 row for d from 0 to about 10.9 m
-    left = [float(det.leftover_mass(np.array([d, 0.0]), s * s * np.eye(2), c, R)) for d in (0, 5, 10, 11)]
+    left = [float(rd.leftover_mass(np.array([d, 0.0]), s * s * np.eye(2), c, R)) for d in (0, 5, 10, 11)]
     np.testing.assert_allclose(left, [0.4866, 0.3338, 0.1311, 0.1091], atol=5e-4)
     # at d = 0 the matched N(c, s^2 (1 + b^2/2) I) holds 1 - exp(-b^2/(2 + b^2)): 63 % as s -> 0
     for s in (5.0, 1.0, 0.2):
         b = R / s
-        got = float(det.leftover_mass(c, s * s * np.eye(2), c, R))
+        got = float(rd.leftover_mass(c, s * s * np.eye(2), c, R))
         assert got == pytest.approx(1 - math.exp(-b * b / (2 + b * b)), abs=1e-10)
     # against sampling the matched Gaussian, anisotropic, p_D < 1
     rng = np.random.default_rng(15)
@@ -407,7 +408,7 @@ def test_leftover_mass():
     mean, cov = det.miss_update(mu, S, c, R, 0.8)
     x = rng.multivariate_normal(mean, cov, 1_000_000)
     frac = np.mean(np.hypot(*x.T) <= R)
-    assert float(det.leftover_mass(mu, S, c, R, 0.8)) == pytest.approx(frac, abs=0.002)
+    assert float(rd.leftover_mass(mu, S, c, R, 0.8)) == pytest.approx(frac, abs=0.002)
 
 
 # --- SPD under repeated updates (hypothesis) ----------------------------------------
@@ -437,7 +438,7 @@ def test_looks_in_a_consistent_world_keep_the_covariance_spd(seed, s1, s2, angle
     for th, dist, R, p_D in looks:
         c = mu + dist * np.array([math.cos(th), math.sin(th)])
         if np.hypot(*(truth - c)) <= R and rng.random() < p_D:
-            mu, S = det.measurement_update(mu, S, truth + rng.normal(0, sigma, 2), sigma)
+            mu, S = rd.measurement_update(mu, S, truth + rng.normal(0, sigma, 2), sigma)
         else:
             mu, S = det.miss_update(mu, S, c, R, p_D)
         assert_spd(mu, S)
@@ -462,7 +463,7 @@ def test_any_interleaving_of_misses_and_measurements_keeps_the_covariance_spd(s1
                 mu, S = new
         else:
             ex, ey, sigma = op
-            mu, S = det.measurement_update(mu, S, mu + sigma * np.array([ex, ey]), sigma)
+            mu, S = rd.measurement_update(mu, S, mu + sigma * np.array([ex, ey]), sigma)
             assert_spd(mu, S)
 
 
@@ -475,7 +476,7 @@ def test_full_avoid_is_the_isotropic_one_for_isotropic_covariances():
     cov = var[:, None, None] * np.eye(2)
     np.testing.assert_allclose(det.log_avoid_closed_full(P, mean, cov, 0.95, 3.0),
                                sat.log_avoid_closed(P, mean, var, 0.95, 3.0), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(det.expected_avoid_full(P, mean, cov, 0.95, 3.0),
+    np.testing.assert_allclose(rd.expected_avoid_full(P, mean, cov, 0.95, 3.0),
                                sat.expected_avoid(P[..., None, :], mean, var, 0.95, 3.0), rtol=1e-13, atol=1e-14)
     assert det.log_avoid_closed_full(P, np.zeros((0, 2)), np.zeros((0, 2, 2)), 0.95, 3.0).shape == (7,)
 
@@ -491,7 +492,7 @@ def test_full_avoid_against_quadrature_for_anisotropic_covariances():
         mu, x = rng.uniform(0, 10, 2), rng.uniform(0, 10, (6, 2))
         o = mu + Zn @ np.linalg.cholesky(S).T
         gh = 1 - 0.95 * (Wn * np.exp(-0.5 * ((x[:, None] - o) ** 2).sum(-1) / 9.0)).sum(-1)
-        np.testing.assert_allclose(det.expected_avoid_full(x, mu[None], S[None], 0.95, 3.0)[:, 0], gh, atol=1e-10)
+        np.testing.assert_allclose(rd.expected_avoid_full(x, mu[None], S[None], 0.95, 3.0)[:, 0], gh, atol=1e-10)
     # one against adaptive 2-D quadrature of the definition
     S = np.array([[16.0, -6.0], [-6.0, 4.0]])
     mu, x = np.array([1.0, 2.0]), np.array([3.0, 1.0])
@@ -499,7 +500,7 @@ def test_full_avoid_against_quadrature_for_anisotropic_covariances():
     val = integrate.dblquad(lambda oy, ox: dens([ox, oy]) * (1 - 0.95 * math.exp(-((x[0] - ox) ** 2 + (x[1] - oy) ** 2)
                                                                                   / 18.0)),
                             -30, 30, -20, 20, epsabs=1e-11)[0]
-    assert float(det.expected_avoid_full(x, mu[None], S[None], 0.95, 3.0)[0]) == pytest.approx(val, abs=1e-9)
+    assert float(rd.expected_avoid_full(x, mu[None], S[None], 0.95, 3.0)[0]) == pytest.approx(val, abs=1e-9)
 
 
 def test_log_avoid_closed_full_sums_the_log_terms_and_broadcasts_covariances():
@@ -510,7 +511,7 @@ def test_log_avoid_closed_full_sums_the_log_terms_and_broadcasts_covariances():
                     for _ in range(4)])  # per-sample covariances (4, 5, 2, 2)
     got = det.log_avoid_closed_full(P, mean, cov, 0.9, 3.0)
     for k in range(4):
-        ref = np.log(det.expected_avoid_full(P[k], mean, cov[k], 0.9, 3.0)).sum()
+        ref = np.log(rd.expected_avoid_full(P[k], mean, cov[k], 0.9, 3.0)).sum()
         assert got[k] == pytest.approx(ref, rel=1e-13)
 
 
@@ -522,7 +523,7 @@ def mc_plan(mean, var, poses, R, p_D, noise_std=1.0, n=200_000, seed=21):
     o = np.asarray(mean) + math.sqrt(var) * np.random.default_rng(seed).standard_normal((n, 2))
     count = (np.hypot(o[:, None, 0] - poses[:, 0], o[:, None, 1] - poses[:, 1]) < R).sum(1)
     f = 1.0 - (1.0 - p_D) ** count
-    g = det.variance_weights(var, p_D, noise_std, len(poses))[count]
+    g = rd.variance_weights(var, p_D, noise_std, len(poses))[count]
     return f.mean(), f.std() / math.sqrt(n), g.mean(), g.std() / math.sqrt(n)
 
 
@@ -535,36 +536,36 @@ def test_spec_example_of_correlated_looks():
     # SPEC 7's 0.998 against 0.654: s = 5, R = 10, 21 looks 2 m apart on a line 8 m from the
     # mean (a 40 m segment centred on the foot of the perpendicular); p_D = 1
     P = line(21, 2.0, 8.0)
-    indep = 1 - np.prod(1 - det.p_in(np.hypot(*P.T), 5.0, 10.0))
+    indep = 1 - np.prod(1 - rd.p_in(np.hypot(*P.T), 5.0, 10.0))
     assert indep == pytest.approx(0.998, abs=5e-4)
     mc, se, *_ = mc_plan(np.zeros(2), 25.0, P, 10.0, 1.0, n=400_000)
     assert mc == pytest.approx(0.654, abs=4 * se + 5e-4)
-    assert abs(float(det.p_detected_any(np.zeros(2), 25.0, P, 10.0)) - mc) <= det.P_ANY_MAX_ERROR + 4 * se
+    assert abs(float(rd.p_detected_any(np.zeros(2), 25.0, P, 10.0)) - mc) <= rd.P_ANY_MAX_ERROR + 4 * se
     # 1 m apart (a 20 m segment) the independent product is 0.99999, not 0.998
-    assert 1 - np.prod(1 - det.p_in(np.hypot(*line(21, 1.0, 8.0).T), 5.0, 10.0)) > 0.9999
+    assert 1 - np.prod(1 - rd.p_in(np.hypot(*line(21, 1.0, 8.0).T), 5.0, 10.0)) > 0.9999
 
 
 @pytest.mark.parametrize("i", range(8))
 def test_plan_estimators_against_monte_carlo(i):
-    means, var, poses, m, p_D = det.bench_cases(8, seed=31)
+    means, var, poses, m, p_D = rd.bench_cases(8, seed=31)
     P = poses[i, :m[i]]
     mc_p, se_p, mc_v, se_v = mc_plan(means[i], var[i], P, 10.0, p_D[i], seed=40 + i)
-    got_p = float(det.p_detected_any(means[i], var[i], P, 10.0, p_D[i]))
-    got_v = float(det.expected_variance_after(means[i], var[i], P, 10.0, p_D[i], 1.0))
-    assert abs(got_p - mc_p) <= det.P_ANY_TYPICAL_ERROR + 4 * se_p
-    assert abs(got_v - mc_v) <= det.VAR_AFTER_MAX_REL_ERROR * var[i] + 4 * se_v
+    got_p = float(rd.p_detected_any(means[i], var[i], P, 10.0, p_D[i]))
+    got_v = float(rd.expected_variance_after(means[i], var[i], P, 10.0, p_D[i], 1.0))
+    assert abs(got_p - mc_p) <= rd.P_ANY_TYPICAL_ERROR + 4 * se_p
+    assert abs(got_v - mc_v) <= rd.VAR_AFTER_MAX_REL_ERROR * var[i] + 4 * se_v
 
 
 def test_plan_estimators_are_far_better_than_independent_looks():
-    means, var, poses, m, p_D = det.bench_cases(8, seed=31)
+    means, var, poses, m, p_D = rd.bench_cases(8, seed=31)
     worst_ind = 0.0
     for i in range(8):
         P = poses[i, :m[i]]
         mc_p, *_ = mc_plan(means[i], var[i], P, 10.0, p_D[i], n=50_000, seed=40 + i)
-        Pt = p_D[i] * det.p_in(np.hypot(*(P - means[i]).T), math.sqrt(var[i]), 10.0)
+        Pt = p_D[i] * rd.p_in(np.hypot(*(P - means[i]).T), math.sqrt(var[i]), 10.0)
         worst_ind = max(worst_ind, abs(1 - np.prod(1 - Pt) - mc_p))
-        got = float(det.p_detected_any(means[i], var[i], P, 10.0, p_D[i]))
-        assert Pt.max() - det.P_ANY_TYPICAL_ERROR <= got <= 1 - np.prod(1 - Pt) + det.P_ANY_TYPICAL_ERROR
+        got = float(rd.p_detected_any(means[i], var[i], P, 10.0, p_D[i]))
+        assert Pt.max() - rd.P_ANY_TYPICAL_ERROR <= got <= 1 - np.prod(1 - Pt) + rd.P_ANY_TYPICAL_ERROR
     assert worst_ind > 0.1
 
 
@@ -573,27 +574,27 @@ def _p_any_many(means, var, poses, R, p_D):
     """p_detected_any_kernel called from another compiled function."""
     out = np.empty(len(var))
     for i in range(len(var)):
-        out[i] = det.p_detected_any_kernel(means[i, 0], means[i, 1], var[i], poses[i], R, p_D[i])
+        out[i] = rd.p_detected_any_kernel(means[i, 0], means[i, 1], var[i], poses[i], R, p_D[i])
     return out
 
 
 def test_kernels_match_the_numpy_version():
-    means, var, poses, _, p_D = det.bench_cases(30, seed=5)
+    means, var, poses, _, p_D = rd.bench_cases(30, seed=5)
     poses = poses[:, :20]  # the first escort of each
-    hist = det.count_distribution(means, var, poses, 10.0)
+    hist = rd.count_distribution(means, var, poses, 10.0)
     for i in range(30):
-        np.testing.assert_allclose(det.count_distribution_kernel(means[i, 0], means[i, 1], var[i], poses[i], 10.0),
+        np.testing.assert_allclose(rd.count_distribution_kernel(means[i, 0], means[i, 1], var[i], poses[i], 10.0),
                                    hist[i], rtol=0, atol=1e-13)
     np.testing.assert_allclose(hist.sum(-1), 1.0, rtol=0, atol=1e-13)
     assert hist.min() >= -1e-15
-    ref = det.p_detected_any(means, var, poses, 10.0, p_D)
+    ref = rd.p_detected_any(means, var, poses, 10.0, p_D)
     # p_D = 1 takes the kernel's union-only sweep (other arithmetic)
     np.testing.assert_allclose(_p_any_many(means, var, poses, 10.0, p_D), ref, rtol=0, atol=1e-13)
     assert np.ptp(ref) > 0.5
     # broadcasting: objects (N, 2) against pose sets (K, 1, M, 2)
-    out = det.p_detected_any(means[:5], var[:5], poses[:3, None], 10.0)
+    out = rd.p_detected_any(means[:5], var[:5], poses[:3, None], 10.0)
     assert out.shape == (3, 5)
-    assert out[2, 4] == pytest.approx(float(det.p_detected_any(means[4], var[4], poses[2], 10.0)), abs=1e-14)
+    assert out[2, 4] == pytest.approx(float(rd.p_detected_any(means[4], var[4], poses[2], 10.0)), abs=1e-14)
 
 
 def test_one_pose_is_p_in_and_the_bound_is_a_measurement():
@@ -603,43 +604,43 @@ def test_one_pose_is_p_in_and_the_bound_is_a_measurement():
     d = np.abs(10.0 + rng.uniform(-0.3, 0.3, s.shape) * s)
     th = rng.uniform(0, 2 * np.pi, s.shape)
     poses = (d * np.stack([np.cos(th), np.sin(th)]))[:, :, None].transpose(1, 2, 0)  # (n, 1, 2)
-    err = np.abs(det.p_detected_any(np.zeros(2), s * s, poses, 10.0, 0.6) - 0.6 * det.p_in(d, s, 10.0))
-    assert err.max() <= 0.6 * det.P_ANY_MAX_ERROR
-    assert err.max() > 0.6 * det.P_ANY_MAX_ERROR / 3
+    err = np.abs(rd.p_detected_any(np.zeros(2), s * s, poses, 10.0, 0.6) - 0.6 * rd.p_in(d, s, 10.0))
+    assert err.max() <= 0.6 * rd.P_ANY_MAX_ERROR
+    assert err.max() > 0.6 * rd.P_ANY_MAX_ERROR / 3
     # and the typical geometry is far better
-    far = det.p_detected_any(np.zeros(2), 4.0, np.array([[[13.0, 0.0]], [[6.0, 0.0]]]), 10.0)
-    np.testing.assert_allclose(far, det.p_in(np.array([13.0, 6.0]), 2.0, 10.0), atol=1e-4)
+    far = rd.p_detected_any(np.zeros(2), 4.0, np.array([[[13.0, 0.0]], [[6.0, 0.0]]]), 10.0)
+    np.testing.assert_allclose(far, rd.p_in(np.array([13.0, 6.0]), 2.0, 10.0), atol=1e-4)
 
 
 def test_mean_count_is_the_sum_of_the_in_range_probabilities():
-    means, var, poses, m, _ = det.bench_cases(10, seed=6)
+    means, var, poses, m, _ = rd.bench_cases(10, seed=6)
     for i in range(10):
         P = poses[i, :m[i]]
-        hist = det.count_distribution(means[i], var[i], P, 10.0)
-        exact = det.p_in(np.hypot(*(P - means[i]).T), math.sqrt(var[i]), 10.0).sum()
-        assert hist @ np.arange(m[i] + 1) == pytest.approx(exact, abs=0.2 * det.P_ANY_MAX_ERROR * m[i])
+        hist = rd.count_distribution(means[i], var[i], P, 10.0)
+        exact = rd.p_in(np.hypot(*(P - means[i]).T), math.sqrt(var[i]), 10.0).sum()
+        assert hist @ np.arange(m[i] + 1) == pytest.approx(exact, abs=0.2 * rd.P_ANY_MAX_ERROR * m[i])
 
 
 def test_order_duplicates_and_limits():
-    means, var, poses, m, _ = det.bench_cases(3, seed=2)
+    means, var, poses, m, _ = rd.bench_cases(3, seed=2)
     P, mu, v = poses[2, :m[2]], means[2], var[2]
-    base = det.count_distribution(mu, v, P, 10.0)
+    base = rd.count_distribution(mu, v, P, 10.0)
     perm = np.random.default_rng(0).permutation(len(P))
-    np.testing.assert_allclose(det.count_distribution(mu, v, P[perm], 10.0), base, atol=1e-14)
+    np.testing.assert_allclose(rd.count_distribution(mu, v, P[perm], 10.0), base, atol=1e-14)
     # a pose twice: the same union; with p_D < 1, one look of p_D' = 1 - (1 - p_D)^2
     one = np.array([[7.0, 2.0]])
     twice = np.array([[7.0, 2.0], [7.0, 2.0]])
-    assert float(det.p_detected_any(mu, 9.0, twice, 10.0)) == pytest.approx(
-        float(det.p_detected_any(mu, 9.0, one, 10.0)), abs=1e-14)
-    assert float(det.p_detected_any(mu, 9.0, twice, 10.0, 0.7)) == pytest.approx(
-        float(det.p_detected_any(mu, 9.0, one, 10.0, 0.91)), abs=1e-14)
+    assert float(rd.p_detected_any(mu, 9.0, twice, 10.0)) == pytest.approx(
+        float(rd.p_detected_any(mu, 9.0, one, 10.0)), abs=1e-14)
+    assert float(rd.p_detected_any(mu, 9.0, twice, 10.0, 0.7)) == pytest.approx(
+        float(rd.p_detected_any(mu, 9.0, one, 10.0, 0.91)), abs=1e-14)
     # nothing within reach: exactly 0 and the prior variance; the mean deep inside: 1
     far = P + 1000.0
-    assert float(det.p_detected_any(mu, v, far, 10.0)) == 0.0
-    assert det.p_detected_any_kernel(mu[0], mu[1], v, far, 10.0, 1.0) == 0.0
-    assert float(det.expected_variance_after(mu, v, far, 10.0, 0.7)) == pytest.approx(v, rel=1e-14)
-    assert float(det.p_detected_any(P[5], 0.01, P, 10.0)) == pytest.approx(1.0, abs=1e-14)
-    assert float(det.p_detected_any(mu, v, P, 10.0, 0.0)) == 0.0
+    assert float(rd.p_detected_any(mu, v, far, 10.0)) == 0.0
+    assert rd.p_detected_any_kernel(mu[0], mu[1], v, far, 10.0, 1.0) == 0.0
+    assert float(rd.expected_variance_after(mu, v, far, 10.0, 0.7)) == pytest.approx(v, rel=1e-14)
+    assert float(rd.p_detected_any(P[5], 0.01, P, 10.0)) == pytest.approx(1.0, abs=1e-14)
+    assert float(rd.p_detected_any(mu, v, P, 10.0, 0.0)) == 0.0
 
 
 def test_continuous_in_the_poses():
@@ -647,7 +648,7 @@ def test_continuous_in_the_poses():
     # hitting discs (a finite-difference gradient is usable; no analytic one is given)
     P = line(20, 4.0, 9.0)
     shift = np.linspace(0, 4.0, 4001)[:, None, None] * np.array([0.3, 1.0])
-    p = det.p_detected_any(np.zeros(2), 16.0, P + shift, 10.0)
+    p = rd.p_detected_any(np.zeros(2), 16.0, P + shift, 10.0)
     step = np.abs(np.diff(p))
     assert step.max() < 1e-3  # 1 mm steps: |dP/dx| below 1 per m (measured 0.64)
     assert p[0] - p[-1] > 0.3
@@ -657,9 +658,9 @@ def test_expected_variance_after_one_pose_and_the_paper():
     # one pose: the detect/miss mixture of expected_posterior_variance
     d = np.array([0.0, 5.0, 9.0, 14.0])
     poses = np.stack([d, np.zeros(4)], -1)[:, None, :]
-    got = det.expected_variance_after(np.zeros(2), 25.0, poses, 10.0, 0.7, 1.5)
-    want = det.expected_posterior_variance(0.7 * det.p_in(d, 5.0, 10.0), 1 / 25.0, 1.5)
-    np.testing.assert_allclose(got, want, rtol=0, atol=25.0 * det.VAR_AFTER_MAX_REL_ERROR)
+    got = rd.expected_variance_after(np.zeros(2), 25.0, poses, 10.0, 0.7, 1.5)
+    want = rd.expected_posterior_variance(0.7 * rd.p_in(d, 5.0, 10.0), 1 / 25.0, 1.5)
+    np.testing.assert_allclose(got, want, rtol=0, atol=25.0 * rd.VAR_AFTER_MAX_REL_ERROR)
     # a plan passing 11 m from the mean: the paper (the count at the mean) predicts no
     # change, 25 m^2, though the object is detected with probability 0.42 (V = 14.7 m^2);
     # 8 m away it predicts 0.49 m^2 (two poses in range of the mean) against 8.9 m^2
@@ -668,31 +669,31 @@ def test_expected_variance_after_one_pose_and_the_paper():
         _, _, mc_v, se_v = mc_plan(np.zeros(2), 25.0, P, 10.0, 1.0, n=100_000)
         paper = 1 / predicted_information(np.array([1 / 25.0]), P, np.zeros((1, 2)), 10.0, 1.0)[0]
         assert paper == pytest.approx(paper_v, abs=0.01)
-        got = float(det.expected_variance_after(np.zeros(2), 25.0, P, 10.0, 1.0, 1.0))
-        assert abs(got - mc_v) <= 25.0 * det.VAR_AFTER_MAX_REL_ERROR + 4 * se_v
+        got = float(rd.expected_variance_after(np.zeros(2), 25.0, P, 10.0, 1.0, 1.0))
+        assert abs(got - mc_v) <= 25.0 * rd.VAR_AFTER_MAX_REL_ERROR + 4 * se_v
         assert abs(paper - mc_v) > 8.0
 
 
 def test_variance_weights():
-    h = det.variance_weights(4.0, 1.0, 0.5, 6)
+    h = rd.variance_weights(4.0, 1.0, 0.5, 6)
     np.testing.assert_allclose(h, 1 / (0.25 + 4.0 * np.arange(7)), rtol=1e-14)
-    h = det.variance_weights(4.0, 0.7, 0.5, 6)
+    h = rd.variance_weights(4.0, 0.7, 0.5, 6)
     n = 5
     want = sum(math.comb(n, k) * 0.7**k * 0.3 ** (n - k) / (0.25 + 4.0 * k) for k in range(n + 1))
     assert h[n] == pytest.approx(want, rel=1e-13)
     assert h[0] == pytest.approx(4.0, rel=1e-14) and np.all(np.diff(h) < 0)
     # the compiled table agrees
-    np.testing.assert_allclose(det._variance_table(0.25, 4.0, 0.7, 6), h, rtol=1e-12)
+    np.testing.assert_allclose(rd._variance_table(0.25, 4.0, 0.7, 6), h, rtol=1e-12)
 
 
 def test_bench_estimators_runs_and_ranks():
-    table = det.bench_estimators(n_cases=12, mc_draws=20_000, repeats=1, verbose=False)
+    table = rd.bench_estimators(n_cases=12, mc_draws=20_000, repeats=1, verbose=False)
     assert table["rays 64"]["p_max"] < table["independent 1-prod(1-P_t)"]["p_max"] / 5
-    assert table["rays 64"]["p_ref_max"] <= det.P_ANY_TYPICAL_ERROR
+    assert table["rays 64"]["p_ref_max"] <= rd.P_ANY_TYPICAL_ERROR
 
 
 def test_the_batch_kernel_is_the_scalar_one_for_every_pair():
-    from escortopt.detection import p_detected_any_batch, p_detected_any_kernel
+    from escortopt.reference.detection import p_detected_any_batch, p_detected_any_kernel
 
     rng = np.random.default_rng(4)
     means, var = rng.uniform(0, 40, (5, 2)), rng.uniform(1, 30, 5)

@@ -14,6 +14,7 @@ from escortopt import detection as det
 from escortopt import dynamics, kernels
 from escortopt import satisfaction as sat
 from escortopt import symbolic as sym
+from escortopt.reference.bench import bench_pa_reward_full
 
 P_O, R_O, R_D = 0.95, 3.0, 25.0
 GOAL = np.array([50.0, 40.0])
@@ -181,7 +182,7 @@ def test_kernel_equals_numpy_for_random_spd_covariances(problem):
 
 
 def test_bench_runs_and_reports_both_kernels():
-    out = kernels.bench_pa_reward_full(K=70, T=5, N=4, repeats=1)
+    out = bench_pa_reward_full(K=70, T=5, N=4, repeats=1)
     assert set(out) == {"spread", "near"} and all(v["full_s"] > 0 and v["isotropic_s"] > 0 for v in out.values())
 
 

@@ -16,6 +16,7 @@ from escortopt import satisfaction as sat
 from escortopt.belief import Belief
 from escortopt.kernels import log_avoid_nodes
 from escortopt.params import BeliefSettings, Config, ConfigError, Planner
+from escortopt.reference import detection as rd
 from escortopt.rewards import EscortScorer
 from escortopt.sensor import Measurements
 
@@ -24,12 +25,12 @@ R = 10.0
 
 @pytest.fixture(scope="module")
 def cases():
-    """The realistic cases of detection.bench_cases (60), each escort's 20 poses apart,
+    """The realistic cases of rd.bench_cases (60), each escort's 20 poses apart,
     with a Monte Carlo truth of 'detected at least once' per escort and for the team."""
-    means, var, poses, m, p_D = detection.bench_cases(60, seed=7)
+    means, var, poses, m, p_D = rd.bench_cases(60, seed=7)
     z = np.random.default_rng(8).standard_normal((200_000, 2))
-    team = detection._mc_truth(means, var, poses, m, R, p_D, 1.0, z)
-    single = detection._mc_truth(means, var, np.ascontiguousarray(poses[:, :20]), np.full(len(var), 20), R,
+    team = rd._mc_truth(means, var, poses, m, R, p_D, 1.0, z)
+    single = rd._mc_truth(means, var, np.ascontiguousarray(poses[:, :20]), np.full(len(var), 20), R,
                                  np.ones(len(var)), 1.0, z)
     return means, var, poses, m, p_D, team, single
 
@@ -44,7 +45,7 @@ def test_one_escort_detected_at_least_once_against_monte_carlo(cases):
         P = poses[i, :20][None]
         pg, _ = prediction.corridor(P, means[i:i + 1], np.sqrt(var[i:i + 1]), R)
         est.append(pg[0, 0])
-        p_t = detection.p_in(np.hypot(*(poses[i, :20] - means[i]).T), np.sqrt(var[i]), R)
+        p_t = rd.p_in(np.hypot(*(poses[i, :20] - means[i]).T), np.sqrt(var[i]), R)
         indep.append(1 - np.prod(1 - p_t))
     err = np.abs(np.array(est) - single[:, 0])
     assert err.max() < 0.05
@@ -284,7 +285,7 @@ def test_sharp_turns_against_converged_rays():
         pg, _ = prediction.corridor(path[None], np.zeros((1, 2)), np.array([s]), R)
         lm, _ = kernels.looks_kernel(path[None], np.zeros((1, 2)), np.array([s]), R)
         assert -np.expm1(lm[0, 0]) == pytest.approx(min(pg[0, 0], 1 - 1e-15), abs=1e-12)
-        errs.append(pg[0, 0] - detection.p_detected_any(np.zeros(2), s * s, path, R, 1.0, n_rays=1024))
+        errs.append(pg[0, 0] - rd.p_detected_any(np.zeros(2), s * s, path, R, 1.0, n_rays=1024))
     errs = np.abs(errs)
     assert errs.max() < 0.16 and errs.mean() < 0.015
 
@@ -296,7 +297,7 @@ def test_outside_of_a_turn_is_not_overestimated():
     path = np.concatenate([np.stack([np.linspace(-40, 0, 11), np.zeros(11)], -1),
                            4 * np.arange(1, 10)[:, None] * np.array([np.cos(ang), np.sin(ang)])])
     mu = 11 * np.array([np.cos(ang / 2 - np.pi / 2), np.sin(ang / 2 - np.pi / 2)])
-    ref = detection.p_detected_any(mu, 1.0, path, R, 1.0, n_rays=4096)
+    ref = rd.p_detected_any(mu, 1.0, path, R, 1.0, n_rays=4096)
     for eps in (-1e-6, 0.0, 1e-6):  # either side of a segment's normal at the vertex: continuous
         rot = np.array([[np.cos(eps), -np.sin(eps)], [np.sin(eps), np.cos(eps)]])
         pg, _ = prediction.corridor(path[None], (rot @ mu)[None], np.ones(1), R)
