@@ -20,39 +20,57 @@ def test_bounded_cache_keeps_the_most_recently_used_entries():
     assert len(cache) == 2
 
 
+def _modules():
+    """Every module of the escortopt and solvers packages, imported."""
+    import importlib
+    import pkgutil
+
+    import escortopt
+    import solvers
+
+    for package in (escortopt, solvers):
+        yield package
+        for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
+            yield importlib.import_module(info.name)
+
+
+def _compiled_functions():
+    """(module name, name, dispatcher) of every compiled function, in the module defining it."""
+    from numba.core.registry import CPUDispatcher
+
+    for module in _modules():
+        for attr, value in vars(module).items():
+            if isinstance(value, CPUDispatcher) and value.py_func.__module__ == module.__name__:
+                yield module.__name__, attr, value
+
+
+def compiled_modules() -> set[str]:
+    """The modules that define compiled functions."""
+    return {name for name, _, _ in _compiled_functions()}
+
+
+def test_the_compiled_modules_are_found():
+    assert {"escortopt.kernels.rollouts", "escortopt.kernels.avoid", "escortopt.kernels.looks",
+            "escortopt.kernels.escort", "escortopt.reference.detection", "escortopt.sampling",
+            "solvers.cem"} <= compiled_modules()
+
+
 def test_compiled_kernels_call_only_compiled_functions_of_their_own_file():
     """numba's on-disk cache (cache=True) revalidates a function against its own source
     file only: a compiled function that calls one from another module keeps a stale copy
     of it after that module changes.  So no module with compiled functions imports a
-    compiled function from another module (escortopt.prediction's twin lives in kernels)."""
+    compiled function from another module (the kernels are split so that each compiled
+    file is self-contained, and compose across files from Python; the package
+    escortopt.kernels, which only re-exports them, defines none)."""
     import importlib
 
     from numba.core.registry import CPUDispatcher
 
-    for name in ("escortopt.kernels", "escortopt.prediction", "escortopt.detection", "escortopt.reference.detection",
-                 "escortopt.sampling"):
+    for name in sorted(compiled_modules()):
         module = importlib.import_module(name)
         foreign = [attr for attr, value in vars(module).items()
                    if isinstance(value, CPUDispatcher) and value.py_func.__module__ != name]
         assert not foreign, f"{name} imports compiled functions of other modules: {foreign}"
-
-
-COMPILED_MODULES = ("escortopt.kernels", "escortopt.prediction", "escortopt.detection", "escortopt.reference.detection",
-                    "escortopt.sampling",
-                    "solvers.cem")
-
-
-def _compiled_functions():
-    """(module name, name, dispatcher) of every compiled function of the compiled modules."""
-    import importlib
-
-    from numba.core.registry import CPUDispatcher
-
-    for name in COMPILED_MODULES:
-        module = importlib.import_module(name)
-        for attr, value in vars(module).items():
-            if isinstance(value, CPUDispatcher) and value.py_func.__module__ == name:
-                yield name, attr, value
 
 
 def _code_names(code):
@@ -86,17 +104,22 @@ def test_compiled_kernels_read_no_constants_of_another_file():
     the old one in the cache after that module changed.  So every global a compiled
     function reads is a module (math, np), a builtin, or bound in its own file; anything
     else is passed as an argument."""
-    import builtins
+    import math
     import types
+
+    import numpy as np
 
     bad = []
     for module, attr, fn in _compiled_functions():
         own = _top_level_names(fn.py_func.__code__.co_filename)
         for name in sorted(_code_names(fn.py_func.__code__)):
-            value = fn.py_func.__globals__.get(name, getattr(builtins, name, None))
-            if name not in fn.py_func.__globals__ or isinstance(value, types.ModuleType):
-                continue  # a builtin, a module, or an attribute name (co_names holds those too)
-            if name not in own:
+            if name not in fn.py_func.__globals__:
+                continue  # a builtin or an attribute name (co_names holds those too)
+            value = fn.py_func.__globals__[name]
+            if isinstance(value, types.ModuleType):
+                if value not in (math, np):  # (another module's compiled function, reached as an attribute)
+                    bad.append(f"{module}.{attr} reads the module {name}")
+            elif name not in own:
                 bad.append(f"{module}.{attr} reads {name}")
     assert not bad, bad
 

@@ -151,12 +151,13 @@ def test_far_objects_are_culled_without_changing_any_result():
 
 def test_polynomial_exp_is_within_its_stated_error():
     z = np.linspace(0.0, kernels.PRUNE_Z, 400_001)
-    got = np.array([kernels._exp_neg(v) for v in z[::7]])
+    got = np.array([kernels.avoid._exp_neg(v) for v in z[::7]])
     assert np.max(np.abs(got / np.exp(-z[::7]) - 1)) < kernels.EXP_REL_ERROR
     # and inside the vectorised loop, on every point of the grid: a single factor per row
     X, Y = np.sqrt(2 * z)[None, :], np.zeros((1, z.size))
     prod = np.ones(z.size)
-    kernels._mul_factors(X, Y, 0, 1, 0, np.zeros(z.size), np.zeros(z.size), np.ones(z.size), np.full(z.size, 0.5), prod)
+    kernels.avoid._mul_factors(X, Y, 0, 1, 0, np.zeros(z.size), np.zeros(z.size), np.ones(z.size),
+                               np.full(z.size, 0.5), prod)
     inside = z < kernels.PRUNE_Z
     e = np.exp(-z[inside])
     assert np.all(np.abs(prod[inside] - (1 - e)) <= kernels.EXP_REL_ERROR * e + 2.3e-16)
@@ -188,7 +189,7 @@ def test_many_blocks_and_any_layout_match_reference():
     np.testing.assert_array_equal(kernels.visit_counts(flat, mean, 30.0), visit_counts(flat, mean, 30.0))
     stacked = kernels.stack_positions([P[:, 0], P[:, 1]])
     np.testing.assert_array_equal(stacked, P)
-    X, _Y = kernels._planes(stacked)
+    X, _Y = kernels.layout._planes(stacked)
     assert X.base is not None and np.shares_memory(X, stacked)  # the planes are views, not copies
     rng = np.random.default_rng(1)
     belief = Belief(mean=mean, info=1.0 / var)

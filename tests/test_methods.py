@@ -61,7 +61,7 @@ def test_detection_aware_scorer_rejects_a_method_no_backend_implements(toys, nam
 def test_compiled_reduction_rejects_an_unknown_code(code):
     lp = -np.abs(np.random.default_rng(1).normal(size=(2, 5)))
     with pytest.raises(ValueError, match="escort method code"):
-        kernels._method_reward(code, lp, lp - 0.1)
+        kernels.escort._method_reward(code, lp, lp - 0.1)
 
 
 @pytest.mark.parametrize("kind", ["mean", "detection"])

@@ -1,0 +1,223 @@
+"""The escort rewards, compiled: :class:`EscortKernel` (the paper's prediction) and
+:class:`DetectionKernel` (the detection-aware one), the fast path of
+:class:`escortopt.rewards.EscortScorer`, and the per-method reductions they end in.
+
+The fixed part (everything the own controls cannot change) is computed once per set of
+joint samples; a call composes compiled steps of :mod:`.avoid` (visit counts, the pairs'
+terms), :mod:`.looks` (the detection-aware terms) and this file (the method's reduction)
+from Python, so that each compiled file stays self-contained (numba's cache checks a
+function against its own file only) at the cost of a few dispatches per call."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .. import prediction
+from ..methods import escort_method, not_implemented
+from . import avoid, looks
+from .layout import _planes
+
+MI_UCB_CODE, SI_CODE, SE_CODE = 0, 1, 2
+"""The kernel codes of the methods the compiled rewards implement: literals here, not read
+from :mod:`escortopt.methods` (numba's cache would not see a change there); a test checks
+them against the methods' codes.  Every fused kernel branches on each and raises for any
+other code."""
+
+
+KERNEL_CODES = {"mi-ucb": MI_UCB_CODE, "si": SI_CODE, "se": SE_CODE}
+"""The escort methods the compiled rewards implement, with their codes."""
+
+
+def kernel_code(method: str) -> int:
+    """The kernel code of escort method ``method``; a ValueError for a method the compiled
+    rewards do not implement."""
+    m = escort_method(method)
+    if KERNEL_CODES.get(m.name) != m.code:
+        raise not_implemented(m.name, "compiled", KERNEL_CODES)
+    return m.code
+
+
+@njit(cache=True)
+def _entropy_from_log(lp):
+    """h(p) from log p, as :func:`escortopt.rewards.binary_entropy_from_log` (nats)."""
+    lp = min(lp, 0.0)
+    p = math.exp(lp)
+    if p < 0.5:
+        q, lq = 1.0 - p, math.log1p(-p)
+    else:
+        q = -math.expm1(lp)
+        lq = math.log(q) if q > 0 else 0.0
+    return -((p * lp if p > 0 else 0.0) + (q * lq if q > 0 else 0.0))
+
+
+@njit(cache=True)
+def _method_reward(method, lp, lp_cur):
+    """SI (SI_CODE) or SE (SE_CODE) per sample (K,) from the PA samples' predicted and
+    current log avoid (A, K), summed over the PAs; any other code raises."""
+    K = lp.shape[1]
+    out = np.zeros(K)
+    if method == SI_CODE:
+        for a in range(lp.shape[0]):
+            for k in range(K):
+                out[k] += math.exp(lp[a, k]) - math.exp(lp_cur[a, k])
+    elif method == SE_CODE:
+        for a in range(lp.shape[0]):
+            for k in range(K):
+                out[k] += _entropy_from_log(lp_cur[a, k]) - _entropy_from_log(lp[a, k])
+    else:
+        raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
+    return out
+
+def _check_code(code: int) -> None:
+    if code not in KERNEL_CODES.values():
+        raise ValueError(f"unknown escort method code {code} (escortopt.kernels.KERNEL_CODES: {KERNEL_CODES})")
+
+
+@njit(cache=True)
+def _gain_counts(lp0, counts, w, base_info):
+    """MI-UCB (K,): lp0 (K,) the others' information gain, plus that of the own poses'
+    counts (N, K) on top of base_info (N, K)."""
+    K = lp0.shape[0]
+    out = lp0.copy()
+    for i in range(counts.shape[0]):
+        for k in range(K):
+            if counts[i, k] > 0:
+                out[k] += math.log1p(w * counts[i, k] / base_info[i, k])
+    return out
+
+
+@njit(cache=True)
+def _gain_pairs(lp0, pi, pk, info_new, base_info):
+    """MI-UCB (K,) with the detection-aware prediction: lp0 (K,) plus the gain of the
+    pairs (pi[m], pk[m]) whose information became info_new[m]."""
+    out = lp0.copy()
+    for m in range(pi.shape[0]):
+        out[pk[m]] += math.log(info_new[m] / base_info[pi[m], pk[m]])
+    return out
+
+
+class EscortKernel:
+    """The compiled escort reward against fixed PA samples and others' counts: the fast
+    path of :class:`escortopt.rewards.EscortScorer` (closed-form estimator).
+
+    Everything the own controls cannot change is computed here, once per set of joint
+    samples: the current log avoid of the PA samples, and their log avoid under the
+    information the others' samples predict (``base``).  A call then re-evaluates only
+    the (sample, object) pairs the own poses see -- a third of them in the bench setting.
+
+    ``reach = (x, y, radius)``, when given, bounds where the escort's own poses can be
+    (its position and its speed times the horizon); objects farther than that plus the
+    sensing range are never seen by it, so only their base terms enter, here.
+    """
+
+    def __init__(self, method, mean, info, pa_P, other_counts, sensing_range, noise_std, p_obstacle, r_obj,
+                 reach=None):
+        self.method = kernel_code(method)
+        mean, info = np.asarray(mean, dtype=float), np.asarray(info, dtype=float)
+        self.range, self.w = float(sensing_range), float(noise_std) ** -2
+        self.p_obstacle, self.r_obj = float(p_obstacle), float(r_obj)
+        K = pa_P.shape[0]
+        self.blocks, self.chunk = avoid._blocks(K), avoid._chunk(p_obstacle)
+        if reach is None:
+            near = np.ones(len(info), dtype=bool)
+        else:
+            limit = (reach[2] + self.range) * (1 + 1e-9) + 1e-9  # (a margin for rounding)
+            near = np.hypot(mean[:, 0] - reach[0], mean[:, 1] - reach[1]) < limit
+        far = ~near
+        counts = np.asarray(other_counts, dtype=float).T  # (N, K); no copy for the problem's view
+        self.mean, self.info = np.ascontiguousarray(mean[near]), info[near]
+        self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts[near])  # (N_near, K)
+        base_far = np.ascontiguousarray(info[far, None] + self.w * counts[far])
+        self._fix_pa_samples(pa_P, mean, info, far, base_far)
+
+    def _fix_pa_samples(self, pa_P, mean, info, far, base_far) -> None:
+        """Everything the own controls cannot change, from the near objects (self.mean,
+        self.info, self.base_info (N_near, K)) and the far ones (mean[far], info[far],
+        base_far): the PA samples' planes and boxes, their current log avoid and their log
+        avoid under base_info (for MI-UCB, the information gain the others bring)."""
+        PX, PY = _planes(pa_P)
+        self.XT, self.YT = np.ascontiguousarray(PX.transpose(0, 2, 1)), np.ascontiguousarray(PY.transpose(0, 2, 1))
+        self.boxes = avoid._sample_boxes(PX, PY)
+        if self.method == MI_UCB_CODE:
+            self.terms_base, self.lp_cur = np.zeros((0, 0, 0)), np.zeros((0, 0))
+            gain = np.log(self.base_info / self.info[:, None]).sum(0) + np.log(base_far / info[far, None]).sum(0)
+            self.lp_base = gain[None, :]
+            return
+        blocks, chunk, p_o, r_o = self.blocks, self.chunk, self.p_obstacle, self.r_obj
+        mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
+        terms_cur = avoid._log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk, blocks)
+        self.lp_cur = terms_cur.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None], p_o,
+                                                                r_o, chunk, blocks, True)[:, 0]
+        self.terms_base = avoid._base_terms(self.XT, self.YT, self.boxes, self.mean, self.info, self.base_info,
+                                            terms_cur, p_o, r_o, chunk)
+        self.lp_base = self.terms_base.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o,
+                                                                       r_o, chunk, blocks, True)[:, 0]
+
+    def __call__(self, own_P) -> np.ndarray:
+        """The reward (K,) of own positions (K, T, 2): the own poses' visit counts, then
+        the information gain (MI-UCB) or the changed pairs' terms and the method's
+        reduction (SI, SE)."""
+        _check_code(self.method)
+        OX, OY = _planes(own_P)
+        counts = avoid._visit_counts(OX, OY, self.mean, self.range, self.blocks)
+        if self.method == MI_UCB_CODE:
+            return _gain_counts(self.lp_base[0], counts, self.w, self.base_info)
+        lp = self.lp_base.copy()
+        avoid._own_pairs_delta(self.XT, self.YT, self.boxes, self.mean, self.base_info, counts, self.w,
+                               self.terms_base, self.p_obstacle, self.r_obj, self.chunk, lp)
+        return _method_reward(self.method, lp, self.lp_cur)
+
+
+class DetectionKernel(EscortKernel):
+    """:class:`EscortKernel` (whose fixed part it shares) with the detection-aware prediction (planner.prediction =
+    'detection', :mod:`escortopt.prediction`): the others' per-(object, sample) sums
+    ``log_miss``, ``detections`` (N, K) are fixed here, with the PA samples' terms under
+    the information they alone predict; a call adds the own plan's terms and recomputes
+    the pairs it sees.  ``std`` (N,) is the belief's isotropic-equivalent std;
+    ``max_looks`` every escort pose planned.  ``reach`` as for EscortKernel: objects
+    farther than reach + R + CUT_STD std are never seen by the own plan."""
+
+    def __init__(self, method, mean, info, std, pa_P, others_lm, others_det, sensing_range, noise_std, p_D,
+                 max_looks, p_obstacle, r_obj, reach=None):
+        self.method = kernel_code(method)
+        mean, info, std = (np.asarray(x, dtype=float) for x in (mean, info, std))
+        self.range, self.w, self.noise_std = float(sensing_range), float(noise_std) ** -2, float(noise_std)
+        self.p_D, self.max_looks = float(p_D), float(max_looks)
+        self.rule = prediction.look_rule()
+        self.p_obstacle, self.r_obj = float(p_obstacle), float(r_obj)
+        K = pa_P.shape[0]
+        self.blocks, self.chunk = avoid._blocks(K), avoid._chunk(p_obstacle)
+        if reach is None:
+            near = np.ones(len(info), dtype=bool)
+        else:
+            limit = (reach[2] + self.range + self.rule.cut_std * std) * (1 + 1e-9) + 1e-9
+            near = np.hypot(mean[:, 0] - reach[0], mean[:, 1] - reach[1]) < limit
+        far = ~near
+        lm, det = np.asarray(others_lm, dtype=float), np.asarray(others_det, dtype=float)  # (N, K)
+        base_all = prediction.predicted_info(info, lm.T, det.T, self.noise_std, self.max_looks).T  # (N, K)
+        self.mean, self.info, self.std = np.ascontiguousarray(mean[near]), info[near], std[near]
+        self.base_lm, self.base_det = np.ascontiguousarray(lm[near]), np.ascontiguousarray(det[near])
+        self.base_info = np.ascontiguousarray(base_all[near])
+        base_far = np.ascontiguousarray(base_all[far])
+        self._fix_pa_samples(pa_P, mean, info, far, base_far)
+
+    def __call__(self, own_P) -> np.ndarray:
+        """The reward (K,) of own positions (K, T, 2): the own plan's detection-aware terms
+        added to the others', the information of the pairs it sees, then the information
+        gain (MI-UCB) or those pairs' terms and the method's reduction (SI, SE)."""
+        _check_code(self.method)
+        OX, OY = _planes(own_P)
+        lm, det = self.base_lm.copy(), self.base_det.copy()
+        seen = np.zeros(lm.shape, np.bool_)
+        looks._escort_looks_k(OX, OY, self.mean, self.std, self.range, self.p_D, self.rule, lm, det, seen)
+        pi, pk = avoid._pairs_where(seen)
+        info_new = looks._pairs_info(self.info, lm, det, pi, pk, self.w, self.max_looks)
+        if self.method == MI_UCB_CODE:
+            return _gain_pairs(self.lp_base[0], pi, pk, info_new, self.base_info)
+        lp = self.lp_base.copy()
+        avoid._pairs_delta(self.XT, self.YT, self.boxes, self.mean, pi, pk, info_new, self.terms_base,
+                           self.p_obstacle, self.r_obj, self.chunk, lp)
+        return _method_reward(self.method, lp, self.lp_cur)
