@@ -20,18 +20,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from . import kernels
-from .belief import Belief, visit_counts
-from .detection import log_avoid_closed_full
+from .backend import Backend
+from .backend import backend as get_backend
+from .belief import Belief
 from .methods import EA, PA, needs_principals
 from .params import Config
-from .prediction import escort_looks
-from .rewards import EscortScorer, pa_reward
+from .rewards import EscortScorer
 from .robots import RobotModel, robot_model
-from .satisfaction import exact_nodes, gauss_hermite_2d, log_avoid_at_nodes, log_reach
 
 
 @dataclass(frozen=True)
@@ -118,10 +118,16 @@ class PlanningContext:
         """The belief robot r plans on."""
         return self.belief if self.beliefs is None else self.beliefs[r]
 
+    @cached_property
+    def backend(self) -> Backend:
+        """The backend of this problem (``planner.backend``), chosen once."""
+        return get_backend(self.config.planner.backend)
+
     @property
     def fast(self) -> bool:
-        """Whether the compiled kernels (planner.backend = 'numba') are used."""
-        return self.config.planner.backend == "numba"
+        """Whether the compiled kernels (planner.backend = 'numba') are used (the robots'
+        compiled rollouts too)."""
+        return self.backend.compiled
 
     def positions(self, r: int, U: np.ndarray) -> np.ndarray:
         """Planned positions (K, T, 2) of robot r under controls U (K, T, nu), excluding now."""
@@ -148,48 +154,12 @@ class PlanningContext:
         return Objective(r, problem.others, lambda others_U: self._escort_score(problem, others_U))
 
     def _pa_score(self, problem: RobotProblem) -> Callable[[np.ndarray], np.ndarray]:
-        """The PA's reward f(U (K, T, nu)) -> (K,), on the estimator and backend chosen."""
-        task, planner = self.config.task, self.config.planner
-        belief, goal, r = problem.belief, problem.goal, problem.robot
-        if belief.cov is not None:
-            return self._pa_score_full(problem)
-        if not self.fast:
-            return lambda U: pa_reward(self.positions(r, U), belief, goal, task.p_obstacle, task.object_radius,
-                                       task.reach_scale, planner.estimator, planner.quadrature_points)
-        mean, var = belief.mean, belief.variance
-        if planner.estimator == "closed":
-            return lambda U: kernels.pa_reward(self.positions(r, U), mean, var, goal, task.p_obstacle,
-                                               task.object_radius, task.reach_scale)
-        Z, logw = gauss_hermite_2d(planner.quadrature_points)
-
-        def exact(U):
-            P = self.positions(r, U)
-            terms = kernels.log_avoid_exact_terms(P[:, None], mean, var, Z, logw, task.p_obstacle, task.object_radius)
-            return terms[:, 0].sum(-1) + log_reach(P, goal, task.reach_scale)
-        return exact
-
-    def _pa_score_full(self, problem: RobotProblem) -> Callable[[np.ndarray], np.ndarray]:
-        """The PA's reward on a full-covariance belief (belief.negative_information)."""
-        task, planner = self.config.task, self.config.planner
-        belief, goal, r = problem.belief, problem.goal, problem.robot
-        mean, cov = belief.mean, belief.covariance
-        if planner.estimator == "exact":
-            Z, logw = gauss_hermite_2d(planner.quadrature_points)
-            nodes = exact_nodes(mean, cov, Z)
-            if self.fast:
-                def exact(U):
-                    P = self.positions(r, U)
-                    return (kernels.log_avoid_nodes(P, nodes, logw, task.p_obstacle, task.object_radius)
-                            + log_reach(P, goal, task.reach_scale))
-                return exact
-            return lambda U: (log_avoid_at_nodes(self.positions(r, U), nodes, logw, task.p_obstacle,
-                                                 task.object_radius)
-                              + log_reach(self.positions(r, U), goal, task.reach_scale))
-        if self.fast:
-            return lambda U: kernels.pa_reward_full(self.positions(r, U), mean, cov, goal, task.p_obstacle,
-                                                    task.object_radius, task.reach_scale)
-        return lambda U: (log_avoid_closed_full(self.positions(r, U), mean, cov, task.p_obstacle, task.object_radius)
-                          + log_reach(self.positions(r, U), goal, task.reach_scale))
+        """The PA's reward f(U (K, T, nu)) -> (K,), on the estimator and backend chosen (a
+        full-covariance belief, ``belief.negative_information``, with its covariances)."""
+        task, planner, r = self.config.task, self.config.planner, problem.robot
+        reward = self.backend.pa_reward(problem.belief, problem.goal, task.p_obstacle, task.object_radius,
+                                        task.reach_scale, planner.estimator, planner.quadrature_points)
+        return lambda U: reward(self.positions(r, U))
 
     def _escort_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int) -> EscortScorer:
         """The escort reward against K fixed joint samples of the others (K, T, nu) each."""
@@ -197,15 +167,10 @@ class PlanningContext:
         belief = problem.belief
         if planner.prediction == "detection":
             counts = self._mates_looks(problem, others_U, K)
-        elif self.fast:  # summed objects-first, (N, K), as the kernels keep them; passed as a (K, N) view
-            counts = np.zeros((len(belief.info), K))
-            for e in problem.mates:
-                counts += kernels.visit_counts_t(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
-            counts = counts.T
         else:
             counts = np.zeros((K, len(belief.info)))
             for e in problem.mates:
-                counts += visit_counts(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
+                counts += self.backend.visit_counts(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
         if problem.principals:
             pa_P = kernels.stack_positions([self.positions(p, others_U[p]) for p in problem.principals])
         else:
@@ -214,7 +179,7 @@ class PlanningContext:
         reach = (*self.states[r][:2], self.team.models[r].reach(self.states[r], planner.horizon, cfg.dynamics.dt))
         return EscortScorer(cfg.method, belief, pa_P, counts, cfg.sensor.range, cfg.sensor.noise_std,
                             task.p_obstacle, task.object_radius, planner.estimator, planner.quadrature_points,
-                            planner.backend, reach, planner.prediction, cfg.sensor.detection_probability,
+                            self.backend, reach, planner.prediction, cfg.sensor.detection_probability,
                             (len(problem.mates) + 1) * planner.horizon)
 
     def _mates_looks(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int):
@@ -223,18 +188,13 @@ class PlanningContext:
         cfg, belief = self.config, problem.belief
         N = len(belief.info)
         std = np.sqrt(1.0 / belief.info)
-        lm, det = np.zeros((N, K)), np.zeros((N, K))
+        lm, det = np.zeros((K, N)), np.zeros((K, N))
         for e in problem.mates:
-            P = self.positions(e, others_U[e])
-            if self.fast:
-                a, b = kernels.looks_kernel(P, belief.mean, std, cfg.sensor.range, cfg.sensor.detection_probability)
-                lm += a
-                det += b
-            else:
-                a, b = escort_looks(P, belief.mean, std, cfg.sensor.range, cfg.sensor.detection_probability)
-                lm += a.T
-                det += b.T
-        return lm.T, det.T
+            a, b = self.backend.looks(self.positions(e, others_U[e]), belief.mean, std, cfg.sensor.range,
+                                      cfg.sensor.detection_probability)
+            lm += a
+            det += b
+        return lm, det
 
     def _escort_score(self, problem: RobotProblem, others_U: dict[int, np.ndarray]):
         """f(U_own (K, T, nu)) -> (K,): own sample k against joint sample k (a single joint

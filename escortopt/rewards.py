@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import kernels, prediction
+from . import prediction
 from . import satisfaction as sat
-from .belief import Belief, visit_counts
+from .backend import Avoid, Backend
+from .backend import backend as get_backend
+from .belief import Belief
 from .methods import MI_UCB, SE, SI, escort_method, not_implemented
 
 
@@ -103,76 +105,6 @@ def information_reward(method: str):
     return _INFORMATION_REWARDS[name]
 
 
-class _Avoid:
-    """The PA samples' log avoid under the current belief and under predicted information:
-    one estimator on one backend (chosen once, by :class:`EscortScorer`)."""
-
-    lp_cur: np.ndarray  # (K, A)
-
-    def predicted(self, info_pred: np.ndarray) -> np.ndarray:
-        """log P_avoid (K, A) of every PA sample under info_pred (K, N)."""
-        raise NotImplementedError
-
-
-class _ClosedNumpy(_Avoid):
-    """Closed form, numpy: only the (sample, object) pairs whose information changed are
-    recomputed; every other pair keeps its current term exactly."""
-
-    def __init__(self, pa_P, belief, p_obstacle, r_obj):
-        self.belief, self.p_obstacle, self.r_obj = belief, p_obstacle, r_obj
-        d2 = sat.sq_dist(pa_P, belief.mean)  # (K, A, T, N)
-        self.terms_cur = sat.log_avoid_terms(d2, belief.variance, p_obstacle, r_obj)  # (K, A, N)
-        self.lp_cur = self.terms_cur.sum(-1)
-        # (K, N, A, T): one contiguous row of PA distances per (sample, object) pair,
-        # so the pairs whose variance changes can be gathered cheaply
-        self.d2 = np.ascontiguousarray(d2.transpose(0, 3, 1, 2))
-
-    def predicted(self, info_pred):
-        k_idx, i_idx = np.nonzero(info_pred != self.belief.info)
-        lp = self.lp_cur.copy()
-        if len(k_idx) == 0:
-            return lp
-        b = self.r_obj**2 + 1.0 / info_pred[k_idx, i_idx]
-        t = self.d2[k_idx, i_idx]  # (M, A, T) gathered copy
-        t *= (-0.5 / b)[:, None, None]
-        np.exp(t, out=t)
-        t *= ((-self.p_obstacle * self.r_obj**2) / b)[:, None, None]
-        np.log1p(t, out=t)
-        delta = t.sum(-1) - self.terms_cur[k_idx, :, i_idx]  # (M, A)
-        K = lp.shape[0]
-        for a in range(lp.shape[1]):
-            lp[:, a] += np.bincount(k_idx, weights=delta[:, a], minlength=K)
-        return lp
-
-
-class _ExactNumpy(_Avoid):
-    """Gauss-Hermite over each object's position, numpy."""
-
-    def __init__(self, pa_P, belief, p_obstacle, r_obj, points):
-        self.args = (pa_P, belief.mean, p_obstacle, r_obj)
-        self.points = points
-        self.lp_cur = sat.log_avoid_exact(pa_P, belief.mean, belief.variance, p_obstacle, r_obj, points)
-
-    def predicted(self, info_pred):
-        pa_P, mean, p_obstacle, r_obj = self.args
-        return sat.log_avoid_exact(pa_P, mean, 1.0 / info_pred[:, None, :], p_obstacle, r_obj, self.points)
-
-
-class _ExactKernel(_Avoid):
-    """Gauss-Hermite, compiled: unchanged pairs reuse their current terms."""
-
-    def __init__(self, pa_P, belief, p_obstacle, r_obj, points):
-        self.pa_P, self.belief, self.p_obstacle, self.r_obj = pa_P, belief, p_obstacle, r_obj
-        self.Z, self.logw = sat.gauss_hermite_2d(points)
-        self.terms_cur = kernels.log_avoid_exact_terms(pa_P, belief.mean, belief.variance, self.Z, self.logw,
-                                                       p_obstacle, r_obj)
-        self.lp_cur = self.terms_cur.sum(-1)
-
-    def predicted(self, info_pred):
-        return kernels.log_avoid_exact_predicted(self.pa_P, self.belief.mean, self.belief.info, info_pred,
-                                                 self.terms_cur, self.Z, self.logw, self.p_obstacle, self.r_obj)
-
-
 class EscortScorer:
     """Escort reward of K own trajectories against K fixed joint samples of the others.
 
@@ -182,26 +114,25 @@ class EscortScorer:
     Calling with own positions (K, T, 2) returns the reward (K,); it equals :func:`escort_reward` on the same inputs.
     ``reach = (x, y, radius)``: a disk that contains every own position the scorer will
     be called with (the compiled backend then never visits the objects out of sensing
-    range of it; see :class:`~escortopt.kernels.EscortKernel`).
+    range of it; see :class:`~escortopt.kernels.EscortKernel`).  ``backend``: a name of
+    :data:`escortopt.backend.BACKENDS` or a :class:`~escortopt.backend.Backend`.
 
-    The strategy is chosen once, here: the compiled closed-form path is one fused kernel
-    (counts, prediction and reward in one call); every other path predicts the
-    information and asks its avoid estimator (:class:`_Avoid`: closed or exact, numpy or
-    compiled) for the PA samples' log avoid under it; MI-UCB needs no avoid estimator.
+    The strategy is chosen once, here: where the backend has a fused kernel (compiled,
+    closed form) a call is that kernel; every other path predicts the information and asks
+    the backend's avoid estimator (:class:`escortopt.backend.Avoid`) for the PA samples'
+    log avoid under it; MI-UCB needs no avoid estimator.
     """
 
     def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts,
                  sensing_range: float, noise_std: float, p_obstacle: float, r_obj: float,
-                 estimator: str = "closed", points: int = 6, backend: str = "numpy", reach=None,
+                 estimator: str = "closed", points: int = 6, backend: str | Backend = "numpy", reach=None,
                  prediction: str = "mean", detection_probability: float = 1.0, max_looks: float | None = None):
         satisfaction = escort_method(method).satisfaction
         # the method's numpy formula, looked up once (a ValueError for one it has none for)
         self.term = satisfaction_term(method) if satisfaction else None
         self.information = None if satisfaction else information_reward(method)
-        self.method, self.belief = method, belief
+        self.method, self.belief, self.backend = method, belief, get_backend(backend)
         self.range, self.w, self.noise_std = sensing_range, noise_std**-2, noise_std
-        fast = backend == "numba"
-        self._counts = kernels.visit_counts if fast else visit_counts
         self.other_counts = other_counts
         self.detection = prediction == "detection"
         if self.detection:  # other_counts: the others' (log_miss, detections), (K, N) each
@@ -209,34 +140,31 @@ class EscortScorer:
                 raise ValueError("prediction 'detection' needs max_looks: every escort pose planned")
             self.p_D, self.std = detection_probability, np.sqrt(1.0 / belief.info)
             self.max_looks = float(max_looks)
-        self.kernel: kernels.EscortKernel | kernels.DetectionKernel | None = None
-        self.avoid = None
-        if fast and estimator == "closed" and self.detection:
-            lm, det = other_counts
-            self.kernel = kernels.DetectionKernel(method, belief.mean, belief.info, self.std, pa_P, lm.T, det.T,
-                                                  sensing_range, noise_std, detection_probability, self.max_looks,
-                                                  p_obstacle, r_obj, reach)
-        elif fast and estimator == "closed":
-            self.kernel = kernels.EscortKernel(method, belief.mean, belief.info, pa_P, other_counts, sensing_range,
-                                               noise_std, p_obstacle, r_obj, reach)
-        elif satisfaction:
-            self.avoid = (_ClosedNumpy(pa_P, belief, p_obstacle, r_obj) if estimator == "closed"
-                          else (_ExactKernel if fast else _ExactNumpy)(pa_P, belief, p_obstacle, r_obj, points))
+        self.kernel = self.backend.escort_kernel(method, belief, pa_P, other_counts, sensing_range, noise_std,
+                                                 p_obstacle, r_obj, estimator, reach, self.detection,
+                                                 detection_probability, self.max_looks if self.detection else 0.0)
+        self.avoid: Avoid | None = None
+        if self.kernel is None and self.term is not None:
+            self.avoid = self.backend.avoid(pa_P, belief, p_obstacle, r_obj, estimator, points)
             self.term_cur = self.term(self.avoid.lp_cur)
 
     def predicted_info(self, own_P: np.ndarray) -> np.ndarray:
         """(K, N) information after the others' and these own planned poses."""
         if self.detection:
+            # the own looks by the numpy reference on either backend, as before the backend
+            # seam (the compiled twin agrees to 1e-12, not bit for bit)
             lm, det = prediction.escort_looks(own_P, self.belief.mean, self.std, self.range, self.p_D)
             lm_o, det_o = self.other_counts
             return prediction.predicted_info(self.belief.info, lm_o + lm, det_o + det, self.noise_std,
                                              self.max_looks)
-        return self.belief.info + self.w * (self.other_counts + self._counts(own_P, self.belief.mean, self.range))
+        counts = self.backend.visit_counts(own_P, self.belief.mean, self.range)
+        return self.belief.info + self.w * (self.other_counts + counts)
 
     def __call__(self, own_P: np.ndarray) -> np.ndarray:
         if self.kernel is not None:
             return self.kernel(own_P)
         info_pred = self.predicted_info(own_P)
-        if self.avoid is None:
+        if self.information is not None:
             return self.information(self.belief.info, info_pred)
+        assert self.avoid is not None and self.term is not None
         return (self.term(self.avoid.predicted(info_pred)) - self.term_cur).sum(-1)

@@ -1,0 +1,240 @@
+"""The one seam between the numpy reference and the compiled kernels (``planner.backend``).
+
+A :class:`Backend` provides everything the planning problem computes on one backend or
+the other, each with one axis order (samples first):
+
+* :meth:`Backend.pa_reward` -- the PA's reward ``f(P (K, T, 2)) -> (K,)`` on a belief
+  (isotropic or full covariance), with the estimator (closed form or exact) of the
+  planner settings;
+* :meth:`Backend.visit_counts` -- in-range counts ``(K, N)`` of planned poses;
+* :meth:`Backend.looks` -- one escort's detection-aware terms ``(log_miss, detections)``,
+  ``(K, N)`` each (:func:`escortopt.prediction.escort_looks`);
+* :meth:`Backend.escort_kernel` -- the fused escort reward, where the backend has one
+  (compiled, closed form), else None;
+* :meth:`Backend.avoid` -- the PA samples' log avoid estimator an escort reward without a
+  fused kernel asks (:class:`Avoid`).
+
+:func:`backend` picks one by name, once per planning problem
+(:attr:`escortopt.problem.PlanningContext.backend`) and once per escort scorer.  The
+numpy backend is the reference: the compiled one agrees with it to 1e-9
+(``tests/test_kernels.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from . import kernels, prediction
+from . import satisfaction as sat
+from .belief import Belief
+from .belief import visit_counts as _visit_counts_numpy
+from .detection import log_avoid_closed_full
+
+Scorer = Callable[[np.ndarray], np.ndarray]
+
+
+# --- the PA samples' log avoid, for the escort rewards without a fused kernel -------------
+
+class Avoid:
+    """The PA samples' log avoid under the current belief and under predicted information:
+    one estimator on one backend (chosen once, by :meth:`Backend.avoid`)."""
+
+    lp_cur: np.ndarray  # (K, A)
+
+    def predicted(self, info_pred: np.ndarray) -> np.ndarray:
+        """log P_avoid (K, A) of every PA sample under info_pred (K, N)."""
+        raise NotImplementedError
+
+
+class ClosedNumpy(Avoid):
+    """Closed form, numpy: only the (sample, object) pairs whose information changed are
+    recomputed; every other pair keeps its current term exactly."""
+
+    def __init__(self, pa_P, belief, p_obstacle, r_obj):
+        self.belief, self.p_obstacle, self.r_obj = belief, p_obstacle, r_obj
+        d2 = sat.sq_dist(pa_P, belief.mean)  # (K, A, T, N)
+        self.terms_cur = sat.log_avoid_terms(d2, belief.variance, p_obstacle, r_obj)  # (K, A, N)
+        self.lp_cur = self.terms_cur.sum(-1)
+        # (K, N, A, T): one contiguous row of PA distances per (sample, object) pair,
+        # so the pairs whose variance changes can be gathered cheaply
+        self.d2 = np.ascontiguousarray(d2.transpose(0, 3, 1, 2))
+
+    def predicted(self, info_pred):
+        k_idx, i_idx = np.nonzero(info_pred != self.belief.info)
+        lp = self.lp_cur.copy()
+        if len(k_idx) == 0:
+            return lp
+        b = self.r_obj**2 + 1.0 / info_pred[k_idx, i_idx]
+        t = self.d2[k_idx, i_idx]  # (M, A, T) gathered copy
+        t *= (-0.5 / b)[:, None, None]
+        np.exp(t, out=t)
+        t *= ((-self.p_obstacle * self.r_obj**2) / b)[:, None, None]
+        np.log1p(t, out=t)
+        delta = t.sum(-1) - self.terms_cur[k_idx, :, i_idx]  # (M, A)
+        K = lp.shape[0]
+        for a in range(lp.shape[1]):
+            lp[:, a] += np.bincount(k_idx, weights=delta[:, a], minlength=K)
+        return lp
+
+
+class ExactNumpy(Avoid):
+    """Gauss-Hermite over each object's position, numpy."""
+
+    def __init__(self, pa_P, belief, p_obstacle, r_obj, points):
+        self.args = (pa_P, belief.mean, p_obstacle, r_obj)
+        self.points = points
+        self.lp_cur = sat.log_avoid_exact(pa_P, belief.mean, belief.variance, p_obstacle, r_obj, points)
+
+    def predicted(self, info_pred):
+        pa_P, mean, p_obstacle, r_obj = self.args
+        return sat.log_avoid_exact(pa_P, mean, 1.0 / info_pred[:, None, :], p_obstacle, r_obj, self.points)
+
+
+class ExactKernel(Avoid):
+    """Gauss-Hermite, compiled: unchanged pairs reuse their current terms."""
+
+    def __init__(self, pa_P, belief, p_obstacle, r_obj, points):
+        self.pa_P, self.belief, self.p_obstacle, self.r_obj = pa_P, belief, p_obstacle, r_obj
+        self.Z, self.logw = sat.gauss_hermite_2d(points)
+        self.terms_cur = kernels.log_avoid_exact_terms(pa_P, belief.mean, belief.variance, self.Z, self.logw,
+                                                       p_obstacle, r_obj)
+        self.lp_cur = self.terms_cur.sum(-1)
+
+    def predicted(self, info_pred):
+        return kernels.log_avoid_exact_predicted(self.pa_P, self.belief.mean, self.belief.info, info_pred,
+                                                 self.terms_cur, self.Z, self.logw, self.p_obstacle, self.r_obj)
+
+
+# --- the backends ---------------------------------------------------------------------------
+
+class Backend:
+    """The computations a planning problem runs on one backend (see the module docstring).
+
+    ``name`` is the ``planner.backend`` value; ``compiled`` whether it runs the numba
+    kernels (the robots' rollouts then too)."""
+
+    name: str
+    compiled: bool
+
+    def pa_reward(self, belief: Belief, goal, p_obstacle: float, r_obj: float, r_goal: float,
+                  estimator: str = "closed", points: int = 6) -> Scorer:
+        """The PA's reward ``f(P (K, T, 2)) -> (K,)``: log P_avoid (``estimator``; a belief
+        with ``cov`` set uses its full covariances) + log P_reach."""
+        raise NotImplementedError
+
+    def visit_counts(self, P: np.ndarray, mean: np.ndarray, sensing_range: float) -> np.ndarray:
+        """In-range count per object of the poses of each row: (K, P, 2), (N, 2) -> (K, N)."""
+        raise NotImplementedError
+
+    def looks(self, P: np.ndarray, mean: np.ndarray, std: np.ndarray, sensing_range: float,
+              p_D: float) -> tuple[np.ndarray, np.ndarray]:
+        """One escort's detection-aware terms (log_miss, detections), (K, N) each."""
+        raise NotImplementedError
+
+    def escort_kernel(self, method: str, belief: Belief, pa_P: np.ndarray, others, sensing_range: float,
+                      noise_std: float, p_obstacle: float, r_obj: float, estimator: str, reach, detection: bool,
+                      detection_probability: float, max_looks: float) -> Scorer | None:
+        """The fused escort reward ``f(own_P (K, T, 2)) -> (K,)``, or None where this
+        backend has none for the estimator (the scorer then predicts the information and
+        asks :meth:`avoid`).  ``others``: the others' visit counts (K, N), or with
+        ``detection`` their summed (log_miss, detections), (K, N) each."""
+        return None
+
+    def avoid(self, pa_P: np.ndarray, belief: Belief, p_obstacle: float, r_obj: float, estimator: str,
+              points: int) -> Avoid:
+        """The PA samples' log avoid estimator (:class:`Avoid`)."""
+        raise NotImplementedError
+
+
+class NumpyBackend(Backend):
+    """The numpy reference."""
+
+    name, compiled = "numpy", False
+
+    def pa_reward(self, belief, goal, p_obstacle, r_obj, r_goal, estimator="closed", points=6):
+        if belief.cov is None:
+            mean, var = belief.mean, belief.variance
+            return lambda P: (sat.log_avoid(P, mean, var, p_obstacle, r_obj, estimator, points)
+                              + sat.log_reach(P, goal, r_goal))
+        mean, cov = belief.mean, belief.covariance
+        if estimator == "exact":
+            Z, logw = sat.gauss_hermite_2d(points)
+            nodes = sat.exact_nodes(mean, cov, Z)
+            return lambda P: (sat.log_avoid_at_nodes(P, nodes, logw, p_obstacle, r_obj)
+                              + sat.log_reach(P, goal, r_goal))
+        return lambda P: log_avoid_closed_full(P, mean, cov, p_obstacle, r_obj) + sat.log_reach(P, goal, r_goal)
+
+    def visit_counts(self, P, mean, sensing_range):
+        return _visit_counts_numpy(P, mean, sensing_range)
+
+    def looks(self, P, mean, std, sensing_range, p_D):
+        return prediction.escort_looks(P, mean, std, sensing_range, p_D)
+
+    def avoid(self, pa_P, belief, p_obstacle, r_obj, estimator, points):
+        if estimator == "closed":
+            return ClosedNumpy(pa_P, belief, p_obstacle, r_obj)
+        return ExactNumpy(pa_P, belief, p_obstacle, r_obj, points)
+
+
+class NumbaBackend(Backend):
+    """The compiled kernels (:mod:`escortopt.kernels`)."""
+
+    name, compiled = "numba", True
+
+    def pa_reward(self, belief, goal, p_obstacle, r_obj, r_goal, estimator="closed", points=6):
+        if belief.cov is None:
+            mean, var = belief.mean, belief.variance
+            if estimator == "closed":
+                return lambda P: kernels.pa_reward(P, mean, var, goal, p_obstacle, r_obj, r_goal)
+            Z, logw = sat.gauss_hermite_2d(points)
+            return lambda P: (kernels.log_avoid_exact_terms(P[:, None], mean, var, Z, logw, p_obstacle,
+                                                            r_obj)[:, 0].sum(-1)
+                              + sat.log_reach(P, goal, r_goal))
+        mean, cov = belief.mean, belief.covariance
+        if estimator == "exact":
+            Z, logw = sat.gauss_hermite_2d(points)
+            nodes = sat.exact_nodes(mean, cov, Z)
+            return lambda P: (kernels.log_avoid_nodes(P, nodes, logw, p_obstacle, r_obj)
+                              + sat.log_reach(P, goal, r_goal))
+        return lambda P: kernels.pa_reward_full(P, mean, cov, goal, p_obstacle, r_obj, r_goal)
+
+    def visit_counts(self, P, mean, sensing_range):
+        return kernels.visit_counts(P, mean, sensing_range)  # a (K, N) view of the kernel's (N, K)
+
+    def looks(self, P, mean, std, sensing_range, p_D):
+        lm, det = kernels.looks_kernel(P, mean, std, sensing_range, p_D)  # (N, K) each
+        return lm.T, det.T
+
+    def escort_kernel(self, method, belief, pa_P, others, sensing_range, noise_std, p_obstacle, r_obj, estimator,
+                      reach, detection, detection_probability, max_looks):
+        if estimator != "closed":
+            return None
+        if detection:
+            lm, det = others
+            std = np.sqrt(1.0 / belief.info)
+            return kernels.DetectionKernel(method, belief.mean, belief.info, std, pa_P, lm.T, det.T, sensing_range,
+                                           noise_std, detection_probability, max_looks, p_obstacle, r_obj, reach)
+        return kernels.EscortKernel(method, belief.mean, belief.info, pa_P, others, sensing_range, noise_std,
+                                    p_obstacle, r_obj, reach)
+
+    def avoid(self, pa_P, belief, p_obstacle, r_obj, estimator, points):
+        if estimator == "closed":  # (the fused kernel is the closed form's compiled path)
+            return ClosedNumpy(pa_P, belief, p_obstacle, r_obj)
+        return ExactKernel(pa_P, belief, p_obstacle, r_obj, points)
+
+
+BACKENDS: dict[str, Backend] = {b.name: b for b in (NumbaBackend(), NumpyBackend())}
+"""The backends by ``planner.backend`` name."""
+
+
+def backend(name: str | Backend) -> Backend:
+    """The backend called ``name`` (a Backend is returned as it is); a ValueError naming
+    the allowed ones otherwise."""
+    if isinstance(name, Backend):
+        return name
+    try:
+        return BACKENDS[name]
+    except KeyError:
+        raise ValueError(f"backend must be one of {tuple(BACKENDS)}, got {name!r}") from None
