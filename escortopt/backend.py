@@ -23,6 +23,7 @@ numpy backend is the reference: the compiled one agrees with it to 1e-9
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +32,9 @@ from . import satisfaction as sat
 from .belief import Belief
 from .belief import visit_counts as _visit_counts_numpy
 from .detection import log_avoid_closed_full
+
+if TYPE_CHECKING:
+    from .rewards import EscortModel
 
 Scorer = Callable[[np.ndarray], np.ndarray]
 
@@ -133,18 +137,16 @@ class Backend:
         """One escort's detection-aware terms (log_miss, detections), (K, N) each."""
         raise NotImplementedError
 
-    def escort_kernel(self, method: str, belief: Belief, pa_P: np.ndarray, others, sensing_range: float,
-                      noise_std: float, p_obstacle: float, r_obj: float, estimator: str, reach, detection: bool,
-                      detection_probability: float, max_looks: float) -> Scorer | None:
+    def escort_kernel(self, method: str, belief: Belief, pa_P: np.ndarray, others, model: EscortModel,
+                      reach=None) -> Scorer | None:
         """The fused escort reward ``f(own_P (K, T, 2)) -> (K,)``, or None where this
-        backend has none for the estimator (the scorer then predicts the information and
-        asks :meth:`avoid`).  ``others``: the others' visit counts (K, N), or with
-        ``detection`` their summed (log_miss, detections), (K, N) each."""
+        backend has none for ``model.estimator`` (the scorer then predicts the information
+        and asks :meth:`avoid`).  ``others``: the others' visit counts (K, N), or with the
+        detection-aware prediction their summed (log_miss, detections), (K, N) each."""
         return None
 
-    def avoid(self, pa_P: np.ndarray, belief: Belief, p_obstacle: float, r_obj: float, estimator: str,
-              points: int) -> Avoid:
-        """The PA samples' log avoid estimator (:class:`Avoid`)."""
+    def avoid(self, pa_P: np.ndarray, belief: Belief, model: EscortModel) -> Avoid:
+        """The PA samples' log avoid estimator (:class:`Avoid`) of ``model.estimator``."""
         raise NotImplementedError
 
 
@@ -172,10 +174,10 @@ class NumpyBackend(Backend):
     def looks(self, P, mean, std, sensing_range, p_D):
         return prediction.escort_looks(P, mean, std, sensing_range, p_D)
 
-    def avoid(self, pa_P, belief, p_obstacle, r_obj, estimator, points):
-        if estimator == "closed":
-            return ClosedNumpy(pa_P, belief, p_obstacle, r_obj)
-        return ExactNumpy(pa_P, belief, p_obstacle, r_obj, points)
+    def avoid(self, pa_P, belief, model):
+        if model.estimator == "closed":
+            return ClosedNumpy(pa_P, belief, model.p_obstacle, model.r_obj)
+        return ExactNumpy(pa_P, belief, model.p_obstacle, model.r_obj, model.points)
 
 
 class NumbaBackend(Backend):
@@ -207,22 +209,17 @@ class NumbaBackend(Backend):
         lm, det = kernels.looks_kernel(P, mean, std, sensing_range, p_D)  # (N, K) each
         return lm.T, det.T
 
-    def escort_kernel(self, method, belief, pa_P, others, sensing_range, noise_std, p_obstacle, r_obj, estimator,
-                      reach, detection, detection_probability, max_looks):
-        if estimator != "closed":
+    def escort_kernel(self, method, belief, pa_P, others, model, reach=None):
+        if model.estimator != "closed":
             return None
-        if detection:
-            lm, det = others
-            std = np.sqrt(1.0 / belief.info)
-            return kernels.DetectionKernel(method, belief.mean, belief.info, std, pa_P, lm.T, det.T, sensing_range,
-                                           noise_std, detection_probability, max_looks, p_obstacle, r_obj, reach)
-        return kernels.EscortKernel(method, belief.mean, belief.info, pa_P, others, sensing_range, noise_std,
-                                    p_obstacle, r_obj, reach)
+        if model.detection:
+            return kernels.DetectionKernel(method, belief, pa_P, others, model, reach)
+        return kernels.EscortKernel(method, belief, pa_P, others, model, reach)
 
-    def avoid(self, pa_P, belief, p_obstacle, r_obj, estimator, points):
-        if estimator == "closed":  # (the fused kernel is the closed form's compiled path)
-            return ClosedNumpy(pa_P, belief, p_obstacle, r_obj)
-        return ExactKernel(pa_P, belief, p_obstacle, r_obj, points)
+    def avoid(self, pa_P, belief, model):
+        if model.estimator == "closed":  # (the fused kernel is the closed form's compiled path)
+            return ClosedNumpy(pa_P, belief, model.p_obstacle, model.r_obj)
+        return ExactKernel(pa_P, belief, model.p_obstacle, model.r_obj, model.points)
 
 
 BACKENDS: dict[str, Backend] = {b.name: b for b in (NumbaBackend(), NumpyBackend())}

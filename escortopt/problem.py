@@ -30,7 +30,7 @@ from .backend import backend as get_backend
 from .belief import Belief
 from .methods import EA, PA, needs_principals
 from .params import Config
-from .rewards import EscortScorer
+from .rewards import EscortModel, EscortScorer
 from .robots import RobotModel, robot_model
 
 
@@ -163,7 +163,7 @@ class PlanningContext:
 
     def _escort_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int) -> EscortScorer:
         """The escort reward against K fixed joint samples of the others (K, T, nu) each."""
-        cfg, planner, task = self.config, self.config.planner, self.config.task
+        cfg, planner = self.config, self.config.planner
         belief = problem.belief
         if planner.prediction == "detection":
             counts = self._mates_looks(problem, others_U, K)
@@ -177,10 +177,8 @@ class PlanningContext:
             pa_P = np.zeros((K, 0, planner.horizon, 2))
         r = problem.robot
         reach = (*self.states[r][:2], self.team.models[r].reach(self.states[r], planner.horizon, cfg.dynamics.dt))
-        return EscortScorer(cfg.method, belief, pa_P, counts, cfg.sensor.range, cfg.sensor.noise_std,
-                            task.p_obstacle, task.object_radius, planner.estimator, planner.quadrature_points,
-                            self.backend, reach, planner.prediction, cfg.sensor.detection_probability,
-                            (len(problem.mates) + 1) * planner.horizon)
+        model = EscortModel.from_config(cfg, (len(problem.mates) + 1) * planner.horizon)
+        return EscortScorer(cfg.method, belief, pa_P, counts, model, self.backend, reach)
 
     def _mates_looks(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int):
         """The other escorts' summed detection-aware terms (log_miss, detections), (K, N)

@@ -17,6 +17,8 @@ then costs one visit count and one avoid evaluation of the K pairs.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from . import prediction
@@ -25,6 +27,7 @@ from .backend import Avoid, Backend
 from .backend import backend as get_backend
 from .belief import Belief
 from .methods import MI_UCB, SE, SI, escort_method, not_implemented
+from .params import Config
 
 
 def binary_entropy_from_log(log_p: np.ndarray) -> np.ndarray:
@@ -105,12 +108,48 @@ def information_reward(method: str):
     return _INFORMATION_REWARDS[name]
 
 
+@dataclass(frozen=True)
+class EscortModel:
+    """What an escort's reward depends on besides its method, the belief and the samples:
+    the sensor (range, noise std, detection probability), the avoid term (P_O, r_O), the
+    estimator (``'closed'`` or ``'exact'`` with ``points`` per axis) and the prediction
+    (``'mean'``, the paper's, or ``'detection'``, which needs ``max_looks``: every escort
+    pose planned).  :meth:`from_config` takes them from a configuration."""
+
+    sensing_range: float
+    noise_std: float
+    p_obstacle: float
+    r_obj: float
+    estimator: str = "closed"
+    points: int = 6
+    prediction: str = "mean"
+    detection_probability: float = 1.0
+    max_looks: float | None = None
+
+    def __post_init__(self):
+        if self.prediction == "detection" and self.max_looks is None:
+            raise ValueError("prediction 'detection' needs max_looks: every escort pose planned")
+
+    @property
+    def detection(self) -> bool:
+        """Whether the prediction is the detection-aware one."""
+        return self.prediction == "detection"
+
+    @classmethod
+    def from_config(cls, cfg: Config, max_looks: float | None = None) -> EscortModel:
+        """The model of ``cfg`` (``max_looks``: every escort pose planned)."""
+        sensor, task, planner = cfg.sensor, cfg.task, cfg.planner
+        return cls(sensor.range, sensor.noise_std, task.p_obstacle, task.object_radius, planner.estimator,
+                   planner.quadrature_points, planner.prediction, sensor.detection_probability, max_looks)
+
+
 class EscortScorer:
     """Escort reward of K own trajectories against K fixed joint samples of the others.
 
     pa_P: (K, A, T, 2) PA samples; other_counts: (K, N) planned in-range counts of the
-    other escorts' samples (zeros if none) -- with ``prediction = 'detection'`` the pair
-    (log_miss, detections) (K, N) of their summed :func:`escortopt.prediction.escort_looks`.
+    other escorts' samples (zeros if none) -- with ``model.prediction = 'detection'`` the
+    pair (log_miss, detections) (K, N) of their summed :func:`escortopt.prediction.escort_looks`;
+    model: the :class:`EscortModel`.
     Calling with own positions (K, T, 2) returns the reward (K,); it equals :func:`escort_reward` on the same inputs.
     ``reach = (x, y, radius)``: a disk that contains every own position the scorer will
     be called with (the compiled backend then never visits the objects out of sensing
@@ -123,29 +162,23 @@ class EscortScorer:
     log avoid under it; MI-UCB needs no avoid estimator.
     """
 
-    def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts,
-                 sensing_range: float, noise_std: float, p_obstacle: float, r_obj: float,
-                 estimator: str = "closed", points: int = 6, backend: str | Backend = "numpy", reach=None,
-                 prediction: str = "mean", detection_probability: float = 1.0, max_looks: float | None = None):
+    def __init__(self, method: str, belief: Belief, pa_P: np.ndarray, other_counts, model: EscortModel,
+                 backend: str | Backend = "numpy", reach=None):
         satisfaction = escort_method(method).satisfaction
         # the method's numpy formula, looked up once (a ValueError for one it has none for)
         self.term = satisfaction_term(method) if satisfaction else None
         self.information = None if satisfaction else information_reward(method)
-        self.method, self.belief, self.backend = method, belief, get_backend(backend)
-        self.range, self.w, self.noise_std = sensing_range, noise_std**-2, noise_std
+        self.method, self.belief, self.model, self.backend = method, belief, model, get_backend(backend)
+        self.range, self.w, self.noise_std = model.sensing_range, model.noise_std**-2, model.noise_std
         self.other_counts = other_counts
-        self.detection = prediction == "detection"
+        self.detection = model.detection
         if self.detection:  # other_counts: the others' (log_miss, detections), (K, N) each
-            if max_looks is None:
-                raise ValueError("prediction 'detection' needs max_looks: every escort pose planned")
-            self.p_D, self.std = detection_probability, np.sqrt(1.0 / belief.info)
-            self.max_looks = float(max_looks)
-        self.kernel = self.backend.escort_kernel(method, belief, pa_P, other_counts, sensing_range, noise_std,
-                                                 p_obstacle, r_obj, estimator, reach, self.detection,
-                                                 detection_probability, self.max_looks if self.detection else 0.0)
+            self.p_D, self.std = model.detection_probability, np.sqrt(1.0 / belief.info)
+            self.max_looks = float(model.max_looks)  # type: ignore[arg-type]  # (set: EscortModel checks it)
+        self.kernel = self.backend.escort_kernel(method, belief, pa_P, other_counts, model, reach)
         self.avoid: Avoid | None = None
         if self.kernel is None and self.term is not None:
-            self.avoid = self.backend.avoid(pa_P, belief, p_obstacle, r_obj, estimator, points)
+            self.avoid = self.backend.avoid(pa_P, belief, model)
             self.term_cur = self.term(self.avoid.lp_cur)
 
     def predicted_info(self, own_P: np.ndarray) -> np.ndarray:

@@ -265,7 +265,7 @@ BREAKDOWN = (("escortopt.kernels", "EscortKernel.__call__", "escort reward, per 
              ("escortopt.kernels", "pa_reward", "PA reward"),
              ("solvers.cem", "clipped_gaussian", "sampling (ziggurat)"),
              ("escortopt.kernels", "rollout_positions", "rollouts"),
-             ("escortopt.kernels", "visit_counts_t", "teammates' visit counts, per round"))
+             ("escortopt.kernels", "visit_counts", "teammates' visit counts, per round"))
 """The hot-path entry points timed by :func:`step_breakdown`: (module, attribute, label)."""
 
 

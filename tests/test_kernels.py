@@ -9,7 +9,7 @@ import pytest
 from escortopt import dynamics, kernels
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief, visit_counts
-from escortopt.rewards import EscortScorer
+from escortopt.rewards import EscortModel, EscortScorer
 from studies.bench import bench_context
 
 
@@ -81,7 +81,7 @@ def test_escort_scorer_backends_agree(method, seed):
     belief = Belief(mean=mean, info=1.0 / var)
     others = rng.integers(0, 3, (P.shape[0], len(var))).astype(float)
     own = rng.uniform(0, 100, (P.shape[0], 12, 2))
-    args = (method, belief, P, others, 20.0, 0.8, 0.95, 3.0)
+    args = (method, belief, P, others, EscortModel(20.0, 0.8, 0.95, 3.0))
     ref = EscortScorer(*args, backend="numpy")(own)
     got = EscortScorer(*args, backend="numba")(own)
     np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
@@ -113,7 +113,7 @@ def test_exact_escort_scorer_backends_agree(method):
     belief = Belief(mean=mean, info=1.0 / var)
     others = rng.integers(0, 3, (20, 8)).astype(float)
     own = rng.uniform(0, 100, (20, 12, 2))
-    args = (method, belief, P, others, 20.0, 0.8, 0.95, 3.0, "exact", 5)
+    args = (method, belief, P, others, EscortModel(20.0, 0.8, 0.95, 3.0, "exact", 5))
     np.testing.assert_allclose(EscortScorer(*args, backend="numba")(own), EscortScorer(*args, backend="numpy")(own),
                                rtol=1e-10, atol=1e-12)
 
@@ -196,7 +196,7 @@ def test_many_blocks_and_any_layout_match_reference():
     others = rng.integers(0, 3, (K, len(var))).astype(float)
     own = rng.uniform(0, 100, (K, 9, 2))
     for method in ("se", "si", "mi-ucb"):
-        args = (method, belief, P, others, 30.0, 0.8, 0.95, 3.0)
+        args = (method, belief, P, others, EscortModel(30.0, 0.8, 0.95, 3.0))
         np.testing.assert_allclose(EscortScorer(*args, backend="numba")(own), EscortScorer(*args, backend="numpy")(own),
                                    rtol=1e-10, atol=1e-12)
 
@@ -215,7 +215,7 @@ def test_objects_out_of_the_escorts_reach_are_summed_once_and_exactly(method):
     belief = Belief(mean=mean, info=1.0 / var)
     P = rng.uniform(20, 140, (K, 1, T, 2))
     others = rng.integers(0, 3, (K, N)).astype(float)
-    args = (method, belief, P, others, 12.0, 0.8, 0.95, 3.0)
+    args = (method, belief, P, others, EscortModel(12.0, 0.8, 0.95, 3.0))
     fast = EscortScorer(*args, backend="numba", reach=(*centre, 25.0))
     assert 0 < len(fast.kernel.info) < N  # some objects really are out of reach
     np.testing.assert_allclose(fast(own), EscortScorer(*args, backend="numpy")(own), rtol=1e-10, atol=1e-12)

@@ -9,6 +9,7 @@ import pytest
 from escortopt import kernels, methods, rewards, symbolic
 from escortopt.belief import Belief
 from escortopt.methods import EscortMethod
+from escortopt.rewards import EscortModel
 
 TOY_SAT = EscortMethod("toy", 3, True, "toy", "#000000", "a satisfaction method no form implements")
 TOY_INFO = EscortMethod("toy-info", 4, False, "toy-info", "#000000", "an information method no form implements")
@@ -44,7 +45,8 @@ def test_numpy_reference_reward_rejects_a_method_it_does_not_implement(toys, nam
 def test_escort_scorer_rejects_a_method_no_backend_implements(toys, name, backend, estimator):
     belief, pa_P, own, counts = _scene()
     with pytest.raises(ValueError, match=name):
-        rewards.EscortScorer(name, belief, pa_P, counts, 10.0, 0.8, 0.95, 3.0, estimator, 3, backend=backend)(own)
+        model = EscortModel(10.0, 0.8, 0.95, 3.0, estimator=estimator, points=3)
+        rewards.EscortScorer(name, belief, pa_P, counts, model, backend=backend)(own)
 
 
 @pytest.mark.parametrize("name", [TOY_SAT.name, TOY_INFO.name])
@@ -53,8 +55,8 @@ def test_detection_aware_scorer_rejects_a_method_no_backend_implements(toys, nam
     belief, pa_P, own, counts = _scene()
     looks = (np.zeros_like(counts), np.zeros_like(counts))
     with pytest.raises(ValueError, match=name):
-        rewards.EscortScorer(name, belief, pa_P, looks, 10.0, 0.8, 0.95, 3.0, backend=backend,
-                             prediction="detection", max_looks=12.0)(own)
+        model = EscortModel(10.0, 0.8, 0.95, 3.0, prediction="detection", max_looks=12.0)
+        rewards.EscortScorer(name, belief, pa_P, looks, model, backend=backend)(own)
 
 
 @pytest.mark.parametrize("code", [3, -1])
@@ -72,12 +74,11 @@ def test_compiled_escort_kernels_reject_an_unknown_code(kind, code):
     never scored as SE or MI-UCB."""
     belief, pa_P, own, counts = _scene()
     if kind == "mean":
-        kernel = kernels.EscortKernel("se", belief.mean, belief.info, pa_P, counts, 10.0, 0.8, 0.95, 3.0)
+        kernel = kernels.EscortKernel("se", belief, pa_P, counts, EscortModel(10.0, 0.8, 0.95, 3.0))
     else:
-        std = np.sqrt(1.0 / belief.info)
-        z = np.zeros_like(counts).T
-        kernel = kernels.DetectionKernel("se", belief.mean, belief.info, std, pa_P, z, z, 10.0, 0.8, 1.0, 12.0,
-                                         0.95, 3.0)
+        z = np.zeros_like(counts)
+        model = EscortModel(10.0, 0.8, 0.95, 3.0, prediction="detection", max_looks=12.0)
+        kernel = kernels.DetectionKernel("se", belief, pa_P, (z, z), model)
     kernel.method = code
     with pytest.raises(ValueError, match="escort method code"):
         kernel(own)
@@ -87,7 +88,7 @@ def test_compiled_escort_kernels_reject_an_unknown_code(kind, code):
 def test_compiled_kernel_constructors_reject_a_method_they_do_not_implement(toys, name):
     belief, pa_P, _own, counts = _scene()
     with pytest.raises(ValueError, match=name):
-        kernels.EscortKernel(name, belief.mean, belief.info, pa_P, counts, 10.0, 0.8, 0.95, 3.0)
+        kernels.EscortKernel(name, belief, pa_P, counts, EscortModel(10.0, 0.8, 0.95, 3.0))
 
 
 @pytest.mark.parametrize("name", [TOY_SAT.name, TOY_INFO.name])
@@ -108,7 +109,7 @@ def test_every_paper_method_is_implemented_by_every_form(name):
     ref = rewards.escort_reward(name, pa_P, belief, belief.info + 0.8**-2 * (counts + 0), 0.95, 3.0)
     assert np.all(np.isfinite(ref))
     for backend in ("numpy", "numba"):
-        got = rewards.EscortScorer(name, belief, pa_P, counts, 10.0, 0.8, 0.95, 3.0, backend=backend)(own)
+        got = rewards.EscortScorer(name, belief, pa_P, counts, EscortModel(10.0, 0.8, 0.95, 3.0), backend=backend)(own)
         assert np.all(np.isfinite(got))
 
 

@@ -17,7 +17,7 @@ from escortopt.belief import Belief
 from escortopt.kernels import log_avoid_nodes
 from escortopt.params import BeliefSettings, Config, ConfigError, Planner
 from escortopt.reference import detection as rd
-from escortopt.rewards import EscortScorer
+from escortopt.rewards import EscortModel, EscortScorer
 from escortopt.sensor import Measurements
 
 R = 10.0
@@ -132,18 +132,17 @@ def test_scorer_backends_agree_and_searching_is_valued(method, full):
     pa = np.linspace([20.0, 50.0], [60.0, 50.0], T)[None, None] + rng.normal(0, 1, (K, 1, T, 2))
     mates = prediction.escort_looks(_paths(rng, K, T, (30.0, 40.0)), mean, np.sqrt(1 / belief.info), R)
     own = _paths(rng, K, T, (30.0, 60.0))
-    args = (method, belief, pa, mates, R, 1.0, 0.95, 3.0)
-    kw = dict(prediction="detection", max_looks=2 * T)
-    slow = EscortScorer(*args, backend="numpy", **kw)(own)
-    fast = EscortScorer(*args, backend="numba", **kw)(own)
+    model = EscortModel(R, 1.0, 0.95, 3.0, prediction="detection", max_looks=2 * T)
+    slow = EscortScorer(method, belief, pa, mates, model, backend="numpy")(own)
+    fast = EscortScorer(method, belief, pa, mates, model, backend="numba")(own)
     np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-12)
     # one object 13 m beside a straight pass (beyond range of its mean), nothing else
     b1 = Belief(mean=np.array([[50.0, 63.0]]), info=np.array([1 / 25.0]))
     path = np.linspace([30.0, 50.0], [70.0, 50.0], T)[None]
     pa1 = np.linspace([45.0, 40.0], [55.0, 80.0], T)[None, None]
     zero = (np.zeros((1, 1)), np.zeros((1, 1)))
-    det = EscortScorer(method, b1, pa1, zero, R, 1.0, 0.95, 3.0, backend="numba", **kw)(path)
-    paper = EscortScorer(method, b1, pa1, np.zeros((1, 1)), R, 1.0, 0.95, 3.0, backend="numba")(path)
+    det = EscortScorer(method, b1, pa1, zero, model, backend="numba")(path)
+    paper = EscortScorer(method, b1, pa1, np.zeros((1, 1)), EscortModel(R, 1.0, 0.95, 3.0), backend="numba")(path)
     assert paper[0] == 0.0
     assert abs(det[0]) > 1e-3
 

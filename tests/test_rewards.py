@@ -11,6 +11,7 @@ from escortopt import rewards as rw
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief, visit_counts
 from escortopt.methods import ESCORT_METHODS
+from escortopt.rewards import EscortModel
 
 P_O, R_O, R_S, SIGMA = 0.95, 3.0, 10.0, 0.8  # sigma != 1 so a missing sigma^-2 shows
 
@@ -142,7 +143,7 @@ def test_escort_reward_unknown_method():
     with pytest.raises(ValueError):
         rw.escort_reward("entropy", pa, belief, info_pred, P_O, R_O)
     with pytest.raises(ValueError):
-        rw.EscortScorer("entropy", belief, pa, np.zeros((2, 2)), R_S, SIGMA, P_O, R_O)
+        rw.EscortScorer("entropy", belief, pa, np.zeros((2, 2)), EscortModel(R_S, SIGMA, P_O, R_O))
 
 
 def test_pa_reward_is_log_avoid_plus_log_reach():
@@ -171,7 +172,7 @@ def test_scorer_equals_escort_reward(method, estimator, A):
     other = rng.integers(0, 3, size=(K, N)).astype(float)
     own = np.stack([10 + 4.0 * np.arange(1, T + 1) + rng.normal(0, 2, (K, T)),
                     50 + rng.normal(0, 8, (K, 1)) + rng.normal(0, 1, (K, T))], -1)
-    scorer = rw.EscortScorer(method, belief, pa, other, R_S, SIGMA, P_O, R_O, estimator, points=5)
+    scorer = rw.EscortScorer(method, belief, pa, other, EscortModel(R_S, SIGMA, P_O, R_O, estimator, points=5))
     got = scorer(own)
     # predicted information computed here, from the explicit in-range rule on the means
     d = np.linalg.norm(own[:, :, None, :] - belief.mean[None, None], axis=-1)  # (K, T, N)
@@ -191,7 +192,7 @@ def test_plan_that_measures_nothing_scores_zero(method, estimator):
     belief, pa, _ = make_problem(rng, K, A, T, N)
     far = np.full((K, T, 2), -1000.0)  # no pose within range of any mean
     assert np.all(visit_counts(far, belief.mean, R_S) == 0)
-    scorer = rw.EscortScorer(method, belief, pa, np.zeros((K, N)), R_S, SIGMA, P_O, R_O, estimator, points=4)
+    scorer = rw.EscortScorer(method, belief, pa, np.zeros((K, N)), EscortModel(R_S, SIGMA, P_O, R_O, estimator, 4))
     np.testing.assert_array_equal(scorer(far), 0.0)
     ref = rw.escort_reward(method, pa, belief, np.tile(belief.info, (K, 1)), P_O, R_O, estimator, points=4)
     np.testing.assert_array_equal(ref, 0.0)
@@ -203,8 +204,8 @@ def test_mi_ucb_non_negative():
     belief, pa, _ = make_problem(rng, K, A, T, N)
     own = rng.uniform(0, 100, size=(K, T, 2))
     other = rng.integers(0, 3, size=(K, N)).astype(float)
-    r = rw.EscortScorer("mi-ucb", belief, pa, other, R_S, SIGMA, P_O, R_O)(own)
+    r = rw.EscortScorer("mi-ucb", belief, pa, other, EscortModel(R_S, SIGMA, P_O, R_O))(own)
     assert np.all(r >= 0) and np.any(r > 0)
     # and it grows with every extra in-range pose
-    r2 = rw.EscortScorer("mi-ucb", belief, pa, other + 1, R_S, SIGMA, P_O, R_O)(own)
+    r2 = rw.EscortScorer("mi-ucb", belief, pa, other + 1, EscortModel(R_S, SIGMA, P_O, R_O))(own)
     assert np.all(r2 > r)

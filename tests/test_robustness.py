@@ -457,7 +457,7 @@ def test_rewards_are_finite_and_backends_agree_at_extreme_variances(var, estimat
         assert delta == pytest.approx(known((20.0, 50.0)) - known((20.0, 49.0)), rel=1e-6)
     # escort rewards: both scorers against the un-optimised reference
     for method in ("si", "se", "mi-ucb"):
-        args = (method, belief, pa[:, None], other, 10.0, 1.0, p_o, r_o, estimator, points)
+        args = (method, belief, pa[:, None], other, rw.EscortModel(10.0, 1.0, p_o, r_o, estimator, points))
         scorer_np, scorer_nb = rw.EscortScorer(*args, backend="numpy"), rw.EscortScorer(*args, backend="numba")
         r_np, r_nb = scorer_np(own), scorer_nb(own)
         r_ref = rw.escort_reward(method, pa[:, None], belief, scorer_np.predicted_info(own), p_o, r_o,
@@ -558,7 +558,8 @@ def test_escort_method_with_no_objects_runs_with_zero_escort_rewards(method, est
     # and the scorer itself: zero for any sample, on either backend
     belief = Belief(mean=np.zeros((0, 2)), info=np.zeros(0))
     pa, own = np.ones((4, 2, 5, 2)), np.ones((4, 5, 2))
-    scorer = rw.EscortScorer(method, belief, pa, np.zeros((4, 0)), 10.0, 1.0, 0.95, 3.0, estimator, 6, backend)
+    model = rw.EscortModel(10.0, 1.0, 0.95, 3.0, estimator, 6)
+    scorer = rw.EscortScorer(method, belief, pa, np.zeros((4, 0)), model, backend=backend)
     np.testing.assert_array_equal(scorer(own), np.zeros(4))
 
 

@@ -25,7 +25,7 @@ import pytest
 
 from escortopt import Belief, Config, PlanningContext, Team, environment, prediction, run_episode, symbolic
 from escortopt.params import BeliefSettings, Planner, Scenario, Sensor, Task
-from escortopt.rewards import EscortScorer
+from escortopt.rewards import EscortModel, EscortScorer
 from solvers import CentralisedIpopt, DecentralisedTeam
 from solvers.joint import _PARAMS, joint_params, joint_reward
 from solvers.symbolic_reward import (
@@ -213,13 +213,13 @@ def test_detection_escort_rewards_agree_with_the_numpy_scorer(method, full):
     max_looks = (len(mates) + 1) * T
     got = casadi_escort_reward(method, own, mates, pas, belief.mean, belief.info, p_D)
     for backend, tol in (("numpy", 1e-10), ("numba", 1e-9)):
-        scorer = EscortScorer(method, belief, pa_P, (lm, det), R_S, SIGMA, P_O, R_O, "closed", 6, backend, None,
-                              "detection", p_D, max_looks)
+        model = EscortModel(R_S, SIGMA, P_O, R_O, "closed", 6, "detection", p_D, max_looks)
+        scorer = EscortScorer(method, belief, pa_P, (lm, det), model, backend=backend)
         ref = float(scorer(own[None])[0])
         assert got == pytest.approx(ref, rel=tol, abs=1e-13), backend
     assert abs(ref) > 1e-3  # not vacuous
     # the mean-based reward is another number: the comparison sees the prediction
-    mean_pred = float(EscortScorer(method, belief, pa_P, np.zeros((1, len(mean))), R_S, SIGMA, P_O, R_O,
+    mean_pred = float(EscortScorer(method, belief, pa_P, np.zeros((1, len(mean))), EscortModel(R_S, SIGMA, P_O, R_O),
                                    backend="numpy")(np.concatenate([own, *mates])[None])[0])
     assert abs(mean_pred - ref) > 1e-4
     # the smooth form the gradient solvers plan on is within 1e-5 of it

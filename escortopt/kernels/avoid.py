@@ -12,6 +12,7 @@ cache checks a function against its own file only); the escort rewards
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -550,15 +551,46 @@ PAIRS = 256
 """(sample, object) pairs evaluated together by :func:`_own_pairs_delta` (its scratch)."""
 
 
+class PaSamples(NamedTuple):
+    """The PA samples as the pair kernels take them: ``XT``, ``YT`` (A, K, T) the
+    positions sample-major, ``boxes`` (A, K, 4) each sample's bounding box."""
+
+    XT: np.ndarray
+    YT: np.ndarray
+    boxes: np.ndarray
+
+
+def pa_samples(pa_P) -> PaSamples:
+    """:class:`PaSamples` of PA positions (K, A, T, 2)."""
+    PX, PY = _planes(pa_P)
+    return PaSamples(np.ascontiguousarray(PX.transpose(0, 2, 1)), np.ascontiguousarray(PY.transpose(0, 2, 1)),
+                     _sample_boxes(PX, PY))
+
+
+class AvoidModel(NamedTuple):
+    """The avoid term's constants as the kernels take them: P_O, r_O and the factors per
+    product (:func:`_chunk`)."""
+
+    p_obstacle: float
+    r_obj: float
+    chunk: int
+
+
+def avoid_model(p_obstacle: float, r_obj: float) -> AvoidModel:
+    return AvoidModel(float(p_obstacle), float(r_obj), _chunk(p_obstacle))
+
+
 @njit(cache=True)
-def _pair_terms(XT, YT, boxes, a, mean, pi, pk, info_new, p_obstacle, r_obj, chunk):
+def _pair_terms(pa, a, mean, pi, pk, info_new, model):
     """Log-avoid terms (M,) of the M (object pi[m], PA sample pk[m]) pairs of PA a, under
-    the information info_new (M,).
+    the information info_new (M,); pa: the :class:`PaSamples`, model: the
+    :class:`AvoidModel`.
 
     The pairs are gathered, PAIRS at a time, into contiguous scratch (T, PAIRS) so that the
-    factor loop runs over pairs; XT, YT (A, K, T) are the PA samples sample-major and
-    boxes (A, K, 4) their bounding boxes (a pair past the pruning threshold on its box
-    has a term of 0)."""
+    factor loop runs over pairs (a pair past the pruning threshold on its sample's box has
+    a term of 0)."""
+    XT, YT, boxes = pa.XT, pa.YT, pa.boxes
+    p_obstacle, r_obj, chunk = model.p_obstacle, model.r_obj, model.chunk
     T = XT.shape[2]
     M = pi.shape[0]
     r2 = r_obj * r_obj
@@ -608,7 +640,7 @@ def _pairs_where(mask):
 
 
 @njit(cache=True)
-def _own_pairs_delta(XT, YT, boxes, mean, info_base, counts, w, terms_base, p_obstacle, r_obj, chunk, out):
+def _own_pairs_delta(pa, mean, info_base, counts, w, terms_base, model, out):
     """out (A, K) += sum over the pairs (i, k) the own poses see (counts[i, k] > 0) of the
     change of PA sample k's term for object i from info_base (N, K) (terms terms_base
     (A, N, K)) to info_base + w counts."""
@@ -616,21 +648,21 @@ def _own_pairs_delta(XT, YT, boxes, mean, info_base, counts, w, terms_base, p_ob
     info_new = np.empty(pi.shape[0])
     for m in range(pi.shape[0]):
         info_new[m] = info_base[pi[m], pk[m]] + w * counts[pi[m], pk[m]]
-    _pairs_delta(XT, YT, boxes, mean, pi, pk, info_new, terms_base, p_obstacle, r_obj, chunk, out)
+    _pairs_delta(pa, mean, pi, pk, info_new, terms_base, model, out)
 
 
 @njit(cache=True)
-def _pairs_delta(XT, YT, boxes, mean, pi, pk, info_new, terms_base, p_obstacle, r_obj, chunk, out):
+def _pairs_delta(pa, mean, pi, pk, info_new, terms_base, model, out):
     """out (A, K) += the change of PA sample pk[m]'s term for object pi[m] from terms_base
     (A, N, K) to its term under the information info_new[m], over the pairs m."""
-    for a in range(XT.shape[0]):
-        new = _pair_terms(XT, YT, boxes, a, mean, pi, pk, info_new, p_obstacle, r_obj, chunk)
+    for a in range(pa.XT.shape[0]):
+        new = _pair_terms(pa, a, mean, pi, pk, info_new, model)
         for m in range(pi.shape[0]):
             out[a, pk[m]] += new[m] - terms_base[a, pi[m], pk[m]]
 
 
 @njit(cache=True)
-def _base_terms(XT, YT, boxes, mean, info, info_base, terms_cur, p_obstacle, r_obj, chunk):
+def _base_terms(pa, mean, info, info_base, terms_cur, model):
     """The terms (A, N, K) under info_base (N, K): terms_cur where the information is
     unchanged, recomputed for the other pairs."""
     out = terms_cur.copy()
@@ -638,8 +670,8 @@ def _base_terms(XT, YT, boxes, mean, info, info_base, terms_cur, p_obstacle, r_o
     info_new = np.empty(pi.shape[0])
     for m in range(pi.shape[0]):
         info_new[m] = info_base[pi[m], pk[m]]
-    for a in range(XT.shape[0]):
-        new = _pair_terms(XT, YT, boxes, a, mean, pi, pk, info_new, p_obstacle, r_obj, chunk)
+    for a in range(pa.XT.shape[0]):
+        new = _pair_terms(pa, a, mean, pi, pk, info_new, model)
         for m in range(pi.shape[0]):
             out[a, pi[m], pk[m]] = new[m]
     return out

@@ -111,16 +111,18 @@ class EscortKernel:
     ``reach = (x, y, radius)``, when given, bounds where the escort's own poses can be
     (its position and its speed times the horizon); objects farther than that plus the
     sensing range are never seen by it, so only their base terms enter, here.
+
+    belief: its ``mean`` (N, 2) and ``info`` (N,); other_counts (K, N): the others'
+    in-range counts; model: an :class:`escortopt.rewards.EscortModel` (its
+    ``sensing_range``, ``noise_std``, ``p_obstacle`` and ``r_obj``).
     """
 
-    def __init__(self, method, mean, info, pa_P, other_counts, sensing_range, noise_std, p_obstacle, r_obj,
-                 reach=None):
+    def __init__(self, method, belief, pa_P, other_counts, model, reach=None):
         self.method = kernel_code(method)
-        mean, info = np.asarray(mean, dtype=float), np.asarray(info, dtype=float)
-        self.range, self.w = float(sensing_range), float(noise_std) ** -2
-        self.p_obstacle, self.r_obj = float(p_obstacle), float(r_obj)
+        mean, info = np.asarray(belief.mean, dtype=float), np.asarray(belief.info, dtype=float)
+        self.range, self.w = float(model.sensing_range), float(model.noise_std) ** -2
         K = pa_P.shape[0]
-        self.blocks, self.chunk = avoid._blocks(K), avoid._chunk(p_obstacle)
+        self.blocks, self.avoid_model = avoid._blocks(K), avoid.avoid_model(model.p_obstacle, model.r_obj)
         if reach is None:
             near = np.ones(len(info), dtype=bool)
         else:
@@ -139,20 +141,19 @@ class EscortKernel:
         base_far): the PA samples' planes and boxes, their current log avoid and their log
         avoid under base_info (for MI-UCB, the information gain the others bring)."""
         PX, PY = _planes(pa_P)
-        self.XT, self.YT = np.ascontiguousarray(PX.transpose(0, 2, 1)), np.ascontiguousarray(PY.transpose(0, 2, 1))
-        self.boxes = avoid._sample_boxes(PX, PY)
+        self.pa = avoid.pa_samples(pa_P)
         if self.method == MI_UCB_CODE:
             self.terms_base, self.lp_cur = np.zeros((0, 0, 0)), np.zeros((0, 0))
             gain = np.log(self.base_info / self.info[:, None]).sum(0) + np.log(base_far / info[far, None]).sum(0)
             self.lp_base = gain[None, :]
             return
-        blocks, chunk, p_o, r_o = self.blocks, self.chunk, self.p_obstacle, self.r_obj
+        blocks, model = self.blocks, self.avoid_model
+        p_o, r_o, chunk = model
         mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
         terms_cur = avoid._log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk, blocks)
         self.lp_cur = terms_cur.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None], p_o,
                                                                 r_o, chunk, blocks, True)[:, 0]
-        self.terms_base = avoid._base_terms(self.XT, self.YT, self.boxes, self.mean, self.info, self.base_info,
-                                            terms_cur, p_o, r_o, chunk)
+        self.terms_base = avoid._base_terms(self.pa, self.mean, self.info, self.base_info, terms_cur, model)
         self.lp_base = self.terms_base.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o,
                                                                        r_o, chunk, blocks, True)[:, 0]
 
@@ -166,8 +167,8 @@ class EscortKernel:
         if self.method == MI_UCB_CODE:
             return _gain_counts(self.lp_base[0], counts, self.w, self.base_info)
         lp = self.lp_base.copy()
-        avoid._own_pairs_delta(self.XT, self.YT, self.boxes, self.mean, self.base_info, counts, self.w,
-                               self.terms_base, self.p_obstacle, self.r_obj, self.chunk, lp)
+        avoid._own_pairs_delta(self.pa, self.mean, self.base_info, counts, self.w, self.terms_base, self.avoid_model,
+                               lp)
         return _method_reward(self.method, lp, self.lp_cur)
 
 
@@ -176,27 +177,29 @@ class DetectionKernel(EscortKernel):
     'detection', :mod:`escortopt.prediction`): the others' per-(object, sample) sums
     ``log_miss``, ``detections`` (N, K) are fixed here, with the PA samples' terms under
     the information they alone predict; a call adds the own plan's terms and recomputes
-    the pairs it sees.  ``std`` (N,) is the belief's isotropic-equivalent std;
-    ``max_looks`` every escort pose planned.  ``reach`` as for EscortKernel: objects
-    farther than reach + R + CUT_STD std are never seen by the own plan."""
+    the pairs it sees.  others: the others' (log_miss, detections), (K, N) each; model
+    as for EscortKernel, with its ``detection_probability`` and ``max_looks`` (every escort
+    pose planned); the belief enters through its isotropic-equivalent std
+    ``sqrt(1 / info)``.  ``reach`` as for EscortKernel: objects farther than
+    reach + R + CUT_STD std are never seen by the own plan."""
 
-    def __init__(self, method, mean, info, std, pa_P, others_lm, others_det, sensing_range, noise_std, p_D,
-                 max_looks, p_obstacle, r_obj, reach=None):
+    def __init__(self, method, belief, pa_P, others, model, reach=None):
         self.method = kernel_code(method)
-        mean, info, std = (np.asarray(x, dtype=float) for x in (mean, info, std))
-        self.range, self.w, self.noise_std = float(sensing_range), float(noise_std) ** -2, float(noise_std)
-        self.p_D, self.max_looks = float(p_D), float(max_looks)
+        mean, info = np.asarray(belief.mean, dtype=float), np.asarray(belief.info, dtype=float)
+        std = np.sqrt(1.0 / info)
+        self.range, self.w = float(model.sensing_range), float(model.noise_std) ** -2
+        self.noise_std = float(model.noise_std)
+        self.p_D, self.max_looks = float(model.detection_probability), float(model.max_looks)
         self.rule = prediction.look_rule()
-        self.p_obstacle, self.r_obj = float(p_obstacle), float(r_obj)
         K = pa_P.shape[0]
-        self.blocks, self.chunk = avoid._blocks(K), avoid._chunk(p_obstacle)
+        self.blocks, self.avoid_model = avoid._blocks(K), avoid.avoid_model(model.p_obstacle, model.r_obj)
         if reach is None:
             near = np.ones(len(info), dtype=bool)
         else:
             limit = (reach[2] + self.range + self.rule.cut_std * std) * (1 + 1e-9) + 1e-9
             near = np.hypot(mean[:, 0] - reach[0], mean[:, 1] - reach[1]) < limit
         far = ~near
-        lm, det = np.asarray(others_lm, dtype=float), np.asarray(others_det, dtype=float)  # (N, K)
+        lm, det = (np.asarray(x, dtype=float).T for x in others)  # (N, K)
         base_all = prediction.predicted_info(info, lm.T, det.T, self.noise_std, self.max_looks).T  # (N, K)
         self.mean, self.info, self.std = np.ascontiguousarray(mean[near]), info[near], std[near]
         self.base_lm, self.base_det = np.ascontiguousarray(lm[near]), np.ascontiguousarray(det[near])
@@ -218,6 +221,5 @@ class DetectionKernel(EscortKernel):
         if self.method == MI_UCB_CODE:
             return _gain_pairs(self.lp_base[0], pi, pk, info_new, self.base_info)
         lp = self.lp_base.copy()
-        avoid._pairs_delta(self.XT, self.YT, self.boxes, self.mean, pi, pk, info_new, self.terms_base,
-                           self.p_obstacle, self.r_obj, self.chunk, lp)
+        avoid._pairs_delta(self.pa, self.mean, pi, pk, info_new, self.terms_base, self.avoid_model, lp)
         return _method_reward(self.method, lp, self.lp_cur)
