@@ -592,27 +592,44 @@ def escort_reward_expr(method: str, P_E, X_A, mean, info, R_S, sigma, P_O, r_O, 
     return total
 
 
+def _mi_ucb_expr(info, info_pred):
+    return ca.sum1(ca.log(info_pred / info))
+
+
+def _si_expr(lp_cur, lp_pred):
+    return ca.exp(lp_pred) - ca.exp(lp_cur)
+
+
+def _se_expr(lp_cur, lp_pred):
+    return _entropy_expr(lp_cur) - _entropy_expr(lp_pred)
+
+
+_INFORMATION_EXPRS = {MI_UCB: _mi_ucb_expr}
+"""The CasADi information rewards (no PAs): ``f(info, info_pred)``."""
+
+_SATISFACTION_EXPRS = {SI: _si_expr, SE: _se_expr}
+"""The CasADi satisfaction rewards: one PA's ``f(log P_avoid | current, log P_avoid | predicted)``."""
+
+
 def _check_method(method: str) -> None:
     """A ValueError, before any graph is built, for a method with no CasADi reward."""
     name = escort_method(method).name
-    if name not in (MI_UCB, SI, SE):
-        raise not_implemented(name, "CasADi", (MI_UCB, SI, SE))
+    if name not in _INFORMATION_EXPRS and name not in _SATISFACTION_EXPRS:
+        raise not_implemented(name, "CasADi", (*_INFORMATION_EXPRS, *_SATISFACTION_EXPRS))
 
 
 def _information_expr(method, info, info_pred):
     """The reward of an information method (no PAs): MI-UCB, sum_i log(info'_i / info_i)."""
-    if method == MI_UCB:
-        return ca.sum1(ca.log(info_pred / info))
-    raise not_implemented(method, "CasADi information", (MI_UCB,))
+    if method not in _INFORMATION_EXPRS:
+        raise not_implemented(method, "CasADi information", _INFORMATION_EXPRS)
+    return _INFORMATION_EXPRS[method](info, info_pred)
 
 
 def _satisfaction_expr(method, lp_cur, lp_pred):
     """One PA's satisfaction reward from its current and predicted log P_avoid: SI or SE."""
-    if method == SI:
-        return ca.exp(lp_pred) - ca.exp(lp_cur)
-    if method == SE:
-        return _entropy_expr(lp_cur) - _entropy_expr(lp_pred)
-    raise not_implemented(method, "CasADi satisfaction", (SI, SE))
+    if method not in _SATISFACTION_EXPRS:
+        raise not_implemented(method, "CasADi satisfaction", _SATISFACTION_EXPRS)
+    return _SATISFACTION_EXPRS[method](lp_cur, lp_pred)
 
 
 def pa_reward_expr(X, mean, variance, goal, P_O, r_O, r_D, estimator="closed", points=6):

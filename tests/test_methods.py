@@ -124,3 +124,38 @@ def test_kernel_codes_are_the_methods_codes():
     assert kernels.KERNEL_CODES == {name: m.code for name, m in methods.ESCORT_METHODS.items()}
     assert (kernels.MI_UCB_CODE, kernels.SI_CODE, kernels.SE_CODE) == tuple(
         methods.ESCORT_METHODS[n].code for n in (methods.MI_UCB, methods.SI, methods.SE))
+
+
+def test_a_new_method_through_the_documented_places(monkeypatch):
+    """docs/extending.md ("An escort method") lists the places a method touches; a toy
+    satisfaction method entered in methods.py, the numpy table and the CasADi table is
+    scored by the numpy reference, the numpy scorer and the CasADi reward alike (here
+    sum over the PAs of log P_avoid(predicted) - log P_avoid(current)), and the compiled
+    backend, whose place (kernels/escort.py) it was not given, refuses it."""
+    from escortopt import satisfaction as sat
+
+    monkeypatch.setitem(methods.ESCORT_METHODS, TOY_SAT.name, TOY_SAT)
+    monkeypatch.setitem(rewards._SATISFACTION_TERMS, TOY_SAT.name, lambda lp: lp)
+    monkeypatch.setitem(symbolic._SATISFACTION_EXPRS, TOY_SAT.name, lambda lp_cur, lp_pred: lp_pred - lp_cur)
+    belief, pa_P, own, counts = _scene(K=1, A=2)
+    model = EscortModel(10.0, 0.8, 0.95, 3.0)
+    info_pred = rewards.EscortScorer("se", belief, pa_P, counts, model).predicted_info(own)
+    lp_cur = sat.log_avoid(pa_P, belief.mean, belief.variance, 0.95, 3.0)
+    lp_pred = sat.log_avoid(pa_P, belief.mean, 1.0 / info_pred[:, None, :], 0.95, 3.0)
+    expected = (lp_pred - lp_cur).sum(-1)
+    assert abs(expected[0]) > 1e-6  # not vacuous
+    np.testing.assert_allclose(rewards.escort_reward(TOY_SAT.name, pa_P, belief, info_pred, 0.95, 3.0), expected,
+                               rtol=1e-12)
+    np.testing.assert_allclose(rewards.EscortScorer(TOY_SAT.name, belief, pa_P, counts, model)(own), expected,
+                               rtol=1e-12)
+    # the CasADi form, on the same positions (its hard in-range indicator is the numpy
+    # count; it sees the own poses only, so the others' counts are left out here)
+    zero = np.zeros_like(counts)
+    alone = rewards.EscortScorer(TOY_SAT.name, belief, pa_P, zero, model)(own)
+    expr = symbolic.escort_reward_expr(TOY_SAT.name, ca.DM(own[0].T), [ca.DM(X.T) for X in pa_P[0]],
+                                       ca.DM(belief.mean.T), ca.DM(belief.info), 10.0, 0.8, 0.95, 3.0, 0.0,
+                                       indicator="hard")
+    assert abs(alone[0]) > 1e-6
+    assert float(ca.evalf(expr)) == pytest.approx(float(alone[0]), rel=1e-10, abs=1e-12)
+    with pytest.raises(ValueError, match="no compiled reward"):
+        rewards.EscortScorer(TOY_SAT.name, belief, pa_P, counts, model, backend="numba")
