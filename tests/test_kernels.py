@@ -9,7 +9,7 @@ import pytest
 from escortopt import dynamics, kernels
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief, visit_counts
-from escortopt.rewards import EscortScorer
+from escortopt.rewards import EscortModel, EscortScorer
 from studies.bench import bench_context
 
 
@@ -81,7 +81,7 @@ def test_escort_scorer_backends_agree(method, seed):
     belief = Belief(mean=mean, info=1.0 / var)
     others = rng.integers(0, 3, (P.shape[0], len(var))).astype(float)
     own = rng.uniform(0, 100, (P.shape[0], 12, 2))
-    args = (method, belief, P, others, 20.0, 0.8, 0.95, 3.0)
+    args = (method, belief, P, others, EscortModel(20.0, 0.8, 0.95, 3.0))
     ref = EscortScorer(*args, backend="numpy")(own)
     got = EscortScorer(*args, backend="numba")(own)
     np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
@@ -113,7 +113,7 @@ def test_exact_escort_scorer_backends_agree(method):
     belief = Belief(mean=mean, info=1.0 / var)
     others = rng.integers(0, 3, (20, 8)).astype(float)
     own = rng.uniform(0, 100, (20, 12, 2))
-    args = (method, belief, P, others, 20.0, 0.8, 0.95, 3.0, "exact", 5)
+    args = (method, belief, P, others, EscortModel(20.0, 0.8, 0.95, 3.0, "exact", 5))
     np.testing.assert_allclose(EscortScorer(*args, backend="numba")(own), EscortScorer(*args, backend="numpy")(own),
                                rtol=1e-10, atol=1e-12)
 
@@ -151,12 +151,13 @@ def test_far_objects_are_culled_without_changing_any_result():
 
 def test_polynomial_exp_is_within_its_stated_error():
     z = np.linspace(0.0, kernels.PRUNE_Z, 400_001)
-    got = np.array([kernels._exp_neg(v) for v in z[::7]])
+    got = np.array([kernels.avoid._exp_neg(v) for v in z[::7]])
     assert np.max(np.abs(got / np.exp(-z[::7]) - 1)) < kernels.EXP_REL_ERROR
     # and inside the vectorised loop, on every point of the grid: a single factor per row
     X, Y = np.sqrt(2 * z)[None, :], np.zeros((1, z.size))
     prod = np.ones(z.size)
-    kernels._mul_factors(X, Y, 0, 1, 0, np.zeros(z.size), np.zeros(z.size), np.ones(z.size), np.full(z.size, 0.5), prod)
+    kernels.avoid._mul_factors(X, Y, 0, 1, 0, np.zeros(z.size), np.zeros(z.size), np.ones(z.size),
+                               np.full(z.size, 0.5), prod)
     inside = z < kernels.PRUNE_Z
     e = np.exp(-z[inside])
     assert np.all(np.abs(prod[inside] - (1 - e)) <= kernels.EXP_REL_ERROR * e + 2.3e-16)
@@ -188,14 +189,14 @@ def test_many_blocks_and_any_layout_match_reference():
     np.testing.assert_array_equal(kernels.visit_counts(flat, mean, 30.0), visit_counts(flat, mean, 30.0))
     stacked = kernels.stack_positions([P[:, 0], P[:, 1]])
     np.testing.assert_array_equal(stacked, P)
-    X, _Y = kernels._planes(stacked)
+    X, _Y = kernels.layout._planes(stacked)
     assert X.base is not None and np.shares_memory(X, stacked)  # the planes are views, not copies
     rng = np.random.default_rng(1)
     belief = Belief(mean=mean, info=1.0 / var)
     others = rng.integers(0, 3, (K, len(var))).astype(float)
     own = rng.uniform(0, 100, (K, 9, 2))
     for method in ("se", "si", "mi-ucb"):
-        args = (method, belief, P, others, 30.0, 0.8, 0.95, 3.0)
+        args = (method, belief, P, others, EscortModel(30.0, 0.8, 0.95, 3.0))
         np.testing.assert_allclose(EscortScorer(*args, backend="numba")(own), EscortScorer(*args, backend="numpy")(own),
                                    rtol=1e-10, atol=1e-12)
 
@@ -214,7 +215,7 @@ def test_objects_out_of_the_escorts_reach_are_summed_once_and_exactly(method):
     belief = Belief(mean=mean, info=1.0 / var)
     P = rng.uniform(20, 140, (K, 1, T, 2))
     others = rng.integers(0, 3, (K, N)).astype(float)
-    args = (method, belief, P, others, 12.0, 0.8, 0.95, 3.0)
+    args = (method, belief, P, others, EscortModel(12.0, 0.8, 0.95, 3.0))
     fast = EscortScorer(*args, backend="numba", reach=(*centre, 25.0))
     assert 0 < len(fast.kernel.info) < N  # some objects really are out of reach
     np.testing.assert_allclose(fast(own), EscortScorer(*args, backend="numpy")(own), rtol=1e-10, atol=1e-12)
