@@ -555,8 +555,11 @@ def p_detected_any(mean, var, poses, R, p_D=1.0, n_rays: int = PLAN_RAYS):
     -> (...).
     """
     hist = count_distribution(mean, var, poses, R, n_rays)
-    keep = (1.0 - np.asarray(p_D, dtype=float))[..., None] ** np.arange(hist.shape[-1])
-    return (1.0 - np.sum(hist * keep, -1))[()]
+    # sum_{n >= 1} P(n) (1 - (1 - p_D)^n), not 1 - sum_n P(n) (1 - p_D)^n: the same sum when
+    # P sums to 1, but exactly 0 with p_D = 0 or no pose in reach (the other form gave
+    # 1.1e-16 on an AVX2 machine: P's rounding depends on numpy's SIMD target)
+    gain = 1.0 - (1.0 - np.asarray(p_D, dtype=float))[..., None] ** np.arange(1, hist.shape[-1])
+    return np.sum(hist[..., 1:] * gain, -1)[()]
 
 
 def variance_weights(var, p_D, noise_std, M: int):
