@@ -244,6 +244,40 @@ def bicycle_arc(v0, a, dt, v_max):
     return s, np.clip(v1, 0.0, v_max)
 
 
+def bicycle_arc_expr(v0, a, dt, v_max):
+    """CasADi form of :func:`bicycle_arc`: (s, end speed) for a speed v0 in [0, v_max]
+    under the acceleration a held for dt, the speed clipped piecewise inside the step.
+    The divisions are guarded, so the branch not taken is finite (and so is its
+    derivative)."""
+    v1 = v0 + a * dt
+    s = v0 * dt + 0.5 * a * dt * dt
+    stop = ca.logic_and(a < 0, v1 < 0)
+    s = ca.if_else(stop, v0 * v0 / (2 * ca.fabs(ca.if_else(stop, a, -1.0))), s)
+    sat = ca.logic_and(a > 0, v1 > v_max)
+    ts = (v_max - v0) / ca.if_else(sat, a, 1.0)
+    s = ca.if_else(sat, v0 * ts + 0.5 * a * ts * ts + v_max * (dt - ts), s)
+    return s, ca.fmin(ca.fmax(v1, 0.0), v_max)
+
+
+def bicycle_step_expr(x, u, dt, l_f, l_r, delta_max, a_min, a_max, v_max):
+    """CasADi form of :meth:`Bicycle.step`, the motion the simulator steps: the controls
+    u = (a, delta) clipped to ``[a_min, a_max] x [-delta_max, delta_max]``, the start speed
+    x[3] to ``[0, v_max]``, and the speed clipped piecewise to ``[0, v_max]`` inside the
+    step (:func:`bicycle_arc_expr`).  Every parameter may be a symbol.  Piecewise smooth
+    (``if_else``, ``fmin`` / ``fmax``); with the controls inside their bounds and the speed
+    inside ``[0, v_max]`` over the step it is :meth:`Bicycle.sym_step`, the unclipped
+    form the gradient solvers use."""
+    a = ca.fmin(ca.fmax(u[0], a_min), a_max)
+    delta = ca.fmin(ca.fmax(u[1], -delta_max), delta_max)
+    beta = ca.atan(l_r / (l_f + l_r) * ca.tan(delta))
+    k = ca.sin(beta) / l_r
+    s, v1 = bicycle_arc_expr(ca.fmin(ca.fmax(x[3], 0.0), v_max), a, dt, v_max)
+    h = 0.5 * k * s
+    c = s * _sym_sinc(h)
+    th = x[2] + beta + h
+    return ca.vertcat(x[0] + c * ca.cos(th), x[1] + c * ca.sin(th), x[2] + k * s, v1)
+
+
 class Bicycle(RobotModel):
     """The kinematic bicycle in centre-of-gravity form (Kong et al. 2015; SPEC section 6).
 
@@ -256,9 +290,11 @@ class Bicycle(RobotModel):
     With ``(a, delta)`` held over a step the curvature ``k = sin(beta) / l_r`` is constant,
     so the path is a circular arc of length ``s`` whatever the speed does; the step is
     exact in closed form, with the speed clipped to ``[0, v_max]`` piecewise inside the
-    step (:func:`bicycle_arc`).  The symbolic twin is the unclipped closed form (speed
-    affine in the accelerations): gradient solvers bound ``v`` at the nodes instead
-    (``state_lower`` / ``state_upper``).
+    step (:func:`bicycle_arc`).  The symbolic twin the gradient solvers plan on
+    (``sym_step``) is the unclipped closed form (speed affine in the accelerations): they
+    bound ``v`` at the nodes instead (``state_lower`` / ``state_upper``), and where the
+    speed stays in its bounds the two agree.  :func:`bicycle_step_expr` is the clipped
+    step itself in CasADi (what ``escortopt export`` writes as ``bicycle_step``).
     """
 
     name = "bicycle"

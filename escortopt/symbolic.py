@@ -8,9 +8,10 @@ object means ``(2, N)``.  Units: metres, seconds, radians; rewards are maximised
 
 =========================  ====================================================================
 ``unicycle_step``          state (3), turn_rate, speed, dt -> next_state (3)
-``bicycle_step``           state (4) = (x, y, psi, v), control (2) = (a, delta), dt, l_f, l_r -> next_state (4)
-``bicycle_rollout(T)``     x0 (4), U (T, 2), dt, l_f, l_r -> X (4, T+1)
-``bicycle_pa_reward(T,N)`` x0 (4), U (T, 2), mean, variance, goal, dt, l_f, l_r, P_O, r_O, r_D -> reward
+``bicycle_step``           state (4) = (x, y, psi, v), control (2) = (a, delta), dt, l_f, l_r, delta_max,
+                           a_min, a_max, v_max -> next_state (4)
+``bicycle_rollout(T)``     x0 (4), U (T, 2), dt, l_f, l_r, delta_max, a_min, a_max, v_max -> X (4, T+1)
+``bicycle_pa_reward(T,N)`` x0 (4), U (T, 2), mean, variance, goal, dt, l_f, ..., v_max, P_O, r_O, r_D -> reward
 ``expected_avoid``         position (2), object_mean (2), object_variance, P_O, r_O -> p_avoid
 ``binary_entropy``         log_p -> h  (nats; h(p) = -p log p - (1-p) log(1-p))
 ``rollout(T)``             x0 (3), U (T), speed, dt, u_max -> X (3, T+1)
@@ -27,6 +28,16 @@ object means ``(2, N)``.  Units: metres, seconds, radians; rewards are maximised
 ``se_reward(T,N,B)``       same inputs as si_reward -> reward
 ``detection_information``  (T, N, B) P_E (2, B*T), mean, info (N), R_S, sigma, p_D, max_looks -> info_pred (N)
 =========================  ====================================================================
+
+The bicycle's ``bicycle_step`` is :meth:`escortopt.robots.Bicycle.step` itself (the
+controls clipped to their bounds, the speed clipped piecewise to ``[0, v_max]`` inside the
+step: :func:`escortopt.robots.bicycle_step_expr`), and ``bicycle_rollout`` /
+``bicycle_pa_reward`` roll it out.  ``bicycle_rollout_unclipped(T)`` (x0, U, dt, l_f,
+l_r -> X) and ``bicycle_pa_reward_unclipped(T, N)`` (x0, U, mean, variance, goal, dt, l_f,
+l_r, P_O, r_O, r_D -> reward) are the twin the gradient solvers plan on
+(:meth:`~escortopt.robots.Bicycle.sym_rollout`: the speed affine in the accelerations):
+smooth, and the same motion where U is within its bounds and the speed X[3, 1:] within
+[0, v_max], which a planner keeps as constraints.
 
 ``detection_information`` is the detection-aware prediction (``planner.prediction =
 'detection'``, :mod:`escortopt.prediction`) of B escorts' plans, each its own corridor;
@@ -64,7 +75,9 @@ from .satisfaction import gauss_hermite_2d
 
 __all__ = [
     "bicycle_pa_reward",
+    "bicycle_pa_reward_unclipped",
     "bicycle_rollout",
+    "bicycle_rollout_unclipped",
     "bicycle_step",
     "binary_entropy",
     "detection_info_expr",
@@ -136,13 +149,17 @@ def _make_binary_entropy() -> ca.Function:
 unicycle_step = _make_unicycle_step()
 
 
-def _make_bicycle_step() -> ca.Function:
-    from .robots import Bicycle
+BICYCLE_PARAMS = ("l_f", "l_r", "delta_max", "a_min", "a_max", "v_max")
+"""The bicycle functions' parameter inputs after ``dt``, in order (``escortopt.params.Robot``'s fields)."""
 
-    model = Bicycle(0.8, 0.8, 0.46, -3.0, 2.0, 2.0, 2.0)  # bounds and numbers are inputs, not baked in
-    x, u, dt, l_f, l_r = SX.sym("state", 4), SX.sym("control", 2), SX.sym("dt"), SX.sym("l_f"), SX.sym("l_r")
-    return ca.Function("bicycle_step", [x, u, dt, l_f, l_r], [model.sym_step(x, u, dt, ca.vertcat(l_f, l_r))],
-                       ["state", "control", "dt", "l_f", "l_r"], ["next_state"])
+
+def _make_bicycle_step() -> ca.Function:
+    from .robots import bicycle_step_expr
+
+    x, u, dt = SX.sym("state", 4), SX.sym("control", 2), SX.sym("dt")
+    p = [SX.sym(n) for n in BICYCLE_PARAMS]
+    return ca.Function("bicycle_step", [x, u, dt, *p], [bicycle_step_expr(x, u, dt, *p)],
+                       ["state", "control", "dt", *BICYCLE_PARAMS], ["next_state"])
 
 
 bicycle_step = _make_bicycle_step()
@@ -169,15 +186,16 @@ def rollout(T: int) -> ca.Function:
 @cache
 def bicycle_rollout(T: int) -> ca.Function:
     """X (4, T+1) of a kinematic bicycle from x0 = (x, y, psi, v) under U (T, 2) =
-    (acceleration, steering angle), the exact step of :data:`bicycle_step` (unclipped: keep
-    the speed X[3, 1:] within [0, v_max] as constraints)."""
-    x0, U, dt, l_f, l_r = SX.sym("x0", 4), SX.sym("U", T, 2), SX.sym("dt"), SX.sym("l_f"), SX.sym("l_r")
+    (acceleration, steering angle): T steps of :data:`bicycle_step` (the library's exact
+    step: the controls clipped to their bounds, the speed piecewise to [0, v_max])."""
+    x0, U, dt = SX.sym("x0", 4), SX.sym("U", T, 2), SX.sym("dt")
+    p = [SX.sym(n) for n in BICYCLE_PARAMS]
     cols, x = [x0], x0
     for t in range(T):
-        x = bicycle_step(x, U[t, :].T, dt, l_f, l_r)
+        x = bicycle_step(x, U[t, :].T, dt, *p)
         cols.append(x)
-    return ca.Function("bicycle_rollout", [x0, U, dt, l_f, l_r], [ca.horzcat(*cols)],
-                       ["x0", "U", "dt", "l_f", "l_r"], ["X"])
+    return ca.Function("bicycle_rollout", [x0, U, dt, *p], [ca.horzcat(*cols)],
+                       ["x0", "U", "dt", *BICYCLE_PARAMS], ["X"])
 
 
 @cache
@@ -185,10 +203,43 @@ def bicycle_pa_reward(T: int, N: int, estimator: str = "closed", points: int = 6
     """R_A of a bicycle PA: :func:`pa_reward` with the rollout of :func:`bicycle_rollout`."""
     x0, U, mu, var, goal = SX.sym("x0", 4), SX.sym("U", T, 2), SX.sym("mean", 2, N), SX.sym("variance", N), \
         SX.sym("goal", 2)
-    dt, l_f, l_r, p_o, r_o, r_d = (SX.sym(n) for n in ("dt", "l_f", "l_r", "P_O", "r_O", "r_D"))
-    X = bicycle_rollout(T)(x0, U, dt, l_f, l_r)[:2, 1:]
-    return ca.Function("bicycle_pa_reward", [x0, U, mu, var, goal, dt, l_f, l_r, p_o, r_o, r_d],
+    dt, p_o, r_o, r_d = (SX.sym(n) for n in ("dt", "P_O", "r_O", "r_D"))
+    p = [SX.sym(n) for n in BICYCLE_PARAMS]
+    X = bicycle_rollout(T)(x0, U, dt, *p)[:2, 1:]
+    return ca.Function("bicycle_pa_reward", [x0, U, mu, var, goal, dt, *p, p_o, r_o, r_d],
                        [pa_reward_expr(X, mu, var, goal, p_o, r_o, r_d, estimator, points)],
+                       ["x0", "U", "mean", "variance", "goal", "dt", *BICYCLE_PARAMS, "P_O", "r_O", "r_D"],
+                       ["reward"])
+
+
+def _solvers_bicycle():
+    from .robots import Bicycle
+
+    return Bicycle(0.8, 0.8, 0.46, -3.0, 2.0, 2.0, 2.0)  # sym_rollout reads only l_f, l_r, given as inputs
+
+
+@cache
+def bicycle_rollout_unclipped(T: int) -> ca.Function:
+    """X (4, T+1) of the bicycle's unclipped closed form (the speed affine in the
+    accelerations, the controls not clipped): :meth:`escortopt.robots.Bicycle.sym_rollout`,
+    what the gradient solvers plan on, keeping U within its bounds and the speed X[3, 1:]
+    within [0, v_max] as constraints; there it equals :func:`bicycle_rollout`."""
+    x0, U, dt, l_f, l_r = SX.sym("x0", 4), SX.sym("U", T, 2), SX.sym("dt"), SX.sym("l_f"), SX.sym("l_r")
+    X = _solvers_bicycle().sym_rollout(x0, U, dt, ca.vertcat(l_f, l_r))
+    return ca.Function("bicycle_rollout_unclipped", [x0, U, dt, l_f, l_r], [X], ["x0", "U", "dt", "l_f", "l_r"],
+                       ["X"])
+
+
+@cache
+def bicycle_pa_reward_unclipped(T: int, N: int) -> ca.Function:
+    """R_A of a bicycle PA on :func:`bicycle_rollout_unclipped` (closed-form avoid term):
+    the reward the gradient solvers plan a bicycle PA on."""
+    x0, U, mu, var, goal = SX.sym("x0", 4), SX.sym("U", T, 2), SX.sym("mean", 2, N), SX.sym("variance", N), \
+        SX.sym("goal", 2)
+    dt, l_f, l_r, p_o, r_o, r_d = (SX.sym(n) for n in ("dt", "l_f", "l_r", "P_O", "r_O", "r_D"))
+    X = _solvers_bicycle().sym_rollout(x0, U, dt, ca.vertcat(l_f, l_r))[:2, 1:]
+    return ca.Function("bicycle_pa_reward_unclipped", [x0, U, mu, var, goal, dt, l_f, l_r, p_o, r_o, r_d],
+                       [pa_reward_expr(X, mu, var, goal, p_o, r_o, r_d)],
                        ["x0", "U", "mean", "variance", "goal", "dt", "l_f", "l_r", "P_O", "r_O", "r_D"], ["reward"])
 
 

@@ -5,7 +5,8 @@
     escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown] [--drawing]
     escortopt calibrate [--seeds N] [--workers W] [--engine local|dask] [--resume | --fresh] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
-    escortopt export [--out DIR] [--horizon T] [--objects N] [--escorts B]   (CasADi files + C code)
+    escortopt export [--out DIR] [--config FILE] [--horizon T] [--objects N] [--escorts B] [--no-c] [--describe]
+                     (CasADi files, C code and manifest.json)
     escortopt study fig3|fig4|estimators|solvers|comms|vehicles|calibrate [its options]
                     [--workers W] [--engine local|dask --address H:P] [--resume | --fresh] [--out DIR]
                     (each study is the module studies/<name>.py; ``calibrate`` is ``study calibrate``)
@@ -122,16 +123,24 @@ def cmd_config(args) -> int:
 def cmd_export(args) -> int:
     from escortopt.export import describe, export_models
 
+    cfg = load_config(args.config)
     if args.describe:
-        print(describe(), end="")
+        print(describe(cfg), end="")
         return 0
 
     for name in ("horizon", "objects", "escorts"):
-        if getattr(args, name) < 1:
-            print(f"error: --{name} must be an integer >= 1, got {getattr(args, name)}", file=sys.stderr)
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            print(f"error: --{name} must be an integer >= 1, got {value}", file=sys.stderr)
             return 2
+    if args.escorts is None and cfg.escorts < 1:
+        raise ConfigError(f"--escorts must be an integer >= 1 (the config's escorts is {cfg.escorts}: the escort "
+                          "rewards are built for B >= 1 escorts)")
+    if args.objects is None and cfg.scenario.n_objects < 1:
+        raise ConfigError(f"--objects must be an integer >= 1 (the config's scenario.n_objects is "
+                          f"{cfg.scenario.n_objects}: the rewards are built for N >= 1 objects)")
     check_output_dir(args.out)
-    written = export_models(args.out, args.horizon, args.objects, args.escorts, c_code=not args.no_c)
+    written = export_models(args.out, args.horizon, args.objects, args.escorts, c_code=not args.no_c, config=cfg)
     print(f"wrote {len(written)} files to {args.out}: " + ", ".join(p.name for p in written))
     return 0
 
@@ -205,12 +214,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     exp = sub.add_parser("export", help="write the symbolic models as CasADi files and C code")
     exp.add_argument("--out", default="out/export", help="output directory (default: out/export)")
-    exp.add_argument("--horizon", type=int, default=20, help="horizon T (default: 20)")
-    exp.add_argument("--objects", type=int, default=20, help="number of objects N (default: 20)")
-    exp.add_argument("--escorts", type=int, default=2, help="number of escorts B (default: 2)")
-    exp.add_argument("--no-c", action="store_true", help="only the serialised .casadi files")
+    exp.add_argument("--config", default=None,
+                     help="TOML file whose values the manifest gives as the inputs' defaults (default: the defaults)")
+    exp.add_argument("--horizon", type=int, default=None, help="horizon T (default: the config's planner.horizon, 20)")
+    exp.add_argument("--objects", type=int, default=None,
+                     help="number of objects N (default: the config's scenario.n_objects, 20)")
+    exp.add_argument("--escorts", type=int, default=None, help="number of escorts B (default: the config's escorts, 2)")
+    exp.add_argument("--no-c", action="store_true", help="only the serialised .casadi files and the manifest")
     exp.add_argument("--describe", action="store_true",
-                     help="print every exported function's inputs, outputs, shapes and units (Markdown) and exit")
+                     help="print every exported function's inputs and outputs with shapes, units, bounds, config "
+                          "fields and defaults (Markdown, the manifest's table) and exit")
     exp.set_defaults(func=cmd_export)
 
     rr = sub.add_parser("rerun", help="re-run a sample of stored runs and check the results are identical")

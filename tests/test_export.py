@@ -41,7 +41,8 @@ def test_generated_c_code_compiles_and_gives_the_same_numbers(tmp_path):
     subprocess.run(["gcc", "-O1", "-fPIC", "-shared", str(tmp_path / "escortopt_models.c"), "-o", str(lib), "-lm"],
                    check=True)
     rng = np.random.default_rng(1)
-    for name in ("pa_reward", "se_reward", "mi_ucb_reward_hard", "rollout", "bicycle_step", "bicycle_pa_reward"):
+    for name in ("pa_reward", "se_reward", "mi_ucb_reward_hard", "rollout", "bicycle_step", "bicycle_rollout",
+                 "bicycle_pa_reward", "bicycle_rollout_unclipped"):
         f = model_functions(T, N, B)[name]
         g = ca.external(name, str(lib))
         args = _random_args(f, rng)
@@ -50,33 +51,70 @@ def test_generated_c_code_compiles_and_gives_the_same_numbers(tmp_path):
 
 
 def test_exported_bicycle_functions_are_the_model_the_simulator_steps():
-    """bicycle_step / bicycle_rollout / bicycle_pa_reward against escortopt.robots.Bicycle
-    (where the speed stays inside its bounds: the exported step is the unclipped form)."""
+    """bicycle_step / bicycle_rollout / bicycle_pa_reward against escortopt.robots.Bicycle,
+    positionally in the documented order, where the speed stays inside its bounds (where
+    the solvers' unclipped twin is the same motion; the clips: the round-trip tests)."""
     from escortopt.robots import Bicycle
     from escortopt.satisfaction import log_avoid_closed, log_reach
 
     fns = model_functions(T, N, B)
-    assert fns["bicycle_step"].name_in() == ["state", "control", "dt", "l_f", "l_r"]
-    assert fns["bicycle_pa_reward"].name_in() == ["x0", "U", "mean", "variance", "goal", "dt", "l_f", "l_r", "P_O",
+    bike = ["l_f", "l_r", "delta_max", "a_min", "a_max", "v_max"]
+    assert fns["bicycle_step"].name_in() == ["state", "control", "dt", *bike]
+    assert fns["bicycle_pa_reward"].name_in() == ["x0", "U", "mean", "variance", "goal", "dt", *bike, "P_O",
                                                    "r_O", "r_D"]
+    p = (0.7, 0.9, 0.46, -3.0, 2.0, 10.0)
     model = Bicycle(0.7, 0.9, 0.46, -3.0, 2.0, 10.0, 2.0)
     rng = np.random.default_rng(2)
     x0 = np.array([10.0, 50.0, 0.3, 2.0])
     U = np.stack([rng.uniform(-0.3, 0.3, T), rng.uniform(-0.4, 0.4, T)], axis=1)
     X = model.rollout(x0, U[None], 1.0)[0]
     assert np.all((X[:, 3] > 0) & (X[:, 3] < 10.0))
-    np.testing.assert_allclose(np.asarray(fns["bicycle_rollout"](x0, U, 1.0, 0.7, 0.9)).T, X, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(fns["bicycle_step"](x0, U[0], 1.0, 0.7, 0.9)).ravel(), X[1], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(fns["bicycle_rollout"](x0, U, 1.0, *p)).T, X, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(fns["bicycle_step"](x0, U[0], 1.0, *p)).ravel(), X[1], atol=1e-12)
+    # the solvers' twin (Bicycle.sym_rollout, unclipped), exported as bicycle_rollout_unclipped, is the same
+    # motion here
+    sym = model.sym_rollout(ca.DM(x0), ca.DM(U), 1.0, ca.DM(model.param_values()))
+    np.testing.assert_allclose(np.asarray(ca.evalf(sym)).T, X, rtol=0, atol=1e-12)
+    assert fns["bicycle_rollout_unclipped"].name_in() == ["x0", "U", "dt", "l_f", "l_r"]
+    np.testing.assert_allclose(np.asarray(fns["bicycle_rollout_unclipped"](x0, U, 1.0, 0.7, 0.9)).T, X, rtol=0,
+                               atol=1e-12)
     mean, var, goal = rng.uniform(10, 20, (N, 2)), rng.uniform(1, 5, N), np.array([90.0, 50.0])
     P = X[None, 1:, :2]
     expected = log_avoid_closed(P, mean, var, 0.95, 3.0)[0] + log_reach(P, goal, 25.0)[0]
-    got = float(fns["bicycle_pa_reward"](x0, U, mean.T, var, goal, 1.0, 0.7, 0.9, 0.95, 3.0, 25.0))
+    got = float(fns["bicycle_pa_reward"](x0, U, mean.T, var, goal, 1.0, *p, 0.95, 3.0, 25.0))
+    assert got == pytest.approx(expected, rel=1e-12)
+    got = float(fns["bicycle_pa_reward_unclipped"](x0, U, mean.T, var, goal, 1.0, 0.7, 0.9, 0.95, 3.0, 25.0))
     assert got == pytest.approx(expected, rel=1e-12)
 
 
-def test_export_rejects_bad_sizes(capsys):
+def test_the_unclipped_bicycle_is_the_twin_the_solvers_plan_on():
+    """bicycle_rollout_unclipped is Bicycle.sym_rollout (what solvers/symbolic_reward.py
+    builds the gradient solvers' problems from) for any controls, inside the bounds or not."""
+    from escortopt.robots import Bicycle
+
+    model = Bicycle(0.7, 0.9, 0.46, -3.0, 2.0, 3.0, 1.0)
+    f = model_functions(T, N, B)["bicycle_rollout_unclipped"]
+    for x0, plan in CLIP_PLANS:
+        U = np.array(plan, dtype=float)[:T]
+        sym = np.asarray(ca.evalf(model.sym_rollout(ca.DM(x0), ca.DM(U), 0.8, ca.DM(model.param_values()))))
+        np.testing.assert_array_equal(np.asarray(f(x0, U, 0.8, 0.7, 0.9)), sym)
+
+
+def test_export_rejects_bad_sizes(capsys, tmp_path):
     assert main(["export", "--horizon", "0"]) == 2
     assert "--horizon must be an integer >= 1" in capsys.readouterr().err
+    blind = tmp_path / "blind.toml"
+    blind.write_text('method = "blind"\n')
+    assert main(["export", "--out", str(tmp_path / "out"), "--config", str(blind)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --escorts must be an integer >= 1") and "escorts is 0" in err
+    assert not (tmp_path / "out").exists()  # before any work
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[robots.pa]\nv_max = -1.0\n")
+    assert main(["export", "--out", str(tmp_path / "out"), "--config", str(bad)]) == 2
+    assert "robots.pa.v_max must be" in capsys.readouterr().err
+    assert main(["export", "--config", str(tmp_path / "missing.toml"), "--describe"]) == 2
+    assert "does not exist" in capsys.readouterr().err
 
 
 def test_describe_lists_every_exported_function_with_its_shapes(capsys):
@@ -84,4 +122,179 @@ def test_describe_lists_every_exported_function_with_its_shapes(capsys):
     out = capsys.readouterr().out
     for name in model_functions(T, N, B):
         assert f"`{name}" in out
-    assert "`U` (T, 2)" in out and "`mean` (2, N)" in out and "`U_E` (T, B)" in out and "`X` (4, T+1)" in out
+    for row in ("`U` | (T, 2) | columns a m/s^2, delta rad", "`mean` | (2, N) | m", "`U_E` | (T, B) | rad/s",
+                "`X` | (4, T+1) | rows x m, y m, psi rad, v m/s", "`v_max` | scalar | m/s"):
+        assert row in out, row
+
+
+# ------------------------------------------------------------------ the manifest and the bicycle
+
+
+def _bicycle_config(tmp_path, **pa):
+    """A config file whose PA is a bicycle with the given fields (the rest the defaults)."""
+    robot = dict(model="bicycle", l_f=0.7, l_r=0.9, delta_max=0.46, a_min=-3.0, a_max=2.0, v_max=3.0, v_start=1.0)
+    robot.update(pa)
+    path = tmp_path / "bike.toml"
+    path.write_text("[planner]\nhorizon = 6\n[scenario]\nn_objects = 3\n[robots.pa]\n"
+                    + "".join(f"{k} = {v!r}\n".replace("'", '"') for k, v in robot.items()))
+    return path
+
+
+def _load_export(out):
+    import json
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    return manifest, {name: ca.Function.load(str(out / entry["file"])) for name, entry in manifest["functions"].items()}
+
+
+def _defaults(entry):
+    """The manifest's default of every input that has one, by input name."""
+    return {i["name"]: i["default"] for i in entry["inputs"] if "default" in i}
+
+
+# controls (T = 6 steps of (a, delta)) that saturate the speed at v_max inside a step, stop
+# it at 0 inside a step, start it above v_max, and lie outside the control bounds
+CLIP_PLANS = [
+    (np.array([0.0, 0.0, 0.3, 1.0]), [(2.0, 0.3), (2.0, -0.2), (1.5, 0.46), (-3.0, 0.1), (-3.0, -0.3), (0.5, 0.0)]),
+    (np.array([5.0, 1.0, -0.4, 2.9]), [(1.0, 0.2), (9.0, 2.0), (-9.0, -2.0), (0.0, 0.0), (2.0, 0.45), (-0.5, 0.1)]),
+    (np.array([1.0, 1.0, 2.0, 7.0]), [(0.0, 0.1), (-2.0, 0.0), (-3.0, 0.46), (-1.0, -0.46), (2.0, 0.0), (2.0, 0.2)]),
+    (np.array([1.0, 1.0, 2.0, -1.0]), [(0.0, 0.1), (1.0, 0.0), (-3.0, 0.2), (2.0, -0.46), (2.0, 0.0), (0.3, 0.2)]),
+]
+
+
+def test_exported_bicycle_is_the_library_bicycle_with_its_speed_clipping_after_a_round_trip(tmp_path):
+    """The files' bicycle_step and bicycle_rollout, called with the manifest's defaults,
+    step exactly as escortopt.robots.Bicycle (the speed clipped piecewise to [0, v_max]
+    inside a step, the controls clipped to their bounds)."""
+    from escortopt.params import load_config
+    from escortopt.robots import robot_model
+
+    cfg = load_config(_bicycle_config(tmp_path))
+    assert main(["export", "--out", str(tmp_path / "out"), "--config", str(tmp_path / "bike.toml"), "--no-c"]) == 0
+    manifest, fns = _load_export(tmp_path / "out")
+    model = robot_model(cfg.robots.pa)
+    step, rollout = fns["bicycle_step"], fns["bicycle_rollout"]
+    kw_step, kw_roll = _defaults(manifest["functions"]["bicycle_step"]), \
+        _defaults(manifest["functions"]["bicycle_rollout"])
+    assert kw_step["v_max"] == 3.0 and kw_step["l_f"] == 0.7 and kw_step["dt"] == 1.0
+    assert manifest["sizes"] == {"T": 6, "N": 3, "B": 2}  # the config's horizon, objects and escorts
+    assert manifest["parameters"]["robots.pa.v_max"] == 3.0 and manifest["config"]["robots"]["pa"]["l_r"] == 0.9
+    assert kw_roll["x0"] == [10.0, 50.0, 0.0, 1.0]  # the start state, at robots.pa.v_start
+    saturated = stopped = 0
+    for x0, plan in CLIP_PLANS:
+        U = np.array(plan, dtype=float)
+        X = model.rollout(x0, U[None], cfg.dynamics.dt)[0]
+        saturated += int(np.sum(X[1:, 3] == model.v_max))
+        stopped += int(np.sum(X[1:, 3] == 0.0))
+        got = np.asarray(rollout(x0=x0, U=U, **{k: v for k, v in kw_roll.items() if k not in ("x0",)})["X"])
+        np.testing.assert_allclose(got.T, X, rtol=0, atol=1e-9)
+        for t in range(len(U)):
+            nxt = np.asarray(step(state=X[t] if t else x0, control=U[t], **{k: v for k, v in kw_step.items()
+                                                                           if k != "state"})["next_state"]).ravel()
+            np.testing.assert_allclose(nxt, model.step(X[t] if t else x0, U[t], cfg.dynamics.dt), rtol=0, atol=1e-9)
+    assert saturated >= 3 and stopped >= 3  # the plans exercise both clips
+
+
+def test_exported_bicycle_pa_reward_rolls_out_the_clipped_bicycle(tmp_path):
+    from escortopt.params import load_config
+    from escortopt.robots import robot_model
+    from escortopt.satisfaction import log_avoid_closed, log_reach
+
+    cfg = load_config(_bicycle_config(tmp_path))
+    assert main(["export", "--out", str(tmp_path / "out"), "--config", str(tmp_path / "bike.toml"), "--no-c"]) == 0
+    manifest, fns = _load_export(tmp_path / "out")
+    kw = _defaults(manifest["functions"]["bicycle_pa_reward"])
+    model = robot_model(cfg.robots.pa)
+    rng = np.random.default_rng(3)
+    mean, var = rng.uniform(10, 20, (3, 2)), rng.uniform(1, 5, 3)
+    for x0, plan in CLIP_PLANS:
+        U = np.array(plan, dtype=float)
+        P = model.rollout(x0, U[None], cfg.dynamics.dt)[:, 1:, :2]
+        expected = log_avoid_closed(P, mean, var, cfg.task.p_obstacle, cfg.task.object_radius)[0] + \
+            log_reach(P, np.array(cfg.scenario.goal), cfg.task.reach_scale)[0]
+        args = {**kw, "x0": x0, "U": U, "mean": mean.T, "variance": var}
+        assert float(fns["bicycle_pa_reward"](**args)["reward"]) == pytest.approx(expected, rel=1e-9)
+
+
+def test_manifest_describes_every_exported_function_as_loaded(tmp_path):
+    """Every file is in the manifest; each input's name and shape are the loaded
+    function's, each has units; the sizes and the config are the ones exported with."""
+    import json
+
+    from escortopt.params import Config
+
+    assert main(["export", "--out", str(tmp_path), "--horizon", str(T), "--objects", str(N),
+                 "--escorts", str(B), "--no-c"]) == 0
+    manifest, fns = _load_export(tmp_path)
+    assert set(fns) == {p.stem for p in tmp_path.glob("*.casadi")} == set(model_functions(T, N, B))
+    assert manifest["sizes"] == {"T": T, "N": N, "B": B}
+    cfg = Config()
+    assert manifest["config"] == json.loads(json.dumps(cfg.to_dict()))
+    assert manifest["dt"] == cfg.dynamics.dt and manifest["robots"] == manifest["config"]["robots"]
+    assert manifest["robots"]["pa"]["v_max"] == cfg.robots.pa.v_max and manifest["robots"]["ea"]["speed"] == 4.0
+    for field, value in manifest["parameters"].items():
+        want = cfg
+        for key in field.split("."):
+            want = getattr(want, key)
+        assert value == json.loads(json.dumps(want)), field
+    for name, g in fns.items():
+        entry = manifest["functions"][name]
+        assert [i["name"] for i in entry["inputs"]] == g.name_in(), name
+        assert len(entry["inputs"]) == g.n_in()
+        assert [tuple(i["shape"]) for i in entry["inputs"]] == [g.size_in(k) for k in range(g.n_in())], name
+        assert [o["name"] for o in entry["outputs"]] == g.name_out(), name
+        assert [tuple(o["shape"]) for o in entry["outputs"]] == [g.size_out(k) for k in range(g.n_out())], name
+        for io in entry["inputs"] + entry["outputs"]:
+            assert io["units"], (name, io["name"])
+            assert io["description"], (name, io["name"])
+    # every default is the config's value of the field the input names
+    data = cfg.to_dict()
+    checked = 0
+    for entry in manifest["functions"].values():
+        for i in entry["inputs"]:
+            if "default" not in i:
+                continue
+            values = []
+            for path in i["config"].split(", "):  # a start state names several fields
+                value = data
+                for key in path.split("."):
+                    value = value[key]
+                values += list(value) if isinstance(value, (list, tuple)) else [value]
+            if i["name"] == "info":
+                assert i["default"] == pytest.approx(1.0 / values[0])
+            elif i["name"] == "x0_E":
+                assert i["default"] == [[v] * B for v in values]
+            else:
+                assert i["default"] == (values if len(values) > 1 else values[0]), (entry["file"], i["name"])
+            checked += 1
+    assert checked > 40
+    step = manifest["functions"]["bicycle_step"]
+    names = {i["name"]: i for i in step["inputs"]}
+    assert names["v_max"]["config"] == "robots.pa.v_max" and names["v_max"]["default"] == 2.0
+    assert names["dt"]["config"] == "dynamics.dt"
+    pa_reward = {i["name"]: i for i in manifest["functions"]["pa_reward"]["inputs"]}
+    assert pa_reward["P_O"]["config"] == "task.p_obstacle" and pa_reward["r_O"]["config"] == "task.object_radius"
+    assert pa_reward["r_D"]["config"] == "task.reach_scale" and pa_reward["speed"]["default"] == 2.0
+    escort = {i["name"]: i for i in manifest["functions"]["se_reward"]["inputs"]}
+    assert escort["speed"]["config"] == "robots.ea.speed" and escort["speed"]["default"] == 4.0
+    assert pa_reward["x0"]["default"] == [10.0, 50.0, 0.0]
+    assert names["state"]["default"] == [10.0, 50.0, 0.0, 2.0]
+
+
+def test_manifest_units_tell_the_models_apart():
+    """The unicycle's 3-state and the bicycle's 4-state are described each as itself, and
+    the bicycle rollout's rows include the speed in m/s."""
+    from escortopt.export import manifest
+
+    fns = manifest(T=T, N=N, B=B)["functions"]
+    uni = {i["name"]: i for i in fns["unicycle_step"]["inputs"]}["state"]
+    bike = {i["name"]: i for i in fns["bicycle_step"]["inputs"]}["state"]
+    assert uni["components"]["names"] == ["x", "y", "theta"] and uni["components"]["units"] == ["m", "m", "rad"]
+    assert bike["components"]["names"] == ["x", "y", "psi", "v"]
+    assert bike["components"]["units"] == ["m", "m", "rad", "m/s"]
+    X = fns["bicycle_rollout"]["outputs"][0]
+    assert X["components"]["units"] == ["m", "m", "rad", "m/s"] and "m/s" in X["units"]
+    assert fns["bicycle_rollout"]["sizes"] == ["T"] and fns["se_reward"]["sizes"] == ["T", "N", "B"]
+    U = {i["name"]: i for i in fns["bicycle_rollout"]["inputs"]}["U"]
+    assert U["components"]["axis"] == 1 and U["components"]["units"] == ["m/s^2", "rad"]
+    assert U["bounds"]["lower"] == [-3.0, -0.46] and U["bounds"]["upper"] == [2.0, 0.46]
