@@ -298,3 +298,22 @@ def test_manifest_units_tell_the_models_apart():
     U = {i["name"]: i for i in fns["bicycle_rollout"]["inputs"]}["U"]
     assert U["components"]["axis"] == 1 and U["components"]["units"] == ["m/s^2", "rad"]
     assert U["bounds"]["lower"] == [-3.0, -0.46] and U["bounds"]["upper"] == [2.0, 0.46]
+
+
+def test_the_docs_table_is_generated_from_the_manifest():
+    """docs/symbolic-api.md holds exactly what `escortopt export --describe` prints (the
+    manifest of the default config as a table), and names every input of every function."""
+    from pathlib import Path
+
+    from escortopt.export import BEGIN, END, describe, manifest
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "symbolic-api.md").read_text()
+    assert BEGIN in text and END in text
+    assert text.split(BEGIN, 1)[1].split(END, 1)[0].strip("\n") == describe().strip("\n")
+    table = describe()
+    for name, entry in manifest(T=T, N=N, B=B)["functions"].items():
+        assert f"`{name}" in table
+        for i in entry["inputs"]:
+            assert f"`{i['name']}`" in table
+            if "config" in i:
+                assert f"`{i['config']}`" in table
