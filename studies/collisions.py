@@ -31,10 +31,11 @@ import numpy as np
 from escortopt import Config, Team
 from escortopt.params import ConfigError
 
+from .keys import run_key
 from .rerun import compare, solver_spec
 from .runner import open_store, run_specs
 from .store import ResultStore, stored_results, write_csv
-from .sweep import RunSpec, run_key
+from .sweep import RunSpec
 from .tables import markdown_table
 
 NAME = "collisions"

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .keys import keeps_episode
 from .store import ResultStore
 
 FIELDS = ("outcome", "collided", "reached", "time_to_goal", "min_clearance", "information_gain", "steps",
@@ -60,7 +61,7 @@ def rerun(path: str | Path, sample: int = 10, seed: int = 0, solvers: set[str] |
     for i in pick:
         r = records[i]
         spec = {"key": r["key"], "study": r["study"], "tags": r["tags"], "solver": r["solver"], "config": r["config"],
-                "keep_episode": "episode" in r}
+                "keep_episode": keeps_episode(r)}
         new = run_one(spec)
         rows.append({"key": r["key"], "study": r["study"], "solver": r["solver"], "tags": r["tags"],
                      "differs": compare(r, new)})

@@ -21,6 +21,10 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from .keys import current_key
+
+__all__ = ["ResultStore", "current_key", "flatten", "stored_results", "write_csv"]
+
 
 class ResultStore:
     """Append-only JSON Lines file of run records (dicts with at least 'key' and 'status')."""
@@ -73,7 +77,7 @@ class ResultStore:
 
     def latest(self) -> dict[str, dict[str, Any]]:
         """The last record of every run, by the run's key as this version computes it
-        (:func:`current_key`: a record written before a configuration field was added
+        (:func:`studies.keys.current_key`: a record written before a configuration field was added
         counts as the same run)."""
         return {current_key(r): r for r in self.records()}
 
@@ -89,30 +93,6 @@ class ResultStore:
         if data and not data.endswith(b"\n"):
             cut = data.rfind(b"\n") + 1
             self.path.write_bytes(data[:cut])
-
-
-def current_key(record: dict[str, Any]) -> str:
-    """The key of a stored record's run as :func:`studies.sweep.run_key` computes it now.
-
-    A record's key hashes its full configuration, and the configuration grows: a record
-    written before a section existed (``[robots]`` and ``[solvers]`` in escortopt 0.2, a
-    sampler's settings later) holds a configuration without it, which
-    :meth:`~escortopt.params.Config.from_dict` reads as the run it was (a missing field
-    takes its default, which keeps the earlier behaviour).  The key is recomputed from that
-    reading, so ``--resume`` and the studies' summaries find the run under the key a new
-    spec of it has; a configuration this version cannot read keeps its stored key."""
-    config = record.get("config")
-    if not isinstance(config, dict):
-        return record["key"]
-    from escortopt.params import Config
-
-    from .sweep import run_key
-
-    try:
-        upgraded = Config.from_dict(config).to_dict()
-    except ValueError:
-        return record["key"]
-    return run_key(upgraded, record.get("solver"), "episode" in record)
 
 
 def _write_all(fd: int, data: bytes) -> None:

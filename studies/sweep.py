@@ -27,9 +27,7 @@ from __future__ import annotations
 import dataclasses
 import errno
 import functools
-import hashlib
 import itertools
-import json
 import multiprocessing as mp
 import os
 import tempfile
@@ -46,7 +44,10 @@ import numpy as np
 from escortopt.params import Config, ConfigError
 from escortopt.problem import Team
 
+from .keys import run_key
 from .store import ResultStore
+
+__all__ = ["RunSpec", "Study", "env_seed", "execute", "run_key", "run_one", "set_field"]
 
 
 def env_seed(base_seed: int, env: int) -> int:
@@ -74,13 +75,6 @@ def set_field(cfg: Config, dotted: str, value: Any) -> Config:
     if len(parts) > 3:
         raise ConfigError(f"grid axis {dotted!r} must be 'field', 'section.field' or 'section.table.field'")
     return put(cfg, parts)
-
-
-def run_key(config: dict[str, Any], solver: Any, keep_episode: bool) -> str:
-    """Stable key: a hash of the canonical JSON of everything that defines the run."""
-    blob = json.dumps({"config": config, "solver": solver, "keep_episode": keep_episode},
-                      sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)
@@ -168,7 +162,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     base = {"key": spec["key"], "study": spec["study"], "tags": spec["tags"], "solver": spec["solver"],
-            "config": spec["config"], "pid": os.getpid()}
+            "config": spec["config"], "keep_episode": bool(spec.get("keep_episode")), "pid": os.getpid()}
     try:
         cfg = Config.from_dict(spec["config"])
         result = run_episode(cfg, team_planner(spec["solver"]))
@@ -256,7 +250,7 @@ def execute(specs: Iterable[RunSpec], store: ResultStore, *, workers: int = 2, e
 
 def _failure(spec: RunSpec, error: str) -> dict[str, Any]:
     return {"key": spec.key, "study": spec.study, "tags": spec.tags, "solver": spec.solver,
-            "config": spec.config, "status": "error", "error": error}
+            "config": spec.config, "keep_episode": spec.keep_episode, "status": "error", "error": error}
 
 
 def _tracked(spec: dict[str, Any], worker_fn, marker_dir: str) -> dict[str, Any]:

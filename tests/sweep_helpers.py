@@ -16,9 +16,37 @@ def kills_env_1(spec):
 
 
 def instant(spec):
-    """A record as a run would give it, without running the episode (for store tests)."""
+    """A record as a run would give it, without running the episode (for store tests; a
+    keep-episode run's episode is an empty dict)."""
     return {"key": spec["key"], "study": spec["study"], "tags": spec["tags"], "solver": spec["solver"],
-            "config": spec["config"], "status": "ok", "seed": spec["config"]["seed"], "outcome": "timeout",
+            "config": spec["config"], "keep_episode": bool(spec.get("keep_episode")), "status": "ok",
+            "seed": spec["config"]["seed"], "outcome": "timeout",
             "collided": False, "reached": False, "time_to_goal": None, "min_clearance": None,
             "information_gain": 0.0, "steps": 0, "solver_failures": 0, "plan_time_median_s": None,
-            "wall_time_s": 0.0}
+            "wall_time_s": 0.0, **({"episode": {}} if spec.get("keep_episode") else {})}
+
+
+def _forced_failure(*args, **kwargs):
+    raise RuntimeError("a forced failure")
+
+
+def se_fails(spec):
+    """The SE runs fail inside the run (an error record from :func:`run_one`'s own
+    exception path, its configuration valid); every other run is :func:`instant`."""
+    if spec["tags"]["method"] != "se":
+        return instant(spec)
+    import escortopt
+
+    real, escortopt.run_episode = escortopt.run_episode, _forced_failure
+    try:
+        return run_one(spec)
+    finally:
+        escortopt.run_episode = real
+
+
+def se_raises(spec):
+    """The SE runs raise out of the worker function (the engine's failure record);
+    every other run is :func:`instant`."""
+    if spec["tags"]["method"] == "se":
+        raise RuntimeError("a forced failure")
+    return instant(spec)

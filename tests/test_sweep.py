@@ -292,3 +292,48 @@ def test_comms_study_and_its_script(tmp_path):
     subprocess.run([sys.executable, str(root / "paper_figs" / "comms.py"), str(out / "results.jsonl"), "--out",
                     str(png)], check=True, capture_output=True)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("worker", ["se_fails", "se_raises"])
+@pytest.mark.parametrize("study", ["fig4", "estimators"])
+def test_a_failed_run_of_a_study_that_keeps_episodes_is_in_its_summary(study, worker, tmp_path, monkeypatch):
+    """An error record carries no episode; it is still the failed run of its spec (issue:
+    the key was recomputed without keep_episode and the failure dropped)."""
+    import argparse
+    import functools
+
+    from studies import estimators, fig4, runner, sweep
+
+    specs = fig4.runs(TINY) if study == "fig4" else estimators.runs(TINY, envs=1)
+    assert all(s.keep_episode for s in specs)
+    monkeypatch.setattr(runner, "execute", functools.partial(sweep.execute, worker_fn=getattr(sweep_helpers, worker)))
+    args = argparse.Namespace(workers=1, engine="local", address=None, resume=False, quiet=True)
+    store = ResultStore(tmp_path / "results.jsonl")
+    latest = runner.run_specs(args, specs, store)
+    assert set(latest) == {s.key for s in specs}
+    failed = {k for k, r in latest.items() if r["status"] == "error"}
+    assert failed == {s.key for s in specs if s.tags["method"] == "se"} and failed
+    assert all("a forced failure" in latest[k]["error"] for k in failed)
+    # and --resume re-runs exactly those
+    args.resume = True
+    monkeypatch.setattr(runner, "execute", functools.partial(sweep.execute, worker_fn=sweep_helpers.instant))
+    latest = runner.run_specs(args, specs, store)
+    assert all(r["status"] == "ok" for r in latest.values()) and len(latest) == len(specs)
+
+
+def test_a_record_older_than_its_keep_episode_field_keeps_its_key():
+    """Records written before ``keep_episode`` was stored: the stored key tells, an
+    episode tells, else the study (every run of fig4, estimators, collisions keeps it)."""
+    from studies import fig4
+    from studies.keys import current_key, keeps_episode
+
+    spec = fig4.runs(TINY)[0]
+    old_error = {**sweep_helpers.instant(spec.to_dict()), "status": "error", "error": "x"}
+    del old_error["keep_episode"], old_error["episode"]
+    assert keeps_episode(old_error) and current_key(old_error) == spec.key
+    plain = tiny_study(envs=1, methods=("blind",)).runs()[0]
+    old_plain = {k: v for k, v in sweep_helpers.instant(plain.to_dict()).items() if k != "keep_episode"}
+    assert not keeps_episode(old_plain) and current_key(old_plain) == plain.key
+    # a key that matches neither (a damaged or hand-made record): the study decides
+    assert keeps_episode({**old_error, "key": "0" * 16}) and not keeps_episode({**old_plain, "key": "0" * 16})
+    assert keeps_episode({**old_plain, "keep_episode": True})
