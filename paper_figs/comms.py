@@ -10,7 +10,7 @@ from pathlib import Path
 
 from studies.comms import format_tables, summarise
 from studies.figures import draw_comms
-from studies.store import ResultStore, stored_results
+from studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 
@@ -30,4 +30,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

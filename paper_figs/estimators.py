@@ -11,7 +11,7 @@ from pathlib import Path
 
 from studies import estimators as est
 from studies.figures import draw_estimator_bias
-from studies.store import ResultStore, stored_results
+from studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 
@@ -30,4 +30,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

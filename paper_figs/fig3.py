@@ -12,7 +12,7 @@ from pathlib import Path
 
 from studies.fig3 import claims, format_claims, format_tables, summarise
 from studies.figures import draw_fig3
-from studies.store import ResultStore, stored_results
+from studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 
@@ -36,4 +36,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

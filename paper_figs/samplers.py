@@ -11,7 +11,7 @@ from pathlib import Path
 
 from studies.figures import draw_samplers
 from studies.samplers import FAST_CELLS, NAME, format_tables, judging, summarise
-from studies.store import ResultStore, stored_results
+from studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 
@@ -32,4 +32,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from studies.figures import draw_search
 from studies.search import NAME, against_fig3, compact_table, format_tables, summarise
-from studies.store import ResultStore, stored_results
+from studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 
@@ -38,4 +38,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

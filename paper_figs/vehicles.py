@@ -11,7 +11,7 @@ import csv
 from pathlib import Path
 
 from studies.figures import draw_vehicles
-from studies.store import ResultStore, stored_results
+from studies.store import ResultStore, run_script, stored_results
 from studies.vehicles import format_tables, summarise
 
 HERE = Path(__file__).resolve().parent
@@ -40,4 +40,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

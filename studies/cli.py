@@ -5,6 +5,7 @@
     escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown] [--drawing]
     escortopt calibrate [--seeds N] [--workers W] [--engine local|dask] [--resume | --fresh] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
+    escortopt repair STORE_OR_DIR         (set a damaged store's bad lines aside, then --resume)
     escortopt export [--out DIR] [--horizon T] [--objects N] [--escorts B]   (CasADi files + C code)
     escortopt study fig3|fig4|estimators|solvers|comms|vehicles|calibrate [its options]
                     [--workers W] [--engine local|dask --address H:P] [--resume | --fresh] [--out DIR]
@@ -154,6 +155,33 @@ def cmd_rerun(args) -> int:
     return 0 if same == total else 1
 
 
+def cmd_repair(args) -> int:
+    """Set a damaged store's bad lines aside (:meth:`~studies.store.ResultStore.set_aside_bad_lines`),
+    holding its lock: ``--resume`` then re-runs the runs they held."""
+    from .files import store_lock
+    from .store import ResultStore, StoreError, stored_results
+
+    target = Path(args.store)
+    path = target if target.is_file() else stored_results(target)
+    if not path.is_file():
+        raise ConfigError(f"{str(target)!r}: no store there (a results.jsonl, or a study directory holding one)")
+    if path.suffix == ".gz":
+        raise StoreError(path, None, "is compressed (read-only): gunzip it, then repair the plain store")
+    store = ResultStore(path)
+    with store_lock(store):
+        moved, kept = store.set_aside_bad_lines()
+    if not moved:
+        print(f"{path}: nothing to repair ({kept} records, every line valid)")
+        return 0
+    lines = ", ".join(str(n) for n, _ in moved)
+    print(f"{path}: set {len(moved)} bad line{'s' if len(moved) > 1 else ''} aside "
+          f"(line{'s' if len(moved) > 1 else ''} {lines}) in {path}.bad; {kept} records kept; "
+          "--resume re-runs the runs they held")
+    for n, problem in moved:
+        print(f"  line {n} {problem}")
+    return 0
+
+
 def add_study_command(sub, module) -> None:
     """A study's command: its own options (``module.add_arguments``), then the engine and
     store options every study has; it runs ``module.run(args)``."""
@@ -220,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("--solver", action="append", default=None,
                     help="only records of this solver spec (repeatable; e.g. centralised-ipopt, pa=ipopt,ea=cem)")
     rr.set_defaults(func=cmd_rerun)
+
+    rp = sub.add_parser("repair", help="set a damaged store's bad lines aside in <store>.bad (then --resume)")
+    rp.add_argument("store", help="a result store (results.jsonl) or a study directory holding one")
+    rp.set_defaults(func=cmd_repair)
 
     conf = sub.add_parser("config", help="print every parameter as a commented TOML file")
     conf.add_argument("--config", default=None, help="start from this TOML file instead of the defaults")

@@ -6,7 +6,8 @@ where it is read, by :func:`escortopt.params.load_config`.
 
 * :func:`check_output_dir` -- an output directory is created and a file written in it.
 * :func:`check_output_file` -- an output file is not a directory and its directory works.
-* :func:`check_store` -- a store to resume holds run records of this study only.
+* :func:`check_store` -- a store to resume holds run records of this study only (a
+  damaged line is a :class:`~studies.store.StoreError` naming it and the repair).
 * :func:`store_lock` -- one sweep at a time on a store: an exclusive ``flock`` on
   ``results.jsonl.lock`` next to it, held for the whole sweep (released when the process
   ends, however it ends; the lock file itself stays, empty).
@@ -72,20 +73,13 @@ def check_store(store: ResultStore, study: str) -> None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # a torn last line is repaired when the sweep starts
-            records = store.records()
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a store of study {study!r} (not UTF-8 text)") from None
-    except ValueError as exc:
-        raise ConfigError(f"{path}: not a store of study {study!r} "
-                          f"({str(exc).removeprefix(f'{path}: ')})") from None
+            records = store.records()  # a bad line: a StoreError naming it (and the repair)
     except OSError as exc:
         raise ConfigError(f"{path}: cannot be read ({_reason(exc)})") from None
     for n, rec in enumerate(records):
-        if not isinstance(rec, dict) or "key" not in rec or "status" not in rec:
-            raise ConfigError(f"{path}: not a store of study {study!r} (record {n + 1} is not a run record)")
-        if rec.get("study") != study:
+        if rec["study"] != study:
             raise ConfigError(f"{path}: not a store of study {study!r} (record {n + 1} is of study "
-                              f"{rec.get('study')!r})")
+                              f"{rec['study']!r})")
 
 
 @contextlib.contextmanager

@@ -2,9 +2,15 @@
 
 Only the parent process writes.  Every record is written as one line, flushed and fsynced
 before the next run is awaited, so a sweep that is killed loses at most the runs that
-were still executing.  A truncated last line (a kill in the middle of a write) is
-tolerated on reading; a write that fails (a full disk) is cut back, leaving no torn
-line.  A key may appear more than once (a failed run that was retried on ``--resume``);
+were still executing.  A truncated last line (a kill in the middle of a write: the
+last line, unterminated) is tolerated on reading; a write that fails (a full disk) is
+cut back, leaving no torn line.  Every other line is checked when it is read
+(:func:`record_problem`: the fields the readers use, with their types); a bad one (a
+garbage, non-UTF-8 or non-object line, an ok record without its tags...) is a
+:class:`StoreError` naming the file and the line, which every command prints as one line
+with exit status 2.  ``escortopt repair`` sets the bad lines aside in ``<store>.bad``
+(:meth:`ResultStore.set_aside_bad_lines`), after which ``--resume`` re-runs the runs
+they held.  A key may appear more than once (a failed run that was retried on ``--resume``);
 the LAST record of a key is the one that counts.  A store whose name ends in ``.gz`` (a
 compressed copy, for committing large stores) can be read, not appended to.
 """
@@ -16,18 +22,41 @@ import csv
 import gzip
 import json
 import os
+import sys
+import time
 import warnings
-from collections.abc import Iterable
+import zlib
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from escortopt.params import ConfigError
+
 from .keys import current_key
 
-__all__ = ["ResultStore", "current_key", "flatten", "stored_results", "write_csv"]
+__all__ = ["ResultStore", "StoreError", "current_key", "flatten", "parse_line", "record_problem", "run_script",
+           "stored_results", "write_csv"]
+
+
+class StoreError(ConfigError):
+    """A store that cannot be read as run records: names the file and, for a bad line,
+    the line, what is wrong with it and how to repair the store (one line, like every
+    bad input: the command line prints it with exit status 2)."""
+
+    def __init__(self, path: str | Path, line: int | None, problem: str):
+        self.path, self.line, self.problem = Path(path), line, problem
+        if line is None:
+            super().__init__(f"{path}: {problem}")
+            return
+        if self.path.suffix == ".gz":
+            fix = "gunzip it, then escortopt repair the plain store"
+        else:
+            fix = f"escortopt repair {path} sets its bad lines aside, then --resume re-runs their runs"
+        super().__init__(f"{path}: line {line} {problem} (a damaged store: {fix})")
 
 
 class ResultStore:
-    """Append-only JSON Lines file of run records (dicts with at least 'key' and 'status')."""
+    """Append-only JSON Lines file of run records (see :func:`record_problem`)."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -54,26 +83,74 @@ class ResultStore:
             os.close(fd)
 
     def records(self) -> list[dict[str, Any]]:
-        """Every complete record in file order; an unreadable last line is skipped."""
-        if not self.path.exists():
-            return []
-        if self.path.suffix == ".gz":
-            with gzip.open(self.path, "rt", encoding="utf-8") as fh:
-                lines = fh.read().split("\n")
-        else:
-            lines = self.path.read_text(encoding="utf-8").split("\n")
+        """Every record in file order, each checked (:func:`record_problem`); a last line
+        cut short by a kill (unterminated, and not a record) is skipped with a warning.
+        Any other bad line is a :class:`StoreError` naming the file and the line."""
         out = []
-        for n, line in enumerate(lines):
-            if not line.strip():
-                continue
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                if n >= len(lines) - 2:  # the last line, cut short by a kill
-                    warnings.warn(f"{self.path}: ignoring a truncated last line", stacklevel=2)
-                else:
-                    raise ValueError(f"{self.path}: line {n + 1} is not valid JSON") from None
+        lines, tail = self._lines()
+        for n, _, record, problem in lines:
+            if problem is None:
+                out.append(record)
+            elif n == tail:
+                warnings.warn(f"{self.path}: ignoring a truncated last line", stacklevel=2)
+            else:
+                raise StoreError(self.path, n, problem)
         return out
+
+    def _lines(self) -> tuple[list[tuple[int, bytes, Any, str | None]], int | None]:
+        """(line number, bytes, record, problem or None) of every non-blank line, and the
+        number of the last line if it is unterminated (cut short by a kill), else None."""
+        if not self.path.exists():
+            return [], None
+        try:
+            if self.path.suffix == ".gz":
+                with gzip.open(self.path, "rb") as fh:
+                    data = fh.read()
+            else:
+                data = self.path.read_bytes()
+        except (gzip.BadGzipFile, EOFError, zlib.error) as exc:
+            raise StoreError(self.path, None, f"is not a readable gzip file ({exc})") from None
+        lines = data.split(b"\n")
+        out = []
+        for n, raw in enumerate(lines, 1):
+            if raw.strip():
+                record, problem = parse_line(raw)
+                out.append((n, raw, record, problem))
+        return out, (len(lines) if lines[-1] else None)
+
+    def set_aside_bad_lines(self) -> tuple[list[tuple[int, str]], int]:
+        """Move every bad line (a truncated last line too) to ``<store>.bad`` and rewrite
+        the store with the good ones: returns the (line number, problem) of each line moved
+        and the number of records kept.  Each moved line is appended to the side file as
+        ``LINE<TAB>PROBLEM<TAB>the line's bytes as they were``, after a ``#`` line naming
+        the store; the store is replaced in one rename, so it is whole whatever happens.
+        The runs of the moved lines are missing from the store: ``--resume`` runs them."""
+        if self.path.suffix == ".gz":
+            raise StoreError(self.path, None, "is compressed (read-only): gunzip it, then repair the plain store")
+        lines, _ = self._lines()
+        bad = [(n, raw, problem) for n, raw, _, problem in lines if problem is not None]
+        if not bad:
+            return [], len(lines)
+        side = self.path.with_name(self.path.name + ".bad")
+        stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+        entries = [f"# {stamp}: lines set aside from {self.path.name} ({len(bad)} of {len(lines)})\n".encode()]
+        entries += [f"{n}\t{problem}\t".encode() + raw + b"\n" for n, raw, problem in bad]
+        with side.open("ab") as fh:
+            fh.write(b"".join(entries))
+            fh.flush()
+            os.fsync(fh.fileno())
+        good = b"".join(raw + b"\n" for _, raw, _, problem in lines if problem is None)
+        tmp = self.path.with_name(f".{self.path.name}.repair-{os.getpid()}")
+        try:
+            with tmp.open("wb") as fh:
+                fh.write(good)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, self.path)
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        return [(n, problem) for n, _, problem in bad], len(lines) - len(bad)
 
     def latest(self) -> dict[str, dict[str, Any]]:
         """The last record of every run, by the run's key as this version computes it
@@ -93,6 +170,96 @@ class ResultStore:
         if data and not data.endswith(b"\n"):
             cut = data.rfind(b"\n") + 1
             self.path.write_bytes(data[:cut])
+
+
+_JSON_KINDS = {list: "array", str: "string", int: "number", float: "number", bool: "boolean", type(None): "null"}
+_NUMBER = (int, float)
+
+
+def _kind(value: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(value), "a number")
+
+
+_ALL_FIELDS: dict[str, tuple[type | tuple[type, ...], ...]] = {
+    "key": (str,), "study": (str,), "status": (str,), "tags": (dict,), "config": (dict,), "solver": (str, dict)}
+_OK_FIELDS: dict[str, tuple[type | tuple[type, ...], ...]] = {
+    "outcome": (str,), "collided": (bool,), "reached": (bool,), "time_to_goal": (*_NUMBER, type(None)),
+    "min_clearance": (*_NUMBER, type(None)), "information_gain": _NUMBER, "steps": (int,), "solver_failures": (int,)}
+_OPTIONAL_FIELDS: dict[str, tuple[type | tuple[type, ...], ...]] = {
+    "keep_episode": (bool,), "episode": (dict,), "error": (str,), "seed": (int,), "pid": (int,),
+    "wall_time_s": _NUMBER, "plan_time_median_s": (*_NUMBER, type(None)), "pa_speed_min": (*_NUMBER, type(None)),
+    "pa_speed_mean": (*_NUMBER, type(None))}
+_TAGS = {"method": (str,), "escorts": (int,), "env": (int,)}
+_TYPE_NAMES = {str: "a string", dict: "an object", bool: "a boolean", int: "an integer", float: "a number",
+               type(None): "null"}
+
+
+def _type_problem(name: str, value: Any, types: tuple) -> str | None:
+    if (isinstance(value, bool) and bool not in types) or not isinstance(value, types):
+        allowed = " or ".join(dict.fromkeys(_TYPE_NAMES[t] for t in types if not (t is int and float in types)))
+        return f"{name!r} must be {allowed}, got {_kind(value)}"
+    return None
+
+
+def record_problem(value: Any) -> str | None:
+    """What keeps a parsed line from being a run record (None if it is one), as the
+    readers use them: every record has a ``key``, ``study``, ``status`` ('ok' or
+    'error'), ``tags`` (with ``method``, ``escorts``, ``env``), ``config`` and ``solver``;
+    an ok record has its outcome fields (``outcome``, ``collided``, ``reached``,
+    ``time_to_goal``, ``min_clearance``, ``information_gain``, ``steps``,
+    ``solver_failures``), an error record its ``error``; every field of a known name has
+    its type."""
+    if not isinstance(value, dict):
+        return f"is not a run record (a JSON {_JSON_KINDS.get(type(value), 'value')}, not an object)"
+    if "status" not in value:
+        return "is not a run record (a record without 'status')"
+    status = value["status"]
+    if status not in ("ok", "error"):
+        return f"is not a run record ('status' must be 'ok' or 'error', got {status!r})"
+    required = {**_ALL_FIELDS, **(_OK_FIELDS if status == "ok" else {"error": (str,)})}
+    missing = next((name for name in required if name not in value), None)
+    if missing is not None:
+        return f"is not a run record (an {status} record without {missing!r})"
+    for name, types in {**_OPTIONAL_FIELDS, **required}.items():
+        if name in value and (problem := _type_problem(name, value[name], types)):
+            return f"is not a run record ({problem})"
+    if not value["key"]:
+        return "is not a run record ('key' is empty)"
+    for name, types in _TAGS.items():
+        if name not in value["tags"]:
+            return f"is not a run record ('tags' without {name!r})"
+        if problem := _type_problem(f"tags.{name}", value["tags"][name], types):
+            return f"is not a run record ({problem})"
+    if isinstance(value["solver"], dict) and not all(isinstance(v, str) for v in value["solver"].values()):
+        return "is not a run record ('solver' must be a name or a name per role)"
+    return None
+
+
+def parse_line(raw: bytes) -> tuple[dict[str, Any] | None, str | None]:
+    """A store line's record, or None and what is wrong with the line ('is not UTF-8
+    text (...)', 'is not valid JSON', 'is not a run record (...)')."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        return None, f"is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+    try:
+        value = json.loads(text)
+    except (json.JSONDecodeError, RecursionError):
+        return None, "is not valid JSON"
+    problem = record_problem(value)
+    return (value, None) if problem is None else (None, problem)
+
+
+def run_script(main: Callable[[], Any]) -> None:
+    """Run a figure script's ``main``: a store it cannot read (a :class:`StoreError`), or
+    any other bad input, is one line ``error: ...`` on stderr and exit status 2, as on
+    the command line."""
+    try:
+        main()
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
 
 
 def _write_all(fd: int, data: bytes) -> None:

@@ -50,3 +50,10 @@ def se_raises(spec):
     if spec["tags"]["method"] == "se":
         raise RuntimeError("a forced failure")
     return instant(spec)
+
+
+def stored(key="k1", study="fig3", **fields):
+    """A valid ok record of a made-up run (for tests of the store itself)."""
+    spec = {"key": key, "study": study, "tags": {"method": "se", "escorts": 1, "env": 0}, "solver": "cem",
+            "config": {"seed": 0}}
+    return {**instant(spec), **fields}

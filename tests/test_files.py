@@ -168,16 +168,20 @@ def _store(out, lines: bytes):
 
 
 def _rec(study, key="k1"):
-    return json.dumps({"key": key, "study": study, "status": "ok"}).encode() + b"\n"
+    return json.dumps(sweep_helpers.stored(key, study)).encode() + b"\n"
 
 
 STORE_CASES = {
-    "another study": (lambda out: _store(out, _rec("fig3") + _rec("fig4", "k2")), "record 2 is of study 'fig4'"),
+    "another study": (lambda out: _store(out, _rec("fig3") + _rec("fig4", "k2")),
+                      "not a store of study 'fig3' (record 2 is of study 'fig4')"),
     "not json lines": (lambda out: _store(out, b"method,escorts\nse,2\nblind,0\n"), "line 1 is not valid JSON"),
-    "json, not records": (lambda out: _store(out, b"[1, 2]\n{}\n"), "record 1 is not a run record"),
-    "not utf-8": (lambda out: _store(out, b"\x1f\x8b\x08\x00 gzip bytes\n"), "not UTF-8 text"),
-    "a directory": (lambda out: (out / "results.jsonl").mkdir(parents=True), "not a file"),
+    "json, not records": (lambda out: _store(out, b"[1, 2]\n{}\n"),
+                          "line 1 is not a run record (a JSON array, not an object)"),
+    "not utf-8": (lambda out: _store(out, b"\x1f\x8b\x08\x00 gzip bytes\n"),
+                  "line 1 is not UTF-8 text (byte 0x8b at offset 1)"),
+    "a directory": (lambda out: (out / "results.jsonl").mkdir(parents=True), "not a store of study 'fig3' (not a file)"),
 }
+"""What each kind of file to resume that is no store of this study gives (after its name)."""
 
 
 @pytest.mark.parametrize("case", STORE_CASES)
@@ -188,7 +192,7 @@ def test_resuming_a_store_of_another_study_is_refused(case, tmp_path, capsys, no
     store = out / "results.jsonl"
     before = store.read_bytes() if store.is_file() else None
     assert main([*FIG3, "--config", str(tiny), "--out", str(out), "--resume"]) == 2
-    assert reason in one_error_line(capsys, f"{store}: not a store of study 'fig3'")
+    assert reason in one_error_line(capsys, f"{store}: {reason}")
     assert (store.read_bytes() if store.is_file() else None) == before  # not repaired, not touched
 
 
@@ -226,7 +230,7 @@ def _hold_lock(out):
 def test_a_second_sweep_on_a_locked_store_refuses(flags, tmp_path, capsys, no_work, tiny):
     out = tmp_path / "out"
     fd = _hold_lock(out)
-    ResultStore(out / "results.jsonl").append({"key": "k1", "study": "fig3", "status": "ok"})
+    ResultStore(out / "results.jsonl").append(sweep_helpers.stored())
     before = (out / "results.jsonl").read_bytes()
     try:
         assert main([*FIG3, "--config", str(tiny), "--out", str(out), *flags]) == 2

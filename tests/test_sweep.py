@@ -83,13 +83,13 @@ def test_errors_are_recorded_and_the_sweep_goes_on(tmp_path):
 
 def test_truncated_last_line_is_tolerated(tmp_path):
     store = ResultStore(tmp_path / "r.jsonl")
-    store.append({"key": "a", "status": "ok"})
+    store.append(sweep_helpers.stored("a"))
     with store.path.open("a") as fh:
         fh.write('{"key": "b", "sta')
     with pytest.warns(UserWarning, match="truncated"):
         assert [r["key"] for r in store.records()] == ["a"]
     store.repair()
-    store.append({"key": "c", "status": "ok"})
+    store.append(sweep_helpers.stored("c"))
     assert [r["key"] for r in store.records()] == ["a", "c"]
 
 
@@ -212,7 +212,7 @@ def test_a_gzipped_store_reads_the_same_and_is_read_only(tmp_path):
 
     store = ResultStore(tmp_path / "results.jsonl")
     for k in "abc":
-        store.append({"key": k, "status": "ok"})
+        store.append(sweep_helpers.stored(k))
     gz = tmp_path / "results.jsonl.gz"
     gz.write_bytes(gzip.compress(store.path.read_bytes()))
     assert ResultStore(gz).records() == store.records()

@@ -12,6 +12,8 @@ from studies.rerun import compare
 from studies.store import ResultStore, current_key
 from studies.sweep import run_key, set_field
 
+from . import sweep_helpers
+
 TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
         '[task]\ntime_limit = 5.0\n')
 
@@ -41,7 +43,8 @@ def _legacy(cfg: Config) -> dict:
 def test_a_stored_run_of_an_earlier_version_keeps_its_place_under_the_new_key(tmp_path):
     cfg = Config(method="mi-ucb", escorts=3, seed=7)
     new_key = run_key(cfg.to_dict(), "cem", False)
-    legacy = {"key": "0123456789abcdef", "config": _legacy(cfg), "solver": "cem", "status": "ok"}
+    legacy = {**sweep_helpers.stored("0123456789abcdef"), "config": _legacy(cfg)}
+    del legacy["keep_episode"]  # written before the field
     assert Config.from_dict(legacy["config"]) == cfg
     assert current_key(legacy) == new_key
     assert current_key({"key": new_key, "config": cfg.to_dict(), "solver": "cem"}) == new_key

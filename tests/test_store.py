@@ -1,0 +1,182 @@
+"""A damaged store (a garbage, non-UTF-8 or non-object line, an ok record without its
+tags) is one clear error naming the file and the line on every reader, exit status 2 and
+no traceback; ``escortopt repair`` sets the bad lines aside so that ``--resume`` re-runs
+their runs.  A line cut short by a kill (the last, unterminated one) stays tolerated."""
+
+import functools
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from studies import runner, sweep
+from studies.cli import main
+from studies.store import ResultStore
+
+from . import sweep_helpers
+from .test_files import one_error_line
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizon = 6\n'
+        '[task]\ntime_limit = 6.0\n')
+FIG3 = ["study", "fig3", "--envs", "2", "--escorts", "1", "--methods", "blind,se", "--quiet", "--workers", "1"]
+
+
+def _without_tags(line: bytes) -> bytes:
+    rec = json.loads(line)
+    del rec["tags"]
+    return json.dumps(rec).encode()
+
+
+BAD_LINES = {
+    "garbage": (lambda line: b"method,escorts,env", "line 2 is not valid JSON"),
+    "not utf-8": (lambda line: b'{"key": "\xff\xfe"}', "line 2 is not UTF-8 text (byte 0xff at offset 9)"),
+    "a JSON array": (lambda line: b"[1, 2]", "line 2 is not a run record (a JSON array, not an object)"),
+    "a JSON string": (lambda line: b'"x"', "line 2 is not a run record (a JSON string, not an object)"),
+    "an ok record without tags": (_without_tags, "line 2 is not a run record (an ok record without 'tags')"),
+}
+"""Each kind of bad line (made from the good line 2 it replaces) and what the error says of it."""
+
+
+@pytest.fixture
+def tiny(tmp_path):
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    return path
+
+
+@pytest.fixture
+def instant(monkeypatch):
+    """Sweeps record without running episodes."""
+    monkeypatch.setattr(runner, "execute", functools.partial(sweep.execute, worker_fn=sweep_helpers.instant))
+
+
+def _damaged(tmp_path, tiny, kind) -> Path:
+    """A Fig. 3 store of 4 runs whose line 2 (of 4) is bad; returns its directory."""
+    out = tmp_path / "fig3"
+    assert main([*FIG3, "--config", str(tiny), "--out", str(out)]) == 0
+    store = out / "results.jsonl"
+    lines = store.read_bytes().splitlines()
+    assert len(lines) == 4
+    lines[1] = BAD_LINES[kind][0](lines[1])
+    store.write_bytes(b"\n".join(lines) + b"\n")
+    return out
+
+
+@pytest.mark.parametrize("kind", BAD_LINES)
+def test_a_bad_line_is_one_error_naming_the_file_and_line(kind, tmp_path, tiny, instant):
+    from studies.store import StoreError
+
+    store = _damaged(tmp_path, tiny, kind) / "results.jsonl"
+    with pytest.raises(StoreError) as err:
+        ResultStore(store).records()
+    assert str(err.value).startswith(f"{store}: {BAD_LINES[kind][1]}")
+    assert err.value.line == 2 and "escortopt repair" in str(err.value)
+
+
+@pytest.mark.parametrize("kind", BAD_LINES)
+def test_the_fig3_script_reports_a_bad_line_in_one_line(kind, tmp_path, tiny, instant):
+    store = _damaged(tmp_path, tiny, kind) / "results.jsonl"
+    proc = subprocess.run([sys.executable, str(ROOT / "paper_figs" / "fig3.py"), str(store), "--out",
+                           str(tmp_path / "fig3.png")], capture_output=True, text=True)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.startswith(f"error: {store}: {BAD_LINES[kind][1]}") and proc.stderr.count("\n") == 1
+    assert not (tmp_path / "fig3.png").exists()
+
+
+@pytest.mark.parametrize("kind", BAD_LINES)
+def test_rerun_reports_a_bad_line_in_one_line(kind, tmp_path, tiny, instant, capsys, monkeypatch):
+    store = _damaged(tmp_path, tiny, kind) / "results.jsonl"
+    capsys.readouterr()
+    monkeypatch.setattr(sweep, "run_one", sweep_helpers.instant)  # nothing is re-run for real
+    assert main(["rerun", str(store), "--sample", "1"]) == 2
+    assert BAD_LINES[kind][1] in one_error_line(capsys, store)
+
+
+@pytest.mark.parametrize("kind", BAD_LINES)
+def test_collisions_of_a_damaged_store_report_it_in_one_line(kind, tmp_path, tiny, instant, capsys):
+    out = _damaged(tmp_path, tiny, kind)
+    capsys.readouterr()
+    assert main(["study", "collisions", "--of", str(out), "--out", str(tmp_path / "c"), "--quiet"]) == 2
+    assert BAD_LINES[kind][1] in one_error_line(capsys, out / "results.jsonl")
+    assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("kind", BAD_LINES)
+def test_resuming_a_damaged_store_reports_it_in_one_line_and_touches_nothing(kind, tmp_path, tiny, instant, capsys):
+    out = _damaged(tmp_path, tiny, kind)
+    store = out / "results.jsonl"
+    before = store.read_bytes()
+    capsys.readouterr()
+    assert main([*FIG3, "--config", str(tiny), "--out", str(out), "--resume"]) == 2
+    err = one_error_line(capsys, store)
+    assert BAD_LINES[kind][1] in err and f"escortopt repair {store}" in err
+    assert store.read_bytes() == before
+
+
+@pytest.mark.parametrize("kind", BAD_LINES)
+def test_repair_sets_bad_lines_aside_and_resume_reruns_their_runs(kind, tmp_path, tiny, instant, capsys):
+    out = _damaged(tmp_path, tiny, kind)
+    store = out / "results.jsonl"
+    lines = store.read_bytes().splitlines()
+    capsys.readouterr()
+    assert main(["repair", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert f"{store}: set 1 bad line aside (line 2) in {store}.bad; 3 records kept" in said
+    assert store.read_bytes().splitlines() == [lines[0], *lines[2:]]
+    assert len(ResultStore(store).records()) == 3
+    (header, aside) = (out / "results.jsonl.bad").read_bytes().splitlines()
+    assert header.startswith(b"# ") and aside.split(b"\t", 2) == [b"2", BAD_LINES[kind][1].encode()[7:], lines[1]]
+    assert main([*FIG3, "--config", str(tiny), "--out", str(out), "--resume"]) == 0
+    assert "runs: 4 (3 already done, 1 ok, 0 failed)" in capsys.readouterr().out
+    latest = ResultStore(store).latest()
+    assert len(latest) == 4 and all(r["status"] == "ok" for r in latest.values())
+    assert main(["repair", str(store)]) == 0  # a valid store: nothing to do
+    assert "nothing to repair" in capsys.readouterr().out
+    assert len((out / "results.jsonl.bad").read_bytes().splitlines()) == 2
+
+
+def test_repair_sets_a_torn_last_line_aside_too(tmp_path, tiny, instant, capsys):
+    out = _damaged(tmp_path, tiny, "garbage")
+    store = out / "results.jsonl"
+    with store.open("ab") as fh:
+        fh.write(b'{"key": "k5", "st')
+    assert main(["repair", str(store)]) == 0
+    assert "set 2 bad lines aside (lines 2, 5)" in capsys.readouterr().out
+    assert len(ResultStore(store).records()) == 3
+
+
+def test_a_torn_last_line_is_still_tolerated_even_cut_inside_a_character(tmp_path):
+    store = ResultStore(tmp_path / "results.jsonl")
+    rec = sweep_helpers.instant({"key": "a", "study": "fig3", "tags": {"method": "se", "escorts": 1, "env": 0},
+                                 "solver": "cem", "config": {"seed": 0}})
+    store.append(rec)
+    with store.path.open("ab") as fh:
+        fh.write(json.dumps({**rec, "key": "b", "error": "é"}, ensure_ascii=False).encode()[:-3])
+    with pytest.warns(UserWarning, match="truncated"):
+        assert [r["key"] for r in store.records()] == ["a"]
+
+
+def test_repair_refuses_a_compressed_store_and_a_locked_one(tmp_path, tiny, instant, capsys):
+    import gzip
+
+    from .test_files import _hold_lock
+
+    out = _damaged(tmp_path, tiny, "garbage")
+    store = out / "results.jsonl"
+    gz = tmp_path / "results.jsonl.gz"
+    gz.write_bytes(gzip.compress(store.read_bytes()))
+    assert main(["repair", str(gz)]) == 2
+    assert "compressed" in one_error_line(capsys, gz)
+    fd = _hold_lock(out)
+    try:
+        assert main(["repair", str(out)]) == 2
+        assert "another sweep is running" in one_error_line(capsys, store)
+    finally:
+        import os
+
+        os.close(fd)
+    assert main(["repair", str(tmp_path / "nope")]) == 2
+    assert "no store" in one_error_line(capsys, tmp_path / "nope")
