@@ -3,8 +3,9 @@
 A :class:`Study` is a base configuration and a grid: methods x team sizes x environments
 x any other parameter (dotted names such as ``planner.samples``).  :meth:`Study.runs`
 expands it into :class:`RunSpec` s.  Each run's key is a hash of its FULL configuration
-(every parameter, the seed) and its solver, so the same run always has the same key, and
-two grid points that mean the same run (blind with any team size) collapse into one.
+(every parameter, the seed), its solver and whether its episode is kept
+(:func:`studies.keys.run_key`), so the same run always has the same key, and two grid
+points that mean the same run (blind with any team size) collapse into one.
 
 Environment ``e`` of a study gets the seed ``SeedSequence([base_seed, e])``: it depends
 on the environment index only, so adding a method or a team size never changes another
@@ -20,20 +21,28 @@ run that raises is recorded with its error and the sweep goes on.  A worker that
 (killed, out of memory) breaks a local pool: the runs that were executing are re-run one
 at a time in a fresh process to find the one that killed it; a run that kills its worker
 twice is recorded as failed; every other run goes on, and no finished record is lost.
+
+SIGINT (Ctrl-C) or SIGTERM stops a sweep cleanly (:class:`Interrupted`): every run that
+has finished is recorded, the local workers are ended (they ignore the SIGINT a Ctrl-C
+sends the whole process group; the parent ends them), the marker folder is removed, and
+the command line prints one line on what was kept, with exit status 130 or 143.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import errno
 import functools
 import itertools
 import multiprocessing as mp
 import os
+import signal
 import tempfile
+import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -47,7 +56,7 @@ from escortopt.problem import Team
 from .keys import run_key
 from .store import ResultStore
 
-__all__ = ["RunSpec", "Study", "env_seed", "execute", "run_key", "run_one", "set_field"]
+__all__ = ["Interrupted", "RunSpec", "Study", "env_seed", "execute", "run_key", "run_one", "set_field"]
 
 
 def env_seed(base_seed: int, env: int) -> int:
@@ -143,6 +152,11 @@ class Study:
 def _init_worker() -> None:
     os.environ["OPENBLAS_NUM_THREADS"] = "1"
     os.environ["OMP_NUM_THREADS"] = "1"
+    # Ctrl-C reaches the whole process group: the parent stops the sweep and its workers
+    # (SIGTERM); a worker ignores SIGINT (blocked since it was started, see _no_sigint)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 def _pa_speeds(result) -> dict[str, float | None]:
@@ -182,6 +196,88 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     except Exception as exc:  # recorded, never raised: the sweep goes on
         return {**base, "status": "error", "error": f"{type(exc).__name__}: {exc}",
                 "traceback": traceback.format_exc(), "wall_time_s": time.perf_counter() - t0}
+
+
+# ---------------------------------------------------------------------------- interrupts
+
+POLL_S = 0.2
+"""How often a sweep waiting for its runs looks whether it was interrupted."""
+
+
+class Interrupted(BaseException):
+    """A sweep stopped by SIGINT or SIGTERM, after it recorded every run that had finished
+    and stopped its workers.  The message is the one line to print; ``exit_code`` is
+    128 + the signal's number (130 for SIGINT, 143 for SIGTERM)."""
+
+    def __init__(self, signum: int, message: str = ""):
+        super().__init__(message or f"interrupted ({signal.Signals(signum).name})")
+        self.signum = signum
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+
+class _Signals:
+    """While a sweep runs in the main thread, SIGINT and SIGTERM are noted, not raised:
+    the sweep looks at ``signum`` between the runs it records (every :data:`POLL_S`), so
+    that an interrupt never lands in the middle of an append."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _Signals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._note)
+        return self
+
+    def _note(self, signum: int, frame: Any) -> None:
+        if self.signum is None:
+            self.signum = signum
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, signal.SIG_DFL if old is None else old)
+
+    def check(self) -> None:
+        if self.signum is not None:
+            raise Interrupted(self.signum)
+
+
+@contextlib.contextmanager
+def _no_sigint() -> Iterator[None]:
+    """SIGINT blocked in this thread for the body: the worker processes started in it
+    (a process pool starts its workers as runs are submitted) inherit the block, so a
+    Ctrl-C never interrupts one that is still starting; it ignores SIGINT once started
+    (:func:`_init_worker`).  A SIGINT to this process meanwhile is delivered after."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """End a local pool's worker processes now (SIGTERM, then SIGKILL if one lingers),
+    and wait for them: nothing of theirs outlives the sweep.  The pool then fails the runs
+    it still holds (broken); shut it down without cancelling them as well, which in
+    Python 3.11 races with that (an ``InvalidStateError`` traceback from the pool's
+    thread)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError):
+            p.terminate()
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError):
+            p.join(5)
+            if p.is_alive():
+                p.kill()
+                p.join()
 
 
 # ---------------------------------------------------------------------------- engines
@@ -232,19 +328,27 @@ def execute(specs: Iterable[RunSpec], store: ResultStore, *, workers: int = 2, e
         if bar is not None:
             bar.update(1)
 
+    stop = _Signals()
     try:
-        if engine == "dask":
-            assert address is not None  # checked above
-            client, executor = _dask_executor(address)
-            try:
-                _drain(executor, todo, record, worker_fn)
-            finally:
-                client.close()
-        else:
-            _run_local(todo, record, workers, retries, worker_fn, counts)
+        with stop:
+            if engine == "dask":
+                assert address is not None  # checked above
+                client, executor = _dask_executor(address)
+                try:
+                    _drain(executor, todo, record, worker_fn, stop)
+                finally:
+                    client.close()
+            else:
+                _run_local(todo, record, workers, retries, worker_fn, counts, stop)
+    except Interrupted:
+        pass  # told below, once the bar is closed
     finally:
         if bar is not None:
             bar.close()
+    if stop.signum is not None:  # (a signal as the last run was recorded stops the study too)
+        recorded = counts["skipped"] + counts["ok"] + counts["error"]
+        raise Interrupted(stop.signum, f"interrupted ({signal.Signals(stop.signum).name}): {recorded} of "
+                                       f"{counts['total']} runs recorded in {store.path}; --resume continues")
     return counts
 
 
@@ -265,40 +369,60 @@ def _tracked(spec: dict[str, Any], worker_fn, marker_dir: str) -> dict[str, Any]
         os.remove(marker)
 
 
-def _drain(executor, todo: list[RunSpec], record, worker_fn, broken_ok: bool = False) -> list[RunSpec]:
+def _drain(executor, todo: list[RunSpec], record, worker_fn, stop: _Signals, broken_ok: bool = False) -> list[RunSpec]:
     """Submit all and record each run as it finishes.  If the executor breaks (a local
-    worker died) and ``broken_ok``, return the specs not recorded yet; else []."""
-    futures: dict[Future, RunSpec] = {executor.submit(worker_fn, s.to_dict()): s for s in todo}
+    worker died) and ``broken_ok``, return the specs not recorded yet; else [].  If
+    ``stop`` notes a signal, every run that has finished is recorded and
+    :class:`Interrupted` is raised: the caller stops the runs still executing (a local
+    pool's workers are ended; closing a Dask client cancels its runs)."""
+    with _no_sigint():
+        futures: dict[Future, RunSpec] = {executor.submit(worker_fn, s.to_dict()): s for s in todo}
     recorded: set[str] = set()
     pending = set(futures)
+
+    def take(fut: Future) -> None:
+        spec = futures[fut]
+        try:
+            rec = fut.result()
+        except BrokenProcessPool:
+            raise
+        except Exception as exc:  # the engine failed this run (e.g. a Dask worker died)
+            rec = _failure(spec, f"{type(exc).__name__}: {exc}")
+        record(rec)
+        recorded.add(spec.key)
+
     while pending:
-        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+        finished, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
         for fut in finished:
-            spec = futures[fut]
             try:
-                rec = fut.result()
+                take(fut)
             except BrokenProcessPool:
                 if not broken_ok:
                     raise
                 return [s for s in futures.values() if s.key not in recorded]
-            except Exception as exc:  # the engine failed this run (e.g. a Dask worker died)
-                rec = _failure(spec, f"{type(exc).__name__}: {exc}")
-            record(rec)
-            recorded.add(spec.key)
+        if stop.signum is not None:
+            for fut in pending:  # the runs that finished meanwhile; not those that broke
+                if fut.done() and not fut.cancelled() and fut.exception() is None:
+                    take(fut)
+            stop.check()
     return []
 
 
-def _run_local(todo: list[RunSpec], record, workers: int, retries: int, worker_fn, counts) -> None:
+def _run_local(todo: list[RunSpec], record, workers: int, retries: int, worker_fn, counts, stop: _Signals) -> None:
     deaths: dict[str, int] = {}
     queue = list(todo)
     with tempfile.TemporaryDirectory(prefix="escortopt-running-") as marker_dir:
         fn = functools.partial(_tracked, worker_fn=worker_fn, marker_dir=marker_dir)
         while queue:
+            stop.check()
             pool = _local_pool(workers)
             try:
-                left = _drain(pool, queue, record, fn, broken_ok=True)
-            finally:
-                pool.shutdown(wait=True, cancel_futures=True)
+                left = _drain(pool, queue, record, fn, stop, broken_ok=True)
+            except BaseException:  # interrupted, or the store cannot be written: stop the runs now
+                _stop_workers(pool)
+                pool.shutdown(wait=True)
+                raise
+            pool.shutdown(wait=True, cancel_futures=True)
             if not left:
                 return
             # a worker died: re-run the runs it may have been executing, one at a time
@@ -309,22 +433,31 @@ def _run_local(todo: list[RunSpec], record, workers: int, retries: int, worker_f
             suspects = [s for s in left if s.key in started] or left[:1]
             queue = [s for s in left if s not in suspects]
             for spec in suspects:
-                _run_suspect(spec, record, fn, retries, deaths)
+                _run_suspect(spec, record, fn, retries, deaths, stop)
 
 
-def _run_suspect(spec: RunSpec, record, fn, retries: int, deaths: dict[str, int]) -> None:
+def _run_suspect(spec: RunSpec, record, fn, retries: int, deaths: dict[str, int], stop: _Signals) -> None:
     """Run one spec alone in a fresh process; retried ``retries`` times if it dies."""
     while True:
+        stop.check()
         solo = _local_pool(1)
         try:
-            rec = solo.submit(fn, spec.to_dict()).result()
+            with _no_sigint():
+                fut = solo.submit(fn, spec.to_dict())
+            while not wait([fut], timeout=POLL_S).done:
+                stop.check()
+            rec = fut.result()
         except BrokenProcessPool:
+            solo.shutdown(wait=True, cancel_futures=True)
             deaths[spec.key] = deaths.get(spec.key, 0) + 1
             if deaths[spec.key] > retries:
                 record(_failure(spec, f"worker process died {deaths[spec.key]} times running this run"))
                 return
             continue
-        finally:
-            solo.shutdown(wait=True, cancel_futures=True)
+        except BaseException:  # interrupted: stop the run now
+            _stop_workers(solo)
+            solo.shutdown(wait=True)
+            raise
+        solo.shutdown(wait=True, cancel_futures=True)
         record(rec)
         return

@@ -19,11 +19,11 @@ def instant(spec):
     """A record as a run would give it, without running the episode (for store tests; a
     keep-episode run's episode is an empty dict)."""
     return {"key": spec["key"], "study": spec["study"], "tags": spec["tags"], "solver": spec["solver"],
-            "config": spec["config"], "keep_episode": bool(spec.get("keep_episode")), "status": "ok",
-            "seed": spec["config"]["seed"], "outcome": "timeout",
-            "collided": False, "reached": False, "time_to_goal": None, "min_clearance": None,
-            "information_gain": 0.0, "steps": 0, "solver_failures": 0, "plan_time_median_s": None,
-            "wall_time_s": 0.0, **({"episode": {}} if spec.get("keep_episode") else {})}
+            "config": spec["config"], "keep_episode": bool(spec.get("keep_episode")), "pid": os.getpid(),
+            "status": "ok", "seed": spec["config"]["seed"], "outcome": "timeout", "collided": False,
+            "reached": False, "time_to_goal": None, "min_clearance": None, "information_gain": 0.0, "steps": 0,
+            "solver_failures": 0, "plan_time_median_s": None, "wall_time_s": 0.0,
+            **({"episode": {}} if spec.get("keep_episode") else {})}
 
 
 def _forced_failure(*args, **kwargs):
@@ -57,3 +57,21 @@ def stored(key="k1", study="fig3", **fields):
     spec = {"key": key, "study": study, "tags": {"method": "se", "escorts": 1, "env": 0}, "solver": "cem",
             "config": {"seed": 0}}
     return {**instant(spec), **fields}
+
+
+PIDS_ENV = "ESCORTOPT_TEST_PIDS"
+"""A directory where :func:`first_quick_then_slow` notes the pid of every worker that ran."""
+
+
+def first_quick_then_slow(spec):
+    """Environment 0 of blind is recorded at once; every other run takes 10 minutes (a
+    sweep to interrupt).  Each worker's pid is noted in the directory ``$PIDS_ENV``."""
+    import time
+
+    folder = os.environ.get(PIDS_ENV)
+    if folder:
+        with open(os.path.join(folder, str(os.getpid())), "w"):
+            pass
+    if (spec["tags"]["method"], spec["tags"]["env"]) != ("blind", 0):
+        time.sleep(600)
+    return instant(spec)

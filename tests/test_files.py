@@ -179,7 +179,8 @@ STORE_CASES = {
                           "line 1 is not a run record (a JSON array, not an object)"),
     "not utf-8": (lambda out: _store(out, b"\x1f\x8b\x08\x00 gzip bytes\n"),
                   "line 1 is not UTF-8 text (byte 0x8b at offset 1)"),
-    "a directory": (lambda out: (out / "results.jsonl").mkdir(parents=True), "not a store of study 'fig3' (not a file)"),
+    "a directory": (lambda out: (out / "results.jsonl").mkdir(parents=True),
+                    "not a store of study 'fig3' (not a file)"),
 }
 """What each kind of file to resume that is no store of this study gives (after its name)."""
 
