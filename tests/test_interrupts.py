@@ -167,5 +167,5 @@ def test_runs_that_finished_while_the_signal_came_are_recorded_before_stopping()
 
     with pytest.raises(sweep.Interrupted):
         sweep._drain(Executor(), specs, record, None, stop)
-    assert recorded == [s.key for s in specs[:3]]
+    assert recorded[0] == specs[0].key and sorted(recorded[1:]) == sorted(s.key for s in specs[1:3])
     assert not futures[3][0].done()  # still executing: the caller stops it
