@@ -5,6 +5,7 @@
     escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown] [--drawing]
     escortopt calibrate [--seeds N] [--workers W] [--engine local|dask] [--resume | --fresh] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
+    escortopt repair STORE_OR_DIR         (set a damaged store's bad lines aside, then --resume)
     escortopt export [--out DIR] [--config FILE] [--horizon T] [--objects N] [--escorts B] [--no-c] [--describe]
                      (CasADi files, C code and manifest.json)
     escortopt study fig3|fig4|estimators|solvers|comms|vehicles|calibrate [its options]
@@ -179,6 +180,33 @@ def cmd_rerun(args) -> int:
     return 0 if same == total else 1
 
 
+def cmd_repair(args) -> int:
+    """Set a damaged store's bad lines aside (:meth:`~studies.store.ResultStore.set_aside_bad_lines`),
+    holding its lock: ``--resume`` then re-runs the runs they held."""
+    from .files import store_lock
+    from .store import ResultStore, StoreError, stored_results
+
+    target = Path(args.store)
+    path = target if target.is_file() else stored_results(target)
+    if not path.is_file():
+        raise ConfigError(f"{str(target)!r}: no store there (a results.jsonl, or a study directory holding one)")
+    if path.suffix == ".gz":
+        raise StoreError(path, None, "is compressed (read-only): gunzip it, then repair the plain store")
+    store = ResultStore(path)
+    with store_lock(store):
+        moved, kept = store.set_aside_bad_lines()
+    if not moved:
+        print(f"{path}: nothing to repair ({kept} records, every line valid)")
+        return 0
+    lines = ", ".join(str(n) for n, _ in moved)
+    print(f"{path}: set {len(moved)} bad line{'s' if len(moved) > 1 else ''} aside "
+          f"(line{'s' if len(moved) > 1 else ''} {lines}) in {path}.bad; {kept} records kept; "
+          "--resume re-runs the runs they held")
+    for n, problem in moved:
+        print(f"  line {n} {problem}")
+    return 0
+
+
 def add_study_command(sub, module) -> None:
     """A study's command: its own options (``module.add_arguments``), then the engine and
     store options every study has; it runs ``module.run(args)``."""
@@ -250,6 +278,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="only records of this solver spec (repeatable; e.g. centralised-ipopt, pa=ipopt,ea=cem)")
     rr.set_defaults(func=cmd_rerun)
 
+    rp = sub.add_parser("repair", help="set a damaged store's bad lines aside in <store>.bad (then --resume)")
+    rp.add_argument("store", help="a result store (results.jsonl) or a study directory holding one")
+    rp.set_defaults(func=cmd_repair)
+
     conf = sub.add_parser("config", help="print every parameter as a commented TOML file")
     conf.add_argument("--config", default=None, help="start from this TOML file instead of the defaults")
     conf.set_defaults(func=cmd_config)
@@ -300,11 +332,19 @@ def main(argv: list[str] | None = None) -> int:
     if bad is not None:
         print(f"error: {bad}", file=sys.stderr)
         return 2
+    from .sweep import Interrupted
+
     try:
         return args.func(args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except Interrupted as exc:  # a sweep stopped by SIGINT or SIGTERM: what it kept, in one line
+        print(exc, file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("interrupted (SIGINT)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover
