@@ -110,10 +110,11 @@ class _SignalsAfterFirst(ResultStore):
 
 @pytest.mark.parametrize("engine", ["local", "dask"])
 def test_an_interrupt_stops_the_sweep_in_process_on_either_engine(engine, tmp_path):
-    from escortopt.params import Config, Planner, Task
+    from escortopt.params import Cem, Config, Planner, Solvers, Task
     from studies.fig3 import fig3_study
 
-    base = Config(planner=Planner(samples=30, elites=5, iterations=2, rounds=1, horizon=6), task=Task(time_limit=6))
+    base = Config(planner=Planner(rounds=1, horizon=6), solvers=Solvers(cem=Cem(samples=30, elites=5, iterations=2)),
+                  task=Task(time_limit=6))
     specs = fig3_study(base, envs=3, escorts=(1,), methods=("blind", "se")).runs()
     store = _SignalsAfterFirst(tmp_path / "results.jsonl")
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)

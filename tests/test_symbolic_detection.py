@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from escortopt import Belief, Config, PlanningContext, Team, environment, prediction, run_episode, symbolic
-from escortopt.params import BeliefSettings, Planner, Scenario, Sensor, Task
+from escortopt.params import BeliefSettings, Cem, Planner, Scenario, Sensor, Solvers, Task
 from escortopt.rewards import EscortModel, EscortScorer
 from solvers import CentralisedIpopt, DecentralisedTeam
 from solvers.joint import _PARAMS, joint_params, joint_reward
@@ -308,8 +308,9 @@ def test_detection_gradient_is_finite_at_the_degenerate_points(form, p_D):
 
 # ---------------------------------------------------------------- (d) closed loop
 
-def detection_config(method="se", T=8, time_limit=3.0, **planner):
-    return Config(method=method, escorts=2, seed=1, planner=Planner(horizon=T, prediction="detection", **planner),
+def detection_config(method="se", T=8, time_limit=3.0, **cem):
+    return Config(method=method, escorts=2, seed=1, planner=Planner(horizon=T, prediction="detection"),
+                  solvers=Solvers(cem=Cem(**cem)),
                   belief=BeliefSettings(negative_information=True), sensor=Sensor(detection_probability=0.8),
                   task=Task(time_limit=time_limit))
 
