@@ -10,7 +10,7 @@ Frozen dataclasses, one per concern, gathered in :class:`Config`:
 * :class:`Task`     -- the reach-avoid task and the episode's success/failure rules.
 * :class:`Planner`  -- Dec-CEM settings and the reward estimator.
 * :class:`Comms`    -- the communication channel (delay, loss, range, blackout).
-* :class:`Solvers`  -- the other solvers' settings (``[solvers.ipopt]``, ``[solvers.scp]``,
+* :class:`Solvers`  -- the other solvers' settings (``[solvers.ipopt]``, ``[solvers.scp]``, ``[solvers.ilqr]``,
   ``[solvers.cma_es]``, ``[solvers.icem]``, ``[solvers.mppi]``, ``[solvers.predictive_sampling]``).
 
 Values the paper gives are marked *paper*; every other value is a choice (SPEC section 5)
@@ -593,6 +593,87 @@ class Scp:
 
 
 @dataclass(frozen=True)
+class Ilqr:
+    """Control-limited iLQR / DDP (solvers.ilqr; Tassa, Mansard and Todorov 2014)."""
+
+    max_iter: int = 100
+    """iLQR iterations per round (backward pass, line search); reaching it is a failure, as
+    solvers.ipopt.max_iter.  A warm re-solve of the PA needs about 3-10; 100 leaves room for
+    a cold start far from the optimum (the escorts' rewards, with their block-diagonal
+    model, converge linearly)."""
+    tol: float = 1e-6
+    """Converged when the inf-norm of the reward's projected gradient in the controls (each
+    scaled by its half-range: nats per half-range) is below tol x (1 + |reward|).  1e-6: the
+    reward is then within about 1e-10 relative of its local optimum (the error is the square
+    of the gradient's); tighter costs iterations the linear convergence on escort rewards
+    makes expensive."""
+    ddp: bool = True
+    """Add the dynamics' second-order terms (V_x . f_xx, f_uu, f_ux: full DDP) to the
+    backward pass.  On: the unicycle's position is far from linear in its turn rates over a
+    horizon, and Gauss-Newton iLQR (off) ignores that curvature: on the PA of
+    tests/test_ilqr.py it had not converged after 100 iterations where DDP takes 8
+    (docs/solvers.md)."""
+    mu_init: float = 0.0
+    """Initial Levenberg-Marquardt regularisation mu of Q_uu (added as mu I), in the reward's
+    units per control unit squared.  0: the warm start (the shifted previous plan) is near
+    the optimum, where the unregularised Newton-like step converges fastest; a failed
+    backward pass raises it at once to mu_min."""
+    mu_min: float = 1e-6
+    """Smallest nonzero mu; below it mu drops to 0 (Tassa 2012's lambdaMin)."""
+    mu_max: float = 1e10
+    """Largest mu: a backward pass or line search that still fails there is a failure
+    (Tassa 2012's lambdaMax)."""
+    mu_factor: float = 1.6
+    """The factor by which mu's growth rate rises after a failure and falls after a success
+    (Tassa 2012's lambdaFactor 1.6: quadratic increase, gentle decrease)."""
+    line_search_steps: int = 11
+    """Step sizes alpha tried per iteration, 1 down to alpha_min, log-spaced (Tassa's iLQG
+    default: 11 from 1 to 1e-3)."""
+    alpha_min: float = 1e-3
+    """The smallest line-search step (Tassa's iLQG default)."""
+    armijo: float = 1e-4
+    """A step alpha is accepted when the reward rises by at least armijo x the rise the
+    quadratic model predicts (the usual Armijo constant, Nocedal and Wright 2006)."""
+    sharpness: float = 2.0
+    """The escorts' smooth range indicator, 1/m (as solvers.ipopt.sharpness)."""
+    state_penalty: float = 100.0
+    """Weight w of the augmented-Lagrangian term that keeps a model's bounded states (the
+    bicycle's speed in [0, v_max]) within their bounds at the nodes, in nats per (state
+    unit)^2: the multipliers then make the bound exact; 100 weighs a 0.1 m/s violation as
+    1 nat, a few reach steps' worth, so the inner problems stay well scaled."""
+    constraint_tol: float = 1e-6
+    """Largest violation of a state bound accepted (the bicycle's speed, m/s); above it the
+    augmented-Lagrangian multipliers are updated and iLQR runs on (within max_iter)."""
+    broadcast_std: float = 0.0
+    """Standard deviation an iLQR robot broadcasts with its plan, as a fraction of each
+    control's half-range, never below solvers.cem.min_std (as solvers.ipopt.broadcast_std)."""
+
+    def __post_init__(self) -> None:
+        _integer("solvers.ilqr.max_iter", self.max_iter, 1, 100_000)
+        _in_range("solvers.ilqr.tol", self.tol, 0, 1, lo_open=True)
+        if not isinstance(self.ddp, bool):
+            raise ConfigError(f"solvers.ilqr.ddp must be true or false, got {self.ddp!r}")
+        _in_range("solvers.ilqr.mu_init", self.mu_init, 0, 1e12)
+        _in_range("solvers.ilqr.mu_min", self.mu_min, 0, 1e12, lo_open=True)
+        _in_range("solvers.ilqr.mu_max", self.mu_max, 0, 1e20, lo_open=True)
+        if not self.mu_min <= self.mu_max:
+            raise ConfigError(f"solvers.ilqr.mu_max must be >= mu_min = {self.mu_min:g}, got {self.mu_max:g}")
+        _in_range("solvers.ilqr.mu_factor", self.mu_factor, 1, 1e3, lo_open=True)
+        _integer("solvers.ilqr.line_search_steps", self.line_search_steps, 1, 1000)
+        _in_range("solvers.ilqr.alpha_min", self.alpha_min, 0, 1, lo_open=True)
+        _in_range("solvers.ilqr.armijo", self.armijo, 0, 1, hi_open=True)
+        _in_range("solvers.ilqr.sharpness", self.sharpness, 0, 1e6, lo_open=True)
+        _in_range("solvers.ilqr.state_penalty", self.state_penalty, 0, 1e12, lo_open=True)
+        _in_range("solvers.ilqr.constraint_tol", self.constraint_tol, 0, 1e6, lo_open=True)
+        _in_range("solvers.ilqr.broadcast_std", self.broadcast_std, 0, 1e6)
+
+    def alphas(self) -> tuple[float, ...]:
+        """The line search's steps, 1 down to alpha_min."""
+        n = self.line_search_steps
+        return tuple(1.0 if n == 1 else self.alpha_min ** (i / (n - 1)) for i in range(n))
+
+
+@dataclass(frozen=True)
 class CmaEs:
     """CMA-ES (solvers.cma_es, the ``cma`` package)."""
 
@@ -739,6 +820,8 @@ class Solvers:
     """[solvers.ipopt]: IPOPT MPC, the cem+ipopt polish and the centralised planner."""
     scp: Scp = field(default_factory=Scp)
     """[solvers.scp]: sequential convex programming."""
+    ilqr: Ilqr = field(default_factory=Ilqr)
+    """[solvers.ilqr]: control-limited iLQR / DDP."""
     cma_es: CmaEs = field(default_factory=CmaEs)
     """[solvers.cma_es]: CMA-ES."""
     icem: Icem = field(default_factory=Icem)
@@ -818,8 +901,8 @@ _SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sens
              "belief": BeliefSettings, "task": Task,
              "planner": Planner, "comms": Comms, "solvers": Solvers}
 _SUBSECTIONS: dict[type, dict[str, type]] = {Robots: {"pa": Robot, "ea": Robot},
-                                              Solvers: {"cem": Cem, "ipopt": Ipopt, "scp": Scp, "cma_es": CmaEs,
-                                                        "icem": Icem, "mppi": Mppi,
+                                              Solvers: {"cem": Cem, "ipopt": Ipopt, "scp": Scp, "ilqr": Ilqr,
+                                                        "cma_es": CmaEs, "icem": Icem, "mppi": Mppi,
                                                         "predictive_sampling": PredictiveSampling}}
 """Tables inside a section: [robots.pa] and [robots.ea], [solvers.ipopt], ..."""
 

@@ -6,7 +6,7 @@ them only through the communication channel.  :class:`DecCEM` is the paper's pla
 :class:`CentralisedIpopt` plans every robot in one IPOPT problem, as a baseline.
 """
 
-from . import cma_es, hybrid, ipopt_mpc, samplers, scp  # noqa: F401  (registers the solvers)
+from . import cma_es, hybrid, ilqr, ipopt_mpc, samplers, scp  # noqa: F401  (registers the solvers)
 from .base import SOLVERS, PlanStats, RobotPlan, RobotSolver, make_solver, parse_solver_spec, register
 from .cem import CEMSolver, GaussianCEM, cem_maximise
 from .dec_cem import DecCEM

@@ -125,17 +125,22 @@ class ParametrisedReward:
 
     def pack(self, values: Mapping[str, np.ndarray | float]) -> np.ndarray:
         """The flat parameter vector (n_p,) from one value per layout block."""
-        parts = []
-        for name, shape in self.layout:
-            v = np.asarray(values[name], dtype=float)
-            if v.size != shape[0] * shape[1]:
-                raise ValueError(f"parameter {name!r} must have {shape[0]}x{shape[1]} entries, got shape {v.shape}")
-            parts.append(v.reshape(shape).ravel(order="F"))
-        return np.concatenate(parts) if parts else np.zeros(0)
+        return pack(self.layout, values)
 
     def value(self, U: np.ndarray, p: np.ndarray) -> float:
         """reward at the vec'd controls U (T*nu,) with parameters p (n_p,)."""
         return float(self.reward(U, p))
+
+
+def pack(layout: Layout, values: Mapping[str, np.ndarray | float]) -> np.ndarray:
+    """The flat parameter vector (n_p,) from one value per block of ``layout``."""
+    parts = []
+    for name, shape in layout:
+        v = np.asarray(values[name], dtype=float)
+        if v.size != shape[0] * shape[1]:
+            raise ValueError(f"parameter {name!r} must have {shape[0]}x{shape[1]} entries, got shape {v.shape}")
+        parts.append(v.reshape(shape).ravel(order="F"))
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 def vec(U: np.ndarray) -> np.ndarray:
@@ -199,7 +204,7 @@ def parametrised_reward(key: RewardKey) -> ParametrisedReward:
     return _REWARDS.get_or_build(key, lambda: _build_reward(key))
 
 
-def _build_reward(key: RewardKey) -> ParametrisedReward:
+def _check_key(key: RewardKey) -> None:
     if key.method != PA and key.method not in ESCORT_METHODS:
         raise ValueError(f"method must be {PA!r} or one of {tuple(ESCORT_METHODS)}, got {key.method!r}")
     if key.method != PA and key.n_escorts < 1:
@@ -208,22 +213,34 @@ def _build_reward(key: RewardKey) -> ParametrisedReward:
         raise ValueError(f"prediction must be 'mean' or 'detection', got {key.prediction!r}")
     if key.detection_form not in symbolic.FORMS:
         raise ValueError(f"detection_form must be one of {tuple(symbolic.FORMS)}, got {key.detection_form!r}")
+
+
+def _own_start(key: RewardKey, syms: Mapping[str, ca.SX]) -> ca.SX:
+    """The robot's own current state (nx) among the parameter symbols."""
+    return syms["x0"] if key.method == PA else syms["x0_E"][:, 0]
+
+
+def _reward_expr(key: RewardKey, syms: Mapping[str, ca.SX], X_own: ca.SX) -> ca.SX:
+    """The reward of the robot's own states X_own (nx, T+1) (column 0 its current state)."""
+    if key.method == PA and key.full_covariance:
+        return symbolic.pa_reward_full_expr(X_own[:2, 1:], syms["mean"], syms["covariance"], syms["goal"],
+                                            syms["P_O"], syms["r_O"], syms["r_D"])
+    if key.method == PA:
+        return symbolic.pa_reward_expr(X_own[:2, 1:], syms["mean"], syms["variance"], syms["goal"], syms["P_O"],
+                                       syms["r_O"], syms["r_D"], key.estimator, key.points)
+    return _escort_expr(key, dict(syms), X_own)
+
+
+def _build_reward(key: RewardKey) -> ParametrisedReward:
+    _check_key(key)
     T, m = key.horizon, key.model
     layout = _layout(key, m)
     Umat = ca.SX.sym("U", T, m.nu)
     U = ca.vec(Umat)
     syms = {name: ca.SX.sym(name, *shape) for name, shape in layout}
     p = ca.vertcat(*[ca.vec(s) for s in syms.values()]) if syms else ca.SX(0, 1)
-    x0 = syms["x0"] if key.method == PA else syms["x0_E"][:, 0]
-    X_own = m.sym_rollout(x0, Umat, syms["dt"], syms["model"])
-    if key.method == PA and key.full_covariance:
-        expr = symbolic.pa_reward_full_expr(X_own[:2, 1:], syms["mean"], syms["covariance"], syms["goal"],
-                                            syms["P_O"], syms["r_O"], syms["r_D"])
-    elif key.method == PA:
-        expr = symbolic.pa_reward_expr(X_own[:2, 1:], syms["mean"], syms["variance"], syms["goal"], syms["P_O"],
-                                       syms["r_O"], syms["r_D"], key.estimator, key.points)
-    else:
-        expr = _escort_expr(key, syms, X_own)
+    X_own = m.sym_rollout(_own_start(key, syms), Umat, syms["dt"], syms["model"])
+    expr = _reward_expr(key, syms, X_own)
     lo, hi = m.state_lower, m.state_upper
     bounded = [j for j in range(m.nx) if np.isfinite(lo[j]) or np.isfinite(hi[j])]
     g = ca.vertcat(*[X_own[j, 1:].T for j in bounded]) if bounded else ca.SX(0, 1)
@@ -240,6 +257,50 @@ def _build_reward(key: RewardKey) -> ParametrisedReward:
         constraints=ca.Function("node_constraints", [U, p], [g, ca.jacobian(g, U)], ["U", "p"], ["g", "jacobian"]),
         lower=np.repeat(m.lower, T), upper=np.repeat(m.upper, T))
     return built
+
+
+@dataclass(frozen=True)
+class StateReward:
+    """The same reward as :func:`parametrised_reward`'s, as an SX expression of the robot's
+    own planned states ``X`` (nx, T) (the nodes after each control; the current state is
+    ``x0``, inside ``p``) and the same parameter vector ``p`` (same layout, same
+    :meth:`pack`): for a solver that keeps the states as variables (:mod:`solvers.ilqr`).
+
+    ``x0``, ``dt`` and ``model`` are the SX blocks of ``p`` a solver needs to write the
+    robot's step ``model.sym_step(x, u, dt, model)`` itself."""
+
+    key: RewardKey
+    X: ca.SX
+    p: ca.SX
+    expr: ca.SX
+    layout: Layout
+    x0: ca.SX
+    dt: ca.SX
+    model: ca.SX
+
+    def pack(self, values: Mapping[str, np.ndarray | float]) -> np.ndarray:
+        """The flat parameter vector (n_p,) from one value per layout block."""
+        return pack(self.layout, values)
+
+
+_STATE_REWARDS: BoundedCache = BoundedCache()
+"""Built state-reward expressions by key."""
+
+
+def state_reward(key: RewardKey) -> StateReward:
+    """Build (once per key, kept in a bounded cache) the robot's reward as an SX expression of
+    its own states X (nx, T) and the parameters p."""
+    def build() -> StateReward:
+        _check_key(key)
+        m = key.model
+        layout = _layout(key, m)
+        syms = {name: ca.SX.sym(name, *shape) for name, shape in layout}
+        p = ca.vertcat(*[ca.vec(s) for s in syms.values()]) if syms else ca.SX(0, 1)
+        X = ca.SX.sym("X", m.nx, key.horizon)
+        x0 = _own_start(key, syms)
+        expr = _reward_expr(key, syms, ca.horzcat(x0, X))
+        return StateReward(key=key, X=X, p=p, expr=expr, layout=layout, x0=x0, dt=syms["dt"], model=syms["model"])
+    return _STATE_REWARDS.get_or_build(key, build)
 
 
 def _escort_expr(key: RewardKey, s: dict[str, ca.SX], X_own: ca.SX) -> ca.SX:
