@@ -8,6 +8,10 @@ if it scores better on the numpy reference objective (hard indicator, the planne
 estimator, teammates at their means) -- the smooth surrogate IPOPT optimises can disagree
 with it -- so the hybrid is never worse than its CEM on that objective.  An IPOPT failure
 is not a failure of the hybrid: it falls back to the CEM plan and says so in its stats.
+
+``cem+ilqr`` is the same with control-limited iLQR (:class:`~solvers.ilqr.IlqrSolver`,
+settings ``[solvers.ilqr]``) as the polish; its stats name it (``ilqr_iterations``,
+``ilqr_success``).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from escortopt.problem import PlanningContext
 
 from .base import Distribution, PlanStats, RobotPlan, RobotSolver, register
 from .cem import CEMSolver
+from .ilqr import IlqrSolver
 from .ipopt_mpc import IpoptSolver
 from .symbolic_reward import reference_reward
 
@@ -27,10 +32,13 @@ from .symbolic_reward import reference_reward
 class CEMIpoptSolver(RobotSolver):
     """Dec-CEM rounds, then one IPOPT polish of the elite mean."""
 
+    polisher = "ipopt"
+    """The polishing solver's name in the stats (``<name>_iterations``) and the status."""
+
     def __init__(self, config: Config, rng: np.random.Generator, **ipopt_options):
         super().__init__(config, rng)
         self.cem = CEMSolver(config, rng)
-        self.ipopt = IpoptSolver(config, rng, **ipopt_options)  # settings: [solvers.ipopt]
+        self.ipopt: IpoptSolver | IlqrSolver = IpoptSolver(config, rng, **ipopt_options)  # [solvers.ipopt]
 
     def start(self, ctx: PlanningContext, robot: int, previous: np.ndarray | None) -> None:
         self.ctx, self.robot = ctx, robot
@@ -54,11 +62,25 @@ class CEMIpoptSolver(RobotSolver):
         ref_pol = reference_reward(self.ctx, self.robot, others, polished.controls)
         use_polish = bool(polished.stats.success) and ref_pol > ref_cem
         plan = polished if use_polish else cem_plan
-        stats = PlanStats(True, "polished" if use_polish else f"kept CEM plan (IPOPT: {polished.stats.status})",
+        name = self.polisher
+        stats = PlanStats(True, "polished" if use_polish else
+                          f"kept CEM plan ({name.upper()}: {polished.stats.status})",
                           cem_plan.stats.iterations + polished.stats.iterations,
-                          {**cem_plan.stats.details, "ipopt_iterations": polished.stats.iterations,
-                           "ipopt_success": polished.stats.success, "reference_cem": ref_cem,
+                          {**cem_plan.stats.details, f"{name}_iterations": polished.stats.iterations,
+                           f"{name}_success": polished.stats.success, "reference_cem": ref_cem,
                            "reference_polished": ref_pol})
         first = plan.controls[0] if use_polish else cem_plan.first
         return RobotPlan(controls=plan.controls.copy(), first=np.array(first, dtype=float),
                          reward=ref_pol if use_polish else ref_cem, stats=stats)
+
+
+@register("cem+ilqr")
+class CEMIlqrSolver(CEMIpoptSolver):
+    """Dec-CEM rounds, then one iLQR polish of the elite mean ([solvers.ilqr])."""
+
+    polisher = "ilqr"
+
+    def __init__(self, config: Config, rng: np.random.Generator):
+        RobotSolver.__init__(self, config, rng)
+        self.cem = CEMSolver(config, rng)
+        self.ipopt = IlqrSolver(config, rng)
