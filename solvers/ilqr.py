@@ -260,21 +260,27 @@ def backward_pass(d: Derivatives, X: np.ndarray, U: np.ndarray, lower: np.ndarra
         Quu = d.luu[t] + fu.T @ VU
         Qux = d.lux[t] + fu.T @ VF
         if d.f2 is not None:
-            h = np.tensordot(lam, d.f2[t], axes=1)  # (nz, nz): the Hessian of lambda . f in z = (x, u)
+            h = (lam @ d.f2[t].reshape(nx, -1)).reshape(nx + nu, nx + nu)  # the Hessian of lambda . f in (x, u)
             Qxx, Quu, Qux = Qxx + h[:nx, :nx], Quu + h[nx:, nx:], Qux + h[nx:, :nx]
             lam = d.lx[t] + fx.T @ lam
         Quu = 0.5 * (Quu + Quu.T)
         qp = box_qp(Quu + mu * eye, Qu, lower[t] - U[t], upper[t] - U[t], k_warm[t])
-        if qp is None or not np.all(np.isfinite(qp.x)):
+        if qp is None or not np.isfinite(qp.x).all():
             return None
         kt, Kt = qp.x, np.zeros((nu, nx))
-        if qp.chol is not None and qp.free.any():
+        if nu == 1:
+            if qp.free[0]:
+                Kt = -Qux / (Quu[0, 0] + mu)
+        elif qp.chol is not None and qp.free.any():
             Kt[qp.free] = -_cho_solve(qp.chol, Qux[qp.free])
         k[t], K[t] = kt, Kt
+        Quu_k = Quu @ kt
         dV1 += float(kt @ Qu)
-        dV2 += float(0.5 * kt @ Quu @ kt)
-        Vx = Qx + Kt.T @ Quu @ kt + Kt.T @ Qu + Qux.T @ kt
-        Vxx = Qxx + Kt.T @ Quu @ Kt + Kt.T @ Qux + Qux.T @ Kt
+        dV2 += 0.5 * float(kt @ Quu_k)
+        KtT = Kt.T
+        Vx = Qx + KtT @ (Quu_k + Qu) + Qux.T @ kt
+        cross = KtT @ Qux
+        Vxx = Qxx + KtT @ Quu @ Kt + cross + cross.T
         Vxx = 0.5 * (Vxx + Vxx.T)
     return _Backward(k, K, (dV1, dV2))
 
