@@ -611,7 +611,7 @@ class Ilqr:
     """Add the dynamics' second-order terms (V_x . f_xx, f_uu, f_ux: full DDP) to the
     backward pass.  On: the unicycle's position is far from linear in its turn rates over a
     horizon, and Gauss-Newton iLQR (off) ignores that curvature: on the PA of
-    tests/test_ilqr.py it had not converged after 100 iterations where DDP takes 8
+    tests/test_ilqr.py it had not converged after 100 iterations where DDP takes 7
     (docs/solvers.md)."""
     mu_init: float = 0.0
     """Initial Levenberg-Marquardt regularisation mu of Q_uu (added as mu I), in the reward's
