@@ -228,8 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", default=None, help="TOML file overriding any parameter")
     run.add_argument("--out", default="out", help="output directory (default: out)")
     run.add_argument("--solver", default="cem",
-                     help="solver of every robot (cem, ipopt, scp, cem+ipopt, cma-es, icem, mppi, predictive-sampling) "
-                          "or per role: pa=ipopt,ea=cem")
+                     help="solver of every robot (cem, ipopt, scp, ilqr, cem+ipopt, cem+ilqr, cma-es, icem, mppi, "
+                          "predictive-sampling) or per role: pa=ipopt,ea=cem")
     run.add_argument("--decentralised", choices=("in-process", "processes"), default="in-process",
                      help="run every robot's planner in this process (default) or in a process of its own")
     run.add_argument("--centralised", action="store_true",
