@@ -67,6 +67,7 @@ def test_unknown_method_is_rejected_by_the_parser(capsys):
     assert "invalid choice" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_bench_prints_and_writes_json(tmp_path, capsys):
     path, md = tmp_path / "bench.json", tmp_path / "bench.md"
     assert main(["bench", "--repeats", "1", "--json", str(path), "--markdown", str(md), "--breakdown"]) == 0

@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "opti_controller.py"
 
@@ -38,6 +39,7 @@ def _load_bicycle():
     return mod
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_bicycle_mpc_on_the_exported_files_reaches_the_goal_when_it_knows_the_objects(tmp_path):
     from escortopt.export import export_models
 

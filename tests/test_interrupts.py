@@ -47,7 +47,8 @@ def _alive(pid: int) -> bool:
         return False
 
 
-@pytest.mark.parametrize(("sig", "to_group"), [(signal.SIGTERM, False), (signal.SIGINT, False),
+@pytest.mark.parametrize(("sig", "to_group"), [(signal.SIGTERM, False),
+                                               pytest.param(signal.SIGINT, False, marks=pytest.mark.slow),
                                                (signal.SIGINT, True)],
                          ids=["SIGTERM", "SIGINT", "Ctrl-C (SIGINT to the process group)"])
 def test_an_interrupted_sweep_stops_its_workers_and_keeps_what_it_finished(sig, to_group, tmp_path, monkeypatch):

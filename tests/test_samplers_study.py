@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from studies import samplers
 from studies.cli import main
 from studies.store import ResultStore
@@ -17,6 +19,7 @@ TINY = ('[planner]\nrounds = 1\nhorizon = 5\n[solvers.cem]\nsamples = 20\nelites
         '[solvers.predictive_sampling]\nsamples = 20\niterations = 1\n')
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_samplers_study_runs_every_cell_pairs_it_with_cem_and_draws(tmp_path, capsys):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)

@@ -39,6 +39,11 @@ BAD_LINES = {
 }
 """Each kind of bad line (made from the good line 2 it replaces) and what the error says of it."""
 
+SUBPROCESS_KINDS = [k if k in ("garbage", "an ok record without tags") else pytest.param(k, marks=pytest.mark.slow)
+                    for k in BAD_LINES]
+"""The kinds the tests that start a process (about 4 s each) take in the default run: two
+of them (the rest with make test-slow, and in CI)."""
+
 
 @pytest.fixture
 def tiny(tmp_path):
@@ -76,7 +81,7 @@ def test_a_bad_line_is_one_error_naming_the_file_and_line(kind, tmp_path, tiny, 
     assert err.value.line == 2 and "escortopt repair" in str(err.value)
 
 
-@pytest.mark.parametrize("kind", BAD_LINES)
+@pytest.mark.parametrize("kind", SUBPROCESS_KINDS)
 def test_the_fig3_script_reports_a_bad_line_in_one_line(kind, tmp_path, tiny, instant):
     store = _damaged(tmp_path, tiny, kind) / "results.jsonl"
     proc = subprocess.run([sys.executable, str(ROOT / "paper_figs" / "fig3.py"), str(store), "--out",
@@ -116,7 +121,7 @@ def test_resuming_a_damaged_store_reports_it_in_one_line_and_touches_nothing(kin
     assert store.read_bytes() == before
 
 
-@pytest.mark.parametrize("kind", BAD_LINES)
+@pytest.mark.parametrize("kind", SUBPROCESS_KINDS)
 def test_repair_sets_bad_lines_aside_and_resume_reruns_their_runs(kind, tmp_path, tiny, instant, capsys):
     out = _damaged(tmp_path, tiny, kind)
     store = out / "results.jsonl"

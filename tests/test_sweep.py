@@ -95,6 +95,7 @@ def test_truncated_last_line_is_tolerated(tmp_path):
     assert [r["key"] for r in store.records()] == ["a", "c"]
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_killed_worker_is_survived_retried_once_then_recorded(tmp_path):
     specs = tiny_study(envs=3).runs()
     store = ResultStore(tmp_path / "r.jsonl")
@@ -109,6 +110,7 @@ def test_killed_worker_is_survived_retried_once_then_recorded(tmp_path):
     assert counts["worker_died"] >= 1
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_killed_sweep_resumes_to_exactly_the_uninterrupted_records(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY_TOML)
@@ -132,6 +134,7 @@ def test_killed_sweep_resumes_to_exactly_the_uninterrupted_records(tmp_path):
     assert len(a) == 16 and _essence(a) == _essence(b)
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_dask_engine_gives_exactly_the_local_results(tmp_path):
     distributed = pytest.importorskip("distributed")
     specs = tiny_study(envs=2).runs()
@@ -169,6 +172,7 @@ def test_fig3_script_draws_from_a_small_stored_result(tmp_path):
     assert "McNemar" in proc.stdout
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_fig4_and_estimator_studies_and_their_scripts(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY_TOML)
@@ -264,6 +268,7 @@ def test_with_samples_sets_each_samplers_budget_and_keeps_it_valid(solver, sampl
         assert 2 * cfg.solvers.icem.elites <= samples
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_solver_study_command_runs_small(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY_TOML)
@@ -280,6 +285,7 @@ def test_solver_study_command_runs_small(tmp_path):
     assert central and all(r["status"] == "ok" for r in central)  # the centralised planner is a closed-loop cell
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_comms_study_and_its_script(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY_TOML)
