@@ -919,22 +919,13 @@ def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
     dyn = data.get("dynamics")
     if not isinstance(dyn, dict) or not set(dyn) & set(_LEGACY_DYNAMICS):
         return data
-    robots = data.get("robots", {})
-    if not isinstance(robots, dict):
-        raise ConfigError(f"robots must be a table, got {robots!r}")
-    robots = dict(robots)
+    robots = dict(_sub_table(data, "robots", "robots"))
     for key, (roles, name) in _LEGACY_DYNAMICS.items():
         if key not in dyn:
             continue
         for role in (roles if isinstance(roles, tuple) else (roles,)):
-            table = robots.get(role, {})
-            if not isinstance(table, dict):
-                raise ConfigError(f"robots.{role} must be a table, got {table!r}")
-            robots[role] = {name: dyn[key], **table}
-    planner = data.get("planner", {})
-    if not isinstance(planner, dict):
-        raise ConfigError(f"planner must be a table, got {planner!r}")
-    planner = dict(planner)
+            robots[role] = {name: dyn[key], **_sub_table(robots, role, f"robots.{role}")}
+    planner = dict(_sub_table(data, "planner", "planner"))
     half = dyn.get("u_max", Robot.u_max)
     if _is_number(half) and half > 0:
         for name, legacy_default in (("init_std", 0.3), ("min_std", 0.01)):
@@ -957,12 +948,8 @@ def _move_cem_fields(data: dict[str, Any]) -> dict[str, Any]:
     planner = data.get("planner")
     if not isinstance(planner, dict) or not set(planner) & set(CEM_FIELDS):
         return data
-    solvers = data.get("solvers", {})
-    if not isinstance(solvers, dict):
-        raise ConfigError(f"solvers must be a table, got {solvers!r}")
-    cem = solvers.get("cem", {})
-    if not isinstance(cem, dict):
-        raise ConfigError(f"solvers.cem must be a table, got {cem!r}")
+    solvers = _sub_table(data, "solvers", "solvers")
+    cem = _sub_table(solvers, "cem", "solvers.cem")
     both = sorted(set(planner) & set(cem) & set(CEM_FIELDS))
     if both:
         raise ConfigError(f"{', '.join('planner.' + b for b in both)} moved to solvers.cem, which sets "
@@ -970,6 +957,15 @@ def _move_cem_fields(data: dict[str, Any]) -> dict[str, Any]:
     moved = {k: v for k, v in planner.items() if k in CEM_FIELDS}
     return {**data, "planner": {k: v for k, v in planner.items() if k not in CEM_FIELDS},
             "solvers": {**solvers, "cem": {**moved, **cem}}}
+
+
+def _sub_table(data: dict[str, Any], key: str, name: str) -> dict[str, Any]:
+    """``data[key]`` (an empty table when absent) of a configuration being upgraded, or a
+    ConfigError saying that ``name`` must be a table."""
+    table = data.get(key, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{name} must be a table, got {table!r}")
+    return table
 
 
 def _is_number(value: Any) -> bool:
