@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import kernels, prediction
+from . import kernels, motion, prediction
 from . import satisfaction as sat
 from .belief import Belief
 from .belief import visit_counts as _visit_counts_numpy
@@ -149,6 +149,25 @@ class Backend:
         """The PA samples' log avoid estimator (:class:`Avoid`) of ``model.estimator``."""
         raise NotImplementedError
 
+    # moving objects (SPEC 8, a motion-aware belief's :class:`escortopt.motion.Track`)
+
+    def pa_reward_moving(self, track: motion.Track, goal, p_obstacle: float, r_obj: float, r_goal: float) -> Scorer:
+        """The PA's reward ``f(P (K, T, 2)) -> (K,)`` on a moving belief (closed form)."""
+        raise NotImplementedError
+
+    def look_counts(self, P: np.ndarray, track: motion.Track, sensing_range: float) -> np.ndarray:
+        """Planned looks (K, T, N) of positions P (K, T, 2) against the moving means."""
+        raise NotImplementedError
+
+    def moving_escort(self, own_P: np.ndarray, mates_counts: np.ndarray, pa_P: np.ndarray, track: motion.Track,
+                      model: EscortModel, terms_cur: np.ndarray,
+                      want_avoid: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The escorts' prediction on a moving belief: the change of the PA samples' log
+        avoid (K, A) and the end-of-horizon information gain (K,) of the own positions
+        (K, T, 2) on top of the mates' looks (K, T, N); terms_cur (K, A, N): the PA
+        samples' current per-object terms."""
+        raise NotImplementedError
+
 
 class NumpyBackend(Backend):
     """The numpy reference."""
@@ -178,6 +197,21 @@ class NumpyBackend(Backend):
         if model.estimator == "closed":
             return ClosedNumpy(pa_P, belief, model.p_obstacle, model.r_obj)
         return ExactNumpy(pa_P, belief, model.p_obstacle, model.r_obj, model.points)
+
+    def pa_reward_moving(self, track, goal, p_obstacle, r_obj, r_goal):
+        return lambda P: motion.pa_reward_moving(P, track, goal, p_obstacle, r_obj, r_goal)
+
+    def look_counts(self, P, track, sensing_range):
+        return motion.look_counts(P, track.mean, sensing_range)
+
+    def moving_escort(self, own_P, mates_counts, pa_P, track, model, terms_cur, want_avoid=True):
+        counts = mates_counts + motion.look_counts(own_P, track.mean, model.sensing_range)
+        var = motion.predicted_variance(track, counts, model.noise_std**2)
+        gain = motion.gain_at_end(track, var)
+        if not want_avoid:
+            return np.zeros(pa_P.shape[:2]), gain
+        lp = motion.moving_avoid_terms(pa_P, track.mean, var[:, None], model.p_obstacle, model.r_obj).sum(-1)
+        return lp - terms_cur.sum(-1), gain
 
 
 class NumbaBackend(Backend):
@@ -215,6 +249,16 @@ class NumbaBackend(Backend):
         if model.detection:
             return kernels.DetectionKernel(method, belief, pa_P, others, model, reach)
         return kernels.EscortKernel(method, belief, pa_P, others, model, reach)
+
+    def pa_reward_moving(self, track, goal, p_obstacle, r_obj, r_goal):
+        return lambda P: kernels.pa_reward_moving(P, track, goal, p_obstacle, r_obj, r_goal)
+
+    def look_counts(self, P, track, sensing_range):
+        return kernels.look_counts(P, track.mean, sensing_range)
+
+    def moving_escort(self, own_P, mates_counts, pa_P, track, model, terms_cur, want_avoid=True):
+        return kernels.escort_moving(own_P, mates_counts, pa_P, track, model.noise_std**2, model.sensing_range,
+                                     model.p_obstacle, model.r_obj, terms_cur, want_avoid)
 
     def avoid(self, pa_P, belief, model):
         if model.estimator == "closed":  # (the fused kernel is the closed form's compiled path)

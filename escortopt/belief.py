@@ -32,6 +32,35 @@ class Belief:
     mean: np.ndarray
     info: np.ndarray
     cov: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    """(N, 2) velocity means, m/s, of a motion-aware belief (belief.motion = 'cv'); None:
+    the paper's static objects."""
+    C: np.ndarray | None = None
+    """(N, 3) rows (c_pp, c_pv, c_vv) of a motion-aware belief: its covariance is
+    C (x) I_2 (SPEC 8, :mod:`escortopt.motion`); ``info`` is then 1 / c_pp."""
+
+    @property
+    def moving(self) -> bool:
+        """Whether this is a motion-aware belief (velocities and the 2 x 2 C per object)."""
+        return self.velocity is not None
+
+    @classmethod
+    def moving_prior(cls, prior: Belief, velocity_variance: float) -> Belief:
+        """The motion-aware belief of a static prior: the same position mean and variance,
+        velocity mean 0 with variance ``velocity_variance`` per axis, uncorrelated."""
+        n = len(prior.info)
+        C = np.zeros((n, 3))
+        C[:, 0], C[:, 2] = 1.0 / prior.info, velocity_variance
+        return cls(mean=prior.mean, info=prior.info, velocity=np.zeros((n, 2)), C=C)
+
+    def predict(self, dt: float, q: float) -> Belief:
+        """The motion-aware belief dt later (the static one is returned as it is)."""
+        if not self.moving:
+            return self
+        from .motion import predict_C
+
+        C = predict_C(self.C, dt, q)
+        return Belief(mean=self.mean + dt * self.velocity, info=1.0 / C[:, 0], velocity=self.velocity, C=C)
 
     @classmethod
     def full(cls, mean: np.ndarray, cov: np.ndarray) -> Belief:
@@ -74,9 +103,24 @@ class Belief:
                          for k in range(2)], axis=1)
         if self.cov is not None:
             return self._update_full(count, ysum, w)
+        if self.moving:
+            return self._update_moving(count, ysum, noise_std**2)
         info = self.info + w * count
         mean = (self.info[:, None] * self.mean + w * ysum) / info[:, None]
         return Belief(mean=mean, info=info)
+
+    def _update_moving(self, count: np.ndarray, ysum: np.ndarray, noise_var: float) -> Belief:
+        """The Kalman update on C (SPEC 8): the n measurements of an object are one of their
+        mean with noise variance sigma^2 / n."""
+        from .motion import update_C
+
+        hit = count > 0
+        r = np.where(hit, noise_var / np.maximum(count, 1.0), np.inf)
+        C, gain = update_C(self.C, r)
+        e = np.where(hit[:, None], ysum / np.maximum(count, 1.0)[:, None] - self.mean, 0.0)
+        mean = self.mean + gain[:, :1] * e
+        velocity = self.velocity + gain[:, 1:] * e
+        return Belief(mean=mean, info=1.0 / C[:, 0], velocity=velocity, C=C)
 
     def _update_full(self, count: np.ndarray, ysum: np.ndarray, w: float) -> Belief:
         """Information-form update of full covariances: Lambda' = S^-1 + w n I,

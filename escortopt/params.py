@@ -157,6 +157,65 @@ class Scenario:
         _in_range("scenario.prior_variance", self.prior_variance, 1e-9, 1e6)
 
 
+OBJECT_MOTIONS = ("static", "cv", "pursuer")
+MAX_OBJECT_SPEED = 100.0
+"""m/s: beyond it an object crosses the 100 m map in a second."""
+
+
+@dataclass(frozen=True)
+class Objects:
+    """How the true objects move (SPEC 8; beyond the paper, whose objects stand still).
+
+    At the map's edge an object is reflected: a coordinate that would leave
+    [0, map_size] is mirrored back and that velocity component reversed (no filter models
+    this; it is rare for the speeds studied: an object starting in the object region needs
+    20 m to reach the edge)."""
+
+    motion: str = "static"
+    """'static' (the paper), 'cv' (nearly constant velocity: initial speed ~ U[0, v_obj],
+    heading uniform, velocity perturbed by white acceleration of spectral density q) or
+    'pursuer' (every object heads for the nearest active PA at v_p)."""
+    v_obj: float = 1.0
+    """Speed cap of a 'cv' object's initial velocity, m/s (half the PA's 2 m/s: an object
+    that can keep pace with the escorts' sweep but not with the PA).  Also sets the
+    motion-aware belief's prior velocity variance, v_obj^2 / 6 per axis."""
+    q: float = 0.01
+    """White-acceleration spectral density of 'cv' objects, m^2/s^3 (the motion-aware
+    belief's own model, SPEC 8): the velocity wanders by sqrt(q t), 0.6 m/s over a 40 s
+    episode, comparable with v_obj."""
+    pursuers: int = 0
+    """How many of the objects (the first ones) are pursuers whatever ``motion`` says: 2
+    with motion 'cv' gives 2 pursuers among cv objects."""
+    v_p: float = 1.0
+    """A pursuer's speed, m/s (half the PA's: it cannot catch the PA from behind but can
+    cut it off)."""
+    velocities: tuple[tuple[float, float], ...] | None = None
+    """Initial velocities (N, 2), m/s, of the objects given in scenario.objects (motion
+    'cv'); None draws them from the seed."""
+
+    def __post_init__(self) -> None:
+        if self.motion not in OBJECT_MOTIONS:
+            raise ConfigError(f"objects.motion must be one of {OBJECT_MOTIONS}, got {self.motion!r}")
+        _in_range("objects.v_obj", self.v_obj, 0, MAX_OBJECT_SPEED)
+        _in_range("objects.q", self.q, 0, 100)
+        _integer("objects.pursuers", self.pursuers, 0, 100_000)
+        _in_range("objects.v_p", self.v_p, 0, MAX_OBJECT_SPEED)
+        if self.velocities is not None:
+            if not isinstance(self.velocities, (tuple, list)):
+                raise ConfigError(f"objects.velocities must be a list of [vx, vy] pairs, got {self.velocities!r}")
+            vel = tuple(_point(f"objects.velocities[{i}]", v) for i, v in enumerate(self.velocities))
+            for i, v in enumerate(vel):
+                if math.hypot(*v) > MAX_OBJECT_SPEED:
+                    raise ConfigError(f"objects.velocities[{i}] must have a speed of at most "
+                                      f"{MAX_OBJECT_SPEED:g} m/s, got {v!r}")
+            object.__setattr__(self, "velocities", vel)
+
+    @property
+    def moving(self) -> bool:
+        """Whether any true object moves."""
+        return self.motion != "static" or self.pursuers > 0
+
+
 @dataclass(frozen=True)
 class Dynamics:
     """The control period every robot shares (each robot's motion model is in [robots])."""
@@ -323,6 +382,9 @@ class Sensor:
         _in_range("sensor.noise_std", self.noise_std, 1e-6, 1e6)
 
 
+BELIEF_MOTIONS = ("auto", "static", "cv")
+
+
 @dataclass(frozen=True)
 class BeliefSettings:
     """How the belief is updated (beyond the paper's additive information update)."""
@@ -332,9 +394,18 @@ class BeliefSettings:
     matching (SPEC 7; escortopt.belief.Belief.observe); the beliefs are then full 2 x 2
     covariances.  Off: the paper's update, where a miss changes nothing."""
 
+    motion: str = "auto"
+    """The belief's motion model (SPEC 8): 'static' (the paper: an object stays where it
+    is believed to be), 'cv' (a constant-velocity Kalman filter per object with the
+    objects' q and a velocity prior of variance objects.v_obj^2 / 6) or 'auto' ('cv' when
+    the objects move, else 'static').  'static' in a moving world is the baseline that
+    shows what modelling motion is worth."""
+
     def __post_init__(self) -> None:
         if not isinstance(self.negative_information, bool):
             raise ConfigError(f"belief.negative_information must be true or false, got {self.negative_information!r}")
+        if self.motion not in BELIEF_MOTIONS:
+            raise ConfigError(f"belief.motion must be one of {BELIEF_MOTIONS}, got {self.motion!r}")
 
 
 @dataclass(frozen=True)
@@ -849,6 +920,8 @@ class Config:
     """Seed of the environment, the sensor noise and every planner."""
     scenario: Scenario = field(default_factory=Scenario)
     """The world: map, objects, start, goal."""
+    objects: Objects = field(default_factory=Objects)
+    """How the true objects move (static: the paper)."""
     dynamics: Dynamics = field(default_factory=Dynamics)
     """The control period."""
     robots: Robots = field(default_factory=Robots)
@@ -882,6 +955,48 @@ class Config:
             raise ConfigError(f"escorts must be 0 for method 'blind' (it has no escorts), got {self.escorts}")
         if self.method != BLIND and self.escorts == 0:
             raise ConfigError(f"escorts must be >= 1 for escort method {self.method!r}, got 0")
+        self._check_motion()
+
+    @property
+    def moving_belief(self) -> bool:
+        """Whether the belief is the motion-aware one (belief.motion, 'auto' resolved)."""
+        motion = self.belief.motion
+        return motion == "cv" or (motion == "auto" and self.objects.moving)
+
+    def _check_motion(self) -> None:
+        """The objects' motion against the rest: what a moving world or belief needs."""
+        obj, sc = self.objects, self.scenario
+        if obj.velocities is not None:
+            if sc.objects is None:
+                raise ConfigError("objects.velocities needs the objects themselves in scenario.objects")
+            if len(obj.velocities) != len(sc.objects):
+                raise ConfigError(f"objects.velocities must give one [vx, vy] per scenario.objects entry "
+                                  f"({len(sc.objects)}), got {len(obj.velocities)}")
+            if obj.motion != "cv":
+                raise ConfigError(f"objects.velocities needs objects.motion = 'cv', got {obj.motion!r}")
+        if obj.pursuers > sc.n_objects:
+            raise ConfigError(f"objects.pursuers must be at most scenario.n_objects = {sc.n_objects}, "
+                              f"got {obj.pursuers}")
+        if (obj.motion == "pursuer" or obj.pursuers) and obj.v_p == 0:
+            raise ConfigError("objects.v_p must be > 0 m/s for pursuers (a pursuer at 0 m/s never moves), got 0")
+        if not self.moving_belief:
+            return
+        if obj.q <= 0:
+            raise ConfigError("objects.q must be > 0 for the motion-aware belief (belief.motion = 'cv'): its "
+                              "smoother inverts the predicted covariance, singular without process noise; "
+                              f"got {obj.q:g}")
+        why = "the motion-aware belief (belief.motion = 'cv') "
+        if self.belief.negative_information:
+            raise ConfigError(why + "does not support belief.negative_information: a miss makes each object's "
+                              "4x4 position-velocity covariance anisotropic, and the 2x2 filter holds the "
+                              "isotropic case only; use belief.motion = 'static' or negative_information = false")
+        if self.planner.prediction == "detection":
+            raise ConfigError(why + "does not support planner.prediction = 'detection': its corridor "
+                              "terms assume a static object; use prediction = 'mean' or belief.motion = 'static'")
+        if self.planner.estimator == "exact":
+            raise ConfigError(why + "does not support planner.estimator = 'exact': it would integrate each "
+                              "object's path over its 4D position-velocity Gaussian; use estimator = 'closed' "
+                              "or belief.motion = 'static'")
 
     def replace(self, **changes: Any) -> Config:
         """A copy with top-level fields replaced (validated again)."""
@@ -897,7 +1012,7 @@ class Config:
         return _build(cls, _move_cem_fields(_upgrade(data)) if isinstance(data, dict) else data, "")
 
 
-_SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor,
+_SECTIONS = {"scenario": Scenario, "objects": Objects, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor,
              "belief": BeliefSettings, "task": Task,
              "planner": Planner, "comms": Comms, "solvers": Solvers}
 _SUBSECTIONS: dict[type, dict[str, type]] = {Robots: {"pa": Robot, "ea": Robot},

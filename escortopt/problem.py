@@ -24,13 +24,13 @@ from functools import cached_property
 
 import numpy as np
 
-from . import kernels
+from . import kernels, motion
 from .backend import Backend
 from .backend import backend as get_backend
 from .belief import Belief
 from .methods import EA, PA, needs_principals
 from .params import Config
-from .rewards import EscortModel, EscortScorer
+from .rewards import EscortModel, EscortScorer, MovingEscortScorer
 from .robots import RobotModel, robot_model
 
 
@@ -153,18 +153,32 @@ class PlanningContext:
             return Objective(r, (), lambda _others: score)
         return Objective(r, problem.others, lambda others_U: self._escort_score(problem, others_U))
 
+    def track(self, belief: Belief) -> motion.Track:
+        """A motion-aware belief's prediction over the horizon (SPEC 8)."""
+        cfg = self.config
+        return motion.track(belief.mean, belief.velocity, belief.C, cfg.planner.horizon, cfg.dynamics.dt,
+                            cfg.objects.q)
+
     def _pa_score(self, problem: RobotProblem) -> Callable[[np.ndarray], np.ndarray]:
         """The PA's reward f(U (K, T, nu)) -> (K,), on the estimator and backend chosen (a
-        full-covariance belief, ``belief.negative_information``, with its covariances)."""
+        full-covariance belief, ``belief.negative_information``, with its covariances; a
+        motion-aware one with its track)."""
         task, planner, r = self.config.task, self.config.planner, problem.robot
+        if problem.belief.moving:
+            moving = self.backend.pa_reward_moving(self.track(problem.belief), problem.goal, task.p_obstacle,
+                                                   task.object_radius, task.reach_scale)
+            return lambda U: moving(self.positions(r, U))
         reward = self.backend.pa_reward(problem.belief, problem.goal, task.p_obstacle, task.object_radius,
                                         task.reach_scale, planner.estimator, planner.quadrature_points)
         return lambda U: reward(self.positions(r, U))
 
-    def _escort_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int) -> EscortScorer:
+    def _escort_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray],
+                       K: int) -> EscortScorer | MovingEscortScorer:
         """The escort reward against K fixed joint samples of the others (K, T, nu) each."""
         cfg, planner = self.config, self.config.planner
         belief = problem.belief
+        if belief.moving:
+            return self._moving_scorer(problem, others_U, K)
         if planner.prediction == "detection":
             counts = self._mates_looks(problem, others_U, K)
         else:
@@ -179,6 +193,20 @@ class PlanningContext:
         reach = (*self.states[r][:2], self.team.models[r].reach(self.states[r], planner.horizon, cfg.dynamics.dt))
         model = EscortModel.from_config(cfg, (len(problem.mates) + 1) * planner.horizon)
         return EscortScorer(cfg.method, belief, pa_P, counts, model, self.backend, reach)
+
+    def _moving_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int) -> MovingEscortScorer:
+        """The escort reward on a motion-aware belief (SPEC 8)."""
+        cfg, planner = self.config, self.config.planner
+        tr = self.track(problem.belief)
+        counts = np.zeros((K, planner.horizon, tr.mean.shape[1]))
+        for e in problem.mates:
+            counts += self.backend.look_counts(self.positions(e, others_U[e]), tr, cfg.sensor.range)
+        if problem.principals:
+            pa_P = np.stack([np.asarray(self.positions(p, others_U[p])) for p in problem.principals], 1)
+        else:
+            pa_P = np.zeros((K, 0, planner.horizon, 2))
+        model = EscortModel.from_config(cfg, (len(problem.mates) + 1) * planner.horizon)
+        return MovingEscortScorer(cfg.method, tr, pa_P, counts, model, self.backend)
 
     def _mates_looks(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int):
         """The other escorts' summed detection-aware terms (log_miss, detections), (K, N)
@@ -198,7 +226,7 @@ class PlanningContext:
         """f(U_own (K, T, nu)) -> (K,): own sample k against joint sample k (a single joint
         sample is shared by all)."""
         K = next(iter(others_U.values())).shape[0] if others_U else None
-        scorers: dict[int, EscortScorer] = {}
+        scorers: dict[int, EscortScorer | MovingEscortScorer] = {}
 
         def score(U: np.ndarray) -> np.ndarray:
             n = U.shape[0]

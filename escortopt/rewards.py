@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import prediction
+from . import motion, prediction
 from . import satisfaction as sat
 from .backend import Avoid, Backend
 from .backend import backend as get_backend
@@ -201,3 +201,35 @@ class EscortScorer:
             return self.information(self.belief.info, info_pred)
         assert self.avoid is not None and self.term is not None
         return (self.term(self.avoid.predicted(info_pred)) - self.term_cur).sum(-1)
+
+
+class MovingEscortScorer:
+    """The escort reward on a motion-aware belief (SPEC 8): :class:`EscortScorer`'s
+    counterpart, the same call.  A planned pose looks at an object when it is within range
+    of the object's moving mean at that step; the predicted belief is the smoothed position
+    variance at every PA step given all the horizon's looks (own and mates'); SI and SE
+    compare the PA samples' time-indexed closed-form avoid under it with the track's, and
+    MI-UCB is the log-det gain at the horizon's end.
+
+    track: the belief's :class:`escortopt.motion.Track`; pa_P (K, A, T, 2); mates_counts
+    (K, T, N): the mates' planned looks (:meth:`escortopt.backend.Backend.look_counts`)."""
+
+    def __init__(self, method: str, track: motion.Track, pa_P: np.ndarray, mates_counts: np.ndarray,
+                 model: EscortModel, backend: str | Backend = "numpy"):
+        satisfaction = escort_method(method).satisfaction
+        self.term = satisfaction_term(method) if satisfaction else None
+        if not satisfaction:
+            information_reward(method)  # a ValueError for a method with no information reward
+        self.method, self.track, self.model, self.backend = method, track, model, get_backend(backend)
+        self.pa_P, self.mates_counts = pa_P, mates_counts
+        self.terms_cur = motion.moving_avoid_terms(pa_P, track.mean, track.var, model.p_obstacle, model.r_obj)
+        self.lp_cur = self.terms_cur.sum(-1)  # (K, A)
+        if self.term is not None:
+            self.term_cur = self.term(self.lp_cur)
+
+    def __call__(self, own_P: np.ndarray) -> np.ndarray:
+        d_lp, gain = self.backend.moving_escort(own_P, self.mates_counts, self.pa_P, self.track, self.model,
+                                                self.terms_cur, self.term is not None)
+        if self.term is None:
+            return gain
+        return (self.term(self.lp_cur + d_lp) - self.term_cur).sum(-1)

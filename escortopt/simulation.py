@@ -31,6 +31,7 @@ import numpy as np
 
 from .belief import Belief
 from .comms import Channel
+from .motion import ObjectMotion, moving_clearance, velocity_prior_variance
 from .params import Config
 from .problem import PlanningContext, Team
 from .provenance import versions
@@ -134,6 +135,10 @@ class EpisodeResult:
     belief_var: list[np.ndarray] = field(default_factory=list)  # per step (N,)
     n_measurements: list[int] = field(default_factory=list)
     object_measurements: list[np.ndarray] = field(default_factory=list)  # per step (N,): measurements of each object
+    true_positions: list[np.ndarray] = field(default_factory=list)  # per step (N, 2), moving worlds only
+    true_velocity: list[np.ndarray] = field(default_factory=list)  # per step (N, 2), moving worlds only
+    belief_velocity: list[np.ndarray] = field(default_factory=list)  # per step (N, 2), motion-aware beliefs only
+    belief_C: list[np.ndarray] = field(default_factory=list)  # per step (N, 3) (c_pp, c_pv, c_vv), motion-aware only
     robot_belief_var: list[np.ndarray] = field(default_factory=list)  # per step (R, N), lossy channels only
     channel_stats: dict[str, int] = field(default_factory=dict)
     plan_stats: list[list[dict[str, Any]]] = field(default_factory=list)
@@ -182,6 +187,10 @@ class EpisodeResult:
                 "n_measurements": self.n_measurements,
                 "object_measurements": [c.tolist() for c in self.object_measurements],
                 "robot_belief_var": [v.tolist() for v in self.robot_belief_var],
+                **({"true_positions": [p.tolist() for p in self.true_positions],
+                    "true_velocity": [v.tolist() for v in self.true_velocity]} if self.true_positions else {}),
+                **({"belief_velocity": [v.tolist() for v in self.belief_velocity],
+                    "belief_C": [c.tolist() for c in self.belief_C]} if self.belief_C else {}),
                 "plan_stats": self.plan_stats,
             },
         }
@@ -195,21 +204,26 @@ def run_episode(cfg: Config, planner: TeamPlanner,
     objects, belief = environment(cfg)
     for message in scenario_warnings(cfg, objects):
         warnings.warn(message, ScenarioWarning, stacklevel=2)
-    _, noise_seed, planner_seed, channel_seed = np.random.SeedSequence(cfg.seed).spawn(4)
+    # a fifth stream for the objects' motion: the first four are those of a static world
+    _, noise_seed, planner_seed, channel_seed, motion_seed = np.random.SeedSequence(cfg.seed).spawn(5)
     noise_rng = np.random.default_rng(noise_seed)
     channel = Channel(len(team), cfg.comms, np.random.default_rng(channel_seed))
+    truth = ObjectMotion.from_config(cfg, objects, np.random.default_rng(motion_seed))
+    if cfg.moving_belief:
+        belief = Belief.moving_prior(belief, velocity_prior_variance(cfg.objects.v_obj))
     planner.reset(team, cfg, planner_seed, channel)
     try:
-        return _run(cfg, planner, on_step, team, objects, belief, noise_rng, channel, t_start)
+        return _run(cfg, planner, on_step, team, truth, belief, noise_rng, channel, t_start)
     finally:
         close = getattr(planner, "close", None)
         if close is not None:
             close()
 
 
-def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.ndarray, belief: Belief,
+def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, truth: ObjectMotion, belief: Belief,
          noise_rng: np.random.Generator, channel: Channel, t_start: float) -> EpisodeResult:
     """The episode's loop (run_episode sets it up and always closes the planner)."""
+    objects = truth.position.copy()  # where the objects are now (they stay there in a static world)
     dyn, task, sensor = cfg.dynamics, cfg.task, cfg.sensor
     observing = (sensor.noise_std, sensor.range, sensor.detection_probability, cfg.belief.negative_information)
     prior = belief
@@ -222,10 +236,14 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
     clearance = math.inf
     n_steps = math.ceil(task.time_limit / dyn.dt - 1e-9)
     result = EpisodeResult(config=cfg, outcome="timeout", pa_outcomes=[], time_to_goal=None,
-                           min_clearance=math.inf, objects=objects)
+                           min_clearance=math.inf, objects=objects.copy())
+    q = cfg.objects.q
 
     for k in range(n_steps):
         t = k * dyn.dt
+        if k > 0 and belief.moving:  # the motion-aware beliefs move on to now
+            belief = belief.predict(dyn.dt, q)
+            beliefs = [b.predict(dyn.dt, q) for b in beliefs]
         channel.set_positions(_positions(states))
         own = {}  # each escort's batch of this step
         for b in eas:
@@ -263,12 +281,25 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
         result.n_measurements.append(len(meas))
         result.object_measurements.append(np.bincount(meas.index, minlength=len(objects)))
         result.plan_stats.append(plan.stats)
+        if truth.moving:
+            result.true_positions.append(objects.copy())
+            result.true_velocity.append(truth.velocity.copy())
+        if belief.moving:
+            result.belief_velocity.append(belief.velocity.copy())
+            result.belief_C.append(belief.C.copy())
 
+        if truth.moving:  # the objects' segments of this step (pursuers head for the active PAs)
+            targets = np.array([states[r][:2] for j, r in enumerate(pas) if status[j] == "active"]).reshape(-1, 2)
+            before, after = truth.step(dyn.dt, targets)
         new_states = list(states)
         for j, r in enumerate(pas):
             if status[j] != "active":
                 continue
-            d_obj = models[r].clearance(states[r], u[r], dyn.dt, objects)
+            if truth.moving:
+                d_obj = moving_clearance(_path(models[r], states[r], u[r]), before, after, dyn.dt,
+                                         task.collision_radius)
+            else:
+                d_obj = models[r].clearance(states[r], u[r], dyn.dt, objects)
             if len(d_obj):
                 clearance = min(clearance, float(d_obj.min()))
             d_goal = models[r].clearance(states[r], u[r], dyn.dt, team.goals[j:j + 1])[0]
@@ -281,6 +312,8 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
         for r in eas:
             new_states[r] = models[r].step(states[r], u[r], dyn.dt)
         states = new_states
+        if truth.moving:
+            objects = after
         if on_step is not None:
             on_step(k, n_steps)
         if "collided" in status or all(s == "reached" for s in status):
@@ -299,6 +332,12 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, objects: np.nda
     result.channel_stats = channel.stats()
     result.wall_time_s = time.perf_counter() - t_start
     return result
+
+
+def _path(model, state: np.ndarray, u: np.ndarray):
+    """s (M,) -> (M, 2): the robot's positions s after the start of a step, the control held
+    (its model's exact step, so on its arc)."""
+    return lambda s: np.array([model.step(state, u, float(t))[:2] if t > 0 else state[:2] for t in s])
 
 
 def _positions(states: list[np.ndarray]) -> np.ndarray:

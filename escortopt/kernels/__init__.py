@@ -81,6 +81,8 @@ changes; ``tests/test_caches.py`` enforces the rule):
 * :mod:`.escort` -- the escort rewards (:class:`EscortKernel`, :class:`DetectionKernel`)
   and the methods' reductions; a call composes the compiled steps of the others from
   Python (a few dispatches);
+* :mod:`.moving` -- moving objects (SPEC 8): the PA's reward on a moving belief, the looks
+  against the moving means and the escorts' forward-backward prediction;
 * :mod:`.layout` -- the coordinate planes (plain numpy).
 
 This package re-exports every public name, so ``from escortopt.kernels import X`` and
@@ -104,11 +106,12 @@ from .avoid import (
 from .escort import KERNEL_CODES, MI_UCB_CODE, SE_CODE, SI_CODE, DetectionKernel, EscortKernel, kernel_code
 from .layout import stack_positions
 from .looks import looks_kernel
+from .moving import escort_moving, look_counts, pa_reward_moving
 from .rollouts import bicycle_positions, rollout_positions
 
 __all__ = [
     "BLOCK", "CULL_MARGIN", "EXP_REL_ERROR", "KERNEL_CODES", "MI_UCB_CODE", "PRUNE_Z", "SE_CODE", "SI_CODE",
-    "DetectionKernel", "EscortKernel", "bicycle_positions", "kernel_code", "log_avoid_exact_predicted",
+    "DetectionKernel", "EscortKernel", "bicycle_positions", "escort_moving", "look_counts", "pa_reward_moving", "kernel_code", "log_avoid_exact_predicted",
     "log_avoid_exact_terms", "log_avoid_nodes", "log_avoid_terms", "looks_kernel", "pa_reward", "pa_reward_full",
     "rollout_positions", "stack_positions", "visit_counts", "visit_counts_t",
 ]
