@@ -156,16 +156,22 @@ class Backend:
         raise NotImplementedError
 
     def look_counts(self, P: np.ndarray, track: motion.Track, sensing_range: float) -> np.ndarray:
-        """Planned looks (K, T, N) of positions P (K, T, 2) against the moving means."""
+        """Planned looks of positions P (K, T, 2) against the moving means, in this
+        backend's layout (numpy (K, T, N), compiled (N, T, K)); sums of them are what
+        :meth:`moving_base` and :meth:`moving_escort` take as the mates' looks."""
         raise NotImplementedError
 
-    def moving_escort(self, own_P: np.ndarray, mates_counts: np.ndarray, pa_P: np.ndarray, track: motion.Track,
-                      model: EscortModel, terms_cur: np.ndarray,
-                      want_avoid: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """The escorts' prediction on a moving belief: the change of the PA samples' log
-        avoid (K, A) and the end-of-horizon information gain (K,) of the own positions
-        (K, T, 2) on top of the mates' looks (K, T, N); terms_cur (K, A, N): the PA
-        samples' current per-object terms."""
+    def moving_base(self, mates, pa_P: np.ndarray, track: motion.Track, model: EscortModel):
+        """What an escort's own controls cannot change on a moving belief, from the mates'
+        looks (:meth:`look_counts` summed; None: no mates): the PA samples' log avoid under
+        the track (K, A) and under the mates' looks alone (K, A), those looks' information
+        gain (K,), and the state :meth:`moving_escort` takes."""
+        raise NotImplementedError
+
+    def moving_escort(self, own_P: np.ndarray, mates, pa_P: np.ndarray, track: motion.Track, model: EscortModel,
+                      state, want_avoid: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """What the own positions (K, T, 2) add to the mates' looks: the change against
+        :meth:`moving_base` of the PA samples' log avoid (K, A) and of the information gain (K,)."""
         raise NotImplementedError
 
 
@@ -204,14 +210,24 @@ class NumpyBackend(Backend):
     def look_counts(self, P, track, sensing_range):
         return motion.look_counts(P, track.mean, sensing_range)
 
-    def moving_escort(self, own_P, mates_counts, pa_P, track, model, terms_cur, want_avoid=True):
-        counts = mates_counts + motion.look_counts(own_P, track.mean, model.sensing_range)
-        var = motion.predicted_variance(track, counts, model.noise_std**2)
+    def moving_base(self, mates, pa_P, track, model):
+        if mates is None:
+            mates = np.zeros((pa_P.shape[0], track.horizon, track.mean.shape[1]))
+        cur = motion.moving_avoid_terms(pa_P, track.mean, track.var, model.p_obstacle, model.r_obj)
+        var = motion.predicted_variance(track, mates, model.noise_std**2)
+        base = motion.moving_avoid_terms(pa_P, track.mean, var[:, None], model.p_obstacle, model.r_obj)
         gain = motion.gain_at_end(track, var)
+        return cur.sum(-1), base.sum(-1), gain, (mates, base.sum(-1), gain)
+
+    def moving_escort(self, own_P, mates, pa_P, track, model, state, want_avoid=True):
+        mates, lp_base, gain_base = state
+        counts = mates + motion.look_counts(own_P, track.mean, model.sensing_range)
+        var = motion.predicted_variance(track, counts, model.noise_std**2)
+        gain = motion.gain_at_end(track, var) - gain_base
         if not want_avoid:
             return np.zeros(pa_P.shape[:2]), gain
         lp = motion.moving_avoid_terms(pa_P, track.mean, var[:, None], model.p_obstacle, model.r_obj).sum(-1)
-        return lp - terms_cur.sum(-1), gain
+        return lp - lp_base, gain
 
 
 class NumbaBackend(Backend):
@@ -254,11 +270,19 @@ class NumbaBackend(Backend):
         return lambda P: kernels.pa_reward_moving(P, track, goal, p_obstacle, r_obj, r_goal)
 
     def look_counts(self, P, track, sensing_range):
-        return kernels.look_counts(P, track.mean, sensing_range)
+        return kernels.look_counts_moving(P, track.mean, sensing_range)
 
-    def moving_escort(self, own_P, mates_counts, pa_P, track, model, terms_cur, want_avoid=True):
-        return kernels.escort_moving(own_P, mates_counts, pa_P, track, model.noise_std**2, model.sensing_range,
-                                     model.p_obstacle, model.r_obj, terms_cur, want_avoid)
+    def moving_base(self, mates, pa_P, track, model):
+        if mates is None:
+            mates = np.zeros((track.mean.shape[1], track.horizon, pa_P.shape[0]))
+        cur, base, gain = kernels.moving_base(mates, pa_P, track, model.noise_std**2, model.p_obstacle, model.r_obj)
+        return cur.sum(1).T, base.sum(1).T, gain.sum(0), (mates, base, gain)
+
+    def moving_escort(self, own_P, mates, pa_P, track, model, state, want_avoid=True):
+        mates, base, gain = state
+        d_lp, d_gain = kernels.escort_moving(own_P, mates, pa_P, track, model.noise_std**2, model.sensing_range,
+                                             model.p_obstacle, model.r_obj, base, gain, want_avoid)
+        return d_lp.T, d_gain
 
     def avoid(self, pa_P, belief, model):
         if model.estimator == "closed":  # (the fused kernel is the closed form's compiled path)

@@ -44,6 +44,13 @@ class Belief:
         """Whether this is a motion-aware belief (velocities and the 2 x 2 C per object)."""
         return self.velocity is not None
 
+    @property
+    def kinematics(self) -> tuple[np.ndarray, np.ndarray]:
+        """(velocity (N, 2), C (N, 3)) of a motion-aware belief; a ValueError for a static one."""
+        if self.velocity is None or self.C is None:
+            raise ValueError("a static belief has no velocities (belief.motion = 'cv' makes one)")
+        return self.velocity, self.C
+
     @classmethod
     def moving_prior(cls, prior: Belief, velocity_variance: float) -> Belief:
         """The motion-aware belief of a static prior: the same position mean and variance,
@@ -59,8 +66,9 @@ class Belief:
             return self
         from .motion import predict_C
 
-        C = predict_C(self.C, dt, q)
-        return Belief(mean=self.mean + dt * self.velocity, info=1.0 / C[:, 0], velocity=self.velocity, C=C)
+        velocity, C = self.kinematics
+        C = predict_C(C, dt, q)
+        return Belief(mean=self.mean + dt * velocity, info=1.0 / C[:, 0], velocity=velocity, C=C)
 
     @classmethod
     def full(cls, mean: np.ndarray, cov: np.ndarray) -> Belief:
@@ -114,12 +122,13 @@ class Belief:
         mean with noise variance sigma^2 / n."""
         from .motion import update_C
 
+        velocity, C = self.kinematics
         hit = count > 0
         r = np.where(hit, noise_var / np.maximum(count, 1.0), np.inf)
-        C, gain = update_C(self.C, r)
+        C, gain = update_C(C, r)
         e = np.where(hit[:, None], ysum / np.maximum(count, 1.0)[:, None] - self.mean, 0.0)
         mean = self.mean + gain[:, :1] * e
-        velocity = self.velocity + gain[:, 1:] * e
+        velocity = velocity + gain[:, 1:] * e
         return Belief(mean=mean, info=1.0 / C[:, 0], velocity=velocity, C=C)
 
     def _update_full(self, count: np.ndarray, ysum: np.ndarray, w: float) -> Belief:

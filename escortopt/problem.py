@@ -156,8 +156,7 @@ class PlanningContext:
     def track(self, belief: Belief) -> motion.Track:
         """A motion-aware belief's prediction over the horizon (SPEC 8)."""
         cfg = self.config
-        return motion.track(belief.mean, belief.velocity, belief.C, cfg.planner.horizon, cfg.dynamics.dt,
-                            cfg.objects.q)
+        return motion.track(belief.mean, *belief.kinematics, cfg.planner.horizon, cfg.dynamics.dt, cfg.objects.q)
 
     def _pa_score(self, problem: RobotProblem) -> Callable[[np.ndarray], np.ndarray]:
         """The PA's reward f(U (K, T, nu)) -> (K,), on the estimator and backend chosen (a
@@ -198,11 +197,12 @@ class PlanningContext:
         """The escort reward on a motion-aware belief (SPEC 8)."""
         cfg, planner = self.config, self.config.planner
         tr = self.track(problem.belief)
-        counts = np.zeros((K, planner.horizon, tr.mean.shape[1]))
+        counts = None
         for e in problem.mates:
-            counts += self.backend.look_counts(self.positions(e, others_U[e]), tr, cfg.sensor.range)
+            looks = self.backend.look_counts(self.positions(e, others_U[e]), tr, cfg.sensor.range)
+            counts = looks if counts is None else counts + looks
         if problem.principals:
-            pa_P = np.stack([np.asarray(self.positions(p, others_U[p])) for p in problem.principals], 1)
+            pa_P = kernels.stack_positions([self.positions(p, others_U[p]) for p in problem.principals])
         else:
             pa_P = np.zeros((K, 0, planner.horizon, 2))
         model = EscortModel.from_config(cfg, (len(problem.mates) + 1) * planner.horizon)

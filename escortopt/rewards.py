@@ -211,10 +211,11 @@ class MovingEscortScorer:
     compare the PA samples' time-indexed closed-form avoid under it with the track's, and
     MI-UCB is the log-det gain at the horizon's end.
 
-    track: the belief's :class:`escortopt.motion.Track`; pa_P (K, A, T, 2); mates_counts
-    (K, T, N): the mates' planned looks (:meth:`escortopt.backend.Backend.look_counts`)."""
+    track: the belief's :class:`escortopt.motion.Track`; pa_P (K, A, T, 2); mates_counts:
+    the mates' planned looks summed (:meth:`escortopt.backend.Backend.look_counts`, in that
+    backend's layout), or None without mates."""
 
-    def __init__(self, method: str, track: motion.Track, pa_P: np.ndarray, mates_counts: np.ndarray,
+    def __init__(self, method: str, track: motion.Track, pa_P: np.ndarray, mates_counts: np.ndarray | None,
                  model: EscortModel, backend: str | Backend = "numpy"):
         satisfaction = escort_method(method).satisfaction
         self.term = satisfaction_term(method) if satisfaction else None
@@ -222,14 +223,14 @@ class MovingEscortScorer:
             information_reward(method)  # a ValueError for a method with no information reward
         self.method, self.track, self.model, self.backend = method, track, model, get_backend(backend)
         self.pa_P, self.mates_counts = pa_P, mates_counts
-        self.terms_cur = motion.moving_avoid_terms(pa_P, track.mean, track.var, model.p_obstacle, model.r_obj)
-        self.lp_cur = self.terms_cur.sum(-1)  # (K, A)
+        self.lp_cur, self.lp_base, self.gain_base, self.state = self.backend.moving_base(mates_counts, pa_P, track,
+                                                                                         model)
         if self.term is not None:
             self.term_cur = self.term(self.lp_cur)
 
     def __call__(self, own_P: np.ndarray) -> np.ndarray:
-        d_lp, gain = self.backend.moving_escort(own_P, self.mates_counts, self.pa_P, self.track, self.model,
-                                                self.terms_cur, self.term is not None)
+        d_lp, d_gain = self.backend.moving_escort(own_P, self.mates_counts, self.pa_P, self.track, self.model,
+                                                  self.state, self.term is not None)
         if self.term is None:
-            return gain
-        return (self.term(self.lp_cur + d_lp) - self.term_cur).sum(-1)
+            return self.gain_base + d_gain
+        return (self.term(self.lp_base + d_lp) - self.term_cur).sum(-1)

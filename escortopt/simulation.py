@@ -285,8 +285,9 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, truth: ObjectMo
             result.true_positions.append(objects.copy())
             result.true_velocity.append(truth.velocity.copy())
         if belief.moving:
-            result.belief_velocity.append(belief.velocity.copy())
-            result.belief_C.append(belief.C.copy())
+            velocity, C = belief.kinematics
+            result.belief_velocity.append(velocity.copy())
+            result.belief_C.append(C.copy())
 
         if truth.moving:  # the objects' segments of this step (pursuers head for the active PAs)
             targets = np.array([states[r][:2] for j, r in enumerate(pas) if status[j] == "active"]).reshape(-1, 2)

@@ -100,6 +100,62 @@ def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_obj
     return PlanningContext(cfg, team, tuple(states), belief, (True,) * len(team))
 
 
+def moving_context(ctx: PlanningContext, v_obj: float = 1.0) -> PlanningContext:
+    """The same problem in a moving world (issue 19): 'cv' objects at up to ``v_obj`` m/s and
+    the motion-aware belief of the same prior, updated with the same measurements."""
+    from escortopt.belief import Belief
+    from escortopt.motion import velocity_prior_variance
+
+    cfg = ctx.config
+    cfg = cfg.replace(objects=replace(cfg.objects, motion="cv", v_obj=v_obj))
+    objects, prior = environment(cfg)
+    meas = measure(np.array([ctx.states[r][:2] for r in ctx.team.escorts]), objects, cfg.sensor.range,
+                   cfg.sensor.noise_std, np.random.default_rng(1))
+    belief = Belief.moving_prior(prior, velocity_prior_variance(v_obj)).update(meas, cfg.sensor.noise_std)
+    return replace(ctx, config=cfg, belief=belief)
+
+
+def interleaved(fns, repeats: int, warmup: int = 2) -> list[list[float]]:
+    """Wall times of each function, timed in turn (A, B, A, B, ...) so that the machine's
+    drift falls on every row alike."""
+    for _ in range(warmup):
+        for fn in fns:
+            fn()
+    out: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for j, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            out[j].append(time.perf_counter() - t0)
+    return out
+
+
+def ratio_spread(a: list[float], b: list[float]) -> tuple[float, float, float]:
+    """The median and interquartile range of the per-pair ratios a_i / b_i."""
+    r = np.array(a) / np.array(b)
+    return float(np.median(r)), float(np.quantile(r, 0.25)), float(np.quantile(r, 0.75))
+
+
+def moving_step_rows(ctx: PlanningContext, repeats: int) -> list[dict]:
+    """The Dec-CEM step with moving objects (cv, v_obj 1, the motion-aware belief) beside
+    the static step, interleaved; the ratio per pair with its spread."""
+    from solvers import DecentralisedTeam
+
+    planners = []
+    for c in (ctx, moving_context(ctx)):
+        planner = DecentralisedTeam("cem")
+        planner.reset(c.team, c.config, np.random.SeedSequence(0))
+        planners.append((planner, c))
+    static, moving = interleaved([lambda p=p, c=c: p.plan(c) for p, c in planners], repeats)
+    med, lo, hi = ratio_spread(moving, static)
+    rows = [_row("dec_cem_step_static_paired", "ms", "the Dec-CEM step, timed in turn with the next row",
+                 [1e3 * v for v in static]),
+            _row("dec_cem_step_moving", "ms", "the same step with moving objects (objects.motion = 'cv', v_obj = 1 "
+                 "m/s, the motion-aware belief)", [1e3 * v for v in moving])]
+    rows[-1].update(ratio_vs_step=med, ratio_q25=lo, ratio_q75=hi)
+    return rows
+
+
 def _summary(name: str, seconds: list[float], unit_scale: float, unit: str) -> dict:
     vals = [s * unit_scale for s in seconds]
     return {"figure": name, "unit": unit, "median": statistics.median(vals), "min": min(vals),
@@ -386,6 +442,7 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     results["figures"].append(_row("dec_cem_step_detection", "ms", "the same step with the detection-aware "
                                    "prediction (planner.prediction = 'detection')", [1e3 * v for v in detect]))
     results["figures"][-1]["ratio_vs_step"] = statistics.median(detect) / statistics.median(fast)
+    results["figures"] += moving_step_rows(ctx, repeats)  # issue 19
     bike = step_seconds(bench_context(pa=Robot(model="bicycle")), repeats)
     for name in SAMPLERS:
         own = step_seconds(ctx, repeats, name)

@@ -38,7 +38,7 @@ from .files import check_output_dir, check_output_file, run_lock, write_outputs
 from .runner import add_engine_args
 
 STUDIES = ("fig3", "fig4", "estimators", "solvers", "pa_failures", "collisions", "comms", "vehicles", "samplers",
-           "search", "calibrate")
+           "search", "moving", "calibrate")
 """The studies, one line each: ``escortopt study <name>`` runs the module
 ``studies/<name>.py`` (its ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)``;
 see docs/adding-a-study.md)."""

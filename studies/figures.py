@@ -319,3 +319,57 @@ def draw_search(summary: list[dict[str, Any]], path) -> Path:
     fig.suptitle("Escorts that search: detection-aware prediction and negative information")
     fig.tight_layout()
     return _save(fig, path)
+
+
+MOVING_STYLE = {"mi-ucb": ("MI-UCB", "tab:purple"), "si": ("SI", "tab:orange"), "se": ("SE", "tab:blue"),
+                "se-detection": ("SE detection-aware", "tab:cyan")}
+
+
+def draw_moving(summary: list[dict[str, Any]], path) -> Path:
+    """Failure rate (95% CI) against the objects' speed, one panel per team size: each
+    method with the motion-aware belief (solid) and the static one (dashed), blind in grey;
+    the pursuer cells (2 pursuers at 1 m/s) as open markers at the right."""
+    sizes = sorted({r["escorts"] for r in summary if r["escorts"] > 0})
+    fig = Figure(figsize=(4.6 * max(len(sizes), 1), 4.4))
+    axes = np.atleast_1d(fig.subplots(1, max(len(sizes), 1), sharey=True))
+    speeds = sorted({r["speed"] for r in summary})
+    x_pursuit = (max(speeds) if speeds else 1.0) + 0.35
+
+    def line(ax, rows, color, ls, label, dx):
+        rows = sorted(rows, key=lambda r: r["speed"])
+        if not rows:
+            return
+        x = np.array([r["speed"] for r in rows]) + dx
+        y = np.array([r["failure_rate"] for r in rows])
+        err = [y - [r["failure_lo"] for r in rows], [r["failure_hi"] for r in rows] - y]
+        ax.errorbar(x, y, yerr=err, color=color, ls=ls, marker="o", ms=4, capsize=2, lw=1.2, label=label)
+
+    for ax, b in zip(axes, sizes, strict=False):
+        plain = [r for r in summary if r["pursuers"] == 0]
+        chased = [r for r in summary if r["pursuers"] > 0]
+        line(ax, [r for r in plain if r["method"] == "blind"], "grey", ":", "blind", 0.0)
+        for j, (method, (name, color)) in enumerate(MOVING_STYLE.items()):
+            for belief, ls in (("cv", "-"), ("static", "--")):
+                rows = [r for r in plain if r["escorts"] == b and r["method"] == method
+                        and (r["belief"] == belief or (r["speed"] == 0 and belief == "static"))]
+                line(ax, rows, color, ls, f"{name}, {belief} belief", 0.012 * (j - 1.5))
+        for k, r in enumerate(sorted([r for r in chased if r["escorts"] in (0, b)],
+                                     key=lambda r: (r["method"], r["belief"]))):
+            color = "grey" if r["method"] == "blind" else MOVING_STYLE[r["method"]][1]
+            y = r["failure_rate"]
+            ax.errorbar(x_pursuit + 0.03 * k, y, yerr=[[y - r["failure_lo"]], [r["failure_hi"] - y]], color=color,
+                        marker="s" if r["belief"] == "cv" else "D", mfc="white", ms=5, capsize=2, lw=1)
+        ticks = [*speeds, x_pursuit]
+        ax.set_xticks(ticks)
+        ax.set_xticklabels([f"{s:g}" for s in speeds] + ["2 pursuers\n(1 m/s)"], fontsize=8)
+        n = sorted({r["envs"] for r in summary if r["escorts"] == b})
+        ax.set_title(f"{b} escort{'s' if b > 1 else ''} ({'/'.join(map(str, n))} environments)")
+        ax.set_xlabel("object speed cap v_obj [m/s]")
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("PA failure rate (95% CI)")
+    if len(sizes):
+        axes[0].legend(fontsize=7, loc="upper left")
+    fig.suptitle("Moving objects: motion-aware (solid) and static (dashed) beliefs; pursuers: open squares / diamonds")
+    fig.tight_layout()
+    return _save(fig, path)

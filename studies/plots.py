@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import EllipseCollection
+from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.colors import LinearSegmentedColormap, PowerNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
@@ -166,6 +166,30 @@ def _draw_objects(ax, objs: np.ndarray, rc: float, view) -> None:
     ax.plot(objs[:, 0], objs[:, 1], "x", color="black", ms=5, mew=1.2, zorder=3)
 
 
+def object_positions(episode: dict, step: int) -> np.ndarray:
+    """The true objects (N, 2) at frame ``step``: where they stand, or in a moving world
+    (``record.true_positions``) where they are then (the last recorded step for the final frame)."""
+    rec = episode["record"]
+    moving = rec.get("true_positions")
+    if moving:
+        return np.asarray(moving[min(step, len(moving) - 1)], dtype=float).reshape(-1, 2)
+    return np.asarray(rec["true_objects"], dtype=float).reshape(-1, 2)
+
+
+def _draw_tracks(ax, episode: dict, step: int) -> None:
+    """In a moving world, each object's true track up to ``step`` (thin black) and its
+    believed mean's (thin red, dashed)."""
+    rec = episode["record"]
+    if not rec.get("true_positions"):
+        return
+    j = min(step, len(rec["true_positions"]) - 1) + 1
+    for key, style in (("true_positions", dict(color="black", lw=0.7, alpha=0.6)),
+                       ("belief_mean", dict(color="firebrick", lw=0.7, ls="--", alpha=0.8))):
+        tracks = np.asarray(rec[key][:j], dtype=float)  # (j, N, 2)
+        if tracks.size:
+            ax.add_collection(LineCollection(list(np.transpose(tracks, (1, 0, 2))), zorder=3, **style), autolim=False)
+
+
 def draw_panel(ax, episode: dict, step: int, *, extent=None, grid: int = 200, title: str | None = None,
                gamma: float = 0.5):
     """Draw one Fig. 4 panel of frame ``step`` on ``ax``.
@@ -188,8 +212,8 @@ def draw_panel(ax, episode: dict, step: int, *, extent=None, grid: int = 200, ti
     for g in goals(episode):
         ax.add_patch(Circle(g, p["task"]["goal_radius"], fill=False, ec="darkgreen", lw=1.2, ls="--", zorder=2))
     view = tuple(extent) if extent else (0.0, size, 0.0, size)
-    _draw_objects(ax, np.asarray(episode["record"]["true_objects"], dtype=float).reshape(-1, 2),
-                  float(p["task"]["collision_radius"]), view)
+    _draw_objects(ax, object_positions(episode, step), float(p["task"]["collision_radius"]), view)
+    _draw_tracks(ax, episode, step)
     hist = pose_history(episode, step)
     tri = 0.03 * size
     for r, role in enumerate(episode["roles"]):

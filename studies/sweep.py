@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from escortopt.motion import episode_metrics
 from escortopt.params import Config, ConfigError
 from escortopt.problem import Team
 from escortopt.provenance import versions
@@ -191,6 +192,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
                   "solver_failures": ep["solver_failures"],
                   **_pa_speeds(result),
                   "plan_time_median_s": float(np.median(med)) if med else None,
+                  **episode_metrics(result),  # a moving world's tracking figures ({} in a static one)
                   "wall_time_s": time.perf_counter() - t0}
         if spec.get("keep_episode"):
             record["episode"] = ep

@@ -13,6 +13,7 @@ from escortopt.belief import Belief
 from escortopt.params import Cem, Config, ConfigError, Objects, Planner, Solvers
 from escortopt.rewards import EscortModel, MovingEscortScorer
 from escortopt.sensor import Measurements
+from escortopt.simulation import _path
 
 
 def _filterpy(C0, mean, vel, dt, q, r):
@@ -93,12 +94,13 @@ def test_smoother_matches_filterpy_rts(seed):
 
 
 def motion_compiled_smooth(C0, counts, dt, q, r):
-    from escortopt.kernels.moving import _smooth
+    from escortopt.kernels.avoid import _smooth_lanes
 
     T = len(counts)
-    out = np.zeros(T)
-    _smooth(C0[0], C0[1], C0[2], counts.astype(float), dt, q, r, np.zeros((T, 3)), np.zeros((T, 3)), out)
-    return out
+    s = np.zeros((T, 1))
+    _smooth_lanes(counts.astype(float)[:, None], 1, np.asarray(C0, float), dt, q, r, np.zeros((3, T, 1)),
+                  np.zeros((3, T, 1)), s)
+    return s[:, 0]
 
 
 def test_smoother_static_limit_is_the_papers():
@@ -111,7 +113,7 @@ def test_smoother_static_limit_is_the_papers():
     np.testing.assert_allclose(s, np.repeat(expect[:, None], 8, 1), rtol=1e-9)
 
 
-def _problem(seed, K=7, A=2, T=9, N=6):
+def _problem(seed, K=150, A=2, T=9, N=6):
     rng = np.random.default_rng(seed)
     C = np.stack([rng.uniform(1, 25, N), rng.uniform(-0.5, 0.5, N), rng.uniform(0.05, 1, N)], 1)
     tr = motion.track(rng.uniform(0, 30, (N, 2)), rng.normal(0, 1, (N, 2)), C, T, 1.0, 0.02)
@@ -122,16 +124,22 @@ def _problem(seed, K=7, A=2, T=9, N=6):
 
 
 @pytest.mark.parametrize("method", ["si", "se", "mi-ucb"])
-def test_numpy_equals_compiled(method):
-    """The PA's reward, the looks and every escort reward on a moving belief: numpy = compiled to 1e-9."""
+@pytest.mark.parametrize("with_mates", [True, False])
+def test_numpy_equals_compiled(method, with_mates):
+    """The PA's reward, the looks and every escort reward on a moving belief: numpy = compiled
+    to 1e-9 (150 samples: several of the compiled blocks)."""
     tr, own, pa, mates = _problem(3)
     P = pa[:, 0]
     np.testing.assert_allclose(kernels.pa_reward_moving(P, tr, (25, 15), 0.95, 3, 10),
                                motion.pa_reward_moving(P, tr, (25, 15), 0.95, 3, 10), rtol=1e-9)
-    np.testing.assert_array_equal(kernels.look_counts(own, tr.mean, 10), motion.look_counts(own, tr.mean, 10))
+    np.testing.assert_array_equal(kernels.look_counts_moving(own, tr.mean, 10).transpose(2, 1, 0),
+                                  motion.look_counts(own, tr.mean, 10))
     model = EscortModel(10.0, 1.0, 0.95, 3.0)
-    a = MovingEscortScorer(method, tr, pa, mates, model, "numpy")(own)
-    b = MovingEscortScorer(method, tr, pa, mates, model, "numba")(own)
+    if method == "mi-ucb":
+        pa = pa[:, :0]
+    a = MovingEscortScorer(method, tr, pa, mates if with_mates else None, model, "numpy")(own)
+    b = MovingEscortScorer(method, tr, pa, mates.transpose(2, 1, 0).copy() if with_mates else None, model,
+                           "numba")(own)
     np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12)
     assert np.abs(a).max() > 0  # the looks changed something
 
@@ -166,7 +174,7 @@ def test_moving_clearance_against_dense_sampling():
         u = rng.uniform(-0.5, 0.5, 1)
         before = state[:2] + rng.uniform(-4, 4, (8, 2))
         after = before + rng.uniform(-1.5, 1.5, (8, 2))
-        path = lambda s: np.array([model.step(state, u, float(t))[:2] if t > 0 else state[:2] for t in s])  # noqa: E731
+        path = _path(model, state, u)
         d = motion.moving_clearance(path, before, after, 1.0, threshold=3.0)
         s = np.linspace(0, 1, 20_001)
         x = path(s)
@@ -179,7 +187,7 @@ def test_moving_clearance_against_dense_sampling():
     # static objects: the moving check agrees with the exact arc clearance
     objs = rng.uniform(0, 10, (5, 2))
     state, u = np.array([1.0, 2.0, 0.3]), np.array([0.2])
-    path = lambda s: np.array([model.step(state, u, float(t))[:2] if t > 0 else state[:2] for t in s])  # noqa: E731
+    path = _path(model, state, u)
     exact = model.clearance(state, u, 1.0, objs)
     d = motion.moving_clearance(path, objs, objs, 1.0, threshold=100.0)
     np.testing.assert_allclose(d, exact, atol=1e-8)

@@ -76,13 +76,13 @@ changes; ``tests/test_caches.py`` enforces the rule):
 
 * :mod:`.rollouts` -- the unicycle's and the bicycle's rollouts;
 * :mod:`.avoid` -- avoid terms (the PA's reward: closed form, full covariance, exact),
-  visit counts, and the (sample, object) pairs an escort plan changes;
+  visit counts, and the (sample, object) pairs an escort plan changes; with moving objects
+  (SPEC 8) the PA's time-indexed reward, the looks against the moving means and the escorts'
+  forward-backward prediction run over the lanes of a block that look;
 * :mod:`.looks` -- the detection-aware prediction's corridor terms;
 * :mod:`.escort` -- the escort rewards (:class:`EscortKernel`, :class:`DetectionKernel`)
   and the methods' reductions; a call composes the compiled steps of the others from
   Python (a few dispatches);
-* :mod:`.moving` -- moving objects (SPEC 8): the PA's reward on a moving belief, the looks
-  against the moving means and the escorts' forward-backward prediction;
 * :mod:`.layout` -- the coordinate planes (plain numpy).
 
 This package re-exports every public name, so ``from escortopt.kernels import X`` and
@@ -94,24 +94,50 @@ from .avoid import (
     CULL_MARGIN,
     EXP_REL_ERROR,
     PRUNE_Z,
+    escort_moving,
     log_avoid_exact_predicted,
     log_avoid_exact_terms,
     log_avoid_nodes,
     log_avoid_terms,
+    look_counts_moving,
+    moving_base,
     pa_reward,
     pa_reward_full,
+    pa_reward_moving,
     visit_counts,
     visit_counts_t,
 )
 from .escort import KERNEL_CODES, MI_UCB_CODE, SE_CODE, SI_CODE, DetectionKernel, EscortKernel, kernel_code
 from .layout import stack_positions
 from .looks import looks_kernel
-from .moving import escort_moving, look_counts, pa_reward_moving
 from .rollouts import bicycle_positions, rollout_positions
 
 __all__ = [
-    "BLOCK", "CULL_MARGIN", "EXP_REL_ERROR", "KERNEL_CODES", "MI_UCB_CODE", "PRUNE_Z", "SE_CODE", "SI_CODE",
-    "DetectionKernel", "EscortKernel", "bicycle_positions", "escort_moving", "look_counts", "pa_reward_moving", "kernel_code", "log_avoid_exact_predicted",
-    "log_avoid_exact_terms", "log_avoid_nodes", "log_avoid_terms", "looks_kernel", "pa_reward", "pa_reward_full",
-    "rollout_positions", "stack_positions", "visit_counts", "visit_counts_t",
+    "BLOCK",
+    "CULL_MARGIN",
+    "EXP_REL_ERROR",
+    "KERNEL_CODES",
+    "MI_UCB_CODE",
+    "PRUNE_Z",
+    "SE_CODE",
+    "SI_CODE",
+    "DetectionKernel",
+    "EscortKernel",
+    "bicycle_positions",
+    "escort_moving",
+    "kernel_code",
+    "log_avoid_exact_predicted",
+    "log_avoid_exact_terms",
+    "log_avoid_nodes",
+    "log_avoid_terms",
+    "look_counts_moving",
+    "looks_kernel",
+    "moving_base",
+    "pa_reward",
+    "pa_reward_full",
+    "pa_reward_moving",
+    "rollout_positions",
+    "stack_positions",
+    "visit_counts",
+    "visit_counts_t",
 ]

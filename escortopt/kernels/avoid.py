@@ -675,3 +675,345 @@ def _base_terms(pa, mean, info, info_base, terms_cur, model):
         for m in range(pi.shape[0]):
             out[a, pi[m], pk[m]] = new[m]
     return out
+
+
+# --- moving objects (SPEC 8) ------------------------------------------------------------------
+# The PA's reward on a moving belief, and the escorts' forward-backward prediction fused with
+# the avoid terms it changes (the numpy reference: escortopt.motion).  The same vectorisable
+# exp, products and pruning as the static terms; the smoother runs over the (sample) lanes of
+# a block that look at an object, gathered into contiguous scratch.
+
+@njit(fastmath=_SIMD, cache=True)
+def _mul_factors_at(xt, yt, mx, my, amp, inv, prod):
+    """prod[j] *= 1 - amp exp(-d_j^2 inv), d_j the distance of (xt[j], yt[j]) to (mx, my);
+    terms past the pruning threshold left out."""
+    for j in range(prod.shape[0]):
+        dx = xt[j] - mx
+        dy = yt[j] - my
+        z = (dx * dx + dy * dy) * inv
+        f = 1.0 - amp * _exp_neg(min(z, PRUNE_Z))
+        prod[j] *= f if z < PRUNE_Z else 1.0
+
+
+@njit(cache=True)
+def _pa_reward_moving(X, Y, mean_t, amp, inv, goal, r_goal, chunk, blocks):
+    T, K = X.shape
+    N = mean_t.shape[1]
+    out = np.zeros(K)
+    for t in range(T):
+        for k in range(K):
+            gx, gy = X[t, k] - goal[0], Y[t, k] - goal[1]
+            out[k] += gx * gx + gy * gy
+    out *= -0.5 / (r_goal * r_goal)
+    for b in range(blocks.shape[0] - 1):
+        k0, k1 = blocks[b], blocks[b + 1]
+        box = _block_box(X, Y, k0, k1)
+        prod, acc = np.ones(k1 - k0), np.zeros(k1 - k0)
+        count = 0
+        for i in range(N):
+            for t in range(T):
+                mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
+                if _box_d2(box, mx, my) * inv[t, i] >= PRUNE_Z:
+                    continue
+                if count >= chunk:
+                    _flush(prod, acc)
+                    count = 0
+                _mul_factors_at(X[t, k0:k1], Y[t, k0:k1], mx, my, amp[t, i], inv[t, i], prod)
+                count += 1
+        _flush(prod, acc)
+        out[k0:k1] += acc
+    return out
+
+
+def _coefficients(var_t, p_obstacle, r_obj):
+    """amp = P_O r^2 / b and inv = 1 / (2 b), b = r^2 + var: (T, N) each."""
+    b = r_obj * r_obj + np.asarray(var_t, dtype=float)
+    return p_obstacle * r_obj * r_obj / b, 0.5 / b
+
+
+def pa_reward_moving(P, tr, goal, p_obstacle, r_obj, r_goal) -> np.ndarray:
+    """:func:`escortopt.motion.pa_reward_moving`, compiled: P (K, T, 2) -> (K,)."""
+    X, Y = _planes(P)
+    amp, inv = _coefficients(tr.var, float(p_obstacle), float(r_obj))
+    return _pa_reward_moving(X, Y, tr.mean, amp, inv, np.asarray(goal, dtype=float), float(r_goal),
+                             _chunk(p_obstacle), _blocks(X.shape[1]))
+
+
+@njit(fastmath=_SIMD, cache=True)
+def _look_counts_moving(X, Y, mean_t, R2):
+    T, K = X.shape
+    N = mean_t.shape[1]
+    out = np.zeros((N, T, K))
+    for i in range(N):
+        for t in range(T):
+            mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
+            xt, yt, row = X[t], Y[t], out[i, t]
+            for k in range(K):
+                dx, dy = xt[k] - mx, yt[k] - my
+                row[k] = 1.0 if dx * dx + dy * dy < R2 else 0.0
+    return out
+
+
+def look_counts_moving(P, mean_t, sensing_range) -> np.ndarray:
+    """Planned looks against the moving means, objects first: P (K, T, 2) -> (N, T, K)
+    (:func:`escortopt.motion.look_counts` is its (K, T, N) numpy twin)."""
+    X, Y = _planes(P)
+    return _look_counts_moving(X, Y, mean_t, float(sensing_range) ** 2)
+
+
+@njit(fastmath=_SIMD, cache=True)
+def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s):
+    """The forward-backward pass of SPEC 8 on m lanes at once: nn (T, >= m) looks per step,
+    c0 (3,) the object's C now; pred, filt (3, T, >= m) scratch (each entry of C a plane);
+    s (T, >= m) the smoothed position variance.
+
+    Before the lanes' first look every lane has the track's C, so the forward pass starts
+    there and the backward gains before it are computed once for all lanes; after a lane's
+    last look its smoothed C is its filtered one (the backward step then changes nothing,
+    exactly), so the backward pass starts at the block's last look."""
+    T = nn.shape[0]
+    P0, P1, P2, F0, F1, F2 = pred[0], pred[1], pred[2], filt[0], filt[1], filt[2]
+    qa, qb, qc = q * dt * dt * dt / 3.0, q * dt * dt / 2.0, q * dt
+    first, last = T, -1
+    for t in range(T):
+        for c in range(m):
+            if nn[t, c] > 0:
+                first = min(first, t)
+                last = max(last, t)
+    # the shared prefix: the track's C, predicted without looks
+    pp, pv, vv = c0[0], c0[1], c0[2]
+    for t in range(first):
+        pp, pv, vv = pp + 2.0 * dt * pv + dt * dt * vv + qa, pv + dt * vv + qb, vv + qc
+        for c in range(m):
+            P0[t, c], P1[t, c], P2[t, c] = pp, pv, vv
+            F0[t, c], F1[t, c], F2[t, c] = pp, pv, vv
+    for t in range(first, T):
+        for c in range(m):
+            if t > 0:
+                fp, fv, fw = F0[t - 1, c], F1[t - 1, c], F2[t - 1, c]
+            else:
+                fp, fv, fw = c0[0], c0[1], c0[2]
+            pp = fp + 2.0 * dt * fv + dt * dt * fw + qa
+            pv = fv + dt * fw + qb
+            vv = fw + qc
+            P0[t, c], P1[t, c], P2[t, c] = pp, pv, vv
+            n = nn[t, c]
+            # the gain pp / (pp + noise_var / n), written for n = 0 too (gain 0)
+            w = n / (n * pp + noise_var)
+            kp, kv = w * pp, w * pv
+            F0[t, c] = pp - kp * pp
+            F1[t, c] = pv - kp * pv
+            F2[t, c] = vv - kv * pv
+    for t in range(T):
+        for c in range(m):
+            s[t, c] = F0[t, c]
+    if last < 1:
+        return
+    sp, sv, sw = F0[last, :m].copy(), F1[last, :m].copy(), F2[last, :m].copy()
+    for t in range(last - 1, -1, -1):
+        if t >= first:
+            for c in range(m):
+                fpp, fpv, fvv = F0[t, c], F1[t, c], F2[t, c]
+                ppp, ppv, pvv = P0[t + 1, c], P1[t + 1, c], P2[t + 1, c]
+                idet = 1.0 / (ppp * pvv - ppv * ppv)
+                a00, a01, a10, a11 = fpp + dt * fpv, fpv, fpv + dt * fvv, fvv
+                g00 = (a00 * pvv - a01 * ppv) * idet
+                g01 = (a01 * ppp - a00 * ppv) * idet
+                g10 = (a10 * pvv - a11 * ppv) * idet
+                g11 = (a11 * ppp - a10 * ppv) * idet
+                d00, d01, d11 = sp[c] - ppp, sv[c] - ppv, sw[c] - pvv
+                h00, h01 = g00 * d00 + g01 * d01, g00 * d01 + g01 * d11
+                h10, h11 = g10 * d00 + g11 * d01, g10 * d01 + g11 * d11
+                sp[c] = fpp + h00 * g00 + h01 * g01
+                sv[c] = fpv + h00 * g10 + h01 * g11
+                sw[c] = fvv + h10 * g10 + h11 * g11
+                s[t, c] = sp[c]
+        else:  # before the first look the gain is the same for every lane
+            fpp, fpv, fvv = F0[t, 0], F1[t, 0], F2[t, 0]
+            ppp, ppv, pvv = P0[t + 1, 0], P1[t + 1, 0], P2[t + 1, 0]
+            idet = 1.0 / (ppp * pvv - ppv * ppv)
+            a00, a01, a10, a11 = fpp + dt * fpv, fpv, fpv + dt * fvv, fvv
+            g00 = (a00 * pvv - a01 * ppv) * idet
+            g01 = (a01 * ppp - a00 * ppv) * idet
+            g10 = (a10 * pvv - a11 * ppv) * idet
+            g11 = (a11 * ppp - a10 * ppv) * idet
+            for c in range(m):
+                d00, d01, d11 = sp[c] - ppp, sv[c] - ppv, sw[c] - pvv
+                h00, h01 = g00 * d00 + g01 * d01, g00 * d01 + g01 * d11
+                h10, h11 = g10 * d00 + g11 * d01, g10 * d01 + g11 * d11
+                sp[c] = fpp + h00 * g00 + h01 * g01
+                sv[c] = fpv + h00 * g10 + h01 * g11
+                sw[c] = fvv + h10 * g10 + h11 * g11
+                s[t, c] = sp[c]
+
+
+@njit(fastmath=_SIMD, cache=True)
+def _lane_factors(px, py, m, mx, my, amp, inv, prod):
+    """prod[c] *= 1 - amp[c] exp(-d_c^2 inv[c]) for the m lanes (terms past the pruning
+    threshold left out)."""
+    for c in range(m):
+        dx = px[c] - mx
+        dy = py[c] - my
+        z = (dx * dx + dy * dy) * inv[c]
+        f = 1.0 - amp[c] * _exp_neg(min(z, PRUNE_Z))
+        prod[c] *= f if z < PRUNE_Z else 1.0
+
+
+@njit(fastmath=_SIMD, cache=True)
+def _lane_coefficients(s, m, p_obstacle, r2, amp, inv):
+    """amp = P_O r^2 / b and inv = 1 / (2 b), b = r^2 + s, for the m lanes of s (T, >= m)
+    (a loop of its own: the divisions vectorise there, not beside the exp)."""
+    for t in range(s.shape[0]):
+        for c in range(m):
+            b = r2 + s[t, c]
+            amp[t, c] = p_obstacle * r2 / b
+            inv[t, c] = 0.5 / b
+
+
+@njit(cache=True)
+def _lane_terms(PX, PY, a, sel, m, k0, mean_t, i, amp, inv, chunk, gx, gy, prod, acc):
+    """acc[:m] = object i's log avoid of PA a's samples k0 + sel[c] with the lanes'
+    coefficients amp, inv (T, >= m) (:func:`_lane_coefficients`); gx, gy, prod scratch."""
+    T = amp.shape[0]
+    for c in range(m):
+        prod[c], acc[c] = 1.0, 0.0
+    count = 0
+    for t in range(T):
+        for c in range(m):
+            gx[c], gy[c] = PX[a, t, k0 + sel[c]], PY[a, t, k0 + sel[c]]
+        if count >= chunk:
+            for c in range(m):
+                acc[c] += math.log(prod[c])
+                prod[c] = 1.0
+            count = 0
+        _lane_factors(gx, gy, m, mean_t[t, i, 0], mean_t[t, i, 1], amp[t], inv[t], prod)
+        count += 1
+    for c in range(m):
+        acc[c] += math.log(prod[c])
+
+
+@njit(fastmath=_SIMD, cache=True)
+def _looked(OX, OY, mates, mean_t, i, k0, n, R2, own, hit):
+    """hit[j] > 0 where sample k0 + j looks at object i: its own poses (own) or its mates'."""
+    for j in range(n):
+        hit[j] = 0.0
+    for t in range(OX.shape[0] if own else mates.shape[1]):
+        if own:
+            mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
+            xt, yt = OX[t, k0:k0 + n], OY[t, k0:k0 + n]
+            for j in range(n):
+                dx, dy = xt[j] - mx, yt[j] - my
+                hit[j] += 1.0 if dx * dx + dy * dy < R2 else 0.0
+        else:
+            row = mates[i, t, k0:k0 + n]
+            for j in range(n):
+                hit[j] += row[j]
+
+
+@njit(cache=True)
+def _moving_pass(OX, OY, mates, PX, PY, mean_t, var_t, C, dt, q, noise_var, R2, p_obstacle, r_obj, base,
+                 base_gain, want_avoid, chunk, blocks, own):
+    """The escorts' prediction on a moving belief for every (sample, object) pair that looks:
+    own (True) -- the pairs the own poses OX, OY (T, K) look at, on top of the mates' looks
+    mates (N, T, K), as the change (A, K), (K,) against base (A, N, K) and base_gain (N, K);
+    own False -- the pairs the mates look at alone, as base and base_gain themselves (written
+    in place, and the returned changes are zero)."""
+    T, K = PX.shape[1], PX.shape[2]
+    N, A = mean_t.shape[1], PX.shape[0]
+    r2 = r_obj * r_obj
+    d_lp, d_gain = np.zeros((A, K)), np.zeros(K)
+    B = BLOCK
+    nn, s = np.zeros((T, B)), np.zeros((T, B))
+    amp, inv = np.zeros((T, B)), np.zeros((T, B))
+    pred, filt = np.zeros((3, T, B)), np.zeros((3, T, B))
+    sel = np.zeros(B, dtype=np.int64)
+    hit = np.zeros(B)
+    gx, gy, prod, acc = np.zeros(B), np.zeros(B), np.zeros(B), np.zeros(B)
+    for b in range(blocks.shape[0] - 1):
+        k0, k1 = blocks[b], blocks[b + 1]
+        n_b = k1 - k0
+        for i in range(N):
+            _looked(OX, OY, mates, mean_t, i, k0, n_b, R2, own, hit)
+            m = 0
+            for j in range(n_b):
+                if hit[j] > 0:
+                    sel[m] = j
+                    m += 1
+            if m == 0:
+                continue
+            for t in range(T):
+                mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
+                for c in range(m):
+                    k = k0 + sel[c]
+                    n = mates[i, t, k]
+                    if own:
+                        dx, dy = OX[t, k] - mx, OY[t, k] - my
+                        n += 1.0 if dx * dx + dy * dy < R2 else 0.0
+                    nn[t, c] = n
+            _smooth_lanes(nn, m, C[i], dt, q, noise_var, pred, filt, s)
+            for c in range(m):
+                k = k0 + sel[c]
+                g = math.log(var_t[T - 1, i] / s[T - 1, c])
+                if own:
+                    d_gain[k] += g - base_gain[i, k]
+                else:
+                    base_gain[i, k] = g
+            if want_avoid:
+                _lane_coefficients(s, m, p_obstacle, r2, amp, inv)
+                for a in range(A):
+                    _lane_terms(PX, PY, a, sel, m, k0, mean_t, i, amp, inv, chunk, gx, gy, prod, acc)
+                    for c in range(m):
+                        k = k0 + sel[c]
+                        if own:
+                            d_lp[a, k] += acc[c] - base[a, i, k]
+                        else:
+                            base[a, i, k] = acc[c]
+    return d_lp, d_gain
+
+
+@njit(cache=True)
+def _moving_terms_cur(PX, PY, mean_t, amp, inv, chunk):
+    """Every PA sample's per-object log avoid under the track: (A, N, K)."""
+    A, T, K = PX.shape
+    N = mean_t.shape[1]
+    out = np.zeros((A, N, K))
+    prod, acc = np.ones(K), np.zeros(K)
+    for a in range(A):
+        for i in range(N):
+            prod[:], acc[:] = 1.0, 0.0
+            count = 0
+            for t in range(T):
+                if count >= chunk:
+                    _flush(prod, acc)
+                    count = 0
+                _mul_factors_at(PX[a, t], PY[a, t], mean_t[t, i, 0], mean_t[t, i, 1], amp[t, i], inv[t, i], prod)
+                count += 1
+            _flush(prod, acc)
+            out[a, i] = acc
+    return out
+
+
+def moving_base(mates_nt, pa_P, tr, noise_var, p_obstacle, r_obj):
+    """Compiled: (terms_cur (A, N, K), base_terms (A, N, K), base_gain (N, K)) -- the PA
+    samples' per-object log avoid under the track, and under the mates' looks alone
+    mates_nt (N, T, K) (:func:`look_counts_moving`), with those looks' information gain."""
+    PX, PY = _planes(pa_P)
+    amp, inv = _coefficients(tr.var, float(p_obstacle), float(r_obj))
+    chunk = _chunk(p_obstacle)
+    cur = _moving_terms_cur(PX, PY, tr.mean, amp, inv, chunk)
+    base, gain = cur.copy(), np.zeros((tr.mean.shape[1], PX.shape[2]))
+    dummy = np.zeros((PX.shape[1], PX.shape[2]))
+    _moving_pass(dummy, dummy, mates_nt, PX, PY, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var), 0.0,
+                 float(p_obstacle), float(r_obj), base, gain, True, chunk, _blocks(PX.shape[2]), False)
+    return cur, base, gain
+
+
+def escort_moving(own_P, mates_nt, pa_P, tr, noise_var, sensing_range, p_obstacle, r_obj, base_terms, base_gain,
+                  want_avoid=True):
+    """Compiled: the change against :func:`moving_base` of the PA samples' log avoid (A, K)
+    and of the information gain (K,) that the own planned positions (K, T, 2) add."""
+    OX, OY = _planes(own_P)
+    PX, PY = _planes(pa_P)
+    return _moving_pass(OX, OY, mates_nt, PX, PY, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var),
+                        float(sensing_range) ** 2, float(p_obstacle), float(r_obj), base_terms, base_gain,
+                        bool(want_avoid), _chunk(p_obstacle), _blocks(OX.shape[1]), True)
