@@ -5,6 +5,10 @@ Figures:
 * ``dec_cem_step_ms`` -- one Dec-CEM replanning step for 1 PA + 3 escorts, K = 500
   samples, 10 CEM iterations (2 rounds x 5), T = 20, 20 objects, SE reward, on the
   seed-0 environment with the escorts 15 s into a spread-out formation;
+* ``dec_cem_step_static_paired`` and ``dec_cem_step_moving`` -- the same step, and the same
+  step with moving objects (``objects.motion = 'cv'``, v_obj 1 m/s, the motion-aware belief),
+  timed in turn (static, moving, static, ...); the moving row's ratio is the median of the
+  per-pair ratios, with their quartiles (issue 19);
 * ``step_icem``, ``step_mppi``, ``step_predictive_sampling`` -- the same team step with
   each sampler on every robot at its configured budget, with its ratio to the step;
 * ``dec_cem_step_k200`` -- the same step at Dec-CEM's default K = 200, and
@@ -152,7 +156,7 @@ def moving_step_rows(ctx: PlanningContext, repeats: int) -> list[dict]:
                  [1e3 * v for v in static]),
             _row("dec_cem_step_moving", "ms", "the same step with moving objects (objects.motion = 'cv', v_obj = 1 "
                  "m/s, the motion-aware belief)", [1e3 * v for v in moving])]
-    rows[-1].update(ratio_vs_step=med, ratio_q25=lo, ratio_q75=hi)
+    rows[-1].update(ratio_vs_step=med, ratio_q25=lo, ratio_q75=hi, ratio_of="dec_cem_step_static_paired (per pair)")
     return rows
 
 
@@ -530,6 +534,8 @@ def markdown(results: dict) -> str:
                f"- | {f['ratio_vs_step']:.2f}x {f.get('ratio_of', 'dec_cem_step')}" if "ratio_vs_step" in f else
                f"- | {f['ratio_vs_planning']:.2f}x the episode's planning time" if "ratio_vs_planning" in f
                else "- | -")
+        if "ratio_q25" in f:
+            ref += f", quartiles {f['ratio_q25']:.2f}-{f['ratio_q75']:.2f}"
         lines.append(f"| {f['figure']} ({f['setting']}) | {f['median']:.1f} | {f['min']:.1f} | {f['max']:.1f} | "
                      f"{f['unit']} | {ref} |")
     if "breakdown" in results:

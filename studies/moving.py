@@ -83,13 +83,14 @@ def add_arguments(p) -> None:
 
 
 def _settings(speed: float, method: str, belief: str, pursuers: bool) -> dict[str, Any]:
+    # in the order the fields are set, each step a valid configuration: the belief first
     out: dict[str, Any] = {"method": "se" if method == "se-detection" else method}
-    if method == "se-detection":
-        out["planner.prediction"] = "detection"
     if speed > 0 or pursuers:
-        out.update({"objects.motion": "cv", "objects.v_obj": speed, "belief.motion": belief})
+        out.update({"belief.motion": belief, "objects.motion": "cv", "objects.v_obj": speed})
     if pursuers:
         out.update(PURSUERS)
+    if method == "se-detection":
+        out["planner.prediction"] = "detection"
     return out
 
 
@@ -202,6 +203,10 @@ def summarise(records) -> tuple[list[dict], list[dict]]:
         blind = groups.get((pursuers, speed, 0, "blind", belief))
         if blind:
             pairs.append({**_keyd(key), "against": "blind", **_test(blind, by_env)})
+        if method == "se":  # the paper's comparisons of SE with the other methods, at every speed
+            for other in ("mi-ucb", "si"):
+                if ref := groups.get((pursuers, speed, escorts, other, belief)):
+                    pairs.append({**_keyd(key), "against": other, **_test(ref, by_env)})
     pairs.sort(key=lambda r: (r["pursuers"], r["against"], r["speed"], r["escorts"], r["method"], r["belief"]))
     return summary, pairs
 
@@ -264,5 +269,66 @@ def run(args) -> int:
     write_csv([flatten(r) for r in records], out / "runs.csv")
     png = draw_moving(summary, out / "moving.png")
     print(format_tables(summary, pairs))
+    print("\n".join(["", *claims(summary, pairs)]))
     print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
     return 0
+
+
+def _row(summary, **match):
+    return next((r for r in summary if all(r[k] == v for k, v in match.items())), None)
+
+
+def _pair(pairs, **match):
+    return next((r for r in pairs if all(r[k] == v for k, v in match.items())), None)
+
+
+def claims(summary, pairs) -> list[str]:
+    """The paper's claims and the issue's questions, re-tested at every speed and team size
+    the store holds: one sentence each, every number from the summary rows."""
+    out = []
+    for pursuers in sorted({r["pursuers"] for r in summary}):
+        for speed in sorted({r["speed"] for r in summary if r["pursuers"] == pursuers}):
+            for b in sorted({r["escorts"] for r in summary if r["escorts"] > 0}):
+                where = f"v_obj {speed:g} m/s" + (f", {pursuers} pursuers" if pursuers else "") + f", {b} escort(s)"
+                for belief in (("static",) if speed == 0 and not pursuers else BELIEFS):
+                    cells = [r for r in summary if (r["pursuers"], r["speed"], r["escorts"], r["belief"]) ==
+                             (pursuers, speed, b, belief) and r["method"] != "blind"]
+                    if not cells:
+                        continue
+                    best = min(cells, key=lambda r: (r["failure_rate"], r["method"]))
+                    vs_blind = _pair(pairs, pursuers=pursuers, speed=speed, escorts=b, method=best["method"],
+                                     belief=belief, against="blind")
+                    text = (f"{where}, {belief} belief: the best method is {best['method']} "
+                            f"({rate_ci(best, 'failure')})")
+                    if vs_blind:
+                        verdict = "significantly better than" if (vs_blind["p_mcnemar"] < 0.05 and
+                                                                  vs_blind["failures"] < vs_blind["ref_failures"]) \
+                            else "not significantly better than"
+                        text += (f", {verdict} blind ({vs_blind['ref_failures']} failures, "
+                                 f"McNemar p {vs_blind['p_mcnemar']:.2g})")
+                    se_mi = _pair(pairs, pursuers=pursuers, speed=speed, escorts=b, method="se", belief=belief,
+                                  against="mi-ucb")
+                    if se_mi:
+                        text += (f"; SE {se_mi['failures']} against MI-UCB {se_mi['ref_failures']} failures "
+                                 f"(p {se_mi['p_mcnemar']:.2g})")
+                    out.append(text)
+                cv = [r for r in summary if (r["pursuers"], r["speed"], r["escorts"], r["belief"]) ==
+                      (pursuers, speed, b, "cv") and r["method"] != "blind"]
+                if cv:
+                    best = min(cv, key=lambda r: (r["failure_rate"], r["method"]))
+                    vs = _pair(pairs, pursuers=pursuers, speed=speed, escorts=b, method=best["method"], belief="cv",
+                               against="static belief")
+                    st = _row(summary, pursuers=pursuers, speed=speed, escorts=b, method=best["method"],
+                              belief="static")
+                    if vs and st:
+                        out.append(f"{where}: {best['method']} with the motion-aware belief fails "
+                                   f"{best['failures']}/{best['envs']}, with the static one {st['failures']}/{st['envs']} "
+                                   f"(McNemar p {vs['p_mcnemar']:.2g}); median NEES at the end "
+                                   f"{_f(best['nees_final_median'], '.3g')} against {_f(st['nees_final_median'], '.3g')}")
+                se = _row(summary, pursuers=pursuers, speed=speed, escorts=b, method="se", belief="cv")
+                if se and se["pa_p_avoid_median"] is not None:
+                    out.append(f"{where}: under the motion-aware belief the PA's planned P_avoid has a median of "
+                               f"{se['pa_p_avoid_median']:.3f} over SE's episodes, below 1/2 in "
+                               f"{100 * se['pa_p_below_half_mean']:.0f}% of the steps (where SE's entropy reduction "
+                               f"is negative for a look that raises it towards 1/2)")
+    return out
