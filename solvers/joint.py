@@ -19,6 +19,11 @@ covariances (parameter ``covariance`` (3, N) in place of ``variance``; whatever
 ``planner.estimator`` says) while the escorts' use the isotropic equivalent ``info``
 (a parameter then); the prediction is written in its ``'smooth'`` form
 (:data:`escortopt.symbolic.FORMS`, as in :class:`~solvers.symbolic_reward.RewardKey`).
+On a motion-aware belief (SPEC 8, ``belief.moving``) the PAs' rewards are
+:func:`escortopt.symbolic.pa_reward_moving_expr` and the escorts'
+:func:`escortopt.symbolic.moving_escort_reward_expr`, with the parameters ``mean_t``
+(2, N*T), ``var_t`` (N, T), ``C`` (3, N) and ``q`` in place of ``mean`` and ``variance``
+(the belief's track, as in :mod:`solvers.symbolic_reward`).
 Unlike in the decentralised team, a PA's plan here also answers to the escorts' reward
 (through ``X_A``): the centralised planner may route a PA where its escorts learn more.
 It plans on the fused belief (``context.belief``) and ignores the communication channel
@@ -59,8 +64,8 @@ class JointKey:
     """The size of a joint problem: escort method ('blind' with no escorts), horizon,
     objects, active PAs, escorts, the PAs' avoid estimator, the two roles' models
     (their :func:`~solvers.symbolic_reward.model_key`; the models themselves ride along),
-    the escorts' prediction ('mean' | 'detection') and whether the belief has full
-    covariances."""
+    the escorts' prediction ('mean' | 'detection'), whether the belief has full
+    covariances and whether it is motion-aware (SPEC 8)."""
 
     method: str
     horizon: int
@@ -77,6 +82,7 @@ class JointKey:
     full_covariance: bool = False
     detection_form: str = "smooth"
     """How the detection-aware prediction is written (as RewardKey.detection_form)."""
+    moving: bool = False
 
 
 _PARAMS = ("x0_A", "x0_E", "mean", "variance", "goal", "dt", "pa_model", "ea_model", "P_O", "r_O", "r_D", "R_S",
@@ -87,8 +93,13 @@ _PARAMS = ("x0_A", "x0_E", "mean", "variance", "goal", "dt", "pa_model", "ea_mod
 def joint_params(key: JointKey) -> tuple[str, ...]:
     """The parameter blocks of the joint problem, in order: :data:`_PARAMS`, with
     ``covariance`` (3, N) and ``info`` (N) in place of ``variance`` on a full-covariance
-    belief, and ``p_D``, ``max_looks`` appended with the detection-aware prediction."""
+    belief, ``mean_t``, ``var_t``, ``C``, ``q`` in place of ``mean`` and ``variance`` on a
+    motion-aware one, and ``p_D``, ``max_looks`` appended with the detection-aware
+    prediction."""
     names = list(_PARAMS)
+    if key.moving:
+        i = names.index("mean")
+        names[i:i + 2] = ["mean_t", "var_t", "C", "q"]
     if key.full_covariance:
         i = names.index("variance")
         names[i:i + 1] = ["covariance", "info"]
@@ -134,6 +145,10 @@ def joint_reward(key: JointKey) -> JointProblem:
         s.update(covariance=ca.SX.sym("covariance", 3, N), info=ca.SX.sym("info", N))
     if key.prediction == "detection":
         s.update(p_D=ca.SX.sym("p_D"), max_looks=ca.SX.sym("max_looks"))
+    if key.moving:
+        del s["mean"], s["variance"]
+        s.update(mean_t=ca.SX.sym("mean_t", 2, N * T), var_t=ca.SX.sym("var_t", N, T), C=ca.SX.sym("C", 3, N),
+                 q=ca.SX.sym("q"))
     # one decision vector, each robot's (T, nu) controls a column-major block of it
     sizes = [T * ma.nu] * A + [T * me.nu] * B
     x = ca.SX.sym("U", sum(sizes))
@@ -146,7 +161,10 @@ def joint_reward(key: JointKey) -> JointProblem:
     ubg: list[np.ndarray] = []
     for a in range(A):
         X = ma.sym_rollout(s["x0_A"][:, a], U_A[a], s["dt"], s["pa_model"])
-        if key.full_covariance:
+        if key.moving:
+            expr += symbolic.pa_reward_moving_expr(X[:2, 1:], s["mean_t"], s["var_t"], s["goal"][:, a], s["P_O"],
+                                                   s["r_O"], s["r_D"])
+        elif key.full_covariance:
             expr += symbolic.pa_reward_full_expr(X[:2, 1:], s["mean"], s["covariance"], s["goal"][:, a], s["P_O"],
                                                  s["r_O"], s["r_D"])
         else:
@@ -162,12 +180,17 @@ def joint_reward(key: JointKey) -> JointProblem:
             P.append(X[:2, 1:])
             for part, dest in zip(_node_bounds(me, X, T), (g, lbg, ubg), strict=True):
                 dest += part
-        info = s["info"] if key.full_covariance else 1.0 / s["variance"]
-        if key.prediction == "detection":
+        if key.moving:
+            expr += symbolic.moving_escort_reward_expr(key.method, P, X_A, s["mean_t"], s["var_t"], s["C"], s["dt"],
+                                                       s["q"], s["R_S"], s["sigma"], s["P_O"], s["r_O"],
+                                                       s["sharpness"])
+        elif key.prediction == "detection":
+            info = s["info"] if key.full_covariance else 1.0 / s["variance"]
             expr += symbolic.escort_reward_expr(key.method, P, X_A, s["mean"], info, s["R_S"], s["sigma"], s["P_O"],
                                                 s["r_O"], s["sharpness"], prediction="detection", p_D=s["p_D"],
                                                 max_looks=s["max_looks"], form=key.detection_form)
         else:
+            info = s["info"] if key.full_covariance else 1.0 / s["variance"]
             expr += symbolic.escort_reward_expr(key.method, ca.horzcat(*P), X_A, s["mean"], info, s["R_S"],
                                                 s["sigma"], s["P_O"], s["r_O"], s["sharpness"])
     p = ca.vertcat(*[ca.vec(s[name]) for name in names])
@@ -237,7 +260,8 @@ class CentralisedIpopt:
         prediction = cfg.planner.prediction if team.escorts else "mean"
         key = JointKey(cfg.method if team.escorts else BLIND, cfg.planner.horizon, len(belief.info), len(pas),
                        len(team.escorts), "closed" if full else cfg.planner.estimator, cfg.planner.quadrature_points,
-                       model_key(ma), model_key(me), ma, me, prediction=prediction, full_covariance=full)
+                       model_key(ma), model_key(me), ma, me, prediction=prediction, full_covariance=full,
+                       moving=belief.moving)
         task = cfg.task
         goals = team.goals[[team.principals.index(r) for r in pas]].T if pas else np.zeros((2, 0))
         x0_A = np.stack([ctx.states[r] for r in pas], axis=1) if pas else np.zeros((ma.nx, 0))
@@ -247,7 +271,11 @@ class CentralisedIpopt:
             ea_model=me.param_values(), P_O=task.p_obstacle, r_O=task.object_radius, r_D=task.reach_scale,
             R_S=cfg.sensor.range, sigma=cfg.sensor.noise_std, sharpness=self.sharpness,
             p_D=cfg.sensor.detection_probability, max_looks=float(len(team.escorts) * cfg.planner.horizon))
-        if cov is not None:
+        if belief.moving:
+            tr = ctx.track(belief)
+            mean_t, var_t = symbolic.track_values(tr)
+            values.update(mean_t=mean_t, var_t=var_t, C=tr.C.T, q=tr.q)
+        elif cov is not None:
             values.update(covariance=covariance_rows(cov), info=belief.info)
         else:
             values.update(variance=belief.variance)

@@ -31,6 +31,15 @@ Roles (rewards maximised):
   (within 5e-7 of the samplers' table) and the closest segment's ties kept to the
   earlier one; the exact twin of the samplers' (``'twin'``) jumps at rounding level and
   has a cdf whose slope jumps at every table node, and IPOPT does not converge on it.
+* Moving objects (a motion-aware belief, ``belief.moving``; SPEC 8; ``RewardKey.moving``):
+  the PA's reward is ``symbolic.pa_reward_moving_expr`` with the parameters ``mean_t``
+  (2, N*T) and ``var_t`` (N, T), the belief's track over the horizon
+  (:meth:`escortopt.problem.PlanningContext.track`, :func:`escortopt.symbolic.track_values`)
+  in place of ``mean`` and ``variance``; an escort's is
+  ``symbolic.moving_escort_reward_expr`` (looks against the moving means, the
+  forward-backward predicted variance) with ``mean_t``, ``var_t``, ``C`` (3, N) and ``q``
+  in place of ``mean`` and ``info``.  The config refuses the detection-aware prediction,
+  full covariances and the exact estimator with a moving belief, so none of them meets it.
 
 The decision variable is the robot's own controls ``U`` (T, nu), vec'd column by column
 (``U[:, 0]`` first) into the NLP's x; their box is the model's ``lower`` / ``upper``.
@@ -65,9 +74,10 @@ class RewardKey:
     horizon T; n_objects N; n_escorts B (escorts only, else 0); n_principals A (the active
     PAs in an SI/SE reward, else 0); estimator and points (the PA's avoid estimator);
     prediction (an escort's: 'mean' | 'detection'); full_covariance (a PA's belief has
-    full covariances); detection_form (how the detection-aware prediction is written,
-    :data:`escortopt.symbolic.FORMS`: 'smooth' by default; 'twin' is the exact twin of the
-    samplers', on which IPOPT runs to its iteration limit).
+    full covariances); moving (the belief is motion-aware); detection_form (how the
+    detection-aware prediction is written, :data:`escortopt.symbolic.FORMS`: 'smooth' by
+    default; 'twin' is the exact twin of the samplers', on which IPOPT runs to its
+    iteration limit).
     """
 
     method: str
@@ -80,6 +90,8 @@ class RewardKey:
     prediction: str = "mean"
     full_covariance: bool = False
     detection_form: str = "smooth"
+    moving: bool = False
+    """A motion-aware belief (SPEC 8): the time-indexed parameters."""
     model: RobotModel = field(default_factory=lambda: Unicycle(2.0, 0.6), compare=False)
     model_key: str = ""
     """The model's name and sizes: what of it fixes the graph (its numbers are parameters)."""
@@ -156,15 +168,20 @@ def unvec(x: np.ndarray, nu: int) -> np.ndarray:
 def _layout(key: RewardKey, escort_model: RobotModel | None) -> Layout:
     T, N, B, A = key.horizon, key.n_objects, key.n_escorts, key.n_principals
     m = key.model
+    belief: tuple[tuple[str, tuple[int, int]], ...] = (("mean", (2, N)), ("variance", (N, 1)))
+    if key.moving:
+        belief = (("mean_t", (2, N * T)), ("var_t", (N, T)))
+    elif key.full_covariance:
+        belief = (("mean", (2, N)), ("covariance", (3, N)))
     if key.method == PA:
-        spread = ("covariance", (3, N)) if key.full_covariance else ("variance", (N, 1))
-        return (("x0", (m.nx, 1)), ("mean", (2, N)), spread, ("goal", (2, 1)), ("dt", (1, 1)),
+        return (("x0", (m.nx, 1)), *belief, ("goal", (2, 1)), ("dt", (1, 1)),
                 ("model", (len(m.param_names), 1)), ("P_O", (1, 1)), ("r_O", (1, 1)), ("r_D", (1, 1)))
+    belief = (*belief, ("C", (3, N)), ("q", (1, 1))) if key.moving else (("mean", (2, N)), ("info", (N, 1)))
     blocks: list[tuple[str, tuple[int, int]]] = []
     if needs_principals(key.method):
         blocks.append(("X_A", (2, T * A)))
-    blocks += [("x0_E", (m.nx, B)), ("U_mates", (T * m.nu, B - 1)), ("mean", (2, N)), ("info", (N, 1)),
-               ("dt", (1, 1)), ("model", (len(m.param_names), 1)), ("R_S", (1, 1)), ("sigma", (1, 1))]
+    blocks += [("x0_E", (m.nx, B)), ("U_mates", (T * m.nu, B - 1)), *belief, ("dt", (1, 1)),
+               ("model", (len(m.param_names), 1)), ("R_S", (1, 1)), ("sigma", (1, 1))]
     if needs_principals(key.method):
         blocks += [("P_O", (1, 1)), ("r_O", (1, 1))]
     blocks.append(("sharpness", (1, 1)))
@@ -213,6 +230,10 @@ def _check_key(key: RewardKey) -> None:
         raise ValueError(f"prediction must be 'mean' or 'detection', got {key.prediction!r}")
     if key.detection_form not in symbolic.FORMS:
         raise ValueError(f"detection_form must be one of {tuple(symbolic.FORMS)}, got {key.detection_form!r}")
+    if key.moving and (key.prediction != "mean" or key.full_covariance or key.estimator != "closed"):
+        raise ValueError("a moving belief's reward has the mean prediction, isotropic beliefs and the closed form "
+                         f"only, got prediction {key.prediction!r}, full_covariance {key.full_covariance}, "
+                         f"estimator {key.estimator!r}")
 
 
 def _own_start(key: RewardKey, syms: Mapping[str, ca.SX]) -> ca.SX:
@@ -222,6 +243,9 @@ def _own_start(key: RewardKey, syms: Mapping[str, ca.SX]) -> ca.SX:
 
 def _reward_expr(key: RewardKey, syms: Mapping[str, ca.SX], X_own: ca.SX) -> ca.SX:
     """The reward of the robot's own states X_own (nx, T+1) (column 0 its current state)."""
+    if key.method == PA and key.moving:
+        return symbolic.pa_reward_moving_expr(X_own[:2, 1:], syms["mean_t"], syms["var_t"], syms["goal"],
+                                              syms["P_O"], syms["r_O"], syms["r_D"])
     if key.method == PA and key.full_covariance:
         return symbolic.pa_reward_full_expr(X_own[:2, 1:], syms["mean"], syms["covariance"], syms["goal"],
                                             syms["P_O"], syms["r_O"], syms["r_D"])
@@ -312,7 +336,11 @@ def _escort_expr(key: RewardKey, s: dict[str, ca.SX], X_own: ca.SX) -> ca.SX:
         Ub = ca.reshape(s["U_mates"][:, b - 1], T, m.nu)
         P.append(m.sym_rollout(s["x0_E"][:, b], Ub, s["dt"], s["model"])[:2, 1:])
     X_A = [s["X_A"][:, a * T:(a + 1) * T] for a in range(key.n_principals)]
-    if key.prediction == "detection":  # the mates' terms first, then the own: the samplers' order of the sums
+    if key.moving:
+        expr = symbolic.moving_escort_reward_expr(key.method, P, X_A, s["mean_t"], s["var_t"], s["C"], s["dt"],
+                                                  s["q"], s["R_S"], s["sigma"], s.get("P_O"), s.get("r_O"),
+                                                  s["sharpness"])
+    elif key.prediction == "detection":  # the mates' terms first, then the own: the samplers' order of the sums
         expr = symbolic.escort_reward_expr(key.method, [*P[1:], P[0]], X_A, s["mean"], s["info"], s["R_S"],
                                            s["sigma"], s.get("P_O"), s.get("r_O"), s["sharpness"],
                                            prediction="detection", p_D=s["p_D"], max_looks=s["max_looks"],
@@ -329,6 +357,11 @@ def reward_key(ctx: PlanningContext, robot: int) -> RewardKey:
     cfg, problem = ctx.config, ctx.problem(robot)
     T, N = cfg.planner.horizon, len(problem.belief.info)
     model = ctx.team.models[robot]
+    if problem.belief.moving:  # (the config allows neither full covariances nor the exact estimator here)
+        if problem.role == PA:
+            return RewardKey("pa", T, N, moving=True, model=model, model_key=model_key(model))
+        return RewardKey(cfg.method, T, N, n_escorts=len(problem.mates) + 1, n_principals=len(problem.principals),
+                         moving=True, model=model, model_key=model_key(model))
     if problem.role == PA:
         if problem.belief.cov is not None:  # the closed form on full covariances, whatever the estimator
             return RewardKey("pa", T, N, full_covariance=True, model=model, model_key=model_key(model))
@@ -350,18 +383,25 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
     task, sensor, model = cfg.task, cfg.sensor, ctx.team.models[robot]
     T = cfg.planner.horizon
     belief = problem.belief
-    common: dict[str, np.ndarray | float] = dict(mean=belief.mean.T, dt=cfg.dynamics.dt,
-                                                 model=model.param_values())
+    common: dict[str, np.ndarray | float] = dict(dt=cfg.dynamics.dt, model=model.param_values())
+    if belief.moving:
+        tr = ctx.track(belief)
+        mean_t, var_t = symbolic.track_values(tr)
+        common.update(mean_t=mean_t, var_t=var_t)
+    else:
+        common.update(mean=belief.mean.T)
     if problem.role == PA:
         assert problem.goal is not None, "a principal has a goal"
-        spread = dict(variance=belief.variance) if belief.cov is None else dict(covariance=covariance_rows(belief.cov))
+        spread = {} if belief.moving else dict(variance=belief.variance) if belief.cov is None else \
+            dict(covariance=covariance_rows(belief.cov))
         return dict(x0=ctx.states[robot], goal=problem.goal, P_O=task.p_obstacle, r_O=task.object_radius,
                     r_D=task.reach_scale, **spread, **common)
     mates = problem.mates
+    spread = dict(C=tr.C.T, q=tr.q) if belief.moving else dict(info=belief.info)
     values: dict[str, np.ndarray | float] = dict(
         x0_E=np.stack([ctx.states[e] for e in [robot, *mates]], axis=1),  # (nx, B), own column first
         U_mates=np.stack([vec(others[e][0]) for e in mates], axis=1) if mates else np.zeros((T * model.nu, 0)),
-        info=belief.info, R_S=sensor.range, sigma=sensor.noise_std, sharpness=sharpness, **common)
+        R_S=sensor.range, sigma=sensor.noise_std, sharpness=sharpness, **spread, **common)
     if needs_principals(cfg.method):
         X = [ctx.positions(a, np.asarray(others[a][0], float)[None])[0].T for a in problem.principals]  # (2, T)
         values.update(X_A=np.concatenate(X, axis=1) if X else np.zeros((2, 0)),
