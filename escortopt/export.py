@@ -17,7 +17,11 @@ The bicycle's step, rollout and PA reward (``bicycle_*``) are the library's own 
 (:meth:`escortopt.robots.Bicycle.step`: the controls clipped to their bounds, the speed
 clipped piecewise to ``[0, v_max]`` inside a step), with its bounds as inputs.  The escort
 rewards are exported with the smooth range indicator (the form a gradient controller
-needs) and, as ``*_hard``, with the reference hard indicator.  :func:`describe` renders the
+needs) and, as ``*_hard``, with the reference hard indicator.  The ``*_moving`` functions
+and ``track`` / ``smoothed_variance`` are the time-indexed ones of a motion-aware belief
+(SPEC 8, ``belief.motion = 'cv'``): the belief's track over the horizon (``mean_t`` (2,
+N*T), ``var_t`` (N, T)), the PA's avoid term indexed by time and the escorts' rewards with
+the forward-backward predicted variance on each object's 2x2 C.  :func:`describe` renders the
 manifest as the Markdown table of docs/symbolic-api.md (``escortopt export --describe``).
 """
 
@@ -59,6 +63,13 @@ def model_functions(T: int, N: int, B: int) -> dict[str, ca.Function]:
     }
     for name, factory in (("mi_ucb_reward", symbolic.mi_ucb_reward), ("si_reward", symbolic.si_reward),
                           ("se_reward", symbolic.se_reward)):
+        fns[name] = factory(T, N, B, "smooth")
+        fns[name + "_hard"] = factory(T, N, B, "hard")
+    fns.update(track=symbolic.track(T, N), smoothed_variance=symbolic.smoothed_variance(T),
+               log_avoid_moving=symbolic.log_avoid_moving(T, N), pa_reward_moving=symbolic.pa_reward_moving(T, N))
+    for name, factory in (("mi_ucb_reward_moving", symbolic.mi_ucb_reward_moving),
+                          ("si_reward_moving", symbolic.si_reward_moving),
+                          ("se_reward_moving", symbolic.se_reward_moving)):
         fns[name] = factory(T, N, B, "smooth")
         fns[name + "_hard"] = factory(T, N, B, "hard")
     return fns
@@ -264,6 +275,32 @@ class _Spec:
     def reward(self, units: str, description: str):
         return self.io("reward", (), description + " (maximised)", units)
 
+    # a motion-aware belief (SPEC 8) --------------------------------------------------------
+
+    def mean_t(self):
+        return self.io("mean_t", (2, "N*T"), "the belief's predicted means at steps 1..T ahead: step t's in columns "
+                       "(t-1) N .. t N - 1, a column per object (track)", "m", POSITION)
+
+    def var_t(self):
+        return self.io("var_t", ("N", "T"), "the belief's predicted position variance per axis at steps 1..T ahead, "
+                       "a row per object, a column per step (track)", "m^2", None,
+                       {"lower": 0.0, "upper": None, "clipped": False, "text": "> 0"})
+
+    def C(self):
+        return self.io("C", (3, "N"), "each object's position-velocity covariance now, C (x) I_2 with C = [[c_pp, "
+                       "c_pv], [c_pv, c_vv]], a column per object; the motion-aware prior is (scenario.prior_variance, "
+                       "0, objects.v_obj^2 / 6)", "(m^2, m^2/s, m^2/s^2)",
+                       {"axis": 0, "names": ["c_pp", "c_pv", "c_vv"], "units": ["m^2", "m^2/s", "m^2/s^2"]},
+                       {"lower": None, "upper": None, "clipped": False, "text": "positive definite"})
+
+    def q(self):
+        return self.param("q", "objects.q", "white-acceleration spectral density of the belief's constant-velocity "
+                          "model", "m^2/s^3", 0.0, None, "> 0")
+
+    def escorts_moving(self):
+        x0_E, U_E, _mean, _info, *unicycle, R_S, sigma = self.escorts()
+        return [x0_E, U_E, self.mean_t(), self.var_t(), self.C(), *unicycle, self.q(), R_S, sigma]
+
     # every function ----------------------------------------------------------------------
 
     def functions(self) -> dict[str, dict[str, Any]]:
@@ -375,6 +412,65 @@ class _Spec:
                 if hard:
                     entry["variant_of"] = name
                 fns[name + ("_hard" if hard else "")] = entry
+        fns.update(self.moving_functions(pa_reward_out))
+        return fns
+
+    def moving_functions(self, pa_reward_out) -> dict[str, dict[str, Any]]:
+        """The time-indexed functions of a motion-aware belief (SPEC 8)."""
+        io = self.io
+        fns: dict[str, dict[str, Any]] = {
+            "track": dict(
+                description="a motion-aware belief predicted 1..T steps ahead with no look: mean_t = mean + t dt "
+                            "velocity, var_t = c_pp + 2 t dt c_pv + (t dt)^2 c_vv + q (t dt)^3 / 3", sizes=["T", "N"],
+                inputs=[self.mean(), io("velocity", (2, "N"), "belief velocity means, a column per object", "m/s",
+                                        {"axis": 0, "names": ["vx", "vy"], "units": ["m/s", "m/s"]}),
+                        self.C(), self.dt(), self.q()],
+                outputs=[self.mean_t(), self.var_t()]),
+            "smoothed_variance": dict(
+                description="one object's position variance at steps 1..T given its planned looks: a forward "
+                            "Kalman filter and a backward Rauch-Tung-Striebel pass on its C", sizes=["T"],
+                inputs=[io("C", (3,), "the object's (c_pp, c_pv, c_vv) now", "(m^2, m^2/s, m^2/s^2)",
+                           {"axis": 0, "names": ["c_pp", "c_pv", "c_vv"], "units": ["m^2", "m^2/s", "m^2/s^2"]},
+                           {"lower": None, "upper": None, "clipped": False, "text": "positive definite"}),
+                        io("counts", ("T",), "the looks at steps 1..T (fractional with the smooth indicator)", "looks",
+                           None, {"lower": 0.0, "upper": None, "clipped": False, "text": ">= 0"}),
+                        self.dt(), self.q(), *self.task("sigma")],
+                outputs=[io("variance", ("T",), "the smoothed position variance per axis at steps 1..T", "m^2")]),
+            "log_avoid_moving": dict(
+                description="closed-form log P_avoid of a trajectory against a moving belief: step t against the "
+                            "means and variances t steps ahead", sizes=["T", "N"],
+                inputs=[self.positions("X", "planned positions"), self.mean_t(), self.var_t(),
+                        *self.task("P_O", "r_O")],
+                outputs=[io("log_p_avoid", (), "log P_avoid", "nats")]),
+            "pa_reward_moving": dict(
+                description="R_A of a unicycle PA on a moving belief: the time-indexed log P_avoid + log P_reach of "
+                            "its rollout", sizes=["T", "N"],
+                inputs=[self.start("x0", "pa", False, "the PA's start state"),
+                        self.turn_rates("U", ("T",), "pa", True, "the PA's turn rates, one per step"),
+                        self.mean_t(), self.var_t(), self.goal(), *self.unicycle("pa"),
+                        *self.task("P_O", "r_O", "r_D")],
+                outputs=[pa_reward_out]),
+        }
+        rewards = {"mi_ucb_reward_moving": ("nats", "MI-UCB on a moving belief: sum_i log(var_t[i, T] / var'_T,i), "
+                                                    "the position variance at the horizon's end"),
+                   "si_reward_moving": ("probability", "SI on a moving belief: P_avoid(X_A | predicted) - "
+                                                       "P_avoid(X_A | current), time-indexed"),
+                   "se_reward_moving": ("nats", "SE on a moving belief: h(P_avoid | current) - "
+                                                "h(P_avoid | predicted), time-indexed")}
+        for name, (units, text) in rewards.items():
+            information = name.startswith("mi_ucb")
+            for hard in (False, True):
+                pa = [] if information else [self.positions("X_A", "the PA's planned positions")]
+                tail = [] if information else self.task("P_O", "r_O")
+                indicator = "the hard range indicator (the reference)" if hard else \
+                    "the smooth range indicator (for gradient solvers)"
+                entry = dict(description=f"{text}; unicycle escorts whose pose at step t looks at the mean at step "
+                                         f"t, the predicted variance forward-backward on each object's C, {indicator}",
+                             sizes=["T", "N", "B"], inputs=[*pa, *self.escorts_moving(), *tail, self.sharpness(hard)],
+                             outputs=[self.reward(units, text.split(":")[0])])
+                if hard:
+                    entry["variant_of"] = name
+                fns[name + ("_hard" if hard else "")] = entry
         return fns
 
 
@@ -387,7 +483,9 @@ def _evaluate(shape: list, sizes: dict[str, int]) -> tuple[int, int]:
     def dim(d):
         if isinstance(d, int):
             return d
-        return sizes["T"] + 1 if d == "T+1" else sizes[d]
+        if d == "T+1":
+            return sizes["T"] + 1
+        return sizes["N"] * sizes["T"] if d == "N*T" else sizes[d]
     dims = [dim(d) for d in shape]
     return (1, 1) if not dims else (dims[0], 1) if len(dims) == 1 else (dims[0], dims[1])
 

@@ -42,7 +42,8 @@ def test_generated_c_code_compiles_and_gives_the_same_numbers(tmp_path):
                    check=True)
     rng = np.random.default_rng(1)
     for name in ("pa_reward", "se_reward", "mi_ucb_reward_hard", "rollout", "bicycle_step", "bicycle_rollout",
-                 "bicycle_pa_reward", "bicycle_rollout_unclipped"):
+                 "bicycle_pa_reward", "bicycle_rollout_unclipped", "track", "pa_reward_moving", "se_reward_moving",
+                 "mi_ucb_reward_moving_hard", "smoothed_variance"):
         f = model_functions(T, N, B)[name]
         g = ca.external(name, str(lib))
         args = _random_args(f, rng)
@@ -317,3 +318,51 @@ def test_the_docs_table_is_generated_from_the_manifest():
             assert f"`{i['name']}`" in table
             if "config" in i:
                 assert f"`{i['config']}`" in table
+
+
+def test_the_exported_moving_functions_are_the_numpy_reference(tmp_path):
+    """track, pa_reward_moving and se_reward_moving_hard as loaded from the files, with the
+    manifest's defaults, give escortopt.motion's track and rewards on a motion-aware belief."""
+    from escortopt import dynamics, motion
+    from escortopt.params import Config
+    from escortopt.rewards import EscortModel, MovingEscortScorer
+
+    assert main(["export", "--out", str(tmp_path), "--horizon", str(T), "--objects", str(N), "--escorts", "1",
+                 "--no-c"]) == 0
+    manifest, fns = _load_export(tmp_path)
+    entries = manifest["functions"]
+    pa = {i["name"]: i for i in entries["pa_reward_moving"]["inputs"]}
+    assert pa["mean_t"]["shape"] == [2, N * T] and pa["mean_t"]["shape_text"] == "(2, N*T)"
+    assert pa["var_t"]["shape"] == [N, T]
+    se = {i["name"]: i for i in entries["se_reward_moving"]["inputs"]}
+    assert se["q"]["config"] == "objects.q" and se["C"]["shape"] == [3, N]
+    cfg = Config()
+    defaults = {name: {i["name"]: np.array(i["default"]) for i in e["inputs"] if "default" in i}
+                for name, e in entries.items()}
+    rng = np.random.default_rng(3)
+    mean = np.stack([rng.uniform(15, 35, N), rng.uniform(44, 56, N)], -1)  # near the escort's path
+    velocity = rng.uniform(-1, 1, (N, 2))
+    C = np.stack([rng.uniform(1, 20, N), rng.uniform(-0.2, 0.2, N), rng.uniform(0.1, 0.3, N)], -1)
+    tr = motion.track(mean, velocity, C, T, cfg.dynamics.dt, cfg.objects.q)
+    out = fns["track"](**{**defaults["track"], "mean": mean.T, "velocity": velocity.T, "C": C.T})
+    np.testing.assert_allclose(np.asarray(out["mean_t"]), tr.mean.reshape(T * N, 2).T, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(out["var_t"]), tr.var.T, rtol=1e-12)
+    U = rng.uniform(-0.5, 0.5, T)
+    task = cfg.task
+    got = float(fns["pa_reward_moving"](**{**defaults["pa_reward_moving"], "U": U, "mean_t": out["mean_t"],
+                                           "var_t": out["var_t"]})["reward"])
+    X = dynamics.rollout(np.array([10.0, 50.0, 0.0]), U[None], cfg.robots.pa.speed, cfg.dynamics.dt,
+                         cfg.robots.pa.u_max)[0, 1:, :2]
+    ref = float(motion.pa_reward_moving(X[None], tr, cfg.scenario.goal, task.p_obstacle, task.object_radius,
+                                        task.reach_scale)[0])
+    assert got == pytest.approx(ref, rel=1e-10)
+    U_E = rng.uniform(-0.5, 0.5, (T, 1))
+    got = float(fns["se_reward_moving_hard"](**{**defaults["se_reward_moving_hard"], "X_A": X.T, "U_E": U_E,
+                                                "mean_t": out["mean_t"], "var_t": out["var_t"],
+                                                "C": C.T})["reward"])
+    P = dynamics.rollout(np.array([10.0, 50.0, 0.0]), U_E.T, cfg.robots.ea.speed, cfg.dynamics.dt,
+                         cfg.robots.ea.u_max)[0, 1:, :2]
+    scorer = MovingEscortScorer("se", tr, X[None, None], np.zeros((1, T, N)), EscortModel.from_config(cfg), "numpy")
+    ref = float(scorer(P[None])[0])
+    assert got == pytest.approx(ref, rel=1e-9, abs=1e-12)
+    assert abs(ref) > 1e-4  # the escort looks: not vacuous
