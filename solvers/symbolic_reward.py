@@ -397,11 +397,12 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
         return dict(x0=ctx.states[robot], goal=problem.goal, P_O=task.p_obstacle, r_O=task.object_radius,
                     r_D=task.reach_scale, **spread, **common)
     mates = problem.mates
-    spread = dict(C=tr.C.T, q=tr.q) if belief.moving else dict(info=belief.info)
+    belief_values: dict[str, np.ndarray | float] = dict(C=tr.C.T, q=tr.q) if belief.moving else \
+        dict(info=belief.info)
     values: dict[str, np.ndarray | float] = dict(
         x0_E=np.stack([ctx.states[e] for e in [robot, *mates]], axis=1),  # (nx, B), own column first
         U_mates=np.stack([vec(others[e][0]) for e in mates], axis=1) if mates else np.zeros((T * model.nu, 0)),
-        R_S=sensor.range, sigma=sensor.noise_std, sharpness=sharpness, **spread, **common)
+        R_S=sensor.range, sigma=sensor.noise_std, sharpness=sharpness, **belief_values, **common)
     if needs_principals(cfg.method):
         X = [ctx.positions(a, np.asarray(others[a][0], float)[None])[0].T for a in problem.principals]  # (2, T)
         values.update(X_A=np.concatenate(X, axis=1) if X else np.zeros((2, 0)),

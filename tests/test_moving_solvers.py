@@ -151,3 +151,42 @@ def test_separate_processes_run_a_moving_episode():
     check_tracks(result, cfg)
     same = run_episode(cfg, DecentralisedTeam("ipopt"))
     np.testing.assert_array_equal(np.asarray(result.belief_C), np.asarray(same.belief_C))
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "scp", "ilqr"])
+def test_a_gradient_pa_dodges_an_object_that_moves_into_its_path(solver):
+    """An object 10 m beside the PA's straight line, heading across it at 1 m/s, meets the
+    PA (2 m/s) where the line crosses its path at t = 10 s: planned on the moving belief,
+    the PA leaves the line; planned on the same belief without its velocity (the static
+    snapshot) it does not, and its plan scores lower on the moving reference."""
+    H = 12
+    cfg = small_config("blind", 0, time_limit=3.0, objects=CV, scenario=Scenario(objects=((30.0, 40.0),)))
+    cfg = cfg.replace(planner=Planner(horizon=H, rounds=2))
+    team = Team.from_config(cfg)
+    moving = Belief(mean=np.array([[30.0, 40.0]]), info=np.array([1.0]), velocity=np.array([[0.0, 1.0]]),
+                    C=np.array([[1.0, 0.0, 0.01]]))
+    static = Belief(mean=moving.mean, info=moving.info)
+    ctx_m = PlanningContext(cfg, team, team.starts, moving, (True,))
+    ctx_s = PlanningContext(cfg, team, team.starts, static, (True,))
+    plans = {}
+    for name, ctx in (("moving", ctx_m), ("static", ctx_s)):
+        planner = DecentralisedTeam(solver)
+        planner.reset(team, cfg, np.random.SeedSequence(0))
+        plans[name] = planner.plan(ctx).controls[0]
+
+    def score(U):
+        return reference_reward(ctx_m, 0, {}, U)
+    offset = {n: np.abs(ctx_m.positions(0, U[None])[0, :, 1] - 50.0).max() for n, U in plans.items()}
+    assert offset["static"] < 1.0 < offset["moving"]
+    assert score(plans["moving"]) > score(plans["static"]) + 0.1
+
+
+def test_a_bicycle_team_runs_a_moving_episode():
+    """The moving rewards compose with any robot model's rollout (a bicycle PA and escort)."""
+    from escortopt.params import Robot, Robots
+
+    cfg = moving_episode_config().replace(robots=Robots(pa=Robot(model="bicycle"),
+                                                        ea=Robot(model="bicycle", speed=4.0)))
+    result = run_episode(cfg, team_planner("ipopt"))
+    check_tracks(result, cfg)
+    assert all(s["success"] for step in result.plan_stats for s in step)
