@@ -321,10 +321,11 @@ def claims(summary, pairs) -> list[str]:
                     st = _row(summary, pursuers=pursuers, speed=speed, escorts=b, method=best["method"],
                               belief="static")
                     if vs and st:
+                        nees = f"{_f(best['nees_final_median'], '.3g')} against {_f(st['nees_final_median'], '.3g')}"
                         out.append(f"{where}: {best['method']} with the motion-aware belief fails "
-                                   f"{best['failures']}/{best['envs']}, with the static one {st['failures']}/{st['envs']} "
-                                   f"(McNemar p {vs['p_mcnemar']:.2g}); median NEES at the end "
-                                   f"{_f(best['nees_final_median'], '.3g')} against {_f(st['nees_final_median'], '.3g')}")
+                                   f"{best['failures']}/{best['envs']}, with the static one "
+                                   f"{st['failures']}/{st['envs']} (McNemar p {vs['p_mcnemar']:.2g}); "
+                                   f"median NEES at the end {nees}")
                 se = _row(summary, pursuers=pursuers, speed=speed, escorts=b, method="se", belief="cv")
                 if se and se["pa_p_avoid_median"] is not None:
                     out.append(f"{where}: under the motion-aware belief the PA's planned P_avoid has a median of "
