@@ -330,7 +330,7 @@ def draw_moving(summary: list[dict[str, Any]], path) -> Path:
     method with the motion-aware belief (solid) and the static one (dashed), blind in grey;
     the pursuer cells (2 pursuers at 1 m/s) as open markers at the right."""
     sizes = sorted({r["escorts"] for r in summary if r["escorts"] > 0})
-    fig = Figure(figsize=(4.6 * max(len(sizes), 1), 4.4))
+    fig = Figure(figsize=(max(4.6 * len(sizes), 7.0), 5.6))
     axes = np.atleast_1d(fig.subplots(1, max(len(sizes), 1), sharey=True))
     speeds = sorted({r["speed"] for r in summary})
     x_pursuit = (max(speeds) if speeds else 1.0) + 0.35
@@ -347,7 +347,9 @@ def draw_moving(summary: list[dict[str, Any]], path) -> Path:
     for ax, b in zip(axes, sizes, strict=False):
         plain = [r for r in summary if r["pursuers"] == 0]
         chased = [r for r in summary if r["pursuers"] > 0]
-        line(ax, [r for r in plain if r["method"] == "blind"], "grey", ":", "blind", 0.0)
+        for belief, ls in (("cv", "-"), ("static", "--")):
+            line(ax, [r for r in plain if r["method"] == "blind" and (r["belief"] == belief or r["speed"] == 0)],
+                 "grey", ls, f"blind, {belief} belief", -0.024)
         for j, (method, (name, color)) in enumerate(MOVING_STYLE.items()):
             for belief, ls in (("cv", "-"), ("static", "--")):
                 rows = [r for r in plain if r["escorts"] == b and r["method"] == method
@@ -368,8 +370,10 @@ def draw_moving(summary: list[dict[str, Any]], path) -> Path:
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("PA failure rate (95% CI)")
+    fig.suptitle("Moving objects: motion-aware belief solid, static dashed\n"
+                 "(2 pursuers at 1 m/s: open squares motion-aware, diamonds static)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     if len(sizes):
-        axes[0].legend(fontsize=7, loc="upper left")
-    fig.suptitle("Moving objects: motion-aware (solid) and static (dashed) beliefs; pursuers: open squares / diamonds")
-    fig.tight_layout()
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=7.5, frameon=False)
     return _save(fig, path)
