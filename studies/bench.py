@@ -18,6 +18,10 @@ Figures:
   avoid terms (K x T x N) per second, rollout included;
 * ``ipopt_pa_warm`` -- one warm IPOPT re-solve of the PA's problem (T = 20, N = 20), and
   ``ipopt_pa_warm_options`` the same with IPOPT's warm-start options (``solvers.ipopt.warm_start``);
+* ``ilqr_pa_warm`` -- the iLQR PA re-solve (``solvers.ilqr``) from the same shifted plan,
+  timed interleaved with IPOPT's re-solve with its warm-start options (one iLQR, one IPOPT,
+  ...): the median and quartiles of the per-pair ratio iLQR / IPOPT (printed with an
+  ``i``), and the reward each reaches with its regret (the better of the two minus it);
 * ``ipopt_joint_warm`` (``_options``) -- the same for the centralised problem of the PA and
   the 3 escorts of the step's setting (:class:`solvers.CentralisedIpopt`);
 * ``worker_peak_mb`` -- peak resident memory of a fresh process that runs one default
@@ -197,6 +201,83 @@ def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
         solver.set_initial_guess(plan, multipliers)
         solver.improve({})
     return _timed(resolve, repeats)
+
+
+def ilqr_vs_ipopt_warm(ctx: PlanningContext, repeats: int) -> dict[str, Any]:
+    """The iLQR PA warm re-solve timed interleaved with IPOPT's warm re-solve with its
+    warm-start options (``solvers.ipopt.warm_start``), on the same problem from the same start.
+
+    IPOPT solves the PA's problem once; its solution with the last control reset (as a
+    shifted plan ends, :func:`_as_shifted`) is the start of both re-solves (IPOPT gets its
+    multipliers shifted likewise, as in :func:`ipopt_warm_seconds`; iLQR's box-QP warm start
+    is reset, as after ``set_initial_guess``).  After 2 warm-up pairs, ``repeats`` pairs are
+    timed A, B, A, B, ... in this process, so both see the same load; each pair gives a ratio
+    iLQR / IPOPT.  Returns the times (s, per solver), the per-pair ratios, the reward each
+    re-solve reaches (both on IPOPT's evaluation of the PA's reward) and their iterations."""
+    from solvers.ilqr import IlqrSolver
+    from solvers.ipopt_mpc import IpoptSolver
+    from solvers.symbolic_reward import vec
+
+    warm = with_warm_ipopt(ctx)
+    ipopt = IpoptSolver(warm.config, np.random.default_rng(0))
+    ipopt.start(warm, 0, None)
+    ipopt.improve({})
+    plan = _as_shifted(ipopt.finish().controls)
+    nu = plan.shape[1]
+    assert ipopt.multipliers is not None, "a solve leaves its multipliers"
+    multipliers = _as_shifted(ipopt.multipliers.reshape((-1, nu), order="F")).ravel(order="F")
+    ilqr = IlqrSolver(ctx.config, np.random.default_rng(0))
+
+    def resolve_ipopt():
+        ipopt.start(warm, 0, None)
+        ipopt.set_initial_guess(plan, multipliers)
+        ipopt.improve({})
+
+    def resolve_ilqr():
+        ilqr.start(ctx, 0, None)
+        ilqr.set_initial_guess(plan)
+        ilqr.improve({})
+
+    times: dict[str, list[float]] = {"ilqr": [], "ipopt": []}
+    for i in range(repeats + 2):
+        for name, fn in (("ilqr", resolve_ilqr), ("ipopt", resolve_ipopt)):
+            t0 = time.perf_counter()
+            fn()
+            if i >= 2:
+                times[name].append(time.perf_counter() - t0)
+    plans = {"ilqr": ilqr.finish(), "ipopt": ipopt.finish()}
+    assert ipopt.p is not None
+    rewards = {name: ipopt.problem.value(vec(plan.controls), ipopt.p) for name, plan in plans.items()}
+    ratios = [a / b for a, b in zip(times["ilqr"], times["ipopt"], strict=True)]
+    return {"seconds": times, "ratios": ratios, "rewards": rewards,
+            "iterations": {name: plan.stats.iterations for name, plan in plans.items()},
+            "converged": {name: bool(plan.stats.success) for name, plan in plans.items()}}
+
+
+def ilqr_row(ctx: PlanningContext, repeats: int) -> dict:
+    """The ``ilqr_pa_warm`` figure from :func:`ilqr_vs_ipopt_warm`: iLQR's times, and the
+    median and quartiles of the per-pair ratio iLQR / IPOPT, IPOPT's median in the same
+    pairs, the rewards both reach and their regret (the better reward minus each)."""
+    pair = ilqr_vs_ipopt_warm(ctx, repeats)
+    row = _row("ilqr_pa_warm", "ms", "iLQR PA warm re-solve from the shifted plan, interleaved with the "
+               "ipopt_pa_warm_options re-solve", [1e3 * v for v in pair["seconds"]["ilqr"]])
+    q1, q3 = _quartiles(pair["ratios"])
+    best = max(pair["rewards"].values())
+    row.update(ratio_vs_ipopt=statistics.median(pair["ratios"]), ratio_q1=q1, ratio_q3=q3,
+               ipopt_median=1e3 * statistics.median(pair["seconds"]["ipopt"]),
+               reward=pair["rewards"]["ilqr"], ipopt_reward=pair["rewards"]["ipopt"],
+               regret=best - pair["rewards"]["ilqr"], ipopt_regret=best - pair["rewards"]["ipopt"],
+               iterations=pair["iterations"]["ilqr"], ipopt_iterations=pair["iterations"]["ipopt"],
+               converged=pair["converged"]["ilqr"], ipopt_converged=pair["converged"]["ipopt"])
+    return row
+
+
+def _quartiles(values: list[float]) -> tuple[float, float]:
+    """The first and third quartiles (the median itself when there is one value)."""
+    if len(values) < 2:
+        return values[0], values[0]
+    q = statistics.quantiles(values, n=4, method="inclusive")
+    return q[0], q[2]
 
 
 def joint_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
@@ -425,6 +506,7 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
                                    [1e3 * v for v in ipopt_warm_seconds(ctx_pa, repeats * 2)]))
     results["figures"].append(_row("ipopt_pa_warm_options", "ms", "the same with the solvers.ipopt.warm_start options",
                                    [1e3 * v for v in ipopt_warm_seconds(with_warm_ipopt(ctx_pa), repeats * 2)]))
+    results["figures"].append(ilqr_row(ctx_pa, repeats * 2))
     for name, warm in (("ipopt_joint_warm", False), ("ipopt_joint_warm_options", True)):
         setting = ("PA + 3 EAs in one problem, T=20, N=20, SE, warm re-solve" if not warm
                    else "the same with the solvers.ipopt.warm_start options")
@@ -439,9 +521,16 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     for f in results["figures"]:
         base = (f"{f['numpy_median']:>9.2f}{f['ratio_vs_numpy']:>6.1f}x" if "numpy_median" in f else
                 f"{'':>9}{f['ratio_vs_step']:>6.2f}{'u' if 'ratio_of' not in f else 'k'}" if "ratio_vs_step" in f else
-                f"{'':>9}{f['ratio_vs_planning']:>6.2f}p" if "ratio_vs_planning" in f else " " * 16)
+                f"{'':>9}{f['ratio_vs_planning']:>6.2f}p" if "ratio_vs_planning" in f else
+                f"{f['ipopt_median']:>9.2f}{f['ratio_vs_ipopt']:>6.2f}i" if "ratio_vs_ipopt" in f else " " * 16)
         print(f"{f['figure']:<22}{f['median']:>9.2f}{f['min']:>9.2f}{f['max']:>9.2f}  {f['unit']:<8}{base}  "
               f"{f['setting']}")
+    for f in results["figures"]:
+        if "ratio_vs_ipopt" in f:
+            print(f"\n{f['figure']}: iLQR / IPOPT per interleaved pair {f['ratio_vs_ipopt']:.3f}x (quartiles "
+                  f"{f['ratio_q1']:.3f}-{f['ratio_q3']:.3f}; IPOPT {f['ipopt_median']:.2f} ms in the same pairs); "
+                  f"reward iLQR {f['reward']:.9f} ({f['iterations']} it), IPOPT {f['ipopt_reward']:.9f} "
+                  f"({f['ipopt_iterations']} it); regret iLQR {f['regret']:.2e}, IPOPT {f['ipopt_regret']:.2e}")
     if breakdown:
         results["breakdown"] = step_breakdown(ctx, repeats)
         print(f"\n{'ms/step':>8}{'calls':>7}  part of the dec_cem_step (timers around each entry point)")
@@ -472,7 +561,9 @@ def markdown(results: dict) -> str:
         ref = (f"{f['numpy_median']:.1f} | {f['ratio_vs_numpy']:.1f}x" if "numpy_median" in f else
                f"- | {f['ratio_vs_step']:.2f}x {f.get('ratio_of', 'dec_cem_step')}" if "ratio_vs_step" in f else
                f"- | {f['ratio_vs_planning']:.2f}x the episode's planning time" if "ratio_vs_planning" in f
-               else "- | -")
+               else f"{f['ipopt_median']:.1f} (IPOPT) | {f['ratio_vs_ipopt']:.2f}x IPOPT (quartiles "
+               f"{f['ratio_q1']:.2f}-{f['ratio_q3']:.2f}; regret {f['regret']:.1e} vs {f['ipopt_regret']:.1e})"
+               if "ratio_vs_ipopt" in f else "- | -")
         lines.append(f"| {f['figure']} ({f['setting']}) | {f['median']:.1f} | {f['min']:.1f} | {f['max']:.1f} | "
                      f"{f['unit']} | {ref} |")
     if "breakdown" in results:

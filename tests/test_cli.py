@@ -94,7 +94,16 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     # the detection-aware SE step is timed beside the SE step, in the same run
     det = figures["dec_cem_step_detection"]
     assert det["ratio_vs_step"] == pytest.approx(det["median"] / figures["dec_cem_step"]["median"])
-    assert "dec_cem_step" in capsys.readouterr().out
+    # the iLQR PA warm re-solve, interleaved with IPOPT's warm-start-options re-solve in the same run
+    il = figures["ilqr_pa_warm"]
+    assert il["median"] > 0 and il["ipopt_median"] > 0 and il["repeats"] == 2
+    assert il["ratio_q1"] <= il["ratio_vs_ipopt"] <= il["ratio_q3"]
+    assert il["converged"] and il["ipopt_converged"]
+    assert min(il["regret"], il["ipopt_regret"]) == 0 and max(il["regret"], il["ipopt_regret"]) < 1e-6
+    assert il["regret"] == pytest.approx(max(il["reward"], il["ipopt_reward"]) - il["reward"])
+    assert any(line.startswith("| ilqr_pa_warm (") and "x IPOPT (quartiles" in line for line in table)
+    out = capsys.readouterr().out
+    assert "dec_cem_step" in out and "ilqr_pa_warm: iLQR / IPOPT per interleaved pair" in out
 
 
 def test_run_with_a_solver_per_role(tmp_path, tiny_config):
