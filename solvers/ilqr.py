@@ -62,7 +62,12 @@ All numbers come from CasADi Functions built ONCE per problem structure (the
 :class:`~solvers.symbolic_reward.RewardKey`; kept in a bounded cache shared by every
 solver): the step's Jacobians mapped over the horizon, the cost's gradient and diagonal
 Hessian blocks, the rollout with feedback (and its cost) and, for ``ddp``, the Hessian of
-``lambda' f`` per step.
+``lambda' f`` per step.  The rollout and the model at its end are one Function of one
+vector (the line search's first trial, which a warm re-solve nearly always accepts, costs
+one call; a later trial calls the rollout alone), called through CasADi's buffer API
+without converting arguments.  The backward pass, its box QP and the adjoint gradient run
+compiled (:mod:`solvers.ilqr_kernels`, numba); the numpy functions here
+(:func:`backward_pass`, :func:`box_qp`, :func:`reduced_gradient`) are their reference.
 
 The solver (``@register("ilqr")``) follows :class:`~solvers.scp.SCPSolver`'s protocol:
 ``start`` warm-starts from the previous plan shifted by one step (the neutral plan when
@@ -87,6 +92,7 @@ import numpy as np
 from escortopt.params import Config, Ilqr
 from escortopt.problem import PlanningContext
 
+from . import ilqr_kernels as kernels
 from .base import Distribution, PlanStats, RobotPlan, RobotSolver, register, shifted
 from .symbolic_reward import (
     BoundedCache,
@@ -135,6 +141,12 @@ class IlqrProblem(Protocol):
 
     def derivatives(self, X: np.ndarray, U: np.ndarray, second: bool) -> Derivatives:
         """The model at (X, U); with ``second`` the step's Hessians ``f2`` too (full DDP)."""
+        ...
+
+    def forward_derivatives(self, X: np.ndarray, U: np.ndarray, k: np.ndarray, K: np.ndarray, alpha: float,
+                            second: bool) -> tuple[np.ndarray, np.ndarray, float, Derivatives]:
+        """:meth:`forward` and the model at the new trajectory in one go (the line search's
+        first trial, which a warm re-solve nearly always accepts, and the start)."""
         ...
 
 
@@ -302,6 +314,36 @@ def projected(g: np.ndarray, U: np.ndarray, lower: np.ndarray, upper: np.ndarray
     return np.where(blocked, 0.0, g)
 
 
+_EMPTY_F2: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _c(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=float)
+
+
+def backward_pass_compiled(d: Derivatives, X: np.ndarray, U: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                           mu: float, k_warm: np.ndarray) -> _Backward | None:
+    """:func:`backward_pass` by its compiled twin (:func:`solvers.ilqr_kernels.backward`)."""
+    T, nu = U.shape
+    nx = d.fx.shape[1]
+    f2 = d.f2
+    if f2 is None:
+        f2 = _EMPTY_F2.get((nx, nu))
+        if f2 is None:
+            f2 = _EMPTY_F2[(nx, nu)] = np.zeros((0, nx, nx + nu, nx + nu))
+    k, K = np.empty((T, nu)), np.empty((T, nu, nx))
+    ok, dV1, dV2 = kernels.backward(_c(d.fx), _c(d.fu), _c(d.lx), _c(d.lxx), _c(d.lu), _c(d.luu), _c(d.lux), _c(f2),
+                                    _c(U), _c(lower), _c(upper), float(mu), _c(k_warm), k, K)
+    return _Backward(k, K, (dV1, dV2)) if ok else None
+
+
+def reduced_gradient_compiled(d: Derivatives) -> np.ndarray:
+    """:func:`reduced_gradient` by its compiled twin."""
+    g = np.empty(d.lu.shape)
+    kernels.reduced_gradient(_c(d.fx), _c(d.fu), _c(d.lx), _c(d.lu), g)
+    return g
+
+
 def ilqr(problem: IlqrProblem, U0: np.ndarray, settings: Ilqr, max_iter: int | None = None,
          k_warm: np.ndarray | None = None, trace: list | None = None) -> IlqrResult:
     """Minimise the problem's cost from U0 (T, nu) (clipped into the box); see the module
@@ -311,17 +353,17 @@ def ilqr(problem: IlqrProblem, U0: np.ndarray, settings: Ilqr, max_iter: int | N
     lower, upper, scale = problem.lower, problem.upper, np.asarray(problem.scale, float)
     U = np.clip(np.asarray(U0, float), lower, upper)
     T, nu = U.shape
-    X, _, J = problem.forward(np.zeros((T + 1, 0)), U, np.zeros((T, nu)), np.zeros((T, nu, 0)), 0.0)
+    second = bool(settings.ddp)
+    X, _, J, d = problem.forward_derivatives(np.zeros((T + 1, 0)), U, np.zeros((T, nu)), np.zeros((T, nu, 0)), 0.0,
+                                             second)
     k = np.zeros((T, nu)) if k_warm is None else np.asarray(k_warm, float).copy()
     mu, dmu = float(settings.mu_init), 1.0
     factor, alphas = float(settings.mu_factor), settings.alphas()
-    second = bool(settings.ddp)
     budget = settings.max_iter if max_iter is None else max_iter
     iterations = accepted = 0
     status, converged, gnorm, start_gradient = "max_iter", False, np.inf, np.nan
     if not np.isfinite(J):
         return IlqrResult(U, X, J, 0, 0, mu, False, "non-finite cost at the start", np.inf, np.inf, k)
-    d = problem.derivatives(X, U, second)
 
     def raise_mu() -> bool:
         nonlocal mu, dmu
@@ -330,7 +372,7 @@ def ilqr(problem: IlqrProblem, U0: np.ndarray, settings: Ilqr, max_iter: int | N
         return mu <= settings.mu_max
 
     while True:
-        g = reduced_gradient(d)
+        g = reduced_gradient_compiled(d)
         if not np.all(np.isfinite(g)):
             status = "non-finite gradient"
             break
@@ -345,20 +387,24 @@ def ilqr(problem: IlqrProblem, U0: np.ndarray, settings: Ilqr, max_iter: int | N
         iterations += 1
         bp = None
         while bp is None:
-            bp = backward_pass(d, X, U, lower, upper, mu, k)
+            bp = backward_pass_compiled(d, X, U, lower, upper, mu, k)
             if bp is None and not raise_mu():
                 break
         if bp is None:
             status = "regularisation above mu_max (backward pass)"
             break
         k = bp.k
-        step = None
-        for alpha in alphas:
+        step, d_new = None, None
+        for i, alpha in enumerate(alphas):
             expected = -(alpha * bp.dV[0] + alpha * alpha * bp.dV[1])  # the model's predicted fall, >= 0
-            Xn, Un, Jn = problem.forward(X, U, bp.k, bp.K, alpha)
+            if i == 0:  # the first trial with the model at its end (a warm re-solve takes it)
+                Xn, Un, Jn, d_new = problem.forward_derivatives(X, U, bp.k, bp.K, alpha, second)
+            else:
+                Xn, Un, Jn = problem.forward(X, U, bp.k, bp.K, alpha)
             if np.isfinite(Jn) and J - Jn > 0 and J - Jn >= settings.armijo * expected:
                 step = (Xn, Un, Jn)
                 break
+            d_new = None
         if trace is not None:
             trace.append((J, gnorm, mu, alpha if step is not None else 0.0))
         if step is None:
@@ -373,7 +419,7 @@ def ilqr(problem: IlqrProblem, U0: np.ndarray, settings: Ilqr, max_iter: int | N
         accepted += 1
         dmu = min(1 / factor, dmu / factor)
         mu = mu * dmu if mu * dmu > settings.mu_min else 0.0
-        d = problem.derivatives(X, U, second)
+        d = d_new if d_new is not None else problem.derivatives(X, U, second)
     return IlqrResult(U, X, J, iterations, accepted, mu, converged, status, gnorm, start_gradient, k)
 
 
@@ -415,21 +461,34 @@ class CallableProblem:
             f2 = np.array([self.second(X[t], U[t], t) for t in range(T)])
         return Derivatives(np.array([j[0] for j in jac]), np.array([j[1] for j in jac]), lx, lxx, lu, luu, lux, f2)
 
+    def forward_derivatives(self, X, U, k, K, alpha, second):
+        Xn, Un, Jn = self.forward(X, U, k, K, alpha)
+        return Xn, Un, Jn, self.derivatives(Xn, Un, second)
+
 
 # ------------------------------------------------------------------------------ the robot's problem
 
 
 @dataclass(frozen=True)
 class _Built:
-    """The CasADi Functions of one problem structure (see :func:`built_functions`)."""
+    """The CasADi Functions of one problem structure (see :func:`built_functions`).
+
+    The three used per iteration take one dense vector, ``(Xr (nx, T+1), Ur (nu, T), k (nu,
+    T), K (nu, nx*T), alpha)`` then the problem's constants ``(lo (nu), hi (nu), p, lam (2 nb,
+    T), w)``, each column-major, and give one dense vector: the rollout with feedback ``X
+    (nx, T+1), U (nu, T), J``, and for ``fused`` (``fused_ddp``) the model at the new
+    trajectory, ``f_x (nx, nx*T), f_u (nx, nu*T), grad (nx, T), blocks (nx, nx*T)`` (and the
+    step's Hessians ``(nz, nz*nx*T)``).  They are called through CasADi's buffer API
+    (:class:`_Flat`), without converting arguments."""
 
     reward: StateReward
-    forward: ca.Function  # (Xr (nx, T+1), Ur (nu, T), k (nu, T), K (nu, nx*T), alpha, lo, hi, p, lam, w) -> X, U, J
-    derivatives: ca.Function  # (X (nx, T+1), U (nu, T), p, lam, w) -> f_x, f_u, grad (nx, T), blocks (nx, nx*T)
-    derivatives_ddp: ca.Function  # the same, and the step's Hessians (nz, nz*nx*T)
+    forward: ca.Function  # the rollout with feedback and its cost (see above)
+    fused: ca.Function  # the same and the model at the new trajectory
+    fused_ddp: ca.Function  # the same and the step's Hessians
     violation: ca.Function  # (X (nx, T)) -> c (2 nb, T): the state bounds' c <= 0 (upper rows, then lower)
     reward_of: ca.Function  # (X (nx, T), p) -> reward
     bounded: tuple[int, ...]
+    n_varying: int  # the length of the inputs' first part (Xr, Ur, k, K, alpha)
 
 
 _BUILT: BoundedCache = BoundedCache()
@@ -487,11 +546,7 @@ def _build(key: RewardKey) -> _Built:
     fx, fu = per_step.map(T, [False, True], [False, False])(Z, p)
     hess2 = per_step2.map(T, [False, True], [False])(Z, p)
     J_f = ca.substitute([J, grad, blocks], [X], [Xf[:, 1:]])
-    ins, names = [Xf, Uf, p, lam, w], ["X", "U", "p", "lam", "w"]
-    derivatives = ca.Function("ilqr_derivatives", ins, [fx, fu, J_f[1], J_f[2]], names,
-                              ["fx", "fu", "grad", "hess"])
-    derivatives_ddp = ca.Function("ilqr_derivatives_ddp", ins, [fx, fu, J_f[1], J_f[2], hess2], names,
-                                  ["fx", "fu", "grad", "hess", "f2"])
+    model_at = ca.Function("ilqr_model", [Xf, Uf, p, lam, w], [fx, fu, J_f[1], J_f[2], hess2])
 
     Xr, Ur, kk, KK = ca.SX.sym("Xr", nx, T + 1), ca.SX.sym("Ur", nu, T), ca.SX.sym("k", nu, T), \
         ca.SX.sym("K", nu, nx * T)
@@ -503,50 +558,132 @@ def _build(key: RewardKey) -> _Built:
         xt = step(xt, ut)
         us.append(ut)
         xs.append(xt)
-    Xnew = ca.horzcat(*xs)
-    Jnew = cost(Xnew, ca.substitute(sr.expr, X, Xnew))
-    forward = ca.Function("ilqr_forward", [Xr, Ur, kk, KK, alpha, lo, hi, p, lam, w],
-                          [ca.horzcat(sr.x0, Xnew), ca.horzcat(*us), Jnew])
-    return _Built(sr, forward, derivatives, derivatives_ddp, ca.Function("ilqr_violation", [X], [bound_rows(X)]),
-                  ca.Function("ilqr_reward", [X, p], [sr.expr], ["X", "p"], ["reward"]), bounded)
+    Xnew, Unew = ca.horzcat(sr.x0, *xs), ca.horzcat(*us)
+    Jnew = cost(Xnew[:, 1:], ca.substitute(sr.expr, X, Xnew[:, 1:]))
+    varying = ca.vertcat(ca.vec(Xr), ca.vec(Ur), ca.vec(kk), ca.vec(KK), alpha)
+    flat_in = ca.vertcat(varying, lo, hi, p, ca.vec(lam), w)
+    rollout = [ca.vec(Xnew), ca.vec(Unew), Jnew]
+    at_new = model_at(Xnew, Unew, p, lam, w)  # SX: inlined
+
+    def flat(name, outs):
+        return ca.Function(name, [flat_in], [ca.densify(ca.vertcat(*[ca.vec(o) for o in outs]))])
+    return _Built(sr, flat("ilqr_forward", rollout), flat("ilqr_fused", [*rollout, *at_new[:4]]),
+                  flat("ilqr_fused_ddp", [*rollout, *at_new]),
+                  ca.Function("ilqr_violation", [X], [bound_rows(X)]),
+                  ca.Function("ilqr_reward", [X, p], [sr.expr], ["X", "p"], ["reward"]), bounded,
+                  int(varying.numel()))
+
+
+class _Flat:
+    """One of :class:`_Built`'s flat Functions with its own input and output vectors, called
+    through CasADi's buffer API (no argument conversion): write ``inp``, call, read ``out``.
+    Each solver has its own (:func:`evaluators`)."""
+
+    def __init__(self, f: ca.Function):
+        self.inp, self.out = np.zeros(f.size1_in(0)), np.zeros(f.size1_out(0))
+        self._buffer, self._eval = f.buffer()
+        # the stubs give a size argument the binding does not take (it reads the buffer's own)
+        self._buffer.set_arg(0, memoryview(self.inp))  # type: ignore[call-arg, arg-type]
+        self._buffer.set_res(0, memoryview(self.out))  # type: ignore[call-arg, arg-type]
+
+    def __call__(self) -> np.ndarray:
+        self._eval()
+        return self.out
+
+
+class Evaluators(NamedTuple):
+    """A solver's own buffers of one :class:`_Built`'s flat Functions."""
+
+    built: _Built
+    forward: _Flat
+    fused: _Flat
+    fused_ddp: _Flat
+
+
+def evaluators(built: _Built) -> Evaluators:
+    return Evaluators(built, _Flat(built.forward), _Flat(built.fused), _Flat(built.fused_ddp))
 
 
 class RewardProblem:
     """One robot's reward as an :class:`IlqrProblem` (cost = -reward + the state bounds'
-    augmented-Lagrangian term), with the numbers p and the multipliers lam (2 nb, T)."""
+    augmented-Lagrangian term), with the numbers p and the multipliers lam (2 nb, T).
+    ``derivatives(X, U)`` is the model at the rollout of U (X must be that rollout, as it is
+    in :func:`ilqr`): the fused Function from U with no feedback and alpha = 0."""
 
-    def __init__(self, built: _Built, p: np.ndarray, lam: np.ndarray, w: float, lower: np.ndarray,
+    def __init__(self, ev: Evaluators, p: np.ndarray, lam: np.ndarray, w: float, lower: np.ndarray,
                  upper: np.ndarray, scale: np.ndarray):
-        self.b, self.p, self.lam, self.w = built, p, lam, float(w)
-        self.lo, self.hi = lower, upper
-        T = built.reward.key.horizon
+        self.ev, self.b = ev, ev.built
+        self.p, self.lam, self.w = p, lam, float(w)
+        T = self.b.reward.key.horizon
         self.lower, self.upper = np.tile(lower, (T, 1)), np.tile(upper, (T, 1))
         self.scale = scale
-        self.nx = built.reward.key.model.nx
+        self.nx = self.b.reward.key.model.nx
+        nu = len(lower)
+        self.constants = np.concatenate([np.asarray(lower, float), np.asarray(upper, float), np.asarray(p, float),
+                                         np.asarray(lam, float).ravel(order="F"), [self.w]])
+        self.zero_u, self.zero_uu, self.zero_ux = np.zeros((T, nu)), np.zeros((T, nu, nu)), np.zeros((T, nu, self.nx))
+
+    def _call(self, f: _Flat, X, U, k, K, alpha) -> np.ndarray:
+        T, nu = U.shape
+        nx, n = self.nx, self.b.n_varying
+        inp = f.inp
+        o = nx * (T + 1)
+        if X.shape[1] == nx:
+            inp[:o] = X.ravel()
+        else:
+            inp[:o] = 0.0
+        inp[o:o + nu * T] = U.ravel()
+        o += nu * T
+        inp[o:o + nu * T] = k.ravel()
+        o += nu * T
+        if K.shape[2] == nx:
+            inp[o:o + nu * nx * T] = K.transpose(0, 2, 1).ravel()
+        else:
+            inp[o:o + nu * nx * T] = 0.0
+        inp[n - 1] = alpha
+        inp[n:] = self.constants
+        return f()
+
+    def _rollout(self, out: np.ndarray, T: int, nu: int) -> tuple[np.ndarray, np.ndarray, float]:
+        nx = self.nx
+        o = nx * (T + 1)
+        return out[:o].reshape(T + 1, nx).copy(), out[o:o + nu * T].reshape(T, nu).copy(), float(out[o + nu * T])
 
     def forward(self, X, U, k, K, alpha):
         T, nu = U.shape
-        nx = self.nx
-        Xr = X.T if X.shape[1] == nx else np.zeros((nx, T + 1))
-        Kc = K.transpose(1, 0, 2).reshape(nu, T * nx) if K.shape[2] == nx else np.zeros((nu, T * nx))
-        Xn, Un, Jn = self.b.forward(Xr, U.T, k.T, Kc, alpha, self.lo, self.hi, self.p, self.lam, self.w)
-        return np.asarray(Xn, float).T, np.asarray(Un, float).T.reshape(T, nu), float(Jn)
+        return self._rollout(self._call(self.ev.forward, X, U, k, K, alpha), T, nu)
+
+    def forward_derivatives(self, X, U, k, K, alpha, second):
+        T, nu = U.shape
+        out = self._call(self.ev.fused_ddp if second else self.ev.fused, X, U, k, K, alpha)
+        Xn, Un, Jn = self._rollout(out, T, nu)
+        return Xn, Un, Jn, self._model(out[(self.nx + nu) * T + self.nx + 1:], T, nu, second)
 
     def derivatives(self, X, U, second):
-        T, nu = U.shape
+        return self.forward_derivatives(X, U, np.zeros_like(U), np.zeros((*U.shape, 0)), 0.0, second)[3]
+
+    def _model(self, out: np.ndarray, T: int, nu: int, second: bool) -> Derivatives:
+        """The model from the fused output's part after the rollout (copies: the buffer is reused)."""
         nx, nz = self.nx, self.nx + nu
-        out = (self.b.derivatives_ddp if second else self.b.derivatives)(X.T, U.T, self.p, self.lam, self.w)
-        fx = np.asarray(out[0], float).reshape(nx, T, nx).transpose(1, 0, 2)
-        fu = np.asarray(out[1], float).reshape(nx, T, nu).transpose(1, 0, 2)
+        o = 0
+
+        def take(n):
+            nonlocal o
+            o += n
+            return out[o - n:o]
+        fx = take(nx * nx * T).reshape(T, nx, nx).transpose(0, 2, 1).copy()
+        fu = take(nx * nu * T).reshape(T, nu, nx).transpose(0, 2, 1).copy()
         lx = np.zeros((T + 1, nx))
-        lx[1:] = np.asarray(out[2], float).T
+        lx[1:] = take(nx * T).reshape(T, nx)
         lxx = np.zeros((T + 1, nx, nx))
-        lxx[1:] = np.asarray(out[3], float).reshape(nx, T, nx).transpose(1, 0, 2)
-        f2 = np.asarray(out[4], float).reshape(nz, T, nx, nz).transpose(1, 2, 0, 3) if second else None
-        return Derivatives(fx, fu, lx, lxx, np.zeros((T, nu)), np.zeros((T, nu, nu)), np.zeros((T, nu, nx)), f2)
+        lxx[1:] = take(nx * nx * T).reshape(T, nx, nx).transpose(0, 2, 1)
+        f2 = take(nz * nz * nx * T).reshape(T, nx, nz, nz).transpose(0, 1, 3, 2).copy() if second else None
+        return Derivatives(fx, fu, lx, lxx, self.zero_u, self.zero_uu, self.zero_ux, f2)
 
     def violation(self, X: np.ndarray) -> np.ndarray:
         """The state bounds' c (2 nb, T) at the node states X (T+1, nx)."""
+        if not self.b.bounded:
+            return np.zeros((0, X.shape[0] - 1))
         return np.asarray(self.b.violation(X[1:].T), float)
 
 # ------------------------------------------------------------------------------ the solver
@@ -564,6 +701,7 @@ class IlqrSolver(RobotSolver):
         self.broadcast_std = max(float(self.settings.broadcast_std), config.solvers.cem.min_std)
         self.multipliers: np.ndarray | None = None  # of the state bounds at the last solution (2 nb, T)
         self.guess: np.ndarray | None = None
+        self.evaluators: Evaluators | None = None  # this solver's buffers of the Functions it uses
 
     def set_initial_guess(self, U: np.ndarray) -> None:
         """Start the next ``improve`` from U (T, nu) instead of the shifted previous plan."""
@@ -574,6 +712,8 @@ class IlqrSolver(RobotSolver):
         self.model = model = ctx.team.models[robot]
         self.key = reward_key(ctx, robot)
         self.built = built_functions(self.key)
+        if self.evaluators is None or self.evaluators.built is not self.built:
+            self.evaluators = evaluators(self.built)
         self.U = model.clip(shifted(previous, self.T, model))
         self.U_start = self.U.copy()
         nb = len(self.built.bounded)
@@ -611,7 +751,8 @@ class IlqrSolver(RobotSolver):
         budget = st.max_iter
         U, k = self.U, self.k_warm
         while True:
-            problem = RewardProblem(self.built, p, self.lam, st.state_penalty, m.lower, m.upper, m.half_range)
+            assert self.evaluators is not None
+            problem = RewardProblem(self.evaluators, p, self.lam, st.state_penalty, m.lower, m.upper, m.half_range)
             result = ilqr(problem, U, st, max_iter=budget, k_warm=k)
             if self.start_gradient is None:
                 self.start_gradient = result.start_gradient
@@ -650,8 +791,8 @@ class IlqrSolver(RobotSolver):
 
     def _reward(self, U: np.ndarray) -> float:
         """The smooth reward (the one iLQR maximises, without the bounds' term) of U (T, nu)."""
-        assert self.p is not None
-        X, _, _ = RewardProblem(self.built, self.p, np.zeros_like(self.lam), 1.0, self.model.lower,
+        assert self.p is not None and self.evaluators is not None
+        X, _, _ = RewardProblem(self.evaluators, self.p, np.zeros_like(self.lam), 1.0, self.model.lower,
                                 self.model.upper, self.model.half_range).forward(
             np.zeros((self.T + 1, 0)), U, np.zeros_like(U), np.zeros((self.T, self.model.nu, 0)), 0.0)
         return float(self.built.reward_of(X[1:].T, self.p))

@@ -104,6 +104,80 @@ def test_box_qp_zeroes_the_clamped_rows_and_solves_the_free_ones():
     assert box_qp(-H, g, np.full(2, -1.0), np.full(2, 1.0)) is None  # not positive definite on the free set
 
 
+# ------------------------------------------------------------- the compiled twins against the numpy reference
+
+
+def _random_model(rng, T, nx, nu, ddp, definite=True):
+    """Random derivatives (a positive definite cost curvature unless ``definite`` is False)."""
+    def spd(n, lead=()):
+        M = rng.standard_normal((*lead, n, n))
+        return M @ np.swapaxes(M, -1, -2) + 0.1 * np.eye(n)
+    f2 = None
+    if ddp:
+        S = rng.standard_normal((T, nx, nx + nu, nx + nu))
+        f2 = 0.02 * (S + np.swapaxes(S, -1, -2))
+    luu = spd(nu, (T,)) if definite else -spd(nu, (T,))
+    return ilqr_module.Derivatives(np.eye(nx) + 0.3 * rng.standard_normal((T, nx, nx)),
+                                   rng.standard_normal((T, nx, nu)), rng.standard_normal((T + 1, nx)),
+                                   spd(nx, (T + 1,)), rng.standard_normal((T, nu)), luu,
+                                   0.1 * rng.standard_normal((T, nu, nx)), f2)
+
+
+@pytest.mark.parametrize("nu, ddp, bound, mu", [(1, True, 0.3, 0.0), (1, False, np.inf, 0.5), (2, True, 0.3, 0.0),
+                                                (2, False, 0.2, 1e-3), (3, True, 0.25, 0.1), (3, True, np.inf, 0.0)])
+def test_the_compiled_backward_pass_equals_the_numpy_reference(nu, ddp, bound, mu):
+    rng = np.random.default_rng(nu * 10 + ddp)
+    T, nx = 8, 3
+    clamped = solved = 0
+    for trial in range(5):
+        d = _random_model(rng, T, nx, nu, ddp)
+        U = rng.uniform(-0.1, 0.1, (T, nu))
+        X = rng.standard_normal((T + 1, nx))
+        lower, upper = np.full((T, nu), -bound), np.full((T, nu), bound)
+        k_warm = rng.uniform(-0.2, 0.2, (T, nu)) if trial % 2 else np.zeros((T, nu))
+        ref = backward_pass(d, X, U, lower, upper, mu, k_warm)
+        got = ilqr_module.backward_pass_compiled(d, X, U, lower, upper, mu, k_warm)
+        assert (got is None) == (ref is None)
+        if ref is None or got is None:
+            continue
+        solved += 1
+        np.testing.assert_allclose(got.k, ref.k, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(got.K, ref.K, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(got.dV, ref.dV, rtol=1e-10, atol=1e-12)
+        clamped += int(np.sum(np.isclose(U + ref.k, lower) | np.isclose(U + ref.k, upper)))
+        np.testing.assert_allclose(ilqr_module.reduced_gradient_compiled(d), ilqr_module.reduced_gradient(d),
+                                   rtol=1e-12, atol=1e-12)
+    assert solved >= 3
+    assert (clamped > 0) == np.isfinite(bound)  # the box QP's clamped path is exercised where there is a box
+    # not positive definite on a free set: both fail
+    d = _random_model(rng, T, nx, nu, ddp, definite=False)
+    U, X = np.zeros((T, nu)), np.zeros((T + 1, nx))
+    lower, upper = np.full((T, nu), -bound), np.full((T, nu), bound)
+    assert backward_pass(d, X, U, lower, upper, 0.0, np.zeros((T, nu))) is None
+    assert ilqr_module.backward_pass_compiled(d, X, U, lower, upper, 0.0, np.zeros((T, nu))) is None
+
+
+@pytest.mark.parametrize("n", [2, 3, 5])
+def test_the_compiled_box_qp_equals_the_numpy_reference(n):
+    from solvers import ilqr_kernels
+
+    rng = np.random.default_rng(n)
+    for _ in range(30):
+        M = rng.standard_normal((n, n))
+        H, g = M @ M.T + 0.05 * np.eye(n), 3 * rng.standard_normal(n)
+        lower, upper = -rng.uniform(0.1, 1.0, n), rng.uniform(0.1, 1.0, n)
+        x0 = rng.uniform(-1, 1, n)
+        ref = box_qp(H, g, lower, upper, x0)
+        x, free, L, idx = np.empty(n), np.empty(n, bool), np.zeros((n, n)), np.empty(n, np.int64)
+        m = ilqr_kernels.box_qp(H, g, lower, upper, x0, x, free, L, idx)
+        assert ref is not None and m >= 0
+        np.testing.assert_allclose(x, ref.x, rtol=1e-10, atol=1e-12)
+        np.testing.assert_array_equal(free, ref.free)
+        assert m == free.sum()
+        if ref.chol is not None:
+            np.testing.assert_allclose(L[:m, :m], ref.chol, rtol=1e-10, atol=1e-12)
+
+
 # ------------------------------------------------------------- a nonlinear toy: the step against Newton's
 
 
