@@ -15,6 +15,7 @@ STAMP  := $(VENV)/.installed
 LOCK   := requirements.lock
 UV     := uv==0.13.15
 LOCK_EXTRAS := --extra test --extra lint
+# not --extra peer: crocoddyl (the iLQR peer) is installed by hand in a venv of its own (docs/solvers.md)
 
 .PHONY: demo test lint lock test-slow bench calibrate figures clean
 

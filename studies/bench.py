@@ -79,11 +79,12 @@ def scaled(cfg: Config, n_objects: int) -> Config:
 
 
 def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_objects: int = 20,
-                  method: str = "se", pa: Robot | None = None) -> PlanningContext:
+                  method: str = "se", pa: Robot | None = None, seed: int = 0) -> PlanningContext:
     """A mid-episode planning problem: PA 10 m along, escorts fanned out ahead of it.
     More than 20 objects come on a map scaled to keep the paper's object density, with
-    the robots at the same place relative to the object region."""
-    cfg = Config(method=method, escorts=escorts, seed=0,
+    the robots at the same place relative to the object region; ``seed``: the environment's
+    (the bench's figures are on seed 0)."""
+    cfg = Config(method=method, escorts=escorts, seed=seed,
                  planner=Planner(rounds=2, horizon=horizon),
                  solvers=Solvers(cem=Cem(samples=samples, elites=max(2, samples // 10), iterations=5)))
     if pa is not None:

@@ -3,6 +3,8 @@
     escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes] [--centralised]
                   [--config FILE] [--out DIR] [--gif]
     escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown] [--drawing]
+    escortopt peer [--problems N] [--repeats R] [--json FILE]
+                   (iLQR beside crocoddyl's box-FDDP and IPOPT; crocoddyl is an optional extra)
     escortopt calibrate [--seeds N] [--workers W] [--engine local|dask] [--resume | --fresh] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
     escortopt repair STORE_OR_DIR         (set a damaged store's bad lines aside, then --resume)
@@ -128,6 +130,20 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_peer(args) -> int:
+    from solvers.crocoddyl_peer import import_crocoddyl
+
+    from .peer import compare, write_json
+
+    if args.json is not None:
+        check_output_file(args.json)
+    import_crocoddyl()  # one line (a ConfigError) before any work if it is missing
+    result = compare(problems=args.problems, repeats=args.repeats)
+    if args.json is not None:
+        write_json(result, args.json)
+    return 0
+
+
 def cmd_config(args) -> int:
     from escortopt.params import to_toml
 
@@ -249,6 +265,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="also time escortopt run's figure of an episode with 2,000 objects on a 1,000 m map, "
                             "against the episode's planning time")
     bench.set_defaults(func=cmd_bench)
+
+    peer = sub.add_parser("peer", help="iLQR beside crocoddyl's box-FDDP and IPOPT on the same PA problems "
+                                       "(needs the optional crocoddyl: docs/solvers.md)")
+    peer.add_argument("--problems", type=int, default=5, help="PA problems: environments 0 .. N-1 (default: 5)")
+    peer.add_argument("--repeats", type=int, default=5, help="timed interleaved repeats per solve (default: 5)")
+    peer.add_argument("--json", default=None, help="also write the rows and summary to this JSON file")
+    peer.set_defaults(func=cmd_peer)
 
     add_study_command(sub, importlib.import_module(f"{__package__}.calibrate"))  # also 'study calibrate'
     study = sub.add_parser("study", help=f"run a sweep-backed study ({', '.join(STUDIES)})")

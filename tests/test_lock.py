@@ -25,6 +25,10 @@ ROOT = Path(__file__).resolve().parents[1]
 LOCK = ROOT / "requirements.lock"
 LOCKED_EXTRAS = ("test", "lint", "cluster")
 """The extras ``make`` installs (``cluster`` is inside ``test``); every one is locked."""
+UNLOCKED_EXTRAS = ("peer",)
+"""The extras kept out of the lock on purpose: ``peer`` (crocoddyl, the iLQR peer, about
+900 MB of wheels and none for Windows; make installs the whole lock), installed by hand in a
+venv of its own (docs/solvers.md)."""
 
 _PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)==([^\s;\\]+)\s*(?:;\s*([^\\]+?))?\s*\\?$")
 
@@ -79,6 +83,15 @@ def disagreements(lock_text: str, requirements: list[Requirement]) -> list[str]:
 
 def test_every_declared_dependency_is_locked_within_its_range():
     assert disagreements(LOCK.read_text(encoding="utf-8"), declared()) == []
+
+
+def test_every_extra_is_locked_or_deliberately_left_out():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    assert set(project["project"]["optional-dependencies"]) == set(LOCKED_EXTRAS) | set(UNLOCKED_EXTRAS)
+    locked = {name for name, *_ in parse_lock(LOCK.read_text(encoding="utf-8"))}
+    for extra in UNLOCKED_EXTRAS:  # so make (which installs the whole lock) never installs them
+        for spec in project["project"]["optional-dependencies"][extra]:
+            assert canonicalize_name(Requirement(spec).name) not in locked, spec
 
 
 def test_lint_tools_are_pinned_exactly():
