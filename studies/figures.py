@@ -109,7 +109,8 @@ def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
     roles = sorted({r["role"] for r in summary})
     fig = Figure(figsize=(6.5 * len(roles), 6.6))
     axes = np.atleast_1d(fig.subplots(1, len(roles)))
-    colors = {"cem": "#2ca02c", "ipopt": "#1f77b4", "scp": "#ff7f0e", "cem+ipopt": "#9467bd", "cma-es": "#8c564b"}
+    colors = {"cem": "#2ca02c", "ipopt": "#1f77b4", "scp": "#ff7f0e", "cem+ipopt": "#9467bd", "cma-es": "#8c564b",
+              "ilqr": "#bcbd22", "cem+ilqr": "#7f7f7f"}  # not the samplers' colours (SAMPLER_STYLE)
     for ax, role in zip(axes, roles, strict=True):
         rows = [r for r in summary if r["role"] == role and r["mean_regret"] is not None]
         floor = 1e-6  # a regret of 0 is drawn on the floor

@@ -34,14 +34,14 @@ from escortopt.params import ConfigError, load_config
 
 from .runner import open_store, run_specs
 from .stats import mcnemar_exact, wilson
-from .store import write_csv
+from .store import read_csv, write_csv
 from .sweep import RunSpec, Study, set_field
 from .tables import markdown_table, rate_ci
 
 NAME = "solvers"
 HELP = "every solver on the same problems: open loop and closed loop"
 FULL_PROBLEMS, FULL_ENVS = 100, 50
-SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "cma-es")
+SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "cma-es", "ilqr", "cem+ilqr")
 CEM_BUDGETS = (25, 50, 100, 200, 500, 1000)
 BUDGETS: dict[str, tuple[int, ...]] = {
     "cem": CEM_BUDGETS,
@@ -53,9 +53,20 @@ BUDGETS: dict[str, tuple[int, ...]] = {
 at its default): the regret-against-time curves.  200 is each one's default."""
 SAMPLES_FIELD = {"cem": "solvers.cem.samples", "icem": "solvers.icem.samples", "mppi": "solvers.mppi.samples",
                  "predictive-sampling": "solvers.predictive_sampling.samples"}
-CLOSED_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "centralised-ipopt")
-PER_ROLE = ("pa=ipopt,ea=cem", "pa=cem,ea=ipopt", "pa=cem+ipopt,ea=cem", "pa=cem,ea=cem+ipopt")
-"""SE teams mixing solvers by role: which role does a gradient solver hurt?"""
+CLOSED_LOOP_SOLVERS = ("cem", "ipopt", "scp", "cem+ipopt", "centralised-ipopt", "ilqr", "cem+ilqr")
+PER_ROLE = ("pa=ipopt,ea=cem", "pa=cem,ea=ipopt", "pa=cem+ipopt,ea=cem", "pa=cem,ea=cem+ipopt",
+            "pa=ilqr,ea=cem", "pa=cem+ilqr,ea=cem")
+"""SE teams mixing solvers by role: which role does a gradient solver hurt?  iLQR's escort
+cells (``pa=cem,ea=ilqr``, ``pa=cem,ea=cem+ilqr``) are not in it yet: an iLQR escort takes
+about 0.2 s a step (linear convergence on the escorts' rewards, docs/solvers.md), 10-15 s an
+episode, and the team of iLQR escorts is in the ``ilqr`` and ``cem+ilqr`` cells."""
+SPREAD_CELLS: dict[str, tuple[str, dict[str, Any]]] = {
+    "pa=ilqr+spread,ea=cem": ("pa=ilqr,ea=cem", {"solvers.ilqr.broadcast_std": 0.25}),
+}
+"""SE cells of a solver spec with settings: the iLQR PA broadcasting its plan with the spread
+of Dec-CEM's PA after its first round (0.25 of the half-range, as the pa-failures study's
+``pa=ipopt+spread,ea=cem``) instead of the floor: does an iLQR PA need the spread an IPOPT PA
+needs?"""
 REFERENCE_POINTS = 8
 
 
@@ -160,13 +171,30 @@ def warm_up(problems: list[dict[str, Any]], solvers=SOLVERS) -> None:
             solve(pr, name)
 
 
+def _label(name: str, samples: int | None) -> str:
+    return name if samples is None else f"{name}-{samples}"
+
+
 def open_loop(problems: list[dict[str, Any]], solvers=SOLVERS, budgets=None,
-              progress: bool = True) -> list[dict[str, Any]]:
+              progress: bool = True, stored: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
     """Every solver, and every sampler at every budget of ``budgets`` (default
-    :data:`BUDGETS`), on every problem: tidy rows with regret."""
+    :data:`BUDGETS`), on every problem: tidy rows with regret.  ``stored``: the rows of an
+    earlier run on the same problems (``open_loop.csv``, ``--resume``); a (problem, solver)
+    found there is not solved again (its time is the earlier run's), every regret is
+    recomputed over all rows.  Stored rows of other problems: a ConfigError."""
     budgets = BUDGETS if budgets is None else budgets
-    warm_up(problems, tuple(dict.fromkeys((*solvers, *budgets))))
     jobs = [(name, None) for name in solvers] + [(name, k) for name, ks in budgets.items() for k in ks]
+    done: dict[tuple[int, str], dict[str, Any]] = {}
+    for r in stored or ():
+        i = int(r["problem"])
+        if i >= len(problems) or (r["env"], r["step"], r["role"]) != (problems[i]["env"], problems[i]["step"],
+                                                                    problems[i]["role"]):
+            raise ConfigError(f"the stored open loop's problem {i} (env {r['env']}, step {r['step']}, {r['role']}) "
+                              "is not this problem set's: pass --fresh to start over")
+        done[(i, str(r["solver"]))] = r
+    todo = [(name, k) for name, k in jobs
+            if any((i, _label(name, k)) not in done for i in range(len(problems)))]
+    warm_up(problems, tuple(dict.fromkeys(name for name, _ in todo)))
     rows = []
     it = range(len(problems))
     if progress:
@@ -174,7 +202,8 @@ def open_loop(problems: list[dict[str, Any]], solvers=SOLVERS, budgets=None,
         it = tqdm(it, unit="problem", desc="open loop")
     for i in it:
         pr = problems[i]
-        mine = [{"problem": i, "env": pr["env"], "step": pr["step"], "role": pr["role"], **solve(pr, name, k)}
+        mine = [dict(done[(i, _label(name, k))]) if (i, _label(name, k)) in done else
+                {"problem": i, "env": pr["env"], "step": pr["step"], "role": pr["role"], **solve(pr, name, k)}
                 for name, k in jobs]
         scores = [r["reference"] for r in mine if r["reference"] is not None]
         best = max(scores) if scores else None
@@ -201,16 +230,25 @@ def open_loop_summary(rows: list[dict[str, Any]], tol: float = 1e-2) -> list[dic
     return out
 
 
-def runs(base: Config, envs: int, solvers=CLOSED_LOOP_SOLVERS, per_role=PER_ROLE,
+def runs(base: Config, envs: int, solvers=CLOSED_LOOP_SOLVERS, per_role=PER_ROLE, spread_cells=SPREAD_CELLS,
          base_seed: int = 0) -> list[RunSpec]:
-    """The closed loop: blind and SE with every solver on every robot, and SE with solvers
-    mixed by role."""
+    """The closed loop: blind and SE with every solver on every robot, SE with solvers
+    mixed by role, and SE with the cells of :data:`SPREAD_CELLS` (tagged with their name)."""
     base = base.replace(method="se", escorts=2)
     everyone = Study(name=NAME, base=base, envs=envs, base_seed=base_seed,
                      axes={"method": ["blind", "se"], "escorts": [2], "solver": list(solvers)})
     mixed = Study(name=NAME, base=base, envs=envs, base_seed=base_seed,
                   axes={"method": ["se"], "escorts": [2], "solver": list(per_role)})
-    return everyone.runs() + (mixed.runs() if per_role else [])
+    specs = everyone.runs() + (mixed.runs() if per_role else [])
+    for cell, (solver, fields) in spread_cells.items():
+        cfg = base
+        for name, value in fields.items():
+            cfg = set_field(cfg, name, value)
+        for spec in Study(name=NAME, base=cfg, envs=envs, base_seed=base_seed,
+                          axes={"method": ["se"], "escorts": [2], "solver": [solver]}).runs():
+            spec.tags["solver"] = cell
+            specs.append(spec)
+    return specs
 
 
 def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
@@ -280,7 +318,10 @@ def run(args) -> int:
     with open_store(args, NAME) as store:  # fails early (a bad store, a running sweep), held to the end
         print(f"open loop: collecting {n_problems} problems from closed-loop episodes ...")
         problems = problem_set(base, n_problems)
-        rows = open_loop(problems, progress=not args.quiet)
+        stored = read_csv(out / "open_loop.csv") if args.resume and (out / "open_loop.csv").is_file() else None
+        if stored is not None:
+            print(f"open loop: reusing {len(stored)} stored rows of {out / 'open_loop.csv'}")
+        rows = open_loop(problems, progress=not args.quiet, stored=stored)
         open_summary = open_loop_summary(rows)
         write_csv(rows, out / "open_loop.csv")
         write_csv(open_summary, out / "open_loop_summary.csv")

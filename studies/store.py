@@ -293,6 +293,23 @@ def flatten(record: dict[str, Any], skip: Iterable[str] = ("config", "episode"))
     return row
 
 
+def read_csv(path: str | Path) -> list[dict[str, Any]]:
+    """The rows :func:`write_csv` wrote, with its values typed back: '' is None, then an
+    int, a float, True / False, or the string."""
+    def value(v: str) -> Any:
+        if v == "":
+            return None
+        for cast in (int, float):
+            try:
+                return cast(v)
+            except ValueError:
+                pass
+        return {"True": True, "False": False}.get(v, v)
+
+    with Path(path).open(newline="", encoding="utf-8") as fh:
+        return [{k: value(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
 def write_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
     """Write dict rows as a tidy CSV (columns: the union of keys, first-seen order)."""
     path = Path(path)

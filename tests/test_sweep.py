@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from escortopt.params import Cem, Config, Planner, Solvers, Task
+from escortopt.params import Cem, Config, ConfigError, Planner, Solvers, Task
 from studies.fig3 import fig3_study, summarise
 from studies.store import ResultStore
 from studies.sweep import Study, env_seed, execute
@@ -247,10 +247,38 @@ def test_solver_study_scores_every_solver_on_the_same_reference(tmp_path):
     r0 = next(r for r in rows if r["problem"] == 0 and r["solver"] == "cem")
     assert isinstance(r0["reference"], float)
     summary = ss.open_loop_summary(rows)
-    assert {s["solver"] for s in summary} == {"cem", "ipopt", "scp", "cem+ipopt", "cma-es", "cem-10", "cem-40",
-                                              "icem-20", "mppi-10", "predictive-sampling-10"}
+    assert {s["solver"] for s in summary} == {"cem", "ipopt", "scp", "cem+ipopt", "cma-es", "ilqr", "cem+ilqr",
+                                              "cem-10", "cem-40", "icem-20", "mppi-10", "predictive-sampling-10"}
     assert {s["samples"] for s in summary if s["family"] == "mppi"} == {10}
     draw_solver_pareto(summary, tmp_path / "pareto.png")  # the budget curves of every family draw
+
+
+def test_the_solver_studys_open_loop_resumes_from_its_stored_rows(tmp_path, monkeypatch):
+    from studies import solvers as ss
+    from studies.store import read_csv, write_csv
+
+    problems = ss.problem_set(TINY, n_problems=3, n_envs=1, stride=2)
+    budgets = {"cem": (10,)}
+    first = ss.open_loop(problems, solvers=("cem", "ipopt"), budgets=budgets, progress=False)
+    stored = read_csv(write_csv(first, tmp_path / "open_loop.csv"))
+    assert stored == first  # the CSV gives the rows back, typed
+    solved = []
+    original = ss.solve
+    monkeypatch.setattr(ss, "solve", lambda pr, name, k=None: solved.append((name, k)) or original(pr, name, k))
+    rows = ss.open_loop(problems, solvers=("cem", "ipopt", "ilqr"), budgets=budgets, progress=False, stored=stored)
+    # only iLQR is solved (its warm-up and the 3 problems); the stored rows come back as they were
+    assert set(solved) == {("ilqr", None)} and len(solved) == len({p["role"] for p in problems}) + 3
+    again = {(r["problem"], r["solver"]): r for r in rows}
+    for r in first:
+        kept = again[(r["problem"], r["solver"])]
+        assert {k: v for k, v in kept.items() if k != "regret"} == {k: v for k, v in r.items() if k != "regret"}
+    for i in range(3):  # the regrets over all rows, the new one included
+        mine = [r for r in rows if r["problem"] == i]
+        best = max(r["reference"] for r in mine)
+        assert all(r["regret"] == best - r["reference"] for r in mine)
+    other = [dict(r, step=r["step"] + 1) if r["problem"] == 1 else r for r in stored]
+    with pytest.raises(ConfigError, match="not this problem set's: pass --fresh"):
+        ss.open_loop(problems, solvers=("cem",), budgets=budgets, progress=False, stored=other)
 
 
 @pytest.mark.parametrize("solver", ["cem", "icem", "mppi", "predictive-sampling"])
@@ -345,3 +373,15 @@ def test_a_record_older_than_its_keep_episode_field_keeps_its_key():
     # a key that matches neither (a damaged or hand-made record): the study decides
     assert keeps_episode({**old_error, "key": "0" * 16}) and not keeps_episode({**old_plain, "key": "0" * 16})
     assert keeps_episode({**old_plain, "keep_episode": True})
+
+
+def test_the_solver_studys_spread_cell_is_its_own_runs():
+    from studies import solvers as ss
+
+    specs = ss.runs(TINY, envs=2)
+    spread = [s for s in specs if s.tags["solver"] == "pa=ilqr+spread,ea=cem"]
+    plain = [s for s in specs if s.tags["solver"] == "pa=ilqr,ea=cem"]
+    assert len(spread) == len(plain) == 2
+    assert all(s.solver == "pa=ilqr,ea=cem" and s.config["solvers"]["ilqr"]["broadcast_std"] == 0.25 for s in spread)
+    assert {s.key for s in spread}.isdisjoint(s.key for s in plain)  # a run of its own, not the plain cell's
+    assert [(s.tags["env"], s.config["seed"]) for s in spread] == [(s.tags["env"], s.config["seed"]) for s in plain]
