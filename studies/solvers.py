@@ -13,6 +13,11 @@ problem, ``regret`` is the best reference reward any solver reached minus this o
 planner of :mod:`solvers.joint`) for blind and SE with 2 escorts over seeded
 environments, with Wilson intervals and McNemar tests against CEM.
 
+**Resuming.** With ``--resume`` the closed loop runs only the runs its store lacks, and the
+open loop solves only the (problem, solver) pairs ``open_loop.csv`` lacks (on the same
+problem set, checked row by row), every regret recomputed over all rows: a solver added to
+:data:`SOLVERS` is run alone.
+
 This module is ``studies.solvers``; the solvers themselves are the top-level package
 ``solvers``, imported inside the functions that solve: a script run from ``paper_figs/``
 has that directory first on ``sys.path``, where ``paper_figs/solvers.py`` would be found
