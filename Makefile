@@ -86,6 +86,23 @@ figures: $(STAMP)
 	$(BIN)/escortopt study search --leftover 10 --out paper_figs/results/search
 	$(BIN)/escortopt study collisions --of paper_figs/results/search --where escorts=1 --where method=se \
 		--where estimator=closed --out paper_figs/results/search-collisions --fresh
+	# moving objects: the cells the stored study holds (the full grid, --full alone, is about 8 core-hours);
+	# the speed-0 cells are copied from the Fig. 3 store (the same runs)
+	$(BIN)/escortopt study moving --full --speeds 0 --escorts 1 --methods mi-ucb,si,se --no-pursuers \
+		--out paper_figs/results/moving --resume
+	$(BIN)/escortopt study moving --full --speeds 0 --escorts 2,3 --methods se --no-pursuers \
+		--out paper_figs/results/moving --resume
+	$(BIN)/escortopt study moving --full --speeds 1.0 --escorts 1 --out paper_figs/results/moving --resume
+	$(BIN)/escortopt study moving --full --speeds 0.5 --escorts 1 --methods si,se --no-pursuers \
+		--out paper_figs/results/moving --resume
+	$(BIN)/escortopt study moving --full --speeds 0.25 --escorts 1 --methods se --no-pursuers \
+		--out paper_figs/results/moving --resume
+	$(BIN)/escortopt study moving --full --speeds 0.5 --escorts 2 --methods se --no-pursuers \
+		--out paper_figs/results/moving --resume
+	$(BIN)/escortopt study moving --full --speeds 1.0 --escorts 2 --methods mi-ucb,si,se \
+		--out paper_figs/results/moving --resume
+	$(BIN)/escortopt study moving --full --speeds 1.0 --escorts 3 --methods se --out paper_figs/results/moving --resume
+	gzip -kf paper_figs/results/moving/results.jsonl
 	$(BIN)/python paper_figs/fig3.py
 	$(BIN)/python paper_figs/fig4.py
 	$(BIN)/python paper_figs/estimators.py
@@ -94,6 +111,7 @@ figures: $(STAMP)
 	$(BIN)/python paper_figs/vehicles.py
 	$(BIN)/python paper_figs/samplers.py
 	$(BIN)/python paper_figs/search.py
+	$(BIN)/python paper_figs/moving.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis .mypy_cache .ruff_cache build *.egg-info

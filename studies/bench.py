@@ -676,3 +676,46 @@ def bench_detection_prediction(samples: int = 200, escorts: int = 3, horizon: in
         print(f"{n:>3} rays: {1e3 * rows[-1]['seconds_per_iteration']:.1f} ms per iteration "
               f"({out.size} (sample, object) pairs x {poses.shape[1]} poses)")
     return rows
+
+
+STEP_CODE = ("import statistics, time, numpy as np\n"
+             "from studies.bench import bench_context\n"
+             "from solvers import DecentralisedTeam\n"
+             "c = bench_context()\n"
+             "p = DecentralisedTeam('cem')\n"
+             "p.reset(c.team, c.config, np.random.SeedSequence(0))\n"
+             "for _ in range(2):\n    p.plan(c)\n"
+             "t = []\n"
+             "for _ in range({steps}):\n"
+             "    t0 = time.perf_counter()\n    p.plan(c)\n    t.append(time.perf_counter() - t0)\n"
+             "print(statistics.median(t))\n")
+"""What one round of :func:`compare_builds` runs in each checkout: the bench's Dec-CEM step."""
+
+
+def compare_builds(other: str, rounds: int = 6, steps: int = 8) -> dict[str, Any]:
+    """The Dec-CEM bench step of another checkout of escortopt (``other``, e.g. a git worktree
+    of an earlier commit) and of this one, interleaved: each round runs one process per build
+    (its own imports and numba caches) that times ``steps`` steps after 2 warm-ups and
+    reports their median.  Returns both builds' per-round medians (ms) and the median and
+    quartiles of the per-round ratio this / other."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = str(Path(__file__).resolve().parents[1])
+    other = str(Path(other).resolve())
+    if not (Path(other) / "escortopt" / "__init__.py").is_file():
+        from escortopt.params import ConfigError
+
+        raise ConfigError(f"--against must be a checkout of escortopt (a directory holding escortopt/), got {other!r}")
+    out: dict[str, list[float]] = {"other": [], "this": []}
+    for _ in range(rounds):
+        for name, path in (("other", other), ("this", here)):
+            env = {**os.environ, "PYTHONPATH": path, "OPENBLAS_NUM_THREADS": "1"}
+            res = subprocess.run([sys.executable, "-c", STEP_CODE.format(steps=steps)], cwd=path, env=env,
+                                 capture_output=True, text=True, check=True)
+            out[name].append(1e3 * float(res.stdout.strip().splitlines()[-1]))
+    ratio, q1, q3 = ratio_spread(out["this"], out["other"])
+    return {"other": other, "other_ms": out["other"], "this_ms": out["this"], "ratio": ratio, "ratio_q1": q1,
+            "ratio_q3": q3}

@@ -2,7 +2,7 @@
 
     escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes] [--centralised]
                   [--config FILE] [--out DIR] [--gif]
-    escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown] [--drawing]
+    escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown] [--drawing] [--against DIR]
     escortopt peer [--problems N] [--repeats R] [--json FILE]
                    (iLQR beside crocoddyl's box-FDDP and IPOPT; crocoddyl is an optional extra)
     escortopt calibrate [--seeds N] [--workers W] [--engine local|dask] [--resume | --fresh] [--out DIR]
@@ -120,8 +120,16 @@ def cmd_run(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import run_bench
+    from .bench import compare_builds, run_bench
 
+    if args.against is not None:
+        import statistics
+
+        r = compare_builds(args.against, rounds=args.repeats)
+        print(f"Dec-CEM bench step, {len(r['this_ms'])} rounds interleaved: {r['other']} median "
+              f"{statistics.median(r['other_ms']):.1f} ms, this checkout {statistics.median(r['this_ms']):.1f} ms; "
+              f"this / other per round {r['ratio']:.3f} (quartiles {r['ratio_q1']:.3f}-{r['ratio_q3']:.3f})")
+        return 0
     for path in (args.json, args.markdown):
         if path is not None:
             check_output_file(path)
@@ -264,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--drawing", action="store_true",
                        help="also time escortopt run's figure of an episode with 2,000 objects on a 1,000 m map, "
                             "against the episode's planning time")
+    bench.add_argument("--against", default=None, metavar="DIR",
+                       help="instead: time the Dec-CEM step of another checkout (e.g. a git worktree of an earlier "
+                            "commit) and of this one, interleaved, --repeats rounds")
     bench.set_defaults(func=cmd_bench)
 
     peer = sub.add_parser("peer", help="iLQR beside crocoddyl's box-FDDP and IPOPT on the same PA problems "

@@ -364,3 +364,18 @@ def test_run_warns_in_one_line_when_the_start_is_inside_an_object(tmp_path, tiny
     assert data["outcome"] == "collided" and data["warnings"] == [warning]
     assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out)]) == 0
     assert capsys.readouterr().err == "" and json.loads((out / "episode.json").read_text())["warnings"] == []
+
+
+def test_bench_against_a_non_checkout_is_one_line(tmp_path, capsys):
+    assert main(["bench", "--against", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.startswith("error: --against must be a checkout of escortopt")
+
+
+@pytest.mark.slow
+def test_bench_against_this_checkout_times_both_in_turn():
+    from pathlib import Path
+
+    from studies.bench import compare_builds
+
+    r = compare_builds(str(Path(__file__).resolve().parents[1]), rounds=1, steps=1)
+    assert len(r["this_ms"]) == len(r["other_ms"]) == 1 and r["ratio"] > 0
