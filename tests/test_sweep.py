@@ -231,6 +231,7 @@ def test_a_gzipped_store_reads_the_same_and_is_read_only(tmp_path):
     assert stored_results(tmp_path) == gz
 
 
+@pytest.mark.slow  # 6 s since the iLQR rows
 def test_solver_study_scores_every_solver_on_the_same_reference(tmp_path):
     from studies import solvers as ss
     from studies.figures import draw_solver_pareto
