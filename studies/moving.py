@@ -33,7 +33,7 @@ from typing import Any
 from escortopt.params import Config, ConfigError, load_config
 
 from .runner import int_list, open_store, run_specs
-from .stats import mcnemar_exact, wilson
+from .stats import paired_failures, wilson
 from .store import flatten, write_csv
 from .sweep import RunSpec, Study
 from .tables import markdown_table, rate_ci
@@ -199,28 +199,20 @@ def summarise(records) -> tuple[list[dict], list[dict]]:
         if method == "blind":
             continue
         if belief == "cv" and (ref := groups.get((pursuers, speed, escorts, method, "static"))):
-            pairs.append({**_keyd(key), "against": "static belief", **_test(ref, by_env)})
+            pairs.append({**_keyd(key), "against": "static belief", **paired_failures(ref, by_env)})
         blind = groups.get((pursuers, speed, 0, "blind", belief))
         if blind:
-            pairs.append({**_keyd(key), "against": "blind", **_test(blind, by_env)})
+            pairs.append({**_keyd(key), "against": "blind", **paired_failures(blind, by_env)})
         if method == "se":  # the paper's comparisons of SE with the other methods, at every speed
             for other in ("mi-ucb", "si"):
                 if ref := groups.get((pursuers, speed, escorts, other, belief)):
-                    pairs.append({**_keyd(key), "against": other, **_test(ref, by_env)})
+                    pairs.append({**_keyd(key), "against": other, **paired_failures(ref, by_env)})
     pairs.sort(key=lambda r: (r["pursuers"], r["against"], r["speed"], r["escorts"], r["method"], r["belief"]))
     return summary, pairs
 
 
 def _keyd(key) -> dict[str, Any]:
     return dict(zip(("pursuers", "speed", "escorts", "method", "belief"), key, strict=True))
-
-
-def _test(a: dict[int, dict], b: dict[int, dict]) -> dict[str, Any]:
-    envs = sorted(set(a) & set(b))
-    t = mcnemar_exact([a[e]["collided"] for e in envs], [b[e]["collided"] for e in envs])
-    return {"envs": len(envs), "ref_failures": sum(a[e]["collided"] for e in envs),
-            "failures": sum(b[e]["collided"] for e in envs), "only_ref_failed": t["n10"],
-            "only_cell_failed": t["n01"], "p_mcnemar": t["p"]}
 
 
 def _f(v, fmt=".2f") -> str:

@@ -35,7 +35,7 @@ from typing import Any
 from escortopt.params import Config, load_config
 
 from .runner import open_store, run_specs
-from .stats import mcnemar_exact, wilson
+from .stats import paired_failures, wilson
 from .store import flatten, write_csv
 from .sweep import RunSpec, Study, env_seed, set_field
 from .tables import markdown_table, rate_ci
@@ -117,14 +117,6 @@ def _groups(records: list[dict[str, Any]]) -> dict[tuple[str, int, str, str], di
     return out
 
 
-def _test(a: dict[int, dict], b: dict[int, dict]) -> dict[str, Any]:
-    envs = sorted(set(a) & set(b))
-    t = mcnemar_exact([a[e]["collided"] for e in envs], [b[e]["collided"] for e in envs])
-    return {"envs": len(envs), "ref_failures": sum(a[e]["collided"] for e in envs),
-            "failures": sum(b[e]["collided"] for e in envs), "only_ref_failed": t["n10"],
-            "only_cell_failed": t["n01"], "p_mcnemar": t["p"]}
-
-
 def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
     """Summary rows (method x team size x variant x estimator) and the paired tests:
     against the paper's version of the method (same estimator and environments) and
@@ -155,12 +147,12 @@ def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
         ref = groups.get((method, escorts, "paper", est))
         if variant != "paper" and ref:
             pairs.append({"method": method, "escorts": escorts, "variant": variant, "estimator": est,
-                          "against": f"{method} paper ({est})", **_test(ref, by_env)})
+                          "against": f"{method} paper ({est})", **paired_failures(ref, by_env)})
         top = best.get(escorts)
         ref = groups.get((top, escorts, "paper", "closed")) if top else None
         if ref and (method, variant, est) != (top, "paper", "closed"):
             pairs.append({"method": method, "escorts": escorts, "variant": variant, "estimator": est,
-                          "against": f"best paper method ({top})", **_test(ref, by_env)})
+                          "against": f"best paper method ({top})", **paired_failures(ref, by_env)})
     pairs.sort(key=lambda r: (r["escorts"], r["against"], r["method"], r["estimator"], order.index(r["variant"])))
     return summary, pairs
 

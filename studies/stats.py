@@ -36,3 +36,13 @@ def mcnemar_exact(a: list[bool], b: list[bool]) -> dict[str, float]:
     n01 = sum(y and not x for x, y in zip(a, b, strict=True))
     p = 1.0 if n01 + n10 == 0 else binomtest(n10, n01 + n10, 0.5).pvalue
     return {"n10": n10, "n01": n01, "p": float(p)}
+
+
+def paired_failures(ref: dict, cell: dict) -> dict:
+    """Two cells' failures on the environments both ran ({env: record} each, a record's
+    ``collided``): the counts, the discordant pairs and McNemar's exact p."""
+    envs = sorted(set(ref) & set(cell))
+    t = mcnemar_exact([ref[e]["collided"] for e in envs], [cell[e]["collided"] for e in envs])
+    return {"envs": len(envs), "ref_failures": sum(ref[e]["collided"] for e in envs),
+            "failures": sum(cell[e]["collided"] for e in envs), "only_ref_failed": t["n10"],
+            "only_cell_failed": t["n01"], "p_mcnemar": t["p"]}

@@ -207,16 +207,23 @@ def visit_counts(P, mean, sensing_range) -> np.ndarray:
 # --- closed-form avoid terms ---------------------------------------------------------------
 
 @njit(cache=True)
-def _pa_reward(X, Y, mean, var, goal, p_obstacle, r_obj, r_goal, chunk, blocks):
+def _log_reach(X, Y, goal, r_goal):
+    """log P_reach (K,) of the planes X, Y (T, K): -sum_t |x_t - d|^2 / (2 r_D^2)."""
     T, K = X.shape
-    N = mean.shape[0]
-    r2 = r_obj * r_obj
     out = np.zeros(K)
     for t in range(T):
         for k in range(K):
             gx, gy = X[t, k] - goal[0], Y[t, k] - goal[1]
             out[k] += gx * gx + gy * gy
     out *= -0.5 / (r_goal * r_goal)
+    return out
+
+
+@njit(cache=True)
+def _pa_reward(X, Y, mean, var, goal, p_obstacle, r_obj, r_goal, chunk, blocks):
+    N = mean.shape[0]
+    r2 = r_obj * r_obj
+    out = _log_reach(X, Y, goal, r_goal)
     for b in range(blocks.shape[0] - 1):
         k0, k1 = blocks[b], blocks[b + 1]
         n = k1 - k0
@@ -287,14 +294,8 @@ def _add_object_full(X, Y, k0, mx, my, amp, qxx, qxy, qyy, prod, acc, count, chu
 def _pa_reward_full(X, Y, mean, coef, goal, r_goal, chunk, blocks):
     """:func:`_pa_reward` with the per-object coefficients coef (N, 5) of
     :func:`_full_coefficients` (amplitude, quadratic form, culling factor)."""
-    T, K = X.shape
     N = mean.shape[0]
-    out = np.zeros(K)
-    for t in range(T):
-        for k in range(K):
-            gx, gy = X[t, k] - goal[0], Y[t, k] - goal[1]
-            out[k] += gx * gx + gy * gy
-    out *= -0.5 / (r_goal * r_goal)
+    out = _log_reach(X, Y, goal, r_goal)
     cull_z = PRUNE_Z * (1.0 + CULL_MARGIN)
     for b in range(blocks.shape[0] - 1):
         k0, k1 = blocks[b], blocks[b + 1]
@@ -697,14 +698,9 @@ def _mul_factors_at(xt, yt, mx, my, amp, inv, prod):
 
 @njit(cache=True)
 def _pa_reward_moving(X, Y, mean_t, amp, inv, goal, r_goal, chunk, blocks):
-    T, K = X.shape
+    T = X.shape[0]
     N = mean_t.shape[1]
-    out = np.zeros(K)
-    for t in range(T):
-        for k in range(K):
-            gx, gy = X[t, k] - goal[0], Y[t, k] - goal[1]
-            out[k] += gx * gx + gy * gy
-    out *= -0.5 / (r_goal * r_goal)
+    out = _log_reach(X, Y, goal, r_goal)
     for b in range(blocks.shape[0] - 1):
         k0, k1 = blocks[b], blocks[b + 1]
         box = _block_box(X, Y, k0, k1)
