@@ -3,6 +3,7 @@
 Frozen dataclasses, one per concern, gathered in :class:`Config`:
 
 * :class:`Scenario` -- the world: map, objects, start, goal (paper values).
+* :class:`Objects`  -- how the true objects move (``[objects]``: static, the paper; cv; pursuers).
 * :class:`Dynamics` -- the control period ``dt`` (chosen).
 * :class:`Robots`   -- each role's motion model, a :class:`Robot` each (``[robots.pa]``,
   ``[robots.ea]``: the paper's unicycles by default, the kinematic bicycle, or a CasADi step).
@@ -18,7 +19,8 @@ with its reason next to it.  Every field is validated when the dataclass is buil
 bad value fails before any work starts with a :class:`ConfigError` that names the field
 and the allowed range.  :func:`load_config` reads a TOML file whose tables ``[scenario]``,
 ``[dynamics]``, ``[robots.pa]``, ``[robots.ea]``, ``[sensor]``, ``[task]``, ``[planner]``, ``[comms]``,
-``[solvers.*]`` and top-level keys ``method``, ``escorts``, ``seed`` override any field.  A
+``[solvers.*]`` and top-level keys ``method``, ``escorts``, ``seed`` override any field (``[objects]`` and
+``[belief]`` too).  A
 configuration written before ``[robots]`` existed (``[dynamics] pa_speed / ea_speed /
 u_max``) is read as the run it was (:func:`_upgrade`).
 """
