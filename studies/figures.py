@@ -328,8 +328,9 @@ MOVING_STYLE = {"mi-ucb": ("MI-UCB", "tab:purple"), "si": ("SI", "tab:orange"), 
 
 def draw_moving(summary: list[dict[str, Any]], path) -> Path:
     """Failure rate (95% CI) against the objects' speed, one panel per team size: each
-    method with the motion-aware belief (solid) and the static one (dashed), blind in grey;
-    the pursuer cells (2 pursuers at 1 m/s) as open markers at the right."""
+    method with the motion-aware belief (solid) and the static one (dashed), both from the
+    static world's cell at v_obj 0, blind in grey; the pursuer cells (2 pursuers at 1 m/s)
+    as open markers at the right."""
     sizes = sorted({r["escorts"] for r in summary if r["escorts"] > 0})
     fig = Figure(figsize=(max(4.6 * len(sizes), 7.0), 5.6))
     axes = np.atleast_1d(fig.subplots(1, max(len(sizes), 1), sharey=True))
@@ -353,8 +354,9 @@ def draw_moving(summary: list[dict[str, Any]], path) -> Path:
                  "grey", ls, f"blind, {belief} belief", -0.024)
         for j, (method, (name, color)) in enumerate(MOVING_STYLE.items()):
             for belief, ls in (("cv", "-"), ("static", "--")):
+                # at v_obj 0 the objects stand still and both lines start from the static world's cell
                 rows = [r for r in plain if r["escorts"] == b and r["method"] == method
-                        and (r["belief"] == belief or (r["speed"] == 0 and belief == "static"))]
+                        and (r["belief"] == belief or r["speed"] == 0)]
                 line(ax, rows, color, ls, f"{name}, {belief} belief", 0.012 * (j - 1.5))
         for k, r in enumerate(sorted([r for r in chased if r["escorts"] in (0, b)],
                                      key=lambda r: (r["method"], r["belief"]))):
