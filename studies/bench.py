@@ -32,7 +32,11 @@ Figures:
   SE episode the way a sweep worker does.
 
 The first two are also run on the plain numpy reference backend in the same run, and the
-ratio is printed.  ``--markdown FILE`` writes the tables as the README shows them;
+ratio is printed.  Every ratio to a step (the detection-aware, moving, sampler, fast-team,
+bicycle and CasADi-robot rows) comes from pairs timed in turn with that step (step, row,
+step, row, ...): the median of the per-pair ratios and their quartiles (issue 20: rows
+timed one after another drift apart on a shared machine, a pair does not).
+``--markdown FILE`` writes the tables as the README shows them;
 ``--breakdown`` adds where the step's time goes (a timer around each hot-path entry point).
 ``--scaling`` adds a table of the step time against the number of objects (map scaled to
 keep the density), escorts, horizon and samples.  ``--drawing`` adds ``draw_episode_2000``:
@@ -148,14 +152,8 @@ def ratio_spread(a: list[float], b: list[float]) -> tuple[float, float, float]:
 def moving_step_rows(ctx: PlanningContext, repeats: int) -> list[dict]:
     """The Dec-CEM step with moving objects (cv, v_obj 1, the motion-aware belief) beside
     the static step, interleaved; the ratio per pair with its spread."""
-    from solvers import DecentralisedTeam
-
-    planners = []
-    for c in (ctx, moving_context(ctx)):
-        planner = DecentralisedTeam("cem")
-        planner.reset(c.team, c.config, np.random.SeedSequence(0))
-        planners.append((planner, c))
-    static, moving = interleaved([lambda p=p, c=c: p.plan(c) for p, c in planners], repeats)
+    planners = [step_planner(c) for c in (ctx, moving_context(ctx))]
+    static, moving = interleaved(planners, repeats)
     med, lo, hi = ratio_spread(moving, static)
     rows = [_row("dec_cem_step_static_paired", "ms", "the Dec-CEM step, timed in turn with the next row",
                  [1e3 * v for v in static]),
@@ -177,6 +175,27 @@ def with_backend(ctx: PlanningContext, backend: str) -> PlanningContext:
 
 def with_prediction(ctx: PlanningContext, prediction: str) -> PlanningContext:
     return replace(ctx, config=ctx.config.replace(planner=replace(ctx.config.planner, prediction=prediction)))
+
+
+def step_planner(ctx: PlanningContext, solver: str = "cem"):
+    """A callable that runs one team replanning step on ``ctx`` with ``solver`` on every robot."""
+    from solvers import DecentralisedTeam
+
+    planner = DecentralisedTeam(solver)
+    planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
+    return lambda: planner.plan(ctx)
+
+
+def paired_ratio(row: dict, ref, fn, repeats: int, ratio_of: str = "dec_cem_step") -> dict:
+    """Time ``fn`` in turn with the reference ``ref`` (ref, fn, ref, fn, ...; issue 20: absolute
+    times on a shared machine drift between rows timed one after another, a ratio within a
+    pair does not) and add to ``row`` the median of the per-pair ratios fn / ref and their
+    quartiles, with the reference's median in those pairs."""
+    ref_s, own = interleaved([ref, fn], repeats)
+    med, q1, q3 = ratio_spread(own, ref_s)
+    row.update(ratio_vs_step=med, ratio_q1=q1, ratio_q3=q3, ratio_of=f"{ratio_of} (per pair)",
+               pair_reference_median=1e3 * statistics.median(ref_s))
+    return row
 
 
 def step_seconds(ctx: PlanningContext, repeats: int, solver: str = "cem") -> list[float]:
@@ -523,41 +542,43 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     fast, slow = step_seconds(ctx, repeats), step_seconds(with_backend(ctx, "numpy"), max(3, repeats // 3))
     results["figures"].append(_row("dec_cem_step", "ms", "1 PA + 3 EAs, K=500, 10 iterations (2 rounds x 5), "
                                    "T=20, N=20, SE", [1e3 * v for v in fast], [1e3 * v for v in slow]))
-    # issue 13: the detection-aware SE step (planner.prediction = 'detection') beside it, in the same run
-    detect = step_seconds(with_prediction(ctx, "detection"), max(3, repeats // 3))
-    results["figures"].append(_row("dec_cem_step_detection", "ms", "the same step with the detection-aware "
-                                   "prediction (planner.prediction = 'detection')", [1e3 * v for v in detect]))
-    results["figures"][-1]["ratio_vs_step"] = statistics.median(detect) / statistics.median(fast)
+    # every ratio to a step comes from pairs timed in turn with it (issue 20)
+    step = step_planner(ctx)
+    pairs = max(3, repeats // 3)
+    # issue 13: the detection-aware SE step (planner.prediction = 'detection') beside it
+    detect_fn = step_planner(with_prediction(ctx, "detection"))
+    detect = _timed(detect_fn, pairs)
+    results["figures"].append(paired_ratio(_row("dec_cem_step_detection", "ms", "the same step with the "
+                                                "detection-aware prediction (planner.prediction = 'detection')",
+                                                [1e3 * v for v in detect]), step, detect_fn, pairs))
     results["figures"] += moving_step_rows(ctx, repeats)  # issue 19
-    bike = step_seconds(bench_context(pa=Robot(model="bicycle")), repeats)
     for name in SAMPLERS:
-        own = step_seconds(ctx, repeats, name)
+        fn = step_planner(ctx, name)
         budget = getattr(ctx.config.solvers, name.replace("-", "_"))
-        results["figures"].append(_row(f"step_{name.replace('-', '_')}", "ms",
-                                       f"the same team step with {name} on every robot ({budget.samples} samples x "
-                                       f"{budget.iterations} iterations a round)", [1e3 * v for v in own]))
-        results["figures"][-1]["ratio_vs_step"] = statistics.median(own) / statistics.median(fast)
+        results["figures"].append(paired_ratio(_row(
+            f"step_{name.replace('-', '_')}", "ms", f"the same team step with {name} on every robot "
+            f"({budget.samples} samples x {budget.iterations} iterations a round)",
+            [1e3 * v for v in _timed(fn, repeats)]), step, fn, repeats))
     # the target of a team at a third of Dec-CEM's time: Dec-CEM at its default K = 200
     # against the fast team of the samplers study, on the same problem
     ctx200 = bench_context(samples=Cem().samples)
-    default = step_seconds(ctx200, repeats)
+    default = step_planner(ctx200)
     results["figures"].append(_row("dec_cem_step_k200", "ms", "the same step at Dec-CEM's default K=200",
-                                   [1e3 * v for v in default]))
+                                   [1e3 * v for v in _timed(default, repeats)]))
     cell, solver, quick = fast_team(ctx200)
-    own = step_seconds(quick, repeats, solver)
-    results["figures"].append(_row("step_fast_team", "ms", f"the samplers study's {cell} on every robot",
-                                   [1e3 * v for v in own]))
-    results["figures"][-1].update(ratio_vs_step=statistics.median(own) / statistics.median(default),
-                                  ratio_of="dec_cem_step_k200")
-    results["figures"].append(_row("dec_cem_step_bicycle", "ms", "the same with a bicycle PA",
-                                   [1e3 * v for v in bike]))
-    results["figures"][-1]["ratio_vs_step"] = statistics.median(bike) / statistics.median(fast)
+    fn = step_planner(quick, solver)
+    results["figures"].append(paired_ratio(_row("step_fast_team", "ms", f"the samplers study's {cell} on every "
+                                                "robot", [1e3 * v for v in _timed(fn, repeats)]),
+                                           default, fn, repeats, "dec_cem_step_k200"))
+    fn = step_planner(bench_context(pa=Robot(model="bicycle")))
+    results["figures"].append(paired_ratio(_row("dec_cem_step_bicycle", "ms", "the same with a bicycle PA",
+                                                [1e3 * v for v in _timed(fn, repeats)]), step, fn, repeats))
     custom = custom_robot()
     if custom is not None:
-        own = step_seconds(bench_context(pa=custom), max(3, repeats // 3))
-        results["figures"].append(_row("dec_cem_step_casadi_pa", "ms", "the same with the PA given only as a "
-                                       "CasADi step (examples/custom_robot.py)", [1e3 * v for v in own]))
-        results["figures"][-1]["ratio_vs_step"] = statistics.median(own) / statistics.median(fast)
+        fn = step_planner(bench_context(pa=custom))
+        results["figures"].append(paired_ratio(_row("dec_cem_step_casadi_pa", "ms", "the same with the PA given "
+                                                    "only as a CasADi step (examples/custom_robot.py)",
+                                                    [1e3 * v for v in _timed(fn, pairs)]), step, fn, pairs))
     ctx_pa = bench_context(escorts=1, samples=1000)
     terms = 1000 * 20 * len(ctx_pa.belief.info) / 1e6
     fast = pa_reward_seconds(ctx_pa, repeats * 4)
@@ -582,11 +603,17 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     print(f"{'figure':<22}{'median':>9}{'min':>9}{'max':>9}  {'unit':<8}{'numpy':>9}{'ratio':>7}  setting")
     for f in results["figures"]:
         base = (f"{f['numpy_median']:>9.2f}{f['ratio_vs_numpy']:>6.1f}x" if "numpy_median" in f else
-                f"{'':>9}{f['ratio_vs_step']:>6.2f}{'u' if 'ratio_of' not in f else 'k'}" if "ratio_vs_step" in f else
+                f"{'':>9}{f['ratio_vs_step']:>6.2f}{'k' if 'k200' in f.get('ratio_of', '') else 'u'}"
+                if "ratio_vs_step" in f else
                 f"{'':>9}{f['ratio_vs_planning']:>6.2f}p" if "ratio_vs_planning" in f else
                 f"{f['ipopt_median']:>9.2f}{f['ratio_vs_ipopt']:>6.2f}i" if "ratio_vs_ipopt" in f else " " * 16)
         print(f"{f['figure']:<22}{f['median']:>9.2f}{f['min']:>9.2f}{f['max']:>9.2f}  {f['unit']:<8}{base}  "
               f"{f['setting']}")
+    print("\nratios per pair (u: to the dec_cem_step, k: to the dec_cem_step_k200), timed in turn with it: "
+          "median [quartiles]")
+    for f in results["figures"]:
+        if "ratio_q1" in f and "ratio_vs_step" in f:
+            print(f"  {f['figure']:<26}{f['ratio_vs_step']:.2f}x [{f['ratio_q1']:.2f}, {f['ratio_q3']:.2f}]")
     for f in results["figures"]:
         if "ratio_vs_ipopt" in f:
             print(f"\n{f['figure']}: iLQR / IPOPT per interleaved pair {f['ratio_vs_ipopt']:.3f}x (quartiles "

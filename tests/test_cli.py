@@ -86,14 +86,16 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     assert table[2].startswith("| figure |") and table[4 + len(figures)] == ""
     assert any(line.startswith("| dec_cem_step (") for line in table)
     assert 50 < figures["worker_peak_mb"]["median"] < 5000
-    # the fast team is timed against Dec-CEM at its default budget, in the same run
-    fast, k200 = figures["step_fast_team"], figures["dec_cem_step_k200"]
-    assert fast["ratio_of"] == "dec_cem_step_k200"
-    assert fast["ratio_vs_step"] == pytest.approx(fast["median"] / k200["median"])
-    assert any(line.startswith("| step_fast_team (") and "x dec_cem_step_k200 |" in line for line in table)
-    # the detection-aware SE step is timed beside the SE step, in the same run
-    det = figures["dec_cem_step_detection"]
-    assert det["ratio_vs_step"] == pytest.approx(det["median"] / figures["dec_cem_step"]["median"])
+    # the fast team is timed in turn with Dec-CEM at its default budget; every ratio to a step
+    # is the median of per-pair ratios, with its quartiles (issue 20)
+    fast = figures["step_fast_team"]
+    assert fast["ratio_of"] == "dec_cem_step_k200 (per pair)" and fast["pair_reference_median"] > 0
+    assert any(line.startswith("| step_fast_team (") and "x dec_cem_step_k200 (per pair), quartiles" in line
+               for line in table)
+    for name in ("dec_cem_step_detection", "dec_cem_step_moving", "dec_cem_step_bicycle", "step_mppi",
+                 "step_fast_team"):
+        f = figures[name]
+        assert f["ratio_q1"] <= f["ratio_vs_step"] <= f["ratio_q3"] and f["ratio_vs_step"] > 0
     # the iLQR PA warm re-solve, interleaved with IPOPT's warm-start-options re-solve in the same run
     il = figures["ilqr_pa_warm"]
     assert il["median"] > 0 and il["ipopt_median"] > 0 and il["repeats"] == 2
