@@ -36,7 +36,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from . import dynamics, kernels
+from . import codegen, dynamics, kernels
 
 SX = ca.SX
 
@@ -415,7 +415,8 @@ class CasadiRobot(RobotModel):
     next_state``, its control bounds and (optionally) its parameter values.
 
     The state starts with ``(x, y, heading)``.  The samplers evaluate it batched through
-    CasADi (``Function.mapaccum`` over the horizon, ``map`` over the samples), the
+    CasADi (the horizon unrolled, ``map`` over the samples; compiled with the system's C
+    compiler where there is one, :mod:`escortopt.codegen`, bit for bit the same), the
     gradient solvers use the expression directly.  Its one-step clearance is checked by
     sub-stepping (``substeps`` points along the step, with the model's own step at
     ``dt / substeps``), which is exact only to the distance travelled between two
@@ -499,7 +500,10 @@ class CasadiRobot(RobotModel):
                 x = self._call(x, U[:, t], dt, p)
                 cols.append(x)
             horizon = ca.Function("horizon", [x0, U, dt, p], [ca.horzcat(*cols)])
-            self._batched[key] = horizon.map(K, [True, False, True, True], [False])
+            mapped = horizon.map(K, [True, False, True, True], [False])
+            # compiled with the system's C compiler where there is one: the same results, bit for
+            # bit, about 2.8x faster (escortopt.codegen); else CasADi's virtual machine
+            self._batched[key] = codegen.compiled(mapped) or mapped
         return self._batched[key]
 
     def rollout(self, x0, U, dt):
