@@ -809,38 +809,36 @@ def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s):
     for t in range(last - 1, -1, -1):
         if t >= first:
             for c in range(m):
-                fpp, fpv, fvv = F0[t, c], F1[t, c], F2[t, c]
-                ppp, ppv, pvv = P0[t + 1, c], P1[t + 1, c], P2[t + 1, c]
-                idet = 1.0 / (ppp * pvv - ppv * ppv)
-                a00, a01, a10, a11 = fpp + dt * fpv, fpv, fpv + dt * fvv, fvv
-                g00 = (a00 * pvv - a01 * ppv) * idet
-                g01 = (a01 * ppp - a00 * ppv) * idet
-                g10 = (a10 * pvv - a11 * ppv) * idet
-                g11 = (a11 * ppp - a10 * ppv) * idet
-                d00, d01, d11 = sp[c] - ppp, sv[c] - ppv, sw[c] - pvv
-                h00, h01 = g00 * d00 + g01 * d01, g00 * d01 + g01 * d11
-                h10, h11 = g10 * d00 + g11 * d01, g10 * d01 + g11 * d11
-                sp[c] = fpp + h00 * g00 + h01 * g01
-                sv[c] = fpv + h00 * g10 + h01 * g11
-                sw[c] = fvv + h10 * g10 + h11 * g11
+                g = _rts_gain(F0[t, c], F1[t, c], F2[t, c], P0[t + 1, c], P1[t + 1, c], P2[t + 1, c], dt)
+                sp[c], sv[c], sw[c] = _rts_apply(g, F0[t, c], F1[t, c], F2[t, c], P0[t + 1, c], P1[t + 1, c],
+                                                 P2[t + 1, c], sp[c], sv[c], sw[c])
                 s[t, c] = sp[c]
         else:  # before the first look the gain is the same for every lane
-            fpp, fpv, fvv = F0[t, 0], F1[t, 0], F2[t, 0]
-            ppp, ppv, pvv = P0[t + 1, 0], P1[t + 1, 0], P2[t + 1, 0]
-            idet = 1.0 / (ppp * pvv - ppv * ppv)
-            a00, a01, a10, a11 = fpp + dt * fpv, fpv, fpv + dt * fvv, fvv
-            g00 = (a00 * pvv - a01 * ppv) * idet
-            g01 = (a01 * ppp - a00 * ppv) * idet
-            g10 = (a10 * pvv - a11 * ppv) * idet
-            g11 = (a11 * ppp - a10 * ppv) * idet
+            g = _rts_gain(F0[t, 0], F1[t, 0], F2[t, 0], P0[t + 1, 0], P1[t + 1, 0], P2[t + 1, 0], dt)
             for c in range(m):
-                d00, d01, d11 = sp[c] - ppp, sv[c] - ppv, sw[c] - pvv
-                h00, h01 = g00 * d00 + g01 * d01, g00 * d01 + g01 * d11
-                h10, h11 = g10 * d00 + g11 * d01, g10 * d01 + g11 * d11
-                sp[c] = fpp + h00 * g00 + h01 * g01
-                sv[c] = fpv + h00 * g10 + h01 * g11
-                sw[c] = fvv + h10 * g10 + h11 * g11
+                sp[c], sv[c], sw[c] = _rts_apply(g, F0[t, 0], F1[t, 0], F2[t, 0], P0[t + 1, 0], P1[t + 1, 0],
+                                                 P2[t + 1, 0], sp[c], sv[c], sw[c])
                 s[t, c] = sp[c]
+
+
+@njit(fastmath=_SIMD, cache=True, inline="always")
+def _rts_gain(fpp, fpv, fvv, ppp, ppv, pvv, dt):
+    """The smoother's gain G = C F1' P^-1 (g00, g01, g10, g11) from the filtered C (f..) at t
+    and the predicted C (p..) at t+1."""
+    idet = 1.0 / (ppp * pvv - ppv * ppv)
+    a00, a01, a10, a11 = fpp + dt * fpv, fpv, fpv + dt * fvv, fvv
+    return ((a00 * pvv - a01 * ppv) * idet, (a01 * ppp - a00 * ppv) * idet,
+            (a10 * pvv - a11 * ppv) * idet, (a11 * ppp - a10 * ppv) * idet)
+
+
+@njit(fastmath=_SIMD, cache=True, inline="always")
+def _rts_apply(g, fpp, fpv, fvv, ppp, ppv, pvv, sp, sv, sw):
+    """The smoothed C at t: C + G (S - P) G' from the smoothed (sp, sv, sw) at t+1."""
+    g00, g01, g10, g11 = g
+    d00, d01, d11 = sp - ppp, sv - ppv, sw - pvv
+    h00, h01 = g00 * d00 + g01 * d01, g00 * d01 + g01 * d11
+    h10, h11 = g10 * d00 + g11 * d01, g10 * d01 + g11 * d11
+    return fpp + h00 * g00 + h01 * g01, fpv + h00 * g10 + h01 * g11, fvv + h10 * g10 + h11 * g11
 
 
 @njit(fastmath=_SIMD, cache=True)
