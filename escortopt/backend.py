@@ -168,10 +168,11 @@ class Backend:
         gain (K,), and the state :meth:`moving_escort` takes."""
         raise NotImplementedError
 
-    def moving_escort(self, own_P: np.ndarray, mates, pa_P: np.ndarray, track: motion.Track, model: EscortModel,
+    def moving_escort(self, own_P: np.ndarray, pa_P: np.ndarray, track: motion.Track, model: EscortModel,
                       state, want_avoid: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """What the own positions (K, T, 2) add to the mates' looks: the change against
-        :meth:`moving_base` of the PA samples' log avoid (K, A) and of the information gain (K,)."""
+        """What the own positions (K, T, 2) add to the mates' looks (held in ``state``, from
+        :meth:`moving_base`): the change against it of the PA samples' log avoid (K, A) and
+        of the information gain (K,)."""
         raise NotImplementedError
 
 
@@ -219,7 +220,7 @@ class NumpyBackend(Backend):
         gain = motion.gain_at_end(track, var)
         return cur.sum(-1), base.sum(-1), gain, (mates, base.sum(-1), gain)
 
-    def moving_escort(self, own_P, mates, pa_P, track, model, state, want_avoid=True):
+    def moving_escort(self, own_P, pa_P, track, model, state, want_avoid=True):
         mates, lp_base, gain_base = state
         counts = mates + motion.look_counts(own_P, track.mean, model.sensing_range)
         var = motion.predicted_variance(track, counts, model.noise_std**2)
@@ -278,7 +279,7 @@ class NumbaBackend(Backend):
         cur, base, gain = kernels.moving_base(mates, pa_P, track, model.noise_std**2, model.p_obstacle, model.r_obj)
         return cur.sum(1).T, base.sum(1).T, gain.sum(0), (mates, base, gain)
 
-    def moving_escort(self, own_P, mates, pa_P, track, model, state, want_avoid=True):
+    def moving_escort(self, own_P, pa_P, track, model, state, want_avoid=True):
         mates, base, gain = state
         d_lp, d_gain = kernels.escort_moving(own_P, mates, pa_P, track, model.noise_std**2, model.sensing_range,
                                              model.p_obstacle, model.r_obj, base, gain, want_avoid)

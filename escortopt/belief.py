@@ -55,9 +55,10 @@ class Belief:
     def moving_prior(cls, prior: Belief, velocity_variance: float) -> Belief:
         """The motion-aware belief of a static prior: the same position mean and variance,
         velocity mean 0 with variance ``velocity_variance`` per axis, uncorrelated."""
+        from .motion import prior_C
+
         n = len(prior.info)
-        C = np.zeros((n, 3))
-        C[:, 0], C[:, 2] = 1.0 / prior.info, velocity_variance
+        C = prior_C(1.0 / prior.info, velocity_variance, n)
         return cls(mean=prior.mean, info=prior.info, velocity=np.zeros((n, 2)), C=C)
 
     def predict(self, dt: float, q: float) -> Belief:

@@ -58,8 +58,9 @@ def update_C(C: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([pp - kp * pp, pv - kp * pv, vv - kv * pv], -1), np.stack([kp, kv], -1)
 
 
-def prior_C(prior_variance: float, velocity_variance: float, n: int) -> np.ndarray:
-    """(n, 3): position variance prior_variance, velocity variance velocity_variance, no correlation."""
+def prior_C(prior_variance, velocity_variance: float, n: int) -> np.ndarray:
+    """(n, 3): position variance prior_variance (a number or (n,)), velocity variance
+    velocity_variance, no correlation."""
     C = np.zeros((n, 3))
     C[:, 0], C[:, 2] = prior_variance, velocity_variance
     return C

@@ -222,15 +222,15 @@ class MovingEscortScorer:
         if not satisfaction:
             information_reward(method)  # a ValueError for a method with no information reward
         self.method, self.track, self.model, self.backend = method, track, model, get_backend(backend)
-        self.pa_P, self.mates_counts = pa_P, mates_counts
+        self.pa_P = pa_P
         self.lp_cur, self.lp_base, self.gain_base, self.state = self.backend.moving_base(mates_counts, pa_P, track,
                                                                                          model)
         if self.term is not None:
             self.term_cur = self.term(self.lp_cur)
 
     def __call__(self, own_P: np.ndarray) -> np.ndarray:
-        d_lp, d_gain = self.backend.moving_escort(own_P, self.mates_counts, self.pa_P, self.track, self.model,
-                                                  self.state, self.term is not None)
+        d_lp, d_gain = self.backend.moving_escort(own_P, self.pa_P, self.track, self.model, self.state,
+                                                  self.term is not None)
         if self.term is None:
             return self.gain_base + d_gain
         return (self.term(self.lp_base + d_lp) - self.term_cur).sum(-1)

@@ -262,10 +262,9 @@ def _as_shifted(U: np.ndarray) -> np.ndarray:
     return np.concatenate([np.asarray(U, float)[:-1], np.zeros((1, *np.shape(U)[1:]))])
 
 
-def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
-    """One IPOPT re-solve of the PA's problem from its own last solution, its last control
-    reset as a shifted plan's is (given as the initial guess, with the bound multipliers
-    likewise)."""
+def _ipopt_shifted(ctx: PlanningContext):
+    """An IPOPT solver of the PA's problem after one solve, and the start of a warm re-solve:
+    its solution and bound multipliers with the last control reset, as a shifted plan's is."""
     from solvers.ipopt_mpc import IpoptSolver
 
     solver = IpoptSolver(ctx.config, np.random.default_rng(0))
@@ -275,6 +274,14 @@ def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     nu = plan.shape[1]
     assert solver.multipliers is not None, "a solve leaves its multipliers"
     multipliers = _as_shifted(solver.multipliers.reshape((-1, nu), order="F")).ravel(order="F")
+    return solver, plan, multipliers
+
+
+def ipopt_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
+    """One IPOPT re-solve of the PA's problem from its own last solution, its last control
+    reset as a shifted plan's is (given as the initial guess, with the bound multipliers
+    likewise)."""
+    solver, plan, multipliers = _ipopt_shifted(ctx)
 
     def resolve():
         solver.start(ctx, 0, None)
@@ -295,17 +302,10 @@ def ilqr_vs_ipopt_warm(ctx: PlanningContext, repeats: int) -> dict[str, Any]:
     iLQR / IPOPT.  Returns the times (s, per solver), the per-pair ratios, the reward each
     re-solve reaches (both on IPOPT's evaluation of the PA's reward) and their iterations."""
     from solvers.ilqr import IlqrSolver
-    from solvers.ipopt_mpc import IpoptSolver
     from solvers.symbolic_reward import vec
 
     warm = with_warm_ipopt(ctx)
-    ipopt = IpoptSolver(warm.config, np.random.default_rng(0))
-    ipopt.start(warm, 0, None)
-    ipopt.improve({})
-    plan = _as_shifted(ipopt.finish().controls)
-    nu = plan.shape[1]
-    assert ipopt.multipliers is not None, "a solve leaves its multipliers"
-    multipliers = _as_shifted(ipopt.multipliers.reshape((-1, nu), order="F")).ravel(order="F")
+    ipopt, plan, multipliers = _ipopt_shifted(warm)
     ilqr = IlqrSolver(ctx.config, np.random.default_rng(0))
 
     def resolve_ipopt():
@@ -318,13 +318,8 @@ def ilqr_vs_ipopt_warm(ctx: PlanningContext, repeats: int) -> dict[str, Any]:
         ilqr.set_initial_guess(plan)
         ilqr.improve({})
 
-    times: dict[str, list[float]] = {"ilqr": [], "ipopt": []}
-    for i in range(repeats + 2):
-        for name, fn in (("ilqr", resolve_ilqr), ("ipopt", resolve_ipopt)):
-            t0 = time.perf_counter()
-            fn()
-            if i >= 2:
-                times[name].append(time.perf_counter() - t0)
+    ilqr_s, ipopt_s = interleaved([resolve_ilqr, resolve_ipopt], repeats)
+    times = {"ilqr": ilqr_s, "ipopt": ipopt_s}
     plans = {"ilqr": ilqr.finish(), "ipopt": ipopt.finish()}
     assert ipopt.p is not None
     rewards = {name: ipopt.problem.value(vec(plan.controls), ipopt.p) for name, plan in plans.items()}
