@@ -104,6 +104,41 @@ def test_compiled_twin_equals_the_numpy_reference(T, p_D):
     assert np.array_equal(ak.T == 0, a == 0)  # the cut is the same: exact zeros agree
 
 
+@pytest.mark.parametrize("T", [1, 2, 6, 7, 20])
+@pytest.mark.parametrize("p_D", [1.0, 0.7])
+def test_lanes_equal_the_pair_by_pair_kernel_bit_for_bit(T, p_D):
+    """The compiled kernel over lanes (kernels.looks._escort_looks_k) does, for every pair,
+    the operations of the pair-by-pair form (_escort_looks_scalar): the same bits, on
+    sample counts that are and are not a multiple of the lanes, paths that turn back
+    (interior vertices, skipped chunks), a robot that does not move, objects at a path's
+    ends and at the cut, and added to terms already there."""
+    from escortopt.kernels import looks
+
+    rng = np.random.default_rng(100 + T)
+    K = 64 * 3 + 37
+    P = _paths(rng, K, T, turn=1.2)
+    P[3, 1:] = P[3, :1]
+    mean = rng.uniform(-20, 120, (40, 2))
+    mean[0] = P[5, -1] + (3.0, 0.0)
+    mean[1] = P[7, 0] - (2.0, 1.0)
+    std = rng.choice([0.3, 1.0, 5.0, 9.0], 40)
+    std[2] = 1e-3  # a nearly known object: a sharp cut
+    cut = R + prediction.CUT_STD * std[3]
+    mean[3] = P[9, 0] + (cut, 0.0)  # on the cut of a path's start
+    rule = prediction.look_rule()
+    X, Y = kernels.layout._planes(P)
+    lm0 = np.where(rng.random((40, K)) < 0.3, -rng.random((40, K)), 0.0)
+    det0 = np.where(lm0 < 0, rng.random((40, K)), 0.0)
+    out = []
+    for fn in (looks._escort_looks_k, looks._escort_looks_scalar):
+        lm, det, seen = lm0.copy(), det0.copy(), np.zeros((40, K), np.bool_)
+        fn(X, Y, mean, std, R, p_D, rule, lm, det, seen)
+        out.append((lm, det, seen))
+    (a, b, c), (a2, b2, c2) = out
+    assert np.array_equal(a, a2) and np.array_equal(b, b2) and np.array_equal(c, c2)
+    assert c.any() and not c.all()  # seen and unseen pairs both exercised
+
+
 def test_predicted_info_limits():
     info = np.array([0.04, 1.0])
     # nothing seen: exactly unchanged
