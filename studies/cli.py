@@ -3,6 +3,7 @@
     escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes] [--centralised]
                   [--config FILE] [--out DIR] [--gif]
     escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown] [--drawing] [--against DIR]
+                    [--roofline]  (instead: the hot kernels against this core's peak, studies/roofline.py)
     escortopt peer [--problems N] [--repeats R] [--json FILE]
                    (iLQR beside crocoddyl's box-FDDP and IPOPT; crocoddyl is an optional extra)
     escortopt calibrate [--seeds N] [--workers W] [--engine local|dask] [--resume | --fresh] [--out DIR]
@@ -122,6 +123,11 @@ def cmd_run(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import compare_builds, run_bench
 
+    if args.roofline:
+        other = [f"--{name}" for name in ("against", "scaling", "breakdown", "drawing")
+                 if getattr(args, name) not in (None, False)]
+        if other:
+            raise ConfigError(f"--roofline is a bench of its own: it takes no {', '.join(other)}")
     if args.against is not None:
         import statistics
 
@@ -133,6 +139,11 @@ def cmd_bench(args) -> int:
     for path in (args.json, args.markdown):
         if path is not None:
             check_output_file(path)
+    if args.roofline:
+        from .roofline import run_roofline
+
+        run_roofline(repeats=args.repeats, json_path=args.json, markdown_path=args.markdown)
+        return 0
     run_bench(repeats=args.repeats, json_path=args.json, scaling=args.scaling, markdown_path=args.markdown,
               breakdown=args.breakdown, drawing=args.drawing)
     return 0
@@ -275,6 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--against", default=None, metavar="DIR",
                        help="instead: time the Dec-CEM step of another checkout (e.g. a git worktree of an earlier "
                             "commit) and of this one, interleaved, --repeats rounds")
+    bench.add_argument("--roofline", action="store_true",
+                       help="instead: each hot kernel of the step's flops and bytes per call, its rate and its "
+                            "fraction of this core's measured peak (--repeats replays; --json, --markdown)")
     bench.set_defaults(func=cmd_bench)
 
     peer = sub.add_parser("peer", help="iLQR beside crocoddyl's box-FDDP and IPOPT on the same PA problems "
