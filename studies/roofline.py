@@ -41,10 +41,14 @@ flops per lane, ``vmulpd``, ``vaddpd``, ``vsubpd``, ``vdivpd`` as one).
 entry point wrapped to record its arguments (after two warm-up steps); then every
 recorded call is replayed on its own arguments, ``repeats`` times in turn (all the calls,
 then all again, ...), and each call's median is taken.  A kernel's time per step is the
-sum of its calls' medians, its rate the flops of those calls over that time.  The
-detection-aware corridor kernel comes from the bench step with ``planner.prediction =
-"detection"``, and the PA-reward throughput row from the bench's throughput setting
-(K = 1000, one escort).
+sum of its calls' medians (the numba dispatch of each call included), its rate the flops
+of those calls over that time.  The detection-aware corridor kernel comes from the bench
+step with ``planner.prediction = "detection"``, and the PA-reward throughput row from the
+bench's throughput setting (K = 1000, one escort; the kernel alone, without the rollout
+the bench's row includes).  The peak the fractions are taken of is timed in turn with the
+replays (one short timing of the peak loop before each pass: :func:`peak_timer`), as the
+bench times every ratio (issue 20, item 5): on this shared 2-core machine another job on
+the other core slows both alike.
 """
 
 from __future__ import annotations
@@ -75,8 +79,10 @@ from numba import njit
 
 PEAK_CHAINS = 10
 """Independent accumulators of the peak loop; each is a vector of 4 doubles (AVX2) once
-LLVM vectorises it, so 40 FMA chains: enough to hide the FMA latency (4 cycles) on two
-FMA pipes (8 chains needed), few enough to stay in the 16 vector registers."""
+LLVM vectorises it, so 40 FMA chains: enough to hide the FMA latency (about 4 cycles) on
+two FMA pipes (8 vector chains needed).  With the 10 multipliers they need more than the 16
+vector registers, so some multipliers are memory operands: loads the loop has to spare (8
+and 12 chains measured slower here)."""
 
 PEAK_LANES = 2048
 """Doubles the peak loop streams through (16 KiB: in the 32 KiB L1 data cache), one load
@@ -359,6 +365,15 @@ def _prune_z() -> float:
     return float(PRUNE_Z)
 
 
+def pa_kept(X, Y, mean, var, r_obj, blocks) -> np.ndarray:
+    """The (block, object) pairs (n_blocks, N) that ``avoid._pa_reward`` does not cull: the
+    block's box nearer the object than the pruning bound (the kernel's test, in its order)."""
+    boxes = _block_boxes(np.asarray(X, float), np.asarray(Y, float), blocks)
+    bi = r_obj * r_obj + np.asarray(var, float)
+    mean = np.asarray(mean, float)
+    return _box_d2(boxes[:, None, :], mean[None, :, 0], mean[None, :, 1]) * (0.5 / bi)[None, :] < _prune_z()
+
+
 def work_pa_reward(X, Y, mean, var, goal, p_obstacle, r_obj, r_goal, chunk, blocks) -> Work:
     """``avoid._pa_reward``: log P_reach (6 flops a pose, 1 a sample); per (block, object)
     the culling test (b = r^2 + var, the box distance, x 0.5 / b: 10 flops, one a
@@ -369,12 +384,8 @@ def work_pa_reward(X, Y, mean, var, goal, p_obstacle, r_obj, r_goal, chunk, bloc
     X, Y, mean, var = (np.asarray(a, float) for a in (X, Y, mean, var))
     T, K = X.shape
     N = len(mean)
-    r2 = r_obj * r_obj
-    boxes = _block_boxes(X, Y, blocks)
     n_b = np.diff(blocks)
-    bi = r2 + var
-    kept = _box_d2(boxes[:, None, :], mean[None, :, 0], mean[None, :, 1]) * (0.5 / bi)[None, :] < _prune_z()
-    m_b = kept.sum(1)
+    m_b = pa_kept(X, Y, mean, var, r_obj, blocks).sum(1)
     flushes = np.array([_flushes(int(m), T, chunk)[0] for m in m_b])
     factors = float((m_b * n_b).sum() * T)
     logs = float((flushes * n_b).sum())
@@ -384,6 +395,13 @@ def work_pa_reward(X, Y, mean, var, goal, p_obstacle, r_obj, r_goal, chunk, bloc
                 bytes=8.0 * (2 * T * K + 3 * N + K + len(blocks)), units=factors)
 
 
+def visit_kept(X, Y, mean, sensing_range, blocks) -> np.ndarray:
+    """The (block, object) pairs (n_blocks, N) that ``avoid._visit_counts`` does not cull."""
+    boxes = _block_boxes(np.asarray(X, float), np.asarray(Y, float), blocks)
+    mean = np.asarray(mean, float)
+    return _box_d2(boxes[:, None, :], mean[None, :, 0], mean[None, :, 1]) < sensing_range * sensing_range
+
+
 def work_visit_counts(X, Y, mean, sensing_range, blocks) -> Work:
     """``avoid._visit_counts``: per (block, object) the box test (7 flops); per object not
     culled every (pose, sample) of the block (:data:`VISIT_FLOPS`).  units: (pose, sample,
@@ -391,8 +409,7 @@ def work_visit_counts(X, Y, mean, sensing_range, blocks) -> Work:
     X, Y, mean = (np.asarray(a, float) for a in (X, Y, mean))
     n_pose, K = X.shape
     N = len(mean)
-    boxes = _block_boxes(X, Y, blocks)
-    kept = _box_d2(boxes[:, None, :], mean[None, :, 0], mean[None, :, 1]) < sensing_range * sensing_range
+    kept = visit_kept(X, Y, mean, sensing_range, blocks)
     evaluated = float((kept.sum(1) * np.diff(blocks)).sum() * n_pose)
     return Work(flops=BOX_D2_FLOPS * (len(blocks) - 1) * N + VISIT_FLOPS * evaluated,
                 bytes=8.0 * (2 * n_pose * K + 2 * N + N * K), units=evaluated)
