@@ -824,17 +824,20 @@ def record_calls(run: Callable[[], object], kernels) -> dict[str, list[tuple]]:
 
 
 def replay_seconds(kernels, calls: dict[str, list[tuple]], repeats: int,
-                   between: Callable[[], float] | None = None) -> tuple[dict[str, list[float]], list[float]]:
+                   between: dict[str, Callable[[], float]] | None = None
+                   ) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
     """The median wall time of each recorded call, replayed ``repeats`` times in turn (every
-    call of every kernel, then again, ...), by row: a list per row, one per call; and what
-    ``between()`` returned before each pass (the peak timed in turn with them,
-    :func:`peak_timer`)."""
+    call of every kernel, then again, ...), by row: a list per row, one per call; and, by
+    name, what each of ``between`` returned before each pass (the peak and the step timed
+    in turn with them: :func:`peak_timer`, :func:`_stopwatch`)."""
     entries = {k.row: getattr(importlib.import_module(k.module), k.attr) for k in kernels}
     times: dict[str, list[list[float]]] = {k.row: [[] for _ in calls[k.row]] for k in kernels}
-    alongside = []
+    alongside: dict[str, list[float]] = {name: [] for name in between or {}}
     for rep in range(repeats + 1):  # the first pass warms up
-        if between is not None and rep:
-            alongside.append(between())
+        for name, fn in (between or {}).items():
+            value = fn()
+            if rep:
+                alongside[name].append(value)
         for k in kernels:
             fn = entries[k.row]
             for j, args in enumerate(calls[k.row]):
@@ -871,53 +874,90 @@ def _settings(repeats_warm: int = 2) -> dict[str, Callable[[], Callable[[], obje
     return {"step": step, "detection": detection, "throughput": throughput}
 
 
-def roofline_rows(repeats: int = 7, bandwidth: dict | None = None, kernels=KERNELS) -> dict[str, Any]:
+def roofline_rows(repeats: int = 7, bandwidth: dict | None = None, l2_bandwidth: dict | None = None,
+                  kernels=KERNELS) -> dict[str, Any]:
     """The roofline table: for each of ``kernels`` (default :data:`KERNELS`) its calls in one
     run of its setting, their counted work (per call: flops, divisions, square roots, libm
     calls, bytes, units), their replayed time (the sum of the calls' medians over
-    ``repeats`` passes), the achieved GFLOP/s and GB/s and the fraction of the peak; given
-    the memory ``bandwidth`` (:func:`stream_bandwidth`), the roofline bound ``min(peak,
-    bandwidth x flops / byte)`` and the fraction of it.  The peak is the median of
-    :func:`peak_timer`'s timings, one before each replay pass (``peak_in_turn``: on a shared
-    machine the peak and the kernels then see the same load).  A last row sums the kernels
-    of the step.  Returns {"rows": [...], "peak_in_turn": {...}}."""
-    factories = _settings()
-    calls: dict[str, list[tuple]] = {}
-    for setting in dict.fromkeys(k.setting for k in kernels):
-        chosen = [k for k in kernels if k.setting == setting]
-        calls.update(record_calls(factories[setting](), chosen))
-    seconds, peaks = replay_seconds(kernels, calls, repeats, peak_timer())
+    ``repeats`` passes), the achieved GFLOP/s and GB/s and the fraction of the peak.
+
+    Given the memory ``bandwidth`` (:func:`stream_bandwidth`), and ``l2_bandwidth``
+    (:func:`l2_bandwidth`) for the calls whose bytes fit in the L2 cache (the data a call
+    reads was just written by the kernel before it), the roofline bound ``min(peak,
+    bandwidth x flops / byte)`` and the fraction of it.  A last row sums the kernels of the
+    step; its bound is their flops over the sum of their bound times.
+
+    The peak is the median of :func:`peak_timer`'s timings, one before each replay pass,
+    and the bench step itself is timed once a pass too (``peak_in_turn``,
+    ``step_ms_in_turn``: on a shared machine all then see the same load).  Returns
+    {"rows": [...], "peak_in_turn": {...}, "step_ms_in_turn": {...}}."""
     from .bench import _quartiles
 
-    q1, q3 = _quartiles(peaks)
-    peak_gflops = statistics.median(peaks)
-    peak = {"gflops": peak_gflops, "q1": q1, "q3": q3, "timings": peaks}
+    factories = _settings()
+    calls: dict[str, list[tuple]] = {}
+    step_fn: Callable[[], object] | None = None
+    for setting in dict.fromkeys(k.setting for k in kernels):
+        chosen = [k for k in kernels if k.setting == setting]
+        fn = factories[setting]()
+        calls.update(record_calls(fn, chosen))
+        if setting == "step":
+            step_fn = fn
+    between = {"peak": peak_timer()}
+    if step_fn is not None:
+        between["step"] = _stopwatch(step_fn)
+    seconds, alongside = replay_seconds(kernels, calls, repeats, between)
+    spread: dict[str, dict[str, Any]] = {}
+    for name, values in alongside.items():
+        values = [1e3 * v for v in values] if name == "step" else values
+        q1, q3 = _quartiles(values)
+        spread[name] = {"median": statistics.median(values), "q1": q1, "q3": q3, "values": values}
+    peak_gflops = float(spread["peak"]["median"])
+    l2_bytes = _cache_bytes(2, 512 * 1024)
     rows = []
-    step_total, step_seconds = Work(), 0.0
+    step_total, step_seconds, step_bound = Work(), 0.0, 0.0
     for k in kernels:
         work = Work()
         for args in calls[k.row]:
             work += k.work(*args)
-        total_s = sum(seconds[k.row])
-        rows.append(_row(k.row, k.label, k.units, k.setting, len(calls[k.row]), work, total_s, peak_gflops,
-                         bandwidth))
+        n = len(calls[k.row])
+        level, bw = (("L2", l2_bandwidth) if l2_bandwidth is not None and n and work.bytes / n <= l2_bytes
+                     else ("mem", bandwidth))
+        row = _row(k.row, k.label, k.units, k.setting, n, work, sum(seconds[k.row]), peak_gflops, bw, level)
+        rows.append(row)
         if k.setting == "step":
             step_total += work
-            step_seconds += total_s
-    rows.append(_row("step_kernels", "the step's kernels above, together (per step)", "-", "step", None, step_total,
-                     step_seconds, peak_gflops, bandwidth))
-    return {"rows": rows, "peak_in_turn": peak}
+            step_seconds += sum(seconds[k.row])
+            step_bound += row.get("bound_seconds", float("nan"))
+    total = _row("step_kernels", "the step's kernels above, together (per step)", "-", "step", None, step_total,
+                 step_seconds, peak_gflops, None, "-")
+    if bandwidth is not None:
+        total.update(bound_seconds=step_bound, bound_gflops=step_total.flops / step_bound,
+                     fraction_of_bound=step_bound / step_seconds)
+    rows.append(total)
+    out: dict[str, Any] = {"rows": rows, "peak_in_turn": {**spread["peak"], "gflops": peak_gflops}}
+    if "step" in spread:
+        out["step_ms_in_turn"] = spread["step"]
+    return out
 
 
-def _row(row, label, units, setting, n_calls, work: Work, seconds: float, peak_gflops: float,
-         bandwidth) -> dict[str, Any]:
+def _stopwatch(fn: Callable[[], object]) -> Callable[[], float]:
+    """A callable that runs ``fn`` once and returns its wall time (s)."""
+    def once() -> float:
+        t0 = time.perf_counter()
+        fn()
+        return time.perf_counter() - t0
+    return once
+
+
+def _row(row, label, units, setting, n_calls, work: Work, seconds: float, peak_gflops: float, bandwidth,
+         level: str) -> dict[str, Any]:
     """A table row from the work and time of a kernel's ``n_calls`` calls (None: a total,
-    given per step)."""
+    given per step); ``bandwidth`` the one its bound uses (``level``: 'L2' or 'mem')."""
     per = 1.0 / n_calls if n_calls else 1.0
     out: dict[str, Any] = {"kernel": row, "label": label, "setting": setting, "calls": n_calls,
                            "units_name": units, "ms_per_run": 1e3 * seconds,
                            **{f"{name}_per_call": value * per for name, value in asdict(work).items()},
-                           "us_per_call": 1e6 * seconds * per}
+                           "us_per_call": 1e6 * seconds * per, "bandwidth_level": level}
     out["gflops"] = work.flops / seconds / 1e9 if seconds > 0 else float("nan")
     out["gbs"] = work.bytes / seconds / 1e9 if seconds > 0 else float("nan")
     out["flops_per_byte"] = work.flops / work.bytes if work.bytes else float("inf")
@@ -925,6 +965,7 @@ def _row(row, label, units, setting, n_calls, work: Work, seconds: float, peak_g
     out["peak_gflops"] = peak_gflops
     out["fraction_of_peak"] = out["gflops"] / peak_gflops
     if bandwidth is not None:
+        out["bound_seconds"] = max(work.flops / (1e9 * peak_gflops), work.bytes / (1e9 * bandwidth["gbs"]))
         out["bound_gflops"] = min(peak_gflops, bandwidth["gbs"] * out["flops_per_byte"])
         out["fraction_of_bound"] = out["gflops"] / out["bound_gflops"]
     return out
@@ -1023,16 +1064,17 @@ def _fmt(x: float) -> str:
 
 
 COLUMNS = ("kernel", "calls", "ms/run", "flops/call", "div+sqrt/call", "libm/call", "bytes/call", "flop/B", "us/call",
-           "GFLOP/s", "% peak", "GB/s", "bound GFLOP/s", "% bound")
+           "GFLOP/s", "% peak", "GB/s", "bound GFLOP/s (bandwidth)", "% bound")
 
 
 def _cells(r: dict[str, Any]) -> list[str]:
     return [r["kernel"], "-" if r["calls"] is None else str(r["calls"]), f"{r['ms_per_run']:.2f}",
             _fmt(r["flops_per_call"]),
             _fmt(r["div_per_call"] + r["sqrt_per_call"]), _fmt(r["libm_per_call"]), _fmt(r["bytes_per_call"]),
-            f"{r['flops_per_byte']:.1f}", f"{r['us_per_call']:.1f}", f"{r['gflops']:.2f}",
+            f"{r['flops_per_byte']:.3g}", f"{r['us_per_call']:.1f}", f"{r['gflops']:.2f}",
             f"{100 * r.get('fraction_of_peak', float('nan')):.1f}", f"{r['gbs']:.2f}",
-            f"{r.get('bound_gflops', float('nan')):.1f}", f"{100 * r.get('fraction_of_bound', float('nan')):.1f}"]
+            f"{r.get('bound_gflops', float('nan')):.1f} ({r['bandwidth_level']})",
+            f"{100 * r.get('fraction_of_bound', float('nan')):.1f}"]
 
 
 def _limits(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
@@ -1044,7 +1086,7 @@ def _limits(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     return [
         ("peak, one core, timed in turn with the kernels (the table's)", f"{turn['gflops']:.1f} GFLOP/s",
          f"quartiles {turn['q1']:.1f}-{turn['q3']:.1f}", f"one timing of the peak loop before each of the "
-         f"{len(turn['timings'])} replay passes"),
+         f"{len(turn['values'])} replay passes"),
         ("peak, one core, alone", f"{pk['gflops']:.1f} GFLOP/s", f"best {pk['best_gflops']:.1f}",
          f"{PEAK_CHAINS} sums of x c_j over {PEAK_LANES} doubles in L1, {pk['repeats']} timings; its loop: "
          f"{ins} on {loop['lanes']} lanes, {loop['flops_per_lane']} flops a lane (as counted: "
@@ -1056,7 +1098,20 @@ def _limits(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
          f"STREAM triad on 3 x {bw['array_mib']:.0f} MiB, 24 bytes an element"),
         ("L2-resident bandwidth", f"{l2['gbs']:.1f} GB/s", f"best {l2['best_gbs']:.1f}",
          f"the triad on 3 x {1024 * l2['array_mib']:.0f} KiB"),
-        ("hardware counters", "-", "-", results["perf"])]
+        ("hardware counters", "-", "-", results["perf"]), *_step_line(results)]
+
+
+def _step_line(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
+    """The bench step timed in turn with the replays, beside its kernels' time."""
+    step = results.get("step_ms_in_turn")
+    if not step:
+        return []
+    kernels = next(r for r in results["rows"] if r["kernel"] == "step_kernels")["ms_per_run"]
+    return [("the bench's Dec-CEM step, timed in turn with the kernels", f"{step['median']:.1f} ms",
+             f"quartiles {step['q1']:.1f}-{step['q3']:.1f}",
+             f"its kernels' replays {kernels:.1f} ms ({100 * kernels / step['median']:.0f}%); load average "
+             f"{results['machine'].get('load_average_before')} before, "
+             f"{results['machine'].get('load_average_after')} after")]
 
 
 def markdown(results: dict[str, Any]) -> str:
@@ -1108,7 +1163,9 @@ def run_roofline(repeats: int = 7, json_path: str | None = None, markdown_path: 
     results["bandwidth"] = stream_bandwidth()
     results["l2_bandwidth"] = l2_bandwidth()
     results["perf"] = perf_counters()
-    results.update(roofline_rows(repeats, results["bandwidth"]))
+    results["machine"]["load_average_before"] = _load()
+    results.update(roofline_rows(repeats, results["bandwidth"], results["l2_bandwidth"]))
+    results["machine"]["load_average_after"] = _load()
     results["loops"] = compiled_loops() if loops else None
     print_table(results)
     if json_path:
@@ -1118,6 +1175,14 @@ def run_roofline(repeats: int = 7, json_path: str | None = None, markdown_path: 
         with open(markdown_path, "w") as fh:
             fh.write(markdown(results))
     return results
+
+
+def _load() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages (None where the system does not tell)."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
 
 
 def _processor() -> str:

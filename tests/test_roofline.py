@@ -222,13 +222,15 @@ def test_bench_roofline_is_a_bench_of_its_own(monkeypatch, tmp_path, capsys):
 @pytest.mark.slow  # about 15 s: three bench settings run, every call replayed
 def test_the_table_has_every_kernel_row(tmp_path):
     bw = rf.stream_bandwidth(n=200_000, repeats=1)
-    res = rf.roofline_rows(repeats=1, bandwidth=bw)
+    res = rf.roofline_rows(repeats=1, bandwidth=bw, l2_bandwidth=bw)
     rows = {r["kernel"]: r for r in res["rows"]}
     assert list(rows) == [k.row for k in rf.KERNELS] + ["step_kernels"]
     for k in rf.KERNELS:
         r = rows[k.row]
         assert r["calls"] > 0 and r["flops_per_call"] > 0 and r["bytes_per_call"] > 0 and r["ms_per_run"] > 0
         assert 0 < r["fraction_of_peak"] and r["bound_gflops"] <= res["peak_in_turn"]["gflops"]
+        assert r["bandwidth_level"] in ("L2", "mem")
+    assert res["step_ms_in_turn"]["median"] > 0 and rows["step_kernels"]["bound_gflops"] > 0
     # the step's breakdown: 10 PA rewards, 30 escort iterations, 6 rounds, 12 mates' counts
     assert [rows[n]["calls"] for n in ("pa_reward", "escort_pairs_delta", "round_base_terms",
                                        "round_mates_visit_counts")] == [10, 30, 6, 12]
