@@ -259,6 +259,11 @@ z = (dx^2 + dy^2) inv (2 multiplies, 1 add: one FMA), the exp polynomial
 min(z, 40) and the pruning select are not counted.  13 of its 25 arithmetic instructions
 are FMAs; the compiled loop (4 lanes) holds 13 packed FMAs, 10 multiplies, 2 subtractions."""
 
+FACTOR_LOOP_SAMPLES = 1024
+"""Samples of the factor loop timed alone (:func:`_factor_loop_run`): 16 times a block's,
+so the loop's own speed shows without the block structure around it."""
+
+
 EXP_NEG_FLOPS = 29
 """``_exp_neg``: d = z / 64 - 0.3125 (one FMA: 2), Horner's 10 steps (10 FMAs: 20), the
 times e^-c (1) and the six squarings (6)."""
@@ -372,6 +377,13 @@ def pa_kept(X, Y, mean, var, r_obj, blocks) -> np.ndarray:
     bi = r_obj * r_obj + np.asarray(var, float)
     mean = np.asarray(mean, float)
     return _box_d2(boxes[:, None, :], mean[None, :, 0], mean[None, :, 1]) * (0.5 / bi)[None, :] < _prune_z()
+
+
+def work_mul_factors(X, Y, t0, t1, k0, mx, my, amp, inv, prod) -> Work:
+    """``avoid._mul_factors``: :data:`FACTOR_FLOPS` for each of the (t1 - t0) x n factors
+    (every one computed; the pruning selects).  units: avoid factors."""
+    n, steps = len(prod), t1 - t0
+    return Work(flops=float(FACTOR_FLOPS * n * steps), bytes=8.0 * (2 * steps * n + 6 * n), units=float(n * steps))
 
 
 def work_pa_reward(X, Y, mean, var, goal, p_obstacle, r_obj, r_goal, chunk, blocks) -> Work:
@@ -784,6 +796,9 @@ KERNELS = (
            "escortopt.kernels.looks", "_escort_looks_k", None, work_escort_looks, (7, 8, 9), "pairs", "detection"),
     Kernel("pa_reward_throughput", "PA reward at the throughput row's K = 1000 (avoid._pa_reward)",
            "escortopt.kernels.avoid", "_pa_reward", None, work_pa_reward, (), "avoid factors", "throughput"),
+    Kernel("factor_loop", f"the avoid-factor loop alone (avoid._mul_factors: {FACTOR_LOOP_SAMPLES} samples x 20 "
+           "steps, one object)", "escortopt.kernels.avoid", "_mul_factors", None, work_mul_factors, (9,),
+           "avoid factors", "synthetic"),
 )
 """The rows of the roofline: the compiled kernels behind the bench's step breakdown."""
 
@@ -850,6 +865,20 @@ def replay_seconds(kernels, calls: dict[str, list[tuple]], repeats: int,
     return {row: [statistics.median(t) for t in ts] for row, ts in times.items()}, alongside
 
 
+def _factor_loop_run() -> Callable[[], object]:
+    """One call of the factor loop on long rows (:data:`FACTOR_LOOP_SAMPLES` samples x 20
+    steps, positions within 40 m of one object, variance 4: a few of the factors pruned),
+    for :func:`record_calls`."""
+    from escortopt.kernels import avoid
+
+    rng = np.random.default_rng(0)
+    n, T = FACTOR_LOOP_SAMPLES, 20
+    X, Y = rng.uniform(-40, 40, (T, n)), rng.uniform(-40, 40, (T, n))
+    b = 9.0 + 4.0
+    mx, my, amp, inv = np.zeros(n), np.zeros(n), np.full(n, 0.95 * 9.0 / b), np.full(n, 0.5 / b)
+    return lambda: avoid._mul_factors(X, Y, 0, T, 0, mx, my, amp, inv, np.ones(n))
+
+
 def _settings(repeats_warm: int = 2) -> dict[str, Callable[[], Callable[[], object]]]:
     """Each setting's run, as a factory: after ``repeats_warm`` untimed runs (compilation,
     warm starts), the callable that :func:`record_calls` watches."""
@@ -871,7 +900,8 @@ def _settings(repeats_warm: int = 2) -> dict[str, Callable[[], Callable[[], obje
         score = ctx.objective(0).condition({})
         U = np.random.default_rng(0).normal(0, 0.3, (1000, ctx.config.planner.horizon, 1))
         return warmed(lambda: score(U))
-    return {"step": step, "detection": detection, "throughput": throughput}
+    return {"step": step, "detection": detection, "throughput": throughput,
+            "synthetic": lambda: warmed(_factor_loop_run())}
 
 
 def roofline_rows(repeats: int = 7, bandwidth: dict | None = None, l2_bandwidth: dict | None = None,
@@ -929,9 +959,9 @@ def roofline_rows(repeats: int = 7, bandwidth: dict | None = None, l2_bandwidth:
             step_seconds += sum(seconds[k.row])
             step_bound += row.get("bound_seconds", float("nan"))
     total = _row("step_kernels", "the step's kernels above, together (per step)", "-", "step", None, step_total,
-                 step_seconds, peak_gflops, None, "-")
+                 step_seconds, peak_gflops, None, "each its own")
     if bandwidth is not None:
-        total.update(bound_seconds=step_bound, bound_gflops=step_total.flops / step_bound,
+        total.update(bound_seconds=step_bound, bound_gflops=step_total.flops / step_bound / 1e9,
                      fraction_of_bound=step_bound / step_seconds)
     rows.append(total)
     out: dict[str, Any] = {"rows": rows, "peak_in_turn": {**spread["peak"], "gflops": peak_gflops}}
@@ -1109,8 +1139,9 @@ def _step_line(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     kernels = next(r for r in results["rows"] if r["kernel"] == "step_kernels")["ms_per_run"]
     return [("the bench's Dec-CEM step, timed in turn with the kernels", f"{step['median']:.1f} ms",
              f"quartiles {step['q1']:.1f}-{step['q3']:.1f}",
-             f"its kernels' replays {kernels:.1f} ms ({100 * kernels / step['median']:.0f}%); load average "
-             f"{results['machine'].get('load_average_before')} before, "
+             f"its kernels' replays {kernels:.1f} ms ({100 * kernels / step['median']:.0f}%); "
+             f"{results['machine'].get('busy_cpus_during')} of {os.cpu_count()} CPUs busy meanwhile (this process "
+             f"one of them); load average {results['machine'].get('load_average_before')} before, "
              f"{results['machine'].get('load_average_after')} after")]
 
 
@@ -1164,7 +1195,9 @@ def run_roofline(repeats: int = 7, json_path: str | None = None, markdown_path: 
     results["l2_bandwidth"] = l2_bandwidth()
     results["perf"] = perf_counters()
     results["machine"]["load_average_before"] = _load()
+    before = _cpu_times()
     results.update(roofline_rows(repeats, results["bandwidth"], results["l2_bandwidth"]))
+    results["machine"]["busy_cpus_during"] = _busy_cpus(before, _cpu_times())
     results["machine"]["load_average_after"] = _load()
     results["loops"] = compiled_loops() if loops else None
     print_table(results)
@@ -1175,6 +1208,24 @@ def run_roofline(repeats: int = 7, json_path: str | None = None, markdown_path: 
         with open(markdown_path, "w") as fh:
             fh.write(markdown(results))
     return results
+
+
+def _cpu_times() -> tuple[float, float] | None:
+    """(busy, total) jiffies of all CPUs so far (/proc/stat), None where there is none."""
+    try:
+        values = [float(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    except (OSError, ValueError, IndexError):
+        return None
+    idle = values[3] + (values[4] if len(values) > 4 else 0.0)  # idle and iowait
+    return sum(values) - idle, sum(values)
+
+
+def _busy_cpus(before, after) -> float | None:
+    """How many CPUs were busy on average between two :func:`_cpu_times` (this process's
+    one included)."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return round((after[0] - before[0]) / (after[1] - before[1]) * (os.cpu_count() or 1), 2)
 
 
 def _load() -> list[float] | None:

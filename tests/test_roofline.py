@@ -32,6 +32,12 @@ def test_the_avoid_factor_is_counted_as_its_operations():
     assert rf.FACTOR_FLOPS == 2 + 4 + rf.EXP_NEG_FLOPS + 2 + 1
 
 
+def test_the_factor_loop_alone_counts_every_factor():
+    X = np.zeros((5, 8))
+    w = rf.work_mul_factors(X, X, 1, 4, 0, *(np.zeros(8),) * 4, np.ones(8))
+    assert (w.flops, w.units, w.bytes) == (F * 3 * 8, 3 * 8, 8 * (2 * 3 * 8 + 6 * 8))
+
+
 def test_pa_reward_count_one_object_two_samples():
     # T = 3 poses, K = 2 samples (one block), 1 object beside sample 0: not culled
     X = np.array([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0]])
@@ -230,7 +236,9 @@ def test_the_table_has_every_kernel_row(tmp_path):
         assert r["calls"] > 0 and r["flops_per_call"] > 0 and r["bytes_per_call"] > 0 and r["ms_per_run"] > 0
         assert 0 < r["fraction_of_peak"] and r["bound_gflops"] <= res["peak_in_turn"]["gflops"]
         assert r["bandwidth_level"] in ("L2", "mem")
-    assert res["step_ms_in_turn"]["median"] > 0 and rows["step_kernels"]["bound_gflops"] > 0
+    total = rows["step_kernels"]
+    assert res["step_ms_in_turn"]["median"] > 0 and 0 < total["bound_gflops"] <= res["peak_in_turn"]["gflops"]
+    assert total["fraction_of_bound"] == pytest.approx(total["gflops"] / total["bound_gflops"])
     # the step's breakdown: 10 PA rewards, 30 escort iterations, 6 rounds, 12 mates' counts
     assert [rows[n]["calls"] for n in ("pa_reward", "escort_pairs_delta", "round_base_terms",
                                        "round_mates_visit_counts")] == [10, 30, 6, 12]
