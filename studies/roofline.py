@@ -1015,9 +1015,11 @@ mean, var = rng.uniform(0, 10, (N, 2)), np.ones(N)
 avoid._pa_reward(X, Y, mean, var, np.zeros(2), 0.95, 3.0, 25.0, _chunk(0.95), _blocks(K))
 avoid._visit_counts(X, Y, mean, 17.0, _blocks(K))
 rollouts._rollout(np.zeros(3), rng.uniform(-0.6, 0.6, (T, K)), 2.0, 1.0, 0.6, np.empty((2, T, K)))
+from escortopt import sampling
+sampling._fast(rng.bit_generator.random_raw(K), np.empty(K), np.empty(K, np.bool_), sampling._K, sampling._W)
 out = {}
 for name, f in (("_pa_reward", avoid._pa_reward), ("_visit_counts", avoid._visit_counts),
-                ("_rollout", rollouts._rollout)):
+                ("_rollout", rollouts._rollout), ("_fast", sampling._fast)):
     out[name] = f.inspect_asm(f.signatures[0])
 print(json.dumps(out))
 '''
@@ -1025,9 +1027,12 @@ print(json.dumps(out))
 cannot show the assembly of code it loaded from its cache)."""
 
 LOOP_KERNELS = {"_pa_reward": ("the avoid factor", FACTOR_FLOPS), "_visit_counts": ("a distance test", VISIT_FLOPS),
-                "_rollout": ("a rollout pose", ROLLOUT_FLOPS)}
-"""The vectorised kernels whose hottest loop :func:`compiled_loops` counts, with what one
-lane of it computes and the flops counted for that from the source."""
+                "_rollout": ("a rollout pose", ROLLOUT_FLOPS), "_fast": ("a draw's rectangle test", 1)}
+"""The kernels whose hottest loop :func:`compiled_loops` counts, with what one lane (or one
+unrolled copy, in a scalar loop) of it computes and the flops counted for that from the
+source.  The ziggurat's rectangle pass (``sampling._fast``, the first pass of ``_draw``) is there to
+show whether it is vectorised: its 64-bit integer to double conversion has no packed
+instruction before AVX-512."""
 
 
 def _packed_flops(mnemonic: str) -> int:
@@ -1038,10 +1043,17 @@ def _packed_flops(mnemonic: str) -> int:
     return 1 if re.match(r"v(add|sub|mul|div|sqrt)pd$", mnemonic) else 0
 
 
+def _scalar_flops(mnemonic: str) -> int:
+    """:func:`_packed_flops` for the scalar double instructions (``sd``)."""
+    return _packed_flops(mnemonic[:-2] + "pd") if mnemonic.endswith("sd") else 0
+
+
 def innermost_loops(asm: str) -> list[dict[str, Any]]:
     """The innermost loops of ``asm`` (a backward jump to a label, with no other such loop
-    inside), each with its instruction counts, its vector width (the widest register its
-    packed instructions use: 2, 4 or 8 doubles) and its flops per lane."""
+    inside), each with its instruction counts, its packed and its scalar floating-point
+    arithmetic, its vector width (the widest register its packed instructions use: 2, 4 or
+    8 doubles; 1 without packed arithmetic), its flops per lane (packed instructions) and
+    its scalar flops an iteration."""
     lines = asm.splitlines()
     labels = {m.group(1): i for i, line in enumerate(lines) if (m := re.match(r"^(\.LBB\d+_\d+):", line.strip()))}
     loops = []
@@ -1055,18 +1067,20 @@ def innermost_loops(asm: str) -> list[dict[str, Any]]:
             continue  # another loop inside: not innermost
         body = "\n".join(lines[start:end + 1])
         counts = _vector_instructions(body)
-        width = 8 if "%zmm" in body else 4 if "%ymm" in body else 2
         packed = {k: n for k, n in counts.items() if _packed_flops(k)}
-        out.append({"lines": end - start + 1, "instructions": counts, "packed": packed, "lanes": width,
-                    "flops_per_lane": sum(_packed_flops(k) * n for k, n in packed.items())})
+        scalar = {k: n for k, n in counts.items() if _scalar_flops(k)}
+        width = (8 if "%zmm" in body else 4 if "%ymm" in body else 2) if packed else 1
+        out.append({"lines": end - start + 1, "instructions": counts, "packed": packed, "scalar": scalar,
+                    "lanes": width, "flops_per_lane": sum(_packed_flops(k) * n for k, n in packed.items()),
+                    "scalar_flops": sum(_scalar_flops(k) * n for k, n in scalar.items())})
     return out
 
 
 def compiled_loops() -> dict[str, dict[str, Any]]:
     """Each of :data:`LOOP_KERNELS` compiled afresh (a subprocess, an empty numba cache) and
-    its hottest innermost loop (the most packed flops per lane): its packed instructions,
-    lanes and flops per lane, beside the flops counted from the source for what a lane
-    computes."""
+    its hottest innermost loop (the most packed flops per lane, then the most scalar flops):
+    its packed and scalar instructions, lanes and flops, beside the flops counted from the
+    source for what a lane computes."""
     root = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory(prefix="escortopt-roofline-") as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(root)}
@@ -1076,7 +1090,7 @@ def compiled_loops() -> dict[str, dict[str, Any]]:
     out = {}
     for name, (what, counted) in LOOP_KERNELS.items():
         loops = innermost_loops(asm[name])
-        hot = max(loops, key=lambda lp: lp["flops_per_lane"])
+        hot = max(loops, key=lambda lp: (lp["flops_per_lane"], lp["scalar_flops"]))
         out[name] = {"lane": what, "counted_flops": counted, **hot}
     return out
 
@@ -1105,6 +1119,16 @@ def _cells(r: dict[str, Any]) -> list[str]:
             f"{100 * r.get('fraction_of_peak', float('nan')):.1f}", f"{r['gbs']:.2f}",
             f"{r.get('bound_gflops', float('nan')):.1f} ({r['bandwidth_level']})",
             f"{100 * r.get('fraction_of_bound', float('nan')):.1f}"]
+
+
+def _loop_instructions(lp: dict[str, Any]) -> str:
+    """A compiled loop's floating-point arithmetic, packed or (without any) scalar."""
+    return ", ".join(f"{n} {k}" for k, n in sorted((lp["packed"] or lp["scalar"]).items())) or "none"
+
+
+def _loop_flops(lp: dict[str, Any]) -> str:
+    return (f"{lp['flops_per_lane']} a lane" if lp["lanes"] > 1
+            else f"{lp['scalar_flops']} an iteration (scalar; unrolled copies)")
 
 
 def _limits(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
@@ -1154,11 +1178,10 @@ def markdown(results: dict[str, Any]) -> str:
     lines += ["", "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(_cells(r)) + " |" for r in results["rows"]]
     if results.get("loops"):
-        lines += ["", "| compiled loop | lanes | packed instructions an iteration | flops a lane | counted "
-                  "from the source |", "|---|---|---|---|---|"]
+        lines += ["", "| compiled loop | lanes | floating-point arithmetic an iteration | flops | counted from "
+                  "the source |", "|---|---|---|---|---|"]
         for name, lp in results["loops"].items():
-            ins = ", ".join(f"{n} {k}" for k, n in sorted(lp["packed"].items()))
-            lines.append(f"| {name} ({lp['lane']}) | {lp['lanes']} | {ins} | {lp['flops_per_lane']} | "
+            lines.append(f"| {name} ({lp['lane']}) | {lp['lanes']} | {_loop_instructions(lp)} | {_loop_flops(lp)} | "
                          f"{lp['counted_flops']} |")
     return "\n".join(lines) + "\n"
 
@@ -1173,9 +1196,8 @@ def print_table(results: dict[str, Any]) -> None:
     for line in cells:
         print("  ".join(x.rjust(w) if j else x.ljust(w) for j, (x, w) in enumerate(zip(line, widths, strict=True))))
     for name, lp in (results.get("loops") or {}).items():
-        ins = ", ".join(f"{n} {k}" for k, n in sorted(lp["packed"].items()))
-        print(f"compiled loop of {name} ({lp['lane']}): {lp['lanes']} lanes, {ins}: {lp['flops_per_lane']} flops "
-              f"a lane (counted from the source: {lp['counted_flops']})")
+        print(f"compiled loop of {name} ({lp['lane']}): {lp['lanes']} lane(s), {_loop_instructions(lp)}: "
+              f"{_loop_flops(lp)} (counted from the source: {lp['counted_flops']})")
 
 
 def run_roofline(repeats: int = 7, json_path: str | None = None, markdown_path: str | None = None,
