@@ -8,7 +8,8 @@ the achieved rate, and its fraction of this core's peak, measured here by
 ``min(peak, bandwidth x flops / byte)``.
 
 **How the work is counted.**  Not by hardware counters (``perf stat`` reports them as not
-supported on this virtual machine: :func:`perf_counters`), but from the kernels' source:
+supported on the development machine, a virtual one: :func:`perf_counters`), but from the
+kernels' source:
 the operations of one inner-loop term (one avoid factor, one pose of a rollout, one
 (pose, sample) of the visit counts, ...) are counted once, by hand, in the constants below,
 and multiplied by the number of terms the call actually evaluates.  That number depends
@@ -244,7 +245,9 @@ def perf_counters() -> str:
         return f"perf stat failed ({exc})"
     text = res.stderr
     if "<not supported>" in text:
-        return "perf stat reports the hardware counters as <not supported> (no PMU in this virtual machine)"
+        pmu = Path("/sys/bus/event_source/devices/cpu").exists()
+        return ("perf stat reports the instructions counter as <not supported>" +
+                ("" if pmu else " (the kernel lists no cpu PMU in /sys/bus/event_source/devices)"))
     if res.returncode != 0 or "<not counted>" in text:
         return f"perf stat does not count instructions here: {text.strip().splitlines()[-1] if text.strip() else ''}"
     return "available"
@@ -1108,14 +1111,14 @@ def _fmt(x: float) -> str:
 
 
 COLUMNS = ("kernel", "calls", "ms/run", "flops/call", "div+sqrt/call", "libm/call", "bytes/call", "flop/B", "us/call",
-           "GFLOP/s", "% peak", "GB/s", "bound GFLOP/s (bandwidth)", "% bound")
+           "ns/unit", "GFLOP/s", "% peak", "GB/s", "bound GFLOP/s (bandwidth)", "% bound")
 
 
 def _cells(r: dict[str, Any]) -> list[str]:
     return [r["kernel"], "-" if r["calls"] is None else str(r["calls"]), f"{r['ms_per_run']:.2f}",
             _fmt(r["flops_per_call"]),
             _fmt(r["div_per_call"] + r["sqrt_per_call"]), _fmt(r["libm_per_call"]), _fmt(r["bytes_per_call"]),
-            f"{r['flops_per_byte']:.3g}", f"{r['us_per_call']:.1f}", f"{r['gflops']:.2f}",
+            f"{r['flops_per_byte']:.3g}", f"{r['us_per_call']:.1f}", f"{r['ns_per_unit']:.3g}", f"{r['gflops']:.2f}",
             f"{100 * r.get('fraction_of_peak', float('nan')):.1f}", f"{r['gbs']:.2f}",
             f"{r.get('bound_gflops', float('nan')):.1f} ({r['bandwidth_level']})",
             f"{100 * r.get('fraction_of_bound', float('nan')):.1f}"]
@@ -1268,4 +1271,6 @@ def _processor() -> str:
     flag_line = re.search(r"^flags\s*:\s*(.+)$", info, re.M)
     flags = set(flag_line.group(1).split()) if flag_line else set()
     simd = [f for f in ("avx512f", "avx2", "fma") if f in flags]
-    return f"{name.group(1).strip() if name else platform.machine()} ({', '.join(simd) or 'no AVX2'})"
+    mhz = re.search(r"^cpu MHz\s*:\s*([0-9.]+)", info, re.M)
+    clock = f"; {float(mhz.group(1)):.0f} MHz in /proc/cpuinfo" if mhz else ""
+    return f"{name.group(1).strip() if name else platform.machine()} ({', '.join(simd) or 'no AVX2'}{clock})"
