@@ -1253,6 +1253,25 @@ def _busy_cpus(before, after) -> float | None:
     return round((after[0] - before[0]) / (after[1] - before[1]) * (os.cpu_count() or 1), 2)
 
 
+def runs_table(paths) -> str:
+    """The fraction of the peak of every row over several runs' JSON files (``escortopt bench
+    --roofline --json FILE``), with each run's peak, step time and busy CPUs, as a markdown
+    table: ``python -c "from studies.roofline import runs_table; print(runs_table(['a.json', 'b.json']))"``."""
+    runs = [json.loads(Path(p).read_text()) for p in paths]
+    cols = " | ".join(f"run {i + 1}" for i in range(len(runs)))
+    lines = [f"| row | {cols} |", "|---|" + "---|" * len(runs),
+             "| peak, timed in turn (GFLOP/s) | "
+             + " | ".join(f"{r['peak_in_turn']['gflops']:.1f}" for r in runs) + " |",
+             "| the bench step, timed in turn (ms) | "
+             + " | ".join(f"{r['step_ms_in_turn']['median']:.1f}" for r in runs) + " |",
+             f"| CPUs busy during the replays (of {os.cpu_count()}) | "
+             + " | ".join(f"{r['machine'].get('busy_cpus_during')}" for r in runs) + " |"]
+    for j, row in enumerate(runs[0]["rows"]):
+        lines.append(f"| {row['kernel']}, % of the peak | "
+                     + " | ".join(f"{100 * r['rows'][j]['fraction_of_peak']:.1f}" for r in runs) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _load() -> list[float] | None:
     """The 1, 5 and 15 minute load averages (None where the system does not tell)."""
     try:

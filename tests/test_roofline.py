@@ -250,6 +250,10 @@ def test_the_table_has_every_kernel_row(tmp_path):
                "bandwidth": bw, "l2_bandwidth": bw, "perf": "not here", "loops": None, **res}
     table = rf.markdown(results).splitlines()
     assert all(any(line.startswith(f"| {name} |") for line in table) for name in rows)
+    path = tmp_path / "run.json"
+    path.write_text(__import__("json").dumps(results))
+    runs = rf.runs_table([path, path]).splitlines()
+    assert runs[0] == "| row | run 1 | run 2 |" and len(runs) == 5 + len(rows)
 
 
 @pytest.mark.slow  # about 15 s: the kernels compiled afresh in a subprocess
