@@ -257,15 +257,10 @@ def perf_counters() -> str:
 
 FACTOR_FLOPS = 38
 """One avoid factor of ``_mul_factors`` (and ``_mul_factors_at``): dx, dy (2 subtractions),
-z = (dx^2 + dy^2) inv (2 multiplies, 1 add: one FMA), the exp polynomial
+z = (dx^2 + dy^2) inv (3 multiplies and an add, two of them fused: 4), the exp polynomial
 :data:`EXP_NEG_FLOPS`, f = 1 - amp e (1 FMA: 2), the product prod *= f (1); the clip
 min(z, 40) and the pruning select are not counted.  13 of its 25 arithmetic instructions
 are FMAs; the compiled loop (4 lanes) holds 13 packed FMAs, 10 multiplies, 2 subtractions."""
-
-FACTOR_LOOP_SAMPLES = 1024
-"""Samples of the factor loop timed alone (:func:`_factor_loop_run`): 16 times a block's,
-so the loop's own speed shows without the block structure around it."""
-
 
 EXP_NEG_FLOPS = 29
 """``_exp_neg``: d = z / 64 - 0.3125 (one FMA: 2), Horner's 10 steps (10 FMAs: 20), the
@@ -315,6 +310,10 @@ coordinate (3), d2 = (ex - t vx)^2 + (ey - t vy)^2 (7); a new nearest one adds a
 
 GL_NODES = 6
 """Gauss-Legendre nodes of the corridor's quadratures (``prediction.look_rule().gl_x``)."""
+
+FACTOR_LOOP_SAMPLES = 1024
+"""Samples of the factor loop timed alone (:func:`_factor_loop_run`): 16 times a block's,
+so the loop's own speed shows without the block structure around it."""
 
 
 @dataclass
@@ -733,7 +732,8 @@ def work_escort_looks(X, Y, mean, std, R, p_D, rule, log_miss, detections, seen)
         m = float(branch["near"].sum())
         caps = float(branch["cap0"].sum() + branch["cap1"].sum())
         spaced, looked = float(branch["spaced"].sum()), float(branch["seen"].sum())
-        w.flops += (4.0 * m + float(branch["near0"].sum()) + 2.0 * float(branch["near1"].sum()) + (17 + 16 + 1) * m
+        masses = (4 + MASS_FLOPS) + (3 + MASS_FLOPS) + 1  # across, along (their limits and divisions), product
+        w.flops += (4.0 * m + float(branch["near0"].sum()) + 2.0 * float(branch["near1"].sum()) + masses * m
                     + caps * disc + spaced * chord + m + 3.0 * looked + (3.0 * looked if p_D < 1 else 0.0))
         w.div += 4.0 * m + caps * (3 * g + 1) + spaced * (g + 2) + (looked if p_D < 1 else 0.0)
         w.libm += 2.0 * m + caps * g + spaced * g + looked * (2 if p_D < 1 else 1)
