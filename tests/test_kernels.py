@@ -164,6 +164,42 @@ def test_polynomial_exp_is_within_its_stated_error():
     assert np.all(prod[~inside] == 1.0)  # pruned
 
 
+def _one_step_factors(X, Y, t0, t1, k0, mx, my, amp, inv, prod):
+    """The factor loop as it was before issue 20: one step of t a pass (the reference of the
+    four-step loop, compiled below with the kernels' flags)."""
+    exp_neg, prune = kernels.avoid._exp_neg, kernels.PRUNE_Z
+    n = prod.shape[0]
+    for t in range(t0, t1):
+        xt, yt = X[t, k0:k0 + n], Y[t, k0:k0 + n]
+        for j in range(n):
+            dx = xt[j] - mx[j]
+            dy = yt[j] - my[j]
+            z = (dx * dx + dy * dy) * inv[j]
+            f = 1.0 - amp[j] * exp_neg(min(z, prune))
+            prod[j] *= f if z < prune else 1.0
+
+
+def test_four_step_factor_loop_is_the_one_step_loop_bit_for_bit():
+    from numba import njit
+
+    one_step = njit(fastmath=kernels.avoid._SIMD)(_one_step_factors)
+    rng = np.random.default_rng(11)
+    for _ in range(200):  # any span of steps (remainders of 0-3), any block, pruned terms among them
+        T, K = int(rng.integers(1, 45)), int(rng.integers(1, 300))
+        n = int(rng.integers(1, K + 1))
+        k0 = int(rng.integers(0, K - n + 1))
+        t0 = int(rng.integers(0, T))
+        t1 = int(rng.integers(t0, T + 1))
+        X, Y = rng.normal(0, 20, (T, K)), rng.normal(0, 20, (T, K))
+        mx, my = rng.normal(0, 20, n), rng.normal(0, 20, n)
+        b = 9 + rng.exponential(10, n)
+        start = rng.uniform(0.01, 1, n)
+        want, got = start.copy(), start.copy()
+        one_step(X, Y, t0, t1, k0, mx, my, 0.95 * 9 / b, 0.5 / b, want)
+        kernels.avoid._mul_factors(X, Y, t0, t1, k0, mx, my, 0.95 * 9 / b, 0.5 / b, got)
+        np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))
+
+
 @pytest.mark.parametrize("dt, u_max", [(2.0, 1.0), (1.0, 3.0)])
 def test_rollout_with_large_turns_matches_reference(dt, u_max):
     # half-turn angles beyond the polynomials' range take the libm path

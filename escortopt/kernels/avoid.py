@@ -130,19 +130,48 @@ def _sample_boxes(X, Y):
 
 # --- the vectorised inner loops ------------------------------------------------------------
 
+@njit(fastmath=_SIMD, cache=True, inline="always")
+def _factor(x, y, mx, my, amp, inv):
+    """One avoid factor 1 - amp exp(-d^2 inv), d the distance from (x, y) to (mx, my); 1
+    past the pruning threshold."""
+    dx = x - mx
+    dy = y - my
+    z = (dx * dx + dy * dy) * inv
+    f = 1.0 - amp * _exp_neg(min(z, PRUNE_Z))
+    return f if z < PRUNE_Z else 1.0
+
+
 @njit(fastmath=_SIMD, cache=True)
 def _mul_factors(X, Y, t0, t1, k0, mx, my, amp, inv, prod):
     """prod[j] *= prod over t in [t0, t1) of (1 - amp[j] exp(-d^2 inv[j])), d the distance
-    from sample k0 + j to (mx[j], my[j]); terms past the pruning threshold left out."""
+    from sample k0 + j to (mx[j], my[j]); terms past the pruning threshold left out.
+
+    Four steps a pass: the exp's polynomial is one long chain of dependent multiply-adds,
+    so a pass over the samples with one factor each is bound by its latency; four
+    independent chains fill the pipelines.  The product is still taken in the order of t,
+    one factor at a time, so the result is the one-step loop's bit for bit
+    (``tests/test_kernels.py``)."""
     n = prod.shape[0]
-    for t in range(t0, t1):
+    t = t0
+    while t + 4 <= t1:
+        x0, y0, x1, y1 = X[t, k0:k0 + n], Y[t, k0:k0 + n], X[t + 1, k0:k0 + n], Y[t + 1, k0:k0 + n]
+        x2, y2, x3, y3 = X[t + 2, k0:k0 + n], Y[t + 2, k0:k0 + n], X[t + 3, k0:k0 + n], Y[t + 3, k0:k0 + n]
+        for j in range(n):
+            a, b, c, d = mx[j], my[j], amp[j], inv[j]
+            f0 = _factor(x0[j], y0[j], a, b, c, d)
+            f1 = _factor(x1[j], y1[j], a, b, c, d)
+            f2 = _factor(x2[j], y2[j], a, b, c, d)
+            f3 = _factor(x3[j], y3[j], a, b, c, d)
+            p = prod[j] * f0
+            p = p * f1
+            p = p * f2
+            prod[j] = p * f3
+        t += 4
+    while t < t1:
         xt, yt = X[t, k0:k0 + n], Y[t, k0:k0 + n]
         for j in range(n):
-            dx = xt[j] - mx[j]
-            dy = yt[j] - my[j]
-            z = (dx * dx + dy * dy) * inv[j]
-            f = 1.0 - amp[j] * _exp_neg(min(z, PRUNE_Z))
-            prod[j] *= f if z < PRUNE_Z else 1.0
+            prod[j] *= _factor(xt[j], yt[j], mx[j], my[j], amp[j], inv[j])
+        t += 1
 
 
 @njit(cache=True)
