@@ -67,7 +67,8 @@ def _fast(raw, out, ok, k, w):
         idx = bits & np.uint64(255)
         rabs = (bits >> np.uint64(9)) & _MASK
         x = np.float64(np.int64(rabs)) * w[idx]
-        out[j] = -x if (bits >> np.uint64(8)) & np.uint64(1) else x
+        # the sign as a factor of +-1 (exact): a branch on a random bit is mispredicted half the time
+        out[j] = x * (1.0 - 2.0 * np.float64((bits >> np.uint64(8)) & np.uint64(1)))
         ok[j] = rabs < k[idx]
 
 

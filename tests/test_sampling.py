@@ -46,3 +46,29 @@ def test_running_out_of_spare_bits_is_retried_exactly():
     x = standard_normal(rng, (200_000,), spare=1)
     assert stats.kstest(x, "norm").pvalue > 1e-3
     assert np.array_equal(x, standard_normal(np.random.default_rng(2), (200_000,), spare=1))
+
+
+def test_branch_free_sign_gives_the_branching_pass_bit_for_bit():
+    # the rectangle pass as it was before issue 20 (a branch on the sign bit), against today's
+    from numba import njit
+
+    from escortopt import sampling
+
+    @njit
+    def branching(raw, out, ok, k, w):
+        for j in range(out.shape[0]):
+            bits = raw[j]
+            idx = bits & np.uint64(255)
+            rabs = (bits >> np.uint64(9)) & sampling._MASK
+            x = np.float64(np.int64(rabs)) * w[idx]
+            out[j] = -x if (bits >> np.uint64(8)) & np.uint64(1) else x
+            ok[j] = rabs < k[idx]
+
+    raw = np.random.default_rng(5).bit_generator.random_raw(100_000)
+    raw[:2] = [np.uint64(0), np.uint64(1 << 8)]  # x = 0 with either sign: -0.0 stays -0.0
+    want, got = np.empty(raw.size), np.empty(raw.size)
+    ok_want, ok_got = np.empty(raw.size, np.bool_), np.empty(raw.size, np.bool_)
+    branching(raw, want, ok_want, sampling._K, sampling._W)
+    sampling._fast(raw, got, ok_got, sampling._K, sampling._W)
+    np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))
+    np.testing.assert_array_equal(ok_got, ok_want)
