@@ -577,8 +577,11 @@ def log_avoid_nodes(P, nodes, logw, p_obstacle, r_obj) -> np.ndarray:
 
 # --- the pairs an escort plan changes ------------------------------------------------------
 
-PAIRS = 256
-"""(sample, object) pairs evaluated together by :func:`_own_pairs_delta` (its scratch)."""
+PAIRS = 128
+"""(sample, object) pairs evaluated together by :func:`_own_pairs_delta` (its scratch).  The
+gather writes the scratch (T, PAIRS) a column at a time: at 256 pairs the two planes
+(80 kB at T = 20) no longer stay in a core's 32 kB L1 cache, and the pair kernels took 1.3-1.4x
+as long (issue 20; the grouping changes no result: each pair's product is its own)."""
 
 
 class PaSamples(NamedTuple):
