@@ -200,6 +200,48 @@ def test_four_step_factor_loop_is_the_one_step_loop_bit_for_bit():
         np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))
 
 
+def _one_pose_counts(X, Y, mean, sensing_range, blocks):
+    """The visit counts as they were before issue 20: one pose a pass (the reference of the
+    four-pose loop, compiled below with the kernels' flags)."""
+    box_of, box_d2 = kernels.avoid._block_box, kernels.avoid._box_d2
+    n_pose, K = X.shape
+    r2 = sensing_range * sensing_range
+    out = np.zeros((mean.shape[0], K))
+    for b in range(blocks.shape[0] - 1):
+        k0, k1 = blocks[b], blocks[b + 1]
+        box = box_of(X, Y, k0, k1)
+        for i in range(mean.shape[0]):
+            mx, my = mean[i, 0], mean[i, 1]
+            if box_d2(box, mx, my) >= r2:
+                continue
+            row = out[i, k0:k1]
+            for p in range(n_pose):
+                xp, yp = X[p, k0:k1], Y[p, k0:k1]
+                for j in range(k1 - k0):
+                    dx = xp[j] - mx
+                    dy = yp[j] - my
+                    row[j] += dx * dx + dy * dy < r2
+    return out
+
+
+def test_four_pose_visit_counts_are_the_one_pose_loop_exactly():
+    from numba import njit
+
+    one_pose = njit(fastmath=kernels.avoid._SIMD)(_one_pose_counts)
+    rng = np.random.default_rng(12)
+    for _ in range(100):
+        T, K, N = int(rng.integers(1, 45)), int(rng.integers(1, 300)), int(rng.integers(0, 25))
+        X, Y = rng.normal(0, 20, (T, K)), rng.normal(0, 20, (T, K))
+        mean = rng.normal(0, 20, (N, 2))
+        R = float(rng.uniform(1, 30))
+        if N:  # poses on the range's edge, where the rounding of the squared distance decides
+            X[0, 0], Y[0, 0] = mean[0, 0] + R, mean[0, 1]
+            X[-1, -1], Y[-1, -1] = mean[-1, 0] + R * 0.6, mean[-1, 1] - R * 0.8
+        blocks = kernels.avoid._blocks(K)
+        np.testing.assert_array_equal(kernels.avoid._visit_counts(X, Y, mean, R, blocks),
+                                      one_pose(X, Y, mean, R, blocks))
+
+
 @pytest.mark.parametrize("dt, u_max", [(2.0, 1.0), (1.0, 3.0)])
 def test_rollout_with_large_turns_matches_reference(dt, u_max):
     # half-turn angles beyond the polynomials' range take the libm path

@@ -199,6 +199,14 @@ def _add_object(X, Y, k0, mx, my, amp, inv, prod, acc, count, chunk):
 
 # --- visit counts --------------------------------------------------------------------------
 
+@njit(fastmath=_SIMD, cache=True, inline="always")
+def _seen(x, y, mx, my, r2):
+    """1.0 where (x, y) is within range of (mx, my) (squared range r2), else 0.0."""
+    dx = x - mx
+    dy = y - my
+    return 1.0 if dx * dx + dy * dy < r2 else 0.0
+
+
 @njit(fastmath=_SIMD, cache=True)
 def _visit_counts(X, Y, mean, sensing_range, blocks):
     n_pose, K = X.shape
@@ -213,12 +221,20 @@ def _visit_counts(X, Y, mean, sensing_range, blocks):
             if _box_d2(box, mx, my) >= r2:
                 continue  # no pose can be in range
             row = out[i, k0:k1]
-            for p in range(n_pose):
+            p = 0  # four poses a pass (the counts are whole numbers: any order of adding is exact)
+            while p + 4 <= n_pose:
+                x0, y0, x1, y1 = X[p, k0:k1], Y[p, k0:k1], X[p + 1, k0:k1], Y[p + 1, k0:k1]
+                x2, y2, x3, y3 = X[p + 2, k0:k1], Y[p + 2, k0:k1], X[p + 3, k0:k1], Y[p + 3, k0:k1]
+                for j in range(k1 - k0):
+                    c = _seen(x0[j], y0[j], mx, my, r2) + _seen(x1[j], y1[j], mx, my, r2)
+                    c += _seen(x2[j], y2[j], mx, my, r2) + _seen(x3[j], y3[j], mx, my, r2)
+                    row[j] += c
+                p += 4
+            while p < n_pose:
                 xp, yp = X[p, k0:k1], Y[p, k0:k1]
                 for j in range(k1 - k0):
-                    dx = xp[j] - mx
-                    dy = yp[j] - my
-                    row[j] += dx * dx + dy * dy < r2
+                    row[j] += _seen(xp[j], yp[j], mx, my, r2)
+                p += 1
     return out
 
 
