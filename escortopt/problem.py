@@ -181,7 +181,7 @@ class PlanningContext:
         if planner.prediction == "detection":
             counts = self._mates_looks(problem, others_U, K)
         else:
-            counts = np.zeros((K, len(belief.info)))
+            counts = np.zeros((len(belief.info), K)).T  # (K, N), objects-first in memory as the kernels' counts
             for e in problem.mates:
                 counts += self.backend.visit_counts(self.positions(e, others_U[e]), belief.mean, cfg.sensor.range)
         if problem.principals:

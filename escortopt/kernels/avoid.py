@@ -86,9 +86,16 @@ def _chunk(p_obstacle: float) -> int:
     return int(min(max(1.0, math.log(1e-300) / math.log1p(-p_obstacle)), 1 << 30))
 
 
+_BLOCKS: dict[int, np.ndarray] = {}
+
+
 def _blocks(K: int) -> np.ndarray:
-    """Start indices of the sample blocks, with K appended."""
-    return np.append(np.arange(0, K, BLOCK), K).astype(np.int64)
+    """Start indices of the sample blocks, with K appended (one array per K, made once:
+    the kernels only read it)."""
+    blocks = _BLOCKS.get(K)
+    if blocks is None:
+        blocks = _BLOCKS[K] = np.append(np.arange(0, K, BLOCK), K).astype(np.int64)
+    return blocks
 
 
 # --- bounding boxes ------------------------------------------------------------------------

@@ -130,8 +130,12 @@ class EscortKernel:
             near = np.hypot(mean[:, 0] - reach[0], mean[:, 1] - reach[1]) < limit
         far = ~near
         counts = np.asarray(other_counts, dtype=float).T  # (N, K); no copy for the problem's view
-        self.mean, self.info = np.ascontiguousarray(mean[near]), info[near]
-        self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts[near])  # (N_near, K)
+        if far.any():
+            self.mean, self.info = np.ascontiguousarray(mean[near]), info[near]
+            self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts[near])  # (N_near, K)
+        else:  # every object near (the same arrays, without the copies of selecting them)
+            self.mean, self.info = np.ascontiguousarray(mean), info
+            self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts)
         base_far = np.ascontiguousarray(info[far, None] + self.w * counts[far])
         self._fix_pa_samples(pa_P, mean, info, far, base_far)
 
@@ -149,13 +153,17 @@ class EscortKernel:
             return
         blocks, model = self.blocks, self.avoid_model
         p_o, r_o, chunk = model
-        mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
         terms_cur = avoid._log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk, blocks)
-        self.lp_cur = terms_cur.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None], p_o,
-                                                                r_o, chunk, blocks, True)[:, 0]
         self.terms_base = avoid._base_terms(self.pa, self.mean, self.info, self.base_info, terms_cur, model)
-        self.lp_base = self.terms_base.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o,
-                                                                       r_o, chunk, blocks, True)[:, 0]
+        if far.any():
+            mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
+            self.lp_cur = terms_cur.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None],
+                                                                    p_o, r_o, chunk, blocks, True)[:, 0]
+            self.lp_base = self.terms_base.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o,
+                                                                           r_o, chunk, blocks, True)[:, 0]
+        else:  # no far objects: their sums are zeros (+ 0.0 as adding them did, for a -0.0)
+            self.lp_cur = terms_cur.sum(1) + 0.0
+            self.lp_base = self.terms_base.sum(1) + 0.0
 
     def __call__(self, own_P) -> np.ndarray:
         """The reward (K,) of own positions (K, T, 2): the own poses' visit counts, then
