@@ -144,6 +144,14 @@ def _affine_clip(Z, mean, std, lower, upper):
             Z[k, t] = min(max(mean[t] + std[t] * Z[k, t], lower[t]), upper[t])
 
 
+def _flat_bound(bound, shape) -> np.ndarray:
+    """A bound broadcast to ``shape``, flattened (a fresh array: cheaper than numpy's
+    ``broadcast_to`` and a copy, which cost 5 us a call, twice per draw of samples)."""
+    out = np.empty(shape)
+    out[...] = bound
+    return out.reshape(-1)
+
+
 def clipped_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray, n: int, lower,
                      upper) -> np.ndarray:
     """n draws of N(mean, diag(std^2)) (mean, std: any shape, e.g. (T, nu)), each entry
@@ -151,8 +159,7 @@ def clipped_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray
     sequences, (n, *mean.shape)."""
     mean, std = np.asarray(mean, dtype=float), np.asarray(std, dtype=float)
     shape = mean.shape
-    lo = np.ascontiguousarray(np.broadcast_to(np.asarray(lower, dtype=float), shape)).reshape(-1)
-    hi = np.ascontiguousarray(np.broadcast_to(np.asarray(upper, dtype=float), shape)).reshape(-1)
+    lo, hi = _flat_bound(lower, shape), _flat_bound(upper, shape)
     Z = _normals(rng, n * mean.size, None).reshape(n, mean.size)
     _affine_clip(Z, mean.reshape(-1), std.reshape(-1), lo, hi)
     return Z.reshape((n, *shape))
@@ -216,8 +223,7 @@ def clipped_colored_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np
     (:func:`colored_noise`); beta = 0 is :func:`clipped_gaussian`'s distribution."""
     mean, std = np.asarray(mean, dtype=float), np.asarray(std, dtype=float)
     T, nu = mean.shape
-    lo = np.ascontiguousarray(np.broadcast_to(np.asarray(lower, dtype=float), mean.shape)).reshape(-1)
-    hi = np.ascontiguousarray(np.broadcast_to(np.asarray(upper, dtype=float), mean.shape)).reshape(-1)
+    lo, hi = _flat_bound(lower, mean.shape), _flat_bound(upper, mean.shape)
     Z = np.ascontiguousarray(colored_noise(rng, beta, (n, nu, T)).transpose(0, 2, 1)).reshape(n, T * nu)
     _affine_clip(Z, mean.reshape(-1), std.reshape(-1), lo, hi)
     return Z.reshape(n, T, nu)
