@@ -222,18 +222,43 @@ class PlanningContext:
             det += b
         return lm, det
 
-    def _escort_score(self, problem: RobotProblem, others_U: dict[int, np.ndarray]):
+    def _escort_score(self, problem: RobotProblem, others_U: dict[int, np.ndarray]) -> EscortScore:
         """f(U_own (K, T, nu)) -> (K,): own sample k against joint sample k (a single joint
         sample is shared by all)."""
-        K = next(iter(others_U.values())).shape[0] if others_U else None
-        scorers: dict[int, EscortScorer | MovingEscortScorer] = {}
+        return EscortScore(self, problem, others_U)
 
-        def score(U: np.ndarray) -> np.ndarray:
-            n = U.shape[0]
-            if n not in scorers:
-                if K not in (None, 1, n):
-                    raise ValueError(f"{n} own samples against {K} joint samples of the others")
-                tiled = others_U if K == n else {o: np.repeat(v, n, axis=0) for o, v in others_U.items()}
-                scorers[n] = self._escort_scorer(problem, tiled, n)
-            return scorers[n](self.positions(problem.robot, U))
-        return score
+
+class EscortScore:
+    """An escort's reward against fixed joint samples of the others (``others_U``, (K, T,
+    nu) each): called with own controls U (n, T, nu) it scores own sample k against joint
+    sample k (n = K), or every own sample against a single joint sample (K = 1); the
+    scorer for each n is built once, on its first call.
+
+    :meth:`first` is the same reward against the first k joint samples, as conditioning
+    on ``{o: J[:k]}`` gives it, bit for bit; where this one's scorer is built and has the
+    shortcut (:meth:`escortopt.rewards.EscortScorer.first`) it is derived from it, not
+    built again (a sampler re-scoring its plan against the round's first joint sample,
+    as MPPI does, then costs a slice, not a second scorer)."""
+
+    def __init__(self, ctx: PlanningContext, problem: RobotProblem, others_U: dict[int, np.ndarray]):
+        self.ctx, self.problem, self.others_U = ctx, problem, others_U
+        self.K = next(iter(others_U.values())).shape[0] if others_U else None
+        self.scorers: dict[int, EscortScorer | MovingEscortScorer] = {}
+
+    def __call__(self, U: np.ndarray) -> np.ndarray:
+        n, K = U.shape[0], self.K
+        if n not in self.scorers:
+            if K not in (None, 1, n):
+                raise ValueError(f"{n} own samples against {K} joint samples of the others")
+            tiled = self.others_U if K == n else {o: np.repeat(v, n, axis=0) for o, v in self.others_U.items()}
+            self.scorers[n] = self.ctx._escort_scorer(self.problem, tiled, n)
+        return self.scorers[n](self.ctx.positions(self.problem.robot, U))
+
+    def first(self, k: int) -> EscortScore:
+        """The reward against the first ``k`` joint samples (see the class docstring)."""
+        sub = EscortScore(self.ctx, self.problem, {o: J[:k] for o, J in self.others_U.items()})
+        built = self.scorers.get(self.K) if self.K is not None and k < self.K else None
+        derived = built.first(k) if isinstance(built, EscortScorer) else None
+        if derived is not None:
+            sub.scorers[k] = derived
+        return sub

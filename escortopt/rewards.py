@@ -17,6 +17,7 @@ then costs one visit count and one avoid evaluation of the K pairs.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -180,6 +181,18 @@ class EscortScorer:
         if self.kernel is None and self.term is not None:
             self.avoid = self.backend.avoid(pa_P, belief, model)
             self.term_cur = self.term(self.avoid.lp_cur)
+
+    def first(self, k: int) -> EscortScorer | None:
+        """This scorer against the first ``k`` of its joint samples, bit for bit the scorer
+        built from them, without building it (:meth:`escortopt.kernels.EscortKernel.first`);
+        None where there is no such shortcut (no fused kernel, or the detection-aware one)."""
+        first = getattr(self.kernel, "first", None)  # (EscortKernel's; a backend's other kernels have none)
+        kernel = first(k) if first is not None else None
+        if kernel is None:
+            return None
+        new = copy.copy(self)
+        new.kernel, new.other_counts = kernel, self.other_counts[:k]
+        return new
 
     def predicted_info(self, own_P: np.ndarray) -> np.ndarray:
         """(K, N) information after the others' and these own planned poses."""

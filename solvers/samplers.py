@@ -58,7 +58,11 @@ class RoundObjective:
         if k > self.n:
             raise ValueError(f"{k} samples against {self.n} joint samples of the teammates")
         if k not in self.scorers:
-            self.scorers[k] = self.objective.condition({o: J[:k] for o, J in self.joint.items()})
+            larger = [m for m in self.scorers if m > k and hasattr(self.scorers[m], "first")]
+            if larger:  # the same reward, derived from a scorer against more of the joint samples
+                self.scorers[k] = self.scorers[min(larger)].first(k)  # type: ignore[attr-defined]
+            else:
+                self.scorers[k] = self.objective.condition({o: J[:k] for o, J in self.joint.items()})
         R = np.asarray(self.scorers[k](U), dtype=float)
         bad = ~np.isfinite(R)
         if bad.any():

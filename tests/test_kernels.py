@@ -297,3 +297,31 @@ def test_objects_out_of_the_escorts_reach_are_summed_once_and_exactly(method):
     fast = EscortScorer(*args, backend="numba", reach=(*centre, 25.0))
     assert 0 < len(fast.kernel.info) < N  # some objects really are out of reach
     np.testing.assert_allclose(fast(own), EscortScorer(*args, backend="numpy")(own), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["se", "si", "mi-ucb"])
+@pytest.mark.parametrize("objects", [20, 200])  # 200: most of them out of the escort's reach
+def test_a_kernel_for_the_first_joint_samples_is_the_one_built_from_them(method, objects):
+    # EscortKernel.first(k) slices its fixed part instead of building it again: it must be
+    # the kernel of the first k joint samples bit for bit (sums, far products and all)
+    from solvers.samplers import RoundObjective
+
+    ctx = bench_context(escorts=3, samples=130, n_objects=objects)
+    ctx = replace(ctx, config=ctx.config.replace(method=method))
+    escort = ctx.team.escorts[1]
+    objective = ctx.objective(escort)
+    models = ctx.team.models
+    rng = np.random.default_rng(3)
+    others = {o: (np.full((20, models[o].nu), 0.1 * o), np.full((20, models[o].nu), 0.4)) for o in objective.others}
+    joint = RoundObjective(objective, others, models, 130, rng).joint
+    full = objective.condition(joint)
+    U = np.random.default_rng(4).uniform(-0.6, 0.6, (130, 20, 1))
+    full(U)  # builds the scorer against all 130 joint samples
+    for k in (1, 2, 63, 64, 65, 129, 130):
+        fresh = objective.condition({o: J[:k] for o, J in joint.items()})
+        derived = full.first(k)
+        assert k in derived.scorers or k == 130  # derived, not built (k = K: built on its call)
+        for _ in range(2):  # twice: a derived kernel keeps no state between calls
+            np.testing.assert_array_equal(derived(U[:k]).view(np.int64), fresh(U[:k]).view(np.int64))
+    if objects == 200:
+        assert full.scorers[130].kernel.far is not None  # the far objects' products were recomputed

@@ -144,26 +144,79 @@ class EscortKernel:
         self.info, self.base_info (N_near, K)) and the far ones (mean[far], info[far],
         base_far): the PA samples' planes and boxes, their current log avoid and their log
         avoid under base_info (for MI-UCB, the information gain the others bring)."""
-        PX, PY = _planes(pa_P)
+        self.planes = _planes(pa_P)
         self.pa = avoid.pa_samples(pa_P)
+        self.far = (np.ascontiguousarray(mean[far]), info[far], base_far) if far.any() else None
         if self.method == MI_UCB_CODE:
-            self.terms_base, self.lp_cur = np.zeros((0, 0, 0)), np.zeros((0, 0))
-            gain = np.log(self.base_info / self.info[:, None]).sum(0) + np.log(base_far / info[far, None]).sum(0)
-            self.lp_base = gain[None, :]
+            self._fix_gain()
             return
-        blocks, model = self.blocks, self.avoid_model
-        p_o, r_o, chunk = model
-        terms_cur = avoid._log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk, blocks)
-        self.terms_base = avoid._base_terms(self.pa, self.mean, self.info, self.base_info, terms_cur, model)
-        if far.any():
-            mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
-            self.lp_cur = terms_cur.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None],
-                                                                    p_o, r_o, chunk, blocks, True)[:, 0]
-            self.lp_base = self.terms_base.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o,
-                                                                           r_o, chunk, blocks, True)[:, 0]
-        else:  # no far objects: their sums are zeros (+ 0.0 as adding them did, for a -0.0)
-            self.lp_cur = terms_cur.sum(1) + 0.0
+        PX, PY = self.planes
+        p_o, r_o, chunk = self.avoid_model
+        self.terms_cur = avoid._log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk,
+                                                self.blocks)
+        self.terms_base = avoid._base_terms(self.pa, self.mean, self.info, self.base_info, self.terms_cur,
+                                            self.avoid_model)
+        self._fix_sums()
+
+    def _fix_gain(self) -> None:
+        """MI-UCB's fixed part: the information gain the others bring (lp_base (1, K))."""
+        self.terms_cur = self.terms_base = np.zeros((0, 0, 0))
+        self.lp_cur = np.zeros((0, 0))
+        gain = np.log(self.base_info / self.info[:, None]).sum(0)
+        if self.far is None:  # (no far objects: their gain, a sum of none, is zeros)
+            gain = gain + 0.0
+        else:
+            _, info_far, base_far = self.far
+            gain = gain + np.log(base_far / info_far[:, None]).sum(0)
+        self.lp_base = gain[None, :]
+
+    def _fix_sums(self) -> None:
+        """SI and SE: the PA samples' log avoid (A, K), current (lp_cur) and under the
+        others' information (lp_base), from the near objects' terms (terms_cur, terms_base)
+        and the far objects' products."""
+        if self.far is None:  # no far objects: their sums are zeros (+ 0.0 as adding them did, for a -0.0)
+            self.lp_cur = self.terms_cur.sum(1) + 0.0
             self.lp_base = self.terms_base.sum(1) + 0.0
+            return
+        PX, PY = self.planes
+        mean_far, info_far, base_far = self.far
+        p_o, r_o, chunk = self.avoid_model
+        self.lp_cur = self.terms_cur.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None],
+                                                                     p_o, r_o, chunk, self.blocks, True)[:, 0]
+        self.lp_base = self.terms_base.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o,
+                                                                       r_o, chunk, self.blocks, True)[:, 0]
+
+    def first(self, k: int) -> EscortKernel | None:
+        """This kernel for the first ``k`` of its joint samples, without building it again:
+        bit for bit the kernel built from those samples.  Every per-(object, sample) term
+        and count is the sample's own, so it is sliced; the sums over the objects are taken
+        again on the slices, as a build takes them (numpy's order of adding depends on the
+        shape), and the far objects' products are computed again (where their flushes fall
+        depends on the blocks).  None for a subclass, whose fixed part is its own."""
+        if type(self) is not EscortKernel:
+            return None
+        K = self.base_info.shape[1]
+        if not 0 < k <= K:
+            raise ValueError(f"the first k of {K} joint samples: k must be in 1..{K}, got {k}")
+        new = object.__new__(EscortKernel)
+        new.method, new.range, new.w, new.avoid_model = self.method, self.range, self.w, self.avoid_model
+        new.blocks, new.mean, new.info = avoid._blocks(k), self.mean, self.info
+        new.base_info = np.ascontiguousarray(self.base_info[:, :k])
+        PX, PY = self.planes
+        new.planes = np.ascontiguousarray(PX[..., :k]), np.ascontiguousarray(PY[..., :k])
+        new.pa = avoid.PaSamples(*(np.ascontiguousarray(a[:, :k]) for a in self.pa))
+        if self.far is not None:
+            mean_far, info_far, base_far = self.far
+            new.far = mean_far, info_far, np.ascontiguousarray(base_far[:, :k])
+        else:
+            new.far = None
+        if self.method == MI_UCB_CODE:
+            new._fix_gain()
+        else:
+            new.terms_cur = np.ascontiguousarray(self.terms_cur[..., :k])
+            new.terms_base = np.ascontiguousarray(self.terms_base[..., :k])
+            new._fix_sums()
+        return new
 
     def __call__(self, own_P) -> np.ndarray:
         """The reward (K,) of own positions (K, T, 2): the own poses' visit counts, then
