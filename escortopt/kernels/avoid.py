@@ -696,11 +696,29 @@ def _pairs_where(mask):
 
 
 @njit(cache=True)
+def _pairs_positive(counts):
+    """(rows, cols) of the entries of counts (N, K) above zero, row by row: _pairs_where(counts > 0)
+    without the mask."""
+    M = 0
+    for i in range(counts.shape[0]):
+        for k in range(counts.shape[1]):
+            M += counts[i, k] > 0
+    pi, pk = np.empty(M, np.int64), np.empty(M, np.int64)
+    M = 0
+    for i in range(counts.shape[0]):
+        for k in range(counts.shape[1]):
+            if counts[i, k] > 0:
+                pi[M], pk[M] = i, k
+                M += 1
+    return pi, pk
+
+
+@njit(cache=True)
 def _own_pairs_delta(pa, mean, info_base, counts, w, terms_base, model, out):
     """out (A, K) += sum over the pairs (i, k) the own poses see (counts[i, k] > 0) of the
     change of PA sample k's term for object i from info_base (N, K) (terms terms_base
     (A, N, K)) to info_base + w counts."""
-    pi, pk = _pairs_where(counts > 0)
+    pi, pk = _pairs_positive(counts)
     info_new = np.empty(pi.shape[0])
     for m in range(pi.shape[0]):
         info_new[m] = info_base[pi[m], pk[m]] + w * counts[pi[m], pk[m]]

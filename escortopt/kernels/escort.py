@@ -71,6 +71,44 @@ def _method_reward(method, lp, lp_cur):
         raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
     return out
 
+
+@njit(cache=True)
+def _current_terms(method, lp_cur):
+    """The method's terms (A, K) of the PA samples' current log avoid, fixed with the joint
+    samples: exp (SI) or the binary entropy (SE); any other code raises."""
+    out = np.empty(lp_cur.shape)
+    if method == SI_CODE:
+        for a in range(lp_cur.shape[0]):
+            for k in range(lp_cur.shape[1]):
+                out[a, k] = math.exp(lp_cur[a, k])
+    elif method == SE_CODE:
+        for a in range(lp_cur.shape[0]):
+            for k in range(lp_cur.shape[1]):
+                out[a, k] = _entropy_from_log(lp_cur[a, k])
+    else:
+        raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
+    return out
+
+
+@njit(cache=True)
+def _method_reward_from(method, lp, cur):
+    """:func:`_method_reward` with the current terms already taken (:func:`_current_terms`,
+    once per set of joint samples, not once per call): the same numbers."""
+    K = lp.shape[1]
+    out = np.zeros(K)
+    if method == SI_CODE:
+        for a in range(lp.shape[0]):
+            for k in range(K):
+                out[k] += math.exp(lp[a, k]) - cur[a, k]
+    elif method == SE_CODE:
+        for a in range(lp.shape[0]):
+            for k in range(K):
+                out[k] += cur[a, k] - _entropy_from_log(lp[a, k])
+    else:
+        raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
+    return out
+
+
 def _check_code(code: int) -> None:
     if code not in KERNEL_CODES.values():
         raise ValueError(f"unknown escort method code {code} (escortopt.kernels.KERNEL_CODES: {KERNEL_CODES})")
@@ -177,14 +215,16 @@ class EscortKernel:
         if self.far is None:  # no far objects: their sums are zeros (+ 0.0 as adding them did, for a -0.0)
             self.lp_cur = self.terms_cur.sum(1) + 0.0
             self.lp_base = self.terms_base.sum(1) + 0.0
-            return
-        PX, PY = self.planes
-        mean_far, info_far, base_far = self.far
-        p_o, r_o, chunk = self.avoid_model
-        self.lp_cur = self.terms_cur.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None],
-                                                                     p_o, r_o, chunk, self.blocks, True)[:, 0]
-        self.lp_base = self.terms_base.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o,
-                                                                       r_o, chunk, self.blocks, True)[:, 0]
+        else:
+            PX, PY = self.planes
+            mean_far, info_far, base_far = self.far
+            p_o, r_o, chunk = self.avoid_model
+            self.lp_cur = self.terms_cur.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far,
+                                                                         info_far[:, None], p_o, r_o, chunk,
+                                                                         self.blocks, True)[:, 0]
+            self.lp_base = self.terms_base.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, base_far,
+                                                                           p_o, r_o, chunk, self.blocks, True)[:, 0]
+        self.cur_terms = _current_terms(self.method, self.lp_cur)
 
     def first(self, k: int) -> EscortKernel | None:
         """This kernel for the first ``k`` of its joint samples, without building it again:
@@ -230,7 +270,7 @@ class EscortKernel:
         lp = self.lp_base.copy()
         avoid._own_pairs_delta(self.pa, self.mean, self.base_info, counts, self.w, self.terms_base, self.avoid_model,
                                lp)
-        return _method_reward(self.method, lp, self.lp_cur)
+        return _method_reward_from(self.method, lp, self.cur_terms)
 
 
 class DetectionKernel(EscortKernel):
