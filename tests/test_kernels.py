@@ -325,3 +325,26 @@ def test_a_kernel_for_the_first_joint_samples_is_the_one_built_from_them(method,
             np.testing.assert_array_equal(derived(U[:k]).view(np.int64), fresh(U[:k]).view(np.int64))
     if objects == 200:
         assert full.scorers[130].kernel.far is not None  # the far objects' products were recomputed
+
+
+def test_two_far_sums_at_once_are_the_two_sums_bit_for_bit():
+    # the escort kernel's far objects: their log avoid under the current information and under
+    # the others' predicted one, summed in one pass (factors shared where the two agree)
+    A = kernels.avoid
+    rng = np.random.default_rng(13)
+    for trial in range(40):
+        n_pa, T, K = int(rng.integers(1, 3)), int(rng.integers(1, 30)), int(rng.integers(1, 200))
+        N = int(rng.integers(0, 40))
+        X, Y = rng.normal(0, 15, (n_pa, T, K)), rng.normal(0, 15, (n_pa, T, K))
+        mean = rng.normal(0, 15, (N, 2))
+        info = np.exp(rng.uniform(-3, 1, N))
+        seen = rng.random((N, K)) < (0.0 if trial % 3 == 0 else 0.3)  # some blocks unchanged, some not
+        info_two = info[:, None] + seen * rng.integers(1, 5, (N, K)) * 1.5625
+        p_o = 0.95 if trial % 2 else 0.999  # chunks of 230 factors, or 111: flushed within a block
+        model = A.avoid_model(p_o, 3.0)
+        blocks = A._blocks(K)
+        one = A._log_avoid_terms(X, Y, mean, info, info[:, None], *model, blocks, True)[:, 0]
+        two = A._log_avoid_terms(X, Y, mean, info, info_two, *model, blocks, True)[:, 0]
+        got_one, got_two = A._log_avoid_summed_two(X, Y, mean, info, info_two, *model, blocks)
+        np.testing.assert_array_equal(got_one.view(np.int64), one.view(np.int64))
+        np.testing.assert_array_equal(got_two.view(np.int64), two.view(np.int64))

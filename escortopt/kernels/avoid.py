@@ -458,6 +458,92 @@ def _log_avoid_terms(X, Y, mean, info, info_pairs, p_obstacle, r_obj, chunk, blo
     return out
 
 
+@njit(fastmath=_SIMD, cache=True)
+def _mul_factors_two(X, Y, t0, t1, k0, mx, my, amp, inv, prod, prod_two):
+    """:func:`_mul_factors` into two products at once (the same factors multiplied into
+    prod and prod_two, each in the order of t)."""
+    n = prod.shape[0]
+    t = t0
+    while t + 4 <= t1:
+        x0, y0, x1, y1 = X[t, k0:k0 + n], Y[t, k0:k0 + n], X[t + 1, k0:k0 + n], Y[t + 1, k0:k0 + n]
+        x2, y2, x3, y3 = X[t + 2, k0:k0 + n], Y[t + 2, k0:k0 + n], X[t + 3, k0:k0 + n], Y[t + 3, k0:k0 + n]
+        for j in range(n):
+            a, b, c, d = mx[j], my[j], amp[j], inv[j]
+            f0 = _factor(x0[j], y0[j], a, b, c, d)
+            f1 = _factor(x1[j], y1[j], a, b, c, d)
+            f2 = _factor(x2[j], y2[j], a, b, c, d)
+            f3 = _factor(x3[j], y3[j], a, b, c, d)
+            p = prod[j] * f0
+            p = p * f1
+            p = p * f2
+            prod[j] = p * f3
+            q = prod_two[j] * f0
+            q = q * f1
+            q = q * f2
+            prod_two[j] = q * f3
+        t += 4
+    while t < t1:
+        xt, yt = X[t, k0:k0 + n], Y[t, k0:k0 + n]
+        for j in range(n):
+            f = _factor(xt[j], yt[j], mx[j], my[j], amp[j], inv[j])
+            prod[j] *= f
+            prod_two[j] *= f
+        t += 1
+
+
+@njit(cache=True)
+def _log_avoid_summed_two(X, Y, mean, info, info_two, p_obstacle, r_obj, chunk, blocks):
+    """Two sums over the objects of the closed-form log avoid of X, Y (A, T, K) at once,
+    (A, K) each: under info (N,) and under info_two (N, K), nowhere below info -- bit for
+    bit ``_log_avoid_terms(X, Y, mean, info, info[:, None], ..., True)`` and
+    ``_log_avoid_terms(X, Y, mean, info, info_two, ..., True)``.  The two cull the same
+    objects (by info) and so flush their products at the same factors; where an object's
+    information is the same in both for every sample of a block (the escorts' far objects,
+    which the mates mostly do not see either), its factors are computed once and multiplied
+    into both products."""
+    A, _T, K = X.shape
+    N = mean.shape[0]
+    r2 = r_obj * r_obj
+    out, out_two = np.zeros((A, K)), np.zeros((A, K))
+    for a in range(A):
+        Xa, Ya = X[a], Y[a]
+        for b in range(blocks.shape[0] - 1):
+            k0, k1 = blocks[b], blocks[b + 1]
+            n = k1 - k0
+            box = _block_box(Xa, Ya, k0, k1)
+            prod, prod_two = np.ones(n), np.ones(n)
+            mx, my, amp, inv = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+            amp_two, inv_two = np.empty(n), np.empty(n)
+            count = 0
+            for i in range(N):
+                if _box_d2(box, mean[i, 0], mean[i, 1]) * (0.5 / (r2 + 1.0 / info[i])) >= PRUNE_Z:
+                    continue
+                same = True
+                for j in range(n):
+                    bj = r2 + 1.0 / info[i]
+                    amp[j], inv[j] = p_obstacle * r2 / bj, 0.5 / bj
+                    bj = r2 + 1.0 / info_two[i, k0 + j]
+                    amp_two[j], inv_two[j] = p_obstacle * r2 / bj, 0.5 / bj
+                    same = same and info_two[i, k0 + j] == info[i]
+                mx[:], my[:] = mean[i, 0], mean[i, 1]
+                T = Xa.shape[0]
+                for t0 in range(0, T, chunk):  # _add_object's chunks, for both products
+                    t1 = min(T, t0 + chunk)
+                    if count + (t1 - t0) > chunk:
+                        _flush(prod, out[a, k0:k1])
+                        _flush(prod_two, out_two[a, k0:k1])
+                        count = 0
+                    if same:
+                        _mul_factors_two(Xa, Ya, t0, t1, k0, mx, my, amp, inv, prod, prod_two)
+                    else:
+                        _mul_factors(Xa, Ya, t0, t1, k0, mx, my, amp, inv, prod)
+                        _mul_factors(Xa, Ya, t0, t1, k0, mx, my, amp_two, inv_two, prod_two)
+                    count += t1 - t0
+            _flush(prod, out[a, k0:k1])
+            _flush(prod_two, out_two[a, k0:k1])
+    return out, out_two
+
+
 def log_avoid_terms(P, mean, var, p_obstacle, r_obj) -> np.ndarray:
     """Per-object closed-form log avoid summed over time: (K, A, T, 2) -> (K, A, N), a
     view of an (A, N, K) buffer."""

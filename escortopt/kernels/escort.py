@@ -219,11 +219,10 @@ class EscortKernel:
             PX, PY = self.planes
             mean_far, info_far, base_far = self.far
             p_o, r_o, chunk = self.avoid_model
-            self.lp_cur = self.terms_cur.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far,
-                                                                         info_far[:, None], p_o, r_o, chunk,
-                                                                         self.blocks, True)[:, 0]
-            self.lp_base = self.terms_base.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, base_far,
-                                                                           p_o, r_o, chunk, self.blocks, True)[:, 0]
+            far_cur, far_base = avoid._log_avoid_summed_two(PX, PY, mean_far, info_far, base_far, p_o, r_o, chunk,
+                                                            self.blocks)
+            self.lp_cur = self.terms_cur.sum(1) + far_cur
+            self.lp_base = self.terms_base.sum(1) + far_base
         self.cur_terms = _current_terms(self.method, self.lp_cur)
 
     def first(self, k: int) -> EscortKernel | None:
