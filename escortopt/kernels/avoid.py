@@ -702,11 +702,23 @@ class PaSamples(NamedTuple):
     boxes: np.ndarray
 
 
+@njit(cache=True)
+def _sample_major(X, Y):
+    """The planes X, Y (A, T, K) sample-major, (A, K, T) each, and every sample's bounding
+    box (A, K, 4) (:func:`_sample_boxes`), in one pass."""
+    A, T, K = X.shape
+    XT, YT = np.empty((A, K, T)), np.empty((A, K, T))
+    for a in range(A):
+        for t in range(T):
+            for k in range(K):
+                XT[a, k, t] = X[a, t, k]
+                YT[a, k, t] = Y[a, t, k]
+    return XT, YT, _sample_boxes(X, Y)
+
+
 def pa_samples(pa_P) -> PaSamples:
     """:class:`PaSamples` of PA positions (K, A, T, 2)."""
-    PX, PY = _planes(pa_P)
-    return PaSamples(np.ascontiguousarray(PX.transpose(0, 2, 1)), np.ascontiguousarray(PY.transpose(0, 2, 1)),
-                     _sample_boxes(PX, PY))
+    return PaSamples(*_sample_major(*_planes(pa_P)))
 
 
 class AvoidModel(NamedTuple):

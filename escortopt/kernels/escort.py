@@ -115,6 +115,37 @@ def _check_code(code: int) -> None:
 
 
 @njit(cache=True)
+def _near_far(mean, info, counts, w, near):
+    """The near objects' (near[i]) and the far ones' means (n, 2), information (n,) and
+    information after the others' counts (N, K), info + w counts (n, K): what numpy's
+    ``mean[near]``, ``info[near]``, ``info[near][:, None] + w * counts[near]`` give (and
+    likewise for the far ones), in one call."""
+    N, K = counts.shape
+    n_near = 0
+    for i in range(N):
+        n_near += near[i]
+    sel = (np.empty(n_near, np.int64), np.empty(N - n_near, np.int64))
+    a = b = 0
+    for i in range(N):
+        if near[i]:
+            sel[0][a] = i
+            a += 1
+        else:
+            sel[1][b] = i
+            b += 1
+    out = []
+    for idx in sel:
+        m, inf, base = np.empty((idx.shape[0], 2)), np.empty(idx.shape[0]), np.empty((idx.shape[0], K))
+        for r in range(idx.shape[0]):
+            i = idx[r]
+            m[r, 0], m[r, 1], inf[r] = mean[i, 0], mean[i, 1], info[i]
+            for k in range(K):
+                base[r, k] = info[i] + w * counts[i, k]
+        out.append((m, inf, base))
+    return out[0], out[1]
+
+
+@njit(cache=True)
 def _gain_counts(lp0, counts, w, base_info):
     """MI-UCB (K,): lp0 (K,) the others' information gain, plus that of the own poses'
     counts (N, K) on top of base_info (N, K)."""
@@ -169,12 +200,11 @@ class EscortKernel:
         far = ~near
         counts = np.asarray(other_counts, dtype=float).T  # (N, K); no copy for the problem's view
         if far.any():
-            self.mean, self.info = np.ascontiguousarray(mean[near]), info[near]
-            self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts[near])  # (N_near, K)
+            (self.mean, self.info, self.base_info), (_, _, base_far) = _near_far(mean, info, counts, self.w, near)
         else:  # every object near (the same arrays, without the copies of selecting them)
             self.mean, self.info = np.ascontiguousarray(mean), info
             self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts)
-        base_far = np.ascontiguousarray(info[far, None] + self.w * counts[far])
+            base_far = np.zeros((0, counts.shape[1]))
         self._fix_pa_samples(pa_P, mean, info, far, base_far)
 
     def _fix_pa_samples(self, pa_P, mean, info, far, base_far) -> None:
