@@ -64,8 +64,9 @@ class RoundObjective:
             else:
                 self.scorers[k] = self.objective.condition({o: J[:k] for o, J in self.joint.items()})
         R = np.asarray(self.scorers[k](U), dtype=float)
-        bad = ~np.isfinite(R)
-        if bad.any():
+        finite = np.isfinite(R)
+        if not finite.all():
+            bad = ~finite
             self.nonfinite += int(bad.sum())
             R = np.where(bad, -np.inf, R)
         self.evaluations += k
@@ -214,6 +215,7 @@ class MPPISolver(_Sampler):
         self._begin(ctx, robot)
         self.U = self.model.clip(shifted(previous, self.horizon, self.model))
         self.sigma = np.repeat((s.noise * self.model.half_range)[None], self.horizon, axis=0)
+        self.neutral = self.model.neutral
         self.reward = -np.inf
         self.effective = float("nan")
 
@@ -226,10 +228,12 @@ class MPPISolver(_Sampler):
             eps = V - self.U
             S = -f(V)
             if s.control_cost:
-                S = S + s.control_cost * lam * np.einsum("ktn,tn->k", eps, (self.U - self.model.neutral) * inv_var)
+                S = S + s.control_cost * lam * np.einsum("ktn,tn->k", eps, (self.U - self.neutral) * inv_var)
             w = mppi_weights(S, lam)
             if w is not None:
-                self.U = self.model.clip(self.U + np.tensordot(w, eps, axes=1))
+                # sum_k w_k eps_k: np.tensordot(w, eps, axes=1)'s own reshapes and dot, without its checks
+                step = np.dot(w.reshape(1, -1), eps.reshape(len(w), -1)).reshape(eps.shape[1:])
+                self.U = self.model.clip(self.U + step)
                 self.effective = float(1.0 / np.sum(w**2))
             self.iterations += 1
         self.reward = float(f(self.U[None])[0])
@@ -245,6 +249,9 @@ def mppi_weights(S: np.ndarray, temperature: float) -> np.ndarray | None:
     """MPPI's weights exp(-(S - min S) / lambda), normalised; a non-finite cost weighs 0;
     None when no cost is finite."""
     ok = np.isfinite(S)
+    if ok.all():  # (the usual case: the same numbers, without the masks)
+        w = np.exp(-(S - S.min()) / temperature)
+        return w / w.sum()
     if not ok.any():
         return None
     w = np.where(ok, np.exp(-(np.where(ok, S, 0.0) - S[ok].min()) / temperature), 0.0)

@@ -326,6 +326,11 @@ def test_mppi_weights():
     np.testing.assert_allclose(w, np.array([np.exp(-2), 1.0, 0.0, 0.0, np.exp(-1)]) / (1 + np.exp(-1) + np.exp(-2)))
     assert mppi_weights(np.array([np.nan, np.inf]), 1.0) is None
     assert np.all(np.isfinite(mppi_weights(np.array([1e6, 0.0]), 1e-3)))  # no overflow far from the best
+    # every cost finite: the weights without the masks are the masked formula's, bit for bit
+    S = np.random.default_rng(2).normal(0, 3, 200)
+    ok = np.isfinite(S)
+    masked = np.where(ok, np.exp(-(np.where(ok, S, 0.0) - S[ok].min()) / 0.7), 0.0)
+    np.testing.assert_array_equal(mppi_weights(S, 0.7), masked / masked.sum())
 
 
 @pytest.mark.parametrize("name", SAMPLERS)
