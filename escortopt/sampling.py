@@ -144,6 +144,16 @@ def _affine_clip(Z, mean, std, lower, upper):
             Z[k, t] = min(max(mean[t] + std[t] * Z[k, t], lower[t]), upper[t])
 
 
+@njit(cache=True)
+def _draw_clipped(raw, spare, out, ok, mean, std, lower, upper):
+    """:func:`_draw` into out (n D,), then :func:`_affine_clip` of out as (n, D) (one call,
+    not two); -1 when spare ran out, as _draw (out is not reliable then)."""
+    s = _draw(raw, spare, out, ok)
+    if s >= 0:
+        _affine_clip(out.reshape((out.shape[0] // mean.shape[0], mean.shape[0])), mean, std, lower, upper)
+    return s
+
+
 def _flat_bound(bound, shape) -> np.ndarray:
     """A bound broadcast to ``shape``, flattened (a fresh array: cheaper than numpy's
     ``broadcast_to`` and a copy, which cost 5 us a call, twice per draw of samples)."""
@@ -160,8 +170,17 @@ def clipped_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray
     mean, std = np.asarray(mean, dtype=float), np.asarray(std, dtype=float)
     shape = mean.shape
     lo, hi = _flat_bound(lower, shape), _flat_bound(upper, shape)
-    Z = _normals(rng, n * mean.size, None).reshape(n, mean.size)
-    _affine_clip(Z, mean.reshape(-1), std.reshape(-1), lo, hi)
+    size = n * mean.size
+    if size == 0:  # (no draws; the spare words are taken from rng as _normals takes them)
+        _normals(rng, 0, None)
+        return np.empty((n, *shape))
+    # _normals' draws (the same words from rng), clipped in the same compiled call
+    raw = rng.bit_generator.random_raw(size)
+    Z, ok = np.empty(size), np.empty(size, dtype=np.bool_)
+    n_spare = 64 + size // 16
+    m, sd = np.ascontiguousarray(mean.reshape(-1)), np.ascontiguousarray(std.reshape(-1))
+    while _draw_clipped(raw, rng.bit_generator.random_raw(n_spare), Z, ok, m, sd, lo, hi) < 0:
+        n_spare *= 4
     return Z.reshape((n, *shape))
 
 

@@ -47,7 +47,9 @@ class GaussianCEM:
 
     @property
     def converged(self) -> bool:
-        return float((self.std / self.scale).mean()) < self.min_std
+        # (std / scale).mean() as numpy's mean takes it (the sum, then / size), without its wrappers
+        ratio = self.std / self.scale
+        return float(np.add.reduce(ratio, axis=None) / ratio.size) < self.min_std
 
     def sample(self, n: int | None = None, rng: np.random.Generator | None = None) -> np.ndarray:
         """(n, *mean.shape) clipped samples from the current distribution."""

@@ -48,6 +48,7 @@ class RobotAgent:
         self.robot, self.solver, self.config = robot, solver, config
         self.models = Team.from_config(config).models
         self.previous: np.ndarray | None = None
+        self._defaults: dict[int, Distribution] = {}
 
     def _timed(self, fn, *args):
         t0 = time.perf_counter()
@@ -63,7 +64,9 @@ class RobotAgent:
     def distribution_from(self, sender: int, message, now: int) -> Distribution:
         """A teammate's distribution from its latest message, aligned to step ``now``."""
         p = self.config.planner
-        mean, std = default_distribution(self.models[sender], self.config)
+        if sender not in self._defaults:  # (the same for every message: made once)
+            self._defaults[sender] = default_distribution(self.models[sender], self.config)
+        mean, std = (a.copy() for a in self._defaults[sender])
         if message is not None:
             sent, m, s = message
             k = now - sent

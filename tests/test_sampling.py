@@ -72,3 +72,21 @@ def test_branch_free_sign_gives_the_branching_pass_bit_for_bit():
     sampling._fast(raw, got, ok_got, sampling._K, sampling._W)
     np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))
     np.testing.assert_array_equal(ok_got, ok_want)
+
+
+def test_clipped_draws_are_the_normals_then_the_clip_bit_for_bit():
+    # clipped_gaussian draws and clips in one compiled call: the same numbers, and the same
+    # words taken from the generator, as drawing the normals and then clipping them
+    from escortopt import sampling
+
+    for n, shape in [(200, (20, 1)), (7, (5, 2)), (1, (20, 1)), (0, (20, 1)), (3000, (4, 3))]:
+        mean = np.random.default_rng(n).normal(0, 0.3, shape)
+        std = np.full(shape, 0.4)
+        lo, hi = -0.6, np.full(shape[1:], 0.5)
+        a, b = np.random.default_rng(9), np.random.default_rng(9)
+        got = sampling.clipped_gaussian(a, mean, std, n, lo, hi)
+        Z = sampling._normals(b, n * mean.size, None).reshape(n, mean.size)
+        sampling._affine_clip(Z, mean.reshape(-1), std.reshape(-1), np.broadcast_to(lo, shape).reshape(-1).copy(),
+                              np.broadcast_to(hi, shape).reshape(-1).copy())
+        np.testing.assert_array_equal(got.view(np.int64), Z.reshape((n, *shape)).view(np.int64))
+        assert a.bit_generator.state == b.bit_generator.state
