@@ -67,7 +67,8 @@ def _fast(raw, out, ok, k, w):
         idx = bits & np.uint64(255)
         rabs = (bits >> np.uint64(9)) & _MASK
         x = np.float64(np.int64(rabs)) * w[idx]
-        out[j] = -x if (bits >> np.uint64(8)) & np.uint64(1) else x
+        # the sign as a factor of +-1 (exact): a branch on a random bit is mispredicted half the time
+        out[j] = x * (1.0 - 2.0 * np.float64((bits >> np.uint64(8)) & np.uint64(1)))
         ok[j] = rabs < k[idx]
 
 
@@ -143,6 +144,24 @@ def _affine_clip(Z, mean, std, lower, upper):
             Z[k, t] = min(max(mean[t] + std[t] * Z[k, t], lower[t]), upper[t])
 
 
+@njit(cache=True)
+def _draw_clipped(raw, spare, out, ok, mean, std, lower, upper):
+    """:func:`_draw` into out (n D,), then :func:`_affine_clip` of out as (n, D) (one call,
+    not two); -1 when spare ran out, as _draw (out is not reliable then)."""
+    s = _draw(raw, spare, out, ok)
+    if s >= 0:
+        _affine_clip(out.reshape((out.shape[0] // mean.shape[0], mean.shape[0])), mean, std, lower, upper)
+    return s
+
+
+def _flat_bound(bound, shape) -> np.ndarray:
+    """A bound broadcast to ``shape``, flattened (a fresh array: cheaper than numpy's
+    ``broadcast_to`` and a copy, which cost 5 us a call, twice per draw of samples)."""
+    out = np.empty(shape)
+    out[...] = bound
+    return out.reshape(-1)
+
+
 def clipped_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray, n: int, lower,
                      upper) -> np.ndarray:
     """n draws of N(mean, diag(std^2)) (mean, std: any shape, e.g. (T, nu)), each entry
@@ -150,10 +169,18 @@ def clipped_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray
     sequences, (n, *mean.shape)."""
     mean, std = np.asarray(mean, dtype=float), np.asarray(std, dtype=float)
     shape = mean.shape
-    lo = np.ascontiguousarray(np.broadcast_to(np.asarray(lower, dtype=float), shape)).reshape(-1)
-    hi = np.ascontiguousarray(np.broadcast_to(np.asarray(upper, dtype=float), shape)).reshape(-1)
-    Z = _normals(rng, n * mean.size, None).reshape(n, mean.size)
-    _affine_clip(Z, mean.reshape(-1), std.reshape(-1), lo, hi)
+    lo, hi = _flat_bound(lower, shape), _flat_bound(upper, shape)
+    size = n * mean.size
+    if size == 0:  # (no draws; the spare words are taken from rng as _normals takes them)
+        _normals(rng, 0, None)
+        return np.empty((n, *shape))
+    # _normals' draws (the same words from rng), clipped in the same compiled call
+    raw = rng.bit_generator.random_raw(size)
+    Z, ok = np.empty(size), np.empty(size, dtype=np.bool_)
+    n_spare = 64 + size // 16
+    m, sd = np.ascontiguousarray(mean.reshape(-1)), np.ascontiguousarray(std.reshape(-1))
+    while _draw_clipped(raw, rng.bit_generator.random_raw(n_spare), Z, ok, m, sd, lo, hi) < 0:
+        n_spare *= 4
     return Z.reshape((n, *shape))
 
 
@@ -215,8 +242,7 @@ def clipped_colored_gaussian(rng: np.random.Generator, mean: np.ndarray, std: np
     (:func:`colored_noise`); beta = 0 is :func:`clipped_gaussian`'s distribution."""
     mean, std = np.asarray(mean, dtype=float), np.asarray(std, dtype=float)
     T, nu = mean.shape
-    lo = np.ascontiguousarray(np.broadcast_to(np.asarray(lower, dtype=float), mean.shape)).reshape(-1)
-    hi = np.ascontiguousarray(np.broadcast_to(np.asarray(upper, dtype=float), mean.shape)).reshape(-1)
+    lo, hi = _flat_bound(lower, mean.shape), _flat_bound(upper, mean.shape)
     Z = np.ascontiguousarray(colored_noise(rng, beta, (n, nu, T)).transpose(0, 2, 1)).reshape(n, T * nu)
     _affine_clip(Z, mean.reshape(-1), std.reshape(-1), lo, hi)
     return Z.reshape(n, T, nu)

@@ -164,6 +164,84 @@ def test_polynomial_exp_is_within_its_stated_error():
     assert np.all(prod[~inside] == 1.0)  # pruned
 
 
+def _one_step_factors(X, Y, t0, t1, k0, mx, my, amp, inv, prod):
+    """The factor loop as it was before issue 20: one step of t a pass (the reference of the
+    four-step loop, compiled below with the kernels' flags)."""
+    exp_neg, prune = kernels.avoid._exp_neg, kernels.PRUNE_Z
+    n = prod.shape[0]
+    for t in range(t0, t1):
+        xt, yt = X[t, k0:k0 + n], Y[t, k0:k0 + n]
+        for j in range(n):
+            dx = xt[j] - mx[j]
+            dy = yt[j] - my[j]
+            z = (dx * dx + dy * dy) * inv[j]
+            f = 1.0 - amp[j] * exp_neg(min(z, prune))
+            prod[j] *= f if z < prune else 1.0
+
+
+def test_four_step_factor_loop_is_the_one_step_loop_bit_for_bit():
+    from numba import njit
+
+    one_step = njit(fastmath=kernels.avoid._SIMD)(_one_step_factors)
+    rng = np.random.default_rng(11)
+    for _ in range(200):  # any span of steps (remainders of 0-3), any block, pruned terms among them
+        T, K = int(rng.integers(1, 45)), int(rng.integers(1, 300))
+        n = int(rng.integers(1, K + 1))
+        k0 = int(rng.integers(0, K - n + 1))
+        t0 = int(rng.integers(0, T))
+        t1 = int(rng.integers(t0, T + 1))
+        X, Y = rng.normal(0, 20, (T, K)), rng.normal(0, 20, (T, K))
+        mx, my = rng.normal(0, 20, n), rng.normal(0, 20, n)
+        b = 9 + rng.exponential(10, n)
+        start = rng.uniform(0.01, 1, n)
+        want, got = start.copy(), start.copy()
+        one_step(X, Y, t0, t1, k0, mx, my, 0.95 * 9 / b, 0.5 / b, want)
+        kernels.avoid._mul_factors(X, Y, t0, t1, k0, mx, my, 0.95 * 9 / b, 0.5 / b, got)
+        np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))
+
+
+def _one_pose_counts(X, Y, mean, sensing_range, blocks):
+    """The visit counts as they were before issue 20: one pose a pass (the reference of the
+    four-pose loop, compiled below with the kernels' flags)."""
+    box_of, box_d2 = kernels.avoid._block_box, kernels.avoid._box_d2
+    n_pose, K = X.shape
+    r2 = sensing_range * sensing_range
+    out = np.zeros((mean.shape[0], K))
+    for b in range(blocks.shape[0] - 1):
+        k0, k1 = blocks[b], blocks[b + 1]
+        box = box_of(X, Y, k0, k1)
+        for i in range(mean.shape[0]):
+            mx, my = mean[i, 0], mean[i, 1]
+            if box_d2(box, mx, my) >= r2:
+                continue
+            row = out[i, k0:k1]
+            for p in range(n_pose):
+                xp, yp = X[p, k0:k1], Y[p, k0:k1]
+                for j in range(k1 - k0):
+                    dx = xp[j] - mx
+                    dy = yp[j] - my
+                    row[j] += dx * dx + dy * dy < r2
+    return out
+
+
+def test_four_pose_visit_counts_are_the_one_pose_loop_exactly():
+    from numba import njit
+
+    one_pose = njit(fastmath=kernels.avoid._SIMD)(_one_pose_counts)
+    rng = np.random.default_rng(12)
+    for _ in range(100):
+        T, K, N = int(rng.integers(1, 45)), int(rng.integers(1, 300)), int(rng.integers(0, 25))
+        X, Y = rng.normal(0, 20, (T, K)), rng.normal(0, 20, (T, K))
+        mean = rng.normal(0, 20, (N, 2))
+        R = float(rng.uniform(1, 30))
+        if N:  # poses on the range's edge, where the rounding of the squared distance decides
+            X[0, 0], Y[0, 0] = mean[0, 0] + R, mean[0, 1]
+            X[-1, -1], Y[-1, -1] = mean[-1, 0] + R * 0.6, mean[-1, 1] - R * 0.8
+        blocks = kernels.avoid._blocks(K)
+        np.testing.assert_array_equal(kernels.avoid._visit_counts(X, Y, mean, R, blocks),
+                                      one_pose(X, Y, mean, R, blocks))
+
+
 @pytest.mark.parametrize("dt, u_max", [(2.0, 1.0), (1.0, 3.0)])
 def test_rollout_with_large_turns_matches_reference(dt, u_max):
     # half-turn angles beyond the polynomials' range take the libm path
@@ -219,3 +297,54 @@ def test_objects_out_of_the_escorts_reach_are_summed_once_and_exactly(method):
     fast = EscortScorer(*args, backend="numba", reach=(*centre, 25.0))
     assert 0 < len(fast.kernel.info) < N  # some objects really are out of reach
     np.testing.assert_allclose(fast(own), EscortScorer(*args, backend="numpy")(own), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["se", "si", "mi-ucb"])
+@pytest.mark.parametrize("objects", [20, 200])  # 200: most of them out of the escort's reach
+def test_a_kernel_for_the_first_joint_samples_is_the_one_built_from_them(method, objects):
+    # EscortKernel.first(k) slices its fixed part instead of building it again: it must be
+    # the kernel of the first k joint samples bit for bit (sums, far products and all)
+    from solvers.samplers import RoundObjective
+
+    ctx = bench_context(escorts=3, samples=130, n_objects=objects)
+    ctx = replace(ctx, config=ctx.config.replace(method=method))
+    escort = ctx.team.escorts[1]
+    objective = ctx.objective(escort)
+    models = ctx.team.models
+    rng = np.random.default_rng(3)
+    others = {o: (np.full((20, models[o].nu), 0.1 * o), np.full((20, models[o].nu), 0.4)) for o in objective.others}
+    joint = RoundObjective(objective, others, models, 130, rng).joint
+    full = objective.condition(joint)
+    U = np.random.default_rng(4).uniform(-0.6, 0.6, (130, 20, 1))
+    full(U)  # builds the scorer against all 130 joint samples
+    for k in (1, 2, 63, 64, 65, 129, 130):
+        fresh = objective.condition({o: J[:k] for o, J in joint.items()})
+        derived = full.first(k)
+        assert k in derived.scorers or k == 130  # derived, not built (k = K: built on its call)
+        for _ in range(2):  # twice: a derived kernel keeps no state between calls
+            np.testing.assert_array_equal(derived(U[:k]).view(np.int64), fresh(U[:k]).view(np.int64))
+    if objects == 200:
+        assert full.scorers[130].kernel.far is not None  # the far objects' products were recomputed
+
+
+def test_two_far_sums_at_once_are_the_two_sums_bit_for_bit():
+    # the escort kernel's far objects: their log avoid under the current information and under
+    # the others' predicted one, summed in one pass (factors shared where the two agree)
+    A = kernels.avoid
+    rng = np.random.default_rng(13)
+    for trial in range(40):
+        n_pa, T, K = int(rng.integers(1, 3)), int(rng.integers(1, 30)), int(rng.integers(1, 200))
+        N = int(rng.integers(0, 40))
+        X, Y = rng.normal(0, 15, (n_pa, T, K)), rng.normal(0, 15, (n_pa, T, K))
+        mean = rng.normal(0, 15, (N, 2))
+        info = np.exp(rng.uniform(-3, 1, N))
+        seen = rng.random((N, K)) < (0.0 if trial % 3 == 0 else 0.3)  # some blocks unchanged, some not
+        info_two = info[:, None] + seen * rng.integers(1, 5, (N, K)) * 1.5625
+        p_o = 0.95 if trial % 2 else 0.999  # chunks of 230 factors, or 111: flushed within a block
+        model = A.avoid_model(p_o, 3.0)
+        blocks = A._blocks(K)
+        one = A._log_avoid_terms(X, Y, mean, info, info[:, None], *model, blocks, True)[:, 0]
+        two = A._log_avoid_terms(X, Y, mean, info, info_two, *model, blocks, True)[:, 0]
+        got_one, got_two = A._log_avoid_summed_two(X, Y, mean, info, info_two, *model, blocks)
+        np.testing.assert_array_equal(got_one.view(np.int64), one.view(np.int64))
+        np.testing.assert_array_equal(got_two.view(np.int64), two.view(np.int64))

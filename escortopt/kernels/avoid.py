@@ -86,9 +86,16 @@ def _chunk(p_obstacle: float) -> int:
     return int(min(max(1.0, math.log(1e-300) / math.log1p(-p_obstacle)), 1 << 30))
 
 
+_BLOCKS: dict[int, np.ndarray] = {}
+
+
 def _blocks(K: int) -> np.ndarray:
-    """Start indices of the sample blocks, with K appended."""
-    return np.append(np.arange(0, K, BLOCK), K).astype(np.int64)
+    """Start indices of the sample blocks, with K appended (one array per K, made once:
+    the kernels only read it)."""
+    blocks = _BLOCKS.get(K)
+    if blocks is None:
+        blocks = _BLOCKS[K] = np.append(np.arange(0, K, BLOCK), K).astype(np.int64)
+    return blocks
 
 
 # --- bounding boxes ------------------------------------------------------------------------
@@ -130,19 +137,48 @@ def _sample_boxes(X, Y):
 
 # --- the vectorised inner loops ------------------------------------------------------------
 
+@njit(fastmath=_SIMD, cache=True, inline="always")
+def _factor(x, y, mx, my, amp, inv):
+    """One avoid factor 1 - amp exp(-d^2 inv), d the distance from (x, y) to (mx, my); 1
+    past the pruning threshold."""
+    dx = x - mx
+    dy = y - my
+    z = (dx * dx + dy * dy) * inv
+    f = 1.0 - amp * _exp_neg(min(z, PRUNE_Z))
+    return f if z < PRUNE_Z else 1.0
+
+
 @njit(fastmath=_SIMD, cache=True)
 def _mul_factors(X, Y, t0, t1, k0, mx, my, amp, inv, prod):
     """prod[j] *= prod over t in [t0, t1) of (1 - amp[j] exp(-d^2 inv[j])), d the distance
-    from sample k0 + j to (mx[j], my[j]); terms past the pruning threshold left out."""
+    from sample k0 + j to (mx[j], my[j]); terms past the pruning threshold left out.
+
+    Four steps a pass: the exp's polynomial is one long chain of dependent multiply-adds,
+    so a pass over the samples with one factor each is bound by its latency; four
+    independent chains fill the pipelines.  The product is still taken in the order of t,
+    one factor at a time, so the result is the one-step loop's bit for bit
+    (``tests/test_kernels.py``)."""
     n = prod.shape[0]
-    for t in range(t0, t1):
+    t = t0
+    while t + 4 <= t1:
+        x0, y0, x1, y1 = X[t, k0:k0 + n], Y[t, k0:k0 + n], X[t + 1, k0:k0 + n], Y[t + 1, k0:k0 + n]
+        x2, y2, x3, y3 = X[t + 2, k0:k0 + n], Y[t + 2, k0:k0 + n], X[t + 3, k0:k0 + n], Y[t + 3, k0:k0 + n]
+        for j in range(n):
+            a, b, c, d = mx[j], my[j], amp[j], inv[j]
+            f0 = _factor(x0[j], y0[j], a, b, c, d)
+            f1 = _factor(x1[j], y1[j], a, b, c, d)
+            f2 = _factor(x2[j], y2[j], a, b, c, d)
+            f3 = _factor(x3[j], y3[j], a, b, c, d)
+            p = prod[j] * f0
+            p = p * f1
+            p = p * f2
+            prod[j] = p * f3
+        t += 4
+    while t < t1:
         xt, yt = X[t, k0:k0 + n], Y[t, k0:k0 + n]
         for j in range(n):
-            dx = xt[j] - mx[j]
-            dy = yt[j] - my[j]
-            z = (dx * dx + dy * dy) * inv[j]
-            f = 1.0 - amp[j] * _exp_neg(min(z, PRUNE_Z))
-            prod[j] *= f if z < PRUNE_Z else 1.0
+            prod[j] *= _factor(xt[j], yt[j], mx[j], my[j], amp[j], inv[j])
+        t += 1
 
 
 @njit(cache=True)
@@ -170,6 +206,14 @@ def _add_object(X, Y, k0, mx, my, amp, inv, prod, acc, count, chunk):
 
 # --- visit counts --------------------------------------------------------------------------
 
+@njit(fastmath=_SIMD, cache=True, inline="always")
+def _seen(x, y, mx, my, r2):
+    """1.0 where (x, y) is within range of (mx, my) (squared range r2), else 0.0."""
+    dx = x - mx
+    dy = y - my
+    return 1.0 if dx * dx + dy * dy < r2 else 0.0
+
+
 @njit(fastmath=_SIMD, cache=True)
 def _visit_counts(X, Y, mean, sensing_range, blocks):
     n_pose, K = X.shape
@@ -184,12 +228,20 @@ def _visit_counts(X, Y, mean, sensing_range, blocks):
             if _box_d2(box, mx, my) >= r2:
                 continue  # no pose can be in range
             row = out[i, k0:k1]
-            for p in range(n_pose):
+            p = 0  # four poses a pass (the counts are whole numbers: any order of adding is exact)
+            while p + 4 <= n_pose:
+                x0, y0, x1, y1 = X[p, k0:k1], Y[p, k0:k1], X[p + 1, k0:k1], Y[p + 1, k0:k1]
+                x2, y2, x3, y3 = X[p + 2, k0:k1], Y[p + 2, k0:k1], X[p + 3, k0:k1], Y[p + 3, k0:k1]
+                for j in range(k1 - k0):
+                    c = _seen(x0[j], y0[j], mx, my, r2) + _seen(x1[j], y1[j], mx, my, r2)
+                    c += _seen(x2[j], y2[j], mx, my, r2) + _seen(x3[j], y3[j], mx, my, r2)
+                    row[j] += c
+                p += 4
+            while p < n_pose:
                 xp, yp = X[p, k0:k1], Y[p, k0:k1]
                 for j in range(k1 - k0):
-                    dx = xp[j] - mx
-                    dy = yp[j] - my
-                    row[j] += dx * dx + dy * dy < r2
+                    row[j] += _seen(xp[j], yp[j], mx, my, r2)
+                p += 1
     return out
 
 
@@ -406,6 +458,92 @@ def _log_avoid_terms(X, Y, mean, info, info_pairs, p_obstacle, r_obj, chunk, blo
     return out
 
 
+@njit(fastmath=_SIMD, cache=True)
+def _mul_factors_two(X, Y, t0, t1, k0, mx, my, amp, inv, prod, prod_two):
+    """:func:`_mul_factors` into two products at once (the same factors multiplied into
+    prod and prod_two, each in the order of t)."""
+    n = prod.shape[0]
+    t = t0
+    while t + 4 <= t1:
+        x0, y0, x1, y1 = X[t, k0:k0 + n], Y[t, k0:k0 + n], X[t + 1, k0:k0 + n], Y[t + 1, k0:k0 + n]
+        x2, y2, x3, y3 = X[t + 2, k0:k0 + n], Y[t + 2, k0:k0 + n], X[t + 3, k0:k0 + n], Y[t + 3, k0:k0 + n]
+        for j in range(n):
+            a, b, c, d = mx[j], my[j], amp[j], inv[j]
+            f0 = _factor(x0[j], y0[j], a, b, c, d)
+            f1 = _factor(x1[j], y1[j], a, b, c, d)
+            f2 = _factor(x2[j], y2[j], a, b, c, d)
+            f3 = _factor(x3[j], y3[j], a, b, c, d)
+            p = prod[j] * f0
+            p = p * f1
+            p = p * f2
+            prod[j] = p * f3
+            q = prod_two[j] * f0
+            q = q * f1
+            q = q * f2
+            prod_two[j] = q * f3
+        t += 4
+    while t < t1:
+        xt, yt = X[t, k0:k0 + n], Y[t, k0:k0 + n]
+        for j in range(n):
+            f = _factor(xt[j], yt[j], mx[j], my[j], amp[j], inv[j])
+            prod[j] *= f
+            prod_two[j] *= f
+        t += 1
+
+
+@njit(cache=True)
+def _log_avoid_summed_two(X, Y, mean, info, info_two, p_obstacle, r_obj, chunk, blocks):
+    """Two sums over the objects of the closed-form log avoid of X, Y (A, T, K) at once,
+    (A, K) each: under info (N,) and under info_two (N, K), nowhere below info -- bit for
+    bit ``_log_avoid_terms(X, Y, mean, info, info[:, None], ..., True)`` and
+    ``_log_avoid_terms(X, Y, mean, info, info_two, ..., True)``.  The two cull the same
+    objects (by info) and so flush their products at the same factors; where an object's
+    information is the same in both for every sample of a block (the escorts' far objects,
+    which the mates mostly do not see either), its factors are computed once and multiplied
+    into both products."""
+    A, _T, K = X.shape
+    N = mean.shape[0]
+    r2 = r_obj * r_obj
+    out, out_two = np.zeros((A, K)), np.zeros((A, K))
+    for a in range(A):
+        Xa, Ya = X[a], Y[a]
+        for b in range(blocks.shape[0] - 1):
+            k0, k1 = blocks[b], blocks[b + 1]
+            n = k1 - k0
+            box = _block_box(Xa, Ya, k0, k1)
+            prod, prod_two = np.ones(n), np.ones(n)
+            mx, my, amp, inv = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+            amp_two, inv_two = np.empty(n), np.empty(n)
+            count = 0
+            for i in range(N):
+                if _box_d2(box, mean[i, 0], mean[i, 1]) * (0.5 / (r2 + 1.0 / info[i])) >= PRUNE_Z:
+                    continue
+                same = True
+                for j in range(n):
+                    bj = r2 + 1.0 / info[i]
+                    amp[j], inv[j] = p_obstacle * r2 / bj, 0.5 / bj
+                    bj = r2 + 1.0 / info_two[i, k0 + j]
+                    amp_two[j], inv_two[j] = p_obstacle * r2 / bj, 0.5 / bj
+                    same = same and info_two[i, k0 + j] == info[i]
+                mx[:], my[:] = mean[i, 0], mean[i, 1]
+                T = Xa.shape[0]
+                for t0 in range(0, T, chunk):  # _add_object's chunks, for both products
+                    t1 = min(T, t0 + chunk)
+                    if count + (t1 - t0) > chunk:
+                        _flush(prod, out[a, k0:k1])
+                        _flush(prod_two, out_two[a, k0:k1])
+                        count = 0
+                    if same:
+                        _mul_factors_two(Xa, Ya, t0, t1, k0, mx, my, amp, inv, prod, prod_two)
+                    else:
+                        _mul_factors(Xa, Ya, t0, t1, k0, mx, my, amp, inv, prod)
+                        _mul_factors(Xa, Ya, t0, t1, k0, mx, my, amp_two, inv_two, prod_two)
+                    count += t1 - t0
+            _flush(prod, out[a, k0:k1])
+            _flush(prod_two, out_two[a, k0:k1])
+    return out, out_two
+
+
 def log_avoid_terms(P, mean, var, p_obstacle, r_obj) -> np.ndarray:
     """Per-object closed-form log avoid summed over time: (K, A, T, 2) -> (K, A, N), a
     view of an (A, N, K) buffer."""
@@ -548,8 +686,11 @@ def log_avoid_nodes(P, nodes, logw, p_obstacle, r_obj) -> np.ndarray:
 
 # --- the pairs an escort plan changes ------------------------------------------------------
 
-PAIRS = 256
-"""(sample, object) pairs evaluated together by :func:`_own_pairs_delta` (its scratch)."""
+PAIRS = 128
+"""(sample, object) pairs evaluated together by :func:`_own_pairs_delta` (its scratch).  The
+gather writes the scratch (T, PAIRS) a column at a time: at 256 pairs the two planes
+(80 kB at T = 20) no longer stay in a core's 32 kB L1 cache, and the pair kernels took 1.3-1.4x
+as long (issue 20; the grouping changes no result: each pair's product is its own)."""
 
 
 class PaSamples(NamedTuple):
@@ -561,11 +702,23 @@ class PaSamples(NamedTuple):
     boxes: np.ndarray
 
 
+@njit(cache=True)
+def _sample_major(X, Y):
+    """The planes X, Y (A, T, K) sample-major, (A, K, T) each, and every sample's bounding
+    box (A, K, 4) (:func:`_sample_boxes`), in one pass."""
+    A, T, K = X.shape
+    XT, YT = np.empty((A, K, T)), np.empty((A, K, T))
+    for a in range(A):
+        for t in range(T):
+            for k in range(K):
+                XT[a, k, t] = X[a, t, k]
+                YT[a, k, t] = Y[a, t, k]
+    return XT, YT, _sample_boxes(X, Y)
+
+
 def pa_samples(pa_P) -> PaSamples:
     """:class:`PaSamples` of PA positions (K, A, T, 2)."""
-    PX, PY = _planes(pa_P)
-    return PaSamples(np.ascontiguousarray(PX.transpose(0, 2, 1)), np.ascontiguousarray(PY.transpose(0, 2, 1)),
-                     _sample_boxes(PX, PY))
+    return PaSamples(*_sample_major(*_planes(pa_P)))
 
 
 class AvoidModel(NamedTuple):
@@ -641,11 +794,29 @@ def _pairs_where(mask):
 
 
 @njit(cache=True)
+def _pairs_positive(counts):
+    """(rows, cols) of the entries of counts (N, K) above zero, row by row: _pairs_where(counts > 0)
+    without the mask."""
+    M = 0
+    for i in range(counts.shape[0]):
+        for k in range(counts.shape[1]):
+            M += counts[i, k] > 0
+    pi, pk = np.empty(M, np.int64), np.empty(M, np.int64)
+    M = 0
+    for i in range(counts.shape[0]):
+        for k in range(counts.shape[1]):
+            if counts[i, k] > 0:
+                pi[M], pk[M] = i, k
+                M += 1
+    return pi, pk
+
+
+@njit(cache=True)
 def _own_pairs_delta(pa, mean, info_base, counts, w, terms_base, model, out):
     """out (A, K) += sum over the pairs (i, k) the own poses see (counts[i, k] > 0) of the
     change of PA sample k's term for object i from info_base (N, K) (terms terms_base
     (A, N, K)) to info_base + w counts."""
-    pi, pk = _pairs_where(counts > 0)
+    pi, pk = _pairs_positive(counts)
     info_new = np.empty(pi.shape[0])
     for m in range(pi.shape[0]):
         info_new[m] = info_base[pi[m], pk[m]] + w * counts[pi[m], pk[m]]

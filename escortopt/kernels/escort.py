@@ -71,9 +71,78 @@ def _method_reward(method, lp, lp_cur):
         raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
     return out
 
+
+@njit(cache=True)
+def _current_terms(method, lp_cur):
+    """The method's terms (A, K) of the PA samples' current log avoid, fixed with the joint
+    samples: exp (SI) or the binary entropy (SE); any other code raises."""
+    out = np.empty(lp_cur.shape)
+    if method == SI_CODE:
+        for a in range(lp_cur.shape[0]):
+            for k in range(lp_cur.shape[1]):
+                out[a, k] = math.exp(lp_cur[a, k])
+    elif method == SE_CODE:
+        for a in range(lp_cur.shape[0]):
+            for k in range(lp_cur.shape[1]):
+                out[a, k] = _entropy_from_log(lp_cur[a, k])
+    else:
+        raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
+    return out
+
+
+@njit(cache=True)
+def _method_reward_from(method, lp, cur):
+    """:func:`_method_reward` with the current terms already taken (:func:`_current_terms`,
+    once per set of joint samples, not once per call): the same numbers."""
+    K = lp.shape[1]
+    out = np.zeros(K)
+    if method == SI_CODE:
+        for a in range(lp.shape[0]):
+            for k in range(K):
+                out[k] += math.exp(lp[a, k]) - cur[a, k]
+    elif method == SE_CODE:
+        for a in range(lp.shape[0]):
+            for k in range(K):
+                out[k] += cur[a, k] - _entropy_from_log(lp[a, k])
+    else:
+        raise ValueError("unknown escort method code (escortopt.kernels.KERNEL_CODES)")
+    return out
+
+
 def _check_code(code: int) -> None:
     if code not in KERNEL_CODES.values():
         raise ValueError(f"unknown escort method code {code} (escortopt.kernels.KERNEL_CODES: {KERNEL_CODES})")
+
+
+@njit(cache=True)
+def _near_far(mean, info, counts, w, near):
+    """The near objects' (near[i]) and the far ones' means (n, 2), information (n,) and
+    information after the others' counts (N, K), info + w counts (n, K): what numpy's
+    ``mean[near]``, ``info[near]``, ``info[near][:, None] + w * counts[near]`` give (and
+    likewise for the far ones), in one call."""
+    N, K = counts.shape
+    n_near = 0
+    for i in range(N):
+        n_near += near[i]
+    sel = (np.empty(n_near, np.int64), np.empty(N - n_near, np.int64))
+    a = b = 0
+    for i in range(N):
+        if near[i]:
+            sel[0][a] = i
+            a += 1
+        else:
+            sel[1][b] = i
+            b += 1
+    out = []
+    for idx in sel:
+        m, inf, base = np.empty((idx.shape[0], 2)), np.empty(idx.shape[0]), np.empty((idx.shape[0], K))
+        for r in range(idx.shape[0]):
+            i = idx[r]
+            m[r, 0], m[r, 1], inf[r] = mean[i, 0], mean[i, 1], info[i]
+            for k in range(K):
+                base[r, k] = info[i] + w * counts[i, k]
+        out.append((m, inf, base))
+    return out[0], out[1]
 
 
 @njit(cache=True)
@@ -130,9 +199,12 @@ class EscortKernel:
             near = np.hypot(mean[:, 0] - reach[0], mean[:, 1] - reach[1]) < limit
         far = ~near
         counts = np.asarray(other_counts, dtype=float).T  # (N, K); no copy for the problem's view
-        self.mean, self.info = np.ascontiguousarray(mean[near]), info[near]
-        self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts[near])  # (N_near, K)
-        base_far = np.ascontiguousarray(info[far, None] + self.w * counts[far])
+        if far.any():
+            (self.mean, self.info, self.base_info), (_, _, base_far) = _near_far(mean, info, counts, self.w, near)
+        else:  # every object near (the same arrays, without the copies of selecting them)
+            self.mean, self.info = np.ascontiguousarray(mean), info
+            self.base_info = np.ascontiguousarray(self.info[:, None] + self.w * counts)
+            base_far = np.zeros((0, counts.shape[1]))
         self._fix_pa_samples(pa_P, mean, info, far, base_far)
 
     def _fix_pa_samples(self, pa_P, mean, info, far, base_far) -> None:
@@ -140,22 +212,80 @@ class EscortKernel:
         self.info, self.base_info (N_near, K)) and the far ones (mean[far], info[far],
         base_far): the PA samples' planes and boxes, their current log avoid and their log
         avoid under base_info (for MI-UCB, the information gain the others bring)."""
-        PX, PY = _planes(pa_P)
+        self.planes = _planes(pa_P)
         self.pa = avoid.pa_samples(pa_P)
+        self.far = (np.ascontiguousarray(mean[far]), info[far], base_far) if far.any() else None
         if self.method == MI_UCB_CODE:
-            self.terms_base, self.lp_cur = np.zeros((0, 0, 0)), np.zeros((0, 0))
-            gain = np.log(self.base_info / self.info[:, None]).sum(0) + np.log(base_far / info[far, None]).sum(0)
-            self.lp_base = gain[None, :]
+            self._fix_gain()
             return
-        blocks, model = self.blocks, self.avoid_model
-        p_o, r_o, chunk = model
-        mean_far, info_far = np.ascontiguousarray(mean[far]), info[far]
-        terms_cur = avoid._log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk, blocks)
-        self.lp_cur = terms_cur.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, info_far[:, None], p_o,
-                                                                r_o, chunk, blocks, True)[:, 0]
-        self.terms_base = avoid._base_terms(self.pa, self.mean, self.info, self.base_info, terms_cur, model)
-        self.lp_base = self.terms_base.sum(1) + avoid._log_avoid_terms(PX, PY, mean_far, info_far, base_far, p_o,
-                                                                       r_o, chunk, blocks, True)[:, 0]
+        PX, PY = self.planes
+        p_o, r_o, chunk = self.avoid_model
+        self.terms_cur = avoid._log_avoid_terms(PX, PY, self.mean, self.info, self.info[:, None], p_o, r_o, chunk,
+                                                self.blocks)
+        self.terms_base = avoid._base_terms(self.pa, self.mean, self.info, self.base_info, self.terms_cur,
+                                            self.avoid_model)
+        self._fix_sums()
+
+    def _fix_gain(self) -> None:
+        """MI-UCB's fixed part: the information gain the others bring (lp_base (1, K))."""
+        self.terms_cur = self.terms_base = np.zeros((0, 0, 0))
+        self.lp_cur = np.zeros((0, 0))
+        gain = np.log(self.base_info / self.info[:, None]).sum(0)
+        if self.far is None:  # (no far objects: their gain, a sum of none, is zeros)
+            gain = gain + 0.0
+        else:
+            _, info_far, base_far = self.far
+            gain = gain + np.log(base_far / info_far[:, None]).sum(0)
+        self.lp_base = gain[None, :]
+
+    def _fix_sums(self) -> None:
+        """SI and SE: the PA samples' log avoid (A, K), current (lp_cur) and under the
+        others' information (lp_base), from the near objects' terms (terms_cur, terms_base)
+        and the far objects' products."""
+        if self.far is None:  # no far objects: their sums are zeros (+ 0.0 as adding them did, for a -0.0)
+            self.lp_cur = self.terms_cur.sum(1) + 0.0
+            self.lp_base = self.terms_base.sum(1) + 0.0
+        else:
+            PX, PY = self.planes
+            mean_far, info_far, base_far = self.far
+            p_o, r_o, chunk = self.avoid_model
+            far_cur, far_base = avoid._log_avoid_summed_two(PX, PY, mean_far, info_far, base_far, p_o, r_o, chunk,
+                                                            self.blocks)
+            self.lp_cur = self.terms_cur.sum(1) + far_cur
+            self.lp_base = self.terms_base.sum(1) + far_base
+        self.cur_terms = _current_terms(self.method, self.lp_cur)
+
+    def first(self, k: int) -> EscortKernel | None:
+        """This kernel for the first ``k`` of its joint samples, without building it again:
+        bit for bit the kernel built from those samples.  Every per-(object, sample) term
+        and count is the sample's own, so it is sliced; the sums over the objects are taken
+        again on the slices, as a build takes them (numpy's order of adding depends on the
+        shape), and the far objects' products are computed again (where their flushes fall
+        depends on the blocks).  None for a subclass, whose fixed part is its own."""
+        if type(self) is not EscortKernel:
+            return None
+        K = self.base_info.shape[1]
+        if not 0 < k <= K:
+            raise ValueError(f"the first k of {K} joint samples: k must be in 1..{K}, got {k}")
+        new = object.__new__(EscortKernel)
+        new.method, new.range, new.w, new.avoid_model = self.method, self.range, self.w, self.avoid_model
+        new.blocks, new.mean, new.info = avoid._blocks(k), self.mean, self.info
+        new.base_info = np.ascontiguousarray(self.base_info[:, :k])
+        PX, PY = self.planes
+        new.planes = np.ascontiguousarray(PX[..., :k]), np.ascontiguousarray(PY[..., :k])
+        new.pa = avoid.PaSamples(*(np.ascontiguousarray(a[:, :k]) for a in self.pa))
+        if self.far is not None:
+            mean_far, info_far, base_far = self.far
+            new.far = mean_far, info_far, np.ascontiguousarray(base_far[:, :k])
+        else:
+            new.far = None
+        if self.method == MI_UCB_CODE:
+            new._fix_gain()
+        else:
+            new.terms_cur = np.ascontiguousarray(self.terms_cur[..., :k])
+            new.terms_base = np.ascontiguousarray(self.terms_base[..., :k])
+            new._fix_sums()
+        return new
 
     def __call__(self, own_P) -> np.ndarray:
         """The reward (K,) of own positions (K, T, 2): the own poses' visit counts, then
@@ -169,7 +299,7 @@ class EscortKernel:
         lp = self.lp_base.copy()
         avoid._own_pairs_delta(self.pa, self.mean, self.base_info, counts, self.w, self.terms_base, self.avoid_model,
                                lp)
-        return _method_reward(self.method, lp, self.lp_cur)
+        return _method_reward_from(self.method, lp, self.cur_terms)
 
 
 class DetectionKernel(EscortKernel):
