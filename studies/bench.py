@@ -741,3 +741,50 @@ def compare_builds(other: str, rounds: int = 6, steps: int = 8) -> dict[str, Any
     ratio, q1, q3 = ratio_spread(out["this"], out["other"])
     return {"other": other, "other_ms": out["other"], "this_ms": out["this"], "ratio": ratio, "ratio_q1": q1,
             "ratio_q3": q3}
+
+
+def team_episodes(store: str, envs: int = 10, cell: str | None = None, method: str = "se",
+                  escorts=(1, 2, 3)) -> list[dict[str, Any]]:
+    """The samplers study's target re-measured on its own episodes (issue 20, item 3): the
+    stored records of Dec-CEM and of ``cell`` (default: the study's first fast cell) for
+    ``method`` on the first ``envs`` environments with each team size, re-run one after the
+    other (Dec-CEM, the cell, Dec-CEM, ...) in this process.  Each re-run is compared with
+    its record (:func:`studies.rerun.compare`: identical means the stored outcomes, and the
+    study's McNemar tests, still hold).  Per team size: the planning time per robot-step of
+    both (the median over the episodes of each episode's median, as the study reports it),
+    their ratio, and the median and quartiles of the per-environment ratio."""
+    from .rerun import compare
+    from .samplers import FAST_CELLS, REFERENCE
+    from .store import ResultStore
+    from .sweep import run_one
+
+    cell = cell or FAST_CELLS[0]
+    records = [r for r in ResultStore(store).latest().values() if r.get("status") == "ok"]
+    by: dict[tuple[str, int, int], dict] = {}
+    for r in records:
+        t = r["tags"]
+        if t.get("method") == method and t.get("cell") in (REFERENCE, cell):
+            by[(t["cell"], t["escorts"], t["env"])] = r
+    rows = []
+    for b in escorts:
+        common = sorted(e for (c, n, e) in by if c == REFERENCE and n == b and (cell, b, e) in by)[:envs]
+        if not common:
+            from escortopt.params import ConfigError
+
+            raise ConfigError(f"the store {store!r} has no {REFERENCE} and {cell} records of {method} with {b} escorts")
+        times: dict[str, list[float]] = {REFERENCE: [], cell: []}
+        identical = 0
+        for e in common:
+            for c in (REFERENCE, cell):
+                r = by[(c, b, e)]
+                spec = {"key": r["key"], "study": r["study"], "tags": r["tags"], "solver": r["solver"],
+                        "config": r["config"], "keep_episode": False}
+                new = run_one(spec)
+                identical += not compare(r, new)
+                times[c].append(new["plan_time_median_s"])
+        ref_ms, cell_ms = (1e3 * statistics.median(times[c]) for c in (REFERENCE, cell))
+        med, q1, q3 = ratio_spread(times[cell], times[REFERENCE])
+        rows.append({"escorts": b, "envs": len(common), "cell": cell, "reference_ms": ref_ms, "cell_ms": cell_ms,
+                     "ratio_of_medians": cell_ms / ref_ms, "ratio_per_env": med, "ratio_q1": q1, "ratio_q3": q3,
+                     "identical": identical, "reruns": 2 * len(common)})
+    return rows

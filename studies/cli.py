@@ -128,6 +128,24 @@ def cmd_bench(args) -> int:
                  if getattr(args, name) not in (None, False)]
         if other:
             raise ConfigError(f"--roofline is a bench of its own: it takes no {', '.join(other)}")
+    if args.team_episodes is not None:
+        from .bench import team_episodes
+
+        if args.team_episodes < 1:
+            raise ConfigError(f"--team-episodes must be >= 1, got {args.team_episodes}")
+        if not Path(args.store).is_file():
+            raise ConfigError(f"--store {args.store!r} is not a file")
+        from .files import check_store
+        from .store import ResultStore
+
+        check_store(ResultStore(args.store), "samplers")
+        print(f"{'escorts':>7}{'envs':>6}{'Dec-CEM ms':>12}{'fast ms':>10}{'ratio':>8}  per environment [quartiles]"
+              f"  re-runs identical")
+        for r in team_episodes(args.store, args.team_episodes):
+            print(f"{r['escorts']:>7}{r['envs']:>6}{r['reference_ms']:>12.2f}{r['cell_ms']:>10.2f}"
+                  f"{r['ratio_of_medians']:>8.3f}  {r['ratio_per_env']:.3f} [{r['ratio_q1']:.3f}, {r['ratio_q3']:.3f}]"
+                  f"  {r['identical']} of {r['reruns']}")
+        return 0
     if args.against is not None:
         import statistics
 
@@ -289,6 +307,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--roofline", action="store_true",
                        help="instead: each hot kernel of the step's flops and bytes per call, its rate and its "
                             "fraction of this core's measured peak (--repeats replays; --json, --markdown)")
+    bench.add_argument("--team-episodes", type=int, default=None, metavar="N",
+                       help="instead: re-run the samplers study's Dec-CEM and fast-team SE episodes on its first N "
+                            "environments with 1-3 escorts, one after the other, and print their planning times "
+                            "(per robot-step) and ratio; each re-run checked against its record (--store)")
+    bench.add_argument("--store", default="paper_figs/results/samplers/results.jsonl.gz",
+                       help="the samplers study's store for --team-episodes")
     bench.set_defaults(func=cmd_bench)
 
     peer = sub.add_parser("peer", help="iLQR beside crocoddyl's box-FDDP and IPOPT on the same PA problems "

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -381,3 +382,40 @@ def test_bench_against_this_checkout_times_both_in_turn():
 
     r = compare_builds(str(Path(__file__).resolve().parents[1]), rounds=1, steps=1)
     assert len(r["this_ms"]) == len(r["other_ms"]) == 1 and r["ratio"] > 0
+
+
+def test_team_episodes_re_runs_the_stored_episodes_and_checks_them(tmp_path):
+    """bench --team-episodes (issue 20, item 3): Dec-CEM's and the fast team's stored SE
+    episodes re-run in turn, both planning times and their ratio, and each re-run checked
+    against its record: a record changed by hand is counted as not identical."""
+    from escortopt.params import load_config
+    from studies import samplers
+    from studies.bench import team_episodes
+    from studies.store import ResultStore
+    from studies.sweep import run_one
+
+    cfg_path = tmp_path / "tiny.toml"
+    cfg_path.write_text('[planner]\nrounds = 1\nhorizon = 5\n[solvers.cem]\nsamples = 20\nelites = 4\n'
+                        'iterations = 1\n[solvers.mppi]\nsamples = 20\niterations = 1\n[task]\ntime_limit = 3.0\n')
+    cells = {c: samplers.CELLS[c] for c in (samplers.REFERENCE, samplers.FAST_CELLS[0])}
+    store = ResultStore(tmp_path / "results.jsonl")
+    for spec in samplers.runs(load_config(cfg_path), envs=2, escorts=(1,), methods=("se",), cells=cells):
+        store.append(run_one(spec.to_dict()))
+    (row,) = team_episodes(str(store.path), envs=2, escorts=(1,))
+    assert row["envs"] == 2 and row["identical"] == row["reruns"] == 4
+    assert row["reference_ms"] > 0 and row["cell_ms"] > 0 and row["ratio_per_env"] > 0
+    assert row["ratio_of_medians"] == pytest.approx(row["cell_ms"] / row["reference_ms"])
+    rec = next(iter(store.latest().values()))
+    store.append({**rec, "min_clearance": rec["min_clearance"] + 1.0})
+    (row,) = team_episodes(str(store.path), envs=2, escorts=(1,))
+    assert row["identical"] == 3
+
+
+def test_team_episodes_refuses_bad_input(tmp_path, capsys):
+    assert main(["bench", "--team-episodes", "0"]) == 2
+    assert "--team-episodes must be >= 1" in capsys.readouterr().err
+    assert main(["bench", "--team-episodes", "2", "--store", str(tmp_path)]) == 2
+    assert "is not a file" in capsys.readouterr().err
+    other = Path(__file__).resolve().parents[1] / "paper_figs" / "results" / "fig3" / "results.jsonl"
+    assert main(["bench", "--team-episodes", "2", "--store", str(other)]) == 2
+    assert "not a store of study 'samplers'" in capsys.readouterr().err
