@@ -540,6 +540,31 @@ def work_method_reward(method, lp, lp_cur) -> Work:
     raise ValueError(f"no count for the escort method code {method}")
 
 
+def work_method_reward_from(method, lp, cur) -> Work:
+    """``escort._method_reward_from``: :func:`work_method_reward` with the current terms
+    taken once per set of joint samples (``escort._current_terms``): per value the entropy
+    of lp (SE) or its exp (SI) and the difference added (2 flops).  units: (PA, sample)
+    values."""
+    from escortopt.kernels import SE_CODE, SI_CODE
+
+    lp = np.asarray(lp, float)
+    A, K = lp.shape
+    w = Work(bytes=8.0 * (2 * A * K + K), units=float(A * K))
+    if method == SE_CODE:
+        f1, l1 = _entropy_work(lp)
+        return w + Work(flops=f1 + 2.0 * A * K, libm=l1)
+    if method == SI_CODE:
+        return w + Work(flops=2.0 * A * K, libm=float(A * K))
+    raise ValueError(f"no count for the escort method code {method}")
+
+
+def work_draw_clipped(raw, spare, out, ok, mean, std, lower, upper) -> Work:
+    """``sampling._draw_clipped``: :func:`work_draw`, then :func:`work_affine_clip` of the
+    draws (one compiled call).  units: draws."""
+    w = work_draw(raw, spare, out, ok) + work_affine_clip(out, mean, std, lower, upper)
+    return w + Work(units=-float(np.size(out)))  # (counted once, as draws)
+
+
 def work_rollout(x0, Ut, v, dt, u_max, out) -> Work:
     """``rollouts._rollout``: :data:`ROLLOUT_FLOPS` a (step, sample) (one a division) when
     every half turn is in the polynomials' range, :data:`ROLLOUT_TRIG_FLOPS` and two libm
@@ -613,15 +638,19 @@ def _slow_replay(raw, spare) -> _Tally:
     return c
 
 
+DRAW_FLOPS = 3
+"""The ziggurat's rectangle pass, a draw: the 52-bit integer times the layer's width, and
+the sign as a factor (1 - 2 bit, then the product); the rest is integer work."""
+
+
 def work_draw(raw, spare, out, ok) -> Work:
-    """``sampling._draw``: the rectangle pass (one multiply a draw, the 52-bit integer times
-    the layer's width; the rest is integer work), then the scalar pass over the rejected
-    draws (:func:`_slow_replay`: a wedge test 6 flops and an exp, a tail attempt 5 flops, one
-    a division, and two logs).  units: draws."""
+    """``sampling._draw``: the rectangle pass (:data:`DRAW_FLOPS` a draw), then the scalar
+    pass over the rejected draws (:func:`_slow_replay`: a wedge test 6 flops and an exp, a
+    tail attempt 5 flops, one a division, and two logs).  units: draws."""
     n = len(raw)
     slow = _slow_replay(raw, spare)
     used = slow.s if slow.s >= 0 else len(spare)
-    return Work(flops=n + slow.flops, div=slow.div, libm=slow.libm, bytes=8.0 * (2 * n + used) + n,
+    return Work(flops=DRAW_FLOPS * n + slow.flops, div=slow.div, libm=slow.libm, bytes=8.0 * (2 * n + used) + n,
                 units=float(n))
 
 
@@ -781,8 +810,8 @@ KERNELS = (
            "escortopt.kernels.avoid", "_visit_counts", "__call__", work_visit_counts, (), "distance tests"),
     Kernel("escort_pairs_delta", "escort reward per iteration: the pairs its poses see (avoid._own_pairs_delta)",
            "escortopt.kernels.avoid", "_own_pairs_delta", None, work_own_pairs_delta, (7,), "avoid factors"),
-    Kernel("escort_se_reduction", "escort reward per iteration: SE from the logs (escort._method_reward)",
-           "escortopt.kernels.escort", "_method_reward", None, work_method_reward, (), "values"),
+    Kernel("escort_se_reduction", "escort reward per iteration: SE from the logs (escort._method_reward_from)",
+           "escortopt.kernels.escort", "_method_reward_from", None, work_method_reward_from, (), "values"),
     Kernel("round_log_avoid_terms", "per round: PA samples' terms (avoid._log_avoid_terms)", "escortopt.kernels.avoid",
            "_log_avoid_terms", None, work_log_avoid_terms, (), "avoid factors"),
     Kernel("round_base_terms", "per round: terms under the mates' looks (avoid._base_terms)",
@@ -791,10 +820,8 @@ KERNELS = (
            "escortopt.kernels.avoid", "_visit_counts", "visit_counts_t", work_visit_counts, (), "distance tests"),
     Kernel("rollout", "rollouts, unicycle (rollouts._rollout)", "escortopt.kernels.rollouts", "_rollout", None,
            work_rollout, (5,), "poses"),
-    Kernel("sampling_draw", "sampling: ziggurat normals (sampling._draw)", "escortopt.sampling", "_draw", None,
-           work_draw, (2, 3), "draws"),
-    Kernel("sampling_affine_clip", "sampling: mean + std z, clipped (sampling._affine_clip)", "escortopt.sampling",
-           "_affine_clip", None, work_affine_clip, (0,), "entries"),
+    Kernel("sampling", "sampling: ziggurat normals, mean + std z, clipped (sampling._draw_clipped)",
+           "escortopt.sampling", "_draw_clipped", None, work_draw_clipped, (2, 3), "draws"),
     Kernel("detection_looks", "detection-aware step: corridor terms (looks._escort_looks_k)",
            "escortopt.kernels.looks", "_escort_looks_k", None, work_escort_looks, (7, 8, 9), "pairs", "detection"),
     Kernel("pa_reward_throughput", "PA reward at the throughput row's K = 1000 (avoid._pa_reward)",
@@ -1029,8 +1056,12 @@ print(json.dumps(out))
 """What :func:`compiled_loops` runs in a subprocess with an empty numba cache (numba
 cannot show the assembly of code it loaded from its cache)."""
 
-LOOP_KERNELS = {"_pa_reward": ("the avoid factor", FACTOR_FLOPS), "_visit_counts": ("a distance test", VISIT_FLOPS),
-                "_rollout": ("a rollout pose", ROLLOUT_FLOPS), "_fast": ("a draw's rectangle test", 1)}
+STEPS_A_PASS = 4
+"""Steps of t (the avoid factors) and poses (the visit counts) the two loops take a pass
+(``avoid._mul_factors``, ``avoid._visit_counts``: four independent chains)."""
+LOOP_KERNELS = {"_pa_reward": (f"{STEPS_A_PASS} avoid factors (one pass)", STEPS_A_PASS * FACTOR_FLOPS),
+                "_visit_counts": (f"{STEPS_A_PASS} distance tests (one pass)", STEPS_A_PASS * VISIT_FLOPS),
+                "_rollout": ("a rollout pose", ROLLOUT_FLOPS), "_fast": ("a draw's rectangle test", DRAW_FLOPS)}
 """The kernels whose hottest loop :func:`compiled_loops` counts, with what one lane (or one
 unrolled copy, in a scalar loop) of it computes and the flops counted for that from the
 source.  The ziggurat's rectangle pass (``sampling._fast``, the first pass of ``_draw``) is there to

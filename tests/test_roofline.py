@@ -123,6 +123,25 @@ def test_se_reduction_counts_each_branch_of_the_entropy():
     assert w.libm == 2 * (2 + 3 + 2)
 
 
+def test_se_reduction_from_the_current_terms_counts_the_entropy_once():
+    lp = np.array([[math.log(0.3), math.log(0.9), 0.0]])
+    w = rf.work_method_reward_from(SE_CODE, lp, np.zeros_like(lp))
+    # the entropy of lp only (the current terms are fixed with the joint samples), 2 for the change
+    assert w.flops == (4 + 3 + 2) + 2 * 3 and w.libm == 2 + 3 + 2 and w.units == 3
+
+
+def test_the_clipped_draw_counts_the_draw_and_the_clip():
+    rng = np.random.default_rng(4)
+    n, D = 1000, 40
+    raw, spare = rng.bit_generator.random_raw(n * D), rng.bit_generator.random_raw(64 + n * D // 16)
+    out, ok = np.empty(n * D), np.empty(n * D, dtype=np.bool_)
+    mean, std, lo, hi = np.zeros(D), np.ones(D), np.full(D, -1.0), np.full(D, 1.0)
+    assert sampling._draw_clipped(raw, spare, out, ok, mean, std, lo, hi) >= 0
+    w = rf.work_draw_clipped(raw, spare, out, ok, mean, std, lo, hi)
+    d = rf.work_draw(raw, spare, out, ok)
+    assert w.flops == d.flops + 2 * n * D and w.units == n * D and w.libm == d.libm
+
+
 def test_the_ziggurat_replay_uses_the_kernels_spare_words():
     rng = np.random.default_rng(3)
     n = 20_000
