@@ -626,13 +626,18 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
         print(f"\n{'axis':<9}{'value':>7}{'step ms':>10}{'x bench':>9}")
         for r in results["scaling"]:
             print(f"{r['axis']:<9}{r['value']:>7}{r['step_ms']:>10.1f}{r['vs_bench_setting']:>9.2f}")
+    write_results(results, json_path, markdown_path, markdown)
+    return results
+
+
+def write_results(results: dict, json_path: str | None, markdown_path: str | None, render) -> None:
+    """A bench's results as JSON and, rendered by ``render``, as markdown (each if asked)."""
     if json_path:
         with open(json_path, "w") as fh:
             json.dump(results, fh, indent=2)
     if markdown_path:
         with open(markdown_path, "w") as fh:
-            fh.write(markdown(results))
-    return results
+            fh.write(render(results))
 
 
 def markdown(results: dict) -> str:

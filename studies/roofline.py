@@ -1257,12 +1257,9 @@ def run_roofline(repeats: int = 7, json_path: str | None = None, markdown_path: 
     results["machine"]["load_average_after"] = _load()
     results["loops"] = compiled_loops() if loops else None
     print_table(results)
-    if json_path:
-        with open(json_path, "w") as fh:
-            json.dump(results, fh, indent=2)
-    if markdown_path:
-        with open(markdown_path, "w") as fh:
-            fh.write(markdown(results))
+    from .bench import write_results
+
+    write_results(results, json_path, markdown_path, markdown)
     return results
 
 
