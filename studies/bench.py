@@ -741,3 +741,60 @@ def compare_builds(other: str, rounds: int = 6, steps: int = 8) -> dict[str, Any
     ratio, q1, q3 = ratio_spread(out["this"], out["other"])
     return {"other": other, "other_ms": out["other"], "this_ms": out["this"], "ratio": ratio, "ratio_q1": q1,
             "ratio_q3": q3}
+
+
+STEP_WORKER = ("import sys, time, numpy as np\n"
+               "from studies.bench import bench_context\n"
+               "from solvers import DecentralisedTeam\n"
+               "c = bench_context()\n"
+               "p = DecentralisedTeam('cem')\n"
+               "p.reset(c.team, c.config, np.random.SeedSequence(0))\n"
+               "for _ in range(3):\n    p.plan(c)\n"
+               "print('ready', flush=True)\n"
+               "for _ in sys.stdin:\n"
+               "    t0 = time.perf_counter()\n    p.plan(c)\n    print(time.perf_counter() - t0, flush=True)\n")
+"""One worker of :func:`compare_builds_stepwise`: the bench's Dec-CEM step, one timed step per line read."""
+
+
+def compare_builds_stepwise(other: str, pairs: int = 60) -> dict[str, Any]:
+    """:func:`compare_builds` step by step: one long-lived worker process per build (its own
+    imports and numba caches, warmed up by 3 steps) and the two asked in turn for one timed
+    step each (other, this, this, other, ...), so that the machine's load, which moves on
+    the scale of a process's second or two, falls on both steps of a pair alike.  Returns
+    both builds' step times (ms) and the median and quartiles of the per-pair ratio
+    this / other."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = str(Path(__file__).resolve().parents[1])
+    other = str(Path(other).resolve())
+    if not (Path(other) / "escortopt" / "__init__.py").is_file():
+        from escortopt.params import ConfigError
+
+        raise ConfigError(f"--against must be a checkout of escortopt (a directory holding escortopt/), got {other!r}")
+    workers = {}
+    for name, path in (("other", other), ("this", here)):
+        env = {**os.environ, "PYTHONPATH": path, "OPENBLAS_NUM_THREADS": "1"}
+        w = subprocess.Popen([sys.executable, "-c", STEP_WORKER], cwd=path, env=env, stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+        assert w.stdin is not None and w.stdout is not None
+        if w.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"the step worker of {path} did not start")
+        workers[name] = w
+    out: dict[str, list[float]] = {"other": [], "this": []}
+    try:
+        for i in range(pairs):
+            for name in (("other", "this") if i % 2 == 0 else ("this", "other")):
+                w = workers[name]
+                w.stdin.write("step\n")  # type: ignore[union-attr]
+                w.stdin.flush()  # type: ignore[union-attr]
+                out[name].append(1e3 * float(w.stdout.readline()))  # type: ignore[union-attr]
+    finally:
+        for w in workers.values():
+            w.stdin.close()  # type: ignore[union-attr]
+            w.wait()
+    ratio, q1, q3 = ratio_spread(out["this"], out["other"])
+    return {"other": other, "other_ms": out["other"], "this_ms": out["this"], "ratio": ratio, "ratio_q1": q1,
+            "ratio_q3": q3}

@@ -381,3 +381,13 @@ def test_bench_against_this_checkout_times_both_in_turn():
 
     r = compare_builds(str(Path(__file__).resolve().parents[1]), rounds=1, steps=1)
     assert len(r["this_ms"]) == len(r["other_ms"]) == 1 and r["ratio"] > 0
+
+
+@pytest.mark.slow
+def test_builds_compared_step_by_step():
+    from pathlib import Path
+
+    from studies.bench import compare_builds_stepwise
+
+    r = compare_builds_stepwise(str(Path(__file__).resolve().parents[1]), pairs=2)
+    assert len(r["this_ms"]) == len(r["other_ms"]) == 2 and r["ratio"] > 0 and r["ratio_q1"] <= r["ratio_q3"]
