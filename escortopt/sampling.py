@@ -5,11 +5,13 @@ Every CEM iteration draws K x T normals (10,000 in the bench setting) and numpy'
 a Dec-CEM step once the rewards are compiled.  :func:`standard_normal` draws the same
 distribution from the same ``Generator``'s raw 64-bit output with Marsaglia and Tsang's
 ziggurat (256 layers, 52-bit mantissa, as numpy's own), split into a branch-free pass
-that the compiler vectorises (about 99% of draws are accepted there) and a scalar pass
-for the rest (the wedges and the tail beyond ``R``), which takes its extra random bits
-from the same generator.  The method is exact: no approximation of the normal is
-involved, only the resolution of 52-bit uniforms.  ``tests/test_sampling.py`` checks
-the distribution (Kolmogorov-Smirnov, moments, the tail and every layer's mass).
+(about 99% of draws are accepted there; the sign is a factor of +-1, since a branch on a
+random bit is mispredicted half the time: 2.6x faster) and a scalar pass for the rest (the
+wedges and the tail beyond ``R``), which takes its extra random bits from the same
+generator.  :func:`clipped_gaussian` draws and clips in one compiled call.  The method is
+exact: no approximation of the normal is involved, only the resolution of 52-bit uniforms.
+``tests/test_sampling.py`` checks the distribution (Kolmogorov-Smirnov, moments, the tail
+and every layer's mass).
 
 The draws are a deterministic function of the generator's state, so a seeded run repeats
 exactly; they are not numpy's own sequence.

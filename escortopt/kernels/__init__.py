@@ -52,6 +52,21 @@ gathered into contiguous scratch so the factor loop stays vectorised.  An escort
 poses stay within its speed times the horizon of where it is, so objects farther than
 that plus the sensing range are never visited per iteration at all.
 
+**Four chains at once.** The exp's polynomial is one long chain of dependent multiply-adds,
+so a loop computing one factor per sample is bound by that chain's latency, not by the
+arithmetic.  The factor loop takes four steps of t a pass (four independent chains) and
+multiplies them into the product one at a time, in the order of t: the same rounding as
+one step a pass, bit for bit (``tests/test_kernels.py``), at about half the time.  The
+visit counts add four poses a pass the same way (their counts are whole numbers).
+
+**The fixed part once, and sliced.** A scorer against the first k of the joint samples a
+kernel was built for (MPPI re-scoring its plan against the first) is derived from it
+(:meth:`EscortKernel.first`): every per-(object, sample) term is that sample's own, so it is
+sliced; only the sums over the objects and the far objects' products, whose order of
+adding depends on the shape and the blocks, are taken again.  The far objects' log avoid
+under the current and under the others' information is summed in one pass, their factors
+shared where the two agree for a whole block.
+
 **Unicycle rollout without trig calls.** The heading is carried as ``(cos, sin)`` and
 rotated by the half-step angle ``a = u dt / 2`` (whose sine, cosine and ``sin(a)/a`` are
 short Taylor polynomials for ``|a| <= 1/2``, ``math`` calls above), so a step is about 30
