@@ -419,3 +419,13 @@ def test_team_episodes_refuses_bad_input(tmp_path, capsys):
     other = Path(__file__).resolve().parents[1] / "paper_figs" / "results" / "fig3" / "results.jsonl"
     assert main(["bench", "--team-episodes", "2", "--store", str(other)]) == 2
     assert "not a store of study 'samplers'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_builds_compared_step_by_step():
+    from pathlib import Path
+
+    from studies.bench import compare_builds_stepwise
+
+    r = compare_builds_stepwise(str(Path(__file__).resolve().parents[1]), pairs=2)
+    assert len(r["this_ms"]) == len(r["other_ms"]) == 2 and r["ratio"] > 0 and r["ratio_q1"] <= r["ratio_q3"]
