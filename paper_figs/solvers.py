@@ -7,28 +7,13 @@ Reads the study's tables (``open_loop_summary.csv``, ``closed_loop_summary.csv``
 """
 
 import argparse
-import csv
 from pathlib import Path
 
 from studies.figures import draw_solver_pareto
 from studies.solvers import format_tables
+from studies.store import read_csv
 
 HERE = Path(__file__).resolve().parent
-
-
-def _read(path: Path) -> list[dict]:
-    def num(v):
-        if v == "":
-            return None
-        for cast in (int, float):
-            try:
-                return cast(v)
-            except ValueError:
-                pass
-        return {"True": True, "False": False}.get(v, v)
-
-    with path.open() as fh:
-        return [{k: num(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
 def main() -> None:
@@ -36,10 +21,10 @@ def main() -> None:
     parser.add_argument("study", nargs="?", type=Path, default=HERE / "results" / "solvers")
     parser.add_argument("--out", type=Path, default=HERE / "solvers.png")
     args = parser.parse_args()
-    summary = _read(args.study / "open_loop_summary.csv")
+    summary = read_csv(args.study / "open_loop_summary.csv")
     closed = args.study / "closed_loop_summary.csv"
     if closed.exists():
-        print(format_tables(summary, _read(closed), _read(args.study / "closed_loop_pairwise.csv")))
+        print(format_tables(summary, read_csv(closed), read_csv(args.study / "closed_loop_pairwise.csv")))
     else:
         print(format_tables(summary))
     print(f"wrote {draw_solver_pareto(summary, args.out)}")

@@ -174,6 +174,27 @@ def box_qp(H, g, lower, upper, x0, x, free, L, idx):
 
 
 @njit(cache=True)
+def _add_at_v(c, A, v, out):
+    """out = c + A' v, each entry summed in the order of A's rows (c, out (m,); A (n, m); v (n,))."""
+    for i in range(out.shape[0]):
+        s = c[i]
+        for q in range(A.shape[0]):
+            s += A[q, i] * v[q]
+        out[i] = s
+
+
+@njit(cache=True)
+def _add_at_m(C, A, M, out):
+    """out = C + A' M, each entry summed in the order of A's rows (C, out (m, p); A (n, m); M (n, p))."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            s = C[i, j]
+            for q in range(A.shape[0]):
+                s += A[q, i] * M[q, j]
+            out[i, j] = s
+
+
+@njit(cache=True)
 def backward(fx, fu, lx, lxx, lu, luu, lux, f2, U, lower, upper, mu, k_warm, k, K):
     """The Riccati recursion with the box QP per step (:func:`solvers.ilqr.backward_pass`),
     writing k (T, nu) and K (T, nu, nx); returns (ok, dV1, dV2): ok False when Q_uu + mu I
@@ -220,31 +241,11 @@ def backward(fx, fu, lx, lxx, lu, luu, lux, f2, U, lower, upper, mu, k_warm, k, 
                 for q in range(nx):
                     s += Vxx[i, q] * B[q, j]
                 VU[i, j] = s
-        for i in range(nx):
-            s = lx[t, i]
-            for q in range(nx):
-                s += A[q, i] * Vx[q]
-            Qx[i] = s
-            for j in range(nx):
-                s = lxx[t, i, j]
-                for q in range(nx):
-                    s += A[q, i] * VF[q, j]
-                Qxx[i, j] = s
-        for i in range(nu):
-            s = lu[t, i]
-            for q in range(nx):
-                s += B[q, i] * Vx[q]
-            Qu[i] = s
-            for j in range(nu):
-                s = luu[t, i, j]
-                for q in range(nx):
-                    s += B[q, i] * VU[q, j]
-                Quu[i, j] = s
-            for j in range(nx):
-                s = lux[t, i, j]
-                for q in range(nx):
-                    s += B[q, i] * VF[q, j]
-                Qux[i, j] = s
+        _add_at_v(lx[t], A, Vx, Qx)
+        _add_at_m(lxx[t], A, VF, Qxx)
+        _add_at_v(lu[t], B, Vx, Qu)
+        _add_at_m(luu[t], B, VU, Quu)
+        _add_at_m(lux[t], B, VF, Qux)
         if ddp:  # the Hessian of lambda . f in (x, u), then the costate one step back
             for a in range(nx + nu):
                 for b in range(nx + nu):
@@ -257,11 +258,7 @@ def backward(fx, fu, lx, lxx, lu, luu, lux, f2, U, lower, upper, mu, k_warm, k, 
                         Quu[a - nx, b - nx] += s
                     elif a >= nx:
                         Qux[a - nx, b] += s
-            for i in range(nx):
-                s = lx[t, i]
-                for q in range(nx):
-                    s += A[q, i] * lam[q]
-                lam_new[i] = s
+            _add_at_v(lx[t], A, lam, lam_new)
             for i in range(nx):
                 lam[i] = lam_new[i]
         for i in range(nu):

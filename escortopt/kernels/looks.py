@@ -17,14 +17,25 @@ from .. import prediction
 from .layout import _planes
 
 
-@njit(cache=True)
-def _phi_k(x, rule):
-    """The normal cdf by linear interpolation in rule.phi_table (rule: a prediction.LookRule)."""
-    table, lo = rule.phi_table, rule.phi_lo
-    t = (min(max(x, lo), -lo) - lo) * rule.phi_scale
+@njit(cache=True, inline="always")
+def _phi_t(x, table, lo, scale):
+    """The normal cdf by linear interpolation in table (a prediction.LookRule's fields passed
+    apart: a loop over lanes reads them once)."""
+    t = (min(max(x, lo), -lo) - lo) * scale
     i = min(int(t), table.shape[0] - 2)
     f = t - i
     return table[i] + f * (table[i + 1] - table[i])
+
+
+@njit(cache=True, inline="always")
+def _mass_t(a, b, table, lo, scale):
+    return _phi_t(b, table, lo, scale) - _phi_t(a, table, lo, scale)
+
+
+@njit(cache=True)
+def _phi_k(x, rule):
+    """The normal cdf by linear interpolation in rule.phi_table (rule: a prediction.LookRule)."""
+    return _phi_t(x, rule.phi_table, rule.phi_lo, rule.phi_scale)
 
 
 @njit(cache=True)
@@ -163,20 +174,6 @@ LANES = 64
 """Samples processed together for one object in :func:`_escort_looks_k`."""
 CHUNK = 5
 """Segments per bounding box in the closest-segment search (:func:`_search_lanes`)."""
-
-
-@njit(cache=True, inline="always")
-def _phi_t(x, table, lo, scale):
-    """:func:`_phi_k` with the table's fields passed (a loop over lanes reads them once)."""
-    t = (min(max(x, lo), -lo) - lo) * scale
-    i = min(int(t), table.shape[0] - 2)
-    f = t - i
-    return table[i] + f * (table[i + 1] - table[i])
-
-
-@njit(cache=True, inline="always")
-def _mass_t(a, b, table, lo, scale):
-    return _phi_t(b, table, lo, scale) - _phi_t(a, table, lo, scale)
 
 
 @njit(cache=True, inline="always")
