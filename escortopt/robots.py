@@ -414,10 +414,13 @@ class CasadiRobot(RobotModel):
     """A robot given only as a CasADi step function ``(state, control, dt[, params]) ->
     next_state``, its control bounds and (optionally) its parameter values.
 
-    The state starts with ``(x, y, heading)``.  The samplers evaluate it batched through
-    CasADi (the horizon unrolled, ``map`` over the samples; compiled with the system's C
-    compiler where there is one, :mod:`escortopt.codegen`, bit for bit the same), the
-    gradient solvers use the expression directly.  Its one-step clearance is checked by
+    The state starts with ``(x, y, heading)``.  The samplers roll it out over all samples
+    at once: where the system's C compiler can build it, the step compiled as a loop over
+    the samples' vector lanes (:func:`escortopt.codegen.lanes`: CasADi's arithmetic, with
+    glibc's vector sin / cos / exp; the states agree with CasADi's to about 1e-15
+    relative); else CasADi's graph of the horizon mapped over the samples (compiled with
+    :func:`escortopt.codegen.compiled`, bit for bit CasADi's virtual machine, or that
+    machine itself).  The gradient solvers use the expression directly.  Its one-step clearance is checked by
     sub-stepping (``substeps`` points along the step, with the model's own step at
     ``dt / substeps``), which is exact only to the distance travelled between two
     sub-steps; ``max_speed`` (m/s) bounds the reach for the object culling (None: no
@@ -456,6 +459,7 @@ class CasadiRobot(RobotModel):
         if name:
             self.name = name
         self._batched: dict[tuple[int, int], ca.Function] = {}
+        self._lanes: codegen.Lanes | bool | None = False  # False: not built yet
 
     @classmethod
     def load(cls, path: str, **kwargs) -> CasadiRobot:
@@ -488,33 +492,56 @@ class CasadiRobot(RobotModel):
     def step(self, state, u, dt):
         return np.asarray(self._call(state, self.clip(np.asarray(u, float).reshape(self.nu)), dt), float).ravel()
 
-    def _rollout_fn(self, T: int, K: int) -> ca.Function:
+    def horizon_graph(self, T: int, K: int) -> ca.Function:
         """(x0 (nx), U (nu, T*K), dt, p) -> states (nx, T*K): the horizon unrolled in one
-        SX graph, mapped over the K samples (column k*T + t)."""
+        SX graph, mapped over the K samples (column k*T + t), in CasADi's virtual machine."""
+        x0, U, dt = SX.sym("x0", self.nx), SX.sym("U", self.nu, T), SX.sym("dt")
+        p = SX.sym("p", len(self.param_names))
+        cols, x = [], x0
+        for t in range(T):
+            x = self._call(x, U[:, t], dt, p)
+            cols.append(x)
+        horizon = ca.Function("horizon", [x0, U, dt, p], [ca.horzcat(*cols)])
+        return horizon.map(K, [True, False, True, True], [False])
+
+    def _rollout_fn(self, T: int, K: int) -> ca.Function:
+        """:meth:`horizon_graph`, compiled with the system's C compiler where there is one: the
+        same results, bit for bit, about 2.8x faster (escortopt.codegen); else CasADi's
+        virtual machine.  Built once for each (T, K)."""
         key = (T, K)
         if key not in self._batched:
-            x0, U, dt = SX.sym("x0", self.nx), SX.sym("U", self.nu, T), SX.sym("dt")
-            p = SX.sym("p", len(self.param_names))
-            cols, x = [], x0
-            for t in range(T):
-                x = self._call(x, U[:, t], dt, p)
-                cols.append(x)
-            horizon = ca.Function("horizon", [x0, U, dt, p], [ca.horzcat(*cols)])
-            mapped = horizon.map(K, [True, False, True, True], [False])
-            # compiled with the system's C compiler where there is one: the same results, bit for
-            # bit, about 2.8x faster (escortopt.codegen); else CasADi's virtual machine
+            mapped = self.horizon_graph(T, K)
             self._batched[key] = codegen.compiled(mapped) or mapped
         return self._batched[key]
+
+    def lanes(self) -> codegen.Lanes | None:
+        """The step compiled as a loop over the samples (:func:`escortopt.codegen.lanes`,
+        built on first use), or None where it cannot be (the rollout then goes through
+        :meth:`_rollout_fn`)."""
+        if self._lanes is False:
+            self._lanes = codegen.lanes(self.fn) if self.fn.is_a("SXFunction") else None
+        return self._lanes if isinstance(self._lanes, codegen.Lanes) else None
 
     def rollout(self, x0, U, dt):
         U = self.clip(self.batch(U))
         K, T = U.shape[:2]
-        Ucols = U.transpose(2, 0, 1).reshape(self.nu, K * T)  # column k*T + t
-        out = np.asarray(self._rollout_fn(T, K)(np.asarray(x0, float), Ucols, dt, self.params), dtype=float)
+        x0 = np.asarray(x0, float).reshape(self.nx)
         X = np.empty((K, T + 1, self.nx))
         X[:, 0] = x0
+        fast = self.lanes()
+        if fast is not None:  # vectorised over the samples, to rounding CasADi's own results
+            out = fast(np.repeat(x0[:, None], K, 1), U.transpose(1, 2, 0), dt, self.params)  # (T, nx, K)
+            X[:, 1:] = out.transpose(2, 0, 1)
+            return X
+        Ucols = U.transpose(2, 0, 1).reshape(self.nu, K * T)  # column k*T + t
+        out = np.asarray(self._rollout_fn(T, K)(x0, Ucols, dt, self.params), dtype=float)
         X[:, 1:] = out.reshape(self.nx, K, T).transpose(1, 2, 0)
         return X
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_batched"], state["_lanes"] = {}, False  # compiled code is rebuilt (from the cache) where it is used
+        return state
 
     def sym_step(self, x, u, dt, p):
         return self._call(x, u, dt, p)
