@@ -4,9 +4,10 @@ The robot here is a unicycle whose speed is a control too: state ``(x, y, theta,
 controls ``(turn rate w, acceleration a)``, ``v`` clipped to ``[0, v_max]``.  Its step over
 ``dt`` (four RK4 sub-steps, written in CasADi) is saved with ``casadi.Function.save``; a
 config section ``[robots.pa] model = "casadi"`` pointing at the file, with the control
-bounds, makes it the principal.  The samplers roll it out batched through CasADi
-(``Function.map``), the gradient solvers differentiate it, and the collision check
-sub-steps it (``escortopt.robots.CasadiRobot``).
+bounds, makes it the principal.  The samplers roll it out over all their samples at once
+(its SX step compiled as a C loop over the samples' vector lanes where there is a C
+compiler, else CasADi's ``Function.map``), the gradient solvers differentiate it, and
+the collision check sub-steps it (``escortopt.robots.CasadiRobot``).
 
     python examples/custom_robot.py [--out DIR] [--solvers cem,ipopt,cem+ipopt] [--seed S]
 

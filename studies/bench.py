@@ -16,8 +16,11 @@ Figures:
   samples, 1 iteration, 1 round) and its ratio to that (printed with a ``k``);
 * ``dec_cem_step_bicycle`` -- the same step with a bicycle PA (``[robots.pa] model =
   "bicycle"``), and ``dec_cem_step_casadi_pa`` with the PA given only as a CasADi step
-  function (``examples/custom_robot.py``, rolled out through CasADi); each with its ratio
-  to the unicycle step of the same run;
+  function (``examples/custom_robot.py``, rolled out over the samples' vector lanes); each
+  with its ratio to the unicycle step of the same run; ``casadi_rollout_lanes``,
+  ``_exact`` and ``_vm``: that robot's rollout (500 x 20 steps) over the lanes, through
+  CasADi's mapped graph compiled, and in CasADi's virtual machine, timed in turn, the
+  last two with their per-pair ratio to the first (printed with an ``l``);
 * ``pa_reward_mterms`` -- PA-reward throughput, K = 1000, T = 20, 20 objects, in million
   avoid terms (K x T x N) per second, rollout included;
 * ``ipopt_pa_warm`` -- one warm IPOPT re-solve of the PA's problem (T = 20, N = 20), and
@@ -37,7 +40,8 @@ bicycle and CasADi-robot rows) comes from pairs timed in turn with that step (st
 step, row, ...): the median of the per-pair ratios and their quartiles (issue 20: rows
 timed one after another drift apart on a shared machine, a pair does not).
 ``--markdown FILE`` writes the tables as the README shows them;
-``--breakdown`` adds where the step's time goes (a timer around each hot-path entry point).
+``--breakdown`` adds where the step's time goes (a timer around each hot-path entry point),
+for the step and for the detection-aware step.
 ``--scaling`` adds a table of the step time against the number of objects (map scaled to
 keep the density), escorts, horizon and samples.  ``--drawing`` adds ``draw_episode_2000``:
 ``escortopt run``'s figure of the default episode on a 1,000 m map with 2,000 objects, in
@@ -60,6 +64,7 @@ import numpy as np
 
 from escortopt import Config, PlanningContext, Team, environment
 from escortopt.params import Cem, Planner, Robot, Solvers
+from escortopt.robots import robot_model
 from escortopt.sensor import measure
 
 
@@ -244,6 +249,43 @@ def custom_robot() -> Robot | None:
     return module.robot_config(Path(tempfile.mkdtemp(prefix="escortopt-bench-")) / "speed_unicycle.casadi")
 
 
+def casadi_rollout_rows(robot, repeats: int, samples: int = 500, horizon: int = 20) -> list[dict]:
+    """The CasADi robot's batched rollout (``samples`` x ``horizon`` steps, the samplers'
+    call) three ways, timed in turn: over the samples' vector lanes
+    (:func:`escortopt.codegen.lanes`, the samplers' path), CasADi's mapped graph compiled
+    (:func:`escortopt.codegen.compiled`, bit for bit the virtual machine) and CasADi's
+    virtual machine; the last two with their per-pair ratio to the first.  Only the rows
+    whose path this machine can build."""
+    from escortopt import codegen
+
+    U = robot.clip(np.random.default_rng(0).uniform(-1, 1, (samples, horizon, robot.nu)))
+    x0, dt = robot.start(0.0, 0.0, 0.3), 0.5
+    cols = U.transpose(2, 0, 1).reshape(robot.nu, samples * horizon)
+    vm = robot.horizon_graph(horizon, samples)
+    exact = codegen.compiled(vm)
+    lanes = robot.lanes()
+    fns, names = [], []
+    if lanes is not None:
+        S0, UL = np.repeat(x0[:, None], samples, 1), np.ascontiguousarray(U.transpose(1, 2, 0))
+        fns.append(lambda: lanes(S0, UL, dt, robot.params))
+        names.append(("casadi_rollout_lanes", "over the samples' vector lanes (escortopt.codegen.lanes)"))
+    if exact is not None:
+        fns.append(lambda: exact(x0, cols, dt, robot.params))
+        names.append(("casadi_rollout_exact", "CasADi's mapped graph compiled (codegen.compiled, bit for bit)"))
+    fns.append(lambda: vm(x0, cols, dt, robot.params))
+    names.append(("casadi_rollout_vm", "CasADi's virtual machine (Function.map)"))
+    times = interleaved(fns, repeats)
+    rows: list[dict] = []
+    for (name, how), ts in zip(names, times, strict=True):
+        row = _row(name, "ms", f"the CasADi robot's rollout, {samples} x {horizon} steps: {how}",
+                   [1e3 * v for v in ts])
+        if lanes is not None and rows:
+            med, q1, q3 = ratio_spread(ts, times[0])
+            row.update(ratio_vs_step=med, ratio_q1=q1, ratio_q3=q3, ratio_of="casadi_rollout_lanes (per pair)")
+        rows.append(row)
+    return rows
+
+
 def pa_reward_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     score = ctx.objective(0).condition({})
     U = np.random.default_rng(0).normal(0, 0.3, (ctx.config.solvers.cem.samples, ctx.config.planner.horizon, 1))
@@ -423,33 +465,56 @@ BREAKDOWN = (("escortopt.kernels", "EscortKernel.__call__", "escort reward, per 
              ("escortopt.kernels", "rollout_positions", "rollouts"),
              ("escortopt.kernels", "visit_counts", "teammates' visit counts, per round"))
 """The hot-path entry points timed by :func:`step_breakdown`: (module, attribute, label)."""
+DETECTION_BREAKDOWN = (
+    ("escortopt.kernels", "DetectionKernel.__call__", "detection-aware escort reward, per CEM iteration"),
+    ("escortopt.kernels.looks", "_escort_looks_k", "of which: the own plan's corridor terms", True),
+    ("escortopt.kernels.looks", "_pairs_info", "of which: the information of the pairs seen", True),
+    ("escortopt.kernels.avoid", "_pairs_delta", "of which: the PA samples' terms of the pairs seen", True),
+    ("escortopt.kernels", "DetectionKernel.__init__", "detection-aware escort reward, per round (PA samples' terms)"),
+    ("escortopt.kernels", "looks_kernel", "teammates' corridor terms, per round"),
+    ("escortopt.kernels", "pa_reward", "PA reward"),
+    ("solvers.cem", "clipped_gaussian", "sampling (ziggurat)"),
+    ("escortopt.kernels", "rollout_positions", "rollouts"))
+"""The same for the detection-aware step (planner.prediction = 'detection'); a fourth
+field True marks a part of the entry point above it (timed inside it, not added to the
+rest).  The teammates' corridor terms call the corridor kernel too, through
+``looks_kernel``, which is how the own plan's are told apart: only the calls from
+``DetectionKernel.__call__`` are counted in its row."""
 
 
-def step_breakdown(ctx: PlanningContext, repeats: int) -> list[dict]:
-    """Where a Dec-CEM step's time goes: the time per step spent in each BREAKDOWN entry
-    point (wrapped with a timer for the measurement, then restored), and the rest."""
+def step_breakdown(ctx: PlanningContext, repeats: int, parts=BREAKDOWN) -> list[dict]:
+    """Where a Dec-CEM step's time goes: the time per step spent in each entry point of
+    ``parts`` (wrapped with a timer for the measurement, then restored), and the rest."""
     import importlib
 
     from solvers import DecCEM
 
-    spent: dict[str, float] = {label: 0.0 for *_, label in BREAKDOWN}
-    calls: dict[str, int] = {label: 0 for *_, label in BREAKDOWN}
+    labels = [part[2] for part in parts]
+    nested = {part[2] for part in parts if len(part) > 3 and part[3]}
+    spent: dict[str, float] = {label: 0.0 for label in labels}
+    calls: dict[str, int] = {label: 0 for label in labels}
+    inside = [0]  # > 0 while a DetectionKernel call runs: the corridor kernel's own-plan calls
     restore = []
-    for module, attr, label in BREAKDOWN:
+    for module, attr, label, *_ in parts:
         owner = importlib.import_module(module)
         name = attr
         if "." in attr:
             cls, name = attr.split(".")
             owner = getattr(owner, cls)
         original = getattr(owner, name)
+        outer = attr == "DetectionKernel.__call__"
 
-        def timed(*args, _f=original, _label=label, **kwargs):
+        def timed(*args, _f=original, _label=label, _outer=outer, _nested=label in nested, **kwargs):
+            if _nested and not inside[0]:
+                return _f(*args, **kwargs)
+            inside[0] += _outer
             t0 = time.perf_counter()
             try:
                 return _f(*args, **kwargs)
             finally:
                 spent[_label] += time.perf_counter() - t0
                 calls[_label] += 1
+                inside[0] -= _outer
         restore.append((owner, name, original))
         setattr(owner, name, timed)
     try:
@@ -464,13 +529,15 @@ def step_breakdown(ctx: PlanningContext, repeats: int) -> list[dict]:
             planner.plan(ctx)
         total = (time.perf_counter() - t0) / repeats
     finally:
-        for owner, name, original in restore:
+        for owner, name, original in reversed(restore):
             setattr(owner, name, original)
     rows: list[dict[str, Any]] = [{"part": label, "ms_per_step": 1e3 * spent[label] / repeats,
-                                   "calls_per_step": calls[label] / repeats} for label in spent]
+                                   "calls_per_step": calls[label] / repeats, "nested": label in nested}
+                                  for label in labels]
     rows.append({"part": "everything else (Python: CEM loop, team, channel)",
-                 "ms_per_step": 1e3 * total - sum(r["ms_per_step"] for r in rows), "calls_per_step": None})
-    rows.append({"part": "whole step", "ms_per_step": 1e3 * total, "calls_per_step": None})
+                 "ms_per_step": 1e3 * total - sum(r["ms_per_step"] for r in rows if not r["nested"]),
+                 "calls_per_step": None, "nested": False})
+    rows.append({"part": "whole step", "ms_per_step": 1e3 * total, "calls_per_step": None, "nested": False})
     return rows
 
 
@@ -574,6 +641,7 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
         results["figures"].append(paired_ratio(_row("dec_cem_step_casadi_pa", "ms", "the same with the PA given "
                                                     "only as a CasADi step (examples/custom_robot.py)",
                                                     [1e3 * v for v in _timed(fn, pairs)]), step, fn, pairs))
+        results["figures"] += casadi_rollout_rows(robot_model(custom), repeats)  # its rollout three ways
     ctx_pa = bench_context(escorts=1, samples=1000)
     terms = 1000 * 20 * len(ctx_pa.belief.info) / 1e6
     fast = pa_reward_seconds(ctx_pa, repeats * 4)
@@ -598,14 +666,14 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     print(f"{'figure':<22}{'median':>9}{'min':>9}{'max':>9}  {'unit':<8}{'numpy':>9}{'ratio':>7}  setting")
     for f in results["figures"]:
         base = (f"{f['numpy_median']:>9.2f}{f['ratio_vs_numpy']:>6.1f}x" if "numpy_median" in f else
-                f"{'':>9}{f['ratio_vs_step']:>6.2f}{'k' if 'k200' in f.get('ratio_of', '') else 'u'}"
+                f"{'':>9}{f['ratio_vs_step']:>6.2f}{_ratio_letter(f)}"
                 if "ratio_vs_step" in f else
                 f"{'':>9}{f['ratio_vs_planning']:>6.2f}p" if "ratio_vs_planning" in f else
                 f"{f['ipopt_median']:>9.2f}{f['ratio_vs_ipopt']:>6.2f}i" if "ratio_vs_ipopt" in f else " " * 16)
         print(f"{f['figure']:<22}{f['median']:>9.2f}{f['min']:>9.2f}{f['max']:>9.2f}  {f['unit']:<8}{base}  "
               f"{f['setting']}")
-    print("\nratios per pair (u: to the dec_cem_step, k: to the dec_cem_step_k200), timed in turn with it: "
-          "median [quartiles]")
+    print("\nratios per pair (u: to the dec_cem_step, k: to the dec_cem_step_k200, l: to the casadi_rollout_lanes), "
+          "timed in turn with it: median [quartiles]")
     for f in results["figures"]:
         if "ratio_q1" in f and "ratio_vs_step" in f:
             print(f"  {f['figure']:<26}{f['ratio_vs_step']:.2f}x [{f['ratio_q1']:.2f}, {f['ratio_q3']:.2f}]")
@@ -617,10 +685,13 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
                   f"({f['ipopt_iterations']} it); regret iLQR {f['regret']:.2e}, IPOPT {f['ipopt_regret']:.2e}")
     if breakdown:
         results["breakdown"] = step_breakdown(ctx, repeats)
-        print(f"\n{'ms/step':>8}{'calls':>7}  part of the dec_cem_step (timers around each entry point)")
-        for r in results["breakdown"]:
-            n = "" if r["calls_per_step"] is None else f"{r['calls_per_step']:.0f}"
-            print(f"{r['ms_per_step']:>8.2f}{n:>7}  {r['part']}")
+        results["breakdown_detection"] = step_breakdown(with_prediction(ctx, "detection"), max(3, repeats // 3),
+                                                        DETECTION_BREAKDOWN)
+        for key, step_name in (("breakdown", "dec_cem_step"), ("breakdown_detection", "dec_cem_step_detection")):
+            print(f"\n{'ms/step':>8}{'calls':>7}  part of the {step_name} (timers around each entry point)")
+            for r in results[key]:
+                n = "" if r["calls_per_step"] is None else f"{r['calls_per_step']:.0f}"
+                print(f"{r['ms_per_step']:>8.2f}{n:>7}  {'  ' * r.get('nested', False)}{r['part']}")
     if scaling:
         results["scaling"] = scaling_table(max(3, repeats // 3))
         print(f"\n{'axis':<9}{'value':>7}{'step ms':>10}{'x bench':>9}")
@@ -640,6 +711,12 @@ def write_results(results: dict, json_path: str | None, markdown_path: str | Non
             fh.write(render(results))
 
 
+def _ratio_letter(f: dict) -> str:
+    """The printed mark of the row a ratio is to (see the legend under the table)."""
+    of = f.get("ratio_of", "")
+    return "k" if "k200" in of else "l" if "lanes" in of else "u"
+
+
 def markdown(results: dict) -> str:
     """The figures (and the scaling table) as the README's markdown tables."""
     m = results["machine"]
@@ -657,11 +734,12 @@ def markdown(results: dict) -> str:
             ref += f", quartiles {f['ratio_q1']:.2f}-{f['ratio_q3']:.2f}"
         lines.append(f"| {f['figure']} ({f['setting']}) | {f['median']:.1f} | {f['min']:.1f} | {f['max']:.1f} | "
                      f"{f['unit']} | {ref} |")
-    if "breakdown" in results:
-        lines += ["", "| part of the dec_cem_step | ms per step | calls per step |", "|---|---|---|"]
-        lines += [f"| {r['part']} | {r['ms_per_step']:.1f} | "
-                  f"{'-' if r['calls_per_step'] is None else format(r['calls_per_step'], '.0f')} |"
-                  for r in results["breakdown"]]
+    for key, step_name in (("breakdown", "dec_cem_step"), ("breakdown_detection", "dec_cem_step_detection")):
+        if key in results:
+            lines += ["", f"| part of the {step_name} | ms per step | calls per step |", "|---|---|---|"]
+            lines += [f"| {'&nbsp;&nbsp;' * r.get('nested', False)}{r['part']} | {r['ms_per_step']:.1f} | "
+                      f"{'-' if r['calls_per_step'] is None else format(r['calls_per_step'], '.0f')} |"
+                      for r in results[key]]
     if "scaling" in results:
         lines += ["", "| grown | value | step [ms] | x the bench setting |", "|---|---|---|---|"]
         lines += [f"| {r['axis']} | {r['value']} | {r['step_ms']:.1f} | {r['vs_bench_setting']:.2f} |"

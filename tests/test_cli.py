@@ -83,6 +83,13 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     assert parts[-1]["part"] == "whole step" and parts[-1]["ms_per_step"] > 0
     assert sum(r["ms_per_step"] for r in parts[:-1]) == pytest.approx(parts[-1]["ms_per_step"])
     assert all(r["calls_per_step"] > 0 for r in parts[:-2])  # every timed entry point is on the path
+    # the detection-aware step's: its parts within the reward's call are not added twice
+    parts = json.loads(path.read_text())["breakdown_detection"]
+    assert sum(r["ms_per_step"] for r in parts[:-1] if not r["nested"]) == pytest.approx(parts[-1]["ms_per_step"])
+    assert all(r["calls_per_step"] > 0 for r in parts[:-2]) and sum(r["nested"] for r in parts) == 3
+    call = next(r for r in parts if r["part"].startswith("detection-aware escort reward, per CEM"))
+    assert sum(r["ms_per_step"] for r in parts if r["nested"]) <= call["ms_per_step"]
+    assert call["calls_per_step"] == parts[1]["calls_per_step"]  # the own plan's corridor: once a call
     table = md.read_text().splitlines()
     assert table[2].startswith("| figure |") and table[4 + len(figures)] == ""
     assert any(line.startswith("| dec_cem_step (") for line in table)
@@ -93,8 +100,13 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     assert fast["ratio_of"] == "dec_cem_step_k200 (per pair)" and fast["pair_reference_median"] > 0
     assert any(line.startswith("| step_fast_team (") and "x dec_cem_step_k200 (per pair), quartiles" in line
                for line in table)
+    # the CasADi robot's rollout three ways (where this machine builds the lanes), the compiled
+    # graph and the virtual machine timed in turn with the lanes
+    lanes = "casadi_rollout_lanes" in figures
+    for name in ("casadi_rollout_exact", "casadi_rollout_vm")[:2 * lanes]:
+        assert figures[name]["ratio_of"] == "casadi_rollout_lanes (per pair)" and figures[name]["median"] > 0
     for name in ("dec_cem_step_detection", "dec_cem_step_moving", "dec_cem_step_bicycle", "step_mppi",
-                 "step_fast_team"):
+                 "step_fast_team") + ("casadi_rollout_vm",) * lanes:
         f = figures[name]
         assert f["ratio_q1"] <= f["ratio_vs_step"] <= f["ratio_q3"] and f["ratio_vs_step"] > 0
     # the iLQR PA warm re-solve, interleaved with IPOPT's warm-start-options re-solve in the same run
