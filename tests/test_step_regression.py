@@ -5,7 +5,9 @@ Each case runs a few replanning steps of a team on the bench's mid-episode probl
 robot's plan, applied control and reward, and the generators' states after the steps (so a
 change in how many random numbers are drawn shows too).  The digests were computed on the
 commit issue 20 starts from (56d4868); a speed-up that changes any bit of any result
-fails here.
+fails here.  The moving-world cases (``moving-*``: the same problems with issue 19's moving
+objects and motion-aware belief, :func:`studies.bench.moving_context`) have digests of their
+own, computed on 40ed1ff (before the moving step's speed work).
 
 The compiled kernels are built for the host CPU, and on a CPU without fused multiply-add
 their rounding differs (legitimately), so the digests are only checked on x86-64 hosts
@@ -22,7 +24,7 @@ import numpy as np
 import pytest
 
 from solvers import DecentralisedTeam
-from studies.bench import bench_context, fast_team
+from studies.bench import bench_context, fast_team, moving_context
 
 
 def _host_has_fma_avx2() -> bool:
@@ -87,6 +89,27 @@ def _case(name: str):
         return _method(bench_context(escorts=2, samples=200), "mi-ucb"), "icem", 2
     if name == "predictive-sampling-se-2":
         return bench_context(escorts=2, samples=200), "predictive-sampling", 2
+    if name.startswith("moving-"):  # issue 19's moving world (studies.bench.moving_context) of a case above
+        return _moving_case(name)
+    raise KeyError(name)
+
+
+def _moving_case(name: str):
+    if name == "moving-dec-cem-bench":  # the bench's moving step
+        return moving_context(bench_context()), "cem", 2
+    if name == "moving-dec-cem-k200-se-3":
+        return moving_context(bench_context(escorts=3, samples=200)), "cem", 2
+    if name == "moving-dec-cem-k200-mi-ucb-2":
+        return moving_context(_method(bench_context(escorts=2, samples=200), "mi-ucb")), "cem", 2
+    if name == "moving-dec-cem-k200-si-1":
+        return moving_context(_method(bench_context(escorts=1, samples=200), "si")), "cem", 2
+    if name == "moving-dec-cem-far-objects":
+        return moving_context(bench_context(escorts=2, samples=200, n_objects=200)), "cem", 2
+    if name == "moving-dec-cem-t13-se-2":  # a horizon that is not a multiple of 4, K not of the block
+        return moving_context(bench_context(escorts=2, samples=150, horizon=13)), "cem", 2
+    if name == "moving-fast-team-3":
+        ctx, solver = _fast(moving_context(bench_context(escorts=3, samples=200)))
+        return ctx, solver, 3
     raise KeyError(name)
 
 
@@ -104,8 +127,26 @@ DIGESTS = {
 }
 """The digests of the start commit (56d4868), per case."""
 
+MOVING_DIGESTS = {
+    "moving-dec-cem-bench": "f3cc016c7564f8d033c7ea80bf5c8122103df6871e788d1fbac5966bd5bbefc4",
+    "moving-dec-cem-k200-se-3": "b863bcc0eb007a923fe2ddcb78f8091fd9ec07eaae7f3e6fedd9e9954c8c10ba",
+    "moving-dec-cem-k200-mi-ucb-2": "5d4552c45eea80b8bd39aead471d0e049e33b8ffe0d420a71f7777e686c3dcdb",
+    "moving-dec-cem-k200-si-1": "b782270ef7d9f4a560e99513b43cb766a3582be6f34c4d94baf0cbc61822b03b",
+    "moving-dec-cem-far-objects": "8065f73077d1a1901b053d9bd16f200e5ccb9dfaf132c915c7aa09706e29f3b2",
+    "moving-dec-cem-t13-se-2": "f53503e9cc45518e81f82b810378a567692122103d62caee1b90faabdab5bf1d",
+    "moving-fast-team-3": "3c2f4362e39ef698300c0b51cdb570122819c0096e6f8ac24e57e7963cfd1da5",
+}
+"""The moving-world cases' digests, computed on 40ed1ff (before the moving step's speed work
+after issue 20)."""
+
 
 @pytest.mark.parametrize("name", sorted(DIGESTS))
 def test_team_steps_are_bit_for_bit_those_of_the_start_commit(name):
     ctx, solver, steps = _case(name)
     assert _digest(ctx, solver, steps) == DIGESTS[name]
+
+
+@pytest.mark.parametrize("name", sorted(MOVING_DIGESTS))
+def test_moving_team_steps_are_bit_for_bit_those_of_40ed1ff(name):
+    ctx, solver, steps = _case(name)
+    assert _digest(ctx, solver, steps) == MOVING_DIGESTS[name]
