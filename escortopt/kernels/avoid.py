@@ -928,16 +928,31 @@ def look_counts_moving(P, mean_t, sensing_range) -> np.ndarray:
     return _look_counts_moving(X, Y, mean_t, float(sensing_range) ** 2)
 
 
-@njit(fastmath=_SIMD, cache=True)
-def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s):
+LANES = 64
+"""(sample, object) pairs of one object that :func:`_moving_pass` smooths together (its
+scratch, (T, LANES) planes): the pairs that look at an object are gathered over all the
+samples, not per block, so that the lanes are full (issue 20; the grouping changes no
+result: each lane's smoothing and terms are its own)."""
+
+
+@njit(fastmath=_SIMD, cache=True, error_model="numpy")
+def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s, back):
     """The forward-backward pass of SPEC 8 on m lanes at once: nn (T, >= m) looks per step,
     c0 (3,) the object's C now; pred, filt (3, T, >= m) scratch (each entry of C a plane);
-    s (T, >= m) the smoothed position variance.
+    s (T, >= m) the smoothed position variance; back (3, >= m) scratch.
 
     Before the lanes' first look every lane has the track's C, so the forward pass starts
     there and the backward gains before it are computed once for all lanes; after a lane's
     last look its smoothed C is its filtered one (the backward step then changes nothing,
-    exactly), so the backward pass starts at the block's last look."""
+    exactly), so the backward pass starts at the lanes' last look.
+
+    Compiled with numpy's error model: a division by zero gives inf or nan instead of
+    raising (the divisors here are positive for every belief the configuration admits:
+    q > 0, noise_std >= 1e-6), so the lane loops with their per-lane divisions vectorise;
+    Python's model puts a zero test and a branch before each division, which kept every
+    lane loop scalar (227 against 106 ns a lane at T = 20).  Each step reads its C from
+    rows, the step from C now too (c0 copied into every lane): with c0's entries as loop
+    invariants LLVM regroups ``kp * pp`` as ``w * (pp * pp)`` and rounds differently."""
     T = nn.shape[0]
     P0, P1, P2, F0, F1, F2 = pred[0], pred[1], pred[2], filt[0], filt[1], filt[2]
     qa, qb, qc = q * dt * dt * dt / 3.0, q * dt * dt / 2.0, q * dt
@@ -954,45 +969,53 @@ def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s):
         for c in range(m):
             P0[t, c], P1[t, c], P2[t, c] = pp, pv, vv
             F0[t, c], F1[t, c], F2[t, c] = pp, pv, vv
-    for t in range(first, T):
+    if first == 0:  # the step from C now: c0 in every lane (loaded per lane, as every later step's C)
         for c in range(m):
-            if t > 0:
-                fp, fv, fw = F0[t - 1, c], F1[t - 1, c], F2[t - 1, c]
-            else:
-                fp, fv, fw = c0[0], c0[1], c0[2]
+            back[0, c], back[1, c], back[2, c] = c0[0], c0[1], c0[2]
+    for t in range(first, T):
+        if t > 0:
+            f0, f1, f2 = F0[t - 1], F1[t - 1], F2[t - 1]
+        else:
+            f0, f1, f2 = back[0], back[1], back[2]
+        p0, p1, p2, r0, r1, r2, nt = P0[t], P1[t], P2[t], F0[t], F1[t], F2[t], nn[t]
+        for c in range(m):
+            fp, fv, fw = f0[c], f1[c], f2[c]
             pp = fp + 2.0 * dt * fv + dt * dt * fw + qa
             pv = fv + dt * fw + qb
             vv = fw + qc
-            P0[t, c], P1[t, c], P2[t, c] = pp, pv, vv
-            n = nn[t, c]
+            p0[c], p1[c], p2[c] = pp, pv, vv
+            n = nt[c]
             # the gain pp / (pp + noise_var / n), written for n = 0 too (gain 0)
             w = n / (n * pp + noise_var)
             kp, kv = w * pp, w * pv
-            F0[t, c] = pp - kp * pp
-            F1[t, c] = pv - kp * pv
-            F2[t, c] = vv - kv * pv
+            r0[c] = pp - kp * pp
+            r1[c] = pv - kp * pv
+            r2[c] = vv - kv * pv
     for t in range(T):
         for c in range(m):
             s[t, c] = F0[t, c]
     if last < 1:
         return
-    sp, sv, sw = F0[last, :m].copy(), F1[last, :m].copy(), F2[last, :m].copy()
-    for t in range(last - 1, -1, -1):
-        if t >= first:
-            for c in range(m):
-                g = _rts_gain(F0[t, c], F1[t, c], F2[t, c], P0[t + 1, c], P1[t + 1, c], P2[t + 1, c], dt)
-                sp[c], sv[c], sw[c] = _rts_apply(g, F0[t, c], F1[t, c], F2[t, c], P0[t + 1, c], P1[t + 1, c],
-                                                 P2[t + 1, c], sp[c], sv[c], sw[c])
-                s[t, c] = sp[c]
-        else:  # before the first look the gain is the same for every lane
-            g = _rts_gain(F0[t, 0], F1[t, 0], F2[t, 0], P0[t + 1, 0], P1[t + 1, 0], P2[t + 1, 0], dt)
-            for c in range(m):
-                sp[c], sv[c], sw[c] = _rts_apply(g, F0[t, 0], F1[t, 0], F2[t, 0], P0[t + 1, 0], P1[t + 1, 0],
-                                                 P2[t + 1, 0], sp[c], sv[c], sw[c])
-                s[t, c] = sp[c]
+    sp, sv, sw = back[0], back[1], back[2]
+    for c in range(m):
+        sp[c], sv[c], sw[c] = F0[last, c], F1[last, c], F2[last, c]
+    for t in range(last - 1, first - 1, -1):
+        f0, f1, f2, p0, p1, p2, st = F0[t], F1[t], F2[t], P0[t + 1], P1[t + 1], P2[t + 1], s[t]
+        for c in range(m):
+            g = _rts_gain(f0[c], f1[c], f2[c], p0[c], p1[c], p2[c], dt)
+            a, b, d = _rts_apply(g, f0[c], f1[c], f2[c], p0[c], p1[c], p2[c], sp[c], sv[c], sw[c])
+            sp[c], sv[c], sw[c] = a, b, d
+            st[c] = a
+    for t in range(first - 1, -1, -1):  # before the first look the gain is the same for every lane
+        g = _rts_gain(F0[t, 0], F1[t, 0], F2[t, 0], P0[t + 1, 0], P1[t + 1, 0], P2[t + 1, 0], dt)
+        fpp, fpv, fvv, ppp, ppv, pvv, st = F0[t, 0], F1[t, 0], F2[t, 0], P0[t + 1, 0], P1[t + 1, 0], P2[t + 1, 0], s[t]
+        for c in range(m):
+            a, b, d = _rts_apply(g, fpp, fpv, fvv, ppp, ppv, pvv, sp[c], sv[c], sw[c])
+            sp[c], sv[c], sw[c] = a, b, d
+            st[c] = a
 
 
-@njit(fastmath=_SIMD, cache=True, inline="always")
+@njit(fastmath=_SIMD, cache=True, inline="always", error_model="numpy")
 def _rts_gain(fpp, fpv, fvv, ppp, ppv, pvv, dt):
     """The smoother's gain G = C F1' P^-1 (g00, g01, g10, g11) from the filtered C (f..) at t
     and the predicted C (p..) at t+1."""
@@ -1002,7 +1025,7 @@ def _rts_gain(fpp, fpv, fvv, ppp, ppv, pvv, dt):
             (a10 * pvv - a11 * ppv) * idet, (a11 * ppp - a10 * ppv) * idet)
 
 
-@njit(fastmath=_SIMD, cache=True, inline="always")
+@njit(fastmath=_SIMD, cache=True, inline="always", error_model="numpy")
 def _rts_apply(g, fpp, fpv, fvv, ppp, ppv, pvv, sp, sv, sw):
     """The smoothed C at t: C + G (S - P) G' from the smoothed (sp, sv, sw) at t+1."""
     g00, g01, g10, g11 = g
@@ -1012,22 +1035,11 @@ def _rts_apply(g, fpp, fpv, fvv, ppp, ppv, pvv, sp, sv, sw):
     return fpp + h00 * g00 + h01 * g01, fpv + h00 * g10 + h01 * g11, fvv + h10 * g10 + h11 * g11
 
 
-@njit(fastmath=_SIMD, cache=True)
-def _lane_factors(px, py, m, mx, my, amp, inv, prod):
-    """prod[c] *= 1 - amp[c] exp(-d_c^2 inv[c]) for the m lanes (terms past the pruning
-    threshold left out)."""
-    for c in range(m):
-        dx = px[c] - mx
-        dy = py[c] - my
-        z = (dx * dx + dy * dy) * inv[c]
-        f = 1.0 - amp[c] * _exp_neg(min(z, PRUNE_Z))
-        prod[c] *= f if z < PRUNE_Z else 1.0
-
-
-@njit(fastmath=_SIMD, cache=True)
+@njit(fastmath=_SIMD, cache=True, error_model="numpy")
 def _lane_coefficients(s, m, p_obstacle, r2, amp, inv):
     """amp = P_O r^2 / b and inv = 1 / (2 b), b = r^2 + s, for the m lanes of s (T, >= m)
-    (a loop of its own: the divisions vectorise there, not beside the exp)."""
+    (a loop of its own, compiled with numpy's error model (see :func:`_smooth_lanes`), so
+    that the divisions vectorise; b >= r^2 > 0)."""
     for t in range(s.shape[0]):
         for c in range(m):
             b = r2 + s[t, c]
@@ -1035,100 +1047,148 @@ def _lane_coefficients(s, m, p_obstacle, r2, amp, inv):
             inv[t, c] = 0.5 / b
 
 
+@njit(fastmath=_SIMD, cache=True)
+def _lane_factors(xs, ys, t0, t1, m, mean_t, i, amp, inv, prod):
+    """prod[c] *= prod over t in [t0, t1) of (1 - amp[t, c] exp(-d^2 inv[t, c])), d the
+    distance of lane c's position (xs[t, c], ys[t, c]) to object i's mean at t (terms past
+    the pruning threshold left out): four steps a pass, as :func:`_mul_factors`, each
+    lane's product still taken in the order of t."""
+    t = t0
+    while t + 4 <= t1:
+        x0, y0, x1, y1 = xs[t], ys[t], xs[t + 1], ys[t + 1]
+        x2, y2, x3, y3 = xs[t + 2], ys[t + 2], xs[t + 3], ys[t + 3]
+        a0, i0, a1, i1 = amp[t], inv[t], amp[t + 1], inv[t + 1]
+        a2, i2, a3, i3 = amp[t + 2], inv[t + 2], amp[t + 3], inv[t + 3]
+        mx0, my0, mx1, my1 = mean_t[t, i, 0], mean_t[t, i, 1], mean_t[t + 1, i, 0], mean_t[t + 1, i, 1]
+        mx2, my2, mx3, my3 = mean_t[t + 2, i, 0], mean_t[t + 2, i, 1], mean_t[t + 3, i, 0], mean_t[t + 3, i, 1]
+        for c in range(m):
+            f0 = _factor(x0[c], y0[c], mx0, my0, a0[c], i0[c])
+            f1 = _factor(x1[c], y1[c], mx1, my1, a1[c], i1[c])
+            f2 = _factor(x2[c], y2[c], mx2, my2, a2[c], i2[c])
+            f3 = _factor(x3[c], y3[c], mx3, my3, a3[c], i3[c])
+            p = prod[c] * f0
+            p = p * f1
+            p = p * f2
+            prod[c] = p * f3
+        t += 4
+    while t < t1:
+        xt, yt, at, it = xs[t], ys[t], amp[t], inv[t]
+        mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
+        for c in range(m):
+            prod[c] *= _factor(xt[c], yt[c], mx, my, at[c], it[c])
+        t += 1
+
+
 @njit(cache=True)
-def _lane_terms(PX, PY, a, sel, m, k0, mean_t, i, amp, inv, chunk, gx, gy, prod, acc):
-    """acc[:m] = object i's log avoid of PA a's samples k0 + sel[c] with the lanes'
-    coefficients amp, inv (T, >= m) (:func:`_lane_coefficients`); gx, gy, prod scratch."""
+def _lane_terms(xs, ys, m, mean_t, i, amp, inv, chunk, prod, acc):
+    """acc[:m] = object i's log avoid of the lanes' positions xs, ys (T, >= m) with the
+    lanes' coefficients amp, inv (T, >= m) (:func:`_lane_coefficients`); prod scratch."""
     T = amp.shape[0]
     for c in range(m):
         prod[c], acc[c] = 1.0, 0.0
-    count = 0
-    for t in range(T):
-        for c in range(m):
-            gx[c], gy[c] = PX[a, t, k0 + sel[c]], PY[a, t, k0 + sel[c]]
-        if count >= chunk:
+    for t0 in range(0, T, chunk):
+        if t0 > 0:
             for c in range(m):
                 acc[c] += math.log(prod[c])
                 prod[c] = 1.0
-            count = 0
-        _lane_factors(gx, gy, m, mean_t[t, i, 0], mean_t[t, i, 1], amp[t], inv[t], prod)
-        count += 1
+        _lane_factors(xs, ys, t0, min(T, t0 + chunk), m, mean_t, i, amp, inv, prod)
     for c in range(m):
         acc[c] += math.log(prod[c])
 
 
 @njit(fastmath=_SIMD, cache=True)
-def _looked(OX, OY, mates, mean_t, i, k0, n, R2, own, hit):
-    """hit[j] > 0 where sample k0 + j looks at object i: its own poses (own) or its mates'."""
-    for j in range(n):
-        hit[j] = 0.0
-    for t in range(OX.shape[0] if own else mates.shape[1]):
-        if own:
-            mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
-            xt, yt = OX[t, k0:k0 + n], OY[t, k0:k0 + n]
-            for j in range(n):
-                dx, dy = xt[j] - mx, yt[j] - my
-                hit[j] += 1.0 if dx * dx + dy * dy < R2 else 0.0
-        else:
-            row = mates[i, t, k0:k0 + n]
-            for j in range(n):
-                hit[j] += row[j]
+def _own_looks(OX, OY, mean_t, i, R2, look, hit):
+    """look[t, k] = 1 where the own pose t of sample k is within range of object i's mean at
+    t (else 0), hit[k] their number."""
+    T, K = OX.shape
+    for k in range(K):
+        hit[k] = 0.0
+    for t in range(T):
+        mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
+        xt, yt, row = OX[t], OY[t], look[t]
+        for k in range(K):
+            dx, dy = xt[k] - mx, yt[k] - my
+            v = 1.0 if dx * dx + dy * dy < R2 else 0.0
+            row[k] = v
+            hit[k] += v
+
+
+@njit(fastmath=_SIMD, cache=True)
+def _mates_looks(mates, i, hit):
+    """hit[k] = the mates' looks at object i of sample k, over the horizon."""
+    for k in range(hit.shape[0]):
+        hit[k] = 0.0
+    for t in range(mates.shape[1]):
+        row = mates[i, t]
+        for k in range(hit.shape[0]):
+            hit[k] += row[k]
 
 
 @njit(cache=True)
 def _moving_pass(OX, OY, mates, PX, PY, mean_t, var_t, C, dt, q, noise_var, R2, p_obstacle, r_obj, base,
-                 base_gain, want_avoid, chunk, blocks, own):
+                 base_gain, want_avoid, chunk, own):
     """The escorts' prediction on a moving belief for every (sample, object) pair that looks:
     own (True) -- the pairs the own poses OX, OY (T, K) look at, on top of the mates' looks
     mates (N, T, K), as the change (A, K), (K,) against base (A, N, K) and base_gain (N, K);
     own False -- the pairs the mates look at alone, as base and base_gain themselves (written
-    in place, and the returned changes are zero)."""
+    in place, and the returned changes are zero).
+
+    Per object, the samples whose pairs look are gathered into lanes, LANES at a time, the
+    last group padded to a multiple of 4 with copies of its last lane (whose results are
+    dropped), so that every lane loop runs on full vectors."""
     T, K = PX.shape[1], PX.shape[2]
     N, A = mean_t.shape[1], PX.shape[0]
     r2 = r_obj * r_obj
     d_lp, d_gain = np.zeros((A, K)), np.zeros(K)
-    B = BLOCK
+    B = LANES
     nn, s = np.zeros((T, B)), np.zeros((T, B))
     amp, inv = np.zeros((T, B)), np.zeros((T, B))
-    pred, filt = np.zeros((3, T, B)), np.zeros((3, T, B))
-    sel = np.zeros(B, dtype=np.int64)
-    hit = np.zeros(B)
-    gx, gy, prod, acc = np.zeros(B), np.zeros(B), np.zeros(B), np.zeros(B)
-    for b in range(blocks.shape[0] - 1):
-        k0, k1 = blocks[b], blocks[b + 1]
-        n_b = k1 - k0
-        for i in range(N):
-            _looked(OX, OY, mates, mean_t, i, k0, n_b, R2, own, hit)
-            m = 0
-            for j in range(n_b):
-                if hit[j] > 0:
-                    sel[m] = j
-                    m += 1
-            if m == 0:
-                continue
+    pred, filt, back = np.zeros((3, T, B)), np.zeros((3, T, B)), np.zeros((3, B))
+    xs, ys = np.zeros((T, B)), np.zeros((T, B))
+    lane = np.zeros(B, dtype=np.int64)
+    prod, acc = np.zeros(B), np.zeros(B)
+    sel = np.zeros(K, dtype=np.int64)
+    hit = np.zeros(K)
+    look = np.zeros((T, K))
+    for i in range(N):
+        if own:
+            _own_looks(OX, OY, mean_t, i, R2, look, hit)
+        else:
+            _mates_looks(mates, i, hit)
+        M = 0
+        for k in range(K):
+            if hit[k] > 0:
+                sel[M] = k
+                M += 1
+        for g0 in range(0, M, B):
+            m = min(B, M - g0)
+            mp = min(B, (m + 3) // 4 * 4)
+            for c in range(mp):
+                lane[c] = sel[g0 + min(c, m - 1)]
             for t in range(T):
-                mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
-                for c in range(m):
-                    k = k0 + sel[c]
+                for c in range(mp):
+                    k = lane[c]
                     n = mates[i, t, k]
                     if own:
-                        dx, dy = OX[t, k] - mx, OY[t, k] - my
-                        n += 1.0 if dx * dx + dy * dy < R2 else 0.0
+                        n += look[t, k]
                     nn[t, c] = n
-            _smooth_lanes(nn, m, C[i], dt, q, noise_var, pred, filt, s)
+            _smooth_lanes(nn, mp, C[i], dt, q, noise_var, pred, filt, s, back)
             for c in range(m):
-                k = k0 + sel[c]
+                k = lane[c]
                 g = math.log(var_t[T - 1, i] / s[T - 1, c])
                 if own:
                     d_gain[k] += g - base_gain[i, k]
                 else:
                     base_gain[i, k] = g
             if want_avoid:
-                _lane_coefficients(s, m, p_obstacle, r2, amp, inv)
+                _lane_coefficients(s, mp, p_obstacle, r2, amp, inv)
                 for a in range(A):
-                    _lane_terms(PX, PY, a, sel, m, k0, mean_t, i, amp, inv, chunk, gx, gy, prod, acc)
+                    for t in range(T):
+                        for c in range(mp):
+                            xs[t, c], ys[t, c] = PX[a, t, lane[c]], PY[a, t, lane[c]]
+                    _lane_terms(xs, ys, m, mean_t, i, amp, inv, chunk, prod, acc)
                     for c in range(m):
-                        k = k0 + sel[c]
+                        k = lane[c]
                         if own:
                             d_lp[a, k] += acc[c] - base[a, i, k]
                         else:
@@ -1169,7 +1229,7 @@ def moving_base(mates_nt, pa_P, tr, noise_var, p_obstacle, r_obj):
     base, gain = cur.copy(), np.zeros((tr.mean.shape[1], PX.shape[2]))
     dummy = np.zeros((PX.shape[1], PX.shape[2]))
     _moving_pass(dummy, dummy, mates_nt, PX, PY, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var), 0.0,
-                 float(p_obstacle), float(r_obj), base, gain, True, chunk, _blocks(PX.shape[2]), False)
+                 float(p_obstacle), float(r_obj), base, gain, True, chunk, False)
     return cur, base, gain
 
 
@@ -1181,4 +1241,4 @@ def escort_moving(own_P, mates_nt, pa_P, tr, noise_var, sensing_range, p_obstacl
     PX, PY = _planes(pa_P)
     return _moving_pass(OX, OY, mates_nt, PX, PY, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var),
                         float(sensing_range) ** 2, float(p_obstacle), float(r_obj), base_terms, base_gain,
-                        bool(want_avoid), _chunk(p_obstacle), _blocks(OX.shape[1]), True)
+                        bool(want_avoid), _chunk(p_obstacle), True)
