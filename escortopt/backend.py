@@ -161,18 +161,22 @@ class Backend:
         :meth:`moving_base` and :meth:`moving_escort` take as the mates' looks."""
         raise NotImplementedError
 
-    def moving_base(self, mates, pa_P: np.ndarray, track: motion.Track, model: EscortModel):
+    def moving_base(self, mates, pa_P: np.ndarray, track: motion.Track, model: EscortModel,
+                    want_avoid: bool = True):
         """What an escort's own controls cannot change on a moving belief, from the mates'
         looks (:meth:`look_counts` summed; None: no mates): the PA samples' log avoid under
         the track (K, A) and under the mates' looks alone (K, A), those looks' information
-        gain (K,), and the state :meth:`moving_escort` takes."""
+        gain (K,), and the state :meth:`moving_escort` takes.  want_avoid: the method is SI
+        or SE (True) or MI-UCB; a backend may leave what the method does not use (the
+        gain, or the two log avoids) at zero."""
         raise NotImplementedError
 
     def moving_escort(self, own_P: np.ndarray, pa_P: np.ndarray, track: motion.Track, model: EscortModel,
                       state, want_avoid: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """What the own positions (K, T, 2) add to the mates' looks (held in ``state``, from
         :meth:`moving_base`): the change against it of the PA samples' log avoid (K, A) and
-        of the information gain (K,)."""
+        of the information gain (K,).  want_avoid as for :meth:`moving_base`: without it
+        the log avoid's change is zero, with it a backend may leave the gain's at zero."""
         raise NotImplementedError
 
 
@@ -211,7 +215,7 @@ class NumpyBackend(Backend):
     def look_counts(self, P, track, sensing_range):
         return motion.look_counts(P, track.mean, sensing_range)
 
-    def moving_base(self, mates, pa_P, track, model):
+    def moving_base(self, mates, pa_P, track, model, want_avoid=True):
         if mates is None:
             mates = np.zeros((pa_P.shape[0], track.horizon, track.mean.shape[1]))
         cur = motion.moving_avoid_terms(pa_P, track.mean, track.var, model.p_obstacle, model.r_obj)
@@ -273,16 +277,17 @@ class NumbaBackend(Backend):
     def look_counts(self, P, track, sensing_range):
         return kernels.look_counts_moving(P, track.mean, sensing_range)
 
-    def moving_base(self, mates, pa_P, track, model):
+    def moving_base(self, mates, pa_P, track, model, want_avoid=True):
         if mates is None:
             mates = np.zeros((track.mean.shape[1], track.horizon, pa_P.shape[0]))
-        cur, base, gain = kernels.moving_base(mates, pa_P, track, model.noise_std**2, model.p_obstacle, model.r_obj)
+        cur, base, gain = kernels.moving_base(mates, pa_P, track, model.noise_std**2, model.p_obstacle, model.r_obj,
+                                              want_avoid, not want_avoid)
         return cur.sum(1).T, base.sum(1).T, gain.sum(0), (mates, base, gain)
 
     def moving_escort(self, own_P, pa_P, track, model, state, want_avoid=True):
         mates, base, gain = state
         d_lp, d_gain = kernels.escort_moving(own_P, mates, pa_P, track, model.noise_std**2, model.sensing_range,
-                                             model.p_obstacle, model.r_obj, base, gain, want_avoid)
+                                             model.p_obstacle, model.r_obj, base, gain, want_avoid, not want_avoid)
         return d_lp.T, d_gain
 
     def avoid(self, pa_P, belief, model):

@@ -236,8 +236,8 @@ class MovingEscortScorer:
             information_reward(method)  # a ValueError for a method with no information reward
         self.method, self.track, self.model, self.backend = method, track, model, get_backend(backend)
         self.pa_P = pa_P
-        self.lp_cur, self.lp_base, self.gain_base, self.state = self.backend.moving_base(mates_counts, pa_P, track,
-                                                                                         model)
+        self.lp_cur, self.lp_base, self.gain_base, self.state = self.backend.moving_base(
+            mates_counts, pa_P, track, model, self.term is not None)
         if self.term is not None:
             self.term_cur = self.term(self.lp_cur)
 

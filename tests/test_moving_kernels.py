@@ -364,6 +364,27 @@ def test_moving_kernels_are_those_of_40ed1ff_bit_for_bit(want_avoid):
         _same_bits(_run(CURRENT, seed, want_avoid), _run(REFERENCE, seed, want_avoid))
 
 
+def test_what_a_method_does_not_use_is_left_out_and_the_rest_is_bit_for_bit():
+    """SI and SE use the log avoids alone, MI-UCB the gain alone (the backends pass
+    want_gain = not want_avoid): each wanted output is the full run's, bit for bit, and the
+    other is zeros."""
+    for seed in range(20):
+        tr, own, pa, mates, noise_var, R, p_obstacle, r_obj = _problem(seed)
+        cur, base, gain = reference_moving_base(mates, pa, tr, noise_var, p_obstacle, r_obj)
+        d_lp, _ = reference_escort_moving(own, mates, pa, tr, noise_var, R, p_obstacle, r_obj, base, gain, True)
+        _, d_gain = reference_escort_moving(own, mates, pa, tr, noise_var, R, p_obstacle, r_obj, base, gain, False)
+        got = kernels.moving_base(mates, pa, tr, noise_var, p_obstacle, r_obj, want_avoid=True, want_gain=False)
+        _same_bits(got, (cur, base, np.zeros_like(gain)))
+        got = kernels.moving_base(mates, pa, tr, noise_var, p_obstacle, r_obj, want_avoid=False, want_gain=True)
+        _same_bits(got, (np.zeros_like(cur), np.zeros_like(base), gain))
+        got = kernels.escort_moving(own, mates, pa, tr, noise_var, R, p_obstacle, r_obj, base, gain, want_avoid=True,
+                                    want_gain=False)
+        _same_bits(got, (d_lp, np.zeros_like(d_gain)))
+        got = kernels.escort_moving(own, mates, pa, tr, noise_var, R, p_obstacle, r_obj, base, gain, want_avoid=False,
+                                    want_gain=True)
+        _same_bits(got, (np.zeros_like(d_lp), d_gain))
+
+
 def test_the_bench_problem_is_that_of_40ed1ff_bit_for_bit():
     """The bench's own numbers (3 escorts, K = 500, T = 20, 20 objects), through the planner's
     scorers: every scorer a Dec-CEM step builds, and its reward of the own samples."""
@@ -389,7 +410,7 @@ def test_the_bench_problem_is_that_of_40ed1ff_bit_for_bit():
         mates, base, gain = sc.state
         m = sc.model
         want = reference_moving_base(mates, sc.pa_P, sc.track, m.noise_std**2, m.p_obstacle, m.r_obj)
-        _same_bits((base, gain), want[1:])  # the planner's own scorer state
+        _same_bits((base, gain), (want[1], np.zeros_like(want[2])))  # the planner's scorer state (SE: no gain)
         _same_bits(kernels.moving_base(mates, sc.pa_P, sc.track, m.noise_std**2, m.p_obstacle, m.r_obj), want)
         own = sc.pa_P[:, 0] + rng.normal(0, 8, sc.pa_P[:, 0].shape)  # poses about the PA's, among the objects
         args = (own, mates, sc.pa_P, sc.track, m.noise_std**2, R, m.p_obstacle, m.r_obj, want[1], want[2])

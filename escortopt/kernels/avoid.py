@@ -856,37 +856,74 @@ def _base_terms(pa, mean, info, info_base, terms_cur, model):
 # a block that look at an object, gathered into contiguous scratch.
 
 @njit(fastmath=_SIMD, cache=True)
-def _mul_factors_at(xt, yt, mx, my, amp, inv, prod):
-    """prod[j] *= 1 - amp exp(-d_j^2 inv), d_j the distance of (xt[j], yt[j]) to (mx, my);
-    terms past the pruning threshold left out."""
-    for j in range(prod.shape[0]):
-        dx = xt[j] - mx
-        dy = yt[j] - my
-        z = (dx * dx + dy * dy) * inv
-        f = 1.0 - amp * _exp_neg(min(z, PRUNE_Z))
-        prod[j] *= f if z < PRUNE_Z else 1.0
+def _mul_factors_steps(X, Y, k0, ts, mx, my, amp, inv, s0, s1, prod):
+    """prod[j] *= prod over the terms u in [s0, u1) of (1 - amp[u] exp(-d^2 inv[u])), d the
+    distance of sample k0 + j at step ts[u] of the planes X, Y (T, K) to (mx[u], my[u]); terms
+    past the pruning threshold left out.  Four terms a pass, as :func:`_mul_factors`, the
+    product still taken one term at a time in their order (bit for bit the one-term loop
+    that it replaced, ``_mul_factors_at``)."""
+    n = prod.shape[0]
+    u = s0
+    while u + 4 <= s1:
+        t0, t1, t2, t3 = ts[u], ts[u + 1], ts[u + 2], ts[u + 3]
+        x0, y0, x1, y1 = X[t0, k0:k0 + n], Y[t0, k0:k0 + n], X[t1, k0:k0 + n], Y[t1, k0:k0 + n]
+        x2, y2, x3, y3 = X[t2, k0:k0 + n], Y[t2, k0:k0 + n], X[t3, k0:k0 + n], Y[t3, k0:k0 + n]
+        a0, b0, c0, d0 = mx[u], my[u], amp[u], inv[u]
+        a1, b1, c1, d1 = mx[u + 1], my[u + 1], amp[u + 1], inv[u + 1]
+        a2, b2, c2, d2 = mx[u + 2], my[u + 2], amp[u + 2], inv[u + 2]
+        a3, b3, c3, d3 = mx[u + 3], my[u + 3], amp[u + 3], inv[u + 3]
+        for j in range(n):
+            f0 = _factor(x0[j], y0[j], a0, b0, c0, d0)
+            f1 = _factor(x1[j], y1[j], a1, b1, c1, d1)
+            f2 = _factor(x2[j], y2[j], a2, b2, c2, d2)
+            f3 = _factor(x3[j], y3[j], a3, b3, c3, d3)
+            p = prod[j] * f0
+            p = p * f1
+            p = p * f2
+            prod[j] = p * f3
+        u += 4
+    while u < s1:
+        xt, yt = X[ts[u], k0:k0 + n], Y[ts[u], k0:k0 + n]
+        a, b, c, d = mx[u], my[u], amp[u], inv[u]
+        for j in range(n):
+            prod[j] *= _factor(xt[j], yt[j], a, b, c, d)
+        u += 1
+
+
+@njit(cache=True)
+def _terms_in_chunks(X, Y, k0, ts, mx, my, amp, inv, L, chunk, prod, acc):
+    """Multiply the L terms (:func:`_mul_factors_steps`) into prod one after the other,
+    flushing it into acc (:func:`_flush`) before every chunk-th term (prod and acc as they
+    come: the caller flushes at its end)."""
+    for u0 in range(0, L, chunk):
+        if u0 > 0:
+            _flush(prod, acc)
+        _mul_factors_steps(X, Y, k0, ts, mx, my, amp, inv, u0, min(L, u0 + chunk), prod)
 
 
 @njit(cache=True)
 def _pa_reward_moving(X, Y, mean_t, amp, inv, goal, r_goal, chunk, blocks):
+    """The PA's reward on a moving belief: per block, the (object, step) terms not culled by
+    the block's box, in the order of the objects and then of the steps, multiplied into one
+    product flushed before every chunk-th term."""
     T = X.shape[0]
     N = mean_t.shape[1]
     out = _log_reach(X, Y, goal, r_goal)
+    ts = np.empty(N * T, np.int64)
+    mxs, mys, amps, invs = np.empty(N * T), np.empty(N * T), np.empty(N * T), np.empty(N * T)
     for b in range(blocks.shape[0] - 1):
         k0, k1 = blocks[b], blocks[b + 1]
         box = _block_box(X, Y, k0, k1)
         prod, acc = np.ones(k1 - k0), np.zeros(k1 - k0)
-        count = 0
+        L = 0
         for i in range(N):
             for t in range(T):
                 mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
                 if _box_d2(box, mx, my) * inv[t, i] >= PRUNE_Z:
                     continue
-                if count >= chunk:
-                    _flush(prod, acc)
-                    count = 0
-                _mul_factors_at(X[t, k0:k1], Y[t, k0:k1], mx, my, amp[t, i], inv[t, i], prod)
-                count += 1
+                ts[L], mxs[L], mys[L], amps[L], invs[L] = t, mx, my, amp[t, i], inv[t, i]
+                L += 1
+        _terms_in_chunks(X, Y, k0, ts, mxs, mys, amps, invs, L, chunk, prod, acc)
         _flush(prod, acc)
         out[k0:k1] += acc
     return out
@@ -936,10 +973,12 @@ result: each lane's smoothing and terms are its own)."""
 
 
 @njit(fastmath=_SIMD, cache=True, error_model="numpy")
-def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s, back):
+def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s, back, backward=True):
     """The forward-backward pass of SPEC 8 on m lanes at once: nn (T, >= m) looks per step,
     c0 (3,) the object's C now; pred, filt (3, T, >= m) scratch (each entry of C a plane);
-    s (T, >= m) the smoothed position variance; back (3, >= m) scratch.
+    s (T, >= m) the smoothed position variance; back (3, >= m) scratch.  Without
+    ``backward`` only s[T - 1] (the filtered variance at the horizon's end, which the
+    backward pass does not change) is the smoothed one.
 
     Before the lanes' first look every lane has the track's C, so the forward pass starts
     there and the backward gains before it are computed once for all lanes; after a lane's
@@ -994,7 +1033,7 @@ def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s, back):
     for t in range(T):
         for c in range(m):
             s[t, c] = F0[t, c]
-    if last < 1:
+    if last < 1 or not backward:
         return
     sp, sv, sw = back[0], back[1], back[2]
     for c in range(m):
@@ -1126,12 +1165,14 @@ def _mates_looks(mates, i, hit):
 
 @njit(cache=True)
 def _moving_pass(OX, OY, mates, PX, PY, mean_t, var_t, C, dt, q, noise_var, R2, p_obstacle, r_obj, base,
-                 base_gain, want_avoid, chunk, own):
+                 base_gain, want_avoid, want_gain, chunk, own):
     """The escorts' prediction on a moving belief for every (sample, object) pair that looks:
     own (True) -- the pairs the own poses OX, OY (T, K) look at, on top of the mates' looks
     mates (N, T, K), as the change (A, K), (K,) against base (A, N, K) and base_gain (N, K);
     own False -- the pairs the mates look at alone, as base and base_gain themselves (written
-    in place, and the returned changes are zero).
+    in place, and the returned changes are zero).  Without want_avoid the log avoid (and the
+    smoother's backward pass, which only it needs) is left out, without want_gain the
+    information gain: those outputs are then not written.
 
     Per object, the samples whose pairs look are gathered into lanes, LANES at a time, the
     last group padded to a multiple of 4 with copies of its last lane (whose results are
@@ -1172,14 +1213,15 @@ def _moving_pass(OX, OY, mates, PX, PY, mean_t, var_t, C, dt, q, noise_var, R2, 
                     if own:
                         n += look[t, k]
                     nn[t, c] = n
-            _smooth_lanes(nn, mp, C[i], dt, q, noise_var, pred, filt, s, back)
-            for c in range(m):
-                k = lane[c]
-                g = math.log(var_t[T - 1, i] / s[T - 1, c])
-                if own:
-                    d_gain[k] += g - base_gain[i, k]
-                else:
-                    base_gain[i, k] = g
+            _smooth_lanes(nn, mp, C[i], dt, q, noise_var, pred, filt, s, back, want_avoid)
+            if want_gain:
+                for c in range(m):
+                    k = lane[c]
+                    g = math.log(var_t[T - 1, i] / s[T - 1, c])
+                    if own:
+                        d_gain[k] += g - base_gain[i, k]
+                    else:
+                        base_gain[i, k] = g
             if want_avoid:
                 _lane_coefficients(s, mp, p_obstacle, r2, amp, inv)
                 for a in range(A):
@@ -1203,42 +1245,47 @@ def _moving_terms_cur(PX, PY, mean_t, amp, inv, chunk):
     N = mean_t.shape[1]
     out = np.zeros((A, N, K))
     prod, acc = np.ones(K), np.zeros(K)
+    ts = np.arange(T)
+    mxs, mys, amps, invs = np.empty(T), np.empty(T), np.empty(T), np.empty(T)
     for a in range(A):
         for i in range(N):
-            prod[:], acc[:] = 1.0, 0.0
-            count = 0
             for t in range(T):
-                if count >= chunk:
-                    _flush(prod, acc)
-                    count = 0
-                _mul_factors_at(PX[a, t], PY[a, t], mean_t[t, i, 0], mean_t[t, i, 1], amp[t, i], inv[t, i], prod)
-                count += 1
+                mxs[t], mys[t], amps[t], invs[t] = mean_t[t, i, 0], mean_t[t, i, 1], amp[t, i], inv[t, i]
+            prod[:], acc[:] = 1.0, 0.0
+            _terms_in_chunks(PX[a], PY[a], 0, ts, mxs, mys, amps, invs, T, chunk, prod, acc)
             _flush(prod, acc)
             out[a, i] = acc
     return out
 
 
-def moving_base(mates_nt, pa_P, tr, noise_var, p_obstacle, r_obj):
+def moving_base(mates_nt, pa_P, tr, noise_var, p_obstacle, r_obj, want_avoid=True, want_gain=True):
     """Compiled: (terms_cur (A, N, K), base_terms (A, N, K), base_gain (N, K)) -- the PA
     samples' per-object log avoid under the track, and under the mates' looks alone
-    mates_nt (N, T, K) (:func:`look_counts_moving`), with those looks' information gain."""
+    mates_nt (N, T, K) (:func:`look_counts_moving`), with those looks' information gain.
+    Without want_avoid (MI-UCB) the two log avoids are zeros, without want_gain (SI, SE)
+    the gain: what the method does not use is not computed."""
     PX, PY = _planes(pa_P)
     amp, inv = _coefficients(tr.var, float(p_obstacle), float(r_obj))
     chunk = _chunk(p_obstacle)
-    cur = _moving_terms_cur(PX, PY, tr.mean, amp, inv, chunk)
-    base, gain = cur.copy(), np.zeros((tr.mean.shape[1], PX.shape[2]))
+    if want_avoid:
+        cur = _moving_terms_cur(PX, PY, tr.mean, amp, inv, chunk)
+        base = cur.copy()
+    else:
+        cur = base = np.zeros((PX.shape[0], tr.mean.shape[1], PX.shape[2]))
+    gain = np.zeros((tr.mean.shape[1], PX.shape[2]))
     dummy = np.zeros((PX.shape[1], PX.shape[2]))
     _moving_pass(dummy, dummy, mates_nt, PX, PY, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var), 0.0,
-                 float(p_obstacle), float(r_obj), base, gain, True, chunk, False)
+                 float(p_obstacle), float(r_obj), base, gain, bool(want_avoid), bool(want_gain), chunk, False)
     return cur, base, gain
 
 
 def escort_moving(own_P, mates_nt, pa_P, tr, noise_var, sensing_range, p_obstacle, r_obj, base_terms, base_gain,
-                  want_avoid=True):
+                  want_avoid=True, want_gain=True):
     """Compiled: the change against :func:`moving_base` of the PA samples' log avoid (A, K)
-    and of the information gain (K,) that the own planned positions (K, T, 2) add."""
+    and of the information gain (K,) that the own planned positions (K, T, 2) add (zeros
+    for the one not wanted)."""
     OX, OY = _planes(own_P)
     PX, PY = _planes(pa_P)
     return _moving_pass(OX, OY, mates_nt, PX, PY, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var),
                         float(sensing_range) ** 2, float(p_obstacle), float(r_obj), base_terms, base_gain,
-                        bool(want_avoid), _chunk(p_obstacle), True)
+                        bool(want_avoid), bool(want_gain), _chunk(p_obstacle), True)
