@@ -280,14 +280,16 @@ class NumbaBackend(Backend):
     def moving_base(self, mates, pa_P, track, model, want_avoid=True):
         if mates is None:
             mates = np.zeros((track.mean.shape[1], track.horizon, pa_P.shape[0]))
+        pa_xy = kernels.moving_pa_positions(pa_P)
         cur, base, gain = kernels.moving_base(mates, pa_P, track, model.noise_std**2, model.p_obstacle, model.r_obj,
-                                              want_avoid, not want_avoid)
-        return cur.sum(1).T, base.sum(1).T, gain.sum(0), (mates, base, gain)
+                                              want_avoid, not want_avoid, pa_xy)
+        return cur.sum(1).T, base.sum(1).T, gain.sum(0), (mates, base, gain, pa_xy)
 
     def moving_escort(self, own_P, pa_P, track, model, state, want_avoid=True):
-        mates, base, gain = state
+        mates, base, gain, pa_xy = state
         d_lp, d_gain = kernels.escort_moving(own_P, mates, pa_P, track, model.noise_std**2, model.sensing_range,
-                                             model.p_obstacle, model.r_obj, base, gain, want_avoid, not want_avoid)
+                                             model.p_obstacle, model.r_obj, base, gain, want_avoid, not want_avoid,
+                                             pa_xy)
         return d_lp.T, d_gain
 
     def avoid(self, pa_P, belief, model):

@@ -407,7 +407,7 @@ def test_the_bench_problem_is_that_of_40ed1ff_bit_for_bit():
     rng = np.random.default_rng(5)
     R = ctx.config.sensor.range
     for sc in seen:
-        mates, base, gain = sc.state
+        mates, base, gain, _pa_xy = sc.state
         m = sc.model
         want = reference_moving_base(mates, sc.pa_P, sc.track, m.noise_std**2, m.p_obstacle, m.r_obj)
         _same_bits((base, gain), (want[1], np.zeros_like(want[2])))  # the planner's scorer state (SE: no gain)

@@ -1136,20 +1136,49 @@ def _lane_terms(xs, ys, m, mean_t, i, amp, inv, chunk, prod, acc):
 
 
 @njit(fastmath=_SIMD, cache=True)
-def _own_looks(OX, OY, mean_t, i, R2, look, hit):
-    """look[t, k] = 1 where the own pose t of sample k is within range of object i's mean at
-    t (else 0), hit[k] their number."""
+def _own_looks(OX, OY, mates, mean_t, i, R2, boxes, looks, hit):
+    """looks[t, k] = the mates' looks mates[i, t, k] plus 1 where the own pose t of sample
+    k is within range of object i's mean at t, hit[k] the own looks' number.  A step whose
+    own poses are all farther (boxes (T, 4): the samples' box at every step) is not tested:
+    its own looks are 0 (the margin LOOK_MARGIN covers the rounding of the two squared
+    distances)."""
     T, K = OX.shape
+    cull = R2 * (1.0 + LOOK_MARGIN)
     for k in range(K):
         hit[k] = 0.0
     for t in range(T):
         mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
-        xt, yt, row = OX[t], OY[t], look[t]
+        xt, yt, mt, row = OX[t], OY[t], mates[i, t], looks[t]
+        if _box_d2(boxes[t], mx, my) >= cull:
+            for k in range(K):
+                row[k] = mt[k] + 0.0
+            continue
         for k in range(K):
             dx, dy = xt[k] - mx, yt[k] - my
             v = 1.0 if dx * dx + dy * dy < R2 else 0.0
-            row[k] = v
+            row[k] = mt[k] + v
             hit[k] += v
+
+
+LOOK_MARGIN = 1e-9
+"""Relative margin of the look tests' culling over the squared range: a pose's squared
+distance, rounded (fused or not), is at least its box's, rounded, to a few ulps, so a
+step culled past R^2 (1 + LOOK_MARGIN) has no pose within range."""
+
+
+@njit(cache=True)
+def _step_boxes(X, Y):
+    """Bounding box (T, 4) of the samples at every step of the planes X, Y (T, K)."""
+    T, K = X.shape
+    out = np.empty((T, 4))
+    for t in range(T):
+        x0 = x1 = X[t, 0]
+        y0 = y1 = Y[t, 0]
+        for k in range(1, K):
+            x0, x1 = min(x0, X[t, k]), max(x1, X[t, k])
+            y0, y1 = min(y0, Y[t, k]), max(y1, Y[t, k])
+        out[t, 0], out[t, 1], out[t, 2], out[t, 3] = x0, x1, y0, y1
+    return out
 
 
 @njit(fastmath=_SIMD, cache=True)
@@ -1164,9 +1193,10 @@ def _mates_looks(mates, i, hit):
 
 
 @njit(cache=True)
-def _moving_pass(OX, OY, mates, PX, PY, mean_t, var_t, C, dt, q, noise_var, R2, p_obstacle, r_obj, base,
+def _moving_pass(OX, OY, mates, XT, YT, mean_t, var_t, C, dt, q, noise_var, R2, p_obstacle, r_obj, base,
                  base_gain, want_avoid, want_gain, chunk, own):
     """The escorts' prediction on a moving belief for every (sample, object) pair that looks:
+    XT, YT (A, K, T): the PA samples' positions, sample-major (:func:`moving_pa_positions`).
     own (True) -- the pairs the own poses OX, OY (T, K) look at, on top of the mates' looks
     mates (N, T, K), as the change (A, K), (K,) against base (A, N, K) and base_gain (N, K);
     own False -- the pairs the mates look at alone, as base and base_gain themselves (written
@@ -1177,8 +1207,8 @@ def _moving_pass(OX, OY, mates, PX, PY, mean_t, var_t, C, dt, q, noise_var, R2, 
     Per object, the samples whose pairs look are gathered into lanes, LANES at a time, the
     last group padded to a multiple of 4 with copies of its last lane (whose results are
     dropped), so that every lane loop runs on full vectors."""
-    T, K = PX.shape[1], PX.shape[2]
-    N, A = mean_t.shape[1], PX.shape[0]
+    A, K, T = XT.shape
+    N = mean_t.shape[1]
     r2 = r_obj * r_obj
     d_lp, d_gain = np.zeros((A, K)), np.zeros(K)
     B = LANES
@@ -1190,10 +1220,11 @@ def _moving_pass(OX, OY, mates, PX, PY, mean_t, var_t, C, dt, q, noise_var, R2, 
     prod, acc = np.zeros(B), np.zeros(B)
     sel = np.zeros(K, dtype=np.int64)
     hit = np.zeros(K)
-    look = np.zeros((T, K))
+    looks = np.zeros((T, K))  # the own and the mates' looks of one object (own)
+    boxes = _step_boxes(OX, OY) if own else np.zeros((T, 4))
     for i in range(N):
         if own:
-            _own_looks(OX, OY, mean_t, i, R2, look, hit)
+            _own_looks(OX, OY, mates, mean_t, i, R2, boxes, looks, hit)
         else:
             _mates_looks(mates, i, hit)
         M = 0
@@ -1206,13 +1237,11 @@ def _moving_pass(OX, OY, mates, PX, PY, mean_t, var_t, C, dt, q, noise_var, R2, 
             mp = min(B, (m + 3) // 4 * 4)
             for c in range(mp):
                 lane[c] = sel[g0 + min(c, m - 1)]
+            src = looks if own else mates[i]
             for t in range(T):
+                row, nt = src[t], nn[t]
                 for c in range(mp):
-                    k = lane[c]
-                    n = mates[i, t, k]
-                    if own:
-                        n += look[t, k]
-                    nn[t, c] = n
+                    nt[c] = row[lane[c]]
             _smooth_lanes(nn, mp, C[i], dt, q, noise_var, pred, filt, s, back, want_avoid)
             if want_gain:
                 for c in range(m):
@@ -1225,9 +1254,11 @@ def _moving_pass(OX, OY, mates, PX, PY, mean_t, var_t, C, dt, q, noise_var, R2, 
             if want_avoid:
                 _lane_coefficients(s, mp, p_obstacle, r2, amp, inv)
                 for a in range(A):
-                    for t in range(T):
-                        for c in range(mp):
-                            xs[t, c], ys[t, c] = PX[a, t, lane[c]], PY[a, t, lane[c]]
+                    for c in range(mp):  # each lane's positions are contiguous in XT, YT
+                        xk, yk = XT[a, lane[c]], YT[a, lane[c]]
+                        for t in range(T):
+                            xs[t, c] = xk[t]
+                            ys[t, c] = yk[t]
                     _lane_terms(xs, ys, m, mean_t, i, amp, inv, chunk, prod, acc)
                     for c in range(m):
                         k = lane[c]
@@ -1258,13 +1289,35 @@ def _moving_terms_cur(PX, PY, mean_t, amp, inv, chunk):
     return out
 
 
-def moving_base(mates_nt, pa_P, tr, noise_var, p_obstacle, r_obj, want_avoid=True, want_gain=True):
+@njit(cache=True)
+def _positions_sample_major(X, Y):
+    """The planes X, Y (A, T, K) sample-major, (A, K, T) each."""
+    A, T, K = X.shape
+    XT, YT = np.empty((A, K, T)), np.empty((A, K, T))
+    for a in range(A):
+        for t in range(T):
+            for k in range(K):
+                XT[a, k, t] = X[a, t, k]
+                YT[a, k, t] = Y[a, t, k]
+    return XT, YT
+
+
+def moving_pa_positions(pa_P) -> tuple[np.ndarray, np.ndarray]:
+    """The PA positions (K, A, T, 2) sample-major, (XT, YT) (A, K, T) each: what
+    :func:`moving_base` and :func:`escort_moving` gather a pair's positions from (each
+    pair's contiguous), made once for the calls on one pa_P."""
+    return _positions_sample_major(*_planes(pa_P))
+
+
+def moving_base(mates_nt, pa_P, tr, noise_var, p_obstacle, r_obj, want_avoid=True, want_gain=True, pa_xy=None):
     """Compiled: (terms_cur (A, N, K), base_terms (A, N, K), base_gain (N, K)) -- the PA
     samples' per-object log avoid under the track, and under the mates' looks alone
     mates_nt (N, T, K) (:func:`look_counts_moving`), with those looks' information gain.
     Without want_avoid (MI-UCB) the two log avoids are zeros, without want_gain (SI, SE)
-    the gain: what the method does not use is not computed."""
+    the gain: what the method does not use is not computed.  pa_xy: ``moving_pa_positions(pa_P)``,
+    if the caller has it (:func:`escort_moving` takes it too)."""
     PX, PY = _planes(pa_P)
+    XT, YT = moving_pa_positions(pa_P) if pa_xy is None else pa_xy
     amp, inv = _coefficients(tr.var, float(p_obstacle), float(r_obj))
     chunk = _chunk(p_obstacle)
     if want_avoid:
@@ -1274,18 +1327,18 @@ def moving_base(mates_nt, pa_P, tr, noise_var, p_obstacle, r_obj, want_avoid=Tru
         cur = base = np.zeros((PX.shape[0], tr.mean.shape[1], PX.shape[2]))
     gain = np.zeros((tr.mean.shape[1], PX.shape[2]))
     dummy = np.zeros((PX.shape[1], PX.shape[2]))
-    _moving_pass(dummy, dummy, mates_nt, PX, PY, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var), 0.0,
+    _moving_pass(dummy, dummy, mates_nt, XT, YT, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var), 0.0,
                  float(p_obstacle), float(r_obj), base, gain, bool(want_avoid), bool(want_gain), chunk, False)
     return cur, base, gain
 
 
 def escort_moving(own_P, mates_nt, pa_P, tr, noise_var, sensing_range, p_obstacle, r_obj, base_terms, base_gain,
-                  want_avoid=True, want_gain=True):
+                  want_avoid=True, want_gain=True, pa_xy=None):
     """Compiled: the change against :func:`moving_base` of the PA samples' log avoid (A, K)
     and of the information gain (K,) that the own planned positions (K, T, 2) add (zeros
-    for the one not wanted)."""
+    for the one not wanted).  pa_xy: :func:`moving_pa_positions` of pa_P (None: made here)."""
     OX, OY = _planes(own_P)
-    PX, PY = _planes(pa_P)
-    return _moving_pass(OX, OY, mates_nt, PX, PY, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var),
+    XT, YT = moving_pa_positions(pa_P) if pa_xy is None else pa_xy
+    return _moving_pass(OX, OY, mates_nt, XT, YT, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var),
                         float(sensing_range) ** 2, float(p_obstacle), float(r_obj), base_terms, base_gain,
                         bool(want_avoid), bool(want_gain), _chunk(p_obstacle), True)
