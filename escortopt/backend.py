@@ -157,7 +157,8 @@ class Backend:
 
     def look_counts(self, P: np.ndarray, track: motion.Track, sensing_range: float) -> np.ndarray:
         """Planned looks of positions P (K, T, 2) against the moving means, in this
-        backend's layout (numpy (K, T, N), compiled (N, T, K)); sums of them are what
+        backend's layout (numpy (K, T, N) floats, compiled (N, T, K) of
+        ``kernels.LOOKS_DTYPE``); sums of them are what
         :meth:`moving_base` and :meth:`moving_escort` take as the mates' looks."""
         raise NotImplementedError
 
@@ -279,7 +280,7 @@ class NumbaBackend(Backend):
 
     def moving_base(self, mates, pa_P, track, model, want_avoid=True):
         if mates is None:
-            mates = np.zeros((track.mean.shape[1], track.horizon, pa_P.shape[0]))
+            mates = np.zeros((track.mean.shape[1], track.horizon, pa_P.shape[0]), kernels.LOOKS_DTYPE)
         pa_xy = kernels.moving_pa_positions(pa_P)
         cur, base, gain = kernels.moving_base(mates, pa_P, track, model.noise_std**2, model.p_obstacle, model.r_obj,
                                               want_avoid, not want_avoid, pa_xy)

@@ -340,9 +340,10 @@ def _problem(seed):
     return tr, own, pa, mates, float(rng.uniform(0.5, 2.0)), float(rng.uniform(4, 15)), p_obstacle, 3.0
 
 
-def _run(fns, seed, want_avoid=True):
+def _run(fns, seed, want_avoid=True, looks_dtype=float):
     base_fn, escort_fn = fns
     tr, own, pa, mates, noise_var, R, p_obstacle, r_obj = _problem(seed)
+    mates = mates.astype(looks_dtype)
     cur, base, gain = base_fn(mates, pa, tr, noise_var, p_obstacle, r_obj)
     d_lp, d_gain = escort_fn(own, mates, pa, tr, noise_var, R, p_obstacle, r_obj, base, gain, want_avoid)
     return cur, base, gain, d_lp, d_gain
@@ -362,6 +363,15 @@ REFERENCE = (reference_moving_base, reference_escort_moving)
 def test_moving_kernels_are_those_of_40ed1ff_bit_for_bit(want_avoid):
     for seed in range(60):
         _same_bits(_run(CURRENT, seed, want_avoid), _run(REFERENCE, seed, want_avoid))
+
+
+def test_the_compiled_look_counts_type_gives_the_same_bits():
+    """The planner passes the mates' looks as kernels.LOOKS_DTYPE (look_counts_moving's
+    type), the reference took float64: the same numbers."""
+    assert kernels.look_counts_moving(np.zeros((3, 4, 2)), np.zeros((4, 1, 2)), 1.0).dtype == kernels.LOOKS_DTYPE
+    for seed in range(0, 60, 3):
+        for want_avoid in (True, False):
+            _same_bits(_run(CURRENT, seed, want_avoid, kernels.LOOKS_DTYPE), _run(REFERENCE, seed, want_avoid))
 
 
 def test_what_a_method_does_not_use_is_left_out_and_the_rest_is_bit_for_bit():

@@ -943,24 +943,31 @@ def pa_reward_moving(P, tr, goal, p_obstacle, r_obj, r_goal) -> np.ndarray:
                              _chunk(p_obstacle), _blocks(X.shape[1]))
 
 
+LOOKS_DTYPE = np.int16
+"""The compiled look counts' type (:func:`look_counts_moving`): whole numbers, at most one a
+teammate (escorts <= 100), and a quarter of float64's memory (an (N, T, K) array is written
+for every mate every round; the kernels take either type, the counts convert exactly)."""
+
+
 @njit(fastmath=_SIMD, cache=True)
 def _look_counts_moving(X, Y, mean_t, R2):
     T, K = X.shape
     N = mean_t.shape[1]
-    out = np.zeros((N, T, K))
+    out = np.empty((N, T, K), LOOKS_DTYPE)
     for i in range(N):
         for t in range(T):
             mx, my = mean_t[t, i, 0], mean_t[t, i, 1]
             xt, yt, row = X[t], Y[t], out[i, t]
             for k in range(K):
                 dx, dy = xt[k] - mx, yt[k] - my
-                row[k] = 1.0 if dx * dx + dy * dy < R2 else 0.0
+                row[k] = 1 if dx * dx + dy * dy < R2 else 0
     return out
 
 
+
 def look_counts_moving(P, mean_t, sensing_range) -> np.ndarray:
-    """Planned looks against the moving means, objects first: P (K, T, 2) -> (N, T, K)
-    (:func:`escortopt.motion.look_counts` is its (K, T, N) numpy twin)."""
+    """Planned looks against the moving means, objects first: P (K, T, 2) -> (N, T, K) of
+    LOOKS_DTYPE (:func:`escortopt.motion.look_counts` is its (K, T, N) float twin)."""
     X, Y = _planes(P)
     return _look_counts_moving(X, Y, mean_t, float(sensing_range) ** 2)
 
@@ -1237,11 +1244,16 @@ def _moving_pass(OX, OY, mates, XT, YT, mean_t, var_t, C, dt, q, noise_var, R2, 
             mp = min(B, (m + 3) // 4 * 4)
             for c in range(mp):
                 lane[c] = sel[g0 + min(c, m - 1)]
-            src = looks if own else mates[i]
             for t in range(T):
-                row, nt = src[t], nn[t]
-                for c in range(mp):
-                    nt[c] = row[lane[c]]
+                nt = nn[t]
+                if own:
+                    row = looks[t]
+                    for c in range(mp):
+                        nt[c] = row[lane[c]]
+                else:
+                    mrow = mates[i, t]
+                    for c in range(mp):
+                        nt[c] = mrow[lane[c]]
             _smooth_lanes(nn, mp, C[i], dt, q, noise_var, pred, filt, s, back, want_avoid)
             if want_gain:
                 for c in range(m):
