@@ -1,7 +1,7 @@
 """Moving objects (SPEC 8; the paper's stated future work): the truth, the per-object
 constant-velocity Kalman filter, its prediction over the horizon and the escorts'
 predicted variance through a forward-backward pass, all in numpy (the reference; the
-compiled twins are :mod:`escortopt.kernels.moving`, the CasADi ones
+compiled twins are in :mod:`escortopt.kernels.avoid`, the CasADi ones
 :mod:`escortopt.symbolic`).
 
 **The filter stays 2 x 2.**  Per object the state is ``(p, v)`` in R^4 with

@@ -256,7 +256,7 @@ def perf_counters() -> str:
 # --- the work of a call, counted ------------------------------------------------------------
 
 FACTOR_FLOPS = 38
-"""One avoid factor of ``_mul_factors`` (and ``_mul_factors_at``): dx, dy (2 subtractions),
+"""One avoid factor of ``_mul_factors`` (and ``_mul_factors_steps``): dx, dy (2 subtractions),
 z = (dx^2 + dy^2) inv (3 multiplies and an add, two of them fused: 4), the exp polynomial
 :data:`EXP_NEG_FLOPS`, f = 1 - amp e (1 FMA: 2), the product prod *= f (1); the clip
 min(z, 40) and the pruning select are not counted.  13 of its 25 arithmetic instructions

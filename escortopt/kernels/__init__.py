@@ -93,7 +93,8 @@ changes; ``tests/test_caches.py`` enforces the rule):
 * :mod:`.avoid` -- avoid terms (the PA's reward: closed form, full covariance, exact),
   visit counts, and the (sample, object) pairs an escort plan changes; with moving objects
   (SPEC 8) the PA's time-indexed reward, the looks against the moving means and the escorts'
-  forward-backward prediction run over the lanes of a block that look;
+  forward-backward prediction, which runs over lanes: an object's (sample, object) pairs
+  that look, 64 at a time;
 * :mod:`.looks` -- the detection-aware prediction's corridor terms;
 * :mod:`.escort` -- the escort rewards (:class:`EscortKernel`, :class:`DetectionKernel`)
   and the methods' reductions; a call composes the compiled steps of the others from
