@@ -852,12 +852,14 @@ def _base_terms(pa, mean, info, info_base, terms_cur, model):
 # --- moving objects (SPEC 8) ------------------------------------------------------------------
 # The PA's reward on a moving belief, and the escorts' forward-backward prediction fused with
 # the avoid terms it changes (the numpy reference: escortopt.motion).  The same vectorisable
-# exp, products and pruning as the static terms; the smoother runs over the (sample) lanes of
-# a block that look at an object, gathered into contiguous scratch.
+# exp, products and pruning as the static terms (four factors a pass); the smoother runs over
+# lanes, an object's (sample, object) pairs that look, 64 at a time, gathered into contiguous
+# scratch.  Every result is bit for bit the one of the kernels as they were at 40ed1ff
+# (tests/test_moving_kernels.py keeps those as its reference).
 
 @njit(fastmath=_SIMD, cache=True)
 def _mul_factors_steps(X, Y, k0, ts, mx, my, amp, inv, s0, s1, prod):
-    """prod[j] *= prod over the terms u in [s0, u1) of (1 - amp[u] exp(-d^2 inv[u])), d the
+    """prod[j] *= prod over the terms u in [s0, s1) of (1 - amp[u] exp(-d^2 inv[u])), d the
     distance of sample k0 + j at step ts[u] of the planes X, Y (T, K) to (mx[u], my[u]); terms
     past the pruning threshold left out.  Four terms a pass, as :func:`_mul_factors`, the
     product still taken one term at a time in their order (bit for bit the one-term loop
@@ -962,7 +964,6 @@ def _look_counts_moving(X, Y, mean_t, R2):
                 dx, dy = xt[k] - mx, yt[k] - my
                 row[k] = 1 if dx * dx + dy * dy < R2 else 0
     return out
-
 
 
 def look_counts_moving(P, mean_t, sensing_range) -> np.ndarray:
