@@ -93,7 +93,8 @@ changes; ``tests/test_caches.py`` enforces the rule):
 * :mod:`.avoid` -- avoid terms (the PA's reward: closed form, full covariance, exact),
   visit counts, and the (sample, object) pairs an escort plan changes; with moving objects
   (SPEC 8) the PA's time-indexed reward, the looks against the moving means and the escorts'
-  forward-backward prediction run over the lanes of a block that look;
+  forward-backward prediction, which runs over lanes: an object's (sample, object) pairs
+  that look, 64 at a time;
 * :mod:`.looks` -- the detection-aware prediction's corridor terms;
 * :mod:`.escort` -- the escort rewards (:class:`EscortKernel`, :class:`DetectionKernel`)
   and the methods' reductions; a call composes the compiled steps of the others from
@@ -108,6 +109,7 @@ from .avoid import (
     BLOCK,
     CULL_MARGIN,
     EXP_REL_ERROR,
+    LOOKS_DTYPE,
     PRUNE_Z,
     escort_moving,
     log_avoid_exact_predicted,
@@ -116,6 +118,7 @@ from .avoid import (
     log_avoid_terms,
     look_counts_moving,
     moving_base,
+    moving_pa_positions,
     pa_reward,
     pa_reward_full,
     pa_reward_moving,
@@ -132,6 +135,7 @@ __all__ = [
     "CULL_MARGIN",
     "EXP_REL_ERROR",
     "KERNEL_CODES",
+    "LOOKS_DTYPE",
     "MI_UCB_CODE",
     "PRUNE_Z",
     "SE_CODE",
@@ -148,6 +152,7 @@ __all__ = [
     "look_counts_moving",
     "looks_kernel",
     "moving_base",
+    "moving_pa_positions",
     "pa_reward",
     "pa_reward_full",
     "pa_reward_moving",
