@@ -188,7 +188,17 @@ def step_planner(ctx: PlanningContext, solver: str = "cem"):
 
     planner = DecentralisedTeam(solver)
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
-    return lambda: planner.plan(ctx)
+
+    def step():
+        plan = planner.plan(ctx)
+        # the team survives a robot's failing solver (its previous plan shifted): a bench that
+        # timed that would time the failure handling, so a failed plan stops it
+        failed = [f"robot {r}: {st.get('status')}" for r, st in enumerate(plan.stats) if "fallback" in st]
+        if failed:
+            raise RuntimeError(f"a timed step's plan failed ({'; '.join(failed)}), so its time would not be the "
+                               f"planner's")
+        return plan
+    return step
 
 
 def paired_ratio(row: dict, ref, fn, repeats: int, ratio_of: str = "dec_cem_step") -> dict:

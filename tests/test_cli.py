@@ -441,3 +441,19 @@ def test_builds_compared_step_by_step():
 
     r = compare_builds_stepwise(str(Path(__file__).resolve().parents[1]), pairs=2)
     assert len(r["this_ms"]) == len(r["other_ms"]) == 2 and r["ratio"] > 0 and r["ratio_q1"] <= r["ratio_q3"]
+
+
+def test_the_bench_refuses_to_time_a_failed_plan(monkeypatch):
+    """The team survives a failing solver (its previous plan shifted); a bench step must not
+    time that as if it were the planner's work."""
+    from escortopt import kernels
+    from studies.bench import bench_context, step_planner
+
+    step = step_planner(bench_context(escorts=1, samples=20))
+    assert len(step().stats) == 2  # the plan as it is: every robot's
+
+    def broken(self, own_P):
+        raise FloatingPointError("a kernel that fails")
+    monkeypatch.setattr(kernels.EscortKernel, "__call__", broken)
+    with pytest.raises(RuntimeError, match="robot 1: FloatingPointError: a kernel that fails"):
+        step()
