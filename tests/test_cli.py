@@ -260,6 +260,7 @@ def test_a_run_that_fails_while_writing_leaves_the_last_runs_outputs_whole(tmp_p
     assert _same_run(out) == (True, 3)
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_two_runs_into_one_directory_at_once_one_is_refused(tmp_path, tiny_config):
     """A slow run holds the directory; a second, started while it runs, is refused with one
     line; once the first is killed the directory is free and a run there writes outputs of

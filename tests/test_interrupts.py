@@ -51,6 +51,7 @@ def _alive(pid: int) -> bool:
                                                pytest.param(signal.SIGINT, False, marks=pytest.mark.slow),
                                                (signal.SIGINT, True)],
                          ids=["SIGTERM", "SIGINT", "Ctrl-C (SIGINT to the process group)"])
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_an_interrupted_sweep_stops_its_workers_and_keeps_what_it_finished(sig, to_group, tmp_path, monkeypatch):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)
@@ -109,6 +110,7 @@ class _SignalsAfterFirst(ResultStore):
             signal.raise_signal(signal.SIGINT)
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 @pytest.mark.parametrize("engine", ["local", "dask"])
 def test_an_interrupt_stops_the_sweep_in_process_on_either_engine(engine, tmp_path):
     from escortopt.params import Cem, Config, Planner, Solvers, Task

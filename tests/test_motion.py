@@ -162,6 +162,7 @@ def test_escort_reward_is_the_reference_formula():
     assert np.abs(expect).max() > 1e-3
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_moving_clearance_against_dense_sampling():
     """The clearance of a unicycle's arc against objects moving on segments equals the
     minimum over 20,001 samples of the step (to their own resolution)."""

@@ -28,6 +28,7 @@ def test_processes_run_a_solver_per_role():
     assert [s["solver"] for s in r.plan_stats[0]] == ["ipopt", "cem"]
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_processes_with_searching_escorts():
     """Detection-aware prediction, negative information and p_D < 1 in separate
     processes: the same episode as in process (with lossy comms, so each robot's own

@@ -121,6 +121,7 @@ def test_resuming_a_damaged_store_reports_it_in_one_line_and_touches_nothing(kin
     assert store.read_bytes() == before
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 @pytest.mark.parametrize("kind", SUBPROCESS_KINDS)
 def test_repair_sets_bad_lines_aside_and_resume_reruns_their_runs(kind, tmp_path, tiny, instant, capsys):
     out = _damaged(tmp_path, tiny, kind)

@@ -68,6 +68,7 @@ def test_any_parameter_can_be_a_grid_axis():
         Study("bad", TINY, axes={"planner.samplez": [1]}, envs=1).runs()
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_errors_are_recorded_and_the_sweep_goes_on(tmp_path):
     specs = tiny_study(envs=2).runs()
     bad = specs[0]
@@ -161,6 +162,7 @@ def test_summary_pairs_methods_on_the_same_environments():
     assert pair["p_mcnemar"] == pytest.approx(0.5)
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_fig3_script_draws_from_a_small_stored_result(tmp_path):
     store = ResultStore(tmp_path / "results.jsonl")
     execute(tiny_study(envs=2).runs(), store, workers=2, progress=False)

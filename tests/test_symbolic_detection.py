@@ -330,6 +330,7 @@ def test_ipopt_escorts_plan_on_the_detection_prediction_in_closed_loop():
     assert any(k.method == "pa" and k.full_covariance for k in keys)  # the belief went full after a miss
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 @pytest.mark.parametrize("planner", ["scp", "cem+ipopt", "centralised"])
 def test_other_gradient_planners_run_on_the_detection_prediction(planner):
     cfg = detection_config("si", time_limit=2.0, samples=60, elites=8, iterations=4)
