@@ -519,7 +519,7 @@ class CasadiRobot(RobotModel):
         built on first use), or None where it cannot be (the rollout then goes through
         :meth:`_rollout_fn`)."""
         if self._lanes is False:
-            self._lanes = codegen.lanes(self.fn) if self.fn.is_a("SXFunction") else None
+            self._lanes = codegen.lanes(self.fn)
         return self._lanes if isinstance(self._lanes, codegen.Lanes) else None
 
     def rollout(self, x0, U, dt):

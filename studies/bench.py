@@ -486,9 +486,9 @@ DETECTION_BREAKDOWN = (
     ("solvers.cem", "clipped_gaussian", "sampling (ziggurat)"),
     ("escortopt.kernels", "rollout_positions", "rollouts"))
 """The same for the detection-aware step (planner.prediction = 'detection'); a fourth
-field True marks a part of the entry point above it (timed inside it, not added to the
-rest).  The teammates' corridor terms call the corridor kernel too, through
-``looks_kernel``, which is how the own plan's are told apart: only the calls from
+field True marks a part of the entry point above it (timed only while that one runs, and
+not added to the rest).  The teammates' corridor terms call the corridor kernel too,
+through ``looks_kernel``, which is how the own plan's are told apart: only the calls from
 ``DetectionKernel.__call__`` are counted in its row."""
 
 
@@ -501,9 +501,14 @@ def step_breakdown(ctx: PlanningContext, repeats: int, parts=BREAKDOWN) -> list[
 
     labels = [part[2] for part in parts]
     nested = {part[2] for part in parts if len(part) > 3 and part[3]}
+    parent: dict[str, str] = {}  # a nested part's entry point: the last one above it not nested
+    for label in labels:
+        if label not in nested:
+            top = label
+        parent[label] = top
     spent: dict[str, float] = {label: 0.0 for label in labels}
     calls: dict[str, int] = {label: 0 for label in labels}
-    inside = [0]  # > 0 while a DetectionKernel call runs: the corridor kernel's own-plan calls
+    running: dict[str, int] = {label: 0 for label in labels}  # calls of each entry point under way
     restore = []
     for module, attr, label, *_ in parts:
         owner = importlib.import_module(module)
@@ -512,19 +517,18 @@ def step_breakdown(ctx: PlanningContext, repeats: int, parts=BREAKDOWN) -> list[
             cls, name = attr.split(".")
             owner = getattr(owner, cls)
         original = getattr(owner, name)
-        outer = attr == "DetectionKernel.__call__"
 
-        def timed(*args, _f=original, _label=label, _outer=outer, _nested=label in nested, **kwargs):
-            if _nested and not inside[0]:
-                return _f(*args, **kwargs)
-            inside[0] += _outer
+        def timed(*args, _f=original, _label=label, _parent=parent[label], **kwargs):
+            if _parent != _label and not running[_parent]:
+                return _f(*args, **kwargs)  # a nested part called from elsewhere
+            running[_label] += 1
             t0 = time.perf_counter()
             try:
                 return _f(*args, **kwargs)
             finally:
                 spent[_label] += time.perf_counter() - t0
                 calls[_label] += 1
-                inside[0] -= _outer
+                running[_label] -= 1
         restore.append((owner, name, original))
         setattr(owner, name, timed)
     try:
