@@ -85,7 +85,7 @@ figures: $(STAMP)
 	gzip -kf paper_figs/results/search/results.jsonl
 	$(BIN)/escortopt study search --leftover 10 --out paper_figs/results/search
 	$(BIN)/escortopt study collisions --of paper_figs/results/search --where escorts=1 --where method=se \
-		--where estimator=closed --out paper_figs/results/search-collisions --fresh
+		--where estimator=closed --where solver=cem --out paper_figs/results/search-collisions --fresh
 	# moving objects: the cells the stored study holds (the full grid, --full alone, is about 8 core-hours);
 	# the speed-0 cells are copied from the Fig. 3 store (the same runs)
 	$(BIN)/escortopt study moving --full --speeds 0 --escorts 1 --methods mi-ucb,si,se --no-pursuers \

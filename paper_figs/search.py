@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from studies.figures import draw_search
-from studies.search import NAME, against_fig3, compact_table, format_tables, summarise
+from studies.search import COMPACT_LEGEND, NAME, against_fig3, compact_table, format_tables, summarise
 from studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
@@ -28,6 +28,7 @@ def main() -> None:
     summary, pairs = summarise(records)
     print(format_tables(summary, pairs))
     print()
+    print(COMPACT_LEGEND)
     print(compact_table(summary, pairs))
     fig3 = stored_results(HERE / "results" / "fig3")
     if fig3.exists():

@@ -52,13 +52,14 @@ def add_arguments(p) -> None:
 
 
 def where(records: list[dict[str, Any]], conditions: list[str]) -> list[dict[str, Any]]:
-    """The records whose tags match every ``TAG=VALUE`` (values compared as text)."""
+    """The records whose tags match every ``TAG=VALUE`` (values compared as text); a name
+    that is not a tag of a record is looked up among its fields (``solver=cem``)."""
     wanted = []
     for c in conditions:
         if "=" not in c:
             raise ConfigError(f"--where must be TAG=VALUE, got {c!r}")
         wanted.append(tuple(c.split("=", 1)))
-    return [r for r in records if all(str(r.get("tags", {}).get(k)) == v for k, v in wanted)]
+    return [r for r in records if all(str(r.get("tags", {}).get(k, r.get(k))) == v for k, v in wanted)]
 
 
 def runs(records: list[dict[str, Any]]) -> list[RunSpec]:

@@ -276,12 +276,15 @@ def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = (
 
 SEARCH_VARIANTS = ("paper", "detection", "negative", "both")
 SEARCH_HATCH = {"paper": "", "detection": "//", "negative": "..", "both": "xx"}
+SEARCH_TEAM_COLOR = "tab:cyan"
+"""The fast team's bars (the search study's cells of another team than Dec-CEM)."""
 
 
 def draw_search(summary: list[dict[str, Any]], path) -> Path:
     """Failure rate with 95% intervals per team size (one panel each): for every method its
     variants side by side (closed form; the exact-estimator cells, where run, as open
-    bars after them), blind as a dashed line."""
+    bars after them; then another team's cells, the fast team's, in cyan), blind as a
+    dashed line."""
     sizes = sorted({r["escorts"] for r in summary if r["escorts"] > 0})
     fig = Figure(figsize=(4.6 * max(len(sizes), 1), 4.4))
     axes = np.atleast_1d(fig.subplots(1, max(len(sizes), 1), sharey=True))
@@ -289,25 +292,29 @@ def draw_search(summary: list[dict[str, Any]], path) -> Path:
     for ax, b in zip(axes, sizes, strict=False):
         rows = [r for r in summary if r["escorts"] == b]
         x, labels, ticks = 0.0, [], []
-        for method in ("se", "si", "mi-ucb"):
-            for est in ("closed", "exact"):
-                cells = [r for v in SEARCH_VARIANTS for r in rows
-                         if r["method"] == method and r["estimator"] == est and r["variant"] == v]
-                if not cells:
-                    continue
-                start = x
-                for r in cells:
-                    y = r["failure_rate"]
-                    err = [[y - r["failure_lo"]], [r["failure_hi"] - y]]
-                    color = METHOD_STYLE[method][1]
-                    ax.bar(x, y, width=0.8, color=color if est == "closed" else "white", edgecolor=color,
-                           hatch=SEARCH_HATCH[r["variant"]], alpha=0.85 if est == "closed" else 1.0,
-                           label=r["variant"] if (b == sizes[0] and method == "se" and est == "closed") else None)
-                    ax.errorbar(x, y, yerr=err, color="black", capsize=2, lw=0.8)
-                    x += 1
-                ticks.append((start + x - 1) / 2)
-                labels.append(METHOD_STYLE[method][0] + (" exact" if est == "exact" else ""))
-                x += 0.6
+        teams = sorted({r.get("team", "dec-cem") for r in rows} - {"dec-cem"})
+        groups = [(m, est, "dec-cem") for m in ("se", "si", "mi-ucb") for est in ("closed", "exact")]
+        groups += [(m, "closed", team) for team in teams for m in ("se", "si", "mi-ucb")]
+        for method, est, team in groups:
+            cells = [r for v in SEARCH_VARIANTS for r in rows if r["method"] == method and r["estimator"] == est
+                     and r["variant"] == v and r.get("team", "dec-cem") == team]
+            if not cells:
+                continue
+            start = x
+            color = METHOD_STYLE[method][1] if team == "dec-cem" else SEARCH_TEAM_COLOR
+            for r in cells:
+                y = r["failure_rate"]
+                err = [[y - r["failure_lo"]], [r["failure_hi"] - y]]
+                ax.bar(x, y, width=0.8, color=color if est == "closed" else "white", edgecolor=color,
+                       hatch=SEARCH_HATCH[r["variant"]], alpha=0.85 if est == "closed" else 1.0,
+                       label=r["variant"] if (b == sizes[0] and (method, est, team) == ("se", "closed", "dec-cem"))
+                       else None)
+                ax.errorbar(x, y, yerr=err, color="black", capsize=2, lw=0.8)
+                x += 1
+            ticks.append((start + x - 1) / 2)
+            labels.append(METHOD_STYLE[method][0] + (" exact" if est == "exact" else "")
+                          + ("" if team == "dec-cem" else "\nfast team"))
+            x += 0.6
         if blind:
             ax.axhline(blind[0]["failure_rate"], color="grey", ls="--", lw=1, label="blind" if b == sizes[0] else None)
         ax.set_xticks(ticks)

@@ -16,7 +16,15 @@ extended (``base_seed`` 0; the first 100 are Fig. 3's):
 * the exact estimator with 1 escort for SE (paper, detection, both) on the first 100
   environments: an exact-estimator episode takes about 9 s, 15 times a closed-form one,
   so the full cross (12 cells x 400) would take about 12 hours on this machine;
-* blind for reference.
+* blind for reference;
+* **the fast team** (:data:`FAST_TEAM`: the samplers study's ``mppi-200x1-1round``, MPPI
+  with 200 samples, 1 iteration and 1 round on every robot, the team at under a third of
+  Dec-CEM's planning time of issue 12), SE in the paper, detection and both variants with
+  1-3 escorts on the same environments (issue 20: the safer planner at the paper's price).
+  Its settings were fixed in the samplers study from a tuning run on other environments
+  (``base_seed`` 1) and the variants' here before its cells ran; it is paired against its
+  own paper variant, against the best paper method and against Dec-CEM with the same
+  variant.
 
 Per cell: failure and reach rates with Wilson 95% intervals; per cell a paired McNemar
 test against the paper's version of its method (same estimator) and against the best
@@ -35,6 +43,8 @@ from typing import Any
 from escortopt.params import Config, load_config
 
 from .runner import open_store, run_specs
+from .samplers import CELLS as SAMPLER_CELLS
+from .samplers import FAST_CELLS
 from .stats import paired_failures, wilson
 from .store import flatten, write_csv
 from .sweep import RunSpec, Study, env_seed, set_field
@@ -56,6 +66,12 @@ EXACT = ("se", ("paper", "detection", "both"), 100)
 """The exact-estimator cells: method, variants, environments (``--full``)."""
 MULTI = {"se": tuple(VARIANTS), "si": ("paper",), "mi-ucb": ("paper",)}
 """With 2 and 3 escorts: the variants run per method."""
+DEC_CEM = "dec-cem"
+"""The ``team`` of the cells without that tag: the paper's planner, Dec-CEM at its defaults."""
+FAST_TEAM = FAST_CELLS[0]
+"""The samplers study's fast team (``mppi-200x1-1round``), as that study fixed it."""
+FAST = ("se", ("paper", "detection", "both"))
+"""The fast team's cells: method and variants, with 1-3 escorts on :data:`FULL_ENVS`."""
 
 
 def add_arguments(p) -> None:
@@ -69,22 +85,33 @@ def add_arguments(p) -> None:
 
 
 def _cell_runs(base: Config, method: str, escorts: int, variant: str, estimator: str, envs: int,
-               base_seed: int) -> list[RunSpec]:
+               base_seed: int, team: str = DEC_CEM) -> list[RunSpec]:
+    solver, fields = ("cem", {}) if team == DEC_CEM else SAMPLER_CELLS[team]
     axes: dict[str, list[Any]] = {"method": [method], "escorts": [escorts], "planner.estimator": [estimator],
-            **{k: [v] for k, v in VARIANTS[variant].items()}}
-    specs = Study(name=NAME, base=base, axes=axes, envs=envs, base_seed=base_seed).runs()
+                                  **{k: [v] for k, v in fields.items()},
+                                  **{k: [v] for k, v in VARIANTS[variant].items()}}
+    specs = Study(name=NAME, base=base, axes=axes, envs=envs, base_seed=base_seed, solver=solver).runs()
     for s in specs:
         s.tags.update(variant=variant, estimator=estimator)
         s.tags.pop("planner.estimator", None)
+        if team != DEC_CEM:  # (the Dec-CEM cells' stored tags have no team: it is their default)
+            s.tags["team"] = team
+            for k in fields:
+                s.tags.pop(k, None)
     return specs
+
+
+def team_of(record: dict[str, Any]) -> str:
+    """A record's team: its ``team`` tag, :data:`DEC_CEM` without one."""
+    return record.get("tags", {}).get("team", DEC_CEM)
 
 
 def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs: int | None = 4,
          base_seed: int = 0) -> list[RunSpec]:
-    """Every cell (see the module docstring); ``envs`` per team size (or one number for
-    all), ``exact_envs`` for the exact-estimator cells (None: none).  Interleaved
-    environment by environment, so the cells share the machine's load: the one-escort
-    cells first, then 2 and 3 escorts, then the exact estimator."""
+    """Every cell (see the module docstring), the fast team's included; ``envs`` per team
+    size (or one number for all), ``exact_envs`` for the exact-estimator cells (None:
+    none).  Interleaved environment by environment, so the cells share the machine's
+    load: the one-escort cells first, then 2 and 3 escorts, then the exact estimator."""
     base = base or Config()
     per = envs if isinstance(envs, dict) else {b: envs for b in (1, 2, 3)}
     specs: list[RunSpec] = []
@@ -94,6 +121,10 @@ def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs:
             for b in (2, 3):
                 if variant in MULTI[method]:
                     specs += _cell_runs(base, method, b, variant, "closed", per[b], base_seed)
+    method, variants = FAST
+    for variant in variants:
+        for b in (1, 2, 3):
+            specs += _cell_runs(base, method, b, variant, "closed", per[b], base_seed, FAST_TEAM)
     if exact_envs:
         method, variants, _ = EXACT
         for variant in variants:
@@ -108,83 +139,108 @@ def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs:
                                         s.tags["escorts"]))
 
 
-def _groups(records: list[dict[str, Any]]) -> dict[tuple[str, int, str, str], dict[int, dict]]:
-    out: dict[tuple[str, int, str, str], dict[int, dict]] = {}
+def _groups(records: list[dict[str, Any]]) -> dict[tuple[str, str, int, str, str], dict[int, dict]]:
+    """(team, method, escorts, variant, estimator) -> {environment: record} of the runs that
+    finished."""
+    out: dict[tuple[str, str, int, str, str], dict[int, dict]] = {}
     for r in records:
         if r.get("status") == "ok":
             t = r["tags"]
-            out.setdefault((t["method"], t["escorts"], t["variant"], t["estimator"]), {})[t["env"]] = r
+            out.setdefault((team_of(r), t["method"], t["escorts"], t["variant"], t["estimator"]), {})[t["env"]] = r
     return out
 
 
 def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
-    """Summary rows (method x team size x variant x estimator) and the paired tests:
-    against the paper's version of the method (same estimator and environments) and
-    against the best paper method of the team size (closed form)."""
+    """Summary rows (team x method x team size x variant x estimator) and the paired tests
+    (``reference``): against the same team's paper version of the method (same estimator
+    and environments, ``paper``), against the best paper method of the team size
+    (Dec-CEM, closed form, ``best``) and, for the fast team, against Dec-CEM with the
+    same variant (``dec-cem``)."""
     groups = _groups(records)
     order = list(VARIANTS)
     summary: list[dict[str, Any]] = []
-    for (method, escorts, variant, est), by_env in sorted(
-            groups.items(), key=lambda g: (g[0][1], g[0][0] != "blind", g[0][0], g[0][3], order.index(g[0][2]))):
+    for (team, method, escorts, variant, est), by_env in sorted(
+            groups.items(), key=lambda g: (g[0][2], g[0][1] != "blind", g[0][0] != DEC_CEM, g[0][1], g[0][4],
+                                           order.index(g[0][3]))):
         rs = list(by_env.values())
         n, fail, reach = len(rs), sum(r["collided"] for r in rs), sum(r["reached"] for r in rs)
         lo, hi = wilson(fail, n)
         r_lo, r_hi = wilson(reach, n)
         times = [r["plan_time_median_s"] for r in rs if r.get("plan_time_median_s") is not None]
-        summary.append({"method": method, "escorts": escorts, "variant": variant, "estimator": est, "envs": n,
-                        "failures": fail, "failure_rate": fail / n, "failure_lo": lo, "failure_hi": hi,
+        summary.append({"team": team, "method": method, "escorts": escorts, "variant": variant, "estimator": est,
+                        "envs": n, "failures": fail, "failure_rate": fail / n, "failure_lo": lo, "failure_hi": hi,
                         "reach_rate": reach / n, "reach_lo": r_lo, "reach_hi": r_hi,
                         "plan_time_median_ms": 1e3 * statistics.median(times) if times else None})
     best: dict[int, str] = {}
     for b in sorted({r["escorts"] for r in summary if r["escorts"] > 0}):
-        paper = [r for r in summary if r["escorts"] == b and r["variant"] == "paper" and r["estimator"] == "closed"]
+        paper = [r for r in summary if r["escorts"] == b and r["variant"] == "paper" and r["estimator"] == "closed"
+                 and r["team"] == DEC_CEM]
         if paper:
             best[b] = min(paper, key=lambda r: (r["failure_rate"], r["method"]))["method"]
     pairs = []
-    for (method, escorts, variant, est), by_env in groups.items():
+
+    def pair(cell, reference, against, ref):
+        team, method, escorts, variant, est = cell
+        pairs.append({"team": team, "method": method, "escorts": escorts, "variant": variant, "estimator": est,
+                      "reference": reference, "against": against, **paired_failures(ref, groups[cell])})
+
+    for cell in groups:
+        team, method, escorts, variant, est = cell
         if method == "blind":
             continue
-        ref = groups.get((method, escorts, "paper", est))
+        fast = "" if team == DEC_CEM else f", {team}"
+        ref = groups.get((team, method, escorts, "paper", est))
         if variant != "paper" and ref:
-            pairs.append({"method": method, "escorts": escorts, "variant": variant, "estimator": est,
-                          "against": f"{method} paper ({est})", **paired_failures(ref, by_env)})
+            pair(cell, "paper", f"{method} paper ({est}{fast})", ref)
         top = best.get(escorts)
-        ref = groups.get((top, escorts, "paper", "closed")) if top else None
-        if ref and (method, variant, est) != (top, "paper", "closed"):
-            pairs.append({"method": method, "escorts": escorts, "variant": variant, "estimator": est,
-                          "against": f"best paper method ({top})", **paired_failures(ref, by_env)})
-    pairs.sort(key=lambda r: (r["escorts"], r["against"], r["method"], r["estimator"], order.index(r["variant"])))
+        ref = groups.get((DEC_CEM, top, escorts, "paper", "closed")) if top else None
+        if ref and cell != (DEC_CEM, top, escorts, "paper", "closed"):
+            pair(cell, "best", f"best paper method ({top})", ref)
+        ref = groups.get((DEC_CEM, method, escorts, variant, est))
+        if team != DEC_CEM and ref:
+            pair(cell, DEC_CEM, f"{method} {variant} ({est}, {DEC_CEM})", ref)
+    kinds = ("paper", "best", DEC_CEM)
+    pairs.sort(key=lambda r: (r["escorts"], r["team"] != DEC_CEM, kinds.index(r["reference"]), r["against"],
+                              r["method"], r["estimator"], order.index(r["variant"])))
     return summary, pairs
+
+
+def _team_label(team: str) -> str:
+    return "Dec-CEM" if team == DEC_CEM else team
 
 
 def format_tables(summary, pairs) -> str:
     """The README's tables: outcomes per cell, then the paired tests."""
     lines = markdown_table(
-        ["escorts", "method", "variant", "estimator", "envs", "failure rate [95% CI]", "reach rate [95% CI]",
+        ["escorts", "team", "method", "variant", "estimator", "envs", "failure rate [95% CI]", "reach rate [95% CI]",
          "planning time per robot-step"],
-        [[r["escorts"], r["method"], r["variant"], r["estimator"], r["envs"], rate_ci(r, "failure"),
-          rate_ci(r, "reach"), f"{r['plan_time_median_ms']:.1f} ms" if r["plan_time_median_ms"] else "-"]
+        [[r["escorts"], _team_label(r["team"]), r["method"], r["variant"], r["estimator"], r["envs"],
+          rate_ci(r, "failure"), rate_ci(r, "reach"),
+          f"{r['plan_time_median_ms']:.1f} ms" if r["plan_time_median_ms"] else "-"]
          for r in summary])
     lines += ["", *markdown_table(
-        ["escorts", "cell", "against", "envs", "reference failed", "cell failed", "only reference", "only cell",
-         "McNemar p"],
-        [[r["escorts"], f"{r['method']} {r['variant']} ({r['estimator']})", r["against"], r["envs"],
-          r["ref_failures"], r["failures"], r["only_ref_failed"], r["only_cell_failed"], f"{r['p_mcnemar']:.3g}"]
+        ["escorts", "team", "cell", "against", "envs", "reference failed", "cell failed", "only reference",
+         "only cell", "McNemar p"],
+        [[r["escorts"], _team_label(r["team"]), f"{r['method']} {r['variant']} ({r['estimator']})", r["against"],
+          r["envs"], r["ref_failures"], r["failures"], r["only_ref_failed"], r["only_cell_failed"],
+          f"{r['p_mcnemar']:.3g}"]
          for r in pairs])]
     return "\n".join(lines)
 
 
 def against_fig3(records: list[dict[str, Any]], fig3: list[dict[str, Any]]) -> dict[str, int]:
-    """The paper cells (closed form) of this study on the environments the Fig. 3 store
-    also ran: every stored outcome field compared bit for bit (:func:`studies.rerun.compare`)
-    -- the proof that the new options, off, leave the paper's planner as it was."""
+    """The paper cells (Dec-CEM, closed form) of this study on the environments the Fig. 3
+    store also ran: every stored outcome field compared bit for bit
+    (:func:`studies.rerun.compare`) -- the proof that the new options, off, leave the
+    paper's planner as it was."""
     from .rerun import compare
 
     theirs = {(r["tags"]["method"], r["tags"]["escorts"], r["tags"]["env"]): r for r in fig3 if r.get("status") == "ok"}
     same = differ = 0
     for r in records:
         t = r.get("tags", {})
-        if r.get("status") != "ok" or t.get("variant") != "paper" or t.get("estimator") != "closed":
+        if (r.get("status") != "ok" or t.get("variant") != "paper" or t.get("estimator") != "closed"
+                or team_of(r) != DEC_CEM):
             continue
         other = theirs.get((t["method"], t["escorts"], t["env"]))
         if other is None:
@@ -196,35 +252,43 @@ def against_fig3(records: list[dict[str, Any]], fig3: list[dict[str, Any]]) -> d
     return {"compared": same + differ, "identical": same, "different": differ}
 
 
+COMPACT_LEGEND = ("failure rate [95% CI] (McNemar p against the same team's paper version of the method; [against "
+                  "the best paper method at that team size]; {against Dec-CEM with the same variant})")
+"""What :func:`compact_table`'s brackets mean."""
+
+
 def compact_table(summary, pairs) -> str:
-    """The README's table: per team size, method and estimator, each variant's failure
-    rate [95% CI] with its McNemar p against the paper's version of the method (and, in
-    brackets, against the best paper method of the team size)."""
+    """The README's table: per team size, team, method and estimator, each variant's
+    failure rate [95% CI] with its McNemar p against the same team's paper version of the
+    method (in brackets, against the best paper method of the team size; in braces, for
+    the fast team, against Dec-CEM with the same variant)."""
     p_vs: dict[tuple, dict[str, float]] = {}
     for r in pairs:
-        which = "paper" if r["against"].endswith(f"paper ({r['estimator']})") else "best"
-        p_vs.setdefault((r["escorts"], r["method"], r["variant"], r["estimator"]), {})[which] = r["p_mcnemar"]
+        p_vs.setdefault((r["escorts"], r["team"], r["method"], r["variant"], r["estimator"]), {})[
+            r["reference"]] = r["p_mcnemar"]
     rows = []
-    for key in sorted({(r["escorts"], r["method"], r["estimator"]) for r in summary if r["method"] != "blind"},
-                      key=lambda k: (k[0], k[2], k[1])):
-        b, method, est = key
+    for key in sorted({(r["escorts"], r["team"], r["method"], r["estimator"]) for r in summary
+                       if r["method"] != "blind"}, key=lambda k: (k[0], k[1] != DEC_CEM, k[3], k[2])):
+        b, team, method, est = key
         cells = []
         for v in VARIANTS:
-            row = next((r for r in summary if (r["escorts"], r["method"], r["estimator"], r["variant"]) ==
-                        (b, method, est, v)), None)
+            row = next((r for r in summary if (r["escorts"], r["team"], r["method"], r["estimator"], r["variant"]) ==
+                        (b, team, method, est, v)), None)
             if row is None:
                 cells.append("")
                 continue
-            p = p_vs.get((b, method, v, est), {})
+            p = p_vs.get((b, team, method, v, est), {})
             tail = []
             if "paper" in p:
                 tail.append(f"p {p['paper']:.2g}")
             if "best" in p:
                 tail.append(f"[{p['best']:.2g}]")
+            if DEC_CEM in p:
+                tail.append(f"{{{p[DEC_CEM]:.2g}}}")
             cells.append(f"{rate_ci(row, 'failure')}" + (f" ({', '.join(tail)})" if tail else ""))
-        n = next(r["envs"] for r in summary if (r["escorts"], r["method"], r["estimator"]) == key)
-        rows.append([b, method, est, n, *cells])
-    return "\n".join(markdown_table(["escorts", "method", "estimator", "envs", *VARIANTS], rows))
+        n = next(r["envs"] for r in summary if (r["escorts"], r["team"], r["method"], r["estimator"]) == key)
+        rows.append([b, _team_label(team), method, est, n, *cells])
+    return "\n".join(markdown_table(["escorts", "team", "method", "estimator", "envs", *VARIANTS], rows))
 
 
 def leftover_masses(envs: int = 10, base_seed: int = 0, method: str = "se", escorts: int = 1,
@@ -301,8 +365,7 @@ def run(args) -> int:
     write_csv([flatten(r) for r in records], out / "runs.csv")
     png = draw_search(summary, out / "search.png")
     print(format_tables(summary, pairs))
-    print("\nfailure rate [95% CI] (McNemar p against the paper's version of the method; [against the best paper "
-          "method at that team size])")
+    print(f"\n{COMPACT_LEGEND}")
     print(compact_table(summary, pairs))
     print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
     return 0

@@ -61,3 +61,6 @@ def test_where_filters_stored_runs_by_tag():
     assert where(recs, []) == recs
     with pytest.raises(ConfigError, match="TAG=VALUE"):
         where(recs, ["variant"])
+    # a name that is not a tag is a record field: the search study's Dec-CEM runs, not its fast team's
+    runs = [{"tags": {"escorts": 1}, "solver": "cem"}, {"tags": {"escorts": 1, "team": "fast"}, "solver": "mppi"}]
+    assert where(runs, ["escorts=1", "solver=cem"]) == runs[:1]

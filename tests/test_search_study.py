@@ -9,6 +9,8 @@ TINY = ('[planner]\nrounds = 1\nhorizon = 6\n[solvers.cem]\nsamples = 30\nelites
 
 def test_cells_are_the_issues_grid():
     specs = search.runs(envs={1: 3, 2: 2, 3: 2}, exact_envs=1)
+    fast = [s for s in specs if search.team_of({"tags": s.tags}) == search.FAST_TEAM]
+    specs = [s for s in specs if "team" not in s.tags]
     cells = {(s.tags["method"], s.tags["escorts"], s.tags["variant"], s.tags["estimator"]) for s in specs}
     one = {c for c in cells if c[1] == 1 and c[3] == "closed"}
     assert one == {(m, 1, v, "closed") for m in search.METHODS for v in search.VARIANTS}
@@ -30,12 +32,24 @@ def test_cells_are_the_issues_grid():
     # the one-escort cells come first, the exact ones last
     kinds = [(s.tags["estimator"] == "exact", s.tags["escorts"] > 1) for s in specs]
     assert kinds == sorted(kinds)
+    # the fast team: the samplers study's cell as it fixed it, SE in three variants, 1-3 escorts,
+    # on the same environments; its settings are not tags (the team names them)
+    assert {(s.tags["method"], s.tags["escorts"], s.tags["variant"]) for s in fast} == {
+        ("se", b, v) for b in (1, 2, 3) for v in ("paper", "detection", "both")}
+    assert len(fast) == 3 * (3 + 2 + 2) and {s.solver for s in fast} == {"mppi"}
+    one = [s for s in fast if s.tags["escorts"] == 1 and s.tags["variant"] == "both"]
+    cfg = one[0].config
+    assert (cfg["solvers"]["mppi"]["samples"], cfg["solvers"]["mppi"]["iterations"], cfg["planner"]["rounds"]) == (
+        200, 1, 1)
+    assert cfg["planner"]["prediction"] == "detection" and cfg["belief"]["negative_information"] is True
+    assert [s.config["seed"] for s in one] == [s.config["seed"] for s in by[("se", 1, "both", "closed")]]
+    assert set(one[0].tags) == set(by[("se", 1, "both", "closed")][0].tags) | {"team"}
 
 
-def _rec(method, b, variant, env, collided, est="closed"):
-    return {"status": "ok", "tags": {"method": method, "escorts": b, "variant": variant, "estimator": est,
-                                     "env": env}, "collided": collided, "reached": not collided,
-            "plan_time_median_s": 0.01}
+def _rec(method, b, variant, env, collided, est="closed", team=None):
+    tags = {"method": method, "escorts": b, "variant": variant, "estimator": est, "env": env}
+    return {"status": "ok", "tags": {**tags, **({"team": team} if team else {})}, "collided": collided,
+            "reached": not collided, "plan_time_median_s": 0.01}
 
 
 def test_pairs_against_the_papers_method_and_the_best_paper_method():
@@ -52,6 +66,30 @@ def test_pairs_against_the_papers_method_and_the_best_paper_method():
     assert (vs_best["only_ref_failed"], vs_best["only_cell_failed"]) == (2, 1)
     assert ("si", "paper", "best paper method (si)") not in got  # not against itself
     assert "0.10 [" in search.compact_table(summary, pairs)
+    assert {r["team"] for r in summary} == {search.DEC_CEM}
+
+
+def test_the_fast_team_is_paired_with_its_own_paper_cell_the_best_paper_method_and_dec_cem():
+    fast = search.FAST_TEAM
+    recs = [_rec("se", 1, "paper", e, e < 4) for e in range(10)]
+    recs += [_rec("si", 1, "paper", e, e < 2) for e in range(10)]
+    recs += [_rec("se", 1, "detection", e, e < 1) for e in range(10)]
+    recs += [_rec("se", 1, "paper", e, e < 5, team=fast) for e in range(10)]
+    recs += [_rec("se", 1, "detection", e, e in (0, 8), team=fast) for e in range(10)]
+    summary, pairs = search.summarise(recs)
+    rows = {(r["team"], r["variant"]): r for r in summary if r["method"] == "se"}
+    assert rows[(fast, "paper")]["failures"] == 5 and rows[(search.DEC_CEM, "paper")]["failures"] == 4
+    got = {(r["team"], r["variant"], r["reference"]): r for r in pairs}
+    own = got[(fast, "detection", "paper")]  # its own paper cell, not Dec-CEM's
+    assert (own["ref_failures"], own["only_ref_failed"], own["only_cell_failed"]) == (5, 4, 1)
+    best = got[(fast, "detection", "best")]
+    assert (best["ref_failures"], best["only_cell_failed"]) == (2, 1) and best["against"] == "best paper method (si)"
+    same = got[(fast, "detection", search.DEC_CEM)]
+    assert (same["ref_failures"], same["only_ref_failed"], same["only_cell_failed"]) == (1, 0, 1)
+    assert (search.DEC_CEM, "detection", search.DEC_CEM) not in got  # Dec-CEM is not paired with itself
+    table = search.compact_table(summary, pairs)
+    assert f"| 1 | {fast} | se | closed | 10 | 0.50 [" in table and "{1}" in table
+    assert "| 1 | Dec-CEM | se | closed |" in table
 
 
 def test_the_command_runs_stores_and_draws(tmp_path, capsys):
@@ -61,9 +99,11 @@ def test_the_command_runs_stores_and_draws(tmp_path, capsys):
     assert cli.main(["study", "search", "--envs", "1", "--no-exact", "--config", str(config), "--out", str(out),
                      "--quiet", "--workers", "2"]) == 0
     text = capsys.readouterr().out
-    assert "| escorts | method | variant | estimator |" in text and "| escorts | method | estimator | envs |" in text
+    assert "| escorts | team | method | variant | estimator |" in text
+    assert "| escorts | team | method | estimator | envs |" in text
     records = ResultStore(out / "results.jsonl").records()
-    assert len(records) == 12 + 2 * 6 + 1 and all(r["status"] == "ok" for r in records)
+    assert len(records) == 12 + 2 * 6 + 9 + 1 and all(r["status"] == "ok" for r in records)
+    assert sum(search.team_of(r) == search.FAST_TEAM for r in records) == 9
     assert (out / "search.png").stat().st_size > 10_000 and (out / "pairwise.csv").exists()
 
 
