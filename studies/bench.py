@@ -14,6 +14,8 @@ Figures:
 * ``dec_cem_step_k200`` -- the same step at Dec-CEM's default K = 200, and
   ``step_fast_team`` with the samplers study's fast team (``FAST_CELLS[0]``: MPPI, 200
   samples, 1 iteration, 1 round) and its ratio to that (printed with a ``k``);
+  ``step_fast_team_detection`` the same fast team with the detection-aware prediction
+  (the search study's fast-team cells), with its ratio to the same K = 200 SE step;
 * ``dec_cem_step_bicycle`` -- the same step with a bicycle PA (``[robots.pa] model =
   "bicycle"``), and ``dec_cem_step_casadi_pa`` with the PA given only as a CasADi step
   function (``examples/custom_robot.py``, rolled out over the samples' vector lanes); each
@@ -645,6 +647,12 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     fn = step_planner(quick, solver)
     results["figures"].append(paired_ratio(_row("step_fast_team", "ms", f"the samplers study's {cell} on every "
                                                 "robot", [1e3 * v for v in _timed(fn, repeats)]),
+                                           default, fn, repeats, "dec_cem_step_k200"))
+    # issue 20: the safer planner at the paper's price -- the fast team with the detection-aware
+    # prediction (the search study's fast-team cells), against Dec-CEM's SE step at its default K
+    fn = step_planner(with_prediction(quick, "detection"), solver)
+    results["figures"].append(paired_ratio(_row("step_fast_team_detection", "ms", f"the same {cell} team with the "
+                                                "detection-aware prediction", [1e3 * v for v in _timed(fn, repeats)]),
                                            default, fn, repeats, "dec_cem_step_k200"))
     fn = step_planner(bench_context(pa=Robot(model="bicycle")))
     results["figures"].append(paired_ratio(_row("dec_cem_step_bicycle", "ms", "the same with a bicycle PA",

@@ -24,7 +24,14 @@ extended (``base_seed`` 0; the first 100 are Fig. 3's):
   Its settings were fixed in the samplers study from a tuning run on other environments
   (``base_seed`` 1) and the variants' here before its cells ran; it is paired against its
   own paper variant, against the best paper method and against Dec-CEM with the same
-  variant.
+  variant.  Its escorts turned out all but blind to their reward: MPPI weighs a sample by
+  ``exp(reward / lambda)`` with lambda = 1 nat, and an escort's SE rewards over its 200
+  samples span about 1.5 nats (the PA's about 25), so the weights' effective sample size
+  is about 184 of 200 and the plan is nearly the samples' plain mean;
+* **cheaper escorts that do look at their reward** were then sought on other environments
+  (``--tune``: :data:`TUNING_TEAMS`, SE with 1 escort, paper and detection, on
+  ``base_seed`` 1), each team with the fast team's PA (MPPI 200 x 1, one round) and
+  escorts on a few CEM iterations (a ranking: the reward's scale does not matter).
 
 Per cell: failure and reach rates with Wilson 95% intervals; per cell a paired McNemar
 test against the paper's version of its method (same estimator) and against the best
@@ -70,8 +77,38 @@ DEC_CEM = "dec-cem"
 """The ``team`` of the cells without that tag: the paper's planner, Dec-CEM at its defaults."""
 FAST_TEAM = FAST_CELLS[0]
 """The samplers study's fast team (``mppi-200x1-1round``), as that study fixed it."""
+TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
+    FAST_TEAM: SAMPLER_CELLS[FAST_TEAM],
+}
+"""The cheap teams beside Dec-CEM: name -> (solver of every robot or per role, the settings
+that differ from the config's)."""
+
+
+def _mppi_pa_cem_escorts(samples: int, iterations: int) -> tuple[str, dict[str, Any]]:
+    """The fast team's PA (MPPI 200 x 1) with escorts on ``iterations`` CEM iterations of
+    ``samples`` (the best tenth the elites), one round."""
+    return ("pa=mppi,ea=cem", {"solvers.mppi.samples": 200, "solvers.mppi.iterations": 1,
+                               "solvers.cem.samples": samples, "solvers.cem.elites": samples // 10,
+                               "solvers.cem.iterations": iterations, "planner.rounds": 1})
+
+
+TUNING_SEED = 1
+"""``base_seed`` of the tuning environments (``--tune``): not the ones that judge."""
+TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
+    DEC_CEM: ("cem", {}),
+    FAST_TEAM: SAMPLER_CELLS[FAST_TEAM],
+    "pa=mppi,ea=cem-200x1-1round": _mppi_pa_cem_escorts(200, 1),
+    "pa=mppi,ea=cem-200x3-1round": _mppi_pa_cem_escorts(200, 3),
+    "pa=mppi,ea=cem-100x3-1round": _mppi_pa_cem_escorts(100, 3),
+    # second round (after the first: escorts on a few CEM iterations beside an MPPI PA fail
+    # two to three times as often): Dec-CEM on every robot at 0.4 of its samples a step
+    "cem-200x2": ("cem", {"solvers.cem.iterations": 2}),
+    "cem-100x4": ("cem", {"solvers.cem.samples": 100, "solvers.cem.elites": 10, "solvers.cem.iterations": 4}),
+}
+"""Teams tried with SE and 1 escort, paper and detection, on the tuning environments
+(``--tune``), before any of them but the fast team ran on the judging ones."""
 FAST = ("se", ("paper", "detection", "both"))
-"""The fast team's cells: method and variants, with 1-3 escorts on :data:`FULL_ENVS`."""
+"""The cheap teams' cells: method and variants, with 1-3 escorts on :data:`FULL_ENVS`."""
 
 
 def add_arguments(p) -> None:
@@ -79,6 +116,9 @@ def add_arguments(p) -> None:
     p.add_argument("--full", action="store_true",
                    help="400 environments with 1 escort, 200 with 2 and 3, 100 for the exact estimator")
     p.add_argument("--no-exact", action="store_true", help="leave out the exact-estimator cells")
+    p.add_argument("--tune", action="store_true",
+                   help=f"instead: the cheap teams tried (SE, 1 escort, paper and detection) on --envs environments "
+                        f"of base_seed {TUNING_SEED}, not the judging ones")
     p.add_argument("--leftover", type=int, default=0, metavar="ENVS",
                    help="instead: measure the mass a moment-matched miss leaves in the searched disc (SE, both, "
                         "1 escort) on ENVS environments")
@@ -86,7 +126,7 @@ def add_arguments(p) -> None:
 
 def _cell_runs(base: Config, method: str, escorts: int, variant: str, estimator: str, envs: int,
                base_seed: int, team: str = DEC_CEM) -> list[RunSpec]:
-    solver, fields = ("cem", {}) if team == DEC_CEM else SAMPLER_CELLS[team]
+    solver, fields = ("cem", {}) if team == DEC_CEM else {**TUNING_TEAMS, **TEAMS}[team]
     axes: dict[str, list[Any]] = {"method": [method], "escorts": [escorts], "planner.estimator": [estimator],
                                   **{k: [v] for k, v in fields.items()},
                                   **{k: [v] for k, v in VARIANTS[variant].items()}}
@@ -122,9 +162,10 @@ def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs:
                 if variant in MULTI[method]:
                     specs += _cell_runs(base, method, b, variant, "closed", per[b], base_seed)
     method, variants = FAST
-    for variant in variants:
-        for b in (1, 2, 3):
-            specs += _cell_runs(base, method, b, variant, "closed", per[b], base_seed, FAST_TEAM)
+    for team in TEAMS:
+        for variant in variants:
+            for b in (1, 2, 3):
+                specs += _cell_runs(base, method, b, variant, "closed", per[b], base_seed, team)
     if exact_envs:
         method, variants, _ = EXACT
         for variant in variants:
@@ -137,6 +178,14 @@ def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs:
     # exact estimator; within each, environment by environment (the cells share the load)
     return sorted(specs, key=lambda s: (s.tags["estimator"] == "exact", s.tags["escorts"] > 1, s.tags["env"],
                                         s.tags["escorts"]))
+
+
+def tuning_runs(base: Config | None = None, envs: int = 60) -> list[RunSpec]:
+    """The :data:`TUNING_TEAMS` with SE and 1 escort, paper and detection, on ``envs``
+    environments of :data:`TUNING_SEED`, environment by environment."""
+    specs = [s for team in TUNING_TEAMS for variant in ("paper", "detection")
+             for s in _cell_runs(base or Config(), "se", 1, variant, "closed", envs, TUNING_SEED, team)]
+    return sorted(specs, key=lambda s: s.tags["env"])
 
 
 def _groups(records: list[dict[str, Any]]) -> dict[tuple[str, str, int, str, str], dict[int, dict]]:
@@ -355,7 +404,7 @@ def run(args) -> int:
             from escortopt.params import ConfigError
             raise ConfigError(f"envs must be an integer >= 1, got {args.envs}")
         envs, exact = args.envs, None if args.no_exact else args.envs
-    specs = runs(base, envs, exact, args.base_seed)
+    specs = tuning_runs(base, args.envs) if args.tune else runs(base, envs, exact, args.base_seed)
     out = Path(args.out)
     with open_store(args, NAME) as store:
         records = list(run_specs(args, specs, store).values())

@@ -120,3 +120,16 @@ def test_against_fig3_counts_identical_and_different_runs():
     fig3 = [{**_rec("se", 1, "paper", 0, True), "outcome": "collided"},
             {**_rec("se", 1, "paper", 1, True), "outcome": "collided"}]
     assert search.against_fig3(ours, fig3) == {"compared": 2, "identical": 1, "different": 1}
+
+
+def test_tuning_runs_are_on_other_environments_than_the_judging_ones():
+    tune = search.tuning_runs(envs=2)
+    assert {(search.team_of({"tags": s.tags}), s.tags["variant"]) for s in tune} == {
+        (t, v) for t in search.TUNING_TEAMS for v in ("paper", "detection")}
+    assert {s.tags["escorts"] for s in tune} == {1} and {s.tags["method"] for s in tune} == {"se"}
+    judging = {s.config["seed"] for s in search.runs(envs=2, exact_envs=None)}
+    assert not judging & {s.config["seed"] for s in tune}
+    ranked = next(s for s in tune if search.team_of({"tags": s.tags}) == "pa=mppi,ea=cem-200x3-1round")
+    assert ranked.solver == "pa=mppi,ea=cem"
+    assert (ranked.config["solvers"]["cem"]["samples"], ranked.config["solvers"]["cem"]["elites"],
+            ranked.config["solvers"]["cem"]["iterations"], ranked.config["planner"]["rounds"]) == (200, 20, 3, 1)
