@@ -119,6 +119,9 @@ def add_arguments(p) -> None:
     p.add_argument("--tune", action="store_true",
                    help=f"instead: the cheap teams tried (SE, 1 escort, paper and detection) on --envs environments "
                         f"of base_seed {TUNING_SEED}, not the judging ones")
+    p.add_argument("--mppi-weights", type=int, default=0, metavar="ENVS",
+                   help="instead: the fast team's MPPI weights' effective sample size per role (SE, 1 escort, paper "
+                        f"and detection) on ENVS environments of base_seed {TUNING_SEED}")
     p.add_argument("--leftover", type=int, default=0, metavar="ENVS",
                    help="instead: measure the mass a moment-matched miss leaves in the searched disc (SE, both, "
                         "1 escort) on ENVS environments")
@@ -340,6 +343,37 @@ def compact_table(summary, pairs) -> str:
     return "\n".join(markdown_table(["escorts", "team", "method", "estimator", "envs", *VARIANTS], rows))
 
 
+def mppi_effective_samples(envs: int = 10, base_seed: int = TUNING_SEED, base: Config | None = None) -> list[dict]:
+    """How much the fast team's MPPI weighs its samples unevenly, per role: the effective
+    sample size ``1 / sum w_k^2`` of every plan's last iteration (``effective_samples`` of its
+    stats; 200 is an unweighted mean), over SE episodes with 1 escort, paper and detection,
+    on ``envs`` environments of ``base_seed`` (the tuning ones by default)."""
+    import numpy as np
+
+    from escortopt.simulation import run_episode
+    from solvers import DecentralisedTeam
+
+    solver, fields = TEAMS[FAST_TEAM]
+    rows = []
+    for variant in ("paper", "detection"):
+        cfg = (base or Config()).replace(method="se", escorts=1)
+        for name, value in {**fields, **VARIANTS[variant]}.items():
+            cfg = set_field(cfg, name, value)
+        per_role: dict[str, list[float]] = {"pa": [], "escort": []}
+        for e in range(envs):
+            result = run_episode(cfg.replace(seed=env_seed(base_seed, e)), DecentralisedTeam(solver))
+            for step in result.plan_stats:
+                for robot, st in enumerate(step):
+                    if np.isfinite(st.get("effective_samples", np.nan)):
+                        per_role["pa" if robot == 0 else "escort"].append(st["effective_samples"])
+        for role, values in per_role.items():
+            rows.append({"team": FAST_TEAM, "variant": variant, "role": role, "plans": len(values),
+                         "samples": int(cfg.solvers.mppi.samples),
+                         "effective_median": float(np.median(values)) if values else float("nan"),
+                         "effective_q10": float(np.quantile(values, 0.1)) if values else float("nan")})
+    return rows
+
+
 def leftover_masses(envs: int = 10, base_seed: int = 0, method: str = "se", escorts: int = 1,
                     variant: str = "both", base: Config | None = None) -> dict[str, Any]:
     """How much a moment-matched miss leaves inside the disc just searched (issue 13's
@@ -395,6 +429,13 @@ def run(args) -> int:
         row = leftover_masses(args.leftover, args.base_seed, base=base)
         write_csv([row], Path(args.out) / "leftover.csv")
         print(", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+        return 0
+    if args.mppi_weights:
+        rows = mppi_effective_samples(args.mppi_weights, base=base)
+        print("\n".join(markdown_table(["team", "variant", "role", "plans", "samples", "effective samples (median)",
+                                        "10th percentile"],
+                                       [[r["team"], r["variant"], r["role"], r["plans"], r["samples"],
+                                         f"{r['effective_median']:.1f}", f"{r['effective_q10']:.1f}"] for r in rows])))
         return 0
     if args.full:
         envs: dict[int, int] | int = dict(FULL_ENVS)

@@ -133,3 +133,15 @@ def test_tuning_runs_are_on_other_environments_than_the_judging_ones():
     assert ranked.solver == "pa=mppi,ea=cem"
     assert (ranked.config["solvers"]["cem"]["samples"], ranked.config["solvers"]["cem"]["elites"],
             ranked.config["solvers"]["cem"]["iterations"], ranked.config["planner"]["rounds"]) == (200, 20, 3, 1)
+
+
+def test_mppi_weights_are_measured_per_role(tmp_path):
+    from escortopt.params import load_config
+
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    rows = search.mppi_effective_samples(1, base=load_config(str(config)))
+    assert {(r["variant"], r["role"]) for r in rows} == {(v, r) for v in ("paper", "detection")
+                                                          for r in ("pa", "escort")}
+    assert all(r["plans"] > 0 and 1.0 <= r["effective_q10"] <= r["effective_median"] <= r["samples"] == 200
+               for r in rows)
