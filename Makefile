@@ -63,7 +63,9 @@ bench: $(STAMP)
 calibrate: $(STAMP)
 	$(BIN)/escortopt calibrate --resume
 
-# every study at full size and its figure (about 35 min on 2 cores); --resume continues a cut run
+# every study at full size and its figure (several hours on 2 cores: the search and moving studies alone
+# take about 70 and 90 minutes); --resume continues a cut run (from results.jsonl: a fresh clone has only
+# the gzipped stores, so it runs every study again)
 figures: $(STAMP)
 	$(BIN)/escortopt study fig3 --full --out paper_figs/results/fig3 --resume
 	$(BIN)/escortopt study fig4 --out paper_figs/results/fig4 --resume
