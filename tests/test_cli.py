@@ -230,6 +230,7 @@ def _same_run(out):
     return again.read_bytes() == (out / "episode.png").read_bytes(), data["seed"]
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_a_run_that_fails_while_writing_leaves_the_last_runs_outputs_whole(tmp_path, tiny_config, monkeypatch,
                                                                            capsys):
     import errno

@@ -81,6 +81,7 @@ def test_summary_pairs_bicycle_against_unicycle_on_the_same_environments():
     assert "bicycle" in vehicles.format_tables(summary, pairs)
 
 
+@pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 def test_vehicles_study_runs_from_the_cli_and_resumes(tmp_path, capsys):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)
