@@ -106,7 +106,10 @@ TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     "cem-100x4": ("cem", {"solvers.cem.samples": 100, "solvers.cem.elites": 10, "solvers.cem.iterations": 4}),
 }
 """Teams tried with SE and 1 escort, paper and detection, on the tuning environments
-(``--tune``), before any of them but the fast team ran on the judging ones."""
+(``--tune``), before any of them but the fast team ran on the judging ones.  A third
+round (``--tune --envs 400 --teams dec-cem,cem-100x4``): the one team of the second that
+kept the paper's failure rate and reach rate at 0.4 of Dec-CEM's samples, beside Dec-CEM,
+on 400 tuning environments (60 cannot tell Dec-CEM's own 0.07 from its 0.13)."""
 FAST = ("se", ("paper", "detection", "both"))
 """The cheap teams' cells: method and variants, with 1-3 escorts on :data:`FULL_ENVS`."""
 
@@ -119,6 +122,8 @@ def add_arguments(p) -> None:
     p.add_argument("--tune", action="store_true",
                    help=f"instead: the cheap teams tried (SE, 1 escort, paper and detection) on --envs environments "
                         f"of base_seed {TUNING_SEED}, not the judging ones")
+    p.add_argument("--teams", type=lambda text: [t.strip() for t in text.split(",") if t.strip()], default=None,
+                   metavar="T1,T2", help="with --tune: only these tuning teams (default: all)")
     p.add_argument("--mppi-weights", type=int, default=0, metavar="ENVS",
                    help="instead: the fast team's MPPI weights' effective sample size per role (SE, 1 escort, paper "
                         f"and detection) on ENVS environments of base_seed {TUNING_SEED}")
@@ -183,10 +188,15 @@ def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs:
                                         s.tags["escorts"]))
 
 
-def tuning_runs(base: Config | None = None, envs: int = 60) -> list[RunSpec]:
-    """The :data:`TUNING_TEAMS` with SE and 1 escort, paper and detection, on ``envs``
-    environments of :data:`TUNING_SEED`, environment by environment."""
-    specs = [s for team in TUNING_TEAMS for variant in ("paper", "detection")
+def tuning_runs(base: Config | None = None, envs: int = 60, teams=None) -> list[RunSpec]:
+    """The :data:`TUNING_TEAMS` (or those of ``teams``) with SE and 1 escort, paper and
+    detection, on ``envs`` environments of :data:`TUNING_SEED`, environment by environment."""
+    teams = list(TUNING_TEAMS) if teams is None else list(teams)
+    unknown = [t for t in teams if t not in TUNING_TEAMS]
+    if unknown:
+        from escortopt.params import ConfigError
+        raise ConfigError(f"--teams: unknown team {unknown[0]!r}; the tuning teams are {', '.join(TUNING_TEAMS)}")
+    specs = [s for team in teams for variant in ("paper", "detection")
              for s in _cell_runs(base or Config(), "se", 1, variant, "closed", envs, TUNING_SEED, team)]
     return sorted(specs, key=lambda s: s.tags["env"])
 
@@ -430,6 +440,9 @@ def run(args) -> int:
         write_csv([row], Path(args.out) / "leftover.csv")
         print(", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
         return 0
+    if args.teams is not None and not args.tune:
+        from escortopt.params import ConfigError
+        raise ConfigError("--teams chooses among the tuning teams: it needs --tune")
     if args.mppi_weights:
         rows = mppi_effective_samples(args.mppi_weights, base=base)
         print("\n".join(markdown_table(["team", "variant", "role", "plans", "samples", "effective samples (median)",
@@ -445,7 +458,7 @@ def run(args) -> int:
             from escortopt.params import ConfigError
             raise ConfigError(f"envs must be an integer >= 1, got {args.envs}")
         envs, exact = args.envs, None if args.no_exact else args.envs
-    specs = tuning_runs(base, args.envs) if args.tune else runs(base, envs, exact, args.base_seed)
+    specs = tuning_runs(base, args.envs, args.teams) if args.tune else runs(base, envs, exact, args.base_seed)
     out = Path(args.out)
     with open_store(args, NAME) as store:
         records = list(run_specs(args, specs, store).values())

@@ -145,3 +145,13 @@ def test_mppi_weights_are_measured_per_role(tmp_path):
                                                           for r in ("pa", "escort")}
     assert all(r["plans"] > 0 and 1.0 <= r["effective_q10"] <= r["effective_median"] <= r["samples"] == 200
                for r in rows)
+
+
+def test_tuning_teams_are_checked_before_any_work(tmp_path, capsys):
+    assert cli.main(["study", "search", "--tune", "--teams", "dec-cem,nope", "--out", str(tmp_path / "t")]) != 0
+    assert "--teams: unknown team 'nope'" in capsys.readouterr().err
+    assert cli.main(["study", "search", "--teams", "dec-cem", "--out", str(tmp_path / "t")]) != 0
+    assert "it needs --tune" in capsys.readouterr().err
+    assert not (tmp_path / "t").exists()
+    assert {search.team_of({"tags": s.tags}) for s in search.tuning_runs(envs=1, teams=["cem-100x4"])} == {
+        "cem-100x4"}
