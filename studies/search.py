@@ -28,10 +28,15 @@ extended (``base_seed`` 0; the first 100 are Fig. 3's):
   ``exp(reward / lambda)`` with lambda = 1 nat, and an escort's SE rewards over its 200
   samples span about 1.5 nats (the PA's about 25), so the weights' effective sample size
   is about 184 of 200 and the plan is nearly the samples' plain mean;
-* **cheaper escorts that do look at their reward** were then sought on other environments
-  (``--tune``: :data:`TUNING_TEAMS`, SE with 1 escort, paper and detection, on
-  ``base_seed`` 1), each team with the fast team's PA (MPPI 200 x 1, one round) and
-  escorts on a few CEM iterations (a ranking: the reward's scale does not matter).
+* **cheaper teams whose escorts do look at their reward** were then sought on other
+  environments (``--tune``: :data:`TUNING_TEAMS`, SE with 1 escort, paper and detection,
+  on ``base_seed`` 1) in three rounds: escorts on a few CEM iterations beside the fast
+  team's PA (failing two to three times as often), then Dec-CEM at 0.4 of its samples,
+  then the one of those that kept the paper's failure and reach rates on 400 tuning
+  environments;
+* **the lean team** (:data:`LEAN_TEAM`: Dec-CEM with 100 samples, 10 elites and 4
+  iterations a round, 2 rounds), the team the tuning kept, fixed before its cells ran:
+  SE in the paper, detection and both variants with 1-3 escorts, paired as the fast team.
 
 Per cell: failure and reach rates with Wilson 95% intervals; per cell a paired McNemar
 test against the paper's version of its method (same estimator) and against the best
@@ -77,8 +82,13 @@ DEC_CEM = "dec-cem"
 """The ``team`` of the cells without that tag: the paper's planner, Dec-CEM at its defaults."""
 FAST_TEAM = FAST_CELLS[0]
 """The samplers study's fast team (``mppi-200x1-1round``), as that study fixed it."""
+LEAN_TEAM = "cem-100x4"
+"""Dec-CEM at 0.4 of its samples a step (100 samples, 10 elites, 4 iterations a round, 2
+rounds): the team the tuning rounds kept (see :data:`TUNING_TEAMS`), fixed before its
+cells ran on the judging environments."""
 TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     FAST_TEAM: SAMPLER_CELLS[FAST_TEAM],
+    LEAN_TEAM: ("cem", {"solvers.cem.samples": 100, "solvers.cem.elites": 10, "solvers.cem.iterations": 4}),
 }
 """The cheap teams beside Dec-CEM: name -> (solver of every robot or per role, the settings
 that differ from the config's)."""
@@ -103,7 +113,7 @@ TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     # second round (after the first: escorts on a few CEM iterations beside an MPPI PA fail
     # two to three times as often): Dec-CEM on every robot at 0.4 of its samples a step
     "cem-200x2": ("cem", {"solvers.cem.iterations": 2}),
-    "cem-100x4": ("cem", {"solvers.cem.samples": 100, "solvers.cem.elites": 10, "solvers.cem.iterations": 4}),
+    LEAN_TEAM: TEAMS[LEAN_TEAM],
 }
 """Teams tried with SE and 1 escort, paper and detection, on the tuning environments
 (``--tune``), before any of them but the fast team ran on the judging ones.  A third

@@ -44,6 +44,12 @@ def test_cells_are_the_issues_grid():
     assert cfg["planner"]["prediction"] == "detection" and cfg["belief"]["negative_information"] is True
     assert [s.config["seed"] for s in one] == [s.config["seed"] for s in by[("se", 1, "both", "closed")]]
     assert set(one[0].tags) == set(by[("se", 1, "both", "closed")][0].tags) | {"team"}
+    # the lean team: Dec-CEM at 0.4 of its samples, the same cells
+    lean = [s for s in search.runs(envs={1: 3, 2: 2, 3: 2}, exact_envs=1)
+            if search.team_of({"tags": s.tags}) == search.LEAN_TEAM]
+    assert len(lean) == len(fast) and {s.solver for s in lean} == {"cem"}
+    c = lean[0].config["solvers"]["cem"]
+    assert (c["samples"], c["elites"], c["iterations"], lean[0].config["planner"]["rounds"]) == (100, 10, 4, 2)
 
 
 def _rec(method, b, variant, env, collided, est="closed", team=None):
@@ -102,8 +108,9 @@ def test_the_command_runs_stores_and_draws(tmp_path, capsys):
     assert "| escorts | team | method | variant | estimator |" in text
     assert "| escorts | team | method | estimator | envs |" in text
     records = ResultStore(out / "results.jsonl").records()
-    assert len(records) == 12 + 2 * 6 + 9 + 1 and all(r["status"] == "ok" for r in records)
+    assert len(records) == 12 + 2 * 6 + 2 * 9 + 1 and all(r["status"] == "ok" for r in records)
     assert sum(search.team_of(r) == search.FAST_TEAM for r in records) == 9
+    assert sum(search.team_of(r) == search.LEAN_TEAM for r in records) == 9
     assert (out / "search.png").stat().st_size > 10_000 and (out / "pairwise.csv").exists()
 
 
