@@ -87,6 +87,8 @@ figures: $(STAMP)
 	gzip -kf paper_figs/results/search/results.jsonl
 	$(BIN)/escortopt study search --leftover 10 --out paper_figs/results/search
 	$(BIN)/escortopt study search --tune --envs 60 --out paper_figs/results/search-tuning --resume
+	$(BIN)/escortopt study search --tune --envs 400 --teams dec-cem,cem-100x4 --out paper_figs/results/search-tuning \
+		--resume
 	gzip -kf paper_figs/results/search-tuning/results.jsonl
 	$(BIN)/escortopt study collisions --of paper_figs/results/search --where escorts=1 --where method=se \
 		--where estimator=closed --where solver=cem --out paper_figs/results/search-collisions --fresh

@@ -15,7 +15,9 @@ Figures:
   ``step_fast_team`` with the samplers study's fast team (``FAST_CELLS[0]``: MPPI, 200
   samples, 1 iteration, 1 round) and its ratio to that (printed with a ``k``);
   ``step_fast_team_detection`` the same fast team with the detection-aware prediction
-  (the search study's fast-team cells), with its ratio to the same K = 200 SE step;
+  (the search study's fast-team cells), and ``step_lean_team_detection`` the search
+  study's lean team (Dec-CEM at 0.4 of its samples) with it, each with its ratio to the
+  same K = 200 SE step;
 * ``dec_cem_step_bicycle`` -- the same step with a bicycle PA (``[robots.pa] model =
   "bicycle"``), and ``dec_cem_step_casadi_pa`` with the PA given only as a CasADi step
   function (``examples/custom_robot.py``, rolled out over the samples' vector lanes); each
@@ -233,13 +235,28 @@ def fast_team(ctx: PlanningContext) -> tuple[str, str, PlanningContext]:
     """The samplers study's first fast cell on ``ctx``: its name, its solver and the
     context with its settings."""
     from .samplers import CELLS, FAST_CELLS
-    from .sweep import set_field
 
     cell = FAST_CELLS[0]
+    return cell, CELLS[cell][0], with_settings(ctx, CELLS[cell][1])
+
+
+def lean_team(ctx: PlanningContext) -> tuple[str, str, PlanningContext]:
+    """The search study's lean team (Dec-CEM at 0.4 of its samples) on ``ctx``, as
+    :func:`fast_team`."""
+    from .search import LEAN_TEAM, TEAMS
+
+    solver, fields = TEAMS[LEAN_TEAM]
+    return LEAN_TEAM, solver, with_settings(ctx, fields)
+
+
+def with_settings(ctx: PlanningContext, fields: dict[str, Any]) -> PlanningContext:
+    """``ctx`` with its config's dotted fields set (a study cell's settings)."""
+    from .sweep import set_field
+
     cfg = ctx.config
-    for name, value in CELLS[cell][1].items():
+    for name, value in fields.items():
         cfg = set_field(cfg, name, value)
-    return cell, CELLS[cell][0], replace(ctx, config=cfg)
+    return replace(ctx, config=cfg)
 
 
 def custom_robot() -> Robot | None:
@@ -652,6 +669,13 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     # prediction (the search study's fast-team cells), against Dec-CEM's SE step at its default K
     fn = step_planner(with_prediction(quick, "detection"), solver)
     results["figures"].append(paired_ratio(_row("step_fast_team_detection", "ms", f"the same {cell} team with the "
+                                                "detection-aware prediction", [1e3 * v for v in _timed(fn, repeats)]),
+                                           default, fn, repeats, "dec_cem_step_k200"))
+    # ... and the search study's lean team (Dec-CEM at 0.4 of its samples) with the prediction
+    cell, solver, lean = lean_team(ctx200)
+    fn = step_planner(with_prediction(lean, "detection"), solver)
+    results["figures"].append(paired_ratio(_row("step_lean_team_detection", "ms", f"the search study's {cell} team "
+                                                "(Dec-CEM, 100 samples x 4 iterations a round) with the "
                                                 "detection-aware prediction", [1e3 * v for v in _timed(fn, repeats)]),
                                            default, fn, repeats, "dec_cem_step_k200"))
     fn = step_planner(bench_context(pa=Robot(model="bicycle")))

@@ -276,15 +276,16 @@ def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = (
 
 SEARCH_VARIANTS = ("paper", "detection", "negative", "both")
 SEARCH_HATCH = {"paper": "", "detection": "//", "negative": "..", "both": "xx"}
-SEARCH_TEAM_COLOR = "tab:cyan"
-"""The fast team's bars (the search study's cells of another team than Dec-CEM)."""
+SEARCH_TEAMS = {"mppi-200x1-1round": ("fast team", "tab:cyan"), "cem-100x4": ("lean team", "tab:olive")}
+"""The search study's teams beside Dec-CEM: team -> (label, colour); another team is
+labelled with its name, in grey."""
 
 
 def draw_search(summary: list[dict[str, Any]], path) -> Path:
     """Failure rate with 95% intervals per team size (one panel each): for every method its
     variants side by side (closed form; the exact-estimator cells, where run, as open
-    bars after them; then another team's cells, the fast team's, in cyan), blind as a
-    dashed line."""
+    bars after them; then the other teams' cells in their colours, :data:`SEARCH_TEAMS`),
+    blind as a dashed line."""
     sizes = sorted({r["escorts"] for r in summary if r["escorts"] > 0})
     fig = Figure(figsize=(4.6 * max(len(sizes), 1), 4.4))
     axes = np.atleast_1d(fig.subplots(1, max(len(sizes), 1), sharey=True))
@@ -292,7 +293,8 @@ def draw_search(summary: list[dict[str, Any]], path) -> Path:
     for ax, b in zip(axes, sizes, strict=False):
         rows = [r for r in summary if r["escorts"] == b]
         x, labels, ticks = 0.0, [], []
-        teams = sorted({r.get("team", "dec-cem") for r in rows} - {"dec-cem"})
+        present = {r.get("team", "dec-cem") for r in rows} - {"dec-cem"}
+        teams = [t for t in SEARCH_TEAMS if t in present] + sorted(present - set(SEARCH_TEAMS))
         groups = [(m, est, "dec-cem") for m in ("se", "si", "mi-ucb") for est in ("closed", "exact")]
         groups += [(m, "closed", team) for team in teams for m in ("se", "si", "mi-ucb")]
         for method, est, team in groups:
@@ -301,7 +303,8 @@ def draw_search(summary: list[dict[str, Any]], path) -> Path:
             if not cells:
                 continue
             start = x
-            color = METHOD_STYLE[method][1] if team == "dec-cem" else SEARCH_TEAM_COLOR
+            label, color = ((METHOD_STYLE[method][0], METHOD_STYLE[method][1]) if team == "dec-cem" else
+                            SEARCH_TEAMS.get(team, (team, "tab:gray")))
             for r in cells:
                 y = r["failure_rate"]
                 err = [[y - r["failure_lo"]], [r["failure_hi"] - y]]
@@ -313,7 +316,7 @@ def draw_search(summary: list[dict[str, Any]], path) -> Path:
                 x += 1
             ticks.append((start + x - 1) / 2)
             labels.append(METHOD_STYLE[method][0] + (" exact" if est == "exact" else "")
-                          + ("" if team == "dec-cem" else "\nfast team"))
+                          + ("" if team == "dec-cem" else f"\n{label}"))
             x += 0.6
         if blind:
             ax.axhline(blind[0]["failure_rate"], color="grey", ls="--", lw=1, label="blind" if b == sizes[0] else None)

@@ -232,8 +232,8 @@ def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
     order = list(VARIANTS)
     summary: list[dict[str, Any]] = []
     for (team, method, escorts, variant, est), by_env in sorted(
-            groups.items(), key=lambda g: (g[0][2], g[0][1] != "blind", g[0][0] != DEC_CEM, g[0][1], g[0][4],
-                                           order.index(g[0][3]))):
+            groups.items(), key=lambda g: (g[0][2], g[0][1] != "blind", g[0][0] != DEC_CEM, g[0][0], g[0][1],
+                                           g[0][4], order.index(g[0][3]))):
         rs = list(by_env.values())
         n, fail, reach = len(rs), sum(r["collided"] for r in rs), sum(r["reached"] for r in rs)
         lo, hi = wilson(fail, n)
@@ -272,7 +272,7 @@ def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
         if team != DEC_CEM and ref:
             pair(cell, DEC_CEM, f"{method} {variant} ({est}, {DEC_CEM})", ref)
     kinds = ("paper", "best", DEC_CEM)
-    pairs.sort(key=lambda r: (r["escorts"], r["team"] != DEC_CEM, kinds.index(r["reference"]), r["against"],
+    pairs.sort(key=lambda r: (r["escorts"], r["team"] != DEC_CEM, r["team"], kinds.index(r["reference"]), r["against"],
                               r["method"], r["estimator"], order.index(r["variant"])))
     return summary, pairs
 
@@ -340,7 +340,7 @@ def compact_table(summary, pairs) -> str:
             r["reference"]] = r["p_mcnemar"]
     rows = []
     for key in sorted({(r["escorts"], r["team"], r["method"], r["estimator"]) for r in summary
-                       if r["method"] != "blind"}, key=lambda k: (k[0], k[1] != DEC_CEM, k[3], k[2])):
+                       if r["method"] != "blind"}, key=lambda k: (k[0], k[1] != DEC_CEM, k[1], k[3], k[2])):
         b, team, method, est = key
         cells = []
         for v in VARIANTS:
