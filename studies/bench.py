@@ -15,9 +15,9 @@ Figures:
   ``step_fast_team`` with the samplers study's fast team (``FAST_CELLS[0]``: MPPI, 200
   samples, 1 iteration, 1 round) and its ratio to that (printed with a ``k``);
   ``step_fast_team_detection`` the same fast team with the detection-aware prediction
-  (the search study's fast-team cells), and ``step_lean_team_detection`` the search
-  study's lean team (Dec-CEM at 0.4 of its samples) with it, each with its ratio to the
-  same K = 200 SE step;
+  (the search study's fast-team cells), ``dec_cem_step_k200_detection`` Dec-CEM at K = 200
+  with it, and ``step_lean_team_detection`` the search study's lean team (Dec-CEM at 0.4
+  of its samples) with it, each with its ratio to the same K = 200 SE step;
 * ``dec_cem_step_bicycle`` -- the same step with a bicycle PA (``[robots.pa] model =
   "bicycle"``), and ``dec_cem_step_casadi_pa`` with the PA given only as a CasADi step
   function (``examples/custom_robot.py``, rolled out over the samples' vector lanes); each
@@ -671,7 +671,12 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     results["figures"].append(paired_ratio(_row("step_fast_team_detection", "ms", f"the same {cell} team with the "
                                                 "detection-aware prediction", [1e3 * v for v in _timed(fn, repeats)]),
                                            default, fn, repeats, "dec_cem_step_k200"))
-    # ... and the search study's lean team (Dec-CEM at 0.4 of its samples) with the prediction
+    # ... Dec-CEM itself at that K with the prediction, and the search study's lean team (Dec-CEM
+    # at 0.4 of its samples) with it
+    fn = step_planner(with_prediction(ctx200, "detection"))
+    results["figures"].append(paired_ratio(_row("dec_cem_step_k200_detection", "ms", "Dec-CEM at K=200 with the "
+                                                "detection-aware prediction", [1e3 * v for v in _timed(fn, pairs)]),
+                                           default, fn, pairs, "dec_cem_step_k200"))
     cell, solver, lean = lean_team(ctx200)
     fn = step_planner(with_prediction(lean, "detection"), solver)
     results["figures"].append(paired_ratio(_row("step_lean_team_detection", "ms", f"the search study's {cell} team "
@@ -722,7 +727,7 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
           "timed in turn with it: median [quartiles]")
     for f in results["figures"]:
         if "ratio_q1" in f and "ratio_vs_step" in f:
-            print(f"  {f['figure']:<26}{f['ratio_vs_step']:.2f}x [{f['ratio_q1']:.2f}, {f['ratio_q3']:.2f}]")
+            print(f"  {f['figure']:<30}{f['ratio_vs_step']:.2f}x [{f['ratio_q1']:.2f}, {f['ratio_q3']:.2f}]")
     for f in results["figures"]:
         if "ratio_vs_ipopt" in f:
             print(f"\n{f['figure']}: iLQR / IPOPT per interleaved pair {f['ratio_vs_ipopt']:.3f}x (quartiles "
