@@ -242,8 +242,8 @@ def detection_context(method="se", escorts=2, p_D=0.7, full=True, seed=4, T=8, p
     return PlanningContext(cfg, team, tuple(states), belief, (True,) * len(team))
 
 
-@pytest.mark.parametrize("method", ["se", "si", "mi-ucb"])
-def test_gradient_solvers_reward_is_the_samplers_objective(method):
+@pytest.mark.parametrize("method", ["se", *(pytest.param(m, marks=pytest.mark.slow) for m in ("si", "mi-ucb"))])
+def test_gradient_solvers_reward_is_the_samplers_objective(method):  # (SI and MI-UCB: about 5 s each, slow)
     ctx = detection_context(method)
     T, r = ctx.config.planner.horizon, ctx.team.escorts[0]
     key = reward_key(ctx, r)
@@ -315,6 +315,7 @@ def detection_config(method="se", T=8, time_limit=3.0, **cem):
                   task=Task(time_limit=time_limit))
 
 
+@pytest.mark.slow  # about 5 s: make test-slow (and CI) runs it
 def test_ipopt_escorts_plan_on_the_detection_prediction_in_closed_loop():
     from solvers import symbolic_reward
 
