@@ -120,7 +120,7 @@ TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
 round (``--tune --envs 400 --teams dec-cem,cem-100x4``): the one team of the second that
 kept the paper's failure rate and reach rate at 0.4 of Dec-CEM's samples, beside Dec-CEM,
 on 400 tuning environments (60 cannot tell Dec-CEM's own 0.07 from its 0.13)."""
-FAST = ("se", ("paper", "detection", "both"))
+TEAM_CELLS = ("se", ("paper", "detection", "both"))
 """The cheap teams' cells: method and variants, with 1-3 escorts on :data:`FULL_ENVS`."""
 
 
@@ -144,7 +144,7 @@ def add_arguments(p) -> None:
 
 def _cell_runs(base: Config, method: str, escorts: int, variant: str, estimator: str, envs: int,
                base_seed: int, team: str = DEC_CEM) -> list[RunSpec]:
-    solver, fields = ("cem", {}) if team == DEC_CEM else {**TUNING_TEAMS, **TEAMS}[team]
+    solver, fields = {**TUNING_TEAMS, **TEAMS}[team]  # (TUNING_TEAMS holds Dec-CEM's: no settings)
     axes: dict[str, list[Any]] = {"method": [method], "escorts": [escorts], "planner.estimator": [estimator],
                                   **{k: [v] for k, v in fields.items()},
                                   **{k: [v] for k, v in VARIANTS[variant].items()}}
@@ -166,7 +166,7 @@ def team_of(record: dict[str, Any]) -> str:
 
 def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs: int | None = 4,
          base_seed: int = 0) -> list[RunSpec]:
-    """Every cell (see the module docstring), the fast team's included; ``envs`` per team
+    """Every cell (see the module docstring), the cheap teams' included; ``envs`` per team
     size (or one number for all), ``exact_envs`` for the exact-estimator cells (None:
     none).  Interleaved environment by environment, so the cells share the machine's
     load: the one-escort cells first, then 2 and 3 escorts, then the exact estimator."""
@@ -179,7 +179,7 @@ def runs(base: Config | None = None, envs: dict[int, int] | int = 4, exact_envs:
             for b in (2, 3):
                 if variant in MULTI[method]:
                     specs += _cell_runs(base, method, b, variant, "closed", per[b], base_seed)
-    method, variants = FAST
+    method, variants = TEAM_CELLS
     for team in TEAMS:
         for variant in variants:
             for b in (1, 2, 3):
@@ -226,7 +226,7 @@ def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
     """Summary rows (team x method x team size x variant x estimator) and the paired tests
     (``reference``): against the same team's paper version of the method (same estimator
     and environments, ``paper``), against the best paper method of the team size
-    (Dec-CEM, closed form, ``best``) and, for the fast team, against Dec-CEM with the
+    (Dec-CEM, closed form, ``best``) and, for the cheap teams, against Dec-CEM with the
     same variant (``dec-cem``)."""
     groups = _groups(records)
     order = list(VARIANTS)
@@ -260,10 +260,10 @@ def summarise(records: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
         team, method, escorts, variant, est = cell
         if method == "blind":
             continue
-        fast = "" if team == DEC_CEM else f", {team}"
+        suffix = "" if team == DEC_CEM else f", {team}"
         ref = groups.get((team, method, escorts, "paper", est))
         if variant != "paper" and ref:
-            pair(cell, "paper", f"{method} paper ({est}{fast})", ref)
+            pair(cell, "paper", f"{method} paper ({est}{suffix})", ref)
         top = best.get(escorts)
         ref = groups.get((DEC_CEM, top, escorts, "paper", "closed")) if top else None
         if ref and cell != (DEC_CEM, top, escorts, "paper", "closed"):
@@ -333,7 +333,7 @@ def compact_table(summary, pairs) -> str:
     """The README's table: per team size, team, method and estimator, each variant's
     failure rate [95% CI] with its McNemar p against the same team's paper version of the
     method (in brackets, against the best paper method of the team size; in braces, for
-    the fast team, against Dec-CEM with the same variant)."""
+    the cheap teams, against Dec-CEM with the same variant)."""
     p_vs: dict[tuple, dict[str, float]] = {}
     for r in pairs:
         p_vs.setdefault((r["escorts"], r["team"], r["method"], r["variant"], r["estimator"]), {})[
@@ -373,15 +373,12 @@ def mppi_effective_samples(envs: int = 10, base_seed: int = TUNING_SEED, base: C
     from escortopt.simulation import run_episode
     from solvers import DecentralisedTeam
 
-    solver, fields = TEAMS[FAST_TEAM]
     rows = []
     for variant in ("paper", "detection"):
-        cfg = (base or Config()).replace(method="se", escorts=1)
-        for name, value in {**fields, **VARIANTS[variant]}.items():
-            cfg = set_field(cfg, name, value)
         per_role: dict[str, list[float]] = {"pa": [], "escort": []}
-        for e in range(envs):
-            result = run_episode(cfg.replace(seed=env_seed(base_seed, e)), DecentralisedTeam(solver))
+        for spec in _cell_runs(base or Config(), "se", 1, variant, "closed", envs, base_seed, FAST_TEAM):
+            cfg = Config.from_dict(spec.config)  # the cell's episode, as the study runs it
+            result = run_episode(cfg, DecentralisedTeam(spec.solver))
             for step in result.plan_stats:
                 for robot, st in enumerate(step):
                     if np.isfinite(st.get("effective_samples", np.nan)):
