@@ -547,10 +547,22 @@ class Cem:
     already covers it (tests/test_coordination.py); the std is always reset to init_std."""
     action: str = "mean"
     """Applied control: 'mean' (elite mean, an allowed option) or 'sample' (paper)."""
+    escort_samples: int | None = None
+    """K of the escorts' CEMs, where it differs from the principals' (None: samples, as in
+    the paper, where every robot samples alike).  Each robot scores its own samples against
+    as many joint samples of its teammates, so the robots' budgets need not match; the
+    detection-aware prediction costs in the escorts' rewards, so this is its price's knob."""
+    escort_elites: int | None = None
+    """N_e of the escorts' CEMs (None: elites, or with escort_samples set, the same fraction
+    of it, rounded, at least 2)."""
 
     def __post_init__(self) -> None:
         _integer("solvers.cem.samples", self.samples, 2, 1_000_000)
         _integer("solvers.cem.elites", self.elites, 2, self.samples)
+        if self.escort_samples is not None:
+            _integer("solvers.cem.escort_samples", self.escort_samples, 2, 1_000_000)
+        if self.escort_elites is not None:
+            _integer("solvers.cem.escort_elites", self.escort_elites, 2, self.budget(True)[0])
         _integer("solvers.cem.iterations", self.iterations, 1, 10_000)
         # fractions of each control's half-range; far beyond 1 the samples are simply clipped
         _in_range("solvers.cem.init_std", self.init_std, 0, 1e6, lo_open=True)
@@ -559,6 +571,15 @@ class Cem:
             raise ConfigError(f"solvers.cem.warm_start must be true or false, got {self.warm_start!r}")
         if self.action not in ACTIONS:
             raise ConfigError(f"solvers.cem.action must be one of {ACTIONS}, got {self.action!r}")
+
+    def budget(self, escort: bool) -> tuple[int, int]:
+        """(samples, elites) of a principal's CEM (escort False) or an escort's."""
+        if not escort or (self.escort_samples is None and self.escort_elites is None):
+            return self.samples, self.elites
+        samples = self.samples if self.escort_samples is None else self.escort_samples
+        if self.escort_elites is not None:
+            return samples, self.escort_elites
+        return samples, max(2, min(samples, round(self.elites * samples / self.samples)))
 
 
 QP_SOLVERS = ("CLARABEL", "OSQP")

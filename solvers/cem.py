@@ -127,15 +127,16 @@ class CEMSolver(RobotSolver):
         if p.warm_start:
             mean = shifted(previous, T, model)
         std = np.repeat((p.init_std * model.half_range)[None], T, axis=0)
-        self.cem = GaussianCEM(mean=mean, std=std, lower=model.lower, upper=model.upper, samples=p.samples,
-                               elites=p.elites, min_std=p.min_std, rng=self.rng, scale=model.half_range)
+        samples, elites = p.budget(robot in ctx.team.escorts)
+        self.cem = GaussianCEM(mean=mean, std=std, lower=model.lower, upper=model.upper, samples=samples,
+                               elites=elites, min_std=p.min_std, rng=self.rng, scale=model.half_range)
 
     def improve(self, others: dict[int, Distribution]) -> Distribution:
         p, models = self.config.solvers.cem, self.ctx.team.models
         others_U = {}
-        for o in self.objective.others:
+        for o in self.objective.others:  # (as many joint samples as the own: its budget)
             mean, std = others[o]
-            others_U[o] = clipped_gaussian(self.rng, mean, std, p.samples, models[o].lower, models[o].upper)
+            others_U[o] = clipped_gaussian(self.rng, mean, std, self.cem.samples, models[o].lower, models[o].upper)
         self.cem.iterate(self.objective.condition(others_U), p.iterations)
         return self.cem.mean.copy(), self.cem.std.copy()
 

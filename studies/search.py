@@ -102,6 +102,13 @@ def _mppi_pa_cem_escorts(samples: int, iterations: int) -> tuple[str, dict[str, 
                                "solvers.cem.iterations": iterations, "planner.rounds": 1})
 
 
+def _lean_escorts(samples: int) -> tuple[str, dict[str, Any]]:
+    """Dec-CEM with the PA at its defaults and the escorts' CEMs at ``samples`` (the best
+    tenth the elites; ``solvers.cem.escort_samples``): the detection-aware prediction costs
+    in the escorts' rewards, the PA's budget is what keeps it on its way."""
+    return ("cem", {"solvers.cem.escort_samples": samples})
+
+
 TUNING_SEED = 1
 """``base_seed`` of the tuning environments (``--tune``): not the ones that judge."""
 TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -114,12 +121,20 @@ TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     # two to three times as often): Dec-CEM on every robot at 0.4 of its samples a step
     "cem-200x2": ("cem", {"solvers.cem.iterations": 2}),
     LEAN_TEAM: TEAMS[LEAN_TEAM],
+    # fourth round (after the third: cem-100x4 keeps most of the gain, but at 1.79x the SE
+    # step; its own paper cell fails more than Dec-CEM's): the PA at Dec-CEM's budget, only
+    # the escorts leaner, at about 1.6x, 1.4x and 1.1x the SE step on the bench problem
+    "cem-escorts-80": _lean_escorts(80),
+    "cem-escorts-60": _lean_escorts(60),
+    "cem-escorts-40": _lean_escorts(40),
 }
 """Teams tried with SE and 1 escort, paper and detection, on the tuning environments
 (``--tune``), before any of them but the fast team ran on the judging ones.  A third
 round (``--tune --envs 400 --teams dec-cem,cem-100x4``): the one team of the second that
 kept the paper's failure rate and reach rate at 0.4 of Dec-CEM's samples, beside Dec-CEM,
-on 400 tuning environments (60 cannot tell Dec-CEM's own 0.07 from its 0.13)."""
+on 400 tuning environments (60 cannot tell Dec-CEM's own 0.07 from its 0.13).  A fourth
+(``--tune --envs 400 --teams cem-escorts-80,cem-escorts-60,cem-escorts-40``): the PA at
+Dec-CEM's budget and only the escorts leaner."""
 TEAM_CELLS = ("se", ("paper", "detection", "both"))
 """The cheap teams' cells: method and variants, with 1-3 escorts on :data:`FULL_ENVS`."""
 
