@@ -134,7 +134,10 @@ round (``--tune --envs 400 --teams dec-cem,cem-100x4``): the one team of the sec
 kept the paper's failure rate and reach rate at 0.4 of Dec-CEM's samples, beside Dec-CEM,
 on 400 tuning environments (60 cannot tell Dec-CEM's own 0.07 from its 0.13).  A fourth
 (``--tune --envs 400 --teams cem-escorts-80,cem-escorts-60,cem-escorts-40``): the PA at
-Dec-CEM's budget and only the escorts leaner."""
+Dec-CEM's budget and only the escorts leaner.  The rule, fixed before it ran: the cheapest of
+the three whose detection cell fails significantly less than Dec-CEM's paper cell on the
+same 400 environments (paired, p < 0.05), at most 0.03 more than Dec-CEM's detection cell,
+and reaches the goal as often as Dec-CEM within 0.03."""
 TEAM_CELLS = ("se", ("paper", "detection", "both"))
 """The cheap teams' cells: method and variants, with 1-3 escorts on :data:`FULL_ENVS`."""
 

@@ -89,3 +89,50 @@ def test_solver_spec_strings_per_role():
     for bad in ("newton", "pa=cem", "pa=cem,xx=cem", "pa=cem,ea=newton"):
         with pytest.raises(ValueError):
             parse_solver_spec(bad)
+
+
+def _team_after_a_step(cem):
+    from dataclasses import replace
+
+    from studies.bench import bench_context
+
+    ctx = bench_context(samples=40, horizon=8)
+    ctx = replace(ctx, config=ctx.config.replace(solvers=replace(ctx.config.solvers, cem=cem)))
+    planner = DecentralisedTeam("cem")
+    planner.reset(ctx.team, ctx.config, np.random.SeedSequence(3))
+    return planner, planner.plan(ctx)
+
+
+def test_the_escorts_cem_budget_apart_from_the_pas():
+    from escortopt.params import Cem
+
+    planner, _ = _team_after_a_step(Cem(samples=40, elites=6, iterations=2, escort_samples=12))
+    budgets = [(a.solver.cem.samples, a.solver.cem.elites) for a in planner.agents]
+    assert budgets == [(40, 6), (12, 2), (12, 2), (12, 2)]  # elites: the same fraction (1.8), at least 2
+    planner, _ = _team_after_a_step(Cem(samples=40, elites=6, iterations=2, escort_samples=30, escort_elites=5))
+    assert [(a.solver.cem.samples, a.solver.cem.elites) for a in planner.agents][1:] == [(30, 5)] * 3
+    assert Cem(samples=200, elites=20, escort_samples=60).budget(True) == (60, 6)
+    assert Cem(samples=200, elites=20, escort_elites=7).budget(True) == (200, 7)
+    assert Cem(samples=200, elites=20, escort_samples=60).budget(False) == (200, 20)
+
+
+def test_the_escorts_budget_at_the_pas_is_the_default_bit_for_bit():
+    from escortopt.params import Cem
+
+    _, default = _team_after_a_step(Cem(samples=40, elites=6, iterations=2))
+    _, same = _team_after_a_step(Cem(samples=40, elites=6, iterations=2, escort_samples=40))
+    _, other = _team_after_a_step(Cem(samples=40, elites=6, iterations=2, escort_samples=20))
+    for a, b in zip(default.controls, same.controls):
+        np.testing.assert_array_equal(a, b)
+    assert not all(np.array_equal(a, b) for a, b in zip(default.controls, other.controls))
+
+
+@pytest.mark.parametrize("fields, name", [({"escort_samples": 1}, "solvers.cem.escort_samples"),
+                                          ({"escort_samples": 2.5}, "solvers.cem.escort_samples"),
+                                          ({"escort_elites": 300}, "solvers.cem.escort_elites"),
+                                          ({"escort_samples": 50, "escort_elites": 51}, "solvers.cem.escort_elites")])
+def test_the_escorts_budget_is_checked(fields, name):
+    from escortopt.params import Cem, ConfigError
+
+    with pytest.raises(ConfigError, match=name.replace(".", r"\.") + " must be an integer"):
+        Cem(**fields)
