@@ -93,7 +93,7 @@ figures: $(STAMP)
 		--out paper_figs/results/search-tuning --resume
 	gzip -kf paper_figs/results/search-tuning/results.jsonl
 	$(BIN)/escortopt study collisions --of paper_figs/results/search --where escorts=1 --where method=se \
-		--where estimator=closed --where solver=cem --out paper_figs/results/search-collisions --fresh
+		--where estimator=closed --where team= --out paper_figs/results/search-collisions --fresh
 	# moving objects: the cells the stored study holds (the full grid, --full alone, is about 8 core-hours);
 	# the speed-0 cells are copied from the Fig. 3 store (the same runs)
 	$(BIN)/escortopt study moving --full --speeds 0 --escorts 1 --methods mi-ucb,si,se --no-pursuers \

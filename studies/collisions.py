@@ -48,18 +48,25 @@ def add_arguments(p) -> None:
                    help=f"the study directory or store whose collisions to analyse (default: {DEFAULT_STORE})")
     p.add_argument("--where", action="append", default=[], metavar="TAG=VALUE",
                    help="only the stored runs with this tag value (repeatable; e.g. --where variant=both "
-                        "--where escorts=1 for the search study)")
+                        "--where escorts=1 for the search study); a record field if no such tag, and TAG= for "
+                        "the runs without either")
 
 
 def where(records: list[dict[str, Any]], conditions: list[str]) -> list[dict[str, Any]]:
     """The records whose tags match every ``TAG=VALUE`` (values compared as text); a name
-    that is not a tag of a record is looked up among its fields (``solver=cem``)."""
+    that is not a tag of a record is looked up among its fields (``solver=cem``), and an
+    empty value matches the records with neither (``team=``: the search study's Dec-CEM
+    runs, whose team is their default)."""
     wanted = []
     for c in conditions:
         if "=" not in c:
             raise ConfigError(f"--where must be TAG=VALUE, got {c!r}")
         wanted.append(tuple(c.split("=", 1)))
-    return [r for r in records if all(str(r.get("tags", {}).get(k, r.get(k))) == v for k, v in wanted)]
+    def value(r, k):
+        v = r.get("tags", {}).get(k, r.get(k))
+        return "" if v is None else str(v)
+
+    return [r for r in records if all(value(r, k) == v for k, v in wanted)]
 
 
 def runs(records: list[dict[str, Any]]) -> list[RunSpec]:

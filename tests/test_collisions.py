@@ -64,3 +64,9 @@ def test_where_filters_stored_runs_by_tag():
     # a name that is not a tag is a record field: the search study's Dec-CEM runs, not its fast team's
     runs = [{"tags": {"escorts": 1}, "solver": "cem"}, {"tags": {"escorts": 1, "team": "fast"}, "solver": "mppi"}]
     assert where(runs, ["escorts=1", "solver=cem"]) == runs[:1]
+    # an empty value: the runs without the tag (the search study's Dec-CEM runs beside a lean
+    # Dec-CEM team, whose solver is cem too)
+    runs.append({"tags": {"escorts": 1, "team": "cem-100x4"}, "solver": "cem"})
+    assert where(runs, ["solver=cem"]) == [runs[0], runs[2]]
+    assert where(runs, ["team="]) == runs[:1]
+    assert where(runs, ["team=cem-100x4"]) == runs[2:]
