@@ -276,7 +276,8 @@ def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = (
 
 SEARCH_VARIANTS = ("paper", "detection", "negative", "both")
 SEARCH_HATCH = {"paper": "", "detection": "//", "negative": "..", "both": "xx"}
-SEARCH_TEAMS = {"mppi-200x1-1round": ("fast team", "tab:cyan"), "cem-100x4": ("lean team", "tab:olive")}
+SEARCH_TEAMS = {"mppi-200x1-1round": ("fast team", "tab:cyan"), "cem-100x4": ("lean team", "tab:olive"),
+                "cem-escorts-40": ("lean escorts", "tab:brown")}
 """The search study's teams beside Dec-CEM: team -> (label, colour); another team is
 labelled with its name, in grey."""
 

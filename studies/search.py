@@ -33,10 +33,15 @@ extended (``base_seed`` 0; the first 100 are Fig. 3's):
   on ``base_seed`` 1) in three rounds: escorts on a few CEM iterations beside the fast
   team's PA (failing two to three times as often), then Dec-CEM at 0.4 of its samples,
   then the one of those that kept the paper's failure and reach rates on 400 tuning
-  environments;
+  environments, and in a fourth round the PA at Dec-CEM's budget with only the escorts
+  leaner (80, 60 or 40 samples), by a rule written down before it ran;
 * **the lean team** (:data:`LEAN_TEAM`: Dec-CEM with 100 samples, 10 elites and 4
-  iterations a round, 2 rounds), the team the tuning kept, fixed before its cells ran:
-  SE in the paper, detection and both variants with 1-3 escorts, paired as the fast team.
+  iterations a round, 2 rounds), the team the third round kept, fixed before its cells
+  ran: SE in the paper, detection and both variants with 1-3 escorts, paired as the fast
+  team;
+* **the lean escorts** (:data:`LEAN_ESCORTS`: Dec-CEM with the PA at its defaults and
+  the escorts at 40 samples and 4 elites), the team the fourth round's rule picked, fixed
+  before its cells ran, with the same cells and pairings.
 
 Per cell: failure and reach rates with Wilson 95% intervals; per cell a paired McNemar
 test against the paper's version of its method (same estimator) and against the best
@@ -86,9 +91,24 @@ LEAN_TEAM = "cem-100x4"
 """Dec-CEM at 0.4 of its samples a step (100 samples, 10 elites, 4 iterations a round, 2
 rounds): the team the tuning rounds kept (see :data:`TUNING_TEAMS`), fixed before its
 cells ran on the judging environments."""
+LEAN_ESCORTS = "cem-escorts-40"
+"""Dec-CEM with the PA at its defaults and the escorts at 40 samples (4 elites, 5
+iterations a round, 2 rounds; ``solvers.cem.escort_samples``): the team the fourth tuning
+round's rule picked (see :data:`TUNING_TEAMS`), fixed before its cells ran on the judging
+environments."""
+
+
+def _lean_escorts(samples: int) -> tuple[str, dict[str, Any]]:
+    """Dec-CEM with the PA at its defaults and the escorts' CEMs at ``samples`` (the best
+    tenth the elites; ``solvers.cem.escort_samples``): the detection-aware prediction costs
+    in the escorts' rewards, the PA's budget is what keeps it on its way."""
+    return ("cem", {"solvers.cem.escort_samples": samples})
+
+
 TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     FAST_TEAM: SAMPLER_CELLS[FAST_TEAM],
     LEAN_TEAM: ("cem", {"solvers.cem.samples": 100, "solvers.cem.elites": 10, "solvers.cem.iterations": 4}),
+    LEAN_ESCORTS: _lean_escorts(40),
 }
 """The cheap teams beside Dec-CEM: name -> (solver of every robot or per role, the settings
 that differ from the config's)."""
@@ -100,13 +120,6 @@ def _mppi_pa_cem_escorts(samples: int, iterations: int) -> tuple[str, dict[str, 
     return ("pa=mppi,ea=cem", {"solvers.mppi.samples": 200, "solvers.mppi.iterations": 1,
                                "solvers.cem.samples": samples, "solvers.cem.elites": samples // 10,
                                "solvers.cem.iterations": iterations, "planner.rounds": 1})
-
-
-def _lean_escorts(samples: int) -> tuple[str, dict[str, Any]]:
-    """Dec-CEM with the PA at its defaults and the escorts' CEMs at ``samples`` (the best
-    tenth the elites; ``solvers.cem.escort_samples``): the detection-aware prediction costs
-    in the escorts' rewards, the PA's budget is what keeps it on its way."""
-    return ("cem", {"solvers.cem.escort_samples": samples})
 
 
 TUNING_SEED = 1
@@ -126,7 +139,7 @@ TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     # the escorts leaner, at about 1.6x, 1.4x and 1.1x the SE step on the bench problem
     "cem-escorts-80": _lean_escorts(80),
     "cem-escorts-60": _lean_escorts(60),
-    "cem-escorts-40": _lean_escorts(40),
+    LEAN_ESCORTS: TEAMS[LEAN_ESCORTS],
 }
 """Teams tried with SE and 1 escort, paper and detection, on the tuning environments
 (``--tune``), before any of them but the fast team ran on the judging ones.  A third

@@ -50,6 +50,18 @@ def test_cells_are_the_issues_grid():
     assert len(lean) == len(fast) and {s.solver for s in lean} == {"cem"}
     c = lean[0].config["solvers"]["cem"]
     assert (c["samples"], c["elites"], c["iterations"], lean[0].config["planner"]["rounds"]) == (100, 10, 4, 2)
+    # the lean escorts: the PA at Dec-CEM's defaults, the escorts at 40 samples, the same cells
+    escorts = [s for s in search.runs(envs={1: 3, 2: 2, 3: 2}, exact_envs=1)
+               if search.team_of({"tags": s.tags}) == search.LEAN_ESCORTS]
+    assert len(escorts) == len(fast) and {s.solver for s in escorts} == {"cem"}
+    c = escorts[0].config["solvers"]["cem"]
+    assert (c["samples"], c["elites"], c["iterations"], c["escort_samples"], c["escort_elites"]) == (
+        200, 20, 5, 40, None)
+    from escortopt.params import Config
+
+    assert Config.from_dict(escorts[0].config).solvers.cem.budget(True) == (40, 4)
+    assert [s.config["seed"] for s in escorts if s.tags["escorts"] == 1 and s.tags["variant"] == "both"] == [
+        s.config["seed"] for s in by[("se", 1, "both", "closed")]]
 
 
 def _rec(method, b, variant, env, collided, est="closed", team=None):
@@ -108,9 +120,9 @@ def test_the_command_runs_stores_and_draws(tmp_path, capsys):
     assert "| escorts | team | method | variant | estimator |" in text
     assert "| escorts | team | method | estimator | envs |" in text
     records = ResultStore(out / "results.jsonl").records()
-    assert len(records) == 12 + 2 * 6 + 2 * 9 + 1 and all(r["status"] == "ok" for r in records)
-    assert sum(search.team_of(r) == search.FAST_TEAM for r in records) == 9
-    assert sum(search.team_of(r) == search.LEAN_TEAM for r in records) == 9
+    assert len(records) == 12 + 2 * 6 + 3 * 9 + 1 and all(r["status"] == "ok" for r in records)
+    for team in (search.FAST_TEAM, search.LEAN_TEAM, search.LEAN_ESCORTS):
+        assert sum(search.team_of(r) == team for r in records) == 9
     assert (out / "search.png").stat().st_size > 10_000 and (out / "pairwise.csv").exists()
 
 
