@@ -16,8 +16,9 @@ Figures:
   samples, 1 iteration, 1 round) and its ratio to that (printed with a ``k``);
   ``step_fast_team_detection`` the same fast team with the detection-aware prediction
   (the search study's fast-team cells), ``dec_cem_step_k200_detection`` Dec-CEM at K = 200
-  with it, and ``step_lean_team_detection`` the search study's lean team (Dec-CEM at 0.4
-  of its samples) with it, each with its ratio to the same K = 200 SE step;
+  with it, ``step_lean_team_detection`` the search study's lean team (Dec-CEM at 0.4 of
+  its samples) and ``step_lean_escorts_detection`` its lean escorts (the PA at K = 200,
+  the escorts at 40 samples) with it, each with its ratio to the same K = 200 SE step;
 * ``dec_cem_step_bicycle`` -- the same step with a bicycle PA (``[robots.pa] model =
   "bicycle"``), and ``dec_cem_step_casadi_pa`` with the PA given only as a CasADi step
   function (``examples/custom_robot.py``, rolled out over the samples' vector lanes); each
@@ -240,13 +241,13 @@ def fast_team(ctx: PlanningContext) -> tuple[str, str, PlanningContext]:
     return cell, CELLS[cell][0], with_settings(ctx, CELLS[cell][1])
 
 
-def lean_team(ctx: PlanningContext) -> tuple[str, str, PlanningContext]:
-    """The search study's lean team (Dec-CEM at 0.4 of its samples) on ``ctx``, as
-    :func:`fast_team`."""
-    from .search import LEAN_TEAM, TEAMS
+def search_team(ctx: PlanningContext, team: str) -> tuple[str, PlanningContext]:
+    """The search study's team ``team`` (a key of :data:`studies.search.TEAMS`) on ``ctx``:
+    its solver and the context with its settings."""
+    from .search import TEAMS
 
-    solver, fields = TEAMS[LEAN_TEAM]
-    return LEAN_TEAM, solver, with_settings(ctx, fields)
+    solver, fields = TEAMS[team]
+    return solver, with_settings(ctx, fields)
 
 
 def with_settings(ctx: PlanningContext, fields: dict[str, Any]) -> PlanningContext:
@@ -677,12 +678,17 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     results["figures"].append(paired_ratio(_row("dec_cem_step_k200_detection", "ms", "Dec-CEM at K=200 with the "
                                                 "detection-aware prediction", [1e3 * v for v in _timed(fn, pairs)]),
                                            default, fn, pairs, "dec_cem_step_k200"))
-    cell, solver, lean = lean_team(ctx200)
-    fn = step_planner(with_prediction(lean, "detection"), solver)
-    results["figures"].append(paired_ratio(_row("step_lean_team_detection", "ms", f"the search study's {cell} team "
-                                                "(Dec-CEM, 100 samples x 4 iterations a round) with the "
-                                                "detection-aware prediction", [1e3 * v for v in _timed(fn, repeats)]),
-                                           default, fn, repeats, "dec_cem_step_k200"))
+    from .search import LEAN_ESCORTS, LEAN_TEAM
+
+    for row, team, what in (("step_lean_team_detection", LEAN_TEAM, "Dec-CEM, 100 samples x 4 iterations a round"),
+                            ("step_lean_escorts_detection", LEAN_ESCORTS,
+                             "Dec-CEM, the PA at K=200, the escorts at 40 samples")):
+        solver, lean = search_team(ctx200, team)
+        fn = step_planner(with_prediction(lean, "detection"), solver)
+        results["figures"].append(paired_ratio(_row(row, "ms", f"the search study's {team} team ({what}) with the "
+                                                    "detection-aware prediction",
+                                                    [1e3 * v for v in _timed(fn, repeats)]),
+                                               default, fn, repeats, "dec_cem_step_k200"))
     fn = step_planner(bench_context(pa=Robot(model="bicycle")))
     results["figures"].append(paired_ratio(_row("dec_cem_step_bicycle", "ms", "the same with a bicycle PA",
                                                 [1e3 * v for v in _timed(fn, repeats)]), step, fn, repeats))

@@ -361,7 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 MAX_ENVS = 10_000
-"""Most environments (``--envs`` per cell, ``--seeds``, ``--leftover``) or open-loop
+"""Most environments (``--envs`` per cell, ``--seeds``, ``--leftover``, ``--mppi-weights``) or open-loop
 ``--problems`` a command takes: 100 times the paper's full study (100 per cell).  A run spec
 costs about 6 KB and 1 ms to build, so Fig. 3's 10 cells at 10,000 are 100,000 runs
 (0.6 GB, 90 s before the first); 100,000,000 would fill the memory before any run."""
@@ -382,7 +382,7 @@ def _out_of_range(args) -> str | None:
     ranges: dict[str, tuple[int, int | None, str]] = {
         "repeats": (1, None, ""), "sample": (1, None, ""),
         "envs": (1, MAX_ENVS, ""), "seeds": (1, MAX_ENVS, ""), "problems": (1, MAX_ENVS, ""),
-        "leftover": (0, MAX_ENVS, ""),
+        "leftover": (0, MAX_ENVS, ""), "mppi_weights": (0, MAX_ENVS, ""),
         "workers": (1, max_workers(), f" (4 x this machine's {cpus} CPUs, at most {MAX_WORKERS})"),
     }
     seeds = getattr(args, "seeds", None)

@@ -468,19 +468,34 @@ def leftover_masses(envs: int = 10, base_seed: int = 0, method: str = "se", esco
             "leftover_q90": q(left, 0.9), "leftover_max": q(left, 1.0), "exact_posterior_max": q(ex, 1.0)}
 
 
+def _check_modes(args) -> None:
+    """The command's modes (the sweep, ``--tune``, ``--mppi-weights``, ``--leftover``) one at
+    a time, with only their own options: a ConfigError before any work otherwise."""
+    from escortopt.params import ConfigError
+
+    modes = [flag for flag, on in (("--tune", args.tune), ("--mppi-weights", args.mppi_weights),
+                                   ("--leftover", args.leftover)) if on]
+    if len(modes) > 1:
+        raise ConfigError(f"{modes[0]} and {modes[1]} are separate runs: give one of them")
+    if args.teams is not None and not args.tune:
+        raise ConfigError("--teams chooses among the tuning teams: it needs --tune")
+    if modes and (args.full or args.no_exact):
+        flag = "--full" if args.full else "--no-exact"
+        size = "--envs" if modes[0] == "--tune" else "its ENVS"
+        raise ConfigError(f"{flag} is the judging sweep's: {modes[0]} runs on {size} environments without it")
+
+
 def run(args) -> int:
     """``escortopt study search``: the sweep, its tables and the figure."""
     from .figures import draw_search
 
+    _check_modes(args)
     base = load_config(args.config)
     if args.leftover:
         row = leftover_masses(args.leftover, args.base_seed, base=base)
         write_csv([row], Path(args.out) / "leftover.csv")
         print(", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
         return 0
-    if args.teams is not None and not args.tune:
-        from escortopt.params import ConfigError
-        raise ConfigError("--teams chooses among the tuning teams: it needs --tune")
     if args.mppi_weights:
         rows = mppi_effective_samples(args.mppi_weights, base=base)
         print("\n".join(markdown_table(["team", "variant", "role", "plans", "samples", "effective samples (median)",

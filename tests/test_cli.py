@@ -105,10 +105,12 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     lanes = "casadi_rollout_lanes" in figures
     for name in ("casadi_rollout_exact", "casadi_rollout_vm")[:2 * lanes]:
         assert figures[name]["ratio_of"] == "casadi_rollout_lanes (per pair)" and figures[name]["median"] > 0
-    for name in ("step_fast_team_detection", "dec_cem_step_k200_detection", "step_lean_team_detection"):
+    for name in ("step_fast_team_detection", "dec_cem_step_k200_detection", "step_lean_team_detection",
+                 "step_lean_escorts_detection"):
         assert figures[name]["ratio_of"] == "dec_cem_step_k200 (per pair)"
     for name in ("dec_cem_step_detection", "dec_cem_step_moving", "dec_cem_step_bicycle", "step_mppi",
-                 "step_fast_team", "step_fast_team_detection", "step_lean_team_detection") + (
+                 "step_fast_team", "step_fast_team_detection", "step_lean_team_detection",
+                 "step_lean_escorts_detection") + (
                      "casadi_rollout_vm",) * lanes:
         f = figures[name]
         assert f["ratio_q1"] <= f["ratio_vs_step"] <= f["ratio_q3"] and f["ratio_vs_step"] > 0

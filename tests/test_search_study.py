@@ -1,5 +1,7 @@
 """``escortopt study search``: its cells, its pairing, its tables, its figure."""
 
+import pytest
+
 from studies import cli, search
 from studies.store import ResultStore
 
@@ -174,3 +176,17 @@ def test_tuning_teams_are_checked_before_any_work(tmp_path, capsys):
     assert not (tmp_path / "t").exists()
     assert {search.team_of({"tags": s.tags}) for s in search.tuning_runs(envs=1, teams=["cem-100x4"])} == {
         "cem-100x4"}
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--tune", "--full"], "--full is the judging sweep's: --tune runs on --envs environments without it"),
+    (["--leftover", "3", "--full"], "--full is the judging sweep's: --leftover runs on its ENVS environments"),
+    (["--mppi-weights", "2", "--no-exact"], "--no-exact is the judging sweep's: --mppi-weights runs"),
+    (["--leftover", "3", "--teams", "dec-cem"], "--teams chooses among the tuning teams: it needs --tune"),
+    (["--tune", "--leftover", "3"], "--tune and --leftover are separate runs: give one of them"),
+    (["--mppi-weights", "-1"], "--mppi-weights must be an integer in [0, 10000], got -1"),
+    (["--leftover", "-2"], "--leftover must be an integer in [0, 10000], got -2")])
+def test_the_modes_and_their_options_are_checked_before_any_work(tmp_path, capsys, argv, message):
+    assert cli.main(["study", "search", *argv, "--out", str(tmp_path / "t")]) != 0
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "t").exists()

@@ -122,9 +122,9 @@ def test_the_escorts_budget_at_the_pas_is_the_default_bit_for_bit():
     _, default = _team_after_a_step(Cem(samples=40, elites=6, iterations=2))
     _, same = _team_after_a_step(Cem(samples=40, elites=6, iterations=2, escort_samples=40))
     _, other = _team_after_a_step(Cem(samples=40, elites=6, iterations=2, escort_samples=20))
-    for a, b in zip(default.controls, same.controls):
+    for a, b in zip(default.controls, same.controls, strict=True):
         np.testing.assert_array_equal(a, b)
-    assert not all(np.array_equal(a, b) for a, b in zip(default.controls, other.controls))
+    assert not all(np.array_equal(a, b) for a, b in zip(default.controls, other.controls, strict=True))
 
 
 @pytest.mark.parametrize("fields, name", [({"escort_samples": 1}, "solvers.cem.escort_samples"),
