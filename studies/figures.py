@@ -282,27 +282,38 @@ SEARCH_TEAMS = {"mppi-200x1-1round": ("fast team", "tab:cyan"), "cem-100x4": ("l
 labelled with its name, in grey."""
 
 
+def _search_groups(rows: list[dict[str, Any]]) -> list[tuple[str, str, str, list[dict[str, Any]]]]:
+    """One panel's bar groups of :func:`draw_search`, in order: (method, estimator, team,
+    its cells in :data:`SEARCH_VARIANTS` order), Dec-CEM's first, groups without cells left out."""
+    present = {r.get("team", "dec-cem") for r in rows} - {"dec-cem"}
+    teams = [t for t in SEARCH_TEAMS if t in present] + sorted(present - set(SEARCH_TEAMS))
+    groups = [(m, est, "dec-cem") for m in ("se", "si", "mi-ucb") for est in ("closed", "exact")]
+    groups += [(m, "closed", team) for team in teams for m in ("se", "si", "mi-ucb")]
+    out = []
+    for method, est, team in groups:
+        cells = [r for v in SEARCH_VARIANTS for r in rows if r["method"] == method and r["estimator"] == est
+                 and r["variant"] == v and r.get("team", "dec-cem") == team]
+        if cells:
+            out.append((method, est, team, cells))
+    return out
+
+
 def draw_search(summary: list[dict[str, Any]], path) -> Path:
     """Failure rate with 95% intervals per team size (one panel each): for every method its
     variants side by side (closed form; the exact-estimator cells, where run, as open
     bars after them; then the other teams' cells in their colours, :data:`SEARCH_TEAMS`),
     blind as a dashed line."""
     sizes = sorted({r["escorts"] for r in summary if r["escorts"] > 0})
-    fig = Figure(figsize=(4.6 * max(len(sizes), 1), 4.4))
-    axes = np.atleast_1d(fig.subplots(1, max(len(sizes), 1), sharey=True))
+    panels = {b: _search_groups([r for r in summary if r["escorts"] == b]) for b in sizes}
+    # each panel as wide as its bars (a bar about 0.21 in: the labels of the teams need the 1-escort panel wider)
+    widths = [max(sum(len(cells) + 0.6 for *_, cells in panels[b]), 6.0) for b in sizes] or [1.0]
+    fig = Figure(figsize=(max(0.21 * sum(widths) + 1.2, 4.6), 4.4))
+    axes = np.atleast_1d(fig.subplots(1, max(len(sizes), 1), sharey=True, gridspec_kw={"width_ratios": widths}))
     blind = [r for r in summary if r["method"] == "blind"]
     for ax, b in zip(axes, sizes, strict=False):
         rows = [r for r in summary if r["escorts"] == b]
         x, labels, ticks = 0.0, [], []
-        present = {r.get("team", "dec-cem") for r in rows} - {"dec-cem"}
-        teams = [t for t in SEARCH_TEAMS if t in present] + sorted(present - set(SEARCH_TEAMS))
-        groups = [(m, est, "dec-cem") for m in ("se", "si", "mi-ucb") for est in ("closed", "exact")]
-        groups += [(m, "closed", team) for team in teams for m in ("se", "si", "mi-ucb")]
-        for method, est, team in groups:
-            cells = [r for v in SEARCH_VARIANTS for r in rows if r["method"] == method and r["estimator"] == est
-                     and r["variant"] == v and r.get("team", "dec-cem") == team]
-            if not cells:
-                continue
+        for method, est, team, cells in panels[b]:
             start = x
             label, color = ((METHOD_STYLE[method][0], METHOD_STYLE[method][1]) if team == "dec-cem" else
                             SEARCH_TEAMS.get(team, (team, "tab:gray")))
