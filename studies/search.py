@@ -30,7 +30,7 @@ extended (``base_seed`` 0; the first 100 are Fig. 3's):
   is about 184 of 200 and the plan is nearly the samples' plain mean;
 * **cheaper teams whose escorts do look at their reward** were then sought on other
   environments (``--tune``: :data:`TUNING_TEAMS`, SE with 1 escort, paper and detection,
-  on ``base_seed`` 1) in three rounds: escorts on a few CEM iterations beside the fast
+  on ``base_seed`` 1) in four rounds: escorts on a few CEM iterations beside the fast
   team's PA (failing two to three times as often), then Dec-CEM at 0.4 of its samples,
   then the one of those that kept the paper's failure and reach rates on 400 tuning
   environments, and in a fourth round the PA at Dec-CEM's budget with only the escorts
