@@ -15,6 +15,8 @@ from matplotlib.figure import Figure
 
 from escortopt.methods import METHOD_STYLE
 
+from .search import FAST_TEAM, LEAN_ESCORTS, LEAN_TEAM
+
 
 def _save(fig: Figure, path) -> Path:
     path = Path(path)
@@ -276,8 +278,8 @@ def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = (
 
 SEARCH_VARIANTS = ("paper", "detection", "negative", "both")
 SEARCH_HATCH = {"paper": "", "detection": "//", "negative": "..", "both": "xx"}
-SEARCH_TEAMS = {"mppi-200x1-1round": ("fast team", "tab:cyan"), "cem-100x4": ("lean team", "tab:olive"),
-                "cem-escorts-40": ("lean escorts", "tab:brown")}
+SEARCH_TEAMS = {FAST_TEAM: ("fast team", "tab:cyan"), LEAN_TEAM: ("lean team", "tab:olive"),
+                LEAN_ESCORTS: ("lean escorts", "tab:brown")}
 """The search study's teams beside Dec-CEM: team -> (label, colour); another team is
 labelled with its name, in grey."""
 

@@ -34,7 +34,7 @@ extended (``base_seed`` 0; the first 100 are Fig. 3's):
   team's PA (failing two to three times as often), then Dec-CEM at 0.4 of its samples,
   then the one of those that kept the paper's failure and reach rates on 400 tuning
   environments, and in a fourth round the PA at Dec-CEM's budget with only the escorts
-  leaner (80, 60 or 40 samples), by a rule written down before it ran;
+  leaner (80, 60 or 40 samples), by a rule written down before its results were in;
 * **the lean team** (:data:`LEAN_TEAM`: Dec-CEM with 100 samples, 10 elites and 4
   iterations a round, 2 rounds), the team the third round kept, fixed before its cells
   ran: SE in the paper, detection and both variants with 1-3 escorts, paired as the fast
@@ -157,7 +157,7 @@ round (``--tune --envs 400 --teams dec-cem,cem-100x4``): the one team of the sec
 kept the paper's failure rate and reach rate at 0.4 of Dec-CEM's samples, beside Dec-CEM,
 on 400 tuning environments (60 cannot tell Dec-CEM's own 0.07 from its 0.13).  A fourth
 (``--tune --envs 400 --teams cem-escorts-80,cem-escorts-60,cem-escorts-40``): the PA at
-Dec-CEM's budget and only the escorts leaner.  The rule, fixed before it ran: the cheapest of
+Dec-CEM's budget and only the escorts leaner.  The rule, fixed before its results were in: the cheapest of
 the three whose detection cell fails significantly less than Dec-CEM's paper cell on the
 same 400 environments (paired, p < 0.05), at most 0.03 more than Dec-CEM's detection cell,
 and reaches the goal as often as Dec-CEM within 0.03.  A fifth (``--tune --envs 400 --teams
