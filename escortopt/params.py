@@ -555,6 +555,14 @@ class Cem:
     escort_elites: int | None = None
     """N_e of the escorts' CEMs (None: elites, or with escort_samples set, the same fraction
     of it, rounded, at least 2)."""
+    detection_screen: int | None = None
+    """With planner.prediction = 'detection': an escort's CEM ranks all its samples each
+    iteration by the paper's prediction (a pose within range of the belief mean counts one
+    measurement, cheap) and scores only the best ``detection_screen`` of them with the
+    detection-aware prediction, against the first that many of its joint samples of the
+    teammates; its elites are the best of those (None: every sample scored with the
+    detection-aware prediction, as before).  At least the escorts' elites, at most their
+    samples; set to the samples it gives the unscreened plan bit for bit."""
 
     def __post_init__(self) -> None:
         _integer("solvers.cem.samples", self.samples, 2, 1_000_000)
@@ -563,6 +571,9 @@ class Cem:
             _integer("solvers.cem.escort_samples", self.escort_samples, 2, 1_000_000)
         if self.escort_elites is not None:
             _integer("solvers.cem.escort_elites", self.escort_elites, 2, self.budget(True)[0])
+        if self.detection_screen is not None:
+            samples, elites = self.budget(True)
+            _integer("solvers.cem.detection_screen", self.detection_screen, elites, samples)
         _integer("solvers.cem.iterations", self.iterations, 1, 10_000)
         # fractions of each control's half-range; far beyond 1 the samples are simply clipped
         _in_range("solvers.cem.init_std", self.init_std, 0, 1e6, lo_open=True)

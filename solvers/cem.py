@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from escortopt.problem import PlanningContext
+from escortopt.problem import EscortScore, PlanningContext
 from escortopt.sampling import clipped_gaussian
 
 from .base import Distribution, PlanStats, RobotPlan, RobotSolver, default_distribution, register, shifted
@@ -58,8 +58,12 @@ class GaussianCEM:
         return clipped_gaussian(rng, self.mean, self.std, n, self.lower, self.upper)
 
     def iterate(self, objective: Callable[[np.ndarray], np.ndarray], n_iter: int,
-                callback: Callable[[np.ndarray, np.ndarray, int], None] | None = None) -> None:
-        """Run up to ``n_iter`` iterations (fewer if converged)."""
+                callback: Callable[[np.ndarray, np.ndarray, int], None] | None = None,
+                screen: tuple[Callable[[np.ndarray], np.ndarray], int] | None = None) -> None:
+        """Run up to ``n_iter`` iterations (fewer if converged).  ``screen = (pre, n)``: each
+        iteration ranks the samples by the cheap ``pre`` and scores only its best ``n``
+        (in sample order) with ``objective``; the rest rank below them (-inf in the
+        callback's scores, not counted as non-finite)."""
         shape = self.mean.shape
         floor = np.ascontiguousarray(np.broadcast_to(0.5 * (self.min_std * np.asarray(self.scale, float)), shape),
                                      dtype=float).reshape(-1)
@@ -67,11 +71,13 @@ class GaussianCEM:
             if self.converged:
                 break
             U = self.sample()
-            R = np.asarray(objective(U), dtype=float)
-            bad = ~np.isfinite(R)
-            if bad.any():
-                self.nonfinite += int(bad.sum())
-                R = np.where(bad, -np.inf, R)
+            if screen is None:
+                R = self._scores(objective, U)
+            else:
+                pre, n = screen
+                kept = np.sort(np.argpartition(-self._scores(pre, U), n - 1)[:n])
+                R = np.full(len(U), -np.inf)
+                R[kept] = self._scores(objective, U[kept])
             elite = np.argpartition(-R, self.elites - 1)[: self.elites]
             mean, std = _moments(U.reshape(len(U), -1), elite, floor)
             self.mean, self.std = mean.reshape(shape), std.reshape(shape)
@@ -81,6 +87,15 @@ class GaussianCEM:
             self.iterations += 1
             if callback is not None:
                 callback(U, R, self.iterations)
+
+    def _scores(self, objective: Callable[[np.ndarray], np.ndarray], U: np.ndarray) -> np.ndarray:
+        """objective(U) as floats, the non-finite ones counted and ranked last (-inf)."""
+        R = np.asarray(objective(U), dtype=float)
+        bad = ~np.isfinite(R)
+        if bad.any():
+            self.nonfinite += int(bad.sum())
+            R = np.where(bad, -np.inf, R)
+        return R
 
 
 @njit(cache=True)
@@ -127,7 +142,11 @@ class CEMSolver(RobotSolver):
         if p.warm_start:
             mean = shifted(previous, T, model)
         std = np.repeat((p.init_std * model.half_range)[None], T, axis=0)
-        samples, elites = p.budget(robot in ctx.team.escorts)
+        escort = robot in ctx.team.escorts
+        samples, elites = p.budget(escort)
+        # the detection-aware reward only for the best of the samples the paper's prediction ranks
+        self.screen = p.detection_screen if escort and self.config.planner.prediction == "detection" else None
+        self.pre = ctx.objective(robot, prediction="mean") if self.screen is not None else None
         self.cem = GaussianCEM(mean=mean, std=std, lower=model.lower, upper=model.upper, samples=samples,
                                elites=elites, min_std=p.min_std, rng=self.rng, scale=model.half_range)
 
@@ -137,7 +156,12 @@ class CEMSolver(RobotSolver):
         for o in self.objective.others:  # (as many joint samples as the own: its budget)
             mean, std = others[o]
             others_U[o] = clipped_gaussian(self.rng, mean, std, self.cem.samples, models[o].lower, models[o].upper)
-        self.cem.iterate(self.objective.condition(others_U), p.iterations)
+        score = self.objective.condition(others_U)
+        if self.screen is None or self.pre is None:
+            self.cem.iterate(score, p.iterations)
+        else:  # (the screened samples against the first as many joint samples: they are iid)
+            assert isinstance(score, EscortScore)
+            self.cem.iterate(score.first(self.screen), p.iterations, screen=(self.pre.condition(others_U), self.screen))
         return self.cem.mean.copy(), self.cem.std.copy()
 
     def finish(self) -> RobotPlan:

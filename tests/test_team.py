@@ -136,3 +136,66 @@ def test_the_escorts_budget_is_checked(fields, name):
 
     with pytest.raises(ConfigError, match=name.replace(".", r"\.") + " must be an integer"):
         Cem(**fields)
+
+
+def _detection_step(cem):
+    """A team step with the detection-aware prediction under Dec-CEM settings ``cem``."""
+    from dataclasses import replace
+
+    from studies.bench import bench_context, with_prediction
+
+    ctx = with_prediction(bench_context(samples=40, horizon=8), "detection")
+    ctx = replace(ctx, config=ctx.config.replace(solvers=replace(ctx.config.solvers, cem=cem)))
+    planner = DecentralisedTeam("cem")
+    planner.reset(ctx.team, ctx.config, np.random.SeedSequence(3))
+    return planner.plan(ctx)
+
+
+def test_a_detection_screen_of_every_sample_is_the_unscreened_plan_bit_for_bit():
+    from escortopt.params import Cem
+
+    base = {"samples": 40, "elites": 6, "iterations": 2}
+    plain = _detection_step(Cem(**base))
+    every = _detection_step(Cem(**base, detection_screen=40))
+    some = _detection_step(Cem(**base, detection_screen=10))
+    for a, b in zip(plain.controls, every.controls, strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(plain.controls[0], some.controls[0])  # (the PA's reward has no escort in it)
+    assert not all(np.array_equal(a, b) for a, b in zip(plain.controls[1:], some.controls[1:], strict=True))
+    # with the paper's prediction the screen has nothing to screen: the default's bits
+    _, default = _team_after_a_step(Cem(**base))
+    _, screened = _team_after_a_step(Cem(**base, detection_screen=10))
+    for a, b in zip(default.controls, screened.controls, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_screened_cem_keeps_the_best_by_the_objective_among_the_best_by_the_screen():
+    from solvers.cem import GaussianCEM
+
+    def cem(seed):
+        return GaussianCEM(mean=np.zeros(1), std=np.ones(1), lower=np.full(1, -5.0), upper=np.full(1, 5.0),
+                           samples=100, elites=3, min_std=1e-9, rng=np.random.default_rng(seed))
+
+    seen = {}
+    screened = cem(7)
+    screened.iterate(lambda U: U[:, 0], 1, callback=lambda U, R, _: seen.update(U=U[:, 0].copy(), R=R.copy()),
+                     screen=(lambda U: -np.abs(U[:, 0]), 12))
+    u = seen["U"]
+    pool = np.sort(np.argsort(np.abs(u))[:12])  # the 12 nearest 0, in sample order
+    assert np.isfinite(seen["R"]).sum() == 12 and set(np.flatnonzero(np.isfinite(seen["R"]))) == set(pool)
+    np.testing.assert_allclose(screened.mean, [np.sort(u[pool])[-3:].mean()], rtol=1e-12)
+    assert screened.nonfinite == 0 and screened.best_reward == u[pool].max()
+    plain = cem(7)
+    plain.iterate(lambda U: U[:, 0], 1)
+    np.testing.assert_allclose(plain.mean, [np.sort(u)[-3:].mean()], rtol=1e-12)  # the same draws, unscreened
+
+
+@pytest.mark.parametrize("fields", [{"detection_screen": 19}, {"detection_screen": 201},
+                                    {"detection_screen": 30.0},
+                                    {"escort_samples": 50, "detection_screen": 60},
+                                    {"escort_elites": 12, "detection_screen": 11}])
+def test_the_detection_screen_is_checked(fields):
+    from escortopt.params import Cem, ConfigError
+
+    with pytest.raises(ConfigError, match=r"solvers\.cem\.detection_screen must be an integer"):
+        Cem(**fields)
