@@ -126,6 +126,14 @@ def _mppi_pa_cem_escorts(samples: int, iterations: int) -> tuple[str, dict[str, 
                                "solvers.cem.iterations": iterations, "planner.rounds": 1})
 
 
+def _screened(screen: int, elites: int) -> tuple[str, dict[str, Any]]:
+    """Dec-CEM whose escorts rank their 200 samples by the paper's prediction and score only
+    the best ``screen`` with the detection-aware one, keeping ``elites`` of those
+    (``solvers.cem.detection_screen`` and ``escort_elites``; without the prediction, Dec-CEM
+    with those elites)."""
+    return ("cem", {"solvers.cem.escort_elites": elites, "solvers.cem.detection_screen": screen})
+
+
 TUNING_SEED = 1
 """``base_seed`` of the tuning environments (``--tune``): not the ones that judge."""
 TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -150,6 +158,12 @@ TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     "cem-escorts-40x10": _lean_escorts(40, 10),
     "cem-escorts-40x20": _lean_escorts(40, 20),
     "cem-escorts-60x15": _lean_escorts(60, 15),
+    # sixth round (after the fifth: no leaner escort kept the gain): every escort sample ranked by
+    # the paper's prediction, the detection-aware one only for the best few (at about 1.5x, 1.6x
+    # and 1.9x the SE step on the bench problem)
+    "cem-screen-10x5": _screened(10, 5),
+    "cem-screen-20x10": _screened(20, 10),
+    "cem-screen-40x20": _screened(40, 20),
 }
 """Teams tried with SE and 1 escort, paper and detection, on the tuning environments
 (``--tune``), before any of them but the fast team ran on the judging ones.  A third
@@ -163,7 +177,13 @@ same 400 environments (paired, p < 0.05), at most 0.03 more than Dec-CEM's detec
 and reaches the goal as often as Dec-CEM within 0.03.  A fifth (``--tune --envs 400 --teams
 cem-escorts-40x10,cem-escorts-40x20,cem-escorts-60x15``), after the fourth's pick lost the
 gain on the judging environments: the escorts' elites kept at 10-20, by the same rule (fewer
-samples first, then the lower failure rate with the prediction)."""
+samples first, then the lower failure rate with the prediction).  A sixth (``--tune --envs 400
+--teams cem-screen-10x5,cem-screen-20x10,cem-screen-40x20``): the escorts at Dec-CEM's 200
+samples, ranked by the paper's prediction, the detection-aware one scored only for the best
+10, 20 or 40 (``solvers.cem.detection_screen``), keeping 5, 10 or 20 of them.  The rule,
+fixed before the round ran: the cheapest of the first two that passes round four's three
+tests picks the team to judge; ``cem-screen-40x20`` (about 1.9x, dearer than the lean team)
+is there only to tell whether screening keeps the gain at all, and is not a pick."""
 TEAM_CELLS = ("se", ("paper", "detection", "both"))
 """The cheap teams' cells: method and variants, with 1-3 escorts on :data:`FULL_ENVS`."""
 
