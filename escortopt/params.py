@@ -562,7 +562,11 @@ class Cem:
     detection-aware prediction, against the first that many of its joint samples of the
     teammates; its elites are the best of those (None: every sample scored with the
     detection-aware prediction, as before).  At least the escorts' elites, at most their
-    samples; set to the samples it gives the unscreened plan bit for bit."""
+    samples; set to the samples it gives the unscreened plan bit for bit.  An experiment
+    kept to re-run the search study's tuning round 6, where it failed more often than the
+    paper's SE: an escort's reward varies far more with its paired joint sample than with
+    its own controls, and the screened samples are re-scored against other joint samples
+    (docs/model.md)."""
 
     def __post_init__(self) -> None:
         _integer("solvers.cem.samples", self.samples, 2, 1_000_000)

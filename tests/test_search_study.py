@@ -154,6 +154,13 @@ def test_tuning_runs_are_on_other_environments_than_the_judging_ones():
     assert ranked.solver == "pa=mppi,ea=cem"
     assert (ranked.config["solvers"]["cem"]["samples"], ranked.config["solvers"]["cem"]["elites"],
             ranked.config["solvers"]["cem"]["iterations"], ranked.config["planner"]["rounds"]) == (200, 20, 3, 1)
+    from escortopt.params import Config
+
+    screened = {s.tags["variant"]: Config.from_dict(s.config) for s in tune
+                if search.team_of({"tags": s.tags}) == "cem-screen-20x10" and s.tags["env"] == 0}
+    assert {v: (c.solvers.cem.budget(True), c.solvers.cem.detection_screen, c.planner.prediction)
+            for v, c in screened.items()} == {"paper": ((200, 10), 20, "mean"),
+                                              "detection": ((200, 10), 20, "detection")}
 
 
 def test_mppi_weights_are_measured_per_role(tmp_path):
