@@ -250,6 +250,15 @@ def search_team(ctx: PlanningContext, team: str) -> tuple[str, PlanningContext]:
     return solver, with_settings(ctx, fields)
 
 
+def cem_budget(ctx: PlanningContext) -> str:
+    """Dec-CEM's budget on ``ctx`` in words (a bench row's description, read from its config)."""
+    cem, rounds = ctx.config.solvers.cem, ctx.config.planner.rounds
+    (pa, pa_elites), (ea, ea_elites) = cem.budget(False), cem.budget(True)
+    robots = (f"{pa} samples, {pa_elites} elites" if (pa, pa_elites) == (ea, ea_elites)
+              else f"the PA at {pa} samples, {pa_elites} elites, the escorts at {ea} samples, {ea_elites} elites")
+    return f"Dec-CEM, {robots}, {cem.iterations} iterations a round, {rounds} rounds"
+
+
 def with_settings(ctx: PlanningContext, fields: dict[str, Any]) -> PlanningContext:
     """``ctx`` with its config's dotted fields set (a study cell's settings)."""
     from .sweep import set_field
@@ -680,13 +689,11 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
                                            default, fn, pairs, "dec_cem_step_k200"))
     from .search import LEAN_ESCORTS, LEAN_TEAM
 
-    for row, team, what in (("step_lean_team_detection", LEAN_TEAM, "Dec-CEM, 100 samples x 4 iterations a round"),
-                            ("step_lean_escorts_detection", LEAN_ESCORTS,
-                             "Dec-CEM, the PA at K=200, the escorts at 40 samples")):
+    for row, team in (("step_lean_team_detection", LEAN_TEAM), ("step_lean_escorts_detection", LEAN_ESCORTS)):
         solver, lean = search_team(ctx200, team)
         fn = step_planner(with_prediction(lean, "detection"), solver)
-        results["figures"].append(paired_ratio(_row(row, "ms", f"the search study's {team} team ({what}) with the "
-                                                    "detection-aware prediction",
+        results["figures"].append(paired_ratio(_row(row, "ms", f"the search study's {team} team ({cem_budget(lean)}) "
+                                                    "with the detection-aware prediction",
                                                     [1e3 * v for v in _timed(fn, repeats)]),
                                                default, fn, repeats, "dec_cem_step_k200"))
     fn = step_planner(bench_context(pa=Robot(model="bicycle")))

@@ -108,6 +108,9 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     for name in ("step_fast_team_detection", "dec_cem_step_k200_detection", "step_lean_team_detection",
                  "step_lean_escorts_detection"):
         assert figures[name]["ratio_of"] == "dec_cem_step_k200 (per pair)"
+    # the lean teams' budgets in their rows, read from the teams' configs
+    assert "(Dec-CEM, 100 samples, 10 elites, 4 iterations a round" in figures["step_lean_team_detection"]["setting"]
+    assert "the escorts at 40 samples, 4 elites" in figures["step_lean_escorts_detection"]["setting"]
     for name in ("dec_cem_step_detection", "dec_cem_step_moving", "dec_cem_step_bicycle", "step_mppi",
                  "step_fast_team", "step_fast_team_detection", "step_lean_team_detection",
                  "step_lean_escorts_detection") + (
