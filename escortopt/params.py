@@ -480,6 +480,7 @@ class Comms:
 
 ESTIMATORS = ("closed", "exact")
 ACTIONS = ("mean", "sample")
+OTHERS = ("samples", "mean")
 BACKENDS = ("numba", "numpy")
 PREDICTIONS = ("mean", "detection")
 
@@ -555,6 +556,13 @@ class Cem:
     escort_elites: int | None = None
     """N_e of the escorts' CEMs (None: elites, or with escort_samples set, the same fraction
     of it, rounded, at least 2)."""
+    others: str = "samples"
+    """What a robot scores its samples against: 'samples' (the paper: K joint samples drawn
+    from the teammates' broadcast distributions once a round, own sample k against joint
+    sample k) or 'mean' (every own sample against the teammates' broadcast means, one plan
+    each: no pairing noise, at the price of ignoring their spread).  An escort's reward
+    varies far more with the joint sample it is paired with than with its own controls
+    (docs/model.md), so with few samples the paired ranking is mostly that noise."""
     detection_screen: int | None = None
     """With planner.prediction = 'detection': an escort's CEM ranks all its samples each
     iteration by the paper's prediction (a pose within range of the belief mean counts one
@@ -586,6 +594,8 @@ class Cem:
             raise ConfigError(f"solvers.cem.warm_start must be true or false, got {self.warm_start!r}")
         if self.action not in ACTIONS:
             raise ConfigError(f"solvers.cem.action must be one of {ACTIONS}, got {self.action!r}")
+        if self.others not in OTHERS:
+            raise ConfigError(f"solvers.cem.others must be one of {OTHERS}, got {self.others!r}")
 
     def budget(self, escort: bool) -> tuple[int, int]:
         """(samples, elites) of a principal's CEM (escort False) or an escort's."""

@@ -153,9 +153,13 @@ class CEMSolver(RobotSolver):
     def improve(self, others: dict[int, Distribution]) -> Distribution:
         p, models = self.config.solvers.cem, self.ctx.team.models
         others_U = {}
-        for o in self.objective.others:  # (as many joint samples as the own: its budget)
+        for o in self.objective.others:  # (as many joint samples as the own: its budget; or their means)
             mean, std = others[o]
-            others_U[o] = clipped_gaussian(self.rng, mean, std, self.cem.samples, models[o].lower, models[o].upper)
+            if p.others == "mean":
+                others_U[o] = np.clip(mean, models[o].lower, models[o].upper)[None]
+            else:
+                others_U[o] = clipped_gaussian(self.rng, mean, std, self.cem.samples, models[o].lower,
+                                               models[o].upper)
         score = self.objective.condition(others_U)
         if self.screen is None or self.pre is None:
             self.cem.iterate(score, p.iterations)

@@ -199,3 +199,34 @@ def test_the_detection_screen_is_checked(fields):
 
     with pytest.raises(ConfigError, match=r"solvers\.cem\.detection_screen must be an integer"):
         Cem(**fields)
+
+
+def _escort_after_a_round(others_mode, pa_std_scale, shift=0.05):
+    """One escort's CEM round (SE, 1 escort) against the PA's broadcast distribution, its
+    mean shifted by ``shift`` and its std scaled by ``pa_std_scale``."""
+    from dataclasses import replace
+
+    from solvers.base import default_distribution, make_solver
+    from studies.bench import bench_context
+
+    ctx = bench_context(escorts=1, samples=30, horizon=8)
+    cfg = ctx.config.replace(solvers=replace(ctx.config.solvers, cem=replace(
+        ctx.config.solvers.cem, samples=30, elites=5, iterations=2, others=others_mode)))
+    ctx = replace(ctx, config=cfg)
+    solver = make_solver("cem", cfg, np.random.default_rng(5))
+    solver.start(ctx, 1, None)
+    mean, std = default_distribution(ctx.team.models[0], cfg)
+    return solver.improve({0: (mean + shift, std * pa_std_scale)})[0]
+
+
+def test_scoring_against_the_teammates_means_ignores_their_spread():
+    np.testing.assert_array_equal(_escort_after_a_round("mean", 1.0), _escort_after_a_round("mean", 0.2))
+    assert not np.array_equal(_escort_after_a_round("mean", 1.0), _escort_after_a_round("mean", 1.0, shift=-0.3))
+    assert not np.array_equal(_escort_after_a_round("samples", 1.0), _escort_after_a_round("samples", 0.2))
+
+
+def test_the_others_mode_is_checked():
+    from escortopt.params import Cem, ConfigError
+
+    with pytest.raises(ConfigError, match=r"solvers\.cem\.others must be one of \('samples', 'mean'\)"):
+        Cem(others="median")
