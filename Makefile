@@ -95,6 +95,8 @@ figures: $(STAMP)
 		--out paper_figs/results/search-tuning --resume
 	$(BIN)/escortopt study search --tune --envs 400 --teams cem-screen-10x5,cem-screen-20x10,cem-screen-40x20 \
 		--out paper_figs/results/search-tuning --resume
+	$(BIN)/escortopt study search --tune --envs 400 --teams cem-escorts-40-means,cem-escorts-60-means,cem-means \
+		--out paper_figs/results/search-tuning --resume
 	gzip -kf paper_figs/results/search-tuning/results.jsonl
 	$(BIN)/escortopt study collisions --of paper_figs/results/search --where escorts=1 --where method=se \
 		--where estimator=closed --where team= --out paper_figs/results/search-collisions --fresh

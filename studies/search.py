@@ -101,6 +101,15 @@ round's rule picked (see :data:`TUNING_TEAMS`), fixed before its cells ran on th
 environments."""
 
 
+def _against_means(samples: int | None = None) -> tuple[str, dict[str, Any]]:
+    """Dec-CEM whose robots score every own sample against the teammates' broadcast means
+    (``solvers.cem.others = 'mean'``), the escorts at ``samples`` (None: Dec-CEM's)."""
+    fields: dict[str, Any] = {"solvers.cem.others": "mean"}
+    if samples is not None:
+        fields["solvers.cem.escort_samples"] = samples
+    return ("cem", fields)
+
+
 def _lean_escorts(samples: int, elites: int | None = None) -> tuple[str, dict[str, Any]]:
     """Dec-CEM with the PA at its defaults and the escorts' CEMs at ``samples`` (``elites``
     of them kept, or the best tenth; ``solvers.cem.escort_samples`` and ``escort_elites``):
@@ -167,6 +176,13 @@ TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     "cem-screen-10x5": _screened(10, 5),
     "cem-screen-20x10": _screened(20, 10),
     "cem-screen-40x20": _screened(40, 20),
+    # seventh round (after the sixth: an escort's reward varies far more with its paired joint
+    # sample than with its own controls, so a few samples' ranking is mostly that noise): every
+    # own sample scored against the teammates' means, the escorts at 40 or 60 samples (about
+    # 1.15x and 1.45x the SE step on the bench problem), and at Dec-CEM's 200 for reference
+    "cem-escorts-40-means": _against_means(40),
+    "cem-escorts-60-means": _against_means(60),
+    "cem-means": _against_means(),
 }
 """Teams tried with SE and 1 escort, paper and detection, on the tuning environments
 (``--tune``), before any of them but the fast team ran on the judging ones.  A third
@@ -186,7 +202,13 @@ samples, ranked by the paper's prediction, the detection-aware one scored only f
 10, 20 or 40 (``solvers.cem.detection_screen``), keeping 5, 10 or 20 of them.  The rule,
 fixed before the round ran: the cheapest of the first two that passes round four's three
 tests picks the team to judge; ``cem-screen-40x20`` (about 1.9x, dearer than the lean team)
-is there only to tell whether screening keeps the gain at all, and is not a pick."""
+is there only to tell whether screening keeps the gain at all, and is not a pick.  A seventh
+(``--tune --envs 400 --teams cem-escorts-40-means,cem-escorts-60-means,cem-means``): every own
+sample scored against the teammates' broadcast means (``solvers.cem.others = 'mean'``), the
+escorts at 40 or 60 samples and, for reference, at Dec-CEM's 200.  The rule, fixed before the
+round ran: the cheaper of the first two that passes round four's three tests picks the team
+to judge; ``cem-means`` (about 3.5x) only tells whether the means keep the gain, and is not
+a pick."""
 TEAM_CELLS = ("se", ("paper", "detection", "both"))
 """The cheap teams' cells: method and variants, with 1-3 escorts on :data:`FULL_ENVS`."""
 
