@@ -560,9 +560,10 @@ class Cem:
     """What a robot scores its samples against: 'samples' (the paper: K joint samples drawn
     from the teammates' broadcast distributions once a round, own sample k against joint
     sample k) or 'mean' (every own sample against the teammates' broadcast means, one plan
-    each: no pairing noise, at the price of ignoring their spread).  An escort's reward
-    varies far more with the joint sample it is paired with than with its own controls
-    (docs/model.md), so with few samples the paired ranking is mostly that noise."""
+    each, ignoring their spread).  An experiment kept to re-run the search study's tuning
+    round 7, where escorts planned against the PA's mean plan failed 0.40-0.43 against the
+    paper's 0.15: the paired joint samples are how an escort's reward covers where the PA
+    may yet go (docs/model.md)."""
     detection_screen: int | None = None
     """With planner.prediction = 'detection': an escort's CEM ranks all its samples each
     iteration by the paper's prediction (a pose within range of the belief mean counts one

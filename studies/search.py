@@ -30,14 +30,16 @@ extended (``base_seed`` 0; the first 100 are Fig. 3's):
   is about 184 of 200 and the plan is nearly the samples' plain mean;
 * **cheaper teams whose escorts do look at their reward** were then sought on other
   environments (``--tune``: :data:`TUNING_TEAMS`, SE with 1 escort, paper and detection,
-  on ``base_seed`` 1) in six rounds: escorts on a few CEM iterations beside the fast
+  on ``base_seed`` 1) in seven rounds: escorts on a few CEM iterations beside the fast
   team's PA (failing two to three times as often), then Dec-CEM at 0.4 of its samples,
   then the one of those that kept the paper's failure and reach rates on 400 tuning
   environments, in a fourth round the PA at Dec-CEM's budget with only the escorts
   leaner (80, 60 or 40 samples), by a rule written down before its results were in, in a
   fifth those escorts with more elites, and in a sixth escorts that rank their samples by
   the paper's prediction and score only the best few with the detection-aware one
-  (``solvers.cem.detection_screen``; it made them fail more often than the paper's);
+  (``solvers.cem.detection_screen``; it made them fail more often than the paper's), and in
+  a seventh escorts that score their samples against the PA's mean plan
+  (``solvers.cem.others = 'mean'``; 0.40-0.43 failures against the paper's 0.15);
 * **the lean team** (:data:`LEAN_TEAM`: Dec-CEM with 100 samples, 10 elites and 4
   iterations a round, 2 rounds), the team the third round kept, fixed before its cells
   ran: SE in the paper, detection and both variants with 1-3 escorts, paired as the fast

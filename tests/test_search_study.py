@@ -161,6 +161,9 @@ def test_tuning_runs_are_on_other_environments_than_the_judging_ones():
     assert {v: (c.solvers.cem.budget(True), c.solvers.cem.detection_screen, c.planner.prediction)
             for v, c in screened.items()} == {"paper": ((200, 10), 20, "mean"),
                                               "detection": ((200, 10), 20, "detection")}
+    means = [Config.from_dict(s.config).solvers.cem for s in tune
+             if search.team_of({"tags": s.tags}) == "cem-escorts-40-means"]
+    assert {(c.others, c.budget(False), c.budget(True)) for c in means} == {("mean", (200, 20), (40, 4))}
 
 
 def test_mppi_weights_are_measured_per_role(tmp_path):
