@@ -145,8 +145,8 @@ class CEMSolver(RobotSolver):
         escort = robot in ctx.team.escorts
         samples, elites = p.budget(escort)
         # the detection-aware reward only for the best of the samples the paper's prediction ranks
-        self.screen = p.detection_screen if escort and self.config.planner.prediction == "detection" else None
-        self.pre = ctx.objective(robot, prediction="mean") if self.screen is not None else None
+        n = p.detection_screen if escort and self.config.planner.prediction == "detection" else None
+        self.screen = None if n is None else (ctx.objective(robot, prediction="mean"), n)
         self.cem = GaussianCEM(mean=mean, std=std, lower=model.lower, upper=model.upper, samples=samples,
                                elites=elites, min_std=p.min_std, rng=self.rng, scale=model.half_range)
 
@@ -161,11 +161,12 @@ class CEMSolver(RobotSolver):
                 others_U[o] = clipped_gaussian(self.rng, mean, std, self.cem.samples, models[o].lower,
                                                models[o].upper)
         score = self.objective.condition(others_U)
-        if self.screen is None or self.pre is None:
+        if self.screen is None:
             self.cem.iterate(score, p.iterations)
         else:  # (the screened samples against the first as many joint samples: they are iid)
+            pre, n = self.screen
             assert isinstance(score, EscortScore)
-            self.cem.iterate(score.first(self.screen), p.iterations, screen=(self.pre.condition(others_U), self.screen))
+            self.cem.iterate(score.first(n), p.iterations, screen=(pre.condition(others_U), n))
         return self.cem.mean.copy(), self.cem.std.copy()
 
     def finish(self) -> RobotPlan:

@@ -103,30 +103,16 @@ round's rule picked (see :data:`TUNING_TEAMS`), fixed before its cells ran on th
 environments."""
 
 
-def _against_means(samples: int | None = None) -> tuple[str, dict[str, Any]]:
-    """Dec-CEM whose robots score every own sample against the teammates' broadcast means
-    (``solvers.cem.others = 'mean'``), the escorts at ``samples`` (None: Dec-CEM's)."""
-    fields: dict[str, Any] = {"solvers.cem.others": "mean"}
-    if samples is not None:
-        fields["solvers.cem.escort_samples"] = samples
-    return ("cem", fields)
-
-
-def _lean_escorts(samples: int, elites: int | None = None) -> tuple[str, dict[str, Any]]:
-    """Dec-CEM with the PA at its defaults and the escorts' CEMs at ``samples`` (``elites``
-    of them kept, or the best tenth; ``solvers.cem.escort_samples`` and ``escort_elites``):
-    the detection-aware prediction costs in the escorts' rewards, the PA's budget is what
-    keeps it on its way."""
-    fields: dict[str, Any] = {"solvers.cem.escort_samples": samples}
-    if elites is not None:
-        fields["solvers.cem.escort_elites"] = elites
-    return ("cem", fields)
+def _cem(**settings: Any) -> tuple[str, dict[str, Any]]:
+    """Dec-CEM on every robot with these ``solvers.cem`` settings (in this order: a study sets
+    them one at a time, and detection_screen is checked against the escorts' elites)."""
+    return ("cem", {f"solvers.cem.{name}": value for name, value in settings.items()})
 
 
 TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     FAST_TEAM: SAMPLER_CELLS[FAST_TEAM],
-    LEAN_TEAM: ("cem", {"solvers.cem.samples": 100, "solvers.cem.elites": 10, "solvers.cem.iterations": 4}),
-    LEAN_ESCORTS: _lean_escorts(40),
+    LEAN_TEAM: _cem(samples=100, elites=10, iterations=4),
+    LEAN_ESCORTS: _cem(escort_samples=40),
 }
 """The cheap teams beside Dec-CEM: name -> (solver of every robot or per role, the settings
 that differ from the config's)."""
@@ -138,14 +124,6 @@ def _mppi_pa_cem_escorts(samples: int, iterations: int) -> tuple[str, dict[str, 
     return ("pa=mppi,ea=cem", {"solvers.mppi.samples": 200, "solvers.mppi.iterations": 1,
                                "solvers.cem.samples": samples, "solvers.cem.elites": samples // 10,
                                "solvers.cem.iterations": iterations, "planner.rounds": 1})
-
-
-def _screened(screen: int, elites: int) -> tuple[str, dict[str, Any]]:
-    """Dec-CEM whose escorts rank their 200 samples by the paper's prediction and score only
-    the best ``screen`` with the detection-aware one, keeping ``elites`` of those
-    (``solvers.cem.detection_screen`` and ``escort_elites``; without the prediction, Dec-CEM
-    with those elites)."""
-    return ("cem", {"solvers.cem.escort_elites": elites, "solvers.cem.detection_screen": screen})
 
 
 TUNING_SEED = 1
@@ -163,28 +141,28 @@ TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     # fourth round (after the third: cem-100x4 keeps most of the gain, but at 1.79x the SE
     # step; its own paper cell fails more than Dec-CEM's): the PA at Dec-CEM's budget, only
     # the escorts leaner, at about 1.6x, 1.4x and 1.1x the SE step on the bench problem
-    "cem-escorts-80": _lean_escorts(80),
-    "cem-escorts-60": _lean_escorts(60),
+    "cem-escorts-80": _cem(escort_samples=80),
+    "cem-escorts-60": _cem(escort_samples=60),
     LEAN_ESCORTS: TEAMS[LEAN_ESCORTS],
     # fifth round (after the fourth's pick lost the gain on the judging environments: 4 elites
     # shrink an escort's distribution to 0.037 of the half-range by the end of a step, Dec-CEM's
     # 20 of 200 to 0.25, on 4 tuning environments): the escorts' elites kept at 10-20
-    "cem-escorts-40x10": _lean_escorts(40, 10),
-    "cem-escorts-40x20": _lean_escorts(40, 20),
-    "cem-escorts-60x15": _lean_escorts(60, 15),
+    "cem-escorts-40x10": _cem(escort_samples=40, escort_elites=10),
+    "cem-escorts-40x20": _cem(escort_samples=40, escort_elites=20),
+    "cem-escorts-60x15": _cem(escort_samples=60, escort_elites=15),
     # sixth round (after the fifth: no leaner escort kept the gain): every escort sample ranked by
     # the paper's prediction, the detection-aware one only for the best few (at about 1.5x, 1.6x
     # and 1.9x the SE step on the bench problem)
-    "cem-screen-10x5": _screened(10, 5),
-    "cem-screen-20x10": _screened(20, 10),
-    "cem-screen-40x20": _screened(40, 20),
+    "cem-screen-10x5": _cem(escort_elites=5, detection_screen=10),
+    "cem-screen-20x10": _cem(escort_elites=10, detection_screen=20),
+    "cem-screen-40x20": _cem(escort_elites=20, detection_screen=40),
     # seventh round (after the sixth: an escort's reward varies far more with its paired joint
-    # sample than with its own controls, so a few samples' ranking is mostly that noise): every
+    # sample than with its own controls, so a few samples' ranking might be mostly that noise): every
     # own sample scored against the teammates' means, the escorts at 40 or 60 samples (about
     # 1.15x and 1.45x the SE step on the bench problem), and at Dec-CEM's 200 for reference
-    "cem-escorts-40-means": _against_means(40),
-    "cem-escorts-60-means": _against_means(60),
-    "cem-means": _against_means(),
+    "cem-escorts-40-means": _cem(others="mean", escort_samples=40),
+    "cem-escorts-60-means": _cem(others="mean", escort_samples=60),
+    "cem-means": _cem(others="mean"),
 }
 """Teams tried with SE and 1 escort, paper and detection, on the tuning environments
 (``--tune``), before any of them but the fast team ran on the judging ones.  A third
