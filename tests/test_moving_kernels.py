@@ -1,6 +1,6 @@
 """The compiled moving-object kernels, bit for bit: ``kernels.moving_base`` and
 ``kernels.escort_moving`` against the implementation they had at 40ed1ff (before the speed
-work of the moving step after issue 20), kept below as the reference and compiled with the
+work of the moving step), kept below as the reference and compiled with the
 kernels' own flags.
 
 Every output is compared with ``np.array_equal`` on random problems that cover what the
@@ -8,13 +8,19 @@ kernels branch on: several sample blocks and a short last block, horizons that a
 not multiples of four, no PA and several, mates' looks of 0-3 per step, P_O so close to 1
 that the products are flushed within the horizon, objects nobody looks at, and
 ``want_avoid`` False.  A second check hashes the outputs on a few fixed problems against
-digests made at 40ed1ff (it guards the reference copy itself).  Like
-``tests/test_step_regression.py``, only on x86-64 hosts with AVX2 and FMA."""
+digests made at 40ed1ff (it guards the reference copy itself), computed on the reference
+target of ``tests/test_step_regression.py`` (numba pinned to Haswell, in a child process):
+the kernels' bits follow the CPU numba compiles them for.  Only on x86-64 hosts with AVX2
+and FMA, where that target runs."""
 
 from __future__ import annotations
 
 import hashlib
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,7 +29,7 @@ from numba import njit
 from escortopt import kernels, motion
 from escortopt.kernels import avoid
 from escortopt.kernels.layout import _planes
-from tests.test_step_regression import _host_has_fma_avx2
+from tests.test_step_regression import _host_has_fma_avx2, _pinned_env
 
 pytestmark = pytest.mark.skipif(not _host_has_fma_avx2(), reason="the reference bits are those of AVX2 and FMA kernels")
 
@@ -435,9 +441,24 @@ DIGESTS = {
 """sha256 of every output of :func:`_run` at 40ed1ff, per seed (want_avoid True)."""
 
 
-@pytest.mark.parametrize("seed", sorted(DIGESTS))
-def test_moving_kernels_digests_are_those_of_40ed1ff(seed):
+def _digest(seed: int) -> str:
     h = hashlib.sha256()
     for a in _run(CURRENT, seed):
         h.update(np.ascontiguousarray(a).tobytes())
-    assert h.hexdigest() == DIGESTS[seed]
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def pinned_digests() -> dict[int, str]:
+    """:func:`_digest` of every seed of :data:`DIGESTS`, in a child process on the reference
+    target (the kernels' bits follow the CPU numba compiles them for)."""
+    code = ("import json; from tests.test_moving_kernels import DIGESTS, _digest; "
+            "print(json.dumps({seed: _digest(seed) for seed in DIGESTS}))")
+    out = subprocess.run([sys.executable, "-c", code], env=_pinned_env(), capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    return {int(seed): digest for seed, digest in json.loads(out.stdout.strip().splitlines()[-1]).items()}
+
+
+@pytest.mark.parametrize("seed", sorted(DIGESTS))
+def test_moving_kernels_digests_are_those_of_40ed1ff_on_the_reference_target(pinned_digests, seed):
+    assert pinned_digests[seed] == DIGESTS[seed]

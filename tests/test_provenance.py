@@ -47,16 +47,88 @@ def test_episode_and_study_records_carry_versions(tmp_path):
     json.dumps(ok)  # a record stays plain JSON
 
 
-def test_rerun_names_the_versions_that_differ(tmp_path, capsys):
+def _rerun_lines(tmp_path, capsys, **versions_change) -> list[str]:
+    """What ``escortopt rerun`` prints of one tiny run whose stored versions are changed as
+    given (a value of None drops the field)."""
     from studies.cli import main
     from studies.store import ResultStore
     from studies.sweep import run_one
 
     rec = run_one(tiny_spec())
-    rec["versions"] = {**rec["versions"], "numpy": "1.0.0"}
+    changed = {**rec["versions"], **versions_change}
+    rec["versions"] = {k: v for k, v in changed.items() if v is not None}
     store = tmp_path / "results.jsonl"
     ResultStore(store).append(rec)
     assert main(["rerun", "--sample", "1", str(store)]) == 0
-    out = capsys.readouterr().out
+    return capsys.readouterr().out.splitlines()
+
+
+def test_rerun_names_the_versions_that_differ(tmp_path, capsys):
+    out = "\n".join(_rerun_lines(tmp_path, capsys, numpy="1.0.0"))
     assert "identical" in out
     assert f"numpy 1.0.0 -> {np.__version__}" in out
+
+
+def _versions_in_child(**env: str) -> dict:
+    import os
+    import subprocess
+    import sys
+
+    code = "import json; from escortopt.provenance import versions; print(json.dumps(versions()))"
+    out = subprocess.run([sys.executable, "-c", code], env={**os.environ, **env}, capture_output=True, text=True,
+                         check=True)
+    return json.loads(out.stdout)
+
+
+def test_versions_name_the_compiled_target_and_a_pinned_one():
+    import llvmlite.binding as llvm
+    from numba.core import config
+
+    if config.CPU_NAME is None and config.CPU_FEATURES is None:
+        assert versions()["cpu_target"].startswith(llvm.get_host_cpu_name() + ": ")
+    assert _versions_in_child(NUMBA_CPU_NAME="haswell", NUMBA_CPU_FEATURES="")["cpu_target"] == \
+        "haswell (pinned): its own features"
+    assert _versions_in_child(NUMBA_CPU_NAME="generic", NUMBA_CPU_FEATURES="+sse2,+avx2,-fma")["cpu_target"] == \
+        "generic (pinned): avx2"
+
+
+def test_the_git_commit_is_named_and_left_out_of_the_differences(tmp_path):
+    import subprocess
+    from pathlib import Path
+
+    import escortopt
+    from escortopt.provenance import git_commit
+
+    root = Path(escortopt.__file__).resolve().parents[1]
+    if (root / ".git").exists():
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
+        assert git_commit().split("+")[0] == head.strip()
+    running = {"numpy": "2.4.6", "git_commit": "abc"}
+    assert version_differences({"numpy": "2.4.6", "git_commit": "def"}, running) == []
+    assert version_differences({"numpy": "2.4.6", "cpu_target": "haswell: avx2,fma"}, running) == \
+        ["cpu_target haswell: avx2,fma -> absent"]
+
+
+def test_rerun_says_when_a_record_came_from_another_target(tmp_path, capsys):
+    out = _rerun_lines(tmp_path, capsys, cpu_target="znver5: sse4.2,avx,avx2,fma,avx512f")
+    target = [line for line in out if "another compiled target" in line]
+    assert len(target) == 1 and f"znver5: sse4.2,avx,avx2,fma,avx512f -> {versions()['cpu_target']}" in target[0]
+    assert not any("other versions" in line for line in out)
+
+
+def test_rerun_refuses_a_negative_seed_and_a_sample_of_nothing(tmp_path, capsys):
+    from studies.cli import main
+    from studies.store import ResultStore
+    from studies.sweep import run_one
+
+    store = tmp_path / "results.jsonl"
+    ResultStore(store).append(run_one({**tiny_spec(), "config": {"method": "no-such-method"}}))  # an error record
+    assert main(["rerun", "--seed", "-1", str(store)]) == 2
+    assert capsys.readouterr().err.strip() == "error: --seed must be an integer >= 0, got -1"
+    assert main(["rerun", str(store)]) == 2
+    assert capsys.readouterr().err.strip() == f"error: store {str(store)!r}: no successful records to re-run"
+
+
+def test_rerun_says_when_a_record_does_not_name_its_target(tmp_path, capsys):
+    out = _rerun_lines(tmp_path, capsys, cpu_target=None)
+    assert "  its compiled target was not recorded" in out and not any("another compiled target" in x for x in out)

@@ -1,9 +1,14 @@
-"""The roofline (``escortopt bench --roofline``, issue 20 item 6): the work counters against
+"""The roofline (``python tools/roofline.py``): the work counters against
 hand counts on tiny cases, their replicas of the kernels' branches against the kernels
 themselves, the peak loop, and the table's rows.  No timed assertion beyond the peak loop
 beating its own scalar build (by several times)."""
 
+import json
 import math
+import os
+import platform
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +16,9 @@ import pytest
 
 from escortopt import prediction, sampling
 from escortopt.kernels import SE_CODE, avoid, looks, rollouts
-from studies import roofline as rf
-from studies.cli import main
+from tools import roofline as rf
 
+ROOT = Path(__file__).resolve().parents[1]
 F = rf.FACTOR_FLOPS
 
 
@@ -24,6 +29,34 @@ def _flags() -> set[str]:
         return set()
     line = next((x for x in text.splitlines() if x.startswith("flags")), "")
     return set(line.split(":", 1)[-1].split())
+
+
+def _numba_targets_the_host() -> bool:
+    """Whether numba compiles for this host's CPU (no NUMBA_CPU_NAME / NUMBA_CPU_FEATURES pin)."""
+    from numba.core import config
+
+    return config.CPU_NAME is None and config.CPU_FEATURES is None
+
+
+_TARGET_LOOP = """
+import json
+from numba import njit
+from tools import roofline as rf
+f = njit("float64(float64[::1], int64, float64)", fastmath=True)(rf._fma_chains)
+inner = max(rf.innermost_loops(f.inspect_asm(f.signatures[0])), key=lambda lp: sum(lp["instructions"].values()))
+print(json.dumps({"vector_fma": rf.is_vector_fma_loop(inner), "lanes": inner["lanes"]}))
+"""
+
+
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="x86-64 targets")
+@pytest.mark.parametrize("cpu", ["haswell", "skylake-avx512", "znver4"])
+def test_the_peak_loop_is_recognised_as_compiled_for_each_x86_target(cpu):
+    # compiled (not run) for another CPU in a child: AVX-512 targets unroll the 10 chains twice
+    env = {**os.environ, "NUMBA_CPU_NAME": cpu, "NUMBA_CPU_FEATURES": ""}
+    out = subprocess.run([sys.executable, "-c", _TARGET_LOOP], env=env, cwd=ROOT, capture_output=True, text=True,
+                         check=True)
+    loop = json.loads(out.stdout.strip().splitlines()[-1])
+    assert loop["vector_fma"] and loop["lanes"] == (8 if cpu == "znver4" else 4)
 
 
 def test_the_avoid_factor_is_counted_as_its_operations():
@@ -214,8 +247,8 @@ def test_the_peak_loop_vectorises_and_beats_its_scalar_build():
     peak = rf.peak_flops(seconds=0.01, repeats=5)
     scalar = rf.peak_flops(seconds=0.01, repeats=5, scalar=True)
     assert math.isfinite(peak["gflops"]) and peak["gflops"] > 0
-    if {"avx2", "fma"} <= _flags():
-        assert peak["vector_fma"] and peak["loop"]["flops_per_lane"] == 2 * rf.PEAK_CHAINS
+    if {"avx2", "fma"} <= _flags() and _numba_targets_the_host():
+        assert peak["vector_fma"]
     assert not scalar["vector_fma"]
     # the best of 5 (the machine's other load only lowers a rate); a vectorised FMA loop is
     # several times its scalar build (4 lanes, fused)
@@ -232,16 +265,25 @@ def test_innermost_loops_reads_a_loop_of_packed_instructions():
     assert loops[0]["packed"] == {"vfmadd231pd": 1, "vmulpd": 1}
 
 
-def test_bench_roofline_is_a_bench_of_its_own(monkeypatch, tmp_path, capsys):
-    import studies.roofline
-
+def test_the_tool_passes_its_options_on_and_refuses_bad_ones(monkeypatch, tmp_path, capsys):
     seen = {}
-    monkeypatch.setattr(studies.roofline, "run_roofline", lambda **kw: seen.update(kw))
-    assert main(["bench", "--roofline", "--repeats", "3", "--json", str(tmp_path / "r.json")]) == 0
+    monkeypatch.setattr(rf, "run_roofline", lambda **kw: seen.update(kw))
+    assert rf.main(["--repeats", "3", "--json", str(tmp_path / "r.json")]) == 0
     assert seen == {"repeats": 3, "json_path": str(tmp_path / "r.json"), "markdown_path": None}
-    assert main(["bench", "--roofline", "--scaling"]) == 2
+    assert rf.main([]) == 0 and seen["repeats"] == 15
+    seen.clear()
+    assert rf.main(["--repeats", "0"]) == 2
+    assert rf.main(["--markdown", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["error: --roofline is a bench of its own: it takes no --scaling"]
+    assert err == ["error: --repeats must be an integer >= 1, got 0",
+                   f"error: output file {str(tmp_path)!r} is a directory"]
+    assert seen == {}
+
+
+def test_the_tool_runs_as_a_script():
+    out = subprocess.run([sys.executable, "tools/roofline.py", "--help"], cwd=ROOT, capture_output=True, text=True,
+                         check=True)
+    assert "--repeats" in out.stdout and "--markdown" in out.stdout
 
 
 @pytest.mark.slow  # about 15 s: three bench settings run, every call replayed
@@ -275,13 +317,20 @@ def test_the_table_has_every_kernel_row(tmp_path):
     assert runs[0] == "| row | run 1 | run 2 |" and len(runs) == 5 + len(rows)
 
 
-@pytest.mark.slow  # about 15 s: the kernels compiled afresh in a subprocess
-def test_the_compiled_loops_hold_the_counted_flops():
-    loops = rf.compiled_loops()
+@pytest.mark.slow  # about 15 s a target: the kernels compiled afresh in a subprocess
+@pytest.mark.parametrize("cpu", [None, "haswell", "znver4"])
+def test_the_compiled_loops_hold_the_counted_flops(cpu):
+    # None: numba's target here; the others compiled (not run) for an AVX2 and an AVX-512 CPU
+    if cpu is not None and platform.machine() not in ("x86_64", "AMD64"):
+        pytest.skip("x86-64 targets")
+    loops = rf.compiled_loops(cpu)
+    vector = cpu is not None or ({"avx2", "fma"} <= _flags() and _numba_targets_the_host())
     for name, lp in loops.items():
         if name == "_fast":  # scalar without AVX-512: 1 multiply per draw, in unrolled copies
-            assert lp["lanes"] > 1 or (lp["scalar_flops"] % lp["counted_flops"] == 0 and lp["scalar_flops"] > 0)
+            assert not vector or lp["lanes"] > 1 or (lp["scalar_flops"] % lp["counted_flops"] == 0
+                                                     and lp["scalar_flops"] > 0)
             continue
-        assert lp["flops_per_lane"] == lp["counted_flops"], (name, lp["packed"])
-        if {"avx2", "fma"} <= _flags():
-            assert lp["lanes"] >= 4, name
+        if vector or lp["lanes"] > 1:  # (a target without AVX2, such as numba's generic, may not vectorise)
+            assert lp["flops_per_lane"] == lp["counted_flops"], (name, lp["packed"])
+        if vector:
+            assert lp["lanes"] >= (8 if cpu == "znver4" else 4), name

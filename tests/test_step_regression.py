@@ -1,24 +1,41 @@
-"""The team planners' results, bit for bit: a regression test for speed work (issue 20).
+"""The team planners' results, bit for bit on a pinned target and to a tolerance everywhere:
+a regression test for speed work.
 
 Each case runs a few replanning steps of a team on the bench's mid-episode problem
-(:func:`studies.bench.bench_context`) and hashes everything the steps produce: every
-robot's plan, applied control and reward, and the generators' states after the steps (so a
-change in how many random numbers are drawn shows too).  The digests were computed on the
-commit issue 20 starts from (56d4868); a speed-up that changes any bit of any result
-fails here.  The moving-world cases (``moving-*``: the same problems with issue 19's moving
-objects and motion-aware belief, :func:`studies.bench.moving_context`) have digests of their
-own, computed on 40ed1ff (before the moving step's speed work).
+(:func:`studies.bench.bench_context`, and :func:`studies.bench.moving_context` for the
+``moving-*`` cases) and records everything the steps produce: every robot's plan, applied
+control and statistics, and the generators' states after the steps (so a change in how
+many random numbers are drawn shows too).
 
-The compiled kernels are built for the host CPU, and on a CPU without fused multiply-add
-their rounding differs (legitimately), so the digests are only checked on x86-64 hosts
-with AVX2 and FMA (the machine they were made on).
+A compiled kernel's bits follow the CPU it is compiled for: numba builds the kernels for
+the host (an AVX-512 host vectorises and rounds its loops otherwise than an AVX2 one) and
+numpy dispatches its vector routines by the CPU.  So the bits are asserted on one target,
+pinned, and the rest is a stated tolerance:
+
+* on any x86-64 host with AVX2 and FMA (with or without AVX-512), the cases run in a child
+  process on the reference target :data:`REFERENCE_TARGET` (numba compiling for Haswell
+  with Haswell's features, numpy dispatching to ``X86_V3`` at most), and the sha256 of each
+  case's results must be its digest in :data:`DIGESTS`: a speed change that alters any bit
+  of any result fails on every such host;
+* on every host, on its own targets (aarch64 included), each case's results must agree
+  with the reference target's, stored in ``tests/data/step_regression.npz``, to
+  :data:`RTOL` / :data:`ATOL`, and the generators' states exactly.
+
+The digests were computed on the host-compiled kernels of an AVX2 machine (Zen 3), where
+the pinned target gives the same bits; ``python tests/test_step_regression.py --record``
+rewrites the stored arrays on the reference target, for a change that means to alter
+results.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
 import platform
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,36 +45,62 @@ from studies.bench import bench_context, fast_team, moving_context
 
 
 def _host_has_fma_avx2() -> bool:
+    """Whether this host can run the reference target's code (x86-64 with AVX2 and FMA)."""
     if platform.machine() not in ("x86_64", "AMD64"):
         return False
-    try:
-        import llvmlite.binding as llvm
+    import llvmlite.binding as llvm
 
-        features = llvm.get_host_cpu_features()
-        return bool(features.get("fma")) and bool(features.get("avx2"))
-    except Exception:  # pragma: no cover - no way to tell
-        return False
+    features = llvm.get_host_cpu_features()
+    return bool(features.get("fma")) and bool(features.get("avx2"))
 
 
-pytestmark = pytest.mark.skipif(not _host_has_fma_avx2(), reason="the digests were made with AVX2 and FMA kernels")
+REFERENCE_TARGET = {"NUMBA_CPU_NAME": "haswell", "NUMBA_CPU_FEATURES": "", "NPY_ENABLE_CPU_FEATURES": "X86_V3"}
+"""The environment that pins the kernels' target: numba compiles for Haswell with Haswell's
+own features (AVX2 and FMA, no AVX-512, whatever the host has), numpy dispatches to no more
+than ``X86_V3`` (AVX2 and FMA)."""
 
 
-def _digest(ctx, solver: str, steps: int) -> str:
-    """sha256 of ``steps`` team steps of ``solver`` on ``ctx`` (the same problem each step,
-    the planners warm-starting from their last plans)."""
+def _pinned_env() -> dict[str, str]:
+    """This process's environment on the reference target (numpy takes no list of features
+    to disable beside the list to enable)."""
+    env = {k: v for k, v in os.environ.items() if k != "NPY_DISABLE_CPU_FEATURES"}
+    return {**env, **REFERENCE_TARGET}
+RTOL, ATOL = 1e-7, 1e-9
+"""How far a case's numbers may be from the reference target's on another target (seen: at
+most 1e-11 relative with numba's generic target and numpy's baseline dispatch)."""
+REFERENCE = Path(__file__).with_name("data") / "step_regression.npz"
+"""The reference target's results of every case (``CASE:KEY`` arrays, :func:`_run`'s trace)."""
+
+
+STATS = ("reward", "iterations", "success", "nonfinite", "final_std", "effective_samples", "evaluations")
+"""The statistics of a robot's step that a case records."""
+
+
+def _run(ctx, solver: str, steps: int) -> tuple[str, dict[str, np.ndarray]]:
+    """``steps`` team steps of ``solver`` on ``ctx`` (the same problem each step, the
+    planners warm-starting from their last plans): the sha256 digest of everything they
+    produce (every robot's plan, applied control and statistics, then the generators'
+    states after the steps, so a change in how many random numbers are drawn shows too),
+    and the same as arrays (the trace compared to a tolerance)."""
     planner = DecentralisedTeam(solver)
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
     h = hashlib.sha256()
-    for _ in range(steps):
+    trace: dict[str, np.ndarray] = {}
+    for t in range(steps):
         plan = planner.plan(ctx)
-        for controls, first, st in zip(plan.controls, plan.first, plan.stats, strict=True):
+        for r, (controls, first, st) in enumerate(zip(plan.controls, plan.first, plan.stats, strict=True)):
             h.update(np.ascontiguousarray(controls, dtype=float).tobytes())
             h.update(np.ascontiguousarray(first, dtype=float).tobytes())
-            h.update(repr((st.get("reward"), st.get("iterations"), st.get("success"), st.get("nonfinite"),
-                           st.get("final_std"), st.get("effective_samples"), st.get("evaluations"))).encode())
-    for agent in planner.agents:
-        h.update(repr(agent.solver.rng.bit_generator.state).encode())
-    return h.hexdigest()
+            stats = tuple(st.get(k) for k in STATS)
+            h.update(repr(stats).encode())
+            trace[f"{t}/{r}/controls"] = np.array(controls, dtype=float)
+            trace[f"{t}/{r}/first"] = np.array(first, dtype=float)
+            trace[f"{t}/{r}/stats"] = np.array([np.nan if v is None else float(v) for v in stats])
+    for r, agent in enumerate(planner.agents):
+        state = repr(agent.solver.rng.bit_generator.state)
+        h.update(state.encode())
+        trace[f"rng/{r}"] = np.frombuffer(state.encode(), dtype=np.uint8)
+    return h.hexdigest(), trace
 
 
 def _method(ctx, method: str):
@@ -89,7 +132,7 @@ def _case(name: str):
         return _method(bench_context(escorts=2, samples=200), "mi-ucb"), "icem", 2
     if name == "predictive-sampling-se-2":
         return bench_context(escorts=2, samples=200), "predictive-sampling", 2
-    if name.startswith("moving-"):  # issue 19's moving world (studies.bench.moving_context) of a case above
+    if name.startswith("moving-"):  # the moving world (studies.bench.moving_context) of a case above
         return _moving_case(name)
     raise KeyError(name)
 
@@ -136,17 +179,63 @@ MOVING_DIGESTS = {
     "moving-dec-cem-t13-se-2": "f53503e9cc45518e81f82b810378a567692122103d62caee1b90faabdab5bf1d",
     "moving-fast-team-3": "3c2f4362e39ef698300c0b51cdb570122819c0096e6f8ac24e57e7963cfd1da5",
 }
-"""The moving-world cases' digests, computed on 40ed1ff (before the moving step's speed work
-after issue 20)."""
+"""The moving-world cases' digests, computed on 40ed1ff (before the moving step's speed work)."""
 
 
-@pytest.mark.parametrize("name", sorted(DIGESTS))
-def test_team_steps_are_bit_for_bit_those_of_the_start_commit(name):
-    ctx, solver, steps = _case(name)
-    assert _digest(ctx, solver, steps) == DIGESTS[name]
+CASES = sorted({**DIGESTS, **MOVING_DIGESTS})
 
 
-@pytest.mark.parametrize("name", sorted(MOVING_DIGESTS))
-def test_moving_team_steps_are_bit_for_bit_those_of_40ed1ff(name):
-    ctx, solver, steps = _case(name)
-    assert _digest(ctx, solver, steps) == MOVING_DIGESTS[name]
+@pytest.fixture(scope="module")
+def pinned(tmp_path_factory) -> dict[str, np.ndarray]:
+    """Every case run once in a child process on the reference target."""
+    path = tmp_path_factory.mktemp("pinned") / "runs.npz"
+    subprocess.run([sys.executable, __file__, str(path)], env=_pinned_env(), check=True, cwd=Path(__file__).parent)
+    with np.load(path) as runs:
+        return dict(runs)
+
+
+@pytest.mark.skipif(not _host_has_fma_avx2(), reason="the reference target (Haswell: AVX2, FMA) needs an x86-64 "
+                                                     "host with AVX2 and FMA")
+@pytest.mark.parametrize("name", CASES)
+def test_team_steps_are_bit_for_bit_the_digests_on_the_reference_target(pinned, name):
+    assert bytes(pinned[f"{name}:digest"]).decode() == {**DIGESTS, **MOVING_DIGESTS}[name]
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_team_steps_agree_with_the_reference_on_this_hosts_target(name):
+    _, trace = _run(*_case(name))
+    with np.load(REFERENCE) as ref:
+        stored = {key.split(":", 1)[1]: ref[key] for key in ref.files if key.startswith(f"{name}:")}
+    stored.pop("digest")
+    assert sorted(trace) == sorted(stored)
+    for key, value in trace.items():
+        if key.startswith("rng/"):
+            assert np.array_equal(value, stored[key]), key
+        else:
+            np.testing.assert_allclose(value, stored[key], rtol=RTOL, atol=ATOL, equal_nan=True, err_msg=key)
+
+
+def _write_runs(path: str, names: list[str]) -> None:
+    """Run the named cases in this process and save their digests and traces to ``path``
+    (an ``.npz``: ``NAME:digest`` and ``NAME:KEY`` for each entry of its trace)."""
+    arrays: dict[str, np.ndarray] = {}
+    for name in names:
+        digest, trace = _run(*_case(name))
+        arrays[f"{name}:digest"] = np.frombuffer(digest.encode(), dtype=np.uint8)
+        arrays.update({f"{name}:{key}": value for key, value in trace.items()})
+    np.savez_compressed(path, **arrays)
+
+
+if __name__ == "__main__":
+    # python tests/test_step_regression.py OUT.npz [CASE ...]: run cases here (the pinned child's side);
+    # python tests/test_step_regression.py --record: rewrite the stored reference on the reference target
+    if sys.argv[1:] == ["--record"]:
+        REFERENCE.parent.mkdir(exist_ok=True)
+        if not _host_has_fma_avx2():
+            sys.exit("the reference target (Haswell) needs an x86-64 host with AVX2 and FMA")
+        subprocess.run([sys.executable, __file__, str(REFERENCE)], env=_pinned_env(), check=True)
+        with np.load(REFERENCE) as ref:
+            for case in CASES:  # for DIGESTS and MOVING_DIGESTS
+                print(f'"{case}": "{bytes(ref[case + ":digest"]).decode()}",')
+    else:
+        _write_runs(sys.argv[1], sys.argv[2:] or CASES)
