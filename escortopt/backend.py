@@ -23,7 +23,6 @@ numpy backend is the reference: the compiled one agrees with it to 1e-9
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,9 +31,7 @@ from . import satisfaction as sat
 from .belief import Belief
 from .belief import visit_counts as _visit_counts_numpy
 from .detection import log_avoid_closed_full
-
-if TYPE_CHECKING:
-    from .rewards import EscortModel
+from .escort_model import EscortModel
 
 Scorer = Callable[[np.ndarray], np.ndarray]
 
@@ -149,7 +146,7 @@ class Backend:
         """The PA samples' log avoid estimator (:class:`Avoid`) of ``model.estimator``."""
         raise NotImplementedError
 
-    # moving objects (SPEC 8, a motion-aware belief's :class:`escortopt.motion.Track`)
+    # moving objects (docs/model.md, Moving objects; a motion-aware belief's :class:`escortopt.motion.Track`)
 
     def pa_reward_moving(self, track: motion.Track, goal, p_obstacle: float, r_obj: float, r_goal: float) -> Scorer:
         """The PA's reward ``f(P (K, T, 2)) -> (K,)`` on a moving belief (closed form)."""

@@ -1,4 +1,4 @@
-"""CasADi functions compiled to machine code with the system's C compiler (issue 20, item 4).
+"""CasADi functions compiled to machine code with the system's C compiler.
 
 Two ways, both cached on disk:
 
@@ -23,28 +23,49 @@ Two ways, both cached on disk:
 
 The libraries are kept in ``$ESCORTOPT_CACHE`` (default: ``$XDG_CACHE_HOME/escortopt`` or
 ``~/.cache/escortopt``), keyed by a hash of the source, the compiler, the flags and (for
-:func:`lanes`, built for this CPU with ``-march=native``) the processor; each is written
-under a temporary name and renamed into place, so sweep workers that build the same
-function at once do not collide.  ``ESCORTOPT_CODEGEN`` chooses: ``0`` none (CasADi's
-virtual machine), ``exact`` only :func:`compiled` (bit for bit the virtual machine), unset
-or ``1`` both.  Without a compiler, or when building or loading fails, both return None
-and the caller keeps the slower path (the same results to rounding).
+:func:`lanes`, built for this CPU with ``-march=native``) the processor.  Each is built in a
+private temporary directory, written to the cache under a temporary name and renamed into
+place (so sweep workers that build the same function at once do not collide), with a sidecar
+``<library>.sha256`` beside it: the SHA-256 of its bytes and its name, in ``sha256sum``'s
+format.  A cached library is loaded only when the cache directory, the library and the
+sidecar are all the current user's and writable by no one else (the directory is created
+mode 0700, whatever the umask) and the bytes match the sidecar; a library that fails any of
+these, or does not load, is rebuilt.  What is loaded is the verified bytes themselves: a
+fresh copy of them in the cache directory, reached through the descriptor of the directory
+that was checked, and removed once loaded.  A cache directory that is another user's or
+writable by its group or others is not used (a warning says so, once): each process then
+builds its libraries privately, in a temporary directory.  ``ESCORTOPT_CODEGEN`` chooses
+(:func:`mode`): ``0``, ``off``, ``false`` or ``no`` none (CasADi's virtual machine),
+``exact`` only :func:`compiled` (bit for bit the virtual machine), ``1``, ``on``, ``true``,
+``yes`` or unset both; any other value is an error.  Without a compiler, or when building or
+loading fails, both return None and the caller keeps the slower path (the same results to
+rounding).
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import math
 import os
 import platform
+import secrets
 import shutil
+import stat
 import subprocess
 import tempfile
+import warnings
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import casadi as ca
 import numpy as np
+
+from .params import ConfigError
+
+_T = TypeVar("_T")
 
 FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 """The compiler flags for :func:`compiled`: optimised, but no contraction into FMAs
@@ -64,9 +85,26 @@ def cache_dir() -> Path:
     return Path(base) / "escortopt"
 
 
+_MODES = {"0": "none", "off": "none", "false": "none", "no": "none", "exact": "exact",
+          "": "both", "1": "both", "on": "both", "true": "both", "yes": "both"}
+
+
+def mode() -> str:
+    """What ``ESCORTOPT_CODEGEN`` asks for: ``"none"`` (0, off, false, no: CasADi's virtual
+    machine), ``"exact"`` (only :func:`compiled`) or ``"both"`` (1, on, true, yes, or unset);
+    any other value is a :class:`~escortopt.params.ConfigError`."""
+    value = os.environ.get("ESCORTOPT_CODEGEN", "")
+    try:
+        return _MODES[value.strip().lower()]
+    except KeyError:
+        raise ConfigError(f"ESCORTOPT_CODEGEN must be 0/off/false/no (CasADi's virtual machine), exact (only the "
+                          f"bit-for-bit compiled code) or 1/on/true/yes (both, as when unset), got {value!r}") from None
+
+
 def compiler() -> str | None:
-    """The C compiler to use ($CC, else cc, gcc or clang on the PATH), or None."""
-    if os.environ.get("ESCORTOPT_CODEGEN", "1") == "0":
+    """The C compiler to use ($CC, else cc, gcc or clang on the PATH), or None (also when
+    ``ESCORTOPT_CODEGEN`` switches codegen off)."""
+    if mode() == "none":
         return None
     for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
         if name and shutil.which(name):
@@ -74,33 +112,166 @@ def compiler() -> str | None:
     return None
 
 
-def _library(name: str, source: bytes, flags: tuple[str, ...], libs: tuple[str, ...], key: str = "") -> Path | None:
-    """The shared library built from C ``source`` (cached under a hash of it, the compiler,
-    the flags and ``key``), or None when there is no compiler or the build fails."""
+# ------------------------------------------------------------------------ the cache
+
+_SIDECAR = ".sha256"
+_refused: set[str] = set()
+"""The cache directories this process has warned about."""
+_private_builds: dict[str, bytes] = {}
+"""The libraries this process built while its cache directory was refused, by file name."""
+
+
+def _not_yours_alone(st: os.stat_result) -> str | None:
+    """Why a file or directory of status ``st`` cannot be trusted (another user's, or writable
+    by its group or by others), or None."""
+    if st.st_uid != os.getuid():
+        return f"is owned by uid {st.st_uid}, not by you (uid {os.getuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"is writable by its group or by others (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def _open_cache() -> tuple[int, str] | None:
+    """A descriptor of the cache directory (created 0700 where missing) and its path, or None,
+    with a warning once per directory, where it is not yours alone or cannot be opened."""
+    directory = cache_dir()
+    reason: str | None
+    try:
+        directory.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.mkdir(directory, 0o700)
+            os.chmod(directory, 0o700)  # whatever the umask
+        except FileExistsError:
+            pass
+        dfd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError as exc:
+        reason = f"cannot be opened ({exc.strerror})"
+    else:
+        reason = _not_yours_alone(os.fstat(dfd))
+        if reason is None:
+            return dfd, str(directory)
+        os.close(dfd)
+    if str(directory) not in _refused:
+        _refused.add(str(directory))
+        warnings.warn(f"the codegen cache {directory} {reason}: not used, the compiled code is built privately "
+                      f"for each process instead (make the directory yours with mode 700, or set ESCORTOPT_CACHE "
+                      f"to one that is)", RuntimeWarning, stacklevel=4)
+    return None
+
+
+def _read_private(dfd: int, name: str) -> bytes | None:
+    """The bytes of regular file ``name`` in directory ``dfd`` (not through a symlink), or None
+    where it is missing or not yours alone."""
+    try:
+        fd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW, dir_fd=dfd)
+    except OSError:
+        return None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or _not_yours_alone(st) is not None:
+            return None
+        with os.fdopen(os.dup(fd), "rb") as fh:
+            return fh.read()
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+
+
+def _create_private(dfd: int, name: str, data: bytes) -> None:
+    """A new file ``name`` in directory ``dfd`` holding ``data``, mode 0600."""
+    fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600, dir_fd=dfd)
+    with os.fdopen(fd, "wb") as fh:
+        os.fchmod(fd, 0o600)  # whatever the umask
+        fh.write(data)
+
+
+def _write_private(dfd: int, name: str, data: bytes) -> None:
+    """``data`` into file ``name`` in directory ``dfd``: written under a temporary name and
+    renamed into place (replacing whatever was there)."""
+    tmp = f".{name}.{os.getpid()}-{secrets.token_hex(4)}.tmp"
+    try:
+        _create_private(dfd, tmp, data)
+        os.replace(tmp, name, src_dir_fd=dfd, dst_dir_fd=dfd)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp, dir_fd=dfd)
+
+
+def _sidecar(data: bytes, name: str) -> bytes:
+    """What the sidecar of library ``name`` holding ``data`` says (``sha256sum``'s format)."""
+    return f"{hashlib.sha256(data).hexdigest()}  {name}\n".encode()
+
+
+def _load_copy(dfd: int, directory: str, data: bytes, load: Callable[[str], _T]) -> _T | None:
+    """``load`` of a fresh private copy of ``data`` in directory ``dfd`` (at ``directory``),
+    removed once loaded, or None where loading fails.  Loaded through the directory's
+    descriptor where ``/proc`` has it, so it is the directory that was checked; each copy has a
+    name of its own, so the dynamic loader never mistakes it for one loaded before."""
+    name = f".load-{hashlib.sha256(data).hexdigest()[:32]}-{secrets.token_hex(8)}.so"
+    _create_private(dfd, name, data)
+    try:
+        via_fd = f"/proc/self/fd/{dfd}"
+        return load(os.path.join(via_fd if os.path.isdir(via_fd) else directory, name))
+    except (OSError, RuntimeError, AttributeError):
+        return None
+    finally:
+        os.unlink(name, dir_fd=dfd)
+
+
+def _build(cc: str, source: bytes, flags: tuple[str, ...], libs: tuple[str, ...]) -> bytes | None:
+    """The shared library built from C ``source`` in a private temporary directory (under fixed
+    file names, so the bytes depend on nothing else), or None where the build fails."""
+    try:
+        with tempfile.TemporaryDirectory(prefix="escortopt-build-") as tmp:
+            Path(tmp, "escortopt.c").write_bytes(source)
+            subprocess.run([shutil.which(cc) or cc, *flags, "escortopt.c", "-o", "escortopt.so", *libs], cwd=tmp,
+                           check=True, capture_output=True, timeout=300)
+            return Path(tmp, "escortopt.so").read_bytes()
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _library(name: str, source: bytes, flags: tuple[str, ...], libs: tuple[str, ...], key: str,
+             load: Callable[[str], _T]) -> _T | None:
+    """``load`` of the shared library built from C ``source`` (cached under a hash of it, the
+    compiler, the flags and ``key``, and verified: see the module's docstring), or None when
+    there is no compiler or the build or the load fails."""
     cc = compiler()
     if cc is None:
         return None
     digest = hashlib.sha256(source + " ".join((cc, *flags, *libs, key)).encode()).hexdigest()[:20]
-    directory = cache_dir()
-    lib = directory / f"{name}-{digest}.so"
-    if lib.exists():
-        return lib
+    filename = f"{name}-{digest}.so"
+    cache = _open_cache()
     try:
-        directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp_src = tempfile.mkstemp(suffix=".c", dir=directory)
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(source)
-        tmp_lib = tmp_src[:-2] + ".so"
-        try:
-            subprocess.run([cc, *flags, tmp_src, "-o", tmp_lib, *libs], check=True, capture_output=True, timeout=300)
-            os.replace(tmp_lib, lib)
-        finally:
-            for leftover in (tmp_src, tmp_lib):
-                if os.path.exists(leftover):
-                    os.unlink(leftover)
-    except (OSError, subprocess.SubprocessError):
+        if cache is None:  # built once in this process and loaded from a private temporary directory
+            data = _private_builds.get(filename) or _build(cc, source, flags, libs)
+            if data is None:
+                return None
+            _private_builds[filename] = data
+            with tempfile.TemporaryDirectory(prefix="escortopt-") as tmp:
+                tfd = os.open(tmp, os.O_RDONLY | os.O_DIRECTORY)
+                try:
+                    return _load_copy(tfd, tmp, data, load)
+                finally:
+                    os.close(tfd)
+        dfd, directory = cache
+        data = _read_private(dfd, filename)
+        if data is not None and _read_private(dfd, filename + _SIDECAR) == _sidecar(data, filename):
+            loaded = _load_copy(dfd, directory, data, load)
+            if loaded is not None:
+                return loaded
+        data = _build(cc, source, flags, libs)  # missing, or not to be trusted: built afresh
+        if data is None:
+            return None
+        _write_private(dfd, filename, data)
+        _write_private(dfd, filename + _SIDECAR, _sidecar(data, filename))
+        return _load_copy(dfd, directory, data, load)
+    except OSError:
         return None
-    return lib
+    finally:
+        if cache is not None:
+            os.close(cache[0])
 
 
 def compiled(fn: ca.Function) -> ca.Function | None:
@@ -114,10 +285,9 @@ def compiled(fn: ca.Function) -> ca.Function | None:
             cg.add(fn)
             cg.generate(tmp + os.sep)
             source = Path(tmp, "escortopt_fn.c").read_bytes()
-        lib = _library(fn.name(), source, FLAGS, ("-lm",))
-        return None if lib is None else ca.external(fn.name(), str(lib))
     except (OSError, RuntimeError):
         return None
+    return _library(fn.name(), source, FLAGS, ("-lm",), "", lambda path: ca.external(fn.name(), path))
 
 
 # ------------------------------------------------------------------- the lanes' printer
@@ -225,9 +395,9 @@ class Lanes:
     start states S0 (nx, K), the controls U (T, nu, K), dt and the parameters (n_p,), it
     returns the states (T, nx, K) after each step."""
 
-    def __init__(self, path: Path, nx: int, nu: int):
-        self.path, self.nx, self.nu = path, nx, nu
-        self._fn = ctypes.CDLL(str(path)).escortopt_rollout
+    def __init__(self, path: str, nx: int, nu: int):
+        self.nx, self.nu = nx, nu
+        self._fn = ctypes.CDLL(path).escortopt_rollout
         dptr = ctypes.POINTER(ctypes.c_double)
         self._fn.argtypes = [ctypes.c_long, ctypes.c_long, dptr, dptr, ctypes.c_double, dptr, dptr]
         self._fn.restype = None
@@ -248,10 +418,10 @@ class Lanes:
 
 def lanes(step: ca.Function) -> Lanes | None:
     """The rollout of SX ``step`` (state, control, dt[, params]) -> next state compiled as a
-    loop over the samples' lanes (:class:`Lanes`), or None: ``ESCORTOPT_CODEGEN`` is ``0``
-    or ``exact``, there is no compiler, an instruction is not one this printer knows, or
+    loop over the samples' lanes (:class:`Lanes`), or None: ``ESCORTOPT_CODEGEN`` is not
+    ``both`` (:func:`mode`), there is no compiler, an instruction is not one this printer knows, or
     the build or the load fails."""
-    if os.environ.get("ESCORTOPT_CODEGEN", "1") == "exact":
+    if mode() != "both":
         return None
     printed = _lanes_source(step)
     if printed is None:
@@ -260,10 +430,6 @@ def lanes(step: ca.Function) -> Lanes | None:
     # not a builtin: GCC would merge a sin and a cos of one argument into a scalar sincos,
     # which has no vector form
     flags = LANE_FLAGS + tuple(f"-fno-builtin-{name}" for name in used)
-    lib = _library(f"{step.name()}-lanes", source.encode(), flags, ("-lmvec", "-lm"), _processor())
-    if lib is None:
-        return None
-    try:
-        return Lanes(lib, step.size1_in(0), step.size1_in(1))
-    except (OSError, AttributeError):
-        return None
+    nx, nu = step.size1_in(0), step.size1_in(1)
+    return _library(f"{step.name()}-lanes", source.encode(), flags, ("-lmvec", "-lm"), _processor(),
+                    lambda path: Lanes(path, nx, nu))

@@ -20,7 +20,7 @@ sequence over a horizon is ``(T, nu)``, a batch of them ``(K, T, nu)``.  Each mo
   steps (the compiled kernels cull objects beyond it).
 
 Built in: :class:`Unicycle` (the paper's: fixed speed, turn rate), :class:`Bicycle` (the
-kinematic bicycle, centre-of-gravity form, SPEC section 6) and :class:`CasadiRobot` (any
+kinematic bicycle, centre-of-gravity form, docs/robots.md) and :class:`CasadiRobot` (any
 robot given as a CasADi step function, saved to a file; see ``examples/custom_robot.py``).
 :func:`robot_model` builds the model a :class:`~escortopt.params.Robot` config section
 names.
@@ -37,6 +37,7 @@ import casadi as ca
 import numpy as np
 
 from . import codegen, dynamics, kernels
+from .params import step_file_sha256
 
 SX = ca.SX
 
@@ -279,7 +280,7 @@ def bicycle_step_expr(x, u, dt, l_f, l_r, delta_max, a_min, a_max, v_max):
 
 
 class Bicycle(RobotModel):
-    """The kinematic bicycle in centre-of-gravity form (Kong et al. 2015; SPEC section 6).
+    """The kinematic bicycle in centre-of-gravity form (Kong et al. 2015; docs/robots.md).
 
     State ``(x, y, psi, v)``, controls ``(a, delta)``: acceleration in ``[a_min, a_max]``
     and front steering angle in ``[-delta_max, delta_max]``::
@@ -461,6 +462,15 @@ class CasadiRobot(RobotModel):
         self._batched: dict[tuple[int, int], ca.Function] = {}
         self._lanes: codegen.Lanes | bool | None = False  # False: not built yet
 
+    step_file_sha256: str | None = None
+    """The SHA-256 of the file the step was loaded from (:func:`robot_model`; None: not from a file)."""
+
+    def describe(self) -> dict[str, Any]:
+        out = super().describe()
+        if self.step_file_sha256 is not None:
+            out["step_file_sha256"] = self.step_file_sha256
+        return out
+
     @classmethod
     def load(cls, path: str, **kwargs) -> CasadiRobot:
         """A robot whose step function was saved with ``casadi.Function.save``."""
@@ -569,11 +579,15 @@ class CasadiRobot(RobotModel):
 
 
 @lru_cache(maxsize=64)
-def _casadi_robot(path: str, lower, upper, params, start_extra, max_speed, substeps, speed_index, state_lower,
-                  state_upper) -> CasadiRobot:
-    return CasadiRobot.load(path, lower=lower, upper=upper, params=params, start_extra=start_extra,
-                            max_speed=max_speed, substeps=substeps, speed_index=speed_index,
-                            state_lower=state_lower, state_upper=state_upper)
+def _casadi_robot(path: str, sha256: str, lower, upper, params, start_extra, max_speed, substeps, speed_index,
+                  state_lower, state_upper) -> CasadiRobot:
+    """The robot of the step file at ``path`` whose content has the hash ``sha256`` (the
+    cache's key: an edited file is loaded again)."""
+    robot = CasadiRobot.load(path, lower=lower, upper=upper, params=params, start_extra=start_extra,
+                             max_speed=max_speed, substeps=substeps, speed_index=speed_index,
+                             state_lower=state_lower, state_upper=state_upper)
+    robot.step_file_sha256 = sha256
+    return robot
 
 
 def robot_model(spec) -> RobotModel:
@@ -585,7 +599,8 @@ def robot_model(spec) -> RobotModel:
     if spec.model == "casadi":
         def opt(v):
             return None if v is None else tuple(v)
-        return _casadi_robot(spec.step_file, tuple(spec.control_lower), tuple(spec.control_upper),
+        return _casadi_robot(spec.step_file, step_file_sha256(spec.step_file), tuple(spec.control_lower),
+                             tuple(spec.control_upper),
                              tuple(spec.parameters), tuple(spec.start_extra), spec.max_speed, spec.substeps,
                              spec.speed_index, opt(spec.state_lower), opt(spec.state_upper))
     raise ValueError(f"robot model must be 'unicycle', 'bicycle' or 'casadi', got {spec.model!r}")

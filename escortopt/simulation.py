@@ -32,12 +32,21 @@ import numpy as np
 from .belief import Belief
 from .comms import Channel
 from .motion import ObjectMotion, moving_clearance, velocity_prior_variance
-from .params import Config
+from .params import Config, ConfigError
 from .problem import PlanningContext, Team
 from .provenance import versions
 from .sensor import Measurements, measure
 
 OUTCOMES = ("reached", "collided", "timeout")
+
+
+class NonFiniteState(ConfigError):
+    """A robot's step returned a state with a NaN or an infinity: the episode stops there
+    (there is no pose to judge or to plan from).  The message names the robot's config
+    section, the robot, the step and the state.  It is a :class:`ConfigError`: the step
+    comes from the config (a user's CasADi robot; the built-in models stay finite), so
+    ``escortopt run`` reports it as one line with exit status 2, and a study records the run
+    as an error."""
 
 
 @dataclass
@@ -117,7 +126,8 @@ def scenario_warnings(cfg: Config, objects: np.ndarray | None = None) -> list[st
 
 @dataclass
 class EpisodeResult:
-    """Everything an episode produced; :meth:`to_dict` is the ``episode.json`` content."""
+    """Everything an episode produced; :meth:`to_dict` is the ``episode.json`` content (JSON:
+    a NaN or infinity in the record, such as the speed of a robot that has none, is null)."""
 
     config: Config
     outcome: str
@@ -137,6 +147,8 @@ class EpisodeResult:
     object_measurements: list[np.ndarray] = field(default_factory=list)  # per step (N,): measurements of each object
     true_positions: list[np.ndarray] = field(default_factory=list)  # per step (N, 2), moving worlds only
     true_velocity: list[np.ndarray] = field(default_factory=list)  # per step (N, 2), moving worlds only
+    final_true_positions: np.ndarray | None = None  # (N, 2) at the end of the last step, moving worlds only
+    final_true_velocity: np.ndarray | None = None  # (N, 2) likewise
     belief_velocity: list[np.ndarray] = field(default_factory=list)  # per step (N, 2), motion-aware beliefs only
     belief_C: list[np.ndarray] = field(default_factory=list)  # per step (N, 3) (c_pp, c_pv, c_vv), motion-aware only
     robot_belief_var: list[np.ndarray] = field(default_factory=list)  # per step (R, N), lossy channels only
@@ -172,7 +184,7 @@ class EpisodeResult:
             "versions": versions(),
             "roles": list(Team.from_config(cfg).roles),
             "robots": [m.describe() for m in Team.from_config(cfg).models],
-            "record": {
+            "record": _json_safe({  # JSON: an unknown speed (a CasADi robot's without one) is null
                 "true_objects": self.objects.tolist(),
                 "time": self.times,
                 "poses": [p.tolist() for p in self.poses],
@@ -188,12 +200,18 @@ class EpisodeResult:
                 "object_measurements": [c.tolist() for c in self.object_measurements],
                 "robot_belief_var": [v.tolist() for v in self.robot_belief_var],
                 **({"true_positions": [p.tolist() for p in self.true_positions],
-                    "true_velocity": [v.tolist() for v in self.true_velocity]} if self.true_positions else {}),
+                    "true_velocity": [v.tolist() for v in self.true_velocity],
+                    "final_true_positions": _listed(self.final_true_positions),
+                    "final_true_velocity": _listed(self.final_true_velocity)} if self.true_positions else {}),
                 **({"belief_velocity": [v.tolist() for v in self.belief_velocity],
                     "belief_C": [c.tolist() for c in self.belief_C]} if self.belief_C else {}),
                 "plan_stats": self.plan_stats,
-            },
+            }),
         }
+
+
+def _listed(a: np.ndarray | None) -> list | None:
+    return None if a is None else a.tolist()
 
 
 def run_episode(cfg: Config, planner: TeamPlanner,
@@ -312,6 +330,9 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, truth: ObjectMo
                 time_to_goal[j] = t + dyn.dt
         for r in eas:
             new_states[r] = models[r].step(states[r], u[r], dyn.dt)
+        for r, x in enumerate(new_states):
+            if not np.isfinite(x).all():
+                raise _non_finite(cfg, team, r, k, t, states[r], u[r], x)
         states = new_states
         if truth.moving:
             objects = after
@@ -322,6 +343,8 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, truth: ObjectMo
 
     result.final_poses = _poses(states)
     result.final_states = [x.copy() for x in states]
+    if truth.moving:  # where the last step left the objects: the step that decided the outcome ends here
+        result.final_true_positions, result.final_true_velocity = objects.copy(), truth.velocity.copy()
     result.pa_outcomes = [s if s != "active" else "timeout" for s in status]
     if "collided" in status:
         result.outcome = "collided"
@@ -333,6 +356,30 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, truth: ObjectMo
     result.channel_stats = channel.stats()
     result.wall_time_s = time.perf_counter() - t_start
     return result
+
+
+def _non_finite(cfg: Config, team: Team, r: int, k: int, t: float, state, u, new) -> NonFiniteState:
+    """The error of robot r's step k (at time t) from ``state`` under ``u`` to the non-finite ``new``."""
+    role = team.roles[r]
+    spec = getattr(cfg.robots, role)
+    where = f"robots.{role}.step_file {spec.step_file!r}" if spec.model == "casadi" else f"robots.{role}"
+
+    def show(x) -> str:
+        return "[" + ", ".join(f"{v:.6g}" for v in np.asarray(x, float).ravel()) + "]"
+
+    return NonFiniteState(f"{where} must give finite states: robot {r} ({role}) at step {k} (t = {t:g} s) went "
+                          f"from {show(state)} under the control {show(u)} to the non-finite state {show(new)}")
+
+
+def _json_safe(value):
+    """Plain data with every NaN and infinity replaced by None (JSON has neither)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def _path(model, state: np.ndarray, u: np.ndarray):

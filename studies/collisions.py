@@ -15,13 +15,14 @@ sensor's output, not inferred from the belief's variance) each collision gets:
   it, and the belief's standard deviation then.
 
 One table row per method and team size.  It tells whether detection-aware escorts
-(issue 13) target the real cause: an object that was never measured because its prior
+(``escortopt study search``) target the real cause: an object that was never measured because its prior
 mean was far from where it is.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import statistics
 from pathlib import Path
 from typing import Any
@@ -179,7 +180,13 @@ def format_tables(summary: list[dict[str, Any]]) -> str:
 
 
 def run(args) -> int:
-    """``escortopt study collisions``: repeat the collided runs, check them, tabulate."""
+    """``escortopt study collisions``: repeat the collided runs, check them, tabulate.  The
+    study directory ``--out`` must not be the one ``--of`` reads (its store and tables would
+    be this study's)."""
+    read_from = args.of if args.of.is_dir() else args.of.parent
+    if os.path.realpath(args.out) == os.path.realpath(read_from):
+        raise ConfigError(f"--out {args.out} is the directory of --of {args.of}: this study writes its own store "
+                          "and tables there; give another --out")
     source = args.of if args.of.is_file() else stored_results(args.of)
     if not source.is_file():
         raise ConfigError(f"--of {args.of}: no store there (results.jsonl or results.jsonl.gz)")

@@ -9,8 +9,9 @@ where it is read, by :func:`escortopt.params.load_config`.
 * :func:`check_store` -- a store to resume holds run records of this study only (a
   damaged line is a :class:`~studies.store.StoreError` naming it and the repair).
 * :func:`store_lock` -- one sweep at a time on a store: an exclusive ``flock`` on
-  ``results.jsonl.lock`` next to it, held for the whole sweep (released when the process
-  ends, however it ends; the lock file itself stays, empty).
+  ``results.jsonl.lock`` next to the file it is (symbolic links followed, so that every path
+  to one store takes one lock), held for the whole sweep (released when the process ends,
+  however it ends; the lock file itself stays, empty).
 * :func:`run_lock` -- one ``escortopt run`` at a time into an output directory: the same
   lock on ``episode.json.lock`` in it, held from before the episode until its outputs are
   in place; a second run into the directory is refused before any work.
@@ -118,7 +119,8 @@ def _exclusive(lock: Path, cannot_create: str, busy: str) -> Iterator[None]:
 @contextlib.contextmanager
 def store_lock(store: ResultStore) -> Iterator[None]:
     """Hold an exclusive lock on the store for the body; a ConfigError if another process holds it."""
-    lock = store.path.with_name(store.path.name + ".lock")
+    real = store.real_path  # one lock per file, by whichever path (a link, a linked directory) it is named
+    lock = real.with_name(real.name + ".lock")
     with _exclusive(lock, f"{store.path}: cannot create its lock file {lock.name}",
                     f"{store.path}: another sweep is running on this store (it holds {lock.name}); "
                     "wait for it to end, or use another --out"):

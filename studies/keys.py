@@ -1,9 +1,10 @@
 """A run's key, computed in one place: for a new spec (:func:`run_key`) and for a stored
 record (:func:`current_key`).
 
-The key hashes everything that defines a run: its full configuration, its solver and
-whether its whole episode is kept.  A record carries all three (``config``, ``solver``,
-``keep_episode``), error records included, so that its key can be recomputed.  Records
+The key hashes everything that defines a run: its full configuration, its solver,
+whether its whole episode is kept, and the content of any robot's CasADi step file.  A
+record carries the first three (``config``, ``solver``, ``keep_episode``), error records
+included, so that its key can be recomputed.  Records
 written before ``keep_episode`` was stored say it another way (:func:`keeps_episode`).
 """
 
@@ -20,10 +21,30 @@ one cell only, told apart by the key)."""
 
 
 def run_key(config: dict[str, Any], solver: Any, keep_episode: bool) -> str:
-    """Stable key: a hash of the canonical JSON of everything that defines the run."""
-    blob = json.dumps({"config": config, "solver": solver, "keep_episode": keep_episode},
-                      sort_keys=True, separators=(",", ":"))
+    """Stable key: a hash of the canonical JSON of everything that defines the run; with a
+    robot given as a CasADi step file, also of that file's content (:func:`robot_files`).
+    A configuration without one hashes as it always has."""
+    files = robot_files(config)
+    blob = json.dumps({"config": config, "solver": solver, "keep_episode": keep_episode,
+                       **({"robot_files": files} if files else {})}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def robot_files(config: dict[str, Any]) -> dict[str, str]:
+    """Role -> the SHA-256 of the step file of each robot of a configuration (plain data)
+    whose model is 'casadi' ('unreadable' for a file that cannot be read now): the robot is
+    the file's content, which its path does not pin down, so an edited file is another run."""
+    from escortopt.params import step_file_sha256
+
+    robots = config.get("robots") if isinstance(config, dict) else None
+    files = {}
+    for role, spec in sorted(robots.items()) if isinstance(robots, dict) else ():
+        if isinstance(spec, dict) and spec.get("model") == "casadi" and isinstance(spec.get("step_file"), str):
+            try:
+                files[role] = step_file_sha256(spec["step_file"])
+            except (OSError, ValueError):  # missing, unreadable, a NUL in the name
+                files[role] = "unreadable"
+    return files
 
 
 def keeps_episode(record: dict[str, Any]) -> bool:

@@ -12,11 +12,16 @@ step ``k`` (time ``k * dt``); ``k == steps`` is the final state (after the last 
 the belief of the last recorded step).
 
 Figures are built on :class:`matplotlib.figure.Figure` with an Agg canvas, so importing or
-using this module never changes pyplot's global state.
+using this module never changes pyplot's global state.  Every file is written by
+:func:`write_file`: to a temporary name, then renamed into place; one that cannot be written
+(a full disk) is a ConfigError naming it.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +30,8 @@ from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.colors import LinearSegmentedColormap, PowerNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
+
+from escortopt.params import ConfigError
 
 PA_COLOR, EA_COLOR = "tab:green", "tab:blue"
 _REDS = LinearSegmentedColormap.from_list("belief", [(1, 0.2, 0.2, 0), (0.9, 0, 0, 0.9)])
@@ -243,13 +250,52 @@ def _describe(episode: dict) -> str:
             f"min clearance={clr_s}")
 
 
-def _save(fig: Figure, path, dpi: int) -> Path:
+class FileWriteError(ConfigError, OSError):
+    """A file that cannot be written: a :class:`~escortopt.params.ConfigError` naming it (one
+    line on the command line) that is also the OSError it was (its ``errno``, ``strerror``
+    and ``filename``), for a caller that handles those (:func:`studies.files.write_outputs`)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])  # the message, not OSError's "[Errno ...] ..." of the attributes
+
+
+def write_file(path, write: Callable[[Path], object], what: str = "figure") -> Path:
+    """Write the file ``path`` (and its directory) with ``write(tmp)``: to a hidden temporary
+    name beside it that keeps its suffix (the writers choose the format by it), then renamed
+    into place, so that a failed write never leaves a torn file and the previous file stays
+    whole until the new one replaces it.  An OSError (a full disk, a directory that cannot
+    be created) is a :class:`FileWriteError` naming the file (the command line's one line
+    ``error: ...``, exit status 2)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=dpi)
-    fig.clf()
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
+        tmp = Path(name)
+        try:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.fchmod(fd, 0o666 & ~umask)  # the permissions a plain new file gets
+        finally:
+            os.close(fd)
+        write(tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        error = FileWriteError(f"{what} {str(path)!r} cannot be written ({exc.strerror or exc})")
+        error.errno, error.strerror, error.filename = exc.errno, exc.strerror or str(exc), str(path)
+        raise error from None
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)  # (gone once renamed)
     return path
+
+
+def _save(fig: Figure, path, dpi: int) -> Path:
+    FigureCanvasAgg(fig)
+    try:
+        return write_file(path, lambda p: fig.savefig(p, dpi=dpi))
+    finally:
+        fig.clf()
 
 
 def draw_speeds(ax, episode: dict):
@@ -335,7 +381,5 @@ def write_gif(episode: dict, path, fps: float = 8, *, size_px: int = 600, grid: 
         rgba = np.asarray(canvas.buffer_rgba())
         frames.append(Image.fromarray(rgba[:, :, :3].copy()).convert("P", palette=Image.Palette.ADAPTIVE))
     fig.clf()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
-    return path
+    return write_file(path, lambda p: frames[0].save(p, save_all=True, append_images=frames[1:],
+                                                     duration=int(1000 / fps), loop=0), what="animation")

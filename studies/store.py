@@ -12,7 +12,9 @@ with exit status 2.  ``escortopt repair`` sets the bad lines aside in ``<store>.
 (:meth:`ResultStore.set_aside_bad_lines`), after which ``--resume`` re-runs the runs
 they held.  A key may appear more than once (a failed run that was retried on ``--resume``);
 the LAST record of a key is the one that counts.  A store whose name ends in ``.gz`` (a
-compressed copy, for committing large stores) can be read, not appended to.
+compressed copy, for committing large stores) can be read, not appended to.  A record
+JSON cannot hold (a NaN, a value of another type) is refused, naming the field
+(:class:`UnstorableRecord`): the sweep stores the run's error record instead.
 """
 
 from __future__ import annotations
@@ -20,9 +22,12 @@ from __future__ import annotations
 import contextlib
 import csv
 import gzip
+import io
 import json
+import math
 import os
 import sys
+import tempfile
 import time
 import warnings
 import zlib
@@ -34,8 +39,8 @@ from escortopt.params import ConfigError
 
 from .keys import current_key
 
-__all__ = ["ResultStore", "StoreError", "current_key", "flatten", "parse_line", "record_problem", "run_script",
-           "stored_results", "write_csv"]
+__all__ = ["ResultStore", "StoreError", "UnstorableRecord", "current_key", "flatten", "parse_line", "read_csv",
+           "record_problem", "run_script", "stored_results", "unstorable_field", "write_csv"]
 
 
 class StoreError(ConfigError):
@@ -55,6 +60,41 @@ class StoreError(ConfigError):
         super().__init__(f"{path}: line {line} {problem} (a damaged store: {fix})")
 
 
+class UnstorableRecord(ValueError):
+    """A record that JSON cannot hold (a NaN or infinite number, a value of another type):
+    the message names the first such field (:func:`unstorable_field`)."""
+
+
+def unstorable_field(record: Any) -> str | None:
+    """What keeps ``record`` from being written as strict JSON, naming the first field
+    (``'episode.record.time[3]'``) that is not finite or not a JSON value; None if it can be written."""
+    seen: set[int] = set()
+
+    def walk(value: Any, path: str) -> str | None:
+        where = repr(path) if path else "the record"
+        if isinstance(value, (dict, list, tuple)):
+            if id(value) in seen:
+                return f"record field {where} contains itself"
+            seen.add(id(value))
+            if isinstance(value, dict):
+                bad = next((k for k in value if not isinstance(k, (str, int, float, bool, type(None)))), None)
+                if bad is not None:
+                    return f"record field {where} has a key that cannot be stored as JSON (a {type(bad).__name__})"
+                named = [(f"{path}.{k}" if path else str(k), v) for k, v in value.items()]
+            else:
+                named = [(f"{path}[{i}]", v) for i, v in enumerate(value)]
+            problem = next((p for name, v in named if (p := walk(v, name)) is not None), None)
+            seen.discard(id(value))
+            return problem
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"record field {where} is not finite ({value}): JSON has no NaN or infinity"
+        if isinstance(value, (str, int, float, bool, type(None))):
+            return None
+        return f"record field {where} cannot be stored as JSON (a {type(value).__name__})"
+
+    return walk(record, "")
+
+
 class ResultStore:
     """Append-only JSON Lines file of run records (see :func:`record_problem`)."""
 
@@ -64,11 +104,15 @@ class ResultStore:
     def append(self, record: dict[str, Any]) -> None:
         """Write one record as one line (one write call), then fsync.  If writing fails (a
         full disk), the file is cut back to its previous size, so that no torn line is left,
-        and the OSError is raised."""
+        and the OSError is raised.  A record JSON cannot hold (a NaN, a value of another type)
+        is an :class:`UnstorableRecord` naming the field, and nothing is written."""
         if self.path.suffix == ".gz":
             raise ValueError(f"{self.path}: a compressed store is read-only")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        data = (json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n").encode("utf-8")
+        try:
+            data = (json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n").encode("utf-8")
+        except (ValueError, TypeError, RecursionError) as exc:
+            raise UnstorableRecord(unstorable_field(record) or f"the record cannot be stored as JSON ({exc})") from None
         fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
         try:
             size = os.fstat(fd).st_size
@@ -118,38 +162,59 @@ class ResultStore:
                 out.append((n, raw, record, problem))
         return out, (len(lines) if lines[-1] else None)
 
+    @property
+    def real_path(self) -> Path:
+        """The file the store's path leads to (every symbolic link followed): what a repair
+        rewrites and what the store's lock is beside, whichever path names the store."""
+        return Path(os.path.realpath(self.path))
+
+    @property
+    def side_path(self) -> Path:
+        """``<store>.bad`` beside the real file: where :meth:`set_aside_bad_lines` keeps the bad lines."""
+        real = self.real_path
+        return Path(os.path.realpath(real.with_name(real.name + ".bad")))
+
     def set_aside_bad_lines(self) -> tuple[list[tuple[int, str]], int]:
         """Move every bad line (a truncated last line too) to ``<store>.bad`` and rewrite
         the store with the good ones: returns the (line number, problem) of each line moved
-        and the number of records kept.  Each moved line is appended to the side file as
+        and the number of records kept.  Each moved line is added to the side file as
         ``LINE<TAB>PROBLEM<TAB>the line's bytes as they were``, after a ``#`` line naming
-        the store; the store is replaced in one rename, so it is whole whatever happens.
-        The runs of the moved lines are missing from the store: ``--resume`` runs them."""
+        the store.  The side file and then the store are each written to a temporary file
+        and renamed into place, so each is whole whatever happens; a repair that fails (a
+        read-only file system, a full disk, a side file that is not a regular file) is a
+        :class:`StoreError` saying so, and a repair tried again after one whose side file
+        was written adds the same lines no second time.  A store reached through a symbolic
+        link is repaired where it lies (:attr:`real_path`), the link kept.  The runs of the
+        moved lines are missing from the store: ``--resume`` runs them."""
         if self.path.suffix == ".gz":
             raise StoreError(self.path, None, "is compressed (read-only): gunzip it, then repair the plain store")
-        lines, _ = self._lines()
+        real, side = self.real_path, self.side_path
+        try:
+            lines, _ = self._lines()
+        except OSError as exc:
+            raise StoreError(self.path, None, f"cannot be read ({exc.strerror or exc})") from None
         bad = [(n, raw, problem) for n, raw, _, problem in lines if problem is not None]
         if not bad:
             return [], len(lines)
-        side = self.path.with_name(self.path.name + ".bad")
+        block = b"".join(f"{n}\t{problem}\t".encode() + raw + b"\n" for n, raw, problem in bad)
         stamp = time.strftime("%Y-%m-%d %H:%M:%S")
-        entries = [f"# {stamp}: lines set aside from {self.path.name} ({len(bad)} of {len(lines)})\n".encode()]
-        entries += [f"{n}\t{problem}\t".encode() + raw + b"\n" for n, raw, problem in bad]
-        with side.open("ab") as fh:
-            fh.write(b"".join(entries))
-            fh.flush()
-            os.fsync(fh.fileno())
-        good = b"".join(raw + b"\n" for _, raw, _, problem in lines if problem is None)
-        tmp = self.path.with_name(f".{self.path.name}.repair-{os.getpid()}")
+        header = f"# {stamp}: lines set aside from {real.name} ({len(bad)} of {len(lines)})\n".encode()
         try:
-            with tmp.open("wb") as fh:
-                fh.write(good)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, self.path)
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+            if side.exists() and not side.is_file():
+                raise StoreError(self.path, None, f"cannot set its bad lines aside: {side} is not a regular file "
+                                 f"({'a directory' if side.is_dir() else 'not a file'}); move it away, then repair "
+                                 "again")
+            earlier = side.read_bytes() if side.exists() else b""
+            if not earlier.endswith(block):  # (else a failed repair set these very lines aside already)
+                _replace(side, earlier + header + block)
+        except OSError as exc:
+            raise StoreError(self.path, None, f"cannot set its bad lines aside in {side} ({exc.strerror or exc}); "
+                             "the store is unchanged") from None
+        try:
+            _replace(real, b"".join(raw + b"\n" for _, raw, _, problem in lines if problem is None))
+        except OSError as exc:
+            raise StoreError(self.path, None, f"cannot be rewritten ({exc.strerror or exc}); the store is unchanged "
+                             f"and its bad lines are in {side}: repair it again once it can be written") from None
         return [(n, problem) for n, _, problem in bad], len(lines) - len(bad)
 
     def latest(self) -> dict[str, dict[str, Any]]:
@@ -262,6 +327,23 @@ def run_script(main: Callable[[], Any]) -> None:
         sys.exit(2)
 
 
+def _replace(path: Path, data: bytes) -> None:
+    """Replace ``path`` by a file of ``data`` in one rename: written to a temporary file beside
+    it and fsynced first; the temporary file is removed if anything fails."""
+    tmp = path.with_name(f".{path.name}.repair-{os.getpid()}")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+        try:
+            _write_all(fd, data)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+
+
 def _write_all(fd: int, data: bytes) -> None:
     """One write call (a short write, as when the disk fills, is continued or fails)."""
     view = memoryview(data)
@@ -293,9 +375,11 @@ def flatten(record: dict[str, Any], skip: Iterable[str] = ("config", "episode"))
     return row
 
 
-def read_csv(path: str | Path) -> list[dict[str, Any]]:
+def read_csv(path: str | Path, fix: str = "") -> list[dict[str, Any]]:
     """The rows :func:`write_csv` wrote, with its values typed back: '' is None, then an
-    int, a float, True / False, or the string."""
+    int, a float, True / False, or the string.  A file that is not such a CSV file (not
+    UTF-8, not CSV, a row of another length, a last line cut short) is a ConfigError
+    naming it and the line, ending with ``fix`` (what to do about it) if given."""
     def value(v: str) -> Any:
         if v == "":
             return None
@@ -306,19 +390,62 @@ def read_csv(path: str | Path) -> list[dict[str, Any]]:
                 pass
         return {"True": True, "False": False}.get(v, v)
 
-    with Path(path).open(newline="", encoding="utf-8") as fh:
-        return [{k: value(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+    def damaged(problem: str) -> ConfigError:
+        return ConfigError(f"{path}: {problem} (a damaged CSV file{': ' + fix if fix else ''})")
+
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise damaged(f"is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
+    if "\0" in text:  # (csv reads it; no text file holds it)
+        raise damaged(f"is not a CSV file (a NUL byte at offset {text.index(chr(0))})")
+    if text and not text.endswith("\n"):
+        raise damaged(f"line {text.count(chr(10)) + 1} is cut short (no line end)")
+    reader = csv.reader(io.StringIO(text, newline=""))
+    rows: list[dict[str, Any]] = []
+    try:
+        header = next(reader, [])
+        for row in reader:
+            if not row:
+                continue
+            if len(row) != len(header):
+                raise damaged(f"line {reader.line_num} has {len(row)} fields, not {len(header)}")
+            rows.append({k: value(v) for k, v in zip(header, row, strict=True)})
+    except csv.Error as exc:
+        raise damaged(f"is not a CSV file (line {reader.line_num}: {exc})") from None
+    return rows
 
 
 def write_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
-    """Write dict rows as a tidy CSV (columns: the union of keys, first-seen order)."""
+    """Write dict rows as a tidy CSV (columns: the union of keys, first-seen order), to a
+    temporary file beside it, then renamed into place: the file is the new one whole or the
+    old one untouched.  A write that fails (a full disk) is a ConfigError naming the file."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     cols: list[str] = []
     for r in rows:
         cols += [c for c in r if c not in cols]
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=cols)
-        w.writeheader()
-        w.writerows(rows)
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        tmp = Path(name)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)  # the permissions of a plain new file
+        with open(fd, "w", newline="", encoding="utf-8") as fh:
+            w = csv.DictWriter(fh, fieldnames=cols)
+            w.writeheader()
+            w.writerows(rows)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be written ({exc.strerror or exc})") from None
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)  # (gone once renamed)
     return path

@@ -17,7 +17,8 @@ seed ``escortopt run --seed`` takes (the calibration's environments are seeds 0.
 processes) or on a Dask cluster through its ``concurrent.futures`` executor, and hands
 every finished record to the parent, which appends it to the :class:`ResultStore` (a
 write that fails, as on a full disk, stops the sweep with a ConfigError naming the store).  A
-run that raises is recorded with its error and the sweep goes on.  A worker that dies
+run that raises is recorded with its error and the sweep goes on; so is a run whose record
+JSON cannot hold (a NaN, a value of another type): its error names the field.  A worker that dies
 (killed, out of memory) breaks a local pool: the runs that were executing are re-run one
 at a time in a fresh process to find the one that killed it; a run that kills its worker
 twice is recorded as failed; every other run goes on, and no finished record is lost.
@@ -50,15 +51,16 @@ from typing import Any
 
 import numpy as np
 
-from escortopt.motion import episode_metrics
+from escortopt.metrics import episode_metrics
 from escortopt.params import Config, ConfigError
 from escortopt.problem import Team
 from escortopt.provenance import versions
 
 from .keys import run_key
-from .store import ResultStore
+from .store import ResultStore, UnstorableRecord
 
-__all__ = ["Interrupted", "RunSpec", "Study", "env_seed", "execute", "run_key", "run_one", "set_field"]
+__all__ = ["Interrupted", "RunSpec", "Study", "env_seed", "execute", "interrupts_raise", "run_key", "run_one",
+           "set_field", "signals_deferred"]
 
 
 def env_seed(base_seed: int, env: int) -> int:
@@ -163,10 +165,11 @@ def _init_worker() -> None:
 
 def _pa_speeds(result) -> dict[str, float | None]:
     """The principals' slowest and mean speed over the episode (m/s; a unicycle's is its
-    fixed speed): whether a PA that can slow down does."""
+    fixed speed): whether a PA that can slow down does; None where it is not known (no
+    steps, or a CasADi robot without a speed)."""
     pas = [r for r, role in enumerate(Team.from_config(result.config).roles) if role == "pa"]
     v = np.array([[s[r] for r in pas] for s in result.speeds], dtype=float)
-    if not v.size:
+    if not v.size or not np.isfinite(v).all():
         return {"pa_speed_min": None, "pa_speed_mean": None}
     return {"pa_speed_min": float(v.min()), "pa_speed_mean": float(v.mean())}
 
@@ -250,6 +253,62 @@ class _Signals:
             raise Interrupted(self.signum)
 
 
+_held: list[list[int]] = []
+"""The signals noted by each :func:`signals_deferred` body running (innermost last)."""
+
+
+@contextlib.contextmanager
+def interrupts_raise() -> Iterator[None]:
+    """While the body runs in the main thread, SIGINT and SIGTERM raise :class:`Interrupted`
+    (a BaseException: no ``except Exception`` takes it), so that a command stopped outside a
+    sweep cleans up on its way out and the command line prints one line with exit status
+    128 + the signal's number.  A sweep notes them instead while it runs (:class:`_Signals`),
+    and so does a :func:`signals_deferred` body."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        if _held:
+            _held[-1].append(signum)
+            return
+        raise Interrupted(signum)
+
+    old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+
+@contextlib.contextmanager
+def signals_deferred(after: str) -> Iterator[None]:
+    """SIGINT and SIGTERM held back for the body (files being put in place): blocked in this
+    thread, and noted, not raised, by the :func:`interrupts_raise` handler (should another
+    thread take one); one that came meanwhile then stops the command: :class:`Interrupted`
+    with the message ``interrupted (SIGTERM): <after>``."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    wanted = {signal.SIGINT, signal.SIGTERM}
+    block = hasattr(signal, "pthread_sigmask")
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, wanted) if block else set()
+    noted: list[int] = []
+    _held.append(noted)
+    try:
+        yield
+        pending = signal.sigpending() & wanted if block else set()
+        if pending:
+            noted.append(signal.sigwait(pending))  # taken here, not delivered
+    finally:
+        _held.pop()
+        if block:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    if noted:
+        raise Interrupted(noted[0], f"interrupted ({signal.Signals(noted[0]).name}): {after}")
+
+
 @contextlib.contextmanager
 def _no_sigint() -> Iterator[None]:
     """SIGINT blocked in this thread for the body: the worker processes started in it
@@ -291,12 +350,22 @@ def _local_pool(workers: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
 
 
+DASK_CONNECT_TIMEOUT_S = 10.0
+"""How long ``--engine dask`` waits for its scheduler to answer; then the sweep stops with one line."""
+
+
 def _dask_executor(address: str):
     try:
         from distributed import Client
     except ImportError:  # pragma: no cover - dask is an optional dependency
         raise ConfigError("--engine dask needs dask.distributed: pip install 'escortopt[cluster]'") from None
-    client = Client(address)
+    try:
+        client = Client(address, timeout=DASK_CONNECT_TIMEOUT_S)
+    except ValueError as exc:
+        raise ConfigError(f"--address {address}: not a Dask scheduler address ({exc}); give HOST:PORT") from None
+    except (OSError, TimeoutError) as exc:
+        raise ConfigError(f"--address {address}: no Dask scheduler answered within {DASK_CONNECT_TIMEOUT_S:g} s "
+                          f"({exc}); start one there (dask scheduler) or give the HOST:PORT of one") from None
     return client, client.get_executor()
 
 
@@ -320,9 +389,15 @@ def execute(specs: Iterable[RunSpec], store: ResultStore, *, workers: int = 2, e
         from tqdm import tqdm
         bar = tqdm(total=len(specs), initial=counts["skipped"], unit="run", desc=specs[0].study if specs else "")
 
+    specs_by_key = {s.key: s for s in todo}
+
     def record(rec: dict[str, Any]) -> None:
         try:
-            store.append(rec)
+            try:
+                store.append(rec)
+            except UnstorableRecord as exc:  # (a NaN in a field): the run's error record, re-run by --resume
+                rec = _failure(specs_by_key[rec["key"]], f"the run's record cannot be stored: {exc}")
+                store.append(rec)
         except OSError as exc:  # the sweep stops; the records written so far stay whole
             full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
             raise ConfigError(f"{store.path}: {'disk full' if full else 'cannot append a record'} "

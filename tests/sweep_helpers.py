@@ -75,3 +75,16 @@ def first_quick_then_slow(spec):
     if (spec["tags"]["method"], spec["tags"]["env"]) != ("blind", 0):
         time.sleep(600)
     return instant(spec)
+
+
+def se_not_finite(spec):
+    """The SE runs give a record with a NaN field (JSON has no NaN); every other run is :func:`instant`."""
+    rec = instant(spec)
+    return {**rec, "information_gain": float("nan")} if spec["tags"]["method"] == "se" else rec
+
+
+def se_unserialisable(spec):
+    """The SE runs give a record with a value JSON cannot hold (a set, deep in a field);
+    every other run is :func:`instant`."""
+    rec = instant(spec)
+    return {**rec, "extra": {"speeds": [0.5, {1, 2}]}} if spec["tags"]["method"] == "se" else rec

@@ -21,14 +21,15 @@ def test_bounded_cache_keeps_the_most_recently_used_entries():
 
 
 def _modules():
-    """Every module of the escortopt and solvers packages, imported."""
+    """Every module of the escortopt and solvers packages and of the test oracles, imported."""
     import importlib
     import pkgutil
 
     import escortopt
     import solvers
+    import tests.oracles
 
-    for package in (escortopt, solvers):
+    for package in (escortopt, solvers, tests.oracles):
         yield package
         for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
             yield importlib.import_module(info.name)
@@ -50,9 +51,9 @@ def compiled_modules() -> set[str]:
 
 
 def test_the_compiled_modules_are_found():
-    assert {"escortopt.kernels.rollouts", "escortopt.kernels.avoid", "escortopt.kernels.looks",
-            "escortopt.kernels.escort", "escortopt.reference.detection", "escortopt.sampling",
-            "solvers.cem"} <= compiled_modules()
+    assert {"escortopt.kernels.rollouts", "escortopt.kernels.avoid", "escortopt.kernels.moving",
+            "escortopt.kernels.looks", "escortopt.kernels.escort", "tests.oracles.detection",
+            "escortopt.sampling", "solvers.cem"} <= compiled_modules()
 
 
 def test_compiled_kernels_call_only_compiled_functions_of_their_own_file():

@@ -124,3 +124,30 @@ def test_every_objects_measurements_are_recorded_and_detection_thins_them():
     assert record == counts.tolist()
     thinned = run_episode(small_config("se", 2, time_limit=12, sensor=Sensor(detection_probability=0.3)), DecCEM())
     assert 0 < sum(thinned.n_measurements) < sum(full.n_measurements)
+
+
+def test_a_moving_record_holds_where_the_last_step_left_the_objects():
+    # the step that decides the outcome runs from true_positions[-1] to final_true_positions:
+    # the PA's clearance over that step, recomputed from the record, is the collision
+    from escortopt.motion import moving_clearance
+    from escortopt.params import Objects
+    from escortopt.problem import Team
+    from escortopt.simulation import _path
+
+    for seed in range(20):
+        cfg = small_config("blind", 0).replace(seed=seed, objects=Objects(motion="cv", v_obj=1.0))
+        r = run_episode(cfg, DecCEM())
+        if r.outcome == "collided":
+            break
+    assert r.outcome == "collided"
+    rec = r.to_dict()["record"]
+    json.dumps(rec, allow_nan=False)
+    last, final = np.array(rec["true_positions"][-1]), np.array(rec["final_true_positions"])
+    assert final.shape == last.shape == (cfg.scenario.n_objects, 2) and not np.array_equal(final, last)
+    assert np.array(rec["final_true_velocity"]).shape == final.shape
+    model = Team.from_config(cfg).models[0]
+    state, u = np.array(rec["states"][-1][0]), np.array(rec["controls"][-1][0])
+    d = moving_clearance(_path(model, state, u), last, final, cfg.dynamics.dt, cfg.task.collision_radius)
+    assert d.min() < cfg.task.collision_radius
+    static = run_episode(small_config("blind", 0), DecCEM()).to_dict()["record"]
+    assert "final_true_positions" not in static

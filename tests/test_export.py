@@ -103,7 +103,7 @@ def test_the_unclipped_bicycle_is_the_twin_the_solvers_plan_on():
 
 def test_export_rejects_bad_sizes(capsys, tmp_path):
     assert main(["export", "--horizon", "0"]) == 2
-    assert "--horizon must be an integer >= 1" in capsys.readouterr().err
+    assert "--horizon must be an integer in [1, 1000]" in capsys.readouterr().err
     blind = tmp_path / "blind.toml"
     blind.write_text('method = "blind"\n')
     assert main(["export", "--out", str(tmp_path / "out"), "--config", str(blind)]) == 2
@@ -366,3 +366,139 @@ def test_the_exported_moving_functions_are_the_numpy_reference(tmp_path):
     ref = float(scorer(P[None])[0])
     assert got == pytest.approx(ref, rel=1e-9, abs=1e-12)
     assert abs(ref) > 1e-4  # the escort looks: not vacuous
+
+
+# ------------------------------------------------------------------ writing the export
+
+
+SMALL = ["--horizon", "3", "--objects", "2", "--escorts", "1", "--no-c"]
+
+
+def _files(out):
+    """Every entry of ``out`` (hidden ones too) with its bytes."""
+    return {p.name: p.read_bytes() if p.is_file() else None for p in out.iterdir()}
+
+
+def _fail_at_save(monkeypatch, n, exc):
+    """Make the ``n``-th ``casadi.Function.save`` (from 1) raise ``exc``, the ones before write."""
+    calls = {"n": 0}
+    real = ca.Function.save
+
+    def save(self, path, *args):
+        calls["n"] += 1
+        if calls["n"] == n:
+            raise exc
+        return real(self, path, *args)
+
+    monkeypatch.setattr(ca.Function, "save", save)
+
+
+@pytest.mark.parametrize("where", ["save", "empty", "manifest"])
+def test_export_on_a_full_disk_is_one_line_and_keeps_the_previous_export(tmp_path, capsys, monkeypatch, where):
+    """A full disk while the export is written (a save that raises ENOSPC; CasADi's own
+    writer, which says nothing and leaves the file empty; the manifest's write) is one
+    line naming the directory with exit status 2, and the previous export stays whole."""
+    import errno
+    from pathlib import Path
+
+    out = tmp_path / "export"
+    (tmp_path / "export").mkdir()
+    (out / "mine.txt").write_text("the user's own file")
+    assert main(["export", "--out", str(out), *SMALL]) == 0
+    before = _files(out)
+    capsys.readouterr()
+    full = OSError(errno.ENOSPC, "No space left on device")
+    if where == "save":
+        _fail_at_save(monkeypatch, 5, full)
+    elif where == "empty":
+        real = ca.Function.save
+        monkeypatch.setattr(ca.Function, "save", lambda self, path, *a: (real(self, path, *a),
+                                                                         open(path, "w").close()))
+    else:
+        real_write = Path.write_text
+
+        def write_text(self, *args, **kwargs):
+            if self.name == "manifest.json":
+                raise full
+            return real_write(self, *args, **kwargs)
+
+        monkeypatch.setattr(Path, "write_text", write_text)
+    assert main(["export", "--out", str(out), "--horizon", "2", "--objects", "2", "--escorts", "1", "--no-c"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and str(out) in err, err
+    assert "Traceback" not in err
+    assert _files(out) == before
+
+
+def test_an_interrupted_export_keeps_the_previous_export(tmp_path, capsys, monkeypatch):
+    """An export interrupted while it writes (Ctrl-C in a save) leaves the previous
+    export whole and no temporary directory."""
+    out = tmp_path / "export"
+    assert main(["export", "--out", str(out), *SMALL]) == 0
+    before = _files(out)
+    _fail_at_save(monkeypatch, 7, KeyboardInterrupt())
+    assert main(["export", "--out", str(out), "--horizon", "2", "--objects", "2", "--escorts", "1", "--no-c"]) == 130
+    assert _files(out) == before
+
+
+def test_an_export_terminated_by_sigterm_keeps_the_previous_export(tmp_path):
+    """SIGTERM in the middle of an export (in a process of its own): the previous export
+    whole and no temporary directory left."""
+    import os
+    import sys
+
+    out = tmp_path / "export"
+    assert main(["export", "--out", str(out), *SMALL]) == 0
+    before = _files(out)
+    script = (
+        "import os, signal, sys\n"
+        "import casadi as ca\n"
+        "from studies.cli import main\n"
+        "real, n = ca.Function.save, [0]\n"
+        "def save(self, path, *a):\n"
+        "    n[0] += 1\n"
+        "    real(self, path, *a)\n"
+        "    if n[0] == 6:\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)\n"
+        "ca.Function.save = save\n"
+        "sys.exit(main(sys.argv[1:]))\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.run([sys.executable, "-c", script, "export", "--out", str(out), "--horizon", "2",
+                           "--objects", "2", "--escorts", "1", "--no-c"], env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 143, proc.stderr
+    assert _files(out) == before
+
+
+def test_an_export_replaces_only_its_own_files(tmp_path):
+    """An export over an earlier one: the earlier export's files it does not write (the C
+    code, with --no-c) are removed, the user's other files in the directory kept."""
+    out = tmp_path / "export"
+    out.mkdir()
+    (out / "controller.c").write_text("int main(void) { return 0; }\n")
+    assert main(["export", "--out", str(out), "--horizon", "2", "--objects", "2", "--escorts", "1"]) == 0
+    assert (out / "escortopt_models.c").exists() and (out / "escortopt_models.h").exists()
+    assert main(["export", "--out", str(out), *SMALL]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert names == {"controller.c", "manifest.json"} | {f"{n}.casadi" for n in model_functions(3, 2, 1)}
+    assert (out / "controller.c").read_text() == "int main(void) { return 0; }\n"
+
+
+def test_export_horizon_has_planner_horizons_range(capsys, monkeypatch, tmp_path):
+    """--horizon is refused outside planner.horizon's range, before any work."""
+    import escortopt.export
+    from escortopt.params import ConfigError, Planner
+
+    def no_export(*args, **kwargs):
+        raise AssertionError("exported")
+
+    monkeypatch.setattr(escortopt.export, "export_models", no_export)
+    hi = escortopt.export.MAX_HORIZON
+    Planner(horizon=hi)
+    with pytest.raises(ConfigError, match=r"planner.horizon must be an integer in \[1, "):
+        Planner(horizon=hi + 1)
+    for bad in (0, hi + 1):
+        assert main(["export", "--out", str(tmp_path / "out"), "--horizon", str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: --horizon must be an integer in [1, {hi}]") and err.count("\n") == 1, err
+    assert not (tmp_path / "out").exists()

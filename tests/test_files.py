@@ -1,6 +1,6 @@
 """Every file a user names is checked before any work: a bad one gives one line naming it
 and exit status 2, no traceback, nothing run.  A full disk stops a sweep cleanly; a
-second sweep on a store that one is running on refuses (issue 11, item 5)."""
+second sweep on a store that one is running on refuses."""
 
 import errno
 import fcntl

@@ -222,3 +222,68 @@ def test_write_gif(tmp_path, episode):
     out = plots.write_gif(episode, tmp_path / "e.gif", fps=10, size_px=300)
     with Image.open(out) as im:
         assert im.format == "GIF" and im.n_frames == plots.n_frames(episode) > 1
+
+
+def _full_disk(monkeypatch, cls, method):
+    """``cls.method(self, path, ...)`` writes the start of the file, then fails as a full disk does."""
+    import errno
+
+    def fail(self, path, *args, **kwargs):
+        Path(path).write_bytes(b"\x89PNG\r\n")
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(cls, method, fail)
+
+
+def _estimator_rows() -> list[dict]:
+    return [{"log_p_closed": -0.1 * k, "log_p_exact": -0.12 * k} for k in range(1, 6)]
+
+
+@pytest.mark.parametrize("what", ["episode", "grid", "gif", "study figure"])
+def test_a_figure_on_a_full_disk_is_one_line_naming_it_and_keeps_the_previous(tmp_path, monkeypatch, synthetic, what):
+    """A figure that cannot be written (a full disk) is a ConfigError naming the file (the
+    command line's one line, exit status 2); the previous figure stays whole and no
+    temporary file is left."""
+    import errno
+
+    from escortopt.params import ConfigError
+    from studies.figures import draw_estimator_bias
+
+    draw = {"episode": lambda p: plots.draw_episode(synthetic, p),
+            "grid": lambda p: plots.draw_snapshot_grid({"se": synthetic}, [1.0], p),
+            "gif": lambda p: plots.write_gif(synthetic, p, size_px=200, grid=40),
+            "study figure": lambda p: draw_estimator_bias(_estimator_rows(), p)}[what]
+    path = tmp_path / ("figure.gif" if what == "gif" else "figure.png")
+    draw(path)
+    before = path.read_bytes()
+    if what == "gif":
+        _full_disk(monkeypatch, Image.Image, "save")
+    else:
+        _full_disk(monkeypatch, Figure, "savefig")
+    with pytest.raises(ConfigError, match=r"(figure|animation) .* cannot be written \(No space left on") as info:
+        draw(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+    assert isinstance(info.value, OSError) and info.value.errno == errno.ENOSPC  # (escortopt run names its output)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]
+
+
+@pytest.mark.parametrize("script", ["episode", "solvers"])
+def test_a_figure_script_on_a_full_disk_is_one_line(tmp_path, monkeypatch, capsys, synthetic, script):
+    """paper_figs/episode.py and paper_figs/solvers.py (the scripts that read no store) on
+    a full disk: one line naming the figure, exit status 2."""
+    import runpy
+    import sys
+
+    episode = tmp_path / "episode.json"
+    episode.write_text(json.dumps(synthetic))
+    figure = tmp_path / ("episode.png" if script == "episode" else "solvers.png")
+    argv = [str(episode)] if script == "episode" else ["--out", str(figure)]
+    _full_disk(monkeypatch, Figure, "savefig")
+    monkeypatch.setattr(sys, "argv", [f"{script}.py", *argv])
+    with pytest.raises(SystemExit) as info:
+        runpy.run_path(str(Path(__file__).parents[1] / "paper_figs" / f"{script}.py"), run_name="__main__")
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and str(figure) in err, err
+    assert [p.name for p in tmp_path.iterdir()] == ["episode.json"]

@@ -616,3 +616,97 @@ def test_bicycle_turning_radius():
     m = default_bicycle()
     assert m.turning_radius == pytest.approx(3.33, abs=0.01)
     assert 3.32 < m.turning_radius < 3.34
+
+
+# ------------------------------------------------------------------ 9. a user's robot in an episode
+
+
+def _counter_robot_file(path, nan_from: float | None = None, gain: float = 2.0):
+    """A unicycle at ``gain`` m/s with a clock as its 4th state; from the clock ``nan_from`` on
+    its step returns NaN (a square root of a negative number)."""
+    x, u, dt = ca.SX.sym("state", 4), ca.SX.sym("control", 1), ca.SX.sym("dt")
+    y = x[1] + gain * dt * ca.sin(x[2])
+    if nan_from is not None:
+        y = y + 1e-12 * ca.sqrt(nan_from - 0.5 - x[3])
+    nxt = ca.vertcat(x[0] + gain * dt * ca.cos(x[2]), y, x[2] + dt * u[0], x[3] + dt)
+    ca.Function("clock_unicycle", [x, u, dt], [nxt]).save(str(path))
+    return str(path)
+
+
+def _casadi_pa_config(step_file, time_limit=6.0, **robot):
+    from escortopt.params import Config
+
+    return Config.from_dict({
+        "method": "blind", "escorts": 0, "task": {"time_limit": time_limit}, "planner": {"horizon": 4, "rounds": 1},
+        "solvers": {"cem": {"samples": 16, "elites": 4, "iterations": 1}},
+        "robots": {"pa": {"model": "casadi", "step_file": step_file, "control_lower": [-0.6],
+                          "control_upper": [0.6], "start_extra": [0.0], **robot}}})
+
+
+def test_a_robot_step_that_returns_nan_stops_the_episode_naming_robot_and_step(tmp_path):
+    from escortopt.params import ConfigError
+    from escortopt.simulation import NonFiniteState, run_episode
+    from solvers import team_planner
+
+    cfg = _casadi_pa_config(_counter_robot_file(tmp_path / "robot.casadi", nan_from=3.0), max_speed=2.0)
+    with pytest.raises(NonFiniteState) as exc:
+        run_episode(cfg, team_planner("cem"))
+    msg = str(exc.value)
+    assert isinstance(exc.value, ConfigError)  # bad input, found when the robot first steps
+    assert msg.startswith("robots.pa.step_file ") and "robot 0 (pa)" in msg and "step 3 (t = 3 s)" in msg, msg
+    assert "non-finite" in msg and "nan" in msg and "\n" not in msg, msg
+
+
+def test_a_nan_robot_is_one_line_from_the_command_line_and_writes_no_episode(tmp_path, capsys):
+    from studies.cli import main
+
+    step = _counter_robot_file(tmp_path / "robot.casadi", nan_from=3.0)
+    config = tmp_path / "c.toml"
+    config.write_text(f'method = "blind"\n[task]\ntime_limit = 6.0\n[planner]\nhorizon = 4\nrounds = 1\n'
+                      f'[solvers.cem]\nsamples = 16\nelites = 4\niterations = 1\n'
+                      f'[robots.pa]\nmodel = "casadi"\nstep_file = "{step}"\ncontrol_lower = [-0.6]\n'
+                      f'control_upper = [0.6]\nstart_extra = [0.0]\n')
+    assert main(["run", "--config", str(config), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: robots.pa.step_file ") and "non-finite" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "out" / "episode.json").exists()
+
+
+def test_an_episode_of_a_robot_without_a_speed_is_valid_json(tmp_path):
+    """Its speed is unknown (no speed_index, no max_speed): null in the record, not NaN."""
+    import json
+
+    from escortopt.simulation import run_episode
+    from solvers import team_planner
+
+    cfg = _casadi_pa_config(_counter_robot_file(tmp_path / "robot.casadi"), time_limit=3.0)
+    data = run_episode(cfg, team_planner("cem")).to_dict()
+    assert data["record"]["speeds"] == [[None]] * 3
+    json.loads(json.dumps(data, allow_nan=False))
+
+
+def test_an_edited_robot_file_is_the_new_robot(tmp_path):
+    """The model is read from the file's content: after an edit the same path gives the new robot."""
+    from escortopt.robots import robot_model
+
+    path = tmp_path / "robot.casadi"
+    x0, u = np.array([0.0, 0.0, 0.0, 0.0]), np.array([0.0])
+    _counter_robot_file(path, gain=2.0)
+    first = robot_model(_casadi_pa_config(str(path)).robots.pa)
+    np.testing.assert_allclose(first.step(x0, u, 1.0)[:2], [2.0, 0.0])
+    _counter_robot_file(path, gain=3.0)
+    again = robot_model(_casadi_pa_config(str(path)).robots.pa)
+    np.testing.assert_allclose(again.step(x0, u, 1.0)[:2], [3.0, 0.0])
+
+
+def test_a_study_run_of_a_robot_without_a_speed_is_an_ok_record(tmp_path):
+    """Its PA speeds are unknown: None in the study record (JSON has no NaN), not an error."""
+    from studies.sweep import Study, run_one
+
+    cfg = _casadi_pa_config(_counter_robot_file(tmp_path / "robot.casadi"), time_limit=3.0)
+    rec = run_one(Study("speedless", cfg, axes={"method": ["blind"]}, envs=1).runs()[0].to_dict())
+    assert rec["status"] == "ok", rec.get("error")
+    assert rec["pa_speed_min"] is None and rec["pa_speed_mean"] is None
+    from studies.store import ResultStore
+
+    ResultStore(tmp_path / "results.jsonl").append(rec)  # storable as it is

@@ -202,3 +202,157 @@ def test_every_figure_script_that_reads_a_store_reports_a_damaged_one_in_one_lin
     assert proc.stderr == (f"error: {store}: line 2 is not a run record (a JSON array, not an object) (a damaged "
                            f"store: escortopt repair {store} sets its bad lines aside, then --resume re-runs their "
                            "runs)\n")
+
+
+def test_a_record_json_cannot_hold_is_refused_naming_the_field_and_nothing_is_written(tmp_path):
+    from studies.store import UnstorableRecord
+
+    store = ResultStore(tmp_path / "results.jsonl")
+    store.append(sweep_helpers.stored("a"))
+    before = store.path.read_bytes()
+    for value, problem in ((float("inf"), "record field 'min_clearance' is not finite (inf)"),
+                           ({"x": [1.0, float("nan")]}, "record field 'min_clearance.x[1]' is not finite (nan)"),
+                           (b"bytes", "record field 'min_clearance' cannot be stored as JSON (a bytes)")):
+        with pytest.raises(UnstorableRecord) as err:
+            store.append(sweep_helpers.stored("b", min_clearance=value))
+        assert str(err.value).startswith(problem)
+    assert store.path.read_bytes() == before
+
+
+# ---------------------------------------------------------------------------- a store reached through a link
+
+
+def test_repair_through_a_symlink_repairs_the_real_store_and_keeps_the_link(tmp_path, tiny, instant, capsys):
+    out = _damaged(tmp_path, tiny, "garbage")
+    real = (out / "results.jsonl").resolve()
+    lines = real.read_bytes().splitlines()
+    (tmp_path / "elsewhere").mkdir()
+    link = tmp_path / "elsewhere" / "results.jsonl"
+    link.symlink_to(real)
+    assert main(["repair", str(link)]) == 0
+    assert link.is_symlink() and link.resolve() == real
+    assert real.read_bytes().splitlines() == [lines[0], *lines[2:]]
+    assert (out / "results.jsonl.bad").is_file() and not (tmp_path / "elsewhere" / "results.jsonl.bad").exists()
+    assert f"in {real}.bad" in capsys.readouterr().out
+
+
+def test_the_store_lock_is_the_real_files_whatever_the_path(tmp_path):
+    from escortopt.params import ConfigError
+    from studies.files import store_lock
+
+    real = tmp_path / "a" / "results.jsonl"
+    real.parent.mkdir()
+    ResultStore(real).append(sweep_helpers.stored())
+    (tmp_path / "b").symlink_to(tmp_path / "a")  # the directory through a link
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "results.jsonl").symlink_to(real)  # the file through a link
+    paths = [real, tmp_path / "b" / "results.jsonl", tmp_path / "c" / "results.jsonl",
+             tmp_path / "a" / ".." / "a" / "results.jsonl"]
+    for held in paths:
+        with store_lock(ResultStore(held)):
+            for other in paths:
+                with pytest.raises(ConfigError, match="another sweep is running"):
+                    with store_lock(ResultStore(other)):
+                        pass
+
+
+# ---------------------------------------------------------------------------- a repair that cannot write
+
+
+def _fail(errno_, only=None):
+    """A stand-in for os.replace or os.fsync that fails with ``errno_`` (only when
+    replacing ``only``, if given)."""
+    import errno
+    import os
+
+    real_replace = os.replace
+
+    def fail(*args, **kwargs):
+        if only is None or Path(args[1]) == only:
+            raise OSError(getattr(errno, errno_), os.strerror(getattr(errno, errno_)))
+        return real_replace(*args, **kwargs)
+    return fail
+
+
+@pytest.mark.parametrize("failure", ["the store's rename is refused", "every rename is refused", "the disk is full",
+                                     "the side file is a directory"])
+def test_a_repair_that_cannot_write_is_one_line_and_a_retry_sets_each_line_aside_once(failure, tmp_path, tiny,
+                                                                                      instant, capsys, monkeypatch):
+    import os
+
+    out = _damaged(tmp_path, tiny, "garbage")
+    store = out / "results.jsonl"
+    side = out / "results.jsonl.bad"
+    lines = store.read_bytes().splitlines()
+    before = store.read_bytes()
+    capsys.readouterr()
+    with monkeypatch.context() as m:
+        if failure == "the store's rename is refused":
+            m.setattr(os, "replace", _fail("EROFS", only=store.resolve()))
+            said = "Read-only file system"
+        elif failure == "every rename is refused":
+            m.setattr(os, "replace", _fail("EROFS"))
+            said = "Read-only file system"
+        elif failure == "the disk is full":
+            m.setattr(os, "fsync", _fail("ENOSPC"))
+            said = "No space left on device"
+        else:
+            side.mkdir()
+            said = f"{side} is not a regular file (a directory)"
+        assert main(["repair", str(out)]) == 2
+        assert said in one_error_line(capsys, store)
+    assert store.read_bytes() == before
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]  # no temporary file left
+    if side.is_dir():
+        side.rmdir()
+    assert main(["repair", str(out)]) == 0
+    assert store.read_bytes().splitlines() == [lines[0], *lines[2:]]
+    (header, aside) = side.read_bytes().splitlines()  # the bad line once
+    assert header.startswith(b"# ") and aside == b"2\tis not valid JSON\t" + lines[1]
+
+
+# ---------------------------------------------------------------------------- CSV files
+
+
+def test_write_csv_replaces_the_file_whole_or_leaves_it_as_it_was(tmp_path, monkeypatch):
+    import csv
+    import errno
+    import os
+
+    from escortopt.params import ConfigError
+    from studies.store import read_csv, write_csv
+
+    path = write_csv([{"a": 1, "b": "x"}], tmp_path / "t.csv")
+    before = path.read_bytes()
+
+    def disk_full(self, rows):
+        self.writerow(rows[0])  # a row reached the file, then the disk was full
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    with monkeypatch.context() as m:
+        m.setattr(csv.DictWriter, "writerows", disk_full)
+        with pytest.raises(ConfigError, match=r"t\.csv: cannot be written \(No space left on device\)"):
+            write_csv([{"a": 2, "b": "y"}] * 3, path)
+    assert path.read_bytes() == before and os.listdir(tmp_path) == ["t.csv"]
+    assert read_csv(write_csv([{"a": 2, "b": "y"}] * 3, path)) == [{"a": 2, "b": "y"}] * 3
+
+
+CSV_DAMAGE = {
+    "cut short": (lambda data: data[:-7], "line 3 is cut short (no line end)"),
+    "a row cut short": (lambda data: data[:data.rindex(b",")] + b"\r\n", "line 3 has 2 fields, not 3"),
+    "binary": (lambda data: b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\r\n", "is not UTF-8 text"),
+    "NUL bytes": (lambda data: data.replace(b"x", b"\x00"), "is not a CSV file"),
+}
+
+
+@pytest.mark.parametrize("kind", CSV_DAMAGE)
+def test_a_damaged_csv_is_one_error_naming_the_file(kind, tmp_path):
+    from escortopt.params import ConfigError
+    from studies.store import read_csv, write_csv
+
+    path = write_csv([{"a": 1, "b": "x", "c": 0.123456789}, {"a": 2, "b": "xy", "c": 0.987654321}],
+                     tmp_path / "t.csv")
+    path.write_bytes(CSV_DAMAGE[kind][0](path.read_bytes()))
+    with pytest.raises(ConfigError) as err:
+        read_csv(path)
+    assert str(err.value).startswith(f"{path}: {CSV_DAMAGE[kind][1]}") and "\n" not in str(err.value), err.value

@@ -388,3 +388,45 @@ def test_the_solver_studys_spread_cell_is_its_own_runs():
     assert all(s.solver == "pa=ilqr,ea=cem" and s.config["solvers"]["ilqr"]["broadcast_std"] == 0.25 for s in spread)
     assert {s.key for s in spread}.isdisjoint(s.key for s in plain)  # a run of its own, not the plain cell's
     assert [(s.tags["env"], s.config["seed"]) for s in spread] == [(s.tags["env"], s.config["seed"]) for s in plain]
+
+
+@pytest.mark.parametrize("worker, problem", [
+    ("se_not_finite", "record field 'information_gain' is not finite (nan)"),
+    ("se_unserialisable", "record field 'extra.speeds[1]' cannot be stored as JSON (a set)"),
+])
+def test_a_record_that_cannot_be_stored_is_an_error_record_and_the_sweep_goes_on(worker, problem, tmp_path):
+    specs = tiny_study(envs=2).runs()
+    store = ResultStore(tmp_path / "r.jsonl")
+    counts = execute(specs, store, workers=1, progress=False, worker_fn=getattr(sweep_helpers, worker))
+    assert (counts["ok"], counts["error"]) == (2, 2)
+    latest = store.latest()  # the store reads
+    assert set(latest) == {s.key for s in specs}
+    for s in specs:
+        rec = latest[s.key]
+        if s.tags["method"] != "se":
+            assert rec == json.loads(json.dumps(sweep_helpers.instant(s.to_dict()) | {"pid": rec["pid"]}))
+            continue
+        assert rec["status"] == "error" and problem in rec["error"], rec["error"]
+        assert {k: rec[k] for k in ("key", "study", "tags", "solver", "config", "keep_episode")} == json.loads(
+            json.dumps(s.to_dict()))
+        assert rec["versions"]
+    # --resume re-runs exactly the runs that could not be stored
+    assert store.finished_keys() == {s.key for s in specs if s.tags["method"] != "se"}
+
+
+def test_an_unreachable_dask_scheduler_is_one_line_naming_the_address(tmp_path, monkeypatch):
+    pytest.importorskip("distributed")
+    import socket
+
+    from studies import sweep
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    monkeypatch.setattr(sweep, "DASK_CONNECT_TIMEOUT_S", 0.5)
+    address = f"tcp://127.0.0.1:{port}"
+    store = ResultStore(tmp_path / "r.jsonl")
+    with pytest.raises(ConfigError) as err:
+        execute(tiny_study(envs=1).runs(), store, engine="dask", address=address, progress=False)
+    assert str(err.value).startswith(f"--address {address}: no Dask scheduler answered") and "\n" not in str(err.value)
+    assert not store.path.exists()
