@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .detection import miss_update
+from .motion import predict_C, prior_C, update_C
 from .sensor import Measurements
 
 
@@ -37,7 +39,7 @@ class Belief:
     the paper's static objects."""
     C: np.ndarray | None = None
     """(N, 3) rows (c_pp, c_pv, c_vv) of a motion-aware belief: its covariance is
-    C (x) I_2 (SPEC 8, :mod:`escortopt.motion`); ``info`` is then 1 / c_pp."""
+    C (x) I_2 (docs/model.md, Moving objects; :mod:`escortopt.motion`); ``info`` is then 1 / c_pp."""
 
     @property
     def moving(self) -> bool:
@@ -55,8 +57,6 @@ class Belief:
     def moving_prior(cls, prior: Belief, velocity_variance: float) -> Belief:
         """The motion-aware belief of a static prior: the same position mean and variance,
         velocity mean 0 with variance ``velocity_variance`` per axis, uncorrelated."""
-        from .motion import prior_C
-
         n = len(prior.info)
         C = prior_C(1.0 / prior.info, velocity_variance, n)
         return cls(mean=prior.mean, info=prior.info, velocity=np.zeros((n, 2)), C=C)
@@ -65,8 +65,6 @@ class Belief:
         """The motion-aware belief dt later (the static one is returned as it is)."""
         if not self.moving:
             return self
-        from .motion import predict_C
-
         velocity, C = self.kinematics
         C = predict_C(C, dt, q)
         return Belief(mean=self.mean + dt * velocity, info=1.0 / C[:, 0], velocity=velocity, C=C)
@@ -119,10 +117,8 @@ class Belief:
         return Belief(mean=mean, info=info)
 
     def _update_moving(self, count: np.ndarray, ysum: np.ndarray, noise_var: float) -> Belief:
-        """The Kalman update on C (SPEC 8): the n measurements of an object are one of their
+        """The Kalman update on C (docs/model.md, Moving objects): the n measurements of an object are one of their
         mean with noise variance sigma^2 / n."""
-        from .motion import update_C
-
         velocity, C = self.kinematics
         hit = count > 0
         r = np.where(hit, noise_var / np.maximum(count, 1.0), np.inf)
@@ -153,12 +149,10 @@ class Belief:
                 detection_probability: float = 1.0, negative: bool = False) -> Belief:
         """The update with one step's batch.  ``negative`` (belief.negative_information):
         first every look of the batch (``meas.looks``) that did not measure an object
-        moment-matches its belief to the miss (SPEC 7), then the measurements update as
+        moment-matches its belief to the miss (docs/model.md, Escorts that search), then the measurements update as
         usual; the belief is then full-covariance.  Without it, :meth:`update`."""
         if not negative:
             return self.update(meas, noise_std)
-        from .detection import miss_update
-
         mean, cov = self.mean.copy(), self.covariance.copy()
         n = len(mean)
         R = float(sensing_range)

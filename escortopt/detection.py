@@ -1,4 +1,4 @@
-"""Detection-aware escorts: the mathematics of SPEC section 7, on its own.
+"""Detection-aware escorts (docs/model.md, Escorts that search): the mathematics, on its own.
 
 The paper predicts a look with the mean-based indicator ``1[|x_e - mu| <= R_S]`` and lets a
 look that finds nothing change nothing.  This module holds what a detection-aware
@@ -8,7 +8,7 @@ full-covariance avoid term, and the planners' detection-aware prediction
 (``planner.prediction = "detection"``) is :mod:`escortopt.prediction`, checked beside the
 references here.
 
-Notation (SPEC 7): an object believed at ``N(mu, s^2 I)`` (or ``N(mu, S)``, S a full 2x2
+Notation: an object believed at ``N(mu, s^2 I)`` (or ``N(mu, S)``, S a full 2x2
 covariance), an escort at ``c`` with sensing range ``R`` (= R_S), ``d = |mu - c|``,
 ``u = (mu - c)/d``, ``a = d/s``, ``b = R/s``, and ``p_D`` the probability of detecting an
 object that is in range (the paper: 1).  Lengths in m, variances in m^2, information
@@ -16,7 +16,7 @@ object that is in range (the paper: 1).  Lengths in m, variances in m^2, informa
 
 The probability that an object is in range, the value of a look, the estimator of
 "detected at least once" by rays from the mean and the benchmarks of the estimators are
-test oracles, in :mod:`escortopt.reference.detection` (no planner reaches them).
+test oracles, in :mod:`tests.oracles.detection` (no planner reaches them).
 
 **A miss** (a look from ``c`` found nothing) multiplies the belief by ``1 - p_D 1_disc(x)``;
 :func:`miss_update` moment-matches the result with a full covariance (closed form for an
@@ -29,7 +29,7 @@ disc's edge -- but it says more about the belief being wrong than about the obje
 **Avoid term with a full covariance.** :func:`log_avoid_closed_full` generalises
 :func:`escortopt.satisfaction.log_avoid_closed` from ``s^2 I`` to ``S`` (each term the
 Gaussian kernel convolved with the belief: the test oracle
-:func:`escortopt.reference.detection.expected_avoid_full`).
+:func:`tests.oracles.detection.expected_avoid_full`).
 
 All numpy functions broadcast over leading axes.
 """
@@ -132,7 +132,7 @@ def _marcum_q_scaled(a, b):
 
 
 def miss_update_isotropic(mu, var, c, R, p_D=1.0):
-    """Moment-matched belief after a miss, closed form for N(mu, var I), SPEC 7.
+    """Moment-matched belief after a miss, closed form for N(mu, var I).
 
     The posterior is proportional to (1 - p_D 1_disc(x)) N(x; mu, s^2 I).  With its
     normaliser Z(mu) = 1 - p_D P_in, mean = mu + s^2 grad log Z and covariance
@@ -354,7 +354,7 @@ def miss_update_numeric(mu, S, c, R, p_D=1.0, nodes=None):
         mean = mu + p_D S g / Z
         cov  = S + p_D H S / Z - (p_D S g / Z)(p_D S g / Z)'
 
-    On the circle x = c + R e(th), n = e and dl = R dth; for S = s^2 I these are SPEC 7's
+    On the circle x = c + R e(th), n = e and dl = R dth; for S = s^2 I these are the
     closed forms (:func:`miss_update_isotropic`), to ``MISS_NUMERIC_REL_ERROR``.  When the
     disc holds more than half the mass, Z = (1 - p_D) + p_D (1 - P_D) is formed from the
     outside mass, and Z, g and H are scaled by the largest outside density so that an
@@ -413,7 +413,7 @@ def miss_update(mu, S, c, R, p_D=1.0):
 
 def log_avoid_closed_full(P, mean, cov, p_obstacle: float, r_obj: float):
     """Closed-form log P_avoid(X | belief) = sum_tau sum_i log E[P_avoid(x_tau, o_i)] with
-    o_i ~ N(mean_i, cov_i) (:func:`escortopt.reference.detection.expected_avoid_full` per
+    o_i ~ N(mean_i, cov_i) (:func:`tests.oracles.detection.expected_avoid_full` per
     term), the full-covariance twin of :func:`escortopt.satisfaction.log_avoid_closed` (and
     equal to it for cov = var I).
 

@@ -1,7 +1,7 @@
-"""Moving objects (SPEC 8; the paper's stated future work): the truth, the per-object
+"""Moving objects (docs/model.md, Moving objects; the paper's stated future work): the truth, the per-object
 constant-velocity Kalman filter, its prediction over the horizon and the escorts'
 predicted variance through a forward-backward pass, all in numpy (the reference; the
-compiled twins are in :mod:`escortopt.kernels.avoid`, the CasADi ones
+compiled twins are in :mod:`escortopt.kernels.moving`, the CasADi ones
 :mod:`escortopt.symbolic`).
 
 **The filter stays 2 x 2.**  Per object the state is ``(p, v)`` in R^4 with
@@ -68,7 +68,7 @@ def prior_C(prior_variance, velocity_variance: float, n: int) -> np.ndarray:
 
 def velocity_prior_variance(v_obj: float) -> float:
     """Per-axis second moment of a velocity of speed ~ U[0, v_obj] and uniform heading:
-    E[s^2] / 2 = v_obj^2 / 6 (SPEC 8)."""
+    E[s^2] / 2 = v_obj^2 / 6 (docs/model.md, Moving objects)."""
     return v_obj**2 / 6.0
 
 
@@ -260,12 +260,22 @@ class ObjectMotion:
         return before, self.position.copy()
 
     def _reflect(self) -> None:
-        """Mirror every coordinate that left [0, map_size] and reverse that velocity."""
+        """Mirror every coordinate that left [0, map_size] back into it, reversing that
+        velocity once per edge crossed.  A coordinate at most a map's width beyond an edge
+        is mirrored directly (once, or twice where the first image is beyond the other
+        edge); one farther (a step longer than the map) is folded modulo twice the width,
+        the velocity reversed for an odd number of crossings."""
         L = self.map_size
-        for _ in range(2):  # a step longer than the map is not a world anyone studies
+        for _ in range(2):
             low, high = self.position < 0, self.position > L
             self.position = np.where(low, -self.position, np.where(high, 2 * L - self.position, self.position))
             self.velocity = np.where(low | high, -self.velocity, self.velocity)
+        out = (self.position < 0) | (self.position > L)
+        if out.any():
+            m = np.mod(self.position, 2 * L)  # in [0, 2L): an even number of crossings below L, odd above
+            odd = m >= L
+            self.position = np.where(out, np.where(odd, 2 * L - m, m), self.position)
+            self.velocity = np.where(out & odd, -self.velocity, self.velocity)
 
 
 # --- collisions against moving objects ---------------------------------------------------
@@ -327,63 +337,3 @@ def _golden(f, lo: float, hi: float, iterations: int = 40) -> float:
             b = lo + g * (hi - lo)
             fb = f(b)
     return min(fa, fb)
-
-
-# --- what an episode in a moving world shows ---------------------------------------------
-
-REVISIT_GAP = 5
-"""Steps without a measurement after which measuring an object again counts as a revisit."""
-
-
-def episode_metrics(result) -> dict:
-    """Tracking and planning figures of an :class:`escortopt.simulation.EpisodeResult` in a
-    moving world ({} in a static one, so its records stay as they were):
-
-    * ``nees_final``: the median over the objects measured at least once of the normalised
-      estimation error squared at the last step, |o - mu|^2 / (2 s^2) (1 for a consistent
-      belief; the belief's own position variance, static or motion-aware);
-    * ``revisits``: measurements of an object again after REVISIT_GAP steps without one;
-    * ``pa_p_avoid_median``, ``pa_p_below_half``: the median over the steps of the PA's
-      planned P_avoid under the belief it planned on, and the fraction of steps where it is
-      below 1/2 (where SE's entropy reduction is negative for a look that raises it
-      towards 1/2)."""
-    if not result.true_positions:
-        return {}
-    counts = np.array(result.object_measurements)  # (steps, N)
-    seen = counts.sum(0) > 0
-    last = len(result.true_positions) - 1
-    err2 = ((result.true_positions[last] - result.belief_mean[last]) ** 2).sum(-1)
-    nees = err2 / (2 * result.belief_var[last])
-    revisits = 0
-    for i in np.nonzero(seen)[0]:
-        steps = np.nonzero(counts[:, i])[0]
-        revisits += int((np.diff(steps) > REVISIT_GAP).sum())
-    p = pa_planned_p_avoid(result)
-    return {"nees_final": float(np.median(nees[seen])) if seen.any() else None, "revisits": revisits,
-            "pa_p_avoid_median": float(np.median(p)) if len(p) else None,
-            "pa_p_below_half": float(np.mean(p < 0.5)) if len(p) else None}
-
-
-def pa_planned_p_avoid(result) -> np.ndarray:
-    """The first PA's planned P_avoid at each step (closed form) under the fused belief of that
-    step: the time-indexed one of a motion-aware belief, the paper's of a static one."""
-    from .problem import Team
-
-    cfg = result.config
-    team = Team.from_config(cfg)
-    pa = team.principals[0]
-    model = team.models[pa]
-    task, dt, T = cfg.task, cfg.dynamics.dt, cfg.planner.horizon
-    out = []
-    for k, plan in enumerate(result.plans):
-        P = model.positions(result.states[k][pa], np.asarray(plan[pa])[None], dt)[0]
-        mean = result.belief_mean[k]
-        if result.belief_C:
-            tr = track(mean, result.belief_velocity[k], result.belief_C[k], T, dt, cfg.objects.q)
-            lp = moving_avoid_terms(P[None, :T], tr.mean[: len(P)], tr.var[: len(P)], task.p_obstacle,
-                                    task.object_radius).sum()
-        else:
-            lp = float(sat.log_avoid_closed(P[None], mean, result.belief_var[k], task.p_obstacle,
-                                            task.object_radius)[0])
-        out.append(float(np.exp(lp)))
-    return np.array(out)

@@ -1,4 +1,4 @@
-"""Detection-aware prediction of what the escorts' planned looks will tell (issue 13, SPEC 7).
+"""Detection-aware prediction of what the escorts' planned looks will tell (docs/model.md, Escorts that search).
 
 The paper predicts that an object is measured when a planned escort pose is within range
 of its belief MEAN (:func:`escortopt.belief.predicted_information`).  An object whose
@@ -14,7 +14,7 @@ where the object may be:
   nearest an interior vertex (the outside of a turn) the path is straightened at that
   vertex, the mean beside it at its true distance (extending the first segment past the
   vertex instead overestimated there, by up to 0.6: an optimiser seeks such a spot out).
-  Against Monte Carlo on 240 realistic cases (:func:`escortopt.reference.detection.bench_cases`, one
+  Against Monte Carlo on 240 realistic cases (:func:`tests.oracles.detection.bench_cases`, one
   escort's 20 poses 4 m apart, straight or turning gently) its error is at most 0.05
   (0.013 on straight paths, the scalloped edge), mean 0.004; on plans like the sampler's
   (turn rates up to the unicycle's 0.6 rad/s, zig-zag or curling) at most 0.15, mean
@@ -29,7 +29,7 @@ where the object may be:
   times with probability ``1 - (1 - p_D)^c``.
 * **Several escorts** miss independently given their corridors:
   ``P = 1 - prod_e (1 - P_e)``; their looks add.
-* **The expected variance** after the plan, over detect and miss (SPEC 7, not the
+* **The expected variance** after the plan, over detect and miss (not the
   optimistic ``lambda + P sigma^-2``): ``E[v'] = (1 - P) v + P / (1/v + sigma^-2 c)``,
   ``c`` the looks given a detection.  The predicted information is ``1 / E[v']``, and it
   enters SI, SE and MI-UCB where the paper's count did.

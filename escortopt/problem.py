@@ -19,7 +19,7 @@ derived once, by :meth:`PlanningContext.problem`, for every solver.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -146,17 +146,16 @@ class PlanningContext:
         pas = self.active_principals if needs_principals(self.config.method) else ()
         return RobotProblem(r, EA, self.belief_of(r), None, pas, tuple(e for e in team.escorts if e != r))
 
-    def objective(self, r: int, prediction: str | None = None) -> Objective:
-        """Robot r's reward; ``prediction`` ('mean' | 'detection') in place of
-        ``planner.prediction`` for an escort's (a sampler's cheap screen of its samples)."""
+    def objective(self, r: int) -> Objective:
+        """Robot r's reward."""
         problem = self.problem(r)
         if problem.role == PA:
             score = self._pa_score(problem)
             return Objective(r, (), lambda _others: score)
-        return Objective(r, problem.others, lambda others_U: EscortScore(self, problem, others_U, prediction))
+        return Objective(r, problem.others, lambda others_U: EscortScore(self, problem, others_U))
 
     def track(self, belief: Belief) -> motion.Track:
-        """A motion-aware belief's prediction over the horizon (SPEC 8)."""
+        """A motion-aware belief's prediction over the horizon (docs/model.md, Moving objects)."""
         cfg = self.config
         return motion.track(belief.mean, *belief.kinematics, cfg.planner.horizon, cfg.dynamics.dt, cfg.objects.q)
 
@@ -174,13 +173,9 @@ class PlanningContext:
         return lambda U: reward(self.positions(r, U))
 
     def _escort_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray],
-                       K: int, prediction: str | None = None) -> EscortScorer | MovingEscortScorer:
-        """The escort reward against K fixed joint samples of the others (K, T, nu) each
-        (``prediction``: in place of planner.prediction)."""
+                       K: int) -> EscortScorer | MovingEscortScorer:
+        """The escort reward against K fixed joint samples of the others (K, T, nu) each."""
         cfg, planner = self.config, self.config.planner
-        if prediction is not None and prediction != planner.prediction:
-            planner = replace(planner, prediction=prediction)
-            cfg = replace(cfg, planner=planner)
         belief = problem.belief
         if belief.moving:
             return self._moving_scorer(problem, others_U, K)
@@ -200,7 +195,7 @@ class PlanningContext:
         return EscortScorer(cfg.method, belief, pa_P, counts, model, self.backend, reach)
 
     def _moving_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray], K: int) -> MovingEscortScorer:
-        """The escort reward on a motion-aware belief (SPEC 8)."""
+        """The escort reward on a motion-aware belief (docs/model.md, Moving objects)."""
         cfg, planner = self.config, self.config.planner
         tr = self.track(problem.belief)
         counts = None
@@ -241,9 +236,8 @@ class EscortScore:
     built again (a sampler re-scoring its plan against the round's first joint sample,
     as MPPI does, then costs a slice, not a second scorer)."""
 
-    def __init__(self, ctx: PlanningContext, problem: RobotProblem, others_U: dict[int, np.ndarray],
-                 prediction: str | None = None):
-        self.ctx, self.problem, self.others_U, self.prediction = ctx, problem, others_U, prediction
+    def __init__(self, ctx: PlanningContext, problem: RobotProblem, others_U: dict[int, np.ndarray]):
+        self.ctx, self.problem, self.others_U = ctx, problem, others_U
         self.K = next(iter(others_U.values())).shape[0] if others_U else None
         self.scorers: dict[int, EscortScorer | MovingEscortScorer] = {}
 
@@ -253,12 +247,12 @@ class EscortScore:
             if K not in (None, 1, n):
                 raise ValueError(f"{n} own samples against {K} joint samples of the others")
             tiled = self.others_U if K == n else {o: np.repeat(v, n, axis=0) for o, v in self.others_U.items()}
-            self.scorers[n] = self.ctx._escort_scorer(self.problem, tiled, n, self.prediction)
+            self.scorers[n] = self.ctx._escort_scorer(self.problem, tiled, n)
         return self.scorers[n](self.ctx.positions(self.problem.robot, U))
 
     def first(self, k: int) -> EscortScore:
         """The reward against the first ``k`` joint samples (see the class docstring)."""
-        sub = EscortScore(self.ctx, self.problem, {o: J[:k] for o, J in self.others_U.items()}, self.prediction)
+        sub = EscortScore(self.ctx, self.problem, {o: J[:k] for o, J in self.others_U.items()})
         built = self.scorers.get(self.K) if self.K is not None and k < self.K else None
         derived = built.first(k) if isinstance(built, EscortScorer) else None
         if derived is not None:

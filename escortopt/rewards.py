@@ -18,7 +18,6 @@ then costs one visit count and one avoid evaluation of the K pairs.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,8 +26,8 @@ from . import satisfaction as sat
 from .backend import Avoid, Backend
 from .backend import backend as get_backend
 from .belief import Belief
+from .escort_model import EscortModel
 from .methods import MI_UCB, SE, SI, escort_method, not_implemented
-from .params import Config
 
 
 def binary_entropy_from_log(log_p: np.ndarray) -> np.ndarray:
@@ -109,41 +108,6 @@ def information_reward(method: str):
     return _INFORMATION_REWARDS[name]
 
 
-@dataclass(frozen=True)
-class EscortModel:
-    """What an escort's reward depends on besides its method, the belief and the samples:
-    the sensor (range, noise std, detection probability), the avoid term (P_O, r_O), the
-    estimator (``'closed'`` or ``'exact'`` with ``points`` per axis) and the prediction
-    (``'mean'``, the paper's, or ``'detection'``, which needs ``max_looks``: every escort
-    pose planned).  :meth:`from_config` takes them from a configuration."""
-
-    sensing_range: float
-    noise_std: float
-    p_obstacle: float
-    r_obj: float
-    estimator: str = "closed"
-    points: int = 6
-    prediction: str = "mean"
-    detection_probability: float = 1.0
-    max_looks: float | None = None
-
-    def __post_init__(self):
-        if self.prediction == "detection" and self.max_looks is None:
-            raise ValueError("prediction 'detection' needs max_looks: every escort pose planned")
-
-    @property
-    def detection(self) -> bool:
-        """Whether the prediction is the detection-aware one."""
-        return self.prediction == "detection"
-
-    @classmethod
-    def from_config(cls, cfg: Config, max_looks: float | None = None) -> EscortModel:
-        """The model of ``cfg`` (``max_looks``: every escort pose planned)."""
-        sensor, task, planner = cfg.sensor, cfg.task, cfg.planner
-        return cls(sensor.range, sensor.noise_std, task.p_obstacle, task.object_radius, planner.estimator,
-                   planner.quadrature_points, planner.prediction, sensor.detection_probability, max_looks)
-
-
 class EscortScorer:
     """Escort reward of K own trajectories against K fixed joint samples of the others.
 
@@ -217,7 +181,7 @@ class EscortScorer:
 
 
 class MovingEscortScorer:
-    """The escort reward on a motion-aware belief (SPEC 8): :class:`EscortScorer`'s
+    """The escort reward on a motion-aware belief (docs/model.md, Moving objects): :class:`EscortScorer`'s
     counterpart, the same call.  A planned pose looks at an object when it is within range
     of the object's moving mean at that step; the predicted belief is the smoothed position
     variance at every PA step given all the horizon's looks (own and mates'); SI and SE

@@ -1,4 +1,4 @@
-"""Probability of satisfying the reach-avoid task (SPEC section 2), batched in numpy.
+"""Probability of satisfying the reach-avoid task (docs/model.md), batched in numpy.
 
 For a PA trajectory ``X = (x_1..x_T)`` and KNOWN objects::
 

@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 from studies.plots import draw_episode, write_gif
+from studies.store import run_script
 
 
 def main() -> None:
@@ -28,4 +29,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

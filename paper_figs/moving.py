@@ -3,8 +3,8 @@
     python paper_figs/moving.py [paper_figs/results/moving] [--out paper_figs/moving.png]
 
 Reads the study's result store (written by ``escortopt study moving``, see the Makefile's
-``figures``); never solves.  Prints the tables of docs/studies.md and the claims the README
-quotes, every number from the store.
+``figures``); never solves.  Prints the tables and the claims of docs/moving.md, every
+number from the store.
 """
 
 import argparse

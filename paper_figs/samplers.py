@@ -3,14 +3,13 @@
     python paper_figs/samplers.py [paper_figs/results/samplers] [--out paper_figs/samplers.png]
 
 Reads the study's result store (written by ``escortopt study samplers``); never solves.
-Prints the tables of docs/solvers.md.
+Prints the tables of docs/samplers.md.
 """
 
 import argparse
 from pathlib import Path
 
-from studies.figures import draw_samplers
-from studies.samplers import FAST_CELLS, NAME, format_tables, judging, summarise
+from studies.samplers import NAME, draw_samplers, format_tables, judging, summarise
 from studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
@@ -28,7 +27,7 @@ def main() -> None:
         raise SystemExit(f"error: no {NAME} records in {store}")
     summary, pairs = summarise(records)
     print(format_tables(summary, pairs))
-    print(f"wrote {draw_samplers(summary, args.out, fast=FAST_CELLS)}")
+    print(f"wrote {draw_samplers(summary, args.out)}")
 
 
 if __name__ == "__main__":

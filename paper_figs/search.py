@@ -3,14 +3,13 @@
     python paper_figs/search.py [paper_figs/results/search] [--out paper_figs/search.png]
 
 Reads the study's result store (written by ``escortopt study search --full``); never
-solves.  Prints the tables of docs/studies.md and the README's compact table.
+solves.  Prints the tables of docs/search.md.
 """
 
 import argparse
 from pathlib import Path
 
-from studies.figures import draw_search
-from studies.search import COMPACT_LEGEND, NAME, against_fig3, compact_table, format_tables, summarise
+from studies.search import COMPACT_LEGEND, NAME, against_fig3, compact_table, draw_search, format_tables, summarise
 from studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from studies.figures import draw_solver_pareto
 from studies.solvers import format_tables
-from studies.store import read_csv
+from studies.store import read_csv, run_script
 
 HERE = Path(__file__).resolve().parent
 
@@ -31,4 +31,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)

@@ -1,7 +1,9 @@
-"""Study figures, drawn from summary rows only (they never run anything).
+"""Study figures, drawn from summary rows only (they never run anything); a figure that
+names a study's own cells or teams is drawn in that study's module.
 
 Built on :class:`matplotlib.figure.Figure` with an Agg canvas, so using them never
-changes pyplot's global state.
+changes pyplot's global state; written by :func:`studies.plots.write_file` (to a temporary
+name, then renamed into place; a ConfigError naming the file if it cannot be written).
 """
 
 from __future__ import annotations
@@ -15,15 +17,14 @@ from matplotlib.figure import Figure
 
 from escortopt.methods import METHOD_STYLE
 
-from .search import FAST_TEAM, LEAN_ESCORTS, LEAN_TEAM
+from .plots import write_file
 
 
-def _save(fig: Figure, path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+def save_figure(fig: Figure, path) -> Path:
+    """Write the figure as :func:`studies.plots.write_file` does (a ConfigError naming the
+    file if it cannot be written)."""
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=150)
-    return path
+    return write_file(path, lambda p: fig.savefig(p, dpi=150))
 
 
 def _bars(ax, summary, value, lo, hi, methods, escorts, ylabel):
@@ -74,7 +75,7 @@ def draw_fig3(summary: list[dict[str, Any]], path, title: str = "") -> Path:
     fig.suptitle(title or f"Fig. 3 -- {'/'.join(map(str, n))} environments per bar; "
                           "blind (no escorts) repeated in each group")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def draw_estimator_bias(rows: list[dict[str, Any]], path) -> Path:
@@ -99,7 +100,7 @@ def draw_estimator_bias(rows: list[dict[str, Any]], path) -> Path:
     fig.suptitle(f"Closed form vs exact on {len(rows)} planned PA trajectories "
                  f"(median bias {np.median(bias):.2f} nats)")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
@@ -145,7 +146,7 @@ def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
     fig.suptitle("Open loop: every solver on the same problems, scored on one reference reward "
                  "(hard indicator, exact estimator)", fontsize=10)
     fig.subplots_adjust(left=0.08, right=0.98, top=0.9, bottom=0.38, wspace=0.25)  # the legends go below
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def draw_comms(rows: list[dict[str, Any]], path, rounds: int = 2) -> Path:
@@ -177,7 +178,7 @@ def draw_comms(rows: list[dict[str, Any]], path, rounds: int = 2) -> Path:
     n = sorted({r["envs"] for r in rows})
     fig.suptitle(f"Dec-CEM with a degraded channel, 2 escorts ({'/'.join(map(str, n))} environments per point)")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 PA_STYLE = {"unicycle": ("unicycle PA", "#9ecae1", ""), "bicycle": ("bicycle PA", "#3182bd", "//")}
@@ -219,131 +220,14 @@ def draw_vehicles(summary: list[dict[str, Any]], path) -> Path:
     n = max((r["envs"] for r in summary), default=0)
     fig.suptitle(f"Bicycle PA against unicycle PA, unicycle escorts ({n} environments per cell)")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 SAMPLER_STYLE = {"cem": ("#2ca02c", "o"), "icem": ("#d62728", "s"), "mppi": ("#17becf", "^"),
                  "predictive-sampling": ("#e377c2", "D"),
                  # iCEM in one role, Dec-CEM in the other (the PA's role points the triangle left)
                  "pa=icem,ea=cem": ("#7f0000", "<"), "pa=cem,ea=icem": ("#7f0000", ">")}
-SAMPLER_CELL_STYLE = {"pa=icem+spread,ea=cem": ("#ff9896", "<")}
-"""Cells drawn apart from their solver's style."""
 """Colour and marker per sampler (apart from the gradient solvers' colours of the solvers figure)."""
-
-
-FAST_MARKERS = ("*", "P")
-"""Markers of the fast cells (the candidates for a team at a third of Dec-CEM's time)."""
-
-
-def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = ()) -> Path:
-    """Failure rate (Wilson 95% intervals) against planning time per robot-step, one panel
-    per method and team size; each sampler's default budget filled, its low budget hollow,
-    the ``fast`` cells as stars and crosses; a dotted line at a third of Dec-CEM's time."""
-    fast = tuple(fast)
-    panels = sorted({(r["method"], r["escorts"]) for r in summary}, key=lambda p: (p[0] != "se", p[1]))
-    fig = Figure(figsize=(3.4 * max(1, len(panels) // 2 or 1), 6.4 if len(panels) > 3 else 3.4))
-    rows = 2 if len(panels) > 3 else 1
-    axes = np.atleast_1d(fig.subplots(rows, (len(panels) + rows - 1) // rows, squeeze=False)).ravel()
-    for ax, (method, escorts) in zip(axes, panels, strict=False):
-        for r in (r for r in summary if (r["method"], r["escorts"]) == (method, escorts)):
-            colour, marker = SAMPLER_CELL_STYLE.get(r["cell"], SAMPLER_STYLE.get(r["solver"], ("black", "o")))
-            low = r["cell"].endswith("-low")
-            if r["cell"] in fast:
-                marker, low = FAST_MARKERS[fast.index(r["cell"]) % len(FAST_MARKERS)], False
-            err = [[max(0.0, r["failure_rate"] - r["failure_lo"])], [max(0.0, r["failure_hi"] - r["failure_rate"])]]
-            ax.errorbar(r["plan_time_median_ms"], r["failure_rate"], yerr=err, fmt=marker, color=colour,
-                        mfc="white" if low else colour, ms=7, capsize=2,
-                        label=r["cell"] if (method, escorts) == panels[0] else None)
-        ax.set_title(f"{METHOD_STYLE.get(method, (method,))[0]}, {escorts} escort{'s' if escorts > 1 else ''}",
-                     fontsize=9)
-        ref = [r for r in summary if (r["method"], r["escorts"], r["cell"]) == (method, escorts, "cem")]
-        if ref and ref[0]["plan_time_median_ms"]:
-            ax.axvline(ref[0]["plan_time_median_ms"] / 3, color="grey", ls=":", lw=1,
-                       label="a third of Dec-CEM's time" if (method, escorts) == panels[0] else None)
-        ax.set_xlabel("planning time per robot-step [ms]", fontsize=8)
-        ax.set_ylabel("PA failure rate", fontsize=8)
-        ax.set_ylim(0, 1)
-        ax.grid(alpha=0.3)
-        ax.tick_params(labelsize=7)
-    for ax in axes[len(panels):]:
-        ax.set_visible(False)
-    if panels:
-        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=5, fontsize=7)
-    n = max((r["envs"] for r in summary), default=0)
-    fig.suptitle(f"Sampling planners against Dec-CEM ({n} environments per point; hollow: the low budget; "
-                 "stars and crosses: one round)")
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
-    return _save(fig, path)
-
-
-SEARCH_VARIANTS = ("paper", "detection", "negative", "both")
-SEARCH_HATCH = {"paper": "", "detection": "//", "negative": "..", "both": "xx"}
-SEARCH_TEAMS = {FAST_TEAM: ("fast team", "tab:cyan"), LEAN_TEAM: ("lean team", "tab:olive"),
-                LEAN_ESCORTS: ("lean escorts", "tab:brown")}
-"""The search study's teams beside Dec-CEM: team -> (label, colour); another team is
-labelled with its name, in grey."""
-
-
-def _search_groups(rows: list[dict[str, Any]]) -> list[tuple[str, str, str, list[dict[str, Any]]]]:
-    """One panel's bar groups of :func:`draw_search`, in order: (method, estimator, team,
-    its cells in :data:`SEARCH_VARIANTS` order), Dec-CEM's first, groups without cells left out."""
-    present = {r.get("team", "dec-cem") for r in rows} - {"dec-cem"}
-    teams = [t for t in SEARCH_TEAMS if t in present] + sorted(present - set(SEARCH_TEAMS))
-    groups = [(m, est, "dec-cem") for m in ("se", "si", "mi-ucb") for est in ("closed", "exact")]
-    groups += [(m, "closed", team) for team in teams for m in ("se", "si", "mi-ucb")]
-    out = []
-    for method, est, team in groups:
-        cells = [r for v in SEARCH_VARIANTS for r in rows if r["method"] == method and r["estimator"] == est
-                 and r["variant"] == v and r.get("team", "dec-cem") == team]
-        if cells:
-            out.append((method, est, team, cells))
-    return out
-
-
-def draw_search(summary: list[dict[str, Any]], path) -> Path:
-    """Failure rate with 95% intervals per team size (one panel each): for every method its
-    variants side by side (closed form; the exact-estimator cells, where run, as open
-    bars after them; then the other teams' cells in their colours, :data:`SEARCH_TEAMS`),
-    blind as a dashed line."""
-    sizes = sorted({r["escorts"] for r in summary if r["escorts"] > 0})
-    panels = {b: _search_groups([r for r in summary if r["escorts"] == b]) for b in sizes}
-    # each panel as wide as its bars (a bar about 0.21 in: the labels of the teams need the 1-escort panel wider)
-    widths = [max(sum(len(cells) + 0.6 for *_, cells in panels[b]), 6.0) for b in sizes] or [1.0]
-    fig = Figure(figsize=(max(0.21 * sum(widths) + 1.2, 4.6), 4.4))
-    axes = np.atleast_1d(fig.subplots(1, max(len(sizes), 1), sharey=True, gridspec_kw={"width_ratios": widths}))
-    blind = [r for r in summary if r["method"] == "blind"]
-    for ax, b in zip(axes, sizes, strict=False):
-        rows = [r for r in summary if r["escorts"] == b]
-        x, labels, ticks = 0.0, [], []
-        for method, est, team, cells in panels[b]:
-            start = x
-            label, color = ((METHOD_STYLE[method][0], METHOD_STYLE[method][1]) if team == "dec-cem" else
-                            SEARCH_TEAMS.get(team, (team, "tab:gray")))
-            for r in cells:
-                y = r["failure_rate"]
-                err = [[y - r["failure_lo"]], [r["failure_hi"] - y]]
-                ax.bar(x, y, width=0.8, color=color if est == "closed" else "white", edgecolor=color,
-                       hatch=SEARCH_HATCH[r["variant"]], alpha=0.85 if est == "closed" else 1.0,
-                       label=r["variant"] if (b == sizes[0] and (method, est, team) == ("se", "closed", "dec-cem"))
-                       else None)
-                ax.errorbar(x, y, yerr=err, color="black", capsize=2, lw=0.8)
-                x += 1
-            ticks.append((start + x - 1) / 2)
-            labels.append(METHOD_STYLE[method][0] + (" exact" if est == "exact" else "")
-                          + ("" if team == "dec-cem" else f"\n{label}"))
-            x += 0.6
-        if blind:
-            ax.axhline(blind[0]["failure_rate"], color="grey", ls="--", lw=1, label="blind" if b == sizes[0] else None)
-        ax.set_xticks(ticks)
-        ax.set_xticklabels(labels, fontsize=8)
-        n = sorted({r["envs"] for r in rows})
-        ax.set_title(f"{b} escort{'s' if b > 1 else ''} ({'/'.join(map(str, n))} environments)")
-    axes[0].set_ylabel("PA failure rate (95% CI)")
-    if len(sizes):
-        axes[0].legend(fontsize=8, loc="upper right")
-    fig.suptitle("Escorts that search: detection-aware prediction and negative information")
-    fig.tight_layout()
-    return _save(fig, path)
 
 
 MOVING_STYLE = {"mi-ucb": ("MI-UCB", "tab:purple"), "si": ("SI", "tab:orange"), "se": ("SE", "tab:blue"),
@@ -403,4 +287,4 @@ def draw_moving(summary: list[dict[str, Any]], path) -> Path:
     if len(sizes):
         handles, labels = axes[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=7.5, frameon=False)
-    return _save(fig, path)
+    return save_figure(fig, path)

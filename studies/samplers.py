@@ -12,7 +12,7 @@ with 1 and 3 escorts on 30 other environments (``base_seed`` 1): 50 samples for 
 sampler, and 2 iterations a round for MPPI and predictive sampling.  Nothing was tuned on
 the environments that judge them.
 
-The two candidates for issue 12's target (:data:`FAST_CELLS`: a team at <= 1/3 of
+The two candidates for the fast team (:data:`FAST_CELLS`: a team at <= 1/3 of
 Dec-CEM's planning time, failures not detectably worse with SE) were chosen the same way:
 ``escortopt study samplers --tune --envs 50`` runs the :data:`TUNING_CELLS` (SE, 1-3
 escorts, 50 environments of ``base_seed`` 1) in three rounds, each adding candidates after
@@ -194,10 +194,64 @@ def format_tables(summary, pairs) -> str:
     return "\n".join(lines)
 
 
+SAMPLER_CELL_STYLE = {"pa=icem+spread,ea=cem": ("#ff9896", "<")}
+"""Cells of :func:`draw_samplers` drawn apart from their solver's style
+(:data:`studies.figures.SAMPLER_STYLE`)."""
+FAST_MARKERS = ("*", "P")
+"""Markers of the fast cells (the candidates for a team at a third of Dec-CEM's time)."""
+
+
+def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = FAST_CELLS) -> Path:
+    """Failure rate (Wilson 95% intervals) against planning time per robot-step, one panel
+    per method and team size; each sampler's default budget filled, its low budget hollow,
+    the ``fast`` cells as stars and crosses; a dotted line at a third of Dec-CEM's time.
+    Drawn as :mod:`studies.figures` draws (and writes) its figures."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from escortopt.methods import METHOD_STYLE
+
+    from .figures import SAMPLER_STYLE, save_figure
+
+    fast = tuple(fast)
+    panels = sorted({(r["method"], r["escorts"]) for r in summary}, key=lambda p: (p[0] != "se", p[1]))
+    fig = Figure(figsize=(3.4 * max(1, len(panels) // 2 or 1), 6.4 if len(panels) > 3 else 3.4))
+    rows = 2 if len(panels) > 3 else 1
+    axes = np.atleast_1d(fig.subplots(rows, (len(panels) + rows - 1) // rows, squeeze=False)).ravel()
+    for ax, (method, escorts) in zip(axes, panels, strict=False):
+        for r in (r for r in summary if (r["method"], r["escorts"]) == (method, escorts)):
+            colour, marker = SAMPLER_CELL_STYLE.get(r["cell"], SAMPLER_STYLE.get(r["solver"], ("black", "o")))
+            low = r["cell"].endswith("-low")
+            if r["cell"] in fast:
+                marker, low = FAST_MARKERS[fast.index(r["cell"]) % len(FAST_MARKERS)], False
+            err = [[max(0.0, r["failure_rate"] - r["failure_lo"])], [max(0.0, r["failure_hi"] - r["failure_rate"])]]
+            ax.errorbar(r["plan_time_median_ms"], r["failure_rate"], yerr=err, fmt=marker, color=colour,
+                        mfc="white" if low else colour, ms=7, capsize=2,
+                        label=r["cell"] if (method, escorts) == panels[0] else None)
+        ax.set_title(f"{METHOD_STYLE.get(method, (method,))[0]}, {escorts} escort{'s' if escorts > 1 else ''}",
+                     fontsize=9)
+        ref = [r for r in summary if (r["method"], r["escorts"], r["cell"]) == (method, escorts, "cem")]
+        if ref and ref[0]["plan_time_median_ms"]:
+            ax.axvline(ref[0]["plan_time_median_ms"] / 3, color="grey", ls=":", lw=1,
+                       label="a third of Dec-CEM's time" if (method, escorts) == panels[0] else None)
+        ax.set_xlabel("planning time per robot-step [ms]", fontsize=8)
+        ax.set_ylabel("PA failure rate", fontsize=8)
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+    for ax in axes[len(panels):]:
+        ax.set_visible(False)
+    if panels:
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=5, fontsize=7)
+    n = max((r["envs"] for r in summary), default=0)
+    fig.suptitle(f"Sampling planners against Dec-CEM ({n} environments per point; hollow: the low budget; "
+                 "stars and crosses: one round)")
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    return save_figure(fig, path)
+
+
 def run(args) -> int:
     """``escortopt study samplers``: the sweep, its tables and the figure."""
-    from .figures import draw_samplers
-
     envs = envs_of(args, FULL_ENVS)
     base = load_config(args.config)
     out = Path(args.out)
@@ -216,7 +270,7 @@ def run(args) -> int:
     summary, pairs = summarise(records, cells)
     write_csv(summary, out / "summary.csv")
     write_csv(pairs, out / "pairwise.csv")
-    png = draw_samplers(summary, out / "samplers.png", fast=FAST_CELLS)
+    png = draw_samplers(summary, out / "samplers.png")
     print(format_tables(summary, pairs))
     print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
     return 0

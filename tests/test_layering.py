@@ -1,8 +1,12 @@
 """The layering: escortopt imports neither solvers nor studies, solvers does not import
-studies, and no product module imports the test oracles of escortopt.reference.  Every
-module's imports are parsed (those inside functions too), relative ones resolved."""
+studies, and no product module imports the tests (their oracles, tests/oracles/) or the
+development tools (tools/); and no module of the three reaches itself through its imports
+(no import circle).  Every module's imports are parsed (those inside functions too),
+relative ones resolved."""
 
 import ast
+from functools import cache
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
@@ -59,12 +63,9 @@ def test_solvers_do_not_import_studies():
     assert not _violations("solvers", lambda path: ("studies",))
 
 
-def test_no_product_module_imports_the_reference_oracles():
-    def forbidden(path):
-        inside = (ROOT / "escortopt" / "reference") in path.parents
-        return () if inside else ("escortopt.reference",)
-    assert not _violations("escortopt", forbidden)
-    assert not _violations("solvers", forbidden)
+def test_no_product_module_imports_the_tests_or_the_tools():
+    for package in ("escortopt", "solvers", "studies"):
+        assert not _violations(package, lambda path: ("tests", "tools"))
 
 
 @pytest.mark.parametrize("source, expected", [
@@ -72,9 +73,126 @@ def test_no_product_module_imports_the_reference_oracles():
     ("def f():\n    from studies.bench import bench_context", "studies.bench"),
     ("from .. import solvers", "solvers"),
     ("from ..studies import cli", "studies"),
-    ("from .reference import detection", "escortopt.reference"),
+    ("from tests.oracles import detection", "tests.oracles"),
 ])
 def test_the_import_parser_sees_every_form(source, expected):
     """(The checks above cannot pass vacuously: the parser finds each form of import, a
     relative one resolved, one inside a function too.)"""
     assert expected in imports(ROOT / "escortopt" / "_probe.py", source)
+
+
+# --- no import circles -------------------------------------------------------------------
+
+PRODUCT = ("escortopt", "solvers", "studies")
+
+
+def _reached(path: Path, node: ast.Import | ast.ImportFrom, modules) -> set[str]:
+    """The modules of ``modules`` one import statement of a file reaches: ``import a.b``
+    reaches a.b; ``from a import b`` reaches a.b if that is a module, else a (a package:
+    its __init__).  The packages above a module do not count (whatever imports them, they
+    are imported before it)."""
+    names = imports(path, ast.unparse(node))
+    if isinstance(node, ast.Import):
+        return names & modules
+    module = min(names, key=len)  # (every other name is module.name)
+    return {name if name in modules else module for name in names - {module}} & modules
+
+
+@cache
+def module_graph(packages=PRODUCT) -> dict[str, dict[str, int]]:
+    """Every module of ``packages`` -> the modules of them it imports (anywhere in it),
+    each with the line of its first such import."""
+    files = {_module_name(path): path for package in packages for path in _files(package)}
+    graph: dict[str, dict[str, int]] = {}
+    for name, path in files.items():
+        edges = graph[name] = {}
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import | ast.ImportFrom):
+                for target in _reached(path, node, files.keys() - {name}):
+                    edges[target] = min(edges.get(target, node.lineno), node.lineno)
+    return graph
+
+
+def strongly_connected(graph) -> list[list[str]]:
+    """The strongly connected components of a directed graph {node: successors}
+    (Tarjan's algorithm): a component of more than one node is a set of circles."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    components = []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while not component or component[-1] != v:
+                component.append(stack.pop())
+            components.append(sorted(component))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return components
+
+
+def shortest_circle(graph, component: list[str]) -> list[str]:
+    """A shortest circle through the first node of a component: [a, b, ..., a]."""
+    start, inside = component[0], set(component)
+    parent: dict[str, str] = {}
+    frontier = [start]
+    while frontier:
+        following = []
+        for v in frontier:
+            for w in sorted(graph[v]):
+                if w == start:
+                    path = [v]
+                    while path[-1] != start:
+                        path.append(parent[path[-1]])
+                    return [*reversed(path), start]
+                if w in inside and w not in parent:
+                    parent[w] = v
+                    following.append(w)
+        frontier = following
+    raise ValueError(f"{start} is on no circle")
+
+
+def _describe(graph, component: list[str]) -> str:
+    circle = shortest_circle(graph, component)
+    steps = " -> ".join(f"{a} (line {graph[a][b]})" for a, b in pairwise(circle))
+    return f"  {steps} -> {circle[-1]}\n    (the whole component: {', '.join(component)})"
+
+
+def test_no_import_circles():
+    """No module of escortopt, solvers or studies reaches itself through its imports (those
+    inside functions and under TYPE_CHECKING too: each layer imports only those below it)."""
+    graph = module_graph()
+    circles = [c for c in strongly_connected(graph) if len(c) > 1]
+    assert not circles, "import circles (each module with the line where it imports the next):\n" + \
+        "\n".join(_describe(graph, c) for c in circles)
+
+
+@pytest.mark.parametrize("source, expected", [
+    ("from . import kernels", {"escortopt.kernels"}),
+    ("from .motion import track", {"escortopt.motion"}),
+    ("from escortopt import Config, belief", {"escortopt", "escortopt.belief"}),
+    ("import escortopt.kernels.escort", {"escortopt.kernels.escort"}),
+    ("import numpy", set()),
+])
+def test_an_import_reaches_the_module_it_names(source, expected):
+    path = ROOT / "escortopt" / "_probe.py"
+    modules = set(module_graph())
+    assert _reached(path, ast.parse(source).body[0], modules) == expected
+
+
+def test_the_circle_finder_sees_a_circle():
+    graph = {"a": {"b": 1}, "b": {"c": 1}, "c": {"a": 1, "d": 1}, "d": {"c": 1}, "e": {"a": 1}}
+    assert [c for c in strongly_connected(graph) if len(c) > 1] == [["a", "b", "c", "d"]]
+    assert shortest_circle(graph, ["a", "b", "c", "d"]) == ["a", "b", "c", "a"]
+    assert shortest_circle(graph, ["d", "a", "b", "c"]) == ["d", "c", "d"]
