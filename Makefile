@@ -86,17 +86,11 @@ figures: $(STAMP)
 	$(BIN)/escortopt study search --full --out paper_figs/results/search --resume
 	gzip -kf paper_figs/results/search/results.jsonl
 	$(BIN)/escortopt study search --leftover 10 --out paper_figs/results/search
-	$(BIN)/escortopt study search --tune --envs 60 --out paper_figs/results/search-tuning --resume
-	$(BIN)/escortopt study search --tune --envs 400 --teams dec-cem,cem-100x4 --out paper_figs/results/search-tuning \
-		--resume
-	$(BIN)/escortopt study search --tune --envs 400 --teams cem-escorts-80,cem-escorts-60,cem-escorts-40 \
-		--out paper_figs/results/search-tuning --resume
-	$(BIN)/escortopt study search --tune --envs 400 --teams cem-escorts-40x10,cem-escorts-40x20,cem-escorts-60x15 \
-		--out paper_figs/results/search-tuning --resume
-	$(BIN)/escortopt study search --tune --envs 400 --teams cem-screen-10x5,cem-screen-20x10,cem-screen-40x20 \
-		--out paper_figs/results/search-tuning --resume
-	$(BIN)/escortopt study search --tune --envs 400 --teams cem-escorts-40-means,cem-escorts-60-means,cem-means \
-		--out paper_figs/results/search-tuning --resume
+	# the search study's tuning rounds, each its teams on its environments (studies/search_rounds/round-N.toml;
+	# rounds 6 and 7 are retired: they run at git tag experiments/escort-screens)
+	for round in 1 2 3 4 5; do \
+		$(BIN)/escortopt study search --tune --round $$round --out paper_figs/results/search-tuning --resume || exit 1; \
+	done
 	gzip -kf paper_figs/results/search-tuning/results.jsonl
 	$(BIN)/escortopt study collisions --of paper_figs/results/search --where escorts=1 --where method=se \
 		--where estimator=closed --where team= --out paper_figs/results/search-collisions --fresh

@@ -8,7 +8,7 @@ Figures:
 * ``dec_cem_step_static_paired`` and ``dec_cem_step_moving`` -- the same step, and the same
   step with moving objects (``objects.motion = 'cv'``, v_obj 1 m/s, the motion-aware belief),
   timed in turn (static, moving, static, ...); the moving row's ratio is the median of the
-  per-pair ratios, with their quartiles (issue 19);
+  per-pair ratios, with their quartiles;
 * ``step_icem``, ``step_mppi``, ``step_predictive_sampling`` -- the same team step with
   each sampler on every robot at its configured budget, with its ratio to the step;
 * ``dec_cem_step_k200`` -- the same step at Dec-CEM's default K = 200, and
@@ -26,7 +26,7 @@ Figures:
   ``_exact`` and ``_vm``: that robot's rollout (500 x 20 steps) over the lanes, through
   CasADi's mapped graph compiled, and in CasADi's virtual machine, timed in turn, the
   last two with their per-pair ratio to the first (printed with an ``l``);
-* ``pa_reward_mterms`` -- PA-reward throughput, K = 1000, T = 20, 20 objects, in million
+* ``pa_reward_throughput`` -- PA-reward throughput, K = 1000, T = 20, 20 objects, in million
   avoid terms (K x T x N) per second, rollout included;
 * ``ipopt_pa_warm`` -- one warm IPOPT re-solve of the PA's problem (T = 20, N = 20), and
   ``ipopt_pa_warm_options`` the same with IPOPT's warm-start options (``solvers.ipopt.warm_start``);
@@ -42,8 +42,8 @@ Figures:
 The first two are also run on the plain numpy reference backend in the same run, and the
 ratio is printed.  Every ratio to a step (the detection-aware, moving, sampler, fast-team,
 bicycle and CasADi-robot rows) comes from pairs timed in turn with that step (step, row,
-step, row, ...): the median of the per-pair ratios and their quartiles (issue 20: rows
-timed one after another drift apart on a shared machine, a pair does not).
+step, row, ...): the median of the per-pair ratios and their quartiles (rows timed one
+after another drift apart on a shared machine, a pair does not).
 ``--markdown FILE`` writes the tables as the README shows them;
 ``--breakdown`` adds where the step's time goes (a timer around each hot-path entry point),
 for the step and for the detection-aware step.
@@ -124,7 +124,7 @@ def bench_context(escorts: int = 3, samples: int = 500, horizon: int = 20, n_obj
 
 
 def moving_context(ctx: PlanningContext, v_obj: float = 1.0) -> PlanningContext:
-    """The same problem in a moving world (issue 19): 'cv' objects at up to ``v_obj`` m/s and
+    """The same problem in a moving world: 'cv' objects at up to ``v_obj`` m/s and
     the motion-aware belief of the same prior, updated with the same measurements."""
     from escortopt.belief import Belief
     from escortopt.motion import velocity_prior_variance
@@ -154,9 +154,9 @@ def interleaved(fns, repeats: int, warmup: int = 2) -> list[list[float]]:
 
 
 def ratio_spread(a: list[float], b: list[float]) -> tuple[float, float, float]:
-    """The median and quartiles (:func:`_quartiles`) of the per-pair ratios a_i / b_i."""
+    """The median and quartiles (:func:`quartiles`) of the per-pair ratios a_i / b_i."""
     r = [x / y for x, y in zip(a, b, strict=True)]
-    return (statistics.median(r), *_quartiles(r))
+    return (statistics.median(r), *quartiles(r))
 
 
 def moving_step_rows(ctx: PlanningContext, repeats: int) -> list[dict]:
@@ -207,7 +207,7 @@ def step_planner(ctx: PlanningContext, solver: str = "cem"):
 
 
 def paired_ratio(row: dict, ref, fn, repeats: int, ratio_of: str = "dec_cem_step") -> dict:
-    """Time ``fn`` in turn with the reference ``ref`` (ref, fn, ref, fn, ...; issue 20: absolute
+    """Time ``fn`` in turn with the reference ``ref`` (ref, fn, ref, fn, ...: absolute
     times on a shared machine drift between rows timed one after another, a ratio within a
     pair does not) and add to ``row`` the median of the per-pair ratios fn / ref and their
     quartiles, with the reference's median in those pairs."""
@@ -417,7 +417,7 @@ def ilqr_row(ctx: PlanningContext, repeats: int) -> dict:
     pair = ilqr_vs_ipopt_warm(ctx, repeats)
     row = _row("ilqr_pa_warm", "ms", "iLQR PA warm re-solve from the shifted plan, interleaved with the "
                "ipopt_pa_warm_options re-solve", [1e3 * v for v in pair["seconds"]["ilqr"]])
-    q1, q3 = _quartiles(pair["ratios"])
+    q1, q3 = quartiles(pair["ratios"])
     best = max(pair["rewards"].values())
     row.update(ratio_vs_ipopt=statistics.median(pair["ratios"]), ratio_q1=q1, ratio_q3=q3,
                ipopt_median=1e3 * statistics.median(pair["seconds"]["ipopt"]),
@@ -428,7 +428,7 @@ def ilqr_row(ctx: PlanningContext, repeats: int) -> dict:
     return row
 
 
-def _quartiles(values: list[float]) -> tuple[float, float]:
+def quartiles(values: list[float]) -> tuple[float, float]:
     """The first and third quartiles (the median itself when there is one value)."""
     if len(values) < 2:
         return values[0], values[0]
@@ -647,16 +647,16 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     fast, slow = step_seconds(ctx, repeats), step_seconds(with_backend(ctx, "numpy"), max(3, repeats // 3))
     results["figures"].append(_row("dec_cem_step", "ms", "1 PA + 3 EAs, K=500, 10 iterations (2 rounds x 5), "
                                    "T=20, N=20, SE", [1e3 * v for v in fast], [1e3 * v for v in slow]))
-    # every ratio to a step comes from pairs timed in turn with it (issue 20)
+    # every ratio to a step comes from pairs timed in turn with it
     step = step_planner(ctx)
     pairs = max(3, repeats // 3)
-    # issue 13: the detection-aware SE step (planner.prediction = 'detection') beside it
+    # the detection-aware SE step (planner.prediction = 'detection') beside it
     detect_fn = step_planner(with_prediction(ctx, "detection"))
     detect = _timed(detect_fn, pairs)
     results["figures"].append(paired_ratio(_row("dec_cem_step_detection", "ms", "the same step with the "
                                                 "detection-aware prediction (planner.prediction = 'detection')",
                                                 [1e3 * v for v in detect]), step, detect_fn, pairs))
-    results["figures"] += moving_step_rows(ctx, repeats)  # issue 19
+    results["figures"] += moving_step_rows(ctx, repeats)
     for name in SAMPLERS:
         fn = step_planner(ctx, name)
         budget = getattr(ctx.config.solvers, name.replace("-", "_"))
@@ -675,7 +675,7 @@ def run_bench(repeats: int = 15, json_path: str | None = None, scaling: bool = F
     results["figures"].append(paired_ratio(_row("step_fast_team", "ms", f"the samplers study's {cell} on every "
                                                 "robot", [1e3 * v for v in _timed(fn, repeats)]),
                                            default, fn, repeats, "dec_cem_step_k200"))
-    # issue 20: the safer planner at the paper's price -- the fast team with the detection-aware
+    # the safer planner at the paper's price -- the fast team with the detection-aware
     # prediction (the search study's fast-team cells), against Dec-CEM's SE step at its default K
     fn = step_planner(with_prediction(quick, "detection"), solver)
     results["figures"].append(paired_ratio(_row("step_fast_team_detection", "ms", f"the same {cell} team with the "
@@ -809,186 +809,3 @@ def markdown(results: dict) -> str:
         lines += [f"| {r['axis']} | {r['value']} | {r['step_ms']:.1f} | {r['vs_bench_setting']:.2f} |"
                   for r in results["scaling"]]
     return "\n".join(lines) + "\n"
-
-
-def bench_detection_prediction(samples: int = 200, escorts: int = 3, horizon: int = 20, rays=(16, 64), repeats: int = 5,
-                   seed: int = 0) -> list[dict]:
-    """What a naive detection-aware prediction (issue 13) would cost per CEM iteration in
-    the bench setting (:func:`bench_context`: 1 PA + 3 escorts, 20 objects, the escorts
-    mid-field): ``escortopt.reference.detection.p_detected_any_kernel`` for every (sample, object)
-    pair against all the escorts' poses of that joint sample (escorts x horizon poses),
-    recomputed from scratch.  Printed and returned (median seconds per iteration, per
-    number of rays).  Not in ``escortopt bench``: run it on demand with
-    ``python -c "from studies.bench import bench_detection_prediction as b; b()"``."""
-    import time
-
-    from escortopt.reference.detection import p_detected_any_batch
-
-    ctx = bench_context(escorts=escorts, samples=samples, horizon=horizon)
-    rng = np.random.default_rng(seed)
-    team, cfg = ctx.team, ctx.config
-    P = np.concatenate([team.models[r].positions(ctx.states[r], rng.uniform(-0.6, 0.6, (samples, horizon, 1)),
-                                                 cfg.dynamics.dt) for r in team.escorts], axis=1)
-    poses = np.ascontiguousarray(P)
-    means, var = ctx.belief.mean, ctx.belief.variance
-    out = np.empty((samples, len(var)))
-    rows = []
-    for n in rays:
-        p_detected_any_batch(means, var, poses, cfg.sensor.range, 1.0, n, out)  # compile
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            p_detected_any_batch(means, var, poses, cfg.sensor.range, 1.0, n, out)
-            times.append(time.perf_counter() - t0)
-        rows.append({"rays": n, "seconds_per_iteration": float(np.median(times)), "pairs": out.size,
-                     "poses_per_pair": poses.shape[1]})
-        print(f"{n:>3} rays: {1e3 * rows[-1]['seconds_per_iteration']:.1f} ms per iteration "
-              f"({out.size} (sample, object) pairs x {poses.shape[1]} poses)")
-    return rows
-
-
-STEP_CODE = ("import statistics, time, numpy as np\n"
-             "from studies.bench import bench_context\n"
-             "from solvers import DecentralisedTeam\n"
-             "c = bench_context()\n"
-             "p = DecentralisedTeam('cem')\n"
-             "p.reset(c.team, c.config, np.random.SeedSequence(0))\n"
-             "for _ in range(2):\n    p.plan(c)\n"
-             "t = []\n"
-             "for _ in range({steps}):\n"
-             "    t0 = time.perf_counter()\n    p.plan(c)\n    t.append(time.perf_counter() - t0)\n"
-             "print(statistics.median(t))\n")
-"""What one round of :func:`compare_builds` runs in each checkout: the bench's Dec-CEM step."""
-
-
-def compare_builds(other: str, rounds: int = 6, steps: int = 8) -> dict[str, Any]:
-    """The Dec-CEM bench step of another checkout of escortopt (``other``, e.g. a git worktree
-    of an earlier commit) and of this one, interleaved: each round runs one process per build
-    (its own imports and numba caches) that times ``steps`` steps after 2 warm-ups and
-    reports their median.  Returns both builds' per-round medians (ms) and the median and
-    quartiles of the per-round ratio this / other."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    here = str(Path(__file__).resolve().parents[1])
-    other = str(Path(other).resolve())
-    if not (Path(other) / "escortopt" / "__init__.py").is_file():
-        from escortopt.params import ConfigError
-
-        raise ConfigError(f"--against must be a checkout of escortopt (a directory holding escortopt/), got {other!r}")
-    out: dict[str, list[float]] = {"other": [], "this": []}
-    for _ in range(rounds):
-        for name, path in (("other", other), ("this", here)):
-            env = {**os.environ, "PYTHONPATH": path, "OPENBLAS_NUM_THREADS": "1"}
-            res = subprocess.run([sys.executable, "-c", STEP_CODE.format(steps=steps)], cwd=path, env=env,
-                                 capture_output=True, text=True, check=True)
-            out[name].append(1e3 * float(res.stdout.strip().splitlines()[-1]))
-    ratio, q1, q3 = ratio_spread(out["this"], out["other"])
-    return {"other": other, "other_ms": out["other"], "this_ms": out["this"], "ratio": ratio, "ratio_q1": q1,
-            "ratio_q3": q3}
-
-
-def team_episodes(store: str, envs: int = 10, cell: str | None = None, method: str = "se",
-                  escorts=(1, 2, 3)) -> list[dict[str, Any]]:
-    """The samplers study's target re-measured on its own episodes (issue 20, item 3): the
-    stored records of Dec-CEM and of ``cell`` (default: the study's first fast cell) for
-    ``method`` on the first ``envs`` environments with each team size, re-run one after the
-    other (Dec-CEM, the cell, Dec-CEM, ...) in this process.  Each re-run is compared with
-    its record (:func:`studies.rerun.compare`: identical means the stored outcomes, and the
-    study's McNemar tests, still hold).  Per team size: the planning time per robot-step of
-    both (the median over the episodes of each episode's median, as the study reports it),
-    their ratio, and the median and quartiles of the per-environment ratio."""
-    from .rerun import compare
-    from .samplers import FAST_CELLS, REFERENCE
-    from .store import ResultStore
-    from .sweep import run_one
-
-    cell = cell or FAST_CELLS[0]
-    records = [r for r in ResultStore(store).latest().values() if r.get("status") == "ok"]
-    by: dict[tuple[str, int, int], dict] = {}
-    for r in records:
-        t = r["tags"]
-        if t.get("method") == method and t.get("cell") in (REFERENCE, cell):
-            by[(t["cell"], t["escorts"], t["env"])] = r
-    rows = []
-    for b in escorts:
-        common = sorted(e for (c, n, e) in by if c == REFERENCE and n == b and (cell, b, e) in by)[:envs]
-        if not common:
-            from escortopt.params import ConfigError
-
-            raise ConfigError(f"the store {store!r} has no {REFERENCE} and {cell} records of {method} with {b} escorts")
-        times: dict[str, list[float]] = {REFERENCE: [], cell: []}
-        identical = 0
-        for e in common:
-            for c in (REFERENCE, cell):
-                r = by[(c, b, e)]
-                spec = {"key": r["key"], "study": r["study"], "tags": r["tags"], "solver": r["solver"],
-                        "config": r["config"], "keep_episode": False}
-                new = run_one(spec)
-                identical += not compare(r, new)
-                times[c].append(new["plan_time_median_s"])
-        ref_ms, cell_ms = (1e3 * statistics.median(times[c]) for c in (REFERENCE, cell))
-        med, q1, q3 = ratio_spread(times[cell], times[REFERENCE])
-        rows.append({"escorts": b, "envs": len(common), "cell": cell, "reference_ms": ref_ms, "cell_ms": cell_ms,
-                     "ratio_of_medians": cell_ms / ref_ms, "ratio_per_env": med, "ratio_q1": q1, "ratio_q3": q3,
-                     "identical": identical, "reruns": 2 * len(common)})
-    return rows
-
-
-STEP_WORKER = ("import sys, time, numpy as np\n"
-               "from studies.bench import bench_context\n"
-               "from solvers import DecentralisedTeam\n"
-               "c = bench_context()\n"
-               "p = DecentralisedTeam('cem')\n"
-               "p.reset(c.team, c.config, np.random.SeedSequence(0))\n"
-               "for _ in range(3):\n    p.plan(c)\n"
-               "print('ready', flush=True)\n"
-               "for _ in sys.stdin:\n"
-               "    t0 = time.perf_counter()\n    p.plan(c)\n    print(time.perf_counter() - t0, flush=True)\n")
-"""One worker of :func:`compare_builds_stepwise`: the bench's Dec-CEM step, one timed step per line read."""
-
-
-def compare_builds_stepwise(other: str, pairs: int = 60) -> dict[str, Any]:
-    """:func:`compare_builds` step by step: one long-lived worker process per build (its own
-    imports and numba caches, warmed up by 3 steps) and the two asked in turn for one timed
-    step each (other, this, this, other, ...), so that the machine's load, which moves on
-    the scale of a process's second or two, falls on both steps of a pair alike.  Returns
-    both builds' step times (ms) and the median and quartiles of the per-pair ratio
-    this / other."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    here = str(Path(__file__).resolve().parents[1])
-    other = str(Path(other).resolve())
-    if not (Path(other) / "escortopt" / "__init__.py").is_file():
-        from escortopt.params import ConfigError
-
-        raise ConfigError(f"--against must be a checkout of escortopt (a directory holding escortopt/), got {other!r}")
-    workers = {}
-    for name, path in (("other", other), ("this", here)):
-        env = {**os.environ, "PYTHONPATH": path, "OPENBLAS_NUM_THREADS": "1"}
-        w = subprocess.Popen([sys.executable, "-c", STEP_WORKER], cwd=path, env=env, stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE, text=True)
-        assert w.stdin is not None and w.stdout is not None
-        if w.stdout.readline().strip() != "ready":
-            raise RuntimeError(f"the step worker of {path} did not start")
-        workers[name] = w
-    out: dict[str, list[float]] = {"other": [], "this": []}
-    try:
-        for i in range(pairs):
-            for name in (("other", "this") if i % 2 == 0 else ("this", "other")):
-                w = workers[name]
-                w.stdin.write("step\n")  # type: ignore[union-attr]
-                w.stdin.flush()  # type: ignore[union-attr]
-                out[name].append(1e3 * float(w.stdout.readline()))  # type: ignore[union-attr]
-    finally:
-        for w in workers.values():
-            w.stdin.close()  # type: ignore[union-attr]
-            w.wait()
-    ratio, q1, q3 = ratio_spread(out["this"], out["other"])
-    return {"other": other, "other_ms": out["other"], "this_ms": out["this"], "ratio": ratio, "ratio_q1": q1,
-            "ratio_q3": q3}

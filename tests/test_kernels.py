@@ -165,7 +165,7 @@ def test_polynomial_exp_is_within_its_stated_error():
 
 
 def _one_step_factors(X, Y, t0, t1, k0, mx, my, amp, inv, prod):
-    """The factor loop as it was before issue 20: one step of t a pass (the reference of the
+    """The factor loop as it was before its speed work: one step of t a pass (the reference of the
     four-step loop, compiled below with the kernels' flags)."""
     exp_neg, prune = kernels.avoid._exp_neg, kernels.PRUNE_Z
     n = prod.shape[0]
@@ -201,7 +201,7 @@ def test_four_step_factor_loop_is_the_one_step_loop_bit_for_bit():
 
 
 def _one_pose_counts(X, Y, mean, sensing_range, blocks):
-    """The visit counts as they were before issue 20: one pose a pass (the reference of the
+    """The visit counts as they were before their speed work: one pose a pass (the reference of the
     four-pose loop, compiled below with the kernels' flags)."""
     box_of, box_d2 = kernels.avoid._block_box, kernels.avoid._box_d2
     n_pose, K = X.shape
@@ -348,3 +348,51 @@ def test_two_far_sums_at_once_are_the_two_sums_bit_for_bit():
         got_one, got_two = A._log_avoid_summed_two(X, Y, mean, info, info_two, *model, blocks)
         np.testing.assert_array_equal(got_one.view(np.int64), one.view(np.int64))
         np.testing.assert_array_equal(got_two.view(np.int64), two.view(np.int64))
+
+
+def test_the_moving_kernels_copies_of_the_avoid_primitives_are_the_same_code_and_bits():
+    # kernels/moving.py is self-contained (numba's cache checks a function against its own
+    # file only), so it carries copies of avoid's exp, factor, flush, boxes and log P_reach
+    import inspect
+
+    from escortopt.kernels import avoid, moving
+
+    for name in ("PRUNE_Z", "_SIMD", "_EXP_CENTRE", *(f"_C{n}" for n in range(11))):
+        assert getattr(moving, name) == getattr(avoid, name), name
+    for args in ((), (8, 0.25), (12, 0.5)):
+        assert moving._exp_coefficients(*args) == avoid._exp_coefficients(*args)
+    compiled = ("_exp_neg", "_factor", "_flush", "_block_box", "_box_d2", "_log_reach")
+    for name in ("_exp_coefficients", *compiled):
+        copy, original = getattr(moving, name), getattr(avoid, name)
+        if name in compiled:
+            assert copy.targetoptions == original.targetoptions, name
+            copy, original = copy.py_func, original.py_func
+        assert inspect.getsource(copy) == inspect.getsource(original), name
+
+    def same(got, want):
+        np.testing.assert_array_equal(np.asarray(got, float).view(np.int64), np.asarray(want, float).view(np.int64))
+
+    z = np.linspace(0.0, kernels.PRUNE_Z, 4001)
+    same([moving._exp_neg(v) for v in z], [avoid._exp_neg(v) for v in z])
+    rng = np.random.default_rng(14)
+    for _ in range(200):
+        x, y, mx, my = rng.normal(0, 20, 4)
+        amp, inv = rng.uniform(0, 0.999), rng.exponential(0.05)
+        same(moving._factor(x, y, mx, my, amp, inv), avoid._factor(x, y, mx, my, amp, inv))
+    for _ in range(20):
+        T, K = int(rng.integers(1, 30)), int(rng.integers(1, 200))
+        X, Y = rng.normal(0, 20, (T, K)), rng.normal(0, 20, (T, K))
+        k0 = int(rng.integers(0, K))
+        k1 = int(rng.integers(k0 + 1, K + 1))
+        box = np.array(moving._block_box(X, Y, k0, k1))
+        same(box, avoid._block_box(X, Y, k0, k1))
+        for mx, my in rng.normal(0, 30, (5, 2)):
+            same(moving._box_d2(box, mx, my), avoid._box_d2(box, mx, my))
+        goal, r_goal = rng.normal(0, 20, 2), float(rng.uniform(1, 30))
+        same(moving._log_reach(X, Y, goal, r_goal), avoid._log_reach(X, Y, goal, r_goal))
+        prod, acc = rng.uniform(1e-300, 1, K), rng.normal(0, 10, K)
+        prod_two, acc_two = prod.copy(), acc.copy()
+        moving._flush(prod, acc)
+        avoid._flush(prod_two, acc_two)
+        same(acc, acc_two)
+        same(prod, prod_two)

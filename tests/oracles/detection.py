@@ -1,7 +1,7 @@
-"""Test oracles and benchmarks of :mod:`escortopt.detection`: the mathematics of SPEC 7 that
-no planner reaches, kept for the tests (``tests/test_detection.py``,
-``tests/test_prediction.py``) and the bench (``escortopt bench``).  Nothing in the
-product (:mod:`escortopt`'s other modules, :mod:`solvers`) imports it.
+"""Test oracles and benchmarks of :mod:`escortopt.detection`: the mathematics of
+detection-aware escorts (docs/model.md) that no planner reaches, kept for the tests (``tests/test_detection.py``,
+``tests/test_prediction.py``).  Nothing in the product (:mod:`escortopt`, :mod:`solvers`,
+:mod:`studies`) imports it.
 
 Notation as in :mod:`escortopt.detection`.
 
@@ -22,8 +22,8 @@ for a full covariance, which :class:`escortopt.belief.Belief` does in informatio
 inside the disc just searched) and :func:`expected_avoid_full` (one term of
 :func:`escortopt.detection.log_avoid_closed_full`).
 
-**Detected along a plan** (issue 13, item 5).  Looks at one object are strongly
-correlated, so ``1 - prod_t (1 - P_t)`` is far too high (SPEC 7: 0.998 against 0.654).
+**Detected along a plan.**  Looks at one object are strongly
+correlated, so ``1 - prod_t (1 - P_t)`` is far too high (0.998 against a Monte Carlo 0.654).
 :func:`count_distribution` gives the distribution of the number of planned poses within R
 of the object by rays from the mean (exact in the radius, a midpoint rule in the angle);
 :func:`p_detected_any` and :func:`expected_variance_after` (the expected posterior variance
@@ -45,7 +45,7 @@ import numpy as np
 from numba import njit
 from scipy import fft, special, stats
 
-from ..detection import _det2, _inv2, _sym, binary_entropy, disc_mass, miss_update
+from escortopt.detection import _det2, _inv2, _sym, binary_entropy, disc_mass, miss_update
 
 # --- constants ------------------------------------------------------------------------
 
@@ -234,7 +234,7 @@ def expected_posterior_variance(P, lam, sigma):
 
 
 def look_information(P_in, p_D, lam, sigma):
-    """Information (nats) of one look about an object in 2D, SPEC 7::
+    """Information (nats) of one look about an object in 2D::
 
         I(X; D, Z) = I(X; D) + P I(X; Z | D = 1)
                    = [h(P) - P_in h(p_D)] + P log((lam + sigma^-2)/lam),   P = p_D P_in.

@@ -1,5 +1,7 @@
-"""``escortopt bench --roofline``: how far each hot kernel of the Dec-CEM step is from this
-core's limits (issue 20, item 6).
+"""How far each hot kernel of the Dec-CEM step is from this core's limits: a development
+tool, run from the repository's root as::
+
+    python tools/roofline.py [--repeats R] [--json FILE] [--markdown FILE]
 
 For each compiled kernel of the bench's step (:func:`studies.bench.bench_context`, the
 ``dec_cem_step``) the table gives the floating-point operations and bytes of a call,
@@ -48,8 +50,8 @@ step with ``planner.prediction = "detection"``, and the PA-reward throughput row
 bench's throughput setting (K = 1000, one escort; the kernel alone, without the rollout
 the bench's row includes).  The peak the fractions are taken of is timed in turn with the
 replays (one short timing of the peak loop before each pass: :func:`peak_timer`), as the
-bench times every ratio (issue 20, item 5): on this shared 2-core machine another job on
-the other core slows both alike.
+bench times every ratio: on a shared machine another job on the other core slows both
+alike.
 """
 
 from __future__ import annotations
@@ -162,7 +164,8 @@ def peak_flops(seconds: float = 0.03, repeats: int = 9, scalar: bool = False) ->
     ``seconds`` each.  Returns the median and best GFLOP/s, the reps per timing, the
     compiled inner loop (:func:`innermost_loops` of ``inspect_asm``: its packed
     instructions, lanes and flops per lane), whether it is what the flop count assumes --
-    10 packed FMAs on 256- or 512-bit registers an iteration, no other arithmetic
+    10 packed FMAs (or a multiple of 10, unrolled) on 256- or 512-bit registers an iteration,
+    no other arithmetic
     (``vector_fma``; LLVM may not rewrite the sums, say by factoring x c_0 + x c_1) --
     and the clock the median implies at 16 flops a cycle (two 4-wide FMA pipes).
     ``scalar``: the same loop without fastmath (:data:`_scalar_loop`), the baseline the
@@ -171,13 +174,20 @@ def peak_flops(seconds: float = 0.03, repeats: int = 9, scalar: bool = False) ->
     rates, reps = _loop_rate(loop, seconds, repeats)
     asm = loop.inspect_asm(loop.signatures[0])
     inner = max(innermost_loops(asm), key=lambda lp: sum(lp["instructions"].values()))
-    fma = sum(n for k, n in inner["packed"].items() if _packed_flops(k) == 2)
-    vector = inner["lanes"] >= 4 and fma == PEAK_CHAINS and inner["flops_per_lane"] == 2 * PEAK_CHAINS
+    vector = is_vector_fma_loop(inner)
     med = statistics.median(rates)
     return {"gflops": med, "best_gflops": max(rates), "rates": rates, "repeats": repeats, "reps": reps,
             "flops_per_timing": 2.0 * PEAK_CHAINS * PEAK_LANES * reps, "vector_fma": vector,
             "loop": {k: inner[k] for k in ("instructions", "lanes", "flops_per_lane")},
             "implied_ghz_at_16_flops_per_cycle": med / 16.0}
+
+
+def is_vector_fma_loop(inner: dict[str, Any]) -> bool:
+    """Whether an innermost loop (:func:`innermost_loops`) is what the peak's flop count
+    assumes: packed FMAs on 4 or more lanes, :data:`PEAK_CHAINS` of them an iteration or a
+    multiple (LLVM unrolls the loop twice for AVX-512 targets), and no other arithmetic."""
+    fma = sum(n for k, n in inner["packed"].items() if _packed_flops(k) == 2)
+    return bool(inner["lanes"] >= 4 and fma and fma % PEAK_CHAINS == 0 and inner["flops_per_lane"] == 2 * fma)
 
 
 def peak_timer(seconds: float = 0.005) -> Callable[[], float]:
@@ -912,7 +922,7 @@ def _factor_loop_run() -> Callable[[], object]:
 def _settings(repeats_warm: int = 2) -> dict[str, Callable[[], Callable[[], object]]]:
     """Each setting's run, as a factory: after ``repeats_warm`` untimed runs (compilation,
     warm starts), the callable that :func:`record_calls` watches."""
-    from .bench import bench_context, step_planner, with_prediction
+    from studies.bench import bench_context, step_planner, with_prediction
 
     def warmed(fn):
         for _ in range(repeats_warm):
@@ -951,7 +961,7 @@ def roofline_rows(repeats: int = 7, bandwidth: dict | None = None, l2_bandwidth:
     and the bench step itself is timed once a pass too (``peak_in_turn``,
     ``step_ms_in_turn``: on a shared machine all then see the same load).  Returns
     {"rows": [...], "peak_in_turn": {...}, "step_ms_in_turn": {...}}."""
-    from .bench import _quartiles
+    from studies.bench import quartiles
 
     factories = _settings()
     calls: dict[str, list[tuple]] = {}
@@ -969,7 +979,7 @@ def roofline_rows(repeats: int = 7, bandwidth: dict | None = None, l2_bandwidth:
     spread: dict[str, dict[str, Any]] = {}
     for name, values in alongside.items():
         values = [1e3 * v for v in values] if name == "step" else values
-        q1, q3 = _quartiles(values)
+        q1, q3 = quartiles(values)
         spread[name] = {"median": statistics.median(values), "q1": q1, "q3": q3, "values": values}
     peak_gflops = float(spread["peak"]["median"])
     l2_bytes = _cache_bytes(2, 512 * 1024)
@@ -1036,25 +1046,31 @@ def _row(row, label, units, setting, n_calls, work: Work, seconds: float, peak_g
 LOOP_CODE = r'''
 import json, re
 import numpy as np
+from numba import typeof
+from escortopt import sampling
 from escortopt.kernels import avoid, rollouts
 from escortopt.kernels.avoid import _blocks, _chunk
 rng = np.random.default_rng(0)
 K, T, N = 128, 6, 3
 X, Y = rng.uniform(0, 10, (T, K)), rng.uniform(0, 10, (T, K))
 mean, var = rng.uniform(0, 10, (N, 2)), np.ones(N)
-avoid._pa_reward(X, Y, mean, var, np.zeros(2), 0.95, 3.0, 25.0, _chunk(0.95), _blocks(K))
-avoid._visit_counts(X, Y, mean, 17.0, _blocks(K))
-rollouts._rollout(np.zeros(3), rng.uniform(-0.6, 0.6, (T, K)), 2.0, 1.0, 0.6, np.empty((2, T, K)))
-from escortopt import sampling
-sampling._fast(rng.bit_generator.random_raw(K), np.empty(K), np.empty(K, np.bool_), sampling._K, sampling._W)
+calls = (("_pa_reward", avoid._pa_reward, (X, Y, mean, var, np.zeros(2), 0.95, 3.0, 25.0, _chunk(0.95), _blocks(K))),
+         ("_visit_counts", avoid._visit_counts, (X, Y, mean, 17.0, _blocks(K))),
+         ("_rollout", rollouts._rollout, (np.zeros(3), rng.uniform(-0.6, 0.6, (T, K)), 2.0, 1.0, 0.6,
+                                          np.empty((2, T, K)))),
+         ("_fast", sampling._fast, (rng.bit_generator.random_raw(K), np.empty(K), np.empty(K, np.bool_), sampling._K,
+                                    sampling._W)))
 out = {}
-for name, f in (("_pa_reward", avoid._pa_reward), ("_visit_counts", avoid._visit_counts),
-                ("_rollout", rollouts._rollout), ("_fast", sampling._fast)):
-    out[name] = f.inspect_asm(f.signatures[0])
+for name, f, args in calls:  # compiled for these arguments' types, not run (the target may not be this CPU)
+    sig = tuple(typeof(a) for a in args)
+    f.compile(sig)
+    out[name] = f.inspect_asm(sig)
 print(json.dumps(out))
 '''
 """What :func:`compiled_loops` runs in a subprocess with an empty numba cache (numba
-cannot show the assembly of code it loaded from its cache)."""
+cannot show the assembly of code it loaded from its cache).  It compiles the kernels
+without running them, so a target numba is pinned to (``NUMBA_CPU_NAME``) need not be
+this CPU."""
 
 STEPS_A_PASS = 4
 """Steps of t (the avoid factors) and poses (the visit counts) the two loops take a pass
@@ -1110,14 +1126,18 @@ def innermost_loops(asm: str) -> list[dict[str, Any]]:
     return out
 
 
-def compiled_loops() -> dict[str, dict[str, Any]]:
+def compiled_loops(cpu: str | None = None) -> dict[str, dict[str, Any]]:
     """Each of :data:`LOOP_KERNELS` compiled afresh (a subprocess, an empty numba cache) and
     its hottest innermost loop (the most packed flops per lane, then the most scalar flops):
     its packed and scalar instructions, lanes and flops, beside the flops counted from the
-    source for what a lane computes."""
+    source for what a lane computes.  ``cpu``: compiled for that LLVM CPU with its own
+    features (``NUMBA_CPU_NAME``; any x86-64 CPU from an x86-64 host), else for numba's target
+    here."""
     root = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory(prefix="escortopt-roofline-") as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(root)}
+        if cpu is not None:
+            env.update(NUMBA_CPU_NAME=cpu, NUMBA_CPU_FEATURES="")
         res = subprocess.run([sys.executable, "-c", LOOP_CODE], cwd=root, env=env, capture_output=True, text=True,
                              check=True)
     asm = json.loads(res.stdout.strip().splitlines()[-1])
@@ -1236,7 +1256,7 @@ def print_table(results: dict[str, Any]) -> None:
 
 def run_roofline(repeats: int = 7, json_path: str | None = None, markdown_path: str | None = None,
                  loops: bool = True) -> dict[str, Any]:
-    """``escortopt bench --roofline``: this core's limits (:func:`peak_flops`, the scalar loop,
+    """The tool's run: this core's limits (:func:`peak_flops`, the scalar loop,
     :func:`stream_bandwidth`, :func:`l2_bandwidth`, :func:`perf_counters`), the kernels'
     rows (:func:`roofline_rows`, ``repeats`` replays of every call, the peak timed in turn
     with them) and, with ``loops``, the compiled loops' count (:func:`compiled_loops`);
@@ -1257,7 +1277,7 @@ def run_roofline(repeats: int = 7, json_path: str | None = None, markdown_path: 
     results["machine"]["load_average_after"] = _load()
     results["loops"] = compiled_loops() if loops else None
     print_table(results)
-    from .bench import write_results
+    from studies.bench import write_results
 
     write_results(results, json_path, markdown_path, markdown)
     return results
@@ -1282,9 +1302,10 @@ def _busy_cpus(before, after) -> float | None:
 
 
 def runs_table(paths) -> str:
-    """The fraction of the peak of every row over several runs' JSON files (``escortopt bench
-    --roofline --json FILE``), with each run's peak, step time and busy CPUs, as a markdown
-    table: ``python -c "from studies.roofline import runs_table; print(runs_table(['a.json', 'b.json']))"``."""
+    """The fraction of the peak of every row over several runs' JSON files (``python
+    tools/roofline.py --json FILE``), with each run's peak, step time and busy CPUs, as a
+    markdown table: ``python -c "from tools.roofline import runs_table; print(runs_table(['a.json', 'b.json']))"``
+    from the repository's root."""
     runs = [json.loads(Path(p).read_text()) for p in paths]
     cols = " | ".join(f"run {i + 1}" for i in range(len(runs)))
     lines = [f"| row | {cols} |", "|---|" + "---|" * len(runs),
@@ -1321,3 +1342,34 @@ def _processor() -> str:
     mhz = re.search(r"^cpu MHz\s*:\s*([0-9.]+)", info, re.M)
     clock = f"; {float(mhz.group(1)):.0f} MHz in /proc/cpuinfo" if mhz else ""
     return f"{name.group(1).strip() if name else platform.machine()} ({', '.join(simd) or 'no AVX2'}{clock})"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python tools/roofline.py [--repeats R] [--json FILE] [--markdown FILE]``; a bad
+    output file is one line ``error: ...`` and exit status 2."""
+    import argparse
+
+    from escortopt.params import ConfigError
+    from studies.files import check_output_file
+
+    parser = argparse.ArgumentParser(description="each hot kernel of the bench's Dec-CEM step: its flops and bytes "
+                                                 "per call, its rate and its fraction of this core's measured peak")
+    parser.add_argument("--repeats", type=int, default=15, help="replays of every recorded call (default: 15)")
+    parser.add_argument("--json", default=None, help="also write the results to this JSON file")
+    parser.add_argument("--markdown", default=None, help="also write them as markdown tables")
+    args = parser.parse_args(argv)
+    try:
+        if args.repeats < 1:
+            raise ConfigError(f"--repeats must be an integer >= 1, got {args.repeats}")
+        for path in (args.json, args.markdown):
+            if path is not None:
+                check_output_file(path)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    run_roofline(repeats=args.repeats, json_path=args.json, markdown_path=args.markdown)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
