@@ -14,30 +14,40 @@ Frozen dataclasses, one per concern, gathered in :class:`Config`:
 * :class:`Solvers`  -- the other solvers' settings (``[solvers.ipopt]``, ``[solvers.scp]``, ``[solvers.ilqr]``,
   ``[solvers.cma_es]``, ``[solvers.icem]``, ``[solvers.mppi]``, ``[solvers.predictive_sampling]``).
 
-Values the paper gives are marked *paper*; every other value is a choice (SPEC section 5)
+Values the paper gives are marked *paper*; every other value is a choice (docs/model.md)
 with its reason next to it.  Every field is validated when the dataclass is built, so a
 bad value fails before any work starts with a :class:`ConfigError` that names the field
 and the allowed range.  :func:`load_config` reads a TOML file whose tables ``[scenario]``,
 ``[dynamics]``, ``[robots.pa]``, ``[robots.ea]``, ``[sensor]``, ``[task]``, ``[planner]``, ``[comms]``,
 ``[solvers.*]`` and top-level keys ``method``, ``escorts``, ``seed`` override any field (``[objects]`` and
-``[belief]`` too).  A
-configuration written before ``[robots]`` existed (``[dynamics] pa_speed / ea_speed /
-u_max``) is read as the run it was (:func:`_upgrade`).
+``[belief]`` too).  The file is read by :mod:`escortopt.config_files` (a regular file of
+at most 16 MiB, UTF-8, TOML); a configuration of an older escortopt (``[dynamics] pa_speed /
+ea_speed / u_max``, Dec-CEM's settings in ``[planner]``) is read as the run it was by
+:mod:`escortopt.migrations`.  :class:`ConfigError`, :func:`read_config_text` and the retired
+settings (``RETIRED_CEM``, ``RETIRED_TAG``) are importable from here too.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 import itertools
 import math
-import os
-import stat
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .config_errors import SHOWN_ITEMS as SHOWN_ITEMS
+from .config_errors import ConfigError
+from .config_errors import show as _show
+from .config_files import MAX_CONFIG_BYTES as MAX_CONFIG_BYTES
+from .config_files import file_kind, read_toml
+from .config_files import read_config_text as read_config_text
 from .methods import BLIND, METHODS, ROLES
+from .migrations import RETIRED_CEM, migrate, refuse_retired
+from .migrations import RETIRED_TAG as RETIRED_TAG
+from .migrations import retired as retired
 
 MAX_STEPS = 1e6
 """Most steps an episode may have (task.time_limit / dynamics.dt)."""
@@ -46,28 +56,24 @@ MAX_SEED = 2**63 - 1
 """The largest seed (``seed``, ``escortopt run --seed``; a study's ``--base-seed``)."""
 
 
-class ConfigError(ValueError):
-    """A parameter is outside its allowed range (the message names the field)."""
-
-
 # ---------------------------------------------------------------------------- checks
 
 
 def _finite(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{name} must be a number, got {value!r}")
+        raise ConfigError(f"{name} must be a number, got {_show(value)}")
     try:
         v = float(value)
     except OverflowError:  # an integer beyond the float range
         raise ConfigError(f"{name} must be a finite number, got an integer with {len(str(value))} digits") from None
     if not math.isfinite(v):
-        raise ConfigError(f"{name} must be finite, got {value!r}")
+        raise ConfigError(f"{name} must be finite, got {_show(value)}")
     return v
 
 
 def _positive(name: str, value: Any) -> None:
     if _finite(name, value) <= 0:
-        raise ConfigError(f"{name} must be > 0, got {value!r}")
+        raise ConfigError(f"{name} must be > 0, got {_show(value)}")
 
 
 def _in_range(name: str, value: Any, lo: float, hi: float, *, lo_open=False, hi_open=False) -> None:
@@ -76,20 +82,20 @@ def _in_range(name: str, value: Any, lo: float, hi: float, *, lo_open=False, hi_
     above = v >= hi if hi_open else v > hi
     if below or above:
         lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
-        raise ConfigError(f"{name} must be in {lb}{lo:g}, {hi:g}{rb}, got {value!r}")
+        raise ConfigError(f"{name} must be in {lb}{lo:g}, {hi:g}{rb}, got {_show(value)}")
 
 
 def _integer(name: str, value: Any, lo: int, hi: int | None = None) -> None:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{name} must be an integer, got {value!r}")
+        raise ConfigError(f"{name} must be an integer, got {_show(value)}")
     if value < lo or (hi is not None and value > hi):
         rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-        raise ConfigError(f"{name} must be an integer {rng}, got {value!r}")
+        raise ConfigError(f"{name} must be an integer {rng}, got {_show(value)}")
 
 
 def _point(name: str, value: Any, dim: int = 2) -> tuple[float, ...]:
     if not isinstance(value, (tuple, list)) or len(value) != dim:
-        raise ConfigError(f"{name} must be a list of {dim} numbers, got {value!r}")
+        raise ConfigError(f"{name} must be a list of {dim} numbers, got {_show(value)}")
     return tuple(_finite(f"{name}[{k}]", v) for k, v in enumerate(value))
 
 
@@ -128,23 +134,23 @@ class Scenario:
         if not (0 <= lo < hi <= self.map_size):
             raise ConfigError(
                 f"scenario.object_region must satisfy 0 <= lo < hi <= map_size={self.map_size}, "
-                f"got {self.object_region!r}")
+                f"got {_show(self.object_region)}")
         object.__setattr__(self, "object_region", (lo, hi))
         if self.objects is not None:
             if not isinstance(self.objects, (tuple, list)):
-                raise ConfigError(f"scenario.objects must be a list of [x, y] pairs, got {self.objects!r}")
+                raise ConfigError(f"scenario.objects must be a list of [x, y] pairs, got {_show(self.objects)}")
             objs = tuple(_point(f"scenario.objects[{i}]", o) for i, o in enumerate(self.objects))
             for i, o in enumerate(objs):
                 if not all(0 <= c <= self.map_size for c in o):
                     raise ConfigError(
-                        f"scenario.objects[{i}] must lie inside the map [0, {self.map_size}]^2, got {o!r}")
+                        f"scenario.objects[{i}] must lie inside the map [0, {self.map_size}]^2, got {_show(o)}")
             object.__setattr__(self, "objects", objs)
             object.__setattr__(self, "n_objects", len(objs))
         _integer("scenario.n_objects", self.n_objects, 0, 100_000)
         for name in ("start", "goal"):
             p = _point(f"scenario.{name}", getattr(self, name))
             if not all(0 <= c <= self.map_size for c in p):
-                raise ConfigError(f"scenario.{name} must lie inside the map [0, {self.map_size}]^2, got {p!r}")
+                raise ConfigError(f"scenario.{name} must lie inside the map [0, {self.map_size}]^2, got {_show(p)}")
             object.__setattr__(self, name, p)
         _finite("scenario.start_heading", self.start_heading)
         _integer("scenario.n_principals", self.n_principals, 1, 100)
@@ -162,14 +168,19 @@ class Scenario:
 OBJECT_MOTIONS = ("static", "cv", "pursuer")
 MAX_OBJECT_SPEED = 100.0
 """m/s: beyond it an object crosses the 100 m map in a second."""
+MIN_Q = 1e-12
+"""The smallest nonzero objects.q, m^2/s^3: below it no object's velocity wanders by even
+1 mm/s over the longest episode (sqrt(q t), t up to 1e6 s), and far below it the process
+noise q dt^3 / 3 underflows the double range (at dt = 1e-6 s below about 1e-290)."""
 
 
 @dataclass(frozen=True)
 class Objects:
-    """How the true objects move (SPEC 8; beyond the paper, whose objects stand still).
+    """How the true objects move (docs/model.md, Moving objects; beyond the paper, whose objects stand still).
 
     At the map's edge an object is reflected: a coordinate that would leave
-    [0, map_size] is mirrored back and that velocity component reversed (no filter models
+    [0, map_size] is mirrored back and that velocity component reversed, once per edge
+    crossed however long the step (no filter models
     this; it is rare for the speeds studied: an object starting in the object region needs
     20 m to reach the edge)."""
 
@@ -183,8 +194,9 @@ class Objects:
     motion-aware belief's prior velocity variance, v_obj^2 / 6 per axis."""
     q: float = 0.01
     """White-acceleration spectral density of 'cv' objects, m^2/s^3 (the motion-aware
-    belief's own model, SPEC 8): the velocity wanders by sqrt(q t), 0.6 m/s over a 40 s
-    episode, comparable with v_obj."""
+    belief's own model, docs/model.md, Moving objects): the velocity wanders by sqrt(q t),
+    0.6 m/s over a 40 s episode, comparable with v_obj.  0, or in [1e-12, 100] (below
+    1e-12 no velocity wanders even 1 mm/s)."""
     pursuers: int = 0
     """How many of the objects (the first ones) are pursuers whatever ``motion`` says: 2
     with motion 'cv' gives 2 pursuers among cv objects."""
@@ -197,19 +209,20 @@ class Objects:
 
     def __post_init__(self) -> None:
         if self.motion not in OBJECT_MOTIONS:
-            raise ConfigError(f"objects.motion must be one of {OBJECT_MOTIONS}, got {self.motion!r}")
+            raise ConfigError(f"objects.motion must be one of {OBJECT_MOTIONS}, got {_show(self.motion)}")
         _in_range("objects.v_obj", self.v_obj, 0, MAX_OBJECT_SPEED)
-        _in_range("objects.q", self.q, 0, 100)
+        if _finite("objects.q", self.q) != 0 and not MIN_Q <= self.q <= 100:
+            raise ConfigError(f"objects.q must be 0 or in [{MIN_Q:g}, 100] m^2/s^3, got {_show(self.q)}")
         _integer("objects.pursuers", self.pursuers, 0, 100_000)
         _in_range("objects.v_p", self.v_p, 0, MAX_OBJECT_SPEED)
         if self.velocities is not None:
             if not isinstance(self.velocities, (tuple, list)):
-                raise ConfigError(f"objects.velocities must be a list of [vx, vy] pairs, got {self.velocities!r}")
+                raise ConfigError(f"objects.velocities must be a list of [vx, vy] pairs, got {_show(self.velocities)}")
             vel = tuple(_point(f"objects.velocities[{i}]", v) for i, v in enumerate(self.velocities))
             for i, v in enumerate(vel):
                 if math.hypot(*v) > MAX_OBJECT_SPEED:
                     raise ConfigError(f"objects.velocities[{i}] must have a speed of at most "
-                                      f"{MAX_OBJECT_SPEED:g} m/s, got {v!r}")
+                                      f"{MAX_OBJECT_SPEED:g} m/s, got {_show(v)}")
             object.__setattr__(self, "velocities", vel)
 
     @property
@@ -295,7 +308,7 @@ class Robot:
     def validate(self, name: str) -> None:
         """Check every field; ``name`` is the section ('robots.pa', ...) for the messages."""
         if self.model not in ROBOT_MODELS:
-            raise ConfigError(f"{name}.model must be one of {ROBOT_MODELS}, got {self.model!r}")
+            raise ConfigError(f"{name}.model must be one of {ROBOT_MODELS}, got {_show(self.model)}")
         _in_range(f"{name}.speed", self.speed, 0, 1e3, lo_open=True)
         _in_range(f"{name}.u_max", self.u_max, 0, 10, lo_open=True)
         _in_range(f"{name}.l_f", self.l_f, 0, 100, lo_open=True)
@@ -310,36 +323,117 @@ class Robot:
             return
         if not isinstance(self.step_file, str) or not self.step_file:
             raise ConfigError(f"{name}.step_file must name a file saved by casadi.Function.save, got "
-                              f"{self.step_file!r}")
+                              f"{_show(self.step_file)}")
         path = Path(self.step_file)
         if not path.is_file():  # a regular file (a FIFO or a device would block or never end)
             try:
                 kind = f" ({file_kind(path.stat().st_mode)})"
             except (OSError, ValueError):
                 kind = ""
-            raise ConfigError(f"{name}.step_file {self.step_file!r} is not a file{kind}")
+            raise ConfigError(f"{name}.step_file {_show(self.step_file)} is not a file{kind}")
+        nx, nu, n_p = _step_signature(name, self.step_file)
         lo = _vector(f"{name}.control_lower", self.control_lower)
         hi = _vector(f"{name}.control_upper", self.control_upper)
         if len(lo) != len(hi) or not lo:
             raise ConfigError(f"{name}.control_lower and control_upper must be lists of one number per control "
-                              f"of the same length, got {self.control_lower!r} and {self.control_upper!r}")
+                              f"of the same length, got {_show(self.control_lower)} and {_show(self.control_upper)}")
+        if len(lo) != nu:
+            raise ConfigError(f"{name}.control_lower and control_upper must have one bound per control of the "
+                              f"step function ({nu}), got {len(lo)}")
         for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
             if not a < b:
                 raise ConfigError(f"{name}.control_lower[{i}] must be below control_upper[{i}], got {a} and {b}")
-        _vector(f"{name}.parameters", self.parameters)
-        _vector(f"{name}.start_extra", self.start_extra)
+        for field_name, size, what in (("parameters", n_p, "the step function's 4th input"),
+                                       ("start_extra", nx - 3, "the state's components after (x, y, heading)")):
+            values = _vector(f"{name}.{field_name}", getattr(self, field_name))
+            if len(values) != size:
+                raise ConfigError(f"{name}.{field_name} must have {size} value{'s' * (size != 1)} ({what}), "
+                                  f"got {len(values)}")
         if self.max_speed is not None:
             _in_range(f"{name}.max_speed", self.max_speed, 0, 1e3, lo_open=True)
         if self.speed_index is not None:
-            _integer(f"{name}.speed_index", self.speed_index, 0, 1000)
+            _integer(f"{name}.speed_index", self.speed_index, 0, nx - 1)
+        bounds = {}
         for side in ("state_lower", "state_upper"):
             if getattr(self, side) is not None:
-                _vector(f"{name}.{side}", getattr(self, side))
+                bounds[side] = _vector(f"{name}.{side}", getattr(self, side))
+                if len(bounds[side]) != nx:
+                    raise ConfigError(f"{name}.{side} must have one bound per state component ({nx}), "
+                                      f"got {len(bounds[side])}")
+        if len(bounds) == 2:
+            for i, (a, b) in enumerate(zip(bounds["state_lower"], bounds["state_upper"], strict=True)):
+                if a > b:
+                    raise ConfigError(f"{name}.state_lower[{i}] must be at most state_upper[{i}], got {a} and {b}")
+
+
+def step_file_sha256(path: str | Path) -> str:
+    """The SHA-256 (hex) of a robot's step file: what identifies the robot (its path does not:
+    the file may be edited).  OSError if it cannot be read."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(2**20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _step_signature(name: str, step_file: str) -> tuple[int, int, int]:
+    """(nx, nu, n_params) of the step function in ``step_file``, or a one-line ConfigError
+    naming ``name``.step_file: it cannot be read, is not a CasADi function, or is not one
+    ``(state, control, dt[, params]) -> next_state`` of column vectors, with a scalar dt,
+    whose state starts with (x, y, heading) and keeps its size."""
+    try:
+        sha = step_file_sha256(step_file)
+    except OSError as exc:
+        raise ConfigError(f"{name}.step_file {step_file!r} cannot be read ({exc.strerror or exc})") from None
+    try:
+        return _load_step_signature(step_file, sha)
+    except _BadStep as exc:
+        raise ConfigError(f"{name}.step_file {step_file!r} {exc}") from None
+
+
+class _BadStep(Exception):
+    """What is wrong with a step file (the end of a ConfigError's sentence)."""
+
+
+@functools.lru_cache(maxsize=64)
+def _load_step_signature(path: str, sha256: str) -> tuple[int, int, int]:
+    """:func:`_step_signature` of the file at ``path`` whose content has this hash (the hash
+    is the cache's key: an edited file is read again)."""
+    import casadi as ca
+
+    try:
+        fn = ca.Function.load(path)
+    except Exception as exc:  # CasADi's deserializer: RuntimeError with its assertion's text
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        raise _BadStep(f"must be a file saved by casadi.Function.save: CasADi cannot read it "
+                       f"({lines[-1] if lines else type(exc).__name__})") from None
+    signature = "(state, control, dt[, params]) -> next_state"
+    if fn.n_in() not in (3, 4) or fn.n_out() != 1:
+        raise _BadStep(f"must hold a step {signature}: {fn.name()!r} has {fn.n_in()} input(s) and "
+                       f"{fn.n_out()} output(s)")
+    for i, what in enumerate(("state", "control", "dt", "params")[:fn.n_in()]):
+        rows, cols = fn.size1_in(i), fn.size2_in(i)
+        if cols != 1 or (what == "dt" and rows != 1):
+            must = "a scalar" if what == "dt" else "a column vector"
+            raise _BadStep(f"must hold a step {signature} whose {what} is {must}: input {i} of {fn.name()!r} "
+                           f"is {rows} x {cols}")
+    nx = fn.size1_in(0)
+    if nx < 3 or fn.size1_out(0) != nx or fn.size2_out(0) != 1:
+        raise _BadStep(f"must hold a step whose state starts with (x, y, heading) and keeps its size: "
+                       f"{fn.name()!r} maps {nx} states to {fn.size1_out(0)} x {fn.size2_out(0)}")
+    if fn.is_a("MXFunction"):
+        try:
+            fn.expand()  # the samplers inline it as an SX graph (escortopt.robots.CasadiRobot)
+        except Exception as exc:
+            lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+            raise _BadStep(f"must hold a step CasADi can expand to scalar operations "
+                           f"({lines[-1] if lines else type(exc).__name__})") from None
+    return nx, fn.size1_in(1), fn.size1_in(3) if fn.n_in() == 4 else 0
 
 
 def _vector(name: str, value: Any) -> tuple[float, ...]:
     if not isinstance(value, (tuple, list)):
-        raise ConfigError(f"{name} must be a list of numbers, got {value!r}")
+        raise ConfigError(f"{name} must be a list of numbers, got {_show(value)}")
     return tuple(_finite(f"{name}[{k}]", v) for k, v in enumerate(value))
 
 
@@ -356,7 +450,7 @@ class Robots:
         for role in ROLES:
             spec = getattr(self, role)
             if not isinstance(spec, Robot):
-                raise ConfigError(f"robots.{role} must be a table of robot parameters, got {spec!r}")
+                raise ConfigError(f"robots.{role} must be a table of robot parameters, got {_show(spec)}")
             spec.validate(f"robots.{role}")
 
 
@@ -393,11 +487,11 @@ class BeliefSettings:
 
     negative_information: bool = False
     """A look that finds nothing updates the belief of every object it missed, by moment
-    matching (SPEC 7; escortopt.belief.Belief.observe); the beliefs are then full 2 x 2
+    matching (docs/model.md, Escorts that search; escortopt.belief.Belief.observe); the beliefs are then full 2 x 2
     covariances.  Off: the paper's update, where a miss changes nothing."""
 
     motion: str = "auto"
-    """The belief's motion model (SPEC 8): 'static' (the paper: an object stays where it
+    """The belief's motion model (docs/model.md, Moving objects): 'static' (the paper: an object stays where it
     is believed to be), 'cv' (a constant-velocity Kalman filter per object with the
     objects' q and a velocity prior of variance objects.v_obj^2 / 6) or 'auto' ('cv' when
     the objects move, else 'static').  'static' in a moving world is the baseline that
@@ -405,9 +499,10 @@ class BeliefSettings:
 
     def __post_init__(self) -> None:
         if not isinstance(self.negative_information, bool):
-            raise ConfigError(f"belief.negative_information must be true or false, got {self.negative_information!r}")
+            raise ConfigError(f"belief.negative_information must be true or false, "
+                              f"got {_show(self.negative_information)}")
         if self.motion not in BELIEF_MOTIONS:
-            raise ConfigError(f"belief.motion must be one of {BELIEF_MOTIONS}, got {self.motion!r}")
+            raise ConfigError(f"belief.motion must be one of {BELIEF_MOTIONS}, got {_show(self.motion)}")
 
 
 @dataclass(frozen=True)
@@ -422,7 +517,7 @@ class Task:
     planner keeps a margin."""
     reach_scale: float = 25.0
     """r_D, length scale of the reach term, m. Chosen: 25 m keeps the reach gradient
-    strong against 20 avoid terms (SPEC 5: with 20 m a prototype PA stalled)."""
+    strong against 20 avoid terms (with 20 m a prototype PA stalled)."""
     collision_radius: float = 2.0
     """A PA whose path passes within this distance of a TRUE object has collided, m."""
     goal_radius: float = 5.0
@@ -470,7 +565,7 @@ class Comms:
             _positive("comms.range", self.range)
         _positive("comms.range_scale", self.range_scale)
         if not isinstance(self.blackout, bool):
-            raise ConfigError(f"comms.blackout must be true or false, got {self.blackout!r}")
+            raise ConfigError(f"comms.blackout must be true or false, got {_show(self.blackout)}")
 
     @property
     def perfect(self) -> bool:
@@ -480,7 +575,6 @@ class Comms:
 
 ESTIMATORS = ("closed", "exact")
 ACTIONS = ("mean", "sample")
-OTHERS = ("samples", "mean")
 BACKENDS = ("numba", "numpy")
 PREDICTIONS = ("mean", "detection")
 
@@ -516,12 +610,12 @@ class Planner:
         _integer("planner.horizon", self.horizon, 1, 1000)
         _integer("planner.rounds", self.rounds, 1, 10_000)
         if self.estimator not in ESTIMATORS:
-            raise ConfigError(f"planner.estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+            raise ConfigError(f"planner.estimator must be one of {ESTIMATORS}, got {_show(self.estimator)}")
         _integer("planner.quadrature_points", self.quadrature_points, 1, 40)
         if self.backend not in BACKENDS:
-            raise ConfigError(f"planner.backend must be one of {BACKENDS}, got {self.backend!r}")
+            raise ConfigError(f"planner.backend must be one of {BACKENDS}, got {_show(self.backend)}")
         if self.prediction not in PREDICTIONS:
-            raise ConfigError(f"planner.prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+            raise ConfigError(f"planner.prediction must be one of {PREDICTIONS}, got {_show(self.prediction)}")
 
 
 @dataclass(frozen=True)
@@ -529,7 +623,7 @@ class Cem:
     """Dec-CEM's settings (solvers.cem; the paper's planner, and the default solver)."""
 
     samples: int = 200
-    """K, control sequences sampled per CEM iteration (SPEC 5 prototype: 200)."""
+    """K, control sequences sampled per CEM iteration (a prototype's value: 200)."""
     elites: int = 20
     """N_e, best samples kept to refit the Gaussian (top-N_e, as the paper's code: 10%)."""
     iterations: int = 5
@@ -556,26 +650,6 @@ class Cem:
     escort_elites: int | None = None
     """N_e of the escorts' CEMs (None: elites, or with escort_samples set, the same fraction
     of it, rounded, at least 2)."""
-    others: str = "samples"
-    """What a robot scores its samples against: 'samples' (the paper: K joint samples drawn
-    from the teammates' broadcast distributions once a round, own sample k against joint
-    sample k) or 'mean' (every own sample against the teammates' broadcast means, one plan
-    each, ignoring their spread).  An experiment kept to re-run the search study's tuning
-    round 7, where escorts planned against the PA's mean plan failed 0.40-0.43 against the
-    paper's 0.15: the paired joint samples are how an escort's reward covers where the PA
-    may yet go (docs/model.md)."""
-    detection_screen: int | None = None
-    """With planner.prediction = 'detection': an escort's CEM ranks all its samples each
-    iteration by the paper's prediction (a pose within range of the belief mean counts one
-    measurement, cheap) and scores only the best ``detection_screen`` of them with the
-    detection-aware prediction, against the first that many of its joint samples of the
-    teammates; its elites are the best of those (None: every sample scored with the
-    detection-aware prediction, as before).  At least the escorts' elites, at most their
-    samples; set to the samples it gives the unscreened plan bit for bit.  An experiment
-    kept to re-run the search study's tuning round 6, where it failed more often than the
-    paper's SE: an escort's reward varies far more with its paired joint sample than with
-    its own controls, and the screened samples are re-scored against other joint samples
-    (docs/model.md)."""
 
     def __post_init__(self) -> None:
         _integer("solvers.cem.samples", self.samples, 2, 1_000_000)
@@ -584,19 +658,14 @@ class Cem:
             _integer("solvers.cem.escort_samples", self.escort_samples, 2, 1_000_000)
         if self.escort_elites is not None:
             _integer("solvers.cem.escort_elites", self.escort_elites, 2, self.budget(True)[0])
-        if self.detection_screen is not None:
-            samples, elites = self.budget(True)
-            _integer("solvers.cem.detection_screen", self.detection_screen, elites, samples)
         _integer("solvers.cem.iterations", self.iterations, 1, 10_000)
         # fractions of each control's half-range; far beyond 1 the samples are simply clipped
         _in_range("solvers.cem.init_std", self.init_std, 0, 1e6, lo_open=True)
         _in_range("solvers.cem.min_std", self.min_std, 0, 1e6, lo_open=True)
         if not isinstance(self.warm_start, bool):
-            raise ConfigError(f"solvers.cem.warm_start must be true or false, got {self.warm_start!r}")
+            raise ConfigError(f"solvers.cem.warm_start must be true or false, got {_show(self.warm_start)}")
         if self.action not in ACTIONS:
-            raise ConfigError(f"solvers.cem.action must be one of {ACTIONS}, got {self.action!r}")
-        if self.others not in OTHERS:
-            raise ConfigError(f"solvers.cem.others must be one of {OTHERS}, got {self.others!r}")
+            raise ConfigError(f"solvers.cem.action must be one of {ACTIONS}, got {_show(self.action)}")
 
     def budget(self, escort: bool) -> tuple[int, int]:
         """(samples, elites) of a principal's CEM (escort False) or an escort's."""
@@ -651,7 +720,7 @@ class Ipopt:
         _in_range("solvers.ipopt.tol", self.tol, 0, 1, lo_open=True)
         _in_range("solvers.ipopt.sharpness", self.sharpness, 0, 1e6, lo_open=True)
         if not isinstance(self.warm_start, bool):
-            raise ConfigError(f"solvers.ipopt.warm_start must be true or false, got {self.warm_start!r}")
+            raise ConfigError(f"solvers.ipopt.warm_start must be true or false, got {_show(self.warm_start)}")
 
     def options(self, max_iter: int | None = None) -> dict[str, Any]:
         """The IPOPT options these settings mean."""
@@ -702,9 +771,9 @@ class Scp:
         _integer("solvers.scp.max_iter", self.max_iter, 1, 100_000)
         _in_range("solvers.scp.sharpness", self.sharpness, 0, 1e6, lo_open=True)
         if self.model not in SCP_MODELS:
-            raise ConfigError(f"solvers.scp.model must be one of {SCP_MODELS}, got {self.model!r}")
+            raise ConfigError(f"solvers.scp.model must be one of {SCP_MODELS}, got {_show(self.model)}")
         if self.qp_solver not in QP_SOLVERS:
-            raise ConfigError(f"solvers.scp.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
+            raise ConfigError(f"solvers.scp.qp_solver must be one of {QP_SOLVERS}, got {_show(self.qp_solver)}")
         for name in ("mu", "rho_init", "rho_min", "rho_max", "step_tol", "pred_tol"):
             _in_range(f"solvers.scp.{name}", getattr(self, name), 0, 1e6, lo_open=True)
         if not self.rho_min <= self.rho_init <= self.rho_max:
@@ -772,7 +841,7 @@ class Ilqr:
         _integer("solvers.ilqr.max_iter", self.max_iter, 1, 100_000)
         _in_range("solvers.ilqr.tol", self.tol, 0, 1, lo_open=True)
         if not isinstance(self.ddp, bool):
-            raise ConfigError(f"solvers.ilqr.ddp must be true or false, got {self.ddp!r}")
+            raise ConfigError(f"solvers.ilqr.ddp must be true or false, got {_show(self.ddp)}")
         _in_range("solvers.ilqr.mu_init", self.mu_init, 0, 1e12)
         _in_range("solvers.ilqr.mu_min", self.mu_min, 0, 1e12, lo_open=True)
         _in_range("solvers.ilqr.mu_max", self.mu_max, 0, 1e20, lo_open=True)
@@ -874,9 +943,9 @@ class Icem:
         _in_range("solvers.icem.init_std", self.init_std, 0, 1e6, lo_open=True)
         for name in ("keep_elites", "shift_elites", "add_mean"):
             if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"solvers.icem.{name} must be true or false, got {getattr(self, name)!r}")
+                raise ConfigError(f"solvers.icem.{name} must be true or false, got {_show(getattr(self, name))}")
         if self.action not in SAMPLER_ACTIONS:
-            raise ConfigError(f"solvers.icem.action must be one of {SAMPLER_ACTIONS}, got {self.action!r}")
+            raise ConfigError(f"solvers.icem.action must be one of {SAMPLER_ACTIONS}, got {_show(self.action)}")
         _in_range("solvers.icem.broadcast_std", self.broadcast_std, 0, 1e6)
 
 
@@ -954,7 +1023,7 @@ class Solvers:
     def __post_init__(self) -> None:
         for name, cls in _SUBSECTIONS[Solvers].items():
             if not isinstance(getattr(self, name), cls):
-                raise ConfigError(f"solvers.{name} must be a table, got {getattr(self, name)!r}")
+                raise ConfigError(f"solvers.{name} must be a table, got {_show(getattr(self, name))}")
 
 
 @dataclass(frozen=True)
@@ -991,19 +1060,19 @@ class Config:
     def __post_init__(self) -> None:
         for name, cls in _SECTIONS.items():
             if not isinstance(getattr(self, name), cls):
-                raise ConfigError(f"{name} must be a {cls.__name__}, got {getattr(self, name)!r}")
+                raise ConfigError(f"{name} must be a {cls.__name__}, got {_show(getattr(self, name))}")
         steps = self.task.time_limit / self.dynamics.dt
         if steps > MAX_STEPS:
             raise ConfigError(f"task.time_limit must be at most {MAX_STEPS:g} steps of dynamics.dt = "
                               f"{self.dynamics.dt:g} s, got {self.task.time_limit:g} s ({steps:.3g} steps)")
         if self.method not in METHODS:
-            raise ConfigError(f"method must be one of {METHODS}, got {self.method!r}")
+            raise ConfigError(f"method must be one of {METHODS}, got {_show(self.method)}")
         _integer("escorts", self.escorts, 0, 100)
         _integer("seed", self.seed, 0, MAX_SEED)
         if self.method == BLIND and self.escorts != 0:
             raise ConfigError(f"escorts must be 0 for method 'blind' (it has no escorts), got {self.escorts}")
         if self.method != BLIND and self.escorts == 0:
-            raise ConfigError(f"escorts must be >= 1 for escort method {self.method!r}, got 0")
+            raise ConfigError(f"escorts must be >= 1 for escort method {_show(self.method)}, got 0")
         self._check_motion()
 
     @property
@@ -1022,7 +1091,7 @@ class Config:
                 raise ConfigError(f"objects.velocities must give one [vx, vy] per scenario.objects entry "
                                   f"({len(sc.objects)}), got {len(obj.velocities)}")
             if obj.motion != "cv":
-                raise ConfigError(f"objects.velocities needs objects.motion = 'cv', got {obj.motion!r}")
+                raise ConfigError(f"objects.velocities needs objects.motion = 'cv', got {_show(obj.motion)}")
         if obj.pursuers > sc.n_objects:
             raise ConfigError(f"objects.pursuers must be at most scenario.n_objects = {sc.n_objects}, "
                               f"got {obj.pursuers}")
@@ -1052,13 +1121,19 @@ class Config:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-data form (JSON/TOML friendly)."""
-        return dataclasses.asdict(self)
+        """Plain-data form (JSON/TOML friendly), which run keys hash: every field, and the
+        retired Dec-CEM settings at their one value (:data:`RETIRED_CEM`)."""
+        data = dataclasses.asdict(self)
+        data["solvers"]["cem"].update(RETIRED_CEM)
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Config:
-        """Build from nested plain data; unknown keys are an error that names them."""
-        return _build(cls, _move_cem_fields(_upgrade(data)) if isinstance(data, dict) else data, "")
+        """Build from nested plain data; unknown keys are an error that names them, a
+        retired setting at another value than its one (:data:`RETIRED_CEM`) names the tag."""
+        if isinstance(data, dict):
+            data = migrate(data, CEM_FIELDS, Robot.u_max)
+        return _build(cls, data, "")
 
 
 _SECTIONS = {"scenario": Scenario, "objects": Objects, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor,
@@ -1070,81 +1145,13 @@ _SUBSECTIONS: dict[type, dict[str, type]] = {Robots: {"pa": Robot, "ea": Robot},
                                                         "predictive_sampling": PredictiveSampling}}
 """Tables inside a section: [robots.pa] and [robots.ea], [solvers.ipopt], ..."""
 
-_LEGACY_DYNAMICS = {"pa_speed": ("pa", "speed"), "ea_speed": ("ea", "speed"), "u_max": (("pa", "ea"), "u_max")}
-"""Fields of [dynamics] before the robot models were a choice, and where they live now."""
-
-
-def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
-    """A configuration written before [robots] existed (every stored run up to v0.1):
-    [dynamics] pa_speed / ea_speed / u_max become the unicycles' [robots.pa] / [robots.ea]
-    speed and u_max, and the samplers' standard deviations, then in rad/s of the turn rate,
-    become fractions of its half-range.  Values are moved, not checked: a bad one is
-    reported by the validation that follows, under its new name."""
-    dyn = data.get("dynamics")
-    if not isinstance(dyn, dict) or not set(dyn) & set(_LEGACY_DYNAMICS):
-        return data
-    robots = dict(_sub_table(data, "robots", "robots"))
-    for key, (roles, name) in _LEGACY_DYNAMICS.items():
-        if key not in dyn:
-            continue
-        for role in (roles if isinstance(roles, tuple) else (roles,)):
-            robots[role] = {name: dyn[key], **_sub_table(robots, role, f"robots.{role}")}
-    planner = dict(_sub_table(data, "planner", "planner"))
-    half = dyn.get("u_max", Robot.u_max)
-    if _is_number(half) and half > 0:
-        for name, legacy_default in (("init_std", 0.3), ("min_std", 0.01)):
-            value = planner.get(name, legacy_default)
-            if _is_number(value):
-                planner[name] = float(value) / float(half)
-    return {**data, "dynamics": {k: v for k, v in dyn.items() if k not in _LEGACY_DYNAMICS}, "robots": robots,
-            "planner": planner}
-
-
 CEM_FIELDS = tuple(f.name for f in dataclasses.fields(Cem))
 """Dec-CEM's settings, in [planner] before escortopt 0.2 and in [solvers.cem] since."""
 
 
-def _move_cem_fields(data: dict[str, Any]) -> dict[str, Any]:
-    """A configuration written before [solvers.cem] existed (every stored run up to 0.2, and
-    a user's file of then) has Dec-CEM's samples, elites, iterations, init_std, min_std,
-    warm_start and action in [planner]: they move to [solvers.cem], unchanged.  The same
-    field in both places is an error (which one is meant?)."""
-    planner = data.get("planner")
-    if not isinstance(planner, dict) or not set(planner) & set(CEM_FIELDS):
-        return data
-    solvers = _sub_table(data, "solvers", "solvers")
-    cem = _sub_table(solvers, "cem", "solvers.cem")
-    both = sorted(set(planner) & set(cem) & set(CEM_FIELDS))
-    if both:
-        raise ConfigError(f"{', '.join('planner.' + b for b in both)} moved to solvers.cem, which sets "
-                          f"{'it' if len(both) == 1 else 'them'} too: give each once, in [solvers.cem]")
-    moved = {k: v for k, v in planner.items() if k in CEM_FIELDS}
-    return {**data, "planner": {k: v for k, v in planner.items() if k not in CEM_FIELDS},
-            "solvers": {**solvers, "cem": {**moved, **cem}}}
-
-
-def _sub_table(data: dict[str, Any], key: str, name: str) -> dict[str, Any]:
-    """``data[key]`` (an empty table when absent) of a configuration being upgraded, or a
-    ConfigError saying that ``name`` must be a table."""
-    table = data.get(key, {})
-    if not isinstance(table, dict):
-        raise ConfigError(f"{name} must be a table, got {table!r}")
-    return table
-
-
-def _is_number(value: Any) -> bool:
-    """A finite int or float (not a bool)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return False
-    try:
-        return math.isfinite(float(value))
-    except OverflowError:  # an integer beyond the float range
-        return False
-
-
 def _build(cls, data: dict[str, Any], prefix: str):
     if not isinstance(data, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a table, got {data!r}")
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a table, got {_show(data)}")
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
@@ -1169,71 +1176,15 @@ def _build(cls, data: dict[str, Any], prefix: str):
         raise ConfigError(str(exc)) from None
 
 
-MAX_CONFIG_BYTES = 16 * 2**20
-"""The largest config file read, bytes (16 MiB): four times the largest a valid config
-needs (``escortopt config`` writes 3.9 MiB for the 100,000 objects scenario.objects may
-list, at full precision), and a bound on what a file that is not a config can cost."""
-
-_FILE_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
-               (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
-
-
-def file_kind(mode: int) -> str:
-    """What a file that is not a regular one is ('a FIFO', 'a character device', ...), from its st_mode."""
-    return next((kind for test, kind in _FILE_KINDS if test(mode)), "not a regular file")
-
-
-def read_config_text(path: str | Path) -> str:
-    """The text of a config file, or a one-line :class:`ConfigError` naming the file: it is
-    missing, a directory, not a regular file (a FIFO, /dev/zero: it would block or never
-    end), larger than :data:`MAX_CONFIG_BYTES`, unreadable or not UTF-8 text.
-
-    The file is opened non-blocking (a FIFO's open returns at once instead of waiting for a
-    writer) and checked with ``fstat`` on the open file, so it cannot be swapped for another
-    between the check and the read; at most ``MAX_CONFIG_BYTES + 1`` bytes are read."""
-    p = Path(path)
-    try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
-    except FileNotFoundError:
-        raise ConfigError(f"config file {str(p)!r} does not exist") from None
-    except IsADirectoryError:  # pragma: no cover - Linux opens a directory read-only; fstat tells below
-        raise ConfigError(f"config file {str(p)!r} is a directory, not a file") from None
-    except (OSError, ValueError) as exc:  # permission denied, an I/O error, a NUL in the name
-        raise ConfigError(f"config file {str(p)!r} cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
-    try:
-        st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise ConfigError(f"config file {str(p)!r} is a directory, not a file")
-        if not stat.S_ISREG(st.st_mode):
-            raise ConfigError(f"config file {str(p)!r} is not a regular file ({file_kind(st.st_mode)})")
-        if st.st_size > MAX_CONFIG_BYTES:
-            raise ConfigError(f"config file {str(p)!r} is larger than {MAX_CONFIG_BYTES // 2**20} MiB "
-                              f"({st.st_size} bytes)")
-        os.set_blocking(fd, True)
-        with os.fdopen(fd, "rb", closefd=False) as fh:
-            data = fh.read(MAX_CONFIG_BYTES + 1)
-    except OSError as exc:  # an I/O error while reading
-        raise ConfigError(f"config file {str(p)!r} cannot be read ({exc.strerror or exc})") from None
-    finally:
-        os.close(fd)
-    if len(data) > MAX_CONFIG_BYTES:  # it grew after the check
-        raise ConfigError(f"config file {str(p)!r} is larger than {MAX_CONFIG_BYTES // 2**20} MiB")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"config file {str(p)!r} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
-                          f"{exc.start})") from None
-
-
 def load_config(path: str | Path | None = None, **overrides: Any) -> Config:
-    """Read a TOML file (optional) and apply top-level overrides (None values ignored)."""
+    """Read a TOML file (optional) and apply top-level overrides (None values ignored).
+
+    A file that names a retired Dec-CEM setting (:data:`RETIRED_CEM`) is refused with the
+    git tag where it still runs."""
     data: dict[str, Any] = {}
     if path is not None:
-        p = Path(path)
-        try:
-            data = tomllib.loads(read_config_text(p))
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
+        data = read_toml(path)
+        refuse_retired(data)
     for key, value in overrides.items():
         if value is not None:
             data[key] = value

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from escortopt.problem import EscortScore, PlanningContext
+from escortopt.problem import PlanningContext
 from escortopt.sampling import clipped_gaussian
 
 from .base import Distribution, PlanStats, RobotPlan, RobotSolver, default_distribution, register, shifted
@@ -58,12 +58,8 @@ class GaussianCEM:
         return clipped_gaussian(rng, self.mean, self.std, n, self.lower, self.upper)
 
     def iterate(self, objective: Callable[[np.ndarray], np.ndarray], n_iter: int,
-                callback: Callable[[np.ndarray, np.ndarray, int], None] | None = None,
-                screen: tuple[Callable[[np.ndarray], np.ndarray], int] | None = None) -> None:
-        """Run up to ``n_iter`` iterations (fewer if converged).  ``screen = (pre, n)``: each
-        iteration ranks the samples by the cheap ``pre`` and scores only its best ``n``
-        (in sample order) with ``objective``; the rest rank below them (-inf in the
-        callback's scores, not counted as non-finite)."""
+                callback: Callable[[np.ndarray, np.ndarray, int], None] | None = None) -> None:
+        """Run up to ``n_iter`` iterations (fewer if converged)."""
         shape = self.mean.shape
         floor = np.ascontiguousarray(np.broadcast_to(0.5 * (self.min_std * np.asarray(self.scale, float)), shape),
                                      dtype=float).reshape(-1)
@@ -71,13 +67,7 @@ class GaussianCEM:
             if self.converged:
                 break
             U = self.sample()
-            if screen is None:
-                R = self._scores(objective, U)
-            else:
-                pre, n = screen
-                kept = np.sort(np.argpartition(-self._scores(pre, U), n - 1)[:n])
-                R = np.full(len(U), -np.inf)
-                R[kept] = self._scores(objective, U[kept])
+            R = self._scores(objective, U)
             elite = np.argpartition(-R, self.elites - 1)[: self.elites]
             mean, std = _moments(U.reshape(len(U), -1), elite, floor)
             self.mean, self.std = mean.reshape(shape), std.reshape(shape)
@@ -144,29 +134,16 @@ class CEMSolver(RobotSolver):
         std = np.repeat((p.init_std * model.half_range)[None], T, axis=0)
         escort = robot in ctx.team.escorts
         samples, elites = p.budget(escort)
-        # the detection-aware reward only for the best of the samples the paper's prediction ranks
-        n = p.detection_screen if escort and self.config.planner.prediction == "detection" else None
-        self.screen = None if n is None else (ctx.objective(robot, prediction="mean"), n)
         self.cem = GaussianCEM(mean=mean, std=std, lower=model.lower, upper=model.upper, samples=samples,
                                elites=elites, min_std=p.min_std, rng=self.rng, scale=model.half_range)
 
     def improve(self, others: dict[int, Distribution]) -> Distribution:
         p, models = self.config.solvers.cem, self.ctx.team.models
         others_U = {}
-        for o in self.objective.others:  # (as many joint samples as the own: its budget; or their means)
+        for o in self.objective.others:  # (as many joint samples as the own: its budget)
             mean, std = others[o]
-            if p.others == "mean":
-                others_U[o] = np.clip(mean, models[o].lower, models[o].upper)[None]
-            else:
-                others_U[o] = clipped_gaussian(self.rng, mean, std, self.cem.samples, models[o].lower,
-                                               models[o].upper)
-        score = self.objective.condition(others_U)
-        if self.screen is None:
-            self.cem.iterate(score, p.iterations)
-        else:  # (the screened samples against the first as many joint samples: they are iid)
-            pre, n = self.screen
-            assert isinstance(score, EscortScore)
-            self.cem.iterate(score.first(n), p.iterations, screen=(pre.condition(others_U), n))
+            others_U[o] = clipped_gaussian(self.rng, mean, std, self.cem.samples, models[o].lower, models[o].upper)
+        self.cem.iterate(self.objective.condition(others_U), p.iterations)
         return self.cem.mean.copy(), self.cem.std.copy()
 
     def finish(self) -> RobotPlan:

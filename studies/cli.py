@@ -2,8 +2,7 @@
 
     escortopt run [--method M] [--escorts N] [--seed S] [--solver S] [--decentralised processes] [--centralised]
                   [--config FILE] [--out DIR] [--gif]
-    escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown] [--drawing] [--against DIR]
-                    [--roofline]  (instead: the hot kernels against this core's peak, studies/roofline.py)
+    escortopt bench [--repeats R] [--json FILE] [--markdown FILE] [--scaling] [--breakdown] [--drawing]
     escortopt peer [--problems N] [--repeats R] [--json FILE]
                    (iLQR beside crocoddyl's box-FDDP and IPOPT; crocoddyl is an optional extra)
     escortopt calibrate [--seeds N] [--workers W] [--engine local|dask] [--resume | --fresh] [--out DIR]
@@ -20,8 +19,12 @@ as ``error: <field> must be ...`` before any work, with exit status 2 and no tra
 so is a file named on the command line that cannot be used (a config that is missing, not
 a regular file, over 16 MiB or not TOML, an output directory that cannot be written or that
 another ``escortopt run`` is writing, a store of another study or one that another sweep
-holds: see :mod:`studies.files`), and an option outside its range (``--envs``,
-``--workers``, ``--base-seed``, ...: :func:`_out_of_range`).
+holds: see :mod:`studies.files`), an option outside its range (``--envs``,
+``--workers``, ``--base-seed``, ...: :func:`_out_of_range`), and options that cannot be used
+as given (``--resume`` with ``--fresh``, an empty ``--out`` or one with a name too long for
+its file system: :func:`_bad_option`).  SIGINT or SIGTERM stops any command with one line
+``interrupted (SIGTERM): ...`` and exit status 128 + the signal's number
+(:func:`studies.sweep.interrupts_raise`).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import argparse
 import importlib
 import json
 import os
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -88,16 +92,22 @@ def cmd_run(args) -> int:
         raise ConfigError("--centralised plans every robot in one IPOPT problem: it takes no --solver "
                           "or --decentralised")
     out = check_output_dir(args.out)
+    from .sweep import Interrupted, signals_deferred
+
     with run_lock(out):  # one run at a time into a directory; refused here, before any work
         from escortopt.simulation import ScenarioWarning, scenario_warnings
 
         notes = scenario_warnings(cfg)  # a start or goal inside a true object: said once, before the episode
         for note in notes:
             print(f"warning: {note}", file=sys.stderr)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ScenarioWarning)  # (the episode's own copy of the same)
-            result = _episode(cfg, progress=not args.quiet, solver=solver,
-                              processes=args.decentralised == "processes", centralised=args.centralised)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ScenarioWarning)  # (the episode's own copy of the same)
+                result = _episode(cfg, progress=not args.quiet, solver=solver,
+                                  processes=args.decentralised == "processes", centralised=args.centralised)
+        except Interrupted as exc:
+            raise Interrupted(exc.signum, f"interrupted ({signal.Signals(exc.signum).name}) during the episode: "
+                                          f"nothing written to {out}") from None
         data = {"solver": "centralised-ipopt" if args.centralised else solver,
                 "decentralised": "no (centralised)" if args.centralised else args.decentralised, "warnings": notes,
                 **result.to_dict()}
@@ -107,9 +117,11 @@ def cmd_run(args) -> int:
         writers = {"episode.png": lambda p: plots.draw_episode(data, p)}
         if args.gif:
             writers["episode.gif"] = lambda p: plots.write_gif(data, p)
-        writers["episode.json"] = lambda p: p.write_text(json.dumps(data))
-        write_outputs(out, writers, stale=() if args.gif else ("episode.gif",))
-    written = [out / "episode.json", out / "episode.png"] + ([out / "episode.gif"] if args.gif else [])
+        writers["episode.json"] = lambda p: p.write_text(json.dumps(data, allow_nan=False))  # strict JSON
+        written = [out / "episode.json", out / "episode.png"] + ([out / "episode.gif"] if args.gif else [])
+        # a SIGINT or SIGTERM while the outputs are written stops the command once they are in place
+        with signals_deferred(f"the episode was written ({', '.join(str(p) for p in written)})"):
+            write_outputs(out, writers, stale=() if args.gif else ("episode.gif",))
     ttg = f"{data['time_to_goal']:.0f} s" if data["time_to_goal"] is not None else "-"
     clr = f"{data['min_clearance']:.2f} m" if data["min_clearance"] is not None else "-"
     med = data["planning_time_s"]["median_per_robot"]
@@ -121,47 +133,11 @@ def cmd_run(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import compare_builds, run_bench
+    from .bench import run_bench
 
-    if args.roofline:
-        other = [f"--{name}" for name in ("against", "scaling", "breakdown", "drawing")
-                 if getattr(args, name) not in (None, False)]
-        if other:
-            raise ConfigError(f"--roofline is a bench of its own: it takes no {', '.join(other)}")
-    if args.team_episodes is not None:
-        from .bench import team_episodes
-
-        if args.team_episodes < 1:
-            raise ConfigError(f"--team-episodes must be >= 1, got {args.team_episodes}")
-        if not Path(args.store).is_file():
-            raise ConfigError(f"--store {args.store!r} is not a file")
-        from .files import check_store
-        from .store import ResultStore
-
-        check_store(ResultStore(args.store), "samplers")
-        print(f"{'escorts':>7}{'envs':>6}{'Dec-CEM ms':>12}{'fast ms':>10}{'ratio':>8}  per environment [quartiles]"
-              f"  re-runs identical")
-        for r in team_episodes(args.store, args.team_episodes):
-            print(f"{r['escorts']:>7}{r['envs']:>6}{r['reference_ms']:>12.2f}{r['cell_ms']:>10.2f}"
-                  f"{r['ratio_of_medians']:>8.3f}  {r['ratio_per_env']:.3f} [{r['ratio_q1']:.3f}, {r['ratio_q3']:.3f}]"
-                  f"  {r['identical']} of {r['reruns']}")
-        return 0
-    if args.against is not None:
-        import statistics
-
-        r = compare_builds(args.against, rounds=args.repeats)
-        print(f"Dec-CEM bench step, {len(r['this_ms'])} rounds interleaved: {r['other']} median "
-              f"{statistics.median(r['other_ms']):.1f} ms, this checkout {statistics.median(r['this_ms']):.1f} ms; "
-              f"this / other per round {r['ratio']:.3f} (quartiles {r['ratio_q1']:.3f}-{r['ratio_q3']:.3f})")
-        return 0
     for path in (args.json, args.markdown):
         if path is not None:
             check_output_file(path)
-    if args.roofline:
-        from .roofline import run_roofline
-
-        run_roofline(repeats=args.repeats, json_path=args.json, markdown_path=args.markdown)
-        return 0
     run_bench(repeats=args.repeats, json_path=args.json, scaling=args.scaling, markdown_path=args.markdown,
               breakdown=args.breakdown, drawing=args.drawing)
     return 0
@@ -189,17 +165,18 @@ def cmd_config(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from escortopt.export import describe, export_models
+    from escortopt.export import MAX_HORIZON, describe, export_models
 
     cfg = load_config(args.config)
     if args.describe:
         print(describe(cfg), end="")
         return 0
 
-    for name in ("horizon", "objects", "escorts"):
+    for name, most in (("horizon", MAX_HORIZON), ("objects", None), ("escorts", None)):
         value = getattr(args, name)
-        if value is not None and value < 1:
-            print(f"error: --{name} must be an integer >= 1, got {value}", file=sys.stderr)
+        if value is not None and (value < 1 or (most is not None and value > most)):
+            bounds = ">= 1" if most is None else f"in [1, {most}] (planner.horizon's range)"
+            print(f"error: --{name} must be an integer {bounds}, got {value}", file=sys.stderr)
             return 2
     if args.escorts is None and cfg.escorts < 1:
         raise ConfigError(f"--escorts must be an integer >= 1 (the config's escorts is {cfg.escorts}: the escort "
@@ -214,19 +191,31 @@ def cmd_export(args) -> int:
 
 
 def cmd_rerun(args) -> int:
-    from .rerun import rerun
+    from .rerun import candidates, rerun
 
-    total = same = 0
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be an integer >= 0, got {args.seed}")
+    solvers = set(args.solver) if args.solver else None
     for store in args.stores:
         if not Path(store).is_file():
             raise ConfigError(f"store {store!r} is not a file")
-        rows = rerun(store, args.sample, args.seed, set(args.solver) if args.solver else None)
+        if not candidates(store, solvers):
+            which = f" of solver {', '.join(sorted(solvers))}" if solvers else ""
+            raise ConfigError(f"store {store!r}: no successful records{which} to re-run")
+    total = same = 0
+    for store in args.stores:
+        rows = rerun(store, args.sample, args.seed, solvers)
         for row in rows:
             total += 1
             same += not row["differs"]
             tags = ", ".join(f"{k}={v}" for k, v in row["tags"].items())
             print(f"{'identical' if not row['differs'] else 'DIFFERS: ' + ', '.join(row['differs'])}  "
                   f"{row['study']} {row['solver']} {tags}")
+            if row["target"] is None:
+                print("  its compiled target was not recorded")
+            elif row["target"]:
+                print(f"  made on another compiled target (results agree to rounding, not bit for bit): "
+                      f"{'; '.join(row['target'])}")
             if row["versions"]:
                 print(f"  made with other versions than these: {'; '.join(row['versions'])}")
     print(f"{same} of {total} re-run records identical")
@@ -253,7 +242,7 @@ def cmd_repair(args) -> int:
         return 0
     lines = ", ".join(str(n) for n, _ in moved)
     print(f"{path}: set {len(moved)} bad line{'s' if len(moved) > 1 else ''} aside "
-          f"(line{'s' if len(moved) > 1 else ''} {lines}) in {path}.bad; {kept} records kept; "
+          f"(line{'s' if len(moved) > 1 else ''} {lines}) in {store.side_path}; {kept} records kept; "
           "--resume re-runs the runs they held")
     for n, problem in moved:
         print(f"  line {n} {problem}")
@@ -301,18 +290,6 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--drawing", action="store_true",
                        help="also time escortopt run's figure of an episode with 2,000 objects on a 1,000 m map, "
                             "against the episode's planning time")
-    bench.add_argument("--against", default=None, metavar="DIR",
-                       help="instead: time the Dec-CEM step of another checkout (e.g. a git worktree of an earlier "
-                            "commit) and of this one, interleaved, --repeats rounds")
-    bench.add_argument("--roofline", action="store_true",
-                       help="instead: each hot kernel of the step's flops and bytes per call, its rate and its "
-                            "fraction of this core's measured peak (--repeats replays; --json, --markdown)")
-    bench.add_argument("--team-episodes", type=int, default=None, metavar="N",
-                       help="instead: re-run the samplers study's Dec-CEM and fast-team SE episodes on its first N "
-                            "environments with 1-3 escorts, one after the other, and print their planning times "
-                            "(per robot-step) and ratio; each re-run checked against its record (--store)")
-    bench.add_argument("--store", default="paper_figs/results/samplers/results.jsonl.gz",
-                       help="the samplers study's store for --team-episodes")
     bench.set_defaults(func=cmd_bench)
 
     peer = sub.add_parser("peer", help="iLQR beside crocoddyl's box-FDDP and IPOPT on the same PA problems "
@@ -398,20 +375,55 @@ def _out_of_range(args) -> str | None:
     return None
 
 
+def _name_max(path: Path) -> int:
+    """The longest file name (bytes) the file system of ``path`` (its nearest existing ancestor) takes."""
+    for where in (path, *path.parents):
+        try:
+            if where.exists():
+                return os.pathconf(where, "PC_NAME_MAX")
+        except (OSError, ValueError):  # (a name too long for it, say): its parent then
+            continue
+    return 255
+
+
+def _bad_option(args) -> str | None:
+    """The first option of ``args`` that cannot be used as given (``--resume`` with
+    ``--fresh``; an ``--out`` that is empty or has a component longer than its file system
+    takes), as an error line; None if there is none."""
+    if getattr(args, "resume", False) and getattr(args, "fresh", False):
+        return "--resume and --fresh cannot be given together: --resume continues the store, --fresh discards it"
+    out = getattr(args, "out", None)
+    if out is None:
+        return None
+    if str(out) == "":
+        return "--out must name a directory, got ''"
+    path = Path(out).absolute()
+    limit = _name_max(path)
+    longest = max((len(os.fsencode(part)) for part in path.parts), default=0)
+    if longest > limit:
+        return (f"--out must have no path component over {limit} bytes (the file system's longest name), "
+                f"got one of {longest}")
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    bad = _out_of_range(args)
+    bad = _out_of_range(args) or _bad_option(args)
     if bad is not None:
         print(f"error: {bad}", file=sys.stderr)
         return 2
-    from .sweep import Interrupted
+    from escortopt import codegen
+
+    from .sweep import Interrupted, interrupts_raise
 
     try:
-        return args.func(args)
+        codegen.mode()  # a bad ESCORTOPT_CODEGEN is refused here, before any work
+        with interrupts_raise():  # SIGINT or SIGTERM outside a sweep: Interrupted too
+            return args.func(args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except Interrupted as exc:  # a sweep stopped by SIGINT or SIGTERM: what it kept, in one line
+    except Interrupted as exc:  # stopped by SIGINT or SIGTERM: what it kept, in one line
         print(exc, file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:

@@ -1,8 +1,8 @@
-"""``escortopt study search``: escorts that search (issue 13).
+"""``escortopt study search``: escorts that search.
 
 The paper's escorts predict a measurement only where a planned pose is within range of
 an object's belief MEAN, and a look that finds nothing changes nothing.  This study
-crosses the two ideas of issue 13 with the paper's methods, on the Fig. 3 environments
+crosses the two ideas with the paper's methods, on the Fig. 3 environments
 extended (``base_seed`` 0; the first 100 are Fig. 3's):
 
 * **variants** (:data:`VARIANTS`): ``paper``; ``detection`` (``planner.prediction =
@@ -19,8 +19,8 @@ extended (``base_seed`` 0; the first 100 are Fig. 3's):
 * blind for reference;
 * **the fast team** (:data:`FAST_TEAM`: the samplers study's ``mppi-200x1-1round``, MPPI
   with 200 samples, 1 iteration and 1 round on every robot, the team at under a third of
-  Dec-CEM's planning time of issue 12), SE in the paper, detection and both variants with
-  1-3 escorts on the same environments (issue 20: the safer planner at the paper's price).
+  Dec-CEM's planning time), SE in the paper, detection and both variants with
+  1-3 escorts on the same environments (the safer planner at the paper's price).
   Its settings were fixed in the samplers study from a tuning run on other environments
   (``base_seed`` 1) and the variants' here before its cells ran; it is paired against its
   own paper variant, against the best paper method and against Dec-CEM with the same
@@ -28,18 +28,11 @@ extended (``base_seed`` 0; the first 100 are Fig. 3's):
   ``exp(reward / lambda)`` with lambda = 1 nat, and an escort's SE rewards over its 200
   samples span about 1.5 nats (the PA's about 25), so the weights' effective sample size
   is about 184 of 200 and the plan is nearly the samples' plain mean;
-* **cheaper teams whose escorts do look at their reward** were then sought on other
-  environments (``--tune``: :data:`TUNING_TEAMS`, SE with 1 escort, paper and detection,
-  on ``base_seed`` 1) in seven rounds: escorts on a few CEM iterations beside the fast
-  team's PA (failing two to three times as often), then Dec-CEM at 0.4 of its samples,
-  then the one of those that kept the paper's failure and reach rates on 400 tuning
-  environments, in a fourth round the PA at Dec-CEM's budget with only the escorts
-  leaner (80, 60 or 40 samples), by a rule written down before its results were in, in a
-  fifth those escorts with more elites, and in a sixth escorts that rank their samples by
-  the paper's prediction and score only the best few with the detection-aware one
-  (``solvers.cem.detection_screen``; it made them fail more often than the paper's), and in
-  a seventh escorts that score their samples against the PA's mean plan
-  (``solvers.cem.others = 'mean'``; 0.40-0.43 failures against the paper's 0.15);
+* **cheaper teams whose escorts do look at their reward**, sought on other environments
+  (``--tune``: SE with 1 escort, paper and detection, on ``base_seed`` 1) in tuning rounds,
+  each a data file of ``studies/search_rounds/`` (:data:`TUNING_ROUNDS`: its question, its
+  teams and their settings, its environments, the rule it was judged by and what it found;
+  ``--tune --round N`` runs round N);
 * **the lean team** (:data:`LEAN_TEAM`: Dec-CEM with 100 samples, 10 elites and 4
   iterations a round, 2 rounds), the team the third round kept, fixed before its cells
   ran: SE in the paper, detection and both variants with 1-3 escorts, paired as the fast
@@ -59,10 +52,13 @@ tuned on these environments.
 from __future__ import annotations
 
 import statistics
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from escortopt.params import Config, load_config
+from escortopt.params import Config, ConfigError, load_config
 
 from .runner import open_store, run_specs
 from .samplers import CELLS as SAMPLER_CELLS
@@ -94,107 +90,90 @@ FAST_TEAM = FAST_CELLS[0]
 """The samplers study's fast team (``mppi-200x1-1round``), as that study fixed it."""
 LEAN_TEAM = "cem-100x4"
 """Dec-CEM at 0.4 of its samples a step (100 samples, 10 elites, 4 iterations a round, 2
-rounds): the team the tuning rounds kept (see :data:`TUNING_TEAMS`), fixed before its
-cells ran on the judging environments."""
+rounds): the team tuning round 3 kept (:data:`TUNING_ROUNDS`), fixed before its cells ran on
+the judging environments."""
 LEAN_ESCORTS = "cem-escorts-40"
 """Dec-CEM with the PA at its defaults and the escorts at 40 samples (4 elites, 5
-iterations a round, 2 rounds; ``solvers.cem.escort_samples``): the team the fourth tuning
-round's rule picked (see :data:`TUNING_TEAMS`), fixed before its cells ran on the judging
+iterations a round, 2 rounds; ``solvers.cem.escort_samples``): the team tuning round 4's
+rule picked (:data:`TUNING_ROUNDS`), fixed before its cells ran on the judging
 environments."""
+TUNING_SEED = 1
+"""``base_seed`` of the tuning environments (``--tune``): not the ones that judge."""
 
 
-def _cem(**settings: Any) -> tuple[str, dict[str, Any]]:
-    """Dec-CEM on every robot with these ``solvers.cem`` settings (in this order: a study sets
-    them one at a time, and detection_screen is checked against the escorts' elites)."""
-    return ("cem", {f"solvers.cem.{name}": value for name, value in settings.items()})
+@dataclass(frozen=True)
+class TuningRound:
+    """One tuning round, as its data file (``studies/search_rounds/round-N.toml``) states it."""
+
+    number: int
+    question: str
+    """What the round asked (and what led to it)."""
+    envs: int
+    """Tuning environments per team (``base_seed`` :data:`TUNING_SEED`)."""
+    teams: tuple[str, ...]
+    """The round's teams, in the order they run."""
+    new: dict[str, tuple[str, dict[str, Any]]]
+    """The teams first tried in this round: name -> (solver of every robot or per role, the
+    settings that differ from the config's, in the order they are set)."""
+    rule: str = ""
+    """How the round's pick was judged, where a rule was fixed before its results."""
+    found: str = ""
+    """What the round found."""
+    retired: str | None = None
+    """The git tag where a round whose settings are retired still runs (None: it runs here)."""
 
 
+_ROUND_KEYS = {"question", "envs", "teams", "new", "rule", "found", "retired"}
+
+
+def _team(name: str, entry: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """A round file's team: a cell of the samplers study (``samplers_cell``), or a solver and
+    its settings."""
+    if set(entry) == {"samplers_cell"}:
+        return SAMPLER_CELLS[entry["samplers_cell"]]
+    if set(entry) != {"solver", "settings"}:
+        raise ValueError(f"tuning team {name!r}: give samplers_cell, or solver and settings; got {sorted(entry)}")
+    return (entry["solver"], dict(entry["settings"]))
+
+
+def load_rounds() -> tuple[TuningRound, ...]:
+    """The tuning rounds of ``studies/search_rounds/``, in order."""
+    files = [f for f in resources.files(__package__).joinpath("search_rounds").iterdir()
+             if f.name.startswith("round-") and f.name.endswith(".toml")]
+    rounds = []
+    for f in sorted(files, key=lambda f: int(f.name[len("round-"):-len(".toml")])):
+        data = tomllib.loads(f.read_text(encoding="utf-8"))
+        if not _ROUND_KEYS >= set(data) >= {"question", "envs", "teams"}:
+            raise ValueError(f"{f.name}: fields {sorted(data)}; expected {sorted(_ROUND_KEYS)}")
+        new = {name: _team(name, entry) for name, entry in data.get("new", {}).items()}
+        rounds.append(TuningRound(int(f.name[len("round-"):-len(".toml")]), data["question"], data["envs"],
+                                  tuple(data["teams"]), new, data.get("rule", ""), data.get("found", ""),
+                                  data.get("retired")))
+    return tuple(rounds)
+
+
+TUNING_ROUNDS = load_rounds()
+"""The tuning rounds (``--tune``), each tried with SE and 1 escort, paper and detection, on
+the tuning environments before any of its teams ran on the judging ones."""
+TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
+    name: team for r in TUNING_ROUNDS if r.retired is None for name, team in r.new.items()}
+"""The teams of the tuning rounds that run at this version: name -> (solver, settings)."""
+RETIRED_TEAMS: dict[str, TuningRound] = {name: r for r in TUNING_ROUNDS if r.retired for name in r.new}
+"""The teams of the retired rounds (their settings run only at the round's git tag)."""
 TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
     FAST_TEAM: SAMPLER_CELLS[FAST_TEAM],
-    LEAN_TEAM: _cem(samples=100, elites=10, iterations=4),
-    LEAN_ESCORTS: _cem(escort_samples=40),
+    LEAN_TEAM: TUNING_TEAMS[LEAN_TEAM],
+    LEAN_ESCORTS: TUNING_TEAMS[LEAN_ESCORTS],
 }
 """The cheap teams beside Dec-CEM: name -> (solver of every robot or per role, the settings
 that differ from the config's)."""
-
-
-def _mppi_pa_cem_escorts(samples: int, iterations: int) -> tuple[str, dict[str, Any]]:
-    """The fast team's PA (MPPI 200 x 1) with escorts on ``iterations`` CEM iterations of
-    ``samples`` (the best tenth the elites), one round."""
-    return ("pa=mppi,ea=cem", {"solvers.mppi.samples": 200, "solvers.mppi.iterations": 1,
-                               "solvers.cem.samples": samples, "solvers.cem.elites": samples // 10,
-                               "solvers.cem.iterations": iterations, "planner.rounds": 1})
-
-
-TUNING_SEED = 1
-"""``base_seed`` of the tuning environments (``--tune``): not the ones that judge."""
-TUNING_TEAMS: dict[str, tuple[str, dict[str, Any]]] = {
-    DEC_CEM: ("cem", {}),
-    FAST_TEAM: SAMPLER_CELLS[FAST_TEAM],
-    "pa=mppi,ea=cem-200x1-1round": _mppi_pa_cem_escorts(200, 1),
-    "pa=mppi,ea=cem-200x3-1round": _mppi_pa_cem_escorts(200, 3),
-    "pa=mppi,ea=cem-100x3-1round": _mppi_pa_cem_escorts(100, 3),
-    # second round (after the first: escorts on a few CEM iterations beside an MPPI PA fail
-    # two to three times as often): Dec-CEM on every robot at 0.4 of its samples a step
-    "cem-200x2": ("cem", {"solvers.cem.iterations": 2}),
-    LEAN_TEAM: TEAMS[LEAN_TEAM],
-    # fourth round (after the third: cem-100x4 keeps most of the gain, but at 1.79x the SE
-    # step; its own paper cell fails more than Dec-CEM's): the PA at Dec-CEM's budget, only
-    # the escorts leaner, at about 1.6x, 1.4x and 1.1x the SE step on the bench problem
-    "cem-escorts-80": _cem(escort_samples=80),
-    "cem-escorts-60": _cem(escort_samples=60),
-    LEAN_ESCORTS: TEAMS[LEAN_ESCORTS],
-    # fifth round (after the fourth's pick lost the gain on the judging environments: 4 elites
-    # shrink an escort's distribution to 0.037 of the half-range by the end of a step, Dec-CEM's
-    # 20 of 200 to 0.25, on 4 tuning environments): the escorts' elites kept at 10-20
-    "cem-escorts-40x10": _cem(escort_samples=40, escort_elites=10),
-    "cem-escorts-40x20": _cem(escort_samples=40, escort_elites=20),
-    "cem-escorts-60x15": _cem(escort_samples=60, escort_elites=15),
-    # sixth round (after the fifth: no leaner escort kept the gain): every escort sample ranked by
-    # the paper's prediction, the detection-aware one only for the best few (at about 1.5x, 1.6x
-    # and 1.9x the SE step on the bench problem)
-    "cem-screen-10x5": _cem(escort_elites=5, detection_screen=10),
-    "cem-screen-20x10": _cem(escort_elites=10, detection_screen=20),
-    "cem-screen-40x20": _cem(escort_elites=20, detection_screen=40),
-    # seventh round (after the sixth: an escort's reward varies far more with its paired joint
-    # sample than with its own controls, so a few samples' ranking might be mostly that noise): every
-    # own sample scored against the teammates' means, the escorts at 40 or 60 samples (about
-    # 1.15x and 1.45x the SE step on the bench problem), and at Dec-CEM's 200 for reference
-    "cem-escorts-40-means": _cem(others="mean", escort_samples=40),
-    "cem-escorts-60-means": _cem(others="mean", escort_samples=60),
-    "cem-means": _cem(others="mean"),
-}
-"""Teams tried with SE and 1 escort, paper and detection, on the tuning environments
-(``--tune``), before any of them but the fast team ran on the judging ones.  A third
-round (``--tune --envs 400 --teams dec-cem,cem-100x4``): the one team of the second that
-kept the paper's failure rate and reach rate at 0.4 of Dec-CEM's samples, beside Dec-CEM,
-on 400 tuning environments (60 cannot tell Dec-CEM's own 0.07 from its 0.13).  A fourth
-(``--tune --envs 400 --teams cem-escorts-80,cem-escorts-60,cem-escorts-40``): the PA at
-Dec-CEM's budget and only the escorts leaner.  The rule, fixed before its results were in: the cheapest of
-the three whose detection cell fails significantly less than Dec-CEM's paper cell on the
-same 400 environments (paired, p < 0.05), at most 0.03 more than Dec-CEM's detection cell,
-and reaches the goal as often as Dec-CEM within 0.03.  A fifth (``--tune --envs 400 --teams
-cem-escorts-40x10,cem-escorts-40x20,cem-escorts-60x15``), after the fourth's pick lost the
-gain on the judging environments: the escorts' elites kept at 10-20, by the same rule (fewer
-samples first, then the lower failure rate with the prediction).  A sixth (``--tune --envs 400
---teams cem-screen-10x5,cem-screen-20x10,cem-screen-40x20``): the escorts at Dec-CEM's 200
-samples, ranked by the paper's prediction, the detection-aware one scored only for the best
-10, 20 or 40 (``solvers.cem.detection_screen``), keeping 5, 10 or 20 of them.  The rule,
-fixed before the round ran: the cheapest of the first two that passes round four's three
-tests picks the team to judge; ``cem-screen-40x20`` (about 1.9x, dearer than the lean team)
-is there only to tell whether screening keeps the gain at all, and is not a pick.  A seventh
-(``--tune --envs 400 --teams cem-escorts-40-means,cem-escorts-60-means,cem-means``): every own
-sample scored against the teammates' broadcast means (``solvers.cem.others = 'mean'``), the
-escorts at 40 or 60 samples and, for reference, at Dec-CEM's 200.  The rule, fixed before the
-round ran: the cheaper of the first two that passes round four's three tests picks the team
-to judge; ``cem-means`` (about 3.5x) only tells whether the means keep the gain, and is not
-a pick."""
 TEAM_CELLS = ("se", ("paper", "detection", "both"))
 """The cheap teams' cells: method and variants, with 1-3 escorts on :data:`FULL_ENVS`."""
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--envs", type=int, default=4, help="environments per cell (default: 4; --full for the study)")
+    p.add_argument("--envs", type=int, default=None,
+                   help="environments per cell (default: 4, with --round the round's; --full for the study)")
     p.add_argument("--full", action="store_true",
                    help="400 environments with 1 escort, 200 with 2 and 3, 100 for the exact estimator")
     p.add_argument("--no-exact", action="store_true", help="leave out the exact-estimator cells")
@@ -203,6 +182,8 @@ def add_arguments(p) -> None:
                         f"of base_seed {TUNING_SEED}, not the judging ones")
     p.add_argument("--teams", type=lambda text: [t.strip() for t in text.split(",") if t.strip()], default=None,
                    metavar="T1,T2", help="with --tune: only these tuning teams (default: all)")
+    p.add_argument("--round", type=int, default=None, metavar="N",
+                   help="with --tune: tuning round N's teams on its environments (studies/search_rounds/round-N.toml)")
     p.add_argument("--mppi-weights", type=int, default=0, metavar="ENVS",
                    help="instead: the fast team's MPPI weights' effective sample size per role (SE, 1 escort, paper "
                         f"and detection) on ENVS environments of base_seed {TUNING_SEED}")
@@ -272,8 +253,11 @@ def tuning_runs(base: Config | None = None, envs: int = 60, teams=None) -> list[
     detection, on ``envs`` environments of :data:`TUNING_SEED`, environment by environment."""
     teams = list(TUNING_TEAMS) if teams is None else list(teams)
     unknown = [t for t in teams if t not in TUNING_TEAMS]
+    if unknown and unknown[0] in RETIRED_TEAMS:
+        r = RETIRED_TEAMS[unknown[0]]
+        raise ConfigError(f"--teams: {unknown[0]!r} is a team of tuning round {r.number}, retired (it made the escorts "
+                          f"less safe than the paper's planner): re-run it at git tag {r.retired}")
     if unknown:
-        from escortopt.params import ConfigError
         raise ConfigError(f"--teams: unknown team {unknown[0]!r}; the tuning teams are {', '.join(TUNING_TEAMS)}")
     specs = [s for team in teams for variant in ("paper", "detection")
              for s in _cell_runs(base or Config(), "se", 1, variant, "closed", envs, TUNING_SEED, team)]
@@ -462,7 +446,7 @@ def mppi_effective_samples(envs: int = 10, base_seed: int = TUNING_SEED, base: C
 
 def leftover_masses(envs: int = 10, base_seed: int = 0, method: str = "se", escorts: int = 1,
                     variant: str = "both", base: Config | None = None) -> dict[str, Any]:
-    """How much a moment-matched miss leaves inside the disc just searched (issue 13's
+    """How much a moment-matched miss leaves inside the disc just searched (the
     question whether a Gaussian mixture per object is needed).  Episodes of ``variant``
     (negative information on) run on ``envs`` environments; every miss update is wrapped
     to measure, for each object it updates, the mass of the matched Gaussian inside the
@@ -506,27 +490,117 @@ def leftover_masses(envs: int = 10, base_seed: int = 0, method: str = "se", esco
             "leftover_q90": q(left, 0.9), "leftover_max": q(left, 1.0), "exact_posterior_max": q(ex, 1.0)}
 
 
+def tuning_round(number: int) -> TuningRound:
+    """Tuning round ``number`` (``--tune --round``); a ConfigError for one that does not run here."""
+    r = next((r for r in TUNING_ROUNDS if r.number == number), None)
+    if r is None:
+        raise ConfigError(f"--round: no tuning round {number}; the rounds are "
+                          f"{', '.join(str(r.number) for r in TUNING_ROUNDS)}")
+    if r.retired:
+        raise ConfigError(f"--round: tuning round {number} is retired (it made the escorts less safe than the paper's "
+                          f"planner): re-run it at git tag {r.retired}")
+    return r
+
+
 def _check_modes(args) -> None:
     """The command's modes (the sweep, ``--tune``, ``--mppi-weights``, ``--leftover``) one at
     a time, with only their own options: a ConfigError before any work otherwise."""
-    from escortopt.params import ConfigError
-
     modes = [flag for flag, on in (("--tune", args.tune), ("--mppi-weights", args.mppi_weights),
                                    ("--leftover", args.leftover)) if on]
     if len(modes) > 1:
         raise ConfigError(f"{modes[0]} and {modes[1]} are separate runs: give one of them")
-    if args.teams is not None and not args.tune:
-        raise ConfigError("--teams chooses among the tuning teams: it needs --tune")
+    for flag, value in (("--teams", args.teams), ("--round", args.round)):
+        if value is not None and not args.tune:
+            raise ConfigError(f"{flag} chooses among the tuning teams: it needs --tune")
+    if args.round is not None:
+        tuning_round(args.round)
+        if args.teams is not None or args.envs is not None:
+            flag = "--teams" if args.teams is not None else "--envs"
+            raise ConfigError(f"{flag} is the round's: --round {args.round} runs its teams on its environments")
     if modes and (args.full or args.no_exact):
         flag = "--full" if args.full else "--no-exact"
         size = "--envs" if modes[0] == "--tune" else "its ENVS"
         raise ConfigError(f"{flag} is the judging sweep's: {modes[0]} runs on {size} environments without it")
 
 
+SEARCH_HATCH = {"paper": "", "detection": "//", "negative": "..", "both": "xx"}
+SEARCH_TEAMS = {FAST_TEAM: ("fast team", "tab:cyan"), LEAN_TEAM: ("lean team", "tab:olive"),
+                LEAN_ESCORTS: ("lean escorts", "tab:brown")}
+"""The search study's teams beside Dec-CEM: team -> (label, colour); another team is
+labelled with its name, in grey."""
+
+
+def _search_groups(rows: list[dict[str, Any]]) -> list[tuple[str, str, str, list[dict[str, Any]]]]:
+    """One panel's bar groups of :func:`draw_search`, in order: (method, estimator, team,
+    its cells in :data:`VARIANTS` order), Dec-CEM's first, groups without cells left out."""
+    present = {r.get("team", "dec-cem") for r in rows} - {"dec-cem"}
+    teams = [t for t in SEARCH_TEAMS if t in present] + sorted(present - set(SEARCH_TEAMS))
+    groups = [(m, est, "dec-cem") for m in ("se", "si", "mi-ucb") for est in ("closed", "exact")]
+    groups += [(m, "closed", team) for team in teams for m in ("se", "si", "mi-ucb")]
+    out = []
+    for method, est, team in groups:
+        cells = [r for v in VARIANTS for r in rows if r["method"] == method and r["estimator"] == est
+                 and r["variant"] == v and r.get("team", "dec-cem") == team]
+        if cells:
+            out.append((method, est, team, cells))
+    return out
+
+
+def draw_search(summary: list[dict[str, Any]], path) -> Path:
+    """Failure rate with 95% intervals per team size (one panel each): for every method its
+    variants side by side (closed form; the exact-estimator cells, where run, as open
+    bars after them; then the other teams' cells in their colours, :data:`SEARCH_TEAMS`),
+    blind as a dashed line.  Drawn as :mod:`studies.figures` draws (and writes) its figures."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from escortopt.methods import METHOD_STYLE
+
+    from .figures import save_figure
+
+    sizes = sorted({r["escorts"] for r in summary if r["escorts"] > 0})
+    panels = {b: _search_groups([r for r in summary if r["escorts"] == b]) for b in sizes}
+    # each panel as wide as its bars (a bar about 0.21 in: the labels of the teams need the 1-escort panel wider)
+    widths = [max(sum(len(cells) + 0.6 for *_, cells in panels[b]), 6.0) for b in sizes] or [1.0]
+    fig = Figure(figsize=(max(0.21 * sum(widths) + 1.2, 4.6), 4.4))
+    axes = np.atleast_1d(fig.subplots(1, max(len(sizes), 1), sharey=True, gridspec_kw={"width_ratios": widths}))
+    blind = [r for r in summary if r["method"] == "blind"]
+    for ax, b in zip(axes, sizes, strict=False):
+        rows = [r for r in summary if r["escorts"] == b]
+        x, labels, ticks = 0.0, [], []
+        for method, est, team, cells in panels[b]:
+            start = x
+            label, color = ((METHOD_STYLE[method][0], METHOD_STYLE[method][1]) if team == "dec-cem" else
+                            SEARCH_TEAMS.get(team, (team, "tab:gray")))
+            for r in cells:
+                y = r["failure_rate"]
+                err = [[y - r["failure_lo"]], [r["failure_hi"] - y]]
+                ax.bar(x, y, width=0.8, color=color if est == "closed" else "white", edgecolor=color,
+                       hatch=SEARCH_HATCH[r["variant"]], alpha=0.85 if est == "closed" else 1.0,
+                       label=r["variant"] if (b == sizes[0] and (method, est, team) == ("se", "closed", "dec-cem"))
+                       else None)
+                ax.errorbar(x, y, yerr=err, color="black", capsize=2, lw=0.8)
+                x += 1
+            ticks.append((start + x - 1) / 2)
+            labels.append(METHOD_STYLE[method][0] + (" exact" if est == "exact" else "")
+                          + ("" if team == "dec-cem" else f"\n{label}"))
+            x += 0.6
+        if blind:
+            ax.axhline(blind[0]["failure_rate"], color="grey", ls="--", lw=1, label="blind" if b == sizes[0] else None)
+        ax.set_xticks(ticks)
+        ax.set_xticklabels(labels, fontsize=8)
+        n = sorted({r["envs"] for r in rows})
+        ax.set_title(f"{b} escort{'s' if b > 1 else ''} ({'/'.join(map(str, n))} environments)")
+    axes[0].set_ylabel("PA failure rate (95% CI)")
+    if len(sizes):
+        axes[0].legend(fontsize=8, loc="upper right")
+    fig.suptitle("Escorts that search: detection-aware prediction and negative information")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def run(args) -> int:
     """``escortopt study search``: the sweep, its tables and the figure."""
-    from .figures import draw_search
-
     _check_modes(args)
     base = load_config(args.config)
     if args.leftover:
@@ -541,15 +615,21 @@ def run(args) -> int:
                                        [[r["team"], r["variant"], r["role"], r["plans"], r["samples"],
                                          f"{r['effective_median']:.1f}", f"{r['effective_q10']:.1f}"] for r in rows])))
         return 0
+    n = 4 if args.envs is None else args.envs
     if args.full:
         envs: dict[int, int] | int = dict(FULL_ENVS)
         exact = None if args.no_exact else EXACT[2]
     else:
-        if args.envs < 1:
-            from escortopt.params import ConfigError
-            raise ConfigError(f"envs must be an integer >= 1, got {args.envs}")
-        envs, exact = args.envs, None if args.no_exact else args.envs
-    specs = tuning_runs(base, args.envs, args.teams) if args.tune else runs(base, envs, exact, args.base_seed)
+        if n < 1:
+            raise ConfigError(f"envs must be an integer >= 1, got {n}")
+        envs, exact = n, None if args.no_exact else n
+    if args.round is not None:
+        r = tuning_round(args.round)
+        specs = tuning_runs(base, r.envs, r.teams)
+    elif args.tune:
+        specs = tuning_runs(base, n, args.teams)
+    else:
+        specs = runs(base, envs, exact, args.base_seed)
     out = Path(args.out)
     with open_store(args, NAME) as store:
         records = list(run_specs(args, specs, store).values())

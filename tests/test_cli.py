@@ -3,7 +3,6 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -95,7 +94,7 @@ def test_bench_prints_and_writes_json(tmp_path, capsys):
     assert any(line.startswith("| dec_cem_step (") for line in table)
     assert 50 < figures["worker_peak_mb"]["median"] < 5000
     # the fast team is timed in turn with Dec-CEM at its default budget; every ratio to a step
-    # is the median of per-pair ratios, with its quartiles (issue 20)
+    # is the median of per-pair ratios, with its quartiles
     fast = figures["step_fast_team"]
     assert fast["ratio_of"] == "dec_cem_step_k200 (per pair)" and fast["pair_reference_median"] > 0
     assert any(line.startswith("| step_fast_team (") and "x dec_cem_step_k200 (per pair), quartiles" in line
@@ -391,68 +390,6 @@ def test_run_warns_in_one_line_when_the_start_is_inside_an_object(tmp_path, tiny
     assert capsys.readouterr().err == "" and json.loads((out / "episode.json").read_text())["warnings"] == []
 
 
-def test_bench_against_a_non_checkout_is_one_line(tmp_path, capsys):
-    assert main(["bench", "--against", str(tmp_path)]) == 2
-    assert capsys.readouterr().err.startswith("error: --against must be a checkout of escortopt")
-
-
-@pytest.mark.slow
-def test_bench_against_this_checkout_times_both_in_turn():
-    from pathlib import Path
-
-    from studies.bench import compare_builds
-
-    r = compare_builds(str(Path(__file__).resolve().parents[1]), rounds=1, steps=1)
-    assert len(r["this_ms"]) == len(r["other_ms"]) == 1 and r["ratio"] > 0
-
-
-def test_team_episodes_re_runs_the_stored_episodes_and_checks_them(tmp_path):
-    """bench --team-episodes (issue 20, item 3): Dec-CEM's and the fast team's stored SE
-    episodes re-run in turn, both planning times and their ratio, and each re-run checked
-    against its record: a record changed by hand is counted as not identical."""
-    from escortopt.params import load_config
-    from studies import samplers
-    from studies.bench import team_episodes
-    from studies.store import ResultStore
-    from studies.sweep import run_one
-
-    cfg_path = tmp_path / "tiny.toml"
-    cfg_path.write_text('[planner]\nrounds = 1\nhorizon = 5\n[solvers.cem]\nsamples = 20\nelites = 4\n'
-                        'iterations = 1\n[solvers.mppi]\nsamples = 20\niterations = 1\n[task]\ntime_limit = 3.0\n')
-    cells = {c: samplers.CELLS[c] for c in (samplers.REFERENCE, samplers.FAST_CELLS[0])}
-    store = ResultStore(tmp_path / "results.jsonl")
-    for spec in samplers.runs(load_config(cfg_path), envs=2, escorts=(1,), methods=("se",), cells=cells):
-        store.append(run_one(spec.to_dict()))
-    (row,) = team_episodes(str(store.path), envs=2, escorts=(1,))
-    assert row["envs"] == 2 and row["identical"] == row["reruns"] == 4
-    assert row["reference_ms"] > 0 and row["cell_ms"] > 0 and row["ratio_per_env"] > 0
-    assert row["ratio_of_medians"] == pytest.approx(row["cell_ms"] / row["reference_ms"])
-    rec = next(iter(store.latest().values()))
-    store.append({**rec, "min_clearance": rec["min_clearance"] + 1.0})
-    (row,) = team_episodes(str(store.path), envs=2, escorts=(1,))
-    assert row["identical"] == 3
-
-
-def test_team_episodes_refuses_bad_input(tmp_path, capsys):
-    assert main(["bench", "--team-episodes", "0"]) == 2
-    assert "--team-episodes must be >= 1" in capsys.readouterr().err
-    assert main(["bench", "--team-episodes", "2", "--store", str(tmp_path)]) == 2
-    assert "is not a file" in capsys.readouterr().err
-    other = Path(__file__).resolve().parents[1] / "paper_figs" / "results" / "fig3" / "results.jsonl"
-    assert main(["bench", "--team-episodes", "2", "--store", str(other)]) == 2
-    assert "not a store of study 'samplers'" in capsys.readouterr().err
-
-
-@pytest.mark.slow
-def test_builds_compared_step_by_step():
-    from pathlib import Path
-
-    from studies.bench import compare_builds_stepwise
-
-    r = compare_builds_stepwise(str(Path(__file__).resolve().parents[1]), pairs=2)
-    assert len(r["this_ms"]) == len(r["other_ms"]) == 2 and r["ratio"] > 0 and r["ratio_q1"] <= r["ratio_q3"]
-
-
 def test_the_bench_refuses_to_time_a_failed_plan(monkeypatch):
     """The team survives a failing solver (its previous plan shifted); a bench step must not
     time that as if it were the planner's work."""
@@ -467,3 +404,145 @@ def test_the_bench_refuses_to_time_a_failed_plan(monkeypatch):
     monkeypatch.setattr(kernels.EscortKernel, "__call__", broken)
     with pytest.raises(RuntimeError, match="robot 1: FloatingPointError: a kernel that fails"):
         step()
+
+
+# ---------------------------------------------------------------------------- options that cannot be used as given
+
+
+def test_resume_and_fresh_together_are_refused_before_work(tmp_path, capsys, no_work):
+    out = tmp_path / "o"
+    assert main([*FIG3_ONE, "--resume", "--fresh", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --resume and --fresh") and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+OUT_COMMANDS = [["run", "--quiet"], FIG3_ONE, ["calibrate", "--seeds", "1"], ["study", "solvers", "--quiet"],
+                ["export", "--no-c"]]
+
+
+@pytest.mark.parametrize("command", OUT_COMMANDS, ids=lambda c: " ".join(c[:2]))
+@pytest.mark.parametrize("out, message", [
+    ("", "--out must name a directory, got ''"),
+    ("x" * 256, "--out must have no path component over 255 bytes (the file system's longest name), got one of 256"),
+])
+def test_an_out_that_cannot_be_a_directory_is_one_line_before_work(command, out, message, tmp_path, capsys, no_work,
+                                                                   monkeypatch):
+    from escortopt import export
+
+    monkeypatch.setattr(export, "export_models", lambda *a, **k: pytest.fail("the export started"))
+    monkeypatch.chdir(tmp_path)
+    assert main([*command, "--out", str(tmp_path / out) if out else out]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {message}") and err.count("\n") == 1, err
+    assert sorted(tmp_path.iterdir()) == []
+
+
+def test_collisions_refuse_to_write_into_the_directory_they_read(tmp_path, capsys, no_work):
+    from studies.store import ResultStore
+
+    from . import sweep_helpers
+
+    study = tmp_path / "fig3"
+    ResultStore(study / "results.jsonl").append(sweep_helpers.stored(collided=True, outcome="collided"))
+    (study / "collisions.csv").write_text("kept\n")
+    before = {p.name: p.read_bytes() for p in study.iterdir()}
+    for of in (study, study / "results.jsonl", tmp_path / "." / "fig3"):
+        assert main(["study", "collisions", "--of", str(of), "--out", str(study), "--resume", "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: --out {study} is the directory of --of {of}") and err.count("\n") == 1, err
+    assert {p.name: p.read_bytes() for p in study.iterdir()} == before
+
+
+def test_solvers_resume_with_a_damaged_open_loop_csv_is_one_line_before_work(tmp_path, capsys, no_work):
+    out = tmp_path / "solvers"
+    out.mkdir()
+    for data, problem in ((b"problem,env,step,role,solver\r\n0,0,0,pa,ce", "line 2 is cut short"),
+                          (b"\x89PNG\r\n\x1a\n\x00\x00", "is not UTF-8 text"),
+                          (b"problem,env\r\n0,x\r\n", "row 1 is not a row of the open loop")):
+        (out / "open_loop.csv").write_bytes(data)
+        assert main(["study", "solvers", "--resume", "--quiet", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {out / 'open_loop.csv'}: {problem}") and err.count("\n") == 1, err
+        assert "--fresh" in err and "delete it" in err
+        assert (out / "open_loop.csv").read_bytes() == data
+
+
+# ---------------------------------------------------------------------------- SIGTERM and SIGINT outside a sweep
+
+SIGNAL_SCRIPT = """
+import os, signal, sys, time
+from studies import cli, plots, solvers
+
+def stop(*args, **kwargs):
+    os.kill(os.getpid(), signal.{sig})
+    time.sleep(60)
+
+def draw_then_stop(data, path, **kwargs):
+    real(data, path, **kwargs)
+    os.kill(os.getpid(), signal.{sig})
+
+real = plots.draw_episode
+if "{where}" == "the episode":
+    cli._episode = stop
+elif "{where}" == "the writing":
+    cli._episode = lambda *a, **k: episode
+    plots.draw_episode = draw_then_stop
+else:
+    solvers.problem_set = stop
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("where, sig", [("the episode", "SIGTERM"), ("the writing", "SIGTERM"),
+                                        ("the writing", "SIGINT"), ("the open loop", "SIGTERM")])
+def test_a_signal_outside_a_sweep_is_one_line_and_leaves_no_partial_file(where, sig, tmp_path):
+    import os
+    import signal
+
+    out = tmp_path / "o"
+    command = (["study", "solvers", "--quiet", "--skip-closed"] if where == "the open loop" else
+               ["run", "--quiet", "--method", "blind", "--escorts", "0"])
+    script = SIGNAL_SCRIPT.format(sig=sig, where=where)
+    if where == "the writing":  # an episode run beforehand, so that the child process only writes it
+        import pickle
+
+        from escortopt import run_episode
+        from escortopt.params import Config, Task
+        from solvers import DecentralisedTeam
+
+        episode = run_episode(Config(method="blind", escorts=0, task=Task(time_limit=1.0)), DecentralisedTeam("cem"))
+        path = tmp_path / "episode.pickle"
+        path.write_bytes(pickle.dumps(episode))
+        script = script.replace("sys.exit(", f"import pickle\nepisode = pickle.loads(open({str(path)!r}, 'rb').read())"
+                                "\nsys.exit(", 1)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.run([sys.executable, "-c", script, *command, "--out", str(out)], env=env, capture_output=True,
+                          text=True, timeout=120)
+    signum = getattr(signal, sig)
+    assert proc.returncode == 128 + signum, proc.stderr
+    assert proc.stderr.startswith(f"interrupted ({sig})") and proc.stderr.count("\n") == 1, proc.stderr
+    left = sorted(p.name for p in out.iterdir()) if out.exists() else []
+    if where == "the writing":  # held back until the outputs were in place: the run's files, whole
+        assert left == ["episode.json", "episode.json.lock", "episode.png"]
+        assert json.loads((out / "episode.json").read_text())["method"] == "blind"
+        assert "written" in proc.stderr
+    else:
+        assert not [name for name in left if name.endswith((".csv", ".png", ".json", ".gif"))
+                    or name.startswith(".")], left
+
+
+def test_fresh_through_a_linked_store_starts_the_store_it_names_over(tmp_path, monkeypatch):
+    # the link is kept (and with it the lock beside the real file), the store it names is new
+    from studies import runner
+
+    real_dir, out = tmp_path / "real", tmp_path / "out"
+    real_dir.mkdir()
+    out.mkdir()
+    (real_dir / "results.jsonl").write_text('{"old": 1}\n')
+    (out / "results.jsonl").symlink_to(real_dir / "results.jsonl")
+    monkeypatch.setattr(runner, "execute", lambda specs, store, **kw: {"total": 0, "skipped": 0, "ok": 0,
+                                                                      "error": 0, "worker_died": 0})
+    assert main([*FIG3_ONE, "--fresh", "--out", str(out)]) == 0
+    assert (out / "results.jsonl").is_symlink()
+    assert not (real_dir / "results.jsonl").exists() or '"old"' not in (real_dir / "results.jsonl").read_text()

@@ -23,6 +23,7 @@ from escortopt.params import (
     Solvers,
     Task,
     load_config,
+    to_toml,
 )
 
 
@@ -347,3 +348,200 @@ def test_a_stored_record_of_before_the_split_reads_and_keeps_its_key():
     from studies.sweep import run_key
 
     assert current_key(record) == run_key(cfg.to_dict(), record["solver"], "episode" in record)
+
+
+# ------------------------------------------------------------------ a user's CasADi robot, read with the config
+
+
+def _save(fn, path):
+    fn.save(str(path))
+    return str(path)
+
+
+def _bad_step_functions():
+    """name -> (CasADi Function, the Robot fields besides it, the field the message names)."""
+    x, u, dt, p = ca.SX.sym("state", 4), ca.SX.sym("control", 2), ca.SX.sym("dt"), ca.SX.sym("p", 1)
+    x3, xr = ca.SX.sym("state", 3), ca.SX.sym("state", 1, 4)
+    ok = dict(control_lower=[-1.0, -0.5], control_upper=[1.0, 0.5], start_extra=[1.0])
+    return {
+        "3 to 2 states": (ca.Function("f", [x3, u, dt], [x3[:2]]), dict(ok, start_extra=[]), "robots.pa.step_file"),
+        "two outputs": (ca.Function("f", [x, u, dt], [x, x]), ok, "robots.pa.step_file"),
+        "five inputs": (ca.Function("f", [x, u, dt, p, ca.SX.sym("q")], [x]), ok, "robots.pa.step_file"),
+        "two inputs": (ca.Function("f", [x, u], [x]), ok, "robots.pa.step_file"),
+        "a matrix control": (ca.Function("f", [x, ca.SX.sym("control", 2, 2), dt], [x]), ok, "robots.pa.step_file"),
+        "a vector dt": (ca.Function("f", [x, u, ca.SX.sym("dt", 2)], [x]), ok, "robots.pa.step_file"),
+        "a row state": (ca.Function("f", [xr, u, dt], [xr]), ok, "robots.pa.step_file"),
+        "too few parameters": (ca.Function("f", [x, u, dt, p], [x * p]), ok, "robots.pa.parameters"),
+        "too many parameters": (ca.Function("f", [x, u, dt], [x]), dict(ok, parameters=[1.0]), "robots.pa.parameters"),
+        "bounds of another control count": (ca.Function("f", [x, ca.SX.sym("control", 3), dt], [x]), ok,
+                                            "robots.pa.control_lower"),
+        "start_extra of another state": (ca.Function("f", [x, u, dt], [x]), dict(ok, start_extra=[1.0, 2.0]),
+                                         "robots.pa.start_extra"),
+        "speed_index beyond the state": (ca.Function("f", [x, u, dt], [x]), dict(ok, speed_index=4),
+                                         "robots.pa.speed_index"),
+        "state_lower of another length": (ca.Function("f", [x, u, dt], [x]), dict(ok, state_lower=[0.0, 0.0]),
+                                          "robots.pa.state_lower"),
+        "state_upper of another length": (ca.Function("f", [x, u, dt], [x]), dict(ok, state_upper=[9.0] * 5),
+                                          "robots.pa.state_upper"),
+        "state_lower above state_upper": (ca.Function("f", [x, u, dt], [x]),
+                                          dict(ok, state_lower=[-9.0, -9.0, -9.0, 3.0],
+                                               state_upper=[9.0, 9.0, 9.0, 2.0]), "robots.pa.state_lower[3]"),
+    }
+
+
+BAD_STEPS = ("3 to 2 states", "two outputs", "five inputs", "two inputs", "a matrix control", "a vector dt",
+             "a row state", "too few parameters", "too many parameters", "bounds of another control count",
+             "start_extra of another state", "speed_index beyond the state", "state_lower of another length",
+             "state_upper of another length", "state_lower above state_upper")
+
+
+@pytest.mark.parametrize("case", BAD_STEPS)
+def test_a_casadi_robot_is_checked_against_its_step_function_when_read(case, tmp_path):
+    """A step function of the wrong signature, or fields that do not fit it, are refused when
+    the config is read, naming the field (not a traceback from the episode)."""
+    fn, fields, name = _bad_step_functions()[case]
+    data = {"robots": {"pa": {"model": "casadi", "step_file": _save(fn, tmp_path / "f.casadi"), **fields}}}
+    with pytest.raises(ConfigError) as exc:
+        Config.from_dict(data)
+    msg = str(exc.value)
+    assert msg.startswith(name + " ") and "must" in msg and "\n" not in msg, msg
+
+
+@pytest.mark.parametrize("content", [b"", b"hello, not a function\n", bytes(range(256)) * 4])
+def test_a_robot_file_that_is_not_a_casadi_function_is_refused_when_read(content, tmp_path):
+    path = tmp_path / "robot.casadi"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError) as exc:
+        Robots(pa=Robot(model="casadi", step_file=str(path), control_lower=(-1.0,), control_upper=(1.0,)))
+    msg = str(exc.value)
+    assert msg.startswith("robots.pa.step_file ") and str(path) in msg and "\n" not in msg, msg
+    assert "casadi.Function.save" in msg
+
+
+def test_a_bad_casadi_robot_is_a_one_line_error_from_the_command_line(tmp_path, capsys):
+    from studies.cli import main
+
+    x3, u, dt = ca.SX.sym("state", 3), ca.SX.sym("control", 1), ca.SX.sym("dt")
+    step = _save(ca.Function("f", [x3, u, dt], [x3[:2]]), tmp_path / "f.casadi")
+    config = tmp_path / "c.toml"
+    config.write_text(f'[robots.pa]\nmodel = "casadi"\nstep_file = "{step}"\ncontrol_lower = [-1.0]\n'
+                      f'control_upper = [1.0]\n')
+    assert main(["run", "--config", str(config), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: robots.pa.step_file ") and err.count("\n") == 1, err
+    assert not (tmp_path / "out" / "episode.json").exists()
+    config.write_text(f'[robots.pa]\nmodel = "casadi"\nstep_file = "{_casadi_step_file(tmp_path / "g.casadi")}"\n'
+                      f'control_lower = [-1.0, -0.5]\ncontrol_upper = [1.0, 0.5]\nstart_extra = [1.0]\n'
+                      f'speed_index = 7\n')
+    assert main(["run", "--config", str(config), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: robots.pa.speed_index must be an integer in [0, 3], got 7") and \
+        err.count("\n") == 1, err
+
+
+def test_a_good_casadi_robot_with_parameters_and_bounds_reads(tmp_path):
+    x, u, dt, p = ca.SX.sym("state", 4), ca.SX.sym("control", 2), ca.SX.sym("dt"), ca.SX.sym("p", 2)
+    step = _save(ca.Function("f", [x, u, dt, p], [x + dt * p[0]]), tmp_path / "f.casadi")
+    cfg = Config.from_dict({"robots": {"pa": {
+        "model": "casadi", "step_file": step, "control_lower": [-1.0, -0.5], "control_upper": [1.0, 0.5],
+        "parameters": [1.0, 2.0], "start_extra": [0.0], "speed_index": 3,
+        "state_lower": [-1e9, -1e9, -1e9, 0.0], "state_upper": [1e9, 1e9, 1e9, 0.0]}}})  # equal bounds: a fixed state
+    assert cfg.robots.pa.parameters == (1.0, 2.0)
+
+
+# ------------------------------------------------------------------ the run key of a CasADi robot: its file's content
+
+
+def test_the_run_key_follows_the_robot_files_content_not_its_path(tmp_path):
+    from studies.keys import current_key, run_key
+
+    x, u, dt = ca.SX.sym("state", 3), ca.SX.sym("control", 1), ca.SX.sym("dt")
+    path = tmp_path / "robot.casadi"
+    robot = {"model": "casadi", "step_file": str(path), "control_lower": [-1.0], "control_upper": [1.0]}
+    _save(ca.Function("f", [x, u, dt], [x + dt * ca.vertcat(ca.cos(x[2]), ca.sin(x[2]), u)]), path)
+    config = Config.from_dict({"robots": {"pa": robot}}).to_dict()
+    key = run_key(config, "cem", False)
+    assert run_key(config, "cem", False) == key
+    record = {"key": key, "config": config, "solver": "cem", "keep_episode": False}
+    assert current_key(record) == key
+    _save(ca.Function("f", [x, u, dt], [x + 2 * dt * ca.vertcat(ca.cos(x[2]), ca.sin(x[2]), u)]), path)  # edited
+    assert run_key(config, "cem", False) != key and current_key(record) != key
+    # the same content under another path is the same robot (only the path differs in the config)
+    copy = tmp_path / "copy.casadi"
+    copy.write_bytes(path.read_bytes())
+    moved = Config.from_dict({"robots": {"pa": {**robot, "step_file": str(copy)}}}).to_dict()
+    moved_same_path = {**moved, "robots": {**moved["robots"], "pa": {**moved["robots"]["pa"],
+                                                                     "step_file": str(path)}}}
+    assert run_key(moved, "cem", False) != run_key(config, "cem", False)  # the path is part of the config
+    assert run_key(moved_same_path, "cem", False) == run_key(config, "cem", False)
+
+
+def test_a_committed_record_without_a_robot_file_keeps_its_key():
+    """The stored studies' keys are unchanged: a config without a CasADi robot file hashes as it did."""
+    import json
+    from pathlib import Path
+
+    from studies.keys import current_key
+
+    line = (Path(__file__).resolve().parents[1] / "paper_figs/results/fig3/results.jsonl").open().readline()
+    record = json.loads(line)
+    assert current_key(record) == "c8cb6437a64dfed8"
+
+
+# ------------------------------------------------------------------ one-offs
+
+
+@pytest.mark.parametrize("q", [5e-324, 1e-300, 1e-13])
+def test_a_tiny_positive_q_is_refused_with_its_range(q, tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text(f'[objects]\nmotion = "cv"\nq = {q!r}\n')
+    with pytest.raises(ConfigError, match=r"^objects\.q must be 0 or in \[1e-12, 100\]"):
+        load_config(path)
+    from escortopt.params import Objects
+
+    assert Objects(q=0.0).q == 0.0 and Objects(q=1e-12).q == 1e-12
+
+
+def test_a_deeply_nested_toml_file_is_a_one_line_error(tmp_path):
+    path = tmp_path / "deep.toml"
+    path.write_text("a = " + "[" * 10_000 + "]" * 10_000 + "\n")
+    with pytest.raises(ConfigError, match=r"^config file .*deep\.toml' is not valid TOML: nested too deeply"):
+        load_config(path)
+    path.write_text("seed = " + "[" * 200 + "]" * 200 + "\n")  # parses, and the value is shown briefly
+    with pytest.raises(ConfigError, match=r"^seed must be an integer") as exc:
+        load_config(path)
+    assert len(str(exc.value)) < 200
+
+
+@pytest.mark.parametrize("name, value", [("detection_screen", 40), ("others", '"mean"'), ("others", '"samples"')])
+def test_a_config_file_naming_a_retired_cem_setting_is_refused_with_its_tag(tmp_path, name, value):
+    path = tmp_path / "c.toml"
+    path.write_text(f"[solvers.cem]\n{name} = {value}\n")
+    with pytest.raises(ConfigError, match=rf"^solvers\.cem\.{name} is retired \(it made the escorts less safe than "
+                                          r"the paper's planner\): re-run it at git tag experiments/escort-screens$"):
+        load_config(path)
+
+
+def test_the_retired_cem_settings_keep_their_one_value_in_the_plain_data_form():
+    data = Config().to_dict()
+    assert {k: data["solvers"]["cem"][k] for k in ("others", "detection_screen")} == {"others": "samples",
+                                                                                       "detection_screen": None}
+    assert Config.from_dict(data) == Config()  # a stored config holding them reads as the run it was
+    for name, value in (("detection_screen", 20), ("others", "mean")):
+        with pytest.raises(ConfigError, match=rf"^solvers\.cem\.{name} is retired .* experiments/escort-screens$"):
+            Config.from_dict({"solvers": {"cem": {name: value}}})
+    toml = to_toml()
+    assert "others = " not in toml and "detection_screen" not in toml
+
+
+def test_lists_in_messages_are_shown_as_toml_lists(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[scenario]\nobject_region = [80.0, 20.0]\n")
+    with pytest.raises(ConfigError, match=r"got \[80\.0, 20\.0\]$"):
+        load_config(path)
+    path.write_text("[scenario]\nstart = [1.0]\n")
+    with pytest.raises(ConfigError, match=r"^scenario\.start must be a list of 2 numbers, got \[1\.0\]$"):
+        load_config(path)
+    path.write_text("seed = true\n")
+    with pytest.raises(ConfigError, match=r"^seed must be an integer, got true$"):
+        load_config(path)

@@ -2,6 +2,7 @@
 
 import pytest
 
+from escortopt.params import ConfigError
 from studies import cli, search
 from studies.store import ResultStore
 
@@ -154,16 +155,29 @@ def test_tuning_runs_are_on_other_environments_than_the_judging_ones():
     assert ranked.solver == "pa=mppi,ea=cem"
     assert (ranked.config["solvers"]["cem"]["samples"], ranked.config["solvers"]["cem"]["elites"],
             ranked.config["solvers"]["cem"]["iterations"], ranked.config["planner"]["rounds"]) == (200, 20, 3, 1)
-    from escortopt.params import Config
 
-    screened = {s.tags["variant"]: Config.from_dict(s.config) for s in tune
-                if search.team_of({"tags": s.tags}) == "cem-screen-20x10" and s.tags["env"] == 0}
-    assert {v: (c.solvers.cem.budget(True), c.solvers.cem.detection_screen, c.planner.prediction)
-            for v, c in screened.items()} == {"paper": ((200, 10), 20, "mean"),
-                                              "detection": ((200, 10), 20, "detection")}
-    means = [Config.from_dict(s.config).solvers.cem for s in tune
-             if search.team_of({"tags": s.tags}) == "cem-escorts-40-means"]
-    assert {(c.others, c.budget(False), c.budget(True)) for c in means} == {("mean", (200, 20), (40, 4))}
+
+def test_the_tuning_rounds_are_data_and_the_retired_ones_name_their_tag(tmp_path, capsys):
+    rounds = {r.number: r for r in search.TUNING_ROUNDS}
+    assert sorted(rounds) == list(range(1, 8))
+    assert [n for n, r in rounds.items() if r.retired] == [6, 7]
+    assert {r.retired for r in rounds.values() if r.retired} == {"experiments/escort-screens"}
+    assert rounds[3].teams == ("dec-cem", search.LEAN_TEAM) and rounds[3].envs == 400 and not rounds[3].new
+    assert search.TEAMS[search.LEAN_TEAM] == rounds[2].new[search.LEAN_TEAM]  # the picks, as their rounds tried them
+    assert search.TEAMS[search.LEAN_ESCORTS] == rounds[4].new[search.LEAN_ESCORTS]
+    assert rounds[1].new[search.FAST_TEAM] == search.SAMPLER_CELLS[search.FAST_TEAM]
+    assert set(search.TUNING_TEAMS) == {t for r in rounds.values() if not r.retired for t in r.teams}
+    assert all(r.question and r.found for r in rounds.values()) and rounds[4].rule
+    with pytest.raises(ConfigError, match=r"^--teams: 'cem-screen-20x10' is a team of tuning round 6, retired .* "
+                                          r"re-run it at git tag experiments/escort-screens$"):
+        search.tuning_runs(envs=1, teams=["cem-screen-20x10"])
+    for argv, message in ((["--tune", "--round", "7"], "--round: tuning round 7 is retired"),
+                          (["--tune", "--round", "9"], "--round: no tuning round 9; the rounds are 1, 2, 3"),
+                          (["--round", "2"], "--round chooses among the tuning teams: it needs --tune"),
+                          (["--tune", "--round", "2", "--envs", "3"], "--envs is the round's: --round 2 runs")):
+        assert cli.main(["study", "search", *argv, "--out", str(tmp_path / "t")]) != 0
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "t").exists()
 
 
 def test_mppi_weights_are_measured_per_role(tmp_path):
