@@ -5,7 +5,7 @@ control-limited DDP") on the same PA problems, with an action model built from t
 CasADi pieces iLQR's problem is built from.
 
 crocoddyl is an optional extra (``pip install 'escortopt[peer]'``, best in a venv of its
-own: docs/solvers.md, "The crocoddyl peer"); it is imported only when a peer is built, and
+own: docs/ilqr.md, "The crocoddyl peer"); it is imported only when a peer is built, and
 its absence is one line (:class:`PeerMissing`, a ConfigError: ``escortopt peer`` exits 2).
 
 **The action model.** crocoddyl's problems are sums of stage costs ``l_t(x_t, u_t)`` and a

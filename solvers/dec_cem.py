@@ -1,4 +1,4 @@
-"""Decentralised CEM (paper Alg. 1 and 2, SPEC section 3).
+"""Decentralised CEM (paper Alg. 1 and 2; docs/model.md).
 
 Every robot runs its own CEM (:class:`~solvers.cem.CEMSolver`) over its own controls.
 The robots are coupled only through the product-distribution approximation: a robot

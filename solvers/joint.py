@@ -19,7 +19,7 @@ covariances (parameter ``covariance`` (3, N) in place of ``variance``; whatever
 ``planner.estimator`` says) while the escorts' use the isotropic equivalent ``info``
 (a parameter then); the prediction is written in its ``'smooth'`` form
 (:data:`escortopt.symbolic.FORMS`, as in :class:`~solvers.symbolic_reward.RewardKey`).
-On a motion-aware belief (SPEC 8, ``belief.moving``) the PAs' rewards are
+On a motion-aware belief (docs/model.md, Moving objects; ``belief.moving``) the PAs' rewards are
 :func:`escortopt.symbolic.pa_reward_moving_expr` and the escorts'
 :func:`escortopt.symbolic.moving_escort_reward_expr`, with the parameters ``mean_t``
 (2, N*T), ``var_t`` (N, T), ``C`` (3, N) and ``q`` in place of ``mean`` and ``variance``
@@ -65,7 +65,7 @@ class JointKey:
     objects, active PAs, escorts, the PAs' avoid estimator, the two roles' models
     (their :func:`~solvers.symbolic_reward.model_key`; the models themselves ride along),
     the escorts' prediction ('mean' | 'detection'), whether the belief has full
-    covariances and whether it is motion-aware (SPEC 8)."""
+    covariances and whether it is motion-aware (docs/model.md, Moving objects)."""
 
     method: str
     horizon: int

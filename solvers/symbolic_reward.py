@@ -31,7 +31,7 @@ Roles (rewards maximised):
   (within 5e-7 of the samplers' table) and the closest segment's ties kept to the
   earlier one; the exact twin of the samplers' (``'twin'``) jumps at rounding level and
   has a cdf whose slope jumps at every table node, and IPOPT does not converge on it.
-* Moving objects (a motion-aware belief, ``belief.moving``; SPEC 8; ``RewardKey.moving``):
+* Moving objects (a motion-aware belief, ``belief.moving``; docs/model.md, Moving objects; ``RewardKey.moving``):
   the PA's reward is ``symbolic.pa_reward_moving_expr`` with the parameters ``mean_t``
   (2, N*T) and ``var_t`` (N, T), the belief's track over the horizon
   (:meth:`escortopt.problem.PlanningContext.track`, :func:`escortopt.symbolic.track_values`)
@@ -91,7 +91,7 @@ class RewardKey:
     full_covariance: bool = False
     detection_form: str = "smooth"
     moving: bool = False
-    """A motion-aware belief (SPEC 8): the time-indexed parameters."""
+    """A motion-aware belief (docs/model.md, Moving objects): the time-indexed parameters."""
     model: RobotModel = field(default_factory=lambda: Unicycle(2.0, 0.6), compare=False)
     model_key: str = ""
     """The model's name and sizes: what of it fixes the graph (its numbers are parameters)."""

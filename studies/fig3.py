@@ -104,7 +104,7 @@ def summarise(records: list[dict[str, Any]], escorts=ESCORTS, methods=METHODS) -
 
 
 def claims(summary: list[dict], pairwise: list[dict], alpha: float = 0.05) -> list[dict[str, str]]:
-    """The paper's Fig. 3 claims (SPEC section 4) checked against a summary: one row per
+    """The paper's Fig. 3 claims (docs/studies.md) checked against a summary: one row per
     claim with the evidence and a verdict (paired McNemar tests at level ``alpha``)."""
     rate = {(r["method"], r["escorts"]): r["failure_rate"] for r in summary if r["envs"]}
     escorts = sorted({e for _, e in rate})

@@ -1,4 +1,4 @@
-"""``escortopt study moving``: the paper's next problem, objects that move (issue 19).
+"""``escortopt study moving``: the paper's next problem, objects that move.
 
 Cells, on the Fig. 3 environments (``base_seed`` 0):
 

@@ -83,7 +83,7 @@ def compare(problems: int = 5, repeats: int = 5, verbose: bool = True) -> dict[s
     from solvers.ipopt_mpc import IpoptSolver
     from solvers.symbolic_reward import vec
 
-    from .bench import _as_shifted, _quartiles, bench_context, with_warm_ipopt
+    from .bench import _as_shifted, bench_context, quartiles, with_warm_ipopt
 
     croc = import_crocoddyl()  # before any work: one line if it is missing
     rows: list[dict[str, Any]] = []
@@ -123,7 +123,7 @@ def compare(problems: int = 5, repeats: int = 5, verbose: bool = True) -> dict[s
         for name in SOLVERS:
             own = [r for r in rows if r["start"] == start and r["solver"] == name]
             ratios = pair_ratios[(start, name)]
-            q1, q3 = _quartiles(ratios)
+            q1, q3 = quartiles(ratios)
             summary.append({"start": start, "solver": name,
                             "median_ms": statistics.median(r["median_ms"] for r in own),
                             "mean_regret": statistics.fmean(r["regret"] for r in own),

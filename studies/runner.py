@@ -72,7 +72,7 @@ def open_store(args, study: str):
         if args.fresh and store.path.exists():
             if not store.path.is_file():
                 raise ConfigError(f"{store.path}: not a store (not a file); --fresh only discards a store")
-            store.path.unlink()
+            store.real_path.unlink()  # through a link, the store it names (the link is kept)
         if args.resume:
             check_store(store, study)
         yield store

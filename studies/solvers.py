@@ -26,6 +26,7 @@ under the same name.
 
 from __future__ import annotations
 
+import signal
 import statistics
 import time
 from dataclasses import replace
@@ -40,7 +41,7 @@ from escortopt.params import ConfigError, load_config
 from .runner import open_store, run_specs
 from .stats import mcnemar_exact, wilson
 from .store import read_csv, write_csv
-from .sweep import RunSpec, Study, set_field
+from .sweep import Interrupted, RunSpec, Study, set_field, signals_deferred
 from .tables import markdown_table, rate_ci
 
 NAME = "solvers"
@@ -63,7 +64,7 @@ PER_ROLE = ("pa=ipopt,ea=cem", "pa=cem,ea=ipopt", "pa=cem+ipopt,ea=cem", "pa=cem
             "pa=ilqr,ea=cem", "pa=cem+ilqr,ea=cem")
 """SE teams mixing solvers by role: which role does a gradient solver hurt?  iLQR's escort
 cells (``pa=cem,ea=ilqr``, ``pa=cem,ea=cem+ilqr``) are not in it yet: an iLQR escort takes
-about 0.2 s a step (linear convergence on the escorts' rewards, docs/solvers.md), 10-15 s an
+about 0.2 s a step (linear convergence on the escorts' rewards, docs/ilqr.md), 10-15 s an
 episode, and the team of iLQR escorts is in the ``ilqr`` and ``cem+ilqr`` cells."""
 SPREAD_CELLS: dict[str, tuple[str, dict[str, Any]]] = {
     "pa=ilqr+spread,ea=cem": ("pa=ilqr,ea=cem", {"solvers.ilqr.broadcast_std": 0.25}),
@@ -310,6 +311,28 @@ def format_tables(open_summary, summary=None, pairs=None) -> str:
     return text if summary is None else text + "\n\n" + format_closed_loop(summary, pairs)
 
 
+OPEN_LOOP_COLUMNS: dict[str, tuple[type, ...]] = {
+    "problem": (int,), "env": (int,), "step": (int,), "role": (str,), "solver": (str,), "family": (str,),
+    "samples": (int, type(None)), "success": (bool,), "time_s": (int, float), "reference": (int, float, type(None))}
+"""The columns of ``open_loop.csv`` that ``--resume`` reuses, with their types."""
+
+
+def read_open_loop(path: Path) -> list[dict[str, Any]]:
+    """The rows of an earlier run's ``open_loop.csv`` (``--resume``): a damaged file, or a row
+    without one of :data:`OPEN_LOOP_COLUMNS` of its type, is a ConfigError naming the file and
+    what to do."""
+    fix = "delete it to solve the open loop again, or pass --fresh to start over"
+    rows = read_csv(path, fix)
+    for i, row in enumerate(rows, 1):
+        for name, types in OPEN_LOOP_COLUMNS.items():
+            value = row.get(name)
+            if (isinstance(value, bool) and bool not in types) or not isinstance(value, types) or \
+                    (name == "problem" and isinstance(value, int) and value < 0):
+                raise ConfigError(f"{path}: row {i} is not a row of the open loop ({name} {value!r}) (a damaged CSV "
+                                  f"file: {fix})")
+    return rows
+
+
 def run(args) -> int:
     """``escortopt study solvers``: the open loop (not a sweep: every solver on one problem
     set, in this process), then the closed-loop sweep; their tables and the figure."""
@@ -321,16 +344,23 @@ def run(args) -> int:
     base = load_config(args.config)
     out = Path(args.out)
     with open_store(args, NAME) as store:  # fails early (a bad store, a running sweep), held to the end
-        print(f"open loop: collecting {n_problems} problems from closed-loop episodes ...")
-        problems = problem_set(base, n_problems)
-        stored = read_csv(out / "open_loop.csv") if args.resume and (out / "open_loop.csv").is_file() else None
-        if stored is not None:
-            print(f"open loop: reusing {len(stored)} stored rows of {out / 'open_loop.csv'}")
-        rows = open_loop(problems, progress=not args.quiet, stored=stored)
-        open_summary = open_loop_summary(rows)
-        write_csv(rows, out / "open_loop.csv")
-        write_csv(open_summary, out / "open_loop_summary.csv")
-        png = draw_solver_pareto(open_summary, out / "solvers.png")
+        csv_path = out / "open_loop.csv"
+        stored = read_open_loop(csv_path) if args.resume and csv_path.is_file() else None  # before any work
+        try:
+            print(f"open loop: collecting {n_problems} problems from closed-loop episodes ...")
+            problems = problem_set(base, n_problems)
+            if stored is not None:
+                print(f"open loop: reusing {len(stored)} stored rows of {csv_path}")
+            rows = open_loop(problems, progress=not args.quiet, stored=stored)
+            open_summary = open_loop_summary(rows)
+        except Interrupted as exc:
+            raise Interrupted(exc.signum, f"interrupted ({signal.Signals(exc.signum).name}) during the open loop: "
+                                          f"nothing of it written to {out}") from None
+        # a SIGINT or SIGTERM while its files are written stops the study once they are in place
+        with signals_deferred(f"the open loop was written to {out}; --resume goes on with the closed loop"):
+            write_csv(rows, csv_path)
+            write_csv(open_summary, out / "open_loop_summary.csv")
+            png = draw_solver_pareto(open_summary, out / "solvers.png")
         print(format_open_loop(open_summary))
         if not args.skip_closed:
             records = list(run_specs(args, runs(base, envs, base_seed=args.base_seed), store).values())

@@ -14,8 +14,8 @@ from scipy import integrate, special, stats
 from escortopt import detection as det
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief, predicted_information
-from escortopt.reference import detection as rd
 from escortopt.sensor import Measurements
+from tests.oracles import detection as rd
 
 
 def rotation(angle):
@@ -263,7 +263,7 @@ def mc_miss(mu, S, c, R, p_D, n=1_000_000, seed=11, batches=20):
 
 
 def test_spec_monte_carlo_numbers():
-    # SPEC 7: s = 5, R = 10, d = 5, p_D = 1: shift 4.85, radial 22.5, tangential 49.3
+    # s = 5, R = 10, d = 5, p_D = 1: shift 4.85, radial 22.5, tangential 49.3
     mu, c = np.array([5.0, 0.0]), np.zeros(2)
     for mean, cov in (det.miss_update_isotropic(mu, 25.0, c, 10.0, 1.0),
                       det.miss_update_numeric(mu, 25.0 * np.eye(2), c, 10.0, 1.0)):
@@ -394,7 +394,7 @@ def test_disc_mass_against_p_in_and_monte_carlo():
 
 def test_leftover_mass():
     c, s, R = np.zeros(2), 5.0, 10.0
-    # SPEC 7's 11-49 % is the s = 5, R = 10 row for d from 0 to about 10.9 m
+    # the 11-49 % of docs/model.md is the s = 5, R = 10 row for d from 0 to about 10.9 m
     left = [float(rd.leftover_mass(np.array([d, 0.0]), s * s * np.eye(2), c, R)) for d in (0, 5, 10, 11)]
     np.testing.assert_allclose(left, [0.4866, 0.3338, 0.1311, 0.1091], atol=5e-4)
     # at d = 0 the matched N(c, s^2 (1 + b^2/2) I) holds 1 - exp(-b^2/(2 + b^2)): 63 % as s -> 0
@@ -533,7 +533,7 @@ def line(n, spacing, offset):
 
 
 def test_spec_example_of_correlated_looks():
-    # SPEC 7's 0.998 against 0.654: s = 5, R = 10, 21 looks 2 m apart on a line 8 m from the
+    # 0.998 against 0.654: s = 5, R = 10, 21 looks 2 m apart on a line 8 m from the
     # mean (a 40 m segment centred on the foot of the perpendicular); p_D = 1
     P = line(21, 2.0, 8.0)
     indep = 1 - np.prod(1 - rd.p_in(np.hypot(*P.T), 5.0, 10.0))
@@ -693,7 +693,7 @@ def test_bench_estimators_runs_and_ranks():
 
 
 def test_the_batch_kernel_is_the_scalar_one_for_every_pair():
-    from escortopt.reference.detection import p_detected_any_batch, p_detected_any_kernel
+    from tests.oracles.detection import p_detected_any_batch, p_detected_any_kernel
 
     rng = np.random.default_rng(4)
     means, var = rng.uniform(0, 40, (5, 2)), rng.uniform(1, 30, 5)
@@ -707,7 +707,7 @@ def test_the_batch_kernel_is_the_scalar_one_for_every_pair():
 
 
 def test_the_detection_prediction_benchmark_runs_small():
-    from studies.bench import bench_detection_prediction
+    from tests.oracles.bench import bench_detection_prediction
 
     rows = bench_detection_prediction(samples=4, escorts=1, horizon=5, rays=(8,), repeats=1)
     assert rows[0]["rays"] == 8 and rows[0]["pairs"] == 4 * 20 and rows[0]["poses_per_pair"] == 5

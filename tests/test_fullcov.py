@@ -1,4 +1,4 @@
-"""Full-covariance PA reward (issue 13 groundwork): the numba kernel
+"""Full-covariance PA reward (the groundwork of the negative-information belief): the numba kernel
 :func:`escortopt.kernels.pa_reward_full` and the CasADi twins
 :func:`escortopt.symbolic.log_avoid_full` / :func:`escortopt.symbolic.pa_reward_full`
 give the numpy reference's numbers (:func:`escortopt.detection.log_avoid_closed_full` +
@@ -14,7 +14,7 @@ from escortopt import detection as det
 from escortopt import dynamics, kernels
 from escortopt import satisfaction as sat
 from escortopt import symbolic as sym
-from escortopt.reference.bench import bench_pa_reward_full
+from tests.oracles.bench import bench_pa_reward_full
 
 P_O, R_O, R_D = 0.95, 3.0, 25.0
 GOAL = np.array([50.0, 40.0])

@@ -217,7 +217,7 @@ def test_escort_far_from_every_object_reports_its_start_point_honestly(name):
 def test_escort_with_a_far_object_still_solves(method):
     # poses ~90 m from an object mean: the smooth indicator's derivative must stay finite there
     # (1 / (1 + exp(-x)) overflowed to inf / inf = NaN and IPOPT stopped with
-    # Invalid_Number_Detected; symbolic.py now writes the logistic with tanh)
+    # Invalid_Number_Detected; escortopt.symbolic writes the logistic with tanh)
     ctx = escort_context(method, objects=((22.0, 51.0), (98.0, 95.0)))
     solver, plan = plan_alone("ipopt", ctx, robot=1)
     _, grad = solver.problem.gradient(vec(plan.controls), solver.p)

@@ -19,8 +19,10 @@ from escortopt import Belief, Config, PlanningContext, Team, run_episode
 from escortopt.params import ConfigError, Ilqr, Planner, Task, load_config
 from solvers import DecentralisedTeam, make_solver, register
 from solvers import ilqr as ilqr_module
-from solvers.ilqr import CallableProblem, IlqrSolver, backward_pass, box_qp, built_functions, ilqr
+from solvers.ilqr import CallableProblem, IlqrSolver, built_functions, ilqr
+from solvers.ilqr import problem as ilqr_problem
 from studies.cli import main
+from tests.oracles.ilqr import backward_pass, box_qp, reduced_gradient
 
 from .test_bicycle_solvers import _smooth_bicycle_problem
 from .test_gradient_solvers import T, escort_context, pa_context, plan_alone, with_settings
@@ -145,7 +147,7 @@ def test_the_compiled_backward_pass_equals_the_numpy_reference(nu, ddp, bound, m
         np.testing.assert_allclose(got.K, ref.K, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(got.dV, ref.dV, rtol=1e-10, atol=1e-12)
         clamped += int(np.sum(np.isclose(U + ref.k, lower) | np.isclose(U + ref.k, upper)))
-        np.testing.assert_allclose(ilqr_module.reduced_gradient_compiled(d), ilqr_module.reduced_gradient(d),
+        np.testing.assert_allclose(ilqr_module.reduced_gradient_compiled(d), reduced_gradient(d),
                                    rtol=1e-12, atol=1e-12)
     assert solved >= 3
     assert (clamped > 0) == np.isfinite(bound)  # the box QP's clamped path is exercised where there is a box
@@ -159,7 +161,7 @@ def test_the_compiled_backward_pass_equals_the_numpy_reference(nu, ddp, bound, m
 
 @pytest.mark.parametrize("n", [2, 3, 5])
 def test_the_compiled_box_qp_equals_the_numpy_reference(n):
-    from solvers import ilqr_kernels
+    from solvers.ilqr import kernels
 
     rng = np.random.default_rng(n)
     for _ in range(30):
@@ -169,7 +171,7 @@ def test_the_compiled_box_qp_equals_the_numpy_reference(n):
         x0 = rng.uniform(-1, 1, n)
         ref = box_qp(H, g, lower, upper, x0)
         x, free, L, idx = np.empty(n), np.empty(n, bool), np.zeros((n, n)), np.empty(n, np.int64)
-        m = ilqr_kernels.box_qp(H, g, lower, upper, x0, x, free, L, idx)
+        m = kernels.box_qp(H, g, lower, upper, x0, x, free, L, idx)
         assert ref is not None and m >= 0
         np.testing.assert_allclose(x, ref.x, rtol=1e-10, atol=1e-12)
         np.testing.assert_array_equal(free, ref.free)
@@ -419,9 +421,9 @@ def test_bad_ilqr_settings_give_one_clear_line(tmp_path, capsys, field, value, m
 
 def test_the_functions_are_built_once_per_problem_structure(monkeypatch):
     builds = []
-    original = ilqr_module._build
-    monkeypatch.setattr(ilqr_module, "_build", lambda key: builds.append(key) or original(key))
-    monkeypatch.setattr(ilqr_module, "_BUILT", ilqr_module.BoundedCache())
+    original = ilqr_problem._build
+    monkeypatch.setattr(ilqr_problem, "_build", lambda key: builds.append(key) or original(key))
+    monkeypatch.setattr(ilqr_problem, "_BUILT", ilqr_problem.BoundedCache())
     ctx, _ = pa_context(((25.0, 55.0), (30.0, 42.0)), heading=math.pi / 2)
     solver = IlqrSolver(ctx.config, np.random.default_rng(0))
     previous = None

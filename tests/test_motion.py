@@ -1,4 +1,4 @@
-"""Moving objects (SPEC 8): the 2x2 filter against filterpy's 4x4 Kalman filter and RTS
+"""Moving objects (docs/model.md): the 2x2 filter against filterpy's 4x4 Kalman filter and RTS
 smoother, the predicted variance formula, the static limit, numpy = compiled, the moving
 clearance against dense sampling, the truth's motion, and episodes in a moving world."""
 
@@ -94,7 +94,7 @@ def test_smoother_matches_filterpy_rts(seed):
 
 
 def motion_compiled_smooth(C0, counts, dt, q, r):
-    from escortopt.kernels.avoid import _smooth_lanes
+    from escortopt.kernels.moving import _smooth_lanes
 
     T = len(counts)
     s = np.zeros((T, 1))
@@ -292,3 +292,32 @@ def test_static_world_records_no_tracks():
     cfg = Config(escorts=1, **SMALL).replace(task=Config().task.__class__(time_limit=3.0))
     rec = run_episode(cfg, team_planner("cem")).to_dict()["record"]
     assert "true_positions" not in rec and "belief_C" not in rec
+
+
+def _reflected_by_small_steps(p, v, dt, L, n):
+    """The reference: the step cut into n pieces, each short enough for one reflection."""
+    p, v = np.array(p, float), np.array(v, float)
+    for _ in range(n):
+        p = p + dt / n * v
+        low, high = p < 0, p > L
+        p = np.where(low, -p, np.where(high, 2 * L - p, p))
+        v = np.where(low | high, -v, v)
+    return p, v
+
+
+@pytest.mark.parametrize("v, dt", [((70.0, -70.0), 10.0), ((73.0, 31.0), 10.0), ((-99.0, 5.0), 7.3),
+                                   ((100.0, 0.0), 2.5)])
+def test_an_object_faster_than_the_map_stays_in_it(v, dt):
+    """A step that crosses the map several times is folded back into it, one reflection per
+    edge crossed (the velocity reversed for an odd number of them)."""
+    cfg = Config.from_dict({"scenario": {"objects": [[30.0, 40.0]]},
+                            "objects": {"motion": "cv", "v_obj": 100.0, "velocities": [list(v)], "q": 0.0},
+                            "belief": {"motion": "static"}})
+    truth = motion.ObjectMotion.from_config(cfg, np.array(cfg.scenario.objects), np.random.default_rng(0))
+    p, vel = np.array([30.0, 40.0]), np.array(v)
+    for _ in range(3):
+        truth.step(dt, np.zeros((1, 2)))
+        p, vel = _reflected_by_small_steps(p, vel, dt, 100.0, 20_000)
+        assert ((truth.position >= 0) & (truth.position <= 100)).all()
+        np.testing.assert_allclose(truth.position[0], p, rtol=0, atol=1e-6)
+        np.testing.assert_array_equal(truth.velocity[0], vel)

@@ -1,4 +1,4 @@
-"""Every solver plans on a moving belief (SPEC 8, issue 19).
+"""Every solver plans on a moving belief (docs/model.md, Moving objects).
 
 The gradient solvers' symbolic rewards (:mod:`solvers.symbolic_reward`, the centralised
 problem of :mod:`solvers.joint`) are the numpy reference objective (``ctx.objective``)

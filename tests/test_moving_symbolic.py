@@ -1,4 +1,4 @@
-"""escortopt.symbolic on moving objects (SPEC 8): every CasADi twin agrees with the numpy
+"""escortopt.symbolic on moving objects (docs/model.md): every CasADi twin agrees with the numpy
 reference (escortopt.motion, escortopt.rewards.MovingEscortScorer) to 1e-9.
 
 The escorts' rewards are compared with the hard range indicator (the reference's), and

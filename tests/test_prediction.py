@@ -16,9 +16,9 @@ from escortopt import satisfaction as sat
 from escortopt.belief import Belief
 from escortopt.kernels import log_avoid_nodes
 from escortopt.params import BeliefSettings, Cem, Config, ConfigError, Planner
-from escortopt.reference import detection as rd
 from escortopt.rewards import EscortModel, EscortScorer
 from escortopt.sensor import Measurements
+from tests.oracles import detection as rd
 
 R = 10.0
 
@@ -210,7 +210,7 @@ def test_a_miss_pushes_the_mean_away_and_leaves_far_objects_alone():
     ref_mean, ref_cov = detection.miss_update(b.mean[0], 25.0 * np.eye(2), np.array([45.0, 50.0]), R, 1.0)
     np.testing.assert_allclose(after.mean[0], ref_mean, rtol=1e-12)
     np.testing.assert_allclose(after.cov[0], ref_cov, rtol=1e-12)
-    assert after.mean[0, 0] > 50.0 + 4  # pushed away from the escort (SPEC 7: 4.85 at d = 5)
+    assert after.mean[0, 0] > 50.0 + 4  # pushed away from the escort (Monte Carlo: 4.85 at d = 5)
     assert np.array_equal(after.mean[1], b.mean[1]) and np.array_equal(after.cov[1], 25.0 * np.eye(2))
     # measured by that look: no miss update for it, the Kalman update only
     hit = Measurements(np.array([0]), np.array([[49.0, 51.0]]), np.array([0]), np.array([[0, 45.0, 50.0]]))

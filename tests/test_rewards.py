@@ -1,4 +1,4 @@
-"""escortopt.rewards against hand computations of the SPEC section 2 formulas."""
+"""escortopt.rewards against hand computations of the formulas of docs/model.md, The system."""
 
 import math
 import zlib

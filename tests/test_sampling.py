@@ -49,7 +49,7 @@ def test_running_out_of_spare_bits_is_retried_exactly():
 
 
 def test_branch_free_sign_gives_the_branching_pass_bit_for_bit():
-    # the rectangle pass as it was before issue 20 (a branch on the sign bit), against today's
+    # the rectangle pass as it was before its speed work (a branch on the sign bit), against today's
     from numba import njit
 
     from escortopt import sampling

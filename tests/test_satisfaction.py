@@ -1,7 +1,7 @@
 """escortopt.satisfaction against independent integrals and explicit loops.
 
 References: scipy dblquad / a fine tensor trapezoid grid over o ~ N(mu, s^2 I), seeded
-Monte Carlo, and plain Python loops over tau and objects written from SPEC section 2.
+Monte Carlo, and plain Python loops over tau and objects written from docs/model.md's formulas.
 """
 
 import math

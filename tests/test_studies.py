@@ -1,5 +1,5 @@
 """Every study is one module of the same shape, the command line only dispatches to it,
-and the figure scripts import study modules, never the command line (issue 11, item 1)."""
+and the figure scripts import study modules, never the command line."""
 
 import ast
 import importlib

@@ -1,4 +1,4 @@
-"""The CasADi twin of the detection-aware prediction (issue 13) and its use by the
+"""The CasADi twin of the detection-aware prediction and its use by the
 gradient solvers.
 
 * ``symbolic.detection_info_expr`` / ``escort_looks_expr`` (form 'twin') agree with
@@ -436,7 +436,7 @@ def test_default_parameters_and_reward_are_the_papers(method):
     assert jp.shape == (joint_reward(jkey).p.numel(),)
 
 
-GOLDEN = {  # (reward, gradient, PA reward) of the problem below, written by the code before issue 13's wiring
+GOLDEN = {  # (reward, gradient, PA reward) of the problem below, written by the code before the prediction's wiring
     "se": ("0x1.bad25648ae52ep-2", ["0x1.914339b802b11p-10", "0x1.82b6943eadc17p-11", "0x1.7c8a6d9f5644ap-13",
                                     "0x1.8c6e1448fe492p-20", "0x1.32e79e1dbfad6p-21", "0x1.68e68db139800p-23"],
            "-0x1.a82a692285220p+4"),

@@ -91,10 +91,11 @@ changes; ``tests/test_caches.py`` enforces the rule):
 
 * :mod:`.rollouts` -- the unicycle's and the bicycle's rollouts;
 * :mod:`.avoid` -- avoid terms (the PA's reward: closed form, full covariance, exact),
-  visit counts, and the (sample, object) pairs an escort plan changes; with moving objects
-  (SPEC 8) the PA's time-indexed reward, the looks against the moving means and the escorts'
-  forward-backward prediction, which runs over lanes: an object's (sample, object) pairs
-  that look, 64 at a time;
+  visit counts, and the (sample, object) pairs an escort plan changes;
+* :mod:`.moving` -- moving objects (docs/model.md, Moving objects): the PA's time-indexed
+  reward, the looks against the moving means and the escorts' forward-backward prediction,
+  which runs over lanes: an object's (sample, object) pairs that look, 64 at a time (its
+  copies of avoid's exp, factor and boxes are tested to be the same code);
 * :mod:`.looks` -- the detection-aware prediction's corridor terms;
 * :mod:`.escort` -- the escort rewards (:class:`EscortKernel`, :class:`DetectionKernel`)
   and the methods' reductions; a call composes the compiled steps of the others from
@@ -109,25 +110,20 @@ from .avoid import (
     BLOCK,
     CULL_MARGIN,
     EXP_REL_ERROR,
-    LOOKS_DTYPE,
     PRUNE_Z,
-    escort_moving,
     log_avoid_exact_predicted,
     log_avoid_exact_terms,
     log_avoid_nodes,
     log_avoid_terms,
-    look_counts_moving,
-    moving_base,
-    moving_pa_positions,
     pa_reward,
     pa_reward_full,
-    pa_reward_moving,
     visit_counts,
     visit_counts_t,
 )
 from .escort import KERNEL_CODES, MI_UCB_CODE, SE_CODE, SI_CODE, DetectionKernel, EscortKernel, kernel_code
 from .layout import stack_positions
 from .looks import looks_kernel
+from .moving import LOOKS_DTYPE, escort_moving, look_counts_moving, moving_base, moving_pa_positions, pa_reward_moving
 from .rollouts import bicycle_positions, rollout_positions
 
 __all__ = [

@@ -1,10 +1,9 @@
-"""Compiled (numba) twins of :mod:`solvers.ilqr`'s backward pass, box QP and adjoint
-gradient; the numpy functions there (:func:`solvers.ilqr.backward_pass`,
-:func:`solvers.ilqr.box_qp`, :func:`solvers.ilqr.reduced_gradient`) are their reference
-(tests/test_ilqr.py checks the two agree to rounding).  The same algorithm, step by step,
-with explicit loops over the (small) state and control dimensions: no allocation per time
-step and no Python in the recursion.  Self-contained (numba's cache checks a function
-against its own file only).
+"""Compiled (numba) backward pass, box QP and adjoint gradient of :mod:`solvers.ilqr.algorithm`; the
+numpy functions of :mod:`tests.oracles.ilqr` (``backward_pass``, ``box_qp``,
+``reduced_gradient``) are their reference (tests/test_ilqr.py checks the two agree to
+rounding).  The same algorithm, step by step, with explicit loops over the (small) state
+and control dimensions: no allocation per time step and no Python in the recursion.
+Self-contained (numba's cache checks a function against its own file only).
 
 Array layouts (all float64, C-contiguous): fx (T, nx, nx), fu (T, nx, nu), lx (T+1, nx),
 lxx (T+1, nx, nx), lu (T, nu), luu (T, nu, nu), lux (T, nu, nx), f2 (T, nx, nz, nz) with
@@ -74,7 +73,7 @@ def _quad_value(H, g, x):
 @njit(cache=True)
 def box_qp(H, g, lower, upper, x0, x, free, L, idx):
     """min 1/2 x'Hx + g'x on lower <= x <= upper by projected Newton (as
-    :func:`solvers.ilqr.box_qp`, its defaults: 100 iterations, min_grad 1e-13, Armijo 0.1,
+    ``tests.oracles.ilqr.box_qp``, its defaults: 100 iterations, min_grad 1e-13, Armijo 0.1,
     step factor 0.6, min_step 1e-22), from x0.  Writes x, free and (the free set's Cholesky
     factor) L[:m, :m], the free indices idx[:m]; returns m (the free count, its factor valid),
     0 when every control is clamped (no factor), -1 when H is not positive definite on a
@@ -196,7 +195,7 @@ def _add_at_m(C, A, M, out):
 
 @njit(cache=True)
 def backward(fx, fu, lx, lxx, lu, luu, lux, f2, U, lower, upper, mu, k_warm, k, K):
-    """The Riccati recursion with the box QP per step (:func:`solvers.ilqr.backward_pass`),
+    """The Riccati recursion with the box QP per step (``tests.oracles.ilqr.backward_pass``),
     writing k (T, nu) and K (T, nu, nx); returns (ok, dV1, dV2): ok False when Q_uu + mu I
     is not positive definite on a free set or the step is not finite."""
     T, nu = U.shape
@@ -339,7 +338,7 @@ def backward(fx, fu, lx, lxx, lu, luu, lux, f2, U, lower, upper, mu, k_warm, k, 
 @njit(cache=True)
 def reduced_gradient(fx, fu, lx, lu, g):
     """dJ/dU into g (T, nu) by the adjoint recursion lambda_t = l_x,t + f_x' lambda_{t+1}
-    (:func:`solvers.ilqr.reduced_gradient`)."""
+    (``tests.oracles.ilqr.reduced_gradient``)."""
     T, nu = lu.shape
     nx = fx.shape[1]
     lam = lx[T].copy()
