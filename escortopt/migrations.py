@@ -25,6 +25,10 @@ from .config_errors import ConfigError, show
 
 RETIRED_TAG = "experiments/escort-screens"
 """The git tag at which the retired Dec-CEM settings (:data:`RETIRED_CEM`) still run."""
+STORED_SOLVERS = ("cem", "ipopt", "scp", "ilqr", "cma_es", "icem", "mppi", "predictive_sampling")
+"""The [solvers.<name>] tables every stored run's configuration holds, at their values or
+defaults (:meth:`escortopt.params.Solvers.to_dict`): a run key hashes them whichever solver
+ran, as it always has."""
 RETIRED_CEM: dict[str, Any] = {"others": "samples", "detection_screen": None}
 """Dec-CEM settings that made the escorts less safe than the paper's planner, retired to
 the git tag :data:`RETIRED_TAG`, each with the one value every run now has.  The plain-data

@@ -28,6 +28,7 @@ import numpy as np
 from escortopt.params import Config
 from escortopt.problem import PlanningContext
 from escortopt.robots import RobotModel
+from escortopt.settings import register as register_settings
 
 Distribution = tuple[np.ndarray, np.ndarray]
 
@@ -102,8 +103,14 @@ SOLVERS: dict[str, Callable[[Config, np.random.Generator], RobotSolver]] = {}
 """Registered solvers by name (``cem``, ...); see :func:`register`."""
 
 
-def register(name: str):
-    """Class decorator: make a RobotSolver available under ``name``."""
+def register(name: str, settings: type | None = None):
+    """Class decorator: make a RobotSolver available under ``name``; with ``settings`` (a
+    table of :mod:`escortopt.settings`), also its ``[solvers.<name>]`` table, which the
+    solver reads as ``config.solvers.<name>``.  escortopt's own solvers declare theirs as
+    entry points instead (pyproject.toml), so that a config is read without importing them."""
+    if settings is not None:
+        register_settings(name, settings)
+
     def deco(cls):
         SOLVERS[name] = cls
         cls.name = name

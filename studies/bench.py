@@ -68,9 +68,10 @@ from typing import Any
 import numpy as np
 
 from escortopt import Config, PlanningContext, Team, environment
-from escortopt.params import Cem, Planner, Robot, Solvers
+from escortopt.params import Planner, Robot, Solvers
 from escortopt.robots import robot_model
 from escortopt.sensor import measure
+from solvers.cem_settings import Cem
 
 
 def _timed(fn, repeats: int, warmup: int = 2) -> list[float]:
@@ -334,7 +335,7 @@ def pa_reward_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
 def with_warm_ipopt(ctx: PlanningContext) -> PlanningContext:
     """The context with ``solvers.ipopt.warm_start`` on (IPOPT's own warm start)."""
     sol = ctx.config.solvers
-    return replace(ctx, config=ctx.config.replace(solvers=replace(sol, ipopt=replace(sol.ipopt, warm_start=True))))
+    return replace(ctx, config=ctx.config.replace(solvers=sol.replace(ipopt=replace(sol.ipopt, warm_start=True))))
 
 
 def _as_shifted(U: np.ndarray) -> np.ndarray:

@@ -49,7 +49,7 @@ def _solvers(ctx, plan: np.ndarray, lam: np.ndarray | None, warm: bool) -> tuple
     from .bench import with_warm_ipopt
 
     cfg = ctx.config
-    gn_cfg = cfg.replace(solvers=replace(cfg.solvers, ilqr=replace(cfg.solvers.ilqr, ddp=False)))
+    gn_cfg = cfg.replace(solvers=cfg.solvers.replace(ilqr=replace(cfg.solvers.ilqr, ddp=False)))
     ipopt_ctx = with_warm_ipopt(ctx) if warm else ctx
     ilqr, ilqr_gn = IlqrSolver(cfg, np.random.default_rng(0)), IlqrSolver(gn_cfg, np.random.default_rng(0))
     ipopt = IpoptSolver(ipopt_ctx.config, np.random.default_rng(0))

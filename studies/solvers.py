@@ -127,11 +127,11 @@ def with_samples(cfg: Config, solver: str, samples: int) -> Config:
     elites change together: either alone could be invalid in between."""
     if solver == "cem":
         cem = replace(cfg.solvers.cem, samples=samples, elites=max(2, samples // 10))
-        return cfg.replace(solvers=replace(cfg.solvers, cem=cem))
+        return cfg.replace(solvers=cfg.solvers.replace(cem=cem))
     if solver == "icem":
         icem = cfg.solvers.icem
         icem = replace(icem, samples=samples, elites=max(1, min(icem.elites, samples // 2)))
-        return cfg.replace(solvers=replace(cfg.solvers, icem=icem))
+        return cfg.replace(solvers=cfg.solvers.replace(icem=icem))
     return set_field(cfg, SAMPLES_FIELD[solver], samples)
 
 

@@ -2,7 +2,8 @@
 
 import pytest
 
-from escortopt.params import Cem, Config, Planner, Solvers, Task
+from escortopt.params import Config, Planner, Solvers, Task
+from solvers.cem_settings import Cem
 
 
 def small_config(method: str = "se", escorts: int = 1, seed: int = 0, time_limit: float = 8.0, **kw) -> Config:

@@ -4,7 +4,8 @@ and its measurement record."""
 import pytest
 
 from escortopt import Config
-from escortopt.params import Cem, Planner, Scenario, Sensor, Solvers, Task
+from escortopt.params import Planner, Scenario, Sensor, Solvers, Task
+from solvers.cem_settings import Cem
 from studies import collisions
 from studies.cli import main
 from studies.store import ResultStore

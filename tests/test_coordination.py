@@ -13,8 +13,9 @@ import pytest
 from escortopt import Belief, Config, PlanningContext, Team
 from escortopt.belief import visit_counts
 from escortopt.comms import Channel
-from escortopt.params import Cem, Comms, Planner, Scenario, Solvers
+from escortopt.params import Comms, Planner, Scenario, Solvers
 from solvers import DecCEM
+from solvers.cem_settings import Cem
 
 A, B = (45.0, 72.0), (45.0, 28.0)
 

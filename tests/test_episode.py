@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from escortopt import environment, run_episode
-from escortopt.params import METHODS, Cem, Config, Planner, Robot, Robots, Scenario, Solvers, Task
+from escortopt.params import METHODS, Config, Planner, Robot, Robots, Scenario, Solvers, Task
 from solvers import DecCEM
+from solvers.cem_settings import Cem
 
 from .conftest import small_config
 

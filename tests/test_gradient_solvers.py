@@ -42,7 +42,7 @@ def pa_reference(ctx, U):
 
 def with_settings(cfg, solver, **settings):
     """cfg with [solvers.<solver>] settings changed ('ipopt' or 'scp')."""
-    return cfg.replace(solvers=replace(cfg.solvers, **{solver: replace(getattr(cfg.solvers, solver), **settings)}))
+    return cfg.replace(solvers=cfg.solvers.replace(**{solver: replace(getattr(cfg.solvers, solver), **settings)}))
 
 
 def plan_alone(name, ctx, robot=0, previous=None, others=None, **settings):

@@ -16,11 +16,12 @@ import numpy as np
 import pytest
 
 from escortopt import Belief, Config, PlanningContext, Team, run_episode
-from escortopt.params import ConfigError, Ilqr, Planner, Task, load_config
+from escortopt.params import ConfigError, Planner, Task, load_config
 from solvers import DecentralisedTeam, make_solver, register
 from solvers import ilqr as ilqr_module
 from solvers.ilqr import CallableProblem, IlqrSolver, built_functions, ilqr
 from solvers.ilqr import problem as ilqr_problem
+from solvers.ilqr.settings import Ilqr
 from studies.cli import main
 from tests.oracles.ilqr import backward_pass, box_qp, reduced_gradient
 

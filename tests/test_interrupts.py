@@ -113,7 +113,8 @@ class _SignalsAfterFirst(ResultStore):
 @pytest.mark.slow  # over 5 s: make test-slow (and CI) runs it
 @pytest.mark.parametrize("engine", ["local", "dask"])
 def test_an_interrupt_stops_the_sweep_in_process_on_either_engine(engine, tmp_path):
-    from escortopt.params import Cem, Config, Planner, Solvers, Task
+    from escortopt.params import Config, Planner, Solvers, Task
+    from solvers.cem_settings import Cem
     from studies.fig3 import fig3_study
 
     base = Config(planner=Planner(rounds=1, horizon=6), solvers=Solvers(cem=Cem(samples=30, elites=5, iterations=2)),

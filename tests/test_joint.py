@@ -22,7 +22,7 @@ T = 8
 
 def with_ipopt(cfg, **settings):
     """cfg with [solvers.ipopt] settings changed."""
-    return cfg.replace(solvers=replace(cfg.solvers, ipopt=replace(cfg.solvers.ipopt, **settings)))
+    return cfg.replace(solvers=cfg.solvers.replace(ipopt=replace(cfg.solvers.ipopt, **settings)))
 
 
 def context(method="se", escorts=2, seed=3):

@@ -10,10 +10,11 @@ from filterpy.kalman import KalmanFilter, rts_smoother
 
 from escortopt import kernels, motion
 from escortopt.belief import Belief
-from escortopt.params import Cem, Config, ConfigError, Objects, Planner, Solvers
+from escortopt.params import Config, ConfigError, Objects, Planner, Solvers
 from escortopt.rewards import EscortModel, MovingEscortScorer
 from escortopt.sensor import Measurements
 from escortopt.simulation import _path
+from solvers.cem_settings import Cem
 
 
 def _filterpy(C0, mean, vel, dt, q, r):

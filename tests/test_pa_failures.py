@@ -6,7 +6,8 @@ import json
 import numpy as np
 
 from escortopt import Config
-from escortopt.params import Cem, Planner, Scenario, Sensor, Solvers, Task
+from escortopt.params import Planner, Scenario, Sensor, Solvers, Task
+from solvers.cem_settings import Cem
 from studies import pa_failures
 from studies.cli import main
 from studies.store import ResultStore

@@ -13,8 +13,9 @@ from matplotlib.patches import Circle
 from PIL import Image
 
 from escortopt import Config, run_episode
-from escortopt.params import Cem, Planner, Solvers, Task
+from escortopt.params import Planner, Solvers, Task
 from solvers import DecCEM
+from solvers.cem_settings import Cem
 from studies import plots
 
 

@@ -15,9 +15,10 @@ from escortopt import detection, kernels, prediction
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief
 from escortopt.kernels import log_avoid_nodes
-from escortopt.params import BeliefSettings, Cem, Config, ConfigError, Planner
+from escortopt.params import BeliefSettings, Config, ConfigError, Planner
 from escortopt.rewards import EscortModel, EscortScorer
 from escortopt.sensor import Measurements
+from solvers.cem_settings import Cem
 from tests.oracles import detection as rd
 
 R = 10.0
@@ -271,7 +272,7 @@ def test_episode_with_both_ideas(backend):
 
     cfg = Config(method="se", escorts=2, seed=4)
     cfg = cfg.replace(planner=replace(cfg.planner, prediction="detection", backend=backend, horizon=10),
-                      solvers=replace(cfg.solvers, cem=Cem(samples=40, elites=8, iterations=2)),
+                      solvers=cfg.solvers.replace(cem=Cem(samples=40, elites=8, iterations=2)),
                       belief=BeliefSettings(negative_information=True),
                       task=replace(cfg.task, time_limit=12.0))
     r = run_episode(cfg, DecentralisedTeam("cem"))

@@ -7,8 +7,9 @@ from importlib import metadata
 
 import numpy as np
 
-from escortopt.params import Cem, Config, Planner, Solvers, Task
+from escortopt.params import Config, Planner, Solvers, Task
 from escortopt.provenance import version_differences, versions
+from solvers.cem_settings import Cem
 
 
 def tiny_spec() -> dict:

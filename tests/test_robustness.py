@@ -41,7 +41,6 @@ from escortopt import satisfaction as sat
 from escortopt.belief import Belief
 from escortopt.params import (
     METHODS,
-    Cem,
     Config,
     ConfigError,
     Dynamics,
@@ -56,6 +55,7 @@ from escortopt.params import (
 )
 from escortopt.problem import Team
 from escortopt.simulation import OUTCOMES, run_episode
+from solvers.cem_settings import ACTIONS, Cem
 from solvers.team import DecentralisedTeam
 
 SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor, "task": Task,
@@ -165,7 +165,7 @@ def valid_specs(draw):
     cem = dict(samples=samples, elites=draw(st.integers(2, samples)), iterations=draw(st.integers(1, 3)),
                # fractions of each control's half-range (the defaults 0.5 and 1/60)
                init_std=draw(logfloat(1e-3, 1.0, 0.3, 0.5)), min_std=draw(logfloat(1e-4, 0.1, 0.01, 0.01 / 0.6)),
-               warm_start=draw(st.booleans()), action=draw(st.sampled_from(P.ACTIONS)))
+               warm_start=draw(st.booleans()), action=draw(st.sampled_from(ACTIONS)))
     method = draw(st.sampled_from(METHODS))
     escorts = 0 if method == "blind" else draw(st.integers(1, 3))
     return dict(method=method, escorts=escorts, seed=draw(st.integers(0, 2**63 - 1)), scenario=scenario,

@@ -5,17 +5,18 @@ with the robots in separate processes.  Horizons and budgets are small."""
 
 import itertools
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 import pytest
 
 from escortopt import PlanningContext, Team, environment, run_episode
 from escortopt.methods import BLIND, METHODS
-from escortopt.params import Config, ConfigError, Icem, Mppi, Planner, PredictiveSampling, Robot, Scenario
+from escortopt.params import Config, ConfigError, Planner, Robot, Scenario
 from escortopt.problem import Objective
 from escortopt.sampling import clipped_colored_gaussian, colored_from_white, colored_noise, colored_variance
 from solvers import DecentralisedTeam, ProcessTeam, make_solver
+from solvers.sampler_settings import Icem, Mppi, PredictiveSampling
 from solvers.samplers import mppi_weights
 
 from .conftest import small_config
@@ -27,7 +28,7 @@ SECTION = {"icem": "icem", "mppi": "mppi", "predictive-sampling": "predictive_sa
 def with_sampler(cfg: Config, name: str, **settings) -> Config:
     """cfg with [solvers.<name>] settings changed."""
     sec = SECTION[name]
-    return cfg.replace(solvers=replace(cfg.solvers, **{sec: replace(getattr(cfg.solvers, sec), **settings)}))
+    return cfg.replace(solvers=cfg.solvers.replace(**{sec: replace(getattr(cfg.solvers, sec), **settings)}))
 
 
 def tiny(cfg: Config) -> Config:
@@ -436,9 +437,9 @@ def test_sampler_settings_are_documented_and_round_trip():
 
     from escortopt.params import Solvers, field_docs, to_toml
 
-    for cls in (Solvers, Icem, Mppi, PredictiveSampling):
+    for cls in (Icem, Mppi, PredictiveSampling):
         docs = field_docs(cls)
-        assert all(docs.get(f) for f in cls.__dataclass_fields__), cls
+        assert all(docs.get(f.name) for f in fields(cls)), cls
     cfg = Config(solvers=Solvers(icem=Icem(samples=50, elites=5, beta=1.0, action="mean", keep_elites=False),
                                  mppi=Mppi(temperature=0.5, noise=0.3),
                                  predictive_sampling=PredictiveSampling(samples=20, noise=0.2)))

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from escortopt.params import Cem, Config, ConfigError, Planner, Solvers, Task
+from escortopt.params import Config, ConfigError, Planner, Solvers, Task
+from solvers.cem_settings import Cem
 from studies.fig3 import fig3_study, summarise
 from studies.store import ResultStore
 from studies.sweep import Study, env_seed, execute

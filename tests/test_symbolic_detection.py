@@ -24,9 +24,10 @@ import numpy as np
 import pytest
 
 from escortopt import Belief, Config, PlanningContext, Team, environment, prediction, run_episode, symbolic
-from escortopt.params import BeliefSettings, Cem, Planner, Scenario, Sensor, Solvers, Task
+from escortopt.params import BeliefSettings, Planner, Scenario, Sensor, Solvers, Task
 from escortopt.rewards import EscortModel, EscortScorer
 from solvers import CentralisedIpopt, DecentralisedTeam
+from solvers.cem_settings import Cem
 from solvers.joint import _PARAMS, joint_params, joint_reward
 from solvers.symbolic_reward import (
     covariance_rows,

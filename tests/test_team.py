@@ -97,14 +97,14 @@ def _team_after_a_step(cem):
     from studies.bench import bench_context
 
     ctx = bench_context(samples=40, horizon=8)
-    ctx = replace(ctx, config=ctx.config.replace(solvers=replace(ctx.config.solvers, cem=cem)))
+    ctx = replace(ctx, config=ctx.config.replace(solvers=ctx.config.solvers.replace(cem=cem)))
     planner = DecentralisedTeam("cem")
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(3))
     return planner, planner.plan(ctx)
 
 
 def test_the_escorts_cem_budget_apart_from_the_pas():
-    from escortopt.params import Cem
+    from solvers.cem_settings import Cem
 
     planner, _ = _team_after_a_step(Cem(samples=40, elites=6, iterations=2, escort_samples=12))
     budgets = [(a.solver.cem.samples, a.solver.cem.elites) for a in planner.agents]
@@ -117,7 +117,7 @@ def test_the_escorts_cem_budget_apart_from_the_pas():
 
 
 def test_the_escorts_budget_at_the_pas_is_the_default_bit_for_bit():
-    from escortopt.params import Cem
+    from solvers.cem_settings import Cem
 
     _, default = _team_after_a_step(Cem(samples=40, elites=6, iterations=2))
     _, same = _team_after_a_step(Cem(samples=40, elites=6, iterations=2, escort_samples=40))
@@ -132,7 +132,8 @@ def test_the_escorts_budget_at_the_pas_is_the_default_bit_for_bit():
                                           ({"escort_elites": 300}, "solvers.cem.escort_elites"),
                                           ({"escort_samples": 50, "escort_elites": 51}, "solvers.cem.escort_elites")])
 def test_the_escorts_budget_is_checked(fields, name):
-    from escortopt.params import Cem, ConfigError
+    from escortopt.params import ConfigError
+    from solvers.cem_settings import Cem
 
     with pytest.raises(ConfigError, match=name.replace(".", r"\.") + " must be an integer"):
         Cem(**fields)

@@ -42,7 +42,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from escortopt.params import Ilqr
+from solvers.ilqr.settings import Ilqr
 
 from . import kernels
 
