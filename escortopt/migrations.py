@@ -7,6 +7,8 @@ form :class:`escortopt.params.Config` reads, before it is checked:
   written before [robots] existed) become [robots.pa] / [robots.ea] fields;
 * :func:`move_cem_fields` -- Dec-CEM's settings in [planner] (before [solvers.cem]
   existed) move to [solvers.cem];
+* :func:`lift_team_spreads` -- the spreads the whole team shares (:data:`TEAM_SPREADS`), in
+  [solvers.cem] before they were [planner]'s, move to [planner];
 * :func:`drop_retired` -- the retired Dec-CEM settings (:data:`RETIRED_CEM`) at their one
   value are dropped, at any other value refused with the git tag where they still run.
 
@@ -46,8 +48,8 @@ def retired(name: str) -> ConfigError:
 def migrate(data: dict[str, Any], cem_fields: tuple[str, ...], u_max: float) -> dict[str, Any]:
     """``data`` (a configuration's plain data) in the current form: :func:`upgrade_dynamics`
     (``u_max``: the unicycles' default turn-rate bound), then :func:`move_cem_fields`
-    (``cem_fields``: Dec-CEM's settings), then :func:`drop_retired`."""
-    return drop_retired(move_cem_fields(upgrade_dynamics(data, u_max), cem_fields))
+    (``cem_fields``: Dec-CEM's settings), then :func:`lift_team_spreads` and :func:`drop_retired`."""
+    return drop_retired(lift_team_spreads(move_cem_fields(upgrade_dynamics(data, u_max), cem_fields)))
 
 
 _LEGACY_DYNAMICS = {"pa_speed": ("pa", "speed"), "ea_speed": ("ea", "speed"), "u_max": (("pa", "ea"), "u_max")}
@@ -98,6 +100,31 @@ def move_cem_fields(data: dict[str, Any], cem_fields: tuple[str, ...]) -> dict[s
     moved = {k: v for k, v in planner.items() if k in cem_fields}
     return {**data, "planner": {k: v for k, v in planner.items() if k not in cem_fields},
             "solvers": {**solvers, "cem": {**moved, **cem}}}
+
+
+TEAM_SPREADS = ("init_std", "min_std")
+"""The spreads the whole team shares, [planner] fields: every robot's spread until it is
+heard from, and the floor of every broadcast spread.  They were [solvers.cem]'s, and the
+plain data of every run (:meth:`escortopt.params.Config.to_dict`, which run keys hash) holds
+them there still, so that no run's key changed when they moved."""
+
+
+def lift_team_spreads(data: dict[str, Any]) -> dict[str, Any]:
+    """[solvers.cem] init_std / min_std (:data:`TEAM_SPREADS`: a configuration, or a stored
+    run's plain data, from before they were the planner's) move to [planner], unchanged.
+    The same field in both places is an error (which one is meant?)."""
+    solvers = data.get("solvers")
+    cem = solvers.get("cem") if isinstance(solvers, dict) else None
+    if not isinstance(solvers, dict) or not isinstance(cem, dict) or not set(cem) & set(TEAM_SPREADS):
+        return data
+    planner = _sub_table(data, "planner", "planner")
+    both = sorted(set(planner) & set(cem) & set(TEAM_SPREADS))
+    if both:
+        raise ConfigError(f"{', '.join('solvers.cem.' + b for b in both)} moved to planner, which sets "
+                          f"{'it' if len(both) == 1 else 'them'} too: give each once, in [planner]")
+    moved = {k: v for k, v in cem.items() if k in TEAM_SPREADS}
+    return {**data, "planner": {**planner, **moved},
+            "solvers": {**solvers, "cem": {k: v for k, v in cem.items() if k not in TEAM_SPREADS}}}
 
 
 def drop_retired(data: dict[str, Any]) -> dict[str, Any]:

@@ -45,7 +45,7 @@ from .config_files import MAX_CONFIG_BYTES as MAX_CONFIG_BYTES
 from .config_files import file_kind, read_toml
 from .config_files import read_config_text as read_config_text
 from .methods import BLIND, METHODS, ROLES
-from .migrations import RETIRED_CEM, STORED_SOLVERS, migrate, refuse_retired
+from .migrations import RETIRED_CEM, STORED_SOLVERS, TEAM_SPREADS, migrate, refuse_retired
 from .migrations import RETIRED_TAG as RETIRED_TAG
 from .migrations import retired as retired
 from .settings import Choice, Flag, Integer, Positive, Real, Settings, check_fields, setting, solver_settings
@@ -510,9 +510,10 @@ PREDICTIONS = ("mean", "detection")
 @dataclass(frozen=True)
 class Planner(Settings):
     """The planning problem every solver is given, and the team's rounds: the horizon, the
-    avoid-probability estimator, the escorts' prediction and the samplers' backend.  Dec-CEM's
-    own settings are [solvers.cem] (before escortopt 0.2 they were here too, and a config
-    that puts them here is still read, see :func:`_move_cem_fields`)."""
+    avoid-probability estimator, the escorts' prediction, the samplers' backend and the
+    spreads the whole team shares.  Dec-CEM's own settings are [solvers.cem] (before
+    escortopt 0.2 they were here, and a config that puts them here is still read, as is one
+    that puts init_std and min_std in [solvers.cem]: :mod:`escortopt.migrations`)."""
 
     SECTION: ClassVar[str] = "planner"
 
@@ -535,6 +536,16 @@ class Planner(Settings):
     pose within range of the belief mean counts one measurement) or 'detection' (the
     probability that the object is within range, looks along a path correlated, and the
     expected variance over detect and miss: escortopt.prediction)."""
+    init_std: float = setting(0.5, Real(0, 1e6, lo_open=True))
+    """sigma_0, the spread of every control a robot starts a step from and is assumed to
+    have until it is heard from, as a fraction of the control's half-range (0.5: 0.3 rad/s
+    for the unicycle's turn rate in +-0.6): Dec-CEM's initial standard deviation, CMA-ES's
+    initial step, the IPOPT restarts' draws."""
+    min_std: float = setting(0.01 / 0.6, Real(0, 1e6, lo_open=True))
+    """The floor of every spread a robot broadcasts, as a fraction of each control's
+    half-range (1/60: 0.01 rad/s for the unicycle's turn rate): the gradient solvers
+    broadcast at least it; Dec-CEM stops when its mean standard deviation falls below it,
+    and half of it floors every standard deviation so the distribution never collapses."""
 
 
 
@@ -710,12 +721,13 @@ class Config:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-data form (JSON/TOML friendly), which run keys hash: every field, and the
-        retired Dec-CEM settings at their one value (:data:`RETIRED_CEM`)."""
+        """Plain-data form (JSON/TOML friendly), which run keys hash: every field, the
+        retired Dec-CEM settings at their one value (:data:`RETIRED_CEM`), and the team's
+        spreads where every stored run has them, in solvers.cem (:data:`TEAM_SPREADS`)."""
         data = dataclasses.asdict(self)
         data["solvers"] = self.solvers.to_dict()
-        if "cem" in data["solvers"]:
-            data["solvers"]["cem"].update(RETIRED_CEM)
+        spreads = {name: data["planner"].pop(name) for name in TEAM_SPREADS}
+        data["solvers"].setdefault("cem", {}).update({**spreads, **RETIRED_CEM})
         return data
 
     @classmethod

@@ -93,10 +93,10 @@ def shifted(plan: np.ndarray | None, horizon: int, model: RobotModel) -> np.ndar
 
 
 def default_distribution(model: RobotModel, config: Config) -> Distribution:
-    """The distribution assumed of a robot not heard from: N(neutral, (init_std x half-range)^2)."""
+    """The distribution assumed of a robot not heard from: N(neutral, (planner.init_std x half-range)^2)."""
     T = config.planner.horizon
     return (np.repeat(model.neutral[None], T, axis=0),
-            np.repeat((config.solvers.cem.init_std * model.half_range)[None], T, axis=0))
+            np.repeat((config.planner.init_std * model.half_range)[None], T, axis=0))
 
 
 SOLVERS: dict[str, Callable[[Config, np.random.Generator], RobotSolver]] = {}

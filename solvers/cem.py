@@ -131,11 +131,11 @@ class CEMSolver(RobotSolver):
         mean, _ = default_distribution(model, self.config)
         if p.warm_start:
             mean = shifted(previous, T, model)
-        std = np.repeat((p.init_std * model.half_range)[None], T, axis=0)
+        std = np.repeat((self.config.planner.init_std * model.half_range)[None], T, axis=0)
         escort = robot in ctx.team.escorts
         samples, elites = p.budget(escort)
         self.cem = GaussianCEM(mean=mean, std=std, lower=model.lower, upper=model.upper, samples=samples,
-                               elites=elites, min_std=p.min_std, rng=self.rng, scale=model.half_range)
+                               elites=elites, min_std=self.config.planner.min_std, rng=self.rng, scale=model.half_range)
 
     def improve(self, others: dict[int, Distribution]) -> Distribution:
         p, models = self.config.solvers.cem, self.ctx.team.models

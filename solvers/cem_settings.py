@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from escortopt.settings import Choice, Flag, Integer, Real, Settings, setting
+from escortopt.settings import Choice, Flag, Integer, Settings, setting
 
 ACTIONS = ("mean", "sample")
 """solvers.cem.action's choices."""
@@ -14,7 +14,8 @@ ACTIONS = ("mean", "sample")
 
 @dataclass(frozen=True)
 class Cem(Settings):
-    """Dec-CEM's settings (solvers.cem; the paper's planner, and the default solver)."""
+    """Dec-CEM's settings (solvers.cem; the paper's planner, and the default solver).  Its
+    initial spread and its early stop are the team's: planner.init_std, planner.min_std."""
 
     SECTION: ClassVar[str] = "solvers.cem"
 
@@ -24,18 +25,11 @@ class Cem(Settings):
     """N_e, best samples kept to refit the Gaussian (top-N_e, as the paper's code: 10%)."""
     iterations: int = setting(5, Integer(1, 10_000))
     """CEM iterations per communication round."""
-    init_std: float = setting(0.5, Real(0, 1e6, lo_open=True))
-    """sigma_0, initial standard deviation of every control, as a fraction of the control's
-    half-range (0.5: 0.3 rad/s for the unicycle's turn rate in +-0.6)."""
-    min_std: float = setting(0.01 / 0.6, Real(0, 1e6, lo_open=True))
-    """Early stop: a CEM stops when the mean standard deviation, as a fraction of each
-    control's half-range, falls below this (1/60: 0.01 rad/s for the unicycle's turn rate).
-    Half of it floors every standard deviation so the distribution never collapses."""
     warm_start: bool = setting(False, Flag())
     """Start each step from the previous elite mean shifted by one step (an allowed
-    option) instead of the paper's N(0, sigma_0^2). Off by default: a warm-started
+    option) instead of the paper's N(0, sigma_0^2) (sigma_0: planner.init_std). Off by default: a warm-started
     escort stays in the basin of its previous plan and cannot answer a teammate that
-    already covers it (tests/test_coordination.py); the std is always reset to init_std."""
+    already covers it (tests/test_coordination.py); the std is always reset to planner.init_std."""
     action: str = setting("mean", Choice(ACTIONS))
     """Applied control: 'mean' (elite mean, an allowed option) or 'sample' (paper)."""
     escort_samples: int | None = setting(None, Integer(2, 1_000_000, optional=True))

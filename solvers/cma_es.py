@@ -50,7 +50,7 @@ class CMAESSolver(RobotSolver):
             opts["CMA_stds"] = (scale / scale.max()).tolist()  # each control in its own units
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            es = cma.CMAEvolutionStrategy(self.x, cem.init_std * float(scale.max()), opts)
+            es = cma.CMAEvolutionStrategy(self.x, p.init_std * float(scale.max()), opts)
             while not es.stop():
                 X = np.asarray(es.ask())
                 R = score(X.reshape((len(X), *self.shape)))
@@ -62,7 +62,7 @@ class CMAESSolver(RobotSolver):
                     self.best, self.x = float(R[k]), X[k].copy()
         self.evaluations += es.countevals
         self.status = ",".join(es.stop())
-        std = np.maximum(float(es.sigma) * np.ones(self.shape), cem.min_std * model.half_range)
+        std = np.maximum(float(es.sigma) * np.ones(self.shape), p.min_std * model.half_range)
         return self.x.reshape(self.shape).copy(), std
 
     def finish(self) -> RobotPlan:

@@ -82,8 +82,8 @@ def ipopt_solver(problem: ParametrisedReward, options: tuple[tuple[str, Any], ..
 @register("ipopt")
 class IpoptSolver(RobotSolver):
     """One robot's IPOPT MPC; see the module docstring.  It broadcasts its plan (T, nu)
-    with the std ``max(solvers.ipopt.broadcast_std, solvers.cem.min_std)`` x half-range (by
-    default the floor ``solvers.cem.min_std``)."""
+    with the std ``max(solvers.ipopt.broadcast_std, planner.min_std)`` x half-range (by
+    default the floor ``planner.min_std``)."""
 
     def __init__(self, config: Config, rng: np.random.Generator, *, ipopt_options: dict[str, Any] | None = None):
         super().__init__(config, rng)
@@ -94,7 +94,7 @@ class IpoptSolver(RobotSolver):
         self.options = tuple(sorted(opts.items()))
         self.horizon = config.planner.horizon
         self.restarts = int(settings.restarts)
-        self.broadcast_std = max(float(settings.broadcast_std), config.solvers.cem.min_std)
+        self.broadcast_std = max(float(settings.broadcast_std), config.planner.min_std)
         self.multipliers: np.ndarray | None = None  # of the bounds at the last solution (T*nu,)
         self.guess: np.ndarray | None = None
 
@@ -171,11 +171,11 @@ class IpoptSolver(RobotSolver):
 
     def _restart_points(self) -> list[np.ndarray]:
         """The ``restarts`` best of solvers.cem.samples draws from Dec-CEM's first distribution
-        N(neutral, solvers.cem.init_std x half-range), on the reference objective (teammates at
+        N(neutral, planner.init_std x half-range), on the reference objective (teammates at
         their broadcast means)."""
         m, cem = self.model, self.config.solvers.cem
         mean = np.broadcast_to(m.neutral, (self.horizon, m.nu))
-        std = np.broadcast_to(cem.init_std * m.half_range, (self.horizon, m.nu))
+        std = np.broadcast_to(self.config.planner.init_std * m.half_range, (self.horizon, m.nu))
         S = clipped_gaussian(self.rng, mean, std, cem.samples, m.lower, m.upper)
         objective = self.ctx.objective(self.robot)
         others = self.others or {}

@@ -31,13 +31,13 @@ class Ipopt(Settings):
     restarts: int = setting(0, Integer(0, 10_000))
     """Extra starts per solve of the IPOPT MPC besides its shifted previous plan: the best
     ``restarts`` of solvers.cem.samples control sequences drawn from Dec-CEM's first
-    distribution N(neutral, solvers.cem.init_std), scored on the reference objective with the
+    distribution N(neutral, planner.init_std), scored on the reference objective with the
     teammates at their broadcast means; the best successful local optimum (on the reward
     IPOPT maximises) is kept.  0: one start (as every stored study ran).  A remedy for a
     local solver that stays in its previous basin (docs/solvers.md)."""
     broadcast_std: float = setting(0.0, Real(0, 1e6))
     """Standard deviation an IPOPT robot broadcasts with its plan, as a fraction of each
-    control's half-range, never below solvers.cem.min_std (0: that floor, as every stored study
+    control's half-range, never below planner.min_std (0: that floor, as every stored study
     ran).  The teammates sample its plan from it: a wider one makes the escorts plan for
     the paths near the PA's plan too, as Dec-CEM's PA spread (about 0.25 after its first
     round) does."""

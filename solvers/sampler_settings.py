@@ -96,7 +96,7 @@ class Mppi(Settings):
     much (pytorch_mppi's default 1; the rewards are log-probabilities)."""
     noise: float = setting(0.5, Real(0, 1e6, lo_open=True))
     """Standard deviation of the perturbations, as a fraction of each control's half-range.
-    Chosen: solvers.cem.init_std, the spread Dec-CEM starts every step from."""
+    Chosen: planner.init_std, the spread Dec-CEM starts every step from."""
     control_cost: float = setting(1.0, Real(0, 1e6))
     """Weight of the control-cost term lambda (U - neutral)^T Sigma^-1 eps in the cost, as
     a multiple of it: 1 is Williams et al.'s and pytorch_mppi's (the plan then tends to

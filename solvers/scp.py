@@ -143,7 +143,7 @@ class SCPSolver(RobotSolver):
             self._iterate(p)
             self.converged_p = p.copy() if self.success else None
         rm = self.robot_model
-        return unvec(self.U, rm.nu), np.repeat((self.config.solvers.cem.min_std * rm.half_range)[None], self.T, axis=0)
+        return unvec(self.U, rm.nu), np.repeat((self.config.planner.min_std * rm.half_range)[None], self.T, axis=0)
 
     def _value_and_gradient(self, U: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
         f, grad = self.reward_fn.gradient(U, p)

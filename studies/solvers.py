@@ -145,7 +145,7 @@ def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed
         ctx = replace(ctx, config=with_samples(ctx.config, solver, samples))
     cfg = ctx.config
     models = ctx.team.models
-    floor = cfg.solvers.cem.min_std
+    floor = cfg.planner.min_std
     others = {o: (np.asarray(plan, float), np.broadcast_to(floor * models[o].half_range, np.shape(plan)))
               for o, plan in problem["plans"].items()}
     s = make_solver(solver, cfg, np.random.default_rng(seed))

@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from escortopt.metrics import episode_metrics
-from escortopt.params import Config, ConfigError
+from escortopt.params import Config, ConfigError, Solvers
 from escortopt.problem import Team
 from escortopt.provenance import versions
 
@@ -77,6 +77,9 @@ def set_field(cfg: Config, dotted: str, value: Any) -> Config:
         return cfg.replace(**{parts[0]: value})
 
     def put(obj: Any, names: list[str]) -> Any:
+        if isinstance(obj, Solvers) and names[0] in dict(obj.items()):
+            table = value if len(names) == 1 else put(getattr(obj, names[0]), names[1:])
+            return obj.replace(**{names[0]: table})
         if (not dataclasses.is_dataclass(obj) or isinstance(obj, type)
                 or names[0] not in {f.name for f in dataclasses.fields(obj)}):
             raise ConfigError(f"grid axis {dotted!r} must name a field ('field', 'section.field' or "

@@ -109,7 +109,7 @@ def test_broadcast_spreads_are_what_each_pa_solver_sends():
 
     rows = {r["pa_solver"]: r for r in pa_failures.broadcast_spreads(Config(planner=Planner(horizon=8)), envs=2)}
     assert set(rows) == set(pa_failures.SPREAD_SOLVERS)
-    assert rows["ipopt"]["round_1"] == rows["ipopt"]["round_2"] == Config().solvers.cem.min_std  # the floor
+    assert rows["ipopt"]["round_1"] == rows["ipopt"]["round_2"] == Config().planner.min_std  # the floor
     assert rows["mppi"]["round_1"] == Config().solvers.mppi.noise  # its noise, every round
     # a CEM's spread shrinks from round to round, below its initial std
-    assert Config().solvers.cem.init_std > rows["cem"]["round_1"] > rows["cem"]["round_2"] > rows["ipopt"]["round_1"]
+    assert Config().planner.init_std > rows["cem"]["round_1"] > rows["cem"]["round_2"] > rows["ipopt"]["round_1"]

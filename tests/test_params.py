@@ -177,7 +177,7 @@ def test_a_legacy_config_is_the_new_default():
     # the stds stay the same in rad/s: 0.3 rad/s of +-0.3 rad/s is the whole half-range
     cfg = Config.from_dict({**LEGACY, "dynamics": {**LEGACY["dynamics"], "u_max": 0.3, "ea_speed": 5.0}})
     assert (cfg.robots.pa.u_max, cfg.robots.ea.u_max, cfg.robots.ea.speed) == (0.3, 0.3, 5.0)
-    assert cfg.solvers.cem.init_std == pytest.approx(1.0) and cfg.solvers.cem.min_std == pytest.approx(0.01 / 0.3)
+    assert cfg.planner.init_std == pytest.approx(1.0) and cfg.planner.min_std == pytest.approx(0.01 / 0.3)
     assert cfg.robots.pa.model == cfg.robots.ea.model == "unicycle"
 
 
@@ -195,8 +195,8 @@ def test_a_legacy_toml_file_loads_as_the_new_default(tmp_path):
     ({"dynamics": {"u_max": True}}, ("dynamics.u_max", "robots.pa.u_max")),
     ({"dynamics": {"pa_speed": None}}, ("dynamics.pa_speed", "robots.pa.speed")),
     ({"dynamics": {"ea_speed": -1.0}}, ("dynamics.ea_speed", "robots.ea.speed")),
-    ({"dynamics": {"u_max": 0.6}, "planner": {"init_std": None}}, ("solvers.cem.init_std",)),
-    ({"dynamics": {"u_max": 0.6}, "planner": {"min_std": "0.01"}}, ("solvers.cem.min_std",)),
+    ({"dynamics": {"u_max": 0.6}, "planner": {"init_std": None}}, ("planner.init_std",)),
+    ({"dynamics": {"u_max": 0.6}, "planner": {"min_std": "0.01"}}, ("planner.min_std",)),
     ({"dynamics": {"pa_speed": 2.0}, "planner": 5}, ("planner",)),
     ({"dynamics": {"pa_speed": 2.0}, "robots": 5}, ("robots",)),
     ({"dynamics": {"pa_speed": 2.0}, "robots": {"pa": 5}}, ("robots.pa",)),
@@ -257,8 +257,8 @@ def test_printed_config_round_trips_through_tomllib(tmp_path, capsys):
                                         control_lower=(-2.0, -0.8), control_upper=(1.0, 0.8), start_extra=(3.0,),
                                         max_speed=4.5, speed_index=3, state_lower=(-1e9, -1e9, -1e9, 0.0),
                                         state_upper=(1e9, 1e9, 1e9, 4.5), substeps=12)),
-                 planner=Planner(),
-                 solvers=Solvers(cem=Cem(samples=64, elites=8, init_std=0.4, min_std=0.02),
+                 planner=Planner(init_std=0.4, min_std=0.02),
+                 solvers=Solvers(cem=Cem(samples=64, elites=8),
                                  ipopt=Ipopt(max_iter=7, centralised_max_iter=9, tol=1e-6, sharpness=3.0,
                                              warm_start=True),
                                  scp=Scp(max_iter=9, sharpness=1.5, model="first", mu=1e-4, rho_init=0.25,
@@ -309,6 +309,21 @@ def test_ipopt_iteration_limits_are_at_least_one(field):
     with pytest.raises(ConfigError, match=rf"^solvers\.ipopt\.{field} must"):
         Config.from_dict({"solvers": {"ipopt": {field: 0}}})
     assert getattr(Ipopt(**{field: 1}), field) == 1
+
+
+def test_the_team_spreads_are_the_planners_and_keyed_where_they_were():
+    """init_std and min_std are [planner] fields; a config that has them in [solvers.cem]
+    (where they were) still reads, and a run's plain data, which its key hashes, keeps them
+    there."""
+    cfg = Config.from_dict({"solvers": {"cem": {"init_std": 0.4, "min_std": 0.02, "samples": 50}}})
+    assert (cfg.planner.init_std, cfg.planner.min_std, cfg.solvers.cem.samples) == (0.4, 0.02, 50)
+    data = cfg.to_dict()
+    assert "init_std" not in data["planner"] and data["solvers"]["cem"]["init_std"] == 0.4
+    assert Config.from_dict(data) == cfg
+    with pytest.raises(ConfigError, match=r"solvers\.cem\.min_std moved to planner, which sets it too"):
+        Config.from_dict({"planner": {"min_std": 0.1}, "solvers": {"cem": {"min_std": 0.2}}})
+    with pytest.raises(ConfigError, match=r"^planner\.init_std must be in \(0, 1e\+06\], got -1"):
+        Config.from_dict({"solvers": {"cem": {"init_std": -1}}})
 
 
 def test_cem_settings_in_planner_are_read_as_solvers_cem(tmp_path):

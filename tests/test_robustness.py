@@ -161,10 +161,10 @@ def valid_specs(draw):
     samples = draw(st.integers(2, 16))
     planner = dict(horizon=draw(st.one_of(st.integers(1, 6), st.integers(1, 30))), rounds=draw(st.integers(1, 2)),
                    estimator=draw(st.sampled_from(P.ESTIMATORS)), quadrature_points=draw(st.integers(1, 6)),
-                   backend=draw(st.sampled_from(P.BACKENDS)))
+                   backend=draw(st.sampled_from(P.BACKENDS)),
+                   # fractions of each control's half-range (the defaults 0.5 and 1/60)
+                   init_std=draw(logfloat(1e-3, 1.0, 0.3, 0.5)), min_std=draw(logfloat(1e-4, 0.1, 0.01, 0.01 / 0.6)))
     cem = dict(samples=samples, elites=draw(st.integers(2, samples)), iterations=draw(st.integers(1, 3)),
-               # fractions of each control's half-range (the defaults 0.5 and 1/60)
-               init_std=draw(logfloat(1e-3, 1.0, 0.3, 0.5)), min_std=draw(logfloat(1e-4, 0.1, 0.01, 0.01 / 0.6)),
                warm_start=draw(st.booleans()), action=draw(st.sampled_from(ACTIONS)))
     method = draw(st.sampled_from(METHODS))
     escorts = 0 if method == "blind" else draw(st.integers(1, 3))
@@ -221,8 +221,8 @@ def bad_values(path: str, spec: dict) -> list:
         "solvers.cem.elites": [1, samples + 1, 2.0, "2", None],
         "solvers.cem.iterations": [0, -1, 1.5, None, True],
         "planner.rounds": [0, 10_001, 1.0, None],
-        "solvers.cem.init_std": POSITIVE_BAD,
-        "solvers.cem.min_std": POSITIVE_BAD,
+        "planner.init_std": POSITIVE_BAD,
+        "planner.min_std": POSITIVE_BAD,
         "solvers.cem.warm_start": ["yes", 1, 0, None, "false"],
         "solvers.cem.action": ["best", "MEAN", None, 1],
         "planner.estimator": ["mc", "Closed", None, 0],
@@ -255,7 +255,7 @@ BAD_FIELDS = ("scenario.map_size scenario.n_objects scenario.object_region scena
               "scenario.prior_variance dynamics.dt "
               "sensor.range sensor.noise_std task.p_obstacle task.object_radius task.reach_scale "
               "task.collision_radius task.goal_radius task.time_limit planner.horizon solvers.cem.samples "
-              "solvers.cem.elites solvers.cem.iterations planner.rounds solvers.cem.init_std solvers.cem.min_std "
+              "solvers.cem.elites solvers.cem.iterations planner.rounds planner.init_std planner.min_std "
               "solvers.cem.warm_start solvers.cem.action planner.estimator planner.quadrature_points "
               "planner.backend method escorts seed").split() + [
     f"robots.{role}.{name}" for role in ROLES
@@ -740,10 +740,9 @@ def test_regression_huge_prior_variance_overflows_information_gain():
 
 def test_regression_huge_cem_std_gives_infinite_final_std():
     _rejected_or_clean(lambda: Config(method="blind", escorts=0, task=Task(time_limit=2.0),
-                                      planner=Planner(rounds=1, horizon=3),
-                                      solvers=Solvers(cem=Cem(samples=8, elites=2, iterations=1, init_std=1.7e308,
-                                                              min_std=1.7e308))),
-                       ("solvers.cem.init_std", "solvers.cem.min_std"))
+                                      planner=Planner(rounds=1, horizon=3, init_std=1.7e308, min_std=1.7e308),
+                                      solvers=Solvers(cem=Cem(samples=8, elites=2, iterations=1))),
+                       ("planner.init_std", "planner.min_std"))
 
 
 def _tiny(backend="numba", estimator="closed"):

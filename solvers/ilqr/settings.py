@@ -65,7 +65,7 @@ class Ilqr(Settings):
     augmented-Lagrangian multipliers are updated and iLQR runs on (within max_iter)."""
     broadcast_std: float = setting(0.0, Real(0, 1e6))
     """Standard deviation an iLQR robot broadcasts with its plan, as a fraction of each
-    control's half-range, never below solvers.cem.min_std (as solvers.ipopt.broadcast_std)."""
+    control's half-range, never below planner.min_std (as solvers.ipopt.broadcast_std)."""
 
     def check(self) -> None:
         if not self.mu_min <= self.mu_max:

@@ -7,7 +7,7 @@ The solver (``@register("ilqr")``) follows :class:`~solvers.scp.SCPSolver`'s pro
 there is none); each ``improve`` round runs from where the last one stopped with that
 round's messages (a round whose parameters equal those of the last converged round is
 skipped); it broadcasts its plan with the std ``max(solvers.ilqr.broadcast_std,
-solvers.cem.min_std)`` x half-range.  Statistics: ``success``, ``status``, ``iterations``
+planner.min_std)`` x half-range.  Statistics: ``success``, ``status``, ``iterations``
 (summed over the rounds), ``accepted`` steps, ``mu`` (the final regularisation),
 ``converged``, ``al_updates``, ``max_violation``, ``solve_time_s``, and as IPOPT's:
 ``improvement``, ``start_gradient``, ``hard_reward``.  Settings: ``[solvers.ilqr]``.
@@ -37,7 +37,7 @@ class IlqrSolver(RobotSolver):
         self.settings = config.solvers.ilqr
         self.T = config.planner.horizon
         self.sharpness = float(self.settings.sharpness)
-        self.broadcast_std = max(float(self.settings.broadcast_std), config.solvers.cem.min_std)
+        self.broadcast_std = max(float(self.settings.broadcast_std), config.planner.min_std)
         self.multipliers: np.ndarray | None = None  # of the state bounds at the last solution (2 nb, T)
         self.guess: np.ndarray | None = None
         self.evaluators: Evaluators | None = None  # this solver's buffers of the Functions it uses
