@@ -16,12 +16,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import statistics
-from pathlib import Path
 from typing import Any
 
 from escortopt.params import Config, load_config
 
-from .runner import open_store, run_specs
+from .runner import Outputs, Plan, study_command
 from .sweep import RunSpec, Study
 from .tables import markdown_table, seconds
 
@@ -89,20 +88,25 @@ def command(args) -> str:
             + (f" --config {args.config}" if args.config else ""))
 
 
-def run(args) -> int:
-    """``escortopt calibrate``: the sweep, then the table printed and written
-    (``calibration.md``, ``calibration.json``) next to the store."""
+def plan(args) -> Plan:
+    """The sweep of ``escortopt calibrate``: every case on ``--seeds`` seeds."""
     base = load_config(args.config)
-    with open_store(args, NAME) as store:
-        specs = runs(base, args.seeds, args.base_seed)
-        by_key = run_specs(args, specs, store)
-    records = [{**by_key[s.key], "tags": s.tags} for s in specs if s.key in by_key]  # each case its own tags
+    return Plan(lambda: runs(base, args.seeds, args.base_seed))
+
+
+def records_of(specs: list[RunSpec], by_key: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Every spec's record with the spec's tags: two cases of one run are each their own case."""
+    return [{**by_key[s.key], "tags": s.tags} for s in specs if s.key in by_key]
+
+
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The table, printed and written (``calibration.md``, ``calibration.json``) next to the store."""
     rows = summarise(records)
     text = format_tables(rows, range(args.base_seed, args.base_seed + args.seeds), command(args))
-    print(text)
-    out = Path(args.out)
-    (out / "calibration.md").write_text(text + "\n")
-    (out / "calibration.json").write_text(json.dumps({"seeds": args.seeds, "base_seed": args.base_seed,
-                                                      "rows": rows}, indent=2))
-    print(f"wrote {out / 'calibration.md'}, {out / 'calibration.json'}")
-    return 0
+    return Outputs(texts={"calibration.md": text + "\n",
+                          "calibration.json": json.dumps({"seeds": args.seeds, "base_seed": args.base_seed,
+                                                          "rows": rows}, indent=2)},
+                   printed=[text])
+
+
+run = study_command(__name__)

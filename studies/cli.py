@@ -48,7 +48,8 @@ STUDIES = ("fig3", "fig4", "estimators", "solvers", "pa_failures", "collisions",
            "search", "moving", "calibrate")
 """The studies, one line each: ``escortopt study <name>`` runs the module
 ``studies/<name>.py`` (its ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)``;
-see docs/adding-a-study.md)."""
+every one but ``solvers`` a :class:`studies.runner.StudyModule`, whose sweep and outputs
+:func:`studies.runner.run_study` runs; see docs/adding-a-study.md)."""
 
 
 def parse_solver(text: str):

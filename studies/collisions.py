@@ -34,8 +34,8 @@ from escortopt.params import ConfigError
 
 from .keys import run_key
 from .rerun import compare, solver_spec
-from .runner import open_store, run_specs
-from .store import ResultStore, stored_results, write_csv
+from .runner import Outputs, Plan, study_command
+from .store import ResultStore, stored_results
 from .sweep import RunSpec
 from .tables import markdown_table
 
@@ -179,8 +179,8 @@ def format_tables(summary: list[dict[str, Any]]) -> str:
           m(r["median_belief_error_at_hit_m"]), m(r["median_belief_std_at_hit_m"])] for r in summary]))
 
 
-def run(args) -> int:
-    """``escortopt study collisions``: repeat the collided runs, check them, tabulate.  The
+def plan(args) -> Plan:
+    """The collided runs of ``--of`` again (:func:`runs`), the stored records kept by key.  The
     study directory ``--out`` must not be the one ``--of`` reads (its store and tables would
     be this study's)."""
     read_from = args.of if args.of.is_dir() else args.of.parent
@@ -191,22 +191,25 @@ def run(args) -> int:
     if not source.is_file():
         raise ConfigError(f"--of {args.of}: no store there (results.jsonl or results.jsonl.gz)")
     stored = where(list(ResultStore(source).latest().values()), args.where)
-    by_key = {r["key"]: r for r in stored}
     if not any(r.get("status") == "ok" and r.get("collided") for r in stored):
         raise ConfigError(f"--of {args.of}: no collisions in {source}")
-    out = Path(args.out)
-    with open_store(args, NAME) as store:
-        records = list(run_specs(args, runs(stored), store).values())
+    return Plan(lambda: runs(stored), {r["key"]: r for r in stored})
+
+
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The repeats that gave every stored outcome field, tabulated; exit status 1 if any did not."""
+    by_key = plan.context
     same = [r for r in records if r.get("status") == "ok" and r["tags"]["of"] in by_key
             and not compare(by_key[r["tags"]["of"]], r)]
     rows = [facts(r) for r in sorted(same, key=lambda r: (r["tags"]["method"], r["tags"]["escorts"], r["tags"]["env"]))]
     summary = summarise(rows)
-    write_csv(rows, out / "collisions.csv")
-    write_csv(summary, out / "summary.csv")
-    print(format_tables(summary))
+    printed = [format_tables(summary)]
     if rows:
-        print(escort_totals(rows, Config.from_dict(same[0]["config"]).scenario.prior_variance))
-    print(f"{len(same)} of {len(records)} repeated collisions gave every stored outcome field bit for bit"
-          + ("" if len(same) == len(records) else " (the others are left out)"))
-    print(f"wrote {out / 'collisions.csv'}, {out / 'summary.csv'}")
-    return 0 if len(same) == len(records) else 1
+        printed.append(escort_totals(rows, Config.from_dict(same[0]["config"]).scenario.prior_variance))
+    printed.append(f"{len(same)} of {len(records)} repeated collisions gave every stored outcome field bit for bit"
+                   + ("" if len(same) == len(records) else " (the others are left out)"))
+    return Outputs(csvs={"collisions.csv": rows, "summary.csv": summary}, printed=printed,
+                   status=0 if len(same) == len(records) else 1)
+
+
+run = study_command(__name__)

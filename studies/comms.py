@@ -11,14 +11,12 @@ still measure for themselves.  Delays are in channel exchanges; a step has
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 from escortopt.params import Config, load_config
 
-from .runner import envs_of, open_store, run_specs
+from .runner import Outputs, Plan, envs_of, study_command
 from .stats import mcnemar_exact, wilson
-from .store import write_csv
 from .sweep import RunSpec, Study
 from .tables import markdown_table, rate_ci
 
@@ -85,19 +83,21 @@ def format_tables(rows, tests) -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
-    """``escortopt study comms``: the sweep, its tables and the figure."""
-    from .figures import draw_comms
-
+def plan(args) -> Plan:
+    """The sweep of ``escortopt study comms``; the config is kept for the figure."""
     envs = envs_of(args, FULL_ENVS)
     base = load_config(args.config)
-    with open_store(args, NAME) as store:
-        records = list(run_specs(args, runs(base, envs, args.base_seed), store).values())
+    return Plan(lambda: runs(base, envs, args.base_seed), base)
+
+
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The failure rates and the paired tests (CSV and printed) and the figure."""
+    from .figures import draw_comms
+
     rows, tests = summarise(records)
-    out = Path(args.out)
-    write_csv(rows, out / "summary.csv")
-    write_csv(tests, out / "pairwise.csv")
-    png = draw_comms(rows, out / "comms.png", base.planner.rounds)
-    print(format_tables(rows, tests))
-    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
-    return 0
+    return Outputs(csvs={"summary.csv": rows, "pairwise.csv": tests},
+                   figure=lambda path: draw_comms(rows, path, plan.context.planner.rounds),
+                   printed=[format_tables(rows, tests)])
+
+
+run = study_command(__name__)

@@ -11,7 +11,6 @@ does planning with the exact estimator change the outcomes?
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,9 +19,9 @@ from escortopt import Team
 from escortopt import satisfaction as sat
 from escortopt.params import Config, load_config
 
-from .runner import open_store, run_specs
+from .runner import Outputs, Plan, study_command
 from .stats import mcnemar_exact, wilson
-from .store import flatten, write_csv
+from .store import flatten
 from .sweep import RunSpec, Study
 from .tables import markdown_table, rate_ci
 
@@ -128,21 +127,21 @@ def format_tables(bias: list[dict], outcome, pairs) -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
-    """``escortopt study estimators``: the sweep, the bias of its stored plans, the tables
-    and the figure."""
+def plan(args) -> Plan:
+    """The sweep of ``escortopt study estimators``."""
+    return Plan(estimator_study(load_config(args.config), envs=args.envs, base_seed=args.base_seed).runs)
+
+
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The bias of the stored plans, the outcomes and the paired tests (CSV and printed),
+    every run (CSV) and the figure."""
     from .figures import draw_estimator_bias
 
-    study = estimator_study(load_config(args.config), envs=args.envs, base_seed=args.base_seed)
-    with open_store(args, study.name) as store:
-        records = list(run_specs(args, study.runs(), store).values())
     bias, outcome, pairs = summarise(records)
-    out = Path(args.out)
-    write_csv(bias, out / "bias.csv")
-    write_csv(outcome, out / "outcomes.csv")
-    write_csv(pairs, out / "pairwise.csv")
-    write_csv([flatten(r) for r in records], out / "runs.csv")
-    png = draw_estimator_bias(bias, out / "estimators.png")
-    print(format_tables(bias, outcome, pairs))
-    print(f"wrote {out / 'bias.csv'}, {out / 'outcomes.csv'}, {out / 'pairwise.csv'}, {png}")
-    return 0
+    return Outputs(csvs={"bias.csv": bias, "outcomes.csv": outcome, "pairwise.csv": pairs,
+                         "runs.csv": [flatten(r) for r in records]},
+                   figure=lambda path: draw_estimator_bias(bias, path), printed=[format_tables(bias, outcome, pairs)],
+                   wrote=["bias.csv", "outcomes.csv", "pairwise.csv"])
+
+
+run = study_command(__name__)

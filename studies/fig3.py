@@ -13,15 +13,14 @@ from __future__ import annotations
 import itertools
 import statistics
 from collections import defaultdict
-from pathlib import Path
 from typing import Any
 
 from escortopt.methods import METHODS as ALL_METHODS
 from escortopt.params import Config, load_config
 
-from .runner import envs_of, int_list, method_list, open_store, run_specs
+from .runner import Outputs, Plan, envs_of, int_list, method_list, study_command
 from .stats import mcnemar_exact, wilson
-from .store import flatten, write_csv
+from .store import flatten
 from .sweep import RunSpec, Study
 from .tables import markdown_table, rate_ci, seconds
 
@@ -174,21 +173,22 @@ def format_claims(rows: list[dict[str, str]]) -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
-    """``escortopt study fig3``: the sweep, its tables (CSV and printed) and the figure."""
-    from .figures import draw_fig3
-
+def plan(args) -> Plan:
+    """The sweep of ``escortopt study fig3``: every method x team size on ``--envs`` environments."""
     envs = envs_of(args, FULL_ENVS)
     study = fig3_study(load_config(args.config), envs=envs, escorts=args.escorts, methods=args.methods,
                        base_seed=args.base_seed)
-    with open_store(args, study.name) as store:
-        records = list(run_specs(args, study.runs(), store).values())
+    return Plan(study.runs)
+
+
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The runs, the summary and the paired tests (CSV and printed) and the figure."""
+    from .figures import draw_fig3
+
     summary, pairwise = summarise(records, args.escorts, args.methods)
-    out = Path(args.out)
-    write_csv([flatten(r) for r in records], out / "runs.csv")
-    write_csv(summary, out / "summary.csv")
-    write_csv(pairwise, out / "pairwise.csv")
-    png = draw_fig3(summary, out / "fig3.png")
-    print(format_tables(summary, pairwise))
-    print(f"wrote {out / 'runs.csv'}, {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
-    return 0
+    return Outputs(csvs={"runs.csv": [flatten(r) for r in records], "summary.csv": summary,
+                         "pairwise.csv": pairwise},
+                   figure=lambda path: draw_fig3(summary, path), printed=[format_tables(summary, pairwise)])
+
+
+run = study_command(__name__)

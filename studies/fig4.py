@@ -8,12 +8,11 @@ episodes kept in the store; the figure is a 4 x 4 grid of the methods at t = 10,
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
 from escortopt.params import Config, ConfigError, load_config
 
-from .runner import open_store, run_specs
+from .runner import Outputs, Plan, study_command
 from .sweep import RunSpec, Study
 
 NAME = "fig4"
@@ -54,19 +53,19 @@ def format_tables(rows) -> str:
                      + (f", {r['time_to_goal']:.0f} s" if r["time_to_goal"] is not None else "") for r in rows)
 
 
-def run(args) -> int:
-    """``escortopt study fig4``: the runs, their episodes as JSON files and the figure."""
+def plan(args) -> Plan:
+    """The runs of ``escortopt study fig4``: every method on environment ``--env``."""
+    return Plan(runs(load_config(args.config), args.env, args.base_seed))
+
+
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The episodes as JSON files, one line per method and the figure."""
     from .plots import draw_snapshot_grid
 
-    specs = runs(load_config(args.config), args.env, args.base_seed)
-    with open_store(args, NAME) as store:
-        records = list(run_specs(args, specs, store).values())
     eps = episodes(records)
-    out = Path(args.out)
-    for m, ep in eps.items():
-        (out / "episodes").mkdir(parents=True, exist_ok=True)
-        (out / "episodes" / f"{m}.json").write_text(json.dumps(ep))
-    print(format_tables(summarise(records)))
-    png = draw_snapshot_grid(eps, list(TIMES), out / "fig4.png")
-    print(f"wrote {out / 'episodes'}/*.json, {png}")
-    return 0
+    return Outputs(texts={f"episodes/{m}.json": json.dumps(ep) for m, ep in eps.items()},
+                   figure=lambda path: draw_snapshot_grid(eps, list(TIMES), path),
+                   printed=[format_tables(summarise(records))], wrote=["episodes/*.json"])
+
+
+run = study_command(__name__)

@@ -32,9 +32,9 @@ from typing import Any
 
 from escortopt.params import Config, ConfigError, load_config
 
-from .runner import int_list, open_store, run_specs
+from .runner import Outputs, Plan, int_list, study_command
 from .stats import paired_failures, wilson
-from .store import flatten, write_csv
+from .store import flatten
 from .sweep import RunSpec, Study
 from .tables import markdown_table, rate_ci
 
@@ -236,10 +236,8 @@ def format_tables(summary, pairs) -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
-    """``escortopt study moving``: the sweep, its tables and the figure."""
-    from .figures import draw_moving
-
+def plan(args) -> Plan:
+    """The sweep of ``escortopt study moving``."""
     beliefs = [b.strip() for b in args.beliefs.split(",") if b.strip()]
     if not beliefs or set(beliefs) - set(BELIEFS):
         raise ConfigError(f"--beliefs must be among {', '.join(BELIEFS)}, got {args.beliefs!r}")
@@ -247,23 +245,30 @@ def run(args) -> int:
     if envs < 1:
         raise ConfigError(f"envs must be an integer >= 1, got {envs}")
     base = load_config(args.config)
-    specs = runs(base, envs, args.speeds, args.escorts, args.methods, beliefs, not args.no_pursuers, args.base_seed)
-    out = Path(args.out)
-    with open_store(args, NAME) as store:
-        copied = import_fig3(store, args.fig3, specs) if 0 in args.speeds and args.base_seed == 0 else 0
-        if copied:
-            print(f"speed 0: {copied} finished runs copied from {args.fig3} (the same configurations)")
-            args.resume = True  # the copied runs count as done
-        records = list(run_specs(args, specs, store).values())
+    return Plan(runs(base, envs, args.speeds, args.escorts, args.methods, beliefs, not args.no_pursuers,
+                     args.base_seed))
+
+
+def before_sweep(args, store, specs: list[RunSpec]) -> None:
+    """The speed-0 cells' finished runs copied from ``--fig3`` (:func:`import_fig3`), which then count as done."""
+    copied = import_fig3(store, args.fig3, specs) if 0 in args.speeds and args.base_seed == 0 else 0
+    if copied:
+        print(f"speed 0: {copied} finished runs copied from {args.fig3} (the same configurations)")
+        args.resume = True  # the copied runs count as done
+
+
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The summary, the paired tests and every run (CSV), the tables and the claims printed, the figure."""
+    from .figures import draw_moving
+
     summary, pairs = summarise(records)
-    write_csv(summary, out / "summary.csv")
-    write_csv(pairs, out / "pairwise.csv")
-    write_csv([flatten(r) for r in records], out / "runs.csv")
-    png = draw_moving(summary, out / "moving.png")
-    print(format_tables(summary, pairs))
-    print("\n".join(["", *claims(summary, pairs)]))
-    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
-    return 0
+    return Outputs(csvs={"summary.csv": summary, "pairwise.csv": pairs, "runs.csv": [flatten(r) for r in records]},
+                   figure=lambda path: draw_moving(summary, path),
+                   printed=[format_tables(summary, pairs), "\n".join(["", *claims(summary, pairs)])],
+                   wrote=["summary.csv", "pairwise.csv"])
+
+
+run = study_command(__name__)
 
 
 def _row(summary, **match):

@@ -30,7 +30,6 @@ broadcasts to its escorts (the cause the remedies point to).
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,9 +38,8 @@ from escortopt import Belief, PlanningContext, Team, environment
 from escortopt.params import Config, load_config
 
 from .collisions import collided_pa, hit_object, object_facts
-from .runner import envs_of, open_store, run_specs
+from .runner import Outputs, Plan, envs_of, study_command
 from .stats import mcnemar_exact, wilson
-from .store import write_csv
 from .sweep import RunSpec, Study, set_field
 from .tables import markdown_table, rate_ci
 
@@ -300,21 +298,21 @@ def format_tables(summary, pairs, failures, counts, spreads=()) -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
-    """``escortopt study pa-failures``: the sweep, the classification, the tables."""
+def plan(args) -> Plan:
+    """The sweep of ``escortopt study pa-failures``; the config is kept for the broadcast spreads."""
     envs = envs_of(args, FULL_ENVS)
     base = load_config(args.config)
-    out = Path(args.out)
-    with open_store(args, NAME) as store:
-        records = list(run_specs(args, runs(base, envs, base_seed=args.base_seed), store).values())
+    return Plan(lambda: runs(base, envs, base_seed=args.base_seed), base)
+
+
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The classification and the broadcast spreads: CSVs and tables."""
     summary, pairs, failures, counts = summarise(records, progress=not args.quiet)
-    spreads = broadcast_spreads(base)
-    write_csv(spreads, out / "spreads.csv")
-    write_csv(summary, out / "summary.csv")
-    write_csv(pairs, out / "pairwise.csv")
-    write_csv(failures, out / "failures.csv")
-    write_csv(counts, out / "causes.csv")
-    print(format_tables(summary, pairs, failures, counts, spreads))
-    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {out / 'failures.csv'}, {out / 'causes.csv'}, "
-          f"{out / 'spreads.csv'}")
-    return 0
+    spreads = broadcast_spreads(plan.context)
+    return Outputs(csvs={"spreads.csv": spreads, "summary.csv": summary, "pairwise.csv": pairs,
+                         "failures.csv": failures, "causes.csv": counts},
+                   printed=[format_tables(summary, pairs, failures, counts, spreads)],
+                   wrote=["summary.csv", "pairwise.csv", "failures.csv", "causes.csv", "spreads.csv"])
+
+
+run = study_command(__name__)

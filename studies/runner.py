@@ -1,19 +1,26 @@
 """What every study's command shares: its engine options, its checked and locked store,
-and the sweep of its run specs (:func:`studies.sweep.execute`).
+the sweep of its run specs (:func:`studies.sweep.execute`), and the tail after it
+(:func:`run_study`: the CSVs and other files, the figure, the printed tables).
 
-A study module's ``run(args)`` calls these three; nothing here knows any one study.
+A study module is a :class:`StudyModule`; nothing here knows any one study.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, cast, runtime_checkable
 
 from escortopt.methods import METHODS
 from escortopt.params import ConfigError
 
 from .files import check_output_dir, check_store, store_lock
-from .store import ResultStore
+from .store import ResultStore, write_csv
 from .sweep import RunSpec, execute
 
 
@@ -91,3 +98,102 @@ def run_specs(args, specs: list[RunSpec], store: ResultStore) -> dict[str, dict]
           + (f", {counts['worker_died']} worker deaths survived" if counts["worker_died"] else "") + ")")
     keys = {s.key for s in specs}
     return {k: r for k, r in store.latest().items() if k in keys}
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A study command's sweep, from its arguments: the run specs (or a function that builds
+    them, called once the store is open and locked), and whatever its outputs need besides the
+    records (``context``: the loaded configuration, say)."""
+
+    specs: Sequence[RunSpec] | Callable[[], Sequence[RunSpec]]
+    context: Any = None
+
+
+@dataclass
+class Outputs:
+    """What a study writes and prints from its records; file names are relative to ``--out``.
+
+    ``csvs`` are written in order (:func:`studies.store.write_csv`), then ``texts`` (their
+    folders made; each whole or not at all, :func:`studies.plots.write_file`); ``figure``
+    draws ``<out>/<NAME>.png`` and returns its path; ``printed`` are printed one ``print``
+    each, then one line ``wrote ...`` naming ``wrote`` (by default the CSVs and texts, in
+    order) and the figure.  ``more`` is a later phase (an open loop after the sweep, say),
+    run in the store once these files are written: the files of the outputs it returns are
+    written too, and those outputs are the ones drawn and printed.
+    ``status`` is the command's exit status."""
+
+    csvs: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    texts: dict[str, str] = field(default_factory=dict)
+    figure: Callable[[Path], Path] | None = None
+    printed: list[str] = field(default_factory=list)
+    wrote: list[str] | None = None
+    more: Callable[[], Outputs] | None = None
+    status: int = 0
+
+
+@runtime_checkable
+class StudyModule(Protocol):
+    """A study module (``studies/<name>.py``) that :func:`run_study` runs: its command's name
+    and help, its own options, its sweep from the arguments and its outputs from the records.
+
+    Optional hooks, used where a module defines them: ``before_sweep(args, store, specs)``,
+    in the locked store before the sweep (the moving study copies Fig. 3's runs there), and
+    ``records_of(specs, by_key)``, the records handed to ``outputs`` (by default every
+    spec's latest record, in the store's order)."""
+
+    NAME: str
+    HELP: str
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None: ...
+
+    def plan(self, args: argparse.Namespace) -> Plan: ...
+
+    def outputs(self, args: argparse.Namespace, plan: Plan, records: list[dict[str, Any]]) -> Outputs: ...
+
+
+def _write(out: Path, outputs: Outputs) -> None:
+    for name, rows in outputs.csvs.items():
+        write_csv(rows, out / name)
+    if outputs.texts:
+        from .plots import write_file  # matplotlib's import, only for a study that writes texts
+
+        for name, text in outputs.texts.items():
+            write_file(out / name, functools.partial(Path.write_text, data=text), what="file")
+
+
+def run_study(study: StudyModule, args: argparse.Namespace) -> int:
+    """A study's command: its plan (checked before any work), its store opened and locked
+    (:func:`open_store`), the sweep (:func:`run_specs`), its outputs written in the store,
+    then its figure drawn and its tables printed; returns the outputs' exit status."""
+    plan = study.plan(args)
+    out = Path(args.out)
+    with open_store(args, study.NAME) as store:
+        specs = list(plan.specs() if callable(plan.specs) else plan.specs)
+        before = getattr(study, "before_sweep", None)
+        if before is not None:
+            before(args, store, specs)
+        by_key = run_specs(args, specs, store)
+        records_of = getattr(study, "records_of", None)
+        records = records_of(specs, by_key) if records_of is not None else list(by_key.values())
+        outputs = study.outputs(args, plan, records)
+        _write(out, outputs)
+        while outputs.more is not None:
+            outputs = outputs.more()
+            _write(out, outputs)
+    png = outputs.figure(out / f"{study.NAME}.png") if outputs.figure is not None else None
+    for text in outputs.printed:
+        print(text)
+    names = [*outputs.csvs, *outputs.texts] if outputs.wrote is None else outputs.wrote
+    print("wrote " + ", ".join([*(str(out / n) for n in names), *([str(png)] if png is not None else [])]))
+    return outputs.status
+
+
+def study_command(module: str) -> Callable[[argparse.Namespace], int]:
+    """The ``run(args)`` of the study module named ``module`` (its ``__name__``): :func:`run_study` of it."""
+
+    def run(args: argparse.Namespace) -> int:
+        return run_study(cast(StudyModule, sys.modules[module]), args)
+
+    run.__doc__ = f"``escortopt study``: :func:`studies.runner.run_study` of :mod:`{module}`."
+    return run

@@ -29,9 +29,8 @@ from typing import Any
 
 from escortopt.params import Config, ConfigError, load_config
 
-from .runner import envs_of, int_list, open_store, run_specs
+from .runner import Outputs, Plan, envs_of, int_list, study_command
 from .stats import mcnemar_exact, wilson
-from .store import write_csv
 from .sweep import RunSpec, Study
 from .tables import markdown_table, rate_ci
 
@@ -250,27 +249,27 @@ def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = F
     return save_figure(fig, path)
 
 
-def run(args) -> int:
-    """``escortopt study samplers``: the sweep, its tables and the figure."""
+def plan(args) -> Plan:
+    """The sweep of ``escortopt study samplers``, or with ``--tune`` the tuning cells (into
+    ``out/samplers-tuning`` by default, never the judging run's store)."""
     envs = envs_of(args, FULL_ENVS)
     base = load_config(args.config)
-    out = Path(args.out)
     if args.tune:
         if args.base_seed not in (0, TUNING_SEED):
             raise ConfigError(f"--tune runs on base_seed {TUNING_SEED}; got --base-seed {args.base_seed}")
         specs = runs(base, envs, escorts=args.escorts, methods=("se",), base_seed=TUNING_SEED, cells=TUNING_CELLS)
     else:
         specs = runs(base, envs, escorts=args.escorts, base_seed=args.base_seed)
-    cells = TUNING_CELLS if args.tune else CELLS
     if args.tune and args.out == f"out/{NAME}":  # never the judging run's default store
         args.out = f"out/{NAME}-tuning"
-        out = Path(args.out)
-    with open_store(args, NAME) as store:
-        records = list(run_specs(args, specs, store).values())
-    summary, pairs = summarise(records, cells)
-    write_csv(summary, out / "summary.csv")
-    write_csv(pairs, out / "pairwise.csv")
-    png = draw_samplers(summary, out / "samplers.png")
-    print(format_tables(summary, pairs))
-    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
-    return 0
+    return Plan(specs)
+
+
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The summary and the paired tests (CSV and printed) and the figure."""
+    summary, pairs = summarise(records, TUNING_CELLS if args.tune else CELLS)
+    return Outputs(csvs={"summary.csv": summary, "pairwise.csv": pairs},
+                   figure=lambda path: draw_samplers(summary, path), printed=[format_tables(summary, pairs)])
+
+
+run = study_command(__name__)

@@ -52,6 +52,7 @@ tuned on these environments.
 from __future__ import annotations
 
 import statistics
+import sys
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -60,7 +61,7 @@ from typing import Any
 
 from escortopt.params import Config, ConfigError, load_config
 
-from .runner import open_store, run_specs
+from .runner import Outputs, Plan, run_study
 from .samplers import CELLS as SAMPLER_CELLS
 from .samplers import FAST_CELLS
 from .stats import paired_failures, wilson
@@ -599,22 +600,10 @@ def draw_search(summary: list[dict[str, Any]], path) -> Path:
     return save_figure(fig, path)
 
 
-def run(args) -> int:
-    """``escortopt study search``: the sweep, its tables and the figure."""
-    _check_modes(args)
+def plan(args) -> Plan:
+    """The sweep of ``escortopt study search``: the judging cells, or with ``--tune`` (and
+    ``--round``) the tuning teams."""
     base = load_config(args.config)
-    if args.leftover:
-        row = leftover_masses(args.leftover, args.base_seed, base=base)
-        write_csv([row], Path(args.out) / "leftover.csv")
-        print(", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
-        return 0
-    if args.mppi_weights:
-        rows = mppi_effective_samples(args.mppi_weights, base=base)
-        print("\n".join(markdown_table(["team", "variant", "role", "plans", "samples", "effective samples (median)",
-                                        "10th percentile"],
-                                       [[r["team"], r["variant"], r["role"], r["plans"], r["samples"],
-                                         f"{r['effective_median']:.1f}", f"{r['effective_q10']:.1f}"] for r in rows])))
-        return 0
     n = 4 if args.envs is None else args.envs
     if args.full:
         envs: dict[int, int] | int = dict(FULL_ENVS)
@@ -630,16 +619,33 @@ def run(args) -> int:
         specs = tuning_runs(base, n, args.teams)
     else:
         specs = runs(base, envs, exact, args.base_seed)
-    out = Path(args.out)
-    with open_store(args, NAME) as store:
-        records = list(run_specs(args, specs, store).values())
+    return Plan(specs)
+
+
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The summary, the paired tests and every run (CSV), the tables printed (the compact
+    one too) and the figure."""
     summary, pairs = summarise(records)
-    write_csv(summary, out / "summary.csv")
-    write_csv(pairs, out / "pairwise.csv")
-    write_csv([flatten(r) for r in records], out / "runs.csv")
-    png = draw_search(summary, out / "search.png")
-    print(format_tables(summary, pairs))
-    print(f"\n{COMPACT_LEGEND}")
-    print(compact_table(summary, pairs))
-    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
-    return 0
+    return Outputs(csvs={"summary.csv": summary, "pairwise.csv": pairs, "runs.csv": [flatten(r) for r in records]},
+                   figure=lambda path: draw_search(summary, path),
+                   printed=[format_tables(summary, pairs), f"\n{COMPACT_LEGEND}", compact_table(summary, pairs)],
+                   wrote=["summary.csv", "pairwise.csv"])
+
+
+def run(args) -> int:
+    """``escortopt study search``: the sweep (:func:`studies.runner.run_study`), or one of
+    the measurements that are not sweeps (``--leftover``, ``--mppi-weights``: no store)."""
+    _check_modes(args)
+    if args.leftover:
+        row = leftover_masses(args.leftover, args.base_seed, base=load_config(args.config))
+        write_csv([row], Path(args.out) / "leftover.csv")
+        print(", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+        return 0
+    if args.mppi_weights:
+        rows = mppi_effective_samples(args.mppi_weights, base=load_config(args.config))
+        print("\n".join(markdown_table(["team", "variant", "role", "plans", "samples", "effective samples (median)",
+                                        "10th percentile"],
+                                       [[r["team"], r["variant"], r["role"], r["plans"], r["samples"],
+                                         f"{r['effective_median']:.1f}", f"{r['effective_q10']:.1f}"] for r in rows])))
+        return 0
+    return run_study(sys.modules[__name__], args)

@@ -25,9 +25,8 @@ from typing import Any
 
 from escortopt.params import Config, ConfigError, Robot, load_config
 
-from .runner import open_store, run_specs
+from .runner import Outputs, Plan, study_command
 from .stats import mcnemar_exact, wilson
-from .store import write_csv
 from .sweep import RunSpec, Study
 from .tables import markdown_table, rate_ci, seconds
 
@@ -148,32 +147,44 @@ def format_tables(summary, pairs, open_summary=None) -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
-    """``escortopt study vehicles``: the closed-loop sweep, then (unless ``--skip-open``)
-    the open-loop bicycle cell; their tables and the figure."""
-    from .figures import draw_vehicles
-
+def _sizes(args) -> tuple[int, int]:
+    """Environments per cell and open-loop problems of the command (checked: integers >= 1)."""
     envs, n_problems = (FULL_ENVS, FULL_PROBLEMS) if args.full else (args.envs, args.problems)
     if envs < 1 or n_problems < 1:
         raise ConfigError(f"envs and problems must be integers >= 1, got {envs} and {n_problems}")
+    return envs, n_problems
+
+
+def plan(args) -> Plan:
+    """The closed-loop sweep of ``escortopt study vehicles``; the config is kept for the open loop."""
+    envs, _ = _sizes(args)
     base = load_config(args.config)
-    out = Path(args.out)
-    open_summary = None
-    with open_store(args, NAME) as store:
-        records = list(run_specs(args, runs(base, envs, base_seed=args.base_seed), store).values())
-        summary, pairs = summarise(records)
-        write_csv(summary, out / "summary.csv")
-        write_csv(pairs, out / "pairwise.csv")
-        if not args.skip_open:
-            print(f"open loop: {n_problems} problems of bicycle robots ...")
-            rows, open_summary = open_loop(base, n_problems, progress=not args.quiet)
-            write_csv(rows, out / "open_loop.csv")
-            write_csv(open_summary, out / "open_loop_summary.csv")
-    png = draw_vehicles(summary, out / "vehicles.png")
-    print(format_tables(summary, pairs, open_summary))
-    print(f"wrote {out / 'summary.csv'}, {out / 'pairwise.csv'}, {png}")
-    return 0
+    return Plan(lambda: runs(base, envs, base_seed=args.base_seed), base)
 
 
-__all__ = ["NAME", "PA_MODELS", "Robot", "add_arguments", "bicycle_config", "format_tables", "open_loop", "run",
-           "runs", "summarise"]
+def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
+    """The closed loop's tables and the figure; then (unless ``--skip-open``), in the store,
+    the open-loop bicycle cell, its tables printed after the closed loop's."""
+    from .figures import draw_vehicles
+
+    summary, pairs = summarise(records)
+
+    def figure(path: Path) -> Path:
+        return draw_vehicles(summary, path)
+
+    def open_phase() -> Outputs:
+        _, n_problems = _sizes(args)
+        print(f"open loop: {n_problems} problems of bicycle robots ...")
+        rows, open_summary = open_loop(plan.context, n_problems, progress=not args.quiet)
+        return Outputs(csvs={"open_loop.csv": rows, "open_loop_summary.csv": open_summary}, figure=figure,
+                       printed=[format_tables(summary, pairs, open_summary)], wrote=["summary.csv", "pairwise.csv"])
+
+    return Outputs(csvs={"summary.csv": summary, "pairwise.csv": pairs}, figure=figure,
+                   printed=[format_tables(summary, pairs)], more=None if args.skip_open else open_phase)
+
+
+run = study_command(__name__)
+
+
+__all__ = ["NAME", "PA_MODELS", "Robot", "add_arguments", "bicycle_config", "format_tables", "open_loop", "outputs",
+           "plan", "run", "runs", "summarise"]
