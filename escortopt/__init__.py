@@ -3,7 +3,8 @@
 The numeric (numpy, batched) models live in :mod:`dynamics`, :mod:`sensor`,
 :mod:`belief`, :mod:`satisfaction` and :mod:`rewards`; their CasADi twins in
 :mod:`escortopt.symbolic`.  :func:`run_episode` runs a closed loop with any
-:class:`TeamPlanner` (the solvers live in the separate ``solvers`` package).
+:class:`TeamPlanner` (the solvers live in the subpackage ``escortopt.solvers``, which the
+core never imports).
 """
 
 from .belief import Belief

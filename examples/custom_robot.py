@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     from dataclasses import replace
 
     from escortopt import Config, run_episode
-    from solvers import DecentralisedTeam
+    from escortopt.solvers import DecentralisedTeam
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=None, help="where to save the step function (default: a temporary folder)")

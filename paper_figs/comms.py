@@ -8,9 +8,9 @@ Reads the study's result store (written by ``escortopt study comms``); never sol
 import argparse
 from pathlib import Path
 
-from studies.comms import format_tables, summarise
-from studies.figures import draw_comms
-from studies.store import ResultStore, run_script, stored_results
+from escortopt.studies.comms import format_tables, summarise
+from escortopt.studies.figures import draw_comms
+from escortopt.studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 

@@ -3,15 +3,15 @@
     python paper_figs/episode.py paper_figs/demo/episode.json [--gif]
 
 It never solves anything: it reads the stored record and draws it with
-:func:`studies.plots.draw_episode` next to the JSON file.
+:func:`escortopt.studies.plots.draw_episode` next to the JSON file.
 """
 
 import argparse
 import json
 from pathlib import Path
 
-from studies.plots import draw_episode, write_gif
-from studies.store import run_script
+from escortopt.studies.plots import draw_episode, write_gif
+from escortopt.studies.store import run_script
 
 
 def main() -> None:

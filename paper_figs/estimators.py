@@ -9,9 +9,9 @@ stored planned trajectories with both estimators; it plans nothing.
 import argparse
 from pathlib import Path
 
-from studies import estimators as est
-from studies.figures import draw_estimator_bias
-from studies.store import ResultStore, run_script, stored_results
+from escortopt.studies import estimators as est
+from escortopt.studies.figures import draw_estimator_bias
+from escortopt.studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 

@@ -10,9 +10,9 @@ against them, as Markdown tables.
 import argparse
 from pathlib import Path
 
-from studies.fig3 import claims, format_claims, format_tables, summarise
-from studies.figures import draw_fig3
-from studies.store import ResultStore, run_script, stored_results
+from escortopt.studies.fig3 import claims, format_claims, format_tables, summarise
+from escortopt.studies.figures import draw_fig3
+from escortopt.studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 

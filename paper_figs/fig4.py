@@ -9,9 +9,9 @@ Reads the study's result store (written by ``escortopt study fig4``); never solv
 import argparse
 from pathlib import Path
 
-from studies import fig4
-from studies.plots import draw_snapshot_grid
-from studies.store import ResultStore, run_script, stored_results
+from escortopt.studies import fig4
+from escortopt.studies.plots import draw_snapshot_grid
+from escortopt.studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 

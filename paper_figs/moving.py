@@ -10,9 +10,9 @@ number from the store.
 import argparse
 from pathlib import Path
 
-from studies.figures import draw_moving
-from studies.moving import NAME, claims, format_tables, summarise
-from studies.store import ResultStore, run_script, stored_results, write_csv
+from escortopt.studies.figures import draw_moving
+from escortopt.studies.moving import NAME, claims, format_tables, summarise
+from escortopt.studies.store import ResultStore, run_script, stored_results, write_csv
 
 HERE = Path(__file__).resolve().parent
 

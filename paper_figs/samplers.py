@@ -9,8 +9,8 @@ Prints the tables of docs/samplers.md.
 import argparse
 from pathlib import Path
 
-from studies.samplers import NAME, draw_samplers, format_tables, judging, summarise
-from studies.store import ResultStore, run_script, stored_results
+from escortopt.studies.samplers import NAME, draw_samplers, format_tables, judging, summarise
+from escortopt.studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 

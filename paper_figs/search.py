@@ -9,8 +9,16 @@ solves.  Prints the tables of docs/search.md.
 import argparse
 from pathlib import Path
 
-from studies.search import COMPACT_LEGEND, NAME, against_fig3, compact_table, draw_search, format_tables, summarise
-from studies.store import ResultStore, run_script, stored_results
+from escortopt.studies.search import (
+    COMPACT_LEGEND,
+    NAME,
+    against_fig3,
+    compact_table,
+    draw_search,
+    format_tables,
+    summarise,
+)
+from escortopt.studies.store import ResultStore, run_script, stored_results
 
 HERE = Path(__file__).resolve().parent
 

@@ -9,9 +9,9 @@ Reads the study's tables (``open_loop_summary.csv``, ``closed_loop_summary.csv``
 import argparse
 from pathlib import Path
 
-from studies.figures import draw_solver_pareto
-from studies.solvers import format_tables
-from studies.store import read_csv, run_script
+from escortopt.studies.figures import draw_solver_pareto
+from escortopt.studies.solvers import format_tables
+from escortopt.studies.store import read_csv, run_script
 
 HERE = Path(__file__).resolve().parent
 

@@ -10,9 +10,9 @@ import argparse
 import csv
 from pathlib import Path
 
-from studies.figures import draw_vehicles
-from studies.store import ResultStore, run_script, stored_results
-from studies.vehicles import format_tables, summarise
+from escortopt.studies.figures import draw_vehicles
+from escortopt.studies.store import ResultStore, run_script, stored_results
+from escortopt.studies.vehicles import format_tables, summarise
 
 HERE = Path(__file__).resolve().parent
 

@@ -1,7 +1,7 @@
 """Solvers for the coordinated escort problem (they import only ``escortopt``).
 
-Every solver implements :class:`~solvers.base.RobotSolver` for one robot; the team
-planner :class:`~solvers.team.DecentralisedTeam` gives each robot its solver and couples
+Every solver implements :class:`~escortopt.solvers.base.RobotSolver` for one robot; the team
+planner :class:`~escortopt.solvers.team.DecentralisedTeam` gives each robot its solver and couples
 them only through the communication channel.  :class:`DecCEM` is the paper's planner;
 :class:`CentralisedIpopt` plans every robot in one IPOPT problem, as a baseline.
 """

@@ -1,7 +1,7 @@
 """The one interface every solver implements, and the registry that names them.
 
 A :class:`RobotSolver` plans for ONE robot over one replanning step, driven round by
-round by the team planner (:class:`solvers.team.DecentralisedTeam`):
+round by the team planner (:class:`escortopt.solvers.team.DecentralisedTeam`):
 
 * ``start(ctx, robot, previous)`` -- a new step: the planning problem, which robot, and
   that robot's previous plan (T, nu) or None;

@@ -1,4 +1,4 @@
-"""A real peer for :mod:`solvers.ilqr`: crocoddyl's box-constrained feasibility-driven DDP
+"""A real peer for :mod:`escortopt.solvers.ilqr`: crocoddyl's box-constrained feasibility-driven DDP
 (``crocoddyl.SolverBoxFDDP``; Mastalli et al. 2020, "Crocoddyl: an efficient and versatile
 framework for multi-contact optimal control", and 2022, "A feasibility-driven approach to
 control-limited DDP") on the same PA problems, with an action model built from the same
@@ -11,7 +11,7 @@ its absence is one line (:class:`PeerMissing`, a ConfigError: ``escortopt peer``
 **The action model.** crocoddyl's problems are sums of stage costs ``l_t(x_t, u_t)`` and a
 terminal cost; the PA's reward with the closed-form avoid term is one (a sum over its nodes
 of log-expectations and the reach term), so the stage cost of node t is ``-r(x_t)``, ``r``
-the PA's reward of a one-node plan: :func:`~solvers.symbolic_reward.state_reward` at
+the PA's reward of a one-node plan: :func:`~escortopt.solvers.symbolic_reward.state_reward` at
 horizon 1, the same parameter vector ``p`` (the PA's layout does not depend on the
 horizon).  The total is then exactly iLQR's cost ``-R(X)`` (checked at every start,
 :class:`PeerError` if not: the 'exact' estimator and the escorts' rewards are not

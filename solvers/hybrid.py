@@ -1,15 +1,15 @@
 """CEM then IPOPT: Dec-CEM finds the basin, IPOPT polishes the elite mean.
 
 In the spirit of CEM-GD (sampling for the global search, gradients for the last digits):
-every communication round is Dec-CEM's (:class:`~solvers.cem.CEMSolver`); at the end of
-the step IPOPT (:class:`~solvers.ipopt_mpc.IpoptSolver`) starts from the CEM's elite
+every communication round is Dec-CEM's (:class:`~escortopt.solvers.cem.CEMSolver`); at the end of
+the step IPOPT (:class:`~escortopt.solvers.ipopt_mpc.IpoptSolver`) starts from the CEM's elite
 mean, with the teammates at their last broadcast means.  The polished plan is kept only
 if it scores better on the numpy reference objective (hard indicator, the planner's
 estimator, teammates at their means) -- the smooth surrogate IPOPT optimises can disagree
 with it -- so the hybrid is never worse than its CEM on that objective.  An IPOPT failure
 is not a failure of the hybrid: it falls back to the CEM plan and says so in its stats.
 
-``cem+ilqr`` is the same with control-limited iLQR (:class:`~solvers.ilqr.IlqrSolver`,
+``cem+ilqr`` is the same with control-limited iLQR (:class:`~escortopt.solvers.ilqr.IlqrSolver`,
 settings ``[solvers.ilqr]``) as the polish; its stats name it (``ilqr_iterations``,
 ``ilqr_success``).
 """

@@ -3,7 +3,7 @@
 Decision variable: the robot's own controls ``U`` (T, nu), vec'd, bounded to its model's
 box by the NLP's ``lbx``/``ubx``; the model's state bounds at the nodes (the bicycle's
 speed) are the NLP's constraints ``g``.  Objective: ``-reward(U, p)``
-(:mod:`solvers.symbolic_reward`; the only place the reward is negated), where ``p``
+(:mod:`escortopt.solvers.symbolic_reward`; the only place the reward is negated), where ``p``
 holds the state, the belief and, for an escort, the teammates' broadcast plans.  The
 ``nlpsol`` is an expanded SX graph with IPOPT's exact Hessian; it is built once per
 problem size (role/method, T, N, number of escorts, number of active PAs, estimator) and

@@ -11,7 +11,7 @@ from escortopt.settings import Flag, Integer, Real, Settings, setting
 
 @dataclass(frozen=True)
 class Ipopt(Settings):
-    """IPOPT MPC (solvers.ipopt_mpc, the cem+ipopt polish and the centralised planner)."""
+    """IPOPT MPC (escortopt.solvers.ipopt_mpc, the cem+ipopt polish and the centralised planner)."""
 
     SECTION: ClassVar[str] = "solvers.ipopt"
 

@@ -1,6 +1,6 @@
 """A centralised baseline: every robot's controls in one IPOPT problem.
 
-The decentralised team (:class:`~solvers.team.DecentralisedTeam`) lets each robot
+The decentralised team (:class:`~escortopt.solvers.team.DecentralisedTeam`) lets each robot
 optimise its own reward against its teammates' broadcast plans.  :class:`CentralisedIpopt`
 instead solves, at every step, one NLP over all active robots' controls (each (T, nu) of
 its model, the models' state bounds at the nodes as constraints):
@@ -18,12 +18,12 @@ information with :func:`escortopt.symbolic.detection_info_expr` (two more parame
 covariances (parameter ``covariance`` (3, N) in place of ``variance``; whatever
 ``planner.estimator`` says) while the escorts' use the isotropic equivalent ``info``
 (a parameter then); the prediction is written in its ``'smooth'`` form
-(:data:`escortopt.symbolic.FORMS`, as in :class:`~solvers.symbolic_reward.RewardKey`).
+(:data:`escortopt.symbolic.FORMS`, as in :class:`~escortopt.solvers.symbolic_reward.RewardKey`).
 On a motion-aware belief (docs/model.md, Moving objects; ``belief.moving``) the PAs' rewards are
 :func:`escortopt.symbolic.pa_reward_moving_expr` and the escorts'
 :func:`escortopt.symbolic.moving_escort_reward_expr`, with the parameters ``mean_t``
 (2, N*T), ``var_t`` (N, T), ``C`` (3, N) and ``q`` in place of ``mean`` and ``variance``
-(the belief's track, as in :mod:`solvers.symbolic_reward`).
+(the belief's track, as in :mod:`escortopt.solvers.symbolic_reward`).
 Unlike in the decentralised team, a PA's plan here also answers to the escorts' reward
 (through ``X_A``): the centralised planner may route a PA where its escorts learn more.
 It plans on the fused belief (``context.belief``) and ignores the communication channel
@@ -63,7 +63,7 @@ from .symbolic_reward import BoundedCache, covariance_rows, model_key, unvec, ve
 class JointKey:
     """The size of a joint problem: escort method ('blind' with no escorts), horizon,
     objects, active PAs, escorts, the PAs' avoid estimator, the two roles' models
-    (their :func:`~solvers.symbolic_reward.model_key`; the models themselves ride along),
+    (their :func:`~escortopt.solvers.symbolic_reward.model_key`; the models themselves ride along),
     the escorts' prediction ('mean' | 'detection'), whether the belief has full
     covariances and whether it is motion-aware (docs/model.md, Moving objects)."""
 

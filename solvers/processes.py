@@ -1,7 +1,7 @@
 """Robots as separate processes: every robot's agent in a process of its own.
 
-:class:`ProcessTeam` is :class:`~solvers.team.DecentralisedTeam` with each
-:class:`~solvers.team.RobotAgent` living in its own (spawned) process.  The processes
+:class:`ProcessTeam` is :class:`~escortopt.solvers.team.DecentralisedTeam` with each
+:class:`~escortopt.solvers.team.RobotAgent` living in its own (spawned) process.  The processes
 share no state: each gets its planning context (the team's poses and its OWN belief), and
 the messages the channel delivered to it, through its queue, and answers with the message
 it broadcasts or its plan.  The channel -- delays, losses -- stays in the parent, so the

@@ -1,6 +1,6 @@
 """Three sampling planners as peers of Dec-CEM: iCEM, MPPI and predictive sampling.
 
-Each is a :class:`~solvers.base.RobotSolver` for one robot, usable per role, in the
+Each is a :class:`~escortopt.solvers.base.RobotSolver` for one robot, usable per role, in the
 decentralised team and in a process of its own, and scores its samples exactly as Dec-CEM
 does (:class:`RoundObjective`): once per communication round it draws joint samples of
 the teammates' controls from their broadcast distributions, and its own sample k is

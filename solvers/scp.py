@@ -1,6 +1,6 @@
 """Sequential convex programming (SCP) for one robot, with cvxpy.
 
-Same reward as :mod:`solvers.ipopt_mpc` (:mod:`solvers.symbolic_reward`: built from
+Same reward as :mod:`escortopt.solvers.ipopt_mpc` (:mod:`escortopt.solvers.symbolic_reward`: built from
 :mod:`escortopt.symbolic`, the escorts' with the smooth range indicator).  One SCP
 iteration at the current plan ``U_k`` (T,):
 
@@ -38,7 +38,7 @@ of the last converged round is skipped).
 
 Statistics (``finish().stats``): ``success``, ``status``, ``iterations`` (summed over the
 step's rounds), ``accepted`` steps, the final trust region ``rho``, ``saddle_escapes``,
-``qp_solves``, ``qp_time_s``, and as :class:`~solvers.ipopt_mpc.IpoptSolver`:
+``qp_solves``, ``qp_time_s``, and as :class:`~escortopt.solvers.ipopt_mpc.IpoptSolver`:
 ``improvement``, ``start_gradient``, ``hard_reward``.
 
 Settings: ``[solvers.scp]`` of the config: ``max_iter`` (a failure when reached),

@@ -1,6 +1,6 @@
 """One robot's reward as CasADi functions of its own controls and one parameter vector.
 
-Shared by the gradient solvers (:mod:`solvers.ipopt_mpc`, :mod:`solvers.scp`).  The
+Shared by the gradient solvers (:mod:`escortopt.solvers.ipopt_mpc`, :mod:`escortopt.solvers.scp`).  The
 reward is built from :mod:`escortopt.symbolic` -- nothing here re-states a model -- with
 every input that is not the robot's own controls ``U`` (T,) gathered into one flat
 parameter vector ``p``.  A solver is therefore built once per problem *size*
@@ -191,8 +191,8 @@ def _layout(key: RewardKey, escort_model: RobotModel | None) -> Layout:
 
 
 CACHE_SIZE = 32
-"""Built graphs kept per cache (rewards here, IPOPT solvers in solvers.ipopt_mpc and
-solvers.joint): a study of many problem sizes rebuilds the least recently used ones."""
+"""Built graphs kept per cache (rewards here, IPOPT solvers in escortopt.solvers.ipopt_mpc and
+escortopt.solvers.joint): a study of many problem sizes rebuilds the least recently used ones."""
 
 
 class BoundedCache(OrderedDict):
@@ -288,7 +288,7 @@ class StateReward:
     """The same reward as :func:`parametrised_reward`'s, as an SX expression of the robot's
     own planned states ``X`` (nx, T) (the nodes after each control; the current state is
     ``x0``, inside ``p``) and the same parameter vector ``p`` (same layout, same
-    :meth:`pack`): for a solver that keeps the states as variables (:mod:`solvers.ilqr`).
+    :meth:`pack`): for a solver that keeps the states as variables (:mod:`escortopt.solvers.ilqr`).
 
     ``x0``, ``dt`` and ``model`` are the SX blocks of ``p`` a solver needs to write the
     robot's step ``model.sym_step(x, u, dt, model)`` itself."""

@@ -1,6 +1,6 @@
 """The decentralised team planner: any solver per robot, coupled only through messages.
 
-Per replanning step (paper Alg. 1, with a :class:`~solvers.base.RobotSolver` per robot):
+Per replanning step (paper Alg. 1, with a :class:`~escortopt.solvers.base.RobotSolver` per robot):
 
 1. every robot's solver starts the step (CEM: ``N(0, init_std^2)``, or the shifted previous
    mean when ``solvers.cem.warm_start``; gradient solvers warm-start from the shifted plan);
@@ -12,7 +12,7 @@ Per replanning step (paper Alg. 1, with a :class:`~solvers.base.RobotSolver` per
 3. every robot applies the first control of its plan.
 
 A teammate not heard from yet is taken as ``N(neutral, (init_std x half-range)^2)`` of its
-model (:func:`~solvers.base.default_distribution`); the tail of a shifted message is
+model (:func:`~escortopt.solvers.base.default_distribution`); the tail of a shifted message is
 padded with the same default.  A solver that raises, reports
 ``success = False`` or returns non-finite controls does not stop the episode: that robot
 applies its previous plan shifted by one step and the step's statistics record the
@@ -41,7 +41,7 @@ class RobotAgent:
     messages, and its failure handling.  It sees only its own planning context (with its
     own belief) and the messages the channel delivered to it; the team planner moves the
     messages.  The same agent runs in this process (:class:`DecentralisedTeam`) or in a
-    process of its own (:class:`solvers.processes.ProcessTeam`).
+    process of its own (:class:`escortopt.solvers.processes.ProcessTeam`).
     """
 
     def __init__(self, robot: int, solver: RobotSolver, config: Config):

@@ -30,12 +30,12 @@ Figures:
   avoid terms (K x T x N) per second, rollout included;
 * ``ipopt_pa_warm`` -- one warm IPOPT re-solve of the PA's problem (T = 20, N = 20), and
   ``ipopt_pa_warm_options`` the same with IPOPT's warm-start options (``solvers.ipopt.warm_start``);
-* ``ilqr_pa_warm`` -- the iLQR PA re-solve (``solvers.ilqr``) from the same shifted plan,
+* ``ilqr_pa_warm`` -- the iLQR PA re-solve (``escortopt.solvers.ilqr``) from the same shifted plan,
   timed interleaved with IPOPT's re-solve with its warm-start options (one iLQR, one IPOPT,
   ...): the median and quartiles of the per-pair ratio iLQR / IPOPT (printed with an
   ``i``), and the reward each reaches with its regret (the better of the two minus it);
 * ``ipopt_joint_warm`` (``_options``) -- the same for the centralised problem of the PA and
-  the 3 escorts of the step's setting (:class:`solvers.CentralisedIpopt`);
+  the 3 escorts of the step's setting (:class:`escortopt.solvers.CentralisedIpopt`);
 * ``worker_peak_mb`` -- peak resident memory of a fresh process that runs one default
   SE episode the way a sweep worker does.
 
@@ -71,7 +71,7 @@ from escortopt import Config, PlanningContext, Team, environment
 from escortopt.params import Planner, Robot, Solvers
 from escortopt.robots import robot_model
 from escortopt.sensor import measure
-from solvers.cem_settings import Cem
+from escortopt.solvers.cem_settings import Cem
 
 
 def _timed(fn, repeats: int, warmup: int = 2) -> list[float]:
@@ -190,7 +190,7 @@ def with_prediction(ctx: PlanningContext, prediction: str) -> PlanningContext:
 
 def step_planner(ctx: PlanningContext, solver: str = "cem"):
     """A callable that runs one team replanning step on ``ctx`` with ``solver`` on every robot."""
-    from solvers import DecentralisedTeam
+    from escortopt.solvers import DecentralisedTeam
 
     planner = DecentralisedTeam(solver)
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
@@ -222,7 +222,7 @@ def paired_ratio(row: dict, ref, fn, repeats: int, ratio_of: str = "dec_cem_step
 def step_seconds(ctx: PlanningContext, repeats: int, solver: str = "cem") -> list[float]:
     """Wall times of repeated team replanning steps on one problem, every robot planning
     with ``solver`` (Dec-CEM by default)."""
-    from solvers import DecentralisedTeam
+    from escortopt.solvers import DecentralisedTeam
 
     planner = DecentralisedTeam(solver)
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
@@ -243,7 +243,7 @@ def fast_team(ctx: PlanningContext) -> tuple[str, str, PlanningContext]:
 
 
 def search_team(ctx: PlanningContext, team: str) -> tuple[str, PlanningContext]:
-    """The search study's team ``team`` (a key of :data:`studies.search.TEAMS`) on ``ctx``:
+    """The search study's team ``team`` (a key of :data:`escortopt.studies.search.TEAMS`) on ``ctx``:
     its solver and the context with its settings."""
     from .search import TEAMS
 
@@ -347,7 +347,7 @@ def _as_shifted(U: np.ndarray) -> np.ndarray:
 def _ipopt_shifted(ctx: PlanningContext):
     """An IPOPT solver of the PA's problem after one solve, and the start of a warm re-solve:
     its solution and bound multipliers with the last control reset, as a shifted plan's is."""
-    from solvers.ipopt_mpc import IpoptSolver
+    from escortopt.solvers.ipopt_mpc import IpoptSolver
 
     solver = IpoptSolver(ctx.config, np.random.default_rng(0))
     solver.start(ctx, 0, None)
@@ -383,8 +383,8 @@ def ilqr_vs_ipopt_warm(ctx: PlanningContext, repeats: int) -> dict[str, Any]:
     timed A, B, A, B, ... in this process, so both see the same load; each pair gives a ratio
     iLQR / IPOPT.  Returns the times (s, per solver), the per-pair ratios, the reward each
     re-solve reaches (both on IPOPT's evaluation of the PA's reward) and their iterations."""
-    from solvers.ilqr import IlqrSolver
-    from solvers.symbolic_reward import vec
+    from escortopt.solvers.ilqr import IlqrSolver
+    from escortopt.solvers.symbolic_reward import vec
 
     warm = with_warm_ipopt(ctx)
     ipopt, plan, multipliers = _ipopt_shifted(warm)
@@ -441,7 +441,7 @@ def joint_warm_seconds(ctx: PlanningContext, repeats: int) -> list[float]:
     """One re-solve of the centralised IPOPT problem (every robot's controls at once)
     from its own last solution, each robot's last control reset as in
     :func:`ipopt_warm_seconds` (given as the initial guess, with its multipliers)."""
-    from solvers import CentralisedIpopt
+    from escortopt.solvers import CentralisedIpopt
 
     planner = CentralisedIpopt()
     planner.reset(ctx.team, ctx.config, np.random.SeedSequence(0))
@@ -473,7 +473,7 @@ def peak_rss_mb() -> float:
 
 def _episode_peak_mb() -> float:
     from escortopt import run_episode
-    from solvers import DecCEM
+    from escortopt.solvers import DecCEM
 
     run_episode(Config(), DecCEM())
     return peak_rss_mb()
@@ -501,7 +501,7 @@ def _row(name, unit, setting, values, baseline=None, higher_is_better=False) -> 
 BREAKDOWN = (("escortopt.kernels", "EscortKernel.__call__", "escort reward, per CEM iteration"),
              ("escortopt.kernels", "EscortKernel.__init__", "escort reward, per round (PA samples' terms)"),
              ("escortopt.kernels", "pa_reward", "PA reward"),
-             ("solvers.cem", "clipped_gaussian", "sampling (ziggurat)"),
+             ("escortopt.solvers.cem", "clipped_gaussian", "sampling (ziggurat)"),
              ("escortopt.kernels", "rollout_positions", "rollouts"),
              ("escortopt.kernels", "visit_counts", "teammates' visit counts, per round"))
 """The hot-path entry points timed by :func:`step_breakdown`: (module, attribute, label)."""
@@ -513,7 +513,7 @@ DETECTION_BREAKDOWN = (
     ("escortopt.kernels", "DetectionKernel.__init__", "detection-aware escort reward, per round (PA samples' terms)"),
     ("escortopt.kernels", "looks_kernel", "teammates' corridor terms, per round"),
     ("escortopt.kernels", "pa_reward", "PA reward"),
-    ("solvers.cem", "clipped_gaussian", "sampling (ziggurat)"),
+    ("escortopt.solvers.cem", "clipped_gaussian", "sampling (ziggurat)"),
     ("escortopt.kernels", "rollout_positions", "rollouts"))
 """The same for the detection-aware step (planner.prediction = 'detection'); a fourth
 field True marks a part of the entry point above it (timed only while that one runs, and
@@ -527,7 +527,7 @@ def step_breakdown(ctx: PlanningContext, repeats: int, parts=BREAKDOWN) -> list[
     ``parts`` (wrapped with a timer for the measurement, then restored), and the rest."""
     import importlib
 
-    from solvers import DecCEM
+    from escortopt.solvers import DecCEM
 
     labels = [part[2] for part in parts]
     nested = {part[2] for part in parts if len(part) > 3 and part[3]}
@@ -612,7 +612,7 @@ def drawing_row(n_objects: int = 2000, repeats: int = 3, base: Config | None = N
     The default episode (SE, 2 escorts, 100 s time limit) on the map of :func:`scaled`
     with ``n_objects`` objects (2,000: a 1,000 m map), planned in this process as
     ``escortopt run`` plans it (after a one-step episode of the same setting as a
-    warm-up), then :func:`studies.plots.draw_episode` of its record, ``repeats`` times
+    warm-up), then :func:`escortopt.studies.plots.draw_episode` of its record, ``repeats`` times
     (the first, cold one included).  The planning time is the recorded time of every
     plan, summed over steps and robots (they plan one after another in one process);
     the target is drawing <= 2x planning.  ``base`` replaces the default config (the
@@ -622,7 +622,7 @@ def drawing_row(n_objects: int = 2000, repeats: int = 3, base: Config | None = N
     from pathlib import Path
 
     from escortopt import run_episode
-    from solvers import DecentralisedTeam
+    from escortopt.solvers import DecentralisedTeam
 
     from .plots import draw_episode
 

@@ -4,7 +4,7 @@ On environments (seeds) ``0..seeds-1``: a PA with no objects, a PA that knows th
 objects (prior variance 1e-6: the oracle), the blind PA, and MI-UCB / SI / SE with the
 default 2 escorts; the outcome counts per case are the README's calibration table.
 
-A study like the others: each case is a :class:`~studies.sweep.Study` (its scenario
+A study like the others: each case is a :class:`~escortopt.studies.sweep.Study` (its scenario
 overrides as grid axes), run by the sweep runner into the store under ``--out``, so it
 resumes (``--resume``), runs on ``--workers`` processes or a Dask cluster.  Its
 environments are the plain seeds ``base_seed + e`` (``plain_seeds``), the seeds

@@ -19,12 +19,12 @@ as ``error: <field> must be ...`` before any work, with exit status 2 and no tra
 so is a file named on the command line that cannot be used (a config that is missing, not
 a regular file, over 16 MiB or not TOML, an output directory that cannot be written or that
 another ``escortopt run`` is writing, a store of another study or one that another sweep
-holds: see :mod:`studies.files`), an option outside its range (``--envs``,
+holds: see :mod:`escortopt.studies.files`), an option outside its range (``--envs``,
 ``--workers``, ``--base-seed``, ...: :func:`_out_of_range`), and options that cannot be used
 as given (``--resume`` with ``--fresh``, an empty ``--out`` or one with a name too long for
 its file system: :func:`_bad_option`).  SIGINT or SIGTERM stops any command with one line
 ``interrupted (SIGTERM): ...`` and exit status 128 + the signal's number
-(:func:`studies.sweep.interrupts_raise`).
+(:func:`escortopt.studies.sweep.interrupts_raise`).
 """
 
 from __future__ import annotations
@@ -48,13 +48,13 @@ STUDIES = ("fig3", "fig4", "estimators", "solvers", "pa_failures", "collisions",
            "search", "moving", "calibrate")
 """The studies, one line each: ``escortopt study <name>`` runs the module
 ``studies/<name>.py`` (its ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)``;
-every one but ``solvers`` a :class:`studies.runner.StudyModule`, whose sweep and outputs
-:func:`studies.runner.run_study` runs; see docs/adding-a-study.md)."""
+every one but ``solvers`` a :class:`escortopt.studies.runner.StudyModule`, whose sweep and outputs
+:func:`escortopt.studies.runner.run_study` runs; see docs/adding-a-study.md)."""
 
 
 def parse_solver(text: str):
     """'cem' (every robot) or 'pa=ipopt,ea=cem' (per role), checked against the registry."""
-    from solvers import parse_solver_spec
+    from escortopt.solvers import parse_solver_spec
 
     try:
         return parse_solver_spec(text)
@@ -66,7 +66,7 @@ def _episode(cfg, progress: bool, solver="cem", processes: bool = False, central
     """Run one episode (any solver per role; each robot in its own process if asked; or
     the centralised IPOPT planner), with an optional progress bar over steps."""
     from escortopt import run_episode
-    from solvers import CentralisedIpopt, DecentralisedTeam, ProcessTeam
+    from escortopt.solvers import CentralisedIpopt, DecentralisedTeam, ProcessTeam
 
     team = CentralisedIpopt() if centralised else (ProcessTeam if processes else DecentralisedTeam)(solver)
     if not progress:
@@ -145,7 +145,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_peer(args) -> int:
-    from solvers.crocoddyl_peer import import_crocoddyl
+    from escortopt.solvers.crocoddyl_peer import import_crocoddyl
 
     from .peer import compare, write_json
 
@@ -224,7 +224,7 @@ def cmd_rerun(args) -> int:
 
 
 def cmd_repair(args) -> int:
-    """Set a damaged store's bad lines aside (:meth:`~studies.store.ResultStore.set_aside_bad_lines`),
+    """Set a damaged store's bad lines aside (:meth:`~escortopt.studies.store.ResultStore.set_aside_bad_lines`),
     holding its lock: ``--resume`` then re-runs the runs they held."""
     from .files import store_lock
     from .store import ResultStore, StoreError, stored_results
@@ -276,7 +276,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--decentralised", choices=("in-process", "processes"), default="in-process",
                      help="run every robot's planner in this process (default) or in a process of its own")
     run.add_argument("--centralised", action="store_true",
-                     help="plan every robot together in one IPOPT problem (solvers.joint), not one planner per robot")
+                     help="plan every robot together in one IPOPT problem (escortopt.solvers.joint), "
+                          "not one planner per robot")
     run.add_argument("--gif", action="store_true", help="also write an animation episode.gif")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)

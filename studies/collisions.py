@@ -3,7 +3,7 @@ ever looked at it.
 
 For every collision in a store (by default the stored Fig. 3 study), the run is repeated
 from its own configuration and solver with its episode kept.  The repeat must give every
-stored outcome field bit for bit (checked with :func:`studies.rerun.compare`: outcome,
+stored outcome field bit for bit (checked with :func:`escortopt.studies.rerun.compare`: outcome,
 time to goal, clearance, information gain, steps...; a store that kept no episodes has no
 trajectories to compare); a repeat that differs is counted and left out.  From the episode's measurement record
 (``object_measurements``: every object's measurements at every step, taken from the

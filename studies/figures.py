@@ -2,7 +2,7 @@
 names a study's own cells or teams is drawn in that study's module.
 
 Built on :class:`matplotlib.figure.Figure` with an Agg canvas, so using them never
-changes pyplot's global state; written by :func:`studies.plots.write_file` (to a temporary
+changes pyplot's global state; written by :func:`escortopt.studies.plots.write_file` (to a temporary
 name, then renamed into place; a ConfigError naming the file if it cannot be written).
 """
 
@@ -21,7 +21,7 @@ from .plots import write_file
 
 
 def save_figure(fig: Figure, path) -> Path:
-    """Write the figure as :func:`studies.plots.write_file` does (a ConfigError naming the
+    """Write the figure as :func:`escortopt.studies.plots.write_file` does (a ConfigError naming the
     file if it cannot be written)."""
     FigureCanvasAgg(fig)
     return write_file(path, lambda p: fig.savefig(p, dpi=150))

@@ -7,7 +7,7 @@ where it is read, by :func:`escortopt.params.load_config`.
 * :func:`check_output_dir` -- an output directory is created and a file written in it.
 * :func:`check_output_file` -- an output file is not a directory and its directory works.
 * :func:`check_store` -- a store to resume holds run records of this study only (a
-  damaged line is a :class:`~studies.store.StoreError` naming it and the repair).
+  damaged line is a :class:`~escortopt.studies.store.StoreError` naming it and the repair).
 * :func:`store_lock` -- one sweep at a time on a store: an exclusive ``flock`` on
   ``results.jsonl.lock`` next to the file it is (symbolic links followed, so that every path
   to one store takes one lock), held for the whole sweep (released when the process ends,

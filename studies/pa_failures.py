@@ -106,7 +106,7 @@ def broadcast_spreads(base: Config, envs: int = SPREAD_ENVS) -> list[dict[str, A
     SE environments 0.. envs-1 with 2 escorts (the solvers study's; the PA's reward does
     not depend on its escorts, so it plans alone).  What the escorts' SE reward samples
     the PA's plan from."""
-    from solvers import make_solver
+    from escortopt.solvers import make_solver
 
     rows = []
     for name in SPREAD_SOLVERS:
@@ -142,7 +142,7 @@ def best_plan(ctx: PlanningContext, pa: int) -> tuple[np.ndarray, float]:
     :data:`SEARCH_RESTARTS` of Dec-CEM's first samples (and from the zero plan), and
     Dec-CEM polished by IPOPT (that polish with the same restarts), every candidate
     scored on the PA reward (the planner's own)."""
-    from solvers import make_solver
+    from escortopt.solvers import make_solver
 
     cfg = set_field(ctx.config, "solvers.ipopt.restarts", SEARCH_RESTARTS)
     ctx = PlanningContext(cfg, ctx.team, ctx.states, ctx.belief, ctx.active)

@@ -1,7 +1,7 @@
 """``escortopt peer``: iLQR beside a real peer, crocoddyl's SolverBoxFDDP
-(:mod:`solvers.crocoddyl_peer`), and IPOPT, on the same PA problems from the same starts.
+(:mod:`escortopt.solvers.crocoddyl_peer`), and IPOPT, on the same PA problems from the same starts.
 
-The problems: the bench's PA problem (:func:`studies.bench.bench_context` with one escort:
+The problems: the bench's PA problem (:func:`escortopt.studies.bench.bench_context` with one escort:
 PA alone, T = 20, N = 20, the PA at the left edge of the object region) on the
 environments of seeds 0 .. ``problems`` - 1.  Each is solved from two starts:
 
@@ -41,10 +41,10 @@ SOLVERS = ("ilqr", "ilqr-gn", "crocoddyl", "ipopt")
 def _solvers(ctx, plan: np.ndarray, lam: np.ndarray | None, warm: bool) -> tuple[dict[str, Any], Any]:
     """One timed closure per solver, each re-solving the PA's problem from ``plan`` (each
     returns the controls it reached, its iterations and whether it converged), and the peer."""
-    from solvers.crocoddyl_peer import CrocoddylPA
-    from solvers.ilqr import IlqrSolver, built_functions
-    from solvers.ipopt_mpc import IpoptSolver
-    from solvers.symbolic_reward import reward_key, reward_values
+    from escortopt.solvers.crocoddyl_peer import CrocoddylPA
+    from escortopt.solvers.ilqr import IlqrSolver, built_functions
+    from escortopt.solvers.ipopt_mpc import IpoptSolver
+    from escortopt.solvers.symbolic_reward import reward_key, reward_values
 
     from .bench import with_warm_ipopt
 
@@ -79,9 +79,9 @@ def _solvers(ctx, plan: np.ndarray, lam: np.ndarray | None, warm: bool) -> tuple
 
 def compare(problems: int = 5, repeats: int = 5, verbose: bool = True) -> dict[str, Any]:
     """Run the comparison (see the module docstring); returns its rows and summary."""
-    from solvers.crocoddyl_peer import import_crocoddyl
-    from solvers.ipopt_mpc import IpoptSolver
-    from solvers.symbolic_reward import vec
+    from escortopt.solvers.crocoddyl_peer import import_crocoddyl
+    from escortopt.solvers.ipopt_mpc import IpoptSolver
+    from escortopt.solvers.symbolic_reward import vec
 
     from .bench import _as_shifted, bench_context, quartiles, with_warm_ipopt
 

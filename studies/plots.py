@@ -253,7 +253,7 @@ def _describe(episode: dict) -> str:
 class FileWriteError(ConfigError, OSError):
     """A file that cannot be written: a :class:`~escortopt.params.ConfigError` naming it (one
     line on the command line) that is also the OSError it was (its ``errno``, ``strerror``
-    and ``filename``), for a caller that handles those (:func:`studies.files.write_outputs`)."""
+    and ``filename``), for a caller that handles those (:func:`escortopt.studies.files.write_outputs`)."""
 
     def __str__(self) -> str:
         return str(self.args[0])  # the message, not OSError's "[Errno ...] ..." of the attributes

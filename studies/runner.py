@@ -1,5 +1,5 @@
 """What every study's command shares: its engine options, its checked and locked store,
-the sweep of its run specs (:func:`studies.sweep.execute`), and the tail after it
+the sweep of its run specs (:func:`escortopt.studies.sweep.execute`), and the tail after it
 (:func:`run_study`: the CSVs and other files, the figure, the printed tables).
 
 A study module is a :class:`StudyModule`; nothing here knows any one study.
@@ -70,7 +70,7 @@ def add_engine_args(p: argparse.ArgumentParser, default_out: str) -> None:
 def open_store(args, study: str):
     """The study's store, checked before any work and locked for the body: the output
     directory can be written, no other sweep holds the store, and a store to resume holds
-    records of this study (see :mod:`studies.files`)."""
+    records of this study (see :mod:`escortopt.studies.files`)."""
     out = check_output_dir(args.out, "study directory")
     store = ResultStore(out / "results.jsonl")
     with store_lock(store):
@@ -114,8 +114,8 @@ class Plan:
 class Outputs:
     """What a study writes and prints from its records; file names are relative to ``--out``.
 
-    ``csvs`` are written in order (:func:`studies.store.write_csv`), then ``texts`` (their
-    folders made; each whole or not at all, :func:`studies.plots.write_file`); ``figure``
+    ``csvs`` are written in order (:func:`escortopt.studies.store.write_csv`), then ``texts`` (their
+    folders made; each whole or not at all, :func:`escortopt.studies.plots.write_file`); ``figure``
     draws ``<out>/<NAME>.png`` and returns its path; ``printed`` are printed one ``print``
     each, then one line ``wrote ...`` naming ``wrote`` (by default the CSVs and texts, in
     order) and the figure.  ``more`` is a later phase (an open loop after the sweep, say),
@@ -195,5 +195,5 @@ def study_command(module: str) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
         return run_study(cast(StudyModule, sys.modules[module]), args)
 
-    run.__doc__ = f"``escortopt study``: :func:`studies.runner.run_study` of :mod:`{module}`."
+    run.__doc__ = f"``escortopt study``: :func:`escortopt.studies.runner.run_study` of :mod:`{module}`."
     return run

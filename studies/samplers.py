@@ -195,7 +195,7 @@ def format_tables(summary, pairs) -> str:
 
 SAMPLER_CELL_STYLE = {"pa=icem+spread,ea=cem": ("#ff9896", "<")}
 """Cells of :func:`draw_samplers` drawn apart from their solver's style
-(:data:`studies.figures.SAMPLER_STYLE`)."""
+(:data:`escortopt.studies.figures.SAMPLER_STYLE`)."""
 FAST_MARKERS = ("*", "P")
 """Markers of the fast cells (the candidates for a team at a third of Dec-CEM's time)."""
 
@@ -204,7 +204,7 @@ def draw_samplers(summary: list[dict[str, Any]], path, fast: tuple[str, ...] = F
     """Failure rate (Wilson 95% intervals) against planning time per robot-step, one panel
     per method and team size; each sampler's default budget filled, its low budget hollow,
     the ``fast`` cells as stars and crosses; a dotted line at a third of Dec-CEM's time.
-    Drawn as :mod:`studies.figures` draws (and writes) its figures."""
+    Drawn as :mod:`escortopt.studies.figures` draws (and writes) its figures."""
     import numpy as np
     from matplotlib.figure import Figure
 

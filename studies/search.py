@@ -357,7 +357,7 @@ def format_tables(summary, pairs) -> str:
 def against_fig3(records: list[dict[str, Any]], fig3: list[dict[str, Any]]) -> dict[str, int]:
     """The paper cells (Dec-CEM, closed form) of this study on the environments the Fig. 3
     store also ran: every stored outcome field compared bit for bit
-    (:func:`studies.rerun.compare`) -- the proof that the new options, off, leave the
+    (:func:`escortopt.studies.rerun.compare`) -- the proof that the new options, off, leave the
     paper's planner as it was."""
     from .rerun import compare
 
@@ -425,7 +425,7 @@ def mppi_effective_samples(envs: int = 10, base_seed: int = TUNING_SEED, base: C
     import numpy as np
 
     from escortopt.simulation import run_episode
-    from solvers import DecentralisedTeam
+    from escortopt.solvers import DecentralisedTeam
 
     rows = []
     for variant in ("paper", "detection"):
@@ -458,7 +458,7 @@ def leftover_masses(envs: int = 10, base_seed: int = 0, method: str = "se", esco
 
     import escortopt.detection as det
     from escortopt.simulation import run_episode
-    from solvers import DecentralisedTeam
+    from escortopt.solvers import DecentralisedTeam
 
     cfg = (base or Config()).replace(method=method, escorts=escorts)
     for name, value in VARIANTS[variant].items():
@@ -551,7 +551,7 @@ def draw_search(summary: list[dict[str, Any]], path) -> Path:
     """Failure rate with 95% intervals per team size (one panel each): for every method its
     variants side by side (closed form; the exact-estimator cells, where run, as open
     bars after them; then the other teams' cells in their colours, :data:`SEARCH_TEAMS`),
-    blind as a dashed line.  Drawn as :mod:`studies.figures` draws (and writes) its figures."""
+    blind as a dashed line.  Drawn as :mod:`escortopt.studies.figures` draws (and writes) its figures."""
     import numpy as np
     from matplotlib.figure import Figure
 
@@ -633,7 +633,7 @@ def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
 
 
 def run(args) -> int:
-    """``escortopt study search``: the sweep (:func:`studies.runner.run_study`), or one of
+    """``escortopt study search``: the sweep (:func:`escortopt.studies.runner.run_study`), or one of
     the measurements that are not sweeps (``--leftover``, ``--mppi-weights``: no store)."""
     _check_modes(args)
     if args.leftover:

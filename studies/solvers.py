@@ -10,7 +10,7 @@ and the EXACT (Gauss-Hermite) avoid estimator, teammates at their recorded plans
 problem, ``regret`` is the best reference reward any solver reached minus this one's.
 
 **Closed loop.** Outcome rates per solver (every robot using it, or the centralised IPOPT
-planner of :mod:`solvers.joint`) for blind and SE with 2 escorts over seeded
+planner of :mod:`escortopt.solvers.joint`) for blind and SE with 2 escorts over seeded
 environments, with Wilson intervals and McNemar tests against CEM.
 
 **Resuming.** With ``--resume`` the closed loop runs only the runs its store lacks, and the
@@ -18,7 +18,7 @@ open loop solves only the (problem, solver) pairs ``open_loop.csv`` lacks (on th
 problem set, checked row by row), every regret recomputed over all rows: a solver added to
 :data:`SOLVERS` is run alone.
 
-This module is ``studies.solvers``; the solvers themselves are the top-level package
+This module is ``escortopt.studies.solvers``; the solvers themselves are the top-level package
 ``solvers``, imported inside the functions that solve: a script run from ``paper_figs/``
 has that directory first on ``sys.path``, where ``paper_figs/solvers.py`` would be found
 under the same name.
@@ -90,7 +90,7 @@ def problem_set(base: Config, n_problems: int = 50, n_envs: int = 4, stride: int
     needed); from every ``stride``-th step the PA problem and the first escort's problem
     are taken, and ``n_problems`` of them are picked evenly spread over all.
     """
-    from solvers import DecCEM  # the top-level package; imported here, see the module docstring
+    from escortopt.solvers import DecCEM  # the top-level package; imported here, see the module docstring
 
     cfg0 = base.replace(method="se", escorts=2)
     found: list[dict[str, Any]] = []
@@ -138,7 +138,7 @@ def with_samples(cfg: Config, solver: str, samples: int) -> Config:
 def solve(problem: dict[str, Any], solver: str, samples: int | None = None, seed: int = 0) -> dict[str, Any]:
     """One cold solve of a problem; the plan's reference score and the wall time.  With
     ``samples`` the sampler ``solver`` runs at that budget (:func:`with_samples`)."""
-    from solvers import make_solver
+    from escortopt.solvers import make_solver
 
     ctx = problem["ctx"]
     if samples is not None:

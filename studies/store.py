@@ -219,7 +219,7 @@ class ResultStore:
 
     def latest(self) -> dict[str, dict[str, Any]]:
         """The last record of every run, by the run's key as this version computes it
-        (:func:`studies.keys.current_key`: a record written before a configuration field was added
+        (:func:`escortopt.studies.keys.current_key`: a record written before a configuration field was added
         counts as the same run)."""
         return {current_key(r): r for r in self.records()}
 

@@ -4,7 +4,7 @@ A :class:`Study` is a base configuration and a grid: methods x team sizes x envi
 x any other parameter (dotted names such as ``solvers.cem.samples``).  :meth:`Study.runs`
 expands it into :class:`RunSpec` s.  Each run's key is a hash of its FULL configuration
 (every parameter, the seed), its solver and whether its episode is kept
-(:func:`studies.keys.run_key`), so the same run always has the same key, and two grid
+(:func:`escortopt.studies.keys.run_key`), so the same run always has the same key, and two grid
 points that mean the same run (blind with any team size) collapse into one.
 
 Environment ``e`` of a study gets the seed ``SeedSequence([base_seed, e])``: it depends
@@ -180,7 +180,7 @@ def _pa_speeds(result) -> dict[str, float | None]:
 def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one spec (a RunSpec dict) to a record; an exception becomes an error record."""
     from escortopt import run_episode
-    from solvers import team_planner
+    from escortopt.solvers import team_planner
 
     t0 = time.perf_counter()
     base = {"key": spec["key"], "study": spec["study"], "tags": spec["tags"], "solver": spec["solver"],

@@ -8,7 +8,7 @@ median time to goal; per (method, team size) a paired McNemar test of bicycle ag
 unicycle on the same environments.
 
 **Open loop.** A solver-study cell with bicycle robots (PA and escorts): planning problems
-taken from closed-loop episodes of bicycles (:func:`studies.solvers.problem_set`),
+taken from closed-loop episodes of bicycles (:func:`escortopt.studies.solvers.problem_set`),
 solved cold by cem, ipopt, scp and cem+ipopt and scored on the reference reward (hard
 indicator, exact estimator): regret against the best plan found and solve time.
 

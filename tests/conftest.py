@@ -3,7 +3,7 @@
 import pytest
 
 from escortopt.params import Config, Planner, Solvers, Task
-from solvers.cem_settings import Cem
+from escortopt.solvers.cem_settings import Cem
 
 
 def small_config(method: str = "se", escorts: int = 1, seed: int = 0, time_limit: float = 8.0, **kw) -> Config:

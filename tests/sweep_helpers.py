@@ -3,7 +3,7 @@
 import os
 import signal
 
-from studies.sweep import run_one
+from escortopt.studies.sweep import run_one
 
 KILL_ENV = 1
 """The runs of this environment kill their worker process."""

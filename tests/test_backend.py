@@ -7,7 +7,7 @@ import pytest
 from escortopt import backend as be
 from escortopt.belief import Belief
 from escortopt.params import BACKENDS
-from studies.bench import bench_context
+from escortopt.studies.bench import bench_context
 
 
 def _scene(seed=0, K=70, T=8, N=12):

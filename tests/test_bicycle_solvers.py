@@ -11,9 +11,9 @@ from escortopt import Belief, PlanningContext, Team, run_episode
 from escortopt.methods import BLIND, METHODS
 from escortopt.params import Config, Robot, Solvers
 from escortopt.simulation import OUTCOMES
-from solvers import CentralisedIpopt, DecentralisedTeam, ProcessTeam, make_solver
-from solvers.cem import GaussianCEM
-from solvers.cem_settings import Cem
+from escortopt.solvers import CentralisedIpopt, DecentralisedTeam, ProcessTeam, make_solver
+from escortopt.solvers.cem import GaussianCEM
+from escortopt.solvers.cem_settings import Cem
 
 from .conftest import small_config
 

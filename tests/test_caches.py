@@ -1,6 +1,6 @@
 """The solvers' module-level caches of built graphs are bounded (least recently used out)."""
 
-from solvers.symbolic_reward import BoundedCache
+from escortopt.solvers.symbolic_reward import BoundedCache
 
 
 def test_bounded_cache_keeps_the_most_recently_used_entries():
@@ -26,8 +26,8 @@ def _modules():
     import pkgutil
 
     import escortopt
-    import solvers
     import tests.oracles
+    from escortopt import solvers
 
     for package in (escortopt, solvers, tests.oracles):
         yield package
@@ -53,7 +53,7 @@ def compiled_modules() -> set[str]:
 def test_the_compiled_modules_are_found():
     assert {"escortopt.kernels.rollouts", "escortopt.kernels.avoid", "escortopt.kernels.moving",
             "escortopt.kernels.looks", "escortopt.kernels.escort", "tests.oracles.detection",
-            "escortopt.sampling", "solvers.cem"} <= compiled_modules()
+            "escortopt.sampling", "escortopt.solvers.cem"} <= compiled_modules()
 
 
 def test_compiled_kernels_call_only_compiled_functions_of_their_own_file():

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from solvers.cem import GaussianCEM, cem_maximise
+from escortopt.solvers.cem import GaussianCEM, cem_maximise
 
 
 def test_cem_finds_known_optimum_of_shifted_quadratic():

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from studies.cli import main
+from escortopt.studies.cli import main
 
 TINY = ('[planner]\nrounds = 1\nhorizon = 6\n[solvers.cem]\nsamples = 30\nelites = 5\niterations = 2\n'
         '[task]\ntime_limit = 6.0\n')
@@ -53,7 +53,7 @@ def test_bad_input_exits_2_with_a_message(args, field, tmp_path, capsys):
 def test_bad_config_file_is_reported_without_traceback(tmp_path):
     cfg = tmp_path / "bad.toml"
     cfg.write_text("[sensor]\nnoise_std = -1.0\n")
-    proc = subprocess.run([sys.executable, "-m", "studies.cli", "run", "--config", str(cfg),
+    proc = subprocess.run([sys.executable, "-m", "escortopt.studies.cli", "run", "--config", str(cfg),
                            "--out", str(tmp_path / "o")], capture_output=True, text=True)
     assert proc.returncode == 2
     assert "sensor.noise_std must be in [1e-06, 1e+06], got -1.0" in proc.stderr
@@ -164,7 +164,7 @@ def test_run_centralised(tmp_path, tiny_config, capsys):
 
 
 def test_scaling_table_grows_the_map_with_the_objects():
-    from studies.bench import bench_context, scaling_table
+    from escortopt.studies.bench import bench_context, scaling_table
 
     big = bench_context(n_objects=80)
     assert big.config.scenario.map_size == 200.0 and len(big.belief.info) == 80
@@ -174,16 +174,16 @@ def test_scaling_table_grows_the_map_with_the_objects():
 
 
 def test_bench_drawing_flag_is_passed_on(monkeypatch):
-    import studies.bench
+    import escortopt.studies.bench
 
     seen = {}
-    monkeypatch.setattr(studies.bench, "run_bench", lambda **kw: seen.update(kw))
+    monkeypatch.setattr(escortopt.studies.bench, "run_bench", lambda **kw: seen.update(kw))
     assert main(["bench", "--repeats", "1", "--drawing"]) == 0 and seen["drawing"] is True
     assert main(["bench", "--repeats", "1"]) == 0 and seen["drawing"] is False
 
 
 def test_drawing_row_times_the_figure_against_the_planning(small):
-    from studies.bench import drawing_row, markdown
+    from escortopt.studies.bench import drawing_row, markdown
 
     row = drawing_row(n_objects=80, repeats=1, base=small(escorts=2, time_limit=3.0))
     assert row["figure"] == "draw_episode_80" and "200 m map with 80 objects (3 steps" in row["setting"]
@@ -209,7 +209,7 @@ def _hold_run_lock(out):
 def test_a_run_into_a_directory_another_run_holds_is_refused_before_work(tmp_path, monkeypatch, capsys):
     import os
 
-    from studies import cli
+    from escortopt.studies import cli
 
     def no_work(*args, **kwargs):
         raise AssertionError("the episode started")
@@ -229,7 +229,7 @@ def test_a_run_into_a_directory_another_run_holds_is_refused_before_work(tmp_pat
 
 def _same_run(out):
     """episode.png is the figure of episode.json (drawn again from it, byte for byte)."""
-    from studies.plots import draw_episode
+    from escortopt.studies.plots import draw_episode
 
     data = json.loads((out / "episode.json").read_text())
     again = draw_episode(data, out.parent / "again.png")
@@ -242,7 +242,7 @@ def test_a_run_that_fails_while_writing_leaves_the_last_runs_outputs_whole(tmp_p
     import errno
     import os
 
-    from studies import plots
+    from escortopt.studies import plots
 
     out = tmp_path / "o"
     assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "1", "--gif"]) == 0
@@ -281,14 +281,14 @@ def test_two_runs_into_one_directory_at_once_one_is_refused(tmp_path, tiny_confi
     slow = tmp_path / "slow.toml"
     slow.write_text("[planner]\nsamples = 4000\nelites = 40\n[task]\ntime_limit = 100.0\n")
     with open(tmp_path / "first.err", "w+") as err:
-        first = subprocess.Popen([sys.executable, "-m", "studies.cli", "run", "--config", str(slow), "--out", str(out),
-                                  "--seed", "1"], stdout=subprocess.DEVNULL, stderr=err)
+        first = subprocess.Popen([sys.executable, "-m", "escortopt.studies.cli", "run", "--config", str(slow),
+                                  "--out", str(out), "--seed", "1"], stdout=subprocess.DEVNULL, stderr=err)
         try:
             deadline = time.monotonic() + 120
             while "step" not in (tmp_path / "first.err").read_text():  # its progress bar: the episode runs
                 assert first.poll() is None and time.monotonic() < deadline, (tmp_path / "first.err").read_text()
                 time.sleep(0.2)
-            second = subprocess.run([sys.executable, "-m", "studies.cli", "run", "--quiet", "--config",
+            second = subprocess.run([sys.executable, "-m", "escortopt.studies.cli", "run", "--quiet", "--config",
                                      str(tiny_config), "--out", str(out), "--seed", "2"],
                                     capture_output=True, text=True, timeout=120)
             assert first.poll() is None  # the first still ran while the second was refused
@@ -310,8 +310,8 @@ def test_two_runs_into_one_directory_at_once_one_is_refused(tmp_path, tiny_confi
 @pytest.fixture
 def no_work(monkeypatch):
     """Every command's work (episodes, sweeps, study builders) fails the test if it starts."""
-    from studies import calibrate, cli, fig3, runner, search
-    from studies import solvers as solver_study
+    from escortopt.studies import calibrate, cli, fig3, runner, search
+    from escortopt.studies import solvers as solver_study
 
     def work(*args, **kwargs):
         raise AssertionError("work started before the arguments were checked")
@@ -394,7 +394,7 @@ def test_the_bench_refuses_to_time_a_failed_plan(monkeypatch):
     """The team survives a failing solver (its previous plan shifted); a bench step must not
     time that as if it were the planner's work."""
     from escortopt import kernels
-    from studies.bench import bench_context, step_planner
+    from escortopt.studies.bench import bench_context, step_planner
 
     step = step_planner(bench_context(escorts=1, samples=20))
     assert len(step().stats) == 2  # the plan as it is: every robot's
@@ -439,7 +439,7 @@ def test_an_out_that_cannot_be_a_directory_is_one_line_before_work(command, out,
 
 
 def test_collisions_refuse_to_write_into_the_directory_they_read(tmp_path, capsys, no_work):
-    from studies.store import ResultStore
+    from escortopt.studies.store import ResultStore
 
     from . import sweep_helpers
 
@@ -472,7 +472,7 @@ def test_solvers_resume_with_a_damaged_open_loop_csv_is_one_line_before_work(tmp
 
 SIGNAL_SCRIPT = """
 import os, signal, sys, time
-from studies import cli, plots, solvers
+from escortopt.studies import cli, plots, solvers
 
 def stop(*args, **kwargs):
     os.kill(os.getpid(), signal.{sig})
@@ -509,7 +509,7 @@ def test_a_signal_outside_a_sweep_is_one_line_and_leaves_no_partial_file(where, 
 
         from escortopt import run_episode
         from escortopt.params import Config, Task
-        from solvers import DecentralisedTeam
+        from escortopt.solvers import DecentralisedTeam
 
         episode = run_episode(Config(method="blind", escorts=0, task=Task(time_limit=1.0)), DecentralisedTeam("cem"))
         path = tmp_path / "episode.pickle"
@@ -534,7 +534,7 @@ def test_a_signal_outside_a_sweep_is_one_line_and_leaves_no_partial_file(where, 
 
 def test_fresh_through_a_linked_store_starts_the_store_it_names_over(tmp_path, monkeypatch):
     # the link is kept (and with it the lock beside the real file), the store it names is new
-    from studies import runner
+    from escortopt.studies import runner
 
     real_dir, out = tmp_path / "real", tmp_path / "out"
     real_dir.mkdir()

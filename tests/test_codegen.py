@@ -320,7 +320,7 @@ def test_a_bad_switch_is_a_one_line_error(tmp_path, monkeypatch, capsys):
         message = str(exc.value)
         assert "\n" not in message and "'bogus'" in message
         assert all(word in message for word in ("0", "off", "exact", "1", "on"))
-    from studies.cli import main
+    from escortopt.studies.cli import main
 
     assert main(["config"]) == 2  # before any work
     err = capsys.readouterr().err

@@ -5,11 +5,11 @@ import pytest
 
 from escortopt import Config
 from escortopt.params import Planner, Scenario, Sensor, Solvers, Task
-from solvers.cem_settings import Cem
-from studies import collisions
-from studies.cli import main
-from studies.store import ResultStore
-from studies.sweep import Study, run_one
+from escortopt.solvers.cem_settings import Cem
+from escortopt.studies import collisions
+from escortopt.studies.cli import main
+from escortopt.studies.store import ResultStore
+from escortopt.studies.sweep import Study, run_one
 
 BASE = Config(method="se", escorts=1, scenario=Scenario(objects=((30.0, 50.0), (60.0, 30.0)), prior_variance=40.0),
               planner=Planner(rounds=1, horizon=6),
@@ -54,7 +54,7 @@ def test_a_missing_store_is_a_clear_error_before_any_work(tmp_path, capsys):
 
 def test_where_filters_stored_runs_by_tag():
     from escortopt.params import ConfigError
-    from studies.collisions import where
+    from escortopt.studies.collisions import where
 
     recs = [{"tags": {"variant": "both", "escorts": 1}}, {"tags": {"variant": "paper", "escorts": 1}},
             {"tags": {"variant": "both", "escorts": 2}}, {"tags": {}}]

@@ -6,7 +6,7 @@ import pytest
 from escortopt import run_episode
 from escortopt.comms import Channel, keep_probability
 from escortopt.params import Comms, ConfigError
-from solvers import DecCEM
+from escortopt.solvers import DecCEM
 
 from .conftest import small_config
 

@@ -14,8 +14,8 @@ from escortopt import Belief, Config, PlanningContext, Team
 from escortopt.belief import visit_counts
 from escortopt.comms import Channel
 from escortopt.params import Comms, Planner, Scenario, Solvers
-from solvers import DecCEM
-from solvers.cem_settings import Cem
+from escortopt.solvers import DecCEM
+from escortopt.solvers.cem_settings import Cem
 
 A, B = (45.0, 72.0), (45.0, 28.0)
 

@@ -8,8 +8,8 @@ import pytest
 
 from escortopt import environment, run_episode
 from escortopt.params import METHODS, Config, Planner, Robot, Robots, Scenario, Solvers, Task
-from solvers import DecCEM
-from solvers.cem_settings import Cem
+from escortopt.solvers import DecCEM
+from escortopt.solvers.cem_settings import Cem
 
 from .conftest import small_config
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from escortopt.export import model_functions
-from studies.cli import main
+from escortopt.studies.cli import main
 
 T, N, B = 5, 3, 2
 
@@ -453,7 +453,7 @@ def test_an_export_terminated_by_sigterm_keeps_the_previous_export(tmp_path):
     script = (
         "import os, signal, sys\n"
         "import casadi as ca\n"
-        "from studies.cli import main\n"
+        "from escortopt.studies.cli import main\n"
         "real, n = ca.Function.save, [0]\n"
         "def save(self, path, *a):\n"
         "    n[0] += 1\n"

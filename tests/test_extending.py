@@ -1,6 +1,6 @@
 """A solver with settings of its own, added through the places docs/extending.md lists:
 a settings table declared with escortopt.settings, its solver registered with
-``solvers.base.register(name, settings=...)``, and nothing else."""
+``escortopt.solvers.base.register(name, settings=...)``, and nothing else."""
 
 from __future__ import annotations
 
@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 import escortopt.settings as S
-import solvers.base as base
+import escortopt.solvers.base as base
 from escortopt import run_episode
 from escortopt.params import Config, ConfigError, Planner, Scenario, Task, load_config, to_toml
 from escortopt.settings import Integer, Real, Settings, setting
-from solvers import DecentralisedTeam
-from solvers.base import PlanStats, RobotPlan, RobotSolver, shifted
-from solvers.samplers import RoundObjective
+from escortopt.solvers import DecentralisedTeam
+from escortopt.solvers.base import PlanStats, RobotPlan, RobotSolver, shifted
+from escortopt.solvers.samplers import RoundObjective
 
 
 @dataclass(frozen=True)

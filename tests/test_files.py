@@ -13,9 +13,9 @@ import sys
 
 import pytest
 
-from studies import cli, runner, sweep
-from studies.cli import main
-from studies.store import ResultStore
+from escortopt.studies import cli, runner, sweep
+from escortopt.studies.cli import main
+from escortopt.studies.store import ResultStore
 
 from . import sweep_helpers
 
@@ -32,8 +32,8 @@ def _no_work(*args, **kwargs):
 def no_work(monkeypatch):
     """Every command's work fails the test if it starts."""
     import escortopt.export
-    from studies import bench, calibrate
-    from studies import solvers as solver_study
+    from escortopt.studies import bench, calibrate
+    from escortopt.studies import solvers as solver_study
 
     monkeypatch.setattr(cli, "_episode", _no_work)
     monkeypatch.setattr(runner, "execute", _no_work)
@@ -104,7 +104,7 @@ def test_a_bad_config_file_is_one_line_naming_it(case, command, tmp_path, monkey
 def test_a_bad_config_file_exits_2_without_traceback_as_a_process(tmp_path):
     path = tmp_path / "c.toml"
     path.write_bytes(b"\x89PNG\r\n\x1a\n")
-    proc = subprocess.run([sys.executable, "-m", "studies.cli", "config", "--config", str(path)],
+    proc = subprocess.run([sys.executable, "-m", "escortopt.studies.cli", "config", "--config", str(path)],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr == f"error: config file {str(path)!r} is not UTF-8 text (byte 0x89 at offset 0)\n"
@@ -119,7 +119,7 @@ def _bounded(args, timeout=60):
     def cap():
         resource.setrlimit(resource.RLIMIT_AS, (2 * 2**30, 2 * 2**30))
 
-    return subprocess.run([sys.executable, "-m", "studies.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "escortopt.studies.cli", *args], capture_output=True, text=True,
                           timeout=timeout, preexec_fn=cap)
 
 
@@ -165,12 +165,12 @@ def _unwritable(path, monkeypatch):
     path.mkdir(parents=True)
     path.chmod(0o555)
     if os.geteuid() == 0:  # root writes anyway: make the write test fail as it would for a user
-        import studies.files
+        import escortopt.studies.files
 
         def refuse(*args, dir=None, **kwargs):
             raise PermissionError(errno.EACCES, "Permission denied", str(dir))
 
-        monkeypatch.setattr(studies.files.tempfile, "NamedTemporaryFile", refuse)
+        monkeypatch.setattr(escortopt.studies.files.tempfile, "NamedTemporaryFile", refuse)
 
 
 OUT_CASES = {
@@ -298,8 +298,8 @@ def test_a_second_sweep_process_refuses_while_the_lock_is_held(tmp_path, tiny):
     out = tmp_path / "out"
     fd = _hold_lock(out)
     try:
-        proc = subprocess.run([sys.executable, "-m", "studies.cli", *FIG3, "--config", str(tiny), "--out", str(out),
-                               "--resume"], capture_output=True, text=True, timeout=120)
+        proc = subprocess.run([sys.executable, "-m", "escortopt.studies.cli", *FIG3, "--config", str(tiny),
+                               "--out", str(out), "--resume"], capture_output=True, text=True, timeout=120)
     finally:
         os.close(fd)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
@@ -327,10 +327,10 @@ def test_the_lock_is_held_for_the_whole_sweep_and_released_after(tmp_path, monke
 
 
 def test_a_full_disk_stops_the_sweep_with_one_line_and_no_torn_record(tmp_path, monkeypatch, capsys, tiny):
-    import studies.store
+    import escortopt.studies.store
 
     out = tmp_path / "out"
-    real = studies.store._write_all
+    real = escortopt.studies.store._write_all
     writes = []
 
     def fills_up(fd, data):
@@ -340,7 +340,7 @@ def test_a_full_disk_stops_the_sweep_with_one_line_and_no_torn_record(tmp_path, 
         os.write(fd, data[:20])  # part of the record reached the disk, then it was full
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(studies.store, "_write_all", fills_up)
+    monkeypatch.setattr(escortopt.studies.store, "_write_all", fills_up)
     monkeypatch.setattr(runner, "execute", functools.partial(sweep.execute, worker_fn=sweep_helpers.instant))
     args = ["study", "fig3", "--envs", "2", "--escorts", "1,2", "--methods", "blind,se", "--quiet", "--workers", "1",
             "--config", str(tiny), "--out", str(out)]
@@ -353,14 +353,14 @@ def test_a_full_disk_stops_the_sweep_with_one_line_and_no_torn_record(tmp_path, 
     assert [json.loads(line)["status"] for line in data.splitlines()] == ["ok", "ok"]
     assert not (out / "runs.csv").exists()
     # space freed: --resume runs the rest, each run recorded once
-    monkeypatch.setattr(studies.store, "_write_all", real)
+    monkeypatch.setattr(escortopt.studies.store, "_write_all", real)
     assert main([*args, "--resume"]) == 0
     keys = [r["key"] for r in ResultStore(store).records()]
     assert len(keys) == len(set(keys)) == 6 and "2 already done" in capsys.readouterr().out
 
 
 def test_any_failed_append_leaves_the_store_as_it_was(tmp_path, monkeypatch):
-    import studies.store
+    import escortopt.studies.store
 
     store = ResultStore(tmp_path / "r.jsonl")
     store.append({"key": "a", "status": "ok"})
@@ -370,12 +370,12 @@ def test_any_failed_append_leaves_the_store_as_it_was(tmp_path, monkeypatch):
         os.write(fd, data[:5])
         raise OSError(errno.EIO, os.strerror(errno.EIO))
 
-    monkeypatch.setattr(studies.store, "_write_all", io_error)
+    monkeypatch.setattr(escortopt.studies.store, "_write_all", io_error)
     with pytest.raises(OSError):
         store.append({"key": "b", "status": "ok"})
     assert store.path.read_bytes() == before
     from escortopt.params import Config, ConfigError
-    from studies.fig3 import fig3_study
+    from escortopt.studies.fig3 import fig3_study
 
     specs = fig3_study(Config(), envs=1, escorts=(1,), methods=("blind",)).runs()
     with pytest.raises(ConfigError, match=r"r\.jsonl: cannot append a record \(Input/output error\)"):

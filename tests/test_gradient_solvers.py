@@ -15,11 +15,11 @@ import pytest
 from escortopt import Belief, Config, PlanningContext, Team, environment, run_episode, symbolic
 from escortopt.methods import ESCORT_METHODS
 from escortopt.params import Planner, Scenario, Task
-from solvers import DecentralisedTeam, make_solver, register
-from solvers.cem import cem_maximise
-from solvers.ipopt_mpc import IpoptSolver
-from solvers.scp import SCPSolver
-from solvers.symbolic_reward import RewardKey, model_key, parametrised_reward, reward_key, reward_values, vec
+from escortopt.solvers import DecentralisedTeam, make_solver, register
+from escortopt.solvers.cem import cem_maximise
+from escortopt.solvers.ipopt_mpc import IpoptSolver
+from escortopt.solvers.scp import SCPSolver
+from escortopt.solvers.symbolic_reward import RewardKey, model_key, parametrised_reward, reward_key, reward_values, vec
 
 T = 10
 SOLVER_NAMES = ["ipopt", "scp"]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from escortopt import run_episode
-from solvers import DecentralisedTeam, make_solver
+from escortopt.solvers import DecentralisedTeam, make_solver
 
 from .conftest import small_config
 from .test_gradient_solvers import pa_context

@@ -1,4 +1,4 @@
-"""Control-limited iLQR / DDP (solvers.ilqr): the core against Riccati, a box QP and a
+"""Control-limited iLQR / DDP (escortopt.solvers.ilqr): the core against Riccati, a box QP and a
 finite-difference Newton step; the robot solver against IPOPT's optimum; closed loop from
 the command line; bad settings refused.
 
@@ -17,12 +17,12 @@ import pytest
 
 from escortopt import Belief, Config, PlanningContext, Team, run_episode
 from escortopt.params import ConfigError, Planner, Task, load_config
-from solvers import DecentralisedTeam, make_solver, register
-from solvers import ilqr as ilqr_module
-from solvers.ilqr import CallableProblem, IlqrSolver, built_functions, ilqr
-from solvers.ilqr import problem as ilqr_problem
-from solvers.ilqr.settings import Ilqr
-from studies.cli import main
+from escortopt.solvers import DecentralisedTeam, make_solver, register
+from escortopt.solvers import ilqr as ilqr_module
+from escortopt.solvers.ilqr import CallableProblem, IlqrSolver, built_functions, ilqr
+from escortopt.solvers.ilqr import problem as ilqr_problem
+from escortopt.solvers.ilqr.settings import Ilqr
+from escortopt.studies.cli import main
 from tests.oracles.ilqr import backward_pass, box_qp, reduced_gradient
 
 from .test_bicycle_solvers import _smooth_bicycle_problem
@@ -162,7 +162,7 @@ def test_the_compiled_backward_pass_equals_the_numpy_reference(nu, ddp, bound, m
 
 @pytest.mark.parametrize("n", [2, 3, 5])
 def test_the_compiled_box_qp_equals_the_numpy_reference(n):
-    from solvers.ilqr import kernels
+    from escortopt.solvers.ilqr import kernels
 
     rng = np.random.default_rng(n)
     for _ in range(30):

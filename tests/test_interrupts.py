@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from studies import runner, sweep
-from studies.cli import main
-from studies.store import ResultStore
+from escortopt.studies import runner, sweep
+from escortopt.studies.cli import main
+from escortopt.studies.store import ResultStore
 
 from . import sweep_helpers
 
@@ -26,7 +26,7 @@ SWEEP = ("import functools, sys\n"
          "from studies import runner, sweep\n"
          "from tests import sweep_helpers\n"
          "runner.execute = functools.partial(sweep.execute, worker_fn=sweep_helpers.first_quick_then_slow)\n"
-         "from studies.cli import main\n"
+         "from escortopt.studies.cli import main\n"
          "sys.exit(main(sys.argv[1:]))\n")
 """The command line with a worker function whose first run is recorded at once and whose
 others take minutes."""
@@ -114,8 +114,8 @@ class _SignalsAfterFirst(ResultStore):
 @pytest.mark.parametrize("engine", ["local", "dask"])
 def test_an_interrupt_stops_the_sweep_in_process_on_either_engine(engine, tmp_path):
     from escortopt.params import Config, Planner, Solvers, Task
-    from solvers.cem_settings import Cem
-    from studies.fig3 import fig3_study
+    from escortopt.solvers.cem_settings import Cem
+    from escortopt.studies.fig3 import fig3_study
 
     base = Config(planner=Planner(rounds=1, horizon=6), solvers=Solvers(cem=Cem(samples=30, elites=5, iterations=2)),
                   task=Task(time_limit=6))
@@ -146,7 +146,7 @@ def test_runs_that_finished_while_the_signal_came_are_recorded_before_stopping()
     from concurrent.futures import Future
 
     from escortopt.params import Config
-    from studies.fig3 import fig3_study
+    from escortopt.studies.fig3 import fig3_study
 
     specs = fig3_study(Config(), envs=2, escorts=(1,), methods=("blind", "se")).runs()
     futures = []

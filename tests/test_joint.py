@@ -1,4 +1,4 @@
-"""The centralised IPOPT planner (solvers.joint): its objective is the sum of the PA and
+"""The centralised IPOPT planner (escortopt.solvers.joint): its objective is the sum of the PA and
 escort rewards of escortopt.symbolic, a lone PA gets the decentralised IPOPT plan, it
 drives an episode, and a failed solve falls back to the shifted plans, recorded.
 Horizons are short (T = 8) to keep the CasADi builds quick."""
@@ -12,10 +12,10 @@ import pytest
 
 from escortopt import Config, PlanningContext, Team, environment, run_episode, symbolic
 from escortopt.params import Planner, Task
-from solvers import CentralisedIpopt
-from solvers.ipopt_mpc import IpoptSolver
-from solvers.joint import JointKey, joint_reward
-from solvers.symbolic_reward import vec
+from escortopt.solvers import CentralisedIpopt
+from escortopt.solvers.ipopt_mpc import IpoptSolver
+from escortopt.solvers.joint import JointKey, joint_reward
+from escortopt.solvers.symbolic_reward import vec
 
 T = 8
 

@@ -10,7 +10,7 @@ from escortopt import dynamics, kernels
 from escortopt import satisfaction as sat
 from escortopt.belief import Belief, visit_counts
 from escortopt.rewards import EscortModel, EscortScorer
-from studies.bench import bench_context
+from escortopt.studies.bench import bench_context
 
 
 def _inputs(seed, K=50, A=2, T=12, N=15):
@@ -304,7 +304,7 @@ def test_objects_out_of_the_escorts_reach_are_summed_once_and_exactly(method):
 def test_a_kernel_for_the_first_joint_samples_is_the_one_built_from_them(method, objects):
     # EscortKernel.first(k) slices its fixed part instead of building it again: it must be
     # the kernel of the first k joint samples bit for bit (sums, far products and all)
-    from solvers.samplers import RoundObjective
+    from escortopt.solvers.samplers import RoundObjective
 
     ctx = bench_context(escorts=3, samples=130, n_objects=objects)
     ctx = replace(ctx, config=ctx.config.replace(method=method))

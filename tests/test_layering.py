@@ -1,7 +1,8 @@
-"""The layering: escortopt imports neither solvers nor studies, solvers does not import
-studies, and no product module imports the tests (their oracles, tests/oracles/) or the
-development tools (tools/); and no module of the three reaches itself through its imports
-(no import circle).  Every module's imports are parsed (those inside functions too),
+"""The layering: escortopt's core imports neither escortopt.solvers nor escortopt.studies
+(the folders solvers/ and studies/, installed under the escortopt name), solvers does not
+import studies, and no product module imports the tests (their oracles, tests/oracles/) or
+the development tools (tools/); and no module of the three reaches itself through its
+imports (no import circle).  Every module's imports are parsed (those inside functions too),
 relative ones resolved."""
 
 import ast
@@ -14,10 +15,17 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+INSTALLED_AS = {"solvers": "escortopt.solvers", "studies": "escortopt.studies"}
+"""The folders installed under another name (pyproject.toml's package-dir)."""
+SOLVERS, STUDIES = INSTALLED_AS["solvers"], INSTALLED_AS["studies"]
+
+
 def _module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
     if parts[-1] == "__init__":
         parts = parts[:-1]
+    if parts and parts[0] in INSTALLED_AS:
+        parts = [INSTALLED_AS[parts[0]], *parts[1:]]
     return ".".join(parts)
 
 
@@ -56,11 +64,30 @@ def _violations(package: str, forbidden) -> list[str]:
 
 
 def test_escortopt_imports_neither_solvers_nor_studies():
-    assert not _violations("escortopt", lambda path: ("solvers", "studies"))
+    assert not _violations("escortopt", lambda path: (SOLVERS, STUDIES, "solvers", "studies"))
 
 
 def test_solvers_do_not_import_studies():
-    assert not _violations("solvers", lambda path: ("studies",))
+    assert not _violations("solvers", lambda path: (STUDIES, "studies"))
+
+
+def test_the_folders_install_under_the_escortopt_name(tmp_path):
+    """pyproject.toml maps each folder to its name, and outside the repository only the
+    escortopt name imports (no top-level solvers or studies to clash with a user's own)."""
+    import subprocess
+    import sys
+    import tomllib
+
+    setup = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert {v: k for k, v in setup["package-dir"].items() if v != "escortopt"} == INSTALLED_AS
+    assert all(p.split(".")[0] == "escortopt" for p in setup["packages"])
+    code = ("import importlib.util, escortopt.solvers, escortopt.studies.cli\n"
+            "print(escortopt.solvers.__file__, escortopt.studies.cli.__file__)\n"
+            "print(importlib.util.find_spec('solvers'), importlib.util.find_spec('studies'))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True)
+    files, tops = out.stdout.splitlines()
+    assert files == f"{ROOT / 'solvers' / '__init__.py'} {ROOT / 'studies' / 'cli.py'}"
+    assert tops == "None None"
 
 
 def test_no_product_module_imports_the_tests_or_the_tools():
@@ -69,8 +96,8 @@ def test_no_product_module_imports_the_tests_or_the_tools():
 
 
 @pytest.mark.parametrize("source, expected", [
-    ("import solvers.team", "solvers.team"),
-    ("def f():\n    from studies.bench import bench_context", "studies.bench"),
+    ("import escortopt.solvers.team", "escortopt.solvers.team"),
+    ("def f():\n    from escortopt.studies.bench import bench_context", "escortopt.studies.bench"),
     ("from .. import solvers", "solvers"),
     ("from ..studies import cli", "studies"),
     ("from tests.oracles import detection", "tests.oracles"),
@@ -84,6 +111,7 @@ def test_the_import_parser_sees_every_form(source, expected):
 # --- no import circles -------------------------------------------------------------------
 
 PRODUCT = ("escortopt", "solvers", "studies")
+"""The product's folders (their modules named as installed: :func:`_module_name`)."""
 
 
 def _reached(path: Path, node: ast.Import | ast.ImportFrom, modules) -> set[str]:

@@ -14,7 +14,7 @@ from escortopt.params import Config, ConfigError, Objects, Planner, Solvers
 from escortopt.rewards import EscortModel, MovingEscortScorer
 from escortopt.sensor import Measurements
 from escortopt.simulation import _path
-from solvers.cem_settings import Cem
+from escortopt.solvers.cem_settings import Cem
 
 
 def _filterpy(C0, mean, vel, dt, q, r):
@@ -269,7 +269,7 @@ def test_moving_episode_records_the_tracks(belief_motion):
     (and the motion-aware belief's velocities and C), collisions are judged against the
     moving objects."""
     from escortopt.simulation import run_episode
-    from solvers import team_planner
+    from escortopt.solvers import team_planner
 
     cfg = Config(escorts=1, objects=Objects(motion="cv", pursuers=2),
                  belief=Config().belief.__class__(motion=belief_motion), **SMALL)
@@ -288,7 +288,7 @@ def test_moving_episode_records_the_tracks(belief_motion):
 
 def test_static_world_records_no_tracks():
     from escortopt.simulation import run_episode
-    from solvers import team_planner
+    from escortopt.solvers import team_planner
 
     cfg = Config(escorts=1, **SMALL).replace(task=Config().task.__class__(time_limit=3.0))
     rec = run_episode(cfg, team_planner("cem")).to_dict()["record"]

@@ -405,7 +405,7 @@ def test_the_bench_problem_is_that_of_40ed1ff_bit_for_bit():
     """The bench's own numbers (3 escorts, K = 500, T = 20, 20 objects), through the planner's
     scorers: every scorer a Dec-CEM step builds, and its reward of the own samples."""
     from escortopt.rewards import MovingEscortScorer
-    from studies.bench import bench_context, moving_context, step_planner
+    from escortopt.studies.bench import bench_context, moving_context, step_planner
 
     ctx = moving_context(bench_context())
     seen = []

@@ -1,7 +1,7 @@
 """Every solver plans on a moving belief (docs/model.md, Moving objects).
 
-The gradient solvers' symbolic rewards (:mod:`solvers.symbolic_reward`, the centralised
-problem of :mod:`solvers.joint`) are the numpy reference objective (``ctx.objective``)
+The gradient solvers' symbolic rewards (:mod:`escortopt.solvers.symbolic_reward`, the centralised
+problem of :mod:`escortopt.solvers.joint`) are the numpy reference objective (``ctx.objective``)
 on a motion-aware belief: equal to 1e-9 for the PA, and for the escorts where the smooth
 range indicator is saturated (a sharpness of 1000/m and no pose within 0.1 m of a range
 edge).  Then a short moving episode with every solver records the tracks.
@@ -13,9 +13,16 @@ import pytest
 
 from escortopt import Belief, PlanningContext, Team, environment, run_episode
 from escortopt.params import Objects, Planner, Scenario
-from solvers import CENTRALISED, DecentralisedTeam, ProcessTeam, team_planner
-from solvers.joint import CentralisedIpopt, joint_reward
-from solvers.symbolic_reward import parametrised_reward, reference_reward, reward_key, reward_values, state_reward, vec
+from escortopt.solvers import CENTRALISED, DecentralisedTeam, ProcessTeam, team_planner
+from escortopt.solvers.joint import CentralisedIpopt, joint_reward
+from escortopt.solvers.symbolic_reward import (
+    parametrised_reward,
+    reference_reward,
+    reward_key,
+    reward_values,
+    state_reward,
+    vec,
+)
 
 from .conftest import small_config
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from studies import cli, fig3, moving
-from studies.store import ResultStore
+from escortopt.studies import cli, fig3, moving
+from escortopt.studies.store import ResultStore
 
 TINY = ('[planner]\nrounds = 1\nhorizon = 6\n[solvers.cem]\nsamples = 30\nelites = 5\niterations = 2\n'
         '[task]\ntime_limit = 4.0\n')

@@ -7,11 +7,11 @@ import numpy as np
 
 from escortopt import Config
 from escortopt.params import Planner, Scenario, Sensor, Solvers, Task
-from solvers.cem_settings import Cem
-from studies import pa_failures
-from studies.cli import main
-from studies.store import ResultStore
-from studies.sweep import run_key, run_one
+from escortopt.solvers.cem_settings import Cem
+from escortopt.studies import pa_failures
+from escortopt.studies.cli import main
+from escortopt.studies.store import ResultStore
+from escortopt.studies.sweep import run_key, run_one
 
 # an object on the PA's straight line and one far from it (listed first, so the index of
 # the object hit matters), escorts that cannot sense anything (range 0.1 m) and a wide

@@ -21,10 +21,10 @@ from escortopt.params import (
     load_config,
     to_toml,
 )
-from solvers.cem_settings import Cem
-from solvers.ipopt_settings import Ipopt
-from solvers.sampler_settings import CmaEs
-from solvers.scp_settings import Scp
+from escortopt.solvers.cem_settings import Cem
+from escortopt.solvers.ipopt_settings import Ipopt
+from escortopt.solvers.sampler_settings import CmaEs
+from escortopt.solvers.scp_settings import Scp
 
 
 @pytest.mark.parametrize("build, field", [
@@ -239,7 +239,7 @@ def _round_trip(text: str) -> Config:
 
 def test_printed_config_round_trips_through_tomllib(tmp_path, capsys):
     from escortopt.params import field_docs, to_toml
-    from studies.cli import main
+    from escortopt.studies.cli import main
 
     assert main(["config"]) == 0
     text = capsys.readouterr().out
@@ -287,7 +287,7 @@ def test_detection_probability_is_checked_with_its_range(bad):
 @pytest.mark.parametrize(("field", "bad"), [("restarts", -1), ("restarts", 1.5), ("broadcast_std", -0.1)])
 def test_ipopt_analysis_options_are_checked_with_their_ranges(field, bad):
     from escortopt.params import ConfigError
-    from solvers.ipopt_settings import Ipopt
+    from escortopt.solvers.ipopt_settings import Ipopt
 
     with pytest.raises(ConfigError, match=rf"solvers\.ipopt\.{field}"):
         Ipopt(**{field: bad})
@@ -295,7 +295,7 @@ def test_ipopt_analysis_options_are_checked_with_their_ranges(field, bad):
 
 def test_icem_broadcast_floor_is_checked():
     from escortopt.params import ConfigError
-    from solvers.sampler_settings import Icem
+    from escortopt.solvers.sampler_settings import Icem
 
     with pytest.raises(ConfigError, match=r"solvers\.icem\.broadcast_std"):
         Icem(broadcast_std=-0.5)
@@ -354,7 +354,7 @@ def test_a_stored_record_of_before_the_split_reads_and_keeps_its_key():
     import json
     from pathlib import Path
 
-    from studies.store import current_key
+    from escortopt.studies.store import current_key
 
     line = (Path(__file__).resolve().parents[1] / "paper_figs/results/fig4/results.jsonl").open().readline()
     record = json.loads(line)
@@ -362,7 +362,7 @@ def test_a_stored_record_of_before_the_split_reads_and_keeps_its_key():
     cfg = Config.from_dict(record["config"])
     assert cfg.solvers.cem.samples == record["config"]["planner"]["samples"]
     assert cfg.planner.horizon == record["config"]["planner"]["horizon"]
-    from studies.sweep import run_key
+    from escortopt.studies.sweep import run_key
 
     assert current_key(record) == run_key(cfg.to_dict(), record["solver"], "episode" in record)
 
@@ -436,7 +436,7 @@ def test_a_robot_file_that_is_not_a_casadi_function_is_refused_when_read(content
 
 
 def test_a_bad_casadi_robot_is_a_one_line_error_from_the_command_line(tmp_path, capsys):
-    from studies.cli import main
+    from escortopt.studies.cli import main
 
     x3, u, dt = ca.SX.sym("state", 3), ca.SX.sym("control", 1), ca.SX.sym("dt")
     step = _save(ca.Function("f", [x3, u, dt], [x3[:2]]), tmp_path / "f.casadi")
@@ -470,7 +470,7 @@ def test_a_good_casadi_robot_with_parameters_and_bounds_reads(tmp_path):
 
 
 def test_the_run_key_follows_the_robot_files_content_not_its_path(tmp_path):
-    from studies.keys import current_key, run_key
+    from escortopt.studies.keys import current_key, run_key
 
     x, u, dt = ca.SX.sym("state", 3), ca.SX.sym("control", 1), ca.SX.sym("dt")
     path = tmp_path / "robot.casadi"
@@ -498,7 +498,7 @@ def test_a_committed_record_without_a_robot_file_keeps_its_key():
     import json
     from pathlib import Path
 
-    from studies.keys import current_key
+    from escortopt.studies.keys import current_key
 
     line = (Path(__file__).resolve().parents[1] / "paper_figs/results/fig3/results.jsonl").open().readline()
     record = json.loads(line)

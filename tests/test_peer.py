@@ -14,9 +14,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from solvers.crocoddyl_peer import PeerError, check_key, import_crocoddyl
-from solvers.symbolic_reward import reward_key, vec
-from studies.cli import main
+from escortopt.solvers.crocoddyl_peer import PeerError, check_key, import_crocoddyl
+from escortopt.solvers.symbolic_reward import reward_key, vec
+from escortopt.studies.cli import main
 
 from .test_bicycle_solvers import _smooth_bicycle_problem
 from .test_gradient_solvers import escort_context, pa_context, plan_alone
@@ -49,7 +49,7 @@ def test_the_peer_refuses_problems_it_cannot_pose():
 
 def _peer_problem():
     pytest.importorskip("crocoddyl")
-    from solvers.crocoddyl_peer import CrocoddylPA
+    from escortopt.solvers.crocoddyl_peer import CrocoddylPA
 
     ctx, _ = pa_context(((25.0, 55.0), (30.0, 42.0)), heading=math.pi / 2)
     ipopt, plan = plan_alone("ipopt", ctx)

@@ -1,4 +1,4 @@
-"""Tests of studies.plots: files are written and valid, helpers behave."""
+"""Tests of escortopt.studies.plots: files are written and valid, helpers behave."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from PIL import Image
 
 from escortopt import Config, run_episode
 from escortopt.params import Planner, Solvers, Task
-from solvers import DecCEM
-from solvers.cem_settings import Cem
-from studies import plots
+from escortopt.solvers import DecCEM
+from escortopt.solvers.cem_settings import Cem
+from escortopt.studies import plots
 
 
 @pytest.fixture(scope="module")
@@ -248,7 +248,7 @@ def test_a_figure_on_a_full_disk_is_one_line_naming_it_and_keeps_the_previous(tm
     import errno
 
     from escortopt.params import ConfigError
-    from studies.figures import draw_estimator_bias
+    from escortopt.studies.figures import draw_estimator_bias
 
     draw = {"episode": lambda p: plots.draw_episode(synthetic, p),
             "grid": lambda p: plots.draw_snapshot_grid({"se": synthetic}, [1.0], p),

@@ -18,7 +18,7 @@ from escortopt.kernels import log_avoid_nodes
 from escortopt.params import BeliefSettings, Config, ConfigError, Planner
 from escortopt.rewards import EscortModel, EscortScorer
 from escortopt.sensor import Measurements
-from solvers.cem_settings import Cem
+from escortopt.solvers.cem_settings import Cem
 from tests.oracles import detection as rd
 
 R = 10.0
@@ -268,7 +268,7 @@ def test_config_names_the_field():
 @pytest.mark.parametrize("backend", ["numba", "numpy"])
 def test_episode_with_both_ideas(backend):
     from escortopt.simulation import run_episode
-    from solvers import DecentralisedTeam
+    from escortopt.solvers import DecentralisedTeam
 
     cfg = Config(method="se", escorts=2, seed=4)
     cfg = cfg.replace(planner=replace(cfg.planner, prediction="detection", backend=backend, horizon=10),
@@ -283,7 +283,7 @@ def test_episode_with_both_ideas(backend):
 @pytest.mark.parametrize("solver", ["icem", "mppi", "predictive-sampling", "cma-es"])
 def test_every_sampler_plans_with_both_ideas(solver):
     from escortopt.simulation import run_episode
-    from solvers import DecentralisedTeam
+    from escortopt.solvers import DecentralisedTeam
 
     from .conftest import small_config
 

@@ -5,7 +5,7 @@ import pytest
 
 from escortopt import run_episode
 from escortopt.params import Comms
-from solvers import DecentralisedTeam, ProcessTeam
+from escortopt.solvers import DecentralisedTeam, ProcessTeam
 
 from .conftest import small_config
 

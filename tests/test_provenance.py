@@ -9,11 +9,11 @@ import numpy as np
 
 from escortopt.params import Config, Planner, Solvers, Task
 from escortopt.provenance import version_differences, versions
-from solvers.cem_settings import Cem
+from escortopt.solvers.cem_settings import Cem
 
 
 def tiny_spec() -> dict:
-    from studies.sweep import Study
+    from escortopt.studies.sweep import Study
 
     base = Config(planner=Planner(rounds=1, horizon=4),
                   solvers=Solvers(cem=Cem(samples=20, elites=4, iterations=1)), task=Task(time_limit=3))
@@ -37,7 +37,7 @@ def test_differences_are_named_package_by_package():
 
 
 def test_episode_and_study_records_carry_versions(tmp_path):
-    from studies.sweep import run_one
+    from escortopt.studies.sweep import run_one
 
     ok = run_one(tiny_spec())
     assert ok["status"] == "ok" and ok["versions"] == versions()
@@ -51,9 +51,9 @@ def test_episode_and_study_records_carry_versions(tmp_path):
 def _rerun_lines(tmp_path, capsys, **versions_change) -> list[str]:
     """What ``escortopt rerun`` prints of one tiny run whose stored versions are changed as
     given (a value of None drops the field)."""
-    from studies.cli import main
-    from studies.store import ResultStore
-    from studies.sweep import run_one
+    from escortopt.studies.cli import main
+    from escortopt.studies.store import ResultStore
+    from escortopt.studies.sweep import run_one
 
     rec = run_one(tiny_spec())
     changed = {**rec["versions"], **versions_change}
@@ -118,9 +118,9 @@ def test_rerun_says_when_a_record_came_from_another_target(tmp_path, capsys):
 
 
 def test_rerun_refuses_a_negative_seed_and_a_sample_of_nothing(tmp_path, capsys):
-    from studies.cli import main
-    from studies.store import ResultStore
-    from studies.sweep import run_one
+    from escortopt.studies.cli import main
+    from escortopt.studies.store import ResultStore
+    from escortopt.studies.sweep import run_one
 
     store = tmp_path / "results.jsonl"
     ResultStore(store).append(run_one({**tiny_spec(), "config": {"method": "no-such-method"}}))  # an error record

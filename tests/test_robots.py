@@ -646,7 +646,7 @@ def _casadi_pa_config(step_file, time_limit=6.0, **robot):
 def test_a_robot_step_that_returns_nan_stops_the_episode_naming_robot_and_step(tmp_path):
     from escortopt.params import ConfigError
     from escortopt.simulation import NonFiniteState, run_episode
-    from solvers import team_planner
+    from escortopt.solvers import team_planner
 
     cfg = _casadi_pa_config(_counter_robot_file(tmp_path / "robot.casadi", nan_from=3.0), max_speed=2.0)
     with pytest.raises(NonFiniteState) as exc:
@@ -658,7 +658,7 @@ def test_a_robot_step_that_returns_nan_stops_the_episode_naming_robot_and_step(t
 
 
 def test_a_nan_robot_is_one_line_from_the_command_line_and_writes_no_episode(tmp_path, capsys):
-    from studies.cli import main
+    from escortopt.studies.cli import main
 
     step = _counter_robot_file(tmp_path / "robot.casadi", nan_from=3.0)
     config = tmp_path / "c.toml"
@@ -677,7 +677,7 @@ def test_an_episode_of_a_robot_without_a_speed_is_valid_json(tmp_path):
     import json
 
     from escortopt.simulation import run_episode
-    from solvers import team_planner
+    from escortopt.solvers import team_planner
 
     cfg = _casadi_pa_config(_counter_robot_file(tmp_path / "robot.casadi"), time_limit=3.0)
     data = run_episode(cfg, team_planner("cem")).to_dict()
@@ -701,12 +701,12 @@ def test_an_edited_robot_file_is_the_new_robot(tmp_path):
 
 def test_a_study_run_of_a_robot_without_a_speed_is_an_ok_record(tmp_path):
     """Its PA speeds are unknown: None in the study record (JSON has no NaN), not an error."""
-    from studies.sweep import Study, run_one
+    from escortopt.studies.sweep import Study, run_one
 
     cfg = _casadi_pa_config(_counter_robot_file(tmp_path / "robot.casadi"), time_limit=3.0)
     rec = run_one(Study("speedless", cfg, axes={"method": ["blind"]}, envs=1).runs()[0].to_dict())
     assert rec["status"] == "ok", rec.get("error")
     assert rec["pa_speed_min"] is None and rec["pa_speed_mean"] is None
-    from studies.store import ResultStore
+    from escortopt.studies.store import ResultStore
 
     ResultStore(tmp_path / "results.jsonl").append(rec)  # storable as it is

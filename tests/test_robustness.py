@@ -55,8 +55,8 @@ from escortopt.params import (
 )
 from escortopt.problem import Team
 from escortopt.simulation import OUTCOMES, run_episode
-from solvers.cem_settings import ACTIONS, Cem
-from solvers.team import DecentralisedTeam
+from escortopt.solvers.cem_settings import ACTIONS, Cem
+from escortopt.solvers.team import DecentralisedTeam
 
 SECTIONS = {"scenario": Scenario, "dynamics": Dynamics, "robots": Robots, "sensor": Sensor, "task": Task,
             "planner": Planner}

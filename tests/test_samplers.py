@@ -1,4 +1,4 @@
-"""The sampling planners (solvers.samplers: icem, mppi, predictive-sampling): the colored
+"""The sampling planners (escortopt.solvers.samplers: icem, mppi, predictive-sampling): the colored
 noise, iCEM's elite keeping and shifting, the known optima of small problems, NaN rewards,
 seeded repeats, and closed-loop episodes for every method, per role, with a bicycle PA and
 with the robots in separate processes.  Horizons and budgets are small."""
@@ -15,9 +15,9 @@ from escortopt.methods import BLIND, METHODS
 from escortopt.params import Config, ConfigError, Planner, Robot, Scenario
 from escortopt.problem import Objective
 from escortopt.sampling import clipped_colored_gaussian, colored_from_white, colored_noise, colored_variance
-from solvers import DecentralisedTeam, ProcessTeam, make_solver
-from solvers.sampler_settings import Icem, Mppi, PredictiveSampling
-from solvers.samplers import mppi_weights
+from escortopt.solvers import DecentralisedTeam, ProcessTeam, make_solver
+from escortopt.solvers.sampler_settings import Icem, Mppi, PredictiveSampling
+from escortopt.solvers.samplers import mppi_weights
 
 from .conftest import small_config
 
@@ -398,7 +398,7 @@ def test_samplers_in_separate_processes_give_the_in_process_episode():
 def test_cli_runs_a_sampler(tmp_path):
     import json
 
-    from studies.cli import main
+    from escortopt.studies.cli import main
 
     path = tmp_path / "tiny.toml"
     path.write_text("[planner]\nhorizon = 6\nrounds = 1\n[task]\ntime_limit = 3.0\n"

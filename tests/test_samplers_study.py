@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from studies import samplers
-from studies.cli import main
-from studies.store import ResultStore
+from escortopt.studies import samplers
+from escortopt.studies.cli import main
+from escortopt.studies.store import ResultStore
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ('[planner]\nrounds = 1\nhorizon = 5\n[solvers.cem]\nsamples = 20\nelites = 4\niterations = 1\n'
@@ -44,7 +44,7 @@ def test_samplers_study_runs_every_cell_pairs_it_with_cem_and_draws(tmp_path, ca
 
 
 def test_tuning_cells_run_on_other_environments_and_cells_interleave():
-    from studies.sweep import env_seed
+    from escortopt.studies.sweep import env_seed
 
     tune = samplers.runs(envs=2, escorts=(1,), methods=("se",), base_seed=samplers.TUNING_SEED,
                          cells=samplers.TUNING_CELLS)
@@ -65,7 +65,7 @@ def test_tune_refuses_other_environments_before_any_work(tmp_path, capsys):
 
 
 def test_the_bench_times_the_first_fast_cell_as_the_study_runs_it():
-    from studies.bench import bench_context, fast_team
+    from escortopt.studies.bench import bench_context, fast_team
 
     cell, solver, ctx = fast_team(bench_context(samples=200))
     assert cell == samplers.FAST_CELLS[0] and solver == samplers.CELLS[cell][0]

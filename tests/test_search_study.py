@@ -3,8 +3,8 @@
 import pytest
 
 from escortopt.params import ConfigError
-from studies import cli, search
-from studies.store import ResultStore
+from escortopt.studies import cli, search
+from escortopt.studies.store import ResultStore
 
 TINY = ('[planner]\nrounds = 1\nhorizon = 6\n[solvers.cem]\nsamples = 30\nelites = 5\niterations = 2\n'
         '[task]\ntime_limit = 4.0\n')

@@ -2,7 +2,7 @@
 a regression test for speed work.
 
 Each case runs a few replanning steps of a team on the bench's mid-episode problem
-(:func:`studies.bench.bench_context`, and :func:`studies.bench.moving_context` for the
+(:func:`escortopt.studies.bench.bench_context`, and :func:`escortopt.studies.bench.moving_context` for the
 ``moving-*`` cases) and records everything the steps produce: every robot's plan, applied
 control and statistics, and the generators' states after the steps (so a change in how
 many random numbers are drawn shows too).
@@ -40,8 +40,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from solvers import DecentralisedTeam
-from studies.bench import bench_context, fast_team, moving_context
+from escortopt.solvers import DecentralisedTeam
+from escortopt.studies.bench import bench_context, fast_team, moving_context
 
 
 def _host_has_fma_avx2() -> bool:
@@ -132,7 +132,7 @@ def _case(name: str):
         return _method(bench_context(escorts=2, samples=200), "mi-ucb"), "icem", 2
     if name == "predictive-sampling-se-2":
         return bench_context(escorts=2, samples=200), "predictive-sampling", 2
-    if name.startswith("moving-"):  # the moving world (studies.bench.moving_context) of a case above
+    if name.startswith("moving-"):  # the moving world (escortopt.studies.bench.moving_context) of a case above
         return _moving_case(name)
     raise KeyError(name)
 

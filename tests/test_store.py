@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from studies import runner, sweep
-from studies.cli import main
-from studies.store import ResultStore
+from escortopt.studies import runner, sweep
+from escortopt.studies.cli import main
+from escortopt.studies.store import ResultStore
 
 from . import sweep_helpers
 from .test_files import one_error_line
@@ -72,7 +72,7 @@ def _damaged(tmp_path, tiny, kind) -> Path:
 
 @pytest.mark.parametrize("kind", BAD_LINES)
 def test_a_bad_line_is_one_error_naming_the_file_and_line(kind, tmp_path, tiny, instant):
-    from studies.store import StoreError
+    from escortopt.studies.store import StoreError
 
     store = _damaged(tmp_path, tiny, kind) / "results.jsonl"
     with pytest.raises(StoreError) as err:
@@ -205,7 +205,7 @@ def test_every_figure_script_that_reads_a_store_reports_a_damaged_one_in_one_lin
 
 
 def test_a_record_json_cannot_hold_is_refused_naming_the_field_and_nothing_is_written(tmp_path):
-    from studies.store import UnstorableRecord
+    from escortopt.studies.store import UnstorableRecord
 
     store = ResultStore(tmp_path / "results.jsonl")
     store.append(sweep_helpers.stored("a"))
@@ -238,7 +238,7 @@ def test_repair_through_a_symlink_repairs_the_real_store_and_keeps_the_link(tmp_
 
 def test_the_store_lock_is_the_real_files_whatever_the_path(tmp_path):
     from escortopt.params import ConfigError
-    from studies.files import store_lock
+    from escortopt.studies.files import store_lock
 
     real = tmp_path / "a" / "results.jsonl"
     real.parent.mkdir()
@@ -320,7 +320,7 @@ def test_write_csv_replaces_the_file_whole_or_leaves_it_as_it_was(tmp_path, monk
     import os
 
     from escortopt.params import ConfigError
-    from studies.store import read_csv, write_csv
+    from escortopt.studies.store import read_csv, write_csv
 
     path = write_csv([{"a": 1, "b": "x"}], tmp_path / "t.csv")
     before = path.read_bytes()
@@ -348,7 +348,7 @@ CSV_DAMAGE = {
 @pytest.mark.parametrize("kind", CSV_DAMAGE)
 def test_a_damaged_csv_is_one_error_naming_the_file(kind, tmp_path):
     from escortopt.params import ConfigError
-    from studies.store import read_csv, write_csv
+    from escortopt.studies.store import read_csv, write_csv
 
     path = write_csv([{"a": 1, "b": "x", "c": 0.123456789}, {"a": 2, "b": "xy", "c": 0.987654321}],
                      tmp_path / "t.csv")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from studies import cli
+from escortopt.studies import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 SHAPE = ("NAME", "HELP", "add_arguments", "runs", "summarise", "format_tables", "run")
@@ -15,7 +15,7 @@ SHAPE = ("NAME", "HELP", "add_arguments", "runs", "summarise", "format_tables", 
 
 @pytest.mark.parametrize("name", cli.STUDIES)
 def test_every_study_module_has_the_same_shape(name):
-    module = importlib.import_module(f"studies.{name}")
+    module = importlib.import_module(f"escortopt.studies.{name}")
     missing = [a for a in SHAPE if not hasattr(module, a)]
     assert not missing, f"studies/{name}.py lacks {missing}"
     assert module.NAME.replace("-", "_") == name  # the command's name; its module's with _ for -
@@ -33,15 +33,15 @@ def _imports(path: Path) -> set[str]:
             names |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module:
             names.add(node.module)
-            names |= {f"{node.module}.{a.name}" for a in node.names if node.module == "studies"}
+            names |= {f"{node.module}.{a.name}" for a in node.names if node.module == "escortopt.studies"}
     return names
 
 
 @pytest.mark.parametrize("script", sorted((ROOT / "paper_figs").glob("*.py")), ids=lambda p: p.name)
 def test_figure_scripts_import_study_modules_never_the_command_line(script):
-    allowed = {f"studies.{name}" for name in cli.STUDIES} | {"studies", "studies.store", "studies.figures",
-                                                             "studies.plots"}
-    ours = {n for n in _imports(script) if n.split(".")[0] == "studies"}
+    allowed = {f"escortopt.studies.{name}" for name in cli.STUDIES} | {
+        "escortopt.studies", "escortopt.studies.store", "escortopt.studies.figures", "escortopt.studies.plots"}
+    ours = {n for n in _imports(script) if n.startswith("escortopt.studies")}
     assert ours <= allowed, f"{script.name} imports {sorted(ours - allowed)}"
 
 
@@ -62,7 +62,7 @@ def _table(text: str) -> list[str]:
 
 
 def test_calibrate_runs_through_the_sweep_runner_and_resumes(tmp_path, capsys):
-    from studies.store import ResultStore
+    from escortopt.studies.store import ResultStore
 
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)

@@ -1,4 +1,4 @@
-"""Every sweep study is a :class:`studies.runner.StudyModule`, and :func:`studies.runner.run_study`
+"""Every sweep study is a :class:`escortopt.studies.runner.StudyModule`, and :func:`escortopt.studies.runner.run_study`
 does the shared tail of a study's command in order (on a fake study, its sweep faked)."""
 
 import argparse
@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from escortopt import ConfigError
-from studies import cli, runner
-from studies.runner import Outputs, Plan, StudyModule, run_study
+from escortopt.studies import cli, runner
+from escortopt.studies.runner import Outputs, Plan, StudyModule, run_study
 
 CUSTOM = {"solvers"}
 """Studies whose command is their own ``run(args)``: the solver study runs its open loop
@@ -18,7 +18,7 @@ before its (optional) sweep, in the store, with its own interrupt handling."""
 
 @pytest.mark.parametrize("name", cli.STUDIES)
 def test_every_sweep_study_satisfies_the_protocol(name):
-    module = importlib.import_module(f"studies.{name}")
+    module = importlib.import_module(f"escortopt.studies.{name}")
     assert isinstance(module, StudyModule) != (name in CUSTOM)
     assert callable(module.run)
 

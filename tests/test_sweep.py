@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 
 from escortopt.params import Config, ConfigError, Planner, Solvers, Task
-from solvers.cem_settings import Cem
-from studies.fig3 import fig3_study, summarise
-from studies.store import ResultStore
-from studies.sweep import Study, env_seed, execute
+from escortopt.solvers.cem_settings import Cem
+from escortopt.studies.fig3 import fig3_study, summarise
+from escortopt.studies.store import ResultStore
+from escortopt.studies.sweep import Study, env_seed, execute
 
 from . import sweep_helpers
 
@@ -116,7 +116,7 @@ def test_killed_worker_is_survived_retried_once_then_recorded(tmp_path):
 def test_killed_sweep_resumes_to_exactly_the_uninterrupted_records(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY_TOML)
-    base = [sys.executable, "-m", "studies.cli", "study", "fig3", "--envs", "8", "--escorts", "1",
+    base = [sys.executable, "-m", "escortopt.studies.cli", "study", "fig3", "--envs", "8", "--escorts", "1",
             "--methods", "blind,se", "--config", str(cfg), "--quiet", "--workers", "2"]
     full, cut = tmp_path / "full", tmp_path / "cut"
     subprocess.run([*base, "--out", str(full)], check=True, capture_output=True)
@@ -182,7 +182,7 @@ def test_fig4_and_estimator_studies_and_their_scripts(tmp_path):
     root = Path(__file__).resolve().parents[1]
     for study, extra in (("fig4", []), ("estimators", ["--envs", "1"])):
         out = tmp_path / study
-        subprocess.run([sys.executable, "-m", "studies.cli", "study", study, "--config", str(cfg), "--quiet",
+        subprocess.run([sys.executable, "-m", "escortopt.studies.cli", "study", study, "--config", str(cfg), "--quiet",
                         "--out", str(out), *extra], check=True, capture_output=True)
         png = tmp_path / f"{study}-redrawn.png"
         proc = subprocess.run([sys.executable, str(root / "paper_figs" / f"{study}.py"), str(out / "results.jsonl"),
@@ -193,7 +193,7 @@ def test_fig4_and_estimator_studies_and_their_scripts(tmp_path):
 
 
 def test_claims_verdicts_follow_the_numbers():
-    from studies.fig3 import claims
+    from escortopt.studies.fig3 import claims
 
     def row(m, e, rate):
         return {"method": m, "escorts": e, "envs": 100, "failure_rate": rate}
@@ -227,7 +227,7 @@ def test_a_gzipped_store_reads_the_same_and_is_read_only(tmp_path):
     assert ResultStore(gz).records() == store.records()
     with pytest.raises(ValueError, match="read-only"):
         ResultStore(gz).append({"key": "d"})
-    from studies.store import stored_results
+    from escortopt.studies.store import stored_results
 
     assert stored_results(tmp_path) == store.path  # the plain store wins while it exists
     store.path.unlink()
@@ -236,8 +236,8 @@ def test_a_gzipped_store_reads_the_same_and_is_read_only(tmp_path):
 
 @pytest.mark.slow  # 6 s since the iLQR rows
 def test_solver_study_scores_every_solver_on_the_same_reference(tmp_path):
-    from studies import solvers as ss
-    from studies.figures import draw_solver_pareto
+    from escortopt.studies import solvers as ss
+    from escortopt.studies.figures import draw_solver_pareto
 
     problems = ss.problem_set(TINY, n_problems=4, n_envs=1, stride=2)
     assert len(problems) == 4 and {p["role"] for p in problems} == {"pa", "ea"}
@@ -258,8 +258,8 @@ def test_solver_study_scores_every_solver_on_the_same_reference(tmp_path):
 
 
 def test_the_solver_studys_open_loop_resumes_from_its_stored_rows(tmp_path, monkeypatch):
-    from studies import solvers as ss
-    from studies.store import read_csv, write_csv
+    from escortopt.studies import solvers as ss
+    from escortopt.studies.store import read_csv, write_csv
 
     problems = ss.problem_set(TINY, n_problems=3, n_envs=1, stride=2)
     budgets = {"cem": (10,)}
@@ -288,7 +288,7 @@ def test_the_solver_studys_open_loop_resumes_from_its_stored_rows(tmp_path, monk
 @pytest.mark.parametrize("solver", ["cem", "icem", "mppi", "predictive-sampling"])
 @pytest.mark.parametrize("samples", [10, 19, 500])
 def test_with_samples_sets_each_samplers_budget_and_keeps_it_valid(solver, samples):
-    from studies.solvers import with_samples
+    from escortopt.studies.solvers import with_samples
 
     cfg = with_samples(Config(), solver, samples)
     got = {"cem": cfg.solvers.cem.samples, "icem": cfg.solvers.icem.samples, "mppi": cfg.solvers.mppi.samples,
@@ -305,8 +305,9 @@ def test_solver_study_command_runs_small(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY_TOML)
     out = tmp_path / "solvers"
-    proc = subprocess.run([sys.executable, "-m", "studies.cli", "study", "solvers", "--problems", "4", "--envs", "1",
-                           "--config", str(cfg), "--quiet", "--out", str(out)], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "escortopt.studies.cli", "study", "solvers", "--problems", "4",
+                           "--envs", "1", "--config", str(cfg), "--quiet", "--out", str(out)],
+                          capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     for name in ("open_loop.csv", "open_loop_summary.csv", "solvers.png", "closed_loop_summary.csv",
                  "closed_loop_pairwise.csv", "results.jsonl"):
@@ -322,10 +323,10 @@ def test_comms_study_and_its_script(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY_TOML)
     out = tmp_path / "comms"
-    subprocess.run([sys.executable, "-m", "studies.cli", "study", "comms", "--envs", "1", "--config", str(cfg),
-                    "--quiet", "--out", str(out)], check=True, capture_output=True)
+    subprocess.run([sys.executable, "-m", "escortopt.studies.cli", "study", "comms", "--envs", "1",
+                    "--config", str(cfg), "--quiet", "--out", str(out)], check=True, capture_output=True)
     recs = ResultStore(out / "results.jsonl").latest().values()
-    from studies.comms import DELAYS, LOSSES, METHODS
+    from escortopt.studies.comms import DELAYS, LOSSES, METHODS
     assert len(recs) == len(METHODS) * (len(LOSSES) + len(DELAYS) - 1) + 1  # the perfect point once, blind once
     root = Path(__file__).resolve().parents[1]
     png = tmp_path / "c.png"
@@ -342,7 +343,7 @@ def test_a_failed_run_of_a_study_that_keeps_episodes_is_in_its_summary(study, wo
     import argparse
     import functools
 
-    from studies import estimators, fig4, runner, sweep
+    from escortopt.studies import estimators, fig4, runner, sweep
 
     specs = fig4.runs(TINY) if study == "fig4" else estimators.runs(TINY, envs=1)
     assert all(s.keep_episode for s in specs)
@@ -364,8 +365,8 @@ def test_a_failed_run_of_a_study_that_keeps_episodes_is_in_its_summary(study, wo
 def test_a_record_older_than_its_keep_episode_field_keeps_its_key():
     """Records written before ``keep_episode`` was stored: the stored key tells, an
     episode tells, else the study (every run of fig4, estimators, collisions keeps it)."""
-    from studies import fig4
-    from studies.keys import current_key, keeps_episode
+    from escortopt.studies import fig4
+    from escortopt.studies.keys import current_key, keeps_episode
 
     spec = fig4.runs(TINY)[0]
     old_error = {**sweep_helpers.instant(spec.to_dict()), "status": "error", "error": "x"}
@@ -380,7 +381,7 @@ def test_a_record_older_than_its_keep_episode_field_keeps_its_key():
 
 
 def test_the_solver_studys_spread_cell_is_its_own_runs():
-    from studies import solvers as ss
+    from escortopt.studies import solvers as ss
 
     specs = ss.runs(TINY, envs=2)
     spread = [s for s in specs if s.tags["solver"] == "pa=ilqr+spread,ea=cem"]
@@ -419,7 +420,7 @@ def test_an_unreachable_dask_scheduler_is_one_line_naming_the_address(tmp_path, 
     pytest.importorskip("distributed")
     import socket
 
-    from studies import sweep
+    from escortopt.studies import sweep
 
     with socket.socket() as s:  # a port nothing listens on
         s.bind(("127.0.0.1", 0))

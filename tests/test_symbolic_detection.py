@@ -26,10 +26,10 @@ import pytest
 from escortopt import Belief, Config, PlanningContext, Team, environment, prediction, run_episode, symbolic
 from escortopt.params import BeliefSettings, Planner, Scenario, Sensor, Solvers, Task
 from escortopt.rewards import EscortModel, EscortScorer
-from solvers import CentralisedIpopt, DecentralisedTeam
-from solvers.cem_settings import Cem
-from solvers.joint import _PARAMS, joint_params, joint_reward
-from solvers.symbolic_reward import (
+from escortopt.solvers import CentralisedIpopt, DecentralisedTeam
+from escortopt.solvers.cem_settings import Cem
+from escortopt.solvers.joint import _PARAMS, joint_params, joint_reward
+from escortopt.solvers.symbolic_reward import (
     covariance_rows,
     parametrised_reward,
     reference_reward,
@@ -318,7 +318,7 @@ def detection_config(method="se", T=8, time_limit=3.0, **cem):
 
 @pytest.mark.slow  # about 5 s: make test-slow (and CI) runs it
 def test_ipopt_escorts_plan_on_the_detection_prediction_in_closed_loop():
-    from solvers import symbolic_reward
+    from escortopt.solvers import symbolic_reward
 
     r = run_episode(detection_config(), DecentralisedTeam("ipopt"))
     assert len(r.times) == 3
@@ -455,7 +455,7 @@ GOLDEN_JOINT = {"se": "-0x1.96ccacdb0551cp+4", "mi-ucb": "-0x1.0476affe9f3a5p+4"
 def test_default_rewards_are_bit_for_bit_those_before_the_detection_wiring(method):
     """The gradient solvers' rewards on the default path, to the last bit, as the code at
     c1bc33b computed them (CasADi 3.8.2 on this machine: another libm may round exp / tanh
-    differently; re-derive with that commit's solvers.symbolic_reward if so)."""
+    differently; re-derive with that commit's escortopt.solvers.symbolic_reward if so)."""
     cfg = Config(method=method, escorts=2, seed=3, planner=Planner(horizon=6))
     team = Team.from_config(cfg)
     _, belief = environment(cfg)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from escortopt import run_episode
-from solvers import DecentralisedTeam, PlanStats, RobotPlan, RobotSolver, register
+from escortopt.solvers import DecentralisedTeam, PlanStats, RobotPlan, RobotSolver, register
 
 from .conftest import small_config
 
@@ -65,7 +65,7 @@ def test_solver_per_role_and_unknown_solver():
 
 
 def test_one_joint_sample_is_shared_by_every_own_sample():
-    from studies.bench import bench_context
+    from escortopt.studies.bench import bench_context
 
     ctx = bench_context(samples=8)
     rng = np.random.default_rng(0)
@@ -80,7 +80,7 @@ def test_one_joint_sample_is_shared_by_every_own_sample():
 
 
 def test_solver_spec_strings_per_role():
-    from solvers import parse_solver_spec
+    from escortopt.solvers import parse_solver_spec
 
     assert parse_solver_spec("cem") == "cem"
     assert parse_solver_spec("pa=ipopt, ea=cem") == {"pa": "ipopt", "ea": "cem"}
@@ -94,7 +94,7 @@ def test_solver_spec_strings_per_role():
 def _team_after_a_step(cem):
     from dataclasses import replace
 
-    from studies.bench import bench_context
+    from escortopt.studies.bench import bench_context
 
     ctx = bench_context(samples=40, horizon=8)
     ctx = replace(ctx, config=ctx.config.replace(solvers=ctx.config.solvers.replace(cem=cem)))
@@ -104,7 +104,7 @@ def _team_after_a_step(cem):
 
 
 def test_the_escorts_cem_budget_apart_from_the_pas():
-    from solvers.cem_settings import Cem
+    from escortopt.solvers.cem_settings import Cem
 
     planner, _ = _team_after_a_step(Cem(samples=40, elites=6, iterations=2, escort_samples=12))
     budgets = [(a.solver.cem.samples, a.solver.cem.elites) for a in planner.agents]
@@ -117,7 +117,7 @@ def test_the_escorts_cem_budget_apart_from_the_pas():
 
 
 def test_the_escorts_budget_at_the_pas_is_the_default_bit_for_bit():
-    from solvers.cem_settings import Cem
+    from escortopt.solvers.cem_settings import Cem
 
     _, default = _team_after_a_step(Cem(samples=40, elites=6, iterations=2))
     _, same = _team_after_a_step(Cem(samples=40, elites=6, iterations=2, escort_samples=40))
@@ -133,7 +133,7 @@ def test_the_escorts_budget_at_the_pas_is_the_default_bit_for_bit():
                                           ({"escort_samples": 50, "escort_elites": 51}, "solvers.cem.escort_elites")])
 def test_the_escorts_budget_is_checked(fields, name):
     from escortopt.params import ConfigError
-    from solvers.cem_settings import Cem
+    from escortopt.solvers.cem_settings import Cem
 
     with pytest.raises(ConfigError, match=name.replace(".", r"\.") + " must be an integer"):
         Cem(**fields)

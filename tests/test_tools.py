@@ -44,9 +44,9 @@ def test_team_episodes_re_runs_the_stored_episodes_and_checks_them(tmp_path):
     and their ratio, and each re-run checked against its record: a record changed by hand
     is counted as not identical."""
     from escortopt.params import load_config
-    from studies import samplers
-    from studies.store import ResultStore
-    from studies.sweep import run_one
+    from escortopt.studies import samplers
+    from escortopt.studies.store import ResultStore
+    from escortopt.studies.sweep import run_one
 
     cfg_path = tmp_path / "tiny.toml"
     cfg_path.write_text('[planner]\nrounds = 1\nhorizon = 5\n[solvers.cem]\nsamples = 20\nelites = 4\n'

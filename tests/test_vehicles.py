@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from escortopt.params import Config, ConfigError
-from studies import vehicles
-from studies.cli import main
-from studies.rerun import compare
-from studies.store import ResultStore, current_key
-from studies.sweep import run_key, set_field
+from escortopt.studies import vehicles
+from escortopt.studies.cli import main
+from escortopt.studies.rerun import compare
+from escortopt.studies.store import ResultStore, current_key
+from escortopt.studies.sweep import run_key, set_field
 
 from . import sweep_helpers
 

@@ -1,6 +1,6 @@
 """Development tools: instruments that serve work on escortopt, not its users, and are not
-installed with it (``pip install`` takes :mod:`escortopt`, :mod:`solvers` and
-:mod:`studies` only).  Each is a script, run from the repository's root:
+installed with it (``pip install`` takes :mod:`escortopt`, :mod:`escortopt.solvers` and
+:mod:`escortopt.studies` only).  Each is a script, run from the repository's root:
 
 * ``python tools/roofline.py`` -- each hot kernel of the bench's Dec-CEM step against this
   core's measured peak and bandwidth (:mod:`tools.roofline`);

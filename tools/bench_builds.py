@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from escortopt.params import ConfigError
-from studies.bench import ratio_spread
+from escortopt.studies.bench import ratio_spread
 
 HERE = str(Path(__file__).resolve().parents[1])
 """This checkout: the repository holding this file."""
@@ -36,9 +36,22 @@ def checkout(path: str) -> str:
     return str(resolved)
 
 
-STEP_CODE = ("import statistics, time, numpy as np\n"
-             "from studies.bench import bench_context\n"
-             "from solvers import DecentralisedTeam\n"
+CHECKOUT_IMPORTS = (
+    "import os, tomllib\n"
+    "import escortopt\n"
+    "if 'package-dir' in tomllib.load(open('pyproject.toml', 'rb'))['tool'].get('setuptools', {}):\n"
+    "    escortopt.__path__.append(os.getcwd())  # this checkout's solvers/ and studies/, as escortopt's\n"
+    "    from escortopt.studies.bench import bench_context\n"
+    "    from escortopt.solvers import DecentralisedTeam\n"
+    "else:  # a checkout from before they were installed under the escortopt name\n"
+    "    from studies.bench import bench_context\n"
+    "    from solvers import DecentralisedTeam\n")
+"""The bench context and the team planner, imported from the checkout the process runs in
+(its working directory, also its PYTHONPATH): the installed escortopt.solvers and
+escortopt.studies would be another checkout's."""
+
+
+STEP_CODE = (CHECKOUT_IMPORTS + "import statistics, time, numpy as np\n"
              "c = bench_context()\n"
              "p = DecentralisedTeam('cem')\n"
              "p.reset(c.team, c.config, np.random.SeedSequence(0))\n"
@@ -69,9 +82,7 @@ def compare_builds(other: str, rounds: int = 6, steps: int = 8) -> dict[str, Any
             "ratio_q3": q3}
 
 
-STEP_WORKER = ("import sys, time, numpy as np\n"
-               "from studies.bench import bench_context\n"
-               "from solvers import DecentralisedTeam\n"
+STEP_WORKER = (CHECKOUT_IMPORTS + "import sys, time, numpy as np\n"
                "c = bench_context()\n"
                "p = DecentralisedTeam('cem')\n"
                "p.reset(c.team, c.config, np.random.SeedSequence(0))\n"

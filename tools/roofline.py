@@ -3,7 +3,7 @@ tool, run from the repository's root as::
 
     python tools/roofline.py [--repeats R] [--json FILE] [--markdown FILE]
 
-For each compiled kernel of the bench's step (:func:`studies.bench.bench_context`, the
+For each compiled kernel of the bench's step (:func:`escortopt.studies.bench.bench_context`, the
 ``dec_cem_step``) the table gives the floating-point operations and bytes of a call,
 the achieved rate, and its fraction of this core's peak, measured here by
 :func:`peak_flops`; with :func:`stream_bandwidth` each kernel is placed on a roofline,
@@ -922,7 +922,7 @@ def _factor_loop_run() -> Callable[[], object]:
 def _settings(repeats_warm: int = 2) -> dict[str, Callable[[], Callable[[], object]]]:
     """Each setting's run, as a factory: after ``repeats_warm`` untimed runs (compilation,
     warm starts), the callable that :func:`record_calls` watches."""
-    from studies.bench import bench_context, step_planner, with_prediction
+    from escortopt.studies.bench import bench_context, step_planner, with_prediction
 
     def warmed(fn):
         for _ in range(repeats_warm):
@@ -961,7 +961,7 @@ def roofline_rows(repeats: int = 7, bandwidth: dict | None = None, l2_bandwidth:
     and the bench step itself is timed once a pass too (``peak_in_turn``,
     ``step_ms_in_turn``: on a shared machine all then see the same load).  Returns
     {"rows": [...], "peak_in_turn": {...}, "step_ms_in_turn": {...}}."""
-    from studies.bench import quartiles
+    from escortopt.studies.bench import quartiles
 
     factories = _settings()
     calls: dict[str, list[tuple]] = {}
@@ -1277,7 +1277,7 @@ def run_roofline(repeats: int = 7, json_path: str | None = None, markdown_path: 
     results["machine"]["load_average_after"] = _load()
     results["loops"] = compiled_loops() if loops else None
     print_table(results)
-    from studies.bench import write_results
+    from escortopt.studies.bench import write_results
 
     write_results(results, json_path, markdown_path, markdown)
     return results
@@ -1350,7 +1350,7 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
 
     from escortopt.params import ConfigError
-    from studies.files import check_output_file
+    from escortopt.studies.files import check_output_file
 
     parser = argparse.ArgumentParser(description="each hot kernel of the bench's Dec-CEM step: its flops and bytes "
                                                  "per call, its rate and its fraction of this core's measured peak")

@@ -20,12 +20,12 @@ from pathlib import Path
 from typing import Any
 
 from escortopt.params import ConfigError
-from studies.bench import ratio_spread
-from studies.files import check_store
-from studies.rerun import compare
-from studies.samplers import FAST_CELLS, REFERENCE
-from studies.store import ResultStore
-from studies.sweep import run_one
+from escortopt.studies.bench import ratio_spread
+from escortopt.studies.files import check_store
+from escortopt.studies.rerun import compare
+from escortopt.studies.samplers import FAST_CELLS, REFERENCE
+from escortopt.studies.store import ResultStore
+from escortopt.studies.sweep import run_one
 
 STORE = "paper_figs/results/samplers/results.jsonl.gz"
 """The samplers study's committed store (relative to the repository's root)."""
@@ -37,7 +37,7 @@ def team_episodes(store: str, envs: int = 10, cell: str | None = None, method: s
     records of Dec-CEM and of ``cell`` (default: the study's first fast cell) for ``method``
     on the first ``envs`` environments with each team size, re-run one after the other
     (Dec-CEM, the cell, Dec-CEM, ...) in this process.  Each re-run is compared with
-    its record (:func:`studies.rerun.compare`: identical means the stored outcomes, and the
+    its record (:func:`escortopt.studies.rerun.compare`: identical means the stored outcomes, and the
     study's McNemar tests, still hold).  Per team size: the planning time per robot-step of
     both (the median over the episodes of each episode's median, as the study reports it),
     their ratio, and the median and quartiles of the per-environment ratio."""

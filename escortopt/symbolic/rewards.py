@@ -66,7 +66,7 @@ def escort_reward_expr(method: str, P_E, X_A, mean, info, R_S, sigma, P_O, r_O, 
                        prediction="mean", p_D=1.0, max_looks=None, form="twin"):
     """An escort reward from positions: ``P_E`` every escort's planned poses, ``X_A`` a
     list of the PAs' planned trajectories (2, T) (SI / SE sum over them; unused by
-    MI-UCB).  Any robot model's rollout composes with it (:mod:`solvers.symbolic_reward`);
+    MI-UCB).  Any robot model's rollout composes with it (:mod:`escortopt.solvers.symbolic_reward`);
     the ``*_reward`` functions below are it composed with the unicycle's.
 
     ``prediction``: ``'mean'`` (the paper's in-range count at the belief mean, with

@@ -3,15 +3,15 @@ differential dynamic programming"; crocoddyl's BoxDDP), built from :mod:`escorto
 
 One concern a file:
 
-* :mod:`~solvers.ilqr.algorithm` -- the iteration, :func:`ilqr`: the rollout, the backward
+* :mod:`~escortopt.solvers.ilqr.algorithm` -- the iteration, :func:`ilqr`: the rollout, the backward
   pass with its box QP, the line search and the regularisation schedule, on any
   :class:`IlqrProblem`;
-* :mod:`~solvers.ilqr.kernels` -- its backward pass, box QP and adjoint gradient compiled
+* :mod:`~escortopt.solvers.ilqr.kernels` -- its backward pass, box QP and adjoint gradient compiled
   (numba; a self-contained file);
-* :mod:`~solvers.ilqr.problem` -- the problems it solves: one robot's reward as CasADi
+* :mod:`~escortopt.solvers.ilqr.problem` -- the problems it solves: one robot's reward as CasADi
   Functions built once per problem structure (:class:`RewardProblem`,
   :func:`built_functions`) and plain callables (:class:`CallableProblem`);
-* :mod:`~solvers.ilqr.solver` -- the ``"ilqr"`` robot solver, :class:`IlqrSolver`
+* :mod:`~escortopt.solvers.ilqr.solver` -- the ``"ilqr"`` robot solver, :class:`IlqrSolver`
   (settings ``[solvers.ilqr]``).
 
 The names imported here are those the rest of the project uses.
@@ -30,7 +30,7 @@ from .problem import (
     CallableProblem,
     Evaluators,
     RewardProblem,
-    _Flat,  # noqa: F401  (solvers.crocoddyl_peer calls its Functions through the same buffers)
+    _Flat,  # noqa: F401  (escortopt.solvers.crocoddyl_peer calls its Functions through the same buffers)
     built_functions,
     evaluators,
 )

@@ -2,8 +2,8 @@
 (T+1, nx) that obeys ``x_{t+1} = f(x_t, u_t)`` from a fixed ``x_0``, over controls ``U`` (T, nu)
 in a box.  It sees the problem only through an :class:`IlqrProblem` (a rollout with feedback,
 the derivatives, optionally the dynamics' second derivatives), so it runs as well on a
-linear-quadratic or toy problem (:class:`~solvers.ilqr.problem.CallableProblem`,
-tests/test_ilqr.py) as on a robot's reward (:class:`~solvers.ilqr.problem.RewardProblem`).
+linear-quadratic or toy problem (:class:`~escortopt.solvers.ilqr.problem.CallableProblem`,
+tests/test_ilqr.py) as on a robot's reward (:class:`~escortopt.solvers.ilqr.problem.RewardProblem`).
 One iteration:
 
 1. the derivatives at the current trajectory: the step's Jacobians ``f_x``, ``f_u`` and a
@@ -31,7 +31,7 @@ rounding level; at ``max_iter`` iterations, or mu above ``mu_max``, it stops unc
 The gradient is exact (an adjoint pass with the exact ``l_x``), whatever the Hessian model.
 
 The backward pass, its box QP and the adjoint gradient run compiled
-(:mod:`solvers.ilqr.kernels`, numba); their numpy reference, which the tests check them
+(:mod:`escortopt.solvers.ilqr.kernels`, numba); their numpy reference, which the tests check them
 against, is :mod:`tests.oracles.ilqr`.
 """
 
@@ -42,7 +42,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from solvers.ilqr.settings import Ilqr
+from escortopt.solvers.ilqr.settings import Ilqr
 
 from . import kernels
 
@@ -131,7 +131,7 @@ def _c(a: np.ndarray) -> np.ndarray:
 
 def backward_pass_compiled(d: Derivatives, X: np.ndarray, U: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                            mu: float, k_warm: np.ndarray) -> _Backward | None:
-    """The backward pass (see the module docstring) by :func:`solvers.ilqr.kernels.backward`;
+    """The backward pass (see the module docstring) by :func:`escortopt.solvers.ilqr.kernels.backward`;
     None if Q_uu + mu I is not positive definite on a free set."""
     T, nu = U.shape
     nx = d.fx.shape[1]
@@ -148,7 +148,7 @@ def backward_pass_compiled(d: Derivatives, X: np.ndarray, U: np.ndarray, lower: 
 
 def reduced_gradient_compiled(d: Derivatives) -> np.ndarray:
     """dJ/dU (T, nu), exact: the adjoint recursion lambda_t = l_x,t + f_x' lambda_{t+1}
-    (:func:`solvers.ilqr.kernels.reduced_gradient`)."""
+    (:func:`escortopt.solvers.ilqr.kernels.reduced_gradient`)."""
     g = np.empty(d.lu.shape)
     kernels.reduced_gradient(_c(d.fx), _c(d.fu), _c(d.lx), _c(d.lu), g)
     return g

@@ -1,4 +1,4 @@
-"""Compiled (numba) backward pass, box QP and adjoint gradient of :mod:`solvers.ilqr.algorithm`; the
+"""Compiled (numba) backward pass, box QP and adjoint gradient of :mod:`escortopt.solvers.ilqr.algorithm`; the
 numpy functions of :mod:`tests.oracles.ilqr` (``backward_pass``, ``box_qp``,
 ``reduced_gradient``) are their reference (tests/test_ilqr.py checks the two agree to
 rounding).  The same algorithm, step by step, with explicit loops over the (small) state

@@ -1,11 +1,11 @@
-"""The problems :func:`~solvers.ilqr.algorithm.ilqr` solves: plain callables
+"""The problems :func:`~escortopt.solvers.ilqr.algorithm.ilqr` solves: plain callables
 (:class:`CallableProblem`: tests, toy problems) and one robot's reward built from
 :mod:`escortopt.symbolic` (:class:`RewardProblem`).
 
 The robot's problem (:class:`RewardProblem`): the cost is ``-reward`` (the only place the
-reward is negated) of the same reward as IPOPT's and SCP's (:mod:`solvers.symbolic_reward`,
+reward is negated) of the same reward as IPOPT's and SCP's (:mod:`escortopt.solvers.symbolic_reward`,
 same parameters, the escorts' smooth indicator), written as a function of the robot's own
-node states ``X[1:]`` (:func:`~solvers.symbolic_reward.state_reward`).  None of the rewards is
+node states ``X[1:]`` (:func:`~escortopt.solvers.symbolic_reward.state_reward`).  None of the rewards is
 a sum of per-step stage costs in general (the PA's avoid term with the 'exact' estimator
 couples the steps through each object's quadrature; an escort's reward is a function of its
 whole predicted information), so the stage-wise model is:
@@ -29,7 +29,7 @@ as constraints) are an augmented-Lagrangian term per node (PHR form, weight
 iterations go on.  The multipliers are shifted with the plan to the next step.
 
 All numbers come from CasADi Functions built ONCE per problem structure (the
-:class:`~solvers.symbolic_reward.RewardKey`; kept in a bounded cache shared by every
+:class:`~escortopt.solvers.symbolic_reward.RewardKey`; kept in a bounded cache shared by every
 solver): the step's Jacobians mapped over the horizon, the cost's gradient and diagonal
 Hessian blocks, the rollout with feedback (and its cost) and, for ``ddp``, the Hessian of
 ``lambda' f`` per step.  The rollout and the model at its end are one Function of one
@@ -234,7 +234,7 @@ class RewardProblem:
     """One robot's reward as an :class:`IlqrProblem` (cost = -reward + the state bounds'
     augmented-Lagrangian term), with the numbers p and the multipliers lam (2 nb, T).
     ``derivatives(X, U)`` is the model at the rollout of U (X must be that rollout, as it is
-    in :func:`~solvers.ilqr.algorithm.ilqr`): the fused Function from U with no feedback and alpha = 0."""
+    in :func:`~escortopt.solvers.ilqr.algorithm.ilqr`): the fused Function from U with no feedback and alpha = 0."""
 
     def __init__(self, ev: Evaluators, p: np.ndarray, lam: np.ndarray, w: float, lower: np.ndarray,
                  upper: np.ndarray, scale: np.ndarray):

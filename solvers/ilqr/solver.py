@@ -1,8 +1,8 @@
-"""The ``"ilqr"`` :class:`~solvers.base.RobotSolver`: one robot's control-limited iLQR MPC on
-its reward (:class:`~solvers.ilqr.problem.RewardProblem`, solved by
-:func:`~solvers.ilqr.algorithm.ilqr`).
+"""The ``"ilqr"`` :class:`~escortopt.solvers.base.RobotSolver`: one robot's control-limited iLQR MPC on
+its reward (:class:`~escortopt.solvers.ilqr.problem.RewardProblem`, solved by
+:func:`~escortopt.solvers.ilqr.algorithm.ilqr`).
 
-The solver (``@register("ilqr")``) follows :class:`~solvers.scp.SCPSolver`'s protocol:
+The solver (``@register("ilqr")``) follows :class:`~escortopt.solvers.scp.SCPSolver`'s protocol:
 ``start`` warm-starts from the previous plan shifted by one step (the neutral plan when
 there is none); each ``improve`` round runs from where the last one stopped with that
 round's messages (a round whose parameters equal those of the last converged round is

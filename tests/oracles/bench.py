@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from escortopt.kernels import pa_reward, pa_reward_full, rollout_positions
-from studies.bench import bench_context
+from escortopt.studies.bench import bench_context
 
 from .detection import p_detected_any_batch
 
@@ -57,7 +57,7 @@ def bench_pa_reward_full(K: int = 1000, T: int = 20, N: int = 20, repeats: int =
 def bench_detection_prediction(samples: int = 200, escorts: int = 3, horizon: int = 20, rays=(16, 64),
                                repeats: int = 5, seed: int = 0) -> list[dict]:
     """What a naive detection-aware prediction would cost per CEM iteration in the bench
-    setting (:func:`studies.bench.bench_context`: 1 PA + 3 escorts, 20 objects, the escorts
+    setting (:func:`escortopt.studies.bench.bench_context`: 1 PA + 3 escorts, 20 objects, the escorts
     mid-field): :func:`tests.oracles.detection.p_detected_any_kernel` for every (sample,
     object) pair against all the escorts' poses of that joint sample (escorts x horizon poses),
     recomputed from scratch.  Printed and returned (median seconds per iteration, per

@@ -1,7 +1,7 @@
 """Test oracles and benchmarks of :mod:`escortopt.detection`: the mathematics of
 detection-aware escorts (docs/model.md) that no planner reaches, kept for the tests (``tests/test_detection.py``,
-``tests/test_prediction.py``).  Nothing in the product (:mod:`escortopt`, :mod:`solvers`,
-:mod:`studies`) imports it.
+``tests/test_prediction.py``).  Nothing in the product (:mod:`escortopt`, :mod:`escortopt.solvers`,
+:mod:`escortopt.studies`) imports it.
 
 Notation as in :mod:`escortopt.detection`.
 

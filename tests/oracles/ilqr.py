@@ -1,4 +1,4 @@
-"""The numpy reference of :mod:`solvers.ilqr`'s compiled kernels (:mod:`solvers.ilqr.kernels`):
+"""The numpy reference of :mod:`escortopt.solvers.ilqr`'s compiled kernels (:mod:`escortopt.solvers.ilqr.kernels`):
 the backward pass with its box QP per time step, and the adjoint gradient.  The tests
 (``tests/test_ilqr.py``) check the compiled twins against these, and these against
 Newton's step on small problems."""
@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from solvers.ilqr import Derivatives
+from escortopt.solvers.ilqr import Derivatives
 
 
 class BoxQP(NamedTuple):
@@ -93,7 +93,7 @@ class Backward(NamedTuple):
 
 def backward_pass(d: Derivatives, X: np.ndarray, U: np.ndarray, lower: np.ndarray, upper: np.ndarray, mu: float,
                   k_warm: np.ndarray) -> Backward | None:
-    """The Riccati recursion with the box QP per time step (:mod:`solvers.ilqr.algorithm`'s docstring), with
+    """The Riccati recursion with the box QP per time step (:mod:`escortopt.solvers.ilqr.algorithm`'s docstring), with
     DDP's second-order terms lambda . f_zz when ``d.f2`` is given (lambda the costate, the
     exact gradient of the cost-to-go: the step is then Newton's, Murray and Yakowitz 1984;
     classical DDP contracts with V_x, which differs at second order); None if Q_uu + mu I is
