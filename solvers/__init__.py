@@ -6,6 +6,10 @@ them only through the communication channel.  :class:`DecCEM` is the paper's pla
 :class:`CentralisedIpopt` plans every robot in one IPOPT problem, as a baseline.
 """
 
+if __name__ != "escortopt.solvers":  # this folder, imported by its folder's name from the repository's root
+    raise ImportError(f"{__name__!r} is the package escortopt.solvers: import it by that name (a second name "
+                      "would load each of its modules twice, and their compiled caches under both names)")
+
 from . import cma_es, hybrid, ilqr, ipopt_mpc, samplers, scp  # noqa: F401  (registers the solvers)
 from .base import SOLVERS, PlanStats, RobotPlan, RobotSolver, make_solver, parse_solver_spec, register
 from .cem import CEMSolver, GaussianCEM, cem_maximise

@@ -6,6 +6,9 @@ sequences (clipped to the control bounds), score them with a batched objective
 ``f(U: (K, T, nu)) -> (K,)`` (maximised), keep the best ``elites`` (non-finite scores rank
 last and are counted), refit mean and std.  Stops early when the mean std, in units of
 each control's half-range, falls below ``min_std``; half of that floors the std.
+
+Its compiled moments are cached by numba beside this file, under the module's name
+``escortopt.solvers.cem`` (a cache made under another name is not valid here).
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ TINY = ('[planner]\nsamples = 30\nelites = 5\niterations = 2\nrounds = 1\nhorizo
         '[task]\ntime_limit = 6.0\n')
 FIG3 = ["study", "fig3", "--envs", "3", "--escorts", "1", "--methods", "blind,se", "--quiet", "--workers", "2"]
 SWEEP = ("import functools, sys\n"
-         "from studies import runner, sweep\n"
+         "from escortopt.studies import runner, sweep\n"
          "from tests import sweep_helpers\n"
          "runner.execute = functools.partial(sweep.execute, worker_fn=sweep_helpers.first_quick_then_slow)\n"
          "from escortopt.studies.cli import main\n"

@@ -88,6 +88,10 @@ def test_the_folders_install_under_the_escortopt_name(tmp_path):
     files, tops = out.stdout.splitlines()
     assert files == f"{ROOT / 'solvers' / '__init__.py'} {ROOT / 'studies' / 'cli.py'}"
     assert tops == "None None"
+    for folder in INSTALLED_AS:  # from the root the folder is importable by its own name: refused
+        res = subprocess.run([sys.executable, "-c", f"import {folder}"], cwd=ROOT, capture_output=True, text=True)
+        assert res.returncode == 1
+        assert f"ImportError: '{folder}' is the package {INSTALLED_AS[folder]}: import it by that name" in res.stderr
 
 
 def test_no_product_module_imports_the_tests_or_the_tools():

@@ -3,7 +3,8 @@ numpy functions of :mod:`tests.oracles.ilqr` (``backward_pass``, ``box_qp``,
 ``reduced_gradient``) are their reference (tests/test_ilqr.py checks the two agree to
 rounding).  The same algorithm, step by step, with explicit loops over the (small) state
 and control dimensions: no allocation per time step and no Python in the recursion.
-Self-contained (numba's cache checks a function against its own file only).
+Self-contained (numba's cache checks a function against its own file only; the cache is
+made under the module's name, ``escortopt.solvers.ilqr.kernels``).
 
 Array layouts (all float64, C-contiguous): fx (T, nx, nx), fu (T, nx, nu), lx (T+1, nx),
 lxx (T+1, nx, nx), lu (T, nu), luu (T, nu, nu), lux (T, nu, nx), f2 (T, nx, nz, nz) with
