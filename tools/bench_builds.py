@@ -39,7 +39,7 @@ def checkout(path: str) -> str:
 CHECKOUT_IMPORTS = (
     "import os, tomllib\n"
     "import escortopt\n"
-    "if 'package-dir' in tomllib.load(open('pyproject.toml', 'rb'))['tool'].get('setuptools', {}):\n"
+    "if 'package-dir' in tomllib.load(open('pyproject.toml', 'rb'))['tool'].get('setuptools', dict()):\n"
     "    escortopt.__path__.append(os.getcwd())  # this checkout's solvers/ and studies/, as escortopt's\n"
     "    from escortopt.studies.bench import bench_context\n"
     "    from escortopt.solvers import DecentralisedTeam\n"
