@@ -96,21 +96,46 @@ class ScenarioWarning(UserWarning):
     """A PA starts or ends inside a true object (within task.collision_radius)."""
 
 
+SECONDS_PER_OBJECT = 1.8e-4
+"""Planning time per object, per robot and per step (s): the slope of Dec-CEM's step time
+against ``scenario.n_objects`` at the default settings (2 escorts) on a 2-core machine,
+0.72 s, 3.1 s and 10.9 s a step at 1,000, 5,000 and 20,000 objects, close to linear."""
+
+SLOW_EPISODE = 600.0
+"""An estimated episode time (s) above which :func:`scenario_warnings` warns."""
+
+
+def episode_time_estimate(cfg: Config, n_objects: int | None = None) -> float:
+    """A rough episode time (s) from the object count alone: ``SECONDS_PER_OBJECT`` x
+    objects x robots x steps (``task.time_limit / dynamics.dt``, the longest episode)."""
+    n = cfg.scenario.n_objects if n_objects is None else n_objects
+    robots = cfg.scenario.n_principals + cfg.escorts
+    return SECONDS_PER_OBJECT * n * robots * cfg.task.time_limit / cfg.dynamics.dt
+
+
 def scenario_warnings(cfg: Config, objects: np.ndarray | None = None) -> list[str]:
     """One sentence for each PA start or goal closer than ``task.collision_radius`` to a
-    true object (the collision check's own ``d < r``), naming the nearest such object.
+    true object (the collision check's own ``d < r``), naming the nearest such object,
+    and one when so many objects make the episode's estimated time
+    (:func:`episode_time_estimate`) longer than ``SLOW_EPISODE``.
 
     objects: the true objects (N, 2), by default those of ``environment(cfg)``.  The PAs
     are named by index (``PA 0``, ...) when there are several."""
     if objects is None:
         objects = environment(cfg)[0]
     objects = np.asarray(objects, dtype=float).reshape(-1, 2)
+    out = []
+    estimate = episode_time_estimate(cfg, len(objects))
+    if estimate > SLOW_EPISODE:
+        out.append(f"{len(objects)} objects: the episode may take about {estimate / 60:.0f} min "
+                   f"(about {SECONDS_PER_OBJECT * 1e3:g} ms per object, robot and step on a 2-core machine, "
+                   f"up to {cfg.task.time_limit / cfg.dynamics.dt:g} steps); fewer objects or a shorter "
+                   "task.time_limit finish sooner")
     if not len(objects):
-        return []
+        return out
     team, r = Team.from_config(cfg), cfg.task.collision_radius
     several = cfg.scenario.n_principals > 1
     given = cfg.scenario.objects is not None
-    out = []
     for j, pa in enumerate(team.principals):
         for what, point in (("start", team.starts[pa][:2]), ("goal", team.goals[j])):
             d = np.linalg.norm(objects - point, axis=1)

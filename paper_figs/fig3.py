@@ -1,8 +1,9 @@
 """Draw Fig. 3 (PA failure rate per method and team size) from a stored Fig. 3 study.
 
-    python paper_figs/fig3.py [paper_figs/results/fig3/results.jsonl] [--out paper_figs/fig3.png]
+    python paper_figs/fig3.py [paper_figs/results/fig3] [--out paper_figs/fig3.png]
 
-Reads the study's result store (written by ``escortopt study fig3``); never solves.
+Reads the study's result store (written by ``escortopt study fig3``), given as the study's
+directory or the store in it (``results.jsonl`` or ``results.jsonl.gz``); never solves.
 Also prints the summary, the paired McNemar tests and the paper's claims checked
 against them, as Markdown tables.
 """
@@ -12,19 +13,17 @@ from pathlib import Path
 
 from escortopt.studies.fig3 import claims, format_claims, format_tables, summarise
 from escortopt.studies.figures import draw_fig3
-from escortopt.studies.store import ResultStore, run_script, stored_results
+from escortopt.studies.files import add_figure_arguments, study_records
+from escortopt.studies.store import run_script
 
 HERE = Path(__file__).resolve().parent
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("results", nargs="?", type=Path, default=stored_results(HERE / "results" / "fig3"))
-    parser.add_argument("--out", type=Path, default=HERE / "fig3.png")
+    add_figure_arguments(parser, "fig3", HERE / "results" / "fig3", HERE / "fig3.png")
     args = parser.parse_args()
-    records = [r for r in ResultStore(args.results).latest().values() if r.get("study") == "fig3"]
-    if not records:
-        raise SystemExit(f"error: no Fig. 3 records in {args.results}")
+    _store, records = study_records(args.study, "fig3")
     escorts = sorted({r["tags"]["escorts"] for r in records if r["tags"]["method"] != "blind"})
     methods = [m for m in ("blind", "mi-ucb", "si", "se") if any(r["tags"]["method"] == m for r in records)]
     summary, pairwise = summarise(records, escorts, methods)

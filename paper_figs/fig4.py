@@ -1,30 +1,32 @@
 """Draw Fig. 4 (4 x 4 snapshots: blind / MI-UCB / SE / SI at t = 10, 20, 30, 40 s) from a
 stored Fig. 4 study.
 
-    python paper_figs/fig4.py [paper_figs/results/fig4/results.jsonl] [--out paper_figs/fig4.png]
+    python paper_figs/fig4.py [paper_figs/results/fig4] [--out paper_figs/fig4.png]
 
-Reads the study's result store (written by ``escortopt study fig4``); never solves.
+Reads the study's result store (written by ``escortopt study fig4``), given as the study's
+directory or the store in it (``results.jsonl`` or ``results.jsonl.gz``); never solves.
 """
 
 import argparse
 from pathlib import Path
 
+from escortopt.params import ConfigError
 from escortopt.studies import fig4
+from escortopt.studies.files import add_figure_arguments, study_records
 from escortopt.studies.plots import draw_snapshot_grid
-from escortopt.studies.store import ResultStore, run_script, stored_results
+from escortopt.studies.store import run_script
 
 HERE = Path(__file__).resolve().parent
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("results", nargs="?", type=Path, default=stored_results(HERE / "results" / "fig4"))
-    parser.add_argument("--out", type=Path, default=HERE / "fig4.png")
+    add_figure_arguments(parser, "fig4", HERE / "results" / "fig4", HERE / "fig4.png")
     args = parser.parse_args()
-    records = list(ResultStore(args.results).latest().values())
+    store, records = study_records(args.study, "fig4")
     episodes = fig4.episodes(records)
     if not episodes:
-        raise SystemExit(f"error: no stored Fig. 4 episodes in {args.results}")
+        raise ConfigError(f"{store}: no stored episodes of study 'fig4' (every run failed)")
     print(fig4.format_tables(fig4.summarise(records)))
     print(f"wrote {draw_snapshot_grid(episodes, list(fig4.TIMES), args.out)}")
 

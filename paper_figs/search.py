@@ -2,13 +2,15 @@
 
     python paper_figs/search.py [paper_figs/results/search] [--out paper_figs/search.png]
 
-Reads the study's result store (written by ``escortopt study search --full``); never
+Reads the study's result store (written by ``escortopt study search --full``), given as the
+study's directory or the store in it (``results.jsonl`` or ``results.jsonl.gz``); never
 solves.  Prints the tables of docs/search.md.
 """
 
 import argparse
 from pathlib import Path
 
+from escortopt.studies.files import add_figure_arguments, study_records
 from escortopt.studies.search import (
     COMPACT_LEGEND,
     NAME,
@@ -25,13 +27,9 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("study", nargs="?", type=Path, default=HERE / "results" / NAME)
-    parser.add_argument("--out", type=Path, default=HERE / "search.png")
+    add_figure_arguments(parser, NAME, HERE / "results" / NAME, HERE / "search.png")
     args = parser.parse_args()
-    store = stored_results(args.study)
-    records = [r for r in ResultStore(store).latest().values() if r.get("study") == NAME]
-    if not records:
-        raise SystemExit(f"error: no {NAME} records in {store}")
+    _store, records = study_records(args.study, NAME)
     summary, pairs = summarise(records)
     print(format_tables(summary, pairs))
     print()

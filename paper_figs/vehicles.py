@@ -3,7 +3,8 @@
     python paper_figs/vehicles.py [paper_figs/results/vehicles] [--out paper_figs/vehicles.png]
 
 Reads the study's result store and its open-loop table (written by ``escortopt study
-vehicles``); never solves.  Prints the README's tables.
+vehicles``), given as the study's directory or the store in it (``results.jsonl`` or
+``results.jsonl.gz``); never solves.  Prints the README's tables.
 """
 
 import argparse
@@ -11,7 +12,8 @@ import csv
 from pathlib import Path
 
 from escortopt.studies.figures import draw_vehicles
-from escortopt.studies.store import ResultStore, run_script, stored_results
+from escortopt.studies.files import add_figure_arguments, study_records
+from escortopt.studies.store import run_script
 from escortopt.studies.vehicles import format_tables, summarise
 
 HERE = Path(__file__).resolve().parent
@@ -19,15 +21,11 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("study", nargs="?", type=Path, default=HERE / "results" / "vehicles")
-    parser.add_argument("--out", type=Path, default=HERE / "vehicles.png")
+    add_figure_arguments(parser, "vehicles", HERE / "results" / "vehicles", HERE / "vehicles.png")
     args = parser.parse_args()
-    store = stored_results(args.study)
-    records = [r for r in ResultStore(store).latest().values() if r.get("study") == "vehicles"]
-    if not records:
-        raise SystemExit(f"error: no vehicles records in {store}")
+    store, records = study_records(args.study, "vehicles")
     summary, pairs = summarise(records)
-    open_path = args.study / "open_loop_summary.csv"
+    open_path = store.parent / "open_loop_summary.csv"
     open_summary = None
     if open_path.exists():
         with open_path.open() as fh:

@@ -2,7 +2,7 @@
 
 On environments (seeds) ``0..seeds-1``: a PA with no objects, a PA that knows the true
 objects (prior variance 1e-6: the oracle), the blind PA, and MI-UCB / SI / SE with the
-default 2 escorts; the outcome counts per case are the README's calibration table.
+default 2 escorts; the outcome counts per case are the calibration table of docs/model.md.
 
 A study like the others: each case is a :class:`~escortopt.studies.sweep.Study` (its scenario
 overrides as grid axes), run by the sweep runner into the store under ``--out``, so it
@@ -25,7 +25,7 @@ from .sweep import RunSpec, Study
 from .tables import markdown_table, seconds
 
 NAME = "calibrate"
-HELP = "outcome per method over seeds (the README table)"
+HELP = "outcome per method over seeds (the calibration table of docs/model.md)"
 CASES: tuple[tuple[str, str, int, dict[str, Any]], ...] = (  # label, method, escorts, overrides (grid axes)
     ("no objects", "blind", 0, {"scenario.n_objects": 0}),
     ("known objects (oracle)", "blind", 0, {"scenario.prior_variance": 1e-6}),

@@ -8,7 +8,7 @@
     escortopt calibrate [--seeds N] [--workers W] [--engine local|dask] [--resume | --fresh] [--out DIR]
     escortopt config [--config FILE]      (every parameter as commented TOML)
     escortopt repair STORE_OR_DIR         (set a damaged store's bad lines aside, then --resume)
-    escortopt export [--out DIR] [--config FILE] [--horizon T] [--objects N] [--escorts B] [--no-c] [--describe]
+    escortopt export [--out DIR] [--config FILE] [--horizon T] [--objects N] [--escorts B] [--c] [--describe]
                      (CasADi files, C code and manifest.json)
     escortopt study fig3|fig4|estimators|solvers|comms|vehicles|calibrate [its options]
                     [--workers W] [--engine local|dask --address H:P] [--resume | --fresh] [--out DIR]
@@ -45,7 +45,7 @@ from .files import check_output_dir, check_output_file, run_lock, write_outputs
 from .runner import add_engine_args
 
 STUDIES = ("fig3", "fig4", "estimators", "solvers", "pa_failures", "collisions", "comms", "vehicles", "samplers",
-           "search", "moving", "calibrate")
+           "search", "moving", "calibrate", "compare")
 """The studies, one line each: ``escortopt study <name>`` runs the module
 ``studies/<name>.py`` (its ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)``;
 every one but ``solvers`` a :class:`escortopt.studies.runner.StudyModule`, whose sweep and outputs
@@ -81,7 +81,12 @@ def _episode(cfg, progress: bool, solver="cem", processes: bool = False, central
         bar.update(1)
 
     try:
-        return run_episode(cfg, team, on_step=on_step)
+        result = run_episode(cfg, team, on_step=on_step)
+        if bar.total and bar.n < bar.total:  # it ended before its time limit: the bar ends full, saying why
+            bar.total = bar.n
+            bar.set_postfix_str(f"{result.outcome} at step {bar.n}", refresh=False)
+            bar.refresh()
+        return result
     finally:
         bar.close()
 
@@ -186,7 +191,7 @@ def cmd_export(args) -> int:
         raise ConfigError(f"--objects must be an integer >= 1 (the config's scenario.n_objects is "
                           f"{cfg.scenario.n_objects}: the rewards are built for N >= 1 objects)")
     check_output_dir(args.out)
-    written = export_models(args.out, args.horizon, args.objects, args.escorts, c_code=not args.no_c, config=cfg)
+    written = export_models(args.out, args.horizon, args.objects, args.escorts, c_code=args.c, config=cfg)
     print(f"wrote {len(written)} files to {args.out}: " + ", ".join(p.name for p in written))
     return 0
 
@@ -259,8 +264,35 @@ def add_study_command(sub, module) -> None:
     p.set_defaults(func=module.run)
 
 
+def version() -> str:
+    """``escortopt 0.1.0``, with the git commit when it runs from a checkout of itself."""
+    from importlib import metadata
+
+    from escortopt.provenance import git_commit
+
+    try:
+        text = f"escortopt {metadata.version('escortopt')}"
+    except metadata.PackageNotFoundError:  # (not installed: run from the source tree)
+        text = "escortopt (not installed)"
+    commit = git_commit()
+    return f"{text} (git {commit})" if commit else text
+
+
+class _Version(argparse.Action):
+    """``--version``: :func:`version` printed, exit status 0 (computed only when asked)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(version())
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="escortopt", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="escortopt", description=__doc__.split("\n\n")[0].replace("``", ""))
+    parser.add_argument("--version", action=_Version,
+                        help="print the version (and the git commit of a checkout) and exit")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run one closed-loop episode and draw it")
@@ -302,12 +334,13 @@ def build_parser() -> argparse.ArgumentParser:
     peer.set_defaults(func=cmd_peer)
 
     add_study_command(sub, importlib.import_module(f"{__package__}.calibrate"))  # also 'study calibrate'
-    study = sub.add_parser("study", help=f"run a sweep-backed study ({', '.join(STUDIES)})")
+    modules = [importlib.import_module(f"{__package__}.{name}") for name in STUDIES]
+    study = sub.add_parser("study", help=f"run a sweep-backed study ({', '.join(m.NAME for m in modules)})")
     studies = study.add_subparsers(dest="study", required=True)
-    for name in STUDIES:
-        add_study_command(studies, importlib.import_module(f"{__package__}.{name}"))
+    for module in modules:
+        add_study_command(studies, module)
 
-    exp = sub.add_parser("export", help="write the symbolic models as CasADi files and C code")
+    exp = sub.add_parser("export", help="write the symbolic models as CasADi files (and, with --c, C code)")
     exp.add_argument("--out", default="out/export", help="output directory (default: out/export)")
     exp.add_argument("--config", default=None,
                      help="TOML file whose values the manifest gives as the inputs' defaults (default: the defaults)")
@@ -315,7 +348,11 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--objects", type=int, default=None,
                      help="number of objects N (default: the config's scenario.n_objects, 20)")
     exp.add_argument("--escorts", type=int, default=None, help="number of escorts B (default: the config's escorts, 2)")
-    exp.add_argument("--no-c", action="store_true", help="only the serialised .casadi files and the manifest")
+    c_code = exp.add_mutually_exclusive_group()
+    c_code.add_argument("--c", action="store_true",
+                        help="also write the generated C code (escortopt_models.c / .h): 9 MB at the default sizes, "
+                             "840 MB and over a minute to compile; the .casadi files and manifest.json are 34 MB")
+    c_code.add_argument("--no-c", action="store_true", help="no C code (the default)")
     exp.add_argument("--describe", action="store_true",
                      help="print every exported function's inputs and outputs with shapes, units, bounds, config "
                           "fields and defaults (Markdown, the manifest's table) and exit")

@@ -102,10 +102,28 @@ def summarise(records: list[dict[str, Any]], escorts=ESCORTS, methods=METHODS) -
     return summary, pairwise
 
 
+NOT_ENOUGH = "not enough environments to tell"
+"""The verdict of a claim the sample is too small to decide (see :func:`claims`)."""
+
+
+def can_tell(n: int, alpha: float = 0.05) -> bool:
+    """Whether McNemar's exact test can reach ``alpha`` with ``n`` discordant pairs: the
+    smallest two-sided p it can give is 2 x 0.5^n (every pair one way), so it needs
+    2 x 0.5^n <= alpha (n >= 6 at alpha = 0.05)."""
+    return 2 * 0.5 ** n <= alpha
+
+
 def claims(summary: list[dict], pairwise: list[dict], alpha: float = 0.05) -> list[dict[str, str]]:
     """The paper's Fig. 3 claims (docs/studies.md) checked against a summary: one row per
-    claim with the evidence and a verdict (paired McNemar tests at level ``alpha``)."""
+    claim with the evidence and a verdict (paired McNemar tests at level ``alpha``).
+
+    A comparison the sample cannot decide makes its claim :data:`NOT_ENOUGH` (unless
+    another comparison of the claim already fails): a difference whose discordant pairs
+    could not reach ``alpha`` (:func:`can_tell`; a pairwise row without the counts: its
+    environments), or "no difference" on fewer environments than could show one (the
+    same bound on the environments both cells ran)."""
     rate = {(r["method"], r["escorts"]): r["failure_rate"] for r in summary if r["envs"]}
+    envs = {(r["method"], r["escorts"]): r["envs"] for r in summary if r["envs"]}
     escorts = sorted({e for _, e in rate})
 
     def test(a, b, e):
@@ -118,39 +136,54 @@ def claims(summary: list[dict], pairwise: list[dict], alpha: float = 0.05) -> li
         t = test(a, b, e)
         return t["p_mcnemar"] if t else float("nan")
 
+    def n_envs(a, b, e):
+        return min(envs.get((a, e), 0), envs.get((b, e), 0))
+
+    def shown(ok, a, b, e):
+        """A difference: True (shown), False (not shown) or None (the sample cannot show it)."""
+        t = test(a, b, e)
+        n = t["only_a_failed"] + t["only_b_failed"] if t and "only_a_failed" in t else n_envs(a, b, e)
+        return None if not can_tell(n, alpha) else bool(ok and p(a, b, e) < alpha)
+
+    def verdict(conditions, holds="holds"):
+        conditions = list(conditions)
+        return "does not hold" if False in conditions else NOT_ENOUGH if None in conditions else holds
+
     rows = []
-    worst = all(rate[("blind", e)] > rate[(m, e)] and p("blind", m, e) < alpha
-                for e in escorts for m in ("mi-ucb", "si", "se") if (m, e) in rate)
+    worst = verdict(shown(rate[("blind", e)] > rate[(m, e)], "blind", m, e)
+                    for e in escorts for m in ("mi-ucb", "si", "se") if (m, e) in rate)
     rows.append({"claim": "blind is worst everywhere",
                  "ours": "; ".join(f"{e} escort(s): blind {rate[('blind', e)]:.2f} vs at most "
                                    f"{max(rate[(m, e)] for m in ('mi-ucb', 'si', 'se') if (m, e) in rate):.2f}, "
                                    f"largest p {max(p('blind', m, e) for m in ('mi-ucb', 'si', 'se')):.1g}"
                                    for e in escorts),
-                 "verdict": "holds" if worst else "does not hold"})
-    twice = all(rate[("se", e)] <= rate[("blind", e)] / 2 and p("blind", "se", e) < alpha for e in escorts)
+                 "verdict": worst})
+    twice = verdict(shown(rate[("se", e)] <= rate[("blind", e)] / 2, "blind", "se", e) for e in escorts)
     rows.append({"claim": "SE more than 2x better than blind",
                  "ours": "; ".join(f"{e}: {rate[('blind', e)]:.2f} / {rate[('se', e)]:.2f} = "
                                    + (f"{rate[('blind', e)] / rate[('se', e)]:.1f}x" if rate[("se", e)] else "inf")
                                    for e in escorts),
-                 "verdict": "holds" if twice else "does not hold"})
+                 "verdict": twice})
     few, more = escorts[:1], escorts[1:]
-    better = all(rate[("se", e)] < rate[("mi-ucb", e)] and p("se", "mi-ucb", e) < alpha for e in few)
+    better = verdict(shown(rate[("se", e)] < rate[("mi-ucb", e)], "se", "mi-ucb", e) for e in few)
     rows.append({"claim": f"SE better than MI-UCB with few escorts ({', '.join(map(str, few))})",
                  "ours": "; ".join(f"{e}: SE {rate[('se', e)]:.2f} vs MI-UCB {rate[('mi-ucb', e)]:.2f}, "
                                    f"p = {p('se', 'mi-ucb', e):.2g}" for e in few),
-                 "verdict": "holds" if better else "does not hold"})
+                 "verdict": better})
     if more:
-        equal = all(p("se", "mi-ucb", e) >= alpha for e in more)
+        equal = verdict((p("se", "mi-ucb", e) >= alpha if can_tell(n_envs("se", "mi-ucb", e), alpha) else None)
+                        for e in more)
         rows.append({"claim": f"... and equal with more ({', '.join(map(str, more))})",
                      "ours": "; ".join(f"{e}: SE {rate[('se', e)]:.2f} vs MI-UCB {rate[('mi-ucb', e)]:.2f}, "
                                        f"p = {p('se', 'mi-ucb', e):.2g}" for e in more),
-                     "verdict": "holds (no detectable difference)" if equal else "does not hold"})
-    si_better = [e for e in escorts if rate[("si", e)] < rate[("mi-ucb", e)] and p("si", "mi-ucb", e) < alpha]
+                     "verdict": "holds (no detectable difference)" if equal == "holds" else equal})
+    si = {e: shown(rate[("si", e)] < rate[("mi-ucb", e)], "si", "mi-ucb", e) for e in escorts}
+    si_better = [e for e in escorts if si[e]]
     rows.append({"claim": "SI equal to or worse than MI-UCB",
                  "ours": "; ".join(f"{e}: SI {rate[('si', e)]:.2f} vs MI-UCB {rate[('mi-ucb', e)]:.2f}, "
                                    f"p = {p('si', 'mi-ucb', e):.2g}" for e in escorts),
-                 "verdict": "holds" if not si_better else
-                 f"does not hold with {', '.join(map(str, si_better))} escort(s): SI is better"})
+                 "verdict": f"does not hold with {', '.join(map(str, si_better))} escort(s): SI is better"
+                 if si_better else NOT_ENOUGH if None in si.values() else "holds"})
     return rows
 
 

@@ -106,7 +106,8 @@ def draw_estimator_bias(rows: list[dict[str, Any]], path) -> Path:
 def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
     """Reward reached versus wall time per solver (open loop), one panel per role:
     mean regret to the best plan found (reference reward, lower is better) against the
-    median solve time; CEM's sample budgets are joined by a line."""
+    median solve time; CEM's sample budgets are joined by a line.  A regret of 0 is drawn
+    at 1e-6 on the log axis, a dotted line labelled so in a panel that has one."""
     from matplotlib.ticker import NullFormatter, ScalarFormatter
 
     roles = sorted({r["role"] for r in summary})
@@ -136,6 +137,10 @@ def draw_solver_pareto(summary: list[dict[str, Any]], path) -> Path:
                               f"{100 * r['success_rate']:.0f}% success")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        if any(r["mean_regret"] < floor for r in rows):  # say what the floor stands for
+            ax.axhline(floor, color="0.4", lw=0.8, ls=":", zorder=0)
+            ax.annotate(f"regret 0 (drawn at {floor:g})", (0.01, floor), xycoords=("axes fraction", "data"),
+                        xytext=(0, 3), textcoords="offset points", fontsize=7, color="0.3")
         ax.xaxis.set_major_formatter(ScalarFormatter())
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("median solve time per problem [ms]")

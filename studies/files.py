@@ -11,13 +11,16 @@ where it is read, by :func:`escortopt.params.load_config`.
 * :func:`store_lock` -- one sweep at a time on a store: an exclusive ``flock`` on
   ``results.jsonl.lock`` next to the file it is (symbolic links followed, so that every path
   to one store takes one lock), held for the whole sweep (released when the process ends,
-  however it ends; the lock file itself stays, empty).
+  however it ends; the holder removes the lock file as it releases it, see :func:`_exclusive`).
 * :func:`run_lock` -- one ``escortopt run`` at a time into an output directory: the same
   lock on ``episode.json.lock`` in it, held from before the episode until its outputs are
   in place; a second run into the directory is refused before any work.
 * :func:`write_outputs` -- each output written to a temporary name in its directory, then
   renamed into place (``os.replace``): a run that fails or is killed while writing leaves
   the previous run's files whole, never a torn one or a mix of two runs.
+* :func:`study_store`, :func:`study_records`, :func:`add_figure_arguments` -- what a figure
+  script reads: a study directory or its store alike (``results.jsonl`` or
+  ``results.jsonl.gz``), a missing or wrong path a ConfigError before anything is drawn.
 
 Files a user names to read are checked where they are read: a config by
 :func:`escortopt.params.read_config_text` (a regular file of at most
@@ -28,16 +31,18 @@ a device is refused before it is opened for reading.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
+from typing import Any
 
 from escortopt.params import ConfigError
 
-from .store import ResultStore
+from .store import ResultStore, stored_results
 
 try:
     import fcntl
@@ -98,22 +103,51 @@ def check_store(store: ResultStore, study: str) -> None:
 @contextlib.contextmanager
 def _exclusive(lock: Path, cannot_create: str, busy: str) -> Iterator[None]:
     """Hold an exclusive ``flock`` on ``lock`` (created if missing) for the body; a
-    ConfigError ``cannot_create`` (with the reason) or ``busy`` if another process holds it."""
+    ConfigError ``cannot_create`` (with the reason) or ``busy`` if another process holds it.
+
+    The holder unlinks the file while it still holds the lock, so none is left behind.  A
+    process that opened the file before it was unlinked may get the lock of the unlinked
+    file once it is released: so a lock counts only if, once held, the path still names the
+    file that was locked; otherwise it is dropped and the path opened again."""
     if fcntl is None:  # pragma: no cover
         yield
         return
-    try:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        raise ConfigError(f"{cannot_create} ({_reason(exc)})") from None
-    try:
+    while True:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise ConfigError(f"{cannot_create} ({_reason(exc)})") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
+            os.close(fd)
             raise ConfigError(busy) from None
+        except BaseException:
+            os.close(fd)
+            raise
+        if _names(lock, fd):
+            break
+        os.close(fd)  # the file was unlinked (and perhaps made anew) by its last holder: open the path again
+    try:
         yield
     finally:
-        os.close(fd)  # releases the lock
+        try:
+            if _names(lock, fd):
+                lock.unlink()  # while still held: a process that opened it sees it gone and opens the path anew
+        except OSError:
+            pass  # (the file stays; the next holder takes it as before)
+        finally:
+            os.close(fd)  # releases the lock
+
+
+def _names(path: Path, fd: int) -> bool:
+    """Whether ``path`` names the open file ``fd`` (the same device and inode)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    held = os.fstat(fd)
+    return (st.st_dev, st.st_ino) == (held.st_dev, held.st_ino)
 
 
 @contextlib.contextmanager
@@ -128,7 +162,7 @@ def store_lock(store: ResultStore) -> Iterator[None]:
 
 
 RUN_LOCK = "episode.json.lock"
-"""The lock file of ``escortopt run --out DIR`` in DIR (it stays there, empty)."""
+"""The lock file of ``escortopt run --out DIR`` in DIR while the run holds it (removed as it ends)."""
 
 
 @contextlib.contextmanager
@@ -181,3 +215,48 @@ def write_outputs(out: Path, writers: Mapping[str, Callable[[Path], object]], st
             tmp.unlink(missing_ok=True)  # (gone once renamed)
     for name in stale:
         (out / name).unlink(missing_ok=True)
+
+
+STORE_NAMES = ("results.jsonl", "results.jsonl.gz")
+"""The names of a study's store in its directory, the plain one first."""
+
+
+def study_store(path: str | Path, study: str) -> Path:
+    """The store of study ``study`` a user names by its directory or by the store itself (a
+    file whose name ends in ``.jsonl`` or ``.jsonl.gz``); a one-line ConfigError for a path
+    that is missing, a directory without a store or a file that is not a store."""
+    p = Path(path)
+    written = f"written by 'escortopt study {study} --out DIR'"
+    if p.is_dir():
+        store = stored_results(p)
+        if not store.exists():
+            raise ConfigError(f"{p}: no store of study {study!r} in this directory (no {' or '.join(STORE_NAMES)}, "
+                              f"{written})")
+        p = store
+    elif not p.exists():
+        raise ConfigError(f"{p}: no such file or directory (give a study directory or its store, {written})")
+    if not p.name.endswith((".jsonl", ".jsonl.gz")):
+        raise ConfigError(f"{p}: not a result store (a study directory, or its {' or '.join(STORE_NAMES)})")
+    if not p.is_file():
+        raise ConfigError(f"{p}: not a result store (not a regular file)")
+    return p
+
+
+def study_records(path: str | Path, study: str) -> tuple[Path, list[dict[str, Any]]]:
+    """The store :func:`study_store` finds and the latest record of each run of ``study`` in
+    it; a one-line ConfigError if it holds none (a damaged line: a
+    :class:`~escortopt.studies.store.StoreError` naming it)."""
+    store = study_store(path, study)
+    records = [r for r in ResultStore(store).latest().values() if r.get("study") == study]
+    if not records:
+        raise ConfigError(f"{store}: no records of study {study!r} (written by 'escortopt study {study}')")
+    return store, records
+
+
+def add_figure_arguments(parser: argparse.ArgumentParser, study: str, default: Path, figure: Path) -> None:
+    """A figure script's two arguments: the study (a directory or its store, ``default`` if
+    not given) and ``--out`` (the figure, ``figure`` if not given)."""
+    parser.add_argument("study", nargs="?", type=Path, default=default, metavar="STUDY",
+                        help=f"the study's directory (written by 'escortopt study {study} --out DIR') or its store "
+                             f"in it, {' or '.join(STORE_NAMES)} (default: {default})")
+    parser.add_argument("--out", type=Path, default=figure, help=f"the figure to write (default: {figure})")

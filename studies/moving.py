@@ -300,7 +300,9 @@ def claims(summary, pairs) -> list[str]:
                     if vs_blind:
                         verdict = "significantly better than" if (vs_blind["p_mcnemar"] < 0.05 and
                                                                   vs_blind["failures"] < vs_blind["ref_failures"]) \
-                            else "not significantly better than"
+                            else "not significantly better than" if 2 * 0.5 ** (  # McNemar can reach 0.05
+                                vs_blind["only_ref_failed"] + vs_blind["only_cell_failed"]) <= 0.05 \
+                            else "too few environments to tell from"
                         text += (f", {verdict} blind ({vs_blind['ref_failures']} failures, "
                                  f"McNemar p {vs_blind['p_mcnemar']:.2g})")
                     se_mi = _pair(pairs, pursuers=pursuers, speed=speed, escorts=b, method="se", belief=belief,

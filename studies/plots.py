@@ -29,11 +29,14 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.colors import LinearSegmentedColormap, PowerNorm
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle, Polygon
+from matplotlib.patches import Circle, Polygon, Rectangle
 
 from escortopt.params import ConfigError
 
 PA_COLOR, EA_COLOR = "tab:green", "tab:blue"
+ESCORT_COLORS = ("tab:blue", "tab:purple", "tab:orange", "tab:cyan", "tab:brown", "tab:pink", "tab:olive", "tab:gray")
+"""The escorts' colours in an episode figure, escort 1 first (then again from the start);
+none is the PAs' green, the belief's red or the objects' black."""
 _REDS = LinearSegmentedColormap.from_list("belief", [(1, 0.2, 0.2, 0), (0.9, 0, 0, 0.9)])
 _GREENS = LinearSegmentedColormap.from_list("goal", [(0, 0.6, 0, 0), (0, 0.6, 0, 0.45)])
 
@@ -197,15 +200,62 @@ def _draw_tracks(ax, episode: dict, step: int) -> None:
             ax.add_collection(LineCollection(list(np.transpose(tracks, (1, 0, 2))), zorder=3, **style), autolim=False)
 
 
+def episode_view(episode: dict, reach: float = 0.25, margin: float = 0.04) -> tuple[float, float, float, float]:
+    """The view (xmin, xmax, ymin, ymax) of an episode figure: the map, widened on each side
+    to hold every robot's whole path plus ``margin`` x map_size, but never more than
+    ``reach`` x map_size beyond the map's edge (a path that goes farther is marked where it
+    leaves, :func:`_mark_exits`), so the map keeps most of each panel."""
+    size = float(episode["parameters"]["scenario"]["map_size"])
+    xy = pose_history(episode, n_frames(episode) - 1)[:, :, :2].reshape(-1, 2)
+    lo = np.clip(xy.min(0) - margin * size, -reach * size, 0.0) if xy.size else np.zeros(2)
+    hi = np.clip(xy.max(0) + margin * size, size, (1 + reach) * size) if xy.size else np.full(2, size)
+    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
+
+
+def _mark_exits(ax, path: np.ndarray, view, color) -> None:
+    """Where the path (T, 2) leaves the box ``view``: an outward triangle in the robot's
+    colour on the edge it crosses, labelled with the farthest coordinate the path reaches
+    outside before it comes back (or ends), e.g. 'x = 163 m'."""
+    x0, x1 = sorted(view[:2])
+    y0, y1 = sorted(view[2:])
+    lo, hi = np.array([x0, y0]), np.array([x1, y1])
+    inside = np.all((path >= lo) & (path <= hi), axis=1)
+    t = 1
+    while t < len(path):
+        if not (inside[t - 1] and not inside[t]):
+            t += 1
+            continue
+        a, b = path[t - 1], path[t]
+        d = b - a
+        with np.errstate(divide="ignore", invalid="ignore"):  # the fraction of the step to each edge it crosses
+            f = np.where(d > 0, (hi - a) / d, np.where(d < 0, (lo - a) / d, np.inf))
+        axis = int(np.argmin(f))
+        edge = a + min(float(f[axis]), 1.0) * d
+        end = t
+        while end < len(path) and not inside[end]:
+            end += 1
+        run = path[t:end, axis]
+        far = float(run.max() if d[axis] > 0 else run.min())
+        marker = (">" if d[axis] > 0 else "<") if axis == 0 else ("^" if d[axis] > 0 else "v")
+        ax.plot(*edge, marker, color=color, mec="black", mew=0.6, ms=7, zorder=8, clip_on=False)
+        offset = {">": (-4, 6), "<": (4, 6), "^": (6, -9), "v": (6, 4)}[marker]
+        ax.annotate(f"{'xy'[axis]} = {far:.0f} m", edge, xytext=offset, textcoords="offset points", fontsize=8,
+                    color=color, ha="right" if marker == ">" else "left", zorder=8,
+                    bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none", alpha=0.7))
+        t = end + 1
+
+
 def draw_panel(ax, episode: dict, step: int, *, extent=None, grid: int = 200, title: str | None = None,
-               gamma: float = 0.5):
+               gamma: float = 0.5, colors=None, exits: bool = False):
     """Draw one Fig. 4 panel of frame ``step`` on ``ax``.
 
     Belief (red heat-map) and goal (green heat-map and radius circle) underneath; true
     objects as black 'x' with a collision-radius circle; path histories up to ``step``
-    (PAs green, escorts blue) and an oriented triangle at each current pose; title
-    't = ... s' (or ``title``).  ``extent`` = (xmin, xmax, ymin, ymax) overrides the map
-    limits [0, map_size]^2; objects outside it are not drawn (:func:`_draw_objects`).  The
+    (PAs green, escorts blue, or ``colors``: one per robot) and an oriented triangle at each
+    current pose; title 't = ... s' (or ``title``).  ``extent`` = (xmin, xmax, ymin, ymax)
+    overrides the map limits [0, map_size]^2; objects outside it are not drawn
+    (:func:`_draw_objects`).  With ``exits``, the map's edge is outlined (dotted grey) and
+    every place a path leaves the view is marked on its edge (:func:`_mark_exits`).  The
     belief colour scale is a power law (``gamma``; 1 = linear) so that still-uncertain
     objects, whose peak density is far below the maximum, show.
     """
@@ -225,11 +275,15 @@ def draw_panel(ax, episode: dict, step: int, *, extent=None, grid: int = 200, ti
     tri = 0.03 * size
     for r, role in enumerate(episode["roles"]):
         pa = role == "pa"  # PAs drawn above escorts (they all start at the same pose)
-        color = PA_COLOR if pa else EA_COLOR
+        color = colors[r] if colors is not None else PA_COLOR if pa else EA_COLOR
         ax.plot(hist[:, r, 0], hist[:, r, 1], "-", color=color, lw=1.6, alpha=0.9, zorder=5 if pa else 4)
         x, y, th = hist[-1, r]
         ax.add_patch(Polygon(_triangle(x, y, th, tri), closed=True, fc=color, ec="black", lw=0.7,
                              zorder=7 if pa else 6))
+        if exits:
+            _mark_exits(ax, hist[:, r, :2], view, color)
+    if exits:
+        ax.add_patch(Rectangle((0.0, 0.0), size, size, fill=False, ec="0.45", lw=0.8, ls=":", zorder=2))
     ax.set_xlim(*(extent[:2] if extent else (0, size)))
     ax.set_ylim(*(extent[2:] if extent else (0, size)))
     ax.set_aspect("equal")
@@ -245,7 +299,7 @@ def _describe(episode: dict) -> str:
     models = sorted({(r, m["model"]) for r, m in zip(episode["roles"], episode.get("robots", []), strict=False)},
                     key=lambda rm: rm[0] != "pa")  # (records before 0.2 have no "robots": none shown)
     robots = " | " + ", ".join(f"{'PA' if r == 'pa' else 'escorts'}: {m}" for r, m in models) if models else ""
-    return (f"{episode['method']}{robots} | escorts={episode['escorts']} | seed={episode['seed']} | "
+    return (f"{episode['method']}{robots} | escorts={episode['escorts']} | seed={episode['seed']}\n"
             f"{episode['outcome']} | time to goal={'n/a' if ttg is None else f'{ttg:g} s'} | "
             f"min clearance={clr_s}")
 
@@ -298,47 +352,108 @@ def _save(fig: Figure, path, dpi: int) -> Path:
         fig.clf()
 
 
-def draw_speeds(ax, episode: dict):
-    """Every robot's speed over the episode (PAs green, escorts blue), labelled with its
-    motion model."""
+def robot_colors(episode: dict) -> list[str]:
+    """Each robot's colour in an episode figure: the PAs green, the escorts
+    :data:`ESCORT_COLORS` in turn."""
+    escorts = np.cumsum([role != "pa" for role in episode["roles"]]) - 1
+    return [PA_COLOR if role == "pa" else ESCORT_COLORS[e % len(ESCORT_COLORS)]
+            for role, e in zip(episode["roles"], escorts, strict=True)]
+
+
+def robot_labels(episode: dict) -> list[str]:
+    """Each robot's legend label: 'PA' ('PAs' when there are several, all green) or
+    'escort i', its motion model, and its speed when no speed changes over the episode."""
+    roles = episode["roles"]
+    models = [r["model"] for r in episode.get("robots", [])] or [None] * len(roles)
+    v = np.asarray(episode["record"].get("speeds") or [], dtype=float)
+    fixed = constant_speeds(episode)
+    labels, escort = [], 0
+    for r, role in enumerate(roles):
+        escort += role != "pa"
+        name = ("PAs" if roles.count("pa") > 1 else "PA") if role == "pa" else f"escort {escort}"
+        extra = [m for m in [models[r]] if m] + ([f"{v[0, r]:g} m/s"] if fixed and v.size else [])
+        labels.append(name + (f" ({', '.join(extra)})" if extra else ""))
+    return labels
+
+
+def constant_speeds(episode: dict) -> bool:
+    """Whether every robot keeps one speed over the whole episode (the unicycles do): then
+    an episode figure gives the speeds in its legend and draws no speed panel."""
+    v = np.asarray(episode["record"].get("speeds") or [], dtype=float)
+    return not v.size or bool(np.all(np.ptp(v, axis=0) <= 1e-9 * np.maximum(1.0, np.abs(v).max(0))))
+
+
+def draw_speeds(ax, episode: dict, colors=None, labels=None):
+    """Every robot's speed over the episode (PAs green, escorts blue, or ``colors``: one per
+    robot), labelled with its motion model (or ``labels``: one per robot; a legend only
+    when labels are not given)."""
     rec = episode["record"]
     v = np.asarray(rec["speeds"], dtype=float)
     t = np.asarray(rec["time"], dtype=float)
     models = [r["model"] for r in episode.get("robots", [])] or ["?"] * v.shape[1]
     seen = set()
     for r, role in enumerate(episode["roles"]):
-        label = f"{'PA' if role == 'pa' else 'escort'} ({models[r]})"
-        ax.step(t, v[:, r], where="post", color=PA_COLOR if role == "pa" else EA_COLOR, lw=1.4,
+        label = f"{'PA' if role == 'pa' else 'escort'} ({models[r]})" if labels is None else labels[r]
+        color = colors[r] if colors is not None else PA_COLOR if role == "pa" else EA_COLOR
+        ax.step(t, v[:, r], where="post", color=color, lw=1.4,
                 label=None if label in seen else label, zorder=3 if role == "pa" else 2)
         seen.add(label)
     ax.set_xlabel("t [s]", fontsize=8)
     ax.set_ylabel("speed [m/s]", fontsize=8)
     ax.set_ylim(0, max(1.0, 1.15 * float(np.nanmax(v)) if v.size else 1.0))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    if labels is None:
+        ax.legend(fontsize=7, loc="lower right")
     ax.set_title("speeds", fontsize=10)
     ax.tick_params(labelsize=7)
     return ax
 
 
 def draw_episode(episode: dict, path, *, fractions=(0.25, 0.5, 0.75, 1.0), dpi: int = 150) -> Path:
-    """Write a PNG strip of panels at the given fractions of the episode (1.0 = final state),
-    and every robot's speed over time (records that keep speeds: escortopt 0.2 on).
+    """Write a PNG of panels at the given fractions of the episode (1.0 = final state), two
+    columns for four panels (about 8 inches wide, so that it reads at a README's width of
+    about 900 pixels), and a legend of every robot.
 
-    The suptitle gives method, escorts, seed, outcome, time to goal and min clearance.
+    Every panel has the same view (:func:`episode_view`): the map widened to hold the robots'
+    paths, with the map's edge dotted and a marker where a path leaves the view.  Escorts
+    have distinct colours (:func:`robot_colors`).  A speed panel below the snapshots shows
+    every robot's speed over time when some speed changes (records that keep speeds:
+    escortopt 0.2 on); when every speed is constant (unicycles) the legend gives it and
+    there is no speed panel.  The title gives method, robot models, escorts, seed, outcome,
+    time to goal and min clearance.
     """
+    from matplotlib.lines import Line2D
+
     last = n_frames(episode) - 1
     frames = [round(f * last) for f in fractions]
-    speeds = bool(episode["record"].get("speeds"))
-    fig = Figure(figsize=(3.6 * len(frames) + (3.2 if speeds else 0.0), 4.0))
-    axes = fig.subplots(1, len(frames) + speeds, squeeze=False,
-                        gridspec_kw={"width_ratios": [1.0] * len(frames) + ([0.9] if speeds else [])})[0]
-    for ax, k in zip(axes, frames, strict=False):  # the last axis is the speed panel, when there is one
-        draw_panel(ax, episode, k, title=f"t = {frame_time(episode, k):g} s" + (" (final)" if k == last else ""))
+    speeds = bool(episode["record"].get("speeds")) and not constant_speeds(episode)
+    view = episode_view(episode)
+    aspect = (view[3] - view[2]) / (view[1] - view[0])
+    ncols = int(np.ceil(np.sqrt(len(frames))))
+    nrows = int(np.ceil(len(frames) / ncols))
+    width = 4.0 * ncols + 0.4
+    panel = 4.0 * aspect + 0.35
+    speed_h = 1.7 if speeds else 0.0
+    fig = Figure(figsize=(width, nrows * panel + speed_h + 1.25), layout="constrained")
+    grid = fig.add_gridspec(nrows + speeds, ncols, height_ratios=[panel] * nrows + ([speed_h] if speeds else []))
+    colors, labels = robot_colors(episode), robot_labels(episode)
+    for i in range(nrows * ncols):
+        ax = fig.add_subplot(grid[i // ncols, i % ncols])
+        if i >= len(frames):
+            ax.set_axis_off()
+            continue
+        k = frames[i]
+        draw_panel(ax, episode, k, extent=view, colors=colors, exits=True,
+                   title=f"t = {frame_time(episode, k):g} s" + (" (final)" if k == last else ""))
+        ax.tick_params(labelsize=8)
     if speeds:
-        draw_speeds(axes[-1], episode)
-    fig.suptitle(_describe(episode), fontsize=11)
-    fig.tight_layout()
+        draw_speeds(fig.add_subplot(grid[nrows, :]), episode, colors=colors, labels=labels)
+    handles = [Line2D([], [], color=c, lw=2, label=lab) for lab, c in dict(zip(labels, colors, strict=True)).items()]
+    handles += [Line2D([], [], ls="none", marker="x", color="black", ms=6, mew=1.2, label="true object"),
+                Line2D([], [], ls="--", color="darkgreen", lw=1.2, label="goal"),
+                Line2D([], [], ls=":", color="0.45", lw=1.0, label="edge of the map")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 3), fontsize=8, frameon=False)
+    fig.suptitle(_describe(episode), fontsize=9.5)
     return _save(fig, path, dpi)
 
 

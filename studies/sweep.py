@@ -31,6 +31,7 @@ the command line prints one line on what was kept, with exit status 130 or 143.
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import dataclasses
 import errno
@@ -39,6 +40,7 @@ import itertools
 import multiprocessing as mp
 import os
 import signal
+import sys
 import tempfile
 import threading
 import time
@@ -349,7 +351,60 @@ def _stop_workers(pool: ProcessPoolExecutor) -> None:
 # ---------------------------------------------------------------------------- engines
 
 
+MAIN_GUARD = ("a sweep started at a script's top level: its worker processes import the script (the spawn "
+              "start method) and would start it again; put the call under if __name__ == \"__main__\":")
+"""The error of a script that starts a sweep without a main guard (:func:`_check_main_guard`)."""
+
+
+def _is_main_guard(test: ast.expr) -> bool:
+    """Whether an ``if`` test is ``__name__ == "__main__"`` (either way round, possibly in an ``and``)."""
+    for node in ast.walk(test):
+        if isinstance(node, ast.Compare) and len(node.ops) == 1 and isinstance(node.ops[0], ast.Eq):
+            sides = [node.left, *node.comparators]
+            if any(isinstance(s, ast.Name) and s.id == "__name__" for s in sides) and \
+                    any(isinstance(s, ast.Constant) and s.value == "__main__" for s in sides):
+                return True
+    return False
+
+
+def _guarded(path: str, line: int) -> bool | None:
+    """Whether line ``line`` of the script ``path`` lies under a main guard (None: the
+    script cannot be read or parsed)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            tree = ast.parse(f.read(), path)
+    except (OSError, ValueError, SyntaxError):
+        return None
+    return any(isinstance(node, ast.If) and _is_main_guard(node.test) and node.body
+               and node.body[0].lineno <= line <= (node.body[-1].end_lineno or line)
+               for node in ast.walk(tree))
+
+
+def _check_main_guard() -> None:
+    """A ConfigError, before any run, where a script starts the sweep from its top level
+    without a main guard: a spawned worker re-runs the script's top level (as
+    ``__mp_main__``) and would start the sweep again (multiprocessing refuses it, and every
+    worker dies).  Checked in the parent from the calling frames, and in a worker that is
+    importing its parent's script (``_inheriting``, set while spawn bootstraps it)."""
+    if getattr(mp.current_process(), "_inheriting", False):
+        raise ConfigError(MAIN_GUARD)
+    frame: Any = sys._getframe(1)
+    while frame is not None:
+        g = frame.f_globals
+        if frame.f_code.co_name == "<module>" and g.get("__name__") == "__main__":
+            spec_name = getattr(g.get("__spec__"), "name", None)
+            # spawn re-runs the main module unless it is a package's __main__ (python -m pkg)
+            if spec_name in ("__main__",) or (spec_name or "").endswith(".__main__"):
+                return
+            path = frame.f_code.co_filename
+            if _guarded(path, frame.f_lineno) is False:
+                raise ConfigError(f"{path}, line {frame.f_lineno}: {MAIN_GUARD}")
+            return
+        frame = frame.f_back
+
+
 def _local_pool(workers: int) -> ProcessPoolExecutor:
+    _check_main_guard()
     return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
 
 

@@ -264,7 +264,7 @@ def test_a_run_that_fails_while_writing_leaves_the_last_runs_outputs_whole(tmp_p
     monkeypatch.undo()
     # a run without --gif does not leave the last run's animation beside its own outputs
     assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "3"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["episode.json", "episode.json.lock", "episode.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["episode.json", "episode.png"]  # (no lock file left)
     assert _same_run(out) == (True, 3)
 
 
@@ -301,7 +301,7 @@ def test_two_runs_into_one_directory_at_once_one_is_refused(tmp_path, tiny_confi
     assert not (out / "episode.json").exists() and not (out / "episode.png").exists()
     assert main(["run", "--quiet", "--config", str(tiny_config), "--out", str(out), "--seed", "3"]) == 0
     assert _same_run(out) == (True, 3)
-    assert sorted(p.name for p in out.iterdir()) == ["episode.json", "episode.json.lock", "episode.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["episode.json", "episode.png"]  # (no lock file left)
 
 
 # ---------------------------------------------------------------------------- argument ranges
@@ -524,7 +524,7 @@ def test_a_signal_outside_a_sweep_is_one_line_and_leaves_no_partial_file(where, 
     assert proc.stderr.startswith(f"interrupted ({sig})") and proc.stderr.count("\n") == 1, proc.stderr
     left = sorted(p.name for p in out.iterdir()) if out.exists() else []
     if where == "the writing":  # held back until the outputs were in place: the run's files, whole
-        assert left == ["episode.json", "episode.json.lock", "episode.png"]
+        assert left == ["episode.json", "episode.png"]
         assert json.loads((out / "episode.json").read_text())["method"] == "blind"
         assert "written" in proc.stderr
     else:

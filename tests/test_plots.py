@@ -288,3 +288,45 @@ def test_a_figure_script_on_a_full_disk_is_one_line(tmp_path, monkeypatch, capsy
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and str(figure) in err, err
     assert [p.name for p in tmp_path.iterdir()] == ["episode.json"]
+
+
+def test_episode_view_holds_the_paths_and_marks_where_one_leaves(synthetic):
+    """The view widens to the paths (plus 4% of the map) up to 25% of the map beyond its
+    edge; a path going farther gets an outward marker on the edge, labelled with how far."""
+    ep = json.loads(json.dumps(synthetic))
+    assert plots.episode_view(ep) == (0.0, 100.0, 0.0, 100.0)  # every path inside the map
+    ep["record"]["final_poses"] = [[16.0, 50.0, 0.0], [112.0, 53.0, 0.0]]
+    assert plots.episode_view(ep) == (0.0, 116.0, 0.0, 100.0)
+    ep["record"]["final_poses"] = [[16.0, 50.0, 0.0], [180.0, 53.0, 0.0]]
+    view = plots.episode_view(ep)
+    assert view == (0.0, 125.0, 0.0, 100.0)
+    fig = Figure()
+    ax = fig.add_subplot(1, 1, 1)
+    plots.draw_panel(ax, ep, 3, extent=view, colors=plots.robot_colors(ep), exits=True)
+    (exit_,) = [ln for ln in ax.lines if ln.get_marker() == ">"]
+    assert exit_.get_xdata() == pytest.approx(125.0) and exit_.get_color() == plots.ESCORT_COLORS[0]
+    assert [t.get_text() for t in ax.texts] == ["x = 180 m"]
+
+
+def test_episode_figure_colours_legend_and_speed_panel(tmp_path, monkeypatch, synthetic):
+    """Escorts in distinct colours with a legend; constant speeds go into the legend and
+    the figure has no speed panel, varying speeds get one."""
+    ep = json.loads(json.dumps(synthetic))
+    ep["roles"] = ["pa", "ea", "ea"]
+    ep["robots"] = [{"model": "unicycle"}] * 3
+    ep["record"]["poses"] = [[*p, p[1]] for p in ep["record"]["poses"]]
+    ep["record"]["final_poses"] = ep["record"]["final_poses"] + [ep["record"]["final_poses"][1]]
+    ep["record"]["speeds"] = [[2.0, 4.0, 4.0]] * 3
+    colors = plots.robot_colors(ep)
+    assert colors[0] == plots.PA_COLOR and len(set(colors)) == 3
+    assert plots.robot_labels(ep) == ["PA (unicycle, 2 m/s)", "escort 1 (unicycle, 4 m/s)",
+                                      "escort 2 (unicycle, 4 m/s)"]
+    drawn = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path, dpi: drawn.append(
+        (len(fig.axes), [t.get_text() for t in fig.legends[0].texts])))
+    plots.draw_episode(ep, tmp_path / "a.png")
+    ep["record"]["speeds"] = [[2.0, 4.0, 4.0], [1.5, 4.0, 3.0], [2.0, 4.0, 4.0]]
+    plots.draw_episode(ep, tmp_path / "b.png")
+    assert drawn[0][0] == 4 and drawn[1][0] == 5  # four snapshots, then a speed panel
+    assert drawn[0][1][:3] == ["PA (unicycle, 2 m/s)", "escort 1 (unicycle, 4 m/s)", "escort 2 (unicycle, 4 m/s)"]
+    assert drawn[1][1][:3] == ["PA (unicycle)", "escort 1 (unicycle)", "escort 2 (unicycle)"]

@@ -189,14 +189,13 @@ def test_repair_refuses_a_compressed_store_and_a_locked_one(tmp_path, tiny, inst
 
 
 @pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "paper_figs").glob("*.py")
-                                          if "ResultStore" in p.read_text()))
+                                          if "study_records" in p.read_text()))
 def test_every_figure_script_that_reads_a_store_reports_a_damaged_one_in_one_line(script, tmp_path):
     store = tmp_path / "results.jsonl"
     store.write_bytes(json.dumps(sweep_helpers.stored("k1")).encode() + b"\n[1, 2]\n" +
                       json.dumps(sweep_helpers.stored("k2")).encode() + b"\n")
-    takes_directory = "stored_results(args." in (ROOT / "paper_figs" / script).read_text()
-    proc = subprocess.run([sys.executable, str(ROOT / "paper_figs" / script),
-                           str(tmp_path if takes_directory else store), "--out", str(tmp_path / "x.png")],
+    proc = subprocess.run([sys.executable, str(ROOT / "paper_figs" / script), str(tmp_path), "--out",
+                           str(tmp_path / "x.png")],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stderr == (f"error: {store}: line 2 is not a run record (a JSON array, not an object) (a damaged "

@@ -40,7 +40,8 @@ def _imports(path: Path) -> set[str]:
 @pytest.mark.parametrize("script", sorted((ROOT / "paper_figs").glob("*.py")), ids=lambda p: p.name)
 def test_figure_scripts_import_study_modules_never_the_command_line(script):
     allowed = {f"escortopt.studies.{name}" for name in cli.STUDIES} | {
-        "escortopt.studies", "escortopt.studies.store", "escortopt.studies.figures", "escortopt.studies.plots"}
+        "escortopt.studies", "escortopt.studies.store", "escortopt.studies.figures", "escortopt.studies.plots",
+        "escortopt.studies.files"}  # (files: the study directory or store a script is given)
     ours = {n for n in _imports(script) if n.startswith("escortopt.studies")}
     assert ours <= allowed, f"{script.name} imports {sorted(ours - allowed)}"
 
