@@ -3,6 +3,7 @@ and loaded back, give the same numbers as the original."""
 
 import shutil
 import subprocess
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -19,10 +20,14 @@ def _random_args(f, rng):
 
 
 def test_export_command_writes_every_function(tmp_path, capsys):
+    """The .casadi files and the manifest by default; the C code only with --c."""
     assert main(["export", "--out", str(tmp_path), "--horizon", str(T), "--objects", str(N),
                  "--escorts", str(B)]) == 0
     names = set(model_functions(T, N, B))
     assert {p.stem for p in tmp_path.glob("*.casadi")} == names
+    assert {p.name for p in tmp_path.iterdir()} == {f"{n}.casadi" for n in names} | {"manifest.json"}
+    assert main(["export", "--out", str(tmp_path), "--horizon", str(T), "--objects", str(N),
+                 "--escorts", str(B), "--c"]) == 0
     assert (tmp_path / "escortopt_models.c").exists() and (tmp_path / "escortopt_models.h").exists()
     rng = np.random.default_rng(0)
     for name, f in model_functions(T, N, B).items():
@@ -36,7 +41,7 @@ def test_export_command_writes_every_function(tmp_path, capsys):
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs a C compiler")
 def test_generated_c_code_compiles_and_gives_the_same_numbers(tmp_path):
     assert main(["export", "--out", str(tmp_path), "--horizon", str(T), "--objects", str(N),
-                 "--escorts", str(B)]) == 0
+                 "--escorts", str(B), "--c"]) == 0
     lib = tmp_path / "libescortopt_models.so"
     subprocess.run(["gcc", "-O1", "-fPIC", "-shared", str(tmp_path / "escortopt_models.c"), "-o", str(lib), "-lm"],
                    check=True)
@@ -49,6 +54,11 @@ def test_generated_c_code_compiles_and_gives_the_same_numbers(tmp_path):
         args = _random_args(f, rng)
         for a, b in zip(f.call(args), g.call(args), strict=True):
             np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
+    manifest, _ = _load_export(tmp_path)
+    for name in ("bicycle_step", "pa_reward", "bicycle_ode"):  # the C code carries the defaults too
+        g = ca.external(name, str(lib))
+        assert [g.default_in(k) for k in range(g.n_in())] == \
+            [io["default_in"] for io in manifest["functions"][name]["inputs"]], name
 
 
 def test_exported_bicycle_functions_are_the_model_the_simulator_steps():
@@ -302,15 +312,19 @@ def test_manifest_units_tell_the_models_apart():
 
 
 def test_the_docs_table_is_generated_from_the_manifest():
-    """docs/symbolic-api.md holds exactly what `escortopt export --describe` prints (the
-    manifest of the default config as a table), and names every input of every function."""
+    """docs/symbolic-api.md and docs/export-interface.md (the smooth models) hold exactly
+    what `escortopt export --describe` prints (the manifest of the default config as a
+    table), and name every input of every function."""
     from pathlib import Path
 
-    from escortopt.export import BEGIN, END, describe, manifest
+    from escortopt.export import BEGIN, END, SMOOTH_MODELS, describe, manifest
 
-    text = (Path(__file__).resolve().parents[1] / "docs" / "symbolic-api.md").read_text()
-    assert BEGIN in text and END in text
-    assert text.split(BEGIN, 1)[1].split(END, 1)[0].strip("\n") == describe().strip("\n")
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    for page, kw in (("symbolic-api.md", {"exclude": SMOOTH_MODELS}), ("export-interface.md",
+                                                                       {"names": SMOOTH_MODELS})):
+        text = (docs / page).read_text()
+        assert BEGIN in text and END in text, page
+        assert text.split(BEGIN, 1)[1].split(END, 1)[0].strip("\n") == describe(**kw).strip("\n"), page
     table = describe()
     for name, entry in manifest(T=T, N=N, B=B)["functions"].items():
         assert f"`{name}" in table
@@ -472,11 +486,11 @@ def test_an_export_terminated_by_sigterm_keeps_the_previous_export(tmp_path):
 
 def test_an_export_replaces_only_its_own_files(tmp_path):
     """An export over an earlier one: the earlier export's files it does not write (the C
-    code, with --no-c) are removed, the user's other files in the directory kept."""
+    code, without --c) are removed, the user's other files in the directory kept."""
     out = tmp_path / "export"
     out.mkdir()
     (out / "controller.c").write_text("int main(void) { return 0; }\n")
-    assert main(["export", "--out", str(out), "--horizon", "2", "--objects", "2", "--escorts", "1"]) == 0
+    assert main(["export", "--out", str(out), "--horizon", "2", "--objects", "2", "--escorts", "1", "--c"]) == 0
     assert (out / "escortopt_models.c").exists() and (out / "escortopt_models.h").exists()
     assert main(["export", "--out", str(out), *SMALL]) == 0
     names = {p.name for p in out.iterdir()}
@@ -502,3 +516,143 @@ def test_export_horizon_has_planner_horizons_range(capsys, monkeypatch, tmp_path
         err = capsys.readouterr().err
         assert err.startswith(f"error: --horizon must be an integer in [1, {hi}]") and err.count("\n") == 1, err
     assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------------ defaults, smooth models, the interface
+
+
+def test_a_call_that_omits_inputs_takes_the_configs_values(tmp_path):
+    """An exported function (as loaded, and as compiled C code carries them) fills an input
+    left out of a call by name with the config's value: bicycle_step without its bounds
+    steps as with them (not with zero bounds), for the config exported with."""
+    cfg_path = _bicycle_config(tmp_path, v_max=3.5, a_max=1.5)
+    assert main(["export", "--out", str(tmp_path / "out"), "--config", str(cfg_path), "--horizon", "2",
+                 "--objects", "2", "--escorts", "1", "--no-c"]) == 0
+    manifest, fns = _load_export(tmp_path / "out")
+    assert manifest["format_version"] == 2
+    step = fns["bicycle_step"]
+    kw = dict(state=[0.0, 0.0, 0.0, 1.0], control=[1.0, 0.3], dt=1.0, l_f=0.8, l_r=0.8)
+    full = np.asarray(step(**kw, delta_max=0.46, a_min=-3.0, a_max=1.5, v_max=3.5)["next_state"]).ravel()
+    short = np.asarray(step(**kw)["next_state"]).ravel()
+    np.testing.assert_array_equal(short, full)
+    assert full[3] == 2.0 and full[0] > 1.0
+    for name, entry in manifest["functions"].items():
+        g = fns[name]
+        for k, io in enumerate(entry["inputs"]):
+            assert g.default_in(k) == io["default_in"], (name, io["name"])
+            d = io.get("default")
+            if isinstance(d, float):
+                assert io["default_in"] == d, (name, io["name"])
+    pa = {io["name"]: io for io in manifest["functions"]["pa_reward"]["inputs"]}
+    assert pa["dt"]["default_in"] == 1.0 and pa["variance"]["default_in"] == 25.0 and pa["x0"]["default_in"] == 0
+
+
+def test_smooth_models_are_the_clipped_steps_inside_the_bounds_and_solve_their_odes():
+    """bicycle_step_unclipped and unicycle_step_unclipped equal the clipped steps (the
+    library's robots) where the controls and the speed keep their bounds, to 1e-12; the
+    ODEs integrated by RK4 (200 sub-steps over dt) give the steps to 1e-12 (the steps are
+    exact for held controls: the difference is RK4's error); the bounds are the
+    manifest's constraints."""
+    from escortopt.export import manifest
+    from escortopt.robots import Bicycle, Unicycle
+
+    fns = model_functions(2, 2, 1)
+    bike, uni = Bicycle(0.7, 0.9, 0.46, -3.0, 2.0, 3.0, 1.0), Unicycle(2.0, 0.6)
+    rng = np.random.default_rng(5)
+
+    def rk4(f, x, dt, n=200):
+        """x (nx, K) integrated over dt (K,) in n RK4 sub-steps of xdot = f(x)."""
+        h = dt / n
+        for _ in range(n):
+            k1 = f(x)
+            k2 = f(x + h / 2 * k1)
+            k3 = f(x + h / 2 * k2)
+            k4 = f(x + h * k3)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+    K = 20
+    dt = rng.uniform(0.2, 1.0, K)
+    x = np.stack([rng.uniform(0, 50, K), rng.uniform(0, 50, K), rng.uniform(-3, 3, K), rng.uniform(0.5, 2.5, K)])
+    u = np.stack([rng.uniform(-0.5, 0.5, K), rng.uniform(-0.46, 0.46, K)])
+    w = rng.uniform(-0.6, 0.6, K)
+    got = np.asarray(fns["bicycle_step_unclipped"].map(K)(x, u, dt, 0.7, 0.9))
+    for k in range(K):
+        np.testing.assert_allclose(got[:, k], bike.step(x[:, k], u[:, k], dt[k]), rtol=0, atol=1e-12)
+    clipped = fns["bicycle_step"].map(K)(x, u, dt, 0.7, 0.9, 0.46, -3.0, 2.0, 3.0)
+    np.testing.assert_allclose(got, np.asarray(clipped), rtol=0, atol=1e-12)
+    ode = fns["bicycle_ode"].map(K)
+    np.testing.assert_allclose(rk4(lambda s: np.asarray(ode(s, u, 0.7, 0.9)), x, dt), got, rtol=0, atol=1e-12)
+    got = np.asarray(fns["unicycle_step_unclipped"].map(K)(x[:3], w, 2.0, dt))
+    for k in range(K):
+        np.testing.assert_allclose(got[:, k], uni.step(x[:3, k], [w[k]], dt[k]), rtol=0, atol=1e-12)
+    ode = fns["unicycle_ode"].map(K)
+    np.testing.assert_allclose(rk4(lambda s: np.asarray(ode(s, w, 2.0)), x[:3], dt), got, rtol=0, atol=1e-12)
+    # outside the bounds they do not clip (the smooth model): a_max exceeded, v beyond v_max
+    assert float(fns["bicycle_step_unclipped"]([0, 0, 0, 2.9], [5.0, 0.0], 1.0, 0.7, 0.9)[3]) == 7.9
+    entries = manifest(T=2, N=2, B=1)["functions"]
+    c = {k["on"]: k for k in entries["bicycle_step_unclipped"]["constraints"]}
+    assert set(c) == {"control", "state", "next_state"}
+    assert c["control"]["lower"] == [-3.0, -0.46] and c["next_state"]["upper"] == [None, None, None, 2.0]
+    assert [k["on"] for k in entries["bicycle_ode"]["constraints"]] == ["control", "state"]
+    assert entries["unicycle_ode"]["constraints"][0]["upper"] == 0.6
+    assert entries["bicycle_rollout_unclipped"]["constraints"][1]["columns"] == "1:"
+
+
+SIGNATURE = Path(__file__).resolve().parent / "data" / "export_signature.json"
+"""The export's interface as checked in (:func:`escortopt.export.signature`); rewrite it
+after a deliberate change with ``ESCORTOPT_WRITE_SIGNATURE=1 pytest tests/test_export.py -k
+signature``, which refuses unless FORMAT_VERSION is new."""
+
+
+def _digest(sig):
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(sig["functions"], sort_keys=True).encode()).hexdigest()
+
+
+def _dump(snap):
+    """The snapshot as JSON, one line per input or output (a change is one line of a diff)."""
+    import json
+
+    lines = ["{", f' "format_version": {snap["format_version"]},', ' "functions": {']
+    for i, (name, fn) in enumerate(snap["functions"].items()):
+        lines.append(f"  {json.dumps(name)}: {{")
+        for kind in ("inputs", "outputs"):
+            rows = [f"    {json.dumps(io)}" for io in fn[kind]]
+            lines += [f'   "{kind}": [', ",\n".join(rows), "   ]" + ("," if kind == "inputs" else "")]
+        lines.append("  }" + ("," if i < len(snap["functions"]) - 1 else ""))
+    lines += [" },", f' "history": {json.dumps(snap["history"], sort_keys=True)}', "}"]
+    return "\n".join(lines) + "\n"
+
+
+def test_the_export_signature_is_the_checked_in_snapshot():
+    """Every exported function's inputs and outputs (names, shapes, defaults) are the
+    snapshot's, and the snapshot's digest is the one recorded for FORMAT_VERSION: a change
+    without a new version fails here, and every version has its changelog entry."""
+    import json
+    import os
+
+    from escortopt.export import FORMAT_VERSION, signature
+
+    current = signature()
+    snap = json.loads(SIGNATURE.read_text())
+    history = dict(snap["history"])
+    if os.environ.get("ESCORTOPT_WRITE_SIGNATURE") and current["functions"] != snap["functions"]:
+        assert str(FORMAT_VERSION) not in history, \
+            f"the interface changed but FORMAT_VERSION is still {FORMAT_VERSION}: bump it first"
+        history[str(FORMAT_VERSION)] = _digest(current)
+        snap = {**current, "history": history}
+        SIGNATURE.write_text(_dump(snap))
+    changed = sorted(n for n in set(current["functions"]) | set(snap["functions"])
+                     if current["functions"].get(n) != snap["functions"].get(n))
+    assert not changed, (f"the exported interface of {changed} is not the snapshot's: bump FORMAT_VERSION in "
+                         "escortopt/export.py, add its entry to docs/export-interface.md and rewrite the snapshot "
+                         "(see SIGNATURE in this file)")
+    assert snap["format_version"] == FORMAT_VERSION
+    assert history[str(FORMAT_VERSION)] == _digest(snap), "the snapshot was edited without a new FORMAT_VERSION"
+    assert len(set(history.values())) == len(history)  # each version a different interface
+    log = (Path(__file__).resolve().parents[1] / "docs" / "export-interface.md").read_text()
+    for version in range(1, FORMAT_VERSION + 1):
+        assert f"\n### Version {version}\n" in log, f"docs/export-interface.md has no entry for version {version}"
