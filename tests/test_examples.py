@@ -66,3 +66,20 @@ def test_bicycle_mpc_imports_nothing_of_escortopt_solvers_or_studies():
             names.add(node.module.split(".")[0])
     assert names, "the parse found the imports"
     assert not names & {"escortopt", "solvers", "studies"}, names
+
+
+def _load_example(name):
+    path = EXAMPLE.parent / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow  # a closed loop of an external MPC per case: make test-slow (and CI) runs it
+@pytest.mark.parametrize("example", ["do_mpc_pa", "rockit_pa"])
+@pytest.mark.parametrize("model", ["unicycle", "bicycle"])
+def test_the_other_controllers_examples_reach_the_goal_with_their_defaults(example, model):
+    """examples/do_mpc_pa.py and examples/rockit_pa.py as docs/interop.md runs them."""
+    outcome, steps = _load_example(example).run(model=model)
+    assert outcome == "reached" and steps < 100

@@ -23,8 +23,8 @@ from packaging.version import Version
 
 ROOT = Path(__file__).resolve().parents[1]
 LOCK = ROOT / "requirements.lock"
-LOCKED_EXTRAS = ("test", "lint", "cluster")
-"""The extras ``make`` installs (``cluster`` is inside ``test``); every one is locked."""
+LOCKED_EXTRAS = ("test", "lint", "cluster", "interop")
+"""The extras ``make`` installs (``cluster`` and ``interop`` are inside ``test``); every one is locked."""
 UNLOCKED_EXTRAS = ("peer",)
 """The extras kept out of the lock on purpose: ``peer`` (crocoddyl, the iLQR peer, about
 900 MB of wheels and none for Windows; make installs the whole lock), installed by hand in a
