@@ -340,7 +340,7 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, truth: ObjectMo
             if status[j] != "active":
                 continue
             if truth.moving:
-                d_obj = moving_clearance(_path(models[r], states[r], u[r]), before, after, dyn.dt,
+                d_obj = moving_clearance(step_path(models[r], states[r], u[r]), before, after, dyn.dt,
                                          task.collision_radius)
             else:
                 d_obj = models[r].clearance(states[r], u[r], dyn.dt, objects)
@@ -407,7 +407,7 @@ def _json_safe(value):
     return value
 
 
-def _path(model, state: np.ndarray, u: np.ndarray):
+def step_path(model, state: np.ndarray, u: np.ndarray):
     """s (M,) -> (M, 2): the robot's positions s after the start of a step, the control held
     (its model's exact step, so on its arc)."""
     return lambda s: np.array([model.step(state, u, float(t))[:2] if t > 0 else state[:2] for t in s])

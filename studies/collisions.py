@@ -30,7 +30,9 @@ from typing import Any
 import numpy as np
 
 from escortopt import Config, Team
+from escortopt.motion import moving_clearance
 from escortopt.params import ConfigError
+from escortopt.simulation import step_path
 
 from .keys import run_key
 from .rerun import compare, solver_spec
@@ -90,29 +92,45 @@ def collided_pa(record: dict[str, Any], team: Team) -> int:
 
 
 def hit_object(record: dict[str, Any]) -> int:
-    """The index of the true object nearest the collided PA's last step of a kept episode."""
+    """The index of the true object nearest the collided PA over its last step of a kept
+    episode, as the episode's own collision check measures it: against the objects where
+    they stand, or in a moving world against each object's segment over that step (from
+    ``true_positions`` at its start to ``final_true_positions``)."""
     cfg = Config.from_dict(record["config"])
     team = Team.from_config(cfg)
     pa = collided_pa(record, team)
     rec = record["episode"]["record"]
     last = len(rec["time"]) - 1
-    d = team.models[pa].clearance(np.asarray(rec["states"][last][pa], float),
-                                  np.asarray(rec["controls"][last][pa], float), cfg.dynamics.dt,
-                                  np.asarray(rec["true_objects"], float))
+    model = team.models[pa]
+    state, u = np.asarray(rec["states"][last][pa], float), np.asarray(rec["controls"][last][pa], float)
+    if rec.get("true_positions"):
+        d = moving_clearance(step_path(model, state, u), np.asarray(rec["true_positions"][last], float),
+                             np.asarray(rec["final_true_positions"], float), cfg.dynamics.dt,
+                             cfg.task.collision_radius)
+    else:
+        d = model.clearance(state, u, cfg.dynamics.dt, np.asarray(rec["true_objects"], float))
     return int(np.argmin(d))
+
+
+def _truth(rec: dict[str, Any], step: int) -> np.ndarray:
+    """Where the true objects stood at the start of ``step`` (N, 2): their fixed positions,
+    or in a moving world that step's ``true_positions``."""
+    return np.asarray(rec["true_positions"][step] if rec.get("true_positions") else rec["true_objects"], float)
 
 
 def object_facts(record: dict[str, Any], hit: int) -> dict[str, Any]:
     """What a kept episode says of object ``hit``: whether it was ever measured (from the
     measurement record) and how often, and how far its prior and final belief means lay
-    from the truth, with the final belief's std."""
+    from the truth at those times (the first and the last step's start: in a moving world
+    where the object then was), with the final belief's std."""
     rec = record["episode"]["record"]
-    truth = np.asarray(rec["true_objects"][hit], float)
     counts = np.asarray(rec["object_measurements"], int)[:, hit]
+    last = len(rec["belief_mean"]) - 1
     return {"measured": bool(counts.sum() > 0), "measurements": int(counts.sum()),
-            "prior_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][0][hit]) - truth)),
-            "belief_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][-1][hit]) - truth)),
-            "belief_std_m": math.sqrt(rec["belief_var"][-1][hit])}
+            "prior_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][0][hit]) - _truth(rec, 0)[hit])),
+            "belief_error_m": float(np.linalg.norm(np.asarray(rec["belief_mean"][last][hit])
+                                                   - _truth(rec, last)[hit])),
+            "belief_std_m": math.sqrt(rec["belief_var"][last][hit])}
 
 
 def facts(record: dict[str, Any]) -> dict[str, Any]:

@@ -71,3 +71,32 @@ def test_where_filters_stored_runs_by_tag():
     assert where(runs, ["solver=cem"]) == [runs[0], runs[2]]
     assert where(runs, ["team="]) == runs[:1]
     assert where(runs, ["team=cem-100x4"]) == runs[2:]
+
+
+def test_in_a_moving_world_the_object_hit_is_the_one_where_it_then_was():
+    """A moving world's collision is checked against each object's segment over the last
+    step: the object hit is the one that moved into the PA's path, not the one nearest where
+    the objects started, and the belief's errors are against where the object then was."""
+    import numpy as np
+
+    from escortopt.params import Objects
+
+    cfg = Config(method="blind", escorts=0, objects=Objects(motion="cv"),
+                 scenario=Scenario(objects=((20.0, 50.0), (60.0, 80.0))))
+    pa_state = [[40.0, 50.0, 0.0]]
+    record = {
+        "config": cfg.to_dict(),
+        "episode": {"pa_outcomes": ["collided"], "record": {
+            "time": [0.0, 1.0], "states": [[[38.0, 50.0, 0.0]], pa_state], "controls": [[[0.0]], [[0.0]]],
+            "true_objects": [[20.0, 50.0], [60.0, 80.0]],  # where they started: object 0 lies behind the PA
+            "true_positions": [[[20.0, 50.0], [60.0, 80.0]], [[20.0, 50.0], [41.0, 52.0]]],
+            "final_true_positions": [[20.0, 50.0], [41.0, 51.0]],  # object 1 has come across the PA's path
+            "object_measurements": [[0, 0], [0, 1]],
+            "belief_mean": [[[20.0, 50.0], [60.0, 80.0]], [[20.0, 50.0], [44.0, 56.0]]],
+            "belief_var": [[25.0, 25.0], [25.0, 4.0]]}}}
+    assert collisions.hit_object(record) == 1
+    facts = collisions.object_facts(record, 1)
+    assert facts["measured"] and facts["measurements"] == 1
+    assert facts["prior_error_m"] == 0.0  # against where it started
+    assert facts["belief_error_m"] == pytest.approx(np.hypot(3.0, 4.0))  # against where it was at the last step
+    assert facts["belief_std_m"] == 2.0

@@ -133,7 +133,7 @@ def test_a_moving_record_holds_where_the_last_step_left_the_objects():
     from escortopt.motion import moving_clearance
     from escortopt.params import Objects
     from escortopt.problem import Team
-    from escortopt.simulation import _path
+    from escortopt.simulation import step_path as _path
 
     for seed in range(20):
         cfg = small_config("blind", 0).replace(seed=seed, objects=Objects(motion="cv", v_obj=1.0))

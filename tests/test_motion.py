@@ -13,7 +13,7 @@ from escortopt.belief import Belief
 from escortopt.params import Config, ConfigError, Objects, Planner, Solvers
 from escortopt.rewards import EscortModel, MovingEscortScorer
 from escortopt.sensor import Measurements
-from escortopt.simulation import _path
+from escortopt.simulation import step_path as _path
 from escortopt.solvers.cem_settings import Cem
 
 
