@@ -239,6 +239,11 @@ def solver_settings() -> dict[str, type]:
 
         for ep in sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
             if ep.name not in _REGISTERED:
-                register(ep.name, ep.load())
+                try:
+                    cls = ep.load()
+                except Exception as exc:  # an installed package's broken plugin: named, not a traceback
+                    raise ConfigError(f"the settings of solvers.{ep.name} (entry point {ep.value!r} of "
+                                      f"{ENTRY_POINT_GROUP}) cannot be loaded: {type(exc).__name__}: {exc}") from None
+                register(ep.name, cls)
         _LOADED = True
     return dict(_REGISTERED)

@@ -111,3 +111,17 @@ def test_a_settings_name_is_registered_once():
         S.register("cem", ToySettings)
     with pytest.raises(TypeError, match="must be a dataclass"):
         S.register("toy2", dict)
+
+
+def test_a_broken_settings_entry_point_is_named(monkeypatch):
+    """An installed package whose settings cannot be imported: one error naming it."""
+    from importlib.metadata import EntryPoint
+
+    broken = EntryPoint("broken", "no_such_module_here:Settings", S.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(S, "_REGISTERED", {})
+    monkeypatch.setattr(S, "_LOADED", False)
+    monkeypatch.setattr("importlib.metadata.entry_points", lambda group: [broken])
+    with pytest.raises(ConfigError, match=r"the settings of solvers\.broken \(entry point "
+                                          r"'no_such_module_here:Settings' of escortopt\.solver_settings\) "
+                                          r"cannot be loaded: ModuleNotFoundError"):
+        S.solver_settings()
