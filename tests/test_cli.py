@@ -494,6 +494,7 @@ sys.exit(cli.main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow  # a process per case (2-4 s each): make test-slow (and CI) runs it
 @pytest.mark.parametrize("where, sig", [("the episode", "SIGTERM"), ("the writing", "SIGTERM"),
                                         ("the writing", "SIGINT"), ("the open loop", "SIGTERM")])
 def test_a_signal_outside_a_sweep_is_one_line_and_leaves_no_partial_file(where, sig, tmp_path):

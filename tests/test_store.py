@@ -188,6 +188,7 @@ def test_repair_refuses_a_compressed_store_and_a_locked_one(tmp_path, tiny, inst
     assert "no store" in one_error_line(capsys, tmp_path / "nope")
 
 
+@pytest.mark.slow  # a process per script (about 2 s each): make test-slow (and CI) runs it
 @pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "paper_figs").glob("*.py")
                                           if "study_records" in p.read_text()))
 def test_every_figure_script_that_reads_a_store_reports_a_damaged_one_in_one_line(script, tmp_path):
