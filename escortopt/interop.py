@@ -122,7 +122,33 @@ def _state_bounds(model: RobotModel) -> list[tuple[int, float, float]]:
     return [(j, float(lo[j]), float(hi[j])) for j in range(model.nx) if np.isfinite(lo[j]) or np.isfinite(hi[j])]
 
 
-class DoMpcPA:
+class _PaMpc:
+    """What the two builders share: the belief or track set per stage (each builder's
+    ``_set_stages``) and the next solve's start, the last plan shifted by one step."""
+
+    spec: PaSpec
+    plan: np.ndarray | None
+
+    def _set_stages(self, means: np.ndarray, variances: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def set_belief(self, mean: np.ndarray, variance: np.ndarray) -> None:
+        """A static belief: the objects' means (N, 2) and variances (N,) at every stage."""
+        self._set_stages(*_stages(self.spec, mean, variance))
+
+    def set_track(self, track: Track) -> None:
+        """A moving belief: stage k has the track's step k (means (T, N, 2), variances (T, N))."""
+        self._set_stages(*_stages(self.spec, track=track))
+
+    def _guess(self) -> np.ndarray:
+        """The last plan shifted by one step, padded with zeros (zeros the first time)."""
+        s = self.spec
+        if self.plan is None:
+            return np.zeros((s.horizon, s.model.nu))
+        return np.concatenate([self.plan[1:], np.zeros((1, s.model.nu))])
+
+
+class DoMpcPA(_PaMpc):
     """The PA's MPC in do-mpc: ``model`` (a discrete ``do_mpc.model.Model``: states ``x``,
     controls ``u``, time-varying parameters ``mean``, ``variance``, ``goal``, ``weight``) and
     ``mpc`` (its ``do_mpc.controller.MPC``, the cost as in the module docstring).
@@ -176,14 +202,6 @@ class DoMpcPA:
             self._tvp["_tvp", k, "mean"] = means[k].T
             self._tvp["_tvp", k, "variance"] = variances[k].reshape(-1, 1)
 
-    def set_belief(self, mean: np.ndarray, variance: np.ndarray) -> None:
-        """A static belief: the objects' means (N, 2) and variances (N,) at every stage."""
-        self._set_stages(*_stages(self.spec, mean, variance))
-
-    def set_track(self, track: Track) -> None:
-        """A moving belief: stage k has the track's step k (means (T, N, 2), variances (T, N))."""
-        self._set_stages(*_stages(self.spec, track=track))
-
     def set_goal(self, goal: np.ndarray) -> None:
         for k in range(self.spec.horizon + 1):
             self._tvp["_tvp", k, "goal"] = np.asarray(goal, dtype=float).reshape(2, 1)
@@ -204,9 +222,7 @@ class DoMpcPA:
         """The plan (T, nu) from ``state``, warm-started from U0 (T, nu) if given, else from the
         last plan shifted by one step (zeros the first time)."""
         s = self.spec
-        if U0 is None:
-            U0 = np.zeros((s.horizon, s.model.nu)) if self.plan is None else \
-                np.concatenate([self.plan[1:], np.zeros((1, s.model.nu))])
+        U0 = self._guess() if U0 is None else U0
         self.warm_start(state, U0)
         with _quiet():
             self.mpc.make_step(np.asarray(state, dtype=float).reshape(-1, 1))
@@ -217,7 +233,7 @@ class DoMpcPA:
         return self.plan.copy()
 
 
-class RockitPA:
+class RockitPA(_PaMpc):
     """The PA's problem as a rockit ``Ocp`` (``ocp``; multiple shooting on the discrete-time
     update ``set_next``, one control interval a step): states ``x``, controls ``u``, the
     current state the parameter ``x0`` and the per-stage parameters ``mean`` (2N: the means
@@ -269,14 +285,6 @@ class RockitPA:
         self.ocp.set_value(self.mean, means.reshape(T + 1, 2 * N).T)
         self.ocp.set_value(self.variance, (variances if N else np.ones((T + 1, 1))).T)
 
-    def set_belief(self, mean: np.ndarray, variance: np.ndarray) -> None:
-        """A static belief: the objects' means (N, 2) and variances (N,) at every stage."""
-        self._set_stages(*_stages(self.spec, mean, variance))
-
-    def set_track(self, track: Track) -> None:
-        """A moving belief: stage k has the track's step k (means (T, N, 2), variances (T, N))."""
-        self._set_stages(*_stages(self.spec, track=track))
-
     def set_goal(self, goal: np.ndarray) -> None:
         self.ocp.set_value(self.goal, np.repeat(np.asarray(goal, dtype=float).reshape(2, 1), self.spec.horizon + 1, 1))
 
@@ -291,9 +299,7 @@ class RockitPA:
         """The plan (T, nu) from ``state``, warm-started from U0 (T, nu) if given, else from the
         last plan shifted by one step (zeros the first time)."""
         s = self.spec
-        if U0 is None:
-            U0 = np.zeros((s.horizon, s.model.nu)) if self.plan is None else \
-                np.concatenate([self.plan[1:], np.zeros((1, s.model.nu))])
+        U0 = self._guess() if U0 is None else U0
         self.ocp.set_value(self.x0, np.asarray(state, dtype=float))
         self.warm_start(state, U0)
         sol = self.ocp.solve_limited()
