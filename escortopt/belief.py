@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .detection import miss_update
-from .motion import predict_C, prior_C, update_C
+from .motion import ou_transition, predict_C, prior_C, reflect, update_C
 from .sensor import Measurements
 
 
@@ -35,8 +35,8 @@ class Belief:
     info: np.ndarray
     cov: np.ndarray | None = None
     velocity: np.ndarray | None = None
-    """(N, 2) velocity means, m/s, of a motion-aware belief (belief.motion = 'cv'); None:
-    the paper's static objects."""
+    """(N, 2) velocity means, m/s, of a motion-aware belief (belief.motion = 'cv' or 'ou');
+    None: the paper's static objects."""
     C: np.ndarray | None = None
     """(N, 3) rows (c_pp, c_pv, c_vv) of a motion-aware belief: its covariance is
     C (x) I_2 (docs/model.md, Moving objects; :mod:`escortopt.motion`); ``info`` is then 1 / c_pp."""
@@ -61,13 +61,25 @@ class Belief:
         C = prior_C(1.0 / prior.info, velocity_variance, n)
         return cls(mean=prior.mean, info=prior.info, velocity=np.zeros((n, 2)), C=C)
 
-    def predict(self, dt: float, q: float) -> Belief:
-        """The motion-aware belief dt later (the static one is returned as it is)."""
+    def predict(self, dt: float, q: float, a: float = 0.0, map_size: float | None = None) -> Belief:
+        """The motion-aware belief dt later (the static one is returned as it is): constant
+        velocity (a = 0) or the integrated Ornstein-Uhlenbeck model of a = 1 / tau
+        (:func:`escortopt.motion.ou_transition`: the mean velocity decays by exp(-a dt)).
+        With ``map_size`` (belief.edge_reflection) a predicted mean that left
+        [0, map_size] is mirrored back and that component of the velocity mean reversed, as
+        the truth is (:func:`escortopt.motion.reflect`); C is kept."""
         if not self.moving:
             return self
         velocity, C = self.kinematics
-        C = predict_C(C, dt, q)
-        return Belief(mean=self.mean + dt * velocity, info=1.0 / C[:, 0], velocity=velocity, C=C)
+        if a != 0.0:
+            f01, f11, _, _, _ = ou_transition(dt, q, a)
+            mean, velocity = self.mean + f01 * velocity, f11 * velocity
+        else:
+            mean = self.mean + dt * velocity
+        C = predict_C(C, dt, q, a)
+        if map_size is not None:
+            mean, velocity = reflect(mean, velocity, map_size)
+        return Belief(mean=mean, info=1.0 / C[:, 0], velocity=velocity, C=C)
 
     @classmethod
     def full(cls, mean: np.ndarray, cov: np.ndarray) -> Belief:

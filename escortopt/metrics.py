@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import satisfaction as sat
-from .motion import moving_avoid_terms, track
+from .motion import filter_model, moving_avoid_terms, track
 from .problem import Team
 
 if TYPE_CHECKING:
@@ -27,8 +27,9 @@ def episode_metrics(result: EpisodeResult) -> dict:
     so its records stay as they were):
 
     * ``nees_final``: the median over the objects measured at least once of the normalised
-      estimation error squared at the last step, |o - mu|^2 / (2 s^2) (1 for a consistent
-      belief; the belief's own position variance, static or motion-aware);
+      estimation error squared at the last step, |o - mu|^2 / (2 s^2) (Exp(1) per object for
+      a consistent belief: a median of ln 2 = 0.69; the belief's own position variance,
+      static or motion-aware);
     * ``revisits``: measurements of an object again after REVISIT_GAP steps without one;
     * ``pa_p_avoid_median``, ``pa_p_below_half``: the median over the steps of the PA's
       planned P_avoid under the belief it planned on, and the fraction of steps where it is
@@ -65,7 +66,7 @@ def pa_planned_p_avoid(result: EpisodeResult) -> np.ndarray:
         P = model.positions(result.states[k][pa], np.asarray(plan[pa])[None], dt)[0]
         mean = result.belief_mean[k]
         if result.belief_C:
-            tr = track(mean, result.belief_velocity[k], result.belief_C[k], T, dt, cfg.objects.q)
+            tr = track(mean, result.belief_velocity[k], result.belief_C[k], T, dt, *filter_model(cfg))
             lp = moving_avoid_terms(P[None, :T], tr.mean[: len(P)], tr.var[: len(P)], task.p_obstacle,
                                     task.object_radius).sum()
         else:

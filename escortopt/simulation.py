@@ -31,7 +31,7 @@ import numpy as np
 
 from .belief import Belief
 from .comms import Channel
-from .motion import ObjectMotion, moving_clearance, velocity_prior_variance
+from .motion import ObjectMotion, filter_model, moving_clearance, stationary_velocity_variance, velocity_prior_variance
 from .params import Config, ConfigError
 from .problem import PlanningContext, Team
 from .provenance import versions
@@ -253,7 +253,9 @@ def run_episode(cfg: Config, planner: TeamPlanner,
     channel = Channel(len(team), cfg.comms, np.random.default_rng(channel_seed))
     truth = ObjectMotion.from_config(cfg, objects, np.random.default_rng(motion_seed))
     if cfg.moving_belief:
-        belief = Belief.moving_prior(belief, velocity_prior_variance(cfg.objects.v_obj))
+        velocity_variance = (stationary_velocity_variance(cfg.objects.v_rms) if cfg.belief_motion == "ou"
+                             else velocity_prior_variance(cfg.objects.v_obj))
+        belief = Belief.moving_prior(belief, velocity_variance)
     planner.reset(team, cfg, planner_seed, channel)
     try:
         return _run(cfg, planner, on_step, team, truth, belief, noise_rng, channel, t_start)
@@ -280,13 +282,14 @@ def _run(cfg: Config, planner: TeamPlanner, on_step, team: Team, truth: ObjectMo
     n_steps = math.ceil(task.time_limit / dyn.dt - 1e-9)
     result = EpisodeResult(config=cfg, outcome="timeout", pa_outcomes=[], time_to_goal=None,
                            min_clearance=math.inf, objects=objects.copy())
-    q = cfg.objects.q
+    q, a = filter_model(cfg)  # the motion-aware belief's model
+    edge = cfg.scenario.map_size if cfg.belief.edge_reflection else None
 
     for k in range(n_steps):
         t = k * dyn.dt
         if k > 0 and belief.moving:  # the motion-aware beliefs move on to now
-            belief = belief.predict(dyn.dt, q)
-            beliefs = [b.predict(dyn.dt, q) for b in beliefs]
+            belief = belief.predict(dyn.dt, q, a, edge)
+            beliefs = [b.predict(dyn.dt, q, a, edge) for b in beliefs]
         channel.set_positions(_positions(states))
         own = {}  # each escort's batch of this step
         for b in eas:
