@@ -26,7 +26,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import kernels, motion, prediction
+from . import credit, kernels, motion, prediction
 from . import satisfaction as sat
 from .belief import Belief
 from .belief import visit_counts as _visit_counts_numpy
@@ -217,7 +217,7 @@ class NumpyBackend(Backend):
         if mates is None:
             mates = np.zeros((pa_P.shape[0], track.horizon, track.mean.shape[1]))
         cur = motion.moving_avoid_terms(pa_P, track.mean, track.var, model.p_obstacle, model.r_obj)
-        var = motion.predicted_variance(track, mates, model.noise_std**2)
+        var = _predicted_variance(track, mates, model)
         base = motion.moving_avoid_terms(pa_P, track.mean, var[:, None], model.p_obstacle, model.r_obj)
         gain = motion.gain_at_end(track, var)
         return cur.sum(-1), base.sum(-1), gain, (mates, base.sum(-1), gain)
@@ -225,12 +225,20 @@ class NumpyBackend(Backend):
     def moving_escort(self, own_P, pa_P, track, model, state, want_avoid=True):
         mates, lp_base, gain_base = state
         counts = mates + motion.look_counts(own_P, track.mean, model.sensing_range)
-        var = motion.predicted_variance(track, counts, model.noise_std**2)
+        var = _predicted_variance(track, counts, model)
         gain = motion.gain_at_end(track, var) - gain_base
         if not want_avoid:
             return np.zeros(pa_P.shape[:2]), gain
         lp = motion.moving_avoid_terms(pa_P, track.mean, var[:, None], model.p_obstacle, model.r_obj).sum(-1)
         return lp - lp_base, gain
+
+
+def _predicted_variance(track: motion.Track, counts: np.ndarray, model: EscortModel) -> np.ndarray:
+    """The variance (..., T, N) the escorts' rewards credit the looks counts (..., T, N) with
+    (model.credit: the smoothed or the causal one)."""
+    if model.credit == "causal":
+        return credit.predicted_variance(track, counts, model.noise_std**2, model.lead)
+    return motion.predicted_variance(track, counts, model.noise_std**2)
 
 
 class NumbaBackend(Backend):
@@ -280,14 +288,14 @@ class NumbaBackend(Backend):
             mates = np.zeros((track.mean.shape[1], track.horizon, pa_P.shape[0]), kernels.LOOKS_DTYPE)
         pa_xy = kernels.moving_pa_positions(pa_P)
         cur, base, gain = kernels.moving_base(mates, pa_P, track, model.noise_std**2, model.p_obstacle, model.r_obj,
-                                              want_avoid, not want_avoid, pa_xy)
+                                              want_avoid, not want_avoid, pa_xy, model.credit, model.lead)
         return cur.sum(1).T, base.sum(1).T, gain.sum(0), (mates, base, gain, pa_xy)
 
     def moving_escort(self, own_P, pa_P, track, model, state, want_avoid=True):
         mates, base, gain, pa_xy = state
         d_lp, d_gain = kernels.escort_moving(own_P, mates, pa_P, track, model.noise_std**2, model.sensing_range,
                                              model.p_obstacle, model.r_obj, base, gain, want_avoid, not want_avoid,
-                                             pa_xy)
+                                             pa_xy, model.credit, model.lead)
         return d_lp.T, d_gain
 
     def avoid(self, pa_P, belief, model):

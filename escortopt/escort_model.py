@@ -15,7 +15,8 @@ class EscortModel:
     the sensor (range, noise std, detection probability), the avoid term (P_O, r_O), the
     estimator (``'closed'`` or ``'exact'`` with ``points`` per axis) and the prediction
     (``'mean'``, the paper's, or ``'detection'``, which needs ``max_looks``: every escort
-    pose planned).  :meth:`from_config` takes them from a configuration."""
+    pose planned), and when a look counts (``credit``, ``lead``: docs/model.md, When
+    information arrives).  :meth:`from_config` takes them from a configuration."""
 
     sensing_range: float
     noise_std: float
@@ -26,6 +27,10 @@ class EscortModel:
     prediction: str = "mean"
     detection_probability: float = 1.0
     max_looks: float | None = None
+    credit: str = "smoothed"
+    """Which PA steps a planned look is credited for: 'smoothed' or 'causal' (planner.look_credit)."""
+    lead: int = 0
+    """Steps a causal look must come before the step it is credited for (planner.look_lead)."""
 
     def __post_init__(self):
         if self.prediction == "detection" and self.max_looks is None:
@@ -41,4 +46,5 @@ class EscortModel:
         """The model of ``cfg`` (``max_looks``: every escort pose planned)."""
         sensor, task, planner = cfg.sensor, cfg.task, cfg.planner
         return cls(sensor.range, sensor.noise_std, task.p_obstacle, task.object_radius, planner.estimator,
-                   planner.quadrature_points, planner.prediction, sensor.detection_probability, max_looks)
+                   planner.quadrature_points, planner.prediction, sensor.detection_probability, max_looks,
+                   planner.look_credit, planner.look_lead)

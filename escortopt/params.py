@@ -3,7 +3,7 @@
 Frozen dataclasses, one per concern, gathered in :class:`Config`:
 
 * :class:`Scenario` -- the world: map, objects, start, goal (paper values).
-* :class:`Objects`  -- how the true objects move (``[objects]``: static, the paper; cv; pursuers).
+* :class:`Objects`  -- how the true objects move (``[objects]``: static, the paper; cv; ou; pursuers).
 * :class:`Dynamics` -- the control period ``dt`` (chosen).
 * :class:`Robots`   -- each role's motion model, a :class:`Robot` each (``[robots.pa]``,
   ``[robots.ea]``: the paper's unicycles by default, the kinematic bicycle, or a CasADi step).
@@ -126,7 +126,7 @@ class Scenario(Settings):
                                   f"{name}s inside the map (y {y} +- {half}), got {self.principal_spacing}")
 
 
-OBJECT_MOTIONS = ("static", "cv", "pursuer")
+OBJECT_MOTIONS = ("static", "cv", "pursuer", "ou")
 MAX_OBJECT_SPEED = 100.0
 """m/s: beyond it an object crosses the 100 m map in a second."""
 MIN_Q = 1e-12
@@ -141,25 +141,36 @@ class Objects(Settings):
 
     At the map's edge an object is reflected: a coordinate that would leave
     [0, map_size] is mirrored back and that velocity component reversed, once per edge
-    crossed however long the step (no filter models
-    this; it is rare for the speeds studied: an object starting in the object region needs
-    20 m to reach the edge)."""
+    crossed however long the step (the filter does the same to its predicted means with
+    belief.edge_reflection; it is rare for the speeds studied: an object starting in the
+    object region needs 20 m to reach the edge)."""
 
     SECTION: ClassVar[str] = "objects"
 
     motion: str = setting("static", Choice(OBJECT_MOTIONS))
     """'static' (the paper), 'cv' (nearly constant velocity: initial speed ~ U[0, v_obj],
-    heading uniform, velocity perturbed by white acceleration of spectral density q) or
-    'pursuer' (every object heads for the nearest active PA at v_p)."""
+    heading uniform, velocity perturbed by white acceleration of spectral density q),
+    'pursuer' (every object heads for the nearest active PA at v_p) or 'ou' (integrated
+    Ornstein-Uhlenbeck: the velocity relaxes towards 0 over tau while noise keeps its RMS
+    speed at v_rms; each object starts from that stationary velocity)."""
     v_obj: float = setting(1.0, Real(0, MAX_OBJECT_SPEED))
-    """Speed cap of a 'cv' object's initial velocity, m/s (half the PA's 2 m/s: an object
-    that can keep pace with the escorts' sweep but not with the PA).  Also sets the
-    motion-aware belief's prior velocity variance, v_obj^2 / 6 per axis."""
+    """Upper bound of a 'cv' object's initial speed, m/s, drawn from U[0, v_obj] with a
+    uniform heading (half the PA's 2 m/s: an object that can keep pace with the escorts'
+    sweep but not with the PA).  Not a cap: q lets the velocity drift beyond it.  Also sets
+    the 'cv' belief's prior velocity variance, v_obj^2 / 6 per axis."""
     q: float = 0.01
-    """White-acceleration spectral density of 'cv' objects, m^2/s^3 (the motion-aware
-    belief's own model, docs/model.md, Moving objects): the velocity wanders by sqrt(q t),
+    """White-acceleration spectral density of 'cv' objects, m^2/s^3 (the 'cv' belief's own
+    model, docs/model.md, Moving objects): the velocity wanders by sqrt(q t),
     0.6 m/s over a 40 s episode, comparable with v_obj.  0, or in [1e-12, 100] (below
     1e-12 no velocity wanders even 1 mm/s)."""
+    tau: float = setting(10.0, Real(0.1, 1e4))
+    """Correlation time of an 'ou' object's velocity, s (a = 1 / tau: dv = -v dt / tau +
+    sqrt(q) dW per axis, q = v_rms^2 / tau); also the 'ou' belief's.  10 s, a quarter of
+    the 40 s crossing: over it the velocity's correlation falls to 1/e."""
+    v_rms: float = setting(1.0, Real(0, MAX_OBJECT_SPEED))
+    """RMS speed of an 'ou' object's stationary velocity, m/s (variance v_rms^2 / 2 per
+    axis, what each 'ou' object starts from and the 'ou' belief's velocity prior); 1 m/s,
+    as v_obj."""
     pursuers: int = setting(0, Integer(0, 100_000))
     """How many of the objects (the first ones) are pursuers whatever ``motion`` says: 2
     with motion 'cv' gives 2 pursuers among cv objects."""
@@ -422,7 +433,7 @@ class Sensor(Settings):
 
 
 
-BELIEF_MOTIONS = ("auto", "static", "cv")
+BELIEF_MOTIONS = ("auto", "static", "cv", "ou")
 
 
 @dataclass(frozen=True)
@@ -439,9 +450,17 @@ class BeliefSettings(Settings):
     motion: str = setting("auto", Choice(BELIEF_MOTIONS))
     """The belief's motion model (docs/model.md, Moving objects): 'static' (the paper: an object stays where it
     is believed to be), 'cv' (a constant-velocity Kalman filter per object with the
-    objects' q and a velocity prior of variance objects.v_obj^2 / 6) or 'auto' ('cv' when
-    the objects move, else 'static').  'static' in a moving world is the baseline that
-    shows what modelling motion is worth."""
+    objects' q and a velocity prior of variance objects.v_obj^2 / 6), 'ou' (an integrated
+    Ornstein-Uhlenbeck Kalman filter with objects.tau and objects.v_rms, velocity prior the
+    stationary v_rms^2 / 2 per axis) or 'auto' ('ou' for 'ou' objects, else 'cv' when the
+    objects move, else 'static').  'static' in a moving world is the baseline that shows
+    what modelling motion is worth; 'ou' on objects that are not 'ou' (or 'cv' on 'ou'
+    objects) is a mismatched model, tau and v_rms then the filter's own assumption."""
+    edge_reflection: bool = setting(False, Flag())
+    """The motion-aware belief reflects a predicted mean at the map's edge as the truth is
+    reflected: a coordinate that leaves [0, map_size] is mirrored back and that component of
+    the velocity mean reversed; the covariance is kept.  Off: the means may leave the map.
+    No effect on a static belief."""
 
 
 
@@ -505,6 +524,7 @@ class Comms(Settings):
 ESTIMATORS = ("closed", "exact")
 BACKENDS = ("numba", "numpy")
 PREDICTIONS = ("mean", "detection")
+LOOK_CREDITS = ("smoothed", "causal")
 
 
 @dataclass(frozen=True)
@@ -546,6 +566,31 @@ class Planner(Settings):
     half-range (1/60: 0.01 rad/s for the unicycle's turn rate): the gradient solvers
     broadcast at least it; Dec-CEM stops when its mean standard deviation falls below it,
     and half of it floors every standard deviation so the distribution never collapses."""
+    look_credit: str = setting("smoothed", Choice(LOOK_CREDITS))
+    """Which PA steps a planned look is credited for in SI, SE and MI-UCB (docs/model.md, When
+    information arrives): 'smoothed' (the paper's total count; on a moving belief the
+    smoothed variance, so a look also lowers the variance at earlier steps) or 'causal' (the
+    filtered variance at step t from the looks at steps <= t - look_lead only)."""
+    look_lead: int = setting(0, Integer(0, lambda p: p.horizon - 1))
+    """l, steps a causal look must come before the PA step it is credited for (the PA must
+    know before it arrives): 0 to horizon - 1."""
+    pa_counts_on_escorts: bool = setting(False, Flag())
+    """The PA's avoid term at step t uses the causal variance its escorts' planned looks will
+    leave by then (partially closed-loop planning), not the open-loop prediction: paired
+    joint samples for the samplers, the broadcast means for the gradient solvers.  Needs
+    look_credit = 'causal'."""
+    look_hedge: float = setting(0.0, Real(0, 1))
+    """With pa_counts_on_escorts: a look the PA counts on must be made by at least this share
+    of the escort's plans (its joint samples, or 64 fixed draws of a gradient solver's
+    broadcast distribution); 0 counts every planned look."""
+
+    def check(self) -> None:
+        if self.pa_counts_on_escorts and self.look_credit != "causal":
+            raise ConfigError("planner.pa_counts_on_escorts needs planner.look_credit = 'causal' (the PA counts "
+                              f"on the looks' causal variance), got look_credit = {_show(self.look_credit)}")
+        if self.look_hedge > 0 and not self.pa_counts_on_escorts:
+            raise ConfigError("planner.look_hedge needs planner.pa_counts_on_escorts = true (it hedges the "
+                              f"looks the PA counts on), got look_hedge = {_show(self.look_hedge)}")
 
 
 
@@ -626,6 +671,14 @@ def _solver_tables() -> dict[str, type]:
     return {n: known[n] for n in order}
 
 
+KEYED_WHEN_SET: dict[str, tuple[str, ...]] = {
+    "objects": ("tau", "v_rms"), "belief": ("edge_reflection",),
+    "planner": ("look_credit", "look_lead", "pa_counts_on_escorts", "look_hedge")}
+"""Fields, per section, that a configuration's plain data (:meth:`Config.to_dict`, which
+run keys hash) holds only where they differ from their defaults: settings newer than
+stored runs, at whose defaults a run is the one it was, so every stored run keeps its key."""
+
+
 @dataclass(frozen=True)
 class Config:
     """Everything one episode needs."""
@@ -674,12 +727,23 @@ class Config:
         if self.method != BLIND and self.escorts == 0:
             raise ConfigError(f"escorts must be >= 1 for escort method {_show(self.method)}, got 0")
         self._check_motion()
+        self._check_credit()
 
     @property
     def moving_belief(self) -> bool:
         """Whether the belief is the motion-aware one (belief.motion, 'auto' resolved)."""
+        return self.belief_motion != "static"
+
+    @property
+    def belief_motion(self) -> str:
+        """belief.motion with 'auto' resolved: 'ou' for 'ou' objects, 'cv' for other moving
+        objects, else 'static'."""
         motion = self.belief.motion
-        return motion == "cv" or (motion == "auto" and self.objects.moving)
+        if motion != "auto":
+            return motion
+        if self.objects.motion == "ou":
+            return "ou"
+        return "cv" if self.objects.moving else "static"
 
     def _check_motion(self) -> None:
         """The objects' motion against the rest: what a moving world or belief needs."""
@@ -699,11 +763,17 @@ class Config:
             raise ConfigError("objects.v_p must be > 0 m/s for pursuers (a pursuer at 0 m/s never moves), got 0")
         if not self.moving_belief:
             return
-        if obj.q <= 0:
+        if self.belief_motion == "ou":
+            if obj.v_rms**2 / obj.tau < MIN_Q:  # the filter's q
+                raise ConfigError(f"objects.v_rms must be at least {math.sqrt(MIN_Q * obj.tau):.3g} m/s for the "
+                                  f"motion-aware belief (belief.motion = 'ou') with objects.tau = {obj.tau:g} s: "
+                                  f"its process noise v_rms^2 / tau must be at least {MIN_Q:g} m^2/s^3 (the "
+                                  f"smoother inverts the predicted covariance); got {obj.v_rms:g}")
+        elif obj.q <= 0:
             raise ConfigError("objects.q must be > 0 for the motion-aware belief (belief.motion = 'cv'): its "
                               "smoother inverts the predicted covariance, singular without process noise; "
                               f"got {obj.q:g}")
-        why = "the motion-aware belief (belief.motion = 'cv') "
+        why = f"the motion-aware belief (belief.motion = {self.belief_motion!r}) "
         if self.belief.negative_information:
             raise ConfigError(why + "does not support belief.negative_information: a miss makes each object's "
                               "4x4 position-velocity covariance anisotropic, and the 2x2 filter holds the "
@@ -716,6 +786,18 @@ class Config:
                               "object's path over its 4D position-velocity Gaussian; use estimator = 'closed' "
                               "or belief.motion = 'static'")
 
+    def _check_credit(self) -> None:
+        """Causal credit plans on a time-indexed belief (a static one as a track of its own)."""
+        if self.planner.look_credit != "causal" or self.moving_belief:
+            return
+        why = "planner.look_credit = 'causal' "
+        if self.belief.negative_information:
+            raise ConfigError(why + "does not support belief.negative_information (full covariances); "
+                              "use look_credit = 'smoothed' or negative_information = false")
+        if self.planner.prediction == "detection" or self.planner.estimator == "exact":
+            raise ConfigError(why + "needs planner.prediction = 'mean' and planner.estimator = 'closed', got "
+                              f"{_show(self.planner.prediction)} and {_show(self.planner.estimator)}")
+
     def replace(self, **changes: Any) -> Config:
         """A copy with top-level fields replaced (validated again)."""
         return dataclasses.replace(self, **changes)
@@ -723,8 +805,14 @@ class Config:
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (JSON/TOML friendly), which run keys hash: every field, the
         retired Dec-CEM settings at their one value (:data:`RETIRED_CEM`), and the team's
-        spreads where every stored run has them, in solvers.cem (:data:`TEAM_SPREADS`)."""
+        spreads where every stored run has them, in solvers.cem (:data:`TEAM_SPREADS`);
+        the fields of :data:`KEYED_WHEN_SET` only where they differ from their defaults."""
         data = dataclasses.asdict(self)
+        for section, names in KEYED_WHEN_SET.items():
+            default = _SECTIONS[section]()
+            for name in names:
+                if getattr(getattr(self, section), name) == getattr(default, name):
+                    del data[section][name]
         data["solvers"] = self.solvers.to_dict()
         spreads = {name: data["planner"].pop(name) for name in TEAM_SPREADS}
         data["solvers"].setdefault("cem", {}).update({**spreads, **RETIRED_CEM})

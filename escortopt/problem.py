@@ -24,7 +24,8 @@ from functools import cached_property
 
 import numpy as np
 
-from . import kernels, motion
+from . import credit, kernels, motion
+from . import satisfaction as sat
 from .backend import Backend
 from .backend import backend as get_backend
 from .belief import Belief
@@ -142,7 +143,8 @@ class PlanningContext:
         """Robot r's reward inputs (see :class:`RobotProblem`)."""
         team = self.team
         if team.roles[r] == PA:
-            return RobotProblem(r, PA, self.belief_of(r), team.goals[team.principals.index(r)], (), ())
+            escorts = tuple(team.escorts) if self.config.planner.pa_counts_on_escorts else ()
+            return RobotProblem(r, PA, self.belief_of(r), team.goals[team.principals.index(r)], (), escorts)
         pas = self.active_principals if needs_principals(self.config.method) else ()
         return RobotProblem(r, EA, self.belief_of(r), None, pas, tuple(e for e in team.escorts if e != r))
 
@@ -150,21 +152,33 @@ class PlanningContext:
         """Robot r's reward."""
         problem = self.problem(r)
         if problem.role == PA:
+            if problem.mates:  # a PA that counts on its escorts' looks
+                return Objective(r, problem.mates, lambda others_U: self._counting_pa_score(problem, others_U))
             score = self._pa_score(problem)
             return Objective(r, (), lambda _others: score)
         return Objective(r, problem.others, lambda others_U: EscortScore(self, problem, others_U))
 
+    def tracked(self, belief: Belief) -> bool:
+        """Whether the rewards on ``belief`` are time-indexed, on its :meth:`track`: a
+        motion-aware belief, or any belief under causal credit (docs/model.md, When
+        information arrives)."""
+        return belief.moving or self.config.planner.look_credit == "causal"
+
     def track(self, belief: Belief) -> motion.Track:
-        """A motion-aware belief's prediction over the horizon (docs/model.md, Moving objects)."""
+        """A motion-aware belief's prediction over the horizon (docs/model.md, Moving
+        objects); a static belief's, held (:func:`escortopt.credit.static_track`)."""
         cfg = self.config
-        return motion.track(belief.mean, *belief.kinematics, cfg.planner.horizon, cfg.dynamics.dt, cfg.objects.q)
+        if not belief.moving:
+            return credit.static_track(belief.mean, belief.info, cfg.planner.horizon, cfg.dynamics.dt)
+        return motion.track(belief.mean, *belief.kinematics, cfg.planner.horizon, cfg.dynamics.dt,
+                            *motion.filter_model(cfg))
 
     def _pa_score(self, problem: RobotProblem) -> Callable[[np.ndarray], np.ndarray]:
         """The PA's reward f(U (K, T, nu)) -> (K,), on the estimator and backend chosen (a
         full-covariance belief, ``belief.negative_information``, with its covariances; a
         motion-aware one with its track)."""
         task, planner, r = self.config.task, self.config.planner, problem.robot
-        if problem.belief.moving:
+        if self.tracked(problem.belief):
             moving = self.backend.pa_reward_moving(self.track(problem.belief), problem.goal, task.p_obstacle,
                                                    task.object_radius, task.reach_scale)
             return lambda U: moving(self.positions(r, U))
@@ -172,12 +186,44 @@ class PlanningContext:
                                         task.reach_scale, planner.estimator, planner.quadrature_points)
         return lambda U: reward(self.positions(r, U))
 
+    def counted_variance(self, problem: RobotProblem, plans: dict[int, np.ndarray],
+                         hedge_plans: dict[int, np.ndarray] | None = None) -> np.ndarray:
+        """The variance (K, T, N) a PA that counts on its escorts plans with
+        (:func:`escortopt.credit.counted_variance`): the causal variance of the looks of the
+        escorts' controls ``plans`` (K, T, nu) each (row k of every escort together), hedged
+        over ``hedge_plans`` (M, T, nu) each (default: the plans themselves)."""
+        cfg = self.config
+        tr = self.track(problem.belief)
+
+        def looks(U: dict[int, np.ndarray]) -> np.ndarray:
+            return np.sum([motion.look_counts(self.positions(e, U[e]), tr.mean, cfg.sensor.range)
+                           for e in problem.mates], axis=0)
+
+        counts = looks(plans)
+        share = cfg.planner.look_hedge
+        hedge = looks(hedge_plans) if share > 0 and hedge_plans is not None else None
+        return credit.counted_variance(tr, counts, cfg.sensor.noise_std**2, cfg.planner.look_lead, share, hedge)
+
+    def _counting_pa_score(self, problem: RobotProblem, others_U: dict[int, np.ndarray]):
+        """The PA's reward f(U (K, T, nu)) -> (K,) counting on the escorts' joint samples
+        ``others_U`` (K, T, nu) each: own sample k against joint sample k (or every own
+        sample against one)."""
+        task, r = self.config.task, problem.robot
+        tr = self.track(problem.belief)
+        var = self.counted_variance(problem, others_U)
+
+        def score(U: np.ndarray) -> np.ndarray:
+            P = self.positions(r, U)
+            return (motion.moving_avoid_terms(P, tr.mean, var, task.p_obstacle, task.object_radius).sum(-1)
+                    + sat.log_reach(P, problem.goal, task.reach_scale))
+        return score
+
     def _escort_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray],
                        K: int) -> EscortScorer | MovingEscortScorer:
         """The escort reward against K fixed joint samples of the others (K, T, nu) each."""
         cfg, planner = self.config, self.config.planner
         belief = problem.belief
-        if belief.moving:
+        if self.tracked(belief):
             return self._moving_scorer(problem, others_U, K)
         if planner.prediction == "detection":
             counts = self._mates_looks(problem, others_U, K)

@@ -83,6 +83,12 @@ class JointKey:
     detection_form: str = "smooth"
     """How the detection-aware prediction is written (as RewardKey.detection_form)."""
     moving: bool = False
+    credit: str = "smoothed"
+    """The escorts' look credit (planner.look_credit) and its lead."""
+    lead: int = 0
+    counting: bool = False
+    """The PAs count on the escorts' looks (planner.pa_counts_on_escorts): their var_t is the
+    causal variance the escorts' planned looks leave (no hedge: one joint plan)."""
 
 
 _PARAMS = ("x0_A", "x0_E", "mean", "variance", "goal", "dt", "pa_model", "ea_model", "P_O", "r_O", "r_D", "R_S",
@@ -99,7 +105,7 @@ def joint_params(key: JointKey) -> tuple[str, ...]:
     names = list(_PARAMS)
     if key.moving:
         i = names.index("mean")
-        names[i:i + 2] = ["mean_t", "var_t", "C", "q"]
+        names[i:i + 2] = ["mean_t", "var_t", "C", "q", "a"]
     if key.full_covariance:
         i = names.index("variance")
         names[i:i + 1] = ["covariance", "info"]
@@ -148,7 +154,7 @@ def joint_reward(key: JointKey) -> JointProblem:
     if key.moving:
         del s["mean"], s["variance"]
         s.update(mean_t=ca.SX.sym("mean_t", 2, N * T), var_t=ca.SX.sym("var_t", N, T), C=ca.SX.sym("C", 3, N),
-                 q=ca.SX.sym("q"))
+                 q=ca.SX.sym("q"), a=ca.SX.sym("a"))
     # one decision vector, each robot's (T, nu) controls a column-major block of it
     sizes = [T * ma.nu] * A + [T * me.nu] * B
     x = ca.SX.sym("U", sum(sizes))
@@ -159,10 +165,21 @@ def joint_reward(key: JointKey) -> JointProblem:
     g: list[ca.SX] = []
     lbg: list[np.ndarray] = []
     ubg: list[np.ndarray] = []
+    P = []
+    for b in range(B):
+        X = me.sym_rollout(s["x0_E"][:, b], U_E[b], s["dt"], s["ea_model"])
+        P.append(X[:2, 1:])
+        for part, dest in zip(_node_bounds(me, X, T), (g, lbg, ubg), strict=True):
+            dest += part
+    var_pa = s.get("var_t")
+    if key.moving and key.counting and B:
+        looks = symbolic.moving_looks_expr(P, s["mean_t"], T, s["R_S"], s["sharpness"])
+        var_pa = symbolic.moving_causal_variance_expr(looks, s["C"], s["dt"], s["q"], s["sigma"], key.lead, s["a"])
+    pa_g: tuple[list, list, list] = ([], [], [])
     for a in range(A):
         X = ma.sym_rollout(s["x0_A"][:, a], U_A[a], s["dt"], s["pa_model"])
         if key.moving:
-            expr += symbolic.pa_reward_moving_expr(X[:2, 1:], s["mean_t"], s["var_t"], s["goal"][:, a], s["P_O"],
+            expr += symbolic.pa_reward_moving_expr(X[:2, 1:], s["mean_t"], var_pa, s["goal"][:, a], s["P_O"],
                                                    s["r_O"], s["r_D"])
         elif key.full_covariance:
             expr += symbolic.pa_reward_full_expr(X[:2, 1:], s["mean"], s["covariance"], s["goal"][:, a], s["P_O"],
@@ -171,19 +188,14 @@ def joint_reward(key: JointKey) -> JointProblem:
             expr += symbolic.pa_reward_expr(X[:2, 1:], s["mean"], s["variance"], s["goal"][:, a], s["P_O"],
                                             s["r_O"], s["r_D"], key.estimator, key.points)
         X_A.append(X[:2, 1:])
-        for part, dest in zip(_node_bounds(ma, X, T), (g, lbg, ubg), strict=True):
+        for part, dest in zip(_node_bounds(ma, X, T), pa_g, strict=True):
             dest += part
+    g, lbg, ubg = pa_g[0] + g, pa_g[1] + lbg, pa_g[2] + ubg  # the PAs' node constraints first, as the variables
     if B:
-        P = []
-        for b in range(B):
-            X = me.sym_rollout(s["x0_E"][:, b], U_E[b], s["dt"], s["ea_model"])
-            P.append(X[:2, 1:])
-            for part, dest in zip(_node_bounds(me, X, T), (g, lbg, ubg), strict=True):
-                dest += part
         if key.moving:
             expr += symbolic.moving_escort_reward_expr(key.method, P, X_A, s["mean_t"], s["var_t"], s["C"], s["dt"],
                                                        s["q"], s["R_S"], s["sigma"], s["P_O"], s["r_O"],
-                                                       s["sharpness"])
+                                                       s["sharpness"], credit=key.credit, lead=key.lead, a=s["a"])
         elif key.prediction == "detection":
             info = s["info"] if key.full_covariance else 1.0 / s["variance"]
             expr += symbolic.escort_reward_expr(key.method, P, X_A, s["mean"], info, s["R_S"], s["sigma"], s["P_O"],
@@ -261,7 +273,8 @@ class CentralisedIpopt:
         key = JointKey(cfg.method if team.escorts else BLIND, cfg.planner.horizon, len(belief.info), len(pas),
                        len(team.escorts), "closed" if full else cfg.planner.estimator, cfg.planner.quadrature_points,
                        model_key(ma), model_key(me), ma, me, prediction=prediction, full_covariance=full,
-                       moving=belief.moving)
+                       moving=ctx.tracked(belief), credit=cfg.planner.look_credit, lead=cfg.planner.look_lead,
+                       counting=cfg.planner.pa_counts_on_escorts)
         task = cfg.task
         goals = team.goals[[team.principals.index(r) for r in pas]].T if pas else np.zeros((2, 0))
         x0_A = np.stack([ctx.states[r] for r in pas], axis=1) if pas else np.zeros((ma.nx, 0))
@@ -271,10 +284,10 @@ class CentralisedIpopt:
             ea_model=me.param_values(), P_O=task.p_obstacle, r_O=task.object_radius, r_D=task.reach_scale,
             R_S=cfg.sensor.range, sigma=cfg.sensor.noise_std, sharpness=self.sharpness,
             p_D=cfg.sensor.detection_probability, max_looks=float(len(team.escorts) * cfg.planner.horizon))
-        if belief.moving:
+        if ctx.tracked(belief):
             tr = ctx.track(belief)
             mean_t, var_t = symbolic.track_values(tr)
-            values.update(mean_t=mean_t, var_t=var_t, C=tr.C.T, q=tr.q)
+            values.update(mean_t=mean_t, var_t=var_t, C=tr.C.T, q=tr.q, a=tr.a)
         elif cov is not None:
             values.update(covariance=covariance_rows(cov), info=belief.info)
         else:

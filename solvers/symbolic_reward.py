@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from escortopt import symbolic
+from escortopt import credit, symbolic
 from escortopt.methods import ESCORT_METHODS, PA, needs_principals
 from escortopt.problem import PlanningContext
 from escortopt.robots import CasadiRobot, RobotModel, Unicycle
@@ -91,7 +91,11 @@ class RewardKey:
     full_covariance: bool = False
     detection_form: str = "smooth"
     moving: bool = False
-    """A motion-aware belief (docs/model.md, Moving objects): the time-indexed parameters."""
+    """A time-indexed belief (a motion-aware one, docs/model.md, Moving objects, or any under
+    causal credit): the time-indexed parameters."""
+    credit: str = "smoothed"
+    """An escort's look credit ('smoothed' | 'causal', planner.look_credit) and its lead."""
+    lead: int = 0
     model: RobotModel = field(default_factory=lambda: Unicycle(2.0, 0.6), compare=False)
     model_key: str = ""
     """The model's name and sizes: what of it fixes the graph (its numbers are parameters)."""
@@ -176,7 +180,8 @@ def _layout(key: RewardKey, escort_model: RobotModel | None) -> Layout:
     if key.method == PA:
         return (("x0", (m.nx, 1)), *belief, ("goal", (2, 1)), ("dt", (1, 1)),
                 ("model", (len(m.param_names), 1)), ("P_O", (1, 1)), ("r_O", (1, 1)), ("r_D", (1, 1)))
-    belief = (*belief, ("C", (3, N)), ("q", (1, 1))) if key.moving else (("mean", (2, N)), ("info", (N, 1)))
+    belief = (*belief, ("C", (3, N)), ("q", (1, 1)), ("a", (1, 1))) if key.moving else \
+        (("mean", (2, N)), ("info", (N, 1)))
     blocks: list[tuple[str, tuple[int, int]]] = []
     if needs_principals(key.method):
         blocks.append(("X_A", (2, T * A)))
@@ -339,7 +344,7 @@ def _escort_expr(key: RewardKey, s: dict[str, ca.SX], X_own: ca.SX) -> ca.SX:
     if key.moving:
         expr = symbolic.moving_escort_reward_expr(key.method, P, X_A, s["mean_t"], s["var_t"], s["C"], s["dt"],
                                                   s["q"], s["R_S"], s["sigma"], s.get("P_O"), s.get("r_O"),
-                                                  s["sharpness"])
+                                                  s["sharpness"], credit=key.credit, lead=key.lead, a=s["a"])
     elif key.prediction == "detection":  # the mates' terms first, then the own: the samplers' order of the sums
         expr = symbolic.escort_reward_expr(key.method, [*P[1:], P[0]], X_A, s["mean"], s["info"], s["R_S"],
                                            s["sigma"], s.get("P_O"), s.get("r_O"), s["sharpness"],
@@ -357,11 +362,12 @@ def reward_key(ctx: PlanningContext, robot: int) -> RewardKey:
     cfg, problem = ctx.config, ctx.problem(robot)
     T, N = cfg.planner.horizon, len(problem.belief.info)
     model = ctx.team.models[robot]
-    if problem.belief.moving:  # (the config allows neither full covariances nor the exact estimator here)
+    if ctx.tracked(problem.belief):  # (the config allows neither full covariances nor the exact estimator here)
         if problem.role == PA:
             return RewardKey("pa", T, N, moving=True, model=model, model_key=model_key(model))
         return RewardKey(cfg.method, T, N, n_escorts=len(problem.mates) + 1, n_principals=len(problem.principals),
-                         moving=True, model=model, model_key=model_key(model))
+                         moving=True, model=model, model_key=model_key(model), credit=cfg.planner.look_credit,
+                         lead=cfg.planner.look_lead)
     if problem.role == PA:
         if problem.belief.cov is not None:  # the closed form on full covariances, whatever the estimator
             return RewardKey("pa", T, N, full_covariance=True, model=model, model_key=model_key(model))
@@ -384,7 +390,8 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
     T = cfg.planner.horizon
     belief = problem.belief
     common: dict[str, np.ndarray | float] = dict(dt=cfg.dynamics.dt, model=model.param_values())
-    if belief.moving:
+    tracked = ctx.tracked(belief)
+    if tracked:
         tr = ctx.track(belief)
         mean_t, var_t = symbolic.track_values(tr)
         common.update(mean_t=mean_t, var_t=var_t)
@@ -392,12 +399,14 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
         common.update(mean=belief.mean.T)
     if problem.role == PA:
         assert problem.goal is not None, "a principal has a goal"
-        spread = {} if belief.moving else dict(variance=belief.variance) if belief.cov is None else \
+        if problem.mates:  # counting on the escorts' broadcast plans (docs/model.md, When information arrives)
+            common.update(var_t=counted_var_t(ctx, problem, others))
+        spread = {} if tracked else dict(variance=belief.variance) if belief.cov is None else \
             dict(covariance=covariance_rows(belief.cov))
         return dict(x0=ctx.states[robot], goal=problem.goal, P_O=task.p_obstacle, r_O=task.object_radius,
                     r_D=task.reach_scale, **spread, **common)
     mates = problem.mates
-    belief_values: dict[str, np.ndarray | float] = dict(C=tr.C.T, q=tr.q) if belief.moving else \
+    belief_values: dict[str, np.ndarray | float] = dict(C=tr.C.T, q=tr.q, a=tr.a) if tracked else \
         dict(info=belief.info)
     values: dict[str, np.ndarray | float] = dict(
         x0_E=np.stack([ctx.states[e] for e in [robot, *mates]], axis=1),  # (nx, B), own column first
@@ -410,6 +419,19 @@ def reward_values(ctx: PlanningContext, robot: int, others: Mapping[int, tuple[n
     if cfg.planner.prediction == "detection":
         values.update(p_D=sensor.detection_probability, max_looks=float((len(mates) + 1) * T))
     return values
+
+
+def counted_var_t(ctx: PlanningContext, problem, others: Mapping[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """The var_t (N, T) of a PA that counts on its escorts: the causal variance of their
+    broadcast means' looks, hedged over HEDGE_DRAWS fixed draws of each broadcast
+    distribution (:meth:`escortopt.problem.PlanningContext.counted_variance`)."""
+    plans = {e: np.asarray(others[e][0], float)[None] for e in problem.mates}
+    draws = None
+    if ctx.config.planner.look_hedge > 0:
+        rng = np.random.default_rng(credit.HEDGE_SEED)
+        draws = {e: plans[e] + rng.standard_normal((credit.HEDGE_DRAWS, *plans[e].shape[1:]))
+                 * np.asarray(others[e][1], float)[None] for e in problem.mates}
+    return ctx.counted_variance(problem, plans, draws)[0].T
 
 
 def covariance_rows(cov: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from escortopt.export import model_functions
+from escortopt.export import FORMAT_VERSION, model_functions
 from escortopt.studies.cli import main
 
 T, N, B = 5, 3, 2
@@ -529,7 +529,7 @@ def test_a_call_that_omits_inputs_takes_the_configs_values(tmp_path):
     assert main(["export", "--out", str(tmp_path / "out"), "--config", str(cfg_path), "--horizon", "2",
                  "--objects", "2", "--escorts", "1", "--no-c"]) == 0
     manifest, fns = _load_export(tmp_path / "out")
-    assert manifest["format_version"] == 2
+    assert manifest["format_version"] == FORMAT_VERSION
     step = fns["bicycle_step"]
     kw = dict(state=[0.0, 0.0, 0.0, 1.0], control=[1.0, 0.3], dt=1.0, l_f=0.8, l_r=0.8)
     full = np.asarray(step(**kw, delta_max=0.46, a_min=-3.0, a_max=1.5, v_max=3.5)["next_state"]).ravel()

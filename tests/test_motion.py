@@ -100,7 +100,7 @@ def motion_compiled_smooth(C0, counts, dt, q, r):
     T = len(counts)
     s = np.zeros((T, 1))
     _smooth_lanes(counts.astype(float)[:, None], 1, np.asarray(C0, float), dt, q, r, np.zeros((3, T, 1)),
-                  np.zeros((3, T, 1)), s, np.zeros((3, 1)))
+                  np.zeros((3, T, 1)), s, np.zeros((3, 1)), True, False, np.zeros(5))
     return s[:, 0]
 
 

@@ -55,17 +55,20 @@ def pa_path(rng, T):
 # ---------------------------------------------------------------- names and layout
 
 @pytest.mark.parametrize("f,ins,outs", [
-    (lambda: sym.track(3, 2), ["mean", "velocity", "C", "dt", "q"], ["mean_t", "var_t"]),
+    (lambda: sym.track(3, 2), ["mean", "velocity", "C", "dt", "q", "a"], ["mean_t", "var_t"]),
     (lambda: sym.log_avoid_moving(3, 2), ["X", "mean_t", "var_t", "P_O", "r_O"], ["log_p_avoid"]),
     (lambda: sym.pa_reward_moving(3, 2), ["x0", "U", "mean_t", "var_t", "goal", "speed", "dt", "u_max", "P_O",
                                           "r_O", "r_D"], ["reward"]),
-    (lambda: sym.smoothed_variance(3), ["C", "counts", "dt", "q", "sigma"], ["variance"]),
+    (lambda: sym.smoothed_variance(3), ["C", "counts", "dt", "q", "sigma", "a"], ["variance"]),
+    (lambda: sym.causal_variance(3, 1), ["C", "counts", "dt", "q", "sigma", "a"], ["variance"]),
+    (lambda: sym.counted_variance(3, 2, 2, 1), ["x0_E", "U_E", "mean_t", "C", "speed", "dt", "u_max", "q", "R_S",
+                                                "sigma", "sharpness", "a"], ["var_t"]),
     (lambda: sym.mi_ucb_reward_moving(2, 2, 2), ["x0_E", "U_E", "mean_t", "var_t", "C", "speed", "dt", "u_max",
-                                                 "q", "R_S", "sigma", "sharpness"], ["reward"]),
+                                                 "q", "R_S", "sigma", "sharpness", "a"], ["reward"]),
     (lambda: sym.si_reward_moving(2, 2, 2), ["X_A", "x0_E", "U_E", "mean_t", "var_t", "C", "speed", "dt",
-                                             "u_max", "q", "R_S", "sigma", "P_O", "r_O", "sharpness"], ["reward"]),
+                                             "u_max", "q", "R_S", "sigma", "P_O", "r_O", "sharpness", "a"], ["reward"]),
     (lambda: sym.se_reward_moving(2, 2, 2), ["X_A", "x0_E", "U_E", "mean_t", "var_t", "C", "speed", "dt",
-                                             "u_max", "q", "R_S", "sigma", "P_O", "r_O", "sharpness"], ["reward"]),
+                                             "u_max", "q", "R_S", "sigma", "P_O", "r_O", "sharpness", "a"], ["reward"]),
 ])
 def test_documented_names(f, ins, outs):
     f = f()
@@ -117,7 +120,7 @@ def test_smoothed_variance(seed, fractional):
     counts[0] = 0.0  # no look at all: the prediction itself
     ref = motion.smoothed_variance(C, counts, DT, Q, SIGMA**2)
     f = sym.smoothed_variance(T)
-    got = np.stack([num(f(C[m], counts[m], DT, Q, SIGMA)).ravel() for m in range(M)])
+    got = np.stack([num(f(C[m], counts[m], DT, Q, SIGMA, 0.0)).ravel() for m in range(M)])
     np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
     tr = motion.track(np.zeros((1, 2)), np.zeros((1, 2)), C[:1], T, DT, Q)
     np.testing.assert_allclose(got[0], tr.var[:, 0], rtol=1e-12)
@@ -127,7 +130,7 @@ def test_smoothed_variance_of_a_static_object_is_the_papers():
     """v = 0 with no velocity uncertainty and (almost) no process noise: 1 / (lambda + n / sigma^2)."""
     T, lam = 5, 0.2
     counts = np.array([0.0, 1.0, 0.0, 2.0, 1.0])
-    got = num(sym.smoothed_variance(T)([1 / lam, 0.0, 1e-14], counts, DT, 1e-14, SIGMA)).ravel()
+    got = num(sym.smoothed_variance(T)([1 / lam, 0.0, 1e-14], counts, DT, 1e-14, SIGMA, 0.0)).ravel()
     np.testing.assert_allclose(got, 1 / (lam + counts.sum() / SIGMA**2), rtol=1e-6)
 
 

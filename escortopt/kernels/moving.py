@@ -21,6 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .. import credit as credit_model
 from .avoid import _blocks, _chunk
 from .layout import _planes
 
@@ -255,7 +256,7 @@ result: each lane's smoothing and terms are its own)."""
 
 
 @njit(fastmath=_SIMD, cache=True, error_model="numpy")
-def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s, back, backward=True):
+def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s, back, backward, ou, step):
     """The forward-backward pass (docs/model.md, Moving objects) on m lanes at once: nn (T, >= m) looks per step,
     c0 (3,) the object's C now; pred, filt (3, T, >= m) scratch (each entry of C a plane);
     s (T, >= m) the smoothed position variance; back (3, >= m) scratch.  Without
@@ -273,10 +274,15 @@ def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s, back, backward=Tru
     Python's model puts a zero test and a branch before each division, which kept every
     lane loop scalar (227 against 106 ns a lane at T = 20).  Each step reads its C from
     rows, the step from C now too (c0 copied into every lane): with c0's entries as loop
-    invariants LLVM regroups ``kp * pp`` as ``w * (pp * pp)`` and rounds differently."""
+    invariants LLVM regroups ``kp * pp`` as ``w * (pp * pp)`` and rounds differently.
+
+    ``ou``: the integrated Ornstein-Uhlenbeck model's step ``step`` = (f01, f11, q00, q01,
+    q11) (:func:`escortopt.motion.ou_transition`) in place of the constant-velocity one of
+    (dt, q), whose loops are kept apart, as they were."""
     T = nn.shape[0]
     P0, P1, P2, F0, F1, F2 = pred[0], pred[1], pred[2], filt[0], filt[1], filt[2]
     qa, qb, qc = q * dt * dt * dt / 3.0, q * dt * dt / 2.0, q * dt
+    f01, f11, q00, q01, q11 = step[0], step[1], step[2], step[3], step[4]
     first, last = T, -1
     for t in range(T):
         for c in range(m):
@@ -286,7 +292,11 @@ def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s, back, backward=Tru
     # the shared prefix: the track's C, predicted without looks
     pp, pv, vv = c0[0], c0[1], c0[2]
     for t in range(first):
-        pp, pv, vv = pp + 2.0 * dt * pv + dt * dt * vv + qa, pv + dt * vv + qb, vv + qc
+        if ou:
+            pp, pv, vv = (pp + 2.0 * f01 * pv + f01 * f01 * vv + q00, f11 * pv + f01 * f11 * vv + q01,
+                          f11 * f11 * vv + q11)
+        else:
+            pp, pv, vv = pp + 2.0 * dt * pv + dt * dt * vv + qa, pv + dt * vv + qb, vv + qc
         for c in range(m):
             P0[t, c], P1[t, c], P2[t, c] = pp, pv, vv
             F0[t, c], F1[t, c], F2[t, c] = pp, pv, vv
@@ -299,6 +309,9 @@ def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s, back, backward=Tru
         else:
             f0, f1, f2 = back[0], back[1], back[2]
         p0, p1, p2, r0, r1, r2, nt = P0[t], P1[t], P2[t], F0[t], F1[t], F2[t], nn[t]
+        if ou:
+            _ou_step(f0, f1, f2, p0, p1, p2, r0, r1, r2, nt, m, step, noise_var)
+            continue
         for c in range(m):
             fp, fv, fw = f0[c], f1[c], f2[c]
             pp = fp + 2.0 * dt * fv + dt * dt * fw + qa
@@ -323,17 +336,69 @@ def _smooth_lanes(nn, m, c0, dt, q, noise_var, pred, filt, s, back, backward=Tru
     for t in range(last - 1, first - 1, -1):
         f0, f1, f2, p0, p1, p2, st = F0[t], F1[t], F2[t], P0[t + 1], P1[t + 1], P2[t + 1], s[t]
         for c in range(m):
-            g = _rts_gain(f0[c], f1[c], f2[c], p0[c], p1[c], p2[c], dt)
+            if ou:
+                g = _rts_gain_ou(f0[c], f1[c], f2[c], p0[c], p1[c], p2[c], f01, f11)
+            else:
+                g = _rts_gain(f0[c], f1[c], f2[c], p0[c], p1[c], p2[c], dt)
             a, b, d = _rts_apply(g, f0[c], f1[c], f2[c], p0[c], p1[c], p2[c], sp[c], sv[c], sw[c])
             sp[c], sv[c], sw[c] = a, b, d
             st[c] = a
     for t in range(first - 1, -1, -1):  # before the first look the gain is the same for every lane
-        g = _rts_gain(F0[t, 0], F1[t, 0], F2[t, 0], P0[t + 1, 0], P1[t + 1, 0], P2[t + 1, 0], dt)
+        if ou:
+            g = _rts_gain_ou(F0[t, 0], F1[t, 0], F2[t, 0], P0[t + 1, 0], P1[t + 1, 0], P2[t + 1, 0], f01, f11)
+        else:
+            g = _rts_gain(F0[t, 0], F1[t, 0], F2[t, 0], P0[t + 1, 0], P1[t + 1, 0], P2[t + 1, 0], dt)
         fpp, fpv, fvv, ppp, ppv, pvv, st = F0[t, 0], F1[t, 0], F2[t, 0], P0[t + 1, 0], P1[t + 1, 0], P2[t + 1, 0], s[t]
         for c in range(m):
             a, b, d = _rts_apply(g, fpp, fpv, fvv, ppp, ppv, pvv, sp[c], sv[c], sw[c])
             sp[c], sv[c], sw[c] = a, b, d
             st[c] = a
+
+
+@njit(fastmath=_SIMD, cache=True, error_model="numpy")
+def _ou_step(f0, f1, f2, p0, p1, p2, r0, r1, r2, nt, m, step, noise_var):
+    """One forward step on m lanes for the integrated Ornstein-Uhlenbeck step (f01, f11, q00,
+    q01, q11): the predicted C (p..) from the filtered one (f..), then the update with the
+    looks nt into r.. (the gain as :func:`_smooth_lanes` writes it)."""
+    f01, f11, q00, q01, q11 = step[0], step[1], step[2], step[3], step[4]
+    for c in range(m):
+        fp, fv, fw = f0[c], f1[c], f2[c]
+        pp = fp + 2.0 * f01 * fv + f01 * f01 * fw + q00
+        pv = f11 * fv + f01 * f11 * fw + q01
+        vv = f11 * f11 * fw + q11
+        p0[c], p1[c], p2[c] = pp, pv, vv
+        n = nt[c]
+        w = n / (n * pp + noise_var)
+        kp, kv = w * pp, w * pv
+        r0[c] = pp - kp * pp
+        r1[c] = pv - kp * pv
+        r2[c] = vv - kv * pv
+
+
+@njit(fastmath=_SIMD, cache=True, inline="always", error_model="numpy")
+def _rts_gain_ou(fpp, fpv, fvv, ppp, ppv, pvv, f01, f11):
+    """:func:`_rts_gain` with F1 = [[1, f01], [0, f11]] (the Ornstein-Uhlenbeck step)."""
+    idet = 1.0 / (ppp * pvv - ppv * ppv)
+    a00, a01, a10, a11 = fpp + f01 * fpv, f11 * fpv, fpv + f01 * fvv, f11 * fvv
+    return ((a00 * pvv - a01 * ppv) * idet, (a01 * ppp - a00 * ppv) * idet,
+            (a10 * pvv - a11 * ppv) * idet, (a11 * ppp - a10 * ppv) * idet)
+
+
+@njit(fastmath=_SIMD, cache=True)
+def _lead_lanes(s, filt, m, lead, ahead, var_t, i):
+    """Causal credit's lead on m lanes: s[t] = the filtered C at t - lead (filt (3, T, >= m))
+    predicted lead steps on by ``ahead`` (f01, f11, q00, q01, q11); s[t] for t < lead the
+    track's variance var_t[t, i] (no look comes lead steps before)."""
+    f01, q00 = ahead[0], ahead[2]
+    F0, F1, F2 = filt[0], filt[1], filt[2]
+    T = s.shape[0]
+    for t in range(T - 1, lead - 1, -1):
+        u = t - lead
+        for c in range(m):
+            s[t, c] = F0[u, c] + 2.0 * f01 * F1[u, c] + f01 * f01 * F2[u, c] + q00
+    for t in range(min(lead, T)):
+        for c in range(m):
+            s[t, c] = var_t[t, i]
 
 
 @njit(fastmath=_SIMD, cache=True, inline="always", error_model="numpy")
@@ -477,7 +542,7 @@ def _mates_looks(mates, i, hit):
 
 @njit(cache=True)
 def _moving_pass(OX, OY, mates, XT, YT, mean_t, var_t, C, dt, q, noise_var, R2, p_obstacle, r_obj, base,
-                 base_gain, want_avoid, want_gain, chunk, own):
+                 base_gain, want_avoid, want_gain, chunk, own, lead, ahead, ou, step):
     """The escorts' prediction on a moving belief for every (sample, object) pair that looks:
     XT, YT (A, K, T): the PA samples' positions, sample-major (:func:`moving_pa_positions`).
     own (True) -- the pairs the own poses OX, OY (T, K) look at, on top of the mates' looks
@@ -485,7 +550,10 @@ def _moving_pass(OX, OY, mates, XT, YT, mean_t, var_t, C, dt, q, noise_var, R2, 
     own False -- the pairs the mates look at alone, as base and base_gain themselves (written
     in place, and the returned changes are zero).  Without want_avoid the log avoid (and the
     smoother's backward pass, which only it needs) is left out, without want_gain the
-    information gain: those outputs are then not written.
+    information gain: those outputs are then not written.  lead >= 0: causal credit
+    (:mod:`escortopt.credit`), the filtered variance with that lead (ahead: the lead's
+    transition (f01, f11, q00, q01, q11)), in place of the smoothed one (lead < 0).  ou:
+    the belief's model is the integrated Ornstein-Uhlenbeck one, its step ``step``.
 
     Per object, the samples whose pairs look are gathered into lanes, LANES at a time, the
     last group padded to a multiple of 4 with copies of its last lane (whose results are
@@ -530,7 +598,9 @@ def _moving_pass(OX, OY, mates, XT, YT, mean_t, var_t, C, dt, q, noise_var, R2, 
                     mrow = mates[i, t]
                     for c in range(mp):
                         nt[c] = mrow[lane[c]]
-            _smooth_lanes(nn, mp, C[i], dt, q, noise_var, pred, filt, s, back, want_avoid)
+            _smooth_lanes(nn, mp, C[i], dt, q, noise_var, pred, filt, s, back, want_avoid and lead < 0, ou, step)
+            if lead > 0:
+                _lead_lanes(s, filt, mp, lead, ahead, var_t, i)
             if want_gain:
                 for c in range(m):
                     k = lane[c]
@@ -597,7 +667,18 @@ def moving_pa_positions(pa_P) -> tuple[np.ndarray, np.ndarray]:
     return _positions_sample_major(*_planes(pa_P))
 
 
-def moving_base(mates_nt, pa_P, tr, noise_var, p_obstacle, r_obj, want_avoid=True, want_gain=True, pa_xy=None):
+def _credit(tr, credit, lead):
+    """_moving_pass's (lead, ahead, ou, step): lead -1 for the smoothed credit; the model's
+    step (its Ornstein-Uhlenbeck one where ``tr.a`` > 0)."""
+    ou = tr.a != 0.0
+    step = np.array(credit_model.transition(tr.dt, tr.q, tr.a)) if ou else np.zeros(5)
+    if credit != "causal":
+        return -1, np.zeros(5), ou, step
+    return int(lead), np.array(credit_model.transition(lead * tr.dt, tr.q, tr.a)), ou, step
+
+
+def moving_base(mates_nt, pa_P, tr, noise_var, p_obstacle, r_obj, want_avoid=True, want_gain=True, pa_xy=None,
+                credit="smoothed", lead=0):
     """Compiled: (terms_cur (A, N, K), base_terms (A, N, K), base_gain (N, K)) -- the PA
     samples' per-object log avoid under the track, and under the mates' looks alone
     mates_nt (N, T, K) (:func:`look_counts_moving`), with those looks' information gain.
@@ -616,12 +697,13 @@ def moving_base(mates_nt, pa_P, tr, noise_var, p_obstacle, r_obj, want_avoid=Tru
     gain = np.zeros((tr.mean.shape[1], PX.shape[2]))
     dummy = np.zeros((PX.shape[1], PX.shape[2]))
     _moving_pass(dummy, dummy, mates_nt, XT, YT, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var), 0.0,
-                 float(p_obstacle), float(r_obj), base, gain, bool(want_avoid), bool(want_gain), chunk, False)
+                 float(p_obstacle), float(r_obj), base, gain, bool(want_avoid), bool(want_gain), chunk, False,
+                 *_credit(tr, credit, lead))
     return cur, base, gain
 
 
 def escort_moving(own_P, mates_nt, pa_P, tr, noise_var, sensing_range, p_obstacle, r_obj, base_terms, base_gain,
-                  want_avoid=True, want_gain=True, pa_xy=None):
+                  want_avoid=True, want_gain=True, pa_xy=None, credit="smoothed", lead=0):
     """Compiled: the change against :func:`moving_base` of the PA samples' log avoid (A, K)
     and of the information gain (K,) that the own planned positions (K, T, 2) add (zeros
     for the one not wanted).  pa_xy: :func:`moving_pa_positions` of pa_P (None: made here)."""
@@ -629,4 +711,4 @@ def escort_moving(own_P, mates_nt, pa_P, tr, noise_var, sensing_range, p_obstacl
     XT, YT = moving_pa_positions(pa_P) if pa_xy is None else pa_xy
     return _moving_pass(OX, OY, mates_nt, XT, YT, tr.mean, tr.var, tr.C, tr.dt, tr.q, float(noise_var),
                         float(sensing_range) ** 2, float(p_obstacle), float(r_obj), base_terms, base_gain,
-                        bool(want_avoid), bool(want_gain), _chunk(p_obstacle), True)
+                        bool(want_avoid), bool(want_gain), _chunk(p_obstacle), True, *_credit(tr, credit, lead))
