@@ -163,15 +163,25 @@ def ratio_spread(a: list[float], b: list[float]) -> tuple[float, float, float]:
 def moving_step_rows(ctx: PlanningContext, repeats: int) -> list[dict]:
     """The Dec-CEM step with moving objects (cv, v_obj 1, the motion-aware belief) beside
     the static step, interleaved; the ratio per pair with its spread."""
-    planners = [step_planner(c) for c in (ctx, moving_context(ctx))]
-    static, moving = interleaved(planners, repeats)
+    mov = moving_context(ctx)
+    planners = [step_planner(c) for c in (ctx, mov, with_settings(mov, COUNTING))]
+    static, moving, counting = interleaved(planners, repeats)
     med, lo, hi = ratio_spread(moving, static)
-    rows = [_row("dec_cem_step_static_paired", "ms", "the Dec-CEM step, timed in turn with the next row",
+    rows = [_row("dec_cem_step_static_paired", "ms", "the Dec-CEM step, timed in turn with the next rows",
                  [1e3 * v for v in static]),
             _row("dec_cem_step_moving", "ms", "the same step with moving objects (objects.motion = 'cv', v_obj = 1 "
-                 "m/s, the motion-aware belief)", [1e3 * v for v in moving])]
-    rows[-1].update(ratio_vs_step=med, ratio_q1=lo, ratio_q3=hi, ratio_of="dec_cem_step_static_paired (per pair)")
+                 "m/s, the motion-aware belief)", [1e3 * v for v in moving]),
+            _row("dec_cem_step_moving_counting", "ms", "the moving step with causal credit (lead 2) and the PA "
+                 "counting on its escorts (hedge 0.9)", [1e3 * v for v in counting])]
+    rows[1].update(ratio_vs_step=med, ratio_q1=lo, ratio_q3=hi, ratio_of="dec_cem_step_static_paired (per pair)")
+    med, lo, hi = ratio_spread(counting, moving)
+    rows[2].update(ratio_vs_step=med, ratio_q1=lo, ratio_q3=hi, ratio_of="dec_cem_step_moving (per pair)")
     return rows
+
+
+COUNTING = {"planner.look_credit": "causal", "planner.look_lead": 2, "planner.pa_counts_on_escorts": True,
+            "planner.look_hedge": 0.9}
+"""The moving counting row's settings (docs/model.md, When information arrives)."""
 
 
 def _summary(name: str, seconds: list[float], unit_scale: float, unit: str) -> dict:

@@ -45,7 +45,7 @@ from .files import check_output_dir, check_output_file, run_lock, write_outputs
 from .runner import add_engine_args
 
 STUDIES = ("fig3", "fig4", "estimators", "solvers", "pa_failures", "collisions", "comms", "vehicles", "samplers",
-           "search", "moving", "calibrate", "compare")
+           "search", "moving", "protect", "calibrate", "compare")
 """The studies, one line each: ``escortopt study <name>`` runs the module
 ``studies/<name>.py`` (its ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)``;
 every one but ``solvers`` a :class:`escortopt.studies.runner.StudyModule`, whose sweep and outputs
