@@ -72,9 +72,13 @@ def causal_variance(C0: np.ndarray, counts: np.ndarray, dt: float, q: float, noi
     return out
 
 
-def predicted_variance(tr: motion.Track, counts: np.ndarray, noise_var: float, lead: int = 0) -> np.ndarray:
+def predicted_variance(tr: motion.Track, counts: np.ndarray, noise_var: float, lead: int = 0,
+                       pairs=None) -> np.ndarray:
     """(..., T, N): the causal variance of every (row, object) given its planned looks
-    counts (..., T, N); pairs without a credited look keep the track's variance exactly."""
+    counts (..., T, N); pairs without a credited look keep the track's variance exactly.
+    ``pairs``: the solver of the pairs that look, ``f(C (M, 3), counts (M, T), step, ahead,
+    noise_var, lead, track_var (M, T)) -> (M, T)`` (default: :func:`causal_variance`; the
+    compiled :func:`escortopt.kernels.causal_pairs` takes the same)."""
     counts = np.asarray(counts, dtype=float)
     var = np.broadcast_to(tr.var, counts.shape).copy()
     T = counts.shape[-2]
@@ -82,7 +86,11 @@ def predicted_variance(tr: motion.Track, counts: np.ndarray, noise_var: float, l
     if seen.any():
         idx = np.nonzero(seen)
         n = np.moveaxis(counts, -2, -1)[idx]  # (M, T)
-        s = causal_variance(tr.C[idx[-1]], n, tr.dt, tr.q, noise_var, lead, getattr(tr, "a", 0.0))
+        if pairs is None:
+            s = causal_variance(tr.C[idx[-1]], n, tr.dt, tr.q, noise_var, lead, tr.a)
+        else:
+            s = pairs(tr.C[idx[-1]], n, transition(tr.dt, tr.q, tr.a), transition(lead * tr.dt, tr.q, tr.a),
+                      noise_var, lead, tr.var[:, idx[-1]].T)
         s[:, :lead] = tr.var[:lead, idx[-1]].T  # the track's own (no look comes lead steps before)
         moved = np.moveaxis(var, -2, -1)
         moved[idx] = s
@@ -112,8 +120,8 @@ def hedged(counts: np.ndarray, share: float, looks: np.ndarray | None = None) ->
 
 
 def counted_variance(tr: motion.Track, counts: np.ndarray, noise_var: float, lead: int, share: float = 0.0,
-                     plans: np.ndarray | None = None) -> np.ndarray:
+                     plans: np.ndarray | None = None, pairs=None) -> np.ndarray:
     """The variance (..., T, N) a PA that counts on its escorts plans with: the causal
     variance of the escorts' summed looks counts (..., T, N), hedged by ``share`` over
-    ``plans`` (:func:`hedged`)."""
-    return predicted_variance(tr, hedged(counts, share, plans), noise_var, lead)
+    ``plans`` (:func:`hedged`); ``pairs`` as for :func:`predicted_variance`."""
+    return predicted_variance(tr, hedged(counts, share, plans), noise_var, lead, pairs)

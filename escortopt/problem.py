@@ -196,13 +196,18 @@ class PlanningContext:
         tr = self.track(problem.belief)
 
         def looks(U: dict[int, np.ndarray]) -> np.ndarray:
+            if self.fast:  # the compiled counts are (N, T, K)
+                return np.sum([np.transpose(kernels.look_counts_moving(self.positions(e, U[e]), tr.mean,
+                                                                       cfg.sensor.range), (2, 1, 0))
+                               for e in problem.mates], axis=0, dtype=float)
             return np.sum([motion.look_counts(self.positions(e, U[e]), tr.mean, cfg.sensor.range)
                            for e in problem.mates], axis=0)
 
         counts = looks(plans)
         share = cfg.planner.look_hedge
         hedge = looks(hedge_plans) if share > 0 and hedge_plans is not None else None
-        return credit.counted_variance(tr, counts, cfg.sensor.noise_std**2, cfg.planner.look_lead, share, hedge)
+        return credit.counted_variance(tr, counts, cfg.sensor.noise_std**2, cfg.planner.look_lead, share, hedge,
+                                       kernels.causal_pairs if self.fast else None)
 
     def _counting_pa_score(self, problem: RobotProblem, others_U: dict[int, np.ndarray]):
         """The PA's reward f(U (K, T, nu)) -> (K,) counting on the escorts' joint samples
@@ -214,8 +219,11 @@ class PlanningContext:
 
         def score(U: np.ndarray) -> np.ndarray:
             P = self.positions(r, U)
-            return (motion.moving_avoid_terms(P, tr.mean, var, task.p_obstacle, task.object_radius).sum(-1)
-                    + sat.log_reach(P, problem.goal, task.reach_scale))
+            if self.fast:
+                avoid = kernels.avoid_per_sample(P, tr.mean, var, task.p_obstacle, task.object_radius)
+            else:
+                avoid = motion.moving_avoid_terms(P, tr.mean, var, task.p_obstacle, task.object_radius).sum(-1)
+            return avoid + sat.log_reach(P, problem.goal, task.reach_scale)
         return score
 
     def _escort_scorer(self, problem: RobotProblem, others_U: dict[int, np.ndarray],

@@ -128,3 +128,18 @@ def test_settings_are_checked_in_one_line():
     with pytest.raises(ConfigError, match=r"look_credit = 'causal' does not support belief\.negative_information"):
         Config.from_dict({"planner": {"look_credit": "causal"}, "belief": {"negative_information": True}})
     assert Planner().look_credit == "smoothed" and not Planner().pa_counts_on_escorts
+
+
+@pytest.mark.parametrize("lead", [0, 2])
+def test_compiled_counted_variance_and_avoid_are_the_numpy_ones(lead):
+    from escortopt import kernels
+
+    tr, own, pa, mates = _problem(30 + lead, a=0.1 * lead)
+    counts = backend("numpy").look_counts(mates, tr, 12.0)  # (K, T, N)
+    want = credit.counted_variance(tr, counts, NOISE, lead)
+    got = credit.counted_variance(tr, counts, NOISE, lead, pairs=kernels.causal_pairs)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    avoid = motion.moving_avoid_terms(pa[:, 0], tr.mean, want, 0.95, 3.0).sum(-1)
+    np.testing.assert_allclose(kernels.avoid_per_sample(pa[:, 0], tr.mean, want, 0.95, 3.0), avoid, rtol=1e-12)
+    np.testing.assert_allclose(kernels.avoid_per_sample(pa[:, 0], tr.mean, want[:1], 0.95, 3.0),
+                               motion.moving_avoid_terms(pa[:, 0], tr.mean, want[:1], 0.95, 3.0).sum(-1), rtol=1e-12)

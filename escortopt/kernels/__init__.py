@@ -120,6 +120,7 @@ from .avoid import (
     visit_counts,
     visit_counts_t,
 )
+from .counted import avoid_per_sample, causal_pairs
 from .escort import KERNEL_CODES, MI_UCB_CODE, SE_CODE, SI_CODE, DetectionKernel, EscortKernel, kernel_code
 from .layout import stack_positions
 from .looks import looks_kernel
@@ -138,7 +139,9 @@ __all__ = [
     "SI_CODE",
     "DetectionKernel",
     "EscortKernel",
+    "avoid_per_sample",
     "bicycle_positions",
+    "causal_pairs",
     "escort_moving",
     "kernel_code",
     "log_avoid_exact_predicted",
