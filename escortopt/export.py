@@ -58,7 +58,12 @@ MANIFEST = "manifest.json"
 
 SMOOTH_MODELS = ("unicycle_step_unclipped", "unicycle_ode", "bicycle_step_unclipped", "bicycle_ode")
 """The one-step smooth models and the right-hand sides, for other controllers' dynamics
-(their table is docs/export-interface.md's, the others' docs/symbolic-api.md's)."""
+(their table is docs/export-interface.md's, the moving belief's docs/export-moving.md's,
+the others' docs/symbolic-api.md's)."""
+MOVING_FUNCTIONS = ("track", "smoothed_variance", "causal_variance", "counted_variance", "log_avoid_moving",
+                    "pa_reward_moving", *(f"{m}_reward_moving{c}{h}" for m in ("mi_ucb", "si", "se")
+                                          for c in ("", "_causal") for h in ("", "_hard")))
+"""The time-indexed functions of a moving belief (their table is docs/export-moving.md's)."""
 
 FORMAT_VERSION = 3
 """The version of the export's interface (the manifest's ``format_version``): every
@@ -498,6 +503,16 @@ class _Spec:
                        bounds={"lower": 0.0, "upper": None, "clipped": False, "text": ">= 0"},
                        config="objects.tau" if a else None, default=a if a else None)
 
+    def one_object_looks(self):
+        """One object's C now, its looks per step and the model: a one-object filter's inputs."""
+        io = self.io
+        return [io("C", (3,), "the object's (c_pp, c_pv, c_vv) now", "(m^2, m^2/s, m^2/s^2)",
+                   {"axis": 0, "names": ["c_pp", "c_pv", "c_vv"], "units": ["m^2", "m^2/s", "m^2/s^2"]},
+                   {"lower": None, "upper": None, "clipped": False, "text": "positive definite"}),
+                io("counts", ("T",), "the looks at steps 1..T (fractional with the smooth indicator)", "looks",
+                   None, {"lower": 0.0, "upper": None, "clipped": False, "text": ">= 0"}),
+                self.dt(), self.q(), *self.task("sigma"), self.a()]
+
     def escorts_moving(self):
         x0_E, U_E, _mean, _info, *unicycle, R_S, sigma = self.escorts()
         return [x0_E, U_E, self.mean_t(), self.var_t(), self.C(), *unicycle, self.q(), R_S, sigma]
@@ -674,23 +689,13 @@ class _Spec:
             "smoothed_variance": dict(
                 description="one object's position variance at steps 1..T given its planned looks: a forward "
                             "Kalman filter and a backward Rauch-Tung-Striebel pass on its C", sizes=["T"],
-                inputs=[io("C", (3,), "the object's (c_pp, c_pv, c_vv) now", "(m^2, m^2/s, m^2/s^2)",
-                           {"axis": 0, "names": ["c_pp", "c_pv", "c_vv"], "units": ["m^2", "m^2/s", "m^2/s^2"]},
-                           {"lower": None, "upper": None, "clipped": False, "text": "positive definite"}),
-                        io("counts", ("T",), "the looks at steps 1..T (fractional with the smooth indicator)", "looks",
-                           None, {"lower": 0.0, "upper": None, "clipped": False, "text": ">= 0"}),
-                        self.dt(), self.q(), *self.task("sigma"), self.a()],
+                inputs=self.one_object_looks(),
                 outputs=[io("variance", ("T",), "the smoothed position variance per axis at steps 1..T", "m^2")]),
             "causal_variance": dict(
                 description=f"one object's causal position variance at steps 1..T given its planned looks: the "
                             f"filter over the looks at steps <= t - lead, lead = {lead} (planner.look_lead, fixed in "
                             f"the file)", sizes=["T"],
-                inputs=[io("C", (3,), "the object's (c_pp, c_pv, c_vv) now", "(m^2, m^2/s, m^2/s^2)",
-                           {"axis": 0, "names": ["c_pp", "c_pv", "c_vv"], "units": ["m^2", "m^2/s", "m^2/s^2"]},
-                           {"lower": None, "upper": None, "clipped": False, "text": "positive definite"}),
-                        io("counts", ("T",), "the looks at steps 1..T (fractional with the smooth indicator)", "looks",
-                           None, {"lower": 0.0, "upper": None, "clipped": False, "text": ">= 0"}),
-                        self.dt(), self.q(), *self.task("sigma"), self.a()],
+                inputs=self.one_object_looks(),
                 outputs=[io("variance", ("T",), "the causal position variance per axis at steps 1..T", "m^2")]),
             "counted_variance": dict(
                 description=f"the var_t of a PA that counts on its unicycle escorts: the causal variance (lead = "
@@ -886,8 +891,12 @@ def describe(config: Config | None = None, names: tuple[str, ...] | None = None,
             continue
         label = f"{name}({', '.join(entry['sizes'])})" if entry["sizes"] else name
         if "variant_of" in entry:
-            lines += [f"**`{label}`**: the inputs and outputs of `{entry['variant_of']}`, with the hard range "
-                      "indicator (the reference; `sharpness` unused).", ""]
+            lead = (Config() if config is None else config).planner.look_lead
+            how = [f"causal credit (lead {lead}, planner.look_lead, fixed in the file)"] if "_causal" in name else []
+            if name.endswith("_hard"):
+                how.append("the hard range indicator (the reference; `sharpness` unused)")
+            lines += [f"**`{label}`**: the inputs and outputs of `{entry['variant_of']}`, with "
+                      f"{' and '.join(how)}.", ""]
             continue
         lines += [f"**`{label}`**: {entry['description']}.", "",
                   "| | name | shape | units | bounds | config field | default |", "|---|---|---|---|---|---|---|"]

@@ -216,6 +216,15 @@ def _verdict(p: dict, alpha: float = 0.05) -> str:
     return "significantly fewer failures" if p["failures"] < p["ref_failures"] else "significantly more failures"
 
 
+def _pair(pairs, world, method, variant, escorts, against):
+    return next((p for p in pairs if (p["world"], p["method"], p["variant"], p["escorts"], p["against"]) ==
+                 (world, method, variant, escorts, against)), None)
+
+
+def _tested(p: dict) -> str:
+    return f"{_verdict(p)} ({p['only_ref_failed']}:{p['only_cell_failed']}, McNemar p {p['p_mcnemar']:.2g})"
+
+
 def claims(summary, pairs) -> list[str]:
     """One sentence per world and team size: the best variant against today's rewards,
     every number from the summary rows and tests."""
@@ -231,11 +240,18 @@ def claims(summary, pairs) -> list[str]:
             ref = today.get(best["method"])
             text = (f"{world}, {b} escort(s): the best cell is {best['method']} {best['variant']} "
                     f"({rate_ci(best, 'failure')})")
-            pair = next((p for p in pairs if (p["world"], p["method"], p["variant"], p["escorts"]) ==
-                         (world, best["method"], best["variant"], b) and p["against"].startswith("today")), None)
+            pair = _pair(pairs, world, best["method"], best["variant"], b, f"today, {b} escort(s)")
             if pair and ref:
-                text += (f", against {best['method']} today {rate_ci(ref, 'failure')}: {_verdict(pair)} "
-                         f"({pair['only_ref_failed']}:{pair['only_cell_failed']}, McNemar p {pair['p_mcnemar']:.2g})")
+                text += f", against {best['method']} today {rate_ci(ref, 'failure')}: {_tested(pair)}"
+            one = _pair(pairs, world, best["method"], best["variant"], b, f"{best['variant']}, 1 escort")
+            if one:
+                text += f"; against its 1 escort ({one['ref_failures']} failures): {_tested(one)}"
+            worse = [p for p in pairs if (p["world"], p["escorts"]) == (world, b)
+                     and p["against"].startswith("today,") and _verdict(p) == "significantly more failures"]
+            if worse:
+                text += "; significantly worse than today: " + ", ".join(
+                    f"{p['method']} {p['variant']} ({p['failures']} against {p['ref_failures']}, "
+                    f"p {p['p_mcnemar']:.2g})" for p in worse)
             out.append(text)
     return out
 
@@ -260,8 +276,12 @@ def outputs(args, plan: Plan, records: list[dict[str, Any]]) -> Outputs:
 
 run = study_command(__name__)
 
+TITLES = {"static": "static objects", "cv-1": "cv objects, initial speed up to v_obj = 1 m/s",
+          "ou-0.5": "OU objects, v_rms 0.5 m/s", "ou-1": "OU objects, v_rms 1 m/s"}
+"""The worlds' panel titles."""
 LABELS = {"today": "today", "causal": "causal", "counting": "causal +\nPA counts", "counting-bicycle-pa":
-          "... bicycle\nPA", "bicycle-escorts": "bicycle\nescorts", "bicycle-escorts-causal": "bicycle esc.,\ncausal",
+          "causal + PA counts,\nbicycle PA", "bicycle-escorts": "bicycle\nescorts",
+          "bicycle-escorts-causal": "bicycle esc.,\ncausal",
           "bicycle-escorts-counting": "bicycle esc.,\n+ PA counts"}
 """The variants' short labels on the figure's axis."""
 
@@ -274,10 +294,16 @@ def draw_protect(summary: list[dict[str, Any]], path):
     from .figures import save_figure
 
     worlds = [w for w in WORLDS if any(r["world"] == w for r in summary)]
-    widths = [max(len({r["variant"] for r in summary if r["world"] == w and r["method"] != "blind"}), 1)
-              for w in worlds]
-    fig = Figure(figsize=(1.0 * sum(widths) + 2.4, 4.8))
-    axes = fig.subplots(1, max(len(worlds), 1), sharey=True, squeeze=False, width_ratios=widths or None)[0]
+    main = "cv-1" if "cv-1" in worlds else None
+    rest = [w for w in worlds if w != main]
+    fig = Figure(figsize=(11.0, 8.4 if main and rest else 4.6))
+    grid = fig.add_gridspec(2 if main and rest else 1, max(len(rest), 1))
+    axes = []
+    if main:
+        axes.append(fig.add_subplot(grid[0, :]))
+    for i in range(len(rest)):
+        axes.append(fig.add_subplot(grid[-1, i], sharey=axes[0] if axes else None))
+    worlds = ([main] if main else []) + rest
     sizes = sorted({r["escorts"] for r in summary if r["escorts"] > 0})
     markers = dict(zip(sizes, "os^D", strict=False))
     for ax, world in zip(axes, worlds, strict=False):
@@ -299,18 +325,19 @@ def draw_protect(summary: list[dict[str, Any]], path):
                                 color=color, marker=markers[b], mfc=color if method == "se" else "white", ms=5,
                                 capsize=2, lw=1, ls="none", label=f"{method.upper()}, {b} escort{'s' * (b > 1)}")
         ax.set_xticks(range(len(variants)))
-        ax.set_xticklabels([LABELS[v] for v in variants], fontsize=7, rotation=90)
+        ax.set_xticklabels([LABELS[v] for v in variants], fontsize=7.5)
         n = sorted({r["envs"] for r in rows})
-        ax.set_title(f"{world} ({'/'.join(map(str, n))} envs)", fontsize=9)
+        ax.set_title(f"{TITLES[world]} ({'/'.join(map(str, n))} envs)", fontsize=9)
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3, axis="y")
-    axes[0].set_ylabel("PA failure rate: collisions (95% CI)")
+    for ax in axes:
+        ax.set_ylabel("PA failure rate: collisions (95% CI)", fontsize=8)
     seen: dict[str, Any] = {}
     for ax in axes:
         for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
             seen.setdefault(label, h)
     fig.legend(list(seen.values()), list(seen), loc="lower center", ncol=5, fontsize=7.5, frameon=False)
     fig.suptitle("Escorts that protect: static objects, cv at v_obj 1 m/s, OU at v_rms 0.5 and 1 m/s", fontsize=10)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     return save_figure(fig, path)
 

@@ -134,7 +134,7 @@ def test_settings_are_checked_in_one_line():
 def test_compiled_counted_variance_and_avoid_are_the_numpy_ones(lead):
     from escortopt import kernels
 
-    tr, own, pa, mates = _problem(30 + lead, a=0.1 * lead)
+    tr, _own, pa, mates = _problem(30 + lead, a=0.1 * lead)
     counts = backend("numpy").look_counts(mates, tr, 12.0)  # (K, T, N)
     want = credit.counted_variance(tr, counts, NOISE, lead)
     got = credit.counted_variance(tr, counts, NOISE, lead, pairs=kernels.causal_pairs)

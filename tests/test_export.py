@@ -317,11 +317,12 @@ def test_the_docs_table_is_generated_from_the_manifest():
     table), and name every input of every function."""
     from pathlib import Path
 
-    from escortopt.export import BEGIN, END, SMOOTH_MODELS, describe, manifest
+    from escortopt.export import BEGIN, END, MOVING_FUNCTIONS, SMOOTH_MODELS, describe, manifest
 
     docs = Path(__file__).resolve().parents[1] / "docs"
-    for page, kw in (("symbolic-api.md", {"exclude": SMOOTH_MODELS}), ("export-interface.md",
-                                                                       {"names": SMOOTH_MODELS})):
+    for page, kw in (("symbolic-api.md", {"exclude": SMOOTH_MODELS + MOVING_FUNCTIONS}),
+                     ("export-interface.md", {"names": SMOOTH_MODELS}),
+                     ("export-moving.md", {"names": MOVING_FUNCTIONS})):
         text = (docs / page).read_text()
         assert BEGIN in text and END in text, page
         assert text.split(BEGIN, 1)[1].split(END, 1)[0].strip("\n") == describe(**kw).strip("\n"), page
