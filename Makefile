@@ -111,6 +111,9 @@ figures: $(STAMP)
 		--out paper_figs/results/moving --resume
 	$(BIN)/escortopt study moving --full --speeds 1.0 --escorts 3 --methods se --out paper_figs/results/moving --resume
 	gzip -kf paper_figs/results/moving/results.jsonl
+	# escorts that protect in a moving world (about 40 min on 2 cores)
+	$(BIN)/escortopt study protect --full --out paper_figs/results/protect --resume
+	gzip -kf paper_figs/results/protect/results.jsonl
 	$(BIN)/python paper_figs/fig3.py
 	$(BIN)/python paper_figs/fig4.py
 	$(BIN)/python paper_figs/estimators.py
@@ -120,6 +123,7 @@ figures: $(STAMP)
 	$(BIN)/python paper_figs/samplers.py
 	$(BIN)/python paper_figs/search.py
 	$(BIN)/python paper_figs/moving.py
+	$(BIN)/python paper_figs/protect.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis .mypy_cache .ruff_cache build *.egg-info

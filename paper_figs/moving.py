@@ -8,30 +8,19 @@ Reads the study's result store (written by ``escortopt study moving``, see the M
 every number from the store, and writes the tables as CSV files beside the store.
 """
 
-import argparse
 from pathlib import Path
 
 from escortopt.studies.figures import draw_moving
-from escortopt.studies.files import add_figure_arguments, study_records
+from escortopt.studies.files import tables_figure_script
 from escortopt.studies.moving import NAME, claims, format_tables, summarise
-from escortopt.studies.store import run_script, write_csv
+from escortopt.studies.store import run_script
 
 HERE = Path(__file__).resolve().parent
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    add_figure_arguments(parser, NAME, HERE / "results" / NAME, HERE / "moving.png")
-    args = parser.parse_args()
-    store, records = study_records(args.study, NAME)
-    summary, pairs = summarise(records)
-    directory = store.parent
-    write_csv(summary, directory / "summary.csv")
-    write_csv(pairs, directory / "pairwise.csv")
-    print(format_tables(summary, pairs))
-    print()
-    print("\n".join(f"- {c}" for c in claims(summary, pairs)))
-    print(f"wrote {draw_moving(summary, args.out)}")
+    tables_figure_script(__doc__, NAME, HERE / "results" / NAME, HERE / "moving.png", summarise, format_tables,
+                         claims, draw_moving)
 
 
 if __name__ == "__main__":

@@ -282,7 +282,7 @@ def draw_moving(summary: list[dict[str, Any]], path) -> Path:
         ax.set_xticklabels([f"{s:g}" for s in speeds] + ["2 pursuers\n(1 m/s)"], fontsize=8)
         n = sorted({r["envs"] for r in summary if r["escorts"] == b})
         ax.set_title(f"{b} escort{'s' if b > 1 else ''} ({'/'.join(map(str, n))} environments)")
-        ax.set_xlabel("object speed cap v_obj [m/s]")
+        ax.set_xlabel("bound of the objects' initial speed, v_obj [m/s]")
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("PA failure rate (95% CI)")

@@ -260,3 +260,24 @@ def add_figure_arguments(parser: argparse.ArgumentParser, study: str, default: P
                         help=f"the study's directory (written by 'escortopt study {study} --out DIR') or its store "
                              f"in it, {' or '.join(STORE_NAMES)} (default: {default})")
     parser.add_argument("--out", type=Path, default=figure, help=f"the figure to write (default: {figure})")
+
+
+def tables_figure_script(doc: str, study: str, default: Path, figure: Path, summarise, format_tables, claims,
+                         draw) -> None:
+    """A figure script's main for a study with summary and pairwise tables: read the store
+    (:func:`study_records`), write ``summary.csv`` and ``pairwise.csv`` beside it, print the
+    tables and the claims, draw the figure.  ``doc``: the script's docstring (its first
+    paragraph is the ``--help`` description)."""
+    from .store import write_csv
+
+    parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    add_figure_arguments(parser, study, default, figure)
+    args = parser.parse_args()
+    store, records = study_records(args.study, study)
+    summary, pairs = summarise(records)
+    write_csv(summary, store.parent / "summary.csv")
+    write_csv(pairs, store.parent / "pairwise.csv")
+    print(format_tables(summary, pairs))
+    print()
+    print("\n".join(f"- {c}" for c in claims(summary, pairs)))
+    print(f"wrote {draw(summary, args.out)}")

@@ -73,7 +73,8 @@ def _method_list(text: str) -> list[str]:
 def add_arguments(p) -> None:
     p.add_argument("--envs", type=int, default=4, help="environments per cell (default: 4; --full: 100)")
     p.add_argument("--full", action="store_true", help="100 environments per cell")
-    p.add_argument("--speeds", type=_float_list, default=list(SPEEDS), help="object speed caps, m/s (default: all)")
+    p.add_argument("--speeds", type=_float_list, default=list(SPEEDS),
+                   help="bounds of the cv objects' initial speed v_obj, m/s (default: all)")
     p.add_argument("--escorts", type=int_list, default=[1, 2, 3], help="team sizes (default: 1,2,3)")
     p.add_argument("--methods", type=_method_list, default=list(METHODS), help=f"escort methods ({', '.join(METHODS)})")
     p.add_argument("--beliefs", default="cv,static", help="beliefs: cv, static or both (default: cv,static)")

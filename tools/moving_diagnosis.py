@@ -3,7 +3,7 @@ motion-aware belief) re-run closed loop and its failing episodes taken apart: a 
 instrument that measures what the PA hits and what the escort was doing.  Run from the
 repository's root as::
 
-    python tools/moving_diagnosis.py [--envs N] [--workers W] [--out FILE]
+    python tools/moving_diagnosis.py [--envs N] [--workers W] [--out FILE] [--variant NAME]
 
 It builds the cell's run specs with :func:`escortopt.studies.moving.runs` (the study's
 environments and seeds, default all 100), runs each with
@@ -62,11 +62,19 @@ AHEAD_X = 20.0
 """Lead of an escort over the PA in x (m) above which it counts as running ahead."""
 STORE = "paper_figs/results/moving/results.jsonl.gz"
 """The moving study's committed store (relative to the repository's root)."""
+PROTECT_STORE = "paper_figs/results/protect/results.jsonl.gz"
+"""The protect study's store (with ``--variant``)."""
 OUT = "out/moving_diagnosis.png"
 
 
-def cell_specs(envs: int):
-    """The run specs of the study's main cell on its first ``envs`` environments."""
+def cell_specs(envs: int, variant: str | None = None):
+    """The run specs of the study's main cell on its first ``envs`` environments; with
+    ``variant``, the protect study's SE, 1-escort cv cell of that variant."""
+    if variant is not None:
+        from escortopt.studies import protect
+
+        return [s for s in protect.runs(envs=envs, worlds=("cv-1",), methods=("se",), variants=(variant,),
+                                        escorts=(1,)) if s.tags["method"] == "se"]
     from escortopt.studies.moving import runs
 
     return [s for s in runs(envs=envs, speeds=(1.0,), escorts=(1,), methods=("se",), beliefs=("cv",),
@@ -181,9 +189,9 @@ def _init() -> None:
     os.environ["OMP_NUM_THREADS"] = "1"
 
 
-def run_cell(envs: int, workers: int = 2) -> list[dict[str, Any]]:
+def run_cell(envs: int, workers: int = 2, variant: str | None = None) -> list[dict[str, Any]]:
     """Every episode of the cell on its first ``envs`` environments, diagnosed, in env order."""
-    specs = [s.to_dict() for s in cell_specs(envs)]
+    specs = [s.to_dict() for s in cell_specs(envs, variant)]
     if workers <= 1:
         return [_run(s) for s in specs]
     with ProcessPoolExecutor(workers, initializer=_init) as pool:
@@ -370,16 +378,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--envs", type=int, default=100, help="environments (default: 100, the study's own)")
     parser.add_argument("--workers", type=int, default=2, help="processes (default: 2)")
     parser.add_argument("--out", default=OUT, help=f"the PNG (default: {OUT})")
-    parser.add_argument("--store", default=STORE, help=f"the study's store the outcomes are checked on "
-                                                       f"(default: {STORE})")
+    parser.add_argument("--store", default=None, help=f"the study's store the outcomes are checked on "
+                                                      f"(default: {STORE}, or {PROTECT_STORE} with --variant)")
+    parser.add_argument("--variant", default=None, help="a variant of escortopt study protect (its SE, 1-escort cv "
+                                                        "cell) in place of the moving study's main cell")
     args = parser.parse_args(argv)
+    if args.store is None:
+        args.store = STORE if args.variant is None else PROTECT_STORE
     try:
         if args.envs < 1:
             raise ConfigError(f"--envs must be an integer >= 1, got {args.envs}")
         if args.workers < 1:
             raise ConfigError(f"--workers must be an integer >= 1, got {args.workers}")
         t0 = time.perf_counter()
-        eps = run_cell(args.envs, args.workers)
+        from escortopt.studies import protect
+
+        if args.variant is not None and args.variant not in protect.VARIANTS:
+            raise ConfigError(f"--variant must be one of {', '.join(protect.VARIANTS)}, got {args.variant!r}")
+        eps = run_cell(args.envs, args.workers, args.variant)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
