@@ -48,6 +48,8 @@ from .methods import BLIND, METHODS, ROLES
 from .migrations import RETIRED_CEM, STORED_SOLVERS, TEAM_SPREADS, migrate, refuse_retired
 from .migrations import RETIRED_TAG as RETIRED_TAG
 from .migrations import retired as retired
+from .motion_checks import MIN_Q as MIN_Q
+from .motion_checks import check_credit, check_motion
 from .settings import Choice, Flag, Integer, Positive, Real, Settings, check_fields, setting, solver_settings
 from .settings import finite as _finite
 from .settings import in_range as _in_range
@@ -129,10 +131,6 @@ class Scenario(Settings):
 OBJECT_MOTIONS = ("static", "cv", "pursuer", "ou")
 MAX_OBJECT_SPEED = 100.0
 """m/s: beyond it an object crosses the 100 m map in a second."""
-MIN_Q = 1e-12
-"""The smallest nonzero objects.q, m^2/s^3: below it no object's velocity wanders by even
-1 mm/s over the longest episode (sqrt(q t), t up to 1e6 s), and far below it the process
-noise q dt^3 / 3 underflows the double range (at dt = 1e-6 s below about 1e-290)."""
 
 
 @dataclass(frozen=True)
@@ -567,22 +565,15 @@ class Planner(Settings):
     broadcast at least it; Dec-CEM stops when its mean standard deviation falls below it,
     and half of it floors every standard deviation so the distribution never collapses."""
     look_credit: str = setting("smoothed", Choice(LOOK_CREDITS))
-    """Which PA steps a planned look is credited for in SI, SE and MI-UCB (docs/model.md, When
-    information arrives): 'smoothed' (the paper's total count; on a moving belief the
-    smoothed variance, so a look also lowers the variance at earlier steps) or 'causal' (the
-    filtered variance at step t from the looks at steps <= t - look_lead only)."""
+    """The PA steps SI, SE and MI-UCB credit a look for (docs/model.md, When information arrives):
+    'smoothed' (the paper's: every step) or 'causal' (steps >= its own + look_lead)."""
     look_lead: int = setting(0, Integer(0, lambda p: p.horizon - 1))
-    """l, steps a causal look must come before the PA step it is credited for (the PA must
-    know before it arrives): 0 to horizon - 1."""
+    """l, steps a causal look comes before the PA step it is credited for: 0 to horizon - 1."""
     pa_counts_on_escorts: bool = setting(False, Flag())
-    """The PA's avoid term at step t uses the causal variance its escorts' planned looks will
-    leave by then (partially closed-loop planning), not the open-loop prediction: paired
-    joint samples for the samplers, the broadcast means for the gradient solvers.  Needs
-    look_credit = 'causal'."""
+    """The PA's avoid term at step t uses the causal variance its escorts' planned looks leave
+    by then, not the open-loop prediction (needs look_credit = 'causal')."""
     look_hedge: float = setting(0.0, Real(0, 1))
-    """With pa_counts_on_escorts: a look the PA counts on must be made by at least this share
-    of the escort's plans (its joint samples, or 64 fixed draws of a gradient solver's
-    broadcast distribution); 0 counts every planned look."""
+    """The share of an escort's plans that must make a look for the PA to count on it (0: all)."""
 
     def check(self) -> None:
         if self.pa_counts_on_escorts and self.look_credit != "causal":
@@ -671,9 +662,8 @@ def _solver_tables() -> dict[str, type]:
     return {n: known[n] for n in order}
 
 
-KEYED_WHEN_SET: dict[str, tuple[str, ...]] = {
-    "objects": ("tau", "v_rms"), "belief": ("edge_reflection",),
-    "planner": ("look_credit", "look_lead", "pa_counts_on_escorts", "look_hedge")}
+KEYED_WHEN_SET: dict[str, tuple[str, ...]] = {"objects": ("tau", "v_rms"), "belief": ("edge_reflection",), "planner": (
+    "look_credit", "look_lead", "pa_counts_on_escorts", "look_hedge")}
 """Fields, per section, that a configuration's plain data (:meth:`Config.to_dict`, which
 run keys hash) holds only where they differ from their defaults: settings newer than
 stored runs, at whose defaults a run is the one it was, so every stored run keeps its key."""
@@ -726,8 +716,8 @@ class Config:
             raise ConfigError(f"escorts must be 0 for method 'blind' (it has no escorts), got {self.escorts}")
         if self.method != BLIND and self.escorts == 0:
             raise ConfigError(f"escorts must be >= 1 for escort method {_show(self.method)}, got 0")
-        self._check_motion()
-        self._check_credit()
+        check_motion(self)
+        check_credit(self)
 
     @property
     def moving_belief(self) -> bool:
@@ -744,59 +734,6 @@ class Config:
         if self.objects.motion == "ou":
             return "ou"
         return "cv" if self.objects.moving else "static"
-
-    def _check_motion(self) -> None:
-        """The objects' motion against the rest: what a moving world or belief needs."""
-        obj, sc = self.objects, self.scenario
-        if obj.velocities is not None:
-            if sc.objects is None:
-                raise ConfigError("objects.velocities needs the objects themselves in scenario.objects")
-            if len(obj.velocities) != len(sc.objects):
-                raise ConfigError(f"objects.velocities must give one [vx, vy] per scenario.objects entry "
-                                  f"({len(sc.objects)}), got {len(obj.velocities)}")
-            if obj.motion != "cv":
-                raise ConfigError(f"objects.velocities needs objects.motion = 'cv', got {_show(obj.motion)}")
-        if obj.pursuers > sc.n_objects:
-            raise ConfigError(f"objects.pursuers must be at most scenario.n_objects = {sc.n_objects}, "
-                              f"got {obj.pursuers}")
-        if (obj.motion == "pursuer" or obj.pursuers) and obj.v_p == 0:
-            raise ConfigError("objects.v_p must be > 0 m/s for pursuers (a pursuer at 0 m/s never moves), got 0")
-        if not self.moving_belief:
-            return
-        if self.belief_motion == "ou":
-            if obj.v_rms**2 / obj.tau < MIN_Q:  # the filter's q
-                raise ConfigError(f"objects.v_rms must be at least {math.sqrt(MIN_Q * obj.tau):.3g} m/s for the "
-                                  f"motion-aware belief (belief.motion = 'ou') with objects.tau = {obj.tau:g} s: "
-                                  f"its process noise v_rms^2 / tau must be at least {MIN_Q:g} m^2/s^3 (the "
-                                  f"smoother inverts the predicted covariance); got {obj.v_rms:g}")
-        elif obj.q <= 0:
-            raise ConfigError("objects.q must be > 0 for the motion-aware belief (belief.motion = 'cv'): its "
-                              "smoother inverts the predicted covariance, singular without process noise; "
-                              f"got {obj.q:g}")
-        why = f"the motion-aware belief (belief.motion = {self.belief_motion!r}) "
-        if self.belief.negative_information:
-            raise ConfigError(why + "does not support belief.negative_information: a miss makes each object's "
-                              "4x4 position-velocity covariance anisotropic, and the 2x2 filter holds the "
-                              "isotropic case only; use belief.motion = 'static' or negative_information = false")
-        if self.planner.prediction == "detection":
-            raise ConfigError(why + "does not support planner.prediction = 'detection': its corridor "
-                              "terms assume a static object; use prediction = 'mean' or belief.motion = 'static'")
-        if self.planner.estimator == "exact":
-            raise ConfigError(why + "does not support planner.estimator = 'exact': it would integrate each "
-                              "object's path over its 4D position-velocity Gaussian; use estimator = 'closed' "
-                              "or belief.motion = 'static'")
-
-    def _check_credit(self) -> None:
-        """Causal credit plans on a time-indexed belief (a static one as a track of its own)."""
-        if self.planner.look_credit != "causal" or self.moving_belief:
-            return
-        why = "planner.look_credit = 'causal' "
-        if self.belief.negative_information:
-            raise ConfigError(why + "does not support belief.negative_information (full covariances); "
-                              "use look_credit = 'smoothed' or negative_information = false")
-        if self.planner.prediction == "detection" or self.planner.estimator == "exact":
-            raise ConfigError(why + "needs planner.prediction = 'mean' and planner.estimator = 'closed', got "
-                              f"{_show(self.planner.prediction)} and {_show(self.planner.estimator)}")
 
     def replace(self, **changes: Any) -> Config:
         """A copy with top-level fields replaced (validated again)."""

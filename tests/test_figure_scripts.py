@@ -23,7 +23,8 @@ from . import sweep_helpers
 from .test_plots import synthetic  # noqa: F401  (the fixture: a small episode)
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPTS = ("fig3", "fig4", "estimators", "comms", "solvers", "samplers", "search", "moving", "vehicles", "episode")
+SCRIPTS = ("fig3", "fig4", "estimators", "comms", "solvers", "samplers", "search", "moving", "protect", "vehicles",
+           "episode")
 STUDY_SCRIPTS = SCRIPTS[:-1]
 
 
