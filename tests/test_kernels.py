@@ -372,6 +372,17 @@ def test_the_moving_kernels_copies_of_the_avoid_primitives_are_the_same_code_and
     def same(got, want):
         np.testing.assert_array_equal(np.asarray(got, float).view(np.int64), np.asarray(want, float).view(np.int64))
 
+    # each copy compiled afresh with its own options: the dispatchers' overloads come from
+    # the tree's on-disk cache, which other processes of a run write too (a full run once
+    # loaded a moving._box_d2 whose results were fused multiply-adds in 12% of cases)
+    import numba
+
+    def fresh(module):
+        return type("Fresh", (), {name: staticmethod(numba.njit(
+            **{k: v for k, v in getattr(module, name).targetoptions.items() if k not in ("cache", "nopython")})(
+                getattr(module, name).py_func)) for name in compiled})
+
+    moving, avoid = fresh(moving), fresh(avoid)
     z = np.linspace(0.0, kernels.PRUNE_Z, 4001)
     same([moving._exp_neg(v) for v in z], [avoid._exp_neg(v) for v in z])
     rng = np.random.default_rng(14)
