@@ -83,5 +83,5 @@ def test_the_command_runs_stores_and_draws(tmp_path, capsys):
                      "--quiet", "--workers", "1"]) == 0
     assert "| world | escorts | method | variant |" in capsys.readouterr().out
     records = ResultStore(out / "results.jsonl").records()
-    assert len(records) == 6 and all(r["status"] == "ok" for r in records)
+    assert len(records) == 5 and all(r["status"] == "ok" for r in records)  # ou-1 runs no counting cell
     assert (out / "protect.png").stat().st_size > 10_000
