@@ -1,7 +1,8 @@
 """When a look counts (docs/model.md, When information arrives): causal credit for the
 escorts' planned looks, and the variance a PA that counts on its escorts plans with, in
-numpy (the reference; the compiled twin is in :mod:`escortopt.kernels.moving`, the CasADi
-one :func:`escortopt.symbolic.causal_variance_expr`).
+numpy (the reference; the compiled twins are in :mod:`escortopt.kernels.moving` (the
+escorts' rewards) and :mod:`escortopt.kernels.counted` (the counting PA), the CasADi one
+:func:`escortopt.symbolic.causal_variance_expr`).
 
 **Causal credit** (``planner.look_credit = 'causal'``, lead ``l = planner.look_lead``).  The
 variance credited at PA step t (1..T ahead) is the filtered position variance at t given
